@@ -1,0 +1,1 @@
+"""OctArm model (actuator mapping and pressures), controller protocol, adapter, simulated controller."""

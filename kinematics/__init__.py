@@ -1,0 +1,49 @@
+"""Constant-curvature kinematics of multi-section continuum trunks (numpy only).
+
+Implements "A Geometrical Approach to Inverse Kinematics for Continuum
+Manipulators": single-section inverse (§II), multi-section inverse (§III) and the
+endpoint solver that exposes the redundancy (r1, θ1, θ2) (§IV), with batch forms.
+"""
+
+from .actuators import (
+    actuator_lengths,
+    actuator_lengths_from_sections,
+    section_from_actuator_lengths,
+    sections_from_actuator_lengths,
+)
+from .batch import (
+    BatchSolution,
+    endpoints_from_redundancies,
+    frames_from_sections,
+    redundancies_from_endpoints,
+    rotations_from_sections,
+    sections_from_points,
+    solve_chain_many,
+    solve_many,
+    tips_from_sections,
+)
+from .endpoints import (
+    Redundancy,
+    chain_endpoints_from_redundancy,
+    chain_radius_bounds,
+    chain_redundancy_from_endpoints,
+    endpoints_from_redundancy,
+    links_from_endpoints,
+    r1_bounds,
+    redundancy_from_endpoints,
+)
+from .errors import KinematicsError, RedundancyOutOfBounds, UnreachableError
+from .section import Section, SectionLimits, base2tip, rotation_from_section, section_from_point, tip_from_section
+from .solve import Solution, solve, solve_chain
+from .trunk import Forward, forward, sections_from_endpoints
+
+__all__ = [
+    "BatchSolution", "Forward", "KinematicsError", "Redundancy", "RedundancyOutOfBounds", "Section",
+    "SectionLimits", "Solution", "UnreachableError", "actuator_lengths", "actuator_lengths_from_sections",
+    "base2tip", "chain_endpoints_from_redundancy", "chain_radius_bounds", "chain_redundancy_from_endpoints",
+    "endpoints_from_redundancies", "endpoints_from_redundancy", "forward", "frames_from_sections",
+    "links_from_endpoints", "r1_bounds", "redundancies_from_endpoints", "redundancy_from_endpoints",
+    "rotation_from_section", "rotations_from_sections", "section_from_actuator_lengths", "section_from_point",
+    "sections_from_actuator_lengths", "sections_from_endpoints", "sections_from_points", "solve", "solve_chain",
+    "solve_chain_many", "solve_many", "tips_from_sections",
+]

@@ -1,0 +1,1 @@
+"""Scenes, trunk-tube collision (python-fcl, trimesh), OMPL planning, time parameterization."""

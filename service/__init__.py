@@ -1,0 +1,1 @@
+"""FastAPI planning service and the ``trunkplan`` command line."""
