@@ -1,0 +1,61 @@
+"""The ``trunkplan`` command line (DESIGN §7).
+
+Each subcommand lives in its own module under :mod:`service.commands` (or, for
+benchmarks, :mod:`benchmarks`) exposing ``add_arguments(parser)`` and ``run(args) -> int``.
+Modules are imported only when their command runs, so ``trunkplan --help`` stays fast.
+Exit codes: 0 success, 1 the task failed, 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import sys
+
+# name -> (module, help). A command appears only once its module exists.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "serve": ("service.commands.serve", "run the planning service (embedded simulated controller by default)"),
+    "controller-sim": ("service.commands.controller_sim", "run the simulated OctArm controller on its own"),
+    "check": ("service.commands.check", "validity of postures in a scene: limits, collision, clearance"),
+    "plan": ("service.commands.plan", "plan a scene query; prints the result JSON"),
+    "execute": ("service.commands.execute", "stream a plan to a controller"),
+    "scenes": ("service.commands.scenes", "validate robot and scene files and run their queries"),
+    "bench": ("service.commands.bench", "run a benchmark against its baseline"),
+    "view": ("service.commands.view", "interactive 3D viewer in the browser"),
+    "render": ("service.commands.render", "static picture of a scene, posture or plan"),
+}
+
+
+def _available() -> dict[str, tuple[str, str]]:
+    return {name: spec for name, spec in COMMANDS.items() if importlib.util.find_spec(spec[0]) is not None}
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # bad input: exit 2 with one line, as argparse does
+        self.print_usage(sys.stderr)
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="trunkplan", description="Obstacle-aware redundancy planning for continuum trunks.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
+    for name, (module, help_) in _available().items():
+        p = sub.add_parser(name, help=help_, description=help_)
+        mod = importlib.import_module(module)
+        mod.add_arguments(p)
+        p.set_defaults(_module=mod)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args._module.run(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
