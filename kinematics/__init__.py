@@ -34,11 +34,12 @@ from .endpoints import (
 )
 from .errors import KinematicsError, RedundancyOutOfBounds, UnreachableError
 from .section import Section, SectionLimits, base2tip, rotation_from_section, section_from_point, tip_from_section
-from .solve import Solution, solve, solve_chain
+from .robot import ActuatorSpec, Robot, SectionSpec
+from .solve import Solution, as_limits, solve, solve_chain
 from .trunk import Forward, forward, sections_from_endpoints
 
 __all__ = [
-    "BatchSolution", "Forward", "KinematicsError", "Redundancy", "RedundancyOutOfBounds", "Section",
+    "ActuatorSpec", "BatchSolution", "Forward", "Robot", "SectionSpec", "as_limits", "KinematicsError", "Redundancy", "RedundancyOutOfBounds", "Section",
     "SectionLimits", "Solution", "UnreachableError", "actuator_lengths", "actuator_lengths_from_sections",
     "base2tip", "chain_endpoints_from_redundancy", "chain_radius_bounds", "chain_redundancy_from_endpoints",
     "endpoints_from_redundancies", "endpoints_from_redundancy", "forward", "frames_from_sections",
