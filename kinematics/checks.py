@@ -25,8 +25,8 @@ def check_array(value, name: str, shape_tail: tuple[int, ...] = (), *, min_ndim:
 
 def check_point(value, name: str = "point") -> np.ndarray:
     """A single point, shape (3,)."""
-    arr = check_array(value, name, (3,))
-    if arr.ndim != 1:
+    arr = np.asarray(check_array(value, name))
+    if arr.shape != (3,):
         raise ValueError(f"{name}: expected shape (3,), got shape {arr.shape}")
     return arr
 

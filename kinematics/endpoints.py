@@ -149,7 +149,9 @@ def _chain(tip, links, radii, dihedrals) -> list[tuple[float, float, float]]:
 def chain_radius_bounds(tip, links, radii_outer=()) -> tuple[float, float]:
     """Bounds of the next radius of the n-section chain, given the outer radii chosen so far.
 
-    For n = 3 and no outer radii this is eq. (4) for r1.
+    The radii are chosen from the tip inward: first r_{n-2} = |p_{n-1}|, then r_{n-3}, …
+    ``radii_outer`` lists those already chosen, outermost first. For n = 3 and no outer
+    radii this is eq. (4) for r1.
     """
     links = list(links)
     R = _tip_norm(tip)
