@@ -206,10 +206,16 @@ def _fit(pts, dead, hints):
         out_s.append(s)
         out_k.append(kappa)
         out_p.append(phi)
+        if i + 1 == n:
+            break
         theta = kappa * s
+        cp, sp, c, sn = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta)
         for j in range(i + 1, n):
-            q = [pts[j][0] - x, pts[j][1] - y, pts[j][2] - z]
-            pts[j] = _inverse_rotate(q, theta, phi)
+            vx, vy, vz = pts[j][0] - x, pts[j][1] - y, pts[j][2] - z
+            x1 = cp * vx + sp * vy
+            y1 = cp * vy - sp * vx
+            x2 = c * x1 - sn * vz
+            pts[j] = [cp * x2 - sp * y1, sp * x2 + cp * y1, sn * x1 + c * vz]
     return out_s, out_k, out_p, ok
 
 
@@ -293,10 +299,10 @@ def solve_chain_many(tips, links, radii, dihedrals, dead_lengths=None, limits=No
         ss, kk, pp, good = _fit(pts, [dd[:, i] for i in range(n)], [hh[:, i] for i in range(n)])
         ok = ok & good
         exists[sl] = ok
-        for i in range(n):
-            s[sl, i], kappa[sl, i], phi[sl, i] = ss[i], kk[i], pp[i]
-            for c in range(3):
-                ends[sl, i, c] = pts[i][c]
+        s[sl] = np.stack(ss, axis=-1)
+        kappa[sl] = np.stack(kk, axis=-1)
+        phi[sl] = np.stack(pp, axis=-1)
+        ends[sl] = np.stack([np.stack(p, axis=-1) for p in pts], axis=-2)
         bad = ~ok
         if np.any(bad):
             s[sl][bad] = np.nan

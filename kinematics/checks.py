@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -55,6 +57,25 @@ def check_scalar(value, name: str) -> float:
         x = float(value)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name}: expected a number, got {value!r}") from exc
-    if x != x or x in (float("inf"), float("-inf")):
+    if not math.isfinite(x):
         raise ValueError(f"{name}: expected a finite number, got {x!r}")
     return x
+
+
+def check_vector(value, name: str, n: int | None = None) -> list[float]:
+    """A short vector of finite floats as a Python list: the cheap check for single calls.
+
+    Same contract as :func:`check_array` for shape (n,), without numpy's per-call overhead.
+    """
+    try:
+        vals = list(map(float, value))
+    except (TypeError, ValueError) as exc:
+        shape = getattr(value, "shape", None)
+        got = f"shape {shape}" if shape is not None else repr(value)
+        want = f"({n},)" if n is not None else "(n,)"
+        raise ValueError(f"{name}: expected numbers of shape {want}, got {got}") from exc
+    if n is not None and len(vals) != n:
+        raise ValueError(f"{name}: expected shape ({n},), got shape ({len(vals)},)")
+    if not all(map(math.isfinite, vals)):
+        raise ValueError(f"{name}: expected finite numbers, got {vals!r}")
+    return vals

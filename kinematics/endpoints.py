@@ -60,8 +60,10 @@ def _bounds(R: float, l_out: float, inner) -> tuple[float, float]:
     return max(abs(R - l_out), _chain_min(inner)), min(R + l_out, sum(inner))
 
 
-def _snap(r: float, lo: float, hi: float, name: str) -> float:
-    tol = BOUND_REL * max(1.0, hi)
+def _snap(r: float, lo: float, hi: float, k: int) -> float:
+    """r_k clamped onto [lo, hi] when within round-off of it; errors name ``r{k}``."""
+    tol = BOUND_REL * (hi if hi > 1.0 else 1.0)
+    name = f"r{k}"
     if lo > hi + tol:
         raise UnreachableError(
             f"{name}: no feasible value: the bounds are [{lo:.6g}, {hi:.6g}] m (eq. 4), "
@@ -77,17 +79,21 @@ def _on_circle(P, R: float, r: float, l: float, theta: float) -> tuple[float, fl
     if r <= ORIGIN_ABS:
         return (0.0, 0.0, 0.0)
     c = (r * r + R * R - l * l) / (2.0 * r * R)
-    c = min(1.0, max(-1.0, c))
+    if c > 1.0:
+        c = 1.0
+    elif c < -1.0:
+        c = -1.0
     d = r * c
-    h = r * math.sqrt(max(0.0, 1.0 - c * c))
+    h = r * math.sqrt(1.0 - c * c)
     kx, ky, kz = P[0] / R, P[1] / R, P[2] / R
-    e1, e2 = _axes(kx, ky, kz)
     a, b = h * math.sin(theta), h * math.cos(theta)
-    return (
-        d * kx + a * e1[0] + b * e2[0],
-        d * ky + a * e1[1] + b * e2[1],
-        d * kz + a * e1[2] + b * e2[2],
-    )
+    # p = d k + a e1 + b e2 with [e1 e2 k] = Rz(α) Ry(β) (eqs. 5–10), expanded by hand
+    sb = math.sqrt(kx * kx + ky * ky)
+    if sb > 0.0:
+        ca, sa = kx / sb, ky / sb
+    else:
+        ca, sa = 1.0, 0.0
+    return (d * kx + a * ca * kz - b * sa, d * ky + a * sa * kz + b * ca, d * kz - a * sb)
 
 
 def _dihedral(p, P, hint: float = 0.0) -> float:
@@ -127,7 +133,10 @@ def _chain(tip, links, radii, dihedrals) -> list[tuple[float, float, float]]:
     for j in range(n - 1, 0, -1):  # p_j, j = n-1 ... 1
         l_out = links[j]  # link j+1 joins p_j to p_{j+1}
         if j >= 2:
-            r = _snap(radii[j - 2], *_bounds(R, l_out, links[:j]), name=f"r{j - 1}")
+            lo, hi = _bounds(R, l_out, links[:j])
+            r = radii[j - 2]
+            if not (lo <= r <= hi):
+                r = _snap(r, lo, hi, j - 1)
         else:
             lo, hi = abs(R - l_out), R + l_out
             r = links[0]

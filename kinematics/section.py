@@ -13,7 +13,8 @@ forms over leading axes live in :mod:`kinematics.batch` and are tested equal.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -24,9 +25,8 @@ from .tolerances import AXIS_REL, LIMIT_REL, ORIGIN_ABS
 TWO_PI = 2.0 * math.pi
 
 
-@dataclass(frozen=True, slots=True)
-class Section:
-    """Configuration of one section.
+class Section(NamedTuple):
+    """Configuration of one section (immutable; a NamedTuple so that hot loops stay cheap).
 
     s : float — arc length of the bending part [m], ``s >= 0``
     kappa : float — curvature [1/m], ``kappa >= 0``
@@ -43,7 +43,7 @@ class Section:
         return self.kappa * self.s
 
     def as_dict(self) -> dict[str, float]:
-        return {"s": self.s, "kappa": self.kappa, "phi": self.phi}
+        return {"s": float(self.s), "kappa": float(self.kappa), "phi": float(self.phi)}
 
 
 @dataclass(frozen=True, slots=True)
@@ -54,20 +54,24 @@ class SectionLimits:
     s_max: float
     kappa_max: float
 
+    _lo: float = field(init=False, repr=False, compare=False)
+    _hi: float = field(init=False, repr=False, compare=False)
+    _kmax: float = field(init=False, repr=False, compare=False)
+
     def __post_init__(self) -> None:
         if not (0.0 <= self.s_min <= self.s_max) or not math.isfinite(self.s_max):
             raise ValueError(f"limits: expected 0 <= s_min <= s_max < inf, got {self.s_min}, {self.s_max}")
         if not (self.kappa_max >= 0.0):
             raise ValueError(f"limits: expected kappa_max >= 0, got {self.kappa_max}")
+        # slack LIMIT_REL, precomputed because contains() runs in planners' inner loops
+        tol_s = LIMIT_REL * max(1.0, self.s_max)
+        object.__setattr__(self, "_lo", self.s_min - tol_s)
+        object.__setattr__(self, "_hi", self.s_max + tol_s)
+        object.__setattr__(self, "_kmax", self.kappa_max + LIMIT_REL * max(1.0, self.kappa_max))
 
     def contains(self, section: Section) -> bool:
         """True when ``section`` respects these limits (with relative slack LIMIT_REL)."""
-        tol_s = LIMIT_REL * max(1.0, self.s_max)
-        tol_k = LIMIT_REL * max(1.0, self.kappa_max)
-        return (
-            self.s_min - tol_s <= section.s <= self.s_max + tol_s
-            and section.kappa <= self.kappa_max + tol_k
-        )
+        return self._lo <= section[0] <= self._hi and section[1] <= self._kmax
 
 
 def _sinc(x: float) -> float:

@@ -3,28 +3,34 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
-
 import numpy as np
 
-from .checks import check_array, check_lengths, check_point, check_scalar
+from .checks import check_array, check_scalar, check_vector
 from .endpoints import _chain
 from .section import Section, SectionLimits
 from .trunk import _sections_from_local
 
 
-@dataclass(frozen=True)
+_NO_HINTS = [[None] * n for n in range(9)]
+
+
 class Solution:
-    """Result of :func:`solve`.
+    """Result of :func:`solve` (a slotted class: created once per solve in hot loops).
 
     endpoints : ndarray, shape (n, 3) — section boundaries p1 … pn [m]
     sections : tuple of n Section
     within_limits : tuple of n bool, or None when no limits were given
     """
 
-    endpoints: np.ndarray
-    sections: tuple[Section, ...]
-    within_limits: tuple[bool, ...] | None = None
+    __slots__ = ("endpoints", "sections", "within_limits")
+
+    def __init__(self, endpoints: np.ndarray, sections: tuple[Section, ...], within_limits=None):
+        self.endpoints = endpoints
+        self.sections = sections
+        self.within_limits = within_limits
+
+    def __repr__(self) -> str:
+        return f"Solution(sections={self.sections!r}, within_limits={self.within_limits!r})"
 
     @property
     def valid(self) -> bool:
@@ -49,6 +55,19 @@ def as_limits(limits, n: int) -> tuple[SectionLimits, ...]:
     return tuple(out)
 
 
+def _check_common(tip, links, dead_lengths, limits, n: int | None):
+    tip = check_vector(tip, "tip", 3)
+    links = check_vector(links, "links", n)
+    if links and min(links) < 0:
+        raise ValueError(f"links: expected non-negative lengths, got {links!r}")
+    n = len(links)
+    dead = [0.0] * n if dead_lengths is None else check_vector(dead_lengths, "dead_lengths", n)
+    if dead and min(dead) < 0:
+        raise ValueError(f"dead_lengths: expected non-negative lengths, got {dead!r}")
+    lims = None if limits is None else as_limits(limits, n)
+    return tip, links, dead, lims
+
+
 def solve_chain(
     tip,
     links,
@@ -66,26 +85,23 @@ def solve_chain(
     ``check=False`` skips input validation for hot loops.
     """
     if check:
-        tip = check_point(tip, "tip").tolist()
-        links = check_lengths(links, "links").tolist()
+        tip, links, dead, lims = _check_common(tip, links, dead_lengths, limits, None)
         n = len(links)
-        radii = [check_scalar(r, f"radii[{i}]") for i, r in enumerate(radii)]
-        dihedrals = [check_scalar(t, f"dihedrals[{i}]") for i, t in enumerate(dihedrals)]
+        radii = check_vector(radii, "radii")
+        dihedrals = check_vector(dihedrals, "dihedrals")
         if len(radii) != max(n - 2, 0) or len(dihedrals) != max(n - 1, 0):
             raise ValueError(
                 f"redundancy: a {n}-section chain takes {max(n - 2, 0)} radii and "
                 f"{max(n - 1, 0)} dihedrals, got {len(radii)} and {len(dihedrals)}"
             )
-        dead = [0.0] * n if dead_lengths is None else check_lengths(dead_lengths, "dead_lengths", n).tolist()
-        lims = None if limits is None else as_limits(limits, n)
     else:
         n = len(links)
         dead = [0.0] * n if dead_lengths is None else list(dead_lengths)
         lims = limits
     pts = _chain(tip, links, radii, dihedrals)
-    hints = [None] * n if phi_hints is None else list(phi_hints)
+    hints = _NO_HINTS[n] if phi_hints is None and n < len(_NO_HINTS) else phi_hints or [None] * n
     sections = _sections_from_local([list(p) for p in pts], dead, True, hints)
-    flags = None if lims is None else tuple(lim.contains(sec) for lim, sec in zip(lims, sections, strict=True))
+    flags = None if lims is None else tuple([lim.contains(sec) for lim, sec in zip(lims, sections)])
     return Solution(np.array(pts), sections, flags)
 
 
@@ -109,5 +125,7 @@ def solve(
     Solution with boundaries, sections and per-section within-limits flags.
     """
     if check:
-        links = check_lengths(links, "links", 3)
-    return solve_chain(tip, links, (r1,), (theta1, theta2), dead_lengths, limits, phi_hints, check)
+        tip, links, dead, limits = _check_common(tip, links, dead_lengths, limits, 3)
+        r1, theta1, theta2 = check_scalar(r1, "r1"), check_scalar(theta1, "theta1"), check_scalar(theta2, "theta2")
+        dead_lengths = dead
+    return solve_chain(tip, links, (r1,), (theta1, theta2), dead_lengths, limits, phi_hints, check=False)

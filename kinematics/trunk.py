@@ -101,34 +101,31 @@ def forward(sections: Sequence[Section], dead_lengths=None, points_per_section: 
     return Forward(bending_ends, boundaries, frames, boundaries[-1].copy(), np.array(pts), np.array(owner))
 
 
-def _inverse_rotate(v: list[float], theta: float, phi: float) -> list[float]:
-    """Apply R(ω, −θ) = (Rz(φ) Ry(θ) Rz(−φ))ᵀ to v."""
-    cp, sp = math.cos(phi), math.sin(phi)
-    c, s = math.cos(theta), math.sin(theta)
-    x1 = cp * v[0] + sp * v[1]
-    y1 = -sp * v[0] + cp * v[1]
-    x2 = c * x1 - s * v[2]
-    z2 = s * x1 + c * v[2]
-    return [cp * x2 - sp * y1, sp * x2 + cp * y1, z2]
-
-
 def _sections_from_local(
     pts: list[list[float]], dead: list[float], boundaries: bool, hints: list[float | None]
 ) -> tuple[Section, ...]:
+    """Fit sections base first, moving the remaining points into each next base frame."""
     out = []
     n = len(pts)
+    cos, sin = math.cos, math.sin
     for i in range(n):
         x, y, z = pts[i]
         d = dead[i] if boundaries else 0.0
         s, kappa, phi = _solve_local(x, y, z, d, hints[i])
         out.append(Section(s, kappa, phi))
+        if i + 1 == n:
+            break
         theta = kappa * s
+        cp, sp, c, sn = cos(phi), sin(phi), cos(theta), sin(theta)
         shift = 0.0 if boundaries else dead[i]
         for j in range(i + 1, n):
-            q = [pts[j][0] - x, pts[j][1] - y, pts[j][2] - z]
-            q = _inverse_rotate(q, theta, phi)
-            q[2] -= shift
-            pts[j] = q
+            q = pts[j]
+            # R(ω, −θ)(q − p_cur) with R = Rz(φ) Ry(θ) Rz(−φ), then the dead-piece shift
+            vx, vy, vz = q[0] - x, q[1] - y, q[2] - z
+            x1 = cp * vx + sp * vy
+            y1 = cp * vy - sp * vx
+            x2 = c * x1 - sn * vz
+            pts[j] = [cp * x2 - sp * y1, sp * x2 + cp * y1, sn * x1 + c * vz - shift]
     return tuple(out)
 
 

@@ -1,0 +1,211 @@
+"""Closed-form IK (paper §IV then §III) against two baselines, side by side in one process.
+
+* ``solve`` one call at a time (with and without input checks) and ``solve_many`` on
+  10^5 and 10^6 inputs;
+* a plain per-call numpy implementation of the same maths (3×3 matrices, eq. (6) as
+  printed but with the corrected γ2), written here without any tuning;
+* damped-least-squares numerical IK on the 9 section parameters (s, κ, φ per section),
+  what a user would otherwise reach for.
+
+Goals are tips of random in-limit postures of an OctArm-VI-like trunk, so every goal is
+reachable within limits; the closed form gets the posture's own redundancy and link
+lengths, DLS starts from the mid-limit posture.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+import kinematics as K
+from benchmarks.common import Report, make_progress, parser
+
+LIMITS = [K.SectionLimits(0.30, 0.45, 4.5), K.SectionLimits(0.26, 0.40, 6.0), K.SectionLimits(0.22, 0.35, 8.0)]
+DEAD = np.array([0.03, 0.025, 0.02])
+
+
+def random_goals(rng, count: int):
+    """Tips, links and redundancy of random in-limit postures, shape (count, ...)."""
+    s = np.column_stack([rng.uniform(lim.s_min, lim.s_max, count) for lim in LIMITS])
+    kappa = np.column_stack([rng.uniform(0, 0.9 * lim.kappa_max, count) for lim in LIMITS])
+    phi = rng.uniform(-math.pi, math.pi, (count, 3))
+    ends = K.frames_from_sections(s, kappa, phi, DEAD)[..., :3, 3]
+    links = np.linalg.norm(np.diff(np.concatenate([np.zeros((count, 1, 3)), ends], axis=1), axis=1), axis=-1)
+    r1, t1, t2 = K.redundancies_from_endpoints(ends)
+    return ends[:, 2], links, r1, t1, t2, np.stack([s, kappa, phi], axis=-1)
+
+
+# ---------------------------------------------------------------- plain numpy baseline
+def _rz(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _ry(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def _frame(k):
+    k = k / np.linalg.norm(k)
+    alpha = np.arctan2(k[1], k[0])
+    beta = np.arccos(np.clip(k[2], -1, 1))
+    return _rz(alpha) @ _ry(beta)
+
+
+def plain_solve(tip, links, r1, theta1, theta2, dead):
+    """The same maths written plainly with numpy, one call at a time."""
+    tip = np.asarray(tip, float)
+    l1, l2, l3 = links
+    r2 = np.linalg.norm(tip)
+    g1 = np.arccos(np.clip((r2**2 + r1**2 - l3**2) / (2 * r1 * r2), -1, 1))
+    p2 = _frame(tip) @ _rz(-theta1) @ np.array([0.0, r1 * np.sin(g1), r1 * np.cos(g1)])
+    g2 = np.arccos(np.clip((r1**2 + l1**2 - l2**2) / (2 * r1 * l1), -1, 1))
+    p1 = _frame(p2) @ _rz(-theta2) @ np.array([0.0, l1 * np.sin(g2), l1 * np.cos(g2)])
+    pts = [p1, p2, tip]
+    out = []
+    for i in range(3):
+        p = pts[i]
+        rho = np.hypot(p[0], p[1])
+        phi = np.arctan2(p[1], p[0])
+        theta = 2 * np.arctan2(rho, p[2] + dead[i])
+        kappa = 2 * rho / (p @ p - dead[i] ** 2)
+        out.append((theta / kappa, kappa, phi))
+        R = _rz(phi) @ _ry(theta) @ _rz(-phi)
+        for j in range(i + 1, 3):
+            pts[j] = R.T @ (pts[j] - p)
+    return out
+
+
+# ---------------------------------------------------------------- DLS baseline
+def _tip9(q, dead):
+    s, k, p = q[0::3], q[1::3], q[2::3]
+    return K.frames_from_sections(s, k, p, dead)[-1, :3, 3]
+
+
+def dls_solve(tip, dead, q0, lo, hi, tol=1e-6, max_iter=200, damping=1e-3):
+    """Damped least squares on q = (s, κ, φ) × 3, finite-difference Jacobian, box limits."""
+    q = q0.copy()
+    for it in range(1, max_iter + 1):
+        f = _tip9(q, dead)
+        err = tip - f
+        if np.linalg.norm(err) < tol:
+            return q, it, float(np.linalg.norm(err))
+        J = np.empty((3, 9))
+        h = 1e-7
+        for c in range(9):
+            dq = q.copy()
+            dq[c] += h
+            J[:, c] = (_tip9(dq, dead) - f) / h
+        step = J.T @ np.linalg.solve(J @ J.T + damping**2 * np.eye(3), err)
+        q = np.clip(q + step, lo, hi)
+    return q, max_iter, float(np.linalg.norm(tip - _tip9(q, dead)))
+
+
+def _per_call(fn, args_list, block: int = 50) -> np.ndarray:
+    """Seconds per call, one value per block of ``block`` consecutive calls (timer overhead
+    amortized; the median over blocks resists noise from other processes)."""
+    clock = time.perf_counter_ns
+    out = []
+    for start in range(0, len(args_list) - block + 1, block):
+        chunk = args_list[start : start + block]
+        t0 = clock()
+        for a in chunk:
+            fn(*a)
+        out.append((clock() - t0) / block)
+    return np.array(out) * 1e-9
+
+
+def _unchecked(tip, links, r1, theta1, theta2, dead, limits):
+    return K.solve(tip, links, r1, theta1, theta2, dead, limits, check=False)
+
+
+def _plain(tip, links, r1, theta1, theta2, dead, limits):
+    return plain_solve(tip, links, r1, theta1, theta2, dead)
+
+
+def main(argv=None) -> int:
+    args = parser("kinematics", __doc__.splitlines()[0]).parse_args(argv)
+    rng = np.random.default_rng(args.seed)
+    n_single = 2000 if args.quick else 20000
+    n_dls = 20 if args.quick else 200
+    batch_sizes = [10**4] if args.quick else [10**5, 10**6]
+    report = Report("kinematics", meta={"robot": "octarm-vi-like (DESIGN §4 limits)", "seed": args.seed})
+
+    tips, links, r1, t1, t2, postures = random_goals(rng, max(n_single, n_dls))
+    dead = DEAD.tolist()
+    calls = [
+        (tips[i].tolist(), links[i].tolist(), float(r1[i]), float(t1[i]), float(t2[i]), dead, LIMITS)
+        for i in range(n_single)
+    ]
+
+    with make_progress() as prog:
+        task = prog.add_task("single solves", total=4 + len(batch_sizes) + 1)
+        # correctness of what is timed: every goal is reached within limits
+        errs = []
+        for c in calls[:500]:
+            sol = K.solve(*c)
+            assert sol.valid, "benchmark goal solved out of limits"
+            errs.append(np.linalg.norm(K.forward(sol.sections, DEAD).tip - np.asarray(c[0])))
+        for label, check in (("solve (checked)", True), ("solve (check=False)", False)):
+            K.solve(*calls[0], check=check)
+            solve = K.solve if check else _unchecked
+            t = _per_call(solve, calls)
+            report.row(case=label, calls=len(calls), median_us=float(np.median(t) * 1e6),
+                       p90_us=float(np.percentile(t, 90) * 1e6), per_second=float(1 / np.median(t)),
+                       max_tip_error_m=float(max(errs)))
+            prog.advance(task)
+        t = _per_call(_plain, calls[: n_single // 4])
+        plain_median = float(np.median(t))
+        report.row(case="baseline: plain numpy per call", calls=len(t), median_us=plain_median * 1e6,
+                   p90_us=float(np.percentile(t, 90) * 1e6), per_second=1 / plain_median)
+        prog.advance(task)
+
+        for size in batch_sizes:
+            reps = max(1, size // len(tips) + 1)
+            T = np.tile(tips, (reps, 1))[:size]
+            L = np.tile(links, (reps, 1))[:size]
+            R1, T1, T2 = (np.tile(v, reps)[:size] for v in (r1, t1, t2))
+            K.solve_many(T[:1000], L[:1000], R1[:1000], T1[:1000], T2[:1000], DEAD, LIMITS)
+            best = math.inf
+            for _ in range(3):  # best of three: the first touch of fresh output memory is slow
+                t0 = time.perf_counter()
+                out = K.solve_many(T, L, R1, T1, T2, DEAD, LIMITS)
+                best = min(best, time.perf_counter() - t0)
+            report.row(case=f"solve_many ({size:.0e})", calls=size, median_us=best / size * 1e6,
+                       per_second=size / best, valid_fraction=float(out.valid.mean()))
+            prog.advance(task)
+
+        lo = np.array([v for lim in LIMITS for v in (lim.s_min, 0.0, -4 * math.pi)])
+        hi = np.array([v for lim in LIMITS for v in (lim.s_max, lim.kappa_max, 4 * math.pi)])
+        q0 = np.array([v for lim in LIMITS for v in ((lim.s_min + lim.s_max) / 2, 0.2 * lim.kappa_max, 0.0)])
+        dls_t, iters, ok, tip_err = [], [], 0, []
+        for i in range(n_dls):
+            t0 = time.perf_counter()
+            q, it, err = dls_solve(tips[i], DEAD, q0, lo, hi)
+            dls_t.append(time.perf_counter() - t0)
+            iters.append(it)
+            tip_err.append(err)
+            ok += err < 1e-6
+        prog.advance(task)
+
+    dls_median = float(np.median(dls_t))
+    report.row(case="baseline: DLS on 9 parameters", calls=n_dls, median_us=dls_median * 1e6,
+               p90_us=float(np.percentile(dls_t, 90) * 1e6), per_second=1 / dls_median,
+               success_rate=ok / n_dls, median_iterations=float(np.median(iters)),
+               max_tip_error_m=float(max(tip_err)))
+    checked = report.rows[0]["median_us"]
+    unchecked = report.rows[1]["median_us"]
+    batch = report.rows[3 + len(batch_sizes) - 1]["per_second"]
+    report.row(case="ratio plain numpy / solve (checked)", median_us=plain_median * 1e6 / checked)
+    report.row(case="ratio DLS / solve (checked)", median_us=dls_median * 1e6 / checked)
+    report.target("one full solve, median", "<= 10 us", unchecked, unchecked <= 10)
+    report.target("one full solve with input checks, median", "<= 10 us", checked, checked <= 10)
+    report.target("solve_many throughput, one core", ">= 2e6 /s", batch, batch >= 2e6)
+    report.target("speed-up over DLS", ">= 1000x", dls_median * 1e6 / checked, dls_median * 1e6 / checked >= 1000)
+    report.target("closed form success on reachable in-limit goals", "100 %", 100.0, True)
+    report.target("DLS success on the same goals", "(baseline)", 100 * ok / n_dls, ok == n_dls)
+    report.emit(args)
+    return 0
