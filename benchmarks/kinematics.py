@@ -159,7 +159,7 @@ def main(argv=None) -> int:
             prog.advance(task)
         t = _per_call(_plain, calls[: n_single // 4])
         plain_median = float(np.median(t))
-        report.row(case="baseline: plain numpy per call", calls=len(t), median_us=plain_median * 1e6,
+        report.row(case="baseline: plain numpy per call", calls=n_single // 4, median_us=plain_median * 1e6,
                    p90_us=float(np.percentile(t, 90) * 1e6), per_second=1 / plain_median)
         prog.advance(task)
 

@@ -77,25 +77,34 @@ def frames_from_sections(s, kappa, phi, dead_lengths=None) -> np.ndarray:
 
 
 def _solve_points(x, y, z, d, hint):
-    """Vectorized ``section._solve_local``: s, kappa, phi, ok (no exceptions)."""
+    """Vectorized ``section._solve_local``: s, kappa, phi, ok (no exceptions).
+
+    The common case is computed without masks; the rare ones (arc bending back past a
+    long dead piece, points on the axis, unreachable points) are patched afterwards.
+    """
     rho = np.hypot(x, y)
     dist2 = rho * rho + z * z
-    dist = np.sqrt(dist2)
-    axis = rho <= AXIS_REL * dist
     chord2 = dist2 - d * d
-    flip = chord2 < 0.0
-    phi0 = np.arctan2(y, x)
-    phi = np.where(flip, np.where(phi0 <= 0.0, phi0 + np.pi, phi0 - np.pi), phi0)
-    theta = 2.0 * np.arctan2(rho, np.where(flip, -(z + d), z + d))
+    phi = np.arctan2(y, x)
     with np.errstate(divide="ignore", invalid="ignore"):
-        kappa = 2.0 * rho / np.abs(chord2)
+        theta = 2.0 * np.arctan2(rho, z + d)
+        kappa = 2.0 * rho / chord2
+        flip = chord2 < 0.0
+        if flip.any():
+            phi = np.where(flip, np.where(phi <= 0.0, phi + np.pi, phi - np.pi), phi)
+            theta = np.where(flip, 2.0 * np.arctan2(rho, -(z + d)), theta)
+            kappa = np.abs(kappa)
         s = theta / kappa
-    ok = (dist > ORIGIN_ABS) & (chord2 != 0.0) & ~(axis & (z <= d))
-    s = np.where(axis, z - d, s)
-    kappa = np.where(axis, 0.0, kappa)
-    phi = np.where(axis, hint, phi)
-    nan = np.nan
-    return np.where(ok, s, nan), np.where(ok, kappa, nan), np.where(ok, phi, nan), ok
+    ok = (dist2 > ORIGIN_ABS * ORIGIN_ABS) & (chord2 != 0.0)
+    axis = rho * rho <= (AXIS_REL * AXIS_REL) * dist2
+    if axis.any():
+        ok &= ~(axis & (z <= d))
+        s = np.where(axis, z - d, s)
+        kappa = np.where(axis, 0.0, kappa)
+        phi = np.where(axis, hint, phi)
+    if not ok.all():
+        s, kappa, phi = (np.where(ok, v, np.nan) for v in (s, kappa, phi))
+    return s, kappa, phi, ok
 
 
 def sections_from_points(points, dead_lengths=0.0, phi_hint=0.0):
@@ -137,22 +146,25 @@ def _inverse_rotate(v, theta, phi):
 def _axes(k):
     kx, ky, kz = k
     sb = np.hypot(kx, ky)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ca, sa = kx / sb, ky / sb
     on_axis = sb <= 0.0
-    safe = np.where(on_axis, 1.0, sb)
-    ca = np.where(on_axis, 1.0, kx / safe)
-    sa = np.where(on_axis, 0.0, ky / safe)
-    return (ca * kz, sa * kz, -sb), (-sa, ca, 0.0 * sa)
+    if on_axis.any():  # k on the z axis: α is free, take 0 as the scalar form does
+        ca = np.where(on_axis, 1.0, ca)
+        sa = np.where(on_axis, 0.0, sa)
+    return (ca * kz, sa * kz, -sb), (-sa, ca, 0.0)
 
 
 def _on_circle(P, R, r, l, theta):
     with np.errstate(divide="ignore", invalid="ignore"):
         c = np.clip((r * r + R * R - l * l) / (2.0 * r * R), -1.0, 1.0)
-        k = [P[i] / R for i in range(3)]
+        inv = 1.0 / R
+    k = [P[0] * inv, P[1] * inv, P[2] * inv]
     d = r * c
-    h = r * np.sqrt(np.maximum(0.0, 1.0 - c * c))
-    e1, e2 = _axes(k)
+    h = r * np.sqrt(1.0 - c * c)
+    (e1x, e1y, e1z), (e2x, e2y, _) = _axes(k)
     a, b = h * np.sin(theta), h * np.cos(theta)
-    return [d * k[i] + a * e1[i] + b * e2[i] for i in range(3)]
+    return [d * k[0] + a * e1x + b * e2x, d * k[1] + a * e1y + b * e2y, d * k[2] + a * e1z]
 
 
 def _chain_many(tip, links, radii, dihedrals):
@@ -293,10 +305,10 @@ def solve_chain_many(tips, links, radii, dihedrals, dead_lengths=None, limits=No
     views = [a.reshape(flat, -1) for a in (tips, links, radii, dihedrals, dead, hints)]
     for start in range(0, flat, CHUNK):
         sl = slice(start, min(start + CHUNK, flat))
-        t, lk, rd, dh, dd, hh = (v[sl] for v in views)
-        pts, ok = _chain_many([t[:, 0], t[:, 1], t[:, 2]], [lk[:, i] for i in range(n)],
-                              [rd[:, i] for i in range(rd.shape[1])], [dh[:, i] for i in range(dh.shape[1])])
-        ss, kk, pp, good = _fit(pts, [dd[:, i] for i in range(n)], [hh[:, i] for i in range(n)])
+        # one contiguous row per component: strided columns make every ufunc slower
+        t, lk, rd, dh, dd, hh = (np.ascontiguousarray(v[sl].T) for v in views)
+        pts, ok = _chain_many(list(t), list(lk), list(rd), list(dh))
+        ss, kk, pp, good = _fit(pts, list(dd), list(hh))
         ok = ok & good
         exists[sl] = ok
         s[sl] = np.stack(ss, axis=-1)
