@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .checks import check_lengths, check_points
+from .errors import UnreachableError
 from .section import Section, _local_tip, _rotation, _solve_local
 
 CONVENTIONS = ("bending_ends", "boundaries")
@@ -102,7 +103,7 @@ def forward(sections: Sequence[Section], dead_lengths=None, points_per_section: 
 
 
 def _sections_from_local(
-    pts: list[list[float]], dead: list[float], boundaries: bool, hints: list[float | None]
+    pts: list[list[float]], dead: list[float], boundaries: bool, hints: list[float | None], label: str = "endpoints"
 ) -> tuple[Section, ...]:
     """Fit sections base first, moving the remaining points into each next base frame."""
     out = []
@@ -111,7 +112,10 @@ def _sections_from_local(
     for i in range(n):
         x, y, z = pts[i]
         d = dead[i] if boundaries else 0.0
-        s, kappa, phi = _solve_local(x, y, z, d, hints[i])
+        try:
+            s, kappa, phi = _solve_local(x, y, z, d, hints[i])
+        except UnreachableError as exc:
+            raise UnreachableError(f"{label}[{i}]: section {i + 1} cannot reach it: {exc}") from None
         out.append(Section(s, kappa, phi))
         if i + 1 == n:
             break

@@ -1,0 +1,107 @@
+"""RFC 9457 problem details for every error the service returns.
+
+Every response that is not a success is ``application/problem+json`` with ``type``,
+``title``, ``status``, ``detail`` and a machine ``code`` (MoveIt-style names where
+they fit), and, for validation errors, the offending ``field``. No traceback ever
+reaches a client.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from http import HTTPStatus
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+import kinematics
+
+PROBLEM = "application/problem+json"
+log = logging.getLogger("trunkplan.service")
+
+
+class Problem(Exception):
+    """An error answered as a problem document."""
+
+    def __init__(self, status: int, code: str, detail: str, *, field: str | None = None,
+                 title: str | None = None, headers: dict[str, str] | None = None, extra: dict | None = None):
+        super().__init__(detail)
+        self.status, self.code, self.detail, self.field = status, code, detail, field
+        self.title = title or HTTPStatus(status).phrase
+        self.headers = headers
+        self.extra = extra or {}
+
+
+def problem_response(p: Problem) -> JSONResponse:
+    body = {
+        "type": f"https://trunkplan.dev/problems/{p.code.lower().replace('_', '-')}",
+        "title": p.title,
+        "status": p.status,
+        "detail": p.detail,
+        "code": p.code,
+    }
+    if p.field is not None:
+        body["field"] = p.field
+    body.update(p.extra)
+    return JSONResponse(body, status_code=p.status, media_type=PROBLEM, headers=p.headers)
+
+
+def _loc(loc) -> str:
+    parts = [str(x) for x in loc if x not in ("body", "query", "path")]
+    return ".".join(parts) or "body"
+
+
+def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
+    errors = exc.errors()
+    first = errors[0] if errors else {"loc": ("body",), "msg": "invalid request", "type": "value_error"}
+    field = _loc(first.get("loc", ()))
+    if first.get("type") == "json_invalid":
+        detail = f"malformed JSON: {first.get('ctx', {}).get('error', first.get('msg'))}"
+        code, field = "MALFORMED_JSON", "body"
+    else:
+        detail = f"{field}: {first.get('msg')}"
+        code = "INVALID_REQUEST"
+    extra = {"errors": [{"field": _loc(e.get("loc", ())), "message": e.get("msg")} for e in errors[:20]]}
+    return problem_response(Problem(422, code, detail, field=field, extra=extra))
+
+
+def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+    codes = {404: "NOT_FOUND", 405: "METHOD_NOT_ALLOWED", 401: "UNAUTHORIZED", 403: "FORBIDDEN", 413: "PAYLOAD_TOO_LARGE"}
+    detail = exc.detail if isinstance(exc.detail, str) else HTTPStatus(exc.status_code).phrase
+    return problem_response(Problem(exc.status_code, codes.get(exc.status_code, "HTTP_ERROR"), detail,
+                                    headers=getattr(exc, "headers", None)))
+
+
+_FIELD = re.compile(r"^([A-Za-z_][\w.\[\]]*):")
+
+
+def field_of(message: str) -> str | None:
+    """The field a domain error names: its messages start with ``field: ...``."""
+    m = _FIELD.match(message)
+    return m.group(1) if m else None
+
+
+def _kinematics(request: Request, exc: kinematics.KinematicsError) -> JSONResponse:
+    code = "NO_IK_SOLUTION" if isinstance(exc, kinematics.UnreachableError) else "INVALID_GOAL"
+    return problem_response(Problem(422, code, str(exc), field=field_of(str(exc))))
+
+
+def _value(request: Request, exc: ValueError) -> JSONResponse:
+    return problem_response(Problem(422, "INVALID_REQUEST", str(exc), field=field_of(str(exc))))
+
+
+def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+    log.exception("unhandled error on %s %s", request.method, request.url.path)
+    return problem_response(Problem(500, "INTERNAL_ERROR", "the server hit an unexpected error; it has been logged"))
+
+
+def install(app: FastAPI) -> None:
+    app.add_exception_handler(Problem, lambda r, e: problem_response(e))
+    app.add_exception_handler(RequestValidationError, _validation)
+    app.add_exception_handler(StarletteHTTPException, _http)
+    app.add_exception_handler(kinematics.KinematicsError, _kinematics)
+    app.add_exception_handler(ValueError, _value)
+    app.add_exception_handler(Exception, _unexpected)

@@ -1,0 +1,50 @@
+"""Closed-form kinematics over HTTP: thin wrappers of :mod:`kinematics`."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+import kinematics
+
+from ..schemas import (
+    EndpointsRequest,
+    EndpointsResponse,
+    ForwardRequest,
+    ForwardResponse,
+    InverseRequest,
+    SectionModel,
+    SectionsResponse,
+)
+
+router = APIRouter(prefix="/v1/kinematics", tags=["kinematics"])
+PROBLEMS = {422: {"description": "invalid input or unreachable point (problem+json)"}}
+
+
+def _sections(secs) -> list[SectionModel]:
+    return [SectionModel(s=float(x.s), kappa=float(x.kappa), phi=float(x.phi)) for x in secs]
+
+
+@router.post("/forward", response_model=ForwardResponse, responses=PROBLEMS)
+def forward(req: ForwardRequest) -> ForwardResponse:
+    """Forward kinematics of n sections: boundaries, frames, tip and a sampled backbone."""
+    secs = [kinematics.Section(x.s, x.kappa, x.phi) for x in req.sections]
+    f = kinematics.forward(secs, req.dead_lengths, req.points_per_section)
+    return ForwardResponse(
+        tip=f.tip.tolist(), bending_ends=f.bending_ends.tolist(), boundaries=f.boundaries.tolist(),
+        frames=f.frames.tolist(), backbone=f.backbone.tolist(), backbone_section=f.backbone_section.tolist(),
+    )
+
+
+@router.post("/inverse", response_model=SectionsResponse, responses=PROBLEMS)
+def inverse(req: InverseRequest) -> SectionsResponse:
+    """Sections through given endpoints (paper §III; ``boundaries`` per DESIGN §3)."""
+    secs = kinematics.sections_from_endpoints(req.endpoints, req.dead_lengths, req.convention, req.phi_hints)
+    return SectionsResponse(sections=_sections(secs))
+
+
+@router.post("/endpoints", response_model=EndpointsResponse, responses=PROBLEMS)
+def endpoints(req: EndpointsRequest) -> EndpointsResponse:
+    """Section boundaries from the redundancy (paper §IV), eq. (4) bounds, and the fitted sections."""
+    lo, hi = kinematics.r1_bounds(req.tip, req.links)
+    sol = kinematics.solve(req.tip, req.links, req.r1, req.theta1, req.theta2, req.dead_lengths)
+    return EndpointsResponse(endpoints=sol.endpoints.tolist(), r1_bounds=[lo, hi], sections=_sections(sol.sections))

@@ -1,0 +1,85 @@
+"""Request and response schemas of the HTTP API (pydantic), apart from the domain types."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Length = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+PositiveLength = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+Point = Annotated[list[Finite], Field(min_length=3, max_length=3, description="[x, y, z] in metres")]
+Matrix4 = Annotated[list[list[float]], Field(description="4×4 homogeneous transform, row major")]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class SectionModel(Strict):
+    """One section: arc length s [m], curvature kappa [1/m], bending direction phi [rad]."""
+
+    s: Length
+    kappa: Length
+    phi: Finite = 0.0
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{"s": 0.38, "kappa": 1.2, "phi": 0.5}]})
+
+
+class Health(BaseModel):
+    status: Literal["ok"] = "ok"
+    version: str
+
+
+class ForwardRequest(Strict):
+    sections: list[SectionModel] = Field(min_length=1, max_length=32)
+    dead_lengths: list[Length] | None = Field(None, max_length=32)
+    points_per_section: int = Field(16, ge=1, le=512)
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{
+        "sections": [{"s": 0.38, "kappa": 1.0, "phi": 0.0}, {"s": 0.33, "kappa": 2.0, "phi": 1.57},
+                     {"s": 0.28, "kappa": 0.0, "phi": 0.0}],
+        "dead_lengths": [0.03, 0.025, 0.02], "points_per_section": 8}]})
+
+
+class ForwardResponse(BaseModel):
+    tip: list[float]
+    bending_ends: list[list[float]]
+    boundaries: list[list[float]]
+    frames: list[Matrix4]
+    backbone: list[list[float]]
+    backbone_section: list[int] = Field(description="0-based section of each backbone point")
+
+
+class InverseRequest(Strict):
+    endpoints: list[Point] = Field(min_length=1, max_length=32)
+    dead_lengths: list[Length] | None = Field(None, max_length=32)
+    convention: Literal["bending_ends", "boundaries"] = "bending_ends"
+    phi_hints: list[Finite | None] | None = Field(None, max_length=32)
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{
+        "endpoints": [[0.05, 0.0, 0.37], [0.12, 0.05, 0.68], [0.1, 0.05, 0.95]], "convention": "bending_ends"}]})
+
+
+class SectionsResponse(BaseModel):
+    sections: list[SectionModel]
+
+
+class EndpointsRequest(Strict):
+    tip: Point
+    links: list[PositiveLength] = Field(min_length=3, max_length=3, description="chord lengths l1, l2, l3 [m]")
+    r1: Finite = Field(description="|p2| [m], within eq. (4)")
+    theta1: Finite = Field(description="dihedral angle of triangle O p2 p3 [rad]")
+    theta2: Finite = Field(description="dihedral angle of triangle O p1 p2 [rad]")
+    dead_lengths: list[Length] | None = Field(None, min_length=3, max_length=3)
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{
+        "tip": [0.1, 0.05, 0.8], "links": [0.36, 0.31, 0.27], "r1": 0.626, "theta1": -3.0, "theta2": -3.0,
+        "dead_lengths": [0.03, 0.025, 0.02]}]})
+
+
+class EndpointsResponse(BaseModel):
+    endpoints: list[list[float]] = Field(description="section boundaries p1, p2, p3 [m]")
+    r1_bounds: list[float] = Field(description="[low, high] of r1 from eq. (4) [m]")
+    sections: list[SectionModel]
