@@ -122,3 +122,18 @@ def test_batch_rotation_equals_single(rng):
     R = rotations_from_sections(s, k, p)
     for i in range(5):
         assert np.allclose(R[i], rotation_from_section(Section(s[i], k[i], p[i])))
+
+
+@pytest.mark.parametrize(
+    "theta", [0.0, 1e-12, 1e-9, 1e-5, math.pi - 1e-6, math.pi, math.pi + 1e-6, 2 * math.pi - 1e-2, 2 * math.pi - 1e-3]
+)
+@pytest.mark.parametrize("dead", [0.0, 0.05, 0.6])
+def test_round_trip_at_critical_angles(theta, dead):
+    """θ near 0, near π (the tip level with the base) and up to nearly 2π (a near-full curl)."""
+    for phi in (-2.0, 0.0, 1.0, math.pi):
+        sec = Section(0.4, theta / 0.4, phi)
+        end = base2tip(sec, dead)[:3, 3]
+        back = section_from_point(end, phi_hint=phi, dead_length=dead)
+        assert np.allclose(base2tip(back, dead)[:3, 3], end, atol=1e-9)
+        assert back.s == pytest.approx(0.4, rel=1e-6)
+        assert back.theta == pytest.approx(theta, abs=1e-6)
