@@ -8,7 +8,8 @@ from fastapi import FastAPI
 
 from . import errors
 from .limits import BodyLimit
-from .routers import health, kinematics
+from .catalog import Catalog
+from .routers import health, kinematics, robots, scenes
 from .settings import Settings, get_settings
 
 
@@ -26,8 +27,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
     )
     app.state.settings = settings
+    app.state.catalog = Catalog(settings.scenes_dir)
     errors.install(app)
-    for module in (health, kinematics):
+    for module in (health, kinematics, robots, scenes):
         app.include_router(module.router)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
     return app

@@ -83,3 +83,21 @@ class EndpointsResponse(BaseModel):
     endpoints: list[list[float]] = Field(description="section boundaries p1, p2, p3 [m]")
     r1_bounds: list[float] = Field(description="[low, high] of r1 from eq. (4) [m]")
     sections: list[SectionModel]
+
+
+class RobotSummary(BaseModel):
+    name: str
+    sections: int
+    description: str = ""
+
+
+class SceneSummary(BaseModel):
+    name: str
+    robot: str
+    obstacles: int
+    queries: list[str]
+    description: str = ""
+
+
+class SceneStored(SceneSummary):
+    created: bool

@@ -1,0 +1,119 @@
+"""Robots and scenes on disk as the service sees them: names checked, files cached by mtime."""
+
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+import threading
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from planner.files import SceneError, read_yaml
+from planner.robots import load_robot, robot_names
+from planner.scene import Scene, load_scene, scene_from_mapping
+
+from .errors import Problem
+
+NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*(\.[A-Za-z0-9_-]+)*$")
+
+
+def check_name(name: str, field: str = "name") -> str:
+    """A robot or scene name: letters, digits, ``_ - .``; never a path."""
+    if not NAME.match(name) or len(name) > 128 or ".." in name:
+        raise Problem(422, "INVALID_NAME", f"{field}: {name!r} is not a valid name (letters, digits, '_', '-', '.'; "
+                      "no path separators)", field=field)
+    return name
+
+
+def scene_problem(exc: SceneError, field_prefix: str = "") -> Problem:
+    field = exc.field or None
+    if field and field_prefix:
+        field = f"{field_prefix}.{field}"
+    return Problem(422, "INVALID_SCENE", str(exc), field=field or field_prefix or None)
+
+
+class Catalog:
+    """The scenes folder (``scenes_dir``) and its ``robots/`` subfolder."""
+
+    def __init__(self, scenes_dir: Path):
+        self.scenes_dir = Path(scenes_dir)
+        self.robots_dir = self.scenes_dir / "robots"
+        self._cache: dict[Path, tuple[float, Scene]] = {}
+        self._lock = threading.Lock()
+
+    # ---------------------------------------------------------------- robots
+    def robot_names(self) -> list[str]:
+        return robot_names(self.robots_dir)
+
+    def robot(self, name: str):
+        check_name(name)
+        if name not in self.robot_names():
+            raise Problem(404, "NOT_FOUND", f"name: no robot named {name!r}; known: {self.robot_names()}",
+                          field="name")
+        try:
+            return load_robot(name, self.robots_dir)
+        except SceneError as exc:
+            raise scene_problem(exc) from None
+
+    # ---------------------------------------------------------------- scenes
+    def scene_path(self, name: str) -> Path:
+        return self.scenes_dir / f"{check_name(name)}.yaml"
+
+    def scene_names(self) -> list[str]:
+        return sorted(p.stem for p in self.scenes_dir.glob("*.yaml")) if self.scenes_dir.is_dir() else []
+
+    def scene(self, name: str, field: str = "name") -> Scene:
+        path = self.scenes_dir / f"{check_name(name, field)}.yaml"
+        try:
+            mtime = path.stat().st_mtime_ns
+        except FileNotFoundError:
+            raise Problem(404, "NOT_FOUND", f"{field}: no scene named {name!r}", field=field) from None
+        with self._lock:
+            hit = self._cache.get(path)
+            if hit and hit[0] == mtime:
+                return hit[1]
+        try:
+            scene = load_scene(path, robots_dir=self.robots_dir)
+        except SceneError as exc:
+            raise scene_problem(exc) from None
+        with self._lock:
+            self._cache[path] = (mtime, scene)
+        return scene
+
+    def scene_document(self, name: str) -> dict[str, Any]:
+        self.scene(name)  # validates
+        return read_yaml(self.scene_path(name))
+
+    def inline_scene(self, data: dict, field: str = "scene") -> Scene:
+        try:
+            return scene_from_mapping(data, self.scenes_dir, "<inline scene>", robots_dir=self.robots_dir)
+        except SceneError as exc:
+            raise scene_problem(exc, field) from None
+
+    def put_scene(self, name: str, data: dict) -> tuple[Scene, bool]:
+        """Validate and store a scene atomically (temporary file + rename). Returns (scene, created)."""
+        path = self.scene_path(name)
+        if data.get("name", name) != name:
+            raise Problem(422, "INVALID_SCENE", f"name: the body names scene {data.get('name')!r} but the URL "
+                          f"names {name!r}", field="name")
+        data = {**data, "name": name}
+        try:
+            scene = scene_from_mapping(data, self.scenes_dir, f"{name}.yaml", robots_dir=self.robots_dir)
+        except SceneError as exc:
+            raise scene_problem(exc) from None
+        self.scenes_dir.mkdir(parents=True, exist_ok=True)
+        created = not path.exists()
+        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=self.scenes_dir)
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                yaml.safe_dump(data, fh, sort_keys=False)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        return scene, created

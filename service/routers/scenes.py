@@ -1,0 +1,51 @@
+"""Scene files (``scenes/*.yaml``): list, read, validate-and-store."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Body, Depends, Response
+
+from ..catalog import Catalog
+from ..deps import get_catalog
+from ..errors import Problem
+from ..schemas import SceneStored, SceneSummary
+
+router = APIRouter(prefix="/v1/scenes", tags=["scenes"])
+
+
+def _summary(scene) -> dict:
+    return {"name": scene.name, "robot": scene.robot.name, "obstacles": len(scene.obstacles),
+            "queries": [q.name for q in scene.queries], "description": scene.description or ""}
+
+
+@router.get("", response_model=list[SceneSummary])
+def list_scenes(catalog: Annotated[Catalog, Depends(get_catalog)]) -> list[SceneSummary]:
+    """Every valid scene in the scenes folder (invalid files are left out: `trunkplan scenes check` names them)."""
+    out = []
+    for name in catalog.scene_names():
+        try:
+            out.append(SceneSummary(**_summary(catalog.scene(name))))
+        except Problem:
+            continue
+    return out
+
+
+@router.get("/{name}", response_model=dict[str, Any], responses={404: {"description": "unknown scene"}})
+def get_scene(name: str, catalog: Annotated[Catalog, Depends(get_catalog)]) -> dict[str, Any]:
+    """The scene as its ``trunkplan-scene/1`` document."""
+    return catalog.scene_document(name)
+
+
+@router.put("/{name}", response_model=SceneStored, responses={201: {"description": "created"},
+                                                               422: {"description": "invalid scene; nothing stored"}})
+def put_scene(
+    name: str,
+    response: Response,
+    catalog: Annotated[Catalog, Depends(get_catalog)],
+    document: Annotated[dict[str, Any], Body(description="a trunkplan-scene/1 document as JSON")],
+) -> SceneStored:
+    """Validate and store a scene atomically; an invalid upload changes nothing."""
+    scene, created = catalog.put_scene(name, document)
+    response.status_code = 201 if created else 200
+    return SceneStored(**_summary(scene), created=created)
