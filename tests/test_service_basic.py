@@ -1,0 +1,153 @@
+"""HTTP API: health, kinematics, robots, scenes, errors as problem+json."""
+
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from fastapi.testclient import TestClient
+
+import kinematics
+from service.app import create_app
+from service.settings import Settings
+
+ROOT = Path(__file__).resolve().parents[1]
+GOAL = {"tip": [0.1, 0.05, 0.8], "links": [0.36, 0.31, 0.27], "r1": 0.626, "theta1": -3.0, "theta2": -3.0}
+
+
+@pytest.fixture
+def scenes_dir(tmp_path):
+    d = tmp_path / "scenes"
+    shutil.copytree(ROOT / "scenes" / "robots", d / "robots")
+    return d
+
+
+@pytest.fixture
+def client(scenes_dir):
+    with TestClient(create_app(Settings(scenes_dir=scenes_dir))) as c:
+        yield c
+
+
+def assert_problem(r, status, code, field=None):
+    assert r.status_code == status, r.text
+    assert r.headers["content-type"].startswith("application/problem+json")
+    body = r.json()
+    assert {"type", "title", "status", "detail", "code"} <= body.keys()
+    assert body["status"] == status and body["code"] == code
+    if field is not None:
+        assert body.get("field") == field, body
+    assert "Traceback" not in r.text
+    return body
+
+
+def test_health(client):
+    r = client.get("/v1/health")
+    assert r.status_code == 200 and r.json()["status"] == "ok"
+
+
+def test_endpoints_route_matches_library(client):
+    r = client.post("/v1/kinematics/endpoints", json=GOAL)
+    assert r.status_code == 200
+    body = r.json()
+    ends = np.array(body["endpoints"])
+    assert np.allclose(np.linalg.norm(np.diff(np.vstack([np.zeros(3), ends]), axis=0), axis=1), GOAL["links"])
+    assert np.linalg.norm(ends[1]) == pytest.approx(GOAL["r1"])
+    assert body["r1_bounds"] == pytest.approx(list(kinematics.r1_bounds(GOAL["tip"], GOAL["links"])))
+    secs = [kinematics.Section(**s) for s in body["sections"]]
+    assert np.allclose(kinematics.forward(secs).tip, GOAL["tip"])
+
+
+def test_forward_and_inverse_round_trip(client):
+    secs = [{"s": 0.38, "kappa": 1.0, "phi": 0.3}, {"s": 0.33, "kappa": 2.0, "phi": 1.57}]
+    f = client.post("/v1/kinematics/forward", json={"sections": secs, "dead_lengths": [0.03, 0.02]}).json()
+    assert len(f["frames"]) == 2 and len(f["frames"][0]) == 4
+    inv = client.post("/v1/kinematics/inverse",
+                      json={"endpoints": f["boundaries"], "dead_lengths": [0.03, 0.02], "convention": "boundaries"})
+    assert inv.status_code == 200
+    for a, b in zip(secs, inv.json()["sections"], strict=True):
+        assert b["s"] == pytest.approx(a["s"]) and b["kappa"] == pytest.approx(a["kappa"])
+        assert math.isclose(b["phi"], a["phi"], abs_tol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "body, field",
+    [
+        ({**GOAL, "tip": [float("nan"), 0, 1]}, "tip.0"),
+        ({**GOAL, "tip": [0, 1]}, "tip"),
+        ({**GOAL, "links": [0.3, -0.1, 0.2]}, "links.1"),
+        ({**GOAL, "r1": "far"}, "r1"),
+        ({k: v for k, v in GOAL.items() if k != "theta2"}, "theta2"),
+        ({**GOAL, "extra": 1}, "extra"),
+    ],
+)
+def test_bad_input_names_the_field(client, body, field):
+    import json
+
+    r = client.post("/v1/kinematics/endpoints", content=json.dumps(body), headers={"content-type": "application/json"})
+    assert_problem(r, 422, "INVALID_REQUEST", field)
+
+
+def test_unreachable_and_out_of_bounds(client):
+    assert_problem(client.post("/v1/kinematics/endpoints", json={**GOAL, "tip": [0, 0, 5]}), 422, "NO_IK_SOLUTION",
+                   "tip")
+    assert_problem(client.post("/v1/kinematics/endpoints", json={**GOAL, "r1": 0.1}), 422, "INVALID_GOAL", "r1")
+    assert_problem(client.post("/v1/kinematics/inverse", json={"endpoints": [[0, 0, -1]]}), 422, "NO_IK_SOLUTION",
+                   "endpoints[0]")
+
+
+def test_malformed_json_and_size_limit(scenes_dir):
+    with TestClient(create_app(Settings(scenes_dir=scenes_dir, max_body_bytes=2048))) as c:
+        r = c.post("/v1/kinematics/endpoints", content=b'{"tip": [', headers={"content-type": "application/json"})
+        assert_problem(r, 422, "MALFORMED_JSON", "body")
+        r = c.post("/v1/kinematics/forward", content=b" " * 4096, headers={"content-type": "application/json"})
+        assert_problem(r, 413, "PAYLOAD_TOO_LARGE")
+
+
+def test_not_found_is_a_problem(client):
+    assert_problem(client.get("/v1/nothing"), 404, "NOT_FOUND")
+
+
+def test_robots(client):
+    names = [r["name"] for r in client.get("/v1/robots").json()]
+    assert "octarm-vi" in names
+    doc = client.get("/v1/robots/octarm-vi").json()
+    assert doc["format"] == "trunkplan-robot/1" and len(doc["sections"]) == 3
+    assert_problem(client.get("/v1/robots/nope"), 404, "NOT_FOUND", "name")
+    assert_problem(client.get("/v1/robots/bad%20name"), 422, "INVALID_NAME", "name")
+
+
+SCENE = {
+    "format": "trunkplan-scene/1",
+    "name": "ball",
+    "robot": "octarm-vi",
+    "obstacles": [{"name": "ball", "shape": "sphere", "radius": 0.05, "position": [0.3, 0.0, 0.6]}],
+}
+
+
+def test_put_scene_stores_atomically_and_rejects_invalid(client, scenes_dir):
+    r = client.put("/v1/scenes/ball", json=SCENE)
+    assert r.status_code == 201, r.text
+    assert r.json()["created"] is True
+    stored = yaml.safe_load((scenes_dir / "ball.yaml").read_text())
+    assert stored["obstacles"][0]["radius"] == 0.05
+    assert client.get("/v1/scenes/ball").json()["obstacles"][0]["shape"] == "sphere"
+    assert [s["name"] for s in client.get("/v1/scenes").json()] == ["ball"]
+    # an invalid upload changes nothing
+    bad = {**SCENE, "obstacles": [{"name": "ball", "shape": "sphere", "radius": -1, "position": [0, 0, 1]}]}
+    body = assert_problem(client.put("/v1/scenes/ball", json=bad), 422, "INVALID_SCENE")
+    assert "radius" in body["detail"]
+    assert yaml.safe_load((scenes_dir / "ball.yaml").read_text()) == stored
+    assert not list(scenes_dir.glob(".*.tmp"))
+    # replacing is 200
+    assert client.put("/v1/scenes/ball", json=SCENE).status_code == 200
+    assert_problem(client.put("/v1/scenes/other", json=SCENE), 422, "INVALID_SCENE", "name")
+
+
+@pytest.mark.parametrize("name", ["..", "a..b", ".hidden", "a%2Fb", "a b"])
+def test_scene_names_cannot_escape(client, scenes_dir, name):
+    r = client.put(f"/v1/scenes/{name}", json=SCENE)
+    assert r.status_code in (404, 422)
+    assert r.headers["content-type"].startswith("application/problem+json")
+    assert list(scenes_dir.parent.glob("*.yaml")) == []
