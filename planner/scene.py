@@ -485,3 +485,21 @@ def load_scene(path: str | Path, *, robots_dir: str | Path | None = None, max_fa
     p = Path(path)
     data = read_yaml(p)
     return scene_from_mapping(data, p.parent, p, robots_dir=robots_dir, max_faces=max_faces)
+
+
+def query_from_mapping(data: Any, robot: Robot, source: str | Path | None = None) -> Query:
+    """One query given on its own (e.g. an HTTP request body) for ``robot``.
+
+    ``data`` has the fields of a scene's query (DESIGN §4); ``name`` defaults to ``request``.
+    Raises :class:`SceneError` naming the field (without a ``queries[i]`` prefix).
+    """
+    if not isinstance(data, Mapping):
+        raise SceneError(source, None, f"expected a query mapping, got {type(data).__name__}")
+    try:
+        model = QueryFile.model_validate({"name": "request", **dict(data)})
+    except ValidationError as exc:
+        raise_validation(exc, source)
+    try:
+        return _query(model, 0, robot, source)
+    except SceneError as exc:
+        raise SceneError(source, exc.field.removeprefix("queries[0]").lstrip("."), exc.problem) from None

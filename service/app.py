@@ -9,7 +9,9 @@ from fastapi import FastAPI
 from . import errors
 from .limits import BodyLimit
 from .catalog import Catalog
-from .routers import health, kinematics, robots, scenes
+from .controller_link import ControllerLink
+from .jobs import PlanPool, PlanStore
+from .routers import controller, executions, health, kinematics, plans, robots, scenes
 from .settings import Settings, get_settings
 
 
@@ -18,7 +20,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        yield
+        catalog: Catalog = app.state.catalog
+        app.state.plans = PlanStore(settings.plan_store_size)
+        app.state.pool = PlanPool(settings.pool_size, settings.queue_size, settings.retry_after_s)
+        app.state.pool.start()
+        app.state.link = ControllerLink(catalog.robot(settings.robot), settings.controller)
+        app.state.link.open()
+        try:
+            yield
+        finally:
+            app.state.link.close()
+            app.state.pool.shutdown()
 
     app = FastAPI(
         title="trunkplan",
@@ -29,7 +41,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.catalog = Catalog(settings.scenes_dir)
     errors.install(app)
-    for module in (health, kinematics, robots, scenes):
+    for module in (health, kinematics, robots, scenes, plans, executions, controller):
         app.include_router(module.router)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
     return app

@@ -101,3 +101,88 @@ class SceneSummary(BaseModel):
 
 class SceneStored(SceneSummary):
     created: bool
+
+
+# ---------------------------------------------------------------- plans
+class PlanGoal(BaseModel):
+    """One goal form (DESIGN §4): tip + tolerance, path + tolerance, redundancy or section_end."""
+
+    model_config = ConfigDict(extra="allow")
+
+
+class PlanRequest(Strict):
+    scene: str | dict[str, Any] = Field(description="a scene name from the scenes folder, or an inline scene document")
+    query: str | None = Field(None, description="run this query of the scene (the fields below then override it)")
+    mode: Literal["posture", "self_motion", "goal", "follow"] | None = None
+    links: Literal["free", "fixed"] | None = None
+    start: dict[str, Any] | None = Field(None, description="{sections: [{s, kappa, phi}, ...]}")
+    goal: dict[str, Any] | None = Field(None, description="tip+tolerance, path+tolerance, redundancy or section_end")
+    planner: str | None = None
+    time_limit: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
+    seed: Annotated[int, Field(ge=0, le=2**31 - 1)] | None = None
+    attempts: int = Field(1, ge=1, le=8, description="parallel attempts; the best result is returned")
+    objective: Literal["clearance", "bending", "length"] | None = None
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"scene": "fig1-hold-tip", "query": "bend-section-2-around-obstacle", "seed": 1},
+        {"scene": "fig1-hold-tip", "mode": "posture", "goal": {"tip": [0.15, 0.0, 1.0], "tolerance": 0.001}},
+    ]})
+
+
+class WaypointModel(BaseModel):
+    t: float
+    tip: list[float]
+    sections: list[SectionModel]
+    redundancy: dict[str, float]
+
+
+class Metrics(BaseModel):
+    planning_time: float | None = None
+    min_clearance: float | None = None
+    path_length: float | None = None
+    max_tip_error: float | None = None
+    duration: float | None = None
+
+
+class PlanResponse(BaseModel):
+    id: str
+    status: str
+    detail: str
+    mode: str
+    planner: str
+    robot: str
+    links: list[float]
+    trajectory: list[WaypointModel]
+    metrics: Metrics
+
+
+# ---------------------------------------------------------------- executions and controller
+class ExecutionRequest(Strict):
+    plan_id: str = Field(min_length=1, max_length=64)
+    rate_hz: float = Field(100.0, ge=1.0, le=1000.0, allow_inf_nan=False)
+
+
+class ExecutionModel(BaseModel):
+    id: str
+    plan_id: str
+    status: Literal["PENDING", "RUNNING", "SUCCEEDED", "FAILED", "CANCELED"]
+    code: str | None = None
+    detail: str = ""
+    rate_hz: float
+    setpoints_sent: int = 0
+    setpoints_planned: int = 0
+    max_tracking_error: float = 0.0
+    expected_duration: float = 0.0
+    duration: float = 0.0
+
+
+class ControllerModel(BaseModel):
+    url: str
+    robot: str
+    embedded: bool
+    connected: bool
+    state: str | None = None
+    fault: str | None = None
+    sections: list[SectionModel] | None = Field(None, description="posture implied by the latest feedback")
+    feedback_age_s: float | None = None
+    execution: str | None = Field(None, description="id of the running execution, if any")

@@ -1,0 +1,77 @@
+"""Executions: stream a stored plan to the controller, follow it (SSE), cancel it."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Request
+from fastapi.responses import StreamingResponse
+
+from ..schemas import ExecutionModel, ExecutionRequest
+from ..security import require_token
+
+router = APIRouter(prefix="/v1/executions", tags=["executions"])
+GUARDED = {401: {"description": "bearer token missing"}, 403: {"description": "bearer token wrong"},
+           404: {"description": "unknown plan"}, 409: {"description": "controller busy, robot mismatch, or no "
+                                                                          "trajectory"}}
+
+
+@router.post("", status_code=202, response_model=ExecutionModel, responses=GUARDED,
+             dependencies=[Depends(require_token)])
+def create_execution(req: ExecutionRequest, request: Request) -> dict:
+    """Start streaming a stored plan; 202 with the execution resource."""
+    entry = request.app.state.plans.get(req.plan_id)
+    ex = request.app.state.link.start(entry["plan"], entry["robot"], req.rate_hz)
+    return ex.view()
+
+
+@router.get("/{execution_id}", response_model=ExecutionModel, responses={404: {"description": "unknown"}})
+def get_execution(execution_id: str, request: Request) -> dict:
+    return request.app.state.link.get(execution_id).view()
+
+
+@router.post("/{execution_id}/cancel", response_model=ExecutionModel, responses=GUARDED,
+             dependencies=[Depends(require_token)])
+async def cancel_execution(execution_id: str, request: Request) -> dict:
+    """Stop within one control period and hold; returns the execution once it has stopped."""
+    ex = request.app.state.link.get(execution_id)
+    ex.executor.cancel()
+    await asyncio.to_thread(ex.executor.wait, 2.0)
+    return ex.view()
+
+
+@router.get("/{execution_id}/events", responses={200: {"content": {"text/event-stream": {}},
+                                                       "description": "status, progress and final events"}})
+async def execution_events(execution_id: str, request: Request):
+    """Server-Sent Events: every event from the start, then live ones, ending with ``final``."""
+    ex = request.app.state.link.get(execution_id)
+
+    async def stream():
+        past, queue = ex.subscribe()
+        try:
+            for event in past:
+                yield _sse(event)
+                if event.get("type") == "final":
+                    return
+            while True:
+                try:
+                    event = await asyncio.wait_for(queue.get(), 15.0)
+                except TimeoutError:
+                    if await request.is_disconnected():
+                        return
+                    yield ": keep-alive\n\n"
+                    continue
+                yield _sse(event)
+                if event.get("type") == "final":
+                    return
+        finally:
+            ex.unsubscribe(queue)
+
+    return StreamingResponse(stream(), media_type="text/event-stream",
+                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+
+
+def _sse(event: dict) -> str:
+    return f"event: {event.get('type', 'message')}\ndata: {json.dumps(event)}\n\n"

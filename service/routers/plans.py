@@ -1,0 +1,125 @@
+"""Planning: POST a query, fetch stored plans, stream their setpoints (NDJSON)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Query, Request
+from fastapi.responses import StreamingResponse
+
+from planner.files import SceneError
+from planner.registry import PLANNERS
+from planner.scene import query_from_mapping
+
+from ..catalog import Catalog, scene_problem
+from ..deps import get_app_settings, get_catalog
+from ..errors import Problem
+from ..jobs import run_plan
+from ..schemas import PlanRequest, PlanResponse
+from ..settings import Settings
+
+router = APIRouter(prefix="/v1/plans", tags=["plans"])
+FAILURE = {422: {"description": "invalid request, or the planner failed: problem+json whose `code` is the "
+                 "plan status (NO_IK_SOLUTION, TIMED_OUT, ...)"},
+           503: {"description": "the planning pool is full; see Retry-After"}}
+
+
+def _scene_ref(req: PlanRequest, catalog: Catalog):
+    if isinstance(req.scene, str):
+        scene = catalog.scene(req.scene, field="scene")
+        ref = {"kind": "file", "path": str(catalog.scene_path(req.scene)), "robots_dir": str(catalog.robots_dir)}
+    else:
+        scene = catalog.inline_scene(req.scene)
+        digest = hashlib.sha256(json.dumps(req.scene, sort_keys=True).encode()).hexdigest()
+        ref = {"kind": "inline", "data": req.scene, "digest": digest, "base_dir": str(catalog.scenes_dir),
+               "robots_dir": str(catalog.robots_dir)}
+    return scene, ref
+
+
+def _query(req: PlanRequest, scene):
+    fields = {k: getattr(req, k) for k in ("mode", "links", "start", "goal") if getattr(req, k) is not None}
+    if req.query is not None:
+        try:
+            query = scene.query(req.query)
+        except (KeyError, ValueError):
+            raise Problem(404, "NOT_FOUND", f"query: scene {scene.name!r} has no query {req.query!r}; known: "
+                          f"{[q.name for q in scene.queries]}", field="query") from None
+        if fields:
+            raise Problem(422, "INVALID_REQUEST", f"query: give either a query name or {sorted(fields)}, not both",
+                          field="query")
+        return query, None
+    if "mode" not in fields or "goal" not in fields:
+        missing = "mode" if "mode" not in fields else "goal"
+        raise Problem(422, "INVALID_REQUEST", f"{missing}: required unless a scene query is named", field=missing)
+    try:
+        return query_from_mapping(fields, scene.robot, "request"), fields
+    except SceneError as exc:
+        raise scene_problem(exc) from None
+
+
+@router.post("", response_model=PlanResponse, responses=FAILURE)
+async def create_plan(
+    req: PlanRequest,
+    request: Request,
+    settings: Annotated[Settings, Depends(get_app_settings)],
+    catalog: Annotated[Catalog, Depends(get_catalog)],
+):
+    """Plan in a scene (by name or inline). 200 with the result on SUCCESS; failures are 422 problems."""
+    scene, ref = _scene_ref(req, catalog)
+    query, doc = _query(req, scene)
+    planner_name = req.planner or query.planner
+    if planner_name not in PLANNERS:
+        raise Problem(422, "INVALID_REQUEST", f"planner: unknown planner {planner_name!r}; known: {list(PLANNERS)}",
+                      field="planner")
+    time_limit = req.time_limit if req.time_limit is not None else query.time_limit
+    if time_limit > settings.max_time_limit:
+        raise Problem(422, "INVALID_REQUEST", f"time_limit: {time_limit:g} s exceeds the maximum "
+                      f"{settings.max_time_limit:g} s", field="time_limit")
+    overrides = {"planner": planner_name, "time_limit": time_limit}
+    seed = req.seed if req.seed is not None else query.seed
+    result = await request.app.state.pool.submit(
+        run_plan, ref, doc, req.query, overrides, seed, req.attempts, req.objective,
+        timeout=time_limit * req.attempts + 60.0,
+    )
+    request.app.state.plans.put(result, scene.robot)
+    if result["status"] != "SUCCESS":
+        raise Problem(422, result["status"], result["detail"], title="Planning failed",
+                      extra={"plan_id": result["id"], "metrics": result["metrics"]})
+    return result
+
+
+@router.get("/{plan_id}", response_model=PlanResponse, responses={404: {"description": "unknown plan"}})
+def get_plan(plan_id: str, request: Request):
+    return request.app.state.plans.get(plan_id)["plan"]
+
+
+@router.get("/{plan_id}/setpoints", responses={200: {"content": {"application/x-ndjson": {}},
+                                                     "description": "one JSON setpoint a line"},
+                                               404: {"description": "unknown plan"}})
+def stream_setpoints(plan_id: str, request: Request,
+                     rate_hz: Annotated[float, Query(ge=1.0, le=1000.0, allow_inf_nan=False)] = 100.0):
+    """The plan sampled at ``rate_hz``: time, actuator lengths [m] and pressures [kPa] per section."""
+    from hardware.model import OctArmModel
+    from hardware.trajectory import sample_lengths, trajectory_from_plan
+
+    entry = request.app.state.plans.get(plan_id)
+    plan, robot = entry["plan"], entry["robot"]
+    if plan["status"] != "SUCCESS" or not plan["trajectory"]:
+        raise Problem(409, "NO_TRAJECTORY", f"plan_id: plan {plan_id} has status {plan['status']} and no trajectory",
+                      field="plan_id")
+    if robot.actuators is None:
+        raise Problem(409, "NO_ACTUATORS", f"robot {robot.name} has no actuators section", field="plan_id")
+    model = OctArmModel(robot)
+    traj = trajectory_from_plan(plan)
+    lengths_wp = model.lengths_from_sections(traj.sections)
+    t, lengths = sample_lengths(traj.t, lengths_wp, rate_hz)
+
+    def lines():
+        for i in range(len(t)):
+            p = model.pressures_from_lengths(lengths[i])
+            yield json.dumps({"seq": i, "t": float(t[i]), "lengths": lengths[i].tolist(),
+                              "pressures_kpa": p.tolist()}) + "\n"
+
+    return StreamingResponse(lines(), media_type="application/x-ndjson")
