@@ -1,0 +1,172 @@
+"""HTTP service latency and throughput on loopback, measured by wrk in its own process.
+
+Side by side in one run against one server process: the trivial ``GET /v1/health`` route
+(the baseline: what FastAPI itself costs on this machine) and ``POST /v1/kinematics/endpoints``
+at 1 and 32 concurrent connections; then ``POST /v1/plans`` with 1 and 2 planning workers
+(throughput should scale until the cores are busy) and an overload run far beyond the pool's
+capacity, which must answer 503 quickly instead of queueing without bound.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+from pathlib import Path
+
+from benchmarks.common import Report, make_progress, parser
+
+ENDPOINTS_BODY = {"tip": [0.1, 0.05, 0.8], "links": [0.36, 0.31, 0.27], "r1": 0.626, "theta1": -3.0, "theta2": -3.0}
+PLAN_BODY = {"scene": "fig1-hold-tip", "mode": "posture", "goal": {"tip": [0.12, 0.0, 1.0], "tolerance": 0.002},
+             "time_limit": 0.5, "seed": 1}
+
+LUA = r"""
+wrk.method = "{method}"
+wrk.body = {body}
+wrk.headers["Content-Type"] = "application/json"
+local counts = {{}}
+response = function(status, headers, body)
+  counts[status] = (counts[status] or 0) + 1
+end
+done = function(summary, latency, requests)
+  local e = summary.errors
+  io.write(string.format('@@{{"requests":%d,"duration_us":%d,"socket_errors":%d,"non2xx":%d,' ..
+    '"p50_us":%d,"p90_us":%d,"p99_us":%d,"max_us":%d}}\n', summary.requests, summary.duration,
+    e.connect + e.read + e.write + e.timeout, e.status, latency:percentile(50), latency:percentile(90),
+    latency:percentile(99), latency.max))
+end
+"""
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Server:
+    """``trunkplan serve`` in a subprocess on a free loopback port."""
+
+    def __init__(self, workers: int, queue: int = 8):
+        self.port = _free_port()
+        env = {**os.environ, "TRUNKPLAN_POOL_SIZE": str(workers), "TRUNKPLAN_QUEUE_SIZE": str(queue)}
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "service.cli", "serve", "--port", str(self.port)], env=env,
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        )
+        self.url = f"http://127.0.0.1:{self.port}"
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                urllib.request.urlopen(self.url + "/v1/health", timeout=1).read()
+                return
+            except OSError:
+                if self.proc.poll() is not None:
+                    raise RuntimeError(f"server exited: {self.proc.stderr.read()}") from None
+                time.sleep(0.2)
+        raise RuntimeError("server did not start within 60 s")
+
+    def post(self, path: str, body: dict) -> tuple[int, dict]:
+        req = urllib.request.Request(self.url + path, json.dumps(body).encode(), {"Content-Type": "application/json"})
+        try:
+            with urllib.request.urlopen(req, timeout=60) as r:
+                return r.status, json.loads(r.read())
+        except urllib.error.HTTPError as e:
+            return e.code, json.loads(e.read() or b"{}")
+
+    def stop(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+
+
+def wrk(url: str, path: str, body: dict | None, connections: int, seconds: float, threads: int = 1) -> dict:
+    with tempfile.NamedTemporaryFile("w", suffix=".lua", delete=False) as fh:
+        fh.write(LUA.format(method="POST" if body is not None else "GET",
+                            body=json.dumps(json.dumps(body)) if body is not None else "nil"))
+        script = fh.name
+    try:
+        out = subprocess.run(
+            ["wrk", "-t", str(min(threads, connections)), "-c", str(connections), "-d", f"{seconds}s",
+             "--timeout", "30s", "-s", script, url + path],
+            capture_output=True, text=True, timeout=seconds + 60, check=True,
+        ).stdout
+    finally:
+        Path(script).unlink(missing_ok=True)
+    line = next(x for x in out.splitlines() if x.startswith("@@"))
+    r = json.loads(line[2:])
+    secs = r["duration_us"] / 1e6
+    return {"requests": r["requests"], "rps": r["requests"] / secs, "p50_ms": r["p50_us"] / 1e3,
+            "p90_ms": r["p90_us"] / 1e3, "p99_ms": r["p99_us"] / 1e3, "max_ms": r["max_us"] / 1e3,
+            "non2xx": r["non2xx"], "socket_errors": r["socket_errors"]}
+
+
+def main(argv=None) -> int:
+    args = parser("service", __doc__.splitlines()[0]).parse_args(argv)
+    if shutil.which("wrk") is None:
+        print("trunkplan bench service: needs wrk (Debian: apt-get install wrk)", file=sys.stderr)
+        return 2
+    secs = 2.0 if args.quick else 8.0
+    report = Report("service", meta={"load_generator": "wrk (separate process)", "seconds_per_run": secs})
+    with make_progress() as prog:
+        task = prog.add_task("service benchmark", total=8)
+        server = Server(workers=1)
+        try:
+            for conns in (1, 32):
+                for label, path, body in (("GET /v1/health (baseline)", "/v1/health", None),
+                                          ("POST /v1/kinematics/endpoints", "/v1/kinematics/endpoints",
+                                           ENDPOINTS_BODY)):
+                    r = wrk(server.url, path, body, conns, secs, threads=2 if conns > 1 else 1)
+                    report.row(case=label, clients=conns, workers=1, **r)
+                    prog.advance(task)
+            status, first = server.post("/v1/plans", PLAN_BODY)
+            report.meta["plan_check"] = {"status_code": status, "status": first.get("status") or first.get("code")}
+            plan_rows = {}
+            r = wrk(server.url, "/v1/plans", PLAN_BODY, 1, secs)
+            plan_rows[1] = r
+            report.row(case="POST /v1/plans (posture)", clients=1, workers=1, **r)
+            prog.advance(task)
+        finally:
+            server.stop()
+        server = Server(workers=2)
+        try:
+            server.post("/v1/plans", PLAN_BODY)
+            r = wrk(server.url, "/v1/plans", PLAN_BODY, 2, secs, threads=2)
+            plan_rows[2] = r
+            report.row(case="POST /v1/plans (posture)", clients=2, workers=2, **r)
+            prog.advance(task)
+        finally:
+            server.stop()
+        server = Server(workers=1, queue=1)
+        try:
+            server.post("/v1/plans", PLAN_BODY)
+            r = wrk(server.url, "/v1/plans", PLAN_BODY, 32, secs, threads=2)
+            report.row(case="POST /v1/plans overload (capacity 2)", clients=32, workers=1, **r)
+            overload = r
+            prog.advance(task)
+        finally:
+            server.stop()
+
+    one = next(x for x in report.rows if x["case"].startswith("POST /v1/kin") and x["clients"] == 1)
+    many = next(x for x in report.rows if x["case"].startswith("POST /v1/kin") and x["clients"] == 32)
+    base = next(x for x in report.rows if x["case"].startswith("GET") and x["clients"] == 32)
+    report.row(case="ratio endpoints / health throughput (32 clients)", rps=many["rps"] / base["rps"])
+    report.target("endpoints p50, 1 client", "<= 2 ms", one["p50_ms"], one["p50_ms"] <= 2)
+    report.target("endpoints p99, 1 client", "<= 5 ms", one["p99_ms"], one["p99_ms"] <= 5)
+    report.target("endpoints throughput, 32 clients", ">= 1000 /s", many["rps"], many["rps"] >= 1000)
+    report.target("endpoints p99, 32 clients", "<= 100 ms", many["p99_ms"], many["p99_ms"] <= 100)
+    scale = plan_rows[2]["rps"] / max(plan_rows[1]["rps"], 1e-9)
+    report.target("plans throughput 2 workers / 1 worker", "> 1 (2 cores)", scale, scale > 1.2)
+    shed = overload["non2xx"] / max(overload["requests"], 1)
+    report.target("overload answered 503 (share of responses)", "> 0, fast", shed, shed > 0)
+    report.target("overload p99 latency", "bounded (< 5 s)", overload["p99_ms"], overload["p99_ms"] < 5000)
+    report.emit(args)
+    return 0
