@@ -1,0 +1,311 @@
+"""The controller interface: one abstract class, backends chosen by name (after python-can).
+
+:class:`Controller` does the shared work — handshake, limit checks, sequence numbers,
+timestamps, frame decoding, feedback bookkeeping, latency — and a backend overrides three
+small hooks: ``_open`` (connect and start delivering bytes), ``_send`` (write bytes) and
+``_close``. Backends call :meth:`Controller._deliver` with received bytes and
+:meth:`Controller._link_down` when the link ends.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+from abc import ABC, abstractmethod
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import ClassVar, Self
+
+import numpy as np
+
+from kinematics import Robot
+
+from .errors import ConnectionLost, ControllerError, ControllerFault, HandshakeError, ProtocolError
+from .model import OctArmModel
+from .protocol import (
+    ControllerState,
+    Fault,
+    FaultCode,
+    Feedback,
+    FrameDecoder,
+    Heartbeat,
+    Hello,
+    Hold,
+    Message,
+    Setpoint,
+    encode,
+)
+
+
+@dataclass(frozen=True)
+class FeedbackSample:
+    """One feedback frame as the adapter saw it.
+
+    received : float — adapter's monotonic clock at arrival [s]
+    seq, timestamp_ns : the controller's frame sequence number and clock
+    ack_seq : last setpoint the controller applied (0: none)
+    state : ControllerState
+    lengths : ndarray, shape (n, m) — measured actuator lengths [m]
+    sections : ndarray, shape (n, 3) — posture they imply
+    """
+
+    received: float
+    seq: int
+    timestamp_ns: int
+    ack_seq: int
+    state: ControllerState
+    lengths: np.ndarray
+    sections: np.ndarray
+
+
+class Controller(ABC):
+    """A connection to one OctArm-class controller. Use as a context manager.
+
+    robot : kinematics.Robot — the robot we mean to drive; the handshake checks the controller agrees
+    timeout : float — handshake timeout [s]
+    """
+
+    scheme: ClassVar[str] = ""
+
+    def __init__(self, robot: Robot, *, timeout: float = 2.0) -> None:
+        self.robot = robot
+        self.model = OctArmModel(robot)
+        self.timeout = timeout
+        self.controller_hello: Hello | None = None
+        self.latencies: deque[float] = deque(maxlen=1_000_000)  # setpoint sent -> first feedback acking it [s]
+        self._seq = 0
+        self._decoder = FrameDecoder()
+        self._cond = threading.Condition()
+        self._send_lock = threading.Lock()
+        self._latest: FeedbackSample | None = None
+        self._fault: ControllerFault | None = None
+        self._lost: ConnectionLost | None = None
+        self._sent_at: dict[int, float] = {}
+        self._last_ack = 0
+        self._listeners: list[Callable[[], None]] = []
+        self._opened = False
+        self._closed = False
+
+    # --- lifecycle ----------------------------------------------------------------------------
+    def open(self) -> Self:
+        """Connect and handshake. Raises ConnectionLost or HandshakeError."""
+        if self._closed:
+            raise ControllerError("controller: closed; make a new one")
+        if not self._opened:
+            self._opened = True
+            try:
+                self._open()
+                self._handshake()
+            except BaseException:
+                self.close()
+                raise
+        return self
+
+    def close(self) -> None:
+        """Close the link. Idempotent; a controller that loses its client holds its posture."""
+        with self._cond:
+            if self._closed:
+                return
+            self._closed = True
+            if self._lost is None:
+                self._lost = ConnectionLost("controller: closed by the adapter")
+            self._cond.notify_all()
+        self._close()
+
+    def __enter__(self) -> Self:
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def url(self) -> str:
+        return f"{self.scheme}://"
+
+    def reset(self) -> None:
+        """Clear a controller fault by handshaking again (the controller holds until then)."""
+        with self._cond:
+            self._fault = None
+        self._handshake()
+
+    # --- commands -----------------------------------------------------------------------------
+    def send_setpoint(self, pressures) -> int:
+        """Send commanded pressures, shape (n, m) [kPa]; returns the frame's sequence number.
+
+        Raises LimitViolation (nothing sent), ConnectionLost or ControllerFault.
+        """
+        p = np.asarray(pressures, dtype=float)
+        if p.shape != (self.model.n, self.model.m):
+            raise ValueError(f"pressures: expected shape ({self.model.n}, {self.model.m}), got {p.shape}")
+        self.model.check_pressures(p)
+        self.raise_if_failed()
+        return self._send_msg(Setpoint(p), track=True)
+
+    def hold(self) -> None:
+        """Ask the controller to stop where it is (best effort when the link is already down)."""
+        if self._lost is None:
+            self._send_msg(Hold())
+
+    def heartbeat(self) -> None:
+        self._send_msg(Heartbeat())
+
+    def _send_msg(self, msg: Message, *, track: bool = False) -> int:
+        with self._send_lock:
+            if self._lost is not None:
+                raise self._lost
+            self._seq += 1
+            seq = self._seq
+            now = time.monotonic()
+            data = encode(msg, seq, time.monotonic_ns())
+            if track:
+                with self._cond:
+                    self._sent_at[seq] = now
+            try:
+                self._send(data)
+            except OSError as exc:
+                self._link_down(f"send failed: {exc}")
+                raise self._lost from exc
+        return seq
+
+    # --- state --------------------------------------------------------------------------------
+    @property
+    def fault(self) -> ControllerFault | None:
+        return self._fault
+
+    @property
+    def lost(self) -> ConnectionLost | None:
+        return self._lost
+
+    def raise_if_failed(self) -> None:
+        if self._lost is not None:
+            raise self._lost
+        if self._fault is not None:
+            raise self._fault
+
+    def latest_feedback(self) -> FeedbackSample | None:
+        return self._latest
+
+    def wait_feedback(self, newer_than: float, timeout: float) -> FeedbackSample | None:
+        """The first feedback received after ``newer_than`` (monotonic s), or None on timeout."""
+        end = time.monotonic() + timeout
+        with self._cond:
+            while self._latest is None or self._latest.received <= newer_than:
+                if self._lost is not None:
+                    raise self._lost
+                left = end - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cond.wait(left)
+            return self._latest
+
+    def add_listener(self, callback: Callable[[], None]) -> None:
+        """Call ``callback()`` (from the receiving thread) when a fault arrives or the link is lost."""
+        self._listeners.append(callback)
+
+    def remove_listener(self, callback: Callable[[], None]) -> None:
+        if callback in self._listeners:
+            self._listeners.remove(callback)
+
+    # --- receiving (called by backends) -------------------------------------------------------
+    def _deliver(self, data: bytes) -> None:
+        now = time.monotonic()
+        try:
+            frames = self._decoder.feed(data)
+        except ProtocolError as exc:
+            with contextlib.suppress(ControllerError):
+                self._send_msg(Fault(FaultCode[exc.code], exc.message))
+            self._link_down(f"controller sent a bad frame: {exc}")
+            return
+        urgent = False
+        for frame in frames:
+            self._on_message(frame.msg, frame.seq, frame.timestamp_ns, now)
+            urgent |= isinstance(frame.msg, Fault)
+        if urgent:
+            self._notify()
+
+    def _on_message(self, msg: Message, seq: int, ts: int, now: float) -> None:
+        with self._cond:
+            if isinstance(msg, Feedback):
+                if msg.ack_seq > self._last_ack:
+                    sent = self._sent_at.pop(msg.ack_seq, None)
+                    if sent is not None:
+                        self.latencies.append(now - sent)
+                    for old in [s for s in self._sent_at if s < msg.ack_seq]:
+                        del self._sent_at[old]
+                    self._last_ack = msg.ack_seq
+                self._latest = FeedbackSample(now, seq, ts, msg.ack_seq, msg.state, msg.lengths, msg.sections)
+            elif isinstance(msg, Hello):
+                self.controller_hello = msg
+            elif isinstance(msg, Fault):
+                self._fault = ControllerFault(msg.code.name, msg.message)
+            self._cond.notify_all()
+
+    def _link_down(self, reason: str) -> None:
+        with self._cond:
+            if self._lost is None:
+                self._lost = ConnectionLost(f"controller {self.url}: {reason}")
+            self._cond.notify_all()
+        self._notify()
+
+    def _notify(self) -> None:
+        for callback in list(self._listeners):
+            callback()
+
+    def _handshake(self) -> None:
+        with self._cond:
+            self.controller_hello = None
+        m = self.model
+        self._send_msg(Hello(self.robot.name, m.n, m.m))
+        end = time.monotonic() + self.timeout
+        with self._cond:
+            while self.controller_hello is None:
+                if self._fault is not None:
+                    raise HandshakeError(f"controller {self.url} refused the handshake: {self._fault.message}")
+                if self._lost is not None:
+                    raise HandshakeError(f"controller {self.url}: link closed during the handshake: {self._lost}")
+                left = end - time.monotonic()
+                if left <= 0:
+                    raise HandshakeError(f"controller {self.url}: no handshake reply within {self.timeout} s")
+                self._cond.wait(left)
+            hello = self.controller_hello
+        if (hello.robot, hello.n_sections, hello.n_actuators) != (self.robot.name, m.n, m.m):
+            raise HandshakeError(
+                f"controller {self.url} drives {hello.robot!r} with {hello.n_sections}x{hello.n_actuators} "
+                f"actuators; this adapter is for {self.robot.name!r} with {m.n}x{m.m}"
+            )
+
+    # --- backend hooks ------------------------------------------------------------------------
+    @abstractmethod
+    def _open(self) -> None:
+        """Connect and start delivering received bytes to :meth:`_deliver`."""
+
+    @abstractmethod
+    def _send(self, data: bytes) -> None:
+        """Write one frame's bytes; raise OSError when the link is broken."""
+
+    @abstractmethod
+    def _close(self) -> None:
+        """Release the link; called once."""
+
+
+BACKENDS: dict[str, type[Controller]] = {}
+
+
+def register_backend(cls: type[Controller]) -> type[Controller]:
+    BACKENDS[cls.scheme] = cls
+    return cls
+
+
+def controller_from_url(url: str, robot: Robot, **options) -> Controller:
+    """A controller (not yet open) for ``tcp://HOST:PORT`` or ``sim://`` (in-process simulator)."""
+    from . import inprocess, tcp  # noqa: F401  (registers the built-in backends)
+
+    scheme, sep, rest = url.partition("://")
+    if not sep or scheme not in BACKENDS:
+        raise ValueError(f"controller: expected one of {sorted(f'{s}://' for s in BACKENDS)}..., got {url!r}")
+    return BACKENDS[scheme].from_url(rest, robot, **options)  # type: ignore[attr-defined]
+
+
+__all__ = ["BACKENDS", "Controller", "ControllerState", "FeedbackSample", "controller_from_url", "register_backend"]

@@ -1,0 +1,73 @@
+"""An OctArm-VI-like robot and a self-motion trajectory made with kinematics alone.
+
+Used by the streaming benchmark, the README example and the tests, where no planner runs:
+the tip stays put while the redundancy angle θ1 swings (the paper's Fig. 1 maneuver) under a
+cosine time law slow enough for the actuator speed limit.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from kinematics import ActuatorSpec, Robot, SectionSpec, forward, redundancy_from_endpoints, solve
+
+from .model import OctArmModel
+
+
+def example_robot(name: str = "octarm-vi", angles_deg=(90.0, 210.0, 330.0)) -> Robot:
+    """Three sections with DESIGN §4's example numbers for the base, tapering to the tip."""
+    return Robot(
+        name=name,
+        sections=(
+            SectionSpec("base", 0.30, 0.45, 4.5, 0.055, 0.03),
+            SectionSpec("middle", 0.25, 0.40, 6.0, 0.045, 0.02),
+            SectionSpec("tip", 0.20, 0.35, 8.0, 0.035, 0.0),
+        ),
+        actuators=ActuatorSpec(angles_deg=tuple(angles_deg), ring_radius=(0.033, 0.027, 0.021),
+                               pressure_kpa=(0.0, 800.0), speed=0.10, acceleration=0.5),
+    )
+
+
+#: A curved start posture of :func:`example_robot`, well inside its limits.
+START = ((0.38, 1.2, 0.3), (0.33, 1.8, 2.1), (0.28, 2.5, -1.9))
+
+
+def self_motion(robot: Robot, start=START, swing: float = 0.5, duration: float = 1.0, waypoints: int = 41,
+                ) -> list[dict]:
+    """Waypoints (DESIGN §5 form) of a tip-fixed swing of θ1 by ``swing`` rad and back.
+
+    The time law is ``θ1(t) = θ1₀ + swing · sin²(π t / T)``; ``T`` is ``duration`` or longer
+    when the actuator speed limit needs it.
+    """
+    fk = forward([dict(s=s, kappa=k, phi=p) for s, k, p in start], robot.dead_lengths)
+    links = np.linalg.norm(np.diff(np.vstack([np.zeros(3), fk.boundaries]), axis=0), axis=1)
+    red = redundancy_from_endpoints(fk.boundaries)
+    u = np.linspace(0.0, 1.0, waypoints)
+    postures = []
+    hints = [p for _, _, p in start]
+    for x in u:
+        sol = solve(fk.tip, links, red.r1, red.theta1 + swing * math.sin(math.pi * x) ** 2, red.theta2,
+                    robot.dead_lengths, robot.limits, hints)
+        if not sol.valid:
+            raise ValueError(f"self_motion: swing {swing} rad leaves the limits of {robot.name!r}")
+        hints = [sec.phi for sec in sol.sections]
+        postures.append([[sec.s, sec.kappa, sec.phi] for sec in sol.sections])
+    q = np.array(postures)
+    lengths = OctArmModel(robot).lengths_from_sections(q)
+    # max |dl/dt| = max |dl/du| / T for this time law's derivative; 0.8 keeps 20 % headroom.
+    rate = np.max(np.abs(np.diff(lengths, axis=0))) / np.diff(u)[0]
+    T = max(duration, rate / (0.8 * robot.actuators.speed))
+    return [
+        {"t": float(x * T), "tip": fk.tip.tolist(),
+         "sections": [{"s": s, "kappa": k, "phi": p} for s, k, p in posture.tolist()]}
+        for x, posture in zip(u, q, strict=True)
+    ]
+
+
+def plan_document(robot: Robot, trajectory: list[dict]) -> dict:
+    """A planner-result-shaped document (DESIGN §5) around ``trajectory``."""
+    return {"id": "demo-self-motion", "status": "SUCCESS", "detail": "made by hardware.demo", "mode": "self_motion",
+            "planner": "none", "robot": robot.name, "trajectory": trajectory,
+            "metrics": {"duration": trajectory[-1]["t"] - trajectory[0]["t"]}}

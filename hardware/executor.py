@@ -1,0 +1,386 @@
+"""Stream a time-parameterized trajectory to a controller and watch it being followed.
+
+:class:`Executor` samples the trajectory's actuator lengths at ``rate_hz``, refuses it whole
+when any setpoint would break a limit, checks the start posture, then sends one setpoint per
+control period on a fixed deadline grid (late periods are skipped, never bunched, so timing
+does not drift and nothing stale is sent), reads feedback, and ends with a status and code:
+
+========== ======================== =====================================================
+status     code                     when
+========== ======================== =====================================================
+SUCCEEDED  OK                       every setpoint sent and the final posture reached
+FAILED     INVALID_TRAJECTORY       the trajectory does not fit the robot
+FAILED     LIMIT_VIOLATION          a setpoint would break a limit; nothing was sent
+FAILED     START_STATE_MISMATCH     the controller is not at the first waypoint
+FAILED     PATH_TOLERANCE_VIOLATED  feedback strayed from the setpoints
+FAILED     TIMED_OUT                duration monitor: longer than expected × 1.2 + 0.5 s
+FAILED     COMMUNICATION_FAILURE    link lost, or no feedback (controller stalled)
+FAILED     CONTROLLER_FAULT         the controller reported a fault (watchdog, limit, ...)
+CANCELED   CANCELED                 :meth:`Executor.cancel`; the controller holds
+========== ======================== =====================================================
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from enum import StrEnum
+
+import numpy as np
+
+from .controller import Controller, FeedbackSample
+from .errors import ConnectionLost, ControllerError, ControllerFault, LimitViolation
+from .model import OctArmModel
+from .tolerances import (
+    DURATION_MARGIN,
+    DURATION_SCALE,
+    FEEDBACK_TIMEOUT_MIN,
+    FEEDBACK_TIMEOUT_PERIODS,
+    GOAL_TOLERANCE,
+    PATH_TOLERANCE,
+    SPIN,
+    START_TOLERANCE,
+)
+from .trajectory import Trajectory, sample_lengths, trajectory_from_waypoints
+
+log = logging.getLogger(__name__)
+
+
+class Status(StrEnum):
+    PENDING = "PENDING"
+    RUNNING = "RUNNING"
+    SUCCEEDED = "SUCCEEDED"
+    FAILED = "FAILED"
+    CANCELED = "CANCELED"
+
+
+class Code(StrEnum):
+    OK = "OK"
+    CANCELED = "CANCELED"
+    INVALID_TRAJECTORY = "INVALID_TRAJECTORY"
+    LIMIT_VIOLATION = "LIMIT_VIOLATION"
+    START_STATE_MISMATCH = "START_STATE_MISMATCH"
+    PATH_TOLERANCE_VIOLATED = "PATH_TOLERANCE_VIOLATED"
+    TIMED_OUT = "TIMED_OUT"
+    COMMUNICATION_FAILURE = "COMMUNICATION_FAILURE"
+    CONTROLLER_FAULT = "CONTROLLER_FAULT"
+
+
+@dataclass(frozen=True)
+class ExecutionConfig:
+    """Tolerances and timing of an execution (defaults in :mod:`hardware.tolerances`).
+
+    start_tolerance, path_tolerance, goal_tolerance : float — max actuator length error [m]
+    duration_scale, duration_margin : abort after expected × scale + margin [s]
+    feedback_timeout : float or None — no feedback this long is a stall [s]; None: the larger
+        of 5 control periods, 3 controller feedback periods and 50 ms
+    start_feedback_timeout : float — wait this long for the first feedback [s]
+    progress_interval : float — time between progress events [s]
+    spin : float — poll (instead of sleep) this long before each deadline [s]; at most period / 4
+    """
+
+    start_tolerance: float = START_TOLERANCE
+    path_tolerance: float = PATH_TOLERANCE
+    goal_tolerance: float = GOAL_TOLERANCE
+    duration_scale: float = DURATION_SCALE
+    duration_margin: float = DURATION_MARGIN
+    feedback_timeout: float | None = None
+    start_feedback_timeout: float = 0.5
+    progress_interval: float = 0.05
+    spin: float = SPIN
+
+
+@dataclass
+class ExecutionRecord:
+    """The outcome of one execution (also the ``--json`` output of ``trunkplan execute``)."""
+
+    status: Status = Status.PENDING
+    code: Code | None = None
+    detail: str = ""
+    rate_hz: float = 0.0
+    setpoints_sent: int = 0
+    setpoints_planned: int = 0
+    max_tracking_error: float = 0.0
+    final_error: float | None = None
+    expected_duration: float = 0.0
+    duration: float = 0.0
+    missed_deadlines: int = 0
+    controller: str = ""
+    send_times: list[float] = field(default_factory=list, repr=False)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        del d["send_times"]
+        d["status"] = str(self.status)
+        d["code"] = None if self.code is None else str(self.code)
+        return d
+
+
+class _Stop(Exception):
+    """Internal: end the execution with this status, code and detail."""
+
+    def __init__(self, status: Status, code: Code, detail: str) -> None:
+        super().__init__(detail)
+        self.status, self.code, self.detail = status, code, detail
+
+
+Event = Mapping[str, object]
+
+
+class Executor:
+    """Runs trajectories on one controller, one at a time.
+
+    controller : Controller — open
+    model : OctArmModel, optional — default the controller's
+    config : ExecutionConfig, optional
+
+    :meth:`execute` blocks; :meth:`start` runs it in a thread. Events passed to ``on_event``
+    (from the executing thread; keep the callback short) are dicts with ``type`` one of
+    ``status`` (status, code, detail), ``progress`` (t, fraction, setpoints_sent, tracking_error)
+    and ``final`` (record).
+    """
+
+    def __init__(self, controller: Controller, model: OctArmModel | None = None,
+                 config: ExecutionConfig | None = None) -> None:
+        self.controller = controller
+        self.model = model or controller.model
+        self.config = config or ExecutionConfig()
+        self.record = ExecutionRecord()
+        self._cancel = threading.Event()
+        self._wake = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._done = threading.Event()
+        self._on_event: Callable[[Event], None] | None = None
+        self._t0: float | None = None
+
+    @property
+    def status(self) -> Status:
+        return self.record.status
+
+    # --- public API ---------------------------------------------------------------------------
+    def start(self, trajectory, rate_hz: float = 100.0, on_event: Callable[[Event], None] | None = None
+              ) -> threading.Thread:
+        """Run :meth:`execute` in a daemon thread; returns it."""
+        self._thread = threading.Thread(target=self.execute, args=(trajectory, rate_hz, on_event),
+                                        name="executor", daemon=True)
+        self._thread.start()
+        return self._thread
+
+    def cancel(self) -> None:
+        """Stop within one control period; the controller is told to hold."""
+        self._cancel.set()
+        self._wake.set()
+
+    def wait(self, timeout: float | None = None) -> ExecutionRecord:
+        """Block until the execution ends (or ``timeout``); returns the record."""
+        self._done.wait(timeout)
+        return self.record
+
+    def execute(self, trajectory: Trajectory | Sequence[Mapping], rate_hz: float = 100.0,
+                on_event: Callable[[Event], None] | None = None) -> ExecutionRecord:
+        """Stream ``trajectory`` at ``rate_hz``; returns the final :class:`ExecutionRecord`."""
+        if self.record.status != Status.PENDING:
+            raise RuntimeError("executor: one execution per Executor; make a new one")
+        self._on_event = on_event
+        rec = self.record
+        rec.rate_hz = float(rate_hz)
+        rec.controller = self.controller.url
+        self.controller.add_listener(self._wake.set)
+        try:
+            times, lengths, pressures = self._prepare(trajectory, rate_hz)
+            self._check_start(lengths[0])
+            self._set_status(Status.RUNNING, None, "streaming")
+            self._stream(times, lengths, pressures, rate_hz)
+            self._finish(Status.SUCCEEDED, Code.OK, "trajectory executed")
+        except _Stop as stop:
+            if stop.code not in (Code.INVALID_TRAJECTORY, Code.LIMIT_VIOLATION):  # those sent nothing
+                self._hold()
+            self._finish(stop.status, stop.code, stop.detail)
+        except Exception as exc:  # never leave a trunk moving because of a bug here
+            log.exception("executor: unexpected error")
+            self._hold()
+            self._finish(Status.FAILED, Code.CONTROLLER_FAULT, f"internal error: {exc!r}")
+        finally:
+            self.controller.remove_listener(self._wake.set)
+        return rec
+
+    # --- phases -------------------------------------------------------------------------------
+    def _prepare(self, trajectory, rate_hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Sample and check everything before anything moves."""
+        if not (isinstance(rate_hz, int | float) and 1.0 <= rate_hz <= 2000.0):
+            raise _Stop(Status.FAILED, Code.INVALID_TRAJECTORY, f"rate_hz: expected 1..2000 Hz, got {rate_hz!r}")
+        try:
+            traj = trajectory if isinstance(trajectory, Trajectory) else trajectory_from_waypoints(trajectory)
+        except ValueError as exc:
+            raise _Stop(Status.FAILED, Code.INVALID_TRAJECTORY, str(exc)) from exc
+        m = self.model
+        if traj.sections.shape[1] != m.n:
+            raise _Stop(Status.FAILED, Code.INVALID_TRAJECTORY,
+                        f"trajectory: waypoints have {traj.sections.shape[1]} sections, robot "
+                        f"{m.robot.name!r} has {m.n}")
+        try:
+            m.check_sections(traj.sections, "waypoint")
+            wp_lengths = m.lengths_from_sections(traj.sections)
+            m.check_lengths(wp_lengths, "waypoint")
+            m.check_pressures(m.pressures_from_lengths(wp_lengths), "waypoint")
+            m.check_speeds(traj.t, wp_lengths, "waypoint")
+            times, lengths = sample_lengths(traj.t, wp_lengths, rate_hz)
+            pressures = m.pressures_from_lengths(lengths)
+            # Interpolated setpoints stay inside convex length and pressure limits; curvature is
+            # not convex in lengths, so check what will actually be sent.
+            m.check_sections(m.sections_from_lengths(lengths), "setpoint")
+        except (LimitViolation, ValueError) as exc:
+            raise _Stop(Status.FAILED, Code.LIMIT_VIOLATION, f"refused before start: {exc}") from exc
+        self.record.expected_duration = traj.duration
+        self.record.setpoints_planned = len(times)
+        return times, lengths, pressures
+
+    def _check_start(self, first: np.ndarray) -> None:
+        ctl = self.controller
+        try:
+            if ctl.fault is not None:  # a fault of an earlier execution: the controller holds; start over
+                ctl.reset()
+            fb = ctl.wait_feedback(time.monotonic(), self.config.start_feedback_timeout)
+        except ControllerError as exc:
+            raise _Stop(Status.FAILED, Code.COMMUNICATION_FAILURE, str(exc)) from exc
+        if fb is None:
+            raise _Stop(Status.FAILED, Code.COMMUNICATION_FAILURE,
+                        f"no feedback from {ctl.url} within {self.config.start_feedback_timeout} s")
+        err = np.abs(fb.lengths - first)
+        i, j = np.unravel_index(int(np.argmax(err)), err.shape)
+        if err[i, j] > self.config.start_tolerance:
+            raise _Stop(Status.FAILED, Code.START_STATE_MISMATCH,
+                        f"controller posture is {err[i, j] * 1e3:.1f} mm from the first waypoint at "
+                        f"{self.model._actuator_name(i, j)} (start tolerance "
+                        f"{self.config.start_tolerance * 1e3:.1f} mm)")
+
+    def _stream(self, times: np.ndarray, lengths: np.ndarray, pressures: np.ndarray, rate_hz: float) -> None:
+        ctl, cfg, rec = self.controller, self.config, self.record
+        period = 1.0 / rate_hz
+        spin = min(cfg.spin, period / 4)
+        hello = ctl.controller_hello
+        fb_period = 1.0 / hello.rate_hz if hello is not None and hello.rate_hz > 0 else 0.0
+        fb_timeout = cfg.feedback_timeout or max(FEEDBACK_TIMEOUT_PERIODS * period, 3 * fb_period,
+                                                 FEEDBACK_TIMEOUT_MIN)
+        limit = rec.expected_duration * cfg.duration_scale + cfg.duration_margin
+        last = len(times) - 1
+        commanded: dict[int, int] = {}  # seq -> sample index, for tracking error
+        final_seq: int | None = None
+        next_progress = 0.0
+        t0 = self._t0 = time.monotonic()
+        k = 0
+        while True:
+            deadline = t0 + k * period
+            if self._wait_until(deadline, spin):
+                self._raise_link_failures()
+                continue  # woken early by a fault or link loss that is not ours to act on
+            now = time.monotonic()
+            if self._cancel.is_set():
+                raise _Stop(Status.CANCELED, Code.CANCELED, f"canceled at t = {now - t0:.3f} s")
+            late = int((now - deadline) / period)
+            if late:  # missed whole periods: skip them (sending their setpoints now would be stale)
+                k += late
+                rec.missed_deadlines += late
+            self._raise_link_failures()
+            fb = ctl.latest_feedback()
+            if fb is None or now - fb.received > fb_timeout:
+                age = "never" if fb is None else f"{(now - fb.received) * 1e3:.0f} ms ago"
+                raise _Stop(Status.FAILED, Code.COMMUNICATION_FAILURE,
+                            f"no feedback from {ctl.url} (last {age}, timeout {fb_timeout * 1e3:.0f} ms): "
+                            "controller stalled")
+            error = self._tracking_error(fb, commanded, lengths)
+            if error is not None:
+                rec.max_tracking_error = max(rec.max_tracking_error, error)
+                if error > cfg.path_tolerance:
+                    raise _Stop(Status.FAILED, Code.PATH_TOLERANCE_VIOLATED,
+                                f"tracking error {error * 1e3:.1f} mm above {cfg.path_tolerance * 1e3:.1f} mm "
+                                f"at t = {now - t0:.3f} s")
+            if now - t0 > limit:
+                raise _Stop(Status.FAILED, Code.TIMED_OUT,
+                            f"running {now - t0:.2f} s, over the limit {limit:.2f} s (expected "
+                            f"{rec.expected_duration:.2f} s × {cfg.duration_scale} + {cfg.duration_margin} s)")
+            if final_seq is not None and fb.ack_seq >= final_seq:
+                final_err = float(np.max(np.abs(fb.lengths - lengths[last])))
+                rec.final_error = final_err
+                if final_err <= cfg.goal_tolerance:
+                    self._hold()
+                    return
+            idx = min(k, last)
+            try:
+                seq = ctl.send_setpoint(pressures[idx])
+            except ControllerError as exc:
+                self._raise_link_failures()
+                raise _Stop(Status.FAILED, Code.COMMUNICATION_FAILURE, str(exc)) from exc
+            rec.send_times.append(time.monotonic())
+            rec.setpoints_sent += 1
+            commanded[seq] = idx
+            if idx == last and final_seq is None:
+                final_seq = seq
+            if now >= next_progress:
+                next_progress = now + cfg.progress_interval
+                self._emit({"type": "progress", "t": float(times[idx] - times[0]),
+                            "fraction": float(idx / last) if last else 1.0,
+                            "setpoints_sent": rec.setpoints_sent, "tracking_error": error})
+            k += 1
+
+    # --- helpers ------------------------------------------------------------------------------
+    def _wait_until(self, deadline: float, spin: float) -> bool:
+        """Sleep until ``deadline`` (monotonic s); True when woken early by a listener.
+
+        The OS wakes a sleeping thread up to a millisecond late on a busy machine, so the
+        last ``spin`` seconds are spent polling (yielding the GIL), which keeps send jitter
+        to tens of microseconds. Cancel and link loss end the wait at once.
+        """
+        remaining = deadline - spin - time.monotonic()
+        if remaining > 0 and self._wake.wait(remaining):
+            self._wake.clear()
+            return not self._cancel.is_set()
+        while time.monotonic() < deadline and not self._cancel.is_set():
+            time.sleep(0)
+        return False
+
+    def _raise_link_failures(self) -> None:
+        try:
+            self.controller.raise_if_failed()
+        except ConnectionLost as exc:
+            raise _Stop(Status.FAILED, Code.COMMUNICATION_FAILURE, str(exc)) from exc
+        except ControllerFault as exc:
+            raise _Stop(Status.FAILED, Code.CONTROLLER_FAULT, str(exc)) from exc
+
+    @staticmethod
+    def _tracking_error(fb: FeedbackSample, commanded: dict[int, int], lengths: np.ndarray) -> float | None:
+        idx = commanded.get(fb.ack_seq)
+        if idx is None:
+            return None
+        for seq in [s for s in commanded if s < fb.ack_seq]:
+            del commanded[seq]
+        return float(np.max(np.abs(fb.lengths - lengths[idx])))
+
+    def _hold(self) -> None:
+        with contextlib.suppress(ControllerError):
+            self.controller.hold()
+
+    def _set_status(self, status: Status, code: Code | None, detail: str) -> None:
+        self.record.status, self.record.code, self.record.detail = status, code, detail
+        self._emit({"type": "status", "status": str(status), "code": None if code is None else str(code),
+                    "detail": detail})
+
+    def _finish(self, status: Status, code: Code, detail: str) -> None:
+        rec = self.record
+        if self._t0 is not None:
+            rec.duration = time.monotonic() - self._t0
+        self._set_status(status, code, detail)
+        self._emit({"type": "final", "record": rec.to_dict()})
+        self._done.set()
+
+    def _emit(self, event: Event) -> None:
+        if self._on_event is None:
+            return
+        try:
+            self._on_event(event)
+        except Exception:  # a broken listener must not stop a moving trunk mid-way
+            log.exception("executor: on_event callback failed")

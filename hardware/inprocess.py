@@ -1,0 +1,93 @@
+"""In-process backend ``sim://``: a :class:`SimCore` ticking in a thread, no socket.
+
+Bytes still go through the wire protocol both ways, so this backend exercises the same
+encoding, checks and state machine as ``tcp://``; it only skips the kernel. Useful where a
+port is unwelcome (unit tests, the service's default), and it can fail on purpose: :meth:`kill`
+drops the link as a dead controller would, :meth:`stall` freezes it as a hung one would.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from kinematics import Robot
+
+from .controller import Controller, register_backend
+from .simcore import SimCore
+
+
+@register_backend
+class InProcessController(Controller):
+    """A simulated controller in this process.
+
+    start, core options : see :class:`SimCore` (``rate_hz``, ``watchdog_s``, ``tau``)
+    """
+
+    scheme = "sim"
+
+    def __init__(self, robot: Robot, start=None, *, timeout: float = 2.0, **core_options) -> None:
+        super().__init__(robot, timeout=timeout)
+        self.core = SimCore(robot, start, **core_options)
+        self._stop = threading.Event()
+        self._stalled = threading.Event()
+        self._dead = False
+        self._ticker: threading.Thread | None = None
+        self._inbox_lock = threading.Lock()
+
+    @classmethod
+    def from_url(cls, rest: str, robot: Robot, **kw) -> InProcessController:
+        if rest:
+            raise ValueError(f"controller: sim:// takes no address, got sim://{rest}")
+        return cls(robot, **kw)
+
+    def _open(self) -> None:
+        self.core.connect()
+        self._ticker = threading.Thread(target=self._tick_loop, name="sim-ticker", daemon=True)
+        self._ticker.start()
+
+    def _tick_loop(self) -> None:
+        period = 1.0 / self.core.rate_hz
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            if not self._stalled.is_set():
+                for data in self.core.tick(time.monotonic()):
+                    self._deliver(data)
+            next_t += period
+            now = time.monotonic()
+            next_t = max(next_t, now)
+            self._stop.wait(next_t - now)
+
+    def _send(self, data: bytes) -> None:
+        if self._dead:
+            raise BrokenPipeError("simulated controller is gone")
+        if self._stalled.is_set():
+            return  # a hung controller reads nothing
+        with self._inbox_lock:
+            replies, close = self.core.receive(data, time.monotonic())
+        for r in replies:
+            self._deliver(r)
+        if close:
+            self._drop("controller closed the connection")
+
+    def _drop(self, reason: str) -> None:
+        self._dead = True
+        self._stop.set()
+        self.core.disconnect()
+        self._link_down(reason)
+
+    def kill(self) -> None:
+        """Fault injection: the controller vanishes (as a killed process does)."""
+        self._drop("connection reset by the controller")
+
+    def stall(self) -> None:
+        """Fault injection: the controller stops reading and sending, the link stays up."""
+        self._stalled.set()
+
+    def _close(self) -> None:
+        self._stop.set()
+        if self._ticker is not None and self._ticker is not threading.current_thread():
+            self._ticker.join(timeout=1.0)
+        if not self._dead:
+            self._dead = True
+            self.core.disconnect()

@@ -1,0 +1,220 @@
+"""The simulated OctArm controller as an asyncio TCP server (one client at a time).
+
+Run it on its own with ``trunkplan controller-sim`` or ``python -m hardware.sim --robot FILE``;
+:class:`SimulatorThread` runs one in a background thread (the embedded controller of
+``trunkplan execute`` and the tests).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from kinematics import Robot
+
+from .simcore import SimCore
+from .tolerances import SIM_RATE_HZ, SIM_TAU, WATCHDOG
+
+
+class SimulatedController:
+    """asyncio server around a :class:`SimCore`.
+
+    core : SimCore
+    host, port : where to listen; port 0 picks a free one (see :attr:`port` after :meth:`start`)
+    """
+
+    def __init__(self, core: SimCore, host: str = "127.0.0.1", port: int = 9750) -> None:
+        self.core = core
+        self.host, self.port = host, port
+        self._server: asyncio.Server | None = None
+        self._writer: asyncio.StreamWriter | None = None
+        self._ticker: asyncio.Task | None = None
+
+    async def start(self) -> None:
+        self._server = await asyncio.start_server(self._client, self.host, self.port)
+        self.port = self._server.sockets[0].getsockname()[1]
+        self._ticker = asyncio.get_running_loop().create_task(self._tick_loop())
+
+    async def stop(self) -> None:
+        if self._ticker is not None:
+            self._ticker.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._ticker
+        if self._writer is not None:
+            self._writer.close()
+        if self._server is not None:
+            self._server.close()
+            await self._server.wait_closed()
+
+    async def _tick_loop(self) -> None:
+        # Deadlines on a fixed grid so the control rate does not drift with processing time.
+        loop = asyncio.get_running_loop()
+        period = 1.0 / self.core.rate_hz
+        next_t = loop.time()
+        while True:
+            for data in self.core.tick(time.monotonic()):
+                if self._writer is not None and not self._writer.is_closing():
+                    self._writer.write(data)
+            next_t += period
+            now = loop.time()
+            if next_t < now:  # fell behind (machine busy): skip ticks rather than burst
+                next_t = now
+            await asyncio.sleep(next_t - now)
+
+    async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        sock = writer.get_extra_info("socket")
+        if sock is not None:
+            import socket
+
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        if self._writer is not None:
+            writer.write(self.core.busy_reply())
+            await self._shut(writer)
+            return
+        self._writer = writer
+        self.core.connect()
+        try:
+            while True:
+                data = await reader.read(65536)
+                if not data:
+                    self.core.end_of_stream()
+                    break
+                replies, close = self.core.receive(data, time.monotonic())
+                for r in replies:
+                    writer.write(r)
+                if close:
+                    break
+        except (ConnectionError, OSError):
+            pass
+        finally:
+            self._writer = None
+            self.core.disconnect()
+            await self._shut(writer)
+
+    @staticmethod
+    async def _shut(writer: asyncio.StreamWriter) -> None:
+        with contextlib.suppress(ConnectionError, OSError):
+            await writer.drain()
+        writer.close()
+        with contextlib.suppress(ConnectionError, OSError):
+            await writer.wait_closed()
+
+
+class SimulatorThread:
+    """A :class:`SimulatedController` on its own event loop in a daemon thread.
+
+    Same parameters as :class:`SimCore`, plus host and port (default 0: a free port).
+    """
+
+    def __init__(self, robot: Robot, start=None, *, host: str = "127.0.0.1", port: int = 0, **core_options) -> None:
+        self.core = SimCore(robot, start, **core_options)
+        self.server = SimulatedController(self.core, host, port)
+        self._loop = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self._loop.run_forever, name="controller-sim", daemon=True)
+        self._stopped = False
+
+    @property
+    def url(self) -> str:
+        return f"tcp://{self.server.host}:{self.server.port}"
+
+    def start(self) -> SimulatorThread:
+        self._thread.start()
+        asyncio.run_coroutine_threadsafe(self.server.start(), self._loop).result(timeout=5)
+        return self
+
+    def stop(self) -> None:
+        if self._stopped:
+            return
+        self._stopped = True
+        if self._thread.is_alive():
+            asyncio.run_coroutine_threadsafe(self.server.stop(), self._loop).result(timeout=5)
+            self._loop.call_soon_threadsafe(self._loop.stop)
+            self._thread.join(timeout=5)
+        self._loop.close()
+
+    def __enter__(self) -> SimulatorThread:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+# --- command line (also ``trunkplan controller-sim``) ---------------------------------------------
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    parser.add_argument("--port", type=int, default=9750, help="TCP port (default 9750; 0 picks a free one)")
+    parser.add_argument("--robot", default="scenes/robots/octarm-vi.yaml", help="robot file (trunkplan-robot/1)")
+    parser.add_argument("--rate-hz", type=float, default=SIM_RATE_HZ, help="control and feedback rate [Hz]")
+    parser.add_argument("--watchdog-ms", type=float, default=WATCHDOG * 1e3, help="watchdog period [ms]")
+    parser.add_argument("--tau", type=float, default=SIM_TAU, help="actuator time constant [s]")
+    start = parser.add_mutually_exclusive_group()
+    start.add_argument("--start", help="initial posture, JSON list of {s, kappa, phi} (default: straight, mid length)")
+    start.add_argument("--start-plan", help="take the initial posture from a plan's first waypoint")
+
+
+def start_from_args(args: argparse.Namespace) -> np.ndarray | None:
+    """The initial posture the options ask for; ValueError names the option."""
+    if args.start:
+        try:
+            return np.array([[q["s"], q["kappa"], q["phi"]] for q in json.loads(args.start)], dtype=float)
+        except (ValueError, TypeError, KeyError) as exc:
+            raise ValueError(f"--start: expected a JSON list of {{s, kappa, phi}}: {exc}") from exc
+    if args.start_plan:
+        from .trajectory import trajectory_from_plan
+
+        path = Path(args.start_plan)
+        try:
+            plan = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"--start-plan {path}: {exc}") from exc
+        return trajectory_from_plan(plan, str(path)).sections[0]
+    return None
+
+
+async def _serve(core: SimCore, host: str, port: int) -> None:
+    server = SimulatedController(core, host, port)
+    await server.start()
+    # One line on stdout so scripts (and tests) learn the port when they asked for 0.
+    print(f"controller-sim: robot {core.robot.name} listening on tcp://{server.host}:{server.port}", flush=True)
+    try:
+        await asyncio.Event().wait()
+    finally:
+        await server.stop()
+
+
+def run(args: argparse.Namespace) -> int:
+    from .robotfile import RobotFileError, load_robot
+
+    try:
+        robot = load_robot(args.robot)
+        core = SimCore(robot, start_from_args(args), rate_hz=args.rate_hz, watchdog_s=args.watchdog_ms / 1e3,
+                       tau=args.tau)
+    except (RobotFileError, ValueError) as exc:
+        print(f"controller-sim: {exc}", file=sys.stderr)
+        return 2
+    try:
+        asyncio.run(_serve(core, args.host, args.port))
+    except OSError as exc:
+        print(f"controller-sim: cannot listen on {args.host}:{args.port}: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m hardware.sim", description="simulated OctArm controller")
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

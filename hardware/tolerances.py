@@ -1,0 +1,48 @@
+"""Every default tolerance and timing constant of the hardware package, each with its reason."""
+
+#: Actuator-length slack in limit checks [m]: a setpoint computed from a limit-exact
+#: posture must not be refused for float round-off (1 µm is far below encoder resolution).
+LENGTH_SLACK = 1e-6
+
+#: Pressure slack in limit checks [kPa], for the same reason.
+PRESSURE_SLACK = 1e-6
+
+#: Relative slack on the actuator speed limit: the planner's time law is built on samples,
+#: so a segment between two waypoints may exceed the limit by a few percent of discretisation.
+SPEED_REL = 0.05
+
+#: Start tolerance [m], max actuator-length difference between the controller's measured
+#: posture and the first waypoint (MoveIt's allowed_start_tolerance idea). 5 mm is a few
+#: string-encoder counts on an OctArm and well below a visible posture change.
+START_TOLERANCE = 0.005
+
+#: Path tolerance [m]: abort when a measured actuator length is further than this from the
+#: setpoint it acknowledges. First-order lag at 0.1 m/s and tau = 20 ms is 2 mm, so 20 mm
+#: means the trunk is not following (blocked, slipping, wrong calibration).
+PATH_TOLERANCE = 0.02
+
+#: Goal tolerance [m]: after the last setpoint the executor keeps commanding the final
+#: posture until every actuator is this close, then holds.
+GOAL_TOLERANCE = 0.002
+
+#: Duration monitor: abort after expected * DURATION_SCALE + DURATION_MARGIN seconds.
+DURATION_SCALE = 1.2
+DURATION_MARGIN = 0.5
+
+#: No feedback for this many control periods (and at least FEEDBACK_TIMEOUT_MIN s) means the
+#: controller stalled: a live controller sends feedback at its control rate.
+FEEDBACK_TIMEOUT_PERIODS = 5
+FEEDBACK_TIMEOUT_MIN = 0.05
+
+#: Time before each send deadline the executor polls instead of sleeping [s]: a sleeping thread
+#: wakes up to ~1 ms late on a loaded machine, which alone would break the 2 ms p99 jitter target.
+SPIN = 0.001
+
+#: Controller watchdog [s]: no setpoint for this long while streaming -> hold and fault.
+WATCHDOG = 0.1
+
+#: Time constant of the simulated actuators' first-order response [s].
+SIM_TAU = 0.02
+
+#: Control (and feedback) rate of the simulated controller [Hz].
+SIM_RATE_HZ = 500.0
