@@ -35,12 +35,13 @@ START = ((0.38, 1.2, 0.3), (0.33, 1.8, 2.1), (0.28, 2.5, -1.9))
 
 
 def self_motion(robot: Robot, start=START, swing: float = 0.5, duration: float = 1.0, waypoints: int = 41,
-                ) -> list[dict]:
-    """Waypoints (DESIGN §5 form) of a tip-fixed swing of θ1 by ``swing`` rad and back.
+                back: bool = True) -> list[dict]:
+    """Waypoints (DESIGN §5 form) of a tip-fixed swing of θ1 by ``swing`` rad (and back).
 
-    The time law is ``θ1(t) = θ1₀ + swing · sin²(π t / T)``; ``T`` is ``duration`` or longer
-    when the actuator speed limit needs it.
+    The time law is ``θ1(t) = θ1₀ + swing · sin²(π t / T)`` (one way: ``sin²(π t / 2T)``); ``T`` is
+    ``duration`` or longer when the actuator speed limit needs it.
     """
+    half = 1.0 if back else 0.5
     fk = forward([dict(s=s, kappa=k, phi=p) for s, k, p in start], robot.dead_lengths)
     links = np.linalg.norm(np.diff(np.vstack([np.zeros(3), fk.boundaries]), axis=0), axis=1)
     red = redundancy_from_endpoints(fk.boundaries)
@@ -48,7 +49,7 @@ def self_motion(robot: Robot, start=START, swing: float = 0.5, duration: float =
     postures = []
     hints = [p for _, _, p in start]
     for x in u:
-        sol = solve(fk.tip, links, red.r1, red.theta1 + swing * math.sin(math.pi * x) ** 2, red.theta2,
+        sol = solve(fk.tip, links, red.r1, red.theta1 + swing * math.sin(half * math.pi * x) ** 2, red.theta2,
                     robot.dead_lengths, robot.limits, hints)
         if not sol.valid:
             raise ValueError(f"self_motion: swing {swing} rad leaves the limits of {robot.name!r}")

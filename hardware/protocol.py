@@ -81,7 +81,7 @@ class Hello:
     rate_hz: float = 0.0  # sender's control (or streaming) rate
     watchdog_s: float = 0.0  # controller's watchdog; 0 from the adapter
     type = MsgType.HELLO
-    _S = struct.Struct(">BBffH")
+    _S = struct.Struct(">BBddH")
 
     def payload(self) -> bytes:
         name = self.robot.encode("utf-8")

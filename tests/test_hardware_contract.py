@@ -1,0 +1,308 @@
+"""One contract suite, run against every controller backend (tcp:// over a real socket to the
+asyncio simulated controller, and the in-process sim://)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from hardware.controller import BACKENDS, Controller, controller_from_url
+from hardware.demo import START, example_robot, self_motion
+from hardware.errors import ConnectionLost, ControllerFault, HandshakeError, LimitViolation
+from hardware.executor import Code, ExecutionConfig, Executor, Status
+from hardware.protocol import ControllerState
+from hardware.sim import SimulatorThread
+from hardware.simcore import SimCore
+from kinematics import ActuatorSpec, Robot, forward
+
+ROBOT = example_robot()
+START_Q = np.array(START)
+WATCHDOG = 0.05
+
+
+def eventually(predicate, timeout: float = 1.0) -> bool:
+    """Poll ``predicate`` (the controller sees frames a moment after they are sent)."""
+    end = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > end:
+            return False
+        time.sleep(0.001)
+    return True
+
+
+@dataclass
+class Rig:
+    controller: Controller
+    core: SimCore
+
+
+@pytest.fixture(params=sorted(BACKENDS) if BACKENDS else ["sim", "tcp"])
+def make_rig(request):
+    made: list = []
+
+    def make(robot: Robot = ROBOT, start=START_Q, *, controller_robot: Robot | None = None, **core) -> Rig:
+        core.setdefault("watchdog_s", WATCHDOG)
+        if request.param == "tcp":
+            sim = SimulatorThread(controller_robot or robot, start, **core).start()
+            made.append(sim)
+            ctl = controller_from_url(sim.url, robot)
+            rig = Rig(ctl, sim.core)
+        else:
+            ctl = controller_from_url("sim://", robot, start=start, **core)
+            rig = Rig(ctl, ctl.core)
+            if controller_robot is not None:  # a controller configured for another robot
+                rig.core = ctl.core = SimCore(controller_robot, start, **core)
+        made.append(ctl)
+        return rig
+
+    yield make
+    for thing in reversed(made):
+        (thing.close if isinstance(thing, Controller) else thing.stop)()
+
+
+def test_both_backends_are_registered():
+    controller_from_url("sim://", ROBOT)  # importing registers them
+    assert {"tcp", "sim"} <= set(BACKENDS)
+    with pytest.raises(ValueError, match="expected one of"):
+        controller_from_url("udp://x:1", ROBOT)
+    with pytest.raises(ValueError, match="tcp://HOST:PORT"):
+        controller_from_url("tcp://localhost", ROBOT)
+
+
+def test_handshake_and_feedback_at_the_control_rate(make_rig):
+    rig = make_rig(rate_hz=200.0)
+    with rig.controller as ctl:
+        hello = ctl.controller_hello
+        assert (hello.robot, hello.n_sections, hello.n_actuators) == ("octarm-vi", 3, 3)
+        assert (hello.rate_hz, hello.watchdog_s) == (200.0, WATCHDOG)
+        first = ctl.wait_feedback(time.monotonic(), 1.0)
+        time.sleep(0.25)
+        last = ctl.latest_feedback()
+        rate = (last.seq - first.seq) / (last.received - first.received)
+        assert 150 < rate < 230
+        assert last.state == ControllerState.IDLE
+        np.testing.assert_allclose(last.sections, START_Q, atol=1e-12)  # encoders see the start posture
+        np.testing.assert_allclose(last.lengths, ctl.model.lengths_from_sections(START_Q), atol=1e-15)
+
+
+def test_setpoint_is_tracked_with_first_order_dynamics(make_rig):
+    rig = make_rig(tau=0.02)
+    with rig.controller as ctl:
+        model = ctl.model
+        target_q = START_Q.copy()
+        target_q[:, 0] += 0.01
+        target = model.lengths_from_sections(target_q)
+        start = model.lengths_from_sections(START_Q)
+        t_end = time.monotonic() + 0.2
+        while time.monotonic() < t_end:  # keep streaming so the watchdog stays quiet
+            seq = ctl.send_setpoint(model.pressures_from_lengths(target))
+            time.sleep(0.01)
+        fb = ctl.wait_feedback(time.monotonic(), 1.0)
+        assert fb.ack_seq == seq and fb.state == ControllerState.TRACKING
+        # 10 time constants: within e^-10 of the 10 mm step
+        np.testing.assert_allclose(fb.lengths, target, atol=0.01 * np.exp(-9) + 1e-12)
+        assert np.all(np.abs(fb.lengths - start) > 0.009)
+        np.testing.assert_allclose(fb.sections[:, 0], target_q[:, 0], atol=1e-5)
+        assert len(ctl.latencies) > 5 and max(ctl.latencies) < 0.05
+
+
+def test_hold_stops_where_the_trunk_is(make_rig):
+    rig = make_rig(tau=0.2)
+    with rig.controller as ctl:
+        target_q = START_Q.copy()
+        target_q[:, 0] += 0.02
+        ctl.send_setpoint(ctl.model.pressures_from_lengths(ctl.model.lengths_from_sections(target_q)))
+        time.sleep(0.03)
+        ctl.hold()
+        held = ctl.wait_feedback(time.monotonic() + 0.01, 1.0)
+        time.sleep(WATCHDOG * 2)  # no watchdog after a hold
+        later = ctl.wait_feedback(time.monotonic(), 1.0)
+        assert later.state == ControllerState.HOLDING and ctl.fault is None
+        np.testing.assert_allclose(later.lengths, held.lengths, atol=1e-6)
+        assert np.all(later.sections[:, 0] < target_q[:, 0] - 0.005)  # stopped part way
+
+
+def test_out_of_limit_setpoint_is_never_sent(make_rig):
+    rig = make_rig()
+    with rig.controller as ctl:
+        p = np.full((3, 3), 400.0)
+        p[2, 1] = 850.0
+        with pytest.raises(LimitViolation, match=r"section 3 actuator 2 \(210°\): pressure 850.0 kPa"):
+            ctl.send_setpoint(p)
+        with pytest.raises(ValueError, match=r"expected shape \(3, 3\)"):
+            ctl.send_setpoint(np.zeros((3, 2)))
+        time.sleep(0.02)
+        assert rig.core.stats.setpoints_received == 0
+
+
+def test_handshake_refused_for_another_robot(make_rig):
+    other = Robot("octarm-vii", ROBOT.sections, ROBOT.actuators)
+    rig = make_rig(robot=other, controller_robot=ROBOT)
+    with pytest.raises(HandshakeError, match="drives 'octarm-vi'.*not 'octarm-vii'"):
+        rig.controller.open()
+    assert rig.controller.lost is not None
+
+
+def test_close_is_idempotent_and_final(make_rig):
+    rig = make_rig()
+    ctl = rig.controller.open()
+    ctl.close()
+    ctl.close()
+    with pytest.raises(ConnectionLost):
+        ctl.send_setpoint(np.full((3, 3), 300.0))
+    with pytest.raises(Exception, match="closed"):
+        ctl.open()
+
+
+def test_watchdog_fires_when_the_adapter_stops_sending(make_rig):
+    rig = make_rig()
+    with rig.controller as ctl:
+        p = ctl.model.pressures_from_lengths(ctl.model.lengths_from_sections(START_Q))
+        for _ in range(5):
+            time.sleep(0.01)
+            ctl.send_setpoint(p)
+        t_stop = time.monotonic()
+        deadline = t_stop + 1.0
+        while ctl.fault is None and time.monotonic() < deadline:
+            time.sleep(0.002)
+        fired = time.monotonic() - t_stop
+        assert ctl.fault is not None and ctl.fault.code == "WATCHDOG"
+        assert WATCHDOG * 0.9 < fired < WATCHDOG + 0.03
+        assert ctl.wait_feedback(time.monotonic(), 1.0).state == ControllerState.FAULTED
+        with pytest.raises(ControllerFault, match="WATCHDOG"):
+            ctl.send_setpoint(p)
+        ctl.reset()  # a new handshake clears it
+        ctl.send_setpoint(p)
+
+
+# --- executor against every backend -----------------------------------------------------------
+TRAJ = self_motion(ROBOT, swing=0.4, duration=0.4, waypoints=21, back=False)
+
+
+def test_execution_succeeds_and_reaches_the_goal(make_rig):
+    rig = make_rig()
+    events = []
+    with rig.controller as ctl:
+        record = Executor(ctl).execute(TRAJ, rate_hz=200, on_event=events.append)
+        assert (record.status, record.code) == (Status.SUCCEEDED, Code.OK), record.detail
+        assert record.setpoints_planned == round(TRAJ[-1]["t"] * 200) + 1
+        assert record.setpoints_sent >= record.setpoints_planned - record.missed_deadlines  # late ones skipped
+        assert rig.core.stats.setpoints_applied == record.setpoints_sent
+        assert 0 < record.max_tracking_error < 0.005
+        assert record.final_error <= 0.002
+        # the tip the encoders imply is where the plan puts it (self-motion: the tip never moved)
+        final = [dict(zip(("s", "kappa", "phi"), q, strict=True)) for q in ctl.latest_feedback().sections]
+        tip = forward(final, ROBOT.dead_lengths).tip
+        np.testing.assert_allclose(tip, TRAJ[-1]["tip"], atol=0.005)
+        moved = ctl.model.lengths_from_sections(np.array([[q["s"], q["kappa"], q["phi"]]
+                                                          for q in TRAJ[-1]["sections"]]))
+        assert np.max(np.abs(moved - ctl.model.lengths_from_sections(START_Q))) > 0.003  # it did move
+        assert eventually(lambda: rig.core.stats.holds), "the executor holds at the end"
+    kinds = [e["type"] for e in events]
+    assert kinds[0] == "status" and kinds[-1] == "final" and "progress" in kinds
+    assert events[-1]["record"]["status"] == "SUCCEEDED"
+
+
+def test_500_hz_works(make_rig):
+    rig = make_rig()
+    with rig.controller as ctl:
+        record = Executor(ctl).execute(TRAJ, rate_hz=500)
+        assert (record.status, record.code) == (Status.SUCCEEDED, Code.OK), record.detail
+        assert record.setpoints_sent >= record.setpoints_planned - record.missed_deadlines
+
+
+def test_start_posture_mismatch(make_rig):
+    away = START_Q.copy()
+    away[1, 0] += 0.02
+    rig = make_rig(start=away)
+    with rig.controller as ctl:
+        record = Executor(ctl).execute(TRAJ, rate_hz=100)
+    assert (record.status, record.code) == (Status.FAILED, Code.START_STATE_MISMATCH)
+    assert "mm from the first waypoint at section 2" in record.detail
+    assert record.setpoints_sent == 0 and rig.core.stats.setpoints_received == 0
+
+
+def test_out_of_limit_trajectory_is_refused_whole(make_rig):
+    rig = make_rig()
+    bad = [dict(wp, sections=[dict(q) for q in wp["sections"]]) for wp in TRAJ]
+    bad[7]["sections"][2]["kappa"] = 9.0
+    with rig.controller as ctl:
+        record = Executor(ctl).execute(bad, rate_hz=100)
+    assert (record.status, record.code) == (Status.FAILED, Code.LIMIT_VIOLATION)
+    assert "waypoint 7: section 3: kappa = 9.0000" in record.detail
+    assert record.setpoints_sent == 0 and rig.core.stats.setpoints_received == 0
+
+
+def test_cancel_mid_stream_holds_within_one_period(make_rig):
+    rig = make_rig()
+    slow = self_motion(ROBOT, swing=0.3, duration=1.0)
+    with rig.controller as ctl:
+        ex = Executor(ctl)
+        ex.start(slow, rate_hz=100)
+        time.sleep(0.3)
+        assert ex.status == Status.RUNNING
+        sent_before = rig.core.stats.setpoints_received
+        t_cancel = time.monotonic()
+        ex.cancel()
+        record = ex.wait(2.0)
+        assert (record.status, record.code) == (Status.CANCELED, Code.CANCELED)
+        assert eventually(lambda: rig.core.stats.holds)
+        assert rig.core.stats.holds[-1] - t_cancel < 0.01  # within one 100 Hz period
+        assert rig.core.stats.setpoints_received - sent_before <= 1
+        a = ctl.wait_feedback(time.monotonic(), 1.0)
+        time.sleep(0.1)
+        b = ctl.wait_feedback(time.monotonic(), 1.0)
+        assert b.state == ControllerState.HOLDING
+        np.testing.assert_allclose(b.lengths, a.lengths, atol=2e-4)  # holding still
+
+
+def test_tracking_beyond_path_tolerance_aborts(make_rig):
+    rig = make_rig(tau=1.0)  # a trunk that barely follows (blocked, wrong calibration)
+    with rig.controller as ctl:
+        record = Executor(ctl, config=ExecutionConfig(path_tolerance=0.002)).execute(TRAJ, rate_hz=100)
+    assert (record.status, record.code) == (Status.FAILED, Code.PATH_TOLERANCE_VIOLATED)
+    assert "tracking error" in record.detail and record.max_tracking_error > 0.002
+
+
+def test_duration_monitor_times_out(make_rig):
+    rig = make_rig(tau=1.0)
+    with rig.controller as ctl:
+        cfg = ExecutionConfig(path_tolerance=1.0, duration_margin=0.1)
+        record = Executor(ctl, config=cfg).execute(TRAJ, rate_hz=100)
+    assert (record.status, record.code) == (Status.FAILED, Code.TIMED_OUT)
+    expected_limit = TRAJ[-1]["t"] * 1.2 + 0.1
+    assert expected_limit <= record.duration < expected_limit + 0.05
+
+
+def test_controller_fault_mid_stream(make_rig):
+    """The controller's pressure range is narrower than the adapter's: it refuses a setpoint."""
+    act = ROBOT.actuators
+    narrow = Robot(ROBOT.name, ROBOT.sections, ActuatorSpec(act.angles_deg, act.ring_radius, (0.0, 800.0),
+                                                            act.speed, act.acceleration,
+                                                            {"gain_kpa_per_m": 1000.0, "offset_kpa": 0.0}))
+    # adapter calibration 1250 kPa/m: only postures with every actuator below 0.64 m fit the controller
+    wide = Robot(ROBOT.name, ROBOT.sections, ActuatorSpec(act.angles_deg, act.ring_radius, (0.0, 1000.0),
+                                                          act.speed, act.acceleration,
+                                                          {"gain_kpa_per_m": 2000.0, "offset_kpa": 0.0}))
+    rig = make_rig(robot=wide, controller_robot=narrow)
+    with rig.controller as ctl:
+        record = Executor(ctl).execute(TRAJ, rate_hz=100)
+    assert (record.status, record.code) == (Status.FAILED, Code.CONTROLLER_FAULT)
+    assert "LIMIT" in record.detail and record.setpoints_sent >= 1
+    assert rig.core.stats.setpoints_applied == 0
+
+
+def test_execute_runs_in_a_thread_one_trajectory_per_executor(make_rig):
+    rig = make_rig()
+    with rig.controller as ctl:
+        ex = Executor(ctl)
+        done = threading.Event()
+        ex.start(TRAJ, 100, on_event=lambda e: done.set() if e["type"] == "final" else None)
+        assert done.wait(3.0)
+        assert ex.wait(0).status == Status.SUCCEEDED
+        with pytest.raises(RuntimeError, match="one execution per Executor"):
+            ex.execute(TRAJ)

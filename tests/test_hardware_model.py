@@ -1,0 +1,173 @@
+"""OctArm model: actuator layouts, pressures and calibration, limits, robot files."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+from hardware.demo import example_robot
+from hardware.errors import LimitViolation
+from hardware.model import OctArmModel
+from hardware.robotfile import RobotFileError, load_robot
+from kinematics import ActuatorSpec, Robot, SectionSpec
+
+LAYOUTS = [(90, 210, 330), (0, 120, 240), (0, 90, 180, 270), (10, 100, 250)]
+
+
+def robot_with(angles, calibration=None) -> Robot:
+    base = example_robot()
+    act = base.actuators
+    return Robot(base.name, base.sections, ActuatorSpec(tuple(angles), act.ring_radius, act.pressure_kpa,
+                                                        act.speed, act.acceleration, calibration))
+
+
+def random_postures(robot: Robot, count: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    q = np.empty((count, robot.n, 3))
+    for i, sec in enumerate(robot.sections):
+        q[:, i, 0] = rng.uniform(sec.s_min, sec.s_max, count)
+        q[:, i, 1] = rng.uniform(0.05, sec.kappa_max, count)
+        q[:, i, 2] = rng.uniform(-math.pi, math.pi, count)
+    return q
+
+
+@pytest.mark.parametrize("angles", LAYOUTS, ids=lambda a: "/".join(map(str, a)))
+def test_round_trip_through_lengths(angles):
+    model = OctArmModel(robot_with(angles))
+    q = random_postures(model.robot, 200, seed=len(angles))
+    L = model.lengths_from_sections(q)
+    assert L.shape == (200, 3, len(angles))
+    back = model.sections_from_lengths(L)
+    np.testing.assert_allclose(back[..., :2], q[..., :2], rtol=0, atol=1e-12)
+    dphi = np.angle(np.exp(1j * (back[..., 2] - q[..., 2])))
+    np.testing.assert_allclose(dphi, 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("angles", LAYOUTS, ids=lambda a: "/".join(map(str, a)))
+def test_round_trip_through_straight(angles):
+    """Bend in direction φ, pass straight, bend the other way: lengths and inverse are continuous."""
+    model = OctArmModel(robot_with(angles))
+    lam = np.linspace(-1.0, 1.0, 21)  # lam = 0 is exactly straight
+    phi = 0.7
+    theta = 0.9 * lam  # signed bending angle of each section along direction phi
+    q = np.zeros((lam.size, 3, 3))
+    q[..., 0] = [0.36, 0.31, 0.27]
+    q[..., 1] = (np.abs(theta)[:, None] / q[..., 0])
+    q[..., 2] = np.where(theta >= 0, phi, phi + math.pi)[:, None]
+    L = model.lengths_from_sections(q)
+    # l is linear in (s, θ cos φ, θ sin φ), which is linear in lam here: second differences vanish.
+    np.testing.assert_allclose(np.diff(L, 2, axis=0), 0.0, atol=1e-15)
+    back = model.sections_from_lengths(L, phi_hint=[0.25, 0.25, 0.25])
+    straight = back[10]
+    np.testing.assert_allclose(straight[:, 0], [0.36, 0.31, 0.27], atol=1e-15)
+    np.testing.assert_array_equal(straight[:, 1], 0.0)
+    np.testing.assert_array_equal(straight[:, 2], 0.25)  # φ undefined: the hint is kept
+    np.testing.assert_allclose(back[..., 1], q[..., 1], atol=1e-12)
+
+
+def test_lengths_match_geometry_of_a_bend_toward_an_actuator():
+    """Bending toward σ1 = 90°: actuator 1 is inside the bend, s(1 − κd); the others s(1 + κd/2)."""
+    model = OctArmModel(robot_with((90, 210, 330)))
+    s, kappa, d = 0.4, 2.0, 0.033
+    q = np.array([[s, kappa, math.pi / 2], [0.3, 0.0, 0.0], [0.25, 0.0, 0.0]])
+    L = model.lengths_from_sections(q)
+    np.testing.assert_allclose(L[0], [s * (1 - kappa * d), s * (1 + kappa * d / 2), s * (1 + kappa * d / 2)],
+                               rtol=1e-14)
+    np.testing.assert_allclose(L[1:], [[0.3] * 3, [0.25] * 3], rtol=1e-15)
+
+
+def test_default_calibration_maps_length_range_onto_pressure_range():
+    model = OctArmModel(example_robot())
+    assert model.calibration.assumed
+    # base: s in [0.30, 0.45], κ_max 4.5, d 0.033 -> lengths in [0.30·(1 − 0.1485), 0.45·(1 + 0.1485)]
+    lmin, lmax = 0.30 * (1 - 4.5 * 0.033), 0.45 * (1 + 4.5 * 0.033)
+    np.testing.assert_allclose([model.length_min[0, 0], model.length_max[0, 0]], [lmin, lmax], rtol=1e-14)
+    p = model.pressures_from_lengths(np.array([[lmin] * 3, [0.3] * 3, [0.25] * 3]))
+    np.testing.assert_allclose(p[0], 0.0, atol=1e-9)
+    straight_mid = model.pressures_from_lengths(np.full((3, 3), 0.3))
+    np.testing.assert_allclose(straight_mid[0], 800 * (0.3 - lmin) / (lmax - lmin), rtol=1e-12)
+    L = model.lengths_from_pressures(model.pressures_from_lengths(np.full((3, 3), 0.31)))
+    np.testing.assert_allclose(L, 0.31, rtol=1e-14)
+
+
+def test_pressures_saturate_to_the_range():
+    model = OctArmModel(example_robot())
+    at_max = model.lengths_from_pressures(np.full((3, 3), 800.0))
+    np.testing.assert_allclose(model.lengths_from_pressures(np.full((3, 3), 950.0)), at_max)
+    np.testing.assert_allclose(model.lengths_from_pressures(np.full((3, 3), -50.0)), model.length_min.repeat(3, 1))
+
+
+def test_calibration_from_robot_file_per_section_and_per_actuator():
+    cal = {"model": "affine", "gain_kpa_per_m": [2000.0, 2500.0, 3000.0],
+           "offset_kpa": [[-500.0, -510.0, -520.0], [-400.0, -400.0, -400.0], [-300.0, -300.0, -300.0]]}
+    model = OctArmModel(robot_with((90, 210, 330), cal))
+    assert not model.calibration.assumed
+    p = model.pressures_from_lengths(np.full((3, 3), 0.4))
+    np.testing.assert_allclose(p[0], [300.0, 290.0, 280.0])
+    np.testing.assert_allclose(p[1:, 0], [600.0, 900.0])
+
+
+@pytest.mark.parametrize(("cal", "message"), [
+    ({"gain_kpa_per_m": [1.0, 2.0], "offset_kpa": 0.0}, "gain_kpa_per_m: expected a number, 3 numbers"),
+    ({"gain_kpa_per_m": -1.0, "offset_kpa": 0.0}, "expected positive gains"),
+    ({"gain_kpa_per_m": 1.0}, "offset_kpa: missing"),
+    ({"model": "spline", "gain_kpa_per_m": 1.0, "offset_kpa": 0.0}, "only 'affine'"),
+])
+def test_bad_calibration_names_the_field(cal, message):
+    with pytest.raises(ValueError, match=message):
+        OctArmModel(robot_with((90, 210, 330), cal))
+
+
+def test_limit_checks_name_the_actuator():
+    model = OctArmModel(example_robot())
+    L = np.full((5, 3, 3), 0.3)
+    L[3, 1, 2] = 0.5  # middle section, actuator 3 (330°), too long
+    with pytest.raises(LimitViolation, match=r"waypoint 3: section 2 actuator 3 \(330°\): length 0.5000 m"):
+        model.check_lengths(L, "waypoint")
+    P = np.full((3, 3), 100.0)
+    P[0, 1] = 812.5
+    with pytest.raises(LimitViolation, match=r"section 1 actuator 2 \(210°\): pressure 812.5 kPa outside \[0, 800\]"):
+        model.check_pressures(P)
+    q = np.array([[[0.38, 0.0, 0.0], [0.33, 6.5, 0.0], [0.28, 0.0, 0.0]]])
+    with pytest.raises(LimitViolation, match=r"waypoint 0: section 2: kappa = 6.5000 1/m outside \[0, 6\]"):
+        model.check_sections(q)
+    t = np.array([0.0, 0.1])
+    L2 = np.stack([np.full((3, 3), 0.3), np.full((3, 3), 0.3)])
+    L2[1, 2, 0] += 0.02  # 0.2 m/s against 0.10 m/s
+    with pytest.raises(LimitViolation, match=r"waypoint 0->1 .*section 3 actuator 1 \(90°\): speed 0.200 m/s"):
+        model.check_speeds(t, L2)
+    model.check_lengths(model.length_max.repeat(3, 1))  # limit-exact is allowed
+
+
+def test_robot_file_round_trip_and_errors(tmp_path):
+    robot = example_robot()
+    doc = {"format": "trunkplan-robot/1", "name": robot.name,
+           "sections": [{"name": s.name, "length": [s.s_min, s.s_max], "max_curvature": s.kappa_max,
+                         "radius": s.radius, "dead_length": s.dead_length} for s in robot.sections],
+           "actuators": {"angles_deg": [90, 210, 330], "ring_radius": [0.033, 0.027, 0.021],
+                         "pressure_kpa": [0, 800], "speed": 0.1, "acceleration": 0.5}}
+    path = tmp_path / "octarm-vi.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    loaded = load_robot(path)
+    assert loaded.sections == robot.sections
+    assert loaded.actuators == robot.actuators
+    doc["actuators"]["ring_radius"] = [0.033, 0.027]
+    path.write_text(yaml.safe_dump(doc))
+    with pytest.raises(RobotFileError, match=r"octarm-vi.yaml: actuators.ring_radius: expected a list of 3"):
+        load_robot(path)
+    doc["actuators"]["ring_radius"] = [0.033, 0.027, 0.021]
+    doc["actuators"]["calibration"] = {"gain_kpa_per_m": "x", "offset_kpa": 0}
+    path.write_text(yaml.safe_dump(doc))
+    with pytest.raises(RobotFileError, match=r"actuators.calibration.gain_kpa_per_m: expected numbers"):
+        load_robot(path)
+    with pytest.raises(RobotFileError, match=r"nope.yaml: cannot read robot file"):
+        load_robot(tmp_path / "nope.yaml")
+
+
+def test_model_needs_actuators():
+    bare = Robot("bare", (SectionSpec("a", 0.3, 0.4, 4.0, 0.05),))
+    with pytest.raises(ValueError, match="no 'actuators' section"):
+        OctArmModel(bare)
