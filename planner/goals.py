@@ -1,0 +1,192 @@
+"""Goal states: valid, collision-free states that satisfy a goal, sampled in batches.
+
+Every goal form becomes a set of candidate states of the query's :class:`TrunkSpace`:
+
+* a tip (``posture``, ``goal``, and the path end of ``follow``): random links (when free),
+  normalized radii and dihedrals at that tip, solved in one batch;
+* a redundancy (``self_motion``): the given radii and dihedrals, with links sampled when free;
+* a section end (``self_motion``): boundary k at the point, tip held — the chain splits there
+  into two sub-chains, each sampled with the endpoint solver and joined.
+
+Candidates are filtered by IK and limits, then by the collision checker. None within limits
+means ``NO_IK_SOLUTION``; some within limits but all colliding means ``GOAL_IN_COLLISION``.
+Both are found in a few batches (tens of milliseconds), never by waiting for a timeout.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from kinematics import chain_redundancy_from_endpoints, solve_chain_many
+
+from .spaces import TrunkSpace, radii_from_normalized
+from .validity import Validity
+
+#: States drawn per batch when searching for goal states [-].
+BATCH = 4096
+
+#: Batches drawn before a goal is declared unreachable [-]: 8 × 4096 samples of the redundancy
+#: find in-limit postures of every reachable shipped goal many times over.
+MAX_BATCHES = 8
+
+#: Goal states handed to the planner [-]: several, so a blocked one does not doom the search.
+MAX_GOALS = 16
+
+#: Candidates whose clearance is evaluated to rank goal states [-].
+RANKED = 48
+
+#: A fixed-link chord must match the goal's geometry within this [m].
+_FIT_TOL = 1e-6
+
+
+@dataclass
+class GoalSet:
+    """Valid goal states (best first) or the reason there are none."""
+
+    X: np.ndarray
+    status: str = "SUCCESS"
+    detail: str = ""
+    within_limits: int = 0
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "SUCCESS"
+
+
+def _uniform_angles(rng, B: int, k: int) -> np.ndarray:
+    return rng.uniform(-math.pi, math.pi, (B, k))
+
+
+def _links(space: TrunkSpace, rng, B: int) -> np.ndarray:
+    if space.fixed_links is not None:
+        return np.broadcast_to(space.fixed_links, (B, space.n)).copy()
+    lb = space.link_bounds
+    return rng.uniform(lb[:, 0], lb[:, 1], (B, space.n))
+
+
+def _assemble(space: TrunkSpace, head: np.ndarray | None, links: np.ndarray, u: np.ndarray, th: np.ndarray):
+    parts = [] if head is None else [head]
+    if space.fixed_links is None:
+        parts.append(links)
+    parts += [u, th]
+    return np.concatenate(parts, axis=1)
+
+
+def tip_sampler(space: TrunkSpace, tip, head: np.ndarray | None):
+    """Sampler of states whose IK puts the tip at ``tip``; ``head`` is the state's head value."""
+
+    def draw(rng, B):
+        h = None if head is None else np.broadcast_to(head, (B, len(head)))
+        u = rng.uniform(0.0, 1.0, (B, max(space.n - 2, 0)))
+        return _assemble(space, h, _links(space, rng, B), u, _uniform_angles(rng, B, space.n_angles))
+
+    return draw
+
+
+def redundancy_sampler(space: TrunkSpace, radii, dihedrals):
+    """Sampler of fixed-tip states with the given radii [m] and dihedrals [rad], links free or fixed."""
+    radii = np.asarray(radii, dtype=float)
+    th = np.asarray(dihedrals, dtype=float)
+    R0 = float(np.linalg.norm(space.tip))
+
+    def draw(rng, B):
+        links = _links(space, rng, B)
+        u = np.empty((B, len(radii)))
+        ok = np.ones(B, dtype=bool)
+        R = np.full(B, R0)
+        for j in range(space.n - 1, 1, -1):
+            inner = links[:, :j]
+            lo = np.maximum(np.abs(R - links[:, j]), np.maximum(0.0, 2 * inner.max(axis=1) - inner.sum(axis=1)))
+            hi = np.minimum(R + links[:, j], inner.sum(axis=1))
+            r = radii[j - 2]
+            ok &= (r >= lo - 1e-9) & (r <= hi + 1e-9)
+            width = hi - lo
+            u[:, j - 2] = np.where(width > 1e-12, (r - lo) / np.where(width > 1e-12, width, 1.0), 0.5)
+            R = np.full(B, r)
+        X = _assemble(space, None, links, np.clip(u, 0.0, 1.0), np.broadcast_to(th, (B, len(th))))
+        return X[ok]
+
+    return draw
+
+
+def _sub_chain(rng, links: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Boundaries (B, m, 3) of m-link chains from the origin to ``target`` (3,), and a mask."""
+    B, m = links.shape
+    R = float(np.linalg.norm(target))
+    if m == 1:
+        return np.broadcast_to(target, (B, 1, 3)).copy(), np.abs(links[:, 0] - R) <= _FIT_TOL
+    radii, ok = radii_from_normalized(np.full(B, R), links, rng.uniform(0.0, 1.0, (B, max(m - 2, 0))))
+    sol = solve_chain_many(np.broadcast_to(target, (B, 3)), links, radii, _uniform_angles(rng, B, m - 1))
+    return sol.endpoints, ok & sol.exists
+
+
+def section_end_sampler(space: TrunkSpace, section: int, point):
+    """Sampler of fixed-tip states whose boundary after section ``section`` (1-based) is ``point``."""
+    q = np.asarray(point, dtype=float)
+    tip = np.asarray(space.tip, dtype=float)
+    k, n = section, space.n
+    lb = space.link_bounds
+
+    def draw(rng, B):
+        links = _links(space, rng, B)
+        if space.fixed_links is None:
+            # single-link sub-chains have their chord fixed by the geometry
+            if k == 1:
+                links[:, 0] = np.linalg.norm(q)
+            if n - k == 1:
+                links[:, -1] = np.linalg.norm(tip - q)
+        inb = np.all((links >= lb[:, 0] - _FIT_TOL) & (links <= lb[:, 1] + _FIT_TOL), axis=1)
+        A, okA = _sub_chain(rng, links[:, :k], q)
+        Bp, okB = _sub_chain(rng, links[:, k:], tip - q)
+        ends = np.concatenate([A, Bp + q], axis=1)
+        ok = inb & okA & okB
+        rows = []
+        for b in np.nonzero(ok)[0]:
+            ls, radii, dih = chain_redundancy_from_endpoints(ends[b])
+            rows.append(space.state_from_redundancy(tip, ls, radii, dih))
+        return np.array(rows).reshape(-1, space.dim)
+
+    return draw
+
+
+def find_goals(
+    validity: Validity,
+    draw,
+    rng: np.random.Generator,
+    rank,
+    what: str,
+    deadline: float,
+    max_goals: int = MAX_GOALS,
+) -> GoalSet:
+    """Draw candidate states in batches until enough valid ones are found, then rank them.
+
+    draw : (rng, B) -> states (≤ B, dim);  rank : (X, sol) -> costs (lower is better)
+    what : the goal in words, for the detail sentence;  deadline : perf_counter time to stop drawing
+    """
+    space = validity.space
+    valid_rows, within = [], 0
+    for i in range(MAX_BATCHES):
+        X = draw(rng, BATCH)
+        if len(X):
+            sol = space.solve(X)
+            within += int(sol.valid.sum())
+            ok = validity.states(X, sol)
+            if ok.any():
+                valid_rows.append(X[ok])
+        found = sum(len(v) for v in valid_rows)
+        if found >= RANKED or (i >= 1 and time.perf_counter() > deadline):
+            break
+    if not valid_rows:
+        if within == 0:
+            return GoalSet(np.empty((0, space.dim)), "NO_IK_SOLUTION",
+                           f"no posture within the section limits reaches {what}", 0)
+        return GoalSet(np.empty((0, space.dim)), "GOAL_IN_COLLISION",
+                       f"{within} postures within limits reach {what}, but every one collides", within)
+    X = np.concatenate(valid_rows)[:RANKED]
+    sol = space.solve(X)
+    order = np.argsort(rank(X, sol), kind="stable")
+    return GoalSet(X[order[:max_goals]], within_limits=within)

@@ -1,0 +1,164 @@
+"""The OMPL side of a query: state space, validity callbacks, goal states, planner, solve, simplify.
+
+OMPL sees the :class:`~planner.spaces.TrunkSpace` layout as a compound space: one
+real-vector part (tip or progress, links, normalized radii) and one SO(2) part a dihedral.
+State validity and motion validity are Python callbacks into :class:`~planner.validity.Validity`.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .objectives import Objective
+from .registry import PlannerSpec
+from .spaces import TrunkSpace
+from .validity import Validity
+
+_OMPL_READY = False
+
+
+def _ompl():
+    """Import OMPL once, quietly (OMPL logs warnings for every planner it sets up)."""
+    global _OMPL_READY
+    from ompl import base as ob
+    from ompl import geometric as og
+    from ompl import util as ou
+
+    if not _OMPL_READY:
+        ou.setLogLevel(ou.LogLevel.LOG_ERROR)
+        _OMPL_READY = True
+    return ob, og, ou
+
+
+def seed_ompl(seed: int | None) -> None:
+    """Seed OMPL's random numbers for a reproducible plan.
+
+    OMPL complains when the seed changes after its first random numbers, but it still
+    reseeds the generator every new planner draws from, so plans with the same seed in one
+    process repeat (tested). The complaint is silenced for the call.
+    """
+    if seed is None:
+        return
+    _, _, ou = _ompl()
+    ou.setLogLevel(ou.LogLevel.LOG_NONE)
+    ou.RNG.setSeed(int(seed))
+    ou.setLogLevel(ou.LogLevel.LOG_ERROR)
+
+
+@dataclass
+class Solved:
+    """Outcome of :func:`solve`: OMPL's status, the raw and simplified paths (state vectors)."""
+
+    status: str
+    raw: np.ndarray | None
+    simplified: np.ndarray | None
+    solve_time: float
+    simplify_time: float
+
+
+class OmplProblem:
+    """One OMPL problem over a TrunkSpace, with our validity callbacks and an objective."""
+
+    def __init__(self, space: TrunkSpace, validity: Validity, objective: Objective):
+        ob, og, _ = _ompl()
+        self.space, self.validity = space, validity
+        self.k = space.n_real
+        cs = ob.CompoundStateSpace()
+        self._has_real = self.k > 0
+        if self._has_real:
+            rv = ob.RealVectorStateSpace(self.k)
+            b = ob.RealVectorBounds(self.k)
+            lohi = space.real_bounds()
+            for i, (lo, hi) in enumerate(lohi):
+                b.setLow(i, float(lo))
+                b.setHigh(i, float(hi if hi > lo else lo + 1e-9))
+            rv.setBounds(b)
+            cs.addSubspace(rv, 1.0)
+        for _ in range(space.n_angles):
+            cs.addSubspace(ob.SO2StateSpace(), 1.0)
+        self.ompl_space = cs
+        self.ss = og.SimpleSetup(cs)
+        self.si = self.ss.getSpaceInformation()
+        self.ss.setStateValidityChecker(lambda st: validity.state(self.vector(st)))
+
+        problem = self
+
+        class _Motion(ob.MotionValidator):
+            def __init__(self, si):
+                super().__init__(si)
+
+            def checkMotion(self, a, b, *rest):
+                return validity.motion(problem.vector(a), problem.vector(b))
+
+        self._mv = _Motion(self.si)
+        self.si.setMotionValidator(self._mv)
+        self.objective = objective
+        self.ss.setOptimizationObjective(objective.ompl(self.si, self.vector, validity))
+        self._keep = []  # OMPL holds raw pointers to states we allocate: keep them alive
+
+    # -- conversion ------------------------------------------------------------------------------
+    def vector(self, st) -> np.ndarray:
+        k = self.k
+        if self._has_real:
+            real = st[0][0:k]
+            return np.array(real + [st[1 + j].value for j in range(self.space.n_angles)])
+        return np.array([st[j].value for j in range(self.space.n_angles)])
+
+    def state(self, x: np.ndarray):
+        st = self.si.allocState()
+        k = self.k
+        off = 0
+        if self._has_real:
+            st[0][0:k] = [float(v) for v in x[:k]]
+            off = 1
+        for j in range(self.space.n_angles):
+            st[off + j].value = float(math.remainder(x[k + j], 2 * math.pi))
+        self._keep.append(st)
+        return st
+
+    # -- solving ---------------------------------------------------------------------------------
+    def solve(self, start: np.ndarray, goals: np.ndarray, spec: PlannerSpec, time_limit: float,
+              simplify: bool = True, threshold: float = 1e-9) -> Solved:
+        ob, og, _ = _ompl()
+        self.ss.setStartState(self.state(start))
+        goal = ob.GoalStates(self.si)
+        for x in goals:
+            goal.addState(self.state(x))
+        goal.setThreshold(threshold)
+        self.ss.setGoal(goal)
+        planner = spec.create(self.si, self.ompl_space)
+        self.ss.setPlanner(planner)
+        t0 = time.perf_counter()
+        status = self.ss.solve(max(time_limit, 1e-3))
+        solve_time = time.perf_counter() - t0
+        name = status.asString()
+        if not self.ss.haveExactSolutionPath():
+            return Solved(name, None, None, solve_time, 0.0)
+        raw = self._path(self.ss.getSolutionPath())
+        t1 = time.perf_counter()
+        simplified = raw
+        if simplify:
+            # bounded: simplification must not dominate the planning time of a quick plan
+            self.ss.simplifySolution(max(0.05, min(0.5, 0.5 * solve_time + 0.02)))
+            simplified = self._path(self.ss.getSolutionPath())
+        return Solved(name, raw, simplified, solve_time, time.perf_counter() - t1)
+
+    def _path(self, path) -> np.ndarray:
+        return np.array([self.vector(path.getState(i)) for i in range(path.getStateCount())])
+
+
+def quiet_exit(code: int) -> None:
+    """Exit without nanobind's 'leaked instance' report, after flushing our own output.
+
+    OMPL's bindings keep objects alive past interpreter shutdown and nanobind reports each
+    one on stderr; for a CLI user that is noise, so finished commands leave through _exit.
+    """
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

@@ -1,0 +1,129 @@
+"""State and motion validity in a :class:`~planner.spaces.TrunkSpace` (OMPL's two separate jobs).
+
+A state is valid when its IK exists, every section is within its limits and the trunk
+checker (collision issue) finds no collision. A motion is valid when every state along it
+is, checked at a resolution stated as the largest displacement [m] of any backbone point
+between consecutive checked states: the edge is subdivided until no point of the tube moves
+further than that, so thin obstacles cannot slip between checks.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from kinematics import BatchSolution
+
+from .spaces import TrunkSpace, backbones
+
+#: Default motion-check resolution: max backbone displacement between checked states [m].
+MOTION_RESOLUTION = 0.005
+
+#: Waypoint spacing of returned trajectories: max backbone displacement between waypoints [m].
+WAYPOINT_RESOLUTION = 0.01
+
+#: Subdivision rounds before an edge is declared too irregular to certify (each halves the gaps).
+_MAX_REFINE = 8
+
+#: Progress may not decrease along a ``follow`` motion by more than this (round-off) [-].
+_PROGRESS_SLACK = 1e-9
+
+
+@dataclass
+class Edge:
+    """States along an edge and their kinematics; ``ok`` False when IK or limits fail somewhere."""
+
+    X: np.ndarray
+    sol: BatchSolution | None
+    points: np.ndarray | None
+    ok: bool
+
+
+class Validity:
+    """Validity of states and motions of one query.
+
+    space : TrunkSpace
+    checker : the trunk checker (``is_valid_many(S, K, P)`` on (B, n) arrays, ``clearance(s, κ, φ)``)
+    resolution : float — motion-check resolution as max tube displacement [m]
+    monotone : bool — reject motions whose progress (state[0]) decreases (``follow``)
+    """
+
+    def __init__(self, space: TrunkSpace, checker, resolution: float = MOTION_RESOLUTION, monotone: bool = False):
+        self.space = space
+        self.checker = checker
+        self.resolution = float(resolution)
+        self.monotone = monotone
+        self.state_checks = 0
+        self.motion_checks = 0
+
+    # -- states ----------------------------------------------------------------------------------
+    def kinematic(self, X: np.ndarray) -> BatchSolution:
+        return self.space.solve(np.atleast_2d(X))
+
+    def states(self, X: np.ndarray, sol: BatchSolution | None = None) -> np.ndarray:
+        """Validity of states X (B, dim): IK, limits and collision, shape (B,)."""
+        X = np.atleast_2d(X)
+        sol = self.kinematic(X) if sol is None else sol
+        out = np.asarray(sol.valid, dtype=bool).copy()
+        if out.any():
+            idx = np.nonzero(out)[0]
+            out[idx] = self.checker.is_valid_many(sol.s[idx], sol.kappa[idx], sol.phi[idx])
+        self.state_checks += len(X)
+        return out
+
+    def state(self, x: np.ndarray) -> bool:
+        return bool(self.states(x[None])[0])
+
+    def clearance(self, sol: BatchSolution, i: int) -> float:
+        return float(self.checker.clearance(sol.s[i], sol.kappa[i], sol.phi[i]))
+
+    # -- motions ---------------------------------------------------------------------------------
+    def edge(self, xa: np.ndarray, xb: np.ndarray, resolution: float) -> Edge:
+        """Subdivide the edge xa → xb until no backbone point moves more than ``resolution``."""
+        space = self.space
+        t = np.array([0.0, 1.0])
+        for _ in range(_MAX_REFINE + 1):
+            X = space.interpolate(xa, xb, t)
+            sol = space.solve(X)
+            if not np.all(sol.valid):
+                return Edge(X, sol, None, False)
+            P = backbones(space.robot, sol.s, sol.kappa, sol.phi)
+            disp = np.linalg.norm(np.diff(P, axis=0), axis=-1).max(axis=-1)
+            bad = disp > resolution
+            if not bad.any():
+                return Edge(X, sol, P, True)
+            # enough new fractions in each coarse gap at once, so few rounds are needed
+            extra = []
+            for i in np.nonzero(bad)[0]:
+                k = math.ceil(disp[i] / resolution)
+                extra.append(np.linspace(t[i], t[i + 1], k + 1)[1:-1])
+            t = np.sort(np.concatenate([t, *extra]))
+        return Edge(X, sol, P, False)
+
+    def motion(self, xa: np.ndarray, xb: np.ndarray) -> bool:
+        """True when the motion xa → xb is valid (xa is assumed valid, as in OMPL)."""
+        self.motion_checks += 1
+        if self.monotone and xb[0] < xa[0] - _PROGRESS_SLACK:
+            return False
+        e = self.edge(xa, xb, self.resolution)
+        if not e.ok:
+            return False
+        S, K, P = e.sol.s[1:], e.sol.kappa[1:], e.sol.phi[1:]
+        self.state_checks += len(S)
+        return bool(np.all(self.checker.is_valid_many(S, K, P)))
+
+    def densify(self, path: np.ndarray, resolution: float = WAYPOINT_RESOLUTION) -> tuple[np.ndarray, bool]:
+        """Dense states along a path (m, dim) so no backbone point moves more than ``resolution``.
+
+        Returns the states and whether every segment could be subdivided within the limits.
+        The states are not collision-checked here: the caller checks them all again.
+        """
+        out = [path[:1]]
+        ok = True
+        for a, b in zip(path[:-1], path[1:], strict=True):
+            e = self.edge(a, b, resolution)
+            ok &= e.ok
+            out.append(e.X[1:])
+        return np.concatenate(out), ok
