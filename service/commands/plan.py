@@ -1,0 +1,88 @@
+"""``trunkplan plan SCENE.yaml [--query NAME] [--seed N] [--json]``: plan one query of a scene.
+
+Prints the result JSON (DESIGN §5, the same as ``POST /v1/plans``) with ``--json``, a short
+summary otherwise. Exit 0 on SUCCESS, 1 when planning failed, 2 on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scene", help="scene file (trunkplan-scene/1)")
+    parser.add_argument("--query", help="name of the query to plan (default: the scene's first)")
+    parser.add_argument("--seed", type=int, help="random seed; the same seed gives the same plan")
+    parser.add_argument("--planner", help="override the query's planner (e.g. RRTConnect, BITstar, PRM)")
+    parser.add_argument("--time-limit", type=float, help="override the query's time limit [s]")
+    parser.add_argument("--attempts", type=int, default=1, help="parallel attempts; the best one is returned")
+    parser.add_argument("--objective", choices=("clearance", "bending", "length"), help="optimization objective")
+    parser.add_argument("--json", action="store_true", help="print only the result JSON on stdout")
+
+
+def _bad(message: str) -> int:
+    print(f"trunkplan plan: error: {message}", file=sys.stderr)
+    return 2
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from rich.console import Console
+
+    from planner.files import SceneError
+    from planner.plan import plan
+    from planner.problem import quiet_exit
+    from planner.registry import planner_spec
+    from planner.scene import load_scene
+
+    err = Console(stderr=True)
+    try:
+        scene = load_scene(args.scene)
+    except (SceneError, OSError) as exc:
+        return _bad(str(exc))
+    if not scene.queries:
+        return _bad(f"{args.scene}: queries: the scene has no queries to plan")
+    try:
+        query = scene.query(args.query) if args.query else scene.queries[0]
+    except KeyError as exc:
+        return _bad(f"{args.scene}: {exc.args[0]}")
+    changes = {}
+    if args.planner:
+        changes["planner"] = args.planner
+    if args.time_limit is not None:
+        if not args.time_limit > 0:
+            return _bad(f"--time-limit: expected a positive number of seconds, got {args.time_limit}")
+        changes["time_limit"] = args.time_limit
+    query = dataclasses.replace(query, **changes)
+    try:
+        planner_spec(query.planner)
+    except ValueError as exc:
+        return _bad(str(exc))
+    if args.attempts < 1:
+        return _bad(f"--attempts: expected at least 1, got {args.attempts}")
+
+    with err.status(f"planning {scene.name}:{query.name} ({query.mode}, {query.planner})"):
+        result = plan(scene, query, seed=args.seed, attempts=args.attempts, objective=args.objective)
+    code = 0 if result.success else 1
+    if args.json:
+        print(result.to_json())
+    else:
+        _summary(result, scene.name, query.name)
+    if os.path.basename(sys.argv[0]) == "trunkplan":
+        quiet_exit(code)  # the console script: leave without nanobind's leak report
+    return code
+
+
+def _summary(result, scene_name: str, query_name: str) -> None:
+    m = result.metrics
+    print(f"{scene_name}:{query_name}  {result.status}  ({result.mode}, {result.planner}, robot {result.robot})")
+    print(f"  {result.detail}")
+    if result.success:
+        print(f"  waypoints {len(result.trajectory)}, duration {m['duration']:.3f} s, "
+              f"planning time {m['planning_time']:.3f} s")
+        print(f"  min clearance {m['min_clearance']:.4f} m, path length {m['path_length']:.4f} m, "
+              f"max tip error {m['max_tip_error']:.2e} m")
+        print(f"  links {[round(v, 4) for v in result.links]}")
