@@ -1,0 +1,464 @@
+"""Trunk-tube collision, self-collision and clearance with python-fcl (after trimesh's CollisionManager).
+
+:class:`TrunkChecker` owns every fcl object of one scene: the obstacles (built once, in a
+DynamicAABBTree manager) and the trunk's capsules (their own manager, updated per posture).
+Two ways in:
+
+* :meth:`TrunkChecker.check` / :meth:`TrunkChecker.clearance` — the full answer through the
+  broadphase managers: obstacle contact, self-contact, signed clearance, which obstacle and
+  section;
+* :meth:`TrunkChecker.is_valid` / :meth:`TrunkChecker.is_valid_many` — the planners' fast path:
+  a numpy AABB pre-filter over all capsule/obstacle pairs of a batch of postures, then fcl
+  narrowphase only for the pairs whose boxes overlap (typically a few a posture).
+
+Both use the same capsule model (:mod:`planner.tube`) and agree exactly (tests check it).
+fcl results accumulate, so every query gets fresh request/result objects.
+
+Watertight meshes are solids: fcl only tests their surface, but the tube is connected, so a
+posture that touches no surface is either wholly outside or wholly inside; which one is fixed
+by whether the trunk's base lies inside the mesh, decided once per scene.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+
+import fcl
+import numpy as np
+
+from kinematics import Robot, Section
+
+from .scene import Obstacle
+from .tube import Capsules, Tube, rotations_from_axes
+
+#: Obstacle AABBs are padded by this much [m] so that round-off never drops a touching pair.
+AABB_PAD = 1e-7
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    """Validity of one posture.
+
+    within_limits : bool — every section within its s and κ limits
+    in_collision : bool — the tube touches an obstacle
+    self_collision : bool — two non-neighbouring parts of the tube touch
+    min_clearance : float — smallest tube-obstacle distance [m]; ≤ 0 on contact (minus the
+        deepest penetration fcl reports); ``inf`` without obstacles
+    nearest_obstacle : str or None — the obstacle at ``min_clearance``
+    section : int or None — 1-based section of the tube part nearest that obstacle
+    """
+
+    within_limits: bool
+    in_collision: bool
+    self_collision: bool
+    min_clearance: float
+    nearest_obstacle: str | None
+    section: int | None
+
+    @property
+    def valid(self) -> bool:
+        return self.within_limits and not self.in_collision and not self.self_collision
+
+    def as_dict(self) -> dict:
+        """JSON-ready mapping (an infinite clearance becomes None)."""
+        d = asdict(self)
+        if not math.isfinite(d["min_clearance"]):
+            d["min_clearance"] = None
+        return d
+
+
+def _geometry(ob: Obstacle):
+    if ob.shape == "box":
+        return fcl.Box(*ob.dims)
+    if ob.shape == "sphere":
+        return fcl.Sphere(ob.dims[0])
+    if ob.shape == "cylinder":
+        return fcl.Cylinder(*ob.dims)
+    if ob.shape == "capsule":
+        return fcl.Capsule(*ob.dims)
+    m = fcl.BVHModel()
+    v = np.ascontiguousarray(ob.mesh.vertices, dtype=np.float64)
+    f = np.ascontiguousarray(ob.mesh.faces, dtype=np.int64)
+    m.beginModel(len(v), len(f))
+    m.addSubModel(v, f)
+    m.endModel()
+    return m
+
+
+def _aabb(ob: Obstacle) -> tuple[np.ndarray, np.ndarray]:
+    """World AABB of an obstacle (exact for primitives)."""
+    R = ob.rotation
+    if ob.shape == "mesh":
+        v = ob.mesh.vertices @ R.T + ob.position
+        return v.min(axis=0) - AABB_PAD, v.max(axis=0) + AABB_PAD
+    if ob.shape == "box":
+        ext = np.abs(R) @ (np.asarray(ob.dims) / 2.0)
+    elif ob.shape == "sphere":
+        ext = np.full(3, ob.dims[0])
+    else:
+        r, h = ob.dims
+        a = R[:, 2]
+        ext = np.abs(a) * h / 2.0 + (r if ob.shape == "capsule" else r * np.sqrt(np.clip(1.0 - a * a, 0.0, 1.0)))
+    return ob.position - ext - AABB_PAD, ob.position + ext + AABB_PAD
+
+
+def _bounding_radius(ob: Obstacle) -> float:
+    """Radius of a sphere about the obstacle's position that contains it [m]."""
+    if ob.shape == "box":
+        return 0.5 * math.sqrt(sum(v * v for v in ob.dims)) + AABB_PAD
+    if ob.shape == "sphere":
+        return ob.dims[0] + AABB_PAD
+    if ob.shape == "cylinder":
+        return math.hypot(ob.dims[0], 0.5 * ob.dims[1]) + AABB_PAD
+    if ob.shape == "capsule":
+        return ob.dims[0] + 0.5 * ob.dims[1] + AABB_PAD
+    return float(np.linalg.norm(ob.mesh.vertices, axis=1).max()) + AABB_PAD
+
+
+def _quat_from_axis(x: float, y: float, z: float) -> list[float]:
+    """fcl quaternion [w, x, y, z] of the minimal rotation taking +z to the unit vector (x, y, z)."""
+    if z > -0.9:
+        w, qx, qy = 1.0 + z, -y, x
+        k = 1.0 / math.sqrt(w * w + qx * qx + qy * qy)
+        return [w * k, qx * k, qy * k, 0.0]
+    # near -z: rotate by π about x first, q = q_x(π) ⊗ q(F a), F a = (x, -y, -z)
+    w, qx, qy = 1.0 - z, y, x
+    k = 1.0 / math.sqrt(w * w + qx * qx + qy * qy)
+    w, qx, qy = w * k, qx * k, qy * k
+    return [-qx, w, 0.0, qy]
+
+
+def _as_arrays(sections, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    if isinstance(sections, np.ndarray):
+        arr = np.asarray(sections, dtype=float)
+    else:
+        rows = []
+        for i, sec in enumerate(sections):
+            if isinstance(sec, Section):
+                rows.append((sec.s, sec.kappa, sec.phi))
+            elif isinstance(sec, dict):
+                try:
+                    rows.append((sec["s"], sec["kappa"], sec.get("phi", 0.0)))
+                except KeyError as exc:
+                    raise ValueError(f"sections[{i}]: missing {exc.args[0]!r}") from None
+            else:
+                rows.append(tuple(sec))
+        try:
+            arr = np.asarray(rows, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"sections: expected (s, kappa, phi) triples, got {sections!r}") from exc
+    if arr.shape != (n, 3):
+        raise ValueError(f"sections: expected {n} (s, kappa, phi) triples, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"sections: expected finite numbers, got {arr.tolist()}")
+    return arr[:, 0], arr[:, 1], arr[:, 2]
+
+
+class TrunkChecker:
+    """Collision checking of one robot in one scene's obstacles.
+
+    Parameters
+    ----------
+    robot : kinematics.Robot
+    obstacles : sequence of Obstacle — fixed for the checker's life
+    tol_rel : float, optional — chord-error tolerance of the tube model, relative to the radius
+    """
+
+    def __init__(self, robot: Robot, obstacles: Sequence[Obstacle] = (), tol_rel: float | None = None) -> None:
+        self.robot = robot
+        self.tube = Tube(robot) if tol_rel is None else Tube(robot, tol_rel)
+        self.obstacles = tuple(obstacles)
+        n = robot.n
+        lim = robot.limits
+        self._lo = np.array([x.s_min for x in lim])
+        self._hi = np.array([x.s_max for x in lim])
+        self._kmax = np.array([x.kappa_max for x in lim])
+        self._slack_s = 1e-9 * np.maximum(1.0, self._hi)
+        self._slack_k = 1e-9 * np.maximum(1.0, self._kmax)
+        self._n = n
+
+        # obstacles: geometry, objects, manager, AABBs
+        self._ob_geom = [_geometry(o) for o in self.obstacles]
+        self._ob_obj = [fcl.CollisionObject(g, fcl.Transform(o.rotation, o.position))
+                        for g, o in zip(self._ob_geom, self.obstacles, strict=True)]
+        self._ob_manager = fcl.DynamicAABBTreeCollisionManager()
+        if self._ob_obj:
+            self._ob_manager.registerObjects(self._ob_obj)
+        self._ob_manager.setup()
+        boxes = [_aabb(o) for o in self.obstacles]
+        N = len(boxes)
+        self._ob_lo = np.array([b[0] for b in boxes]).reshape(N, 3)
+        self._ob_hi = np.array([b[1] for b in boxes]).reshape(N, 3)
+
+        # trunk: one capsule object a tube part, in its own manager
+        C = self.tube.size
+        self._cap_geom = [fcl.Capsule(0.01, 0.01) for _ in range(C)]
+        self._cap_obj = [fcl.CollisionObject(g) for g in self._cap_geom]
+        self._trunk_manager = fcl.DynamicAABBTreeCollisionManager()
+        self._trunk_manager.registerObjects(self._cap_obj)
+        self._trunk_manager.setup()
+        self._owner = {id(g): ("obstacle", j) for j, g in enumerate(self._ob_geom)}
+        self._owner.update({id(g): ("capsule", c) for c, g in enumerate(self._cap_geom)})
+
+        self.mount_obstacles = self._find_mount_obstacles()
+        # pairs the mount rule exempts: (capsule, obstacle) -> bool, shape (C, N)
+        self._exempt = self.tube.mount[:, None] & self.mount_obstacles[None, :]
+        self.buried = self._find_buried()
+        self._checked = ~self._exempt
+        self._ob_loT = np.ascontiguousarray(self._ob_lo.T)
+        self._ob_hiT = np.ascontiguousarray(self._ob_hi.T)
+        self._ob_centre = np.array([o.position for o in self.obstacles]).reshape(N, 3)
+        self._ob_bound = np.array([_bounding_radius(o) for o in self.obstacles])
+        self._pi, self._pj = self.tube.pairs[:, 0].copy(), self.tube.pairs[:, 1].copy()
+        self._neighbour_ok = np.zeros((C, C), dtype=bool)  # True for pairs checked for self-contact
+        p = self.tube.pairs
+        self._neighbour_ok[p[:, 0], p[:, 1]] = True
+        self._neighbour_ok[p[:, 1], p[:, 0]] = True
+
+    # ------------------------------------------------------------------ scene-level facts
+
+    def _find_mount_obstacles(self) -> np.ndarray:
+        """Obstacles within reach of the base disc: the wall or floor the trunk is mounted on."""
+        mount = self.tube.mount
+        reach = float((self.tube._r + self.tube.max_inflation)[mount].max())
+        probe = fcl.CollisionObject(fcl.Sphere(reach), fcl.Transform())
+        out = np.zeros(len(self.obstacles), dtype=bool)
+        for j, obj in enumerate(self._ob_obj):
+            out[j] = fcl.collide(probe, obj, fcl.CollisionRequest(), fcl.CollisionResult()) > 0
+        return out
+
+    def _find_buried(self) -> np.ndarray:
+        """Watertight meshes (not mount obstacles) that contain the base: every posture is inside them."""
+        out = np.zeros(len(self.obstacles), dtype=bool)
+        for j, ob in enumerate(self.obstacles):
+            if ob.shape == "mesh" and not self.mount_obstacles[j] and ob.mesh.is_watertight:
+                local = (np.zeros(3) - ob.position) @ ob.rotation  # the base point in mesh coordinates
+                out[j] = bool(ob.mesh.contains(local[None, :])[0])
+        return out
+
+    # ------------------------------------------------------------------ model
+
+    def capsules(self, s, kappa, phi) -> Capsules:
+        """The conservative capsule model of postures (see :mod:`planner.tube`)."""
+        return self.tube.capsules(s, kappa, phi)
+
+    def within_limits_many(self, S, K) -> np.ndarray:
+        """Limit check of postures, (B, n) arrays -> (B,) bool (same slack as kinematics)."""
+        ok = (S >= self._lo - self._slack_s) & (S <= self._hi + self._slack_s)
+        ok &= (K >= 0.0) & (K <= self._kmax + self._slack_k)
+        return np.all(ok, axis=-1)
+
+    # ------------------------------------------------------------------ fast path
+
+    def is_valid(self, s, kappa, phi) -> bool:
+        """Within limits, no obstacle contact, no self-contact. ``s, kappa, phi`` shape (n,)."""
+        return bool(self.is_valid_many(np.asarray(s, dtype=float)[None], np.asarray(kappa, dtype=float)[None],
+                                       np.asarray(phi, dtype=float)[None])[0])
+
+    def is_valid_many(self, S, K, P) -> np.ndarray:
+        """Vectorized :meth:`is_valid`: arrays of shape (B, n) -> bool array (B,)."""
+        S, K, P = (np.asarray(v, dtype=float) for v in (S, K, P))
+        if S.ndim != 2 or S.shape[1] != self._n or K.shape != S.shape or P.shape != S.shape:
+            raise ValueError(f"S, K, P: expected equal shapes (B, {self._n}), got {S.shape}, {K.shape}, {P.shape}")
+        valid = self.within_limits_many(S, K) & np.all(np.isfinite(P), axis=-1)
+        if self.buried.any():
+            return np.zeros(len(S), dtype=bool)
+        idx = np.nonzero(valid)[0]
+        if len(idx) == 0:
+            return valid
+        caps = self.tube.capsules(S[idx], K[idx], P[idx])
+        hit = self._obstacle_hits(caps)
+        free = ~hit
+        if free.any():
+            hit_self = self._self_hits(caps, np.nonzero(free)[0])
+            free &= ~hit_self
+        valid[idx] = free
+        return valid
+
+    def _place(self, caps: Capsules, b: int, c: int, R: np.ndarray | None = None,
+               local_aabb: bool = False) -> fcl.CollisionObject:
+        """Size and pose capsule c's fcl object as in posture b of the batch.
+
+        Narrowphase reads the geometry's size directly; only the broadphase managers need the
+        local AABB refreshed (``local_aabb``), which setRotation/setTranslation then carry to the world AABB.
+        """
+        g = self._cap_geom[c]
+        g.radius = float(caps.radius[b, c])
+        g.lz = float(caps.length[b, c])
+        if local_aabb:
+            g.computeLocalAABB()
+        obj = self._cap_obj[c]
+        if R is None:
+            obj.setQuatRotation(_quat_from_axis(*caps.axis[b, c].tolist()))
+        else:
+            obj.setRotation(R)
+        obj.setTranslation(caps.centre[b, c])
+        return obj
+
+    def _obstacle_hits(self, caps: Capsules) -> np.ndarray:
+        B = caps.start.shape[0]
+        hit = np.zeros(B, dtype=bool)
+        if not self.obstacles:
+            return hit
+        r = caps.radius[..., None]
+        lo = np.minimum(caps.start, caps.end) - r
+        hi = np.maximum(caps.start, caps.end) + r
+        olo, ohi = self._ob_loT, self._ob_hiT
+        cand = (lo[:, :, 0, None] <= ohi[0]) & (hi[:, :, 0, None] >= olo[0])
+        cand &= (lo[:, :, 1, None] <= ohi[1]) & (hi[:, :, 1, None] >= olo[1])
+        cand &= (lo[:, :, 2, None] <= ohi[2]) & (hi[:, :, 2, None] >= olo[2])
+        cand &= self._checked
+        bb, cc, jj = np.nonzero(cand)
+        if len(bb) == 0:
+            return hit
+        # second filter: distance from the segment to the obstacle's bounding sphere
+        p0 = caps.start[bb, cc]
+        d = caps.end[bb, cc] - p0
+        w = self._ob_centre[jj] - p0
+        t = np.clip(np.sum(w * d, axis=-1) / np.maximum(np.sum(d * d, axis=-1), 1e-300), 0.0, 1.0)
+        gap = w - t[:, None] * d
+        reach = caps.radius[bb, cc] + self._ob_bound[jj]
+        keep = np.sum(gap * gap, axis=-1) <= reach * reach
+        req = fcl.CollisionRequest()
+        collide, Result, obs = fcl.collide, fcl.CollisionResult, self._ob_obj
+        last_b = last_c = -1
+        obj = None
+        for b, c, j in zip(bb[keep].tolist(), cc[keep].tolist(), jj[keep].tolist(), strict=True):
+            if hit[b]:
+                continue
+            if b != last_b or c != last_c:
+                obj = self._place(caps, b, c)
+                last_b, last_c = b, c
+            if collide(obj, obs[j], req, Result()):
+                hit[b] = True
+        return hit
+
+    def _self_hits(self, caps: Capsules, rows: np.ndarray) -> np.ndarray:
+        B = caps.start.shape[0]
+        hit = np.zeros(B, dtype=bool)
+        if len(self.tube.pairs) == 0:
+            return hit
+        i, j = self._pi, self._pj
+        c = caps.centre[rows]
+        bound = 0.5 * caps.length[rows] + caps.radius[rows]
+        diff = c[:, i] - c[:, j]
+        reach = bound[:, i] + bound[:, j]
+        near = np.einsum("bpk,bpk->bp", diff, diff) < reach * reach
+        rr, pp = np.nonzero(near)
+        req = fcl.CollisionRequest()
+        for r, p in zip(rr.tolist(), pp.tolist(), strict=True):
+            b = int(rows[r])
+            if hit[b]:
+                continue
+            o1 = self._place(caps, b, int(i[p]))
+            o2 = self._place(caps, b, int(j[p]))
+            if fcl.collide(o1, o2, req, fcl.CollisionResult()):
+                hit[b] = True
+        return hit
+
+    # ------------------------------------------------------------------ full answer (managers)
+
+    def _update_trunk(self, s, kappa, phi) -> Capsules:
+        caps = self.tube.capsules(s[None], kappa[None], phi[None])
+        Rs = rotations_from_axes(caps.axis[0])
+        for c in range(self.tube.size):
+            self._place(caps, 0, c, Rs[c], local_aabb=True)
+        self._trunk_manager.update()
+        return caps
+
+    def _pair(self, geoms) -> tuple[int, int] | None:
+        """(capsule, obstacle) indices of an fcl result's two geometries, or None for a capsule pair."""
+        a, b = (self._owner[id(g)] for g in geoms)
+        if a[0] == b[0]:
+            return None
+        return (a[1], b[1]) if a[0] == "capsule" else (b[1], a[1])
+
+    def _contacts(self) -> list[tuple[int, int, float]]:
+        """Every non-exempt (capsule, obstacle, depth) contact of the current trunk pose."""
+        found: list[tuple[int, int, float]] = []
+
+        def callback(o1, o2, _data):
+            req = fcl.CollisionRequest(num_max_contacts=1, enable_contact=True)
+            res = fcl.CollisionResult()
+            if fcl.collide(o1, o2, req, res) and res.contacts:
+                ct = res.contacts[0]
+                pair = self._pair((ct.o1, ct.o2))
+                if pair is not None and not self._exempt[pair]:
+                    found.append((pair[0], pair[1], float(ct.penetration_depth)))
+            return False
+
+        self._ob_manager.collide(self._trunk_manager, None, callback)
+        return found
+
+    def _self_contact(self) -> bool:
+        found = []
+
+        def callback(o1, o2, _data):
+            req = fcl.CollisionRequest(num_max_contacts=1, enable_contact=True)
+            res = fcl.CollisionResult()
+            if fcl.collide(o1, o2, req, res) and res.contacts:
+                ct = res.contacts[0]
+                a, b = self._owner[id(ct.o1)][1], self._owner[id(ct.o2)][1]
+                if self._neighbour_ok[a, b]:
+                    found.append((a, b))
+                    return True
+            return False
+
+        self._trunk_manager.collide(None, callback)
+        return bool(found)
+
+    def _nearest(self) -> tuple[float, int | None, int | None]:
+        best = [math.inf, None, None]
+
+        def callback(o1, o2, _data):
+            res = fcl.DistanceResult()
+            d = fcl.distance(o1, o2, fcl.DistanceRequest(), res)
+            pair = self._pair((res.o1, res.o2)) if res.o1 is not None else None
+            if pair is not None and not self._exempt[pair] and d < best[0]:
+                best[:] = [d, pair[1], pair[0]]
+            return False, best[0]
+
+        self._ob_manager.distance(self._trunk_manager, None, callback)
+        return best[0], best[1], best[2]
+
+    def check(self, sections) -> CheckResult:
+        """Full validity of one posture.
+
+        Parameters
+        ----------
+        sections : sequence of kinematics.Section (or mappings / triples), or ndarray (n, 3) of (s, kappa, phi)
+        """
+        s, kappa, phi = _as_arrays(sections, self._n)
+        within = bool(self.within_limits_many(s[None], kappa[None])[0])
+        if np.any(s < 0) or np.any(kappa < 0):
+            raise ValueError("sections: expected s >= 0 and kappa >= 0")
+        caps = self._update_trunk(s, kappa, phi)
+        self_hit = self._self_contact()
+        if not self.obstacles:
+            return CheckResult(within, False, self_hit, math.inf, None, None)
+        contacts = self._contacts()
+        if self.buried.any() and not contacts:
+            # wholly inside a solid mesh: report how deep the nearest tube part is below its surface
+            j = int(np.nonzero(self.buried)[0][0])
+            d = [fcl.distance(o, self._ob_obj[j], fcl.DistanceRequest(), fcl.DistanceResult()) for o in self._cap_obj]
+            c = int(np.argmin(d))
+            return CheckResult(within, True, self_hit, -max(d[c], 0.0), self.obstacles[j].name,
+                               int(caps.section[c]) + 1)
+        if contacts:
+            c, j, depth = max(contacts, key=lambda t: t[2])
+            return CheckResult(within, True, self_hit, -max(depth, 0.0), self.obstacles[j].name,
+                               int(caps.section[c]) + 1)
+        d, j, c = self._nearest()
+        if j is None:
+            return CheckResult(within, False, self_hit, math.inf, None, None)
+        return CheckResult(within, False, self_hit, float(d), self.obstacles[j].name, int(caps.section[c]) + 1)
+
+    def clearance(self, s, kappa, phi) -> float:
+        """Smallest tube-obstacle distance of one posture [m] (≤ 0 on contact, inf without obstacles)."""
+        return self.check(np.stack([np.asarray(v, dtype=float) for v in (s, kappa, phi)], axis=-1)).min_clearance
+
+    def check_many(self, sections_list) -> list[CheckResult]:
+        """:meth:`check` for each posture of a list."""
+        return [self.check(x) for x in sections_list]

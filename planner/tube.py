@@ -1,0 +1,279 @@
+"""The trunk tube as a chain of capsules (numpy only, vectorized over postures).
+
+Each section's bending part is cut into ``m`` equal arcs; each arc becomes a capsule around
+its chord, and each dead piece one more capsule. A chord of an arc of length L and
+curvature κ strays from the arc by at most the sagitta
+
+    e = (1 − cos(κL/2)) / κ = κ L² / 8 · sinc²(κL/4),
+
+so a capsule of radius ``r + e`` around the chord contains every ball of radius r centred
+on the arc: the model is conservative (a posture whose true tube touches an obstacle is
+never reported free). ``m`` is chosen per section so that e stays below a tolerance at the
+worst in-limit bend (κ_max, s_max); the inflation applied is the actual e of the posture.
+
+Mount: the capsules of section 1 that start within ``r1 + e`` of the base (in arc length,
+at the shortest extension) belong to the mount. Obstacles touching the base (a floor or
+wall the trunk is mounted on) do not collide with them; every other pair is checked.
+
+Self-contact: two parts of a smooth backbone whose curvature never exceeds κ* are, when
+their arc separation g is at most πR* (R* = 1/κ*), at least ``2R* sin(g / 2R*)`` apart
+(Schur's comparison theorem). Capsules closer than the gap G where that chord reaches the
+sum of their radii are neighbours (the ball model would report the tube's own bend as a
+contact); all pairs separated by at least G are checked.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from kinematics import Robot
+
+#: Chord error allowed at the worst in-limit bend, relative to the section's tube radius.
+CHORD_TOL_REL = 0.1
+#: Added to every inflated radius [m] so that round-off can never make the model smaller than the tube.
+PAD = 1e-9
+
+
+@dataclass(frozen=True)
+class Capsules:
+    """Capsules of postures with leading shape B (C capsules each).
+
+    start, end : ndarray, shape B + (C, 3) — segment ends [m]
+    centre : ndarray, shape B + (C, 3) — segment midpoints [m]
+    axis : ndarray, shape B + (C, 3) — unit segment direction (the mid tangent)
+    length : ndarray, shape B + (C,) — segment length (fcl's ``lz``) [m]
+    radius : ndarray, shape B + (C,) — tube radius plus chord-error inflation [m]
+    section : ndarray of int, shape (C,) — 0-based section of each capsule
+    """
+
+    start: np.ndarray
+    end: np.ndarray
+    centre: np.ndarray
+    axis: np.ndarray
+    length: np.ndarray
+    radius: np.ndarray
+    section: np.ndarray
+
+
+def _sinc(x: np.ndarray) -> np.ndarray:
+    return np.sinc(x / np.pi)
+
+
+def capsules_for_section(s_max: float, kappa_max: float, radius: float, tol_rel: float = CHORD_TOL_REL) -> int:
+    """Fewest chord capsules for which the sagitta at (kappa_max, s_max) is ≤ ``tol_rel * radius``."""
+    tol = tol_rel * radius
+    theta = kappa_max * s_max
+    if theta <= 0.0 or kappa_max <= 0.0:
+        return 1
+    # (1 - cos(θ/2m)) / κ <= tol  <=>  θ/2m <= acos(1 - κ tol)
+    half = math.acos(max(-1.0, 1.0 - kappa_max * tol))
+    return max(1, math.ceil(theta / (2.0 * half) - 1e-12))
+
+
+class Tube:
+    """Capsule layout of a robot and the vectorized posture → capsules map.
+
+    Parameters
+    ----------
+    robot : kinematics.Robot
+    tol_rel : float — chord-error tolerance relative to each section's radius
+    """
+
+    def __init__(self, robot: Robot, tol_rel: float = CHORD_TOL_REL) -> None:
+        self.robot = robot
+        secs = robot.sections
+        self.counts = tuple(capsules_for_section(s.s_max, s.kappa_max, s.radius, tol_rel) for s in secs)
+        sec, f0, f1, fa, o1, bend, rad, m_of = [], [], [], [], [], [], [], []
+        for i, (spec, m) in enumerate(zip(secs, self.counts, strict=True)):
+            for k in range(m):
+                sec.append(i), f0.append(k / m), f1.append((k + 1) / m), fa.append((k + 0.5) / m)
+                o1.append(0.0), bend.append(True), rad.append(spec.radius), m_of.append(m)
+            if spec.dead_length > 0:
+                sec.append(i), f0.append(1.0), f1.append(1.0), fa.append(1.0)
+                o1.append(spec.dead_length), bend.append(False), rad.append(spec.radius), m_of.append(1)
+        self.section = np.array(sec)
+        self._f0, self._f1, self._fa = np.array(f0), np.array(f1), np.array(fa)
+        self._o1 = np.array(o1)
+        self._bend = np.array(bend)
+        self._r = np.array(rad)
+        self._m = np.array(m_of, dtype=float)
+        self.size = len(sec)
+        # knots of every capsule in one flat layout: starts (f0), ends (f1 + dead offset), axes (fa)
+        self._sec3 = np.concatenate([self.section] * 3)
+        self._f3 = np.concatenate([self._f0, self._f1, self._fa])
+        self._o3 = np.concatenate([np.zeros(self.size), self._o1, np.zeros(self.size)])
+        self._dead = robot.dead_lengths
+        # worst-case inflation of each capsule (κ_max, s_max): bounds for the mount and neighbour rules
+        kmax = np.array([secs[i].kappa_max for i in sec])
+        smax = np.array([secs[i].s_max for i in sec])
+        self.max_inflation = np.where(self._bend, self._sagitta(smax / self._m, kmax), 0.0)
+        self.mount = self._mount()
+        self.pairs = self._pairs()
+
+    @staticmethod
+    def _sagitta(L: np.ndarray, kappa: np.ndarray) -> np.ndarray:
+        return kappa * L * L / 8.0 * _sinc(kappa * L / 4.0) ** 2
+
+    def _min_arcs(self) -> tuple[np.ndarray, np.ndarray]:
+        """Arc position of each capsule's start and end at the shortest extension [m]."""
+        secs = self.robot.sections
+        offset, starts, ends = 0.0, [], []
+        for i, spec in enumerate(secs):
+            idx = np.nonzero(self.section == i)[0]
+            for c in idx:
+                if self._bend[c]:
+                    starts.append(offset + self._f0[c] * spec.s_min)
+                    ends.append(offset + self._f1[c] * spec.s_min)
+                else:
+                    starts.append(offset + spec.s_min)
+                    ends.append(offset + spec.s_min + spec.dead_length)
+            offset += spec.s_min + spec.dead_length
+        return np.array(starts), np.array(ends)
+
+    def _mount(self) -> np.ndarray:
+        starts, _ = self._min_arcs()
+        r1 = self.robot.sections[0].radius
+        reach = r1 + float(self.max_inflation[self.section == 0].max())
+        return (self.section == 0) & (starts < reach)
+
+    def neighbour_gap(self) -> float:
+        """Smallest arc gap G at which two capsules are checked for self-contact [m]."""
+        kstar = max(s.kappa_max for s in self.robot.sections)
+        reach = 2.0 * float(np.max(self._r + 2.0 * self.max_inflation))
+        if kstar <= 0.0:
+            return reach
+        R = 1.0 / kstar
+        return 2.0 * R * math.asin(min(1.0, reach / (2.0 * R))) + 1e-6
+
+    def _pairs(self) -> np.ndarray:
+        starts, ends = self._min_arcs()
+        G = self.neighbour_gap()
+        i, j = np.triu_indices(self.size, k=1)
+        keep = starts[j] - ends[i] >= G
+        return np.stack([i[keep], j[keep]], axis=-1).astype(np.intp)
+
+    def capsules(self, s, kappa, phi) -> Capsules:
+        """Capsules of postures ``(s, kappa, phi)``, each of shape B + (n,)."""
+        s, kappa, phi = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (s, kappa, phi)))
+        B = s.shape[:-1]
+        n = s.shape[-1]
+        if n != self.robot.n:
+            raise ValueError(f"sections: robot {self.robot.name} has {self.robot.n} sections, got {n}")
+        S = s.reshape(-1, n)
+        K = kappa.reshape(-1, n)
+        P = phi.reshape(-1, n)
+        start, end, axis, length, radius = self._capsule_arrays(S, K, P)
+        shp = B + (self.size,)
+        return Capsules(
+            start.reshape(shp + (3,)), end.reshape(shp + (3,)), (0.5 * (start + end)).reshape(shp + (3,)),
+            axis.reshape(shp + (3,)), length.reshape(shp), radius.reshape(shp), self.section,
+        )
+
+    def _capsule_arrays(self, S, K, P):
+        """start, end, axis (Bf, C, 3), length, radius (Bf, C) of flat batches (Bf, n).
+
+        Written for few numpy calls: a single posture is checked in tens of microseconds.
+        """
+        C = self.size
+        base_R, base_t = self._bases(S, K, P)
+        sec3 = self._sec3
+        sc, kc, pc = S[:, sec3], K[:, sec3], P[:, sec3]  # (Bf, 3C): knots f0 | f1 | fa of every capsule
+        a = self._f3 * sc
+        th = kc * a
+        half = 0.5 * th
+        sh = _fast_sinc(half)
+        radial = a * half * sh * sh
+        cp, sp = np.cos(pc), np.sin(pc)
+        st, ct = np.sin(th), np.cos(th)
+        loc = np.empty(sc.shape + (3,))
+        loc[..., 0] = radial * cp + self._o3 * st * cp
+        loc[..., 1] = radial * sp + self._o3 * st * sp
+        loc[..., 2] = a * _fast_sinc(th) + self._o3 * ct
+        # tangents of the axis knots overwrite their (unused) positions
+        ax = slice(2 * C, 3 * C)
+        loc[:, ax, 0] = st[:, ax] * cp[:, ax]
+        loc[:, ax, 1] = st[:, ax] * sp[:, ax]
+        loc[:, ax, 2] = ct[:, ax]
+        world = np.einsum("bcij,bcj->bci", base_R[:, sec3], loc)
+        world[:, : 2 * C] += base_t[:, sec3[: 2 * C]]
+        start, end, axis = world[:, :C], world[:, C : 2 * C], world[:, 2 * C :]
+        L = sc[:, :C] / self._m
+        kL = kc[:, :C] * L
+        bend = self._bend
+        length = np.where(bend, L * _fast_sinc(0.5 * kL), self._o1)
+        q = _fast_sinc(0.25 * kL)
+        radius = self._r + np.where(bend, kL * L / 8.0 * q * q, 0.0) + PAD
+        return start, end, axis, length, radius
+
+    def _bases(self, S, K, P) -> tuple[np.ndarray, np.ndarray]:
+        """Base frame (rotation (B, n, 3, 3), origin (B, n, 3)) of every section."""
+        Bf, n = S.shape
+        th = K * S
+        c, sn = np.cos(th), np.sin(th)
+        cp, sp = np.cos(P), np.sin(P)
+        v = 1.0 - c
+        R = np.empty((Bf, n, 3, 3))
+        R[..., 0, 0] = c + v * sp * sp
+        R[..., 0, 1] = -v * sp * cp
+        R[..., 0, 2] = sn * cp
+        R[..., 1, 0] = R[..., 0, 1]
+        R[..., 1, 1] = c + v * cp * cp
+        R[..., 1, 2] = sn * sp
+        R[..., 2, 0] = -sn * cp
+        R[..., 2, 1] = -sn * sp
+        R[..., 2, 2] = c
+        half = 0.5 * th
+        sh = _fast_sinc(half)
+        radial = S * half * sh * sh
+        dead = self._dead
+        tip = np.empty((Bf, n, 3))
+        tip[..., 0] = (radial + dead * sn) * cp
+        tip[..., 1] = (radial + dead * sn) * sp
+        tip[..., 2] = S * _fast_sinc(th) + dead * c
+        base_R = np.empty((Bf, n, 3, 3))
+        base_t = np.zeros((Bf, n, 3))
+        base_R[:, 0] = np.eye(3)
+        Rc = R[:, 0]
+        tc = tip[:, 0]
+        for i in range(1, n):
+            base_R[:, i] = Rc
+            base_t[:, i] = tc
+            if i + 1 < n:
+                tc = tc + np.matmul(Rc, tip[:, i, :, None])[..., 0]
+                Rc = Rc @ R[:, i]
+        return base_R, base_t
+
+
+def _fast_sinc(x: np.ndarray) -> np.ndarray:
+    """sin(x)/x for x >= 0 (arc angles), without numpy's general-purpose sinc overhead."""
+    x = np.maximum(x, 1e-9)  # sin(x)/x == 1 to double precision below 1e-8
+    return np.sin(x) / x
+
+
+def rotations_from_axes(axis: np.ndarray) -> np.ndarray:
+    """Rotations whose third column is the unit vector ``axis`` (shape (..., 3)) -> (..., 3, 3).
+
+    The minimal rotation taking +z to ``axis``; for axes near −z the rotation by π about x
+    is composed first so the formula never divides by ~0.
+    """
+    a = np.asarray(axis, dtype=float)
+    flip = a[..., 2] < -0.9
+    x, y, z = a[..., 0], np.where(flip, -a[..., 1], a[..., 1]), np.where(flip, -a[..., 2], a[..., 2])
+    k = 1.0 / (1.0 + z)
+    R = np.empty(a.shape[:-1] + (3, 3))
+    R[..., 0, 0] = 1.0 - k * x * x
+    R[..., 0, 1] = -k * x * y
+    R[..., 0, 2] = x
+    R[..., 1, 0] = -k * x * y
+    R[..., 1, 1] = 1.0 - k * y * y
+    R[..., 1, 2] = y
+    R[..., 2, 0] = -x
+    R[..., 2, 1] = -y
+    R[..., 2, 2] = z
+    if np.any(flip):  # R was built for F a, F = Rx(π); F R maps +z to a and is still a rotation
+        F = np.diag([1.0, -1.0, -1.0])
+        R = np.where(flip[..., None, None], F @ R, R)
+    return R
