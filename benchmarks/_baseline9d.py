@@ -97,8 +97,9 @@ def _residual_fn(space: SectionSpace, query, start_tip):
         return res, IK_TOL
     from kinematics import solve_chain
 
-    links = np.linalg.norm(np.diff(np.vstack([np.zeros(3), forward(query.start, robot.dead_lengths).boundaries]),
-                                   axis=0), axis=1)
+    links = np.linalg.norm(
+        np.diff(np.vstack([np.zeros(3), forward(query.start, robot.dead_lengths).boundaries]), axis=0), axis=1
+    )
     target = solve_chain(start_tip, links, goal.radii, goal.dihedrals).endpoints
 
     def res(x):

@@ -72,13 +72,19 @@ class Cell:
             return float(np.median(vals)) if vals else None
 
         return {
-            "scene": self.scene, "query": self.query, "mode": self.mode, "robot": self.robot,
-            "planner": self.planner, "method": self.method, "runs": len(self.runs),
+            "scene": self.scene,
+            "query": self.query,
+            "mode": self.mode,
+            "robot": self.robot,
+            "planner": self.planner,
+            "method": self.method,
+            "runs": len(self.runs),
             "success_rate": len(ok) / max(1, len(self.runs)),
             "success_within_1s": sum(r.time <= 1.0 for r in ok) / max(1, len(self.runs)),
             "median_time": float(np.median(t)) if len(t) else None,
             "p95_time": float(np.percentile(t, 95)) if len(t) else None,
-            "median_path_length": med("path_length"), "median_min_clearance": med("min_clearance"),
+            "median_path_length": med("path_length"),
+            "median_min_clearance": med("min_clearance"),
             "median_max_tip_error": med("max_tip_error"),
             "statuses": sorted({r.status for r in self.runs}),
         }
@@ -101,8 +107,16 @@ def _baseline(scene, query, planner, tl, seed) -> Run:
     return Run(r.status, r.time, r.path_length, r.min_clearance, r.max_tip_error)
 
 
-STATUS_ENUM = ("SUCCESS", "PLANNING_FAILED", "TIMED_OUT", "START_STATE_IN_COLLISION", "START_STATE_INVALID",
-               "GOAL_IN_COLLISION", "NO_IK_SOLUTION", "INVALID_GOAL")
+STATUS_ENUM = (
+    "SUCCESS",
+    "PLANNING_FAILED",
+    "TIMED_OUT",
+    "START_STATE_IN_COLLISION",
+    "START_STATE_INVALID",
+    "GOAL_IN_COLLISION",
+    "NO_IK_SOLUTION",
+    "INVALID_GOAL",
+)
 
 
 def write_ompl_log(path: Path, experiment: str, cells: list[Cell], settings: Settings, total: float) -> None:
@@ -182,15 +196,22 @@ def run_benchmark(settings: Settings, progress=None) -> list[Cell]:
                     if progress:
                         progress(f"{scene.name}.{q.name} {planner} {method} run {i + 1}/{settings.runs}")
                 cells.append(cell)
-        write_ompl_log(settings.out / f"{scene.name}.{q.name}.log", f"{scene.name}.{q.name}", cells, settings,
-                       time.perf_counter() - t0)
+        write_ompl_log(
+            settings.out / f"{scene.name}.{q.name}.log",
+            f"{scene.name}.{q.name}",
+            cells,
+            settings,
+            time.perf_counter() - t0,
+        )
         all_cells += cells
     return all_cells
 
 
 def _table(summaries: list[dict]) -> str:
-    head = (f"{'query':34s} {'mode':11s} {'planner':10s} {'method':12s} {'succ':>5s} {'<=1s':>5s} "
-            f"{'med t[ms]':>9s} {'p95[ms]':>8s} {'len[m]':>7s} {'clear[m]':>8s} {'tipErr':>8s} {'ratio':>6s}")
+    head = (
+        f"{'query':34s} {'mode':11s} {'planner':10s} {'method':12s} {'succ':>5s} {'<=1s':>5s} "
+        f"{'med t[ms]':>9s} {'p95[ms]':>8s} {'len[m]':>7s} {'clear[m]':>8s} {'tipErr':>8s} {'ratio':>6s}"
+    )
     rows = [head, "-" * len(head)]
     ours = {(s["scene"], s["query"], s["planner"]): s for s in summaries if s["method"] == "redundancy"}
     for s in summaries:
@@ -234,22 +255,34 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"trunkplan bench planning: error: {exc}", file=sys.stderr)
         return 2
-    settings = Settings(args.scenes, planners, args.runs, args.time_limit, args.seed, not args.no_baseline,
-                        args.out, tuple(x for x in args.only.split(",") if x))
+    settings = Settings(
+        args.scenes,
+        planners,
+        args.runs,
+        args.time_limit,
+        args.seed,
+        not args.no_baseline,
+        args.out,
+        tuple(x for x in args.only.split(",") if x),
+    )
     from rich.console import Console
 
     err = Console(stderr=True)
     with err.status("benchmarking") as status:
         cells = run_benchmark(settings, progress=lambda msg: status.update(msg))
     summaries = [c.summary() for c in cells]
-    doc = {"settings": {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(settings).items()},
-           "results": summaries}
+    doc = {
+        "settings": {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(settings).items()},
+        "results": summaries,
+    }
     (settings.out / "planning.json").write_text(json.dumps(doc, indent=1))
     if args.json:
         print(json.dumps(doc))
     else:
         print(_table(summaries))
-        print(f"\nOMPL logs and planning.json in {settings.out}; "
-              f"build the Planner Arena database with: ompl_benchmark_statistics {settings.out}/*.log -d planning.db")
+        print(
+            f"\nOMPL logs and planning.json in {settings.out}; "
+            f"build the Planner Arena database with: ompl_benchmark_statistics {settings.out}/*.log -d planning.db"
+        )
     sys.stdout.flush()
     return 0

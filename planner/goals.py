@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kinematics import chain_redundancy_from_endpoints, solve_chain_many
+from kinematics import solve_chain_many
 
 from .spaces import TrunkSpace, radii_from_normalized
 from .validity import Validity
@@ -144,11 +144,9 @@ def section_end_sampler(space: TrunkSpace, section: int, point):
         Bp, okB = _sub_chain(rng, links[:, k:], tip - q)
         ends = np.concatenate([A, Bp + q], axis=1)
         ok = inb & okA & okB
-        rows = []
-        for b in np.nonzero(ok)[0]:
-            ls, radii, dih = chain_redundancy_from_endpoints(ends[b])
-            rows.append(space.state_from_redundancy(tip, ls, radii, dih))
-        return np.array(rows).reshape(-1, space.dim)
+        ends = ends[ok]
+        ends[:, -1] = tip  # exact: round-off off the z axis would turn the dihedral frame (eqs. 7-10)
+        return space.states_from_endpoints(ends)
 
     return draw
 
@@ -182,10 +180,15 @@ def find_goals(
             break
     if not valid_rows:
         if within == 0:
-            return GoalSet(np.empty((0, space.dim)), "NO_IK_SOLUTION",
-                           f"no posture within the section limits reaches {what}", 0)
-        return GoalSet(np.empty((0, space.dim)), "GOAL_IN_COLLISION",
-                       f"{within} postures within limits reach {what}, but every one collides", within)
+            return GoalSet(
+                np.empty((0, space.dim)), "NO_IK_SOLUTION", f"no posture within the section limits reaches {what}", 0
+            )
+        return GoalSet(
+            np.empty((0, space.dim)),
+            "GOAL_IN_COLLISION",
+            f"{within} postures within limits reach {what}, but every one collides",
+            within,
+        )
     X = np.concatenate(valid_rows)[:RANKED]
     sol = space.solve(X)
     order = np.argsort(rank(X, sol), kind="stable")

@@ -41,6 +41,12 @@ GOAL_SHARE = 0.25
 #: A start posture must be reproduced by its state within this (backbone) [m].
 _ROUND_TRIP = 1e-6
 
+#: Rounds of the posture refinement [-].
+_POSTURE_ROUNDS = 25
+
+#: Perturbed candidates a refinement round [-] (each valid one costs a clearance query).
+_POSTURE_BATCH = 16
+
 #: OMPL goal threshold in state-space units; the exact goal state is appended afterwards.
 _GOAL_THRESHOLD = 0.02
 
@@ -89,8 +95,9 @@ def _check_start(query, robot, checker) -> tuple[Section, ...]:
         raise PlanningError("START_STATE_INVALID", f"mode {query.mode} needs a start posture")
     start = tuple(query.start)
     if len(start) != robot.n:
-        raise PlanningError("START_STATE_INVALID",
-                            f"the start has {len(start)} sections but robot {robot.name} has {robot.n}")
+        raise PlanningError(
+            "START_STATE_INVALID", f"the start has {len(start)} sections but robot {robot.name} has {robot.n}"
+        )
     for i, (sec, spec) in enumerate(zip(start, robot.sections, strict=True)):
         if not spec.limits.contains(sec):
             raise PlanningError(
@@ -117,13 +124,21 @@ def _start_state(space: TrunkSpace, start, head=None) -> np.ndarray:
         got = backbones(space.robot, sol.s, sol.kappa, sol.phi)
         err = float(np.abs(ref - got).max())
         if err > _ROUND_TRIP:
-            raise PlanningError("START_STATE_INVALID",
-                                f"the start posture is not reproduced by its redundancy (off by {err:.3g} m)")
+            raise PlanningError(
+                "START_STATE_INVALID", f"the start posture is not reproduced by its redundancy (off by {err:.3g} m)"
+            )
     return x
 
 
-def _ranker(objective: Objective, validity: Validity):
+def _ranker(objective: Objective, validity: Validity, start: np.ndarray | None = None):
+    space = validity.space
+
     def rank(X, sol):
+        if objective.name == "length" and start is not None:
+            # the nearest goal states first: short paths, found fast
+            k = space.n_real
+            da = np.abs(np.remainder(X[:, k:] - start[k:] + math.pi, 2 * math.pi) - math.pi).sum(axis=1)
+            return np.linalg.norm(X[:, :k] - start[:k], axis=1) + da
         clear = None
         if objective.name == "clearance":
             clear = np.array([validity.clearance(sol, i) for i in range(len(X))])
@@ -161,7 +176,7 @@ def _setup(scene, query, checker, objective, rng, deadline) -> _Setup:
             draw, what = goal_sets.tip_sampler(space, tip, None), f"the tip {_fmt(tip)}"
         else:
             draw, what = _self_motion_goal(space, goal, robot)
-        gs = goal_sets.find_goals(validity, draw, rng, _ranker(objective, validity), what, deadline)
+        gs = goal_sets.find_goals(validity, draw, rng, _ranker(objective, validity, x0), what, deadline)
         return _Setup(space, validity, x0, gs, tip)
 
     if mode == "goal":
@@ -173,8 +188,9 @@ def _setup(scene, query, checker, objective, rng, deadline) -> _Setup:
         validity = Validity(space, checker)
         x0 = _start_state(space, start, tip0)
         draw = goal_sets.tip_sampler(space, target, target)
-        gs = goal_sets.find_goals(validity, draw, rng, _ranker(objective, validity), f"the tip {_fmt(target)}",
-                                  deadline)
+        gs = goal_sets.find_goals(
+            validity, draw, rng, _ranker(objective, validity, x0), f"the tip {_fmt(target)}", deadline
+        )
         return _Setup(space, validity, x0, gs, target)
 
     if mode == "follow":
@@ -182,8 +198,11 @@ def _setup(scene, query, checker, objective, rng, deadline) -> _Setup:
         tip0 = forward(start, robot.dead_lengths).tip
         off = float(np.linalg.norm(tip0 - path.points[0]))
         if off > goal.tolerance:
-            raise PlanningError("INVALID_GOAL", f"the path starts at {_fmt(path.points[0])} but the start tip is at "
-                                f"{_fmt(tip0)}, {off:.4g} m away (tolerance {goal.tolerance:.4g} m)")
+            raise PlanningError(
+                "INVALID_GOAL",
+                f"the path starts at {_fmt(path.points[0])} but the start tip is at "
+                f"{_fmt(tip0)}, {off:.4g} m away (tolerance {goal.tolerance:.4g} m)",
+            )
         if path.length <= 0:
             raise PlanningError("INVALID_GOAL", "the path has zero length")
         space = TrunkSpace(robot, "progress", path=path, fixed_links=fixed)
@@ -193,8 +212,9 @@ def _setup(scene, query, checker, objective, rng, deadline) -> _Setup:
             raise PlanningError("START_STATE_INVALID", "the start posture moved onto the path start is not valid")
         end = path.points[-1]
         draw = goal_sets.tip_sampler(space, end, np.array([1.0]))
-        gs = goal_sets.find_goals(validity, draw, rng, _ranker(objective, validity), f"the path end {_fmt(end)}",
-                                  deadline)
+        gs = goal_sets.find_goals(
+            validity, draw, rng, _ranker(objective, validity, x0), f"the path end {_fmt(end)}", deadline
+        )
         return _Setup(space, validity, x0, gs, None)
     raise PlanningError("INVALID_GOAL", f"unknown mode {mode!r}")
 
@@ -204,23 +224,34 @@ def _self_motion_goal(space: TrunkSpace, goal, robot):
     if hasattr(goal, "section"):
         k = int(goal.section)
         if not 1 <= k <= n - 1:
-            raise PlanningError("INVALID_GOAL", f"section_end: section must be 1 … {n - 1} (section {n} ends at the "
-                                "tip, which self_motion holds), got {k}")
-        return (goal_sets.section_end_sampler(space, k, goal.point),
-                f"the end of section {k} at {_fmt(goal.point)} with the tip held at {_fmt(space.tip)}")
+            raise PlanningError(
+                "INVALID_GOAL",
+                f"section_end: section must be 1 … {n - 1} (section {n} ends at the "
+                "tip, which self_motion holds), got {k}",
+            )
+        return (
+            goal_sets.section_end_sampler(space, k, goal.point),
+            f"the end of section {k} at {_fmt(goal.point)} with the tip held at {_fmt(space.tip)}",
+        )
     radii, dihedrals = tuple(goal.radii), tuple(goal.dihedrals)
     if len(radii) != max(n - 2, 0) or len(dihedrals) != n - 1:
-        raise PlanningError("INVALID_GOAL", f"redundancy: robot {robot.name} has {n} sections and takes "
-                            f"{max(n - 2, 0)} radii and {n - 1} dihedrals, got {len(radii)} and {len(dihedrals)}")
-    return (goal_sets.redundancy_sampler(space, radii, dihedrals),
-            f"the redundancy {redundancy_dict(radii, dihedrals)} with the tip held at {_fmt(space.tip)}")
+        raise PlanningError(
+            "INVALID_GOAL",
+            f"redundancy: robot {robot.name} has {n} sections and takes "
+            f"{max(n - 2, 0)} radii and {n - 1} dihedrals, got {len(radii)} and {len(dihedrals)}",
+        )
+    return (
+        goal_sets.redundancy_sampler(space, radii, dihedrals),
+        f"the redundancy {redundancy_dict(radii, dihedrals)} with the tip held at {_fmt(space.tip)}",
+    )
 
 
 # ------------------------------------------------------------------------------------ result
 
 
-def _result_from_states(scene, query, spec_name, setup: _Setup, X: np.ndarray, objective: Objective,
-                        t_start: float, detail: str) -> PlanResult:
+def _result_from_states(
+    scene, query, spec_name, setup: _Setup, X: np.ndarray, objective: Objective, t_start: float, detail: str
+) -> PlanResult:
     robot = scene.robot
     space, validity = setup.space, setup.validity
     sol = space.solve(X)
@@ -238,16 +269,23 @@ def _result_from_states(scene, query, spec_name, setup: _Setup, X: np.ndarray, o
     P = backbones(robot, s, kappa, phi)
     from .objectives import tube_path_length
 
-    metrics = {"min_clearance": float(clear.min()), "path_length": tube_path_length(P),
-               "max_tip_error": tip_err, "duration": float(t[-1])}
+    metrics = {
+        "min_clearance": float(clear.min()),
+        "path_length": tube_path_length(P),
+        "max_tip_error": tip_err,
+        "duration": float(t[-1]),
+    }
     traj = []
     for i in range(len(X)):
         links, radii, dih = chain_redundancy_from_endpoints(sol.endpoints[i])
-        traj.append(Waypoint(
-            float(t[i]), tips[i].tolist(),
-            [{"s": float(s[i, j]), "kappa": float(kappa[i, j]), "phi": float(phi[i, j])} for j in range(robot.n)],
-            redundancy_dict(radii, dih),
-        ))
+        traj.append(
+            Waypoint(
+                float(t[i]),
+                tips[i].tolist(),
+                [{"s": float(s[i, j]), "kappa": float(kappa[i, j]), "phi": float(phi[i, j])} for j in range(robot.n)],
+                redundancy_dict(radii, dih),
+            )
+        )
     metrics["planning_time"] = time.perf_counter() - t_start
     links = [float(v) for v in chain_redundancy_from_endpoints(sol.endpoints[-1])[0]]
     res = PlanResult("SUCCESS", detail, query.mode, spec_name, robot.name, links, traj, metrics)
@@ -263,8 +301,15 @@ def _posture(scene, query, setup: _Setup, objective: Objective, rng, deadline, t
     best_cost = float(rank(best, space.solve(best))[0])
     sigma = 0.2
     lo_hi = space.real_bounds()
-    while time.perf_counter() < deadline and sigma > 1e-3:
-        cand = best + rng.normal(0.0, sigma, (64, space.dim)) * np.r_[lo_hi[:, 1] - lo_hi[:, 0], [1.0] * space.n_angles]
+    # a fixed schedule (the deadline is only a safety net), so a seed repeats the posture
+    for _ in range(_POSTURE_ROUNDS):
+        if sigma <= 1e-3 or time.perf_counter() > deadline:
+            break
+        cand = (
+            best
+            + rng.normal(0.0, sigma, (_POSTURE_BATCH, space.dim))
+            * np.r_[lo_hi[:, 1] - lo_hi[:, 0], [1.0] * space.n_angles]
+        )
         cand[:, : space.n_real] = np.clip(cand[:, : space.n_real], lo_hi[:, 0], lo_hi[:, 1])
         ok = validity.states(cand)
         if ok.any():
@@ -275,8 +320,16 @@ def _posture(scene, query, setup: _Setup, objective: Objective, rng, deadline, t
                 best, best_cost = cv[i : i + 1], float(costs[i])
                 continue
         sigma *= 0.6
-    return _result_from_states(scene, query, "posture-search", setup, best, objective, t0,
-                               f"best posture by {objective.name} among {setup.goals.within_limits} in-limit samples")
+    return _result_from_states(
+        scene,
+        query,
+        "posture-search",
+        setup,
+        best,
+        objective,
+        t0,
+        f"best posture by {objective.name} among {setup.goals.within_limits} in-limit samples",
+    )
 
 
 def _finish_path(scene, query, spec, setup: _Setup, solved, objective, t0) -> PlanResult:
@@ -285,15 +338,17 @@ def _finish_path(scene, query, spec, setup: _Setup, solved, objective, t0) -> Pl
         path = _append_goal(validity, path, setup.goals.X)
         if path is None:
             continue
-        dense, ok = validity.densify(path, min(WAYPOINT_RESOLUTION, 2 * MOTION_RESOLUTION))
+        dense, ok = validity.densify(path, min(WAYPOINT_RESOLUTION, MOTION_RESOLUTION))
         if not ok:
             continue
         valid = validity.states(dense)
         if validity.monotone and np.any(np.diff(dense[:, 0]) < -1e-9):
             continue
         if valid.all():
-            detail = (f"{spec.name} found a path in {solved.solve_time:.3f} s; {label} path densified to "
-                      f"{len(dense)} waypoints, every one checked again")
+            detail = (
+                f"{spec.name} found a path in {solved.solve_time:.3f} s; {label} path densified to "
+                f"{len(dense)} waypoints, every one checked again"
+            )
             return _result_from_states(scene, query, spec.name, setup, dense, objective, t0, detail)
     raise PlanningError("PLANNING_FAILED", "the planner's path failed the final check of its densified waypoints")
 
@@ -338,11 +393,23 @@ def _attempt(scene, query, seed, objective_name, checker, t0) -> PlanResult:
             raise PlanningError(code, f"{spec.name} found no path within {time_limit:g} s (OMPL: {solved.status})")
         return _finish_path(scene, query, spec, setup, solved, objective, t0)
     except PlanningError as exc:
-        return PlanResult(exc.status, exc.detail, query.mode, spec_name, robot.name,
-                          metrics={"planning_time": time.perf_counter() - t0})
+        return PlanResult(
+            exc.status,
+            exc.detail,
+            query.mode,
+            spec_name,
+            robot.name,
+            metrics={"planning_time": time.perf_counter() - t0},
+        )
     except ValueError as exc:  # a goal or planner name the kinematics or registry rejects
-        return PlanResult("INVALID_GOAL", str(exc), query.mode, spec_name, robot.name,
-                          metrics={"planning_time": time.perf_counter() - t0})
+        return PlanResult(
+            "INVALID_GOAL",
+            str(exc),
+            query.mode,
+            spec_name,
+            robot.name,
+            metrics={"planning_time": time.perf_counter() - t0},
+        )
 
 
 _JOB: tuple | None = None
@@ -355,8 +422,9 @@ def _worker(i: int) -> dict:
     return {"result": res}
 
 
-def plan(scene, query, seed: int | None = None, attempts: int = 1, objective: str | None = None,
-         checker=None) -> PlanResult:
+def plan(
+    scene, query, seed: int | None = None, attempts: int = 1, objective: str | None = None, checker=None
+) -> PlanResult:
     """Plan ``query`` in ``scene``.
 
     Parameters

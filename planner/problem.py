@@ -123,8 +123,15 @@ class OmplProblem:
         return st
 
     # -- solving ---------------------------------------------------------------------------------
-    def solve(self, start: np.ndarray, goals: np.ndarray, spec: PlannerSpec, time_limit: float,
-              simplify: bool = True, threshold: float = 1e-9) -> Solved:
+    def solve(
+        self,
+        start: np.ndarray,
+        goals: np.ndarray,
+        spec: PlannerSpec,
+        time_limit: float,
+        simplify: bool = True,
+        threshold: float = 1e-9,
+    ) -> Solved:
         ob, og, _ = _ompl()
         self.ss.setStartState(self.state(start))
         goal = ob.GoalStates(self.si)
@@ -144,9 +151,14 @@ class OmplProblem:
         t1 = time.perf_counter()
         simplified = raw
         if simplify:
-            # bounded: simplification must not dominate the planning time of a quick plan
-            self.ss.simplifySolution(max(0.05, min(0.5, 0.5 * solve_time + 0.02)))
-            simplified = self._path(self.ss.getSolutionPath())
+            # OMPL's simplifier in fixed step counts (not a time budget), so a seed repeats the plan
+            path = self.ss.getSolutionPath()
+            ps = og.PathSimplifier(self.si, goal)
+            ps.reduceVertices(path)
+            ps.partialShortcutPath(path)
+            ps.reduceVertices(path)
+            ps.collapseCloseVertices(path)
+            simplified = self._path(path)
         return Solved(name, raw, simplified, solve_time, time.perf_counter() - t1)
 
     def _path(self, path) -> np.ndarray:

@@ -62,4 +62,3 @@ def available() -> list[str]:
     from ompl import geometric as og
 
     return [n for n in PLANNERS if hasattr(og, n)]
-

@@ -8,8 +8,14 @@ from dataclasses import dataclass, field
 from typing import Any
 
 STATUSES = (
-    "SUCCESS", "PLANNING_FAILED", "TIMED_OUT", "START_STATE_IN_COLLISION", "START_STATE_INVALID",
-    "GOAL_IN_COLLISION", "NO_IK_SOLUTION", "INVALID_GOAL",
+    "SUCCESS",
+    "PLANNING_FAILED",
+    "TIMED_OUT",
+    "START_STATE_IN_COLLISION",
+    "START_STATE_INVALID",
+    "GOAL_IN_COLLISION",
+    "NO_IK_SOLUTION",
+    "INVALID_GOAL",
 )
 
 METRICS = ("planning_time", "min_clearance", "path_length", "max_tip_error", "duration")

@@ -249,8 +249,9 @@ class TrunkSpace:
             if not ok[b]:
                 continue
             try:
-                sol = solve_chain(tips[b].tolist(), links[b].tolist(), radii[b].tolist(), theta[b].tolist(),
-                                  dead, lims, check=False)
+                sol = solve_chain(
+                    tips[b].tolist(), links[b].tolist(), radii[b].tolist(), theta[b].tolist(), dead, lims, check=False
+                )
             except KinematicsError:
                 continue
             exists[b] = True
@@ -289,6 +290,34 @@ class TrunkSpace:
         parts.append(np.array([math.remainder(t, 2 * math.pi) for t in dihedrals]))
         return np.concatenate(parts)
 
+    def states_from_endpoints(self, ends: np.ndarray, head: np.ndarray | None = None) -> np.ndarray:
+        """Vectorized :meth:`state_from_redundancy` from boundaries (B, n, 3) (batch goal sampling).
+
+        The dihedral of p_{n−j} about O p_{n−j+1} is ``atan2(p·e1, p·e2)`` with e1, e2 of
+        ``Rz(α) Ry(β)`` taking +z to the axis (eqs. 7–10); flat triangles get 0, as in kinematics.
+        """
+        B, n = ends.shape[0], self.n
+        links = np.linalg.norm(np.diff(np.concatenate([np.zeros((B, 1, 3)), ends], axis=1), axis=1), axis=-1)
+        tip_norm = np.linalg.norm(ends[:, -1], axis=-1)
+        use_links = links if self.fixed_links is None else np.broadcast_to(self.fixed_links, (B, n))
+        u = np.empty((B, max(n - 2, 0)))
+        R = tip_norm
+        for j in range(n - 1, 1, -1):
+            inner = use_links[:, :j]
+            lo = np.maximum(np.abs(R - use_links[:, j]), _chain_min(inner))
+            hi = np.minimum(R + use_links[:, j], inner.sum(axis=-1))
+            r = np.linalg.norm(ends[:, j - 1], axis=-1)
+            w = hi - lo
+            u[:, j - 2] = np.where(w > 1e-12, np.clip((r - lo) / np.where(w > 1e-12, w, 1.0), 0.0, 1.0), 0.5)
+            R = r
+        th = np.empty((B, max(n - 1, 0)))
+        for j in range(1, n):
+            th[:, j - 1] = _dihedrals(ends[:, n - 1 - j], ends[:, n - j])
+        parts = [] if head is None else [np.broadcast_to(head, (B, len(head)))]
+        if self.fixed_links is None:
+            parts.append(links)
+        return np.concatenate(parts + [u, th], axis=1)
+
     def interpolate(self, xa: np.ndarray, xb: np.ndarray, t: np.ndarray) -> np.ndarray:
         """States at fractions t (shape (m,)) between xa and xb, the angles along the short way."""
         t = np.asarray(t, dtype=float)[:, None]
@@ -305,6 +334,21 @@ class TrunkSpace:
         dr = float(np.linalg.norm(xb[:k] - xa[:k]))
         da = np.abs(np.remainder(xb[k:] - xa[k:] + math.pi, 2 * math.pi) - math.pi)
         return dr + float(da.sum())
+
+
+def _dihedrals(p: np.ndarray, P: np.ndarray) -> np.ndarray:
+    R = np.linalg.norm(P, axis=-1)
+    k = P / np.maximum(R, 1e-300)[:, None]
+    sb = np.hypot(k[:, 0], k[:, 1])
+    on_axis = sb <= 0.0
+    ca = np.where(on_axis, 1.0, k[:, 0] / np.where(on_axis, 1.0, sb))
+    sa = np.where(on_axis, 0.0, k[:, 1] / np.where(on_axis, 1.0, sb))
+    cb = k[:, 2]
+    a = p[:, 0] * ca * cb + p[:, 1] * sa * cb - p[:, 2] * sb
+    b = -p[:, 0] * sa + p[:, 1] * ca
+    r = np.linalg.norm(p, axis=-1)
+    flat = (np.hypot(a, b) <= 1e-12 * np.maximum(r, 1e-12)) | (R <= 1e-12)
+    return np.where(flat, 0.0, np.arctan2(a, b))
 
 
 def backbones(robot: Robot, s: np.ndarray, kappa: np.ndarray, phi: np.ndarray, m: int = BACKBONE_SAMPLES):

@@ -18,8 +18,10 @@ from kinematics import BatchSolution
 
 from .spaces import TrunkSpace, backbones
 
-#: Default motion-check resolution: max backbone displacement between checked states [m].
-MOTION_RESOLUTION = 0.005
+#: Default motion-check resolution: max backbone displacement between checked states [m]. A third
+#: of the thinnest tube radius (3.5 cm on octarm-vi's tip): a check cannot skip over a contact deeper
+#: than that, and the waypoints (same spacing) are exactly what the checks saw.
+MOTION_RESOLUTION = 0.01
 
 #: Waypoint spacing of returned trajectories: max backbone displacement between waypoints [m].
 WAYPOINT_RESOLUTION = 0.01

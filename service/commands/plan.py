@@ -81,8 +81,12 @@ def _summary(result, scene_name: str, query_name: str) -> None:
     print(f"{scene_name}:{query_name}  {result.status}  ({result.mode}, {result.planner}, robot {result.robot})")
     print(f"  {result.detail}")
     if result.success:
-        print(f"  waypoints {len(result.trajectory)}, duration {m['duration']:.3f} s, "
-              f"planning time {m['planning_time']:.3f} s")
-        print(f"  min clearance {m['min_clearance']:.4f} m, path length {m['path_length']:.4f} m, "
-              f"max tip error {m['max_tip_error']:.2e} m")
+        print(
+            f"  waypoints {len(result.trajectory)}, duration {m['duration']:.3f} s, "
+            f"planning time {m['planning_time']:.3f} s"
+        )
+        print(
+            f"  min clearance {m['min_clearance']:.4f} m, path length {m['path_length']:.4f} m, "
+            f"max tip error {m['max_tip_error']:.2e} m"
+        )
         print(f"  links {[round(v, 4) for v in result.links]}")
