@@ -33,7 +33,7 @@ actuators:
   pressure_kpa: [0, 800]
   speed: 0.10                   # max actuator length rate [m/s]
   acceleration: 0.5             # [m/s^2]
-  calibration:                  # assumed linear pressure-to-strain model, read by hardware/
-    model: linear
-    strain_per_kpa: 0.0006      # actuator strain per kPa above the rest pressure
-    rest_kpa: 200               # pressure at which an actuator has its rest length
+  calibration:                  # ASSUMED, not measured: p = offset + gain * l per actuator [kPa],
+    model: affine               # mapping each section's in-limit actuator length range onto 0-800 kPa
+    gain_kpa_per_m: [3060.7, 3279.4, 3375.2]     # one a section (or one list of 3 a section)
+    offset_kpa: [-781.9, -781.9, -748.6]
