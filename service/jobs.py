@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import multiprocessing
+import os
 import threading
 from collections import OrderedDict
 from concurrent.futures import ProcessPoolExecutor
@@ -23,9 +24,19 @@ _checkers: dict[int, Any] = {}
 
 
 def _warm() -> None:
+    """Worker initializer: import the heavy modules once, and keep nanobind's exit-time
+    "leaked ..." report (harmless, from OMPL's bindings) off the server's stderr."""
+    import atexit
+
     import ompl  # noqa: F401  (imports are the slow part of a worker's first plan)
 
     import planner.plan  # noqa: F401
+
+    def _quiet_exit() -> None:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, 2)
+
+    atexit.register(_quiet_exit)
 
 
 def _scene_in_worker(ref: dict):

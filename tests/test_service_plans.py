@@ -1,0 +1,172 @@
+"""HTTP API end to end: plans in worker processes, setpoints, executions on the embedded
+simulated controller (a real TCP server), SSE events, cancel, tokens, 409 and 503."""
+
+import json
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+import kinematics
+from service.app import create_app
+from service.settings import Settings
+from tests.test_service_basic import ROOT, assert_problem
+
+SCENE = {
+    "format": "trunkplan-scene/1",
+    "name": "ball",
+    "robot": "octarm-vi",
+    "obstacles": [{"name": "ball", "shape": "sphere", "radius": 0.05, "position": [0.3, 0.0, 0.6]}],
+}
+# the embedded simulator starts straight with every section at mid-length
+START = {"sections": [{"s": 0.375, "kappa": 0.0, "phi": 0.0}, {"s": 0.35, "kappa": 0.0, "phi": 0.0},
+                      {"s": 0.33, "kappa": 0.0, "phi": 0.0}]}
+GOAL_PLAN = {"scene": SCENE, "mode": "goal", "start": START, "goal": {"tip": [0.15, 0.0, 1.0], "tolerance": 0.002},
+             "seed": 1, "time_limit": 5.0}
+TOKEN = "s3cret-token"
+
+
+def settings(**kw):
+    return Settings(scenes_dir=ROOT / "scenes", pool_size=1, **kw)
+
+
+@pytest.fixture(scope="module")
+def client():
+    with TestClient(create_app(settings(api_token=TOKEN))) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def goal_plan(client):
+    r = client.post("/v1/plans", json=GOAL_PLAN)
+    assert r.status_code == 200, r.text
+    return r.json()
+
+
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+
+
+def test_goal_plan_result_is_design_json(goal_plan):
+    assert set(goal_plan) == {"id", "status", "detail", "mode", "planner", "robot", "links", "trajectory", "metrics"}
+    assert goal_plan["status"] == "SUCCESS" and goal_plan["mode"] == "goal"
+    wp = goal_plan["trajectory"]
+    assert wp[0]["t"] == 0.0 and all(b["t"] > a["t"] for a, b in zip(wp, wp[1:], strict=False))
+    secs = [kinematics.Section(**s) for s in wp[-1]["sections"]]
+    tip = kinematics.forward(secs, [0.03, 0.025, 0.02]).tip
+    assert np.linalg.norm(tip - [0.15, 0.0, 1.0]) <= 0.002 + 1e-9
+    assert set(goal_plan["metrics"]) == {"planning_time", "min_clearance", "path_length", "max_tip_error", "duration"}
+
+
+def test_plan_is_stored_and_setpoints_stream(client, goal_plan):
+    assert client.get(f"/v1/plans/{goal_plan['id']}").json() == goal_plan
+    r = client.get(f"/v1/plans/{goal_plan['id']}/setpoints", params={"rate_hz": 50})
+    assert r.status_code == 200 and r.headers["content-type"].startswith("application/x-ndjson")
+    rows = [json.loads(x) for x in r.text.strip().split("\n")]
+    t = np.array([x["t"] for x in rows])
+    assert np.allclose(np.diff(t)[:-1], 1 / 50) and 0 < np.diff(t)[-1] <= 1 / 50 + 1e-12  # ends on the goal
+    assert t[-1] == pytest.approx(goal_plan["metrics"]["duration"], abs=1 / 50)
+    assert np.array(rows[0]["lengths"]).shape == (3, 3)
+    p = np.array([x["pressures_kpa"] for x in rows])
+    assert p.min() >= 0 and p.max() <= 800
+    assert_problem(client.get("/v1/plans/nope"), 404, "NOT_FOUND", "plan_id")
+    assert_problem(client.get(f"/v1/plans/{goal_plan['id']}/setpoints", params={"rate_hz": 0}), 422,
+                   "INVALID_REQUEST", "rate_hz")
+
+
+def test_planning_failures_are_problems_with_plan_status(client):
+    body = {**GOAL_PLAN, "goal": {"tip": [0.0, 0.0, 2.5], "tolerance": 0.001}}
+    p = assert_problem(client.post("/v1/plans", json=body), 422, "NO_IK_SOLUTION")
+    assert p["plan_id"] and p["detail"]
+    bad_start = {**GOAL_PLAN, "start": {"sections": [{"s": 0.9, "kappa": 0, "phi": 0}] * 3}}
+    assert_problem(client.post("/v1/plans", json=bad_start), 422, "START_STATE_INVALID")
+
+
+@pytest.mark.parametrize(
+    "patch, code, field",
+    [
+        ({"scene": "no-such-scene"}, "NOT_FOUND", "scene"),
+        ({"scene": "../etc/passwd"}, "INVALID_NAME", "scene"),
+        ({"planner": "Dijkstra"}, "INVALID_REQUEST", "planner"),
+        ({"time_limit": 1000}, "INVALID_REQUEST", "time_limit"),
+        ({"mode": None}, "INVALID_REQUEST", "mode"),
+        ({"start": {"sections": [{"s": 0.3, "kappa": 0, "phi": 0}]}}, "INVALID_SCENE", "start.sections"),
+        ({"scene": {**SCENE, "obstacles": [{"name": "x", "shape": "blob", "position": [0, 0, 1]}]}},
+         "INVALID_SCENE", None),
+    ],
+)
+def test_bad_plan_requests(client, patch, code, field):
+    body = {k: v for k, v in {**GOAL_PLAN, **patch}.items() if v is not None}
+    status = 404 if code == "NOT_FOUND" else 422
+    assert_problem(client.post("/v1/plans", json=body), status, code, field)
+
+
+def test_execution_needs_token(client, goal_plan):
+    r = client.post("/v1/executions", json={"plan_id": goal_plan["id"]})
+    assert_problem(r, 401, "UNAUTHORIZED")
+    assert r.headers["www-authenticate"] == "Bearer"
+    r = client.post("/v1/executions", json={"plan_id": goal_plan["id"]}, headers={"Authorization": "Bearer wrong"})
+    assert_problem(r, 403, "FORBIDDEN")
+
+
+def _events(client, eid):
+    out = []
+    with client.stream("GET", f"/v1/executions/{eid}/events") as ev:
+        name = None
+        for line in ev.iter_lines():
+            if line.startswith("event: "):
+                name = line[7:]
+            elif line.startswith("data: "):
+                out.append((name, json.loads(line[6:])))
+    return out
+
+
+def test_execution_end_to_end_with_events(client, goal_plan):
+    r = client.post("/v1/executions", json={"plan_id": goal_plan["id"], "rate_hz": 100}, headers=AUTH)
+    assert r.status_code == 202, r.text
+    eid = r.json()["id"]
+    # a second execution on the same controller while this one runs: 409
+    busy = client.post("/v1/executions", json={"plan_id": goal_plan["id"]}, headers=AUTH)
+    assert_problem(busy, 409, "CONTROLLER_BUSY")
+    events = _events(client, eid)
+    names = [n for n, _ in events]
+    assert names[-1] == "final" and "progress" in names
+    final = client.get(f"/v1/executions/{eid}").json()
+    assert final["status"] == "SUCCEEDED" and final["code"] == "OK"
+    assert final["setpoints_sent"] == final["setpoints_planned"] > 100
+    ctl = client.get("/v1/controller").json()
+    assert ctl["connected"] and ctl["execution"] is None
+    end = goal_plan["trajectory"][-1]["sections"]
+    assert np.allclose([s["s"] for s in ctl["sections"]], [s["s"] for s in end], atol=5e-3)
+
+
+def test_cancel_mid_stream(client):
+    # plan back from where the last execution left the trunk: its posture is the new start
+    here = client.get("/v1/controller").json()["sections"]
+    body = {**GOAL_PLAN, "start": {"sections": here}, "goal": {"tip": [-0.15, 0.1, 0.95], "tolerance": 0.002}}
+    plan = client.post("/v1/plans", json=body)
+    assert plan.status_code == 200, plan.text
+    eid = client.post("/v1/executions", json={"plan_id": plan.json()["id"]}, headers=AUTH).json()["id"]
+    time.sleep(0.3)
+    t0 = time.monotonic()
+    r = client.post(f"/v1/executions/{eid}/cancel", headers=AUTH)
+    assert r.status_code == 200
+    assert r.json()["status"] == "CANCELED"
+    assert time.monotonic() - t0 < 1.0
+    assert _events(client, eid)[-1][0] == "final"
+    assert_problem(client.get("/v1/executions/nope"), 404, "NOT_FOUND", "execution_id")
+
+
+def test_overload_answers_503_with_retry_after():
+    slow = {**GOAL_PLAN, "planner": "RRTstar", "time_limit": 1.5}
+    with TestClient(create_app(settings(queue_size=0))) as c:
+        with ThreadPoolExecutor(6) as pool:
+            codes = list(pool.map(lambda _: c.post("/v1/plans", json=slow), range(6)))
+    statuses = sorted(r.status_code for r in codes)
+    assert set(statuses) <= {200, 503}, statuses
+    assert 503 in statuses and 200 in statuses
+    busy = next(r for r in codes if r.status_code == 503)
+    assert busy.headers["retry-after"] == "2"
+    assert_problem(busy, 503, "SERVER_BUSY")
