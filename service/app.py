@@ -44,4 +44,36 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for module in (health, kinematics, robots, scenes, plans, executions, controller):
         app.include_router(module.router)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    app.openapi = lambda: _openapi(app)
     return app
+
+
+def _openapi(app: FastAPI) -> dict:
+    """FastAPI's document, with every error response described as problem+json."""
+    if app.openapi_schema:
+        return app.openapi_schema
+    from fastapi.openapi.utils import get_openapi
+
+    from .schemas import ProblemModel
+
+    doc = get_openapi(title=app.title, version=app.version, summary=app.summary, routes=app.routes)
+    schemas = doc.setdefault("components", {}).setdefault("schemas", {})
+    schemas["Problem"] = ProblemModel.model_json_schema(ref_template="#/components/schemas/{model}")
+    for name in ("HTTPValidationError", "ValidationError"):
+        schemas.pop(name, None)
+    problem = {"application/problem+json": {"schema": {"$ref": "#/components/schemas/Problem"}}}
+    for path, ops in doc.get("paths", {}).items():
+        for op in ops.values():
+            responses = op.setdefault("responses", {})
+            codes = {"422": "invalid request", "500": "unexpected server error"}
+            if "requestBody" in op:
+                codes |= {"400": "unreadable request body", "413": "request body too large"}
+            if "{" in path or op.get("operationId", "").startswith("create_plan"):
+                codes["404"] = "not found"
+            for code, text in codes.items():
+                responses.setdefault(code, {"description": text})
+            for code, resp in responses.items():
+                if code.startswith(("4", "5")):
+                    resp["content"] = problem
+    app.openapi_schema = doc
+    return doc

@@ -69,10 +69,25 @@ def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
 
 
 def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
-    codes = {404: "NOT_FOUND", 405: "METHOD_NOT_ALLOWED", 401: "UNAUTHORIZED", 403: "FORBIDDEN", 413: "PAYLOAD_TOO_LARGE"}
+    codes = {400: "BAD_REQUEST", 404: "NOT_FOUND", 405: "METHOD_NOT_ALLOWED", 401: "UNAUTHORIZED",
+             403: "FORBIDDEN", 413: "PAYLOAD_TOO_LARGE"}
     detail = exc.detail if isinstance(exc.detail, str) else HTTPStatus(exc.status_code).phrase
+    headers = dict(getattr(exc, "headers", None) or {})
+    if exc.status_code == 405:  # every method any route on this path takes, not just the first route's
+        headers["Allow"] = ", ".join(sorted(_allowed(request)))
     return problem_response(Problem(exc.status_code, codes.get(exc.status_code, "HTTP_ERROR"), detail,
-                                    headers=getattr(exc, "headers", None)))
+                                    headers=headers or None))
+
+
+def _allowed(request: Request) -> set[str]:
+    from starlette.routing import Match
+
+    methods: set[str] = set()
+    for route in request.app.routes:
+        match, _ = route.matches({**request.scope, "method": "GET"})
+        if match != Match.NONE and getattr(route, "methods", None):
+            methods |= set(route.methods)
+    return methods
 
 
 _FIELD = re.compile(r"^([A-Za-z_][\w.\[\]]*):")

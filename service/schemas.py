@@ -6,9 +6,10 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-Length = Annotated[float, Field(ge=0, allow_inf_nan=False)]
-PositiveLength = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+# strict: JSON booleans and numeric strings are not numbers here
+Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+Length = Annotated[float, Field(strict=True, ge=0, allow_inf_nan=False)]
+PositiveLength = Annotated[float, Field(strict=True, gt=0, allow_inf_nan=False)]
 Point = Annotated[list[Finite], Field(min_length=3, max_length=3, description="[x, y, z] in metres")]
 Matrix4 = Annotated[list[list[float]], Field(description="4×4 homogeneous transform, row major")]
 
@@ -35,7 +36,7 @@ class Health(BaseModel):
 class ForwardRequest(Strict):
     sections: list[SectionModel] = Field(min_length=1, max_length=32)
     dead_lengths: list[Length] | None = Field(None, max_length=32)
-    points_per_section: int = Field(16, ge=1, le=512)
+    points_per_section: int = Field(16, ge=1, le=512, strict=True)
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{
         "sections": [{"s": 0.38, "kappa": 1.0, "phi": 0.0}, {"s": 0.33, "kappa": 2.0, "phi": 1.57},
@@ -118,9 +119,9 @@ class PlanRequest(Strict):
     start: dict[str, Any] | None = Field(None, description="{sections: [{s, kappa, phi}, ...]}")
     goal: dict[str, Any] | None = Field(None, description="tip+tolerance, path+tolerance, redundancy or section_end")
     planner: str | None = None
-    time_limit: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
-    seed: Annotated[int, Field(ge=0, le=2**31 - 1)] | None = None
-    attempts: int = Field(1, ge=1, le=8, description="parallel attempts; the best result is returned")
+    time_limit: Annotated[float, Field(strict=True, gt=0, allow_inf_nan=False)] | None = None
+    seed: Annotated[int, Field(strict=True, ge=0, le=2**31 - 1)] | None = None
+    attempts: int = Field(1, ge=1, le=8, strict=True, description="parallel attempts; the best result is returned")
     objective: Literal["clearance", "bending", "length"] | None = None
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
@@ -159,7 +160,7 @@ class PlanResponse(BaseModel):
 # ---------------------------------------------------------------- executions and controller
 class ExecutionRequest(Strict):
     plan_id: str = Field(min_length=1, max_length=64)
-    rate_hz: float = Field(100.0, ge=1.0, le=1000.0, allow_inf_nan=False)
+    rate_hz: float = Field(100.0, ge=1.0, le=1000.0, strict=True, allow_inf_nan=False)
 
 
 class ExecutionModel(BaseModel):
@@ -186,3 +187,16 @@ class ControllerModel(BaseModel):
     sections: list[SectionModel] | None = Field(None, description="posture implied by the latest feedback")
     feedback_age_s: float | None = None
     execution: str | None = Field(None, description="id of the running execution, if any")
+
+
+class ProblemModel(BaseModel):
+    """RFC 9457 problem details, with trunkplan's machine ``code`` and the offending ``field``."""
+
+    model_config = ConfigDict(extra="allow")
+
+    type: str
+    title: str
+    status: int
+    detail: str
+    code: str
+    field: str | None = None
