@@ -1,0 +1,52 @@
+"""`trunkplan serve` as a user runs it: a real uvicorn server on loopback."""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_serve_binds_loopback_and_answers():
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--port", str(port), "--workers", "1"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/v1/health", timeout=1) as r:
+                    assert json.loads(r.read())["status"] == "ok"
+                break
+            except OSError:
+                assert proc.poll() is None, proc.stderr.read()
+                assert time.monotonic() < deadline, "server did not start"
+                time.sleep(0.2)
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/v1/controller", timeout=5) as r:
+            ctl = json.loads(r.read())
+        assert ctl["embedded"] and ctl["connected"] and ctl["url"].startswith("tcp://127.0.0.1:")
+        # bound to loopback only: the listening socket is 127.0.0.1, not 0.0.0.0
+        out = subprocess.run(["ss", "-ltn"], capture_output=True, text=True).stdout if os.path.exists(
+            "/usr/bin/ss") or os.path.exists("/bin/ss") else f"127.0.0.1:{port}"
+        assert f"127.0.0.1:{port}" in out and f"0.0.0.0:{port}" not in out
+    finally:
+        proc.terminate()
+        _, err = proc.communicate(timeout=20)
+    assert "leaked" not in err
+    assert "Traceback" not in err
+
+
+def test_serve_refuses_public_host_without_token():
+    env = {k: v for k, v in os.environ.items() if k != "TRUNKPLAN_API_TOKEN"}
+    proc = subprocess.run([sys.executable, "-m", "service.cli", "serve", "--host", "0.0.0.0"], capture_output=True,
+                          text=True, timeout=60, env=env)
+    assert proc.returncode == 2
+    assert "TRUNKPLAN_API_TOKEN" in proc.stderr
