@@ -1,0 +1,25 @@
+format: trunkplan-scene/1
+name: duo-reach
+description: >
+  The two-section duo-trunk reaching over a small shelf past a ball: nothing in trunkplan is
+  hard-wired to three sections. Convention: world = base frame, trunk starts along +z.
+robot: duo-trunk
+obstacles:
+  - {name: ball, shape: sphere, radius: 0.07, position: [0.18, 0.0, 0.55]}
+  - {name: shelf, shape: box, size: [0.3, 0.3, 0.02], position: [0.4, 0.0, 0.45]}
+queries:
+  - name: reach-over-shelf
+    mode: posture
+    links: free
+    goal: {tip: [0.3958, -0.0105, 0.6392], tolerance: 0.002}
+    time_limit: 5.0
+    seed: 10
+    expect: {status: SUCCESS, max_tip_error: 0.002, min_clearance: 0.0}
+  - name: straight-to-shelf
+    mode: goal
+    links: free
+    start: {sections: [{s: 0.40, kappa: 0.0, phi: 0.0}, {s: 0.35, kappa: 0.0, phi: 0.0}]}
+    goal: {tip: [0.3958, -0.0105, 0.6392], tolerance: 0.002}
+    time_limit: 10.0
+    seed: 10
+    expect: {status: SUCCESS, max_tip_error: 0.002, min_clearance: 0.0}
