@@ -1,0 +1,67 @@
+"""``trunkplan scenes check [DIR] [--json]``: validate every robot and scene file of a folder.
+
+Each file is loaded and validated; each stored query's start posture is checked against its
+expected status with the collision model. Once the planner exists (``planner.plan`` with a
+``run_query(scene, query) -> result mapping``), every query is also planned and its result
+compared with ``expect``; ``--no-plan`` skips that. Exit 0 when all pass, 1 when one fails,
+2 when DIR is not a folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+DEFAULT_DIR = Path(__file__).resolve().parents[2] / "scenes"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="action", required=True, metavar="ACTION")
+    p = sub.add_parser("check", help="validate robot and scene files and run their queries",
+                       description="validate robot and scene files and run their queries")
+    p.add_argument("dir", nargs="?", default=None, help=f"folder of scene files (default {DEFAULT_DIR})")
+    p.add_argument("--json", action="store_true", help="print one JSON report on stdout and nothing else")
+    p.add_argument("--no-plan", action="store_true", help="validate only; do not run the queries")
+
+
+def query_runner():
+    """The planner's ``planner.plan.run_query(scene, query)``, or None while it does not exist."""
+    if importlib.util.find_spec("planner.plan") is None:
+        return None
+    return getattr(importlib.import_module("planner.plan"), "run_query", None)
+
+
+def run(args: argparse.Namespace) -> int:
+    from planner.validate import check_folder
+
+    folder = Path(args.dir) if args.dir else DEFAULT_DIR
+    if not folder.is_dir():
+        print(f"trunkplan scenes check: {folder}: not a folder", file=sys.stderr)
+        return 2
+    runner = None if args.no_plan else query_runner()
+    if runner is None and not args.no_plan:
+        print("trunkplan scenes check: planner.plan.run_query not available: validating files only", file=sys.stderr)
+
+    def show(rep) -> None:
+        mark = "ok  " if rep.ok else "FAIL"
+        print(f"{mark} {rep.path}  {rep.summary}", file=sys.stderr if args.json else sys.stdout)
+        out = sys.stderr if args.json else sys.stdout
+        for p in rep.problems:
+            print(f"       {p}", file=out)
+        for q in rep.queries:
+            if q.problems:
+                print(f"       query {q.name}: " + "; ".join(q.problems), file=out)
+
+    reports = check_folder(folder, runner, show)
+    failed = [r for r in reports if not r.ok]
+    if args.json:
+        json.dump({"dir": str(folder), "ok": not failed, "planned": runner is not None,
+                   "files": [r.as_dict() for r in reports]}, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(f"{len(reports) - len(failed)} of {len(reports)} files ok")
+    return 1 if failed else 0
