@@ -485,3 +485,85 @@ def load_scene(path: str | Path, *, robots_dir: str | Path | None = None, max_fa
     p = Path(path)
     data = read_yaml(p)
     return scene_from_mapping(data, p.parent, p, robots_dir=robots_dir, max_faces=max_faces)
+
+
+# ---------------------------------------------------------------------------- writing
+
+
+def _goal_mapping(g: Goal) -> dict[str, Any]:
+    if isinstance(g, TipGoal):
+        return {"tip": list(g.tip), "tolerance": g.tolerance}
+    if isinstance(g, PathGoal):
+        return {"path": [list(p) for p in g.path], "tolerance": g.tolerance}
+    if isinstance(g, RedundancyGoal):
+        if len(g.radii) == 1 and len(g.dihedrals) == 2:
+            return {"redundancy": {"r1": g.r1, "theta1": g.theta1, "theta2": g.theta2}}
+        return {"redundancy": {"radii": list(g.radii), "dihedrals": list(g.dihedrals)}}
+    return {"section_end": {"section": g.section, "point": list(g.point)}}
+
+
+def scene_to_mapping(scene: Scene, folder: str | Path, *, robot_by_name: bool = True) -> dict[str, Any]:
+    """A ``trunkplan-scene/1`` mapping of ``scene`` to be saved in ``folder``.
+
+    Meshes without a file (imported ones) are written to ``folder/meshes/SCENE-OBSTACLE.stl``;
+    meshes with a file keep their path, which must then be valid relative to ``folder``.
+    """
+    from .robots import robot_to_mapping
+
+    folder = Path(folder)
+    obstacles = []
+    for ob in scene.obstacles:
+        o: dict[str, Any] = {"name": ob.name, "shape": ob.shape}
+        if ob.shape == "box":
+            o["size"] = list(ob.dims)
+        elif ob.shape == "sphere":
+            o["radius"] = ob.dims[0]
+        elif ob.shape in ("cylinder", "capsule"):
+            o["radius"], o["length"] = ob.dims
+        else:
+            if ob.file is None:
+                safe = "".join(c if c.isalnum() or c in "-_" else "_" for c in f"{scene.name}-{ob.name}")
+                rel = f"meshes/{safe}.stl"
+                (folder / "meshes").mkdir(parents=True, exist_ok=True)
+                ob.mesh.export(folder / rel)
+                o["file"] = rel
+            else:
+                o["file"] = ob.file
+                if tuple(ob.dims) != (1.0, 1.0, 1.0):
+                    o["scale"] = list(ob.dims)
+        o["position"] = [float(v) for v in ob.position]
+        o["orientation"] = [float(v) for v in ob.orientation]
+        obstacles.append(o)
+    queries = []
+    for q in scene.queries:
+        m: dict[str, Any] = {"name": q.name, "mode": q.mode}
+        if q.links is not None:
+            m["links"] = q.links
+        if q.start is not None:
+            m["start"] = {"sections": [s.as_dict() for s in q.start]}
+        m["goal"] = _goal_mapping(q.goal)
+        m.update(planner=q.planner, time_limit=q.time_limit)
+        if q.seed is not None:
+            m["seed"] = q.seed
+        if q.expect is not None:
+            m["expect"] = {k: v for k, v in vars(q.expect).items() if v is not None}
+        queries.append(m)
+    out: dict[str, Any] = {"format": SCENE_FORMAT, "name": scene.name}
+    if scene.description:
+        out["description"] = scene.description
+    out["robot"] = scene.robot.name if robot_by_name else robot_to_mapping(scene.robot)
+    out["obstacles"] = obstacles
+    if queries:
+        out["queries"] = queries
+    return out
+
+
+def save_scene(scene: Scene, path: str | Path, *, robot_by_name: bool = True) -> Path:
+    """Write ``scene`` as YAML to ``path`` (meshes beside it, see :func:`scene_to_mapping`)."""
+    import yaml
+
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    data = scene_to_mapping(scene, p.parent, robot_by_name=robot_by_name)
+    p.write_text(yaml.safe_dump(data, sort_keys=False, default_flow_style=None), encoding="utf-8")
+    return p

@@ -1,5 +1,8 @@
 """``trunkplan scenes check [DIR] [--json]``: validate every robot and scene file of a folder.
 
+Also ``trunkplan scenes import FILE.scene --robot NAME --out SCENE.yaml`` and
+``trunkplan scenes export SCENE.yaml [--out FILE.scene]`` convert from and to MoveIt's text format.
+
 Each file is loaded and validated; each stored query's start posture is checked against its
 expected status with the collision model. Once the planner exists (``planner.plan`` with a
 ``run_query(scene, query) -> result mapping``), every query is also planned and its result
@@ -26,6 +29,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("dir", nargs="?", default=None, help=f"folder of scene files (default {DEFAULT_DIR})")
     p.add_argument("--json", action="store_true", help="print one JSON report on stdout and nothing else")
     p.add_argument("--no-plan", action="store_true", help="validate only; do not run the queries")
+    imp = sub.add_parser("import", help="convert a MoveIt .scene file to a scene file",
+                         description="convert a MoveIt .scene file (old or new layout) to a trunkplan scene file")
+    imp.add_argument("file", help="MoveIt .scene file")
+    imp.add_argument("--robot", required=True, help="robot name or robot file")
+    imp.add_argument("--out", required=True, help="scene file to write (meshes go to meshes/ beside it)")
+    imp.add_argument("--cone", choices=("mesh", "cylinder"), default="mesh",
+                     help="import cones as meshes (exact) or as their enclosing cylinders")
+    exp = sub.add_parser("export", help="convert a scene file to MoveIt's .scene format",
+                         description="convert a scene file's obstacles to MoveIt's .scene text (new layout)")
+    exp.add_argument("scene", help="scene file")
+    exp.add_argument("--out", help="file to write (default: stdout)")
 
 
 def query_runner():
@@ -36,6 +50,40 @@ def query_runner():
 
 
 def run(args: argparse.Namespace) -> int:
+    return {"check": _check, "import": _import, "export": _export}[args.action](args)
+
+
+def _import(args: argparse.Namespace) -> int:
+    from planner.moveit_scene import load_moveit_scene
+    from planner.scene import SceneError, save_scene
+
+    try:
+        scene = load_moveit_scene(args.file, args.robot, cone=args.cone)
+        path = save_scene(scene, args.out)
+    except SceneError as exc:
+        print(f"trunkplan scenes import: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {path} ({len(scene.obstacles)} obstacles)", file=sys.stderr)
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from planner.moveit_scene import moveit_from_scene
+    from planner.scene import SceneError, load_scene
+
+    try:
+        text = moveit_from_scene(load_scene(args.scene))
+    except SceneError as exc:
+        print(f"trunkplan scenes export: {exc}", file=sys.stderr)
+        return 2
+    if args.out:
+        Path(args.out).write_text(text, encoding="utf-8")
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+def _check(args: argparse.Namespace) -> int:
     from planner.validate import check_folder
 
     folder = Path(args.dir) if args.dir else DEFAULT_DIR
