@@ -376,7 +376,12 @@ class TrunkChecker:
         return (a[1], b[1]) if a[0] == "capsule" else (b[1], a[1])
 
     def _contacts(self) -> list[tuple[int, int, float]]:
-        """Every non-exempt (capsule, obstacle, depth) contact of the current trunk pose."""
+        """Every non-exempt (capsule, obstacle, depth) contact of the current trunk pose.
+
+        The trunk manager traverses first, so fcl hands the capsule as o1: fcl's box-capsule
+        distance is wrong by up to a millimetre in the other order (capsule-box is exact), and
+        every narrowphase call here keeps the capsule first.
+        """
         found: list[tuple[int, int, float]] = []
 
         def callback(o1, o2, _data):
@@ -389,7 +394,7 @@ class TrunkChecker:
                     found.append((pair[0], pair[1], float(ct.penetration_depth)))
             return False
 
-        self._ob_manager.collide(self._trunk_manager, None, callback)
+        self._trunk_manager.collide(self._ob_manager, None, callback)
         return found
 
     def _self_contact(self) -> bool:
@@ -410,18 +415,35 @@ class TrunkChecker:
         return bool(found)
 
     def _nearest(self) -> tuple[float, int | None, int | None]:
+        """(distance, obstacle, capsule) of the nearest non-exempt pair of the current trunk pose."""
         best = [math.inf, None, None]
 
         def callback(o1, o2, _data):
             res = fcl.DistanceResult()
             d = fcl.distance(o1, o2, fcl.DistanceRequest(), res)
-            pair = self._pair((res.o1, res.o2)) if res.o1 is not None else None
+            first = self._owner[id(res.o1)]
+            if first[0] == "obstacle":  # keep the capsule first (see _contacts)
+                res = fcl.DistanceResult()
+                d = fcl.distance(o2, o1, fcl.DistanceRequest(), res)
+            pair = self._pair((res.o1, res.o2))
             if pair is not None and not self._exempt[pair] and d < best[0]:
                 best[:] = [d, pair[1], pair[0]]
             return False, best[0]
 
-        self._ob_manager.distance(self._trunk_manager, None, callback)
+        self._trunk_manager.distance(self._ob_manager, None, callback)
         return best[0], best[1], best[2]
+
+    def _penetration(self, c: int, j: int, contact_depth: float) -> float:
+        """Signed distance (≤ 0) of a touching capsule/obstacle pair.
+
+        fcl's signed distance is exact for primitive pairs; for meshes it is not available (and
+        may crash at exact touching), so their contact depth stands in.
+        """
+        if self.obstacles[j].shape == "mesh":
+            return -max(contact_depth, 0.0)
+        req = fcl.DistanceRequest(enable_signed_distance=True)
+        d = fcl.distance(self._cap_obj[c], self._ob_obj[j], req, fcl.DistanceResult())
+        return min(d, 0.0)
 
     def check(self, sections) -> CheckResult:
         """Full validity of one posture.
@@ -447,9 +469,8 @@ class TrunkChecker:
             return CheckResult(within, True, self_hit, -max(d[c], 0.0), self.obstacles[j].name,
                                int(caps.section[c]) + 1)
         if contacts:
-            c, j, depth = max(contacts, key=lambda t: t[2])
-            return CheckResult(within, True, self_hit, -max(depth, 0.0), self.obstacles[j].name,
-                               int(caps.section[c]) + 1)
+            c, j, depth = min(((c, j, self._penetration(c, j, d)) for c, j, d in contacts), key=lambda t: t[2])
+            return CheckResult(within, True, self_hit, depth, self.obstacles[j].name, int(caps.section[c]) + 1)
         d, j, c = self._nearest()
         if j is None:
             return CheckResult(within, False, self_hit, math.inf, None, None)

@@ -33,8 +33,9 @@ from kinematics import Robot
 
 #: Chord error allowed at the worst in-limit bend, relative to the section's tube radius.
 CHORD_TOL_REL = 0.1
-#: Added to every inflated radius [m] so that round-off can never make the model smaller than the tube.
-PAD = 1e-9
+#: Added to every inflated radius [m]: fcl's GJK answers distances and contacts to about 1e-6 m
+#: (observed up to 3e-6 for capsule-box), so 10 µm keeps near-touching postures from being reported free.
+PAD = 1e-5
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,258 @@
+"""Trunk-tube collision: exact geometric facts, the conservative property, both code paths agreeing."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import trimesh
+
+import kinematics as K
+from kinematics import ActuatorSpec, Robot, SectionSpec
+from planner.collision import TrunkChecker
+from planner.robots import load_robot
+from planner.scene import Obstacle, quaternion_from_rotation
+from planner.tube import Tube
+
+IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
+
+
+def ob(name, shape, dims, pos, q=IDENTITY, mesh=None) -> Obstacle:
+    return Obstacle(name, shape, tuple(dims), np.asarray(pos, float), np.asarray(q, float), mesh)
+
+
+def one_section(radius=0.05, s=(0.2, 0.8), kmax=4.0, dead=0.0) -> Robot:
+    return Robot("one", (SectionSpec("s1", s[0], s[1], kmax, radius, dead),))
+
+
+@pytest.fixture(scope="module")
+def octarm() -> Robot:
+    return load_robot("octarm-vi")
+
+
+def straight(robot, s=None):
+    s = s or [0.5 * (x.s_min + x.s_max) for x in robot.sections]
+    return np.array([[v, 0.0, 0.0] for v in s])
+
+
+def test_straight_trunk_against_sphere_at_known_distances(octarm):
+    # straight octarm at s = (0.38, 0.35, 0.33): section 2 spans z = 0.41 … 0.76 with radius 0.045
+    post = np.array([[0.38, 0, 0], [0.35, 0, 0], [0.33, 0, 0]])
+    for gap in (0.2, 0.05, 0.01, 0.001):
+        ch = TrunkChecker(octarm, [ob("ball", "sphere", [0.1], [0.1 + 0.045 + gap, 0.0, 0.6])])
+        r = ch.check(post)
+        assert gap - 2e-5 <= r.min_clearance <= gap  # the model's 10 µm safety pad (tube.PAD) only makes it closer
+        assert (r.nearest_obstacle, r.section, r.in_collision) == ("ball", 2, False)
+        assert ch.is_valid(*post.T)
+    ch = TrunkChecker(octarm, [ob("ball", "sphere", [0.1], [0.1 + 0.045 - 0.01, 0.0, 0.6])])
+    r = ch.check(post)
+    assert r.in_collision and not ch.is_valid(*post.T)
+    assert r.min_clearance == pytest.approx(-0.01, abs=2e-5)  # signed penetration for primitives
+    # beside the base section (radius 0.055) and above the tip (tip at z = 1.135, tip radius 0.035)
+    r = TrunkChecker(octarm, [ob("ball", "sphere", [0.05], [0.3, 0.0, 0.2])]).check(post)
+    assert r.min_clearance == pytest.approx(0.3 - 0.05 - 0.055, abs=2e-5) and r.section == 1
+    r = TrunkChecker(octarm, [ob("ball", "sphere", [0.05], [0.0, 0.0, 1.3])]).check(post)
+    assert r.min_clearance == pytest.approx(1.3 - 0.05 - 1.135 - 0.035, abs=2e-5) and r.section == 3
+
+
+def test_bent_section_against_box_face():
+    # one section bent towards +x by θ = π/2: backbone x grows monotonically to (1 − cos θ)/κ at the tip
+    robot = one_section(radius=0.05)
+    kappa, s = 2.5, (math.pi / 2) / 2.5
+    x_tip = (1 - math.cos(kappa * s)) / kappa
+    tube = Tube(robot)
+    e_max = float(tube.max_inflation.max())
+    post = np.array([[s, kappa, 0.0]])
+    for gap in (0.1, 0.02, 0.005):
+        face = x_tip + 0.05 + gap  # box face normal to x, far side out of reach
+        ch = TrunkChecker(robot, [ob("wall", "box", [0.2, 1.0, 2.0], [face + 0.1, 0.0, 0.0])])
+        r = ch.check(post)
+        # the ball-swept tube is exactly `gap` away; the capsule model may only be closer, by at most its inflation
+        assert gap - e_max - 2e-5 <= r.min_clearance <= gap
+        assert not r.in_collision and ch.is_valid(*post.T)
+    ch = TrunkChecker(robot, [ob("wall", "box", [0.2, 1.0, 2.0], [x_tip + 0.05 - 0.002 + 0.1, 0.0, 0.0])])
+    assert ch.check(post).in_collision and not ch.is_valid(*post.T)
+    # bending the other way (φ = π) moves away from the wall
+    assert ch.is_valid(np.array([s]), np.array([kappa]), np.array([math.pi]))
+
+
+def test_mesh_and_primitive_give_the_same_verdict(octarm):
+    rng = np.random.default_rng(3)
+    R = trimesh.transformations.random_rotation_matrix(rng.random(3))[:3, :3]
+    q = quaternion_from_rotation(R)
+    box = trimesh.creation.box(extents=[0.25, 0.15, 0.3])
+    prim = TrunkChecker(octarm, [ob("b", "box", [0.25, 0.15, 0.3], [0.3, 0.1, 0.7], q)])
+    mesh = TrunkChecker(octarm, [ob("b", "mesh", [1, 1, 1], [0.3, 0.1, 0.7], q, box)])
+    S, Kp, P = random_postures(octarm, 400, rng)
+    v_prim, v_mesh = prim.is_valid_many(S, Kp, P), mesh.is_valid_many(S, Kp, P)
+    assert 0.1 < v_prim.mean() < 0.95  # both verdicts occur
+    np.testing.assert_array_equal(v_prim, v_mesh)
+    for i in np.nonzero(v_prim)[0][:20]:
+        post = np.stack([S[i], Kp[i], P[i]], -1)
+        assert mesh.check(post).min_clearance == pytest.approx(prim.check(post).min_clearance, abs=1e-5)
+
+
+def test_trunk_inside_a_watertight_mesh_is_in_collision(octarm):
+    big = trimesh.creation.box(extents=[4, 4, 4])
+    ch = TrunkChecker(octarm, [ob("hall", "mesh", [1, 1, 1], [0.0, 0.0, 0.5], IDENTITY, big)])
+    post = straight(octarm)
+    assert ch.buried.tolist() == [True]
+    assert not ch.is_valid(*post.T)
+    r = ch.check(post)
+    assert r.in_collision and r.nearest_obstacle == "hall" and r.min_clearance < 0
+
+
+def random_postures(robot, n, rng, kappa_scale=1.0):
+    lo = np.array([x.s_min for x in robot.sections])
+    hi = np.array([x.s_max for x in robot.sections])
+    km = np.array([x.kappa_max for x in robot.sections])
+    return (rng.uniform(lo, hi, (n, robot.n)), rng.uniform(0, km * kappa_scale, (n, robot.n)),
+            rng.uniform(-math.pi, math.pi, (n, robot.n)))
+
+
+def _point_distance(shape, dims, pos, R, pts):
+    """Exact distance from points to a primitive (negative inside for sphere only: clipped at 0 for all)."""
+    local = (pts - pos) @ R
+    if shape == "sphere":
+        return np.linalg.norm(local, axis=-1) - dims[0]
+    if shape == "box":
+        q = np.abs(local) - np.asarray(dims) / 2
+        return np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(axis=-1), 0)
+    r, h = dims
+    if shape == "capsule":
+        z = np.clip(local[:, 2], -h / 2, h / 2)
+        return np.linalg.norm(local - np.c_[np.zeros_like(z), np.zeros_like(z), z], axis=-1) - r
+    rho = np.hypot(local[:, 0], local[:, 1])
+    d = np.c_[rho - r, np.abs(local[:, 2]) - h / 2]
+    return np.linalg.norm(np.maximum(d, 0), axis=-1) + np.minimum(d.max(axis=-1), 0)
+
+
+def test_conservative_against_dense_backbone_samples(octarm):
+    rng = np.random.default_rng(11)
+    obstacles = []
+    for i in range(12):
+        rr, ang, z = rng.uniform(0.25, 0.8), rng.uniform(-math.pi, math.pi), rng.uniform(0.2, 1.1)
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        shape = ["box", "sphere", "cylinder", "capsule"][i % 4]
+        dims = {"box": rng.uniform(0.05, 0.25, 3), "sphere": [rng.uniform(0.04, 0.12)],
+                "cylinder": [rng.uniform(0.03, 0.08), rng.uniform(0.1, 0.4)],
+                "capsule": [rng.uniform(0.03, 0.08), rng.uniform(0.1, 0.4)]}[shape]
+        obstacles.append(ob(f"{shape}{i}", shape, dims, [rr * math.cos(ang), rr * math.sin(ang), z], q))
+    ch = TrunkChecker(octarm, obstacles)
+    S, Kp, P = random_postures(octarm, 300, rng)
+    valid = ch.is_valid_many(S, Kp, P)
+    touching = 0
+    for b in range(len(S)):
+        secs = [K.Section(*x) for x in zip(S[b], Kp[b], P[b], strict=True)]
+        f = K.forward(secs, octarm.dead_lengths, points_per_section=200)
+        radius = octarm.radii[f.backbone_section]
+        true_min = min(float(np.min(_point_distance(o.shape, o.dims, o.position, o.rotation, f.backbone) - radius))
+                       for o in obstacles)
+        if true_min < 0:
+            touching += 1
+            assert not valid[b], f"posture {b} touches an obstacle by {-true_min:.4f} m but was reported free"
+        if b % 10 == 0:  # the clearance is conservative too: never larger than the sampled one
+            assert ch.check(np.stack([S[b], Kp[b], P[b]], -1)).min_clearance <= true_min
+    assert touching > 30  # the test exercised contacts
+
+
+def test_capsules_contain_the_backbone(octarm):
+    rng = np.random.default_rng(5)
+    S, Kp, P = random_postures(octarm, 50, rng)
+    caps = Tube(octarm).capsules(S, Kp, P)
+    for b in range(50):
+        f = K.forward([K.Section(*x) for x in zip(S[b], Kp[b], P[b], strict=True)], octarm.dead_lengths, 100)
+        p0, p1 = caps.start[b], caps.end[b]
+        d = p1 - p0
+        t = np.clip(np.einsum("ncj,cj->nc", f.backbone[:, None] - p0, d) / np.maximum((d * d).sum(-1), 1e-300), 0, 1)
+        dist = np.linalg.norm(f.backbone[:, None] - (p0 + t[..., None] * d), axis=-1)  # (points, capsules)
+        inflation = caps.radius[b] - octarm.radii[caps.section]
+        assert np.all(np.min(dist - inflation, axis=1) <= 1e-12)  # every sample lies in some capsule's core
+        np.testing.assert_allclose(p1[-1], f.tip, atol=1e-12)
+    assert caps.start.shape == (50, Tube(octarm).size, 3)
+
+
+def test_self_collision_of_a_curled_trunk():
+    sec = SectionSpec("s", 0.2, 0.35, 6.0, 0.03, 0.0)
+    robot = Robot("curl", (sec,) * 4)
+    ch = TrunkChecker(robot, [])
+    curled = np.array([[0.3, 5.5, 0.0]] * 4)  # 6.6 rad of turning in one plane: the tip comes back past the base
+    assert ch.check(curled).self_collision and not ch.is_valid(*curled.T)
+    assert ch.check(np.array([[0.3, 0.0, 0.0]] * 4)) .valid
+    half = np.array([[0.3, 2.6, 0.0]] * 4)  # 3.1 rad: a C curve, no part close to another
+    assert not ch.check(half).self_collision and ch.is_valid(*half.T)
+    rng = np.random.default_rng(2)  # planar curls of 4.8 … 7.2 rad: some touch themselves, some do not
+    S = rng.uniform(0.2, 0.35, (300, 4))
+    Kp = rng.uniform(4.0, 6.0, (300, 4))
+    P = np.zeros((300, 4))
+    many = ch.is_valid_many(S, Kp, P)
+    np.testing.assert_array_equal(many, [ch.check(np.stack([S[b], Kp[b], P[b]], -1)).valid for b in range(300)])
+    assert 0.05 < many.mean() < 0.95
+
+
+def test_fast_path_agrees_with_managers_including_meshes(octarm):
+    rng = np.random.default_rng(7)
+    torus = trimesh.creation.torus(major_radius=0.3, minor_radius=0.04)
+    obstacles = [ob("ring", "mesh", [1, 1, 1], [0, 0, 0.7], IDENTITY, torus),
+                 ob("ball", "sphere", [0.1], [0.35, 0.0, 0.5]),
+                 ob("can", "cylinder", [0.05, 0.3], [-0.3, 0.2, 0.8]),
+                 ob("bar", "capsule", [0.03, 0.5], [0.0, -0.4, 0.6], [0.7071068, 0, 0, 0.7071068]),
+                 ob("crate", "box", [0.2, 0.2, 0.2], [0.2, 0.4, 1.0])]
+    ch = TrunkChecker(octarm, obstacles)
+    S, Kp, P = random_postures(octarm, 400, rng)
+    fast = ch.is_valid_many(S, Kp, P)
+    full = [ch.check(np.stack([S[b], Kp[b], P[b]], -1)) for b in range(400)]
+    np.testing.assert_array_equal(fast, [r.valid for r in full])
+    assert 0.1 < fast.mean() < 0.9
+    for r in full:
+        assert (r.min_clearance <= 0) == r.in_collision
+        assert r.nearest_obstacle in {o.name for o in obstacles}
+        assert r.section in (1, 2, 3)
+    single = np.array([ch.is_valid(S[b], Kp[b], P[b]) for b in range(50)])
+    np.testing.assert_array_equal(single, fast[:50])
+
+
+def test_limits_and_inputs(octarm):
+    ch = TrunkChecker(octarm, [])
+    post = straight(octarm)
+    r = ch.check(post)
+    assert r.valid and r.min_clearance == math.inf and r.nearest_obstacle is None
+    assert r.as_dict()["min_clearance"] is None
+    long = post.copy()
+    long[0, 0] = 0.46
+    bent = post.copy()
+    bent[2, 1] = 7.5
+    assert not ch.check(long).within_limits and not ch.is_valid(*long.T)
+    assert not ch.check(bent).within_limits
+    assert ch.check([K.Section(0.38, 0, 0), {"s": 0.35, "kappa": 0.0}, (0.33, 0.0, 0.0)]).valid
+    with pytest.raises(ValueError, match="expected 3"):
+        ch.check(post[:2])
+    with pytest.raises(ValueError, match="finite"):
+        ch.check([[0.38, 0, 0], [0.35, float("nan"), 0], [0.33, 0, 0]])
+    with pytest.raises(ValueError, match=r"\(B, 3\)"):
+        ch.is_valid_many(post, post, post[:, :2])
+
+
+def test_mount_floor_does_not_count(octarm):
+    floor = ob("floor", "box", [2.0, 2.0, 0.1], [0.0, 0.0, -0.05])  # top face at z = 0, where the trunk is mounted
+    ch = TrunkChecker(octarm, [floor])
+    assert ch.mount_obstacles.tolist() == [True]
+    post = straight(octarm)
+    assert ch.is_valid(*post.T) and not ch.check(post).in_collision
+    # bent down to the floor: section 1 curls by ~2 rad, section 2 and 3 point downwards
+    down = np.array([[0.45, 4.5, 0.0], [0.42, 5.5, 0.0], [0.40, 3.0, 0.0]])
+    f = K.forward([K.Section(*x) for x in down], octarm.dead_lengths)
+    assert f.backbone[:, 2].min() < 0  # the backbone itself goes through the floor
+    assert not ch.is_valid(*down.T) and ch.check(down).in_collision
+
+
+def test_capsule_counts_follow_the_chord_bound():
+    for radius, kmax, smax in [(0.05, 4.0, 0.6), (0.03, 8.0, 0.3), (0.1, 1.0, 2.0)]:
+        robot = Robot("r", (SectionSpec("s", 0.1, smax, kmax, radius),), ActuatorSpec((0, 120, 240), (radius / 2,),
+                                                                                      (0, 1), 1, 1))
+        tube = Tube(robot)
+        m = tube.counts[0]
+        sag = lambda k: (1 - math.cos(kmax * smax / (2 * k))) / kmax  # noqa: E731
+        assert sag(m) <= 0.1 * radius + 1e-12 and (m == 1 or sag(m - 1) > 0.1 * radius)
