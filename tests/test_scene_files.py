@@ -53,7 +53,7 @@ def test_shipped_robots_load_with_their_numbers():
     assert (r.sections[0].s_min, r.sections[0].s_max, r.sections[0].kappa_max) == (0.30, 0.45, 4.5)
     assert r.radii.tolist() == [0.055, 0.045, 0.035]
     assert r.actuators.angles_deg == (90, 210, 330)
-    assert r.actuators.calibration["model"] == "linear"  # the raw mapping is kept for hardware/
+    assert r.actuators.calibration["model"] == "affine"  # the raw mapping is kept for hardware/
     assert "assumptions" in r.extra
     assert load_robot("duo-trunk").n == 2
     assert load_robot("quad-trunk").n == 4
