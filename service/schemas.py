@@ -7,10 +7,14 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 # strict: JSON booleans and numeric strings are not numbers here
-Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
-Length = Annotated[float, Field(strict=True, ge=0, allow_inf_nan=False)]
-PositiveLength = Annotated[float, Field(strict=True, gt=0, allow_inf_nan=False)]
-Point = Annotated[list[Finite], Field(min_length=3, max_length=3, description="[x, y, z] in metres")]
+# strict: JSON booleans and numeric strings are not numbers here. Magnitudes are bounded far
+# beyond any trunk (km, rad, 1/µm) so that arithmetic on them cannot overflow.
+Finite = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-1e6, le=1e6)]
+Length = Annotated[float, Field(strict=True, ge=0, le=1e3, allow_inf_nan=False)]
+PositiveLength = Annotated[float, Field(strict=True, gt=0, le=1e3, allow_inf_nan=False)]
+Curvature = Annotated[float, Field(strict=True, ge=0, le=1e6, allow_inf_nan=False)]
+Coordinate = Annotated[float, Field(strict=True, ge=-1e3, le=1e3, allow_inf_nan=False)]
+Point = Annotated[list[Coordinate], Field(min_length=3, max_length=3, description="[x, y, z] in metres")]
 Matrix4 = Annotated[list[list[float]], Field(description="4×4 homogeneous transform, row major")]
 
 
@@ -22,7 +26,7 @@ class SectionModel(Strict):
     """One section: arc length s [m], curvature kappa [1/m], bending direction phi [rad]."""
 
     s: Length
-    kappa: Length
+    kappa: Curvature
     phi: Finite = 0.0
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{"s": 0.38, "kappa": 1.2, "phi": 0.5}]})
