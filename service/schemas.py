@@ -120,7 +120,8 @@ class PlanRequest(Strict):
     query: str | None = Field(None, description="run this query of the scene (the fields below then override it)")
     mode: Literal["posture", "self_motion", "goal", "follow"] | None = None
     links: Literal["free", "fixed"] | None = None
-    start: dict[str, Any] | None = Field(None, description="{sections: [{s, kappa, phi}, ...]}")
+    start: Literal["current"] | dict[str, Any] | None = Field(
+        None, description="{sections: [{s, kappa, phi}, ...]}, or \"current\": the controller's measured posture")
     goal: dict[str, Any] | None = Field(None, description="tip+tolerance, path+tolerance, redundancy or section_end")
     planner: str | None = None
     time_limit: Annotated[float, Field(strict=True, gt=0, allow_inf_nan=False)] | None = None

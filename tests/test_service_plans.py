@@ -170,3 +170,17 @@ def test_overload_answers_503_with_retry_after():
     busy = next(r for r in codes if r.status_code == 503)
     assert busy.headers["retry-after"] == "2"
     assert_problem(busy, 503, "SERVER_BUSY")
+
+
+def test_named_query_from_the_current_posture(client):
+    """Plan the shipped Fig. 1 query from wherever the controller is (start: "current")."""
+    here = client.get("/v1/controller").json()["sections"]
+    r = client.post("/v1/plans", json={"scene": "fig1-hold-tip", "query": "reach-past-the-ball", "start": "current",
+                                       "seed": 3})
+    assert r.status_code == 200, r.text
+    first = r.json()["trajectory"][0]["sections"]
+    assert np.allclose([[s["s"], s["kappa"]] for s in first], [[s["s"], s["kappa"]] for s in here], atol=1e-9)
+    both = client.post("/v1/plans", json={"scene": "fig1-hold-tip", "query": "reach-past-the-ball", "mode": "goal"})
+    assert_problem(both, 422, "INVALID_REQUEST", "query")
+    assert_problem(client.post("/v1/plans", json={"scene": "fig1-hold-tip", "query": "nope"}), 404, "NOT_FOUND",
+                   "query")

@@ -38,18 +38,41 @@ def _scene_ref(req: PlanRequest, catalog: Catalog):
     return scene, ref
 
 
-def _query(req: PlanRequest, scene):
+def _current_start(request: Request, scene) -> dict:
+    """The controller's measured posture as a start (MoveIt's "start state = current")."""
+    status = request.app.state.link.status()
+    if not status["connected"] or status["sections"] is None:
+        raise Problem(409, "CONTROLLER_UNAVAILABLE", "start: \"current\" needs a connected controller with "
+                      "feedback", field="start")
+    if status["robot"] != scene.robot.name:
+        raise Problem(409, "ROBOT_MISMATCH", f"start: the controller drives {status['robot']!r}, the scene's robot "
+                      f"is {scene.robot.name!r}", field="start")
+    return {"sections": status["sections"]}
+
+
+def _query(req: PlanRequest, scene, request: Request):
     fields = {k: getattr(req, k) for k in ("mode", "links", "start", "goal") if getattr(req, k) is not None}
+    if fields.get("start") == "current":
+        fields["start"] = _current_start(request, scene)
     if req.query is not None:
         try:
             query = scene.query(req.query)
         except (KeyError, ValueError):
             raise Problem(404, "NOT_FOUND", f"query: scene {scene.name!r} has no query {req.query!r}; known: "
                           f"{[q.name for q in scene.queries]}", field="query") from None
-        if fields:
-            raise Problem(422, "INVALID_REQUEST", f"query: give either a query name or {sorted(fields)}, not both",
+        extra = sorted(set(fields) - {"start"})
+        if extra:
+            raise Problem(422, "INVALID_REQUEST", f"query: give either a query name or {extra}, not both",
                           field="query")
-        return query, None
+        if "start" not in fields:
+            return query, None
+        # the named query, started elsewhere: rebuild it from its own fields
+        doc = _query_document(query)
+        doc["start"] = fields["start"]
+        try:
+            return query_from_mapping(doc, scene.robot, "request"), doc
+        except SceneError as exc:
+            raise scene_problem(exc) from None
     if "mode" not in fields or "goal" not in fields:
         missing = "mode" if "mode" not in fields else "goal"
         raise Problem(422, "INVALID_REQUEST", f"{missing}: required unless a scene query is named", field=missing)
@@ -57,6 +80,18 @@ def _query(req: PlanRequest, scene):
         return query_from_mapping(fields, scene.robot, "request"), fields
     except SceneError as exc:
         raise scene_problem(exc) from None
+
+
+def _query_document(query) -> dict:
+    from planner.scene import _goal_mapping
+
+    doc = {"mode": query.mode, "goal": _goal_mapping(query.goal), "planner": query.planner,
+           "time_limit": query.time_limit}
+    if query.links is not None:
+        doc["links"] = query.links
+    if query.seed is not None:
+        doc["seed"] = query.seed
+    return doc
 
 
 @router.post("", response_model=PlanResponse, responses=FAILURE)
@@ -68,7 +103,8 @@ async def create_plan(
 ):
     """Plan in a scene (by name or inline). 200 with the result on SUCCESS; failures are 422 problems."""
     scene, ref = _scene_ref(req, catalog)
-    query, doc = _query(req, scene)
+    query, doc = _query(req, scene, request)
+    qname = req.query if doc is None else None
     planner_name = req.planner or query.planner
     if planner_name not in PLANNERS:
         raise Problem(422, "INVALID_REQUEST", f"planner: unknown planner {planner_name!r}; known: {list(PLANNERS)}",
@@ -80,7 +116,7 @@ async def create_plan(
     overrides = {"planner": planner_name, "time_limit": time_limit}
     seed = req.seed if req.seed is not None else query.seed
     result = await request.app.state.pool.submit(
-        run_plan, ref, doc, req.query, overrides, seed, req.attempts, req.objective,
+        run_plan, ref, doc, qname, overrides, seed, req.attempts, req.objective,
         timeout=time_limit * req.attempts + 60.0,
     )
     request.app.state.plans.put(result, scene.robot)
