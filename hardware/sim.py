@@ -37,6 +37,7 @@ class SimulatedController:
         self._server: asyncio.Server | None = None
         self._writer: asyncio.StreamWriter | None = None
         self._ticker: asyncio.Task | None = None
+        self._clients: set[asyncio.Task] = set()
 
     async def start(self) -> None:
         self._server = await asyncio.start_server(self._client, self.host, self.port)
@@ -48,8 +49,9 @@ class SimulatedController:
             self._ticker.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await self._ticker
-        if self._writer is not None:
-            self._writer.close()
+        for task in list(self._clients):
+            task.cancel()
+        await asyncio.gather(*self._clients, return_exceptions=True)
         if self._server is not None:
             self._server.close()
             await self._server.wait_closed()
@@ -70,6 +72,14 @@ class SimulatedController:
             await asyncio.sleep(next_t - now)
 
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        task = asyncio.current_task()
+        self._clients.add(task)
+        try:
+            await self._session(reader, writer)
+        finally:
+            self._clients.discard(task)
+
+    async def _session(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         sock = writer.get_extra_info("socket")
         if sock is not None:
             import socket

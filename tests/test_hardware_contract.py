@@ -275,7 +275,7 @@ def test_duration_monitor_times_out(make_rig):
         record = Executor(ctl, config=cfg).execute(TRAJ, rate_hz=100)
     assert (record.status, record.code) == (Status.FAILED, Code.TIMED_OUT)
     expected_limit = TRAJ[-1]["t"] * 1.2 + 0.1
-    assert expected_limit <= record.duration < expected_limit + 0.05
+    assert expected_limit <= record.duration < expected_limit + 0.05, record
 
 
 def test_controller_fault_mid_stream(make_rig):

@@ -1,0 +1,287 @@
+"""Fault injection against the simulated controller over real sockets, each with its exact outcome.
+
+The controller process is a real subprocess for the kill and stall cases; the frame-level cases
+talk raw bytes to an in-process asyncio server so the test can inspect what it acted on.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from hardware.controller import controller_from_url
+from hardware.demo import START, example_robot, self_motion
+from hardware.executor import Code, Executor, Status
+from hardware.protocol import Fault, FrameDecoder, Hello, Hold, Setpoint, encode
+from hardware.sim import SimulatorThread
+
+ROBOT = example_robot()
+START_Q = np.array(START)
+TRAJ = self_motion(ROBOT, swing=0.3, duration=1.0, back=False)
+PERIOD = 0.01  # 100 Hz
+
+
+def robot_file(tmp_path) -> str:
+    doc = {"format": "trunkplan-robot/1", "name": ROBOT.name,
+           "sections": [{"name": s.name, "length": [s.s_min, s.s_max], "max_curvature": s.kappa_max,
+                         "radius": s.radius, "dead_length": s.dead_length} for s in ROBOT.sections],
+           "actuators": {"angles_deg": list(ROBOT.actuators.angles_deg),
+                         "ring_radius": list(ROBOT.actuators.ring_radius), "pressure_kpa": [0, 800],
+                         "speed": 0.1, "acceleration": 0.5}}
+    path = tmp_path / "octarm-vi.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return str(path)
+
+
+@pytest.fixture
+def sim_process(tmp_path):
+    """``python -m hardware.sim`` on a free port, started at the trajectory's first posture."""
+    start = json.dumps([q for q in TRAJ[0]["sections"]])
+    proc = subprocess.Popen([sys.executable, "-m", "hardware.sim", "--robot", robot_file(tmp_path), "--port", "0",
+                             "--start", start], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = proc.stdout.readline()
+    assert "listening on tcp://" in line, proc.stderr.read()
+    yield proc, line.strip().rsplit(" ", 1)[1]
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGCONT)
+        proc.kill()
+    proc.wait(5)
+
+
+def run_until(executor: Executor, seconds: float):
+    finals = []
+    executor.start(TRAJ, 100, on_event=lambda e: finals.append(time.monotonic()) if e["type"] == "final" else None)
+    time.sleep(seconds)
+    assert executor.status == Status.RUNNING
+    return finals
+
+
+def test_controller_process_killed_mid_stream(sim_process):
+    proc, url = sim_process
+    port = int(url.rsplit(":", 1)[1])
+    with controller_from_url(url, ROBOT) as ctl:
+        ex = Executor(ctl)
+        finals = run_until(ex, 0.3)
+        t_kill = time.monotonic()
+        os.kill(proc.pid, signal.SIGKILL)
+        record = ex.wait(3.0)
+        assert (record.status, record.code) == (Status.FAILED, Code.COMMUNICATION_FAILURE)
+        assert "closed by the controller" in record.detail or "connection lost" in record.detail
+        assert finals[0] - t_kill < 2 * PERIOD + 0.005, "reported within two control periods"
+        sent = record.setpoints_sent
+        with pytest.raises(Exception, match="closed by the controller|connection lost"):
+            ctl.send_setpoint(np.full((3, 3), 300.0))
+        assert record.setpoints_sent == sent
+        proc.wait(5)
+        # nothing reconnects: a fresh listener on the same port gets no client
+        with socket.socket() as listener:
+            listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            listener.bind(("127.0.0.1", port))
+            listener.listen()
+            listener.settimeout(0.2)
+            with pytest.raises(TimeoutError):
+                listener.accept()
+
+
+def test_controller_stalls(sim_process):
+    proc, url = sim_process
+    with controller_from_url(url, ROBOT) as ctl:
+        ex = Executor(ctl)
+        finals = run_until(ex, 0.3)
+        t_stall = time.monotonic()
+        proc.send_signal(signal.SIGSTOP)  # a hung controller: reads nothing, sends nothing
+        record = ex.wait(3.0)
+        assert (record.status, record.code) == (Status.FAILED, Code.COMMUNICATION_FAILURE)
+        assert "no feedback" in record.detail and "stalled" in record.detail
+        assert finals[0] - t_stall < 0.05 + 2 * PERIOD + 0.01  # feedback timeout 50 ms at 100 Hz
+
+
+# --- raw frames against the asyncio server ------------------------------------------------------
+class Raw:
+    """A bare protocol client for sending what no adapter would."""
+
+    def __init__(self, url: str) -> None:
+        host, port = url.removeprefix("tcp://").rsplit(":", 1)
+        self.sock = socket.create_connection((host, int(port)), timeout=1.0)
+        self.decoder = FrameDecoder()
+        self.seq = 0
+
+    def send(self, msg=None, raw: bytes | None = None, **kw) -> None:
+        self.seq += 1
+        self.sock.sendall(raw if raw is not None else encode(msg, self.seq, time.monotonic_ns(), **kw))
+
+    def hello(self) -> None:
+        self.send(Hello(ROBOT.name, 3, 3))
+        assert isinstance(self.next(Hello), Hello)
+
+    def next(self, kind, timeout: float = 1.0):
+        """The next message of ``kind``; None when the server closed first."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            try:
+                data = self.sock.recv(65536)
+            except TimeoutError:
+                continue
+            if not data:
+                return None
+            for frame in self.decoder.feed(data):
+                if isinstance(frame.msg, kind):
+                    return frame.msg
+        raise AssertionError(f"no {kind.__name__} within {timeout} s")
+
+    def closed(self, timeout: float = 1.0) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            try:
+                if not self.sock.recv(65536):
+                    return True
+            except TimeoutError:
+                continue
+            except ConnectionResetError:
+                return True
+        return False
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+@pytest.fixture
+def sim():
+    with SimulatorThread(ROBOT, START_Q, watchdog_s=0.05) as s:
+        yield s
+
+
+def untouched(sim: SimulatorThread) -> None:
+    assert sim.core.stats.setpoints_applied == 0
+    np.testing.assert_allclose(sim.core.posture(), START_Q, atol=1e-12)
+
+
+def fault_of(client: Raw) -> str:
+    fault = client.next(Fault)
+    assert fault is not None
+    return fault.code.name
+
+
+def valid_setpoint() -> Setpoint:
+    model = example_robot()
+    from hardware.model import OctArmModel
+
+    m = OctArmModel(model)
+    q = START_Q.copy()
+    q[:, 0] += 0.01
+    return Setpoint(m.pressures_from_lengths(m.lengths_from_sections(q)))
+
+
+def test_garbage_is_refused_and_the_link_dropped(sim):
+    c = Raw(sim.url)
+    c.hello()
+    c.send(raw=b"\x00\x01garbage-garbage-garbage")
+    assert fault_of(c) == "BAD_FRAME"
+    assert c.closed()
+    untouched(sim)
+
+
+def test_truncated_frame_is_never_acted_on(sim):
+    c = Raw(sim.url)
+    c.hello()
+    whole = encode(valid_setpoint(), 2, 0)
+    c.send(raw=whole[:-7] + encode(Hold(), 3, 0))  # cut short, then the next frame
+    assert fault_of(c) == "BAD_CHECKSUM"
+    assert c.closed()
+    untouched(sim)
+    c = Raw(sim.url)  # a frame cut by the client going away
+    c.hello()
+    c.send(raw=whole[:-7])
+    c.close()
+    time.sleep(0.05)
+    assert sim.core.stats.faults[-1][0] == "BAD_FRAME"
+    untouched(sim)
+
+
+def test_wrong_version(sim):
+    c = Raw(sim.url)
+    c.hello()
+    c.send(valid_setpoint(), version=2)
+    assert fault_of(c) == "BAD_VERSION"
+    assert c.closed()
+    untouched(sim)
+
+
+def test_out_of_order_frame(sim):
+    c = Raw(sim.url)
+    c.hello()
+    c.seq = 0  # reuse sequence number 1
+    c.send(valid_setpoint())
+    assert fault_of(c) == "OUT_OF_ORDER"
+    untouched(sim)
+
+
+def test_setpoint_before_handshake(sim):
+    c = Raw(sim.url)
+    c.send(valid_setpoint())
+    assert fault_of(c) == "UNEXPECTED"
+    assert c.closed()
+    untouched(sim)
+
+
+@pytest.mark.parametrize(("pressures", "message"), [
+    (np.full((3, 3), 900.0), "pressure 900.0 kPa outside"),
+    (np.array([[800.0, 0.0, 0.0], [400.0] * 3, [400.0] * 3]), "section 1: kappa"),  # in range, bends too far
+])
+def test_out_of_limit_setpoints_are_refused(sim, pressures, message):
+    c = Raw(sim.url)
+    c.hello()
+    c.send(Setpoint(pressures))
+    fault = c.next(Fault)
+    assert fault.code.name == "LIMIT" and message in fault.message
+    c.send(valid_setpoint())  # faulted: acts on nothing until a new handshake
+    assert fault_of(c) == "FAULTED"
+    untouched(sim)
+    c.hello()
+    c.send(valid_setpoint())
+    time.sleep(0.02)
+    assert sim.core.stats.setpoints_applied == 1
+
+
+def test_second_client_is_refused_busy(sim):
+    first = Raw(sim.url)
+    first.hello()
+    second = Raw(sim.url)
+    assert fault_of(second) == "BUSY"
+    assert second.closed()
+    first.send(valid_setpoint())
+    time.sleep(0.02)
+    assert sim.core.stats.setpoints_applied == 1  # the first client is unaffected
+
+
+def test_watchdog_holds_and_faults_when_setpoints_stop():
+    with SimulatorThread(ROBOT, START_Q, watchdog_s=0.05, tau=0.2) as sim:
+        watchdog_case(sim)
+
+
+def watchdog_case(sim: SimulatorThread) -> None:
+    c = Raw(sim.url)
+    c.hello()
+    far = START_Q.copy()
+    far[:, 0] += 0.03
+    from hardware.model import OctArmModel
+
+    m = OctArmModel(ROBOT)
+    c.send(Setpoint(m.pressures_from_lengths(m.lengths_from_sections(far))))
+    t_sent = time.monotonic()
+    fault = c.next(Fault)
+    waited = time.monotonic() - t_sent
+    assert fault.code.name == "WATCHDOG" and 0.045 < waited < 0.08
+    held = sim.core.posture()
+    time.sleep(0.1)
+    np.testing.assert_allclose(sim.core.posture(), held, atol=1e-9)  # holding the last safe posture
+    assert np.all(held[:, 0] < far[:, 0] - 0.005)  # stopped where it was, not at the target
