@@ -16,6 +16,7 @@ FAILED     PATH_TOLERANCE_VIOLATED  feedback strayed from the setpoints
 FAILED     TIMED_OUT                duration monitor: longer than expected × 1.2 + 0.5 s
 FAILED     COMMUNICATION_FAILURE    link lost, or no feedback (controller stalled)
 FAILED     CONTROLLER_FAULT         the controller reported a fault (watchdog, limit, ...)
+FAILED     HANDSHAKE_FAILED         (callers opening a controller) it drives another robot
 CANCELED   CANCELED                 :meth:`Executor.cancel`; the controller holds
 ========== ======================== =====================================================
 """
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import sys
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -44,6 +46,7 @@ from .tolerances import (
     PATH_TOLERANCE,
     SPIN,
     START_TOLERANCE,
+    SWITCH_INTERVAL,
 )
 from .trajectory import Trajectory, sample_lengths, trajectory_from_waypoints
 
@@ -68,6 +71,7 @@ class Code(StrEnum):
     TIMED_OUT = "TIMED_OUT"
     COMMUNICATION_FAILURE = "COMMUNICATION_FAILURE"
     CONTROLLER_FAULT = "CONTROLLER_FAULT"
+    HANDSHAKE_FAILED = "HANDSHAKE_FAILED"
 
 
 @dataclass(frozen=True)
@@ -81,6 +85,8 @@ class ExecutionConfig:
     start_feedback_timeout : float — wait this long for the first feedback [s]
     progress_interval : float — time between progress events [s]
     spin : float — poll (instead of sleep) this long before each deadline [s]; at most period / 4
+    switch_interval : float or None — Python thread switch interval while streaming [s]
+        (see :data:`hardware.tolerances.SWITCH_INTERVAL`); None leaves the interpreter's setting alone
     """
 
     start_tolerance: float = START_TOLERANCE
@@ -92,6 +98,7 @@ class ExecutionConfig:
     start_feedback_timeout: float = 0.5
     progress_interval: float = 0.05
     spin: float = SPIN
+    switch_interval: float | None = SWITCH_INTERVAL
 
 
 @dataclass
@@ -110,6 +117,7 @@ class ExecutionRecord:
     duration: float = 0.0
     missed_deadlines: int = 0
     controller: str = ""
+    timing: dict = field(default_factory=dict)
     send_times: list[float] = field(default_factory=list, repr=False)
 
     def to_dict(self) -> dict:
@@ -118,6 +126,32 @@ class ExecutionRecord:
         d["status"] = str(self.status)
         d["code"] = None if self.code is None else str(self.code)
         return d
+
+
+_switch_lock = threading.Lock()
+_switch_users = 0
+_switch_saved = 0.0
+
+
+def _lower_switch_interval(value: float | None) -> Callable[[], None]:
+    """Lower the interpreter's thread switch interval while any execution runs; returns the undo."""
+    global _switch_users, _switch_saved
+    if value is None:
+        return lambda: None
+    with _switch_lock:
+        if _switch_users == 0:
+            _switch_saved = sys.getswitchinterval()
+            sys.setswitchinterval(min(value, _switch_saved))
+        _switch_users += 1
+
+    def restore() -> None:
+        global _switch_users
+        with _switch_lock:
+            _switch_users -= 1
+            if _switch_users == 0:
+                sys.setswitchinterval(_switch_saved)
+
+    return restore
 
 
 class _Stop(Exception):
@@ -156,6 +190,7 @@ class Executor:
         self._done = threading.Event()
         self._on_event: Callable[[Event], None] | None = None
         self._t0: float | None = None
+        self._latency_mark = 0
 
     @property
     def status(self) -> Status:
@@ -190,6 +225,8 @@ class Executor:
         rec.rate_hz = float(rate_hz)
         rec.controller = self.controller.url
         self.controller.add_listener(self._wake.set)
+        self._latency_mark = len(self.controller.latencies)
+        restore = _lower_switch_interval(self.config.switch_interval)
         try:
             times, lengths, pressures = self._prepare(trajectory, rate_hz)
             self._check_start(lengths[0])
@@ -206,6 +243,7 @@ class Executor:
             self._finish(Status.FAILED, Code.CONTROLLER_FAULT, f"internal error: {exc!r}")
         finally:
             self.controller.remove_listener(self._wake.set)
+            restore()
         return rec
 
     # --- phases -------------------------------------------------------------------------------
@@ -373,9 +411,24 @@ class Executor:
         rec = self.record
         if self._t0 is not None:
             rec.duration = time.monotonic() - self._t0
+        rec.timing = self._timing()
         self._set_status(status, code, detail)
         self._emit({"type": "final", "record": rec.to_dict()})
         self._done.set()
+
+    def _timing(self) -> dict:
+        """Send-interval deviation from the period and setpoint -> feedback latency [ms]."""
+        out: dict = {"period_ms": 1e3 / self.record.rate_hz if self.record.rate_hz else None}
+        sends = np.asarray(self.record.send_times)
+        if sends.size > 2 and self.record.rate_hz:
+            dev = np.abs(np.diff(sends) - 1.0 / self.record.rate_hz) * 1e3
+            out.update(jitter_p50_ms=float(np.percentile(dev, 50)), jitter_p99_ms=float(np.percentile(dev, 99)),
+                       jitter_max_ms=float(dev.max()))
+        lat = np.asarray(list(self.controller.latencies)[self._latency_mark:]) * 1e3
+        if lat.size:
+            out.update(latency_p50_ms=float(np.percentile(lat, 50)), latency_p99_ms=float(np.percentile(lat, 99)),
+                       latency_max_ms=float(lat.max()))
+        return out
 
     def _emit(self, event: Event) -> None:
         if self._on_event is None:

@@ -20,8 +20,8 @@ import numpy as np
 
 from kinematics import Robot
 
+from .cliargs import add_sim_arguments
 from .simcore import SimCore
-from .tolerances import SIM_RATE_HZ, SIM_TAU, WATCHDOG
 
 
 class SimulatedController:
@@ -38,6 +38,7 @@ class SimulatedController:
         self._writer: asyncio.StreamWriter | None = None
         self._ticker: asyncio.Task | None = None
         self._clients: set[asyncio.Task] = set()
+        self._writers: set[asyncio.StreamWriter] = set()
 
     async def start(self) -> None:
         self._server = await asyncio.start_server(self._client, self.host, self.port)
@@ -49,9 +50,12 @@ class SimulatedController:
             self._ticker.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await self._ticker
-        for task in list(self._clients):
-            task.cancel()
-        await asyncio.gather(*self._clients, return_exceptions=True)
+        # Closing the transports ends each session's read loop; cancelling the tasks instead
+        # makes asyncio's stream callback log the CancelledError.
+        for writer in list(self._writers):
+            writer.transport.abort()
+        if self._clients:
+            await asyncio.wait(list(self._clients), timeout=2.0)
         if self._server is not None:
             self._server.close()
             await self._server.wait_closed()
@@ -74,10 +78,12 @@ class SimulatedController:
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         task = asyncio.current_task()
         self._clients.add(task)
+        self._writers.add(writer)
         try:
             await self._session(reader, writer)
         finally:
             self._clients.discard(task)
+            self._writers.discard(writer)
 
     async def _session(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         sock = writer.get_extra_info("socket")
@@ -158,18 +164,6 @@ class SimulatorThread:
 
 
 # --- command line (also ``trunkplan controller-sim``) ---------------------------------------------
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
-    parser.add_argument("--port", type=int, default=9750, help="TCP port (default 9750; 0 picks a free one)")
-    parser.add_argument("--robot", default="scenes/robots/octarm-vi.yaml", help="robot file (trunkplan-robot/1)")
-    parser.add_argument("--rate-hz", type=float, default=SIM_RATE_HZ, help="control and feedback rate [Hz]")
-    parser.add_argument("--watchdog-ms", type=float, default=WATCHDOG * 1e3, help="watchdog period [ms]")
-    parser.add_argument("--tau", type=float, default=SIM_TAU, help="actuator time constant [s]")
-    start = parser.add_mutually_exclusive_group()
-    start.add_argument("--start", help="initial posture, JSON list of {s, kappa, phi} (default: straight, mid length)")
-    start.add_argument("--start-plan", help="take the initial posture from a plan's first waypoint")
-
-
 def start_from_args(args: argparse.Namespace) -> np.ndarray | None:
     """The initial posture the options ask for; ValueError names the option."""
     if args.start:
@@ -222,7 +216,7 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m hardware.sim", description="simulated OctArm controller")
-    add_arguments(parser)
+    add_sim_arguments(parser)
     return run(parser.parse_args(argv))
 
 

@@ -38,6 +38,11 @@ FEEDBACK_TIMEOUT_MIN = 0.05
 #: wakes up to ~1 ms late on a loaded machine, which alone would break the 2 ms p99 jitter target.
 SPIN = 0.001
 
+#: Python thread switch interval while streaming [s]. With the default 5 ms a busy thread (the
+#: embedded simulator, a web server) can hold the GIL for 5 ms when the executor's deadline comes;
+#: 0.2 ms measured p99 send jitter 5.7 -> 1.9 ms at 100 Hz against an in-process simulator.
+SWITCH_INTERVAL = 2e-4
+
 #: Controller watchdog [s]: no setpoint for this long while streaming -> hold and fault.
 WATCHDOG = 0.1
 
