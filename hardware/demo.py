@@ -72,3 +72,17 @@ def plan_document(robot: Robot, trajectory: list[dict]) -> dict:
     return {"id": "demo-self-motion", "status": "SUCCESS", "detail": "made by hardware.demo", "mode": "self_motion",
             "planner": "none", "robot": robot.name, "trajectory": trajectory,
             "metrics": {"duration": trajectory[-1]["t"] - trajectory[0]["t"]}}
+
+
+def robot_document(robot: Robot) -> dict:
+    """The ``trunkplan-robot/1`` mapping (DESIGN §4) of ``robot``, for writing a robot file."""
+    doc = {"format": "trunkplan-robot/1", "name": robot.name,
+           "sections": [{"name": s.name, "length": [s.s_min, s.s_max], "max_curvature": s.kappa_max,
+                         "radius": s.radius, "dead_length": s.dead_length} for s in robot.sections]}
+    if (act := robot.actuators) is not None:
+        doc["actuators"] = {"angles_deg": list(act.angles_deg), "ring_radius": list(act.ring_radius),
+                            "pressure_kpa": list(act.pressure_kpa), "speed": act.speed,
+                            "acceleration": act.acceleration}
+        if act.calibration is not None:
+            doc["actuators"]["calibration"] = dict(act.calibration)
+    return doc

@@ -1,0 +1,156 @@
+"""Streaming benchmark: send-interval jitter and setpoint -> feedback latency on loopback.
+
+The simulated controller runs as its own process (``python -m hardware.sim``) so the numbers
+are the adapter's, not GIL contention with the simulator. At each rate the executor streams a
+self-motion; beside it, in the same process against the same controller, a baseline loop that
+sends and then ``time.sleep(period)`` (what a first attempt looks like: it drifts by the send
+cost every period). Jitter is ``|interval − period|``; drift is the last send's lateness
+against the ideal grid. Target: executor p99 jitter <= 2 ms at 100 Hz.
+
+Usage: ``trunkplan bench streaming [--rates 100,500] [--duration 3] [--json] [--out FILE]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+TARGET_P99_MS_AT_100HZ = 2.0
+
+
+def _stats(send_times: list[float], latencies: list[float], rate: float) -> dict:
+    t = np.asarray(send_times)
+    period = 1.0 / rate
+    dev = np.abs(np.diff(t) - period) * 1e3
+    lat = np.asarray(latencies) * 1e3
+    return {
+        "rate_hz": rate, "period_ms": period * 1e3, "sends": int(t.size),
+        "jitter_p50_ms": float(np.percentile(dev, 50)), "jitter_p99_ms": float(np.percentile(dev, 99)),
+        "jitter_max_ms": float(dev.max()),
+        "drift_ms": float((t[-1] - t[0] - (t.size - 1) * period) * 1e3),
+        "latency_p50_ms": float(np.percentile(lat, 50)) if lat.size else None,
+        "latency_p99_ms": float(np.percentile(lat, 99)) if lat.size else None,
+        "latency_max_ms": float(lat.max()) if lat.size else None,
+    }
+
+
+def _baseline(ctl, pressures: np.ndarray, rate: float) -> tuple[list[float], list[float]]:
+    """Send, then sleep one period: no deadline grid."""
+    mark = len(ctl.latencies)
+    sends = []
+    for p in pressures:
+        ctl.send_setpoint(p)
+        sends.append(time.monotonic())
+        time.sleep(1.0 / rate)
+    time.sleep(0.02)  # let the last feedback arrive
+    ctl.hold()
+    return sends, list(ctl.latencies)[mark:]
+
+
+def _spawn(robot_file: Path, start: list) -> tuple[subprocess.Popen, str]:
+    proc = subprocess.Popen([sys.executable, "-m", "hardware.sim", "--robot", str(robot_file), "--port", "0",
+                             "--start", json.dumps(start)], stdout=subprocess.PIPE, text=True)
+    line = proc.stdout.readline()
+    if "listening on" not in line:
+        proc.kill()
+        raise RuntimeError("streaming bench: the simulated controller did not start")
+    return proc, line.strip().rsplit(" ", 1)[1]
+
+
+def run(rates: list[float], duration: float, log) -> dict:
+    from hardware.controller import controller_from_url
+    from hardware.demo import example_robot, robot_document, self_motion
+    from hardware.executor import Executor, Status
+    from hardware.model import OctArmModel
+    from hardware.trajectory import sample_lengths, trajectory_from_waypoints
+
+    robot = example_robot()
+    waypoints = self_motion(robot, swing=0.5, duration=duration)  # out and back: every run starts alike
+    traj = trajectory_from_waypoints(waypoints)
+    model = OctArmModel(robot)
+    results = []
+    with tempfile.TemporaryDirectory() as tmp:
+        robot_file = Path(tmp) / "robot.yaml"
+        robot_file.write_text(yaml.safe_dump(robot_document(robot)))
+        proc, url = _spawn(robot_file, waypoints[0]["sections"])
+        try:
+            for rate in rates:
+                with controller_from_url(url, robot) as ctl:
+                    log(f"streaming bench: executor at {rate:g} Hz for {traj.duration:.1f} s")
+                    record = Executor(ctl).execute(traj, rate)
+                    if record.status != Status.SUCCEEDED:
+                        raise RuntimeError(f"streaming bench: execution {record.code}: {record.detail}")
+                    ours = _stats(record.send_times, list(ctl.latencies), rate)
+                    ours["missed_deadlines"] = record.missed_deadlines
+                with controller_from_url(url, robot) as ctl:
+                    log(f"streaming bench: baseline at {rate:g} Hz")
+                    _, lengths = sample_lengths(traj.t, model.lengths_from_sections(traj.sections), rate)
+                    sends, lat = _baseline(ctl, model.pressures_from_lengths(lengths), rate)
+                    base = _stats(sends, lat, rate)
+                results.append({"rate_hz": rate, "executor": ours, "baseline": base,
+                                "ratio_jitter_p99": base["jitter_p99_ms"] / max(ours["jitter_p99_ms"], 1e-9),
+                                "ratio_abs_drift": abs(base["drift_ms"]) / max(abs(ours["drift_ms"]), 1e-9)})
+        finally:
+            proc.kill()
+            proc.wait(5)
+    at100 = next((r["executor"]["jitter_p99_ms"] for r in results if r["rate_hz"] == 100), None)
+    return {"benchmark": "streaming", "controller": "hardware.sim subprocess on loopback",
+            "trajectory_duration_s": traj.duration, "results": results,
+            "target": {"jitter_p99_ms_at_100hz": TARGET_P99_MS_AT_100HZ,
+                       "met": None if at100 is None else at100 <= TARGET_P99_MS_AT_100HZ}}
+
+
+def _table(doc: dict) -> str:
+    head = (f"{'rate':>6} {'period':>7} {'who':>9} {'jit p50':>8} {'jit p99':>8} {'jit max':>8} {'drift':>8} "
+            f"{'lat p50':>8} {'lat p99':>8} {'lat max':>8}   [ms]")
+    lines = [head, "-" * len(head)]
+    for r in doc["results"]:
+        for who in ("executor", "baseline"):
+            s = r[who]
+            lines.append(f"{s['rate_hz']:>5g}Hz {s['period_ms']:>7.2f} {who:>9} {s['jitter_p50_ms']:>8.3f} "
+                         f"{s['jitter_p99_ms']:>8.3f} {s['jitter_max_ms']:>8.3f} {s['drift_ms']:>8.2f} "
+                         f"{s['latency_p50_ms']:>8.3f} {s['latency_p99_ms']:>8.3f} {s['latency_max_ms']:>8.3f}")
+        lines.append(f"{'':>15} baseline/executor: p99 jitter x{r['ratio_jitter_p99']:.1f}, "
+                     f"|drift| x{r['ratio_abs_drift']:.0f}")
+    t = doc["target"]
+    lines.append(f"target p99 jitter <= {t['jitter_p99_ms_at_100hz']} ms at 100 Hz: "
+                 f"{'met' if t['met'] else 'NOT met' if t['met'] is not None else 'not measured'}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="trunkplan bench streaming", description=__doc__.splitlines()[0])
+    parser.add_argument("--rates", default="100,500", help="comma-separated rates [Hz] (default 100,500)")
+    parser.add_argument("--duration", type=float, default=3.0, help="trajectory duration per run [s] (default 3)")
+    parser.add_argument("--json", action="store_true", help="print the result JSON on stdout only")
+    parser.add_argument("--out", default="bench-streaming.json", help="write the result JSON here")
+    args = parser.parse_args(argv)
+    try:
+        rates = [float(r) for r in args.rates.split(",") if r.strip()]
+    except ValueError:
+        print(f"--rates: expected numbers like 100,500, got {args.rates!r}", file=sys.stderr)
+        return 2
+    if not rates or not all(1 <= r <= 2000 for r in rates) or args.duration <= 0:
+        print("--rates: expected 1..2000 Hz; --duration: expected > 0", file=sys.stderr)
+        return 2
+    try:
+        doc = run(rates, args.duration, lambda msg: print(msg, file=sys.stderr))
+    except RuntimeError as exc:
+        print(exc, file=sys.stderr)
+        return 1
+    if args.out:
+        Path(args.out).write_text(json.dumps(doc, indent=2) + "\n")
+    print(json.dumps(doc, indent=2) if args.json else _table(doc))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
