@@ -95,7 +95,7 @@ def wrk(url: str, path: str, body: dict | None, connections: int, seconds: float
         script = fh.name
     try:
         out = subprocess.run(
-            ["wrk", "-t", str(min(threads, connections)), "-c", str(connections), "-d", f"{seconds}s",
+            ["wrk", "-t", str(min(threads, connections)), "-c", str(connections), "-d", f"{max(1, round(seconds))}s",
              "--timeout", "30s", "-s", script, url + path],
             capture_output=True, text=True, timeout=seconds + 60, check=True,
         ).stdout
