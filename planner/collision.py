@@ -246,8 +246,8 @@ class TrunkChecker:
 
     def within_limits_many(self, S, K) -> np.ndarray:
         """Limit check of postures, (B, n) arrays -> (B,) bool (same slack as kinematics)."""
-        ok = (S >= self._lo - self._slack_s) & (S <= self._hi + self._slack_s)
-        ok &= (K >= 0.0) & (K <= self._kmax + self._slack_k)
+        ok = (self._lo - self._slack_s <= S) & (self._hi + self._slack_s >= S)
+        ok &= (K >= 0.0) & (self._kmax + self._slack_k >= K)
         return np.all(ok, axis=-1)
 
     # ------------------------------------------------------------------ fast path

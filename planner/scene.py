@@ -286,7 +286,8 @@ class ExpectFile(Strict):
     min_clearance: Finite | None = None
 
 
-_GOALS_OF_MODE = {"posture": ("tip",), "goal": ("tip",), "follow": ("path",), "self_motion": ("redundancy", "section_end")}
+_GOALS_OF_MODE = {"posture": ("tip",), "goal": ("tip",), "follow": ("path",),
+                  "self_motion": ("redundancy", "section_end")}
 
 
 class QueryFile(Strict):

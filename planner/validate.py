@@ -58,7 +58,8 @@ def start_problem(scene: Scene, query: Query, checker) -> str | None:
     want = query.expect.status if query.expect is not None else "SUCCESS"
     res = checker.check(query.start)
     if want == "START_STATE_IN_COLLISION":
-        return None if (res.in_collision or res.self_collision) else "expects START_STATE_IN_COLLISION but the start is free"
+        touching = res.in_collision or res.self_collision
+        return None if touching else "expects START_STATE_IN_COLLISION but the start is free"
     if want == "START_STATE_INVALID":
         return None if not res.within_limits else "expects START_STATE_INVALID but the start is within limits"
     if not res.within_limits:
@@ -77,7 +78,8 @@ def expectation_problems(expect: Expect | None, result: Mapping) -> list[str]:
     out = []
     status = result.get("status")
     if status != expect.status:
-        out.append(f"status {status}, expected {expect.status}" + (f" ({result.get('detail')})" if result.get("detail") else ""))
+        detail = f" ({result.get('detail')})" if result.get("detail") else ""
+        out.append(f"status {status}, expected {expect.status}{detail}")
         return out
     metrics = result.get("metrics") or {}
     err = metrics.get("max_tip_error")

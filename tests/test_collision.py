@@ -254,5 +254,5 @@ def test_capsule_counts_follow_the_chord_bound():
                                                                                       (0, 1), 1, 1))
         tube = Tube(robot)
         m = tube.counts[0]
-        sag = lambda k: (1 - math.cos(kmax * smax / (2 * k))) / kmax  # noqa: E731
-        assert sag(m) <= 0.1 * radius + 1e-12 and (m == 1 or sag(m - 1) > 0.1 * radius)
+        sag = [(1 - math.cos(kmax * smax / (2 * k))) / kmax for k in (max(m - 1, 1), m)]
+        assert sag[1] <= 0.1 * radius + 1e-12 and (m == 1 or sag[0] > 0.1 * radius)
