@@ -30,6 +30,7 @@ import numpy as np
 
 from kinematics import Robot, Section
 
+from . import _kernels
 from .scene import Obstacle
 from .tube import Capsules, Tube, rotations_from_axes
 
@@ -117,19 +118,6 @@ def _bounding_radius(ob: Obstacle) -> float:
     return float(np.linalg.norm(ob.mesh.vertices, axis=1).max()) + AABB_PAD
 
 
-def _quat_from_axis(x: float, y: float, z: float) -> list[float]:
-    """fcl quaternion [w, x, y, z] of the minimal rotation taking +z to the unit vector (x, y, z)."""
-    if z > -0.9:
-        w, qx, qy = 1.0 + z, -y, x
-        k = 1.0 / math.sqrt(w * w + qx * qx + qy * qy)
-        return [w * k, qx * k, qy * k, 0.0]
-    # near -z: rotate by π about x first, q = q_x(π) ⊗ q(F a), F a = (x, -y, -z)
-    w, qx, qy = 1.0 - z, y, x
-    k = 1.0 / math.sqrt(w * w + qx * qx + qy * qy)
-    w, qx, qy = w * k, qx * k, qy * k
-    return [-qx, w, 0.0, qy]
-
-
 def _as_arrays(sections, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if isinstance(sections, np.ndarray):
         arr = np.asarray(sections, dtype=float)
@@ -206,12 +194,12 @@ class TrunkChecker:
         # pairs the mount rule exempts: (capsule, obstacle) -> bool, shape (C, N)
         self._exempt = self.tube.mount[:, None] & self.mount_obstacles[None, :]
         self.buried = self._find_buried()
-        self._checked = ~self._exempt
-        self._ob_loT = np.ascontiguousarray(self._ob_lo.T)
-        self._ob_hiT = np.ascontiguousarray(self._ob_hi.T)
+        self._buried_any = bool(self.buried.any())
+        self._checked = np.ascontiguousarray(~self._exempt)
         self._ob_centre = np.array([o.position for o in self.obstacles]).reshape(N, 3)
-        self._ob_bound = np.array([_bounding_radius(o) for o in self.obstacles])
-        self._pi, self._pj = self.tube.pairs[:, 0].copy(), self.tube.pairs[:, 1].copy()
+        self._ob_bound = np.array([_bounding_radius(o) for o in self.obstacles], dtype=np.float64)
+        self._pi = np.ascontiguousarray(self.tube.pairs[:, 0], dtype=np.int64)
+        self._pj = np.ascontiguousarray(self.tube.pairs[:, 1], dtype=np.int64)
         self._neighbour_ok = np.zeros((C, C), dtype=bool)  # True for pairs checked for self-contact
         p = self.tube.pairs
         self._neighbour_ok[p[:, 0], p[:, 1]] = True
@@ -254,27 +242,39 @@ class TrunkChecker:
 
     def is_valid(self, s, kappa, phi) -> bool:
         """Within limits, no obstacle contact, no self-contact. ``s, kappa, phi`` shape (n,)."""
-        return bool(self.is_valid_many(np.asarray(s, dtype=float)[None], np.asarray(kappa, dtype=float)[None],
-                                       np.asarray(phi, dtype=float)[None])[0])
+        n = self._n
+        S = np.require(s, np.float64, ("C", "W")).reshape(1, n)
+        K = np.require(kappa, np.float64, ("C", "W")).reshape(1, n)
+        P = np.require(phi, np.float64, ("C", "W")).reshape(1, n)
+        return bool(self._valid(S, K, P)[0])
 
     def is_valid_many(self, S, K, P) -> np.ndarray:
         """Vectorized :meth:`is_valid`: arrays of shape (B, n) -> bool array (B,)."""
-        S, K, P = (np.asarray(v, dtype=float) for v in (S, K, P))
+        # writeable C arrays: numba compiles one signature for them (read-only views would add another)
+        S, K, P = (np.require(v, np.float64, ("C", "W")) for v in (S, K, P))
         if S.ndim != 2 or S.shape[1] != self._n or K.shape != S.shape or P.shape != S.shape:
             raise ValueError(f"S, K, P: expected equal shapes (B, {self._n}), got {S.shape}, {K.shape}, {P.shape}")
-        valid = self.within_limits_many(S, K) & np.all(np.isfinite(P), axis=-1)
-        if self.buried.any():
-            return np.zeros(len(S), dtype=bool)
-        idx = np.nonzero(valid)[0]
-        if len(idx) == 0:
+        return self._valid(S, K, P)
+
+    def _valid(self, S: np.ndarray, K: np.ndarray, P: np.ndarray) -> np.ndarray:
+        valid = _kernels.within_limits(S, K, P, self._lo, self._hi, self._kmax, self._slack_s, self._slack_k)
+        if self._buried_any:
+            valid[:] = False
             return valid
-        caps = self.tube.capsules(S[idx], K[idx], P[idx])
-        hit = self._obstacle_hits(caps)
-        free = ~hit
-        if free.any():
-            hit_self = self._self_hits(caps, np.nonzero(free)[0])
-            free &= ~hit_self
-        valid[idx] = free
+        rows = np.nonzero(valid)[0]
+        if len(rows) == 0:
+            return valid
+        caps = self.tube.capsules_flat(S, K, P)
+        if self.obstacles:
+            cand = _kernels.obstacle_candidates(caps.start, caps.end, caps.radius, self._ob_lo, self._ob_hi,
+                                                self._ob_centre, self._ob_bound, self._checked, rows)
+            if len(cand):
+                self._narrow_obstacles(caps, cand, valid)
+                rows = np.nonzero(valid)[0]
+        if len(rows) and len(self._pi):
+            cand = _kernels.self_candidates(caps.start, caps.end, caps.radius, caps.length, self._pi, self._pj, rows)
+            if len(cand):
+                self._narrow_self(caps, cand, valid)
         return valid
 
     def _place(self, caps: Capsules, b: int, c: int, R: np.ndarray | None = None,
@@ -291,72 +291,37 @@ class TrunkChecker:
             g.computeLocalAABB()
         obj = self._cap_obj[c]
         if R is None:
-            obj.setQuatRotation(_quat_from_axis(*caps.axis[b, c].tolist()))
+            obj.setQuatRotation(caps.quat[b, c])
         else:
             obj.setRotation(R)
         obj.setTranslation(caps.centre[b, c])
         return obj
 
-    def _obstacle_hits(self, caps: Capsules) -> np.ndarray:
-        B = caps.start.shape[0]
-        hit = np.zeros(B, dtype=bool)
-        if not self.obstacles:
-            return hit
-        r = caps.radius[..., None]
-        lo = np.minimum(caps.start, caps.end) - r
-        hi = np.maximum(caps.start, caps.end) + r
-        olo, ohi = self._ob_loT, self._ob_hiT
-        cand = (lo[:, :, 0, None] <= ohi[0]) & (hi[:, :, 0, None] >= olo[0])
-        cand &= (lo[:, :, 1, None] <= ohi[1]) & (hi[:, :, 1, None] >= olo[1])
-        cand &= (lo[:, :, 2, None] <= ohi[2]) & (hi[:, :, 2, None] >= olo[2])
-        cand &= self._checked
-        bb, cc, jj = np.nonzero(cand)
-        if len(bb) == 0:
-            return hit
-        # second filter: distance from the segment to the obstacle's bounding sphere
-        p0 = caps.start[bb, cc]
-        d = caps.end[bb, cc] - p0
-        w = self._ob_centre[jj] - p0
-        t = np.clip(np.sum(w * d, axis=-1) / np.maximum(np.sum(d * d, axis=-1), 1e-300), 0.0, 1.0)
-        gap = w - t[:, None] * d
-        reach = caps.radius[bb, cc] + self._ob_bound[jj]
-        keep = np.sum(gap * gap, axis=-1) <= reach * reach
+    def _narrow_obstacles(self, caps: Capsules, cand: np.ndarray, valid: np.ndarray) -> None:
+        """fcl narrowphase of candidate (b, c, j) triples, capsule first; clears ``valid[b]`` on contact."""
         req = fcl.CollisionRequest()
-        collide, Result, obs = fcl.collide, fcl.CollisionResult, self._ob_obj
+        collide, Result, obs, place = fcl.collide, fcl.CollisionResult, self._ob_obj, self._place
         last_b = last_c = -1
         obj = None
-        for b, c, j in zip(bb[keep].tolist(), cc[keep].tolist(), jj[keep].tolist(), strict=True):
-            if hit[b]:
+        for b, c, j in cand.tolist():
+            if not valid[b]:
                 continue
             if b != last_b or c != last_c:
-                obj = self._place(caps, b, c)
+                obj = place(caps, b, c)
                 last_b, last_c = b, c
             if collide(obj, obs[j], req, Result()):
-                hit[b] = True
-        return hit
+                valid[b] = False
 
-    def _self_hits(self, caps: Capsules, rows: np.ndarray) -> np.ndarray:
-        B = caps.start.shape[0]
-        hit = np.zeros(B, dtype=bool)
-        if len(self.tube.pairs) == 0:
-            return hit
-        i, j = self._pi, self._pj
-        c = caps.centre[rows]
-        bound = 0.5 * caps.length[rows] + caps.radius[rows]
-        diff = c[:, i] - c[:, j]
-        reach = bound[:, i] + bound[:, j]
-        near = np.einsum("bpk,bpk->bp", diff, diff) < reach * reach
-        rr, pp = np.nonzero(near)
+    def _narrow_self(self, caps: Capsules, cand: np.ndarray, valid: np.ndarray) -> None:
         req = fcl.CollisionRequest()
-        for r, p in zip(rr.tolist(), pp.tolist(), strict=True):
-            b = int(rows[r])
-            if hit[b]:
+        pi, pj = self._pi, self._pj
+        for b, p in cand.tolist():
+            if not valid[b]:
                 continue
-            o1 = self._place(caps, b, int(i[p]))
-            o2 = self._place(caps, b, int(j[p]))
+            o1 = self._place(caps, b, int(pi[p]))
+            o2 = self._place(caps, b, int(pj[p]))
             if fcl.collide(o1, o2, req, fcl.CollisionResult()):
-                hit[b] = True
-        return hit
+                valid[b] = False
 
     # ------------------------------------------------------------------ full answer (managers)
 

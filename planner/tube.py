@@ -31,6 +31,8 @@ import numpy as np
 
 from kinematics import Robot
 
+from . import _kernels
+
 #: Chord error allowed at the worst in-limit bend, relative to the section's tube radius.
 CHORD_TOL_REL = 0.1
 #: Added to every inflated radius [m]: fcl's GJK answers distances and contacts to about 1e-6 m
@@ -48,6 +50,7 @@ class Capsules:
     length : ndarray, shape B + (C,) — segment length (fcl's ``lz``) [m]
     radius : ndarray, shape B + (C,) — tube radius plus chord-error inflation [m]
     section : ndarray of int, shape (C,) — 0-based section of each capsule
+    quat : ndarray, shape B + (C, 4) — fcl's [w, x, y, z] of a rotation taking +z to ``axis``
     """
 
     start: np.ndarray
@@ -57,6 +60,7 @@ class Capsules:
     length: np.ndarray
     radius: np.ndarray
     section: np.ndarray
+    quat: np.ndarray
 
 
 def _sinc(x: np.ndarray) -> np.ndarray:
@@ -95,18 +99,14 @@ class Tube:
             if spec.dead_length > 0:
                 sec.append(i), f0.append(1.0), f1.append(1.0), fa.append(1.0)
                 o1.append(spec.dead_length), bend.append(False), rad.append(spec.radius), m_of.append(1)
-        self.section = np.array(sec)
+        self.section = np.array(sec, dtype=np.int64)
         self._f0, self._f1, self._fa = np.array(f0), np.array(f1), np.array(fa)
         self._o1 = np.array(o1)
         self._bend = np.array(bend)
         self._r = np.array(rad)
         self._m = np.array(m_of, dtype=float)
         self.size = len(sec)
-        # knots of every capsule in one flat layout: starts (f0), ends (f1 + dead offset), axes (fa)
-        self._sec3 = np.concatenate([self.section] * 3)
-        self._f3 = np.concatenate([self._f0, self._f1, self._fa])
-        self._o3 = np.concatenate([np.zeros(self.size), self._o1, np.zeros(self.size)])
-        self._dead = robot.dead_lengths
+        self._dead = np.ascontiguousarray(robot.dead_lengths, dtype=float)
         # worst-case inflation of each capsule (κ_max, s_max): bounds for the mount and neighbour rules
         kmax = np.array([secs[i].kappa_max for i in sec])
         smax = np.array([secs[i].s_max for i in sec])
@@ -163,95 +163,21 @@ class Tube:
         n = s.shape[-1]
         if n != self.robot.n:
             raise ValueError(f"sections: robot {self.robot.name} has {self.robot.n} sections, got {n}")
-        S = s.reshape(-1, n)
-        K = kappa.reshape(-1, n)
-        P = phi.reshape(-1, n)
-        start, end, axis, length, radius = self._capsule_arrays(S, K, P)
+        caps = self.capsules_flat(*(np.require(v.reshape(-1, n), np.float64, ("C", "W")) for v in (s, kappa, phi)))
         shp = B + (self.size,)
-        return Capsules(
-            start.reshape(shp + (3,)), end.reshape(shp + (3,)), (0.5 * (start + end)).reshape(shp + (3,)),
-            axis.reshape(shp + (3,)), length.reshape(shp), radius.reshape(shp), self.section,
-        )
+        return Capsules(*(a.reshape(shp + a.shape[2:]) for a in (caps.start, caps.end, caps.centre, caps.axis,
+                                                                   caps.length, caps.radius)),
+                        caps.section, caps.quat.reshape(shp + (4,)))
 
-    def _capsule_arrays(self, S, K, P):
-        """start, end, axis (Bf, C, 3), length, radius (Bf, C) of flat batches (Bf, n).
-
-        Written for few numpy calls: a single posture is checked in tens of microseconds.
-        """
-        C = self.size
-        base_R, base_t = self._bases(S, K, P)
-        sec3 = self._sec3
-        sc, kc, pc = S[:, sec3], K[:, sec3], P[:, sec3]  # (Bf, 3C): knots f0 | f1 | fa of every capsule
-        a = self._f3 * sc
-        th = kc * a
-        half = 0.5 * th
-        sh = _fast_sinc(half)
-        radial = a * half * sh * sh
-        cp, sp = np.cos(pc), np.sin(pc)
-        st, ct = np.sin(th), np.cos(th)
-        loc = np.empty(sc.shape + (3,))
-        loc[..., 0] = radial * cp + self._o3 * st * cp
-        loc[..., 1] = radial * sp + self._o3 * st * sp
-        loc[..., 2] = a * _fast_sinc(th) + self._o3 * ct
-        # tangents of the axis knots overwrite their (unused) positions
-        ax = slice(2 * C, 3 * C)
-        loc[:, ax, 0] = st[:, ax] * cp[:, ax]
-        loc[:, ax, 1] = st[:, ax] * sp[:, ax]
-        loc[:, ax, 2] = ct[:, ax]
-        world = np.einsum("bcij,bcj->bci", base_R[:, sec3], loc)
-        world[:, : 2 * C] += base_t[:, sec3[: 2 * C]]
-        start, end, axis = world[:, :C], world[:, C : 2 * C], world[:, 2 * C :]
-        L = sc[:, :C] / self._m
-        kL = kc[:, :C] * L
-        bend = self._bend
-        length = np.where(bend, L * _fast_sinc(0.5 * kL), self._o1)
-        q = _fast_sinc(0.25 * kL)
-        radius = self._r + np.where(bend, kL * L / 8.0 * q * q, 0.0) + PAD
-        return start, end, axis, length, radius
-
-    def _bases(self, S, K, P) -> tuple[np.ndarray, np.ndarray]:
-        """Base frame (rotation (B, n, 3, 3), origin (B, n, 3)) of every section."""
-        Bf, n = S.shape
-        th = K * S
-        c, sn = np.cos(th), np.sin(th)
-        cp, sp = np.cos(P), np.sin(P)
-        v = 1.0 - c
-        R = np.empty((Bf, n, 3, 3))
-        R[..., 0, 0] = c + v * sp * sp
-        R[..., 0, 1] = -v * sp * cp
-        R[..., 0, 2] = sn * cp
-        R[..., 1, 0] = R[..., 0, 1]
-        R[..., 1, 1] = c + v * cp * cp
-        R[..., 1, 2] = sn * sp
-        R[..., 2, 0] = -sn * cp
-        R[..., 2, 1] = -sn * sp
-        R[..., 2, 2] = c
-        half = 0.5 * th
-        sh = _fast_sinc(half)
-        radial = S * half * sh * sh
-        dead = self._dead
-        tip = np.empty((Bf, n, 3))
-        tip[..., 0] = (radial + dead * sn) * cp
-        tip[..., 1] = (radial + dead * sn) * sp
-        tip[..., 2] = S * _fast_sinc(th) + dead * c
-        base_R = np.empty((Bf, n, 3, 3))
-        base_t = np.zeros((Bf, n, 3))
-        base_R[:, 0] = np.eye(3)
-        Rc = R[:, 0]
-        tc = tip[:, 0]
-        for i in range(1, n):
-            base_R[:, i] = Rc
-            base_t[:, i] = tc
-            if i + 1 < n:
-                tc = tc + np.matmul(Rc, tip[:, i, :, None])[..., 0]
-                Rc = Rc @ R[:, i]
-        return base_R, base_t
-
-
-def _fast_sinc(x: np.ndarray) -> np.ndarray:
-    """sin(x)/x for x >= 0 (arc angles), without numpy's general-purpose sinc overhead."""
-    x = np.maximum(x, 1e-9)  # sin(x)/x == 1 to double precision below 1e-8
-    return np.sin(x) / x
+    def capsules_flat(self, S: np.ndarray, K: np.ndarray, P: np.ndarray) -> Capsules:
+        """:meth:`capsules` of C-contiguous float64 arrays (Bf, n), without input checks (hot path)."""
+        Bf, C = S.shape[0], self.size
+        start, end, centre, axis = (np.empty((Bf, C, 3)) for _ in range(4))
+        length, radius = np.empty((Bf, C)), np.empty((Bf, C))
+        quat = np.empty((Bf, C, 4))
+        _kernels.capsules(S, K, P, self.section, self._f0, self._f1, self._fa, self._o1, self._bend, self._r,
+                          self._m, self._dead, PAD, start, end, centre, axis, length, radius, quat)
+        return Capsules(start, end, centre, axis, length, radius, self.section, quat)
 
 
 def rotations_from_axes(axis: np.ndarray) -> np.ndarray:

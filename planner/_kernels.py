@@ -1,0 +1,191 @@
+"""Compiled (numba) inner loops of the collision checker: posture -> capsules, and the broadphase pre-filters.
+
+numpy's per-call overhead (about a microsecond an operation) made one posture cost ~200 µs in
+vectorized numpy; these loops do the same arithmetic in a few microseconds and leave only the
+fcl narrowphase of the few surviving pairs to Python. The math is that of :mod:`planner.tube`.
+``cache=True`` keeps the compiled code in ``__pycache__`` so only the first run pays for it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, inline="always")
+def _sinc(x: float) -> float:
+    if x < 1e-4:
+        x2 = x * x
+        return 1.0 - x2 / 6.0 + x2 * x2 / 120.0
+    return math.sin(x) / x
+
+
+@njit(cache=True)
+def capsules(S, K, P, sec, f0, f1, fa, o1, bend, base_r, m, dead, pad, start, end, centre, axis, length, radius, quat):
+    """Fill the capsule arrays of postures (Bf, n) -> (Bf, C, …); ``quat`` is fcl's [w, x, y, z] of each capsule.
+
+    For each capsule: backbone points at arc fractions f0 and f1 of its section (the end pushed
+    along the end tangent by the dead length o1), the mid tangent at fraction fa, the chord
+    length and the radius inflated by the chord's sagitta (bending capsules only).
+    """
+    Bf, n = S.shape
+    C = sec.shape[0]
+    Rb = np.empty((n, 3, 3))
+    tb = np.empty((n, 3))
+    for b in range(Bf):
+        # base frame of every section (chained section tip frames, dead pieces included)
+        R00, R01, R02, R10, R11, R12, R20, R21, R22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+        tx, ty, tz = 0.0, 0.0, 0.0
+        for i in range(n):
+            Rb[i, 0, 0], Rb[i, 0, 1], Rb[i, 0, 2] = R00, R01, R02
+            Rb[i, 1, 0], Rb[i, 1, 1], Rb[i, 1, 2] = R10, R11, R12
+            Rb[i, 2, 0], Rb[i, 2, 1], Rb[i, 2, 2] = R20, R21, R22
+            tb[i, 0], tb[i, 1], tb[i, 2] = tx, ty, tz
+            s, k, p = S[b, i], K[b, i], P[b, i]
+            th = k * s
+            c, sn = math.cos(th), math.sin(th)
+            cp, sp = math.cos(p), math.sin(p)
+            v = 1.0 - c
+            h = 0.5 * th
+            sh = _sinc(h)
+            rad = s * h * sh * sh + dead[i] * sn
+            lx, ly, lz = rad * cp, rad * sp, s * _sinc(th) + dead[i] * c
+            tx, ty, tz = (tx + R00 * lx + R01 * ly + R02 * lz, ty + R10 * lx + R11 * ly + R12 * lz,
+                          tz + R20 * lx + R21 * ly + R22 * lz)
+            A00, A01, A02 = c + v * sp * sp, -v * sp * cp, sn * cp
+            A10, A11, A12 = A01, c + v * cp * cp, sn * sp
+            A20, A21, A22 = -sn * cp, -sn * sp, c
+            R00, R01, R02 = (R00 * A00 + R01 * A10 + R02 * A20, R00 * A01 + R01 * A11 + R02 * A21,
+                             R00 * A02 + R01 * A12 + R02 * A22)
+            R10, R11, R12 = (R10 * A00 + R11 * A10 + R12 * A20, R10 * A01 + R11 * A11 + R12 * A21,
+                             R10 * A02 + R11 * A12 + R12 * A22)
+            R20, R21, R22 = (R20 * A00 + R21 * A10 + R22 * A20, R20 * A01 + R21 * A11 + R22 * A21,
+                             R20 * A02 + R21 * A12 + R22 * A22)
+        for ci in range(C):
+            i = sec[ci]
+            s, k, p = S[b, i], K[b, i], P[b, i]
+            cp, sp = math.cos(p), math.sin(p)
+            for which in range(3):
+                f = f0[ci] if which == 0 else (f1[ci] if which == 1 else fa[ci])
+                a = f * s
+                th = k * a
+                st, ct = math.sin(th), math.cos(th)
+                if which == 2:
+                    lx, ly, lz = st * cp, st * sp, ct
+                else:
+                    h = 0.5 * th
+                    sh = _sinc(h)
+                    rad = a * h * sh * sh
+                    off = o1[ci] if which == 1 else 0.0
+                    lx, ly, lz = (rad + off * st) * cp, (rad + off * st) * sp, a * _sinc(th) + off * ct
+                wx = Rb[i, 0, 0] * lx + Rb[i, 0, 1] * ly + Rb[i, 0, 2] * lz
+                wy = Rb[i, 1, 0] * lx + Rb[i, 1, 1] * ly + Rb[i, 1, 2] * lz
+                wz = Rb[i, 2, 0] * lx + Rb[i, 2, 1] * ly + Rb[i, 2, 2] * lz
+                if which == 0:
+                    start[b, ci, 0], start[b, ci, 1], start[b, ci, 2] = wx + tb[i, 0], wy + tb[i, 1], wz + tb[i, 2]
+                elif which == 1:
+                    end[b, ci, 0], end[b, ci, 1], end[b, ci, 2] = wx + tb[i, 0], wy + tb[i, 1], wz + tb[i, 2]
+                else:
+                    axis[b, ci, 0], axis[b, ci, 1], axis[b, ci, 2] = wx, wy, wz
+            for d in range(3):
+                centre[b, ci, d] = 0.5 * (start[b, ci, d] + end[b, ci, d])
+            if bend[ci]:
+                L = s / m[ci]
+                kL = k * L
+                length[b, ci] = L * _sinc(0.5 * kL)
+                q = _sinc(0.25 * kL)
+                radius[b, ci] = base_r[ci] + kL * L / 8.0 * q * q + pad
+            else:
+                length[b, ci] = o1[ci]
+                radius[b, ci] = base_r[ci] + pad
+            # fcl quaternion [w, x, y, z] of the minimal rotation taking +z to the axis
+            x, y, z = axis[b, ci, 0], axis[b, ci, 1], axis[b, ci, 2]
+            if z > -0.9:
+                w, qx, qy = 1.0 + z, -y, x
+                nrm = 1.0 / math.sqrt(w * w + qx * qx + qy * qy)
+                quat[b, ci, 0], quat[b, ci, 1], quat[b, ci, 2], quat[b, ci, 3] = w * nrm, qx * nrm, qy * nrm, 0.0
+            else:  # rotate by π about x first: q = q_x(π) ⊗ q(F a), F a = (x, −y, −z)
+                w, qx, qy = 1.0 - z, y, x
+                nrm = 1.0 / math.sqrt(w * w + qx * qx + qy * qy)
+                quat[b, ci, 0], quat[b, ci, 1], quat[b, ci, 2], quat[b, ci, 3] = -qx * nrm, w * nrm, 0.0, qy * nrm
+
+
+@njit(cache=True)
+def obstacle_candidates(start, end, radius, ob_lo, ob_hi, ob_centre, ob_bound, checked, rows):
+    """(b, c, j) of capsule/obstacle pairs whose AABBs overlap and whose segment reaches the bounding sphere."""
+    Bf, C = radius.shape
+    N = ob_lo.shape[0]
+    out = np.empty((Bf * C * N if Bf * C * N < 4096 else 4096, 3), dtype=np.int64)
+    k = 0
+    for bi in range(rows.shape[0]):
+        b = rows[bi]
+        for c in range(C):
+            r = radius[b, c]
+            ax, ay, az = start[b, c, 0], start[b, c, 1], start[b, c, 2]
+            dx, dy, dz = end[b, c, 0] - ax, end[b, c, 1] - ay, end[b, c, 2] - az
+            lox, hix = min(ax, ax + dx) - r, max(ax, ax + dx) + r
+            loy, hiy = min(ay, ay + dy) - r, max(ay, ay + dy) + r
+            loz, hiz = min(az, az + dz) - r, max(az, az + dz) + r
+            dd = dx * dx + dy * dy + dz * dz
+            for j in range(N):
+                if not checked[c, j]:
+                    continue
+                if lox > ob_hi[j, 0] or hix < ob_lo[j, 0] or loy > ob_hi[j, 1] or hiy < ob_lo[j, 1]:
+                    continue
+                if loz > ob_hi[j, 2] or hiz < ob_lo[j, 2]:
+                    continue
+                wx, wy, wz = ob_centre[j, 0] - ax, ob_centre[j, 1] - ay, ob_centre[j, 2] - az
+                t = (wx * dx + wy * dy + wz * dz) / dd if dd > 0.0 else 0.0
+                t = min(max(t, 0.0), 1.0)
+                gx, gy, gz = wx - t * dx, wy - t * dy, wz - t * dz
+                reach = r + ob_bound[j]
+                if gx * gx + gy * gy + gz * gz > reach * reach:
+                    continue
+                if k == out.shape[0]:
+                    bigger = np.empty((2 * k, 3), dtype=np.int64)
+                    bigger[:k] = out
+                    out = bigger
+                out[k, 0], out[k, 1], out[k, 2] = b, c, j
+                k += 1
+    return out[:k]
+
+
+@njit(cache=True)
+def self_candidates(start, end, radius, length, pi, pj, rows):
+    """(b, p) of non-neighbour capsule pairs p whose bounding spheres overlap."""
+    P = pi.shape[0]
+    out = np.empty((64, 2), dtype=np.int64)
+    k = 0
+    for bi in range(rows.shape[0]):
+        b = rows[bi]
+        for p in range(P):
+            i, j = pi[p], pj[p]
+            dx = 0.5 * (start[b, i, 0] + end[b, i, 0] - start[b, j, 0] - end[b, j, 0])
+            dy = 0.5 * (start[b, i, 1] + end[b, i, 1] - start[b, j, 1] - end[b, j, 1])
+            dz = 0.5 * (start[b, i, 2] + end[b, i, 2] - start[b, j, 2] - end[b, j, 2])
+            reach = 0.5 * (length[b, i] + length[b, j]) + radius[b, i] + radius[b, j]
+            if dx * dx + dy * dy + dz * dz < reach * reach:
+                if k == out.shape[0]:
+                    bigger = np.empty((2 * k, 2), dtype=np.int64)
+                    bigger[:k] = out
+                    out = bigger
+                out[k, 0], out[k, 1] = b, p
+                k += 1
+    return out[:k]
+
+
+@njit(cache=True)
+def within_limits(S, K, P, lo, hi, kmax, slack_s, slack_k):
+    """Per posture: every section within [s_min, s_max], 0 <= kappa <= kappa_max and phi finite."""
+    Bf, n = S.shape
+    out = np.ones(Bf, dtype=np.bool_)
+    for b in range(Bf):
+        for i in range(n):
+            s, k = S[b, i], K[b, i]
+            ok = s >= lo[i] - slack_s[i] and s <= hi[i] + slack_s[i] and k >= 0.0 and k <= kmax[i] + slack_k[i]
+            if not (ok and math.isfinite(P[b, i])):
+                out[b] = False
+                break
+    return out
