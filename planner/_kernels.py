@@ -189,3 +189,34 @@ def within_limits(S, K, P, lo, hi, kmax, slack_s, slack_k):
                 out[b] = False
                 break
     return out
+
+
+@njit(cache=True)
+def distance_lower_bounds(start, end, radius, ob_lo, ob_hi, ob_centre, ob_bound, b):
+    """Lower bounds (C, N) on the distance between posture b's capsules and the obstacles.
+
+    The larger of the gap between the capsule's and the obstacle's AABBs and the gap between
+    the capsule and the obstacle's bounding sphere; 0 where they may touch.
+    """
+    C = radius.shape[1]
+    N = ob_lo.shape[0]
+    out = np.zeros((C, N))
+    for c in range(C):
+        r = radius[b, c]
+        ax, ay, az = start[b, c, 0], start[b, c, 1], start[b, c, 2]
+        dx, dy, dz = end[b, c, 0] - ax, end[b, c, 1] - ay, end[b, c, 2] - az
+        dd = dx * dx + dy * dy + dz * dz
+        lo = (min(ax, ax + dx) - r, min(ay, ay + dy) - r, min(az, az + dz) - r)
+        hi = (max(ax, ax + dx) + r, max(ay, ay + dy) + r, max(az, az + dz) + r)
+        for j in range(N):
+            g2 = 0.0
+            for d in range(3):
+                gap = max(lo[d] - ob_hi[j, d], ob_lo[j, d] - hi[d], 0.0)
+                g2 += gap * gap
+            wx, wy, wz = ob_centre[j, 0] - ax, ob_centre[j, 1] - ay, ob_centre[j, 2] - az
+            t = (wx * dx + wy * dy + wz * dz) / dd if dd > 0.0 else 0.0
+            t = min(max(t, 0.0), 1.0)
+            gx, gy, gz = wx - t * dx, wy - t * dy, wz - t * dz
+            sphere = math.sqrt(gx * gx + gy * gy + gz * gz) - r - ob_bound[j]
+            out[c, j] = max(math.sqrt(g2), sphere, 0.0)
+    return out

@@ -4,9 +4,10 @@
 DynamicAABBTree manager) and the trunk's capsules (their own manager, updated per posture).
 Two ways in:
 
-* :meth:`TrunkChecker.check` / :meth:`TrunkChecker.clearance` — the full answer through the
-  broadphase managers: obstacle contact, self-contact, signed clearance, which obstacle and
-  section;
+* :meth:`TrunkChecker.check` / :meth:`TrunkChecker.clearance` — the full answer: obstacle
+  contacts through the broadphase managers (with fcl's signed penetration for primitives),
+  self-contact, clearance by a best-first search over cheap distance bounds, and which
+  obstacle and section;
 * :meth:`TrunkChecker.is_valid` / :meth:`TrunkChecker.is_valid_many` — the planners' fast path:
   a numpy AABB pre-filter over all capsule/obstacle pairs of a batch of postures, then fcl
   narrowphase only for the pairs whose boxes overlap (typically a few a posture).
@@ -200,10 +201,6 @@ class TrunkChecker:
         self._ob_bound = np.array([_bounding_radius(o) for o in self.obstacles], dtype=np.float64)
         self._pi = np.ascontiguousarray(self.tube.pairs[:, 0], dtype=np.int64)
         self._pj = np.ascontiguousarray(self.tube.pairs[:, 1], dtype=np.int64)
-        self._neighbour_ok = np.zeros((C, C), dtype=bool)  # True for pairs checked for self-contact
-        p = self.tube.pairs
-        self._neighbour_ok[p[:, 0], p[:, 1]] = True
-        self._neighbour_ok[p[:, 1], p[:, 0]] = True
 
     # ------------------------------------------------------------------ scene-level facts
 
@@ -362,25 +359,47 @@ class TrunkChecker:
         self._trunk_manager.collide(self._ob_manager, None, callback)
         return found
 
-    def _self_contact(self) -> bool:
-        found = []
+    def _self_contact(self, caps: Capsules) -> bool:
+        """Self-contact of posture 0 of ``caps``: the fast path's filter and narrowphase.
 
-        def callback(o1, o2, _data):
-            req = fcl.CollisionRequest(num_max_contacts=1, enable_contact=True)
-            res = fcl.CollisionResult()
-            if fcl.collide(o1, o2, req, res) and res.contacts:
-                ct = res.contacts[0]
-                a, b = self._owner[id(ct.o1)][1], self._owner[id(ct.o2)][1]
-                if self._neighbour_ok[a, b]:
-                    found.append((a, b))
-                    return True
+        The trunk manager's own self-collision would visit every touching neighbour pair (~70 a
+        posture, each a Python callback); the non-neighbour pairs are known, so test only those.
+        """
+        if len(self._pi) == 0:
             return False
+        flag = np.ones(1, dtype=bool)
+        cand = _kernels.self_candidates(caps.start, caps.end, caps.radius, caps.length, self._pi, self._pj,
+                                        np.zeros(1, dtype=np.int64))
+        if len(cand):
+            self._narrow_self(caps, cand, flag)
+        return not flag[0]
 
-        self._trunk_manager.collide(None, callback)
-        return bool(found)
+    def _nearest(self, caps: Capsules) -> tuple[float, int | None, int | None]:
+        """(distance, obstacle, capsule) of the nearest non-exempt pair of posture 0 of ``caps``.
 
-    def _nearest(self) -> tuple[float, int | None, int | None]:
-        """(distance, obstacle, capsule) of the nearest non-exempt pair of the current trunk pose."""
+        Best-first over cheap lower bounds (AABB gap, bounding-sphere gap), stopping when the
+        next bound exceeds the best fcl distance so far. Exact like the managers' distance
+        traversal (tests compare them), which cost 2.5x more: its Python callback visits ~38
+        pairs a posture where the bounds leave ~7.
+        """
+        lb = _kernels.distance_lower_bounds(caps.start, caps.end, caps.radius, self._ob_lo, self._ob_hi,
+                                            self._ob_centre, self._ob_bound, 0)
+        lb[self._exempt] = math.inf
+        flat = lb.ravel()
+        N = len(self.obstacles)
+        best, arg = math.inf, (None, None)
+        req = fcl.DistanceRequest()
+        for k in np.argsort(flat, kind="stable").tolist():
+            if flat[k] >= best:
+                break
+            c, j = divmod(k, N)
+            d = fcl.distance(self._cap_obj[c], self._ob_obj[j], req, fcl.DistanceResult())  # capsule first
+            if d < best:
+                best, arg = d, (j, c)
+        return best, arg[0], arg[1]
+
+    def _nearest_by_managers(self) -> tuple[float, int | None, int | None]:
+        """The same answer as :meth:`_nearest` from the broadphase managers' distance traversal (for tests)."""
         best = [math.inf, None, None]
 
         def callback(o1, o2, _data):
@@ -422,7 +441,7 @@ class TrunkChecker:
         if np.any(s < 0) or np.any(kappa < 0):
             raise ValueError("sections: expected s >= 0 and kappa >= 0")
         caps = self._update_trunk(s, kappa, phi)
-        self_hit = self._self_contact()
+        self_hit = self._self_contact(caps)
         if not self.obstacles:
             return CheckResult(within, False, self_hit, math.inf, None, None)
         contacts = self._contacts()
@@ -436,7 +455,7 @@ class TrunkChecker:
         if contacts:
             c, j, depth = min(((c, j, self._penetration(c, j, d)) for c, j, d in contacts), key=lambda t: t[2])
             return CheckResult(within, True, self_hit, depth, self.obstacles[j].name, int(caps.section[c]) + 1)
-        d, j, c = self._nearest()
+        d, j, c = self._nearest(caps)
         if j is None:
             return CheckResult(within, False, self_hit, math.inf, None, None)
         return CheckResult(within, False, self_hit, float(d), self.obstacles[j].name, int(caps.section[c]) + 1)

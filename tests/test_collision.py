@@ -256,3 +256,22 @@ def test_capsule_counts_follow_the_chord_bound():
         m = tube.counts[0]
         sag = [(1 - math.cos(kmax * smax / (2 * k))) / kmax for k in (max(m - 1, 1), m)]
         assert sag[1] <= 0.1 * radius + 1e-12 and (m == 1 or sag[0] > 0.1 * radius)
+
+
+def test_clearance_search_equals_manager_distance(octarm):
+    rng = np.random.default_rng(12)
+    torus = trimesh.creation.torus(major_radius=0.32, minor_radius=0.04)
+    obstacles = [ob("ring", "mesh", [1, 1, 1], [0, 0, 0.7], IDENTITY, torus),
+                 ob("ball", "sphere", [0.1], [0.4, 0, 0.5]),
+                 ob("crate", "box", [0.2, 0.3, 0.2], [-0.3, 0.3, 1.0], [0.2, 0.1, 0.0, 0.9746794])]
+    ch = TrunkChecker(octarm, obstacles)
+    S, Kp, P = random_postures(octarm, 120, rng)
+    compared = 0
+    for b in range(120):
+        r = ch.check(np.stack([S[b], Kp[b], P[b]], -1))
+        if r.in_collision:
+            continue
+        d, j, _ = ch._nearest_by_managers()  # the trunk manager holds this posture after check()
+        assert r.min_clearance == pytest.approx(d, abs=1e-12) and r.nearest_obstacle == obstacles[j].name
+        compared += 1
+    assert compared > 20
