@@ -153,6 +153,8 @@ class TrunkChecker:
     robot : kinematics.Robot
     obstacles : sequence of Obstacle — fixed for the checker's life
     tol_rel : float, optional — chord-error tolerance of the tube model, relative to the radius
+
+    A checker moves its own fcl capsule objects on every query: use one checker per thread.
     """
 
     def __init__(self, robot: Robot, obstacles: Sequence[Obstacle] = (), tol_rel: float | None = None) -> None:
