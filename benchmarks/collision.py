@@ -124,6 +124,8 @@ def run(settings: Settings, progress=None) -> dict:
     rng = np.random.default_rng(settings.seed + 1)
     S, K, P = random_postures(robot, settings.postures, rng)
     B = settings.batch
+    checker.is_valid_many(S[:B], K[:B], P[:B])  # load the compiled kernels before timing
+    checker.clearance(S[0], K[0], P[0])
 
     say(f"is_valid_many: {settings.postures} postures in batches of {B}")
 
@@ -182,7 +184,8 @@ def run(settings: Settings, progress=None) -> dict:
             "ratio_clearance": (nc / t_clear) / base_rate,
         },
         "agreement": {"postures": nb, "baseline_contact_but_free": missed, "free_for_baseline_but_contact": stricter,
-                      "max_clearance_excess": float(np.max(ours_clear - base_clear)),
+                      # on free postures distances are exact, and the model's may only be smaller
+                      "max_clearance_excess": float(np.max((ours_clear - base_clear)[base_valid], initial=-math.inf)),
                       "target_validity_per_s": 20_000, "target_met": bool(ours_rate >= 20_000)},
     }
 
