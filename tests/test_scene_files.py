@@ -198,3 +198,23 @@ def test_robot_file_errors(tmp_path):
     assert load_robot(p).name == "x"
     with pytest.raises(SceneError, match="unknown robot"):
         load_robot("other", robots_dir=tmp_path / "none")
+
+
+def test_save_and_reload_every_shipped_scene(tmp_path):
+    from planner.scene import save_scene
+
+    for f in sorted(SCENES.glob("*.yaml")):
+        scene = load_scene(f)
+        (tmp_path / f.stem / "meshes").mkdir(parents=True)
+        for ob in scene.obstacles:  # keep the scene's mesh paths valid beside the copy
+            if ob.file:
+                (tmp_path / f.stem / ob.file).write_bytes((f.parent / ob.file).read_bytes())
+        again = load_scene(save_scene(scene, tmp_path / f.stem / f.name, robot_by_name=f.stem != "fig7-paper-units"))
+        assert again.name == scene.name and again.description == scene.description
+        assert (again.robot.name, again.robot.sections, again.robot.actuators) == (
+            scene.robot.name, scene.robot.sections, scene.robot.actuators)
+        assert again.queries == scene.queries
+        for a, b in zip(again.obstacles, scene.obstacles, strict=True):
+            assert (a.name, a.shape, a.dims, a.file) == (b.name, b.shape, b.dims, b.file)
+            np.testing.assert_array_equal(a.position, b.position)
+            np.testing.assert_array_equal(a.orientation, b.orientation)

@@ -96,7 +96,11 @@ def _check(args: argparse.Namespace) -> int:
 
     def show(rep) -> None:
         mark = "ok  " if rep.ok else "FAIL"
-        print(f"{mark} {rep.path}  {rep.summary}", file=sys.stderr if args.json else sys.stdout)
+        try:
+            shown = rep.path.resolve().relative_to(Path.cwd())
+        except ValueError:
+            shown = rep.path
+        print(f"{mark} {shown}  {rep.summary}", file=sys.stderr if args.json else sys.stdout)
         out = sys.stderr if args.json else sys.stdout
         for p in rep.problems:
             print(f"       {p}", file=out)
