@@ -275,3 +275,28 @@ def test_clearance_search_equals_manager_distance(octarm):
         assert r.min_clearance == pytest.approx(d, abs=1e-12) and r.nearest_obstacle == obstacles[j].name
         compared += 1
     assert compared > 20
+
+
+def test_conservative_for_meshes_against_trimesh_distances(octarm):
+    from trimesh.proximity import ProximityQuery
+
+    rng = np.random.default_rng(21)
+    torus = trimesh.creation.torus(major_radius=0.3, minor_radius=0.05, major_sections=40, minor_sections=16)
+    blob = trimesh.creation.icosphere(subdivisions=2, radius=0.12)
+    obstacles = [ob("ring", "mesh", [1, 1, 1], [0.05, 0.0, 0.75], [0.2588190, 0, 0, 0.9659258], torus),
+                 ob("blob", "mesh", [1, 1, 1], [0.3, 0.2, 0.5], IDENTITY, blob)]
+    queries = [ProximityQuery(o.world_mesh()) for o in obstacles]
+    ch = TrunkChecker(octarm, obstacles)
+    S, Kp, P = random_postures(octarm, 60, rng)
+    valid = ch.is_valid_many(S, Kp, P)
+    touching = 0
+    for b in range(len(S)):
+        f = K.forward([K.Section(*x) for x in zip(S[b], Kp[b], P[b], strict=True)], octarm.dead_lengths, 80)
+        radius = octarm.radii[f.backbone_section]
+        true_min = min(float(np.min(-q.signed_distance(f.backbone) - radius)) for q in queries)  # trimesh: + inside
+        if true_min < 0:
+            touching += 1
+            assert not valid[b]
+        elif valid[b]:
+            assert ch.check(np.stack([S[b], Kp[b], P[b]], -1)).min_clearance <= true_min
+    assert touching >= 10
