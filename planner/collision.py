@@ -4,9 +4,10 @@
 DynamicAABBTree manager) and the trunk's capsules (their own manager, updated per posture).
 Two ways in:
 
-* :meth:`TrunkChecker.check` / :meth:`TrunkChecker.clearance` — the full answer through the
-  broadphase managers: obstacle contact, self-contact, signed clearance, which obstacle and
-  section;
+* :meth:`TrunkChecker.check` / :meth:`TrunkChecker.clearance` — the full answer: obstacle
+  contacts through the broadphase managers (with fcl's signed penetration for primitives),
+  self-contact, clearance by a best-first search over cheap distance bounds, and which
+  obstacle and section;
 * :meth:`TrunkChecker.is_valid` / :meth:`TrunkChecker.is_valid_many` — the planners' fast path:
   a numpy AABB pre-filter over all capsule/obstacle pairs of a batch of postures, then fcl
   narrowphase only for the pairs whose boxes overlap (typically a few a posture).
@@ -30,6 +31,7 @@ import numpy as np
 
 from kinematics import Robot, Section
 
+from . import _kernels
 from .scene import Obstacle
 from .tube import Capsules, Tube, rotations_from_axes
 
@@ -117,19 +119,6 @@ def _bounding_radius(ob: Obstacle) -> float:
     return float(np.linalg.norm(ob.mesh.vertices, axis=1).max()) + AABB_PAD
 
 
-def _quat_from_axis(x: float, y: float, z: float) -> list[float]:
-    """fcl quaternion [w, x, y, z] of the minimal rotation taking +z to the unit vector (x, y, z)."""
-    if z > -0.9:
-        w, qx, qy = 1.0 + z, -y, x
-        k = 1.0 / math.sqrt(w * w + qx * qx + qy * qy)
-        return [w * k, qx * k, qy * k, 0.0]
-    # near -z: rotate by π about x first, q = q_x(π) ⊗ q(F a), F a = (x, -y, -z)
-    w, qx, qy = 1.0 - z, y, x
-    k = 1.0 / math.sqrt(w * w + qx * qx + qy * qy)
-    w, qx, qy = w * k, qx * k, qy * k
-    return [-qx, w, 0.0, qy]
-
-
 def _as_arrays(sections, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if isinstance(sections, np.ndarray):
         arr = np.asarray(sections, dtype=float)
@@ -164,6 +153,8 @@ class TrunkChecker:
     robot : kinematics.Robot
     obstacles : sequence of Obstacle — fixed for the checker's life
     tol_rel : float, optional — chord-error tolerance of the tube model, relative to the radius
+
+    A checker moves its own fcl capsule objects on every query: use one checker per thread.
     """
 
     def __init__(self, robot: Robot, obstacles: Sequence[Obstacle] = (), tol_rel: float | None = None) -> None:
@@ -206,16 +197,12 @@ class TrunkChecker:
         # pairs the mount rule exempts: (capsule, obstacle) -> bool, shape (C, N)
         self._exempt = self.tube.mount[:, None] & self.mount_obstacles[None, :]
         self.buried = self._find_buried()
-        self._checked = ~self._exempt
-        self._ob_loT = np.ascontiguousarray(self._ob_lo.T)
-        self._ob_hiT = np.ascontiguousarray(self._ob_hi.T)
+        self._buried_any = bool(self.buried.any())
+        self._checked = np.ascontiguousarray(~self._exempt)
         self._ob_centre = np.array([o.position for o in self.obstacles]).reshape(N, 3)
-        self._ob_bound = np.array([_bounding_radius(o) for o in self.obstacles])
-        self._pi, self._pj = self.tube.pairs[:, 0].copy(), self.tube.pairs[:, 1].copy()
-        self._neighbour_ok = np.zeros((C, C), dtype=bool)  # True for pairs checked for self-contact
-        p = self.tube.pairs
-        self._neighbour_ok[p[:, 0], p[:, 1]] = True
-        self._neighbour_ok[p[:, 1], p[:, 0]] = True
+        self._ob_bound = np.array([_bounding_radius(o) for o in self.obstacles], dtype=np.float64)
+        self._pi = np.ascontiguousarray(self.tube.pairs[:, 0], dtype=np.int64)
+        self._pj = np.ascontiguousarray(self.tube.pairs[:, 1], dtype=np.int64)
 
     # ------------------------------------------------------------------ scene-level facts
 
@@ -246,35 +233,47 @@ class TrunkChecker:
 
     def within_limits_many(self, S, K) -> np.ndarray:
         """Limit check of postures, (B, n) arrays -> (B,) bool (same slack as kinematics)."""
-        ok = (S >= self._lo - self._slack_s) & (S <= self._hi + self._slack_s)
-        ok &= (K >= 0.0) & (K <= self._kmax + self._slack_k)
+        ok = (self._lo - self._slack_s <= S) & (self._hi + self._slack_s >= S)
+        ok &= (K >= 0.0) & (self._kmax + self._slack_k >= K)
         return np.all(ok, axis=-1)
 
     # ------------------------------------------------------------------ fast path
 
     def is_valid(self, s, kappa, phi) -> bool:
         """Within limits, no obstacle contact, no self-contact. ``s, kappa, phi`` shape (n,)."""
-        return bool(self.is_valid_many(np.asarray(s, dtype=float)[None], np.asarray(kappa, dtype=float)[None],
-                                       np.asarray(phi, dtype=float)[None])[0])
+        n = self._n
+        S = np.require(s, np.float64, ("C", "W")).reshape(1, n)
+        K = np.require(kappa, np.float64, ("C", "W")).reshape(1, n)
+        P = np.require(phi, np.float64, ("C", "W")).reshape(1, n)
+        return bool(self._valid(S, K, P)[0])
 
     def is_valid_many(self, S, K, P) -> np.ndarray:
         """Vectorized :meth:`is_valid`: arrays of shape (B, n) -> bool array (B,)."""
-        S, K, P = (np.asarray(v, dtype=float) for v in (S, K, P))
+        # writeable C arrays: numba compiles one signature for them (read-only views would add another)
+        S, K, P = (np.require(v, np.float64, ("C", "W")) for v in (S, K, P))
         if S.ndim != 2 or S.shape[1] != self._n or K.shape != S.shape or P.shape != S.shape:
             raise ValueError(f"S, K, P: expected equal shapes (B, {self._n}), got {S.shape}, {K.shape}, {P.shape}")
-        valid = self.within_limits_many(S, K) & np.all(np.isfinite(P), axis=-1)
-        if self.buried.any():
-            return np.zeros(len(S), dtype=bool)
-        idx = np.nonzero(valid)[0]
-        if len(idx) == 0:
+        return self._valid(S, K, P)
+
+    def _valid(self, S: np.ndarray, K: np.ndarray, P: np.ndarray) -> np.ndarray:
+        valid = _kernels.within_limits(S, K, P, self._lo, self._hi, self._kmax, self._slack_s, self._slack_k)
+        if self._buried_any:
+            valid[:] = False
             return valid
-        caps = self.tube.capsules(S[idx], K[idx], P[idx])
-        hit = self._obstacle_hits(caps)
-        free = ~hit
-        if free.any():
-            hit_self = self._self_hits(caps, np.nonzero(free)[0])
-            free &= ~hit_self
-        valid[idx] = free
+        rows = np.nonzero(valid)[0]
+        if len(rows) == 0:
+            return valid
+        caps = self.tube.capsules_flat(S, K, P)
+        if self.obstacles:
+            cand = _kernels.obstacle_candidates(caps.start, caps.end, caps.radius, self._ob_lo, self._ob_hi,
+                                                self._ob_centre, self._ob_bound, self._checked, rows)
+            if len(cand):
+                self._narrow_obstacles(caps, cand, valid)
+                rows = np.nonzero(valid)[0]
+        if len(rows) and len(self._pi):
+            cand = _kernels.self_candidates(caps.start, caps.end, caps.radius, caps.length, self._pi, self._pj, rows)
+            if len(cand):
+                self._narrow_self(caps, cand, valid)
         return valid
 
     def _place(self, caps: Capsules, b: int, c: int, R: np.ndarray | None = None,
@@ -291,72 +290,37 @@ class TrunkChecker:
             g.computeLocalAABB()
         obj = self._cap_obj[c]
         if R is None:
-            obj.setQuatRotation(_quat_from_axis(*caps.axis[b, c].tolist()))
+            obj.setQuatRotation(caps.quat[b, c])
         else:
             obj.setRotation(R)
         obj.setTranslation(caps.centre[b, c])
         return obj
 
-    def _obstacle_hits(self, caps: Capsules) -> np.ndarray:
-        B = caps.start.shape[0]
-        hit = np.zeros(B, dtype=bool)
-        if not self.obstacles:
-            return hit
-        r = caps.radius[..., None]
-        lo = np.minimum(caps.start, caps.end) - r
-        hi = np.maximum(caps.start, caps.end) + r
-        olo, ohi = self._ob_loT, self._ob_hiT
-        cand = (lo[:, :, 0, None] <= ohi[0]) & (hi[:, :, 0, None] >= olo[0])
-        cand &= (lo[:, :, 1, None] <= ohi[1]) & (hi[:, :, 1, None] >= olo[1])
-        cand &= (lo[:, :, 2, None] <= ohi[2]) & (hi[:, :, 2, None] >= olo[2])
-        cand &= self._checked
-        bb, cc, jj = np.nonzero(cand)
-        if len(bb) == 0:
-            return hit
-        # second filter: distance from the segment to the obstacle's bounding sphere
-        p0 = caps.start[bb, cc]
-        d = caps.end[bb, cc] - p0
-        w = self._ob_centre[jj] - p0
-        t = np.clip(np.sum(w * d, axis=-1) / np.maximum(np.sum(d * d, axis=-1), 1e-300), 0.0, 1.0)
-        gap = w - t[:, None] * d
-        reach = caps.radius[bb, cc] + self._ob_bound[jj]
-        keep = np.sum(gap * gap, axis=-1) <= reach * reach
+    def _narrow_obstacles(self, caps: Capsules, cand: np.ndarray, valid: np.ndarray) -> None:
+        """fcl narrowphase of candidate (b, c, j) triples, capsule first; clears ``valid[b]`` on contact."""
         req = fcl.CollisionRequest()
-        collide, Result, obs = fcl.collide, fcl.CollisionResult, self._ob_obj
+        collide, Result, obs, place = fcl.collide, fcl.CollisionResult, self._ob_obj, self._place
         last_b = last_c = -1
         obj = None
-        for b, c, j in zip(bb[keep].tolist(), cc[keep].tolist(), jj[keep].tolist(), strict=True):
-            if hit[b]:
+        for b, c, j in cand.tolist():
+            if not valid[b]:
                 continue
             if b != last_b or c != last_c:
-                obj = self._place(caps, b, c)
+                obj = place(caps, b, c)
                 last_b, last_c = b, c
             if collide(obj, obs[j], req, Result()):
-                hit[b] = True
-        return hit
+                valid[b] = False
 
-    def _self_hits(self, caps: Capsules, rows: np.ndarray) -> np.ndarray:
-        B = caps.start.shape[0]
-        hit = np.zeros(B, dtype=bool)
-        if len(self.tube.pairs) == 0:
-            return hit
-        i, j = self._pi, self._pj
-        c = caps.centre[rows]
-        bound = 0.5 * caps.length[rows] + caps.radius[rows]
-        diff = c[:, i] - c[:, j]
-        reach = bound[:, i] + bound[:, j]
-        near = np.einsum("bpk,bpk->bp", diff, diff) < reach * reach
-        rr, pp = np.nonzero(near)
+    def _narrow_self(self, caps: Capsules, cand: np.ndarray, valid: np.ndarray) -> None:
         req = fcl.CollisionRequest()
-        for r, p in zip(rr.tolist(), pp.tolist(), strict=True):
-            b = int(rows[r])
-            if hit[b]:
+        pi, pj = self._pi, self._pj
+        for b, p in cand.tolist():
+            if not valid[b]:
                 continue
-            o1 = self._place(caps, b, int(i[p]))
-            o2 = self._place(caps, b, int(j[p]))
+            o1 = self._place(caps, b, int(pi[p]))
+            o2 = self._place(caps, b, int(pj[p]))
             if fcl.collide(o1, o2, req, fcl.CollisionResult()):
-                hit[b] = True
-        return hit
+                valid[b] = False
 
     # ------------------------------------------------------------------ full answer (managers)
 
@@ -397,25 +361,47 @@ class TrunkChecker:
         self._trunk_manager.collide(self._ob_manager, None, callback)
         return found
 
-    def _self_contact(self) -> bool:
-        found = []
+    def _self_contact(self, caps: Capsules) -> bool:
+        """Self-contact of posture 0 of ``caps``: the fast path's filter and narrowphase.
 
-        def callback(o1, o2, _data):
-            req = fcl.CollisionRequest(num_max_contacts=1, enable_contact=True)
-            res = fcl.CollisionResult()
-            if fcl.collide(o1, o2, req, res) and res.contacts:
-                ct = res.contacts[0]
-                a, b = self._owner[id(ct.o1)][1], self._owner[id(ct.o2)][1]
-                if self._neighbour_ok[a, b]:
-                    found.append((a, b))
-                    return True
+        The trunk manager's own self-collision would visit every touching neighbour pair (~70 a
+        posture, each a Python callback); the non-neighbour pairs are known, so test only those.
+        """
+        if len(self._pi) == 0:
             return False
+        flag = np.ones(1, dtype=bool)
+        cand = _kernels.self_candidates(caps.start, caps.end, caps.radius, caps.length, self._pi, self._pj,
+                                        np.zeros(1, dtype=np.int64))
+        if len(cand):
+            self._narrow_self(caps, cand, flag)
+        return not flag[0]
 
-        self._trunk_manager.collide(None, callback)
-        return bool(found)
+    def _nearest(self, caps: Capsules) -> tuple[float, int | None, int | None]:
+        """(distance, obstacle, capsule) of the nearest non-exempt pair of posture 0 of ``caps``.
 
-    def _nearest(self) -> tuple[float, int | None, int | None]:
-        """(distance, obstacle, capsule) of the nearest non-exempt pair of the current trunk pose."""
+        Best-first over cheap lower bounds (AABB gap, bounding-sphere gap), stopping when the
+        next bound exceeds the best fcl distance so far. Exact like the managers' distance
+        traversal (tests compare them), which cost 2.5x more: its Python callback visits ~38
+        pairs a posture where the bounds leave ~7.
+        """
+        lb = _kernels.distance_lower_bounds(caps.start, caps.end, caps.radius, self._ob_lo, self._ob_hi,
+                                            self._ob_centre, self._ob_bound, 0)
+        lb[self._exempt] = math.inf
+        flat = lb.ravel()
+        N = len(self.obstacles)
+        best, arg = math.inf, (None, None)
+        req = fcl.DistanceRequest()
+        for k in np.argsort(flat, kind="stable").tolist():
+            if flat[k] >= best:
+                break
+            c, j = divmod(k, N)
+            d = fcl.distance(self._cap_obj[c], self._ob_obj[j], req, fcl.DistanceResult())  # capsule first
+            if d < best:
+                best, arg = d, (j, c)
+        return best, arg[0], arg[1]
+
+    def _nearest_by_managers(self) -> tuple[float, int | None, int | None]:
+        """The same answer as :meth:`_nearest` from the broadphase managers' distance traversal (for tests)."""
         best = [math.inf, None, None]
 
         def callback(o1, o2, _data):
@@ -457,7 +443,7 @@ class TrunkChecker:
         if np.any(s < 0) or np.any(kappa < 0):
             raise ValueError("sections: expected s >= 0 and kappa >= 0")
         caps = self._update_trunk(s, kappa, phi)
-        self_hit = self._self_contact()
+        self_hit = self._self_contact(caps)
         if not self.obstacles:
             return CheckResult(within, False, self_hit, math.inf, None, None)
         contacts = self._contacts()
@@ -471,7 +457,7 @@ class TrunkChecker:
         if contacts:
             c, j, depth = min(((c, j, self._penetration(c, j, d)) for c, j, d in contacts), key=lambda t: t[2])
             return CheckResult(within, True, self_hit, depth, self.obstacles[j].name, int(caps.section[c]) + 1)
-        d, j, c = self._nearest()
+        d, j, c = self._nearest(caps)
         if j is None:
             return CheckResult(within, False, self_hit, math.inf, None, None)
         return CheckResult(within, False, self_hit, float(d), self.obstacles[j].name, int(caps.section[c]) + 1)
