@@ -52,10 +52,12 @@ class Objective:
             return float(bending(s, kappa).mean())
         return float(metrics["path_length"])
 
-    def ompl(self, si, to_vector: Callable, validity) -> object:
+    def ompl(self, si, to_vector: Callable, live: list) -> object:
         """The OMPL objective on SpaceInformation ``si``.
 
-        to_vector : OMPL state -> state vector;  validity : :class:`planner.validity.Validity`
+        to_vector : OMPL state -> state vector
+        live : ``[validity, ...]`` — reached only through this list, which the caller empties after
+            solving, so the objective forms no lasting C++ <-> Python cycle
         """
         from ompl import base as ob
 
@@ -69,17 +71,15 @@ class Objective:
         class _Integral(ob.OptimizationObjective):
             """∫ c(x) ds along the motion, trapezoid over its two ends (as StateCostIntegral)."""
 
-            def __init__(self, si_):
-                super().__init__(si_)
-                self._si = si_
-
             def stateCost(self, state):
-                return ob.Cost(cost_of(validity, to_vector(state)))
+                return ob.Cost(cost_of(live[0], to_vector(state)) if live else math.inf)
 
             def motionCost(self, a, b):
-                ca = cost_of(validity, to_vector(a))
-                cb = cost_of(validity, to_vector(b))
-                return ob.Cost(0.5 * (ca + cb) * self._si.distance(a, b))
+                if not live:
+                    return ob.Cost(math.inf)
+                xa, xb = to_vector(a), to_vector(b)
+                ca, cb = cost_of(live[0], xa), cost_of(live[0], xb)
+                return ob.Cost(0.5 * (ca + cb) * live[0].space.distance(xa, xb))
 
         return _Integral(si)
 

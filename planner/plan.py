@@ -387,7 +387,10 @@ def _attempt(scene, query, seed, objective_name, checker, t0) -> PlanResult:
             return _posture(scene, query, setup, objective, rng, t0 + time_limit * 0.8, t0)
         problem = OmplProblem(setup.space, setup.validity, objective)
         remaining = time_limit - (time.perf_counter() - t0)
-        solved = problem.solve(setup.start, setup.goals.X, spec, remaining, threshold=_GOAL_THRESHOLD)
+        try:
+            solved = problem.solve(setup.start, setup.goals.X, spec, remaining, threshold=_GOAL_THRESHOLD)
+        finally:
+            problem.release()
         if solved.raw is None:
             code = "TIMED_OUT" if solved.status in ("Timeout", "Approximate solution") else "PLANNING_FAILED"
             raise PlanningError(code, f"{spec.name} found no path within {time_limit:g} s (OMPL: {solved.status})")

@@ -85,31 +85,30 @@ class OmplProblem:
         self.ompl_space = cs
         self.ss = og.SimpleSetup(cs)
         self.si = self.ss.getSpaceInformation()
-        self.ss.setStateValidityChecker(lambda st: validity.state(self.vector(st)))
+        self.vector = _converter(self.k, space.n_angles)
+        # OMPL keeps our callbacks alive; they reach our objects only through this list, emptied
+        # after solving, so no C++ <-> Python cycle outlives a plan (such cycles are never freed)
+        self._live = [validity, self.vector]
+        live = self._live
 
-        problem = self
+        def state_valid(st) -> bool:
+            return bool(live[0].state(live[1](st))) if live else False
 
         class _Motion(ob.MotionValidator):
-            def __init__(self, si):
-                super().__init__(si)
-
             def checkMotion(self, a, b, *rest):
-                return validity.motion(problem.vector(a), problem.vector(b))
+                return bool(live[0].motion(live[1](a), live[1](b))) if live else False
 
+        self.ss.setStateValidityChecker(state_valid)
         self._mv = _Motion(self.si)
         self.si.setMotionValidator(self._mv)
         self.objective = objective
-        self.ss.setOptimizationObjective(objective.ompl(self.si, self.vector, validity))
-        self._keep = []  # OMPL holds raw pointers to states we allocate: keep them alive
+        self._keep = []  # states we allocate: OMPL holds raw pointers to them
+
+    def release(self) -> None:
+        """Cut the callbacks' references to our Python objects (call when done with the problem)."""
+        self._live.clear()
 
     # -- conversion ------------------------------------------------------------------------------
-    def vector(self, st) -> np.ndarray:
-        k = self.k
-        if self._has_real:
-            real = st[0][0:k]
-            return np.array(real + [st[1 + j].value for j in range(self.space.n_angles)])
-        return np.array([st[j].value for j in range(self.space.n_angles)])
-
     def state(self, x: np.ndarray):
         st = self.si.allocState()
         k = self.k
@@ -133,6 +132,11 @@ class OmplProblem:
         threshold: float = 1e-9,
     ) -> Solved:
         ob, og, _ = _ompl()
+        objective = self.objective
+        if spec.threaded:
+            goals = goals[:1]
+            objective = Objective("length")
+        self.ss.setOptimizationObjective(objective.ompl(self.si, self.vector, self._live))
         self.ss.setStartState(self.state(start))
         goal = ob.GoalStates(self.si)
         for x in goals:
@@ -163,6 +167,20 @@ class OmplProblem:
 
     def _path(self, path) -> np.ndarray:
         return np.array([self.vector(path.getState(i)) for i in range(path.getStateCount())])
+
+
+def _converter(k: int, n_angles: int):
+    """OMPL state -> state vector for a compound space of a k-D real part and n_angles SO(2) parts."""
+    if k > 0:
+
+        def vector(st) -> np.ndarray:
+            return np.array(st[0][0:k] + [st[1 + j].value for j in range(n_angles)])
+    else:
+
+        def vector(st) -> np.ndarray:
+            return np.array([st[j].value for j in range(n_angles)])
+
+    return vector
 
 
 def quiet_exit(code: int) -> None:

@@ -14,11 +14,16 @@ class PlannerSpec:
     name : OMPL class name in :mod:`ompl.geometric`
     optimizing : whether it keeps improving the cost until the time limit
     projection : whether it needs a default projection of the state space (KPIECE family)
+    threaded : whether OMPL runs part of it in a second thread (PRM family). OMPL's ``solve``
+        keeps the GIL, so that thread must never call Python while the main thread waits for
+        the roadmap lock: it gets one goal state (more would be added from that thread, with
+        Python motion checks) and a C++ objective.
     """
 
     name: str
     optimizing: bool = False
     projection: bool = False
+    threaded: bool = False
 
     def create(self, si, space) -> object:
         """A planner on SpaceInformation ``si``; ``space`` is the OMPL state space (for projections)."""
@@ -39,8 +44,8 @@ PLANNERS: dict[str, PlannerSpec] = {
         PlannerSpec("RRTstar", optimizing=True),
         PlannerSpec("BITstar", optimizing=True),
         PlannerSpec("AORRTC", optimizing=True),
-        PlannerSpec("PRM"),
-        PlannerSpec("PRMstar", optimizing=True),
+        PlannerSpec("PRM", threaded=True),
+        PlannerSpec("PRMstar", optimizing=True, threaded=True),
         PlannerSpec("KPIECE1", projection=True),
         PlannerSpec("BKPIECE1", projection=True),
         PlannerSpec("LBKPIECE1", projection=True),

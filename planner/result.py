@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import uuid
 from dataclasses import dataclass, field
 from typing import Any
@@ -69,11 +70,16 @@ class PlanResult:
             "robot": self.robot,
             "links": self.links,
             "trajectory": [w.to_dict() for w in self.trajectory],
-            "metrics": {k: self.metrics[k] for k in METRICS},
+            # JSON has no infinity: a scene without obstacles has min_clearance null
+            "metrics": {k: _finite_or_none(self.metrics[k]) for k in METRICS},
         }
 
     def to_json(self, indent: int | None = None) -> str:
         return json.dumps(self.to_dict(), indent=indent, allow_nan=False)
+
+
+def _finite_or_none(v):
+    return v if v is None or math.isfinite(v) else None
 
 
 def redundancy_dict(radii, dihedrals) -> dict[str, float]:

@@ -33,8 +33,9 @@ from kinematics import (
 )
 
 #: Backbone samples per section used to measure how far the tube moves [-]; the arc between
-#: samples is shorter than a tube diameter for every shipped robot, so 4 bound displacement well.
-BACKBONE_SAMPLES = 4
+#: samples (under 6 cm) is shorter than a tube diameter for every shipped robot: the largest
+#: sampled displacement bounds the tube's to within a few per cent.
+BACKBONE_SAMPLES = 8
 
 #: Up to this many states, IK loops over the scalar solver (numpy's per-call overhead dominates).
 _SCALAR_BATCH = 24

@@ -69,7 +69,8 @@ def _toppra_times(L: np.ndarray, speed: float, accel: float) -> np.ndarray | Non
     vel = constraint.JointVelocityConstraint(np.tile([-speed, speed], (dof, 1)))
     acc = constraint.JointAccelerationConstraint(np.tile([-accel, accel], (dof, 1)))
     inst = algo.TOPPRA([vel, acc], path, gridpoints=ss, parametrizer="ParametrizeConstAccel")
-    sdd, sd, _, _ = inst.compute_parameterization(0.0, 0.0)
+    out = inst.compute_parameterization(0.0, 0.0)
+    sd = out[1]
     if sd is None or not np.all(np.isfinite(sd)):
         return None
     sd = np.maximum(sd, 0.0)
@@ -83,10 +84,30 @@ def _toppra_times(L: np.ndarray, speed: float, accel: float) -> np.ndarray | Non
     return tk[np.cumsum(keep) - 1]
 
 
-def _uniform_times(L: np.ndarray, speed: float, accel: float) -> np.ndarray:
-    """A safe fallback: every segment at the speed its largest actuator change allows, then stretched."""
-    seg = np.abs(np.diff(L, axis=0)).max(axis=1)
-    return np.concatenate([[0.0], np.cumsum(seg / speed)])
+def _trapezoid_times(L: np.ndarray, speed: float, accel: float) -> np.ndarray:
+    """Fallback: a rest-to-rest trapezoid in σ = cumulative largest actuator change (|dl_i/dσ| ≤ 1)."""
+    sigma = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(L, axis=0)).max(axis=1))])
+    total = sigma[-1]
+    ramp = speed * speed / accel  # distance to speed up and slow down
+    if total >= ramp:
+        t_c = (total - ramp) / speed
+        t_acc = speed / accel
+
+        def time_at(x):
+            if x <= ramp / 2:
+                return math.sqrt(2 * x / accel)
+            if x <= total - ramp / 2:
+                return t_acc + (x - ramp / 2) / speed
+            return 2 * t_acc + t_c - math.sqrt(max(0.0, 2 * (total - x) / accel))
+    else:
+        peak = math.sqrt(total * accel)
+
+        def time_at(x):
+            if x <= total / 2:
+                return math.sqrt(2 * x / accel)
+            return 2 * peak / accel - math.sqrt(max(0.0, 2 * (total - x) / accel))
+
+    return np.array([time_at(x) for x in sigma])
 
 
 def time_parameterize(robot: Robot, s: np.ndarray, kappa: np.ndarray, phi: np.ndarray) -> np.ndarray:
@@ -103,10 +124,10 @@ def time_parameterize(robot: Robot, s: np.ndarray, kappa: np.ndarray, phi: np.nd
     t = None
     try:
         t = _toppra_times(L, speed, accel)
-    except Exception:  # noqa: BLE001 - TOPP-RA fails on degenerate splines; the fallback is always valid
+    except (ValueError, RuntimeError, np.linalg.LinAlgError):  # degenerate splines; the fallback is valid
         t = None
     if t is None:
-        t = _uniform_times(L, speed, accel)
+        t = _trapezoid_times(L, speed, accel)
     vmax, amax = finite_rates(L, t)
     stretch = max(1.0, vmax / speed, math.sqrt(amax / accel) if accel > 0 else 1.0)
     if stretch > 1.0 + RATE_SLACK:

@@ -1,0 +1,43 @@
+"""Shared test helpers for the planner tests: small real scenes and independent trajectory checks."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from kinematics import Section, forward
+from planner.robots import load_robot
+from planner.scene import Obstacle, Query, Scene
+
+STRAIGHT = (Section(0.38, 0.0, 0.0), Section(0.33, 0.0, 0.0), Section(0.31, 0.0, 0.0))
+
+
+def sphere(name: str, center, radius: float) -> Obstacle:
+    return Obstacle(name, "sphere", (radius,), np.asarray(center, dtype=float), np.array([0.0, 0.0, 0.0, 1.0]))
+
+
+def box(name: str, center, size) -> Obstacle:
+    return Obstacle(name, "box", tuple(size), np.asarray(center, dtype=float), np.array([0.0, 0.0, 0.0, 1.0]))
+
+
+def octarm_scene(*obstacles: Obstacle, robot: str = "octarm-vi") -> Scene:
+    return Scene("test", load_robot(robot), tuple(obstacles))
+
+
+def query(mode: str, goal, start=STRAIGHT, links=None, planner="RRTConnect", time_limit=2.0, seed=3) -> Query:
+    return Query("q", mode, goal, links, start, planner, time_limit, seed)
+
+
+def sections_of(result) -> list[tuple[Section, ...]]:
+    return [tuple(Section(**sec) for sec in w.sections) for w in result.trajectory]
+
+
+def backbone_of(robot, sections, per: int = 12) -> np.ndarray:
+    return forward(sections, robot.dead_lengths, points_per_section=per).backbone
+
+
+def max_backbone_step(robot, result) -> float:
+    """Largest displacement of any backbone point between consecutive waypoints [m] (independent FK)."""
+    pts = np.array([backbone_of(robot, secs) for secs in sections_of(result)])
+    if len(pts) < 2:
+        return 0.0
+    return float(np.linalg.norm(np.diff(pts, axis=0), axis=-1).max())

@@ -1,0 +1,113 @@
+"""Search spaces: state <-> posture round trips, normalized radii, chord bounds, backbones."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from kinematics import Section, chain_radius_bounds, forward, solve_chain
+from planner.robots import load_robot
+from planner.spaces import Polyline, TrunkSpace, backbones, chord_bounds, radii_from_normalized
+
+ROBOTS = ("duo-trunk", "octarm-vi", "quad-trunk")
+
+
+def _random_states(space: TrunkSpace, rng, B: int) -> np.ndarray:
+    b = space.real_bounds()
+    real = rng.uniform(b[:, 0], b[:, 1], (B, len(b)))
+    return np.concatenate([real, rng.uniform(-math.pi, math.pi, (B, space.n_angles))], axis=1)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_state_posture_round_trip(name):
+    robot = load_robot(name)
+    tip = np.array([0.12, -0.08, 0.8 * sum(s.s_max for s in robot.sections)])
+    space = TrunkSpace(robot, tip=tip)
+    rng = np.random.default_rng(1)
+    X = _random_states(space, rng, 400)
+    sol = space.solve(X)
+    assert sol.exists.sum() > 50
+    for i in np.nonzero(sol.exists)[0][:60]:
+        secs = [Section(sol.s[i, j], sol.kappa[i, j], sol.phi[i, j]) for j in range(robot.n)]
+        fw = forward(secs, robot.dead_lengths)
+        np.testing.assert_allclose(fw.tip, tip, atol=1e-9)
+        x = space.state_from_sections(secs)
+        d = np.remainder(x - X[i] + math.pi, 2 * math.pi) - math.pi
+        d[: space.n_real] = x[: space.n_real] - X[i, : space.n_real]
+        assert np.abs(d).max() < 1e-7
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_batch_and_scalar_solve_agree(name):
+    robot = load_robot(name)
+    space = TrunkSpace(robot, "tip", tip_bounds=np.array([[-0.3, 0.3], [-0.3, 0.3], [0.5, 1.0]]))
+    X = _random_states(space, np.random.default_rng(2), 60)
+    big = space.solve(np.repeat(X, 2, axis=0))  # numpy path (above the scalar threshold)
+    small = [space.solve(X[i : i + 1]) for i in range(len(X))]
+    for i, s in enumerate(small):
+        assert bool(s.valid[0]) == bool(big.valid[2 * i])
+        if s.exists[0]:
+            np.testing.assert_allclose(s.s[0], big.s[2 * i], atol=1e-12)
+            np.testing.assert_allclose(s.kappa[0], big.kappa[2 * i], atol=1e-12)
+
+
+def test_normalized_radii_span_eq4_bounds():
+    tip = np.array([0.1, 0.2, 0.9])
+    links = np.array([0.42, 0.36, 0.33, 0.28])
+    lo, hi = chain_radius_bounds(tip, links)
+    for u, want in ((0.0, lo), (1.0, hi), (0.25, lo + 0.25 * (hi - lo))):
+        radii, ok = radii_from_normalized(np.array([np.linalg.norm(tip)]), links[None], np.array([[0.5, u]]))
+        assert ok[0]
+        assert radii[0, 1] == pytest.approx(want, abs=1e-12)
+        lo2, hi2 = chain_radius_bounds(tip, links, (radii[0, 1],))
+        assert radii[0, 0] == pytest.approx(lo2 + 0.5 * (hi2 - lo2), abs=1e-12)
+        # the chain built from these radii meets every link length exactly
+        pts = solve_chain(tip, links, radii[0].tolist(), [0.3, -1.0, 2.0]).endpoints
+        got = np.linalg.norm(np.diff(np.vstack([np.zeros(3), pts]), axis=0), axis=1)
+        np.testing.assert_allclose(got, links, atol=1e-10)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_chord_bounds_are_reached_within_limits(name):
+    robot = load_robot(name)
+    cb = chord_bounds(robot)
+    for i, sec in enumerate(robot.sections):
+        # straight at s_max is the longest chord: s_max plus the dead piece
+        assert cb[i, 1] == pytest.approx(sec.s_max + sec.dead_length, abs=1e-12)
+        # the shortest one is reached by some in-limit (s, κ): check it by forward kinematics
+        s = np.linspace(sec.s_min, sec.s_max, 61)
+        chords = [np.linalg.norm(forward([Section(v, sec.kappa_max, 0.0)], [sec.dead_length]).tip) for v in s]
+        assert min(chords) == pytest.approx(cb[i, 0], rel=1e-9)
+        assert cb[i, 0] < sec.s_min + sec.dead_length
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_states_from_endpoints_inverts_solve(name):
+    robot = load_robot(name)
+    tip = np.array([0.05, 0.2, 0.75 * sum(s.s_max for s in robot.sections)])
+    space = TrunkSpace(robot, tip=tip)
+    X = _random_states(space, np.random.default_rng(4), 300)
+    sol = space.solve(X)
+    E = sol.endpoints[sol.exists]
+    E[:, -1] = tip
+    Y = space.states_from_endpoints(E)
+    d = np.remainder(Y - X[sol.exists] + math.pi, 2 * math.pi) - math.pi
+    assert np.abs(d).max() < 1e-9
+
+
+def test_backbones_end_at_section_boundaries():
+    robot = load_robot("octarm-vi")
+    secs = [Section(0.4, 2.0, 0.3), Section(0.3, 4.0, -1.0), Section(0.3, 1.0, 2.5)]
+    P = backbones(robot, *(np.array([[getattr(s, a) for s in secs]]) for a in ("s", "kappa", "phi")), m=4)
+    fw = forward(secs, robot.dead_lengths)
+    np.testing.assert_allclose(P[0, 3::4], fw.boundaries, atol=1e-12)
+
+
+def test_polyline_progress_and_distance():
+    line = Polyline(np.array([[0, 0, 1.0], [0, 0, 0.8], [0.2, 0, 0.8]]))
+    assert line.length == pytest.approx(0.4)
+    np.testing.assert_allclose(line.at(np.array([0.0, 0.5, 0.75, 1.0])),
+                               [[0, 0, 1.0], [0, 0, 0.8], [0.1, 0, 0.8], [0.2, 0, 0.8]], atol=1e-12)
+    assert line.distance(np.array([[0.1, 0.05, 0.8], [0.0, 0.0, 0.9]])).tolist() == pytest.approx([0.05, 0.0])
