@@ -33,6 +33,9 @@ BATCH = 4096
 #: find in-limit postures of every reachable shipped goal many times over.
 MAX_BATCHES = 8
 
+#: Share of sampled links and normalized radii set exactly on a bound [-].
+SNAP_SHARE = 0.1
+
 #: Goal states handed to the planner [-]: several, so a blocked one does not doom the search.
 MAX_GOALS = 16
 
@@ -65,7 +68,18 @@ def _links(space: TrunkSpace, rng, B: int) -> np.ndarray:
     if space.fixed_links is not None:
         return np.broadcast_to(space.fixed_links, (B, space.n)).copy()
     lb = space.link_bounds
-    return rng.uniform(lb[:, 0], lb[:, 1], (B, space.n))
+    links = rng.uniform(lb[:, 0], lb[:, 1], (B, space.n))
+    # some links exactly at their longest: the fully stretched trunk (Fig. 8a) has measure zero
+    # under uniform sampling, yet it is the only posture reaching the farthest tips
+    snap = rng.random((B, space.n)) < SNAP_SHARE
+    return np.where(snap, lb[:, 1], links)
+
+
+def _normalized(space: TrunkSpace, rng, B: int) -> np.ndarray:
+    u = rng.uniform(0.0, 1.0, (B, max(space.n - 2, 0)))
+    # and some radii on their bounds: the flat triangles of Figs. 8b and 9
+    snap = rng.random(u.shape) < SNAP_SHARE
+    return np.where(snap, rng.integers(0, 2, u.shape).astype(float), u)
 
 
 def _assemble(space: TrunkSpace, head: np.ndarray | None, links: np.ndarray, u: np.ndarray, th: np.ndarray):
@@ -81,8 +95,8 @@ def tip_sampler(space: TrunkSpace, tip, head: np.ndarray | None):
 
     def draw(rng, B):
         h = None if head is None else np.broadcast_to(head, (B, len(head)))
-        u = rng.uniform(0.0, 1.0, (B, max(space.n - 2, 0)))
-        return _assemble(space, h, _links(space, rng, B), u, _uniform_angles(rng, B, space.n_angles))
+        return _assemble(space, h, _links(space, rng, B), _normalized(space, rng, B),
+                         _uniform_angles(rng, B, space.n_angles))
 
     return draw
 

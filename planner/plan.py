@@ -171,7 +171,8 @@ def _setup(scene, query, checker, objective, rng, deadline) -> _Setup:
             tip = np.array([0.0, 0.0, tip[2]])
         space = TrunkSpace(robot, "none", tip=tip, fixed_links=fixed)
         validity = Validity(space, checker)
-        x0 = None if start is None else _start_state(space, start)
+        # a posture query's start only lends its links: it is not part of the answer
+        x0 = None if mode == "posture" else _start_state(space, start)
         if mode == "posture":
             draw, what = goal_sets.tip_sampler(space, tip, None), f"the tip {_fmt(tip)}"
         else:
@@ -460,3 +461,8 @@ def plan(
     best.metrics["planning_time"] = time.perf_counter() - t0
     best.detail += f" (best of {attempts} parallel attempts, {len(ok)} succeeded)"
     return best
+
+
+def run_query(scene, query) -> dict:
+    """Plan a stored query and return the result JSON mapping (used by ``trunkplan scenes check``)."""
+    return plan(scene, query).to_dict()
