@@ -171,7 +171,8 @@ def _setup(scene, query, checker, objective, rng, deadline) -> _Setup:
             tip = np.array([0.0, 0.0, tip[2]])
         space = TrunkSpace(robot, "none", tip=tip, fixed_links=fixed)
         validity = Validity(space, checker)
-        x0 = None if start is None else _start_state(space, start)
+        # a posture query's start only lends its links: it is not part of the answer
+        x0 = None if mode == "posture" else _start_state(space, start)
         if mode == "posture":
             draw, what = goal_sets.tip_sampler(space, tip, None), f"the tip {_fmt(tip)}"
         else:
@@ -387,7 +388,10 @@ def _attempt(scene, query, seed, objective_name, checker, t0) -> PlanResult:
             return _posture(scene, query, setup, objective, rng, t0 + time_limit * 0.8, t0)
         problem = OmplProblem(setup.space, setup.validity, objective)
         remaining = time_limit - (time.perf_counter() - t0)
-        solved = problem.solve(setup.start, setup.goals.X, spec, remaining, threshold=_GOAL_THRESHOLD)
+        try:
+            solved = problem.solve(setup.start, setup.goals.X, spec, remaining, threshold=_GOAL_THRESHOLD)
+        finally:
+            problem.release()
         if solved.raw is None:
             code = "TIMED_OUT" if solved.status in ("Timeout", "Approximate solution") else "PLANNING_FAILED"
             raise PlanningError(code, f"{spec.name} found no path within {time_limit:g} s (OMPL: {solved.status})")
@@ -457,3 +461,8 @@ def plan(
     best.metrics["planning_time"] = time.perf_counter() - t0
     best.detail += f" (best of {attempts} parallel attempts, {len(ok)} succeeded)"
     return best
+
+
+def run_query(scene, query) -> dict:
+    """Plan a stored query and return the result JSON mapping (used by ``trunkplan scenes check``)."""
+    return plan(scene, query).to_dict()
