@@ -238,7 +238,7 @@ class Controller(ABC):
                 self._latest = FeedbackSample(now, seq, ts, msg.ack_seq, msg.state, msg.lengths, msg.sections)
             elif isinstance(msg, Hello):
                 self.controller_hello = msg
-            elif isinstance(msg, Fault):
+            elif isinstance(msg, Fault) and self._fault is None:  # keep the first: it is the cause
                 self._fault = ControllerFault(msg.code.name, msg.message)
             self._cond.notify_all()
 

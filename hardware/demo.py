@@ -86,3 +86,29 @@ def robot_document(robot: Robot) -> dict:
         if act.calibration is not None:
             doc["actuators"]["calibration"] = dict(act.calibration)
     return doc
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m hardware.demo DIR``: write DIR/octarm-vi.yaml and DIR/plan-self-motion.json."""
+    import argparse
+    import json
+    from pathlib import Path
+
+    import yaml
+
+    parser = argparse.ArgumentParser(prog="python -m hardware.demo", description=main.__doc__)
+    parser.add_argument("dir", help="output folder")
+    parser.add_argument("--duration", type=float, default=2.0, help="trajectory duration [s]")
+    args = parser.parse_args(argv)
+    out = Path(args.dir)
+    out.mkdir(parents=True, exist_ok=True)
+    robot = example_robot()
+    (out / f"{robot.name}.yaml").write_text(yaml.safe_dump(robot_document(robot), sort_keys=False))
+    plan = plan_document(robot, self_motion(robot, swing=0.5, duration=args.duration, back=False))
+    (out / "plan-self-motion.json").write_text(json.dumps(plan, indent=1) + "\n")
+    print(f"wrote {out / (robot.name + '.yaml')} and {out / 'plan-self-motion.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

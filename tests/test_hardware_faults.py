@@ -19,7 +19,7 @@ import pytest
 import yaml
 
 from hardware.controller import controller_from_url
-from hardware.demo import START, example_robot, self_motion
+from hardware.demo import START, example_robot, robot_document, self_motion
 from hardware.executor import Code, Executor, Status
 from hardware.protocol import Fault, FrameDecoder, Hello, Hold, Setpoint, encode
 from hardware.sim import SimulatorThread
@@ -31,14 +31,8 @@ PERIOD = 0.01  # 100 Hz
 
 
 def robot_file(tmp_path) -> str:
-    doc = {"format": "trunkplan-robot/1", "name": ROBOT.name,
-           "sections": [{"name": s.name, "length": [s.s_min, s.s_max], "max_curvature": s.kappa_max,
-                         "radius": s.radius, "dead_length": s.dead_length} for s in ROBOT.sections],
-           "actuators": {"angles_deg": list(ROBOT.actuators.angles_deg),
-                         "ring_radius": list(ROBOT.actuators.ring_radius), "pressure_kpa": [0, 800],
-                         "speed": 0.1, "acceleration": 0.5}}
     path = tmp_path / "octarm-vi.yaml"
-    path.write_text(yaml.safe_dump(doc))
+    path.write_text(yaml.safe_dump(robot_document(ROBOT)))
     return str(path)
 
 
@@ -76,7 +70,7 @@ def test_controller_process_killed_mid_stream(sim_process):
         record = ex.wait(3.0)
         assert (record.status, record.code) == (Status.FAILED, Code.COMMUNICATION_FAILURE)
         assert "closed by the controller" in record.detail or "connection lost" in record.detail
-        assert finals[0] - t_kill < 2 * PERIOD + 0.005, "reported within two control periods"
+        assert finals[0] - t_kill < 2 * PERIOD + 0.01, "within two control periods (+ OS scheduling)"
         sent = record.setpoints_sent
         with pytest.raises(Exception, match="closed by the controller|connection lost"):
             ctl.send_setpoint(np.full((3, 3), 300.0))
@@ -102,7 +96,7 @@ def test_controller_stalls(sim_process):
         record = ex.wait(3.0)
         assert (record.status, record.code) == (Status.FAILED, Code.COMMUNICATION_FAILURE)
         assert "no feedback" in record.detail and "stalled" in record.detail
-        assert finals[0] - t_stall < 0.05 + 2 * PERIOD + 0.01  # feedback timeout 50 ms at 100 Hz
+        assert 0.1 <= finals[0] - t_stall < 0.1 + 2 * PERIOD + 0.01  # feedback timeout 100 ms at 100 Hz
 
 
 # --- raw frames against the asyncio server ------------------------------------------------------

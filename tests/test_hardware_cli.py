@@ -1,0 +1,127 @@
+"""``trunkplan execute``, ``trunkplan controller-sim`` and ``trunkplan bench streaming``."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from benchmarks import streaming
+from hardware.demo import main as write_demo
+from service.cli import main as cli
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("demo")
+    assert write_demo([str(folder), "--duration", "0.5"]) == 0
+    return folder / "octarm-vi.yaml", folder / "plan-self-motion.json"
+
+
+def run_cli(capsys, *argv) -> tuple[int, str, str]:
+    code = cli(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_execute_with_embedded_controller_json(capsys, demo):
+    robot, plan = demo
+    code, out, _ = run_cli(capsys, "execute", str(plan), "--robot", str(robot), "--json")
+    record = json.loads(out)  # stdout holds exactly one JSON document
+    assert code == 0
+    assert (record["status"], record["code"]) == ("SUCCEEDED", "OK")
+    assert record["setpoints_sent"] >= 51 - record["missed_deadlines"]
+    for key in ("detail", "max_tracking_error", "duration", "setpoints_sent"):
+        assert key in record
+    assert record["controller"].startswith("tcp://127.0.0.1:")
+
+
+def test_execute_default_robot_path_and_human_output(capsys, demo, tmp_path, monkeypatch):
+    robot, plan = demo
+    (tmp_path / "scenes" / "robots").mkdir(parents=True)
+    (tmp_path / "scenes" / "robots" / "octarm-vi.yaml").write_text(robot.read_text())
+    monkeypatch.chdir(tmp_path)
+    code, out, _ = run_cli(capsys, "execute", str(plan), "--rate-hz", "200")
+    assert code == 0 and out.startswith("SUCCEEDED OK") and "at 200 Hz" in out, out
+
+
+def test_execute_against_controller_sim_process(capsys, demo):
+    robot, plan = demo
+    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "controller-sim", "--port", "0", "--robot",
+                             str(robot), "--start-plan", str(plan)], stdout=subprocess.PIPE, text=True)
+    try:
+        url = proc.stdout.readline().strip().rsplit(" ", 1)[1]
+        code, out, _ = run_cli(capsys, "execute", str(plan), "--robot", str(robot), "--controller", url, "--json")
+        assert code == 0 and json.loads(out)["status"] == "SUCCEEDED"
+        # the controller now sits at the plan's last waypoint: running the plan again must not start
+        code, out, _ = run_cli(capsys, "execute", str(plan), "--robot", str(robot), "--controller", url, "--json")
+        record = json.loads(out)
+        assert code == 1 and (record["status"], record["code"]) == ("FAILED", "START_STATE_MISMATCH")
+    finally:
+        proc.kill()
+        proc.wait(5)
+
+
+def test_execute_failures_exit_1(capsys, demo):
+    robot, plan = demo
+    code, out, _ = run_cli(capsys, "execute", str(plan), "--robot", str(robot), "--controller",
+                           "tcp://127.0.0.1:9", "--json")
+    record = json.loads(out)
+    assert code == 1 and (record["status"], record["code"]) == ("FAILED", "COMMUNICATION_FAILURE")
+    assert "cannot connect" in record["detail"]
+
+
+def test_execute_handshake_failure(capsys, demo, tmp_path):
+    robot, plan = demo
+    other = tmp_path / "other.yaml"
+    other.write_text(robot.read_text().replace("name: octarm-vi", "name: octarm-vii"))
+    proc = subprocess.Popen([sys.executable, "-m", "hardware.sim", "--port", "0", "--robot", str(other)],
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        url = proc.stdout.readline().strip().rsplit(" ", 1)[1]
+        code, out, _ = run_cli(capsys, "execute", str(plan), "--robot", str(robot), "--controller", url, "--json")
+        record = json.loads(out)
+        assert code == 1 and record["code"] == "HANDSHAKE_FAILED" and "octarm-vii" in record["detail"]
+    finally:
+        proc.kill()
+        proc.wait(5)
+
+
+def test_execute_bad_input_exits_2(capsys, demo, tmp_path):
+    robot, plan = demo
+    code, _, err = run_cli(capsys, "execute", str(tmp_path / "missing.json"), "--robot", str(robot))
+    assert code == 2 and "missing.json: cannot read plan" in err
+    broken = tmp_path / "broken.json"
+    doc = json.loads(plan.read_text())
+    doc["trajectory"][3]["t"] = "soon"
+    broken.write_text(json.dumps(doc))
+    code, _, err = run_cli(capsys, "execute", str(broken), "--robot", str(robot))
+    assert code == 2 and "broken.json: trajectory[3].t: expected a finite number" in err
+    code, _, err = run_cli(capsys, "execute", str(plan), "--robot", str(tmp_path / "none.yaml"))
+    assert code == 2 and "none.yaml: cannot read robot file" in err
+    code, _, err = run_cli(capsys, "execute", str(plan), "--robot", str(robot), "--controller", "udp://x")
+    assert code == 2 and "--controller" in err
+    failed = tmp_path / "failed.json"
+    failed.write_text(json.dumps({"status": "PLANNING_FAILED", "robot": "octarm-vi", "trajectory": []}))
+    code, _, err = run_cli(capsys, "execute", str(failed), "--robot", str(robot))
+    assert code == 2 and "only a SUCCESS plan" in err
+
+
+def test_controller_sim_bad_robot_exits_2(capsys, tmp_path):
+    code, _, err = run_cli(capsys, "controller-sim", "--robot", str(tmp_path / "x.yaml"), "--port", "0")
+    assert code == 2 and "x.yaml: cannot read robot file" in err
+
+
+def test_streaming_bench_json(capsys, tmp_path):
+    out = tmp_path / "bench.json"
+    assert streaming.main(["--rates", "100", "--duration", "0.3", "--json", "--out", str(out)]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed == json.loads(out.read_text())
+    row = printed["results"][0]
+    assert row["rate_hz"] == 100 and row["executor"]["period_ms"] == 10.0
+    for who in ("executor", "baseline"):
+        assert row[who]["sends"] > 20 and row[who]["latency_p50_ms"] > 0
+    # the deadline grid does not drift; send-then-sleep drifts by its overhead every period
+    assert abs(row["executor"]["drift_ms"]) < abs(row["baseline"]["drift_ms"])
