@@ -156,6 +156,14 @@ class SimulatorThread:
             self._thread.join(timeout=5)
         self._loop.close()
 
+    def stop_reading(self) -> None:
+        """Fault injection: the controller stops reading its client (it still ticks and sends)."""
+        def pause() -> None:
+            for writer in self.server._writers:
+                writer.transport.pause_reading()
+
+        self._loop.call_soon_threadsafe(pause)
+
     def __enter__(self) -> SimulatorThread:
         return self.start()
 

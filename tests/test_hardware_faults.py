@@ -279,3 +279,27 @@ def watchdog_case(sim: SimulatorThread) -> None:
     time.sleep(0.1)
     np.testing.assert_allclose(sim.core.posture(), held, atol=1e-9)  # holding the last safe posture
     assert np.all(held[:, 0] < far[:, 0] - 0.005)  # stopped where it was, not at the target
+
+
+def test_controller_stops_reading_but_still_sends():
+    """A controller whose input is stuck: its watchdog sees no setpoint, holds and says so."""
+    start = np.array([[q["s"], q["kappa"], q["phi"]] for q in TRAJ[0]["sections"]])
+    with SimulatorThread(ROBOT, start) as sim, controller_from_url(sim.url, ROBOT) as ctl:
+        ex = Executor(ctl)
+        run_until(ex, 0.2)
+        sim.stop_reading()
+        record = ex.wait(3.0)
+        assert (record.status, record.code) == (Status.FAILED, Code.CONTROLLER_FAULT)
+        assert "WATCHDOG" in record.detail
+
+
+@pytest.mark.parametrize("failure", ["kill", "stall"])
+def test_in_process_backend_fault_injection(failure):
+    start = np.array([[q["s"], q["kappa"], q["phi"]] for q in TRAJ[0]["sections"]])
+    with controller_from_url("sim://", ROBOT, start=start) as ctl:
+        ex = Executor(ctl)
+        run_until(ex, 0.2)
+        getattr(ctl, failure)()
+        record = ex.wait(3.0)
+    assert (record.status, record.code) == (Status.FAILED, Code.COMMUNICATION_FAILURE)
+    assert ("reset by the controller" if failure == "kill" else "no feedback") in record.detail
