@@ -10,7 +10,8 @@ from .tolerances import SIM_RATE_HZ, SIM_TAU, WATCHDOG
 def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     parser.add_argument("--port", type=int, default=9750, help="TCP port (default 9750; 0 picks a free one)")
-    parser.add_argument("--robot", default="scenes/robots/octarm-vi.yaml", help="robot file (trunkplan-robot/1)")
+    parser.add_argument("--robot", default="scenes/robots/octarm-vi.yaml",
+                        help="robot file, trunkplan-robot/1 (default scenes/robots/octarm-vi.yaml)")
     parser.add_argument("--rate-hz", type=float, default=SIM_RATE_HZ, help="control and feedback rate [Hz]")
     parser.add_argument("--watchdog-ms", type=float, default=WATCHDOG * 1e3, help="watchdog period [ms]")
     parser.add_argument("--tau", type=float, default=SIM_TAU, help="actuator time constant [s]")

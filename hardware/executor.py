@@ -312,18 +312,8 @@ class Executor:
         t0 = self._t0 = time.monotonic()
         k = 0
         while True:
-            deadline = t0 + k * period
-            if self._wait_until(deadline, spin):
-                self._raise_link_failures()
-                continue  # woken early by a fault or link loss that is not ours to act on
+            # Supervise before waiting, so the deadline itself only costs a send.
             now = time.monotonic()
-            if self._cancel.is_set():
-                raise _Stop(Status.CANCELED, Code.CANCELED, f"canceled at t = {now - t0:.3f} s")
-            late = int((now - deadline) / period)
-            if late:  # missed whole periods: skip them (sending their setpoints now would be stale)
-                k += late
-                rec.missed_deadlines += late
-            self._raise_link_failures()
             fb = ctl.latest_feedback()
             if fb is None or now - fb.received > fb_timeout:
                 age = "never" if fb is None else f"{(now - fb.received) * 1e3:.0f} ms ago"
@@ -342,11 +332,28 @@ class Executor:
                             f"running {now - t0:.2f} s, over the limit {limit:.2f} s (expected "
                             f"{rec.expected_duration:.2f} s × {cfg.duration_scale} + {cfg.duration_margin} s)")
             if final_seq is not None and fb.ack_seq >= final_seq:
-                final_err = float(np.max(np.abs(fb.lengths - lengths[last])))
-                rec.final_error = final_err
-                if final_err <= cfg.goal_tolerance:
+                rec.final_error = float(np.max(np.abs(fb.lengths - lengths[last])))
+                if rec.final_error <= cfg.goal_tolerance:
                     self._hold()
                     return
+            if now >= next_progress and k:
+                next_progress = now + cfg.progress_interval
+                idx = min(k - 1, last)
+                self._emit({"type": "progress", "t": float(times[idx] - times[0]),
+                            "fraction": float(idx / last) if last else 1.0,
+                            "setpoints_sent": rec.setpoints_sent, "tracking_error": error})
+
+            deadline = t0 + k * period
+            while self._wait_until(deadline, spin):  # woken early: a fault or link loss ends it now
+                self._raise_link_failures()
+            now = time.monotonic()
+            if self._cancel.is_set():
+                raise _Stop(Status.CANCELED, Code.CANCELED, f"canceled at t = {now - t0:.3f} s")
+            self._raise_link_failures()
+            late = int((now - deadline) / period)
+            if late:  # missed whole periods: skip them (sending their setpoints now would be stale)
+                k += late
+                rec.missed_deadlines += late
             idx = min(k, last)
             try:
                 seq = ctl.send_setpoint(pressures[idx])
@@ -358,11 +365,6 @@ class Executor:
             commanded[seq] = idx
             if idx == last and final_seq is None:
                 final_seq = seq
-            if now >= next_progress:
-                next_progress = now + cfg.progress_interval
-                self._emit({"type": "progress", "t": float(times[idx] - times[0]),
-                            "fraction": float(idx / last) if last else 1.0,
-                            "setpoints_sent": rec.setpoints_sent, "tracking_error": error})
             k += 1
 
     # --- helpers ------------------------------------------------------------------------------

@@ -251,8 +251,10 @@ def test_cancel_mid_stream_holds_within_one_period(make_rig):
         record = ex.wait(2.0)
         assert (record.status, record.code) == (Status.CANCELED, Code.CANCELED)
         assert eventually(lambda: rig.core.stats.holds)
-        assert rig.core.stats.holds[-1] - t_cancel < 0.01 + 0.01  # one 100 Hz period (+ OS scheduling)
-        assert rig.core.stats.setpoints_received - sent_before <= 1
+        took = rig.core.stats.holds[-1] - t_cancel
+        assert took < 0.01 + 0.01, f"hold {took * 1e3:.1f} ms after cancel"  # one 100 Hz period + OS scheduling
+        extra = rig.core.stats.setpoints_received - sent_before
+        assert extra <= 1, f"{extra} setpoints after cancel"
         a = ctl.wait_feedback(time.monotonic(), 1.0)
         time.sleep(0.1)
         b = ctl.wait_feedback(time.monotonic(), 1.0)
