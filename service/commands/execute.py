@@ -99,7 +99,7 @@ def _report(record, as_json: bool) -> int:
 
     doc = record.to_dict()
     if as_json:
-        print(json.dumps(doc, indent=2))
+        print(json.dumps(doc, indent=2, ensure_ascii=False))
     else:
         t = doc["timing"]
         line = (f"{doc['status']} {doc['code']}: {doc['detail']}\n"
