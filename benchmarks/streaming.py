@@ -5,7 +5,11 @@ are the adapter's, not GIL contention with the simulator. At each rate the execu
 self-motion; beside it, in the same process against the same controller, a baseline loop that
 sends and then ``time.sleep(period)`` (what a first attempt looks like: it drifts by the send
 cost every period). Jitter is ``|interval − period|``; drift is the last send's lateness
-against the ideal grid. Target: executor p99 jitter <= 2 ms at 100 Hz.
+against its slot on the ideal grid (slots the executor skipped because it woke too late count
+as skipped, not as drift). Target: executor p99 jitter <= 2 ms at 100 Hz.
+
+Each rate runs the executor twice: with its defaults (SCHED_FIFO where the OS allows it; the row
+says whether it did) and at normal priority.
 
 Usage: ``trunkplan bench streaming [--rates 100,500] [--duration 3] [--json] [--out FILE]``
 """
@@ -26,7 +30,7 @@ import yaml
 TARGET_P99_MS_AT_100HZ = 2.0
 
 
-def _stats(send_times: list[float], latencies: list[float], rate: float) -> dict:
+def _stats(send_times: list[float], latencies: list[float], rate: float, skipped: int = 0) -> dict:
     t = np.asarray(send_times)
     period = 1.0 / rate
     dev = np.abs(np.diff(t) - period) * 1e3
@@ -35,7 +39,9 @@ def _stats(send_times: list[float], latencies: list[float], rate: float) -> dict
         "rate_hz": rate, "period_ms": period * 1e3, "sends": int(t.size),
         "jitter_p50_ms": float(np.percentile(dev, 50)), "jitter_p99_ms": float(np.percentile(dev, 99)),
         "jitter_max_ms": float(dev.max()),
-        "drift_ms": float((t[-1] - t[0] - (t.size - 1) * period) * 1e3),
+        # lateness of the last send against its slot on the grid (skipped slots are not lateness)
+        "drift_ms": float((t[-1] - t[0] - (t.size - 1 + skipped) * period) * 1e3),
+        "skipped": skipped,
         "latency_p50_ms": float(np.percentile(lat, 50)) if lat.size else None,
         "latency_p99_ms": float(np.percentile(lat, 99)) if lat.size else None,
         "latency_max_ms": float(lat.max()) if lat.size else None,
@@ -68,7 +74,7 @@ def _spawn(robot_file: Path, start: list) -> tuple[subprocess.Popen, str]:
 def run(rates: list[float], duration: float, log) -> dict:
     from hardware.controller import controller_from_url
     from hardware.demo import example_robot, robot_document, self_motion
-    from hardware.executor import Executor, Status
+    from hardware.executor import ExecutionConfig, Executor, Status
     from hardware.model import OctArmModel
     from hardware.trajectory import sample_lengths, trajectory_from_waypoints
 
@@ -83,46 +89,62 @@ def run(rates: list[float], duration: float, log) -> dict:
         proc, url = _spawn(robot_file, waypoints[0]["sections"])
         try:
             for rate in rates:
-                with controller_from_url(url, robot) as ctl:
-                    log(f"streaming bench: executor at {rate:g} Hz for {traj.duration:.1f} s")
-                    record = Executor(ctl).execute(traj, rate)
-                    if record.status != Status.SUCCEEDED:
-                        raise RuntimeError(f"streaming bench: execution {record.code}: {record.detail}")
-                    ours = _stats(record.send_times, list(ctl.latencies), rate)
-                    ours["missed_deadlines"] = record.missed_deadlines
+                row = {"rate_hz": rate}
+                for who, config in (("executor", ExecutionConfig()),
+                                    ("executor_normal", ExecutionConfig(realtime_priority=None))):
+                    with controller_from_url(url, robot) as ctl:
+                        log(f"streaming bench: {who} at {rate:g} Hz for {traj.duration:.1f} s")
+                        record = Executor(ctl, config=config).execute(traj, rate)
+                        if record.status != Status.SUCCEEDED:
+                            raise RuntimeError(f"streaming bench: execution {record.code}: {record.detail}")
+                        row[who] = _stats(record.send_times, list(ctl.latencies), rate, record.missed_deadlines)
+                        row[who]["realtime"] = record.timing["realtime"]
                 with controller_from_url(url, robot) as ctl:
                     log(f"streaming bench: baseline at {rate:g} Hz")
                     _, lengths = sample_lengths(traj.t, model.lengths_from_sections(traj.sections), rate)
                     sends, lat = _baseline(ctl, model.pressures_from_lengths(lengths), rate)
                     base = _stats(sends, lat, rate)
-                results.append({"rate_hz": rate, "executor": ours, "baseline": base,
-                                "ratio_jitter_p99": base["jitter_p99_ms"] / max(ours["jitter_p99_ms"], 1e-9),
-                                "ratio_abs_drift": abs(base["drift_ms"]) / max(abs(ours["drift_ms"]), 1e-9)})
+                ours = row["executor"]
+                row.update(baseline=base,
+                           ratio_jitter_p99=base["jitter_p99_ms"] / max(ours["jitter_p99_ms"], 1e-9),
+                           ratio_abs_drift=abs(base["drift_ms"]) / max(abs(ours["drift_ms"]), 1e-9))
+                results.append(row)
         finally:
             proc.kill()
             proc.wait(5)
     at100 = next((r["executor"]["jitter_p99_ms"] for r in results if r["rate_hz"] == 100), None)
+    normal100 = next((r["executor_normal"]["jitter_p99_ms"] for r in results if r["rate_hz"] == 100), None)
+    realtime = all(r["executor"]["realtime"] for r in results)
     return {"benchmark": "streaming", "controller": "hardware.sim subprocess on loopback",
             "trajectory_duration_s": traj.duration, "results": results,
             "target": {"jitter_p99_ms_at_100hz": TARGET_P99_MS_AT_100HZ,
-                       "met": None if at100 is None else at100 <= TARGET_P99_MS_AT_100HZ}}
+                       "executor_realtime": realtime,
+                       "met": None if at100 is None else at100 <= TARGET_P99_MS_AT_100HZ,
+                       "met_at_normal_priority": None if normal100 is None else normal100 <= TARGET_P99_MS_AT_100HZ}}
 
 
 def _table(doc: dict) -> str:
-    head = (f"{'rate':>6} {'period':>7} {'who':>9} {'jit p50':>8} {'jit p99':>8} {'jit max':>8} {'drift':>8} "
-            f"{'lat p50':>8} {'lat p99':>8} {'lat max':>8}   [ms]")
+    head = (f"{'rate':>6} {'period':>7} {'who':>12} {'jit p50':>8} {'jit p99':>8} {'jit max':>8} {'drift':>8} "
+            f"{'lat p50':>8} {'lat p99':>8} {'lat max':>8} {'skipped':>8}   [ms]")
     lines = [head, "-" * len(head)]
     for r in doc["results"]:
-        for who in ("executor", "baseline"):
+        for who in ("executor", "executor_normal", "baseline"):
             s = r[who]
-            lines.append(f"{s['rate_hz']:>5g}Hz {s['period_ms']:>7.2f} {who:>9} {s['jitter_p50_ms']:>8.3f} "
+            name = {"executor": "exec fifo" if s.get("realtime") else "exec", "executor_normal": "exec normal",
+                    "baseline": "baseline"}[who]
+            lines.append(f"{s['rate_hz']:>5g}Hz {s['period_ms']:>7.2f} {name:>12} {s['jitter_p50_ms']:>8.3f} "
                          f"{s['jitter_p99_ms']:>8.3f} {s['jitter_max_ms']:>8.3f} {s['drift_ms']:>8.2f} "
-                         f"{s['latency_p50_ms']:>8.3f} {s['latency_p99_ms']:>8.3f} {s['latency_max_ms']:>8.3f}")
-        lines.append(f"{'':>15} baseline/executor: p99 jitter x{r['ratio_jitter_p99']:.1f}, "
+                         f"{s['latency_p50_ms']:>8.3f} {s['latency_p99_ms']:>8.3f} {s['latency_max_ms']:>8.3f} "
+                         f"{s['skipped']:>8d}")
+        lines.append(f"{'':>18} baseline/executor: p99 jitter x{r['ratio_jitter_p99']:.1f}, "
                      f"|drift| x{r['ratio_abs_drift']:.0f}")
     t = doc["target"]
-    lines.append(f"target p99 jitter <= {t['jitter_p99_ms_at_100hz']} ms at 100 Hz: "
-                 f"{'met' if t['met'] else 'NOT met' if t['met'] is not None else 'not measured'}")
+    def verdict(met) -> str:
+        return "not measured" if met is None else "met" if met else "NOT met"
+
+    lines.append(f"target p99 jitter <= {t['jitter_p99_ms_at_100hz']} ms at 100 Hz: {verdict(t['met'])} "
+                 f"(SCHED_FIFO {'on' if t['executor_realtime'] else 'refused'}; at normal priority: "
+                 f"{verdict(t['met_at_normal_priority'])})")
     return "\n".join(lines)
 
 

@@ -26,4 +26,6 @@ def add_execute_arguments(parser: argparse.ArgumentParser) -> None:
                         "controller, started at the plan's first waypoint)")
     parser.add_argument("--rate-hz", type=float, default=100.0, help="setpoint rate [Hz] (default 100)")
     parser.add_argument("--robot", help="robot file (default scenes/robots/<plan's robot>.yaml)")
+    parser.add_argument("--no-realtime", action="store_true",
+                        help="stream at normal priority (default: SCHED_FIFO priority 10 where the OS allows it)")
     parser.add_argument("--json", action="store_true", help="print the execution record as JSON on stdout")

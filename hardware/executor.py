@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import sys
 import threading
 import time
@@ -44,6 +45,7 @@ from .tolerances import (
     FEEDBACK_TIMEOUT_PERIODS,
     GOAL_TOLERANCE,
     PATH_TOLERANCE,
+    REALTIME_PRIORITY,
     SPIN,
     START_TOLERANCE,
     SWITCH_INTERVAL,
@@ -87,6 +89,10 @@ class ExecutionConfig:
     spin : float — poll (instead of sleep) this long before each deadline [s]; at most period / 4
     switch_interval : float or None — Python thread switch interval while streaming [s]
         (see :data:`hardware.tolerances.SWITCH_INTERVAL`); None leaves the interpreter's setting alone
+    realtime_priority : int or None — run the streaming thread under SCHED_FIFO at this priority
+        (1..99) where the OS allows it (Linux, root or CAP_SYS_NICE), else carry on at normal
+        priority and say so in ``timing.realtime`` (see :data:`hardware.tolerances.REALTIME_PRIORITY`);
+        None: never try
     """
 
     start_tolerance: float = START_TOLERANCE
@@ -99,6 +105,7 @@ class ExecutionConfig:
     progress_interval: float = 0.05
     spin: float = SPIN
     switch_interval: float | None = SWITCH_INTERVAL
+    realtime_priority: int | None = REALTIME_PRIORITY
 
 
 @dataclass
@@ -154,6 +161,30 @@ def _lower_switch_interval(value: float | None) -> Callable[[], None]:
     return restore
 
 
+_realtime_warned = False
+
+
+@contextlib.contextmanager
+def _realtime(priority: int | None):
+    """SCHED_FIFO for the calling thread while inside; yields whether it took effect."""
+    if priority is None or not hasattr(os, "sched_setscheduler"):
+        yield False
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))  # pid 0: this thread
+    except (OSError, ValueError) as exc:
+        global _realtime_warned
+        if not _realtime_warned:
+            _realtime_warned = True
+            log.warning("executor: no real-time priority (%s); streaming at normal priority", exc)
+        yield False
+        return
+    try:
+        yield True
+    finally:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 class _Stop(Exception):
     """Internal: end the execution with this status, code and detail."""
 
@@ -191,6 +222,7 @@ class Executor:
         self._on_event: Callable[[Event], None] | None = None
         self._t0: float | None = None
         self._latency_mark = 0
+        self._realtime: bool | None = None
 
     @property
     def status(self) -> Status:
@@ -231,7 +263,9 @@ class Executor:
             times, lengths, pressures = self._prepare(trajectory, rate_hz)
             self._check_start(lengths[0])
             self._set_status(Status.RUNNING, None, "streaming")
-            self._stream(times, lengths, pressures, rate_hz)
+            with _realtime(self.config.realtime_priority) as realtime:
+                self._realtime = realtime
+                self._stream(times, lengths, pressures, rate_hz)
             self._finish(Status.SUCCEEDED, Code.OK, "trajectory executed")
         except _Stop as stop:
             if stop.code not in (Code.INVALID_TRAJECTORY, Code.LIMIT_VIOLATION):  # those sent nothing
@@ -420,7 +454,8 @@ class Executor:
 
     def _timing(self) -> dict:
         """Send-interval deviation from the period and setpoint -> feedback latency [ms]."""
-        out: dict = {"period_ms": 1e3 / self.record.rate_hz if self.record.rate_hz else None}
+        out: dict = {"period_ms": 1e3 / self.record.rate_hz if self.record.rate_hz else None,
+                     "realtime": self._realtime}
         sends = np.asarray(self.record.send_times)
         if sends.size > 2 and self.record.rate_hz:
             dev = np.abs(np.diff(sends) - 1.0 / self.record.rate_hz) * 1e3

@@ -44,6 +44,12 @@ SPIN = 0.001
 #: 0.2 ms measured p99 send jitter 5.7 -> 1.9 ms at 100 Hz against an in-process simulator.
 SWITCH_INTERVAL = 2e-4
 
+#: SCHED_FIFO priority of the streaming thread where the OS allows it (as ros2_control does). A
+#: thread that sleeps wakes late whenever both CPUs are busy: on the loaded 2-core development VM
+#: p99 send jitter at 100 Hz was 1.2–2.9 ms at normal priority and 0.06–0.08 ms under FIFO. Low
+#: (10 of 99) so kernel threads and a real controller's own RT tasks still come first.
+REALTIME_PRIORITY = 10
+
 #: Controller watchdog [s]: no setpoint for this long while streaming -> hold and fault.
 WATCHDOG = 0.1
 

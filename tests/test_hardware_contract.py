@@ -308,3 +308,23 @@ def test_execute_runs_in_a_thread_one_trajectory_per_executor(make_rig):
         assert ex.wait(0).status == Status.SUCCEEDED
         with pytest.raises(RuntimeError, match="one execution per Executor"):
             ex.execute(TRAJ)
+
+
+def _fifo_allowed() -> bool:
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+    except (OSError, AttributeError):
+        return False
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    return True
+
+
+@pytest.mark.parametrize(("priority", "expect"), [(None, False), (10, "os"), (500, False)])
+def test_realtime_priority_is_used_where_allowed_and_falls_back(make_rig, priority, expect):
+    rig = make_rig()
+    with rig.controller as ctl:
+        record = Executor(ctl, config=ExecutionConfig(realtime_priority=priority)).execute(TRAJ, rate_hz=100)
+    assert record.status == Status.SUCCEEDED  # an impossible priority (500) only costs timing quality
+    assert record.timing["realtime"] is (_fifo_allowed() if expect == "os" else False)

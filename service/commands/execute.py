@@ -26,7 +26,7 @@ def _fail(message: str) -> int:
 def run(args: argparse.Namespace) -> int:
     from hardware.controller import controller_from_url
     from hardware.errors import ConnectionLost, HandshakeError
-    from hardware.executor import Code, ExecutionRecord, Executor, Status
+    from hardware.executor import Code, ExecutionConfig, ExecutionRecord, Executor, Status
     from hardware.robotfile import RobotFileError, load_robot
     from hardware.sim import SimulatorThread
     from hardware.trajectory import trajectory_from_plan
@@ -70,7 +70,8 @@ def run(args: argparse.Namespace) -> int:
                                      controller=url)
             return _report(record, args.json)
         with controller:
-            record = _stream(Executor(controller), trajectory, args.rate_hz)
+            config = ExecutionConfig(realtime_priority=None) if args.no_realtime else ExecutionConfig()
+            record = _stream(Executor(controller, config=config), trajectory, args.rate_hz)
     finally:
         if embedded is not None:
             embedded.stop()
