@@ -125,3 +125,10 @@ def test_streaming_bench_json(capsys, tmp_path):
         assert row[who]["sends"] > 20 and row[who]["latency_p50_ms"] > 0
     # the deadline grid does not drift; send-then-sleep drifts by its overhead every period
     assert abs(row["executor"]["drift_ms"]) < abs(row["baseline"]["drift_ms"])
+
+
+def test_execute_no_realtime(capsys, demo):
+    robot, plan = demo
+    code, out, _ = run_cli(capsys, "execute", str(plan), "--robot", str(robot), "--json", "--no-realtime")
+    record = json.loads(out)
+    assert code == 0 and record["timing"]["realtime"] is False

@@ -14,6 +14,7 @@ from hardware.controller import BACKENDS, Controller, controller_from_url
 from hardware.demo import START, example_robot, self_motion
 from hardware.errors import ConnectionLost, ControllerFault, HandshakeError, LimitViolation
 from hardware.executor import Code, ExecutionConfig, Executor, Status
+from hardware.model import OctArmModel
 from hardware.protocol import ControllerState
 from hardware.sim import SimulatorThread
 from hardware.simcore import SimCore
@@ -328,3 +329,31 @@ def test_realtime_priority_is_used_where_allowed_and_falls_back(make_rig, priori
         record = Executor(ctl, config=ExecutionConfig(realtime_priority=priority)).execute(TRAJ, rate_hz=100)
     assert record.status == Status.SUCCEEDED  # an impossible priority (500) only costs timing quality
     assert record.timing["realtime"] is (_fifo_allowed() if expect == "os" else False)
+
+
+def test_pressure_limit_refusal_names_waypoint_and_actuator(make_rig):
+    """A calibration whose pressure range ends before the actuator length range does."""
+    lengths = OctArmModel(ROBOT).lengths_from_sections(
+        np.array([[[q["s"], q["kappa"], q["phi"]] for q in wp["sections"]] for wp in TRAJ]))
+    reach = float(lengths.max()) - 0.0005  # 800 kPa is reached 0.5 mm before the longest actuator
+    act = ROBOT.actuators
+    tight = Robot(ROBOT.name, ROBOT.sections, ActuatorSpec(act.angles_deg, act.ring_radius, (0.0, 800.0),
+                                                           act.speed, act.acceleration,
+                                                           {"gain_kpa_per_m": 800.0 / reach, "offset_kpa": 0.0}))
+    rig = make_rig(robot=tight)
+    with rig.controller as ctl:
+        record = Executor(ctl).execute(TRAJ, rate_hz=100)
+    k, i, j = np.argwhere(lengths > reach)[0]
+    assert (record.status, record.code) == (Status.FAILED, Code.LIMIT_VIOLATION)
+    assert f"waypoint {k}: section {i + 1} actuator {j + 1} (" in record.detail
+    assert "kPa outside [0, 800]" in record.detail
+    assert rig.core.stats.setpoints_received == 0
+
+
+def test_a_new_execution_clears_an_old_controller_fault(make_rig):
+    rig = make_rig()
+    with rig.controller as ctl:
+        ctl.send_setpoint(ctl.model.pressures_from_lengths(ctl.model.lengths_from_sections(START_Q)))
+        assert eventually(lambda: ctl.fault is not None)  # watchdog: nothing more was sent
+        record = Executor(ctl).execute(TRAJ, rate_hz=100)
+        assert (record.status, record.code) == (Status.SUCCEEDED, Code.OK), record.detail
