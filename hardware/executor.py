@@ -254,7 +254,7 @@ class Executor:
             raise RuntimeError("executor: one execution per Executor; make a new one")
         self._on_event = on_event
         rec = self.record
-        rec.rate_hz = float(rate_hz)
+        rec.rate_hz = float(rate_hz) if isinstance(rate_hz, int | float) else 0.0
         rec.controller = self.controller.url
         self.controller.add_listener(self._wake.set)
         self._latency_mark = len(self.controller.latencies)

@@ -132,3 +132,21 @@ def test_execute_no_realtime(capsys, demo):
     code, out, _ = run_cli(capsys, "execute", str(plan), "--robot", str(robot), "--json", "--no-realtime")
     record = json.loads(out)
     assert code == 0 and record["timing"]["realtime"] is False
+
+
+def test_execute_refuses_out_of_limit_and_misfit_plans(capsys, demo, tmp_path):
+    robot, plan = demo
+    doc = json.loads(plan.read_text())
+    doc["trajectory"][0]["sections"][0]["kappa"] = 9.0  # even the first waypoint is out of limits
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(doc))
+    code, out, _ = run_cli(capsys, "execute", str(bad), "--robot", str(robot), "--json")
+    record = json.loads(out)
+    assert code == 1 and (record["code"], record["setpoints_sent"]) == ("LIMIT_VIOLATION", 0)
+    assert "waypoint 0: section 1: kappa = 9.0000" in record["detail"]
+    for wp in doc["trajectory"]:
+        wp["sections"] = wp["sections"][:2]
+    bad.write_text(json.dumps(doc))
+    code, out, _ = run_cli(capsys, "execute", str(bad), "--robot", str(robot), "--json")
+    record = json.loads(out)
+    assert code == 2 and record["code"] == "INVALID_TRAJECTORY" and "2 sections" in record["detail"]

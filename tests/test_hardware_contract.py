@@ -194,6 +194,10 @@ def test_execution_succeeds_and_reaches_the_goal(make_rig):
         assert record.setpoints_sent >= record.setpoints_planned - record.missed_deadlines  # late ones skipped
         assert eventually(lambda: rig.core.stats.setpoints_applied == record.setpoints_sent)
         assert 0 < record.max_tracking_error < 0.005
+        # deadline grid: the last send sits on its slot, however long the run (no accumulated drift)
+        sends = record.send_times
+        slots = len(sends) - 1 + record.missed_deadlines
+        assert abs(sends[-1] - sends[0] - slots / 200) < 0.003
         assert record.final_error <= 0.002
         # the tip the encoders imply is where the plan puts it (self-motion: the tip never moved)
         final = [dict(zip(("s", "kappa", "phi"), q, strict=True)) for q in ctl.latest_feedback().sections]

@@ -25,7 +25,7 @@ def _fail(message: str) -> int:
 
 def run(args: argparse.Namespace) -> int:
     from hardware.controller import controller_from_url
-    from hardware.errors import ConnectionLost, HandshakeError
+    from hardware.errors import ConnectionLost, HandshakeError, LimitViolation
     from hardware.executor import Code, ExecutionConfig, ExecutionRecord, Executor, Status
     from hardware.robotfile import RobotFileError, load_robot
     from hardware.sim import SimulatorThread
@@ -54,7 +54,11 @@ def run(args: argparse.Namespace) -> int:
     embedded = None
     try:
         if args.controller is None:
-            embedded = SimulatorThread(robot, trajectory.sections[0]).start()
+            try:
+                embedded = SimulatorThread(robot, trajectory.sections[0])
+            except (LimitViolation, ValueError):  # no valid first posture: the executor will say why
+                embedded = SimulatorThread(robot)
+            embedded.start()
             url = embedded.url
         else:
             url = args.controller
@@ -96,7 +100,7 @@ def _stream(executor, trajectory, rate_hz: float):
 
 
 def _report(record, as_json: bool) -> int:
-    from hardware.executor import Status
+    from hardware.executor import Code, Status
 
     doc = record.to_dict()
     if as_json:
@@ -112,4 +116,6 @@ def _report(record, as_json: bool) -> int:
         if "latency_p50_ms" in t:
             line += f", setpoint->feedback latency p50 {t['latency_p50_ms']:.2f} ms"
         print(line)
-    return 0 if record.status == Status.SUCCEEDED else 1
+    if record.status == Status.SUCCEEDED:
+        return 0
+    return 2 if record.code == Code.INVALID_TRAJECTORY else 1
