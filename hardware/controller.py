@@ -22,7 +22,7 @@ import numpy as np
 
 from kinematics import Robot
 
-from .errors import ConnectionLost, ControllerError, ControllerFault, HandshakeError, ProtocolError
+from .errors import ConnectionLost, ControllerError, ControllerFault, HandshakeError, ProtocolError, WatchdogTimeout
 from .model import OctArmModel
 from .protocol import (
     ControllerState,
@@ -78,7 +78,7 @@ class Controller(ABC):
         self._seq = 0
         self._decoder = FrameDecoder()
         self._cond = threading.Condition()
-        self._send_lock = threading.Lock()
+        self._send_lock = threading.RLock()  # re-entered when a backend delivers replies inside _send
         self._latest: FeedbackSample | None = None
         self._fault: ControllerFault | None = None
         self._lost: ConnectionLost | None = None
@@ -239,7 +239,8 @@ class Controller(ABC):
             elif isinstance(msg, Hello):
                 self.controller_hello = msg
             elif isinstance(msg, Fault) and self._fault is None:  # keep the first: it is the cause
-                self._fault = ControllerFault(msg.code.name, msg.message)
+                kind = WatchdogTimeout if msg.code == FaultCode.WATCHDOG else ControllerFault
+                self._fault = kind(msg.code.name, msg.message)
             self._cond.notify_all()
 
     def _link_down(self, reason: str) -> None:

@@ -35,10 +35,6 @@ class LimitViolation(ControllerError, ValueError):
     """A setpoint outside actuator, pressure or section limits; it was not sent."""
 
 
-class WatchdogTimeout(ControllerError):
-    """The controller's watchdog fired: it got no setpoint in time and now holds."""
-
-
 class ControllerFault(ControllerError):
     """The controller reported a fault (it holds its posture and acts on nothing more).
 
@@ -49,3 +45,7 @@ class ControllerFault(ControllerError):
         super().__init__(f"controller fault {code}: {message}")
         self.code = code
         self.message = message
+
+
+class WatchdogTimeout(ControllerFault):
+    """The controller's watchdog fired: it got no setpoint in time and now holds (code ``WATCHDOG``)."""

@@ -25,8 +25,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import os
-import sys
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -38,6 +36,7 @@ import numpy as np
 from .controller import Controller, FeedbackSample
 from .errors import ConnectionLost, ControllerError, ControllerFault, LimitViolation
 from .model import OctArmModel
+from .realtime import lower_switch_interval, realtime_priority
 from .tolerances import (
     DURATION_MARGIN,
     DURATION_SCALE,
@@ -135,56 +134,6 @@ class ExecutionRecord:
         return d
 
 
-_switch_lock = threading.Lock()
-_switch_users = 0
-_switch_saved = 0.0
-
-
-def _lower_switch_interval(value: float | None) -> Callable[[], None]:
-    """Lower the interpreter's thread switch interval while any execution runs; returns the undo."""
-    global _switch_users, _switch_saved
-    if value is None:
-        return lambda: None
-    with _switch_lock:
-        if _switch_users == 0:
-            _switch_saved = sys.getswitchinterval()
-            sys.setswitchinterval(min(value, _switch_saved))
-        _switch_users += 1
-
-    def restore() -> None:
-        global _switch_users
-        with _switch_lock:
-            _switch_users -= 1
-            if _switch_users == 0:
-                sys.setswitchinterval(_switch_saved)
-
-    return restore
-
-
-_realtime_warned = False
-
-
-@contextlib.contextmanager
-def _realtime(priority: int | None):
-    """SCHED_FIFO for the calling thread while inside; yields whether it took effect."""
-    if priority is None or not hasattr(os, "sched_setscheduler"):
-        yield False
-        return
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))  # pid 0: this thread
-    except (OSError, ValueError) as exc:
-        global _realtime_warned
-        if not _realtime_warned:
-            _realtime_warned = True
-            log.warning("executor: no real-time priority (%s); streaming at normal priority", exc)
-        yield False
-        return
-    try:
-        yield True
-    finally:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-
-
 class _Stop(Exception):
     """Internal: end the execution with this status, code and detail."""
 
@@ -258,12 +207,12 @@ class Executor:
         rec.controller = self.controller.url
         self.controller.add_listener(self._wake.set)
         self._latency_mark = len(self.controller.latencies)
-        restore = _lower_switch_interval(self.config.switch_interval)
+        restore = lower_switch_interval(self.config.switch_interval)
         try:
             times, lengths, pressures = self._prepare(trajectory, rate_hz)
             self._check_start(lengths[0])
             self._set_status(Status.RUNNING, None, "streaming")
-            with _realtime(self.config.realtime_priority) as realtime:
+            with realtime_priority(self.config.realtime_priority) as realtime:
                 self._realtime = realtime
                 self._stream(times, lengths, pressures, rate_hz)
             self._finish(Status.SUCCEEDED, Code.OK, "trajectory executed")

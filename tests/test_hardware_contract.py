@@ -12,7 +12,7 @@ import pytest
 
 from hardware.controller import BACKENDS, Controller, controller_from_url
 from hardware.demo import START, example_robot, self_motion
-from hardware.errors import ConnectionLost, ControllerFault, HandshakeError, LimitViolation
+from hardware.errors import ConnectionLost, ControllerFault, HandshakeError, LimitViolation, WatchdogTimeout
 from hardware.executor import Code, ExecutionConfig, Executor, Status
 from hardware.model import OctArmModel
 from hardware.protocol import ControllerState
@@ -171,7 +171,7 @@ def test_watchdog_fires_when_the_adapter_stops_sending(make_rig):
         while ctl.fault is None and time.monotonic() < deadline:
             time.sleep(0.002)
         fired = time.monotonic() - t_stop
-        assert ctl.fault is not None and ctl.fault.code == "WATCHDOG"
+        assert isinstance(ctl.fault, WatchdogTimeout) and ctl.fault.code == "WATCHDOG"
         assert WATCHDOG * 0.9 < fired < WATCHDOG + 0.03
         assert ctl.wait_feedback(time.monotonic(), 1.0).state == ControllerState.FAULTED
         with pytest.raises(ControllerFault, match="WATCHDOG"):

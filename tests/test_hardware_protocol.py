@@ -7,6 +7,8 @@ import zlib
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hardware.errors import ProtocolError
 from hardware.protocol import (
@@ -116,3 +118,30 @@ def test_payload_that_does_not_fit_its_type():
     body = struct.pack(">BBIq", 1, 99, 1, 0)
     body += struct.pack(">I", zlib.crc32(body))
     assert code_of(b"TP" + struct.pack(">I", len(body)) + body) == "BAD_PAYLOAD"
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=200))
+def test_random_bytes_are_rejected_or_awaited_never_misread(data):
+    dec = FrameDecoder()
+    try:
+        frames = dec.feed(data)
+    except ProtocolError:
+        return
+    assert frames == []  # no random string of this size carries a valid CRC-32 by chance here
+
+
+STREAM = encode(Setpoint(np.linspace(0, 800, 9).reshape(3, 3)), 3, 42)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(0, len(STREAM) - 1), st.integers(1, 255))
+def test_any_single_corrupted_byte_is_caught(index, flip):
+    data = bytearray(STREAM)
+    data[index] ^= flip
+    try:
+        frames = FrameDecoder().feed(bytes(data))
+    except ProtocolError:
+        return
+    assert frames == []  # only a grown length prefix leaves the decoder waiting for more bytes
+    assert 2 <= index < 6

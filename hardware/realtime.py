@@ -1,0 +1,61 @@
+"""Making a Python thread keep time: thread switch interval and SCHED_FIFO, both undone after use."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import sys
+import threading
+from collections.abc import Callable
+
+log = logging.getLogger(__name__)
+
+_switch_lock = threading.Lock()
+_switch_users = 0
+_switch_saved = 0.0
+
+
+def lower_switch_interval(value: float | None) -> Callable[[], None]:
+    """Lower the interpreter's thread switch interval while any execution runs; returns the undo."""
+    global _switch_users, _switch_saved
+    if value is None:
+        return lambda: None
+    with _switch_lock:
+        if _switch_users == 0:
+            _switch_saved = sys.getswitchinterval()
+            sys.setswitchinterval(min(value, _switch_saved))
+        _switch_users += 1
+
+    def restore() -> None:
+        global _switch_users
+        with _switch_lock:
+            _switch_users -= 1
+            if _switch_users == 0:
+                sys.setswitchinterval(_switch_saved)
+
+    return restore
+
+
+_realtime_warned = False
+
+
+@contextlib.contextmanager
+def realtime_priority(priority: int | None):
+    """SCHED_FIFO for the calling thread while inside; yields whether it took effect."""
+    if priority is None or not hasattr(os, "sched_setscheduler"):
+        yield False
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))  # pid 0: this thread
+    except (OSError, ValueError) as exc:
+        global _realtime_warned
+        if not _realtime_warned:
+            _realtime_warned = True
+            log.warning("executor: no real-time priority (%s); streaming at normal priority", exc)
+        yield False
+        return
+    try:
+        yield True
+    finally:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
