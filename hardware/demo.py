@@ -103,7 +103,10 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.dir)
     out.mkdir(parents=True, exist_ok=True)
     robot = example_robot()
-    (out / f"{robot.name}.yaml").write_text(yaml.safe_dump(robot_document(robot), sort_keys=False))
+    header = ("# Demo robot written by `python -m hardware.demo` (OctArm-VI-like numbers, DESIGN §4).\n"
+              "# No actuators.calibration: hardware ASSUMES its default affine calibration (each section's\n"
+              "# actuator length range mapped onto pressure_kpa). Measure one before driving hardware.\n")
+    (out / f"{robot.name}.yaml").write_text(header + yaml.safe_dump(robot_document(robot), sort_keys=False))
     plan = plan_document(robot, self_motion(robot, swing=0.5, duration=args.duration, back=False))
     (out / "plan-self-motion.json").write_text(json.dumps(plan, indent=1) + "\n")
     print(f"wrote {out / (robot.name + '.yaml')} and {out / 'plan-self-motion.json'}")

@@ -145,9 +145,14 @@ class OctArmModel:
                 for i in range(self.n)]
         return np.stack([np.stack(c, axis=-1) for c in cols], axis=-2)
 
-    def pressures_from_lengths(self, lengths) -> np.ndarray:
-        """Commanded pressures [kPa], shape (..., n, m); not saturated (check limits first)."""
-        return self.calibration.offset + self.calibration.gain * np.asarray(lengths, dtype=float)
+    def pressures_from_lengths(self, lengths, *, saturate: bool = False) -> np.ndarray:
+        """Pressures for actuator lengths [kPa], shape (..., n, m).
+
+        Not saturated by default: the adapter refuses an out-of-range setpoint rather than send a
+        clipped one that would put the trunk somewhere else. ``saturate=True`` clips to the range.
+        """
+        p = self.calibration.offset + self.calibration.gain * np.asarray(lengths, dtype=float)
+        return np.clip(p, *self.pressure_range) if saturate else p
 
     def lengths_from_pressures(self, pressures) -> np.ndarray:
         """Actuator lengths the calibration predicts for pressures, saturated to the pressure range [m]."""

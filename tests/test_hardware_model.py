@@ -98,6 +98,9 @@ def test_pressures_saturate_to_the_range():
     at_max = model.lengths_from_pressures(np.full((3, 3), 800.0))
     np.testing.assert_allclose(model.lengths_from_pressures(np.full((3, 3), 950.0)), at_max)
     np.testing.assert_allclose(model.lengths_from_pressures(np.full((3, 3), -50.0)), model.length_min.repeat(3, 1))
+    too_long = model.length_max.repeat(3, 1) + 0.01
+    assert np.all(model.pressures_from_lengths(too_long) > 800)
+    np.testing.assert_array_equal(model.pressures_from_lengths(too_long, saturate=True), 800.0)
 
 
 def test_calibration_from_robot_file_per_section_and_per_actuator():
