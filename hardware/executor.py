@@ -17,6 +17,7 @@ FAILED     TIMED_OUT                duration monitor: longer than expected × 1.
 FAILED     COMMUNICATION_FAILURE    link lost, or no feedback (controller stalled)
 FAILED     CONTROLLER_FAULT         the controller reported a fault (watchdog, limit, ...)
 FAILED     HANDSHAKE_FAILED         (callers opening a controller) it drives another robot
+FAILED     INTERNAL_ERROR           a bug in trunkplan; the controller was told to hold
 CANCELED   CANCELED                 :meth:`Executor.cancel`; the controller holds
 ========== ======================== =====================================================
 """
@@ -73,6 +74,7 @@ class Code(StrEnum):
     COMMUNICATION_FAILURE = "COMMUNICATION_FAILURE"
     CONTROLLER_FAULT = "CONTROLLER_FAULT"
     HANDSHAKE_FAILED = "HANDSHAKE_FAILED"
+    INTERNAL_ERROR = "INTERNAL_ERROR"
 
 
 @dataclass(frozen=True)
@@ -223,7 +225,7 @@ class Executor:
         except Exception as exc:  # never leave a trunk moving because of a bug here
             log.exception("executor: unexpected error")
             self._hold()
-            self._finish(Status.FAILED, Code.CONTROLLER_FAULT, f"internal error: {exc!r}")
+            self._finish(Status.FAILED, Code.INTERNAL_ERROR, f"internal error: {exc!r}")
         finally:
             self.controller.remove_listener(self._wake.set)
             restore()
