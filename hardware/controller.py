@@ -277,6 +277,10 @@ class Controller(ABC):
                 f"actuators; this adapter is for {self.robot.name!r} with {m.n}x{m.m}"
             )
 
+    def receiver_threads(self) -> list[int]:
+        """Native ids of the threads that deliver received bytes (for real-time priority)."""
+        return []
+
     # --- backend hooks ------------------------------------------------------------------------
     @abstractmethod
     def _open(self) -> None:

@@ -214,7 +214,7 @@ class Executor:
             times, lengths, pressures = self._prepare(trajectory, rate_hz)
             self._check_start(lengths[0])
             self._set_status(Status.RUNNING, None, "streaming")
-            with realtime_priority(self.config.realtime_priority) as realtime:
+            with realtime_priority(self.config.realtime_priority, self.controller.receiver_threads()) as realtime:
                 self._realtime = realtime
                 self._stream(times, lengths, pressures, rate_hz)
             self._finish(Status.SUCCEEDED, Code.OK, "trajectory executed")

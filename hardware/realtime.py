@@ -7,7 +7,7 @@ import logging
 import os
 import sys
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 log = logging.getLogger(__name__)
 
@@ -41,13 +41,23 @@ _realtime_warned = False
 
 
 @contextlib.contextmanager
-def realtime_priority(priority: int | None):
-    """SCHED_FIFO for the calling thread while inside; yields whether it took effect."""
+def realtime_priority(priority: int | None, helpers: Sequence[int] = ()):
+    """SCHED_FIFO for the calling thread while inside; yields whether it took effect.
+
+    helpers : native thread ids that take the interpreter lock on the streaming thread's behalf
+        (the controller's receiving thread). They get the same priority: a normal-priority thread
+        preempted while holding the GIL would otherwise stall the real-time one (priority inversion).
+    """
     if priority is None or not hasattr(os, "sched_setscheduler"):
         yield False
         return
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))  # pid 0: this thread
+        raised = []
+        for tid in helpers:
+            with contextlib.suppress(OSError):  # the thread may have ended
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+                raised.append(tid)
     except (OSError, ValueError) as exc:
         global _realtime_warned
         if not _realtime_warned:
@@ -58,4 +68,6 @@ def realtime_priority(priority: int | None):
     try:
         yield True
     finally:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        for tid in [0, *raised]:
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))

@@ -73,6 +73,9 @@ class TcpController(Controller):
             if self._lost is not None:
                 return
 
+    def receiver_threads(self) -> list[int]:
+        return [self._reader.native_id] if self._reader is not None and self._reader.native_id else []
+
     def _send(self, data: bytes) -> None:
         if self._sock is None:
             raise OSError("not connected")
