@@ -33,7 +33,9 @@ class InProcessController(Controller):
         self._stalled = threading.Event()
         self._dead = False
         self._ticker: threading.Thread | None = None
-        self._inbox_lock = threading.Lock()
+        # Frames get their sequence numbers inside the core; two threads (ticker, sender) hand them
+        # over, so creating and delivering must be one step or the adapter sees them out of order.
+        self._order_lock = threading.RLock()
 
     @classmethod
     def from_url(cls, rest: str, robot: Robot, **kw) -> InProcessController:
@@ -51,8 +53,9 @@ class InProcessController(Controller):
         next_t = time.monotonic()
         while not self._stop.is_set():
             if not self._stalled.is_set():
-                for data in self.core.tick(time.monotonic()):
-                    self._deliver(data)
+                with self._order_lock:
+                    for data in self.core.tick(time.monotonic()):
+                        self._deliver(data)
             next_t += period
             now = time.monotonic()
             next_t = max(next_t, now)
@@ -63,10 +66,10 @@ class InProcessController(Controller):
             raise BrokenPipeError("simulated controller is gone")
         if self._stalled.is_set():
             return  # a hung controller reads nothing
-        with self._inbox_lock:
+        with self._order_lock:
             replies, close = self.core.receive(data, time.monotonic())
-        for r in replies:
-            self._deliver(r)
+            for r in replies:
+                self._deliver(r)
         if close:
             self._drop("controller closed the connection")
 
