@@ -22,7 +22,7 @@ import numpy as np
 
 from kinematics import Robot
 
-from .errors import ConnectionLost, ControllerError, ControllerFault, HandshakeError, ProtocolError
+from .errors import ConnectionLost, ControllerError, ControllerFault, HandshakeError, ProtocolError, WatchdogTimeout
 from .model import OctArmModel
 from .protocol import (
     ControllerState,
@@ -78,7 +78,7 @@ class Controller(ABC):
         self._seq = 0
         self._decoder = FrameDecoder()
         self._cond = threading.Condition()
-        self._send_lock = threading.Lock()
+        self._send_lock = threading.RLock()  # re-entered when a backend delivers replies inside _send
         self._latest: FeedbackSample | None = None
         self._fault: ControllerFault | None = None
         self._lost: ConnectionLost | None = None
@@ -238,8 +238,9 @@ class Controller(ABC):
                 self._latest = FeedbackSample(now, seq, ts, msg.ack_seq, msg.state, msg.lengths, msg.sections)
             elif isinstance(msg, Hello):
                 self.controller_hello = msg
-            elif isinstance(msg, Fault):
-                self._fault = ControllerFault(msg.code.name, msg.message)
+            elif isinstance(msg, Fault) and self._fault is None:  # keep the first: it is the cause
+                kind = WatchdogTimeout if msg.code == FaultCode.WATCHDOG else ControllerFault
+                self._fault = kind(msg.code.name, msg.message)
             self._cond.notify_all()
 
     def _link_down(self, reason: str) -> None:
@@ -275,6 +276,10 @@ class Controller(ABC):
                 f"controller {self.url} drives {hello.robot!r} with {hello.n_sections}x{hello.n_actuators} "
                 f"actuators; this adapter is for {self.robot.name!r} with {m.n}x{m.m}"
             )
+
+    def receiver_threads(self) -> list[int]:
+        """Native ids of the threads that deliver received bytes (for real-time priority)."""
+        return []
 
     # --- backend hooks ------------------------------------------------------------------------
     @abstractmethod

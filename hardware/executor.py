@@ -17,6 +17,7 @@ FAILED     TIMED_OUT                duration monitor: longer than expected × 1.
 FAILED     COMMUNICATION_FAILURE    link lost, or no feedback (controller stalled)
 FAILED     CONTROLLER_FAULT         the controller reported a fault (watchdog, limit, ...)
 FAILED     HANDSHAKE_FAILED         (callers opening a controller) it drives another robot
+FAILED     INTERNAL_ERROR           a bug in trunkplan; the controller was told to hold
 CANCELED   CANCELED                 :meth:`Executor.cancel`; the controller holds
 ========== ======================== =====================================================
 """
@@ -25,7 +26,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import sys
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -37,6 +37,7 @@ import numpy as np
 from .controller import Controller, FeedbackSample
 from .errors import ConnectionLost, ControllerError, ControllerFault, LimitViolation
 from .model import OctArmModel
+from .realtime import lower_switch_interval, realtime_priority
 from .tolerances import (
     DURATION_MARGIN,
     DURATION_SCALE,
@@ -44,6 +45,7 @@ from .tolerances import (
     FEEDBACK_TIMEOUT_PERIODS,
     GOAL_TOLERANCE,
     PATH_TOLERANCE,
+    REALTIME_PRIORITY,
     SPIN,
     START_TOLERANCE,
     SWITCH_INTERVAL,
@@ -72,6 +74,7 @@ class Code(StrEnum):
     COMMUNICATION_FAILURE = "COMMUNICATION_FAILURE"
     CONTROLLER_FAULT = "CONTROLLER_FAULT"
     HANDSHAKE_FAILED = "HANDSHAKE_FAILED"
+    INTERNAL_ERROR = "INTERNAL_ERROR"
 
 
 @dataclass(frozen=True)
@@ -81,12 +84,16 @@ class ExecutionConfig:
     start_tolerance, path_tolerance, goal_tolerance : float — max actuator length error [m]
     duration_scale, duration_margin : abort after expected × scale + margin [s]
     feedback_timeout : float or None — no feedback this long is a stall [s]; None: the larger
-        of 5 control periods, 3 controller feedback periods and 50 ms
+        of 10 control periods, 3 controller feedback periods and 100 ms
     start_feedback_timeout : float — wait this long for the first feedback [s]
     progress_interval : float — time between progress events [s]
     spin : float — poll (instead of sleep) this long before each deadline [s]; at most period / 4
     switch_interval : float or None — Python thread switch interval while streaming [s]
         (see :data:`hardware.tolerances.SWITCH_INTERVAL`); None leaves the interpreter's setting alone
+    realtime_priority : int or None — run the streaming thread under SCHED_FIFO at this priority
+        (1..99) where the OS allows it (Linux, root or CAP_SYS_NICE), else carry on at normal
+        priority and say so in ``timing.realtime`` (see :data:`hardware.tolerances.REALTIME_PRIORITY`);
+        None: never try
     """
 
     start_tolerance: float = START_TOLERANCE
@@ -99,6 +106,7 @@ class ExecutionConfig:
     progress_interval: float = 0.05
     spin: float = SPIN
     switch_interval: float | None = SWITCH_INTERVAL
+    realtime_priority: int | None = REALTIME_PRIORITY
 
 
 @dataclass
@@ -126,32 +134,6 @@ class ExecutionRecord:
         d["status"] = str(self.status)
         d["code"] = None if self.code is None else str(self.code)
         return d
-
-
-_switch_lock = threading.Lock()
-_switch_users = 0
-_switch_saved = 0.0
-
-
-def _lower_switch_interval(value: float | None) -> Callable[[], None]:
-    """Lower the interpreter's thread switch interval while any execution runs; returns the undo."""
-    global _switch_users, _switch_saved
-    if value is None:
-        return lambda: None
-    with _switch_lock:
-        if _switch_users == 0:
-            _switch_saved = sys.getswitchinterval()
-            sys.setswitchinterval(min(value, _switch_saved))
-        _switch_users += 1
-
-    def restore() -> None:
-        global _switch_users
-        with _switch_lock:
-            _switch_users -= 1
-            if _switch_users == 0:
-                sys.setswitchinterval(_switch_saved)
-
-    return restore
 
 
 class _Stop(Exception):
@@ -191,6 +173,7 @@ class Executor:
         self._on_event: Callable[[Event], None] | None = None
         self._t0: float | None = None
         self._latency_mark = 0
+        self._realtime: bool | None = None
 
     @property
     def status(self) -> Status:
@@ -222,16 +205,18 @@ class Executor:
             raise RuntimeError("executor: one execution per Executor; make a new one")
         self._on_event = on_event
         rec = self.record
-        rec.rate_hz = float(rate_hz)
+        rec.rate_hz = float(rate_hz) if isinstance(rate_hz, int | float) else 0.0
         rec.controller = self.controller.url
         self.controller.add_listener(self._wake.set)
         self._latency_mark = len(self.controller.latencies)
-        restore = _lower_switch_interval(self.config.switch_interval)
+        restore = lower_switch_interval(self.config.switch_interval)
         try:
             times, lengths, pressures = self._prepare(trajectory, rate_hz)
             self._check_start(lengths[0])
             self._set_status(Status.RUNNING, None, "streaming")
-            self._stream(times, lengths, pressures, rate_hz)
+            with realtime_priority(self.config.realtime_priority, self.controller.receiver_threads()) as realtime:
+                self._realtime = realtime
+                self._stream(times, lengths, pressures, rate_hz)
             self._finish(Status.SUCCEEDED, Code.OK, "trajectory executed")
         except _Stop as stop:
             if stop.code not in (Code.INVALID_TRAJECTORY, Code.LIMIT_VIOLATION):  # those sent nothing
@@ -240,7 +225,7 @@ class Executor:
         except Exception as exc:  # never leave a trunk moving because of a bug here
             log.exception("executor: unexpected error")
             self._hold()
-            self._finish(Status.FAILED, Code.CONTROLLER_FAULT, f"internal error: {exc!r}")
+            self._finish(Status.FAILED, Code.INTERNAL_ERROR, f"internal error: {exc!r}")
         finally:
             self.controller.remove_listener(self._wake.set)
             restore()
@@ -312,18 +297,8 @@ class Executor:
         t0 = self._t0 = time.monotonic()
         k = 0
         while True:
-            deadline = t0 + k * period
-            if self._wait_until(deadline, spin):
-                self._raise_link_failures()
-                continue  # woken early by a fault or link loss that is not ours to act on
+            # Supervise before waiting, so the deadline itself only costs a send.
             now = time.monotonic()
-            if self._cancel.is_set():
-                raise _Stop(Status.CANCELED, Code.CANCELED, f"canceled at t = {now - t0:.3f} s")
-            late = int((now - deadline) / period)
-            if late:  # missed whole periods: skip them (sending their setpoints now would be stale)
-                k += late
-                rec.missed_deadlines += late
-            self._raise_link_failures()
             fb = ctl.latest_feedback()
             if fb is None or now - fb.received > fb_timeout:
                 age = "never" if fb is None else f"{(now - fb.received) * 1e3:.0f} ms ago"
@@ -342,11 +317,28 @@ class Executor:
                             f"running {now - t0:.2f} s, over the limit {limit:.2f} s (expected "
                             f"{rec.expected_duration:.2f} s × {cfg.duration_scale} + {cfg.duration_margin} s)")
             if final_seq is not None and fb.ack_seq >= final_seq:
-                final_err = float(np.max(np.abs(fb.lengths - lengths[last])))
-                rec.final_error = final_err
-                if final_err <= cfg.goal_tolerance:
+                rec.final_error = float(np.max(np.abs(fb.lengths - lengths[last])))
+                if rec.final_error <= cfg.goal_tolerance:
                     self._hold()
                     return
+            if now >= next_progress and k:
+                next_progress = now + cfg.progress_interval
+                idx = min(k - 1, last)
+                self._emit({"type": "progress", "t": float(times[idx] - times[0]),
+                            "fraction": float(idx / last) if last else 1.0,
+                            "setpoints_sent": rec.setpoints_sent, "tracking_error": error})
+
+            deadline = t0 + k * period
+            while self._wait_until(deadline, spin):  # woken early: a fault or link loss ends it now
+                self._raise_link_failures()
+            now = time.monotonic()
+            if self._cancel.is_set():
+                raise _Stop(Status.CANCELED, Code.CANCELED, f"canceled at t = {now - t0:.3f} s")
+            self._raise_link_failures()
+            late = int((now - deadline) / period)
+            if late:  # missed whole periods: skip them (sending their setpoints now would be stale)
+                k += late
+                rec.missed_deadlines += late
             idx = min(k, last)
             try:
                 seq = ctl.send_setpoint(pressures[idx])
@@ -358,11 +350,6 @@ class Executor:
             commanded[seq] = idx
             if idx == last and final_seq is None:
                 final_seq = seq
-            if now >= next_progress:
-                next_progress = now + cfg.progress_interval
-                self._emit({"type": "progress", "t": float(times[idx] - times[0]),
-                            "fraction": float(idx / last) if last else 1.0,
-                            "setpoints_sent": rec.setpoints_sent, "tracking_error": error})
             k += 1
 
     # --- helpers ------------------------------------------------------------------------------
@@ -418,7 +405,8 @@ class Executor:
 
     def _timing(self) -> dict:
         """Send-interval deviation from the period and setpoint -> feedback latency [ms]."""
-        out: dict = {"period_ms": 1e3 / self.record.rate_hz if self.record.rate_hz else None}
+        out: dict = {"period_ms": 1e3 / self.record.rate_hz if self.record.rate_hz else None,
+                     "realtime": self._realtime}
         sends = np.asarray(self.record.send_times)
         if sends.size > 2 and self.record.rate_hz:
             dev = np.abs(np.diff(sends) - 1.0 / self.record.rate_hz) * 1e3

@@ -30,9 +30,10 @@ DURATION_SCALE = 1.2
 DURATION_MARGIN = 0.5
 
 #: No feedback for this many control periods (and at least FEEDBACK_TIMEOUT_MIN s) means the
-#: controller stalled: a live controller sends feedback at its control rate.
-FEEDBACK_TIMEOUT_PERIODS = 5
-FEEDBACK_TIMEOUT_MIN = 0.05
+#: controller stalled: a live controller sends feedback at its control rate. The floor equals the
+#: controller watchdog: on a loaded 2-core machine 50 ms gaps happen to a live controller.
+FEEDBACK_TIMEOUT_PERIODS = 10
+FEEDBACK_TIMEOUT_MIN = 0.1
 
 #: Time before each send deadline the executor polls instead of sleeping [s]: a sleeping thread
 #: wakes up to ~1 ms late on a loaded machine, which alone would break the 2 ms p99 jitter target.
@@ -42,6 +43,12 @@ SPIN = 0.001
 #: embedded simulator, a web server) can hold the GIL for 5 ms when the executor's deadline comes;
 #: 0.2 ms measured p99 send jitter 5.7 -> 1.9 ms at 100 Hz against an in-process simulator.
 SWITCH_INTERVAL = 2e-4
+
+#: SCHED_FIFO priority of the streaming thread where the OS allows it (as ros2_control does). A
+#: thread that sleeps wakes late whenever both CPUs are busy: on the loaded 2-core development VM
+#: p99 send jitter at 100 Hz was 1.2–2.9 ms at normal priority and 0.06–0.08 ms under FIFO. Low
+#: (10 of 99) so kernel threads and a real controller's own RT tasks still come first.
+REALTIME_PRIORITY = 10
 
 #: Controller watchdog [s]: no setpoint for this long while streaming -> hold and fault.
 WATCHDOG = 0.1

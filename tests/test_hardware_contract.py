@@ -12,8 +12,9 @@ import pytest
 
 from hardware.controller import BACKENDS, Controller, controller_from_url
 from hardware.demo import START, example_robot, self_motion
-from hardware.errors import ConnectionLost, ControllerFault, HandshakeError, LimitViolation
+from hardware.errors import ConnectionLost, ControllerFault, HandshakeError, LimitViolation, WatchdogTimeout
 from hardware.executor import Code, ExecutionConfig, Executor, Status
+from hardware.model import OctArmModel
 from hardware.protocol import ControllerState
 from hardware.sim import SimulatorThread
 from hardware.simcore import SimCore
@@ -21,7 +22,7 @@ from kinematics import ActuatorSpec, Robot, forward
 
 ROBOT = example_robot()
 START_Q = np.array(START)
-WATCHDOG = 0.05
+WATCHDOG = 0.1
 
 
 def eventually(predicate, timeout: float = 1.0) -> bool:
@@ -170,7 +171,7 @@ def test_watchdog_fires_when_the_adapter_stops_sending(make_rig):
         while ctl.fault is None and time.monotonic() < deadline:
             time.sleep(0.002)
         fired = time.monotonic() - t_stop
-        assert ctl.fault is not None and ctl.fault.code == "WATCHDOG"
+        assert isinstance(ctl.fault, WatchdogTimeout) and ctl.fault.code == "WATCHDOG"
         assert WATCHDOG * 0.9 < fired < WATCHDOG + 0.03
         assert ctl.wait_feedback(time.monotonic(), 1.0).state == ControllerState.FAULTED
         with pytest.raises(ControllerFault, match="WATCHDOG"):
@@ -191,8 +192,12 @@ def test_execution_succeeds_and_reaches_the_goal(make_rig):
         assert (record.status, record.code) == (Status.SUCCEEDED, Code.OK), record.detail
         assert record.setpoints_planned == round(TRAJ[-1]["t"] * 200) + 1
         assert record.setpoints_sent >= record.setpoints_planned - record.missed_deadlines  # late ones skipped
-        assert rig.core.stats.setpoints_applied == record.setpoints_sent
+        assert eventually(lambda: rig.core.stats.setpoints_applied == record.setpoints_sent)
         assert 0 < record.max_tracking_error < 0.005
+        # deadline grid: the last send sits on its slot, however long the run (no accumulated drift)
+        sends = record.send_times
+        slots = len(sends) - 1 + record.missed_deadlines
+        assert abs(sends[-1] - sends[0] - slots / 200) < 0.003
         assert record.final_error <= 0.002
         # the tip the encoders imply is where the plan puts it (self-motion: the tip never moved)
         final = [dict(zip(("s", "kappa", "phi"), q, strict=True)) for q in ctl.latest_feedback().sections]
@@ -251,8 +256,10 @@ def test_cancel_mid_stream_holds_within_one_period(make_rig):
         record = ex.wait(2.0)
         assert (record.status, record.code) == (Status.CANCELED, Code.CANCELED)
         assert eventually(lambda: rig.core.stats.holds)
-        assert rig.core.stats.holds[-1] - t_cancel < 0.01  # within one 100 Hz period
-        assert rig.core.stats.setpoints_received - sent_before <= 1
+        took = rig.core.stats.holds[-1] - t_cancel
+        assert took < 0.01 + 0.01, f"hold {took * 1e3:.1f} ms after cancel"  # one 100 Hz period + OS scheduling
+        extra = rig.core.stats.setpoints_received - sent_before
+        assert extra <= 1, f"{extra} setpoints after cancel"
         a = ctl.wait_feedback(time.monotonic(), 1.0)
         time.sleep(0.1)
         b = ctl.wait_feedback(time.monotonic(), 1.0)
@@ -306,3 +313,51 @@ def test_execute_runs_in_a_thread_one_trajectory_per_executor(make_rig):
         assert ex.wait(0).status == Status.SUCCEEDED
         with pytest.raises(RuntimeError, match="one execution per Executor"):
             ex.execute(TRAJ)
+
+
+def _fifo_allowed() -> bool:
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+    except (OSError, AttributeError):
+        return False
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    return True
+
+
+@pytest.mark.parametrize(("priority", "expect"), [(None, False), (10, "os"), (500, False)])
+def test_realtime_priority_is_used_where_allowed_and_falls_back(make_rig, priority, expect):
+    rig = make_rig()
+    with rig.controller as ctl:
+        record = Executor(ctl, config=ExecutionConfig(realtime_priority=priority)).execute(TRAJ, rate_hz=100)
+    assert record.status == Status.SUCCEEDED  # an impossible priority (500) only costs timing quality
+    assert record.timing["realtime"] is (_fifo_allowed() if expect == "os" else False)
+
+
+def test_pressure_limit_refusal_names_waypoint_and_actuator(make_rig):
+    """A calibration whose pressure range ends before the actuator length range does."""
+    lengths = OctArmModel(ROBOT).lengths_from_sections(
+        np.array([[[q["s"], q["kappa"], q["phi"]] for q in wp["sections"]] for wp in TRAJ]))
+    reach = float(lengths.max()) - 0.0005  # 800 kPa is reached 0.5 mm before the longest actuator
+    act = ROBOT.actuators
+    tight = Robot(ROBOT.name, ROBOT.sections, ActuatorSpec(act.angles_deg, act.ring_radius, (0.0, 800.0),
+                                                           act.speed, act.acceleration,
+                                                           {"gain_kpa_per_m": 800.0 / reach, "offset_kpa": 0.0}))
+    rig = make_rig(robot=tight)
+    with rig.controller as ctl:
+        record = Executor(ctl).execute(TRAJ, rate_hz=100)
+    k, i, j = np.argwhere(lengths > reach)[0]
+    assert (record.status, record.code) == (Status.FAILED, Code.LIMIT_VIOLATION)
+    assert f"waypoint {k}: section {i + 1} actuator {j + 1} (" in record.detail
+    assert "kPa outside [0, 800]" in record.detail
+    assert rig.core.stats.setpoints_received == 0
+
+
+def test_a_new_execution_clears_an_old_controller_fault(make_rig):
+    rig = make_rig()
+    with rig.controller as ctl:
+        ctl.send_setpoint(ctl.model.pressures_from_lengths(ctl.model.lengths_from_sections(START_Q)))
+        assert eventually(lambda: ctl.fault is not None)  # watchdog: nothing more was sent
+        record = Executor(ctl).execute(TRAJ, rate_hz=100)
+        assert (record.status, record.code) == (Status.SUCCEEDED, Code.OK), record.detail

@@ -25,8 +25,8 @@ def _fail(message: str) -> int:
 
 def run(args: argparse.Namespace) -> int:
     from hardware.controller import controller_from_url
-    from hardware.errors import ConnectionLost, HandshakeError
-    from hardware.executor import Code, ExecutionRecord, Executor, Status
+    from hardware.errors import ConnectionLost, HandshakeError, LimitViolation
+    from hardware.executor import Code, ExecutionConfig, ExecutionRecord, Executor, Status
     from hardware.robotfile import RobotFileError, load_robot
     from hardware.sim import SimulatorThread
     from hardware.trajectory import trajectory_from_plan
@@ -54,7 +54,11 @@ def run(args: argparse.Namespace) -> int:
     embedded = None
     try:
         if args.controller is None:
-            embedded = SimulatorThread(robot, trajectory.sections[0]).start()
+            try:
+                embedded = SimulatorThread(robot, trajectory.sections[0])
+            except (LimitViolation, ValueError):  # no valid first posture: the executor will say why
+                embedded = SimulatorThread(robot)
+            embedded.start()
             url = embedded.url
         else:
             url = args.controller
@@ -70,7 +74,8 @@ def run(args: argparse.Namespace) -> int:
                                      controller=url)
             return _report(record, args.json)
         with controller:
-            record = _stream(Executor(controller), trajectory, args.rate_hz)
+            config = ExecutionConfig(realtime_priority=None) if args.no_realtime else ExecutionConfig()
+            record = _stream(Executor(controller, config=config), trajectory, args.rate_hz)
     finally:
         if embedded is not None:
             embedded.stop()
@@ -95,11 +100,11 @@ def _stream(executor, trajectory, rate_hz: float):
 
 
 def _report(record, as_json: bool) -> int:
-    from hardware.executor import Status
+    from hardware.executor import Code, Status
 
     doc = record.to_dict()
     if as_json:
-        print(json.dumps(doc, indent=2))
+        print(json.dumps(doc, indent=2, ensure_ascii=False))
     else:
         t = doc["timing"]
         line = (f"{doc['status']} {doc['code']}: {doc['detail']}\n"
@@ -111,4 +116,6 @@ def _report(record, as_json: bool) -> int:
         if "latency_p50_ms" in t:
             line += f", setpoint->feedback latency p50 {t['latency_p50_ms']:.2f} ms"
         print(line)
-    return 0 if record.status == Status.SUCCEEDED else 1
+    if record.status == Status.SUCCEEDED:
+        return 0
+    return 2 if record.code == Code.INVALID_TRAJECTORY else 1
