@@ -21,8 +21,15 @@ from .files import Finite, NonNegative, Positive, SceneError, Strict, raise_vali
 
 ROBOT_FORMAT = "trunkplan-robot/1"
 
+def _shipped_robots_dir() -> Path:
+    # A source checkout (or editable install) keeps scenes/ beside the packages; a plain
+    # `pip install .` does not, and then the working directory's scenes/robots is used.
+    here = Path(__file__).resolve().parents[1] / "scenes" / "robots"
+    return here if here.is_dir() else Path("scenes") / "robots"
+
+
 #: Shipped robots; ``TRUNKPLAN_ROBOTS_DIR`` overrides it for deployments.
-ROBOTS_DIR = Path(os.environ.get("TRUNKPLAN_ROBOTS_DIR", Path(__file__).resolve().parents[1] / "scenes" / "robots"))
+ROBOTS_DIR = Path(os.environ.get("TRUNKPLAN_ROBOTS_DIR") or _shipped_robots_dir())
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
