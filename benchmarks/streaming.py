@@ -1,7 +1,8 @@
 """Streaming benchmark: send-interval jitter and setpoint -> feedback latency on loopback.
 
-The simulated controller runs as its own process (``python -m hardware.sim``) so the numbers
-are the adapter's, not GIL contention with the simulator. At each rate the executor streams a
+The simulated controller runs as its own process (``python -m hardware.sim``, SCHED_FIFO where
+allowed, as a controller's loop would be) so the numbers are the adapter's, not GIL contention
+with the simulator. At each rate the executor streams a
 self-motion; beside it, in the same process against the same controller, a baseline loop that
 sends and then ``time.sleep(period)`` (what a first attempt looks like: it drifts by the send
 cost every period). Jitter is ``|interval − period|``; drift is the last send's lateness
@@ -63,7 +64,8 @@ def _baseline(ctl, pressures: np.ndarray, rate: float) -> tuple[list[float], lis
 
 def _spawn(robot_file: Path, start: list) -> tuple[subprocess.Popen, str]:
     proc = subprocess.Popen([sys.executable, "-m", "hardware.sim", "--robot", str(robot_file), "--port", "0",
-                             "--start", json.dumps(start)], stdout=subprocess.PIPE, text=True)
+                             "--start", json.dumps(start), "--realtime-priority", "10"],
+                            stdout=subprocess.PIPE, text=True)
     line = proc.stdout.readline()
     if "listening on" not in line:
         proc.kill()

@@ -15,6 +15,8 @@ def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate-hz", type=float, default=SIM_RATE_HZ, help="control and feedback rate [Hz]")
     parser.add_argument("--watchdog-ms", type=float, default=WATCHDOG * 1e3, help="watchdog period [ms]")
     parser.add_argument("--tau", type=float, default=SIM_TAU, help="actuator time constant [s]")
+    parser.add_argument("--realtime-priority", type=int, default=None, metavar="N",
+                        help="run the control loop under SCHED_FIFO priority N where allowed (default: normal)")
     start = parser.add_mutually_exclusive_group()
     start.add_argument("--start", help="initial posture, JSON list of {s, kappa, phi} (default: straight, mid length)")
     start.add_argument("--start-plan", help="take the initial posture from a plan's first waypoint")

@@ -87,6 +87,7 @@ class Controller(ABC):
         self._listeners: list[Callable[[], None]] = []
         self._opened = False
         self._closed = False
+        self.lost_at: float | None = None  # monotonic time the link was found broken
 
     # --- lifecycle ----------------------------------------------------------------------------
     def open(self) -> Self:
@@ -247,6 +248,7 @@ class Controller(ABC):
         with self._cond:
             if self._lost is None:
                 self._lost = ConnectionLost(f"controller {self.url}: {reason}")
+                self.lost_at = time.monotonic()
             self._cond.notify_all()
         self._notify()
 

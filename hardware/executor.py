@@ -211,12 +211,22 @@ class Executor:
         self._latency_mark = len(self.controller.latencies)
         restore = lower_switch_interval(self.config.switch_interval)
         try:
+            # Real-time priority until the final event is out: dropping it first would let a busy
+            # machine delay the report of a failure by a scheduler slice or more.
+            with realtime_priority(self.config.realtime_priority, self.controller.receiver_threads()) as rt:
+                self._realtime = rt
+                self._run(trajectory, rate_hz)
+        finally:
+            self.controller.remove_listener(self._wake.set)
+            restore()
+        return rec
+
+    def _run(self, trajectory, rate_hz: float) -> None:
+        try:
             times, lengths, pressures = self._prepare(trajectory, rate_hz)
             self._check_start(lengths[0])
             self._set_status(Status.RUNNING, None, "streaming")
-            with realtime_priority(self.config.realtime_priority, self.controller.receiver_threads()) as realtime:
-                self._realtime = realtime
-                self._stream(times, lengths, pressures, rate_hz)
+            self._stream(times, lengths, pressures, rate_hz)
             self._finish(Status.SUCCEEDED, Code.OK, "trajectory executed")
         except _Stop as stop:
             if stop.code not in (Code.INVALID_TRAJECTORY, Code.LIMIT_VIOLATION):  # those sent nothing
@@ -226,10 +236,6 @@ class Executor:
             log.exception("executor: unexpected error")
             self._hold()
             self._finish(Status.FAILED, Code.INTERNAL_ERROR, f"internal error: {exc!r}")
-        finally:
-            self.controller.remove_listener(self._wake.set)
-            restore()
-        return rec
 
     # --- phases -------------------------------------------------------------------------------
     def _prepare(self, trajectory, rate_hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

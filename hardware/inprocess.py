@@ -14,6 +14,7 @@ import time
 from kinematics import Robot
 
 from .controller import Controller, register_backend
+from .realtime import make_thread_realtime
 from .simcore import SimCore
 
 
@@ -22,12 +23,15 @@ class InProcessController(Controller):
     """A simulated controller in this process.
 
     start, core options : see :class:`SimCore` (``rate_hz``, ``watchdog_s``, ``tau``)
+    realtime_priority : int, optional — SCHED_FIFO for the simulator's thread where allowed
     """
 
     scheme = "sim"
 
-    def __init__(self, robot: Robot, start=None, *, timeout: float = 2.0, **core_options) -> None:
+    def __init__(self, robot: Robot, start=None, *, timeout: float = 2.0, realtime_priority: int | None = None,
+                 **core_options) -> None:
         super().__init__(robot, timeout=timeout)
+        self.realtime_priority = realtime_priority
         self.core = SimCore(robot, start, **core_options)
         self._stop = threading.Event()
         self._stalled = threading.Event()
@@ -49,6 +53,7 @@ class InProcessController(Controller):
         self._ticker.start()
 
     def _tick_loop(self) -> None:
+        make_thread_realtime(self.realtime_priority)
         period = 1.0 / self.core.rate_hz
         next_t = time.monotonic()
         while not self._stop.is_set():
@@ -74,10 +79,10 @@ class InProcessController(Controller):
             self._drop("controller closed the connection")
 
     def _drop(self, reason: str) -> None:
+        self._link_down(reason)  # first, so a concurrent send reports this reason, not its own failure
         self._dead = True
         self._stop.set()
         self.core.disconnect()
-        self._link_down(reason)
 
     def kill(self) -> None:
         """Fault injection: the controller vanishes (as a killed process does)."""

@@ -71,3 +71,14 @@ def realtime_priority(priority: int | None, helpers: Sequence[int] = ()):
         for tid in [0, *raised]:
             with contextlib.suppress(OSError):
                 os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+
+
+def make_thread_realtime(priority: int | None) -> bool:
+    """SCHED_FIFO for the calling thread for the rest of its life, where allowed; True if it took."""
+    if priority is None or not hasattr(os, "sched_setscheduler"):
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, ValueError):
+        return False
+    return True

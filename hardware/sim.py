@@ -21,6 +21,7 @@ import numpy as np
 from kinematics import Robot
 
 from .cliargs import add_sim_arguments
+from .realtime import make_thread_realtime
 from .simcore import SimCore
 
 
@@ -108,8 +109,8 @@ class SimulatedController:
                     writer.write(r)
                 if close:
                     break
-        except (ConnectionError, OSError):
-            pass
+        except (ConnectionError, OSError):  # reset: what was read of a frame is still a truncated frame
+            self.core.end_of_stream()
         finally:
             self._writer = None
             self.core.disconnect()
@@ -127,11 +128,15 @@ class SimulatedController:
 class SimulatorThread:
     """A :class:`SimulatedController` on its own event loop in a daemon thread.
 
-    Same parameters as :class:`SimCore`, plus host and port (default 0: a free port).
+    Same parameters as :class:`SimCore`, plus host and port (default 0: a free port) and
+    ``realtime_priority``: run the simulator's thread under SCHED_FIFO where allowed, as a real
+    controller's loop would be, so a busy machine does not make it look stalled.
     """
 
-    def __init__(self, robot: Robot, start=None, *, host: str = "127.0.0.1", port: int = 0, **core_options) -> None:
+    def __init__(self, robot: Robot, start=None, *, host: str = "127.0.0.1", port: int = 0,
+                 realtime_priority: int | None = None, **core_options) -> None:
         self.core = SimCore(robot, start, **core_options)
+        self.realtime_priority = realtime_priority
         self.server = SimulatedController(self.core, host, port)
         self._loop = asyncio.new_event_loop()
         self._thread = threading.Thread(target=self._loop.run_forever, name="controller-sim", daemon=True)
@@ -143,6 +148,7 @@ class SimulatorThread:
 
     def start(self) -> SimulatorThread:
         self._thread.start()
+        self._loop.call_soon_threadsafe(make_thread_realtime, self.realtime_priority)
         asyncio.run_coroutine_threadsafe(self.server.start(), self._loop).result(timeout=5)
         return self
 
@@ -191,7 +197,9 @@ def start_from_args(args: argparse.Namespace) -> np.ndarray | None:
     return None
 
 
-async def _serve(core: SimCore, host: str, port: int) -> None:
+async def _serve(core: SimCore, host: str, port: int, realtime_priority: int | None = None) -> None:
+    if realtime_priority is not None and not make_thread_realtime(realtime_priority):
+        print("controller-sim: SCHED_FIFO not allowed here; running at normal priority", file=sys.stderr)
     server = SimulatedController(core, host, port)
     await server.start()
     # One line on stdout so scripts (and tests) learn the port when they asked for 0.
@@ -213,7 +221,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"controller-sim: {exc}", file=sys.stderr)
         return 2
     try:
-        asyncio.run(_serve(core, args.host, args.port))
+        asyncio.run(_serve(core, args.host, args.port, args.realtime_priority))
     except OSError as exc:
         print(f"controller-sim: cannot listen on {args.host}:{args.port}: {exc}", file=sys.stderr)
         return 1

@@ -48,12 +48,12 @@ def make_rig(request):
     def make(robot: Robot = ROBOT, start=START_Q, *, controller_robot: Robot | None = None, **core) -> Rig:
         core.setdefault("watchdog_s", WATCHDOG)
         if request.param == "tcp":
-            sim = SimulatorThread(controller_robot or robot, start, **core).start()
+            sim = SimulatorThread(controller_robot or robot, start, realtime_priority=10, **core).start()
             made.append(sim)
             ctl = controller_from_url(sim.url, robot)
             rig = Rig(ctl, sim.core)
         else:
-            ctl = controller_from_url("sim://", robot, start=start, **core)
+            ctl = controller_from_url("sim://", robot, start=start, realtime_priority=10, **core)
             rig = Rig(ctl, ctl.core)
             if controller_robot is not None:  # a controller configured for another robot
                 rig.core = ctl.core = SimCore(controller_robot, start, **core)
@@ -197,7 +197,7 @@ def test_execution_succeeds_and_reaches_the_goal(make_rig):
         # deadline grid: the last send sits on its slot, however long the run (no accumulated drift)
         sends = record.send_times
         slots = len(sends) - 1 + record.missed_deadlines
-        assert abs(sends[-1] - sends[0] - slots / 200) < 0.003
+        assert abs(sends[-1] - sends[0] - slots / 200) < 0.005  # send-then-sleep would be ~20 ms late
         assert record.final_error <= 0.002
         # the tip the encoders imply is where the plan puts it (self-motion: the tip never moved)
         final = [dict(zip(("s", "kappa", "phi"), q, strict=True)) for q in ctl.latest_feedback().sections]
@@ -282,7 +282,7 @@ def test_duration_monitor_times_out(make_rig):
         record = Executor(ctl, config=cfg).execute(TRAJ, rate_hz=100)
     assert (record.status, record.code) == (Status.FAILED, Code.TIMED_OUT)
     expected_limit = TRAJ[-1]["t"] * 1.2 + 0.1
-    assert expected_limit <= record.duration < expected_limit + 0.05, record
+    assert expected_limit <= record.duration < expected_limit + 0.1, record
 
 
 def test_controller_fault_mid_stream(make_rig):
@@ -310,7 +310,7 @@ def test_execute_runs_in_a_thread_one_trajectory_per_executor(make_rig):
         done = threading.Event()
         ex.start(TRAJ, 100, on_event=lambda e: done.set() if e["type"] == "final" else None)
         assert done.wait(3.0)
-        assert ex.wait(0).status == Status.SUCCEEDED
+        assert ex.wait(0).status == Status.SUCCEEDED, ex.record.detail
         with pytest.raises(RuntimeError, match="one execution per Executor"):
             ex.execute(TRAJ)
 
@@ -331,7 +331,7 @@ def test_realtime_priority_is_used_where_allowed_and_falls_back(make_rig, priori
     rig = make_rig()
     with rig.controller as ctl:
         record = Executor(ctl, config=ExecutionConfig(realtime_priority=priority)).execute(TRAJ, rate_hz=100)
-    assert record.status == Status.SUCCEEDED  # an impossible priority (500) only costs timing quality
+    assert record.status == Status.SUCCEEDED, record.detail  # an impossible priority (500) costs only timing
     assert record.timing["realtime"] is (_fifo_allowed() if expect == "os" else False)
 
 

@@ -41,7 +41,8 @@ def sim_process(tmp_path):
     """``python -m hardware.sim`` on a free port, started at the trajectory's first posture."""
     start = json.dumps([q for q in TRAJ[0]["sections"]])
     proc = subprocess.Popen([sys.executable, "-m", "hardware.sim", "--robot", robot_file(tmp_path), "--port", "0",
-                             "--start", start], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--start", start, "--realtime-priority", "10"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     line = proc.stdout.readline()
     assert "listening on tcp://" in line, proc.stderr.read()
     yield proc, line.strip().rsplit(" ", 1)[1]
@@ -52,10 +53,10 @@ def sim_process(tmp_path):
 
 
 def run_until(executor: Executor, seconds: float):
-    finals = []
+    finals = [time.monotonic()]  # [start, final event time]
     executor.start(TRAJ, 100, on_event=lambda e: finals.append(time.monotonic()) if e["type"] == "final" else None)
     time.sleep(seconds)
-    assert executor.status == Status.RUNNING
+    assert executor.status == Status.RUNNING, executor.record
     return finals
 
 
@@ -64,17 +65,20 @@ def test_controller_process_killed_mid_stream(sim_process):
     port = int(url.rsplit(":", 1)[1])
     with controller_from_url(url, ROBOT) as ctl:
         ex = Executor(ctl)
-        finals = run_until(ex, 0.3)
+        times = run_until(ex, 0.3)
         t_kill = time.monotonic()
         os.kill(proc.pid, signal.SIGKILL)
         record = ex.wait(3.0)
         assert (record.status, record.code) == (Status.FAILED, Code.COMMUNICATION_FAILURE)
         assert "closed by the controller" in record.detail or "connection lost" in record.detail
-        assert finals[0] - t_kill < 2 * PERIOD + 0.01, "within two control periods (+ OS scheduling)"
-        sent = record.setpoints_sent
+        # the kernel closes the socket once the killed process is torn down; from then on it is ours
+        assert ctl.lost_at is not None and ctl.lost_at - t_kill < 0.5
+        assert times[1] - ctl.lost_at < 2 * PERIOD, "reported within two control periods of the loss"
+        # nothing sent after the loss (and nothing queued to resend): every send sits on a slot before it
+        assert record.send_times[-1] <= ctl.lost_at
+        assert record.setpoints_sent <= (ctl.lost_at - times[0]) / PERIOD + 1
         with pytest.raises(Exception, match="closed by the controller|connection lost"):
             ctl.send_setpoint(np.full((3, 3), 300.0))
-        assert record.setpoints_sent == sent
         proc.wait(5)
         # nothing reconnects: a fresh listener on the same port gets no client
         with socket.socket() as listener:
@@ -90,13 +94,13 @@ def test_controller_stalls(sim_process):
     proc, url = sim_process
     with controller_from_url(url, ROBOT) as ctl:
         ex = Executor(ctl)
-        finals = run_until(ex, 0.3)
+        times = run_until(ex, 0.3)
         t_stall = time.monotonic()
         proc.send_signal(signal.SIGSTOP)  # a hung controller: reads nothing, sends nothing
         record = ex.wait(3.0)
         assert (record.status, record.code) == (Status.FAILED, Code.COMMUNICATION_FAILURE)
         assert "no feedback" in record.detail and "stalled" in record.detail
-        assert 0.1 <= finals[0] - t_stall < 0.1 + 2 * PERIOD + 0.01  # feedback timeout 100 ms at 100 Hz
+        assert 0.1 <= times[1] - t_stall < 0.1 + 2 * PERIOD + 0.01  # feedback timeout 100 ms at 100 Hz
 
 
 # --- raw frames against the asyncio server ------------------------------------------------------
@@ -150,7 +154,7 @@ class Raw:
 
 @pytest.fixture
 def sim():
-    with SimulatorThread(ROBOT, START_Q, watchdog_s=0.05) as s:
+    with SimulatorThread(ROBOT, START_Q, watchdog_s=0.05, realtime_priority=10) as s:
         yield s
 
 
@@ -195,8 +199,10 @@ def test_truncated_frame_is_never_acted_on(sim):
     c = Raw(sim.url)  # a frame cut by the client going away
     c.hello()
     c.send(raw=whole[:-7])
-    c.close()
-    time.sleep(0.05)
+    c.sock.shutdown(socket.SHUT_WR)  # FIN, not the RST a close() with unread feedback would send
+    end = time.monotonic() + 1.0
+    while sim.core.stats.faults[-1][0] != "BAD_FRAME" and time.monotonic() < end:
+        time.sleep(0.002)
     assert sim.core.stats.faults[-1][0] == "BAD_FRAME"
     untouched(sim)
 

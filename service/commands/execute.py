@@ -29,6 +29,7 @@ def run(args: argparse.Namespace) -> int:
     from hardware.executor import Code, ExecutionConfig, ExecutionRecord, Executor, Status
     from hardware.robotfile import RobotFileError, load_robot
     from hardware.sim import SimulatorThread
+    from hardware.tolerances import REALTIME_PRIORITY
     from hardware.trajectory import trajectory_from_plan
 
     path = Path(args.plan)
@@ -54,10 +55,11 @@ def run(args: argparse.Namespace) -> int:
     embedded = None
     try:
         if args.controller is None:
+            rt = None if args.no_realtime else REALTIME_PRIORITY
             try:
-                embedded = SimulatorThread(robot, trajectory.sections[0])
+                embedded = SimulatorThread(robot, trajectory.sections[0], realtime_priority=rt)
             except (LimitViolation, ValueError):  # no valid first posture: the executor will say why
-                embedded = SimulatorThread(robot)
+                embedded = SimulatorThread(robot, realtime_priority=rt)
             embedded.start()
             url = embedded.url
         else:
