@@ -84,7 +84,7 @@ class ExecutionConfig:
     start_tolerance, path_tolerance, goal_tolerance : float — max actuator length error [m]
     duration_scale, duration_margin : abort after expected × scale + margin [s]
     feedback_timeout : float or None — no feedback this long is a stall [s]; None: the larger
-        of 10 control periods, 3 controller feedback periods and 100 ms
+        of 10 control periods, 3 controller feedback periods and 200 ms
     start_feedback_timeout : float — wait this long for the first feedback [s]
     progress_interval : float — time between progress events [s]
     spin : float — poll (instead of sleep) this long before each deadline [s]; at most period / 4

@@ -30,10 +30,11 @@ DURATION_SCALE = 1.2
 DURATION_MARGIN = 0.5
 
 #: No feedback for this many control periods (and at least FEEDBACK_TIMEOUT_MIN s) means the
-#: controller stalled: a live controller sends feedback at its control rate. The floor equals the
-#: controller watchdog: on a loaded 2-core machine 50 ms gaps happen to a live controller.
+#: controller stalled: a live controller sends feedback at its control rate. The floor is twice
+#: the controller watchdog: a simulated controller sharing an oversubscribed 2-core machine (load
+#: 3-4) showed gaps of 100 ms while alive; a stalled one is caught 0.2 s after its last word.
 FEEDBACK_TIMEOUT_PERIODS = 10
-FEEDBACK_TIMEOUT_MIN = 0.1
+FEEDBACK_TIMEOUT_MIN = 0.2
 
 #: Time before each send deadline the executor polls instead of sleeping [s]: a sleeping thread
 #: wakes up to ~1 ms late on a loaded machine, which alone would break the 2 ms p99 jitter target.

@@ -100,7 +100,7 @@ def test_controller_stalls(sim_process):
         record = ex.wait(3.0)
         assert (record.status, record.code) == (Status.FAILED, Code.COMMUNICATION_FAILURE)
         assert "no feedback" in record.detail and "stalled" in record.detail
-        assert 0.1 <= times[1] - t_stall < 0.1 + 2 * PERIOD + 0.01  # feedback timeout 100 ms at 100 Hz
+        assert 0.2 <= times[1] - t_stall < 0.2 + 2 * PERIOD + 0.01  # feedback timeout 200 ms at 100 Hz
 
 
 # --- raw frames against the asyncio server ------------------------------------------------------
