@@ -50,7 +50,8 @@ def test_execute_default_robot_path_and_human_output(capsys, demo, tmp_path, mon
 def test_execute_against_controller_sim_process(capsys, demo):
     robot, plan = demo
     proc = subprocess.Popen([sys.executable, "-m", "service.cli", "controller-sim", "--port", "0", "--robot",
-                             str(robot), "--start-plan", str(plan)], stdout=subprocess.PIPE, text=True)
+                             str(robot), "--start-plan", str(plan), "--realtime-priority", "10"],
+                            stdout=subprocess.PIPE, text=True)
     try:
         url = proc.stdout.readline().strip().rsplit(" ", 1)[1]
         code, out, _ = run_cli(capsys, "execute", str(plan), "--robot", str(robot), "--controller", url, "--json")

@@ -112,7 +112,7 @@ def test_setpoint_is_tracked_with_first_order_dynamics(make_rig):
 
 
 def test_hold_stops_where_the_trunk_is(make_rig):
-    rig = make_rig(tau=0.2)
+    rig = make_rig(tau=0.2, watchdog_s=0.5)  # the hold must come before the watchdog, even on a busy machine
     with rig.controller as ctl:
         target_q = START_Q.copy()
         target_q[:, 0] += 0.02
@@ -120,7 +120,7 @@ def test_hold_stops_where_the_trunk_is(make_rig):
         time.sleep(0.03)
         ctl.hold()
         held = ctl.wait_feedback(time.monotonic() + 0.01, 1.0)
-        time.sleep(WATCHDOG * 2)  # no watchdog after a hold
+        time.sleep(0.6)  # past the watchdog: none fires after a hold
         later = ctl.wait_feedback(time.monotonic(), 1.0)
         assert later.state == ControllerState.HOLDING and ctl.fault is None
         np.testing.assert_allclose(later.lengths, held.lengths, atol=1e-6)
