@@ -121,6 +121,11 @@ class Controller(ABC):
     def __exit__(self, *exc) -> None:
         self.close()
 
+    @classmethod
+    def from_url(cls, rest: str, robot: Robot, **options) -> Controller:
+        """Build from the part of the URL after ``scheme://``."""
+        raise NotImplementedError(f"{cls.__name__}: no URL form")
+
     @property
     def url(self) -> str:
         return f"{self.scheme}://"
@@ -312,7 +317,7 @@ def controller_from_url(url: str, robot: Robot, **options) -> Controller:
     scheme, sep, rest = url.partition("://")
     if not sep or scheme not in BACKENDS:
         raise ValueError(f"controller: expected one of {sorted(f'{s}://' for s in BACKENDS)}..., got {url!r}")
-    return BACKENDS[scheme].from_url(rest, robot, **options)  # type: ignore[attr-defined]
+    return BACKENDS[scheme].from_url(rest, robot, **options)
 
 
 __all__ = ["BACKENDS", "Controller", "ControllerState", "FeedbackSample", "controller_from_url", "register_backend"]

@@ -24,6 +24,9 @@ from .cliargs import add_sim_arguments
 from .realtime import make_thread_realtime
 from .simcore import SimCore
 
+#: Unsent feedback kept for a client that stopped reading [bytes]: ~4 s at 500 Hz, then it is dropped.
+_WRITE_BUFFER_LIMIT = 1 << 20
+
 
 class SimulatedController:
     """asyncio server around a :class:`SimCore`.
@@ -67,9 +70,12 @@ class SimulatedController:
         period = 1.0 / self.core.rate_hz
         next_t = loop.time()
         while True:
+            writer = self._writer
             for data in self.core.tick(time.monotonic()):
-                if self._writer is not None and not self._writer.is_closing():
-                    self._writer.write(data)
+                if writer is not None and not writer.is_closing():
+                    writer.write(data)
+            if writer is not None and writer.transport.get_write_buffer_size() > _WRITE_BUFFER_LIMIT:
+                writer.transport.abort()  # the client stopped reading: drop it (the session then holds)
             next_t += period
             now = loop.time()
             if next_t < now:  # fell behind (machine busy): skip ticks rather than burst
