@@ -24,7 +24,7 @@ from .cliargs import add_sim_arguments
 from .realtime import make_thread_realtime
 from .simcore import SimCore
 
-#: Unsent feedback kept for a client that stopped reading [bytes]: ~4 s at 500 Hz, then it is dropped.
+#: Unsent feedback kept for a client that stopped reading [bytes]: ~12 s at 500 Hz (175-byte frames).
 _WRITE_BUFFER_LIMIT = 1 << 20
 
 
