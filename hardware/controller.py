@@ -87,6 +87,7 @@ class Controller(ABC):
         self._listeners: list[Callable[[], None]] = []
         self._opened = False
         self._closed = False
+        self.lost_at: float | None = None  # monotonic time the link was found broken
 
     # --- lifecycle ----------------------------------------------------------------------------
     def open(self) -> Self:
@@ -119,6 +120,11 @@ class Controller(ABC):
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+    @classmethod
+    def from_url(cls, rest: str, robot: Robot, **options) -> Controller:
+        """Build from the part of the URL after ``scheme://``."""
+        raise NotImplementedError(f"{cls.__name__}: no URL form")
 
     @property
     def url(self) -> str:
@@ -247,6 +253,7 @@ class Controller(ABC):
         with self._cond:
             if self._lost is None:
                 self._lost = ConnectionLost(f"controller {self.url}: {reason}")
+                self.lost_at = time.monotonic()
             self._cond.notify_all()
         self._notify()
 
@@ -310,7 +317,7 @@ def controller_from_url(url: str, robot: Robot, **options) -> Controller:
     scheme, sep, rest = url.partition("://")
     if not sep or scheme not in BACKENDS:
         raise ValueError(f"controller: expected one of {sorted(f'{s}://' for s in BACKENDS)}..., got {url!r}")
-    return BACKENDS[scheme].from_url(rest, robot, **options)  # type: ignore[attr-defined]
+    return BACKENDS[scheme].from_url(rest, robot, **options)
 
 
 __all__ = ["BACKENDS", "Controller", "ControllerState", "FeedbackSample", "controller_from_url", "register_backend"]
