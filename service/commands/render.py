@@ -1,0 +1,157 @@
+"""``trunkplan render SCENE.yaml [--plan PLAN.json] [--posture JSON] --out FIG.png``: a static picture.
+
+Draws obstacles, the trunk tube, section boundaries and the tip goal (matplotlib, headless);
+``--plan`` overlays several waypoints and the tip path; ``--solution-space`` adds θ1 × θ2
+slices of the (r1, θ1, θ2) space for the posture's tip (or ``--tip``), coloured by validity
+and clearance. Exit 0 written, 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _pair(text: str, sep: str, kind, what: str):
+    parts = text.lower().split(sep)
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+    try:
+        return tuple(kind(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+
+
+def _size(text: str) -> tuple[int, int]:
+    w, h = _pair(text, "x", int, "WxH in pixels, e.g. 1000x800")
+    if not (200 <= w <= 4000 and 200 <= h <= 4000):
+        raise argparse.ArgumentTypeError(f"width and height must be within 200..4000 px, got {text!r}")
+    return w, h
+
+
+def _view(text: str) -> tuple[float, float]:
+    return _pair(text, ",", float, "ELEV,AZIM in degrees, e.g. 22,-60")
+
+
+def _tip(text: str) -> tuple[float, float, float]:
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z in m, got {text!r}") from None
+    if len(vals) != 3:
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z in m, got {text!r}")
+    return vals
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scene", type=Path, help="scene file (trunkplan-scene/1)")
+    parser.add_argument("--out", type=Path, required=True, help="PNG file to write")
+    parser.add_argument("--plan", type=Path, help="plan result JSON (DESIGN §5): overlay waypoints and the tip path")
+    parser.add_argument("--posture", help="posture JSON [{s, kappa, phi}, …] (text or a file)")
+    parser.add_argument("--query", help="scene query whose goal (and start posture) to show; default the first")
+    parser.add_argument("--frames", type=int, default=5, help="plan waypoints to overlay (default 5)")
+    parser.add_argument("--solution-space", action="store_true", help="add θ1 × θ2 slices of the solution space")
+    parser.add_argument("--tip", type=_tip, help="tip goal X,Y,Z [m] of the solution space (default: the posture's)")
+    parser.add_argument("--slices", type=int, default=4, help="r1 slices of the solution space (default 4)")
+    parser.add_argument("--angles", type=int, default=48, help="θ1 and θ2 samples a slice (default 48)")
+    parser.add_argument("--size", type=_size, default=(1000, 800), help="WxH in pixels (default 1000x800)")
+    parser.add_argument("--view", type=_view, default=(22.0, -60.0), help="camera ELEV,AZIM [deg] (default 22,-60)")
+    parser.add_argument("--title", help="figure title (default: the scene name)")
+    parser.add_argument("--no-skeleton", action="store_true", help="hide the rigid-link skeleton p1 … pn")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+
+
+def _fail(msg: str) -> int:
+    print(f"trunkplan render: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from kinematics import KinematicsError
+    from planner.files import SceneError
+    from planner.scene import load_scene
+
+    from ..view.inputs import InputError, goal_marks, initial_posture, load_plan, parse_posture, pick_query
+
+    if args.frames < 1 or args.slices < 1 or args.angles < 2:
+        return _fail("--frames and --slices must be >= 1, --angles >= 2")
+    if args.out.suffix.lower() != ".png":
+        return _fail(f"--out: expected a .png file, got {args.out}")
+    try:
+        scene = load_scene(args.scene)
+        query = pick_query(scene, args.query)
+        plan = load_plan(args.plan, scene.robot) if args.plan else None
+        posture = parse_posture(args.posture, scene.robot) if args.posture else None
+    except (SceneError, InputError) as exc:
+        return _fail(str(exc))
+
+    from planner.collision import TrunkChecker
+
+    from ..view.render import Picture, render_figure, save_png
+
+    checker = TrunkChecker(scene.robot, scene.obstacles)
+    postures = [posture] if posture is not None else ([] if plan is not None else [initial_posture(scene, query)])
+    picture = Picture(scene, postures=postures, plan=plan, frames=args.frames,
+                      goals=goal_marks(query) if query is not None else None, checker=checker,
+                      title=args.title, size=args.size, view=args.view, skeleton=not args.no_skeleton)
+    summary: dict = {"out": str(args.out), "size": list(args.size)}
+    if args.solution_space:
+        try:
+            summary["solution_space"] = _add_space(picture, scene, checker, plan, posture, query, args)
+        except (KinematicsError, ValueError) as exc:
+            return _fail(f"--solution-space: {exc}")
+    shown = picture.postures[-1] if picture.postures else plan.sections[-1]
+    summary["posture"] = [dict(zip(("s", "kappa", "phi"), map(float, row), strict=True)) for row in shown]
+    summary["check"] = checker.check(np.asarray(shown)).as_dict()
+    try:
+        save_png(render_figure(picture), args.out)
+    except OSError as exc:
+        return _fail(f"--out: cannot write {args.out}: {exc}")
+    summary["bytes"] = args.out.stat().st_size
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(f"wrote {args.out} ({args.size[0]}x{args.size[1]} px, {summary['bytes'] // 1024} kB)")
+    return 0
+
+
+def _add_space(picture, scene, checker, plan, posture, query, args) -> dict:
+    """Sample the solution space into ``picture``; the 3-D panel shows the posture marked in it.
+
+    The links are the posture's (posture, else the plan's first waypoint, else the query start).
+    With ``--tip`` the 3-D panel shows the valid sample of largest clearance instead.
+    """
+    import numpy as np
+
+    from ..view.inputs import initial_posture
+    from ..view.operator import Operator
+    from ..view.solution_space import VALID, sample_solution_space, slice_positions
+
+    base = posture if posture is not None else initial_posture(scene, query, plan)
+    op = Operator(scene.robot, base)
+    own_tip = args.tip is None
+    tip = op.tip if own_tip else np.asarray(args.tip, dtype=float)
+    u = slice_positions(args.slices, float(op.u[0]) if own_tip and len(op.u) else None)
+    space = sample_solution_space(scene.robot, checker, tip, op.links, u=u, angles=args.angles,
+                                  show_progress=not args.quiet)
+    picture.space = space
+    if own_tip:
+        picture.marker = (float(op.u[0]), float(op.dihedrals[0]), float(op.dihedrals[1]))
+        if plan is None:
+            picture.postures = [np.asarray(base)]
+    elif np.any(space.status == VALID):
+        score = np.where(space.status == VALID, np.nan_to_num(space.clearance, nan=0.0, posinf=1e9), -np.inf)
+        best = np.unravel_index(int(np.argmax(score)), score.shape)
+        picture.postures = [space.sections[best]]
+        picture.plan = None
+    names = ("no_ik", "outside_limits", "in_collision", "valid")
+    return {
+        "tip": tip.tolist(), "links": op.links.tolist(), "r1_bounds": list(space.r1_bounds),
+        "r1": space.r1.tolist(), "samples": int(space.status.size),
+        "fractions": {name: space.fraction(c) for c, name in enumerate(names)},
+    }
