@@ -1,0 +1,211 @@
+"""The viser viewer: serves its page and scene on 127.0.0.1, and its sliders drive the trunk through the IK."""
+
+import importlib.util
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import httpx
+import msgspec
+import numpy as np
+import pytest
+import viser
+import zstandard
+from websockets.sync.client import connect
+
+from kinematics import forward
+from service.view.geometry import COLLISION_COLOR, OBSTACLE_COLOR, posture_geometry, section_color, tube_mesh
+from service.view.inputs import load_plan
+from service.view.operator import Operator
+from service.view.viewer import AROUND, SAMPLES, Viewer
+from tests.view_helpers import BENT, scene, write_plan, write_scene
+
+HAS_PLANNER = importlib.util.find_spec("planner.plan") is not None
+
+
+@pytest.fixture(scope="module")
+def viewer(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("viewer")
+    sc = scene(folder)
+    plan = load_plan(write_plan(folder, sc.robot), sc.robot)
+    v = Viewer(sc, plan=plan, posture=BENT, host="127.0.0.1", port=0)
+    v.start()
+    yield v
+    v.stop()
+
+
+def _tip(v) -> np.ndarray:
+    return forward([tuple(r) for r in v.sections], v.robot.dead_lengths).tip
+
+
+def _scene_messages(url: str, seconds: float = 3.0) -> set[tuple[str, str]]:
+    """(type, node name) of the scene messages a fresh browser connection receives."""
+    seen = set()
+    with connect(url.replace("http://", "ws://"), subprotocols=[f"viser-v{viser.__version__}"],
+                 open_timeout=5) as ws:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                data = ws.recv(timeout=0.5)
+            except TimeoutError:
+                break
+            # viser's wire format: decompressed size, compressed size, zstd msgpack, raw buffers
+            n_out, n_in = int.from_bytes(data[:8], "little"), int.from_bytes(data[8:16], "little")
+            batch = msgspec.msgpack.decode(zstandard.ZstdDecompressor().decompress(data[16:16 + n_in],
+                                                                                   max_output_size=n_out))
+            for m in batch["messages"]:
+                if isinstance(m, dict) and m.get("name"):
+                    seen.add((m["type"], m["name"]))
+    return seen
+
+
+def test_serves_page_and_scene_on_loopback(viewer):
+    assert viewer.url.startswith("http://127.0.0.1:")
+    page = httpx.get(viewer.url, timeout=10)
+    assert page.status_code == 200
+    assert "<title>Viser</title>" in page.text  # the client shipped in the wheel: no network needed
+    seen = _scene_messages(viewer.url)
+    for i in (1, 2, 3):
+        assert ("MeshMessage", f"/trunk/section{i}") in seen
+        assert ("IcosphereMessage", f"/trunk/p{i}") in seen
+    assert ("MeshMessage", "/obstacles/ball") in seen and ("MeshMessage", "/obstacles/crate") in seen
+    assert ("LineSegmentsMessage", "/plan/tip_path") in seen
+
+
+def test_dihedral_slider_moves_the_trunk_with_the_tip_held(viewer):
+    viewer.show(BENT, sync=True)
+    tip = _tip(viewer)
+    before = viewer._tubes[1].vertices.copy()
+    viewer._theta_sliders[0].value = viewer._theta_sliders[0].value + 25.0
+    assert not viewer.message
+    np.testing.assert_allclose(_tip(viewer), tip, atol=1e-9)
+    assert np.abs(viewer.sections - BENT).max() > 0.01
+    # the mesh sent to the browser is the tube of the new posture
+    geom = posture_geometry(viewer.robot, viewer.sections, SAMPLES)
+    np.testing.assert_allclose(viewer._tubes[1].vertices, tube_mesh(geom.curves[1], AROUND)[0], atol=1e-6)
+    assert np.abs(viewer._tubes[1].vertices - before).max() > 0.01
+    np.testing.assert_allclose(viewer._joints[2].position, geom.boundaries[2], atol=1e-6)
+
+
+def test_r1_slider_spans_eq4(viewer):
+    viewer.show(BENT, sync=True)
+    lo, hi = viewer.operator.radius_bounds()[0]
+    for u in (0.0, 1.0):
+        viewer._u_sliders[0].value = u
+        fw = forward([tuple(r) for r in viewer.sections], viewer.robot.dead_lengths)
+        assert np.linalg.norm(fw.boundaries[1]) == pytest.approx(lo if u == 0.0 else hi, abs=1e-9)
+    assert f"in [{lo:.4f}, {hi:.4f}]" in viewer._status.content
+
+
+def test_tip_and_link_sliders(viewer):
+    viewer.show(BENT, sync=True)
+    tip = _tip(viewer)
+    viewer._tip_sliders[0].value = float(tip[0] + 0.03)
+    np.testing.assert_allclose(_tip(viewer), tip + [0.03, 0, 0], atol=2e-9)
+    k, s = viewer._link_sliders[1]
+    s.value = float(s.value - 0.02)
+    fw = forward([tuple(r) for r in viewer.sections], viewer.robot.dead_lengths)
+    assert np.linalg.norm(fw.boundaries[k] - fw.boundaries[k - 1]) == pytest.approx(s.value, abs=1e-9)
+    # an unreachable tip is refused: message, and sliders and trunk stay at the last posture
+    held = viewer.sections.copy()
+    viewer._tip_sliders[2].value = viewer._tip_sliders[2].max
+    assert viewer.message.startswith("no IK")
+    np.testing.assert_array_equal(viewer.sections, held)
+    assert viewer._tip_sliders[2].value == pytest.approx(_tip(viewer)[2])
+    assert "no IK" in viewer._status.content
+
+
+def test_collision_and_limit_violations_are_highlighted(viewer):
+    viewer.show(BENT, sync=True)
+    assert viewer.result.valid and "**valid**" in viewer._status.content
+    assert [t.color for t in viewer._tubes] == [section_color(i) for i in range(3)]
+    # move the ball onto section 2
+    mid = posture_geometry(viewer.robot, BENT, 9).curves[1].points[4]
+    ball = viewer.scene.obstacle("ball")
+    hit = np.array(BENT)
+    from planner.collision import TrunkChecker
+    from planner.scene import Obstacle
+
+    moved = Obstacle("ball", "sphere", ball.dims, mid, ball.orientation)
+    checker = viewer.checker
+    viewer.checker = TrunkChecker(viewer.robot, [moved, viewer.scene.obstacle("crate")])
+    try:
+        viewer.show(hit)
+        assert viewer.result.in_collision and viewer.result.section == 2
+        assert viewer._tubes[1].color == COLLISION_COLOR
+        assert viewer._tubes[0].color == section_color(0)
+        assert viewer._obstacles["ball"].color == COLLISION_COLOR
+        assert viewer._obstacles["crate"].color == OBSTACLE_COLOR
+        assert "**INVALID**: in collision with ball (section 2)" in viewer._status.content
+    finally:
+        viewer.checker = checker
+    out = np.array(BENT)
+    out[0, 1] = 9.0  # κ over section 1's limit
+    viewer.show(out)
+    assert not viewer.result.within_limits
+    assert viewer._tubes[0].color != section_color(0)
+    assert "outside limits" in viewer._status.content and "**out**" in viewer._status.content
+    viewer.show(BENT, sync=True)
+
+
+def test_timeline_plays_the_plan(viewer):
+    plan = viewer.plan
+    viewer._timeline.value = 0.55
+    np.testing.assert_allclose(viewer.sections, plan.sections[5])
+    # the operator sliders follow the waypoint: the plan sweeps θ1 by π/2, so at waypoint 5 by π/4
+    theta1 = [Operator(viewer.robot, plan.sections[k]).dihedrals[0] for k in (0, 5)]
+    assert theta1[1] - theta1[0] == pytest.approx(math.pi / 4, abs=1e-9)
+    assert viewer._theta_sliders[0].value == pytest.approx(math.degrees(math.remainder(theta1[1], 2 * math.pi)))
+    viewer._play.value = True
+    time.sleep(0.4)
+    viewer._play.value = False
+    assert viewer._timeline.value != pytest.approx(0.55)  # playback advanced (or looped)
+
+
+@pytest.mark.skipif(HAS_PLANNER, reason="the planner is installed: see the real planning test")
+def test_plan_button_without_planner_says_so(viewer):
+    msg = viewer.plan_query("hold-tip", seed=0)
+    assert "planner is not available" in msg
+    assert viewer._plan_msg.content == msg
+    assert viewer._plan_button.disabled
+
+
+@pytest.mark.skipif(not HAS_PLANNER, reason="planner.plan is not in this checkout")
+def test_plan_button_plans_a_query(tmp_path):
+    sc = scene(tmp_path)
+    with Viewer(sc, port=0) as v:
+        msg = v.plan_query("hold-tip", seed=1)
+        assert msg.startswith("hold-tip: SUCCESS"), msg
+        assert v.plan is not None and len(v.plan) >= 2
+        np.testing.assert_allclose(v.sections, v.plan.sections[0])
+
+
+def test_view_cli_prints_url_serves_and_stops_on_sigint(tmp_path):
+    path = write_scene(tmp_path)
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "view", str(path), "--port", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        line = proc.stdout.readline()
+        assert "view-test at http://127.0.0.1:" in line, (line, proc.stderr.read() if proc.poll() else "")
+        url = line.split(" at ")[1].split()[0]
+        assert httpx.get(url, timeout=10).status_code == 200
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_view_cli_bad_input_exits_2(tmp_path, capsys):
+    from service.cli import main
+
+    path = write_scene(tmp_path)
+    assert main(["view", str(path), "--plan", str(tmp_path / "none.json")]) == 2
+    assert "plan file not found" in capsys.readouterr().err
+    assert main(["view", str(path), "--port", "70000"]) == 2
+    assert "--port" in capsys.readouterr().err
