@@ -64,9 +64,11 @@ def test_each_section_is_drawn_in_its_colour_where_kinematics_puts_it(tmp_path):
 
 
 def test_a_colliding_section_is_drawn_red(tmp_path):
-    mid = _mid_points(load_scene(write_scene(tmp_path)).robot, BENT)[1]
+    curve = posture_geometry(load_scene(write_scene(tmp_path)).robot, BENT, 9).curves[1]
+    # a ball over the middle of section 2, off its axis (fcl's signed distance can stall on the axis)
+    centre = curve.points[4] + 0.04 * curve.frames[4][:, 0]
     (tmp_path / "hit.yaml").write_text(EMPTY.replace("name: empty", "name: hit") + (
-        f"obstacles:\n  - {{name: blob, shape: sphere, radius: 0.03, position: {mid.tolist()}}}\n"))
+        f"obstacles:\n  - {{name: blob, shape: sphere, radius: 0.05, position: {centre.tolist()}}}\n"))
     sc = load_scene(tmp_path / "hit.yaml")
     checker = TrunkChecker(sc.robot, sc.obstacles)
     res = checker.check(BENT)

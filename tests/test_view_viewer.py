@@ -123,7 +123,8 @@ def test_collision_and_limit_violations_are_highlighted(viewer):
     assert viewer.result.valid and "**valid**" in viewer._status.content
     assert [t.color for t in viewer._tubes] == [section_color(i) for i in range(3)]
     # move the ball onto section 2
-    mid = posture_geometry(viewer.robot, BENT, 9).curves[1].points[4]
+    curve = posture_geometry(viewer.robot, BENT, 9).curves[1]
+    mid = curve.points[4] + 0.07 * curve.frames[4][:, 0]  # off the axis: fcl's signed distance can stall on it
     ball = viewer.scene.obstacle("ball")
     hit = np.array(BENT)
     from planner.collision import TrunkChecker
