@@ -184,7 +184,8 @@ def test_plan_button_plans_a_query(tmp_path):
         np.testing.assert_allclose(v.sections, v.plan.sections[0])
 
 
-def test_view_cli_prints_url_serves_and_stops_on_sigint(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_view_cli_prints_url_serves_and_stops_on_a_signal(tmp_path, sig):
     path = write_scene(tmp_path)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen([sys.executable, "-m", "service.cli", "view", str(path), "--port", "0"],
@@ -194,7 +195,7 @@ def test_view_cli_prints_url_serves_and_stops_on_sigint(tmp_path):
         assert "view-test at http://127.0.0.1:" in line, (line, proc.stderr.read() if proc.poll() else "")
         url = line.split(" at ")[1].split()[0]
         assert httpx.get(url, timeout=10).status_code == 200
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         assert proc.wait(timeout=20) == 0
     finally:
         if proc.poll() is None:

@@ -181,7 +181,7 @@ class Viewer:
         self._show_plan_path()
         centre = 0.5 * (lo + hi)
         self.server.initial_camera.look_at = tuple(centre)
-        self.server.initial_camera.position = tuple(centre + self._size * np.array([1.1, -1.5, 0.7]))
+        self.server.initial_camera.position = tuple(centre + self._size * np.array([0.55, -0.85, 0.35]))
 
     @staticmethod
     def _skeleton_segments(geom) -> np.ndarray:
@@ -325,7 +325,7 @@ class Viewer:
         op = self.operator
         if op is not None and op.n >= 3:
             for k, (lo, hi) in enumerate(op.radius_bounds()):
-                lines.append(f"r{k + 1} = {op.radii[k]:.4f} m in [{lo:.4f}, {hi:.4f}]")
+                lines += ["", f"r{k + 1} = {op.radii[k]:.4f} m in [{lo:.4f}, {hi:.4f}] (eq. 4)"]
         if self.message:
             lines += ["", f"_{self.message}_"]
         lines += ["", "| section | s [m] | κ [1/m] | φ [deg] | limits |", "|---|---|---|---|---|"]
