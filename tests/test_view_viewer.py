@@ -166,12 +166,15 @@ def test_timeline_plays_the_plan(viewer):
     assert viewer._timeline.value != pytest.approx(0.55)  # playback advanced (or looped)
 
 
-@pytest.mark.skipif(HAS_PLANNER, reason="the planner is installed: see the real planning test")
-def test_plan_button_without_planner_says_so(viewer):
-    msg = viewer.plan_query("hold-tip", seed=0)
-    assert "planner is not available" in msg
-    assert viewer._plan_msg.content == msg
-    assert viewer._plan_button.disabled
+def test_plan_button_without_planner_says_so(tmp_path, monkeypatch):
+    # an installation without planner.plan: a None entry makes its import fail as a missing module would
+    monkeypatch.setitem(sys.modules, "planner.plan", None)
+    with Viewer(scene(tmp_path), port=0) as v:
+        msg = v.plan_query("hold-tip", seed=0)
+        assert msg.startswith("the planner is not available in this installation")
+        assert v._plan_msg.content == msg
+        assert v._plan_button.disabled
+        assert v.plan is None
 
 
 @pytest.mark.skipif(not HAS_PLANNER, reason="planner.plan is not in this checkout")

@@ -28,7 +28,7 @@ queries:
     links: fixed
     start:
       sections: [{s: 0.40, kappa: 2.5, phi: 3.1}, {s: 0.38, kappa: 3.0, phi: 0.0}, {s: 0.33, kappa: 2.0, phi: 1.5}]
-    goal: {redundancy: {r1: 0.75, theta1: 1.0, theta2: 0.0}}
+    goal: {redundancy: {r1: 0.78917, theta1: -0.418, theta2: 1.381}}
   - name: reach
     mode: posture
     goal: {tip: [0.2, 0.1, 0.9], tolerance: 0.002}

@@ -41,8 +41,9 @@ from .solution_space import COLLISION, LIMITS, NO_IK, VALID, SolutionSpace  # no
 
 #: Light direction for the Lambert shading of faces (world frame, towards the light).
 _LIGHT = np.array([0.35, -0.55, 0.76]) / np.linalg.norm([0.35, -0.55, 0.76])
-#: Class colours of solution-space samples (valid samples take the clearance colour map).
-_CLASS_RGB = {NO_IK: (0.93, 0.93, 0.93), LIMITS: (1.0, 0.87, 0.45), COLLISION: (0.94, 0.55, 0.52)}
+#: Class colours of solution-space samples (valid samples take the clearance colour map):
+#: greys and a red: none of them is in the clearance colour map.
+_CLASS_RGB = {NO_IK: (0.99, 0.99, 0.99), LIMITS: (0.76, 0.76, 0.79), COLLISION: (0.94, 0.45, 0.42)}
 _CLEARANCE_CMAP = "viridis"
 
 
