@@ -294,8 +294,8 @@ def _draw_space(fig, gs_cell, picture: Picture) -> None:
     cb = fig.colorbar(sm, cax=cax, orientation="horizontal")
     cb.set_label("clearance of valid postures [mm]  (★ largest, + shown posture)", fontsize=7)
     cb.ax.tick_params(labelsize=6)
-    handles = [Patch(color=_CLASS_RGB[NO_IK], label="no IK"), Patch(color=_CLASS_RGB[LIMITS], label="outside limits"),
-               Patch(color=_CLASS_RGB[COLLISION], label="in collision")]
+    handles = [Patch(facecolor=_CLASS_RGB[c], edgecolor="0.5", linewidth=0.6, label=name)
+               for c, name in ((NO_IK, "no IK"), (LIMITS, "outside limits"), (COLLISION, "in collision"))]
     cax.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 1.15), fontsize=7, ncol=3, frameon=False)
 
 
