@@ -181,10 +181,23 @@ def test_plan_button_without_planner_says_so(tmp_path, monkeypatch):
 def test_plan_button_plans_a_query(tmp_path):
     sc = scene(tmp_path)
     with Viewer(sc, port=0) as v:
-        msg = v.plan_query("hold-tip", seed=1)
+        v._query_box.value = "hold-tip"
+        v._seed.value = 1
+        v._plan_in_background()  # what the button does: plan in a thread, the GUI stays live
+        assert v._plan_button.disabled
+        end = time.monotonic() + 60
+        while v._planning.is_set() and time.monotonic() < end:
+            time.sleep(0.05)
+        msg = v._plan_msg.content
         assert msg.startswith("hold-tip: SUCCESS"), msg
-        assert v.plan is not None and len(v.plan) >= 2
+        assert not v._plan_button.disabled
+        assert v.plan is not None and len(v.plan) >= 2 and not v._timeline.disabled
         np.testing.assert_allclose(v.sections, v.plan.sections[0])
+        # the plan holds the tip (self_motion) and its last waypoint has the query's redundancy
+        np.testing.assert_allclose(v.plan.tips, np.broadcast_to(v.plan.tips[0], v.plan.tips.shape), atol=1e-6)
+        last = Operator(v.robot, v.plan.sections[-1])
+        assert last.radii[0] == pytest.approx(0.78917, abs=1e-3)
+        assert last.dihedrals == pytest.approx([-0.418, 1.381], abs=1e-3)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
