@@ -33,6 +33,7 @@ from kinematics import Robot, Section
 
 from . import _kernels
 from .scene import Obstacle
+from .signed_distance import capsule_signed_distance
 from .tube import Capsules, Tube, rotations_from_axes
 
 #: Obstacle AABBs are padded by this much [m] so that round-off never drops a touching pair.
@@ -419,16 +420,19 @@ class TrunkChecker:
         self._trunk_manager.distance(self._ob_manager, None, callback)
         return best[0], best[1], best[2]
 
-    def _penetration(self, c: int, j: int, contact_depth: float) -> float:
+    def _penetration(self, caps: Capsules, c: int, j: int, contact_depth: float) -> float:
         """Signed distance (≤ 0) of a touching capsule/obstacle pair.
 
-        fcl's signed distance is exact for primitive pairs; for meshes it is not available (and
-        may crash at exact touching), so their contact depth stands in.
+        Primitives: exact, computed analytically (:mod:`planner.signed_distance`) because fcl's
+        signed distance can loop forever on degenerate contacts (a sphere centred on the
+        capsule's axis). Meshes: fcl's contact depth stands in (no signed distance exists for
+        an open triangle soup).
         """
-        if self.obstacles[j].shape == "mesh":
+        ob = self.obstacles[j]
+        if ob.shape == "mesh":
             return -max(contact_depth, 0.0)
-        req = fcl.DistanceRequest(enable_signed_distance=True)
-        d = fcl.distance(self._cap_obj[c], self._ob_obj[j], req, fcl.DistanceResult())
+        d = capsule_signed_distance(caps.start[0, c], caps.end[0, c], float(caps.radius[0, c]), ob.shape,
+                                    ob.dims, ob.position, ob.rotation)
         return min(d, 0.0)
 
     def check(self, sections) -> CheckResult:
@@ -455,7 +459,7 @@ class TrunkChecker:
             return CheckResult(within, True, self_hit, -max(d[c], 0.0), self.obstacles[j].name,
                                int(caps.section[c]) + 1)
         if contacts:
-            c, j, depth = min(((c, j, self._penetration(c, j, d)) for c, j, d in contacts), key=lambda t: t[2])
+            c, j, depth = min(((c, j, self._penetration(caps, c, j, d)) for c, j, d in contacts), key=lambda t: t[2])
             return CheckResult(within, True, self_hit, depth, self.obstacles[j].name, int(caps.section[c]) + 1)
         d, j, c = self._nearest(caps)
         if j is None:
