@@ -204,6 +204,15 @@ class TrunkChecker:
         self._ob_bound = np.array([_bounding_radius(o) for o in self.obstacles], dtype=np.float64)
         self._pi = np.ascontiguousarray(self.tube.pairs[:, 0], dtype=np.int64)
         self._pj = np.ascontiguousarray(self.tube.pairs[:, 1], dtype=np.int64)
+        self._compile_kernels()
+
+    def _compile_kernels(self) -> None:
+        """Run every numba kernel once, so that their first compilation (seconds, on a fresh
+        install) happens here and not inside a planner's time limit."""
+        mid = np.array([[(sec.s_min + sec.s_max) / 2 for sec in self.robot.sections]])
+        zero = np.zeros_like(mid)
+        self.is_valid_many(mid, zero, zero)
+        self.check(np.stack([mid[0], zero[0], zero[0]], axis=-1))
 
     # ------------------------------------------------------------------ scene-level facts
 

@@ -16,6 +16,8 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from .errors import Problem
 
 # ---------------------------------------------------------------- worker side
@@ -31,6 +33,14 @@ def _warm() -> None:
     import ompl  # noqa: F401  (imports are the slow part of a worker's first plan)
 
     import planner.plan  # noqa: F401
+    from planner.collision import TrunkChecker
+    from planner.robots import load_robot, robot_names
+    from planner.scene import Obstacle
+
+    names = robot_names()
+    if names:  # compile (or load from numba's cache) the checker's kernels before the first plan
+        ball = Obstacle("warm-up", "sphere", (0.01,), np.array([5.0, 5.0, 5.0]), np.array([0.0, 0.0, 0.0, 1.0]))
+        TrunkChecker(load_robot(names[0]), [ball])
 
     def _quiet_exit() -> None:
         devnull = os.open(os.devnull, os.O_WRONLY)
@@ -93,7 +103,8 @@ class PlanPool:
 
     def shutdown(self) -> None:
         if self._executor is not None:
-            self._executor.shutdown(wait=False, cancel_futures=True)
+            # waiting lets workers exit cleanly (a running plan ends within its time limit)
+            self._executor.shutdown(wait=True, cancel_futures=True)
             self._executor = None
 
     @property
