@@ -187,7 +187,10 @@ def run_benchmark(settings: Settings, progress=None) -> list[Cell]:
         _ours(scene, q, "RRTConnect", settings.time_limit, settings.seed)  # warm-up: imports, checker, caches
         for planner in settings.planners:
             methods = [("redundancy", _ours)]
-            if settings.baseline and q.mode != "follow":
+            if settings.baseline and q.mode in (
+                "goal",
+                "self_motion",
+            ):  # no motion in posture; follow needs constraints
                 methods.append(("baseline-3nD", _baseline))
             for method, fn in methods:
                 cell = Cell(scene.name, q.name, q.mode, scene.robot.name, planner, method)

@@ -95,8 +95,9 @@ def tip_sampler(space: TrunkSpace, tip, head: np.ndarray | None):
 
     def draw(rng, B):
         h = None if head is None else np.broadcast_to(head, (B, len(head)))
-        return _assemble(space, h, _links(space, rng, B), _normalized(space, rng, B),
-                         _uniform_angles(rng, B, space.n_angles))
+        return _assemble(
+            space, h, _links(space, rng, B), _normalized(space, rng, B), _uniform_angles(rng, B, space.n_angles)
+        )
 
     return draw
 

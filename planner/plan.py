@@ -16,11 +16,12 @@ from __future__ import annotations
 import math
 import multiprocessing
 import time
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
 
-from kinematics import Section, chain_redundancy_from_endpoints, forward, frames_from_sections
+from kinematics import KinematicsError, Section, chain_redundancy_from_endpoints, forward, frames_from_sections
 
 from . import goals as goal_sets
 from .objectives import Objective
@@ -71,16 +72,26 @@ class _Setup:
 # ------------------------------------------------------------------------------------ helpers
 
 
-_CHECKERS: dict[int, object] = {}
+#: Scenes whose trunk checkers are kept for reuse [-] (building one costs milliseconds to seconds).
+_CHECKER_CACHE = 8
+
+_CHECKERS: OrderedDict[int, tuple] = OrderedDict()
 
 
 def checker_for(scene):
-    """The trunk checker of a scene, built once a scene object (it owns the fcl objects)."""
+    """The trunk checker of a scene, built once a scene object (it owns the fcl objects).
+
+    The cache holds the scene itself too, so its id cannot be reused while cached.
+    """
     key = id(scene)
-    if key not in _CHECKERS:
+    if key in _CHECKERS:
+        _CHECKERS.move_to_end(key)
+    else:
         from .collision import TrunkChecker
 
         _CHECKERS[key] = (scene, TrunkChecker(scene.robot, scene.obstacles))
+        while len(_CHECKERS) > _CHECKER_CACHE:
+            _CHECKERS.popitem(last=False)
     return _CHECKERS[key][1]
 
 
@@ -139,6 +150,9 @@ def _ranker(objective: Objective, validity: Validity, start: np.ndarray | None =
             k = space.n_real
             da = np.abs(np.remainder(X[:, k:] - start[k:] + math.pi, 2 * math.pi) - math.pi).sum(axis=1)
             return np.linalg.norm(X[:, :k] - start[:k], axis=1) + da
+        if objective.name == "clearance" and not validity.checker.obstacles:
+            # every posture is infinitely clear of nothing: rank by bending instead
+            return Objective("bending").posture_costs(sol.s, sol.kappa, None)
         clear = None
         if objective.name == "clearance":
             clear = np.array([validity.clearance(sol, i) for i in range(len(X))])
@@ -259,7 +273,10 @@ def _result_from_states(
     s, kappa, phi = sol.s, sol.kappa, sol.phi
     F = frames_from_sections(s, kappa, phi, robot.dead_lengths)
     tips = F[:, -1, :3, 3]
-    clear = np.array([validity.clearance(sol, i) for i in range(len(X))])
+    if scene.obstacles:
+        clear = np.array([validity.clearance(sol, i) for i in range(len(X))])
+    else:  # nothing to be near: skip one distance query a waypoint
+        clear = np.full(len(X), math.inf)
     if query.mode == "self_motion":
         tip_err = float(np.linalg.norm(tips - setup.reference_tip, axis=1).max())
     elif query.mode == "follow":
@@ -376,8 +393,8 @@ def _attempt(scene, query, seed, objective_name, checker, t0) -> PlanResult:
     spec_name = query.planner or "RRTConnect"
     rng = np.random.default_rng(seed)
     time_limit = float(query.time_limit)
+    spec = planner_spec(query.planner)  # an unknown name is bad input (ValueError), not a planning status
     try:
-        spec = planner_spec(query.planner)
         seed_ompl(seed)
         checker = checker or checker_for(scene)
         deadline = t0 + GOAL_SHARE * time_limit
@@ -405,7 +422,7 @@ def _attempt(scene, query, seed, objective_name, checker, t0) -> PlanResult:
             robot.name,
             metrics={"planning_time": time.perf_counter() - t0},
         )
-    except ValueError as exc:  # a goal or planner name the kinematics or registry rejects
+    except KinematicsError as exc:  # a goal the kinematics rejects outright
         return PlanResult(
             "INVALID_GOAL",
             str(exc),

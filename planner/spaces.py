@@ -29,6 +29,7 @@ from kinematics import (
     forward,
     frames_from_sections,
     solve_chain,
+    tips_from_sections,
     solve_chain_many,
 )
 
@@ -355,10 +356,17 @@ def _dihedrals(p: np.ndarray, P: np.ndarray) -> np.ndarray:
 def backbones(robot: Robot, s: np.ndarray, kappa: np.ndarray, phi: np.ndarray, m: int = BACKBONE_SAMPLES):
     """Backbone points of postures, shape B + (n·m, 3): m points along each section (its end included).
 
-    Splitting a section into m sub-arcs of the same κ and φ gives the interior points as frames.
+    Each section's base frame comes from one chain of n frames; the points along its arc are
+    its local arc tips at fractions 1/m … 1 (plus the dead piece at the end) in that frame.
     """
-    s, kappa, phi = (np.repeat(np.asarray(a, dtype=float), m, axis=-1) for a in (s, kappa, phi))
-    dead = np.zeros(s.shape[-1])
-    dead[m - 1 :: m] = robot.dead_lengths
-    F = frames_from_sections(s / m, kappa, phi, dead)
-    return F[..., :3, 3]
+    s, kappa, phi = (np.asarray(a, dtype=float) for a in (s, kappa, phi))
+    F = frames_from_sections(s, kappa, phi, robot.dead_lengths)  # B + (n, 4, 4): section ends
+    n = s.shape[-1]
+    base = np.empty_like(F)
+    base[..., 0, :, :] = np.eye(4)
+    base[..., 1:, :, :] = F[..., :-1, :, :]
+    frac = np.arange(1, m + 1) / m
+    local = tips_from_sections(s[..., None] * frac, kappa[..., None], phi[..., None])  # B + (n, m, 3)
+    pts = np.einsum("...ij,...kj->...ki", base[..., :3, :3], local) + base[..., None, :3, 3]
+    pts[..., -1, :] = F[..., :3, 3]  # a section's last sample is its end, after the dead piece
+    return pts.reshape(s.shape[:-1] + (n * m, 3))

@@ -29,6 +29,13 @@ WAYPOINT_RESOLUTION = 0.01
 #: Subdivision rounds before an edge is declared too irregular to certify (each halves the gaps).
 _MAX_REFINE = 8
 
+#: State-space distance that typically moves the tube by 1 cm [-]: only seeds the subdivision,
+#: which is then refined until the resolution holds.
+_STATE_STEP = 0.04
+
+#: Largest first guess of an edge's subdivision [-].
+_MAX_GUESS = 64
+
 #: Progress may not decrease along a ``follow`` motion by more than this (round-off) [-].
 _PROGRESS_SLACK = 1e-9
 
@@ -85,7 +92,9 @@ class Validity:
     def edge(self, xa: np.ndarray, xb: np.ndarray, resolution: float) -> Edge:
         """Subdivide the edge xa → xb until no backbone point moves more than ``resolution``."""
         space = self.space
-        t = np.array([0.0, 1.0])
+        # a first guess of the subdivision from the state distance saves a refinement round
+        guess = min(_MAX_GUESS, max(1, math.ceil(space.distance(xa, xb) / _STATE_STEP * (0.01 / resolution))))
+        t = np.linspace(0.0, 1.0, guess + 1)
         for _ in range(_MAX_REFINE + 1):
             X = space.interpolate(xa, xb, t)
             sol = space.solve(X)

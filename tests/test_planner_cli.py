@@ -51,8 +51,20 @@ def test_plan_exit_codes():
 
 
 def test_bench_planning_writes_ompl_logs_that_ompl_reads(tmp_path):
-    p = _run("bench", "planning", "--runs", "2", "--planners", "RRTConnect", "--only", "fig1-hold-tip.hold",
-             "--out", str(tmp_path), "--json", timeout=300)
+    p = _run(
+        "bench",
+        "planning",
+        "--runs",
+        "2",
+        "--planners",
+        "RRTConnect",
+        "--only",
+        "fig1-hold-tip.hold",
+        "--out",
+        str(tmp_path),
+        "--json",
+        timeout=300,
+    )
     assert p.returncode == 0, p.stderr
     doc = json.loads(p.stdout)
     methods = {r["method"] for r in doc["results"]}

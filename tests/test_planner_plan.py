@@ -234,3 +234,28 @@ def test_parallel_attempts_return_the_best():
     assert "best of 2" in res.detail
     singles = [plan(scene, q, seed=s) for s in (5, 6)]
     assert res.metrics["path_length"] == pytest.approx(min(r.metrics["path_length"] for r in singles))
+
+
+def test_objectives_steer_the_posture():
+    from planner.objectives import bending
+
+    scene = octarm_scene(box("wall", (0.25, 0.0, 0.6), (0.05, 0.6, 0.3)))
+    q = query("posture", TipGoal((0.35, 0.05, 0.85), 1e-3), start=None)
+    by_clear = plan(scene, q, objective="clearance")
+    by_bend = plan(scene, q, objective="bending")
+    assert by_clear.success and by_bend.success
+
+    def energy(res):
+        sec = sections_of(res)[0]
+        return float(bending(np.array([s.s for s in sec]), np.array([s.kappa for s in sec])))
+
+    assert energy(by_bend) < energy(by_clear)
+    assert by_clear.metrics["min_clearance"] > by_bend.metrics["min_clearance"]
+
+
+@pytest.mark.parametrize("objective", ["clearance", "bending", "length"])
+def test_optimizing_planner_with_each_objective(objective):
+    scene = octarm_scene(BALL)
+    q = query("self_motion", SectionEndGoal(2, (0.1, 0.0, 0.72)), planner="RRTstar", time_limit=0.3)
+    res = plan(scene, q, objective=objective)
+    assert_good_trajectory(scene, q, res)

@@ -108,6 +108,7 @@ def test_backbones_end_at_section_boundaries():
 def test_polyline_progress_and_distance():
     line = Polyline(np.array([[0, 0, 1.0], [0, 0, 0.8], [0.2, 0, 0.8]]))
     assert line.length == pytest.approx(0.4)
-    np.testing.assert_allclose(line.at(np.array([0.0, 0.5, 0.75, 1.0])),
-                               [[0, 0, 1.0], [0, 0, 0.8], [0.1, 0, 0.8], [0.2, 0, 0.8]], atol=1e-12)
+    np.testing.assert_allclose(
+        line.at(np.array([0.0, 0.5, 0.75, 1.0])), [[0, 0, 1.0], [0, 0, 0.8], [0.1, 0, 0.8], [0.2, 0, 0.8]], atol=1e-12
+    )
     assert line.distance(np.array([[0.1, 0.05, 0.8], [0.0, 0.0, 0.9]])).tolist() == pytest.approx([0.05, 0.0])

@@ -44,8 +44,9 @@ def test_motion_through_a_small_obstacle_is_rejected_and_around_it_accepted():
     xa, _ = _bent_state(space, 0.0)
     xm, _ = _bent_state(space, 1.5)
     sol = space.solve(xm[None])
-    mid = forward([Section(sol.s[0, i], sol.kappa[0, i], sol.phi[0, i]) for i in range(3)],
-                  space.robot.dead_lengths).boundaries[1]
+    mid = forward(
+        [Section(sol.s[0, i], sol.kappa[0, i], sol.phi[0, i]) for i in range(3)], space.robot.dead_lengths
+    ).boundaries[1]
     space2, blocked = _space_and_validity(sphere("ball", mid, 0.01))
     assert validity.motion(xa, xm)
     assert blocked.state(xa)
