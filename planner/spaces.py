@@ -29,8 +29,8 @@ from kinematics import (
     forward,
     frames_from_sections,
     solve_chain,
-    tips_from_sections,
     solve_chain_many,
+    tips_from_sections,
 )
 
 #: Backbone samples per section used to measure how far the tube moves [-]; the arc between
