@@ -24,8 +24,9 @@ from planner.registry import planner_spec
 from planner.spaces import backbones
 from planner.validity import MOTION_RESOLUTION, WAYPOINT_RESOLUTION, Validity
 
-#: Numerical-IK goal states sought before planning [-] (as many as the redundancy planner uses).
-GOALS = 16
+#: Numerical-IK goal states sought before planning [-]: a handful, as a user would compute (each
+#: costs a least-squares solve; fewer goals than the redundancy planner's 16 favour the baseline).
+GOALS = 4
 
 #: A numerical IK solution counts when its residual is below this [m].
 IK_TOL = 1e-4

@@ -33,6 +33,7 @@ class Settings:
     scenes: Path = ROOT / "scenes"
     planners: tuple[str, ...] = ("RRTConnect", "RRT", "KPIECE1", "PRM")
     runs: int = 20
+    baseline_runs: int | None = None  # default: runs
     time_limit: float = 1.0
     seed: int = 1
     baseline: bool = True
@@ -194,10 +195,11 @@ def run_benchmark(settings: Settings, progress=None) -> list[Cell]:
                 methods.append(("baseline-3nD", _baseline))
             for method, fn in methods:
                 cell = Cell(scene.name, q.name, q.mode, scene.robot.name, planner, method)
-                for i in range(settings.runs):
+                n_runs = settings.runs if method == "redundancy" else (settings.baseline_runs or settings.runs)
+                for i in range(n_runs):
                     cell.runs.append(fn(scene, q, planner, settings.time_limit, settings.seed + i))
                     if progress:
-                        progress(f"{scene.name}.{q.name} {planner} {method} run {i + 1}/{settings.runs}")
+                        progress(f"{scene.name}.{q.name} {planner} {method} run {i + 1}/{n_runs}")
                 cells.append(cell)
         write_ompl_log(
             settings.out / f"{scene.name}.{q.name}.log",
@@ -240,6 +242,7 @@ def _table(summaries: list[dict]) -> str:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="trunkplan bench planning", description=__doc__.splitlines()[0])
     p.add_argument("--runs", type=int, default=Settings.runs)
+    p.add_argument("--baseline-runs", type=int, help="runs of the baseline (default: --runs)")
     p.add_argument("--planners", default=",".join(Settings.planners), help="comma-separated planner names")
     p.add_argument("--time-limit", type=float, default=Settings.time_limit)
     p.add_argument("--seed", type=int, default=Settings.seed)
@@ -262,6 +265,7 @@ def main(argv: list[str] | None = None) -> int:
         args.scenes,
         planners,
         args.runs,
+        args.baseline_runs,
         args.time_limit,
         args.seed,
         not args.no_baseline,

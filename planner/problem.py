@@ -22,6 +22,10 @@ from .validity import Validity
 
 _OMPL_READY = False
 
+#: Motion checks in the first search round before a restart [-]; each later round doubles it.
+#: About 0.1 s of search on octarm-vi, above the median solve of every shipped query.
+RESTART_BUDGET = 200
+
 
 def _ompl():
     """Import OMPL once, quietly (OMPL logs warnings for every planner it sets up)."""
@@ -146,7 +150,10 @@ class OmplProblem:
         planner = spec.create(self.si, self.ompl_space)
         self.ss.setPlanner(planner)
         t0 = time.perf_counter()
-        status = self.ss.solve(max(time_limit, 1e-3))
+        if spec.optimizing or spec.threaded:
+            status = self.ss.solve(max(time_limit, 1e-3))
+        else:
+            status = self._solve_with_restarts(t0 + max(time_limit, 1e-3))
         solve_time = time.perf_counter() - t0
         name = status.asString()
         if not self.ss.haveExactSolutionPath():
@@ -164,6 +171,30 @@ class OmplProblem:
             ps.collapseCloseVertices(path)
             simplified = self._path(path)
         return Solved(name, raw, simplified, solve_time, time.perf_counter() - t1)
+
+    def _solve_with_restarts(self, deadline: float):
+        """Solve in rounds of growing motion-check budgets, clearing the planner between rounds.
+
+        The search time of a tree planner here is heavy-tailed (median tens of ms, a few per cent
+        of runs over a second): a fresh tree after an unlucky start beats growing the old one.
+        Rounds end on a count of motion checks, not on time, so a seed repeats the plan; the
+        deadline bounds the whole. The stop test is a Python callable: fine for the
+        single-threaded planners this is used with.
+        """
+        ob, _, _ = _ompl()
+        validity = self.validity
+        budget = RESTART_BUDGET
+        while True:
+            first = validity.motion_checks
+
+            def stop(first=first, budget=budget) -> bool:
+                return validity.motion_checks - first >= budget or time.perf_counter() >= deadline
+
+            status = self.ss.solve(ob.PlannerTerminationCondition(stop))
+            if self.ss.haveExactSolutionPath() or time.perf_counter() >= deadline:
+                return status
+            self.ss.clear()
+            budget *= 2
 
     def _path(self, path) -> np.ndarray:
         return np.array([self.vector(path.getState(i)) for i in range(path.getStateCount())])
