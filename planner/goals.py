@@ -26,10 +26,12 @@ from kinematics import solve_chain_many
 from .spaces import TrunkSpace, radii_from_normalized
 from .validity import Validity
 
-#: States drawn per batch when searching for goal states [-].
+#: States drawn per batch when searching for goal states [-]; the first batch is smaller, as it
+#: usually suffices.
 BATCH = 4096
+FIRST_BATCH = 1024
 
-#: Batches drawn before a goal is declared unreachable [-]: 8 × 4096 samples of the redundancy
+#: Batches drawn before a goal is declared unreachable [-]: about 8 × 4096 samples of the redundancy
 #: find in-limit postures of every reachable shipped goal many times over.
 MAX_BATCHES = 8
 
@@ -123,8 +125,11 @@ def redundancy_sampler(space: TrunkSpace, radii, dihedrals):
             u[:, j - 2] = np.where(width > 1e-12, (r - lo) / np.where(width > 1e-12, width, 1.0), 0.5)
             R = np.full(B, r)
         X = _assemble(space, None, links, np.clip(u, 0.0, 1.0), np.broadcast_to(th, (B, len(th))))
+        if space.fixed_links is not None:
+            return X[ok][:1]  # with fixed links the goal is one state
         return X[ok]
 
+    draw.exhaustive = space.fixed_links is not None  # one batch says it all
     return draw
 
 
@@ -183,7 +188,7 @@ def find_goals(
     space = validity.space
     valid_rows, within = [], 0
     for i in range(MAX_BATCHES):
-        X = draw(rng, BATCH)
+        X = draw(rng, FIRST_BATCH if i == 0 else BATCH)
         if len(X):
             sol = space.solve(X)
             within += int(sol.valid.sum())
@@ -191,7 +196,7 @@ def find_goals(
             if ok.any():
                 valid_rows.append(X[ok])
         found = sum(len(v) for v in valid_rows)
-        if found >= RANKED or (i >= 1 and time.perf_counter() > deadline):
+        if found >= RANKED or getattr(draw, "exhaustive", False) or (i >= 1 and time.perf_counter() > deadline):
             break
     if not valid_rows:
         if within == 0:

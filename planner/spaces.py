@@ -45,6 +45,9 @@ _SCALAR_BATCH = 24
 _CHORD_GRID = 61
 
 
+_CHORDS: dict[tuple, np.ndarray] = {}
+
+
 def chord_bounds(robot: Robot) -> np.ndarray:
     """Range of each section's boundary-to-boundary chord within its limits, shape (n, 2) [m].
 
@@ -53,6 +56,9 @@ def chord_bounds(robot: Robot) -> np.ndarray:
     over a grid of (s, κ); it is a necessary condition only: every state is validated by IK
     and the limits, never assumed valid from these bounds.
     """
+    key = robot.sections  # frozen, hashable: the chord range depends on nothing else
+    if key in _CHORDS:
+        return _CHORDS[key].copy()
     out = np.empty((robot.n, 2))
     for i, sec in enumerate(robot.sections):
         s = np.linspace(sec.s_min, sec.s_max, _CHORD_GRID)[:, None]
@@ -61,7 +67,8 @@ def chord_bounds(robot: Robot) -> np.ndarray:
         F = frames_from_sections(s[..., None], k[..., None], np.zeros_like(s)[..., None], [sec.dead_length])
         chord = np.linalg.norm(F[..., 0, :3, 3], axis=-1)
         out[i] = chord.min(), chord.max()
-    return out
+    _CHORDS[key] = out
+    return out.copy()
 
 
 def _chain_min(links: np.ndarray) -> np.ndarray:
