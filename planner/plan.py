@@ -24,7 +24,7 @@ import numpy as np
 from kinematics import KinematicsError, Section, chain_redundancy_from_endpoints, forward, frames_from_sections
 
 from . import goals as goal_sets
-from .objectives import Objective
+from .objectives import Objective, tube_path_length
 from .objectives import objective as make_objective
 from .problem import OmplProblem, seed_ompl
 from .registry import planner_spec
@@ -67,6 +67,7 @@ class _Setup:
     start: np.ndarray | None
     goals: goal_sets.GoalSet
     reference_tip: np.ndarray | None
+    start_sections: tuple | None = None
 
 
 # ------------------------------------------------------------------------------------ helpers
@@ -192,7 +193,7 @@ def _setup(scene, query, checker, objective, rng, deadline) -> _Setup:
         else:
             draw, what = _self_motion_goal(space, goal, robot)
         gs = goal_sets.find_goals(validity, draw, rng, _ranker(objective, validity, x0), what, deadline)
-        return _Setup(space, validity, x0, gs, tip)
+        return _Setup(space, validity, x0, gs, tip, start if mode == "self_motion" else None)
 
     if mode == "goal":
         target = np.asarray(goal.tip, dtype=float)
@@ -206,7 +207,7 @@ def _setup(scene, query, checker, objective, rng, deadline) -> _Setup:
         gs = goal_sets.find_goals(
             validity, draw, rng, _ranker(objective, validity, x0), f"the tip {_fmt(target)}", deadline
         )
-        return _Setup(space, validity, x0, gs, target)
+        return _Setup(space, validity, x0, gs, target, start)
 
     if mode == "follow":
         path = Polyline(np.asarray(goal.path, dtype=float))
@@ -270,11 +271,15 @@ def _result_from_states(
     robot = scene.robot
     space, validity = setup.space, setup.validity
     sol = space.solve(X)
-    s, kappa, phi = sol.s, sol.kappa, sol.phi
+    s, kappa, phi = sol.s.copy(), sol.kappa.copy(), sol.phi.copy()
+    if setup.start_sections is not None:
+        # the first waypoint is the start itself (its state reproduces it to round-off, checked at setup)
+        for j, sec in enumerate(setup.start_sections):
+            s[0, j], kappa[0, j], phi[0, j] = sec.s, sec.kappa, sec.phi
     F = frames_from_sections(s, kappa, phi, robot.dead_lengths)
     tips = F[:, -1, :3, 3]
     if scene.obstacles:
-        clear = np.array([validity.clearance(sol, i) for i in range(len(X))])
+        clear = np.array([validity.checker.clearance(s[i], kappa[i], phi[i]) for i in range(len(X))])
     else:  # nothing to be near: skip one distance query a waypoint
         clear = np.full(len(X), math.inf)
     if query.mode == "self_motion":
@@ -285,8 +290,6 @@ def _result_from_states(
         tip_err = float(np.linalg.norm(tips[-1] - setup.reference_tip))
     t = time_parameterize(robot, s, kappa, phi)
     P = backbones(robot, s, kappa, phi)
-    from .objectives import tube_path_length
-
     metrics = {
         "min_clearance": float(clear.min()),
         "path_length": tube_path_length(P),
