@@ -18,7 +18,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from kinematics import BatchSolution, Robot, forward, frames_from_sections
-from planner.objectives import tube_path_length
+from planner.objectives import Objective, tube_path_length
 from planner.problem import _ompl, seed_ompl
 from planner.registry import planner_spec
 from planner.spaces import backbones
@@ -184,12 +184,17 @@ def baseline_plan(scene, query, checker, planner: str, time_limit: float, seed: 
     mv = _Motion(si)
     si.setMotionValidator(mv)
     ss.setStartState(state(x0))
+    spec = planner_spec(planner)
     goal = ob.GoalStates(si)
-    for g in goals:
+    for g in goals[:1] if spec.threaded else goals:  # see PlannerSpec.threaded: PRM's thread must not call Python
         goal.addState(state(g))
     goal.setThreshold(0.02)
     ss.setGoal(goal)
-    ss.setPlanner(planner_spec(planner).create(si, cs))
+    opt = Objective("length").ompl(si, vec, [])  # the wrapped C++ path length, as the planner uses
+    if not spec.optimizing:
+        opt.setCostThreshold(ob.Cost(math.inf))  # any path will do, as for the redundancy planner
+    ss.setOptimizationObjective(opt)
+    ss.setPlanner(spec.create(si, cs))
     remaining = max(1e-3, time_limit - (time.perf_counter() - t0))
     ss.solve(remaining)
     if not ss.haveExactSolutionPath():

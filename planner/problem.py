@@ -140,7 +140,11 @@ class OmplProblem:
         if spec.threaded:
             goals = goals[:1]
             objective = Objective("length")
-        self.ss.setOptimizationObjective(objective.ompl(self.si, self.vector, self._live))
+        opt = objective.ompl(self.si, self.vector, self._live)
+        if not spec.optimizing:
+            # any path satisfies a feasibility planner: PRM would otherwise grow its roadmap to the time limit
+            opt.setCostThreshold(ob.Cost(math.inf))
+        self.ss.setOptimizationObjective(opt)
         self.ss.setStartState(self.state(start))
         goal = ob.GoalStates(self.si)
         for x in goals:
