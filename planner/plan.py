@@ -68,6 +68,7 @@ class _Setup:
     goals: goal_sets.GoalSet
     reference_tip: np.ndarray | None
     start_sections: tuple | None = None
+    reference_path: Polyline | None = None
 
 
 # ------------------------------------------------------------------------------------ helpers
@@ -221,7 +222,10 @@ def _setup(scene, query, checker, objective, rng, deadline) -> _Setup:
             )
         if path.length <= 0:
             raise PlanningError("INVALID_GOAL", "the path has zero length")
-        space = TrunkSpace(robot, "progress", path=path, fixed_links=fixed)
+        # the searched path starts exactly at the start tip (within tolerance of the given one), so the
+        # start posture is the trajectory's first waypoint and every tip stays within tolerance
+        searched = Polyline(np.vstack([tip0, path.points[1:]]))
+        space = TrunkSpace(robot, "progress", path=searched, fixed_links=fixed)
         validity = Validity(space, checker, monotone=True)
         x0 = space.state_from_sections(start, 0.0)
         if not validity.state(x0):
@@ -231,7 +235,7 @@ def _setup(scene, query, checker, objective, rng, deadline) -> _Setup:
         gs = goal_sets.find_goals(
             validity, draw, rng, _ranker(objective, validity, x0), f"the path end {_fmt(end)}", deadline
         )
-        return _Setup(space, validity, x0, gs, None)
+        return _Setup(space, validity, x0, gs, None, start, path)
     raise PlanningError("INVALID_GOAL", f"unknown mode {mode!r}")
 
 
@@ -285,7 +289,7 @@ def _result_from_states(
     if query.mode == "self_motion":
         tip_err = float(np.linalg.norm(tips - setup.reference_tip, axis=1).max())
     elif query.mode == "follow":
-        tip_err = float(space.path.distance(tips).max())
+        tip_err = float(setup.reference_path.distance(tips).max())
     else:
         tip_err = float(np.linalg.norm(tips[-1] - setup.reference_tip))
     t = time_parameterize(robot, s, kappa, phi)

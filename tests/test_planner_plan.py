@@ -48,7 +48,7 @@ def assert_good_trajectory(scene, q, res, tip_tol=1e-3):
     np.testing.assert_allclose(tips, [w.tip for w in res.trajectory], atol=1e-9)
     clear = min(checker.clearance(S[i], K[i], P[i]) for i in range(len(S)))
     assert res.metrics["min_clearance"] == pytest.approx(clear, abs=1e-9)
-    if q.start is not None and q.mode in ("self_motion", "goal"):
+    if q.start is not None and q.mode in ("self_motion", "goal", "follow"):
         start_bb = forward(q.start, robot.dead_lengths, 8).backbone
         np.testing.assert_allclose(forward(secs[0], robot.dead_lengths, 8).backbone, start_bb, atol=1e-6)
     return tips
@@ -93,7 +93,7 @@ def test_goal_mode_reaches_the_tip():
 
 def test_follow_advances_monotonically_along_the_path():
     scene = octarm_scene(BALL)
-    pts = ((0.0, 0.0, 1.095), (0.0, 0.0, 0.98), (0.08, 0.0, 0.93))
+    pts = ((0.0015, 0.0, 1.095), (0.0, 0.0, 0.98), (0.08, 0.0, 0.93))  # starts 1.5 mm off the start tip
     q = query("follow", PathGoal(pts, 2e-3))
     res = plan(scene, q)
     tips = assert_good_trajectory(scene, q, res)
