@@ -374,6 +374,8 @@ def _finish_path(scene, query, spec, setup: _Setup, solved, objective, t0) -> Pl
                 f"{spec.name} found a path in {solved.solve_time:.3f} s; {label} path densified to "
                 f"{len(dense)} waypoints, every one checked again"
             )
+            if spec.threaded and objective.name != "length":
+                detail += f" ({spec.name} searches with path length and one goal state, not by {objective.name})"
             return _result_from_states(scene, query, spec.name, setup, dense, objective, t0, detail)
     raise PlanningError("PLANNING_FAILED", "the planner's path failed the final check of its densified waypoints")
 
