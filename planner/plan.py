@@ -16,14 +16,15 @@ from __future__ import annotations
 import math
 import multiprocessing
 import time
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
 
-from kinematics import Section, chain_redundancy_from_endpoints, forward, frames_from_sections
+from kinematics import KinematicsError, Section, chain_redundancy_from_endpoints, forward, frames_from_sections
 
 from . import goals as goal_sets
-from .objectives import Objective
+from .objectives import Objective, tube_path_length
 from .objectives import objective as make_objective
 from .problem import OmplProblem, seed_ompl
 from .registry import planner_spec
@@ -66,21 +67,33 @@ class _Setup:
     start: np.ndarray | None
     goals: goal_sets.GoalSet
     reference_tip: np.ndarray | None
+    start_sections: tuple | None = None
+    reference_path: Polyline | None = None
 
 
 # ------------------------------------------------------------------------------------ helpers
 
 
-_CHECKERS: dict[int, object] = {}
+#: Scenes whose trunk checkers are kept for reuse [-] (building one costs milliseconds to seconds).
+_CHECKER_CACHE = 8
+
+_CHECKERS: OrderedDict[int, tuple] = OrderedDict()
 
 
 def checker_for(scene):
-    """The trunk checker of a scene, built once a scene object (it owns the fcl objects)."""
+    """The trunk checker of a scene, built once a scene object (it owns the fcl objects).
+
+    The cache holds the scene itself too, so its id cannot be reused while cached.
+    """
     key = id(scene)
-    if key not in _CHECKERS:
+    if key in _CHECKERS:
+        _CHECKERS.move_to_end(key)
+    else:
         from .collision import TrunkChecker
 
         _CHECKERS[key] = (scene, TrunkChecker(scene.robot, scene.obstacles))
+        while len(_CHECKERS) > _CHECKER_CACHE:
+            _CHECKERS.popitem(last=False)
     return _CHECKERS[key][1]
 
 
@@ -139,6 +152,9 @@ def _ranker(objective: Objective, validity: Validity, start: np.ndarray | None =
             k = space.n_real
             da = np.abs(np.remainder(X[:, k:] - start[k:] + math.pi, 2 * math.pi) - math.pi).sum(axis=1)
             return np.linalg.norm(X[:, :k] - start[:k], axis=1) + da
+        if objective.name == "clearance" and not validity.checker.obstacles:
+            # every posture is infinitely clear of nothing: rank by bending instead
+            return Objective("bending").posture_costs(sol.s, sol.kappa, None)
         clear = None
         if objective.name == "clearance":
             clear = np.array([validity.clearance(sol, i) for i in range(len(X))])
@@ -178,7 +194,7 @@ def _setup(scene, query, checker, objective, rng, deadline) -> _Setup:
         else:
             draw, what = _self_motion_goal(space, goal, robot)
         gs = goal_sets.find_goals(validity, draw, rng, _ranker(objective, validity, x0), what, deadline)
-        return _Setup(space, validity, x0, gs, tip)
+        return _Setup(space, validity, x0, gs, tip, start if mode == "self_motion" else None)
 
     if mode == "goal":
         target = np.asarray(goal.tip, dtype=float)
@@ -192,7 +208,7 @@ def _setup(scene, query, checker, objective, rng, deadline) -> _Setup:
         gs = goal_sets.find_goals(
             validity, draw, rng, _ranker(objective, validity, x0), f"the tip {_fmt(target)}", deadline
         )
-        return _Setup(space, validity, x0, gs, target)
+        return _Setup(space, validity, x0, gs, target, start)
 
     if mode == "follow":
         path = Polyline(np.asarray(goal.path, dtype=float))
@@ -206,7 +222,10 @@ def _setup(scene, query, checker, objective, rng, deadline) -> _Setup:
             )
         if path.length <= 0:
             raise PlanningError("INVALID_GOAL", "the path has zero length")
-        space = TrunkSpace(robot, "progress", path=path, fixed_links=fixed)
+        # the searched path starts exactly at the start tip (within tolerance of the given one), so the
+        # start posture is the trajectory's first waypoint and every tip stays within tolerance
+        searched = Polyline(np.vstack([tip0, path.points[1:]]))
+        space = TrunkSpace(robot, "progress", path=searched, fixed_links=fixed)
         validity = Validity(space, checker, monotone=True)
         x0 = space.state_from_sections(start, 0.0)
         if not validity.state(x0):
@@ -216,7 +235,7 @@ def _setup(scene, query, checker, objective, rng, deadline) -> _Setup:
         gs = goal_sets.find_goals(
             validity, draw, rng, _ranker(objective, validity, x0), f"the path end {_fmt(end)}", deadline
         )
-        return _Setup(space, validity, x0, gs, None)
+        return _Setup(space, validity, x0, gs, None, start, path)
     raise PlanningError("INVALID_GOAL", f"unknown mode {mode!r}")
 
 
@@ -256,20 +275,25 @@ def _result_from_states(
     robot = scene.robot
     space, validity = setup.space, setup.validity
     sol = space.solve(X)
-    s, kappa, phi = sol.s, sol.kappa, sol.phi
+    s, kappa, phi = sol.s.copy(), sol.kappa.copy(), sol.phi.copy()
+    if setup.start_sections is not None:
+        # the first waypoint is the start itself (its state reproduces it to round-off, checked at setup)
+        for j, sec in enumerate(setup.start_sections):
+            s[0, j], kappa[0, j], phi[0, j] = sec.s, sec.kappa, sec.phi
     F = frames_from_sections(s, kappa, phi, robot.dead_lengths)
     tips = F[:, -1, :3, 3]
-    clear = np.array([validity.clearance(sol, i) for i in range(len(X))])
+    if scene.obstacles:
+        clear = np.array([validity.checker.clearance(s[i], kappa[i], phi[i]) for i in range(len(X))])
+    else:  # nothing to be near: skip one distance query a waypoint
+        clear = np.full(len(X), math.inf)
     if query.mode == "self_motion":
         tip_err = float(np.linalg.norm(tips - setup.reference_tip, axis=1).max())
     elif query.mode == "follow":
-        tip_err = float(space.path.distance(tips).max())
+        tip_err = float(setup.reference_path.distance(tips).max())
     else:
         tip_err = float(np.linalg.norm(tips[-1] - setup.reference_tip))
     t = time_parameterize(robot, s, kappa, phi)
     P = backbones(robot, s, kappa, phi)
-    from .objectives import tube_path_length
-
     metrics = {
         "min_clearance": float(clear.min()),
         "path_length": tube_path_length(P),
@@ -350,6 +374,8 @@ def _finish_path(scene, query, spec, setup: _Setup, solved, objective, t0) -> Pl
                 f"{spec.name} found a path in {solved.solve_time:.3f} s; {label} path densified to "
                 f"{len(dense)} waypoints, every one checked again"
             )
+            if spec.threaded and objective.name != "length":
+                detail += f" ({spec.name} searches with path length and one goal state, not by {objective.name})"
             return _result_from_states(scene, query, spec.name, setup, dense, objective, t0, detail)
     raise PlanningError("PLANNING_FAILED", "the planner's path failed the final check of its densified waypoints")
 
@@ -376,8 +402,8 @@ def _attempt(scene, query, seed, objective_name, checker, t0) -> PlanResult:
     spec_name = query.planner or "RRTConnect"
     rng = np.random.default_rng(seed)
     time_limit = float(query.time_limit)
+    spec = planner_spec(query.planner)  # an unknown name is bad input (ValueError), not a planning status
     try:
-        spec = planner_spec(query.planner)
         seed_ompl(seed)
         checker = checker or checker_for(scene)
         deadline = t0 + GOAL_SHARE * time_limit
@@ -405,7 +431,7 @@ def _attempt(scene, query, seed, objective_name, checker, t0) -> PlanResult:
             robot.name,
             metrics={"planning_time": time.perf_counter() - t0},
         )
-    except ValueError as exc:  # a goal or planner name the kinematics or registry rejects
+    except KinematicsError as exc:  # a goal the kinematics rejects outright
         return PlanResult(
             "INVALID_GOAL",
             str(exc),

@@ -30,6 +30,7 @@ from kinematics import (
     frames_from_sections,
     solve_chain,
     solve_chain_many,
+    tips_from_sections,
 )
 
 #: Backbone samples per section used to measure how far the tube moves [-]; the arc between
@@ -44,6 +45,9 @@ _SCALAR_BATCH = 24
 _CHORD_GRID = 61
 
 
+_CHORDS: dict[tuple, np.ndarray] = {}
+
+
 def chord_bounds(robot: Robot) -> np.ndarray:
     """Range of each section's boundary-to-boundary chord within its limits, shape (n, 2) [m].
 
@@ -52,6 +56,9 @@ def chord_bounds(robot: Robot) -> np.ndarray:
     over a grid of (s, κ); it is a necessary condition only: every state is validated by IK
     and the limits, never assumed valid from these bounds.
     """
+    key = robot.sections  # frozen, hashable: the chord range depends on nothing else
+    if key in _CHORDS:
+        return _CHORDS[key].copy()
     out = np.empty((robot.n, 2))
     for i, sec in enumerate(robot.sections):
         s = np.linspace(sec.s_min, sec.s_max, _CHORD_GRID)[:, None]
@@ -60,7 +67,8 @@ def chord_bounds(robot: Robot) -> np.ndarray:
         F = frames_from_sections(s[..., None], k[..., None], np.zeros_like(s)[..., None], [sec.dead_length])
         chord = np.linalg.norm(F[..., 0, :3, 3], axis=-1)
         out[i] = chord.min(), chord.max()
-    return out
+    _CHORDS[key] = out
+    return out.copy()
 
 
 def _chain_min(links: np.ndarray) -> np.ndarray:
@@ -355,10 +363,17 @@ def _dihedrals(p: np.ndarray, P: np.ndarray) -> np.ndarray:
 def backbones(robot: Robot, s: np.ndarray, kappa: np.ndarray, phi: np.ndarray, m: int = BACKBONE_SAMPLES):
     """Backbone points of postures, shape B + (n·m, 3): m points along each section (its end included).
 
-    Splitting a section into m sub-arcs of the same κ and φ gives the interior points as frames.
+    Each section's base frame comes from one chain of n frames; the points along its arc are
+    its local arc tips at fractions 1/m … 1 (plus the dead piece at the end) in that frame.
     """
-    s, kappa, phi = (np.repeat(np.asarray(a, dtype=float), m, axis=-1) for a in (s, kappa, phi))
-    dead = np.zeros(s.shape[-1])
-    dead[m - 1 :: m] = robot.dead_lengths
-    F = frames_from_sections(s / m, kappa, phi, dead)
-    return F[..., :3, 3]
+    s, kappa, phi = (np.asarray(a, dtype=float) for a in (s, kappa, phi))
+    F = frames_from_sections(s, kappa, phi, robot.dead_lengths)  # B + (n, 4, 4): section ends
+    n = s.shape[-1]
+    base = np.empty_like(F)
+    base[..., 0, :, :] = np.eye(4)
+    base[..., 1:, :, :] = F[..., :-1, :, :]
+    frac = np.arange(1, m + 1) / m
+    local = tips_from_sections(s[..., None] * frac, kappa[..., None], phi[..., None])  # B + (n, m, 3)
+    pts = np.einsum("...ij,...kj->...ki", base[..., :3, :3], local) + base[..., None, :3, 3]
+    pts[..., -1, :] = F[..., :3, 3]  # a section's last sample is its end, after the dead piece
+    return pts.reshape(s.shape[:-1] + (n * m, 3))
