@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from planner.result import STATUSES
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -108,16 +110,7 @@ def _baseline(scene, query, planner, tl, seed) -> Run:
     return Run(r.status, r.time, r.path_length, r.min_clearance, r.max_tip_error)
 
 
-STATUS_ENUM = (
-    "SUCCESS",
-    "PLANNING_FAILED",
-    "TIMED_OUT",
-    "START_STATE_IN_COLLISION",
-    "START_STATE_INVALID",
-    "GOAL_IN_COLLISION",
-    "NO_IK_SOLUTION",
-    "INVALID_GOAL",
-)
+STATUS_ENUM = STATUSES  # OMPL log enum order: the planner's statuses, SUCCESS first
 
 
 def write_ompl_log(path: Path, experiment: str, cells: list[Cell], settings: Settings, total: float) -> None:

@@ -155,7 +155,7 @@ def _axes(k):
     return (ca * kz, sa * kz, -sb), (-sa, ca, 0.0)
 
 
-def _on_circle(P, R, r, l, theta):
+def _on_circle(P, R, r, l, theta):  # noqa: E741  (l: the link length, as in the paper)
     with np.errstate(divide="ignore", invalid="ignore"):
         c = np.clip((r * r + R * R - l * l) / (2.0 * r * R), -1.0, 1.0)
         inv = 1.0 / R

@@ -74,7 +74,7 @@ def _snap(r: float, lo: float, hi: float, k: int) -> float:
     return min(max(r, lo), max(lo, hi))
 
 
-def _on_circle(P, R: float, r: float, l: float, theta: float) -> tuple[float, float, float]:
+def _on_circle(P, R: float, r: float, l: float, theta: float) -> tuple[float, float, float]:  # noqa: E741
     """Point at distance r from O and l from P (|P| = R), at dihedral θ about O P."""
     if r <= ORIGIN_ABS:
         return (0.0, 0.0, 0.0)

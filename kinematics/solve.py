@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+
 import numpy as np
 
 from .checks import check_array, check_scalar, check_vector
 from .endpoints import _chain
 from .section import Section, SectionLimits
 from .trunk import _sections_from_local
-
 
 _NO_HINTS = [[None] * n for n in range(9)]
 
@@ -101,7 +101,7 @@ def solve_chain(
     pts = _chain(tip, links, radii, dihedrals)
     hints = _NO_HINTS[n] if phi_hints is None and n < len(_NO_HINTS) else phi_hints or [None] * n
     sections = _sections_from_local([list(p) for p in pts], dead, True, hints)
-    flags = None if lims is None else tuple([lim.contains(sec) for lim, sec in zip(lims, sections)])
+    flags = None if lims is None else tuple([lim.contains(sec) for lim, sec in zip(lims, sections, strict=True)])
     return Solution(np.array(pts), sections, flags)
 
 

@@ -7,10 +7,10 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 
 from . import errors
-from .limits import BodyLimit
 from .catalog import Catalog
 from .controller_link import ControllerLink
 from .jobs import PlanPool, PlanStore
+from .limits import BodyLimit
 from .routers import controller, executions, health, kinematics, plans, robots, scenes
 from .settings import Settings, get_settings
 

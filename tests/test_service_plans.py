@@ -2,7 +2,6 @@
 simulated controller (a real TCP server), SSE events, cancel, tokens, 409 and 503."""
 
 import json
-import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -162,9 +161,8 @@ def test_cancel_mid_stream(client):
 
 def test_overload_answers_503_with_retry_after():
     slow = {**GOAL_PLAN, "planner": "RRTstar", "time_limit": 1.5}
-    with TestClient(create_app(settings(queue_size=0))) as c:
-        with ThreadPoolExecutor(6) as pool:
-            codes = list(pool.map(lambda _: c.post("/v1/plans", json=slow), range(6)))
+    with TestClient(create_app(settings(queue_size=0))) as c, ThreadPoolExecutor(6) as pool:
+        codes = list(pool.map(lambda _: c.post("/v1/plans", json=slow), range(6)))
     statuses = sorted(r.status_code for r in codes)
     assert set(statuses) <= {200, 503}, statuses
     assert 503 in statuses and 200 in statuses
