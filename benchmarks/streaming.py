@@ -155,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rates", default="100,500", help="comma-separated rates [Hz] (default 100,500)")
     parser.add_argument("--duration", type=float, default=3.0, help="trajectory duration per run [s] (default 3)")
     parser.add_argument("--json", action="store_true", help="print the result JSON on stdout only")
-    parser.add_argument("--out", default="bench-streaming.json", help="write the result JSON here")
+    parser.add_argument("--out", default="bench-results/streaming.json", help="write the result JSON here")
     args = parser.parse_args(argv)
     try:
         rates = [float(r) for r in args.rates.split(",") if r.strip()]
@@ -165,12 +165,22 @@ def main(argv: list[str] | None = None) -> int:
     if not rates or not all(1 <= r <= 2000 for r in rates) or args.duration <= 0:
         print("--rates: expected 1..2000 Hz; --duration: expected > 0", file=sys.stderr)
         return 2
-    try:
-        doc = run(rates, args.duration, lambda msg: print(msg, file=sys.stderr))
-    except RuntimeError as exc:
-        print(exc, file=sys.stderr)
-        return 1
+    from benchmarks.common import make_progress
+
+    with make_progress() as prog:  # three runs a rate: executor (as configured), executor at normal priority, baseline
+        task = prog.add_task("streaming", total=3 * len(rates))
+
+        def log(msg: str) -> None:
+            prog.update(task, description=msg.removeprefix("streaming bench: "))
+            prog.advance(task)
+
+        try:
+            doc = run(rates, args.duration, log)
+        except RuntimeError as exc:
+            print(exc, file=sys.stderr)
+            return 1
     if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(doc, indent=2) + "\n")
     print(json.dumps(doc, indent=2) if args.json else _table(doc))
     return 0
