@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Regenerates the pictures of docs/README-viewer.md from the shipped scenes.
+# Regenerates the pictures of the README's tour (docs/images/) from the shipped scenes.
 # Plans come from `trunkplan plan` with the scenes' own seeds; `trunkplan render` draws them.
 # The viewer screenshot needs headless Chromium (Debian package `chromium`); it is skipped without it.
 set -euo pipefail

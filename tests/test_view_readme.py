@@ -1,4 +1,4 @@
-"""The commands of docs/README-viewer.md run as written (all but ``trunkplan view``, which serves forever)."""
+"""The commands of the README's viewer section run as written (all but ``trunkplan view``, which serves forever)."""
 
 import os
 import re
@@ -10,7 +10,7 @@ from pathlib import Path
 from PIL import Image
 
 ROOT = Path(__file__).resolve().parent.parent
-README = ROOT / "docs" / "README-viewer.md"
+README = ROOT / "README.md"
 
 
 def _commands() -> list[str]:
