@@ -164,9 +164,9 @@ def test_render_cli_bad_scene_and_options(tmp_path, capsys):
 
 
 SHIPPED = sorted(SCENES.glob("*.yaml"))
+assert SHIPPED, "the shipped scenes are part of the checkout"
 
 
-@pytest.mark.skipif(not SHIPPED, reason="no shipped scenes in this checkout")
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
 def test_every_shipped_scene_renders(tmp_path, path):
     out = tmp_path / f"{path.stem}.png"

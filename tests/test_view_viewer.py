@@ -1,6 +1,5 @@
 """The viser viewer: serves its page and scene on 127.0.0.1, and its sliders drive the trunk through the IK."""
 
-import importlib.util
 import math
 import os
 import signal
@@ -22,8 +21,6 @@ from service.view.inputs import load_plan
 from service.view.operator import Operator
 from service.view.viewer import AROUND, SAMPLES, Viewer
 from tests.view_helpers import BENT, scene, write_plan, write_scene
-
-HAS_PLANNER = importlib.util.find_spec("planner.plan") is not None
 
 
 @pytest.fixture(scope="module")
@@ -177,7 +174,6 @@ def test_plan_button_without_planner_says_so(tmp_path, monkeypatch):
         assert v.plan is None
 
 
-@pytest.mark.skipif(not HAS_PLANNER, reason="planner.plan is not in this checkout")
 def test_plan_button_plans_a_query(tmp_path):
     sc = scene(tmp_path)
     with Viewer(sc, port=0) as v:
