@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
 import json
 from typing import Annotated
@@ -102,8 +103,9 @@ async def create_plan(
     catalog: Annotated[Catalog, Depends(get_catalog)],
 ):
     """Plan in a scene (by name or inline). 200 with the result on SUCCESS; failures are 422 problems."""
-    scene, ref = _scene_ref(req, catalog)
-    query, doc = _query(req, scene, request)
+    # loading a scene parses YAML and meshes: off the event loop, like the planning itself
+    scene, ref = await asyncio.to_thread(_scene_ref, req, catalog)
+    query, doc = await asyncio.to_thread(_query, req, scene, request)
     qname = req.query if doc is None else None
     planner_name = req.planner or query.planner
     if planner_name not in PLANNERS:
