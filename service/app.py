@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
@@ -14,6 +15,8 @@ from .limits import BodyLimit
 from .routers import controller, executions, health, kinematics, plans, robots, scenes
 from .settings import Settings, get_settings
 
+log = logging.getLogger("trunkplan.service")
+
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or get_settings()
@@ -25,7 +28,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.pool = PlanPool(settings.pool_size, settings.queue_size, settings.retry_after_s)
         app.state.pool.start()
         app.state.link = ControllerLink(catalog.robot(settings.robot), settings.controller)
-        app.state.link.open()
+        try:
+            app.state.link.open()
+        except Exception as exc:  # serve anyway: planning works, executions answer 503 until it is reachable
+            log.warning("controller %s: not connected at start-up: %s", settings.controller, exc)
         try:
             yield
         finally:

@@ -183,3 +183,15 @@ def test_named_query_from_the_current_posture(client):
     assert_problem(both, 422, "INVALID_REQUEST", "query")
     assert_problem(client.post("/v1/plans", json={"scene": "fig1-hold-tip", "query": "nope"}), 404, "NOT_FOUND",
                    "query")
+
+
+def test_unreachable_controller_serves_plans_and_answers_503_for_executions(goal_plan):
+    with TestClient(create_app(settings(controller="tcp://127.0.0.1:9"))) as c:
+        ctl = c.get("/v1/controller").json()
+        assert ctl["connected"] is False and ctl["embedded"] is False
+        plan = c.post("/v1/plans", json=GOAL_PLAN)
+        assert plan.status_code == 200
+        r = c.post("/v1/executions", json={"plan_id": plan.json()["id"]})
+        body = assert_problem(r, 503, "CONTROLLER_UNAVAILABLE")
+        assert "tcp://127.0.0.1:9" in body["detail"]
+        assert r.headers["retry-after"]
