@@ -19,9 +19,9 @@ from scipy.optimize import least_squares
 
 from kinematics import BatchSolution, Robot, forward, frames_from_sections
 from planner.objectives import Objective, tube_path_length
-from planner.problem import _ompl, seed_ompl
+from planner.problem import _ompl, compound_space, seed_ompl
 from planner.registry import planner_spec
-from planner.spaces import backbones
+from planner.spaces import backbones, interpolate_states, state_distance
 from planner.validity import MOTION_RESOLUTION, WAYPOINT_RESOLUTION, Validity
 
 #: Numerical-IK goal states sought before planning [-]: a handful, as a user would compute (each
@@ -60,18 +60,10 @@ class SectionSpace:
         return BatchSolution(s, k, p, ends, exists, within, within.all(axis=1))
 
     def interpolate(self, xa, xb, t):
-        t = np.asarray(t, dtype=float)[:, None]
-        d = xb - xa
-        k = self.n_real
-        d[k:] = np.remainder(d[k:] + math.pi, 2 * math.pi) - math.pi
-        X = xa + t * d
-        X[:, k:] = np.remainder(X[:, k:] + math.pi, 2 * math.pi) - math.pi
-        return X
+        return interpolate_states(xa, xb, t, self.n_real)
 
     def distance(self, xa, xb) -> float:
-        k = self.n_real
-        da = np.abs(np.remainder(xb[k:] - xa[k:] + math.pi, 2 * math.pi) - math.pi)
-        return float(np.linalg.norm(xb[:k] - xa[:k])) + float(da.sum())
+        return state_distance(xa, xb, self.n_real)
 
     def state(self, sections) -> np.ndarray:
         return np.array([v for sec in sections for v in (sec.s, sec.kappa)] + [sec.phi for sec in sections])
@@ -148,16 +140,7 @@ def baseline_plan(scene, query, checker, planner: str, time_limit: float, seed: 
     goals = _ik_goals(space, validity, query, start_tip, rng, t0 + 0.5 * time_limit)
     if len(goals) == 0:
         return BaselineRun("NO_IK_SOLUTION", time.perf_counter() - t0)
-    cs = ob.CompoundStateSpace()
-    rv = ob.RealVectorStateSpace(space.n_real)
-    b = ob.RealVectorBounds(space.n_real)
-    for i, (lo, hi) in enumerate(space.real_bounds()):
-        b.setLow(i, float(lo))
-        b.setHigh(i, float(hi if hi > lo else lo + 1e-9))
-    rv.setBounds(b)
-    cs.addSubspace(rv, 1.0)
-    for _ in range(space.n):
-        cs.addSubspace(ob.SO2StateSpace(), 1.0)
+    cs = compound_space(space.real_bounds(), space.n)
     ss = og.SimpleSetup(cs)
     si = ss.getSpaceInformation()
     k = space.n_real

@@ -149,34 +149,29 @@ class Feedback:
         return cls(ack, ControllerState(state), L, q)
 
 
-@dataclass(frozen=True)
-class Heartbeat:
-    type = MsgType.HEARTBEAT
+class _NoPayload:
+    """A message that is its type alone: an empty payload, and anything else is malformed."""
 
     def payload(self) -> bytes:
         return b""
 
     @classmethod
-    def parse(cls, data: bytes) -> Heartbeat:
+    def parse(cls, data: bytes):
         if data:
-            raise ValueError("heartbeat has no payload")
+            raise ValueError(f"{cls.__name__.lower()} has no payload")
         return cls()
 
 
 @dataclass(frozen=True)
-class Hold:
+class Heartbeat(_NoPayload):
+    type = MsgType.HEARTBEAT
+
+
+@dataclass(frozen=True)
+class Hold(_NoPayload):
     """Adapter -> controller: stop where you are and disarm the watchdog."""
 
     type = MsgType.HOLD
-
-    def payload(self) -> bytes:
-        return b""
-
-    @classmethod
-    def parse(cls, data: bytes) -> Hold:
-        if data:
-            raise ValueError("hold has no payload")
-        return cls()
 
 
 @dataclass(frozen=True)

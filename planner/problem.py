@@ -66,6 +66,25 @@ class Solved:
     simplify_time: float
 
 
+def compound_space(real_bounds, n_angles: int):
+    """OMPL's space for ``[reals, angles]`` states: a bounded RealVector (left out when there
+    are no reals) followed by one SO(2) an angle. A degenerate bound is widened by 1e-9 (OMPL
+    rejects low == high)."""
+    ob, _, _ = _ompl()
+    cs = ob.CompoundStateSpace()
+    if len(real_bounds):
+        rv = ob.RealVectorStateSpace(len(real_bounds))
+        b = ob.RealVectorBounds(len(real_bounds))
+        for i, (lo, hi) in enumerate(real_bounds):
+            b.setLow(i, float(lo))
+            b.setHigh(i, float(hi if hi > lo else lo + 1e-9))
+        rv.setBounds(b)
+        cs.addSubspace(rv, 1.0)
+    for _ in range(n_angles):
+        cs.addSubspace(ob.SO2StateSpace(), 1.0)
+    return cs
+
+
 class OmplProblem:
     """One OMPL problem over a TrunkSpace, with our validity callbacks and an objective."""
 
@@ -73,19 +92,8 @@ class OmplProblem:
         ob, og, _ = _ompl()
         self.space, self.validity = space, validity
         self.k = space.n_real
-        cs = ob.CompoundStateSpace()
         self._has_real = self.k > 0
-        if self._has_real:
-            rv = ob.RealVectorStateSpace(self.k)
-            b = ob.RealVectorBounds(self.k)
-            lohi = space.real_bounds()
-            for i, (lo, hi) in enumerate(lohi):
-                b.setLow(i, float(lo))
-                b.setHigh(i, float(hi if hi > lo else lo + 1e-9))
-            rv.setBounds(b)
-            cs.addSubspace(rv, 1.0)
-        for _ in range(space.n_angles):
-            cs.addSubspace(ob.SO2StateSpace(), 1.0)
+        cs = compound_space(space.real_bounds() if self._has_real else [], space.n_angles)
         self.ompl_space = cs
         self.ss = og.SimpleSetup(cs)
         self.si = self.ss.getSpaceInformation()

@@ -329,21 +329,33 @@ class TrunkSpace:
 
     def interpolate(self, xa: np.ndarray, xb: np.ndarray, t: np.ndarray) -> np.ndarray:
         """States at fractions t (shape (m,)) between xa and xb, the angles along the short way."""
-        t = np.asarray(t, dtype=float)[:, None]
-        d = xb - xa
-        k = self.n_real
-        d[k:] = np.remainder(d[k:] + math.pi, 2 * math.pi) - math.pi
-        X = xa + t * d
-        X[:, k:] = np.remainder(X[:, k:] + math.pi, 2 * math.pi) - math.pi
-        return X
+        return interpolate_states(xa, xb, t, self.n_real)
 
     def distance(self, xa: np.ndarray, xb: np.ndarray) -> float:
         """The state-space metric OMPL uses (sum of the real-vector and SO(2) distances)."""
-        k = self.n_real
-        dr = float(np.linalg.norm(xb[:k] - xa[:k]))
-        da = np.abs(np.remainder(xb[k:] - xa[k:] + math.pi, 2 * math.pi) - math.pi)
-        return dr + float(da.sum())
+        return state_distance(xa, xb, self.n_real)
 
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return np.remainder(a + math.pi, 2 * math.pi) - math.pi
+
+
+def interpolate_states(xa: np.ndarray, xb: np.ndarray, t, n_real: int) -> np.ndarray:
+    """States of a ``[reals (n_real), angles]`` space at fractions t (shape (m,)) between xa and
+    xb: the reals linearly, the angles along the short way round (as OMPL's SO(2) does)."""
+    t = np.asarray(t, dtype=float)[:, None]
+    d = xb - xa
+    d[n_real:] = _wrap(d[n_real:])
+    X = xa + t * d
+    X[:, n_real:] = _wrap(X[:, n_real:])
+    return X
+
+
+def state_distance(xa: np.ndarray, xb: np.ndarray, n_real: int) -> float:
+    """OMPL's metric of such a space: Euclidean on the reals plus the SO(2) distances."""
+    dr = float(np.linalg.norm(xb[:n_real] - xa[:n_real]))
+    return dr + float(np.abs(_wrap(xb[n_real:] - xa[n_real:])).sum())
 
 def _dihedrals(p: np.ndarray, P: np.ndarray) -> np.ndarray:
     R = np.linalg.norm(P, axis=-1)

@@ -74,19 +74,15 @@ def run(args: argparse.Namespace) -> int:
 
     from kinematics import KinematicsError
     from planner.files import SceneError
-    from planner.scene import load_scene
 
-    from ..view.inputs import InputError, goal_marks, initial_posture, load_plan, parse_posture, pick_query
+    from ..view.inputs import InputError, goal_marks, initial_posture, load_inputs
 
     if args.frames < 1 or args.slices < 1 or args.angles < 2:
         return _fail("--frames and --slices must be >= 1, --angles >= 2")
     if args.out.suffix.lower() != ".png":
         return _fail(f"--out: expected a .png file, got {args.out}")
     try:
-        scene = load_scene(args.scene)
-        query = pick_query(scene, args.query)
-        plan = load_plan(args.plan, scene.robot) if args.plan else None
-        posture = parse_posture(args.posture, scene.robot) if args.posture else None
+        scene, query, plan, posture = load_inputs(args.scene, args.query, args.plan, args.posture)
     except (SceneError, InputError) as exc:
         return _fail(str(exc))
 

@@ -28,17 +28,13 @@ def _fail(msg: str) -> int:
 
 def run(args: argparse.Namespace) -> int:
     from planner.files import SceneError
-    from planner.scene import load_scene
 
-    from ..view.inputs import InputError, load_plan, parse_posture, pick_query
+    from ..view.inputs import InputError, load_inputs
 
     if not 0 <= args.port <= 65535:
         return _fail(f"--port: expected 0..65535, got {args.port}")
     try:
-        scene = load_scene(args.scene)
-        query = pick_query(scene, args.query)
-        plan = load_plan(args.plan, scene.robot) if args.plan else None
-        posture = parse_posture(args.posture, scene.robot) if args.posture else None
+        scene, query, plan, posture = load_inputs(args.scene, args.query, args.plan, args.posture)
     except (SceneError, InputError) as exc:
         return _fail(str(exc))
 

@@ -189,3 +189,18 @@ def initial_posture(scene, query=None, plan: PlanView | None = None) -> np.ndarr
     if query is not None and query.start is not None:
         return np.array([tuple(s) for s in query.start], dtype=float)
     return np.array(straight_posture(scene.robot), dtype=float)
+
+
+def load_inputs(scene_path, query_name: str | None, plan_path, posture_text: str | None):
+    """What ``view`` and ``render`` read from their arguments: (scene, query, plan, posture).
+
+    Raises SceneError or InputError naming the file and field.
+    """
+    from planner.scene import load_scene
+
+    scene = load_scene(scene_path)
+    query = pick_query(scene, query_name)
+    plan = load_plan(plan_path, scene.robot) if plan_path else None
+    posture = parse_posture(posture_text, scene.robot) if posture_text else None
+    return scene, query, plan, posture
+
