@@ -195,3 +195,11 @@ def test_unreachable_controller_serves_plans_and_answers_503_for_executions(goal
         body = assert_problem(r, 503, "CONTROLLER_UNAVAILABLE")
         assert "tcp://127.0.0.1:9" in body["detail"]
         assert r.headers["retry-after"]
+
+
+def test_parallel_attempts_through_the_service(client):
+    """attempts > 1 fork inside the (single-threaded, spawned) planning worker, never the server."""
+    r = client.post("/v1/plans", json={"scene": "fig1-hold-tip", "query": "reach-past-the-ball", "attempts": 2,
+                                       "seed": 4})
+    assert r.status_code == 200, r.text
+    assert "best of 2 parallel attempts" in r.json()["detail"]
