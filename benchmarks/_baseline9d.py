@@ -16,13 +16,12 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
-
-from kinematics import BatchSolution, Robot, forward, frames_from_sections
-from planner.objectives import Objective, tube_path_length
-from planner.problem import _ompl, compound_space, seed_ompl
-from planner.registry import planner_spec
-from planner.spaces import backbones, interpolate_states, state_distance
-from planner.validity import MOTION_RESOLUTION, WAYPOINT_RESOLUTION, Validity
+from trunkplan.kinematics import BatchSolution, Robot, forward, frames_from_sections
+from trunkplan.planner.objectives import Objective, tube_path_length
+from trunkplan.planner.problem import _ompl, compound_space, seed_ompl
+from trunkplan.planner.registry import planner_spec
+from trunkplan.planner.spaces import backbones, interpolate_states, state_distance
+from trunkplan.planner.validity import MOTION_RESOLUTION, WAYPOINT_RESOLUTION, Validity
 
 #: Numerical-IK goal states sought before planning [-]: a handful, as a user would compute (each
 #: costs a least-squares solve; fewer goals than the redundancy planner's 16 favour the baseline).
@@ -88,7 +87,7 @@ def _residual_fn(space: SectionSpace, query, start_tip):
             return np.concatenate([e[k] - q, e[-1] - start_tip])
 
         return res, IK_TOL
-    from kinematics import solve_chain
+    from trunkplan.kinematics import solve_chain
 
     links = np.linalg.norm(
         np.diff(np.vstack([np.zeros(3), forward(query.start, robot.dead_lengths).boundaries]), axis=0), axis=1

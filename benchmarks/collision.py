@@ -42,9 +42,8 @@ class Settings:
 def bench_scene(seed: int = 1):
     """octarm-vi among 19 random primitives (boxes, spheres, cylinders, capsules) and a torus mesh."""
     import trimesh
-
-    from planner.robots import load_robot
-    from planner.scene import Obstacle
+    from trunkplan.planner.robots import load_robot
+    from trunkplan.planner.scene import Obstacle
 
     rng = np.random.default_rng(seed)
     obstacles = []
@@ -84,7 +83,7 @@ class Baseline:
         self.reach = float(robot.radii.max())
 
     def clearance(self, s, kappa, phi) -> float:
-        import kinematics as K
+        from trunkplan import kinematics as K
 
         f = K.forward([K.Section(*x) for x in zip(s, kappa, phi, strict=True)], self.robot.dead_lengths, self.pps)
         pts, radius = f.backbone, self.robot.radii[f.backbone_section]
@@ -113,7 +112,7 @@ def _best_time(fn, repeats: int) -> float:
 
 
 def run(settings: Settings, progress=None) -> dict:
-    from planner.collision import TrunkChecker
+    from trunkplan.planner.collision import TrunkChecker
 
     say = progress or (lambda msg: None)
     robot, obstacles = bench_scene(settings.seed)

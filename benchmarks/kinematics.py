@@ -18,9 +18,8 @@ import math
 import time
 
 import numpy as np
-
-import kinematics as K
-from benchmarks.common import Report, make_progress, parser
+from trunkplan import kinematics as K
+from trunkplan.benchmarks.common import Report, make_progress, parser
 
 LIMITS = [K.SectionLimits(0.30, 0.45, 4.5), K.SectionLimits(0.26, 0.40, 6.0), K.SectionLimits(0.22, 0.35, 8.0)]
 DEAD = np.array([0.03, 0.025, 0.02])
@@ -132,7 +131,7 @@ def main(argv=None) -> int:
     n_single = 2000 if args.quick else 20000
     n_dls = 20 if args.quick else 200
     batch_sizes = [10**4] if args.quick else [10**5, 10**6]
-    report = Report("kinematics", meta={"robot": "octarm-vi-like (DESIGN §4 limits)", "seed": args.seed})
+    report = Report("kinematics", meta={"robot": "octarm-vi-like (ARCHITECTURE.md §4 limits)", "seed": args.seed})
 
     tips, links, r1, t1, t2, postures = random_goals(rng, max(n_single, n_dls))
     dead = DEAD.tolist()

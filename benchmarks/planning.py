@@ -22,17 +22,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-
-from planner.result import STATUSES
-
-ROOT = Path(__file__).resolve().parents[1]
+from trunkplan import locations
+from trunkplan.planner.result import STATUSES
 
 
 @dataclass
 class Settings:
-    """Benchmark settings (STYLE: a dataclass; results go to files)."""
+    """Benchmark settings (results go to files)."""
 
-    scenes: Path = ROOT / "scenes"
+    scenes: Path = field(default_factory=locations.scenes_dir)
     planners: tuple[str, ...] = ("RRTConnect", "RRT", "KPIECE1", "PRM")
     runs: int = 20
     baseline_runs: int | None = None  # default: runs
@@ -94,7 +92,7 @@ class Cell:
 
 
 def _ours(scene, query, planner, tl, seed) -> Run:
-    from planner.plan import plan
+    from trunkplan.planner.plan import plan
 
     res = plan(scene, dataclasses.replace(query, planner=planner, time_limit=tl), seed=seed)
     m = res.metrics
@@ -102,7 +100,7 @@ def _ours(scene, query, planner, tl, seed) -> Run:
 
 
 def _baseline(scene, query, planner, tl, seed) -> Run:
-    from planner.plan import checker_for
+    from trunkplan.planner.plan import checker_for
 
     from ._baseline9d import baseline_plan
 
@@ -162,7 +160,7 @@ def write_ompl_log(path: Path, experiment: str, cells: list[Cell], settings: Set
 
 
 def _queries(settings: Settings):
-    from planner.scene import load_scene
+    from trunkplan.planner.scene import load_scene
 
     for f in sorted(settings.scenes.glob("*.yaml")):
         scene = load_scene(f)
@@ -239,13 +237,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--planners", default=",".join(Settings.planners), help="comma-separated planner names")
     p.add_argument("--time-limit", type=float, default=Settings.time_limit)
     p.add_argument("--seed", type=int, default=Settings.seed)
-    p.add_argument("--scenes", type=Path, default=Settings.scenes)
+    p.add_argument("--scenes", type=Path, default=None)
     p.add_argument("--out", type=Path, default=Settings.out)
     p.add_argument("--only", default="", help="comma-separated substrings of scene.query names to run")
     p.add_argument("--no-baseline", action="store_true")
     p.add_argument("--json", action="store_true", help="print only the JSON summary on stdout")
     args = p.parse_args(argv)
-    from planner.registry import planner_spec
+    from trunkplan.planner.registry import planner_spec
 
     planners = tuple(x for x in args.planners.split(",") if x)
     try:
@@ -255,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"trunkplan bench planning: error: {exc}", file=sys.stderr)
         return 2
     settings = Settings(
-        args.scenes,
+        locations.user_path(args.scenes) if args.scenes else locations.scenes_dir(),
         planners,
         args.runs,
         args.baseline_runs,

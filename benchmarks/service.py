@@ -20,7 +20,7 @@ import time
 import urllib.request
 from pathlib import Path
 
-from benchmarks.common import Report, make_progress, parser
+from trunkplan.benchmarks.common import Report, make_progress, parser
 
 ENDPOINTS_BODY = {"tip": [0.1, 0.05, 0.8], "links": [0.36, 0.31, 0.27], "r1": 0.626, "theta1": -3.0, "theta2": -3.0}
 PLAN_BODY = {"scene": "fig1-hold-tip", "mode": "posture", "goal": {"tip": [0.12, 0.0, 1.0], "tolerance": 0.002},
@@ -57,7 +57,7 @@ class Server:
         self.port = _free_port()
         env = {**os.environ, "TRUNKPLAN_POOL_SIZE": str(workers), "TRUNKPLAN_QUEUE_SIZE": str(queue)}
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "service.cli", "serve", "--port", str(self.port)], env=env,
+            [sys.executable, "-m", "trunkplan.cli", "serve", "--port", str(self.port)], env=env,
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
         )
         self.url = f"http://127.0.0.1:{self.port}"

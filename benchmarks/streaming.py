@@ -63,7 +63,7 @@ def _baseline(ctl, pressures: np.ndarray, rate: float) -> tuple[list[float], lis
 
 
 def _spawn(robot_file: Path, start: list) -> tuple[subprocess.Popen, str]:
-    proc = subprocess.Popen([sys.executable, "-m", "hardware.sim", "--robot", str(robot_file), "--port", "0",
+    proc = subprocess.Popen([sys.executable, "-m", "trunkplan.hardware.sim", "--robot", str(robot_file), "--port", "0",
                              "--start", json.dumps(start), "--realtime-priority", "10"],
                             stdout=subprocess.PIPE, text=True)
     line = proc.stdout.readline()
@@ -74,11 +74,11 @@ def _spawn(robot_file: Path, start: list) -> tuple[subprocess.Popen, str]:
 
 
 def run(rates: list[float], duration: float, log) -> dict:
-    from hardware.controller import controller_from_url
-    from hardware.demo import example_robot, robot_document, self_motion
-    from hardware.executor import ExecutionConfig, Executor, Status
-    from hardware.model import OctArmModel
-    from hardware.trajectory import sample_lengths, trajectory_from_waypoints
+    from trunkplan.hardware.controller import controller_from_url
+    from trunkplan.hardware.demo import example_robot, robot_document, self_motion
+    from trunkplan.hardware.executor import ExecutionConfig, Executor, Status
+    from trunkplan.hardware.model import OctArmModel
+    from trunkplan.hardware.trajectory import sample_lengths, trajectory_from_waypoints
 
     robot = example_robot()
     waypoints = self_motion(robot, swing=0.5, duration=duration)  # out and back: every run starts alike
@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     if not rates or not all(1 <= r <= 2000 for r in rates) or args.duration <= 0:
         print("--rates: expected 1..2000 Hz; --duration: expected > 0", file=sys.stderr)
         return 2
-    from benchmarks.common import make_progress
+    from trunkplan.benchmarks.common import make_progress
 
     with make_progress() as prog:  # three runs a rate: executor (as configured), executor at normal priority, baseline
         task = prog.add_task("streaming", total=3 * len(rates))

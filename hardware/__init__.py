@@ -2,7 +2,7 @@
 
 Public API (imported lazily so ``python -m hardware.sim`` and the CLI stay light)::
 
-    from hardware import OctArmModel, controller_from_url, Executor
+    from trunkplan.hardware import OctArmModel, controller_from_url, Executor
     with controller_from_url("tcp://127.0.0.1:9750", robot) as ctl:
         record = Executor(ctl).execute(trajectory, rate_hz=100)
 """

@@ -10,8 +10,8 @@ from .tolerances import SIM_RATE_HZ, SIM_TAU, WATCHDOG
 def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     parser.add_argument("--port", type=int, default=9750, help="TCP port (default 9750; 0 picks a free one)")
-    parser.add_argument("--robot", default="scenes/robots/octarm-vi.yaml",
-                        help="robot file, trunkplan-robot/1 (default scenes/robots/octarm-vi.yaml)")
+    parser.add_argument("--robot", default=None,
+                        help="robot file, trunkplan-robot/1 (default: the shipped octarm-vi)")
     parser.add_argument("--rate-hz", type=float, default=SIM_RATE_HZ, help="control and feedback rate [Hz]")
     parser.add_argument("--watchdog-ms", type=float, default=WATCHDOG * 1e3, help="watchdog period [ms]")
     parser.add_argument("--tau", type=float, default=SIM_TAU, help="actuator time constant [s]")
@@ -23,11 +23,11 @@ def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def add_execute_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("plan", help="planner result JSON (DESIGN §5) with a trajectory")
+    parser.add_argument("plan", help="planner result JSON (ARCHITECTURE.md §5) with a trajectory")
     parser.add_argument("--controller", help="controller URL, tcp://HOST:PORT (default: an embedded simulated "
                         "controller, started at the plan's first waypoint)")
     parser.add_argument("--rate-hz", type=float, default=100.0, help="setpoint rate [Hz] (default 100)")
-    parser.add_argument("--robot", help="robot file (default scenes/robots/<plan's robot>.yaml)")
+    parser.add_argument("--robot", help="robot file (default: the shipped robot of the plan's name)")
     parser.add_argument("--no-realtime", action="store_true",
                         help="stream at normal priority (default: SCHED_FIFO priority 10 where the OS allows it)")
     parser.add_argument("--json", action="store_true", help="print the execution record as JSON on stdout")

@@ -19,8 +19,7 @@ from dataclasses import dataclass
 from typing import ClassVar, Self
 
 import numpy as np
-
-from kinematics import Robot
+from trunkplan.kinematics import Robot
 
 from .errors import ConnectionLost, ControllerError, ControllerFault, HandshakeError, ProtocolError, WatchdogTimeout
 from .model import OctArmModel

@@ -10,14 +10,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from kinematics import ActuatorSpec, Robot, SectionSpec, forward, redundancy_from_endpoints, solve
+from trunkplan.kinematics import ActuatorSpec, Robot, SectionSpec, forward, redundancy_from_endpoints, solve
 
 from .model import OctArmModel
 
 
 def example_robot(name: str = "octarm-vi", angles_deg=(90.0, 210.0, 330.0)) -> Robot:
-    """Three sections with DESIGN §4's example numbers for the base, tapering to the tip."""
+    """Three sections with ARCHITECTURE.md §4's example numbers for the base, tapering to the tip."""
     return Robot(
         name=name,
         sections=(
@@ -36,7 +35,7 @@ START = ((0.38, 1.2, 0.3), (0.33, 1.8, 2.1), (0.28, 2.5, -1.9))
 
 def self_motion(robot: Robot, start=START, swing: float = 0.5, duration: float = 1.0, waypoints: int = 41,
                 back: bool = True) -> list[dict]:
-    """Waypoints (DESIGN §5 form) of a tip-fixed swing of θ1 by ``swing`` rad (and back).
+    """Waypoints (ARCHITECTURE.md §5 form) of a tip-fixed swing of θ1 by ``swing`` rad (and back).
 
     The time law is ``θ1(t) = θ1₀ + swing · sin²(π t / T)`` (one way: ``sin²(π t / 2T)``); ``T`` is
     ``duration`` or longer when the actuator speed limit needs it.
@@ -68,14 +67,14 @@ def self_motion(robot: Robot, start=START, swing: float = 0.5, duration: float =
 
 
 def plan_document(robot: Robot, trajectory: list[dict]) -> dict:
-    """A planner-result-shaped document (DESIGN §5) around ``trajectory``."""
+    """A planner-result-shaped document (ARCHITECTURE.md §5) around ``trajectory``."""
     return {"id": "demo-self-motion", "status": "SUCCESS", "detail": "made by hardware.demo", "mode": "self_motion",
             "planner": "none", "robot": robot.name, "trajectory": trajectory,
             "metrics": {"duration": trajectory[-1]["t"] - trajectory[0]["t"]}}
 
 
 def robot_document(robot: Robot) -> dict:
-    """The ``trunkplan-robot/1`` mapping (DESIGN §4) of ``robot``, for writing a robot file."""
+    """The ``trunkplan-robot/1`` mapping (ARCHITECTURE.md §4) of ``robot``, for writing a robot file."""
     doc = {"format": "trunkplan-robot/1", "name": robot.name,
            "sections": [{"name": s.name, "length": [s.s_min, s.s_max], "max_curvature": s.kappa_max,
                          "radius": s.radius, "dead_length": s.dead_length} for s in robot.sections]}
@@ -103,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.dir)
     out.mkdir(parents=True, exist_ok=True)
     robot = example_robot()
-    header = ("# Demo robot written by `python -m hardware.demo` (OctArm-VI-like numbers, DESIGN §4).\n"
+    header = ("# Demo robot written by `python -m hardware.demo` (OctArm-VI-like numbers, ARCHITECTURE.md §4).\n"
               "# No actuators.calibration: hardware ASSUMES its default affine calibration (each section's\n"
               "# actuator length range mapped onto pressure_kpa). Measure one before driving hardware.\n")
     (out / f"{robot.name}.yaml").write_text(header + yaml.safe_dump(robot_document(robot), sort_keys=False))

@@ -11,7 +11,7 @@ from __future__ import annotations
 import threading
 import time
 
-from kinematics import Robot
+from trunkplan.kinematics import Robot
 
 from .controller import Controller, register_backend
 from .realtime import make_thread_realtime

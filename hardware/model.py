@@ -1,6 +1,6 @@
 """OctArm model: section postures -> bending actuator lengths -> commanded pressures.
 
-The length mapping is kinematics' (``l_i = s (1 − κ d cos(σ_i − φ))``, DESIGN §3). Pressures
+The length mapping is kinematics' (``l_i = s (1 − κ d cos(σ_i − φ))``, ARCHITECTURE.md §3). Pressures
 come from a per-actuator affine calibration ``p = offset + gain · l`` saturated to the robot's
 ``pressure_kpa`` range. A robot file may give the calibration (``actuators.calibration``, see
 :func:`calibration_from_mapping`); without one the default below is used.
@@ -17,8 +17,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
-
-from kinematics import Robot, actuator_lengths_from_sections, sections_from_actuator_lengths
+from trunkplan.kinematics import Robot, actuator_lengths_from_sections, sections_from_actuator_lengths
 
 from .errors import LimitViolation
 from .tolerances import LENGTH_SLACK, PRESSURE_SLACK, SPEED_REL

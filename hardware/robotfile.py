@@ -1,4 +1,4 @@
-"""A minimal reader of ``trunkplan-robot/1`` files (DESIGN §4) for the hardware commands.
+"""A minimal reader of ``trunkplan-robot/1`` files (ARCHITECTURE.md §4) for the hardware commands.
 
 hardware may not import planner, whose loader is the full one; this builds the same
 :class:`kinematics.Robot` from the fields hardware needs and names file and field on bad input.
@@ -10,8 +10,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import yaml
-
-from kinematics import ActuatorSpec, Robot, SectionSpec
+from trunkplan.kinematics import ActuatorSpec, Robot, SectionSpec
 
 FORMAT = "trunkplan-robot/1"
 

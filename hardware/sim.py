@@ -17,8 +17,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-from kinematics import Robot
+from trunkplan import locations
+from trunkplan.kinematics import Robot
 
 from .cliargs import add_sim_arguments
 from .realtime import make_thread_realtime
@@ -220,7 +220,7 @@ def run(args: argparse.Namespace) -> int:
     from .robotfile import RobotFileError, load_robot
 
     try:
-        robot = load_robot(args.robot)
+        robot = load_robot(args.robot or locations.robots_dir() / "octarm-vi.yaml")
         core = SimCore(robot, start_from_args(args), rate_hz=args.rate_hz, watchdog_s=args.watchdog_ms / 1e3,
                        tau=args.tau)
     except (RobotFileError, ValueError) as exc:

@@ -16,8 +16,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from kinematics import Robot
+from trunkplan.kinematics import Robot
 
 from .errors import LimitViolation, ProtocolError
 from .model import OctArmModel

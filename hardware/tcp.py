@@ -6,7 +6,7 @@ import contextlib
 import socket
 import threading
 
-from kinematics import Robot
+from trunkplan.kinematics import Robot
 
 from .controller import Controller, register_backend
 from .errors import ConnectionLost, ProtocolError

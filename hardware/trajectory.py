@@ -1,4 +1,4 @@
-"""Trajectories as the planner writes them (DESIGN §5) and their sampling at a control rate."""
+"""Trajectories as the planner writes them (ARCHITECTURE.md §5) and their sampling at a control rate."""
 
 from __future__ import annotations
 
@@ -62,7 +62,7 @@ def trajectory_from_waypoints(waypoints: Sequence[Mapping], where: str = "trajec
 
 
 def trajectory_from_plan(plan: Mapping, where: str = "plan") -> Trajectory:
-    """The trajectory of a planner result (DESIGN §5)."""
+    """The trajectory of a planner result (ARCHITECTURE.md §5)."""
     if not isinstance(plan, Mapping):
         raise ValueError(f"{where}: expected a JSON object, got {type(plan).__name__}")
     if plan.get("status", "SUCCESS") != "SUCCESS":

@@ -1,4 +1,4 @@
-"""Actuator space of a section (DESIGN §3, after Webster & Jones 2010).
+"""Actuator space of a section (ARCHITECTURE.md §3, after Webster & Jones 2010).
 
 The bending actuators of a section sit on a ring of radius d at angles σ_i. Their
 lengths are ``l_i = s (1 − κ d cos(σ_i − φ))``, which is linear in

@@ -140,7 +140,7 @@ def _solve_local(
     """(s, kappa, phi) of a section with dead piece ``dead_length`` whose end reaches (x, y, z).
 
     With d = 0 this is eqs. (1)-(3): φ = atan2(y, x), κ = 2ρ/(ρ² + z²), θ = 2·atan2(ρ, z)
-    (equal to eq. (3) without its branch). With a dead piece d (DESIGN §3, boundary
+    (equal to eq. (3) without its branch). With a dead piece d (ARCHITECTURE.md §3, boundary
     convention) the end satisfies ``tan(θ/2) = ρ/(z + d)`` and
     ``r = 1/κ = (ρ² + z² − d²)/(2ρ)``; when r < 0 the arc bends the other way
     (φ + π) and the dead piece swings back, with ``tan(θ/2) = ρ/(−(z + d))``.
@@ -195,7 +195,7 @@ def section_from_point(point, phi_hint: float | None = None, dead_length: float 
     point : array-like, shape (3,) — end of the section in its base frame [m]
     phi_hint : float, optional — φ to keep on the +z axis, where φ is free [rad]
     dead_length : float — a straight piece after the bending part [m]; ``point``
-        is then the end of that piece (DESIGN §3, boundary convention)
+        is then the end of that piece (ARCHITECTURE.md §3, boundary convention)
 
     Returns
     -------

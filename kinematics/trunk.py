@@ -145,7 +145,7 @@ def sections_from_endpoints(
     convention : ``"bending_ends"`` — the points are ends of the bending parts (the paper's
         convention, frame compensation ``p_next ← R(ω, −θ)(p_next − p_cur) − [0, 0, d_cur]``);
         ``"boundaries"`` — the points are section ends after the dead pieces (what the
-        endpoint solver produces), each solved with the closed form of DESIGN §3.
+        endpoint solver produces), each solved with the closed form of ARCHITECTURE.md §3.
     phi_hints : sequence of float or None, optional — φ kept by straight sections
 
     Returns

@@ -28,8 +28,7 @@ from dataclasses import asdict, dataclass
 
 import fcl
 import numpy as np
-
-from kinematics import Robot, Section
+from trunkplan.kinematics import Robot, Section
 
 from . import _kernels
 from .scene import Obstacle

@@ -55,7 +55,7 @@ def raise_validation(exc: ValidationError, source, prefix: str = "") -> None:
     first = errors[0]
     msg = first["msg"].removeprefix("Value error, ").removeprefix("Assertion failed, ")
     if first["type"] == "extra_forbidden":
-        msg = "unknown field (check the spelling; see DESIGN §4 for the format)"
+        msg = "unknown field (check the spelling; see docs/ARCHITECTURE.md §4 and the README for the format)"
     elif first["type"] == "missing":
         msg = "required field is missing"
     inp = first.get("input")

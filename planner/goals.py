@@ -20,8 +20,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-
-from kinematics import solve_chain_many
+from trunkplan.kinematics import solve_chain_many
 
 from .spaces import TrunkSpace, radii_from_normalized
 from .validity import Validity

@@ -29,8 +29,7 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
-
-from kinematics import Robot
+from trunkplan.kinematics import Robot
 
 from .files import SceneError
 from .robots import load_robot

@@ -1,4 +1,4 @@
-"""Planning a query (DESIGN §5): the four modes, start and goal checks, result and metrics.
+"""Planning a query (ARCHITECTURE.md §5): the four modes, start and goal checks, result and metrics.
 
 :func:`plan` is the one entry point used by the CLI and the HTTP API. A plan runs:
 
@@ -20,8 +20,13 @@ from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
-
-from kinematics import KinematicsError, Section, chain_redundancy_from_endpoints, forward, frames_from_sections
+from trunkplan.kinematics import (
+    KinematicsError,
+    Section,
+    chain_redundancy_from_endpoints,
+    forward,
+    frames_from_sections,
+)
 
 from . import goals as goal_sets
 from .objectives import Objective, tube_path_length
@@ -470,7 +475,7 @@ def plan(
 
     Returns
     -------
-    PlanResult — status, detail, trajectory and metrics (DESIGN §5)
+    PlanResult — status, detail, trajectory and metrics (ARCHITECTURE.md §5)
     """
     t0 = time.perf_counter()
     seed = query.seed if seed is None else seed

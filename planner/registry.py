@@ -1,4 +1,4 @@
-"""OMPL planners by name: a name → constructor registry (STYLE: not an if/elif chain)."""
+"""OMPL planners by name: a name → constructor registry."""
 
 from __future__ import annotations
 

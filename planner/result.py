@@ -1,4 +1,4 @@
-"""The planning result (DESIGN §5): one type, one JSON form for the CLI and the HTTP API."""
+"""The planning result (ARCHITECTURE.md §5): one type, one JSON form for the CLI and the HTTP API."""
 
 from __future__ import annotations
 
@@ -37,7 +37,7 @@ class Waypoint:
 
 @dataclass
 class PlanResult:
-    """Outcome of :func:`planner.plan`; ``to_json`` is the wire format of DESIGN §5."""
+    """Outcome of :func:`planner.plan`; ``to_json`` is the wire format of ARCHITECTURE.md §5."""
 
     status: str
     detail: str

@@ -1,35 +1,24 @@
-"""Robot files (``trunkplan-robot/1``, DESIGN §4) -> :class:`kinematics.Robot`.
+"""Robot files (``trunkplan-robot/1``, ARCHITECTURE.md §4) -> :class:`kinematics.Robot`.
 
-A robot is named (``octarm-vi`` -> ``ROBOTS_DIR/octarm-vi.yaml``), given as a path, or given
+A robot is named (``octarm-vi`` -> ``<robots folder>/octarm-vi.yaml``), given as a path, or given
 inline as a mapping inside a scene. The schema is validated with pydantic; the domain
 type stays the plain :class:`kinematics.Robot`.
 """
 
 from __future__ import annotations
 
-import os
 import re
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import Field, ValidationError, field_validator, model_validator
-
-from kinematics import ActuatorSpec, Robot, SectionSpec
+from trunkplan import locations
+from trunkplan.kinematics import ActuatorSpec, Robot, SectionSpec
 
 from .files import Finite, NonNegative, Positive, SceneError, Strict, raise_validation, read_yaml
 
 ROBOT_FORMAT = "trunkplan-robot/1"
-
-def _shipped_robots_dir() -> Path:
-    # A source checkout (or editable install) keeps scenes/ beside the packages; a plain
-    # `pip install .` does not, and then the working directory's scenes/robots is used.
-    here = Path(__file__).resolve().parents[1] / "scenes" / "robots"
-    return here if here.is_dir() else Path("scenes") / "robots"
-
-
-#: Shipped robots; ``TRUNKPLAN_ROBOTS_DIR`` overrides it for deployments.
-ROBOTS_DIR = Path(os.environ.get("TRUNKPLAN_ROBOTS_DIR") or _shipped_robots_dir())
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
@@ -140,8 +129,8 @@ def robot_from_mapping(data: Any, source: str | Path | None = None, prefix: str 
 
 
 def robot_names(robots_dir: str | Path | None = None) -> list[str]:
-    """Names of the robot files in ``robots_dir`` (default :data:`ROBOTS_DIR`)."""
-    d = Path(robots_dir) if robots_dir is not None else ROBOTS_DIR
+    """Names of the robot files in ``robots_dir`` (default :func:`trunkplan.locations.robots_dir`)."""
+    d = Path(robots_dir) if robots_dir is not None else locations.robots_dir()
     return sorted(p.stem for p in d.glob("*.yaml")) if d.is_dir() else []
 
 
@@ -151,7 +140,7 @@ def load_robot(path_or_name: str | Path, robots_dir: str | Path | None = None) -
     Parameters
     ----------
     path_or_name : str or Path — a ``.yaml`` path, or a name looked up as ``robots_dir/NAME.yaml``
-    robots_dir : str or Path, optional — where names are looked up (default :data:`ROBOTS_DIR`)
+    robots_dir : str or Path, optional — where names are looked up (default :func:`trunkplan.locations.robots_dir`)
 
     Raises
     ------
@@ -163,7 +152,7 @@ def load_robot(path_or_name: str | Path, robots_dir: str | Path | None = None) -
         path = p
     else:
         name = str(path_or_name)
-        d = Path(robots_dir) if robots_dir is not None else ROBOTS_DIR
+        d = Path(robots_dir) if robots_dir is not None else locations.robots_dir()
         path = d / f"{name}.yaml"
         if not _NAME.match(name) or not path.is_file():
             known = ", ".join(robot_names(d)) or "none"

@@ -1,4 +1,4 @@
-"""Scene files (``trunkplan-scene/1``, DESIGN §4): typed, validated scenes with obstacles and queries.
+"""Scene files (``trunkplan-scene/1``, ARCHITECTURE.md §4): typed, validated scenes with obstacles and queries.
 
 Convention of every scene: the world frame is the robot's base frame. The trunk is mounted
 at the origin and its first section starts along +z; obstacle poses are given in that frame
@@ -20,8 +20,7 @@ from typing import Any, Literal
 import numpy as np
 import trimesh
 from pydantic import Field, ValidationError, field_validator, model_validator
-
-from kinematics import Robot, Section
+from trunkplan.kinematics import Robot, Section
 
 from .files import Finite, NonNegative, Positive, SceneError, Strict, Vec3, raise_validation, read_yaml
 from .robots import load_robot, robot_from_mapping
@@ -161,7 +160,7 @@ class Expect:
 
 @dataclass(frozen=True)
 class Query:
-    """One planning request stored in a scene (DESIGN §4, §5)."""
+    """One planning request stored in a scene (ARCHITECTURE.md §4, §5)."""
 
     name: str
     mode: str
@@ -573,7 +572,7 @@ def save_scene(scene: Scene, path: str | Path, *, robot_by_name: bool = True) ->
 def query_from_mapping(data: Any, robot: Robot, source: str | Path | None = None) -> Query:
     """One query given on its own (e.g. an HTTP request body) for ``robot``.
 
-    ``data`` has the fields of a scene's query (DESIGN §4); ``name`` defaults to ``request``.
+    ``data`` has the fields of a scene's query (ARCHITECTURE.md §4); ``name`` defaults to ``request``.
     Raises :class:`SceneError` naming the field (without a ``queries[i]`` prefix).
     """
     if not isinstance(data, Mapping):

@@ -20,8 +20,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from kinematics import (
+from trunkplan.kinematics import (
     BatchSolution,
     KinematicsError,
     Robot,

@@ -1,4 +1,4 @@
-"""Time parameterization under actuator speed and acceleration limits (DESIGN §3 mapping).
+"""Time parameterization under actuator speed and acceleration limits (ARCHITECTURE.md §3 mapping).
 
 Each section's bending actuators have lengths ``l_i = s (1 − κ d cos(σ_i − φ))``
 (:func:`kinematics.actuator_lengths_from_sections`). The dense waypoints are mapped to
@@ -16,8 +16,7 @@ import logging
 import math
 
 import numpy as np
-
-from kinematics import Robot, actuator_lengths_from_sections
+from trunkplan.kinematics import Robot, actuator_lengths_from_sections
 
 #: Slack on the limits when checking the finite-difference rates of the result [-].
 RATE_SLACK = 1e-6

@@ -28,8 +28,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
-from kinematics import Robot
+from trunkplan.kinematics import Robot
 
 from . import _kernels
 

@@ -4,7 +4,7 @@ Beyond the schema, every stored query is checked for plausibility with the colli
 a query that expects SUCCESS must start from a valid posture, one that expects
 START_STATE_IN_COLLISION must start in contact, one that expects START_STATE_INVALID must start
 outside the limits. Running the queries themselves is the planner's job: pass a
-``run_query(scene, query) -> mapping`` (the result JSON of DESIGN §5) and its result is
+``run_query(scene, query) -> mapping`` (the result JSON of ARCHITECTURE.md §5) and its result is
 compared with the query's ``expect``.
 """
 
@@ -72,7 +72,7 @@ def start_problem(scene: Scene, query: Query, checker) -> str | None:
 
 
 def expectation_problems(expect: Expect | None, result: Mapping) -> list[str]:
-    """Differences between a planning result (DESIGN §5 JSON) and a query's expectations."""
+    """Differences between a planning result (ARCHITECTURE.md §5 JSON) and a query's expectations."""
     if expect is None:
         return []
     out = []

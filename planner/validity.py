@@ -13,8 +13,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
-from kinematics import BatchSolution
+from trunkplan.kinematics import BatchSolution
 
 from .spaces import TrunkSpace, backbones
 

@@ -10,10 +10,9 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-
-from planner.files import SceneError, read_yaml
-from planner.robots import load_robot, robot_names
-from planner.scene import Scene, load_scene, scene_from_mapping
+from trunkplan.planner.files import SceneError, read_yaml
+from trunkplan.planner.robots import load_robot, robot_names
+from trunkplan.planner.scene import Scene, load_scene, scene_from_mapping
 
 from .errors import Problem
 

@@ -13,7 +13,7 @@ import uuid
 from dataclasses import dataclass, field
 from typing import Any
 
-from kinematics import Robot
+from trunkplan.kinematics import Robot
 
 from .errors import Problem
 
@@ -93,10 +93,10 @@ class ControllerLink:
         return self.requested_url is None
 
     def open(self) -> None:
-        from hardware.controller import controller_from_url
+        from trunkplan.hardware.controller import controller_from_url
 
         if self.embedded and self.sim is None:
-            from hardware.sim import SimulatorThread
+            from trunkplan.hardware.sim import SimulatorThread
 
             self.sim = SimulatorThread(self.robot).start()
             self.url = self.sim.url
@@ -130,8 +130,8 @@ class ControllerLink:
                           headers={"Retry-After": "2"}) from None
 
     def start(self, plan: dict, robot: Robot, rate_hz: float) -> Execution:
-        from hardware.executor import Executor
-        from hardware.trajectory import trajectory_from_plan
+        from trunkplan.hardware.executor import Executor
+        from trunkplan.hardware.trajectory import trajectory_from_plan
 
         if plan["status"] != "SUCCESS" or not plan["trajectory"]:
             raise Problem(409, "NO_TRAJECTORY", f"plan_id: plan {plan['id']} has status {plan['status']} and no "

@@ -16,8 +16,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
-
-import kinematics
+from trunkplan import kinematics
 
 PROBLEM = "application/problem+json"
 log = logging.getLogger("trunkplan.service")

@@ -31,11 +31,10 @@ def _warm() -> None:
     import atexit
 
     import ompl  # noqa: F401  (imports are the slow part of a worker's first plan)
-
-    import planner.plan  # noqa: F401
-    from planner.collision import TrunkChecker
-    from planner.robots import load_robot, robot_names
-    from planner.scene import Obstacle
+    import trunkplan.planner.plan  # noqa: F401
+    from trunkplan.planner.collision import TrunkChecker
+    from trunkplan.planner.robots import load_robot, robot_names
+    from trunkplan.planner.scene import Obstacle
 
     names = robot_names()
     if names:  # compile (or load from numba's cache) the checker's kernels before the first plan
@@ -50,7 +49,7 @@ def _warm() -> None:
 
 
 def _scene_in_worker(ref: dict):
-    from planner.scene import load_scene, scene_from_mapping
+    from trunkplan.planner.scene import load_scene, scene_from_mapping
 
     if ref["kind"] == "file":
         path = Path(ref["path"])
@@ -69,11 +68,11 @@ def _scene_in_worker(ref: dict):
 
 def run_plan(ref: dict, query_doc: dict | None, query_name: str | None, overrides: dict, seed: int | None,
              attempts: int, objective: str | None) -> dict:
-    """Worker entry point: plan and return the DESIGN §5 result dict (never raises for planning failures)."""
+    """Worker entry point: plan and return the ARCHITECTURE.md §5 result dict (never raises for planning failures)."""
     import dataclasses
 
-    from planner.plan import checker_for, plan
-    from planner.scene import query_from_mapping
+    from trunkplan.planner.plan import checker_for, plan
+    from trunkplan.planner.scene import query_from_mapping
 
     scene = _scene_in_worker(ref)
     query = scene.query(query_name) if query_name else query_from_mapping(query_doc, scene.robot, "request")

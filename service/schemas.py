@@ -110,7 +110,7 @@ class SceneStored(SceneSummary):
 
 # ---------------------------------------------------------------- plans
 class PlanGoal(BaseModel):
-    """One goal form (DESIGN §4): tip + tolerance, path + tolerance, redundancy or section_end."""
+    """One goal form (ARCHITECTURE.md §4): tip + tolerance, path + tolerance, redundancy or section_end."""
 
     model_config = ConfigDict(extra="allow")
 

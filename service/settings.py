@@ -7,12 +7,11 @@ from pathlib import Path
 
 from pydantic import Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
+from trunkplan import locations
 
 
 def _default_scenes_dir() -> Path:
-    # A clone's scenes/ folder (next to the packages) when present, else ./scenes.
-    here = Path(__file__).resolve().parent.parent / "scenes"
-    return here if here.is_dir() else Path("scenes")
+    return locations.scenes_dir()
 
 
 class Settings(BaseSettings):

@@ -1,8 +1,7 @@
 """Shared generators for kinematics tests."""
 
 import numpy as np
-
-from kinematics import Section
+from trunkplan.kinematics import Section
 
 TWO_PI = 2 * np.pi
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from benchmarks import collision
+from trunkplan.benchmarks import collision
 
 
 def test_quick_benchmark_json(tmp_path, capsys):

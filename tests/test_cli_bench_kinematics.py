@@ -6,7 +6,7 @@ import sys
 def test_bench_kinematics_quick_writes_json(tmp_path):
     out = tmp_path / "k.json"
     proc = subprocess.run(
-        [sys.executable, "-m", "service.cli", "bench", "kinematics", "--quick", "--json", "--out", str(out)],
+        [sys.executable, "-m", "trunkplan.cli", "bench", "kinematics", "--quick", "--json", "--out", str(out)],
         capture_output=True, text=True, timeout=300,
     )
     assert proc.returncode == 0, proc.stderr
@@ -23,6 +23,6 @@ def test_bench_kinematics_quick_writes_json(tmp_path):
 
 
 def test_cli_rejects_unknown_command():
-    proc = subprocess.run([sys.executable, "-m", "service.cli", "frobnicate"], capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, "-m", "trunkplan.cli", "frobnicate"], capture_output=True, text=True)
     assert proc.returncode == 2
     assert "invalid choice" in proc.stderr

@@ -6,8 +6,7 @@ import json
 from pathlib import Path
 
 import yaml
-
-from service.cli import main
+from trunkplan.cli import main
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 STRAIGHT = '[{"s":0.38,"kappa":0,"phi":0},{"s":0.35,"kappa":0,"phi":0},{"s":0.33,"kappa":0,"phi":0}]'

@@ -7,13 +7,12 @@ import math
 import numpy as np
 import pytest
 import trimesh
-
-import kinematics as K
-from kinematics import ActuatorSpec, Robot, SectionSpec
-from planner.collision import TrunkChecker
-from planner.robots import load_robot
-from planner.scene import Obstacle, quaternion_from_rotation
-from planner.tube import Tube
+from trunkplan import kinematics as K
+from trunkplan.kinematics import ActuatorSpec, Robot, SectionSpec
+from trunkplan.planner.collision import TrunkChecker
+from trunkplan.planner.robots import load_robot
+from trunkplan.planner.scene import Obstacle, quaternion_from_rotation
+from trunkplan.planner.tube import Tube
 
 IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
 

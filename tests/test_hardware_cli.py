@@ -7,10 +7,9 @@ import subprocess
 import sys
 
 import pytest
-
-from benchmarks import streaming
-from hardware.demo import main as write_demo
-from service.cli import main as cli
+from trunkplan.benchmarks import streaming
+from trunkplan.cli import main as cli
+from trunkplan.hardware.demo import main as write_demo
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +48,7 @@ def test_execute_default_robot_path_and_human_output(capsys, demo, tmp_path, mon
 
 def test_execute_against_controller_sim_process(capsys, demo):
     robot, plan = demo
-    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "controller-sim", "--port", "0", "--robot",
+    proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "controller-sim", "--port", "0", "--robot",
                              str(robot), "--start-plan", str(plan), "--realtime-priority", "10"],
                             stdout=subprocess.PIPE, text=True)
     try:
@@ -78,7 +77,7 @@ def test_execute_handshake_failure(capsys, demo, tmp_path):
     robot, plan = demo
     other = tmp_path / "other.yaml"
     other.write_text(robot.read_text().replace("name: octarm-vi", "name: octarm-vii"))
-    proc = subprocess.Popen([sys.executable, "-m", "hardware.sim", "--port", "0", "--robot", str(other)],
+    proc = subprocess.Popen([sys.executable, "-m", "trunkplan.hardware.sim", "--port", "0", "--robot", str(other)],
                             stdout=subprocess.PIPE, text=True)
     try:
         url = proc.stdout.readline().strip().rsplit(" ", 1)[1]

@@ -9,16 +9,15 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-
-from hardware.controller import BACKENDS, Controller, controller_from_url
-from hardware.demo import START, example_robot, self_motion
-from hardware.errors import ConnectionLost, ControllerFault, HandshakeError, LimitViolation, WatchdogTimeout
-from hardware.executor import Code, ExecutionConfig, Executor, Status
-from hardware.model import OctArmModel
-from hardware.protocol import ControllerState
-from hardware.sim import SimulatorThread
-from hardware.simcore import SimCore
-from kinematics import ActuatorSpec, Robot, forward
+from trunkplan.hardware.controller import BACKENDS, Controller, controller_from_url
+from trunkplan.hardware.demo import START, example_robot, self_motion
+from trunkplan.hardware.errors import ConnectionLost, ControllerFault, HandshakeError, LimitViolation, WatchdogTimeout
+from trunkplan.hardware.executor import Code, ExecutionConfig, Executor, Status
+from trunkplan.hardware.model import OctArmModel
+from trunkplan.hardware.protocol import ControllerState
+from trunkplan.hardware.sim import SimulatorThread
+from trunkplan.hardware.simcore import SimCore
+from trunkplan.kinematics import ActuatorSpec, Robot, forward
 
 ROBOT = example_robot()
 START_Q = np.array(START)

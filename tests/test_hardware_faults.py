@@ -17,12 +17,11 @@ import time
 import numpy as np
 import pytest
 import yaml
-
-from hardware.controller import controller_from_url
-from hardware.demo import START, example_robot, robot_document, self_motion
-from hardware.executor import Code, Executor, Status
-from hardware.protocol import Fault, FrameDecoder, Hello, Hold, Setpoint, encode
-from hardware.sim import SimulatorThread
+from trunkplan.hardware.controller import controller_from_url
+from trunkplan.hardware.demo import START, example_robot, robot_document, self_motion
+from trunkplan.hardware.executor import Code, Executor, Status
+from trunkplan.hardware.protocol import Fault, FrameDecoder, Hello, Hold, Setpoint, encode
+from trunkplan.hardware.sim import SimulatorThread
 
 ROBOT = example_robot()
 START_Q = np.array(START)
@@ -40,7 +39,8 @@ def robot_file(tmp_path) -> str:
 def sim_process(tmp_path):
     """``python -m hardware.sim`` on a free port, started at the trajectory's first posture."""
     start = json.dumps([q for q in TRAJ[0]["sections"]])
-    proc = subprocess.Popen([sys.executable, "-m", "hardware.sim", "--robot", robot_file(tmp_path), "--port", "0",
+    proc = subprocess.Popen([sys.executable, "-m", "trunkplan.hardware.sim", "--robot", robot_file(tmp_path),
+                             "--port", "0",
                              "--start", start, "--realtime-priority", "10"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     line = proc.stdout.readline()
@@ -171,7 +171,7 @@ def fault_of(client: Raw) -> str:
 
 def valid_setpoint() -> Setpoint:
     model = example_robot()
-    from hardware.model import OctArmModel
+    from trunkplan.hardware.model import OctArmModel
 
     m = OctArmModel(model)
     q = START_Q.copy()
@@ -273,7 +273,7 @@ def watchdog_case(sim: SimulatorThread) -> None:
     c.hello()
     far = START_Q.copy()
     far[:, 0] += 0.03
-    from hardware.model import OctArmModel
+    from trunkplan.hardware.model import OctArmModel
 
     m = OctArmModel(ROBOT)
     c.send(Setpoint(m.pressures_from_lengths(m.lengths_from_sections(far))))

@@ -7,12 +7,11 @@ import math
 import numpy as np
 import pytest
 import yaml
-
-from hardware.demo import example_robot
-from hardware.errors import LimitViolation
-from hardware.model import OctArmModel
-from hardware.robotfile import RobotFileError, load_robot
-from kinematics import ActuatorSpec, Robot, SectionSpec
+from trunkplan.hardware.demo import example_robot
+from trunkplan.hardware.errors import LimitViolation
+from trunkplan.hardware.model import OctArmModel
+from trunkplan.hardware.robotfile import RobotFileError, load_robot
+from trunkplan.kinematics import ActuatorSpec, Robot, SectionSpec
 
 LAYOUTS = [(90, 210, 330), (0, 120, 240), (0, 90, 180, 270), (10, 100, 250)]
 

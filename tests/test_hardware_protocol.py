@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from hardware.errors import ProtocolError
-from hardware.protocol import (
+from trunkplan.hardware.errors import ProtocolError
+from trunkplan.hardware.protocol import (
     MAX_LENGTH,
     ControllerState,
     Fault,

@@ -2,8 +2,7 @@ import math
 
 import numpy as np
 import pytest
-
-from kinematics import (
+from trunkplan.kinematics import (
     Section,
     SectionLimits,
     UnreachableError,
@@ -107,7 +106,7 @@ def test_out_of_bounds_entries_are_masked_not_raised():
 def test_chain_many_equals_single(rng, n):
     links = rng.uniform(0.2, 0.4, n)
     tips = np.tile([0.05, 0.02, 0.6 * links.sum()], (6, 1)) + rng.uniform(-0.02, 0.02, (6, 3))
-    from kinematics import chain_radius_bounds
+    from trunkplan.kinematics import chain_radius_bounds
 
     radii = np.empty((6, max(n - 2, 0)))
     for b in range(6):

@@ -2,8 +2,7 @@ import math
 
 import numpy as np
 import pytest
-
-from kinematics import (
+from trunkplan.kinematics import (
     RedundancyOutOfBounds,
     UnreachableError,
     chain_endpoints_from_redundancy,

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-
-from kinematics import (
+from tests.kin_helpers import same_section
+from trunkplan.kinematics import (
     Section,
     SectionLimits,
     UnreachableError,
@@ -14,8 +14,7 @@ from kinematics import (
     section_from_point,
     tip_from_section,
 )
-from kinematics.batch import rotations_from_sections
-from tests.kin_helpers import same_section
+from trunkplan.kinematics.batch import rotations_from_sections
 
 angles = st.floats(-math.pi, math.pi)
 lengths = st.floats(0.05, 2.0)

@@ -2,8 +2,8 @@ import math
 
 import numpy as np
 import pytest
-
-from kinematics import (
+from tests.kin_helpers import same_section
+from trunkplan.kinematics import (
     Section,
     SectionLimits,
     actuator_lengths,
@@ -14,7 +14,6 @@ from kinematics import (
     sections_from_actuator_lengths,
     solve,
 )
-from tests.kin_helpers import same_section
 
 LIMITS = [SectionLimits(0.30, 0.45, 4.5), SectionLimits(0.25, 0.40, 6.0), SectionLimits(0.20, 0.35, 8.0)]
 

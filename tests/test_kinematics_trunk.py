@@ -1,9 +1,8 @@
 import numpy as np
 import pytest
-
-from kinematics import Section, base2tip, forward, sections_from_endpoints
-from kinematics.batch import frames_from_sections
 from tests.kin_helpers import random_sections, same_section
+from trunkplan.kinematics import Section, base2tip, forward, sections_from_endpoints
+from trunkplan.kinematics.batch import frames_from_sections
 
 
 def test_forward_composes_section_transforms(rng):

@@ -7,10 +7,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from planner.collision import TrunkChecker
-from planner.moveit_scene import load_moveit_scene, moveit_from_scene, scene_from_moveit
-from planner.scene import SceneError, load_scene, save_scene
+from trunkplan.planner.collision import TrunkChecker
+from trunkplan.planner.moveit_scene import load_moveit_scene, moveit_from_scene, scene_from_moveit
+from trunkplan.planner.scene import SceneError, load_scene, save_scene
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 

@@ -14,14 +14,13 @@ import time
 import numpy as np
 import pytest
 from _planner_common import STRAIGHT, box, max_backbone_step, octarm_scene, query, sections_of, sphere
-
-from kinematics import Section, forward
-from planner.collision import TrunkChecker
-from planner.plan import plan
-from planner.registry import available
-from planner.scene import PathGoal, RedundancyGoal, SectionEndGoal, TipGoal
-from planner.spaces import Polyline
-from planner.timing import actuator_paths, finite_rates
+from trunkplan.kinematics import Section, forward
+from trunkplan.planner.collision import TrunkChecker
+from trunkplan.planner.plan import plan
+from trunkplan.planner.registry import available
+from trunkplan.planner.scene import PathGoal, RedundancyGoal, SectionEndGoal, TipGoal
+from trunkplan.planner.spaces import Polyline
+from trunkplan.planner.timing import actuator_paths, finite_rates
 
 BALL = sphere("ball", (0.12, 0.0, 0.55), 0.03)
 
@@ -130,9 +129,9 @@ def test_posture_maximizes_clearance():
     assert checker.check(secs).valid
     np.testing.assert_allclose(forward(secs, scene.robot.dead_lengths).tip, (0.35, 0.05, 0.85), atol=1e-9)
     # better than a typical valid posture of the same tip (the median of the goal samples)
-    from planner.goals import tip_sampler
-    from planner.spaces import TrunkSpace
-    from planner.validity import Validity
+    from trunkplan.planner.goals import tip_sampler
+    from trunkplan.planner.spaces import TrunkSpace
+    from trunkplan.planner.validity import Validity
 
     space = TrunkSpace(scene.robot, tip=np.array([0.35, 0.05, 0.85]))
     validity = Validity(space, checker)
@@ -237,7 +236,7 @@ def test_parallel_attempts_return_the_best():
 
 
 def test_objectives_steer_the_posture():
-    from planner.objectives import bending
+    from trunkplan.planner.objectives import bending
 
     scene = octarm_scene(box("wall", (0.25, 0.0, 0.6), (0.05, 0.6, 0.3)))
     q = query("posture", TipGoal((0.35, 0.05, 0.85), 1e-3), start=None)

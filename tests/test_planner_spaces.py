@@ -6,10 +6,9 @@ import math
 
 import numpy as np
 import pytest
-
-from kinematics import Section, chain_radius_bounds, forward, solve_chain
-from planner.robots import load_robot
-from planner.spaces import Polyline, TrunkSpace, backbones, chord_bounds, radii_from_normalized
+from trunkplan.kinematics import Section, chain_radius_bounds, forward, solve_chain
+from trunkplan.planner.robots import load_robot
+from trunkplan.planner.spaces import Polyline, TrunkSpace, backbones, chord_bounds, radii_from_normalized
 
 ROBOTS = ("duo-trunk", "octarm-vi", "quad-trunk")
 

@@ -5,9 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from ruckig import InputParameter, Ruckig, Trajectory
-
-from planner.robots import load_robot
-from planner.timing import actuator_paths, finite_rates, time_parameterize
+from trunkplan.planner.robots import load_robot
+from trunkplan.planner.timing import actuator_paths, finite_rates, time_parameterize
 
 
 def _ruckig_duration(start, goal, vmax, amax) -> float:
@@ -60,7 +59,7 @@ def test_single_waypoint_and_standstill():
 
 
 def test_fallback_trapezoid_matches_closed_form():
-    from planner.timing import _trapezoid_times
+    from trunkplan.planner.timing import _trapezoid_times
 
     L = np.linspace(0.0, 0.1, 50)[:, None] * np.ones((1, 3))
     t = _trapezoid_times(L, 0.1, 0.5)

@@ -5,11 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from _planner_common import STRAIGHT, octarm_scene, sphere
-
-from kinematics import Section, forward
-from planner.collision import TrunkChecker
-from planner.spaces import TrunkSpace, backbones
-from planner.validity import Validity
+from trunkplan.kinematics import Section, forward
+from trunkplan.planner.collision import TrunkChecker
+from trunkplan.planner.spaces import TrunkSpace, backbones
+from trunkplan.planner.validity import Validity
 
 
 def _space_and_validity(*obstacles, resolution=0.01):
@@ -70,7 +69,7 @@ def test_states_rejects_out_of_limit_states():
 
 @pytest.mark.parametrize("monotone", [True, False])
 def test_follow_motions_must_not_go_back(monotone):
-    from planner.spaces import Polyline
+    from trunkplan.planner.spaces import Polyline
 
     scene = octarm_scene()
     path = Polyline(np.array([[0.0, 0.0, 1.095], [0.0, 0.0, 0.95]]))

@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 import trimesh
 import yaml
-
-from planner.robots import load_robot, robot_from_mapping
-from planner.scene import (
+from trunkplan.planner.robots import load_robot, robot_from_mapping
+from trunkplan.planner.scene import (
     PathGoal,
     RedundancyGoal,
     SceneError,
@@ -201,7 +200,7 @@ def test_robot_file_errors(tmp_path):
 
 
 def test_save_and_reload_every_shipped_scene(tmp_path):
-    from planner.scene import save_scene
+    from trunkplan.planner.scene import save_scene
 
     for f in sorted(SCENES.glob("*.yaml")):
         scene = load_scene(f)

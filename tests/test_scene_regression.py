@@ -12,11 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from _planner_common import max_backbone_step, sections_of
-
-from kinematics import forward
-from planner.collision import TrunkChecker
-from planner.plan import plan
-from planner.scene import load_scene
+from trunkplan.kinematics import forward
+from trunkplan.planner.collision import TrunkChecker
+from trunkplan.planner.plan import plan
+from trunkplan.planner.scene import load_scene
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 CASES = [(f, q.name) for f in sorted(SCENES.glob("*.yaml")) for q in load_scene(f).queries]

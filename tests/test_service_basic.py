@@ -8,10 +8,9 @@ import numpy as np
 import pytest
 import yaml
 from fastapi.testclient import TestClient
-
-import kinematics
-from service.app import create_app
-from service.settings import Settings
+from trunkplan import kinematics
+from trunkplan.service.app import create_app
+from trunkplan.service.settings import Settings
 
 ROOT = Path(__file__).resolve().parents[1]
 GOAL = {"tip": [0.1, 0.05, 0.8], "links": [0.36, 0.31, 0.27], "r1": 0.626, "theta1": -3.0, "theta2": -3.0}

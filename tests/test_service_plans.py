@@ -8,11 +8,10 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
-
-import kinematics
-from service.app import create_app
-from service.settings import Settings
 from tests.test_service_basic import ROOT, assert_problem
+from trunkplan import kinematics
+from trunkplan.service.app import create_app
+from trunkplan.service.settings import Settings
 
 SCENE = {
     "format": "trunkplan-scene/1",

@@ -14,9 +14,8 @@ from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, settings
 from schemathesis import GenerationMode
 from schemathesis.specs.openapi.checks import positive_data_acceptance
-
-from service.app import create_app
-from service.settings import Settings
+from trunkplan.service.app import create_app
+from trunkplan.service.settings import Settings
 
 ROOT = Path(__file__).resolve().parents[1]
 _tmp = Path(tempfile.mkdtemp(prefix="trunkplan-st-"))

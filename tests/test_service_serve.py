@@ -17,7 +17,7 @@ def _free_port():
 
 def test_serve_binds_loopback_and_answers():
     port = _free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--port", str(port), "--workers", "1"],
+    proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "serve", "--port", str(port), "--workers", "1"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 60
@@ -46,7 +46,7 @@ def test_serve_binds_loopback_and_answers():
 
 def test_serve_refuses_public_host_without_token():
     env = {k: v for k, v in os.environ.items() if k != "TRUNKPLAN_API_TOKEN"}
-    proc = subprocess.run([sys.executable, "-m", "service.cli", "serve", "--host", "0.0.0.0"], capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "trunkplan.cli", "serve", "--host", "0.0.0.0"], capture_output=True,
                           text=True, timeout=60, env=env)
     assert proc.returncode == 2
     assert "TRUNKPLAN_API_TOKEN" in proc.stderr

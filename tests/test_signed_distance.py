@@ -7,9 +7,8 @@ import time
 import fcl
 import numpy as np
 import pytest
-
-from planner.scene import rotation_from_quaternion
-from planner.signed_distance import capsule_signed_distance
+from trunkplan.planner.scene import rotation_from_quaternion
+from trunkplan.planner.signed_distance import capsule_signed_distance
 
 SHAPES = {
     "sphere": ((0.08,), lambda d: fcl.Sphere(*d)),
@@ -84,9 +83,9 @@ def test_checker_reports_depth_for_a_sphere_on_the_tube_axis():
 
     code = """
 import numpy as np
-from planner.robots import load_robot
-from planner.scene import Obstacle
-from planner.collision import TrunkChecker
+from trunkplan.planner.robots import load_robot
+from trunkplan.planner.scene import Obstacle
+from trunkplan.planner.collision import TrunkChecker
 robot = load_robot("octarm-vi")
 ball = Obstacle("ball", "sphere", (0.03,), np.array([0.0, 0.0, 0.2]), np.array([0.0, 0.0, 0.0, 1.0]))
 res = TrunkChecker(robot, [ball]).check([(0.375, 0.0, 0.0), (0.35, 0.0, 0.0), (0.33, 0.0, 0.0)])

@@ -4,12 +4,11 @@ import math
 
 import numpy as np
 import pytest
-
-from kinematics import UnreachableError, forward, r1_bounds, solve
-from planner.robots import load_robot
-from service.view.geometry import posture_geometry, section_violations, straight_posture, tube_mesh
-from service.view.operator import Operator, link_range
 from tests.view_helpers import BENT
+from trunkplan.kinematics import UnreachableError, forward, r1_bounds, solve
+from trunkplan.planner.robots import load_robot
+from trunkplan.viewer.geometry import posture_geometry, section_violations, straight_posture, tube_mesh
+from trunkplan.viewer.operator import Operator, link_range
 
 
 @pytest.fixture(scope="module")

@@ -1,14 +1,13 @@
-"""Plan and posture inputs of view/render: the DESIGN §5 format, and errors that name file and field."""
+"""Plan and posture inputs of view/render: the ARCHITECTURE.md §5 format, and errors that name file and field."""
 
 import json
 
 import numpy as np
 import pytest
-
-from kinematics import forward
-from planner.robots import load_robot
-from service.view.inputs import InputError, load_plan, parse_posture, pick_query
 from tests.view_helpers import BENT, scene, self_motion_plan, write_plan
+from trunkplan.kinematics import forward
+from trunkplan.planner.robots import load_robot
+from trunkplan.viewer.inputs import InputError, load_plan, parse_posture, pick_query
 
 
 @pytest.fixture(scope="module")

@@ -8,14 +8,13 @@ import numpy as np
 import pytest
 from mpl_toolkits.mplot3d import proj3d
 from PIL import Image
-
-from kinematics import forward
-from planner.collision import TrunkChecker
-from planner.scene import load_scene
-from service.cli import main
-from service.view.geometry import COLLISION_COLOR, posture_geometry
-from service.view.render import Picture, render_figure, section_rgb
 from tests.view_helpers import BENT, write_plan, write_scene
+from trunkplan.cli import main
+from trunkplan.kinematics import forward
+from trunkplan.planner.collision import TrunkChecker
+from trunkplan.planner.scene import load_scene
+from trunkplan.viewer.geometry import COLLISION_COLOR, posture_geometry
+from trunkplan.viewer.render import Picture, render_figure, section_rgb
 
 SCENES = Path(__file__).resolve().parent.parent / "scenes"
 

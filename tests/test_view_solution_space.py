@@ -4,11 +4,11 @@ import math
 
 import numpy as np
 import pytest
-
-from kinematics import forward, r1_bounds, solve
-from planner.collision import TrunkChecker
-from service.view.operator import Operator
-from service.view.solution_space import (
+from tests.view_helpers import BENT, scene
+from trunkplan.kinematics import forward, r1_bounds, solve
+from trunkplan.planner.collision import TrunkChecker
+from trunkplan.viewer.operator import Operator
+from trunkplan.viewer.solution_space import (
     COLLISION,
     LIMITS,
     NO_IK,
@@ -16,7 +16,6 @@ from service.view.solution_space import (
     sample_solution_space,
     slice_positions,
 )
-from tests.view_helpers import BENT, scene
 
 
 @pytest.fixture(scope="module")

@@ -13,14 +13,13 @@ import numpy as np
 import pytest
 import viser
 import zstandard
-from websockets.sync.client import connect
-
-from kinematics import forward
-from service.view.geometry import COLLISION_COLOR, OBSTACLE_COLOR, posture_geometry, section_color, tube_mesh
-from service.view.inputs import load_plan
-from service.view.operator import Operator
-from service.view.viewer import AROUND, SAMPLES, Viewer
 from tests.view_helpers import BENT, scene, write_plan, write_scene
+from trunkplan.kinematics import forward
+from trunkplan.viewer.geometry import COLLISION_COLOR, OBSTACLE_COLOR, posture_geometry, section_color, tube_mesh
+from trunkplan.viewer.inputs import load_plan
+from trunkplan.viewer.operator import Operator
+from trunkplan.viewer.viewer import AROUND, SAMPLES, Viewer
+from websockets.sync.client import connect
 
 
 @pytest.fixture(scope="module")
@@ -124,8 +123,8 @@ def test_collision_and_limit_violations_are_highlighted(viewer):
     mid = curve.points[4] + 0.07 * curve.frames[4][:, 0]  # off the axis: fcl's signed distance can stall on it
     ball = viewer.scene.obstacle("ball")
     hit = np.array(BENT)
-    from planner.collision import TrunkChecker
-    from planner.scene import Obstacle
+    from trunkplan.planner.collision import TrunkChecker
+    from trunkplan.planner.scene import Obstacle
 
     moved = Obstacle("ball", "sphere", ball.dims, mid, ball.orientation)
     checker = viewer.checker
@@ -165,7 +164,7 @@ def test_timeline_plays_the_plan(viewer):
 
 def test_plan_button_without_planner_says_so(tmp_path, monkeypatch):
     # an installation without planner.plan: a None entry makes its import fail as a missing module would
-    monkeypatch.setitem(sys.modules, "planner.plan", None)
+    monkeypatch.setitem(sys.modules, "trunkplan.planner.plan", None)
     with Viewer(scene(tmp_path), port=0) as v:
         msg = v.plan_query("hold-tip", seed=0)
         assert msg.startswith("the planner is not available in this installation")
@@ -200,7 +199,7 @@ def test_plan_button_plans_a_query(tmp_path):
 def test_view_cli_prints_url_serves_and_stops_on_a_signal(tmp_path, sig):
     path = write_scene(tmp_path)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "view", str(path), "--port", "0"],
+    proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "view", str(path), "--port", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         line = proc.stdout.readline()
@@ -216,7 +215,7 @@ def test_view_cli_prints_url_serves_and_stops_on_a_signal(tmp_path, sig):
 
 
 def test_view_cli_bad_input_exits_2(tmp_path, capsys):
-    from service.cli import main
+    from trunkplan.cli import main
 
     path = write_scene(tmp_path)
     assert main(["view", str(path), "--plan", str(tmp_path / "none.json")]) == 2

@@ -7,9 +7,8 @@ import math
 from pathlib import Path
 
 import numpy as np
-
-from planner.scene import load_scene
-from service.view.operator import Operator
+from trunkplan.planner.scene import load_scene
+from trunkplan.viewer.operator import Operator
 
 #: A bent octarm-vi posture clear of the obstacles of :func:`write_scene`; its tip goal's solution
 #: space has valid, colliding (the ball) and out-of-limit postures.
@@ -46,7 +45,7 @@ def scene(folder: Path):
 
 
 def self_motion_plan(robot, start=BENT, steps: int = 11, dt: float = 0.1) -> dict:
-    """A DESIGN §5 plan made from kinematics: θ1 swept by π/2 with the tip held."""
+    """A ARCHITECTURE.md §5 plan made from kinematics: θ1 swept by π/2 with the tip held."""
     op = Operator(robot, start)
     t1, t2 = op.dihedrals
     waypoints = []

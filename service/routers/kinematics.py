@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 from fastapi import APIRouter
-
-import kinematics
+from trunkplan import kinematics
 
 from ..schemas import (
     EndpointsRequest,
@@ -37,7 +36,7 @@ def forward(req: ForwardRequest) -> ForwardResponse:
 
 @router.post("/inverse", response_model=SectionsResponse, responses=PROBLEMS)
 def inverse(req: InverseRequest) -> SectionsResponse:
-    """Sections through given endpoints (paper §III; ``boundaries`` per DESIGN §3)."""
+    """Sections through given endpoints (paper §III; ``boundaries`` per ARCHITECTURE.md §3)."""
     secs = kinematics.sections_from_endpoints(req.endpoints, req.dead_lengths, req.convention, req.phi_hints)
     return SectionsResponse(sections=_sections(secs))
 

@@ -9,10 +9,9 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import StreamingResponse
-
-from planner.files import SceneError
-from planner.registry import PLANNERS
-from planner.scene import query_from_mapping
+from trunkplan.planner.files import SceneError
+from trunkplan.planner.registry import PLANNERS
+from trunkplan.planner.scene import query_from_mapping
 
 from ..catalog import Catalog, scene_problem
 from ..deps import get_app_settings, get_catalog
@@ -84,7 +83,7 @@ def _query(req: PlanRequest, scene, request: Request):
 
 
 def _query_document(query) -> dict:
-    from planner.scene import _goal_mapping
+    from trunkplan.planner.scene import _goal_mapping
 
     doc = {"mode": query.mode, "goal": _goal_mapping(query.goal), "planner": query.planner,
            "time_limit": query.time_limit}
@@ -139,8 +138,8 @@ def get_plan(plan_id: str, request: Request):
 def stream_setpoints(plan_id: str, request: Request,
                      rate_hz: Annotated[float, Query(ge=1.0, le=1000.0, allow_inf_nan=False)] = 100.0):
     """The plan sampled at ``rate_hz``: time, actuator lengths [m] and pressures [kPa] per section."""
-    from hardware.model import OctArmModel
-    from hardware.trajectory import sample_lengths, trajectory_from_plan
+    from trunkplan.hardware.model import OctArmModel
+    from trunkplan.hardware.trajectory import sample_lengths, trajectory_from_plan
 
     entry = request.app.state.plans.get(plan_id)
     plan, robot = entry["plan"], entry["robot"]

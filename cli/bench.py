@@ -10,11 +10,11 @@ NAMES = ("kinematics", "collision", "planning", "streaming", "service")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    available = [n for n in NAMES if importlib.util.find_spec(f"benchmarks.{n}") is not None]
+    available = [n for n in NAMES if importlib.util.find_spec(f"trunkplan.benchmarks.{n}") is not None]
     parser.add_argument("name", choices=available, help="which benchmark")
     parser.add_argument("rest", nargs=argparse.REMAINDER, help="options passed to the benchmark (see NAME --help)")
 
 
 def run(args: argparse.Namespace) -> int:
-    module = importlib.import_module(f"benchmarks.{args.name}")
+    module = importlib.import_module(f"trunkplan.benchmarks.{args.name}")
     return module.main(args.rest)

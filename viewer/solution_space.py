@@ -13,8 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from kinematics import Robot, r1_bounds, solve_many
+from trunkplan.kinematics import Robot, r1_bounds, solve_many
 
 from ..progress import progress
 

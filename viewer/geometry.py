@@ -2,7 +2,7 @@
 
 Everything here is computed from :mod:`kinematics` (forward kinematics of the constant-curvature
 arcs, evaluated exactly at each sample, frames included) and the scene's obstacle meshes, so
-both front ends draw the same geometry. World frame = the robot's base frame (DESIGN §2).
+both front ends draw the same geometry. World frame = the robot's base frame (ARCHITECTURE.md §2).
 """
 
 from __future__ import annotations
@@ -11,8 +11,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-
-from kinematics import Robot, Section, frames_from_sections, rotations_from_sections, tips_from_sections
+from trunkplan.kinematics import Robot, Section, frames_from_sections, rotations_from_sections, tips_from_sections
 
 #: Distinct section colours, base first (RGB 0–255): blue, green, purple, cyan, brown, olive. None
 #: of them is near the red, yellow and orange that mark collisions, limit violations and goals.
@@ -125,7 +124,7 @@ def tube_mesh(curve: SectionCurve, around: int = 16, caps: bool = True) -> tuple
     """A closed tube of ``curve.radius`` around the curve: vertices (m·around [+2], 3), faces (F, 3).
 
     Rings are built in each sample's own frame, so the tube follows the arc exactly and never
-    twists (the frames have no twist by the convention of DESIGN §2).
+    twists (the frames have no twist by the convention of ARCHITECTURE.md §2).
     """
     m = len(curve.points)
     a = np.linspace(0.0, 2.0 * np.pi, around, endpoint=False)

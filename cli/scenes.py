@@ -19,14 +19,15 @@ import json
 import sys
 from pathlib import Path
 
-DEFAULT_DIR = Path(__file__).resolve().parents[2] / "scenes"
+from trunkplan import locations
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="action", required=True, metavar="ACTION")
     p = sub.add_parser("check", help="validate robot and scene files and run their queries",
                        description="validate robot and scene files and run their queries")
-    p.add_argument("dir", nargs="?", default=None, help=f"folder of scene files (default {DEFAULT_DIR})")
+    p.add_argument("dir", nargs="?", default=None, 
+                   help="folder of scene files (default: the shipped scenes or $TRUNKPLAN_SCENES_DIR)")
     p.add_argument("--json", action="store_true", help="print one JSON report on stdout and nothing else")
     p.add_argument("--no-plan", action="store_true", help="validate only; do not run the queries")
     imp = sub.add_parser("import", help="convert a MoveIt .scene file to a scene file",
@@ -44,9 +45,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def query_runner():
     """The planner's ``planner.plan.run_query(scene, query)``, or None while it does not exist."""
-    if importlib.util.find_spec("planner.plan") is None:
+    if importlib.util.find_spec("trunkplan.planner.plan") is None:
         return None
-    return getattr(importlib.import_module("planner.plan"), "run_query", None)
+    return getattr(importlib.import_module("trunkplan.planner.plan"), "run_query", None)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -54,8 +55,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _import(args: argparse.Namespace) -> int:
-    from planner.moveit_scene import load_moveit_scene
-    from planner.scene import SceneError, save_scene
+    from trunkplan.planner.moveit_scene import load_moveit_scene
+    from trunkplan.planner.scene import SceneError, save_scene
 
     try:
         scene = load_moveit_scene(args.file, args.robot, cone=args.cone)
@@ -68,8 +69,8 @@ def _import(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from planner.moveit_scene import moveit_from_scene
-    from planner.scene import SceneError, load_scene
+    from trunkplan.planner.moveit_scene import moveit_from_scene
+    from trunkplan.planner.scene import SceneError, load_scene
 
     try:
         text = moveit_from_scene(load_scene(args.scene))
@@ -84,9 +85,9 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from planner.validate import check_folder
+    from trunkplan.planner.validate import check_folder
 
-    folder = Path(args.dir) if args.dir else DEFAULT_DIR
+    folder = locations.user_path(args.dir) if args.dir else locations.scenes_dir()
     if not folder.is_dir():
         print(f"trunkplan scenes check: {folder}: not a folder", file=sys.stderr)
         return 2

@@ -13,7 +13,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", type=int, default=None, help="port (default 8000, or TRUNKPLAN_PORT)")
     parser.add_argument("--controller", default=None, metavar="tcp://HOST:PORT",
                         help="drive this controller instead of the embedded simulator")
-    parser.add_argument("--scenes-dir", type=Path, default=None, help="scenes folder (default: the clone's scenes/)")
+    parser.add_argument("--scenes-dir", type=Path, default=None,
+                        help="scenes folder (default: the shipped scenes, or TRUNKPLAN_SCENES_DIR)")
     parser.add_argument("--workers", type=int, default=None, help="planning processes (default 2)")
 
 
@@ -28,9 +29,8 @@ def is_loopback(host: str) -> bool:
 
 def run(args: argparse.Namespace) -> int:
     import uvicorn
-
-    from service.app import create_app
-    from service.settings import Settings
+    from trunkplan.service.app import create_app
+    from trunkplan.service.settings import Settings
 
     overrides = {k: v for k, v in {"host": args.host, "port": args.port, "controller": args.controller,
                                    "scenes_dir": args.scenes_dir, "pool_size": args.workers}.items() if v is not None}

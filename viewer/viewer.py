@@ -5,7 +5,7 @@ viser serves its web client from the installed wheel, so the viewer works offlin
 
 * **Operator mode** — sliders for the tip, the redundancy (r1 … normalized to its eq. (4)
   bounds, θ1 …) and, where sections extend, the link lengths move the trunk live through the
-  closed-form IK (:class:`~service.view.operator.Operator`);
+  closed-form IK (:class:`~trunkplan.viewer.operator.Operator`);
 * **Status** — every posture is checked with the planner's :class:`TrunkChecker`: sections out
   of limits turn yellow, a section touching an obstacle (and the obstacle) red, a self-contact
   turns the whole trunk red; clearance and the nearest obstacle are shown;
@@ -28,8 +28,7 @@ from collections.abc import Callable
 
 import numpy as np
 import viser
-
-from kinematics import KinematicsError
+from trunkplan.kinematics import KinematicsError
 
 from .geometry import (
     COLLISION_COLOR,
@@ -55,7 +54,7 @@ PLAY_RATE, PLAY_PERIOD = 1.0, 0.05
 def default_planner() -> tuple[Callable | None, str]:
     """``planner.plan.plan`` if it is installed, else (None, why not)."""
     try:
-        from planner.plan import plan
+        from trunkplan.planner.plan import plan
     except ImportError as exc:
         return None, f"the planner is not available in this installation ({exc})"
     return plan, ""
@@ -77,7 +76,7 @@ class Viewer:
 
     def __init__(self, scene, plan: PlanView | None = None, posture=None, query: str | None = None,
                  host: str = "127.0.0.1", port: int = 8080, planner: Callable | None = None) -> None:
-        from planner.collision import TrunkChecker
+        from trunkplan.planner.collision import TrunkChecker
 
         self.scene = scene
         self.robot = scene.robot

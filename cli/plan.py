@@ -1,6 +1,6 @@
 """``trunkplan plan SCENE.yaml [--query NAME] [--seed N] [--json]``: plan one query of a scene.
 
-Prints the result JSON (DESIGN §5, the same as ``POST /v1/plans``) with ``--json``, a short
+Prints the result JSON (ARCHITECTURE.md §5, the same as ``POST /v1/plans``) with ``--json``, a short
 summary otherwise. Exit 0 on SUCCESS, 1 when planning failed, 2 on bad input.
 """
 
@@ -31,12 +31,11 @@ def run(args: argparse.Namespace) -> int:
     import dataclasses
 
     from rich.console import Console
-
-    from planner.files import SceneError
-    from planner.plan import plan
-    from planner.problem import quiet_exit
-    from planner.registry import planner_spec
-    from planner.scene import load_scene
+    from trunkplan.planner.files import SceneError
+    from trunkplan.planner.plan import plan
+    from trunkplan.planner.problem import quiet_exit
+    from trunkplan.planner.registry import planner_spec
+    from trunkplan.planner.scene import load_scene
 
     err = Console(stderr=True)
     try:

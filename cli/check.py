@@ -54,8 +54,8 @@ def postures_from_json(data) -> list[list]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from planner.collision import TrunkChecker
-    from planner.scene import SceneError, load_scene
+    from trunkplan.planner.collision import TrunkChecker
+    from trunkplan.planner.scene import SceneError, load_scene
 
     try:
         scene = load_scene(args.scene)

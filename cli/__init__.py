@@ -1,6 +1,6 @@
-"""The ``trunkplan`` command line (DESIGN §7).
+"""The ``trunkplan`` command line (ARCHITECTURE.md §7).
 
-Each subcommand lives in its own module under :mod:`service.commands` (or, for
+Each subcommand lives in its own module under :mod:`trunkplan.cli` (or, for
 benchmarks, :mod:`benchmarks`) exposing ``add_arguments(parser)`` and ``run(args) -> int``.
 Modules are imported only when their command runs, so ``trunkplan --help`` stays fast.
 Exit codes: 0 success, 1 the task failed, 2 bad input.
@@ -15,15 +15,15 @@ import sys
 
 # name -> (module, help). A command appears only once its module exists.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "serve": ("service.commands.serve", "run the planning service (embedded simulated controller by default)"),
-    "controller-sim": ("service.commands.controller_sim", "run the simulated OctArm controller on its own"),
-    "check": ("service.commands.check", "validity of postures in a scene: limits, collision, clearance"),
-    "plan": ("service.commands.plan", "plan a scene query; prints the result JSON"),
-    "execute": ("service.commands.execute", "stream a plan to a controller"),
-    "scenes": ("service.commands.scenes", "validate robot and scene files and run their queries"),
-    "bench": ("service.commands.bench", "run a benchmark against its baseline"),
-    "view": ("service.commands.view", "interactive 3D viewer in the browser"),
-    "render": ("service.commands.render", "static picture of a scene, posture or plan"),
+    "serve": ("trunkplan.cli.serve", "run the planning service (embedded simulated controller by default)"),
+    "controller-sim": ("trunkplan.cli.controller_sim", "run the simulated OctArm controller on its own"),
+    "check": ("trunkplan.cli.check", "validity of postures in a scene: limits, collision, clearance"),
+    "plan": ("trunkplan.cli.plan", "plan a scene query; prints the result JSON"),
+    "execute": ("trunkplan.cli.execute", "stream a plan to a controller"),
+    "scenes": ("trunkplan.cli.scenes", "validate robot and scene files and run their queries"),
+    "bench": ("trunkplan.cli.bench", "run a benchmark against its baseline"),
+    "view": ("trunkplan.cli.view", "interactive 3D viewer in the browser"),
+    "render": ("trunkplan.cli.render", "static picture of a scene, posture or plan"),
 }
 
 

@@ -10,8 +10,7 @@ closed-form IK; a change with no solution raises and leaves the state as it was.
 from __future__ import annotations
 
 import numpy as np
-
-from kinematics import (
+from trunkplan.kinematics import (
     Robot,
     Section,
     UnreachableError,

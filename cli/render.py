@@ -48,7 +48,7 @@ def _tip(text: str) -> tuple[float, float, float]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scene", type=Path, help="scene file (trunkplan-scene/1)")
     parser.add_argument("--out", type=Path, required=True, help="PNG file to write")
-    parser.add_argument("--plan", type=Path, help="plan result JSON (DESIGN §5): overlay waypoints and the tip path")
+    parser.add_argument("--plan", type=Path, help="plan document JSON: overlay waypoints and the tip path")
     parser.add_argument("--posture", help="posture JSON [{s, kappa, phi}, …] (text or a file)")
     parser.add_argument("--query", help="scene query whose goal (and start posture) to show; default the first")
     parser.add_argument("--frames", type=int, default=5, help="plan waypoints to overlay (default 5)")
@@ -71,11 +71,9 @@ def _fail(msg: str) -> int:
 
 def run(args: argparse.Namespace) -> int:
     import numpy as np
-
-    from kinematics import KinematicsError
-    from planner.files import SceneError
-
-    from ..view.inputs import InputError, goal_marks, initial_posture, load_inputs
+    from trunkplan.kinematics import KinematicsError
+    from trunkplan.planner.files import SceneError
+    from trunkplan.viewer.inputs import InputError, goal_marks, initial_posture, load_inputs
 
     if args.frames < 1 or args.slices < 1 or args.angles < 2:
         return _fail("--frames and --slices must be >= 1, --angles >= 2")
@@ -86,9 +84,8 @@ def run(args: argparse.Namespace) -> int:
     except (SceneError, InputError) as exc:
         return _fail(str(exc))
 
-    from planner.collision import TrunkChecker
-
-    from ..view.render import Picture, render_figure, save_png
+    from trunkplan.planner.collision import TrunkChecker
+    from trunkplan.viewer.render import Picture, render_figure, save_png
 
     checker = TrunkChecker(scene.robot, scene.obstacles)
     postures = [posture] if posture is not None else ([] if plan is not None else [initial_posture(scene, query)])
@@ -123,10 +120,9 @@ def _add_space(picture, scene, checker, plan, posture, query, args) -> dict:
     With ``--tip`` the 3-D panel shows the valid sample of largest clearance instead.
     """
     import numpy as np
-
-    from ..view.inputs import initial_posture
-    from ..view.operator import Operator
-    from ..view.solution_space import VALID, sample_solution_space, slice_positions
+    from trunkplan.viewer.inputs import initial_posture
+    from trunkplan.viewer.operator import Operator
+    from trunkplan.viewer.solution_space import VALID, sample_solution_space, slice_positions
 
     base = posture if posture is not None else initial_posture(scene, query, plan)
     op = Operator(scene.robot, base)

@@ -1,4 +1,4 @@
-"""Inputs of ``view`` and ``render``: plan JSON (DESIGN §5), posture JSON, and what a scene's queries show.
+"""Inputs of ``view`` and ``render``: plan JSON (ARCHITECTURE.md §5), posture JSON, and what a scene's queries show.
 
 Every problem raises :class:`InputError` naming the file (or option) and the field.
 """
@@ -11,8 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
-from kinematics import Robot, Section, forward, links_from_endpoints
+from trunkplan.kinematics import Robot, Section, forward, links_from_endpoints
 
 
 class InputError(ValueError):
@@ -84,7 +83,7 @@ def sections_from_json(data, where: str, n: int) -> np.ndarray:
 
 
 def load_plan(path: str | Path, robot: Robot) -> PlanView:
-    """Read a plan result (DESIGN §5) for ``robot``; raise InputError naming the file and field."""
+    """Read a plan result (ARCHITECTURE.md §5) for ``robot``; raise InputError naming the file and field."""
     path = Path(path)
     try:
         data = json.loads(path.read_text())
@@ -196,7 +195,7 @@ def load_inputs(scene_path, query_name: str | None, plan_path, posture_text: str
 
     Raises SceneError or InputError naming the file and field.
     """
-    from planner.scene import load_scene
+    from trunkplan.planner.scene import load_scene
 
     scene = load_scene(scene_path)
     query = pick_query(scene, query_name)

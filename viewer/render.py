@@ -3,7 +3,7 @@
 :func:`render_figure` draws a scene's obstacles, the trunk tube (sections in distinct colours,
 violations in red / yellow), the section boundaries p1 … pn with the rigid-link skeleton of
 §IV, the query's tip goal, and — for a plan — several waypoints overlaid with the tip path.
-With a :class:`~service.view.solution_space.SolutionSpace` it adds θ1 × θ2 slices of the
+With a :class:`~trunkplan.viewer.solution_space.SolutionSpace` it adds θ1 × θ2 slices of the
 solution space coloured by class and clearance. :func:`save_png` writes a compact PNG.
 """
 

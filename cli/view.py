@@ -14,7 +14,7 @@ from pathlib import Path
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scene", type=Path, help="scene file (trunkplan-scene/1)")
-    parser.add_argument("--plan", type=Path, help="plan result JSON (DESIGN §5) to play back")
+    parser.add_argument("--plan", type=Path, help="plan result JSON (ARCHITECTURE.md §5) to play back")
     parser.add_argument("--posture", help="first posture, JSON [{s, kappa, phi}, …] (text or a file)")
     parser.add_argument("--query", help="scene query whose goal to mark first (default: the first)")
     parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
@@ -27,9 +27,8 @@ def _fail(msg: str) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from planner.files import SceneError
-
-    from ..view.inputs import InputError, load_inputs
+    from trunkplan.planner.files import SceneError
+    from trunkplan.viewer.inputs import InputError, load_inputs
 
     if not 0 <= args.port <= 65535:
         return _fail(f"--port: expected 0..65535, got {args.port}")
@@ -38,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
     except (SceneError, InputError) as exc:
         return _fail(str(exc))
 
-    from ..view.viewer import Viewer
+    from trunkplan.viewer.viewer import Viewer
 
     viewer = Viewer(scene, plan=plan, posture=posture, query=query.name if query else None,
                     host=args.host, port=args.port)

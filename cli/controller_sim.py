@@ -6,12 +6,12 @@ import argparse
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from hardware.cliargs import add_sim_arguments
+    from trunkplan.hardware.cliargs import add_sim_arguments
 
     add_sim_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
-    from hardware.sim import run as run_sim
+    from trunkplan.hardware.sim import run as run_sim
 
     return run_sim(args)

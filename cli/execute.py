@@ -11,9 +11,11 @@ import json
 import sys
 from pathlib import Path
 
+from trunkplan import locations
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from hardware.cliargs import add_execute_arguments
+    from trunkplan.hardware.cliargs import add_execute_arguments
 
     add_execute_arguments(parser)
 
@@ -24,13 +26,13 @@ def _fail(message: str) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hardware.controller import controller_from_url
-    from hardware.errors import ConnectionLost, HandshakeError, LimitViolation
-    from hardware.executor import Code, ExecutionConfig, ExecutionRecord, Executor, Status
-    from hardware.robotfile import RobotFileError, load_robot
-    from hardware.sim import SimulatorThread
-    from hardware.tolerances import REALTIME_PRIORITY
-    from hardware.trajectory import trajectory_from_plan
+    from trunkplan.hardware.controller import controller_from_url
+    from trunkplan.hardware.errors import ConnectionLost, HandshakeError, LimitViolation
+    from trunkplan.hardware.executor import Code, ExecutionConfig, ExecutionRecord, Executor, Status
+    from trunkplan.hardware.robotfile import RobotFileError, load_robot
+    from trunkplan.hardware.sim import SimulatorThread
+    from trunkplan.hardware.tolerances import REALTIME_PRIORITY
+    from trunkplan.hardware.trajectory import trajectory_from_plan
 
     path = Path(args.plan)
     try:
@@ -40,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
         return _fail(f"{path}: cannot read plan: {exc.strerror or exc}")
     except ValueError as exc:
         return _fail(f"{path}: {exc}" if not str(exc).startswith(str(path)) else str(exc))
-    robot_path = args.robot or Path("scenes/robots") / f"{plan.get('robot', '')}.yaml"
+    robot_path = args.robot or locations.robots_dir() / f"{plan.get('robot', '')}.yaml"
     if not args.robot and not plan.get("robot"):
         return _fail(f"{path}: field 'robot' missing; give --robot FILE")
     try:
@@ -102,7 +104,7 @@ def _stream(executor, trajectory, rate_hz: float):
 
 
 def _report(record, as_json: bool) -> int:
-    from hardware.executor import Code, Status
+    from trunkplan.hardware.executor import Code, Status
 
     doc = record.to_dict()
     if as_json:

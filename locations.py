@@ -1,0 +1,75 @@
+"""Where trunkplan finds its robots and scenes and keeps its data: the one place that decides.
+
+=====================  ==================================  ==============================
+what                   default                             override (environment)
+=====================  ==================================  ==============================
+shipped scenes         package data ``trunkplan.scenes``   ``TRUNKPLAN_SCENES_DIR``
+robot files            ``<scenes>/robots``                 ``TRUNKPLAN_ROBOTS_DIR``
+stored state (data)    the per-user data directory         ``TRUNKPLAN_DATA_DIR``
+=====================  ==================================  ==============================
+
+The per-user data directory is ``$XDG_DATA_HOME/trunkplan`` (``~/.local/share/trunkplan``) on
+Linux, ``~/Library/Application Support/trunkplan`` on macOS and ``%LOCALAPPDATA%\\trunkplan``
+on Windows. A relative path is resolved against the working directory only when a user
+typed it (a command-line argument or one of the variables above); nothing here looks at
+the working directory on its own.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from importlib.resources import files
+from pathlib import Path
+
+SCENES_ENV = "TRUNKPLAN_SCENES_DIR"
+ROBOTS_ENV = "TRUNKPLAN_ROBOTS_DIR"
+DATA_ENV = "TRUNKPLAN_DATA_DIR"
+
+
+def shipped_scenes_dir() -> Path:
+    """The scenes shipped inside the package (robots/, meshes/ and the scene files)."""
+    return Path(str(files("trunkplan.scenes")))
+
+
+def _from_env(name: str) -> Path | None:
+    value = os.environ.get(name, "").strip()
+    return Path(value).expanduser().resolve() if value else None
+
+
+def scenes_dir() -> Path:
+    """The scenes folder in effect: ``TRUNKPLAN_SCENES_DIR`` if set, else the shipped one."""
+    return _from_env(SCENES_ENV) or shipped_scenes_dir()
+
+
+def robots_dir(scenes: Path | None = None) -> Path:
+    """The robots folder in effect.
+
+    ``TRUNKPLAN_ROBOTS_DIR`` if set; else ``robots/`` of ``scenes`` (when given) or of
+    :func:`scenes_dir`.
+    """
+    env = _from_env(ROBOTS_ENV)
+    if env is not None:
+        return env
+    return (scenes if scenes is not None else scenes_dir()) / "robots"
+
+
+def default_data_dir() -> Path:
+    """The per-user data directory (created by whoever writes there, not here)."""
+    home = Path.home()
+    if sys.platform == "darwin":
+        return home / "Library" / "Application Support" / "trunkplan"
+    if os.name == "nt":
+        return Path(os.environ.get("LOCALAPPDATA") or home / "AppData" / "Local") / "trunkplan"
+    xdg = os.environ.get("XDG_DATA_HOME", "").strip()
+    return (Path(xdg) if xdg else home / ".local" / "share") / "trunkplan"
+
+
+def data_dir() -> Path:
+    """Where stored state lives: ``TRUNKPLAN_DATA_DIR`` if set, else :func:`default_data_dir`."""
+    return _from_env(DATA_ENV) or default_data_dir()
+
+
+def user_path(text: str | os.PathLike[str]) -> Path:
+    """A path a user typed: ``~`` expanded, a relative one taken from the working directory."""
+    return Path(text).expanduser().resolve()
