@@ -2,7 +2,9 @@
 
 Implements "A Geometrical Approach to Inverse Kinematics for Continuum
 Manipulators": single-section inverse (§II), multi-section inverse (§III) and the
-endpoint solver that exposes the redundancy (r1, θ1, θ2) (§IV), with batch forms.
+endpoint solver that exposes the redundancy (r1, θ1, θ2) (§IV), with batch forms; the bounds of
+the redundancy (eq. 4), normalized radii and chord ranges (:mod:`.bounds`) and the limit checks of
+postures (:mod:`.limits`) that planners and viewers build on.
 """
 
 from .actuators import (
@@ -13,6 +15,7 @@ from .actuators import (
 )
 from .batch import (
     BatchSolution,
+    chain_redundancies_from_endpoints,
     endpoints_from_redundancies,
     frames_from_sections,
     redundancies_from_endpoints,
@@ -21,6 +24,13 @@ from .batch import (
     solve_chain_many,
     solve_many,
     tips_from_sections,
+)
+from .bounds import (
+    chain_radius_bounds_many,
+    chord_bounds,
+    normalized_from_radii,
+    r1_bounds_many,
+    radii_from_normalized,
 )
 from .endpoints import (
     Redundancy,
@@ -33,6 +43,7 @@ from .endpoints import (
     redundancy_from_endpoints,
 )
 from .errors import KinematicsError, RedundancyOutOfBounds, UnreachableError
+from .limits import LimitArrays, LimitViolation, SectionCheck, check_sections, limit_arrays, within_limits_many
 from .robot import ActuatorSpec, Robot, SectionSpec
 from .section import Section, SectionLimits, base2tip, rotation_from_section, section_from_point, tip_from_section
 from .solve import Solution, as_limits, solve, solve_chain
@@ -47,15 +58,25 @@ __all__ = [
     "BatchSolution",
     "chain_endpoints_from_redundancy",
     "chain_radius_bounds",
+    "chain_radius_bounds_many",
+    "chain_redundancies_from_endpoints",
     "chain_redundancy_from_endpoints",
+    "check_sections",
+    "chord_bounds",
     "endpoints_from_redundancies",
     "endpoints_from_redundancy",
-    "Forward",
     "forward",
+    "Forward",
     "frames_from_sections",
     "KinematicsError",
+    "limit_arrays",
+    "LimitArrays",
+    "LimitViolation",
     "links_from_endpoints",
+    "normalized_from_radii",
     "r1_bounds",
+    "r1_bounds_many",
+    "radii_from_normalized",
     "redundancies_from_endpoints",
     "Redundancy",
     "redundancy_from_endpoints",
@@ -66,6 +87,7 @@ __all__ = [
     "Section",
     "section_from_actuator_lengths",
     "section_from_point",
+    "SectionCheck",
     "SectionLimits",
     "sections_from_actuator_lengths",
     "sections_from_endpoints",
@@ -79,4 +101,5 @@ __all__ = [
     "tip_from_section",
     "tips_from_sections",
     "UnreachableError",
+    "within_limits_many",
 ]

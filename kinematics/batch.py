@@ -14,7 +14,8 @@ import numpy as np
 
 from .checks import check_array, check_points
 from .errors import UnreachableError
-from .tolerances import AXIS_REL, BOUND_REL, FLAT_REL, LIMIT_REL, ORIGIN_ABS
+from .limits import within_limits_many
+from .tolerances import AXIS_REL, BOUND_REL, FLAT_REL, ORIGIN_ABS
 
 CHUNK = 8192
 
@@ -327,11 +328,7 @@ def solve_chain_many(tips, links, radii, dihedrals, dead_lengths=None, limits=No
     within = None
     valid = exists
     if lim is not None:
-        tol_s = LIMIT_REL * np.maximum(1.0, lim[:, 1])
-        tol_k = LIMIT_REL * np.maximum(1.0, lim[:, 2])
-        with np.errstate(invalid="ignore"):
-            within = (s >= lim[:, 0] - tol_s) & (s <= lim[:, 1] + tol_s) & (kappa <= lim[:, 2] + tol_k)
-        within &= exists[..., None]
+        within = within_limits_many(lim, s, kappa) & exists[..., None]
         valid = np.all(within, axis=-1)
     return BatchSolution(s, kappa, phi, ends.reshape(shape + (3,)), exists, within, valid)
 
@@ -370,6 +367,27 @@ def redundancies_from_endpoints(endpoints):
     p1, p2, p3 = e[..., 0, :], e[..., 1, :], e[..., 2, :]
     r1 = np.linalg.norm(p2, axis=-1)
     return r1, _dihedrals(p2, p3), _dihedrals(p1, p2)
+
+
+def chain_redundancies_from_endpoints(endpoints) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vectorized :func:`kinematics.endpoints.chain_redundancy_from_endpoints` (without hints: a flat
+    triangle's dihedral is 0, as the scalar form's default).
+
+    endpoints : shape B + (n, 3) [m]
+
+    Returns links B + (n,) [m], radii B + (n − 2,) [m], dihedrals B + (n − 1,) [rad].
+    """
+    e = check_array(endpoints, "endpoints", min_ndim=2)
+    if e.shape[-1] != 3:
+        raise ValueError(f"endpoints: expected shape (..., n, 3), got shape {e.shape}")
+    n = e.shape[-2]
+    base = np.zeros(e.shape[:-2] + (1, 3))
+    links = np.linalg.norm(np.diff(np.concatenate([base, e], axis=-2), axis=-2), axis=-1)
+    radii = np.linalg.norm(e[..., 1 : n - 1, :], axis=-1)
+    dihedrals = np.empty(e.shape[:-2] + (max(n - 1, 0),))
+    for j in range(1, n):
+        dihedrals[..., j - 1] = _dihedrals(e[..., n - 1 - j, :], e[..., n - j, :])
+    return links, radii, dihedrals
 
 
 def _dihedrals(p, P):

@@ -48,7 +48,7 @@ class Section(NamedTuple):
 
 @dataclass(frozen=True, slots=True)
 class SectionLimits:
-    """Limits of one section: ``s_min <= s <= s_max`` [m], ``kappa <= kappa_max`` [1/m]."""
+    """Limits of one section: ``s_min <= s <= s_max`` [m], ``0 <= kappa <= kappa_max`` [1/m]."""
 
     s_min: float
     s_max: float
@@ -70,8 +70,8 @@ class SectionLimits:
         object.__setattr__(self, "_kmax", self.kappa_max + LIMIT_REL * max(1.0, self.kappa_max))
 
     def contains(self, section: Section) -> bool:
-        """True when ``section`` respects these limits (with relative slack LIMIT_REL)."""
-        return self._lo <= section[0] <= self._hi and section[1] <= self._kmax
+        """True when ``section`` respects these limits (with relative slack LIMIT_REL); a negative κ does not."""
+        return self._lo <= section[0] <= self._hi and 0.0 <= section[1] <= self._kmax
 
 
 def _sinc(x: float) -> float:

@@ -19,3 +19,7 @@ FLAT_REL = 1e-12
 #: Slack in limit checks (s_min <= s <= s_max, kappa <= kappa_max), relative to the
 #: limit: a posture solved from a limit-exact request must not fail on round-off.
 LIMIT_REL = 1e-9
+
+#: A radius interval narrower than this [m] has collapsed (a stretched or folded chain): every
+#: normalized value maps to the same radius, and the inverse map answers 0.5 (kinematics.bounds).
+INTERVAL_ABS = 1e-12
