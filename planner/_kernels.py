@@ -177,14 +177,18 @@ def self_candidates(start, end, radius, length, pi, pj, rows):
 
 
 @njit(cache=True)
-def within_limits(S, K, P, lo, hi, kmax, slack_s, slack_k):
-    """Per posture: every section within [s_min, s_max], 0 <= kappa <= kappa_max and phi finite."""
+def within_limits(S, K, P, s_lo, s_hi, kappa_hi):
+    """Per posture: every section within [s_lo, s_hi], 0 <= kappa <= kappa_hi and phi finite.
+
+    The bounds are :func:`kinematics.limit_arrays` (the limits with their slack applied), so this
+    is :func:`kinematics.within_limits_many` compiled, with the finiteness of phi added.
+    """
     Bf, n = S.shape
     out = np.ones(Bf, dtype=np.bool_)
     for b in range(Bf):
         for i in range(n):
             s, k = S[b, i], K[b, i]
-            ok = s >= lo[i] - slack_s[i] and s <= hi[i] + slack_s[i] and k >= 0.0 and k <= kmax[i] + slack_k[i]
+            ok = s >= s_lo[i] and s <= s_hi[i] and k >= 0.0 and k <= kappa_hi[i]
             if not (ok and math.isfinite(P[b, i])):
                 out[b] = False
                 break

@@ -28,7 +28,7 @@ from dataclasses import asdict, dataclass
 
 import fcl
 import numpy as np
-from trunkplan.kinematics import Robot, Section
+from trunkplan.kinematics import Robot, Section, limit_arrays, within_limits_many
 
 from . import _kernels
 from .scene import Obstacle
@@ -162,12 +162,7 @@ class TrunkChecker:
         self.tube = Tube(robot) if tol_rel is None else Tube(robot, tol_rel)
         self.obstacles = tuple(obstacles)
         n = robot.n
-        lim = robot.limits
-        self._lo = np.array([x.s_min for x in lim])
-        self._hi = np.array([x.s_max for x in lim])
-        self._kmax = np.array([x.kappa_max for x in lim])
-        self._slack_s = 1e-9 * np.maximum(1.0, self._hi)
-        self._slack_k = 1e-9 * np.maximum(1.0, self._kmax)
+        self._limits = limit_arrays(robot)  # the kinematics' limits with their slack, for the compiled check
         self._n = n
 
         # obstacles: geometry, objects, manager, AABBs
@@ -241,10 +236,8 @@ class TrunkChecker:
         return self.tube.capsules(s, kappa, phi)
 
     def within_limits_many(self, S, K) -> np.ndarray:
-        """Limit check of postures, (B, n) arrays -> (B,) bool (same slack as kinematics)."""
-        ok = (self._lo - self._slack_s <= S) & (self._hi + self._slack_s >= S)
-        ok &= (K >= 0.0) & (self._kmax + self._slack_k >= K)
-        return np.all(ok, axis=-1)
+        """Limit check of postures, (B, n) arrays -> (B,) bool (:func:`kinematics.within_limits_many`)."""
+        return np.all(within_limits_many(self.robot, S, K), axis=-1)
 
     # ------------------------------------------------------------------ fast path
 
@@ -265,7 +258,7 @@ class TrunkChecker:
         return self._valid(S, K, P)
 
     def _valid(self, S: np.ndarray, K: np.ndarray, P: np.ndarray) -> np.ndarray:
-        valid = _kernels.within_limits(S, K, P, self._lo, self._hi, self._kmax, self._slack_s, self._slack_k)
+        valid = _kernels.within_limits(S, K, P, *self._limits)
         if self._buried_any:
             valid[:] = False
             return valid

@@ -20,9 +20,9 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from trunkplan.kinematics import solve_chain_many
+from trunkplan.kinematics import normalized_from_radii, radii_from_normalized, solve_chain_many
 
-from .spaces import TrunkSpace, radii_from_normalized
+from .spaces import TrunkSpace
 from .validity import Validity
 
 #: States drawn per batch when searching for goal states [-]; the first batch is smaller, as it
@@ -107,23 +107,12 @@ def redundancy_sampler(space: TrunkSpace, radii, dihedrals):
     """Sampler of fixed-tip states with the given radii [m] and dihedrals [rad], links free or fixed."""
     radii = np.asarray(radii, dtype=float)
     th = np.asarray(dihedrals, dtype=float)
-    R0 = float(np.linalg.norm(space.tip))
+    tip = np.asarray(space.tip, dtype=float)
 
     def draw(rng, B):
         links = _links(space, rng, B)
-        u = np.empty((B, len(radii)))
-        ok = np.ones(B, dtype=bool)
-        R = np.full(B, R0)
-        for j in range(space.n - 1, 1, -1):
-            inner = links[:, :j]
-            lo = np.maximum(np.abs(R - links[:, j]), np.maximum(0.0, 2 * inner.max(axis=1) - inner.sum(axis=1)))
-            hi = np.minimum(R + links[:, j], inner.sum(axis=1))
-            r = radii[j - 2]
-            ok &= (r >= lo - 1e-9) & (r <= hi + 1e-9)
-            width = hi - lo
-            u[:, j - 2] = np.where(width > 1e-12, (r - lo) / np.where(width > 1e-12, width, 1.0), 0.5)
-            R = np.full(B, r)
-        X = _assemble(space, None, links, np.clip(u, 0.0, 1.0), np.broadcast_to(th, (B, len(th))))
+        u, ok = normalized_from_radii(np.broadcast_to(tip, (B, 3)), links, np.broadcast_to(radii, (B, len(radii))))
+        X = _assemble(space, None, links, u, np.broadcast_to(th, (B, len(th))))
         if space.fixed_links is not None:
             return X[ok][:1]  # with fixed links the goal is one state
         return X[ok]
@@ -138,8 +127,9 @@ def _sub_chain(rng, links: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, 
     R = float(np.linalg.norm(target))
     if m == 1:
         return np.broadcast_to(target, (B, 1, 3)).copy(), np.abs(links[:, 0] - R) <= _FIT_TOL
-    radii, ok = radii_from_normalized(np.full(B, R), links, rng.uniform(0.0, 1.0, (B, max(m - 2, 0))))
-    sol = solve_chain_many(np.broadcast_to(target, (B, 3)), links, radii, _uniform_angles(rng, B, m - 1))
+    tips = np.broadcast_to(target, (B, 3))
+    radii, ok = radii_from_normalized(tips, links, rng.uniform(0.0, 1.0, (B, max(m - 2, 0))))
+    sol = solve_chain_many(tips, links, radii, _uniform_angles(rng, B, m - 1))
     return sol.endpoints, ok & sol.exists
 
 

@@ -7,7 +7,8 @@ A state is a flat vector ``x = [head, links, u, theta]``:
 * ``links`` — the n chord lengths between section boundaries [m], only with ``links: free``
   (``fixed`` keeps them constant);
 * ``u`` — the n − 2 chain radii r_k normalized to their bounds (eq. 4 and its n-section
-  form), so a state stays meaningful as the tip or the links change: ``r = lo + u (hi − lo)``;
+  form), so a state stays meaningful as the tip or the links change: ``r = lo + u (hi − lo)``
+  (:func:`kinematics.radii_from_normalized`; a collapsed interval reads back as 0.5);
 * ``theta`` — the n − 1 dihedral angles [rad], SO(2) in the OMPL space.
 
 Everything here is vectorized over leading axes; OMPL sees the same layout through
@@ -24,9 +25,13 @@ from trunkplan.kinematics import (
     BatchSolution,
     KinematicsError,
     Robot,
+    chain_redundancies_from_endpoints,
     chain_redundancy_from_endpoints,
+    chord_bounds,
     forward,
     frames_from_sections,
+    normalized_from_radii,
+    radii_from_normalized,
     solve_chain,
     solve_chain_many,
     tips_from_sections,
@@ -39,80 +44,6 @@ BACKBONE_SAMPLES = 8
 
 #: Up to this many states, IK loops over the scalar solver (numpy's per-call overhead dominates).
 _SCALAR_BATCH = 24
-
-#: Grid resolution used to find the chord range a section reaches within its limits [-].
-_CHORD_GRID = 61
-
-
-_CHORDS: dict[tuple, np.ndarray] = {}
-
-
-def chord_bounds(robot: Robot) -> np.ndarray:
-    """Range of each section's boundary-to-boundary chord within its limits, shape (n, 2) [m].
-
-    The chord of a section with dead piece d is ``|tip(s, κ) + d t(s, κ)|``; it depends on s
-    and κ, is largest straight at s_max and smallest at some (s, κ_max). The range is taken
-    over a grid of (s, κ); it is a necessary condition only: every state is validated by IK
-    and the limits, never assumed valid from these bounds.
-    """
-    key = robot.sections  # frozen, hashable: the chord range depends on nothing else
-    if key in _CHORDS:
-        return _CHORDS[key].copy()
-    out = np.empty((robot.n, 2))
-    for i, sec in enumerate(robot.sections):
-        s = np.linspace(sec.s_min, sec.s_max, _CHORD_GRID)[:, None]
-        k = np.linspace(0.0, sec.kappa_max, _CHORD_GRID)[None, :]
-        s, k = np.broadcast_arrays(s, k)
-        F = frames_from_sections(s[..., None], k[..., None], np.zeros_like(s)[..., None], [sec.dead_length])
-        chord = np.linalg.norm(F[..., 0, :3, 3], axis=-1)
-        out[i] = chord.min(), chord.max()
-    _CHORDS[key] = out
-    return out.copy()
-
-
-def _chain_min(links: np.ndarray) -> np.ndarray:
-    return np.maximum(0.0, 2.0 * links.max(axis=-1) - links.sum(axis=-1))
-
-
-def radii_from_normalized(tip_norm: np.ndarray, links: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Chain radii [m] from normalized radii, vectorized; also whether every interval is non-empty.
-
-    tip_norm : shape B — |tip|;  links : shape B + (n,);  u : shape B + (n − 2,)
-
-    The radius r_{j−1} = |p_j| for j = n − 1 … 2 lies in
-    ``[max(|R − l_{j+1}|, chainmin(l_1..l_j)), min(R + l_{j+1}, l_1 + … + l_j)]`` with R the
-    distance of the next boundary outwards (the tip first), as in
-    :func:`kinematics.chain_radius_bounds`.
-    """
-    n = links.shape[-1]
-    radii = np.empty(u.shape)
-    ok = np.ones(tip_norm.shape, dtype=bool)
-    R = tip_norm
-    for j in range(n - 1, 1, -1):
-        inner = links[..., :j]
-        lo = np.maximum(np.abs(R - links[..., j]), _chain_min(inner))
-        hi = np.minimum(R + links[..., j], inner.sum(axis=-1))
-        ok &= hi >= lo - 1e-12
-        r = lo + u[..., j - 2] * np.maximum(hi - lo, 0.0)
-        radii[..., j - 2] = r
-        R = r
-    return radii, ok
-
-
-def normalized_from_radii(tip_norm: float, links: np.ndarray, radii) -> np.ndarray:
-    """Inverse of :func:`radii_from_normalized` for one state (collapsed intervals give 0.5)."""
-    n = len(links)
-    u = np.empty(max(n - 2, 0))
-    R = tip_norm
-    for j in range(n - 1, 1, -1):
-        inner = links[:j]
-        lo = max(abs(R - links[j]), max(0.0, 2.0 * inner.max() - inner.sum()))
-        hi = min(R + links[j], inner.sum())
-        r = radii[j - 2]
-        u[j - 2] = 0.5 if hi - lo < 1e-12 else min(1.0, max(0.0, (r - lo) / (hi - lo)))
-        R = r
-    return u
-
 
 @dataclass(frozen=True)
 class Polyline:
@@ -235,7 +166,7 @@ class TrunkSpace:
         if len(X) <= _SCALAR_BATCH:
             return self._solve_scalar(X)
         tips, links, u, theta = self.split(X)
-        radii, ok = radii_from_normalized(np.linalg.norm(tips, axis=-1), links, u)
+        radii, ok = radii_from_normalized(tips, links, u)
         sol = solve_chain_many(tips, links, radii, theta, self.robot.dead_lengths, self.robot.limits)
         if not np.all(ok):
             exists = sol.exists & ok
@@ -251,7 +182,7 @@ class TrunkSpace:
         exists = np.zeros(B, dtype=bool)
         within = np.zeros((B, n), dtype=bool)
         tips, links, u, theta = self.split(X)
-        radii, ok = radii_from_normalized(np.linalg.norm(tips, axis=-1), links, u)
+        radii, ok = radii_from_normalized(tips, links, u)
         dead, lims = self._dead, self.robot.limits
         for b in range(B):
             if not ok[b]:
@@ -294,33 +225,17 @@ class TrunkSpace:
         if self.fixed_links is None:
             parts.append(links)
         use_links = links if self.fixed_links is None else self.fixed_links
-        parts.append(normalized_from_radii(float(np.linalg.norm(tip)), use_links, radii))
+        parts.append(normalized_from_radii(tip, use_links, radii)[0])
         parts.append(np.array([math.remainder(t, 2 * math.pi) for t in dihedrals]))
         return np.concatenate(parts)
 
     def states_from_endpoints(self, ends: np.ndarray, head: np.ndarray | None = None) -> np.ndarray:
-        """Vectorized :meth:`state_from_redundancy` from boundaries (B, n, 3) (batch goal sampling).
-
-        The dihedral of p_{n−j} about O p_{n−j+1} is ``atan2(p·e1, p·e2)`` with e1, e2 of
-        ``Rz(α) Ry(β)`` taking +z to the axis (eqs. 7–10); flat triangles get 0, as in kinematics.
-        """
+        """Vectorized :meth:`state_from_redundancy` from boundaries (B, n, 3) (batch goal sampling);
+        flat triangles get the dihedral 0, as in kinematics."""
         B, n = ends.shape[0], self.n
-        links = np.linalg.norm(np.diff(np.concatenate([np.zeros((B, 1, 3)), ends], axis=1), axis=1), axis=-1)
-        tip_norm = np.linalg.norm(ends[:, -1], axis=-1)
+        links, radii, th = chain_redundancies_from_endpoints(ends)
         use_links = links if self.fixed_links is None else np.broadcast_to(self.fixed_links, (B, n))
-        u = np.empty((B, max(n - 2, 0)))
-        R = tip_norm
-        for j in range(n - 1, 1, -1):
-            inner = use_links[:, :j]
-            lo = np.maximum(np.abs(R - use_links[:, j]), _chain_min(inner))
-            hi = np.minimum(R + use_links[:, j], inner.sum(axis=-1))
-            r = np.linalg.norm(ends[:, j - 1], axis=-1)
-            w = hi - lo
-            u[:, j - 2] = np.where(w > 1e-12, np.clip((r - lo) / np.where(w > 1e-12, w, 1.0), 0.0, 1.0), 0.5)
-            R = r
-        th = np.empty((B, max(n - 1, 0)))
-        for j in range(1, n):
-            th[:, j - 1] = _dihedrals(ends[:, n - 1 - j], ends[:, n - j])
+        u, _ = normalized_from_radii(ends[:, -1], use_links, radii)
         parts = [] if head is None else [np.broadcast_to(head, (B, len(head)))]
         if self.fixed_links is None:
             parts.append(links)
@@ -355,21 +270,6 @@ def state_distance(xa: np.ndarray, xb: np.ndarray, n_real: int) -> float:
     """OMPL's metric of such a space: Euclidean on the reals plus the SO(2) distances."""
     dr = float(np.linalg.norm(xb[:n_real] - xa[:n_real]))
     return dr + float(np.abs(_wrap(xb[n_real:] - xa[n_real:])).sum())
-
-def _dihedrals(p: np.ndarray, P: np.ndarray) -> np.ndarray:
-    R = np.linalg.norm(P, axis=-1)
-    k = P / np.maximum(R, 1e-300)[:, None]
-    sb = np.hypot(k[:, 0], k[:, 1])
-    on_axis = sb <= 0.0
-    ca = np.where(on_axis, 1.0, k[:, 0] / np.where(on_axis, 1.0, sb))
-    sa = np.where(on_axis, 0.0, k[:, 1] / np.where(on_axis, 1.0, sb))
-    cb = k[:, 2]
-    a = p[:, 0] * ca * cb + p[:, 1] * sa * cb - p[:, 2] * sb
-    b = -p[:, 0] * sa + p[:, 1] * ca
-    r = np.linalg.norm(p, axis=-1)
-    flat = (np.hypot(a, b) <= 1e-12 * np.maximum(r, 1e-12)) | (R <= 1e-12)
-    return np.where(flat, 0.0, np.arctan2(a, b))
-
 
 def backbones(robot: Robot, s: np.ndarray, kappa: np.ndarray, phi: np.ndarray, m: int = BACKBONE_SAMPLES):
     """Backbone points of postures, shape B + (n·m, 3): m points along each section (its end included).

@@ -8,7 +8,7 @@ from tests.view_helpers import BENT
 from trunkplan.kinematics import UnreachableError, forward, r1_bounds, solve
 from trunkplan.planner.robots import load_robot
 from trunkplan.viewer.geometry import posture_geometry, section_violations, straight_posture, tube_mesh
-from trunkplan.viewer.operator import Operator, link_range
+from trunkplan.viewer.operator import Operator
 
 
 @pytest.fixture(scope="module")
@@ -62,15 +62,6 @@ def test_straight_posture_is_mid_range_and_within_limits(octarm):
     assert section_violations(octarm, bad) == [True, True, False]
 
 
-def test_link_range_spans_straight_to_tightest_bend(octarm):
-    for k, sec in enumerate(octarm.sections):
-        lo, hi = link_range(octarm, k)
-        assert hi == pytest.approx(sec.s_max + sec.dead_length)
-        fw = forward([(sec.s_min, sec.kappa_max, 0.0)], [sec.dead_length], 1)
-        assert lo <= np.linalg.norm(fw.tip) + 1e-12
-        assert lo < hi
-
-
 @pytest.mark.parametrize("name", ["octarm-vi", "duo-trunk", "quad-trunk"])
 def test_operator_round_trips_and_holds_the_tip(name):
     robot = load_robot(name)
@@ -88,6 +79,17 @@ def test_operator_round_trips_and_holds_the_tip(name):
     new_tip = tip + [-0.03, 0.02, -0.04]
     op.set_tip(new_tip)
     np.testing.assert_allclose(forward(op.sections, robot.dead_lengths).tip, new_tip, atol=1e-12)
+
+
+def test_operator_reads_a_stretched_trunk_as_mid_slider_and_keeps_it(octarm):
+    # straight sections: the chain is stretched, every radius interval has collapsed to a point
+    op = Operator(octarm, straight_posture(octarm))
+    assert op.u.tolist() == [0.5] * (octarm.n - 2)  # the one rule of kinematics.normalized_from_radii
+    lo, hi = op.radius_bounds()[0]
+    assert hi - lo <= 1e-12
+    op.set_redundancy()  # and the posture it reads back is the one it holds
+    np.testing.assert_allclose(forward(op.sections, octarm.dead_lengths).tip, op.tip, atol=1e-12)
+    assert all(sec.kappa <= 1e-9 for sec in op.sections)
 
 
 def test_operator_r1_is_normalized_to_eq4(octarm):

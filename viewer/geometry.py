@@ -11,7 +11,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from trunkplan.kinematics import Robot, Section, frames_from_sections, rotations_from_sections, tips_from_sections
+from trunkplan.kinematics import (
+    Robot,
+    Section,
+    check_sections,
+    frames_from_sections,
+    rotations_from_sections,
+    tips_from_sections,
+)
 
 #: Distinct section colours, base first (RGB 0–255): blue, green, purple, cyan, brown, olive. None
 #: of them is near the red, yellow and orange that mark collisions, limit violations and goals.
@@ -177,6 +184,5 @@ def straight_posture(robot: Robot) -> tuple[Section, ...]:
 
 
 def section_violations(robot: Robot, sections) -> list[bool]:
-    """Per section: True when outside its s / κ limits (the same slack as kinematics)."""
-    arr = as_section_array(sections)
-    return [not lim.contains(Section(*row)) for lim, row in zip(robot.limits, arr, strict=True)]
+    """Per section: True when outside its s / κ limits (:func:`kinematics.check_sections`)."""
+    return [not ok for ok in check_sections(robot, as_section_array(sections)).within_limits]

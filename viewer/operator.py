@@ -2,8 +2,9 @@
 
 The state is the tip p_n, the chord lengths l_k and the redundancy of §IV — for three sections
 (r1, θ1, θ2), in general radii r_1 … r_{n−2} and dihedrals θ_1 … θ_{n−1}. Each radius is kept
-*normalized* to its bounds (0 = lower, 1 = upper bound of eq. (4) and its chain analogue), so
-a slider position stays feasible as the tip or the links move. Every change solves the
+*normalized* to its bounds (0 = lower, 1 = upper bound of eq. (4) and its chain analogue, by
+:func:`kinematics.radii_from_normalized`; a collapsed interval reads back as 0.5), so a slider
+position stays feasible as the tip or the links move. Every change solves the
 closed-form IK; a change with no solution raises and leaves the state as it was.
 """
 
@@ -15,24 +16,14 @@ from trunkplan.kinematics import (
     Section,
     UnreachableError,
     chain_radius_bounds,
+    chain_radius_bounds_many,
     chain_redundancy_from_endpoints,
+    check_sections,
     forward,
+    normalized_from_radii,
+    radii_from_normalized,
     solve_chain,
-    tips_from_sections,
 )
-
-
-def link_range(robot: Robot, k: int, grid: int = 64) -> tuple[float, float]:
-    """Chord lengths section ``k`` (0-based) can span within its limits, dead piece included [m]."""
-    sec = robot.sections[k]
-    s = np.linspace(sec.s_min, sec.s_max, grid)[:, None]
-    kappa = np.linspace(0.0, sec.kappa_max, grid)[None, :]
-    tips = tips_from_sections(s, kappa, 0.0)
-    theta = (s * kappa)[..., None]
-    tangent = np.concatenate([np.sin(theta), np.zeros_like(theta), np.cos(theta)], axis=-1)
-    ends = tips + sec.dead_length * tangent
-    chords = np.linalg.norm(ends, axis=-1)
-    return float(chords.min()), float(chords.max())
 
 
 class Operator:
@@ -70,18 +61,19 @@ class Operator:
         return out[::-1]
 
     def _radii_from_normalized(self, tip, links, u) -> list[float]:
-        radii = [0.0] * (self.n - 2)
-        outer: list[float] = []
-        for k in range(self.n - 3, -1, -1):
-            lo, hi = chain_radius_bounds(list(tip), list(links), outer)
-            if lo > hi + 1e-12 * max(1.0, hi):
-                raise UnreachableError(
-                    f"r{k + 1}: no feasible value (bounds [{lo:.4g}, {hi:.4g}]): the tip is out of reach of "
-                    f"links {np.round(links, 4).tolist()}"
-                )
-            radii[k] = lo + float(np.clip(u[k], 0.0, 1.0)) * (max(hi, lo) - lo)
-            outer.append(radii[k])
-        return radii
+        radii, ok = radii_from_normalized(tip, links, np.clip(u, 0.0, 1.0))
+        if not ok:
+            lo, hi, fine = chain_radius_bounds_many(tip, links, radii)
+            bad = [k for k in range(self.n - 2) if not fine[k]]
+            if not bad:
+                raise UnreachableError("tip: at the base the redundancy is undefined; move the tip away from it")
+            k = bad[-1]  # the outermost: radii are chosen from the tip inward
+            lo, hi = chain_radius_bounds(list(tip), list(links), radii[k + 1 :][::-1].tolist())
+            raise UnreachableError(
+                f"r{k + 1}: no feasible value (bounds [{lo:.4g}, {hi:.4g}]): the tip is out of reach of "
+                f"links {np.round(links, 4).tolist()}"
+            )
+        return radii.tolist()
 
     # ---------------------------------------------------------------- solving
 
@@ -124,14 +116,9 @@ class Operator:
         fw = forward(secs, self.robot.dead_lengths, 1)
         links, radii, dihedrals = chain_redundancy_from_endpoints(fw.boundaries, hints=list(self.dihedrals))
         tip = fw.tip
-        u = []
-        outer: list[float] = []
-        for k in range(self.n - 3, -1, -1):
-            lo, hi = chain_radius_bounds(tip.tolist(), links.tolist(), outer)
-            u.append(0.0 if hi - lo <= 1e-12 else float(np.clip((radii[k] - lo) / (hi - lo), 0.0, 1.0)))
-            outer.append(radii[k])
-        self.tip, self.links, self.u, self.dihedrals = tip, np.asarray(links), np.array(u[::-1]), np.array(dihedrals)
+        u, _ = normalized_from_radii(tip, links, radii)  # a collapsed interval reads back as 0.5
+        self.tip, self.links, self.u, self.dihedrals = tip, np.asarray(links), u, np.array(dihedrals)
         self.radii = list(radii)
         self.sections = secs
-        self.within_limits = tuple(lim.contains(s) for lim, s in zip(self.robot.limits, secs, strict=True))
+        self.within_limits = check_sections(self.robot, secs).within_limits
         self.endpoints = fw.boundaries

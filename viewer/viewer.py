@@ -28,7 +28,7 @@ from collections.abc import Callable
 
 import numpy as np
 import viser
-from trunkplan.kinematics import KinematicsError
+from trunkplan.kinematics import KinematicsError, chord_bounds
 
 from .geometry import (
     COLLISION_COLOR,
@@ -43,7 +43,7 @@ from .geometry import (
     tube_mesh,
 )
 from .inputs import InputError, PlanView, goal_marks, initial_posture, plan_from_mapping
-from .operator import Operator, link_range
+from .operator import Operator
 
 #: Backbone samples a section and vertices around the tube (fixed: meshes update in place).
 SAMPLES, AROUND = 24, 16
@@ -152,7 +152,7 @@ class Viewer:
         g0 = posture_geometry(self.robot, self.sections, 4)
         extra = [] if self.plan is None else [self.plan.tips]
         lo, hi = scene_bounds(self.scene.obstacles, [g0], np.vstack(extra) if extra else ())
-        reach = sum(link_range(self.robot, k)[1] for k in range(self.robot.n))
+        reach = float(chord_bounds(self.robot)[:, 1].sum())
         lo, hi = np.minimum(lo, -0.5 * reach), np.maximum(hi, 0.5 * reach)
         self._size = float(np.max(hi - lo))
         cell = 10 ** math.floor(math.log10(self._size / 5))
@@ -225,7 +225,7 @@ class Viewer:
             if op is None:
                 gui.add_markdown("A one-section trunk has no redundancy to steer.")
             else:
-                reach = sum(link_range(self.robot, k)[1] for k in range(self.robot.n))
+                reach = float(chord_bounds(self.robot)[:, 1].sum())
                 step = 10 ** math.floor(math.log10(reach / 500))
                 for axis, value in zip("xyz", op.tip, strict=True):
                     s = gui.add_slider(f"tip {axis}", -reach, reach, step, float(value), hint="tip position [m]")
@@ -244,7 +244,7 @@ class Viewer:
                 for k, sec in enumerate(self.robot.sections):
                     if not sec.extensible:
                         continue
-                    lo, hi = link_range(self.robot, k)
+                    lo, hi = (float(v) for v in chord_bounds(self.robot)[k])
                     s = gui.add_slider(f"l{k + 1} [m]", round(lo, 4), round(hi, 4), 0.001,
                                        float(np.clip(op.links[k], lo, hi)), hint=f"chord length of section {k + 1}")
                     s.on_update(lambda _e: self._from_sliders("links"))
