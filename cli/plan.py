@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
 
     from rich.console import Console
     from trunkplan.planner.files import SceneError
-    from trunkplan.planner.plan import plan
+    from trunkplan.planner.plan import AttemptPool, plan
     from trunkplan.planner.problem import quiet_exit
     from trunkplan.planner.registry import planner_spec
     from trunkplan.planner.scene import load_scene
@@ -63,8 +63,8 @@ def run(args: argparse.Namespace) -> int:
     if args.attempts < 1:
         return _bad(f"--attempts: expected at least 1, got {args.attempts}")
 
-    with err.status(f"planning {scene.name}:{query.name} ({query.mode}, {query.planner})"):
-        result = plan(scene, query, seed=args.seed, attempts=args.attempts, objective=args.objective)
+    with err.status(f"planning {scene.name}:{query.name} ({query.mode}, {query.planner})"), AttemptPool() as pool:
+        result = plan(scene, query, seed=args.seed, attempts=args.attempts, objective=args.objective, pool=pool)
     code = 0 if result.success else 1
     if args.json:
         print(result.to_json())

@@ -43,7 +43,7 @@ from .endpoints import (
     redundancy_from_endpoints,
 )
 from .errors import KinematicsError, RedundancyOutOfBounds, UnreachableError
-from .limits import LimitArrays, LimitViolation, SectionCheck, check_sections, limit_arrays, within_limits_many
+from .limits import LimitArrays, SectionCheck, SectionViolation, check_sections, limit_arrays, within_limits_many
 from .robot import ActuatorSpec, Robot, SectionSpec
 from .section import Section, SectionLimits, base2tip, rotation_from_section, section_from_point, tip_from_section
 from .solve import Solution, as_limits, solve, solve_chain
@@ -71,7 +71,7 @@ __all__ = [
     "KinematicsError",
     "limit_arrays",
     "LimitArrays",
-    "LimitViolation",
+    "SectionViolation",
     "links_from_endpoints",
     "normalized_from_radii",
     "r1_bounds",

@@ -68,7 +68,7 @@ def within_limits_many(limits, s, kappa) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class LimitViolation:
+class SectionViolation:
     """One field of one section outside its limits.
 
     section : int — 0-based index;  name : str — the section's name
@@ -96,7 +96,7 @@ class SectionCheck:
     """Result of :func:`check_sections`: per-section flags and every violation, base first."""
 
     within_limits: tuple[bool, ...]
-    violations: tuple[LimitViolation, ...]
+    violations: tuple[SectionViolation, ...]
 
     @property
     def ok(self) -> bool:
@@ -145,8 +145,8 @@ def check_sections(robot: Robot, sections: Sequence) -> SectionCheck:
         s_ok = lim._lo <= s <= lim._hi
         k_ok = 0.0 <= kappa <= lim._kmax
         if not s_ok:
-            bad.append(LimitViolation(i, spec.name, "s", s, spec.s_min, spec.s_max))
+            bad.append(SectionViolation(i, spec.name, "s", s, spec.s_min, spec.s_max))
         if not k_ok:
-            bad.append(LimitViolation(i, spec.name, "kappa", kappa, 0.0, spec.kappa_max))
+            bad.append(SectionViolation(i, spec.name, "kappa", kappa, 0.0, spec.kappa_max))
         flags.append(s_ok and k_ok)
     return SectionCheck(tuple(flags), tuple(bad))

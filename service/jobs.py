@@ -71,7 +71,7 @@ def run_plan(ref: dict, query_doc: dict | None, query_name: str | None, override
     """Worker entry point: plan and return the ARCHITECTURE.md §5 result dict (never raises for planning failures)."""
     import dataclasses
 
-    from trunkplan.planner.plan import checker_for, plan
+    from trunkplan.planner.plan import AttemptPool, checker_for, plan
     from trunkplan.planner.scene import query_from_mapping
 
     scene = _scene_in_worker(ref)
@@ -82,7 +82,9 @@ def run_plan(ref: dict, query_doc: dict | None, query_name: str | None, override
     if checker is None:
         _checkers.clear()
         checker = _checkers[id(scene)] = checker_for(scene)
-    result = plan(scene, query, seed=seed, attempts=attempts, objective=objective, checker=checker)
+    # this worker owns the forks of the plan's parallel attempts; leaving the block reaps them
+    with AttemptPool() as pool:
+        result = plan(scene, query, seed=seed, attempts=attempts, objective=objective, checker=checker, pool=pool)
     return result.to_dict()
 
 

@@ -1,0 +1,93 @@
+"""What every stage of the pipeline shares: the request, the planning setup, the early-end error."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..goals import GoalSet
+from ..objectives import Objective
+from ..registry import PlannerSpec
+from ..result import PlanResult
+from ..spaces import Polyline, TrunkSpace
+from ..validity import Validity
+
+#: Share of the time limit spent finding goal states before the search [-].
+GOAL_SHARE = 0.25
+
+
+class PlanningError(Exception):
+    """A plan that ends early with a status (not a bug): carries the status and its detail."""
+
+    def __init__(self, status: str, detail: str):
+        super().__init__(detail)
+        self.status, self.detail = status, detail
+
+
+@dataclass
+class Request:
+    """One attempt's inputs, as every stage sees them.
+
+    scene, query : the scene and its query;  objective : the attempt's objective
+    spec : the OMPL planner;  rng : the attempt's random numbers (seeded);  t0 : its start (perf_counter)
+    checker : the scene's trunk checker
+    """
+
+    scene: object
+    query: object
+    objective: Objective
+    spec: PlannerSpec
+    rng: np.random.Generator
+    t0: float
+    checker: object = None
+
+    @property
+    def robot(self):
+        return self.scene.robot
+
+    @property
+    def time_limit(self) -> float:
+        return float(self.query.time_limit)
+
+    @property
+    def planner_name(self) -> str:
+        return self.query.planner or "RRTConnect"
+
+    def deadline(self, share: float) -> float:
+        """perf_counter time at which ``share`` of the time limit is used up."""
+        return self.t0 + share * self.time_limit
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.t0
+
+    def failed(self, status: str, detail: str) -> PlanResult:
+        """The result of an attempt that ended early."""
+        q = self.query
+        return PlanResult(status, detail, q.mode, self.planner_name, self.robot.name,
+                          metrics={"planning_time": self.elapsed()})
+
+
+@dataclass
+class Setup:
+    """What goal sampling hands on: the search space, validity, start state and goal states.
+
+    start : the start state (None for a posture query without a start)
+    reference_tip : the tip the result's tip error is measured against (self_motion, goal, posture)
+    start_sections : the start posture, made the first waypoint exactly (motion modes)
+    reference_path : the tip path of ``follow``
+    """
+
+    space: TrunkSpace
+    validity: Validity
+    start: np.ndarray | None
+    goals: GoalSet
+    reference_tip: np.ndarray | None
+    start_sections: tuple | None = None
+    reference_path: Polyline | None = field(default=None)
+
+
+def fmt(p) -> str:
+    """A point for a detail sentence."""
+    return "[" + ", ".join(f"{v:.4g}" for v in p) + "]"

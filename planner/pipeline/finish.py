@@ -1,0 +1,111 @@
+"""Stage 4, finishing: the searched path becomes a checked, timed trajectory and a result.
+
+The simplified path (else OMPL's raw one) is ended exactly on its nearest goal state, densified so
+no backbone point moves more than :data:`~planner.validity.WAYPOINT_RESOLUTION` between waypoints,
+and every dense state is checked again (IK, limits, collision, ``follow``'s monotone progress). The
+first path that passes is time-parameterized under the actuator limits
+(:func:`planner.timing.time_parameterize`) and measured: clearance, tube path length, tip error,
+duration, planning time and the objective's cost.
+
+Ends the plan with PLANNING_FAILED when neither path survives the final check.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from trunkplan.kinematics import chain_redundancy_from_endpoints, frames_from_sections
+
+from ..objectives import tube_path_length
+from ..problem import Solved
+from ..result import PlanResult, Waypoint, redundancy_dict
+from ..spaces import backbones
+from ..timing import time_parameterize
+from ..validity import MOTION_RESOLUTION, WAYPOINT_RESOLUTION, Validity
+from .common import PlanningError, Request, Setup
+
+
+def finish_path(req: Request, setup: Setup, solved: Solved) -> PlanResult:
+    validity, spec, objective = setup.validity, req.spec, req.objective
+    for label, path in (("simplified", solved.simplified), ("raw", solved.raw)):
+        path = _append_goal(validity, path, setup.goals.X)
+        if path is None:
+            continue
+        dense, ok = validity.densify(path, min(WAYPOINT_RESOLUTION, MOTION_RESOLUTION))
+        if not ok:
+            continue
+        valid = validity.states(dense)
+        if validity.monotone and np.any(np.diff(dense[:, 0]) < -1e-9):
+            continue
+        if valid.all():
+            detail = (
+                f"{spec.name} found a path in {solved.solve_time:.3f} s; {label} path densified to "
+                f"{len(dense)} waypoints, every one checked again"
+            )
+            if spec.threaded and objective.name != "length":
+                detail += f" ({spec.name} searches with path length and one goal state, not by {objective.name})"
+            return result_from_states(req, setup, spec.name, dense, detail)
+    raise PlanningError("PLANNING_FAILED", "the planner's path failed the final check of its densified waypoints")
+
+
+def _append_goal(validity: Validity, path: np.ndarray, goals: np.ndarray) -> np.ndarray | None:
+    """End the path exactly on the nearest goal state (OMPL stops within its goal threshold)."""
+    space = validity.space
+    last = path[-1]
+    d = [space.distance(last, g) for g in goals]
+    j = int(np.argmin(d))
+    if d[j] <= 1e-9:
+        return path
+    if not validity.motion(last, goals[j]):
+        return None
+    return np.vstack([path, goals[j][None]])
+
+
+def result_from_states(req: Request, setup: Setup, planner: str, X: np.ndarray, detail: str) -> PlanResult:
+    """The SUCCESS result of checked states X (m, dim): waypoints, timing and metrics."""
+    robot, query, objective = req.robot, req.query, req.objective
+    space, validity = setup.space, setup.validity
+    sol = space.solve(X)
+    s, kappa, phi = sol.s.copy(), sol.kappa.copy(), sol.phi.copy()
+    if setup.start_sections is not None:
+        # the first waypoint is the start itself (its state reproduces it to round-off, checked in stage 2)
+        for j, sec in enumerate(setup.start_sections):
+            s[0, j], kappa[0, j], phi[0, j] = sec.s, sec.kappa, sec.phi
+    F = frames_from_sections(s, kappa, phi, robot.dead_lengths)
+    tips = F[:, -1, :3, 3]
+    if req.scene.obstacles:
+        clear = np.array([validity.checker.clearance(s[i], kappa[i], phi[i]) for i in range(len(X))])
+    else:  # nothing to be near: skip one distance query a waypoint
+        clear = np.full(len(X), math.inf)
+    if query.mode == "self_motion":
+        tip_err = float(np.linalg.norm(tips - setup.reference_tip, axis=1).max())
+    elif query.mode == "follow":
+        tip_err = float(setup.reference_path.distance(tips).max())
+    else:
+        tip_err = float(np.linalg.norm(tips[-1] - setup.reference_tip))
+    t = time_parameterize(robot, s, kappa, phi)
+    P = backbones(robot, s, kappa, phi)
+    metrics = {
+        "min_clearance": float(clear.min()),
+        "path_length": tube_path_length(P),
+        "max_tip_error": tip_err,
+        "duration": float(t[-1]),
+    }
+    traj = []
+    for i in range(len(X)):
+        _, radii, dih = chain_redundancy_from_endpoints(sol.endpoints[i])
+        traj.append(
+            Waypoint(
+                float(t[i]),
+                tips[i].tolist(),
+                [{"s": float(s[i, j]), "kappa": float(kappa[i, j]), "phi": float(phi[i, j])} for j in range(robot.n)],
+                redundancy_dict(radii, dih),
+            )
+        )
+    metrics["planning_time"] = time.perf_counter() - req.t0
+    links = [float(v) for v in chain_redundancy_from_endpoints(sol.endpoints[-1])[0]]
+    res = PlanResult("SUCCESS", detail, query.mode, planner, robot.name, links, traj, metrics)
+    res.cost = objective.path_cost(metrics, s, kappa)
+    return res

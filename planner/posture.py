@@ -1,0 +1,57 @@
+"""The posture optimiser: the best posture at a tip by the objective (``posture`` queries, stage 3).
+
+Goal sampling (stage 2) ranks valid states at the tip; this refines the best one by a shrinking
+random search in the state space: a round draws perturbed candidates around the best state so
+far (the tip stays exact by construction: it is not part of the state), keeps the best valid one
+if it improves, and shrinks the step otherwise. The schedule is fixed (the deadline is only a
+safety net), so a seed repeats the posture.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .pipeline.common import Request, Setup
+from .pipeline.goal_states import ranker
+
+#: Rounds of the refinement [-].
+ROUNDS = 25
+
+#: Perturbed candidates a round [-] (each valid one costs a clearance query).
+BATCH = 16
+
+#: First step, as a share of each real bound's width (angles: radians) [-]; it shrinks by SHRINK
+#: after a round without improvement and the search stops below MIN_STEP.
+STEP, SHRINK, MIN_STEP = 0.2, 0.6, 1e-3
+
+#: Share of the time limit after which no new round starts [-].
+TIME_SHARE = 0.8
+
+
+def refine_posture(req: Request, setup: Setup) -> tuple[np.ndarray, str]:
+    """The best state found (1, dim) and the result's detail sentence."""
+    space, validity, rng = setup.space, setup.validity, req.rng
+    rank = ranker(req.objective, validity)
+    deadline = req.deadline(TIME_SHARE)
+    best = setup.goals.X[:1]
+    best_cost = float(rank(best, space.solve(best))[0])
+    sigma = STEP
+    lo_hi = space.real_bounds()
+    scale = np.r_[lo_hi[:, 1] - lo_hi[:, 0], [1.0] * space.n_angles]
+    for _ in range(ROUNDS):
+        if sigma <= MIN_STEP or time.perf_counter() > deadline:
+            break
+        cand = best + rng.normal(0.0, sigma, (BATCH, space.dim)) * scale
+        cand[:, : space.n_real] = np.clip(cand[:, : space.n_real], lo_hi[:, 0], lo_hi[:, 1])
+        ok = validity.states(cand)
+        if ok.any():
+            cv = cand[ok]
+            costs = rank(cv, space.solve(cv))
+            i = int(np.argmin(costs))
+            if costs[i] < best_cost:
+                best, best_cost = cv[i : i + 1], float(costs[i])
+                continue
+        sigma *= SHRINK
+    return best, f"best posture by {req.objective.name} among {setup.goals.within_limits} in-limit samples"

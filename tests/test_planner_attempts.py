@@ -1,0 +1,96 @@
+"""The attempt pool: forked children, results in order, errors and crashes reported, clean shutdown."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import pytest
+from trunkplan.planner.attempts import AttemptError, AttemptPool
+
+
+def _pid_and_value(v):
+    return os.getpid(), v * v
+
+
+def _fail(msg):
+    raise ValueError(msg)
+
+
+def _die(code):
+    os._exit(code)
+
+
+def _interval(path, pause):
+    t0 = time.monotonic()
+    time.sleep(pause)
+    with open(path, "a") as f:
+        f.write(f"{os.getpid()} {t0} {time.monotonic()}\n")
+    return True
+
+
+def _sleep_forever(pidfile):
+    tmp = f"{pidfile}.tmp"
+    with open(tmp, "w") as f:
+        f.write(str(os.getpid()))
+    os.replace(tmp, pidfile)  # the pid file appears whole
+    time.sleep(120)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie still answers kill(0); reaped children do not exist at all
+    with open(f"/proc/{pid}/stat") as f:
+        return f.read().split()[2] != "Z"
+
+
+def test_results_come_back_in_job_order_from_other_processes():
+    with AttemptPool(2) as pool:
+        out = pool.run(_pid_and_value, [(i,) for i in range(5)])
+    assert [v for _, v in out] == [0, 1, 4, 9, 16]
+    assert os.getpid() not in {pid for pid, _ in out}
+
+
+def test_a_child_exception_is_raised_in_the_parent():
+    with AttemptPool(2) as pool, pytest.raises(ValueError, match="bad seed 3"):
+        pool.run(_fail, [("bad seed 3",)])
+
+
+def test_a_child_that_dies_is_an_attempt_error_naming_its_exit_code():
+    with AttemptPool(1) as pool, pytest.raises(AttemptError, match=r"attempt 1 ended without a result \(exit code 7\)"):
+        pool.run(_die, [(7,)])
+
+
+def test_at_most_workers_children_run_at_once(tmp_path):
+    log = tmp_path / "intervals"
+    with AttemptPool(1) as pool:
+        assert pool.run(_interval, [(log, 0.2)] * 3) == [True] * 3
+    spans = sorted(tuple(map(float, line.split()[1:])) for line in log.read_text().splitlines())
+    assert len(spans) == 3
+    for (_, end), (start, _) in zip(spans, spans[1:], strict=False):
+        assert start >= end  # one after the other, never overlapping
+
+
+def test_a_failing_attempt_stops_and_reaps_the_others(tmp_path):
+    pidfile = tmp_path / "pid"
+    pool = AttemptPool(2)
+    t0 = time.monotonic()
+    with pytest.raises(ValueError):
+        pool.run(_interval_then_fail, [(pidfile,), (pidfile, True)])
+    assert time.monotonic() - t0 < 30  # the sleeper was not waited for
+    pid = int(pidfile.read_text())
+    assert not _alive(pid)
+    pool.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        pool.run(_pid_and_value, [(1,)])
+
+
+def _interval_then_fail(pidfile, fail=False):
+    if not fail:
+        _sleep_forever(pidfile)
+    while not os.path.exists(pidfile):  # fail once the sleeper is surely running
+        time.sleep(0.01)
+    raise ValueError("attempt failed")
