@@ -45,6 +45,16 @@ BACKBONE_SAMPLES = 8
 #: Up to this many states, IK loops over the scalar solver (numpy's per-call overhead dominates).
 _SCALAR_BATCH = 24
 
+def snap_to_axis(tip: np.ndarray) -> np.ndarray:
+    """The tip, put exactly on the z axis when it is off it by round-off only.
+
+    Round-off off the z axis would turn the dihedral reference frame arbitrarily (eqs. 7-10).
+    """
+    if math.hypot(tip[0], tip[1]) <= 1e-12 * max(1.0, abs(tip[2])):
+        return np.array([0.0, 0.0, tip[2]])
+    return tip
+
+
 @dataclass(frozen=True)
 class Polyline:
     """A tip path parameterized by arc-length fraction u in [0, 1]."""
@@ -207,10 +217,7 @@ class TrunkSpace:
         """
         fw = forward(sections, self.robot.dead_lengths)
         ends = fw.boundaries.copy()
-        # round-off off the z axis would turn the dihedral reference frame arbitrarily (eqs. 7-10)
-        tip = ends[-1]
-        if math.hypot(tip[0], tip[1]) <= 1e-12 * max(1.0, abs(tip[2])):
-            ends[-1, :2] = 0.0
+        ends[-1] = snap_to_axis(ends[-1])
         links, radii, dihedrals = chain_redundancy_from_endpoints(ends)
         return self.state_from_redundancy(ends[-1], links, radii, dihedrals, head)
 

@@ -14,6 +14,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from trunkplan.kinematics import check_sections
+
 from .files import SceneError
 from .robots import load_robot
 from .scene import Expect, Query, Scene, load_scene
@@ -63,7 +65,7 @@ def start_problem(scene: Scene, query: Query, checker) -> str | None:
     if want == "START_STATE_INVALID":
         return None if not res.within_limits else "expects START_STATE_INVALID but the start is within limits"
     if not res.within_limits:
-        return "start posture is outside the section limits"
+        return f"start posture is outside the section limits: {check_sections(scene.robot, query.start)}"
     if res.in_collision:
         return f"start posture touches obstacle {res.nearest_obstacle!r} (section {res.section})"
     if res.self_collision:

@@ -20,7 +20,7 @@ from trunkplan.kinematics import forward
 from .. import goals as samplers
 from ..objectives import Objective
 from ..result import redundancy_dict
-from ..spaces import Polyline, TrunkSpace, backbones
+from ..spaces import Polyline, TrunkSpace, backbones, snap_to_axis
 from ..validity import Validity
 from .common import GOAL_SHARE, PlanningError, Request, Setup, fmt
 from .start import Start
@@ -89,8 +89,8 @@ def _fixed_tip(req: Request, start: Start) -> Setup:
     robot, query = req.robot, req.query
     posture = query.mode == "posture"
     tip = np.asarray(query.goal.tip, dtype=float) if posture else forward(start.sections, robot.dead_lengths).tip
-    if not posture and math.hypot(tip[0], tip[1]) <= 1e-12 * max(1.0, abs(tip[2])):
-        tip = np.array([0.0, 0.0, tip[2]])
+    if not posture:
+        tip = snap_to_axis(tip)
     space = TrunkSpace(robot, "none", tip=tip, fixed_links=start.fixed_links)
     validity = Validity(space, req.checker)
     # a posture query's start only lends its links: it is not part of the answer
