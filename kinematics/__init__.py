@@ -29,8 +29,10 @@ from .bounds import (
     chain_radius_bounds_many,
     chord_bounds,
     normalized_from_radii,
+    normalized_from_radii_many,
     r1_bounds_many,
     radii_from_normalized,
+    radii_from_normalized_many,
 )
 from .endpoints import (
     Redundancy,
@@ -74,9 +76,11 @@ __all__ = [
     "SectionViolation",
     "links_from_endpoints",
     "normalized_from_radii",
+    "normalized_from_radii_many",
     "r1_bounds",
     "r1_bounds_many",
     "radii_from_normalized",
+    "radii_from_normalized_many",
     "redundancies_from_endpoints",
     "Redundancy",
     "redundancy_from_endpoints",

@@ -17,16 +17,18 @@ equivalent values it is the one nearest to each of them in the worst case (at mo
 so a state read back from a posture is never far from the state that produced it, and it
 leaves the most room both ways when the interval opens again.
 
-Every function here equals a loop over its scalar form (:func:`kinematics.chain_radius_bounds`,
-:func:`kinematics.r1_bounds`); tests check that.
+Every ``*_many`` function here equals a loop over its scalar form (:func:`kinematics.chain_radius_bounds`,
+:func:`kinematics.r1_bounds`, :func:`radii_from_normalized`, :func:`normalized_from_radii`); tests check that.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .batch import frames_from_sections
-from .checks import check_array, check_points
+from .checks import check_array, check_points, check_vector
 from .robot import Robot
 from .tolerances import BOUND_REL, INTERVAL_ABS, ORIGIN_ABS
 
@@ -47,7 +49,9 @@ def _nonempty(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return lo <= hi + BOUND_REL * np.maximum(1.0, hi)
 
 
-def _chain_inputs(tips, links, name: str, width_name: str | None = None, width=None):
+def _chain_inputs(tips, links, width_name: str | None = None, width=None):
+    """Checked tips' norms, links broadcast to the tips' leading shape, n, and (with a name) the
+    per-state (n − 2)-vector ``width`` checked and broadcast likewise."""
     tips = check_points(tips, "tips")
     links = check_array(links, "links", min_ndim=1)
     if np.any(links < 0):
@@ -77,7 +81,7 @@ def r1_bounds_many(tips, links) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     Returns lo, hi, ok of shape B: ``ok`` False where the interval is empty or the tip is at
     the base (the scalar form raises there), and lo, hi NaN there; elsewhere hi >= lo.
     """
-    R, links, n = _chain_inputs(tips, links, "r1")
+    R, links, n = _chain_inputs(tips, links)
     if n != 3:
         raise ValueError(f"links: expected shape (..., 3), got shape {links.shape}")
     return _finish(*_interval(R, links[..., 2], links[..., :2]), R)
@@ -98,7 +102,7 @@ def chain_radius_bounds_many(tips, links, radii) -> tuple[np.ndarray, np.ndarray
     the tip) — and ``ok`` of the same shape (False for an empty interval or a tip at the base;
     lo, hi NaN there).
     """
-    R, links, n, radii = _chain_inputs(tips, links, "radii", "radii", radii)
+    R, links, n, radii = _chain_inputs(tips, links, "radii", radii)
     m = max(n - 2, 0)
     lo = np.empty(R.shape + (m,))
     hi = np.empty(R.shape + (m,))
@@ -110,8 +114,8 @@ def chain_radius_bounds_many(tips, links, radii) -> tuple[np.ndarray, np.ndarray
     return lo, hi, ok
 
 
-def radii_from_normalized(tips, links, u) -> tuple[np.ndarray, np.ndarray]:
-    """Chain radii [m] from normalized radii ``u`` (``r = lo + u (hi − lo)``, tip inward).
+def radii_from_normalized_many(tips, links, u) -> tuple[np.ndarray, np.ndarray]:
+    """Vectorized :func:`radii_from_normalized`: chain radii [m] from normalized radii ``u``.
 
     tips : shape B + (3,) [m];  links : shape (n,) or B + (n,) [m];  u : shape B + (n − 2,), in [0, 1]
 
@@ -119,7 +123,7 @@ def radii_from_normalized(tips, links, u) -> tuple[np.ndarray, np.ndarray]:
     non-empty (where it is not, the radii are still numbers: a collapsed interval's value,
     so callers can mask them out).
     """
-    R, links, n, u = _chain_inputs(tips, links, "u", "u", u)
+    R, links, n, u = _chain_inputs(tips, links, "u", u)
     radii = np.empty(u.shape)
     ok = R > ORIGIN_ABS
     outer = R
@@ -132,14 +136,15 @@ def radii_from_normalized(tips, links, u) -> tuple[np.ndarray, np.ndarray]:
     return radii, ok
 
 
-def normalized_from_radii(tips, links, radii) -> tuple[np.ndarray, np.ndarray]:
-    """Inverse of :func:`radii_from_normalized`: u in [0, 1] of each radius, and ``ok``.
+def normalized_from_radii_many(tips, links, radii) -> tuple[np.ndarray, np.ndarray]:
+    """Vectorized :func:`normalized_from_radii`, the inverse of :func:`radii_from_normalized_many`:
+    u in [0, 1] of each radius, and ``ok``.
 
     A collapsed interval (``hi − lo <= INTERVAL_ABS``) gives u = 0.5 (see the module text).
     ``ok``, shape B: every interval is non-empty and every radius lies in its interval (with
     the kinematics' slack BOUND_REL); u is clipped to [0, 1] either way.
     """
-    R, links, n, radii = _chain_inputs(tips, links, "radii", "radii", radii)
+    R, links, n, radii = _chain_inputs(tips, links, "radii", radii)
     u = np.empty(radii.shape)
     ok = R > ORIGIN_ABS
     outer = R
@@ -151,6 +156,63 @@ def normalized_from_radii(tips, links, radii) -> tuple[np.ndarray, np.ndarray]:
         w = hi - lo
         wide = w > INTERVAL_ABS
         u[..., j - 2] = np.where(wide, np.clip((r - lo) / np.where(wide, w, 1.0), 0.0, 1.0), 0.5)
+        outer = r
+    return u, ok
+
+
+def _check_chain(tip, links, vec, name: str):
+    tip = check_vector(tip, "tip", 3)
+    links = check_vector(links, "links")
+    if links and min(links) < 0:
+        raise ValueError(f"links: expected non-negative lengths, got {links!r}")
+    return tip, links, check_vector(vec, name, max(len(links) - 2, 0))
+
+
+def _scalar_interval(R: float, l_out: float, inner: list[float]) -> tuple[float, float]:
+    total = sum(inner)
+    return max(abs(R - l_out), max(0.0, 2.0 * max(inner) - total)), min(R + l_out, total)
+
+
+def radii_from_normalized(tip, links, u, check: bool = True) -> tuple[list[float], bool]:
+    """Chain radii r_1 … r_{n−2} [m] of one state from normalized radii ``u`` (``r = lo + u (hi − lo)``,
+    chosen from the tip inward) and whether every interval on the way is non-empty.
+
+    tip : 3 numbers [m];  links : n chord lengths [m];  u : n − 2 numbers in [0, 1]
+    ``check=False`` skips input validation (hot loops; plain sequences of floats expected).
+    """
+    if check:
+        tip, links, u = _check_chain(tip, links, u, "u")
+    n = len(links)
+    R = math.sqrt(tip[0] * tip[0] + tip[1] * tip[1] + tip[2] * tip[2])
+    ok = R > ORIGIN_ABS
+    radii = [0.0] * max(n - 2, 0)
+    outer = R
+    for j in range(n - 1, 1, -1):
+        lo, hi = _scalar_interval(outer, links[j], links[:j])
+        ok = ok and lo <= hi + BOUND_REL * max(1.0, hi)
+        r = lo + u[j - 2] * max(hi - lo, 0.0)
+        radii[j - 2] = r
+        outer = r
+    return radii, ok
+
+
+def normalized_from_radii(tip, links, radii, check: bool = True) -> tuple[list[float], bool]:
+    """Inverse of :func:`radii_from_normalized` for one state: u of each radius, and whether every
+    radius lies in its (non-empty) interval. A collapsed interval gives u = 0.5 (module text)."""
+    if check:
+        tip, links, radii = _check_chain(tip, links, radii, "radii")
+    n = len(links)
+    R = math.sqrt(tip[0] * tip[0] + tip[1] * tip[1] + tip[2] * tip[2])
+    ok = R > ORIGIN_ABS
+    u = [0.0] * max(n - 2, 0)
+    outer = R
+    for j in range(n - 1, 1, -1):
+        lo, hi = _scalar_interval(outer, links[j], links[:j])
+        r = radii[j - 2]
+        tol = BOUND_REL * max(1.0, hi)
+        ok = ok and lo <= hi + tol and lo - tol <= r <= hi + tol
+        w = hi - lo
+        u[j - 2] = min(1.0, max(0.0, (r - lo) / w)) if w > INTERVAL_ABS else 0.5
         outer = r
     return u, ok
 

@@ -20,7 +20,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from trunkplan.kinematics import normalized_from_radii, radii_from_normalized, solve_chain_many
+from trunkplan.kinematics import normalized_from_radii_many, radii_from_normalized_many, solve_chain_many
 
 from .spaces import TrunkSpace
 from .validity import Validity
@@ -111,7 +111,7 @@ def redundancy_sampler(space: TrunkSpace, radii, dihedrals):
 
     def draw(rng, B):
         links = _links(space, rng, B)
-        u, ok = normalized_from_radii(np.broadcast_to(tip, (B, 3)), links, np.broadcast_to(radii, (B, len(radii))))
+        u, ok = normalized_from_radii_many(np.broadcast_to(tip, (B, 3)), links, np.broadcast_to(radii, (B, len(radii))))
         X = _assemble(space, None, links, u, np.broadcast_to(th, (B, len(th))))
         if space.fixed_links is not None:
             return X[ok][:1]  # with fixed links the goal is one state
@@ -128,7 +128,7 @@ def _sub_chain(rng, links: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, 
     if m == 1:
         return np.broadcast_to(target, (B, 1, 3)).copy(), np.abs(links[:, 0] - R) <= _FIT_TOL
     tips = np.broadcast_to(target, (B, 3))
-    radii, ok = radii_from_normalized(tips, links, rng.uniform(0.0, 1.0, (B, max(m - 2, 0))))
+    radii, ok = radii_from_normalized_many(tips, links, rng.uniform(0.0, 1.0, (B, max(m - 2, 0))))
     sol = solve_chain_many(tips, links, radii, _uniform_angles(rng, B, m - 1))
     return sol.endpoints, ok & sol.exists
 

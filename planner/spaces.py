@@ -31,7 +31,9 @@ from trunkplan.kinematics import (
     forward,
     frames_from_sections,
     normalized_from_radii,
+    normalized_from_radii_many,
     radii_from_normalized,
+    radii_from_normalized_many,
     solve_chain,
     solve_chain_many,
     tips_from_sections,
@@ -176,7 +178,7 @@ class TrunkSpace:
         if len(X) <= _SCALAR_BATCH:
             return self._solve_scalar(X)
         tips, links, u, theta = self.split(X)
-        radii, ok = radii_from_normalized(tips, links, u)
+        radii, ok = radii_from_normalized_many(tips, links, u)
         sol = solve_chain_many(tips, links, radii, theta, self.robot.dead_lengths, self.robot.limits)
         if not np.all(ok):
             exists = sol.exists & ok
@@ -192,15 +194,14 @@ class TrunkSpace:
         exists = np.zeros(B, dtype=bool)
         within = np.zeros((B, n), dtype=bool)
         tips, links, u, theta = self.split(X)
-        radii, ok = radii_from_normalized(tips, links, u)
         dead, lims = self._dead, self.robot.limits
         for b in range(B):
-            if not ok[b]:
+            tip, lk = tips[b].tolist(), links[b].tolist()
+            radii, ok = radii_from_normalized(tip, lk, u[b].tolist(), check=False)
+            if not ok:
                 continue
             try:
-                sol = solve_chain(
-                    tips[b].tolist(), links[b].tolist(), radii[b].tolist(), theta[b].tolist(), dead, lims, check=False
-                )
+                sol = solve_chain(tip, lk, radii, theta[b].tolist(), dead, lims, check=False)
             except KinematicsError:
                 continue
             exists[b] = True
@@ -232,7 +233,7 @@ class TrunkSpace:
         if self.fixed_links is None:
             parts.append(links)
         use_links = links if self.fixed_links is None else self.fixed_links
-        parts.append(normalized_from_radii(tip, use_links, radii)[0])
+        parts.append(np.array(normalized_from_radii(tip, use_links, radii)[0]))
         parts.append(np.array([math.remainder(t, 2 * math.pi) for t in dihedrals]))
         return np.concatenate(parts)
 
@@ -242,7 +243,7 @@ class TrunkSpace:
         B, n = ends.shape[0], self.n
         links, radii, th = chain_redundancies_from_endpoints(ends)
         use_links = links if self.fixed_links is None else np.broadcast_to(self.fixed_links, (B, n))
-        u, _ = normalized_from_radii(ends[:, -1], use_links, radii)
+        u, _ = normalized_from_radii_many(ends[:, -1], use_links, radii)
         parts = [] if head is None else [np.broadcast_to(head, (B, len(head)))]
         if self.fixed_links is None:
             parts.append(links)

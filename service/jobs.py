@@ -22,7 +22,6 @@ from .errors import Problem
 
 # ---------------------------------------------------------------- worker side
 _scenes: dict[tuple, Any] = {}
-_checkers: dict[int, Any] = {}
 
 
 def _warm() -> None:
@@ -78,10 +77,7 @@ def run_plan(ref: dict, query_doc: dict | None, query_name: str | None, override
     query = scene.query(query_name) if query_name else query_from_mapping(query_doc, scene.robot, "request")
     if overrides:
         query = dataclasses.replace(query, **overrides)
-    checker = _checkers.get(id(scene))
-    if checker is None:
-        _checkers.clear()
-        checker = _checkers[id(scene)] = checker_for(scene)
+    checker = checker_for(scene)  # the planner's checker cache: built once a scene
     # this worker owns the forks of the plan's parallel attempts; leaving the block reaps them
     with AttemptPool() as pool:
         result = plan(scene, query, seed=seed, attempts=attempts, objective=objective, checker=checker, pool=pool)

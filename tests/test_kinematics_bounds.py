@@ -24,9 +24,11 @@ from trunkplan.kinematics import (
     chord_bounds,
     forward,
     normalized_from_radii,
+    normalized_from_radii_many,
     r1_bounds,
     r1_bounds_many,
     radii_from_normalized,
+    radii_from_normalized_many,
     within_limits_many,
 )
 
@@ -65,7 +67,7 @@ def test_r1_bounds_many_is_eq4_for_a_known_case():
 def test_normalized_radii_equal_a_loop_over_chain_radius_bounds(tip, links, u):
     n = len(links)
     u = np.array(u[: n - 2])
-    radii, ok = radii_from_normalized(np.array(tip), np.array(links), u)
+    radii, ok = radii_from_normalized_many(np.array(tip), np.array(links), u)
     outer, feasible = [], True
     for k in range(n - 3, -1, -1):  # r_{n-2} first, as the scalar form takes them
         lo, hi = chain_radius_bounds(tip, links, outer)
@@ -76,7 +78,7 @@ def test_normalized_radii_equal_a_loop_over_chain_radius_bounds(tip, links, u):
     assert bool(ok) == feasible
     if feasible:
         # the inverse reproduces u wherever the interval is open, and 0.5 where it collapsed
-        back, ok2 = normalized_from_radii(np.array(tip), np.array(links), radii)
+        back, ok2 = normalized_from_radii_many(np.array(tip), np.array(links), radii)
         assert ok2
         lo, hi, _ = chain_radius_bounds_many(np.array(tip), np.array(links), radii)
         for k in range(n - 2):
@@ -107,21 +109,44 @@ def test_chain_radius_bounds_many_equals_the_scalar_form(tip, links, data):
             assert not ok[1, k] and math.isnan(lo[1, k])
 
 
+@given(
+    st.lists(st.tuples(coord, coord, st.floats(0.0, 1.2)), min_size=1, max_size=5),
+    st.lists(length, min_size=2, max_size=6),
+    st.data(),
+)
+def test_normalized_maps_many_equal_their_scalar_forms(tips, links, data):
+    n = len(links)
+    U = np.array([data.draw(st.lists(unit, min_size=n - 2, max_size=n - 2)) for _ in tips]).reshape(len(tips), n - 2)
+    radii, ok = radii_from_normalized_many(np.array(tips), np.array(links), U)
+    for b, tip in enumerate(tips):
+        r, good = radii_from_normalized(tip, links, U[b])
+        assert good == bool(ok[b])
+        assert r == pytest.approx(radii[b].tolist(), abs=1e-15)
+    W = radii + np.array([data.draw(st.lists(st.floats(-0.05, 0.05), min_size=n - 2, max_size=n - 2))
+                          for _ in tips]).reshape(len(tips), n - 2)
+    u, ok = normalized_from_radii_many(np.array(tips), np.array(links), W)
+    for b, tip in enumerate(tips):
+        v, good = normalized_from_radii(tip, links, W[b])
+        assert good == bool(ok[b])
+        assert v == pytest.approx(u[b].tolist(), abs=1e-12)
+
+
 def test_collapsed_interval_maps_to_one_half_and_back_to_its_radius():
     # a fully stretched 3-link chain: |tip| = l1 + l2 + l3, so r1 = l1 + l2 exactly
     links = np.array([0.3, 0.25, 0.2])
     tip = np.array([0.0, 0.0, links.sum()])
-    u, ok = normalized_from_radii(tip, links, [0.55])
+    u, ok = normalized_from_radii_many(tip, links, [0.55])
     assert ok and u.tolist() == [0.5]
+    assert normalized_from_radii(tip, links, [0.55]) == ([0.5], True)  # the scalar form: the same rule
     for v in (0.0, 0.5, 1.0):
-        r, ok = radii_from_normalized(tip, links, [v])
+        r, ok = radii_from_normalized_many(tip, links, [v])
         assert ok and r[0] == pytest.approx(0.55, abs=1e-15)
 
 
 def test_normalized_from_radii_flags_radii_outside_their_bounds():
     links = np.array([0.3, 0.25, 0.2])
     tip = np.array([0.0, 0.3, 0.4])  # r1 in [0.3, 0.55]
-    u, ok = normalized_from_radii(np.stack([tip] * 3), links, [[0.2], [0.4], [0.7]])
+    u, ok = normalized_from_radii_many(np.stack([tip] * 3), links, [[0.2], [0.4], [0.7]])
     assert ok.tolist() == [False, True, False]
     assert u[:, 0].tolist() == pytest.approx([0.0, 0.4, 1.0])
 

@@ -6,7 +6,14 @@ import math
 
 import numpy as np
 import pytest
-from trunkplan.kinematics import Section, chain_radius_bounds, chord_bounds, forward, radii_from_normalized, solve_chain
+from trunkplan.kinematics import (
+    Section,
+    chain_radius_bounds,
+    chord_bounds,
+    forward,
+    radii_from_normalized_many,
+    solve_chain,
+)
 from trunkplan.planner.robots import load_robot
 from trunkplan.planner.spaces import Polyline, TrunkSpace, backbones
 
@@ -57,7 +64,7 @@ def test_normalized_radii_span_eq4_bounds():
     links = np.array([0.42, 0.36, 0.33, 0.28])
     lo, hi = chain_radius_bounds(tip, links)
     for u, want in ((0.0, lo), (1.0, hi), (0.25, lo + 0.25 * (hi - lo))):
-        radii, ok = radii_from_normalized(tip[None], links[None], np.array([[0.5, u]]))
+        radii, ok = radii_from_normalized_many(tip[None], links[None], np.array([[0.5, u]]))
         assert ok[0]
         assert radii[0, 1] == pytest.approx(want, abs=1e-12)
         lo2, hi2 = chain_radius_bounds(tip, links, (radii[0, 1],))

@@ -68,12 +68,12 @@ class Operator:
             if not bad:
                 raise UnreachableError("tip: at the base the redundancy is undefined; move the tip away from it")
             k = bad[-1]  # the outermost: radii are chosen from the tip inward
-            lo, hi = chain_radius_bounds(list(tip), list(links), radii[k + 1 :][::-1].tolist())
+            lo, hi = chain_radius_bounds(list(tip), list(links), radii[k + 1 :][::-1])
             raise UnreachableError(
                 f"r{k + 1}: no feasible value (bounds [{lo:.4g}, {hi:.4g}]): the tip is out of reach of "
                 f"links {np.round(links, 4).tolist()}"
             )
-        return radii.tolist()
+        return radii
 
     # ---------------------------------------------------------------- solving
 
@@ -117,6 +117,7 @@ class Operator:
         links, radii, dihedrals = chain_redundancy_from_endpoints(fw.boundaries, hints=list(self.dihedrals))
         tip = fw.tip
         u, _ = normalized_from_radii(tip, links, radii)  # a collapsed interval reads back as 0.5
+        u = np.array(u)
         self.tip, self.links, self.u, self.dihedrals = tip, np.asarray(links), u, np.array(dihedrals)
         self.radii = list(radii)
         self.sections = secs

@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from trunkplan.kinematics import Robot, r1_bounds, radii_from_normalized, solve_many
+from trunkplan.kinematics import Robot, r1_bounds, radii_from_normalized_many, solve_many
 
 from ..progress import progress
 
@@ -99,7 +99,7 @@ def sample_solution_space(
     links = np.asarray(links, dtype=float).reshape(3)
     lo, hi = r1_bounds(tip, links)
     u = slice_positions(4) if u is None else np.clip(np.asarray(u, dtype=float).reshape(-1), 0.0, 1.0)
-    r1 = radii_from_normalized(np.broadcast_to(tip, u.shape + (3,)), links, u[:, None])[0][:, 0]
+    r1 = radii_from_normalized_many(np.broadcast_to(tip, u.shape + (3,)), links, u[:, None])[0][:, 0]
     th = -np.pi + 2.0 * np.pi * np.arange(angles) / angles
     R, T1, T2 = np.meshgrid(r1, th, th, indexing="ij")
     shape = R.shape
