@@ -79,6 +79,11 @@ def run(args: argparse.Namespace) -> int:
         return _fail("--frames and --slices must be >= 1, --angles >= 2")
     if args.out.suffix.lower() != ".png":
         return _fail(f"--out: expected a .png file, got {args.out}")
+    from ._view_extra import require_view_extra
+
+    missing = require_view_extra("render")
+    if missing:
+        return missing
     try:
         scene, query, plan, posture = load_inputs(args.scene, args.query, args.plan, args.posture)
     except (SceneError, InputError) as exc:

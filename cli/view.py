@@ -7,7 +7,6 @@ bad input. Binds 127.0.0.1 unless ``--host`` says otherwise.
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 from pathlib import Path
 
@@ -27,35 +26,42 @@ def _fail(msg: str) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ._stop import StopSignals
+
+    # First, before the heavy imports: a Ctrl-C from now on is a stop request that nothing can
+    # swallow, honoured as soon as start-up allows (see cli/_stop.py for why not KeyboardInterrupt).
+    with StopSignals() as stop:
+        return _serve(args, stop)
+
+
+def _serve(args: argparse.Namespace, stop) -> int:
+    if not 0 <= args.port <= 65535:
+        return _fail(f"--port: expected 0..65535, got {args.port}")
+    from ._view_extra import require_view_extra
+
+    missing = require_view_extra("view")
+    if missing:
+        return missing
     from trunkplan.planner.files import SceneError
     from trunkplan.viewer.inputs import InputError, load_inputs
 
-    if not 0 <= args.port <= 65535:
-        return _fail(f"--port: expected 0..65535, got {args.port}")
     try:
         scene, query, plan, posture = load_inputs(args.scene, args.query, args.plan, args.posture)
     except (SceneError, InputError) as exc:
         return _fail(str(exc))
-
     from trunkplan.viewer.viewer import Viewer
 
     viewer = Viewer(scene, plan=plan, posture=posture, query=query.name if query else None,
                     host=args.host, port=args.port)
-
-    def _terminate(_sig, _frame):
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, _terminate)
+    if stop.requested is not None:  # stopped while loading: do not start serving at all
+        return 0
     try:
         try:
             url = viewer.start()
         except OSError as exc:
             return _fail(f"cannot listen on {args.host}:{args.port}: {exc}")
         print(f"trunkplan view: {scene.name} at {url}  (Ctrl+C to stop)", flush=True)
-        viewer.wait()
-    except KeyboardInterrupt:
-        pass
+        stop.wait()
     finally:
         viewer.stop()
-        signal.signal(signal.SIGTERM, previous)
     return 0

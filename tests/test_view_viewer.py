@@ -195,23 +195,79 @@ def test_plan_button_plans_a_query(tmp_path):
         assert last.dihedrals == pytest.approx([-0.418, 1.381], abs=1e-3)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_view_cli_prints_url_serves_and_stops_on_a_signal(tmp_path, sig):
-    path = write_scene(tmp_path)
+def _spawn_view(path, ignore_sigint: bool = False) -> subprocess.Popen:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "view", str(path), "--port", "0"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    # ignore_sigint: start the viewer as a background job of a non-interactive shell does
+    # (``sh -c 'pytest … &'``, CI runners): SIGINT inherited as SIG_IGN, so Python installs no handler
+    preexec = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if ignore_sigint else None
+    return subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "view", str(path), "--port", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, preexec_fn=preexec)
+
+
+def _read_url(proc) -> str:
+    line = proc.stdout.readline()
+    assert "view-test at http://127.0.0.1:" in line, (line, proc.stderr.read() if proc.poll() is not None else "")
+    return line.split(" at ")[1].split()[0]
+
+
+def _stops(proc, sig=signal.SIGINT, codes=(0,)) -> None:
+    """Send ``sig``; the viewer must exit with one of ``codes`` within 20 s (killed otherwise)."""
     try:
-        line = proc.stdout.readline()
-        assert "view-test at http://127.0.0.1:" in line, (line, proc.stderr.read() if proc.poll() else "")
-        url = line.split(" at ")[1].split()[0]
-        assert httpx.get(url, timeout=10).status_code == 200
         proc.send_signal(sig)
-        assert proc.wait(timeout=20) == 0
+        try:
+            code = proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"the viewer did not exit within 20 s of {signal.Signals(sig).name}")
+        assert code in codes, (code, proc.stderr.read())
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_view_cli_prints_url_serves_and_stops_on_a_signal(tmp_path, sig):
+    proc = _spawn_view(write_scene(tmp_path))
+    try:
+        url = _read_url(proc)
+        assert httpx.get(url, timeout=10).status_code == 200
+    finally:
+        _stops(proc, sig)
+
+
+def test_ctrl_c_stops_the_viewer_when_sigint_was_inherited_ignored(tmp_path):
+    """The clean-clone CI failure: pytest ran as a background job, so SIGINT reached the viewer ignored."""
+    proc = _spawn_view(write_scene(tmp_path), ignore_sigint=True)
+    try:
+        assert httpx.get(_read_url(proc), timeout=10).status_code == 200
+    finally:
+        _stops(proc)
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_the_viewer_at_every_moment_of_start_up(tmp_path):
+    """SIGINT during the imports, the scene loading and viser's start, right at the URL line, with a client on."""
+    path = write_scene(tmp_path)
+    t0 = time.monotonic()
+    proc = _spawn_view(path)
+    url = _read_url(proc)
+    startup = time.monotonic() - t0
+    # a browser connected and served its scene: viser's event loop and worker pool are busy
+    with connect(url.replace("http://", "ws://"), subprotocols=[f"viser-v{viser.__version__}"],
+                 open_timeout=5) as ws:
+        ws.recv(timeout=5)
+        _stops(proc)
+    # right after the URL line, before the main loop waits
+    proc = _spawn_view(path)
+    _read_url(proc)
+    _stops(proc)
+    # spread over start-up: within trunkplan view, where trimesh's `except BaseException` used to
+    # swallow the KeyboardInterrupt, a stop request is honoured once start-up is over (exit 0); in
+    # the first moments Python's own KeyboardInterrupt still ends the process (130, or killed by SIGINT)
+    for fraction in (0.1, 0.3, 0.5, 0.7, 0.9):
+        proc = _spawn_view(path)
+        time.sleep(fraction * startup)
+        _stops(proc, codes=(0, 130, -signal.SIGINT))
 
 
 def test_view_cli_bad_input_exits_2(tmp_path, capsys):
