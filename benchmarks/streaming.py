@@ -1,6 +1,6 @@
 """Streaming benchmark: send-interval jitter and setpoint -> feedback latency on loopback.
 
-The simulated controller runs as its own process (``python -m hardware.sim``, SCHED_FIFO where
+The simulated controller runs as its own process (``trunkplan controller-sim``, SCHED_FIFO where
 allowed, as a controller's loop would be) so the numbers are the adapter's, not GIL contention
 with the simulator. At each rate the executor streams a
 self-motion; beside it, in the same process against the same controller, a baseline loop that
@@ -63,8 +63,8 @@ def _baseline(ctl, pressures: np.ndarray, rate: float) -> tuple[list[float], lis
 
 
 def _spawn(robot_file: Path, start: list) -> tuple[subprocess.Popen, str]:
-    proc = subprocess.Popen([sys.executable, "-m", "trunkplan.hardware.sim", "--robot", str(robot_file), "--port", "0",
-                             "--start", json.dumps(start), "--realtime-priority", "10"],
+    proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "controller-sim", "--robot", str(robot_file),
+                             "--port", "0", "--start", json.dumps(start), "--realtime-priority", "10"],
                             stdout=subprocess.PIPE, text=True)
     line = proc.stdout.readline()
     if "listening on" not in line:
@@ -117,7 +117,7 @@ def run(rates: list[float], duration: float, log) -> dict:
     at100 = next((r["executor"]["jitter_p99_ms"] for r in results if r["rate_hz"] == 100), None)
     normal100 = next((r["executor_normal"]["jitter_p99_ms"] for r in results if r["rate_hz"] == 100), None)
     realtime = all(r["executor"]["realtime"] for r in results)
-    return {"benchmark": "streaming", "controller": "hardware.sim subprocess on loopback",
+    return {"benchmark": "streaming", "controller": "trunkplan controller-sim subprocess on loopback",
             "trajectory_duration_s": traj.duration, "results": results,
             "target": {"jitter_p99_ms_at_100hz": TARGET_P99_MS_AT_100HZ,
                        "executor_realtime": realtime,

@@ -1,17 +1,89 @@
-"""``trunkplan controller-sim``: the simulated OctArm controller on its own (asyncio TCP server)."""
+"""``trunkplan controller-sim``: the simulated OctArm controller on its own (asyncio TCP server).
+
+Prints one line, ``controller-sim: robot NAME listening on tcp://HOST:PORT``, on stdout (scripts
+and tests learn the port from it when they asked for 0), and serves until Ctrl+C or SIGTERM:
+exit 0 then, 2 on bad input, 1 when it cannot listen.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import sys
+from pathlib import Path
+
+from trunkplan.hardware.tolerances import SIM_RATE_HZ, SIM_TAU, WATCHDOG
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from trunkplan.hardware.cliargs import add_sim_arguments
+    parser.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    parser.add_argument("--port", type=int, default=9750, help="TCP port (default 9750; 0 picks a free one)")
+    parser.add_argument("--robot", default=None,
+                        help="robot file, trunkplan-robot/1 (default: the shipped octarm-vi)")
+    parser.add_argument("--rate-hz", type=float, default=SIM_RATE_HZ, help="control and feedback rate [Hz]")
+    parser.add_argument("--watchdog-ms", type=float, default=WATCHDOG * 1e3, help="watchdog period [ms]")
+    parser.add_argument("--tau", type=float, default=SIM_TAU, help="actuator time constant [s]")
+    parser.add_argument("--realtime-priority", type=int, default=None, metavar="N",
+                        help="run the control loop under SCHED_FIFO priority N where allowed (default: normal)")
+    start = parser.add_mutually_exclusive_group()
+    start.add_argument("--start", help="initial posture, JSON list of {s, kappa, phi} (default: straight, mid length)")
+    start.add_argument("--start-plan", help="take the initial posture from a plan's first waypoint")
 
-    add_sim_arguments(parser)
+
+def _fail(message: str, code: int = 2) -> int:
+    print(f"controller-sim: {message}", file=sys.stderr)
+    return code
+
+
+def start_posture(args: argparse.Namespace):
+    """The initial posture the options ask for, or None; ValueError names the option."""
+    import numpy as np
+
+    if args.start:
+        try:
+            return np.array([[q["s"], q["kappa"], q["phi"]] for q in json.loads(args.start)], dtype=float)
+        except (ValueError, TypeError, KeyError) as exc:
+            raise ValueError(f"--start: expected a JSON list of {{s, kappa, phi}}: {exc}") from exc
+    if args.start_plan:
+        from trunkplan.hardware.trajectory import trajectory_from_plan
+
+        path = Path(args.start_plan)
+        try:
+            plan = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"--start-plan {path}: {exc}") from exc
+        return trajectory_from_plan(plan, str(path)).sections[0]
+    return None
 
 
 def run(args: argparse.Namespace) -> int:
-    from trunkplan.hardware.sim import run as run_sim
+    from ._stop import StopSignals
 
-    return run_sim(args)
+    with StopSignals() as stop:  # before the imports: see cli/_stop.py
+        return _serve(args, stop)
+
+
+def _serve(args: argparse.Namespace, stop) -> int:
+    from trunkplan import locations
+    from trunkplan.hardware.robotfile import RobotFileError, load_robot
+    from trunkplan.hardware.sim import SimulatorThread
+
+    try:
+        robot = load_robot(args.robot or locations.robots_dir() / "octarm-vi.yaml")
+        sim = SimulatorThread(robot, start_posture(args), host=args.host, port=args.port,
+                              realtime_priority=args.realtime_priority, rate_hz=args.rate_hz,
+                              watchdog_s=args.watchdog_ms / 1e3, tau=args.tau)
+    except (RobotFileError, ValueError) as exc:
+        return _fail(str(exc))
+    try:
+        try:
+            sim.start()
+        except OSError as exc:
+            return _fail(f"cannot listen on {args.host}:{args.port}: {exc}", 1)
+        if args.realtime_priority is not None and not sim.realtime:
+            print("controller-sim: SCHED_FIFO not allowed here; running at normal priority", file=sys.stderr)
+        print(f"controller-sim: robot {robot.name} listening on {sim.url}", flush=True)
+        stop.wait()
+    finally:
+        sim.stop()
+    return 0

@@ -15,9 +15,14 @@ from trunkplan import locations
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from trunkplan.hardware.cliargs import add_execute_arguments
-
-    add_execute_arguments(parser)
+    parser.add_argument("plan", help="planner result JSON (ARCHITECTURE.md §5) with a trajectory")
+    parser.add_argument("--controller", help="controller URL, tcp://HOST:PORT (default: an embedded simulated "
+                        "controller, started at the plan's first waypoint)")
+    parser.add_argument("--rate-hz", type=float, default=100.0, help="setpoint rate [Hz] (default 100)")
+    parser.add_argument("--robot", help="robot file (default: the shipped robot of the plan's name)")
+    parser.add_argument("--no-realtime", action="store_true",
+                        help="stream at normal priority (default: SCHED_FIFO priority 10 where the OS allows it)")
+    parser.add_argument("--json", action="store_true", help="print the execution record as JSON on stdout")
 
 
 def _fail(message: str) -> int:

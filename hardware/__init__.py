@@ -1,6 +1,6 @@
 """OctArm model (actuator mapping and pressures), controller protocol, adapter, simulated controller.
 
-Public API (imported lazily so ``python -m hardware.sim`` and the CLI stay light)::
+Public API (imported lazily so the CLI stays light; hardware has no command line of its own)::
 
     from trunkplan.hardware import OctArmModel, controller_from_url, Executor
     with controller_from_url("tcp://127.0.0.1:9750", robot) as ctl:

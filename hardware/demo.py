@@ -8,6 +8,7 @@ cosine time law slow enough for the actuator speed limit.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 from trunkplan.kinematics import ActuatorSpec, Robot, SectionSpec, forward, redundancy_from_endpoints, solve
@@ -87,30 +88,20 @@ def robot_document(robot: Robot) -> dict:
     return doc
 
 
-def main(argv: list[str] | None = None) -> int:
-    """``python -m hardware.demo DIR``: write DIR/octarm-vi.yaml and DIR/plan-self-motion.json."""
-    import argparse
+def write_demo(folder, duration: float = 2.0) -> tuple[Path, Path]:
+    """Write FOLDER/octarm-vi.yaml and FOLDER/plan-self-motion.json (``trunkplan demo FOLDER``); return both."""
     import json
-    from pathlib import Path
 
     import yaml
 
-    parser = argparse.ArgumentParser(prog="python -m hardware.demo", description=main.__doc__)
-    parser.add_argument("dir", help="output folder")
-    parser.add_argument("--duration", type=float, default=2.0, help="trajectory duration [s]")
-    args = parser.parse_args(argv)
-    out = Path(args.dir)
+    out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)
     robot = example_robot()
-    header = ("# Demo robot written by `python -m hardware.demo` (OctArm-VI-like numbers, ARCHITECTURE.md §4).\n"
+    header = ("# Demo robot written by `trunkplan demo` (OctArm-VI-like numbers, ARCHITECTURE.md §4).\n"
               "# No actuators.calibration: hardware ASSUMES its default affine calibration (each section's\n"
               "# actuator length range mapped onto pressure_kpa). Measure one before driving hardware.\n")
-    (out / f"{robot.name}.yaml").write_text(header + yaml.safe_dump(robot_document(robot), sort_keys=False))
-    plan = plan_document(robot, self_motion(robot, swing=0.5, duration=args.duration, back=False))
-    (out / "plan-self-motion.json").write_text(json.dumps(plan, indent=1) + "\n")
-    print(f"wrote {out / (robot.name + '.yaml')} and {out / 'plan-self-motion.json'}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    robot_path, plan_path = out / f"{robot.name}.yaml", out / "plan-self-motion.json"
+    robot_path.write_text(header + yaml.safe_dump(robot_document(robot), sort_keys=False))
+    plan = plan_document(robot, self_motion(robot, swing=0.5, duration=duration, back=False))
+    plan_path.write_text(json.dumps(plan, indent=1) + "\n")
+    return robot_path, plan_path

@@ -1,26 +1,19 @@
 """The simulated OctArm controller as an asyncio TCP server (one client at a time).
 
-Run it on its own with ``trunkplan controller-sim`` or ``python -m hardware.sim --robot FILE``;
-:class:`SimulatorThread` runs one in a background thread (the embedded controller of
-``trunkplan execute`` and the tests).
+:class:`SimulatorThread` runs one in a background thread: the embedded controller of
+``trunkplan execute`` and ``serve``, the tests, and ``trunkplan controller-sim`` (its command
+line is :mod:`trunkplan.cli.controller_sim`; hardware has none of its own).
 """
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import contextlib
-import json
-import sys
 import threading
 import time
-from pathlib import Path
 
-import numpy as np
-from trunkplan import locations
 from trunkplan.kinematics import Robot
 
-from .cliargs import add_sim_arguments
 from .realtime import make_thread_realtime
 from .simcore import SimCore
 
@@ -147,15 +140,21 @@ class SimulatorThread:
         self._loop = asyncio.new_event_loop()
         self._thread = threading.Thread(target=self._loop.run_forever, name="controller-sim", daemon=True)
         self._stopped = False
+        self.realtime = False
 
     @property
     def url(self) -> str:
         return f"tcp://{self.server.host}:{self.server.port}"
 
     def start(self) -> SimulatorThread:
+        """Listen (OSError when the address is taken) and tick; :attr:`realtime` says whether SCHED_FIFO took."""
         self._thread.start()
-        self._loop.call_soon_threadsafe(make_thread_realtime, self.realtime_priority)
-        asyncio.run_coroutine_threadsafe(self.server.start(), self._loop).result(timeout=5)
+
+        async def start() -> None:
+            self.realtime = make_thread_realtime(self.realtime_priority)
+            await self.server.start()
+
+        asyncio.run_coroutine_threadsafe(start(), self._loop).result(timeout=5)
         return self
 
     def stop(self) -> None:
@@ -181,66 +180,3 @@ class SimulatorThread:
 
     def __exit__(self, *exc) -> None:
         self.stop()
-
-
-# --- command line (also ``trunkplan controller-sim``) ---------------------------------------------
-def start_from_args(args: argparse.Namespace) -> np.ndarray | None:
-    """The initial posture the options ask for; ValueError names the option."""
-    if args.start:
-        try:
-            return np.array([[q["s"], q["kappa"], q["phi"]] for q in json.loads(args.start)], dtype=float)
-        except (ValueError, TypeError, KeyError) as exc:
-            raise ValueError(f"--start: expected a JSON list of {{s, kappa, phi}}: {exc}") from exc
-    if args.start_plan:
-        from .trajectory import trajectory_from_plan
-
-        path = Path(args.start_plan)
-        try:
-            plan = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
-            raise ValueError(f"--start-plan {path}: {exc}") from exc
-        return trajectory_from_plan(plan, str(path)).sections[0]
-    return None
-
-
-async def _serve(core: SimCore, host: str, port: int, realtime_priority: int | None = None) -> None:
-    if realtime_priority is not None and not make_thread_realtime(realtime_priority):
-        print("controller-sim: SCHED_FIFO not allowed here; running at normal priority", file=sys.stderr)
-    server = SimulatedController(core, host, port)
-    await server.start()
-    # One line on stdout so scripts (and tests) learn the port when they asked for 0.
-    print(f"controller-sim: robot {core.robot.name} listening on tcp://{server.host}:{server.port}", flush=True)
-    try:
-        await asyncio.Event().wait()
-    finally:
-        await server.stop()
-
-
-def run(args: argparse.Namespace) -> int:
-    from .robotfile import RobotFileError, load_robot
-
-    try:
-        robot = load_robot(args.robot or locations.robots_dir() / "octarm-vi.yaml")
-        core = SimCore(robot, start_from_args(args), rate_hz=args.rate_hz, watchdog_s=args.watchdog_ms / 1e3,
-                       tau=args.tau)
-    except (RobotFileError, ValueError) as exc:
-        print(f"controller-sim: {exc}", file=sys.stderr)
-        return 2
-    try:
-        asyncio.run(_serve(core, args.host, args.port, args.realtime_priority))
-    except OSError as exc:
-        print(f"controller-sim: cannot listen on {args.host}:{args.port}: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        pass
-    return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m hardware.sim", description="simulated OctArm controller")
-    add_sim_arguments(parser)
-    return run(parser.parse_args(argv))
-
-
-if __name__ == "__main__":
-    sys.exit(main())

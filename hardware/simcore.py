@@ -1,6 +1,6 @@
 """The simulated OctArm controller's logic, sans I/O: plant, session and watchdog.
 
-The asyncio TCP server (:mod:`hardware.sim`) and the in-process backend
+The asyncio TCP server (:mod:`trunkplan.hardware.sim`) and the in-process backend
 (:mod:`hardware.inprocess`) both drive this one class, so they behave identically.
 
 Plant: each actuator length follows its pressure-implied target with first-order dynamics,

@@ -3,19 +3,21 @@
 from __future__ import annotations
 
 import json
+import signal
+import socket
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from trunkplan.benchmarks import streaming
 from trunkplan.cli import main as cli
-from trunkplan.hardware.demo import main as write_demo
 
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
     folder = tmp_path_factory.mktemp("demo")
-    assert write_demo([str(folder), "--duration", "0.5"]) == 0
+    assert cli(["demo", str(folder), "--duration", "0.5"]) == 0
     return folder / "octarm-vi.yaml", folder / "plan-self-motion.json"
 
 
@@ -77,8 +79,8 @@ def test_execute_handshake_failure(capsys, demo, tmp_path):
     robot, plan = demo
     other = tmp_path / "other.yaml"
     other.write_text(robot.read_text().replace("name: octarm-vi", "name: octarm-vii"))
-    proc = subprocess.Popen([sys.executable, "-m", "trunkplan.hardware.sim", "--port", "0", "--robot", str(other)],
-                            stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "controller-sim", "--port", "0", "--robot",
+                             str(other)], stdout=subprocess.PIPE, text=True)
     try:
         url = proc.stdout.readline().strip().rsplit(" ", 1)[1]
         code, out, _ = run_cli(capsys, "execute", str(plan), "--robot", str(robot), "--controller", url, "--json")
@@ -112,6 +114,47 @@ def test_execute_bad_input_exits_2(capsys, demo, tmp_path):
 def test_controller_sim_bad_robot_exits_2(capsys, tmp_path):
     code, _, err = run_cli(capsys, "controller-sim", "--robot", str(tmp_path / "x.yaml"), "--port", "0")
     assert code == 2 and "x.yaml: cannot read robot file" in err
+
+
+def test_controller_sim_bad_start_exits_2_and_taken_port_exits_1(capsys, demo):
+    robot, _ = demo
+    code, _, err = run_cli(capsys, "controller-sim", "--robot", str(robot), "--port", "0", "--start", "[{\"s\": 1}]")
+    assert code == 2 and err.startswith("controller-sim: --start: expected a JSON list of {s, kappa, phi}")
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        code, out, err = run_cli(capsys, "controller-sim", "--robot", str(robot), "--port", str(port))
+    assert code == 1 and f"cannot listen on 127.0.0.1:{port}" in err and out == ""
+
+
+@pytest.mark.parametrize("how", ["SIGINT", "SIGINT-inherited-ignored", "SIGTERM"])
+def test_controller_sim_stops_on_a_signal(demo, how):
+    robot, _ = demo
+    sig = signal.SIGTERM if how == "SIGTERM" else signal.SIGINT
+    preexec = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if how.endswith("ignored") else None
+    proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "controller-sim", "--port", "0", "--robot",
+                             str(robot)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=preexec)
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("controller-sim: robot octarm-vi listening on tcp://127.0.0.1:"), proc.stderr.read()
+        port = int(line.strip().rsplit(":", 1)[1])
+        with socket.create_connection(("127.0.0.1", port), timeout=5):  # it serves
+            pass
+        proc.send_signal(sig)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_hardware_has_no_command_line():
+    root = Path(__file__).resolve().parents[1] / "hardware"
+    users = [p.name for p in root.glob("*.py") if "argparse" in p.read_text(encoding="utf-8")]
+    assert users == []
+    assert not (root / "cliargs.py").exists() and "__main__" not in (root / "sim.py").read_text()
 
 
 def test_streaming_bench_json(capsys, tmp_path):

@@ -37,9 +37,9 @@ def robot_file(tmp_path) -> str:
 
 @pytest.fixture
 def sim_process(tmp_path):
-    """``python -m hardware.sim`` on a free port, started at the trajectory's first posture."""
+    """``trunkplan controller-sim`` on a free port, started at the trajectory's first posture."""
     start = json.dumps([q for q in TRAJ[0]["sections"]])
-    proc = subprocess.Popen([sys.executable, "-m", "trunkplan.hardware.sim", "--robot", robot_file(tmp_path),
+    proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "controller-sim", "--robot", robot_file(tmp_path),
                              "--port", "0",
                              "--start", start, "--realtime-priority", "10"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
