@@ -14,7 +14,7 @@ import importlib
 _EXPORTS = {
     "OctArmModel": "model", "Calibration": "model", "calibration_from_mapping": "model",
     "Controller": "controller", "FeedbackSample": "controller", "controller_from_url": "controller",
-    "BACKENDS": "controller", "TcpController": "tcp", "InProcessController": "inprocess",
+    "BACKENDS": "controller", "backend": "controller", "TcpController": "tcp", "InProcessController": "inprocess",
     "SimCore": "simcore", "SimulatedController": "sim", "SimulatorThread": "sim",
     "Executor": "executor", "ExecutionConfig": "executor", "ExecutionRecord": "executor",
     "Status": "executor", "Code": "executor",

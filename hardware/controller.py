@@ -10,6 +10,7 @@ small hooks: ``_open`` (connect and start delivering bytes), ``_send`` (write by
 from __future__ import annotations
 
 import contextlib
+import importlib
 import threading
 import time
 from abc import ABC, abstractmethod
@@ -301,22 +302,27 @@ class Controller(ABC):
         """Release the link; called once."""
 
 
-BACKENDS: dict[str, type[Controller]] = {}
+#: URL scheme -> (module, class) of each backend: a static table, so nothing registers itself on
+#: import and controller.py imports no backend (the backends import it). A backend module is
+#: imported only when a URL names its scheme.
+BACKENDS: dict[str, tuple[str, str]] = {
+    "tcp": ("trunkplan.hardware.tcp", "TcpController"),
+    "sim": ("trunkplan.hardware.inprocess", "InProcessController"),
+}
 
 
-def register_backend(cls: type[Controller]) -> type[Controller]:
-    BACKENDS[cls.scheme] = cls
-    return cls
+def backend(scheme: str) -> type[Controller]:
+    """The controller class of a URL scheme (``tcp``, ``sim``); KeyError when unknown."""
+    module, name = BACKENDS[scheme]
+    return getattr(importlib.import_module(module), name)
 
 
 def controller_from_url(url: str, robot: Robot, **options) -> Controller:
     """A controller (not yet open) for ``tcp://HOST:PORT`` or ``sim://`` (in-process simulator)."""
-    from . import inprocess, tcp  # noqa: F401  (registers the built-in backends)
-
     scheme, sep, rest = url.partition("://")
     if not sep or scheme not in BACKENDS:
         raise ValueError(f"controller: expected one of {sorted(f'{s}://' for s in BACKENDS)}..., got {url!r}")
-    return BACKENDS[scheme].from_url(rest, robot, **options)
+    return backend(scheme).from_url(rest, robot, **options)
 
 
-__all__ = ["BACKENDS", "Controller", "ControllerState", "FeedbackSample", "controller_from_url", "register_backend"]
+__all__ = ["BACKENDS", "Controller", "ControllerState", "FeedbackSample", "backend", "controller_from_url"]

@@ -13,12 +13,11 @@ import time
 
 from trunkplan.kinematics import Robot
 
-from .controller import Controller, register_backend
+from .controller import Controller
 from .realtime import make_thread_realtime
 from .simcore import SimCore
 
 
-@register_backend
 class InProcessController(Controller):
     """A simulated controller in this process.
 

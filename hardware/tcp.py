@@ -8,11 +8,10 @@ import threading
 
 from trunkplan.kinematics import Robot
 
-from .controller import Controller, register_backend
+from .controller import Controller
 from .errors import ConnectionLost, ProtocolError
 
 
-@register_backend
 class TcpController(Controller):
     """A controller over TCP.
 

@@ -3,13 +3,15 @@ asyncio simulated controller, and the in-process sim://)."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import threading
 import time
 from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from trunkplan.hardware.controller import BACKENDS, Controller, controller_from_url
+from trunkplan.hardware.controller import BACKENDS, Controller, backend, controller_from_url
 from trunkplan.hardware.demo import START, example_robot, self_motion
 from trunkplan.hardware.errors import ConnectionLost, ControllerFault, HandshakeError, LimitViolation, WatchdogTimeout
 from trunkplan.hardware.executor import Code, ExecutionConfig, Executor, Status
@@ -40,7 +42,7 @@ class Rig:
     core: SimCore
 
 
-@pytest.fixture(params=sorted(BACKENDS) if BACKENDS else ["sim", "tcp"])
+@pytest.fixture(params=sorted(BACKENDS))
 def make_rig(request):
     made: list = []
 
@@ -64,13 +66,25 @@ def make_rig(request):
         (thing.close if isinstance(thing, Controller) else thing.stop)()
 
 
-def test_both_backends_are_registered():
-    controller_from_url("sim://", ROBOT)  # importing registers them
-    assert {"tcp", "sim"} <= set(BACKENDS)
-    with pytest.raises(ValueError, match="expected one of"):
+def test_backends_come_from_a_static_table_without_import_cycles():
+    assert set(BACKENDS) == {"tcp", "sim"}
+    for scheme in BACKENDS:
+        cls = backend(scheme)
+        assert issubclass(cls, Controller) and cls.scheme == scheme
+    assert type(controller_from_url("sim://", ROBOT)).scheme == "sim"
+    with pytest.raises(ValueError, match=r"expected one of \['sim://', 'tcp://'\]"):
         controller_from_url("udp://x:1", ROBOT)
     with pytest.raises(ValueError, match="tcp://HOST:PORT"):
         controller_from_url("tcp://localhost", ROBOT)
+    # a fresh interpreter: the table imports no backend, and each backend module imports on its own
+    probe = ("import sys\n"
+             "import trunkplan.hardware.controller as c\n"
+             "assert not {'trunkplan.hardware.tcp', 'trunkplan.hardware.inprocess'} & set(sys.modules)\n"
+             "import trunkplan.hardware.tcp, trunkplan.hardware.inprocess\n"
+             "assert c.backend('tcp') is sys.modules['trunkplan.hardware.tcp'].TcpController\n")
+    subprocess.run([sys.executable, "-c", probe], check=True, timeout=120)
+    for module in ("trunkplan.hardware.tcp", "trunkplan.hardware.inprocess"):
+        subprocess.run([sys.executable, "-c", f"import {module}"], check=True, timeout=120)
 
 
 def test_handshake_and_feedback_at_the_control_rate(make_rig):
