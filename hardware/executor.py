@@ -50,7 +50,7 @@ from .tolerances import (
     START_TOLERANCE,
     SWITCH_INTERVAL,
 )
-from .trajectory import Trajectory, sample_lengths, trajectory_from_waypoints
+from .trajectory import Setpoints, Trajectory, sample_setpoints, trajectory_from_waypoints
 
 log = logging.getLogger(__name__)
 
@@ -166,6 +166,7 @@ class Executor:
         self.model = model or controller.model
         self.config = config or ExecutionConfig()
         self.record = ExecutionRecord()
+        self.setpoints: Setpoints | None = None  # what it streams, once the trajectory passed its checks
         self._cancel = threading.Event()
         self._wake = threading.Event()
         self._thread: threading.Thread | None = None
@@ -257,16 +258,16 @@ class Executor:
             m.check_lengths(wp_lengths, "waypoint")
             m.check_pressures(m.pressures_from_lengths(wp_lengths), "waypoint")
             m.check_speeds(traj.t, wp_lengths, "waypoint")
-            times, lengths = sample_lengths(traj.t, wp_lengths, rate_hz)
-            pressures = m.pressures_from_lengths(lengths)
+            sp = sample_setpoints(m, traj, rate_hz)
             # Interpolated setpoints stay inside convex length and pressure limits; curvature is
             # not convex in lengths, so check what will actually be sent.
-            m.check_sections(m.sections_from_lengths(lengths), "setpoint")
+            m.check_sections(m.sections_from_lengths(sp.lengths), "setpoint")
         except (LimitViolation, ValueError) as exc:
             raise _Stop(Status.FAILED, Code.LIMIT_VIOLATION, f"refused before start: {exc}") from exc
+        self.setpoints = sp
         self.record.expected_duration = traj.duration
-        self.record.setpoints_planned = len(times)
-        return times, lengths, pressures
+        self.record.setpoints_planned = len(sp)
+        return sp.t, sp.lengths, sp.pressures
 
     def _check_start(self, first: np.ndarray) -> None:
         ctl = self.controller

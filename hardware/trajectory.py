@@ -1,12 +1,20 @@
-"""Trajectories as the planner writes them (ARCHITECTURE.md §5) and their sampling at a control rate."""
+"""Trajectories as the planner writes them (ARCHITECTURE.md §5) and their sampling at a control rate.
+
+:func:`sample_setpoints` is the one sampler: the executor streams what it returns, and the
+service's ``GET /v1/plans/{id}/setpoints`` serves the same setpoints.
+"""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from .model import OctArmModel
 
 
 @dataclass(frozen=True)
@@ -86,3 +94,27 @@ def sample_lengths(t_wp: np.ndarray, lengths_wp: np.ndarray, rate_hz: float) -> 
     flat = lengths_wp.reshape(len(t_wp), -1)
     samples = np.column_stack([np.interp(times, t_wp, flat[:, c]) for c in range(flat.shape[1])])
     return times, samples.reshape((count, *lengths_wp.shape[1:]))
+
+
+@dataclass(frozen=True)
+class Setpoints:
+    """A trajectory sampled at a control rate: what the executor sends, one row a period.
+
+    t : ndarray, shape (S,) — sample times [s], from the first waypoint's in steps of 1/rate_hz,
+        the last clipped onto the final waypoint
+    lengths : ndarray, shape (S, n, m) — actuator lengths [m], linear between waypoints
+    pressures : ndarray, shape (S, n, m) — the commanded pressures [kPa] (the model's calibration)
+    """
+
+    t: np.ndarray
+    lengths: np.ndarray
+    pressures: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+def sample_setpoints(model: OctArmModel, trajectory: Trajectory, rate_hz: float) -> Setpoints:
+    """The setpoints of ``trajectory`` at ``rate_hz``: waypoint actuator lengths interpolated linearly."""
+    t, lengths = sample_lengths(trajectory.t, model.lengths_from_sections(trajectory.sections), rate_hz)
+    return Setpoints(t, lengths, model.pressures_from_lengths(lengths))

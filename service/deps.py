@@ -1,10 +1,23 @@
-"""Dependencies shared by the routers; tests override these, not globals."""
+"""The resources routes get through FastAPI dependencies (ARCHITECTURE.md §8).
+
+:func:`~trunkplan.service.app.create_app` makes each resource once (settings and the catalog at
+creation, the job pool, plan store and controller link in the lifespan) and keeps it on
+``app.state``; this module is the only reader of ``app.state``. Routes declare what they use
+with the ``Annotated`` aliases below, and tests swap a resource with
+``app.dependency_overrides[get_…]``. The controller link also keeps the registry of executions;
+:func:`get_execution` and :func:`get_plan_entry` resolve a path's id against theirs (404 problem
+when unknown).
+"""
 
 from __future__ import annotations
 
-from fastapi import Request
+from typing import Annotated
+
+from fastapi import Depends, Request
 
 from .catalog import Catalog
+from .controller_link import ControllerLink, Execution
+from .jobs import PlanPool, PlanStore
 from .settings import Settings
 
 
@@ -14,3 +27,36 @@ def get_app_settings(request: Request) -> Settings:
 
 def get_catalog(request: Request) -> Catalog:
     return request.app.state.catalog
+
+
+def get_pool(request: Request) -> PlanPool:
+    return request.app.state.pool
+
+
+def get_plan_store(request: Request) -> PlanStore:
+    return request.app.state.plans
+
+
+def get_link(request: Request) -> ControllerLink:
+    return request.app.state.link
+
+
+SettingsDep = Annotated[Settings, Depends(get_app_settings)]
+CatalogDep = Annotated[Catalog, Depends(get_catalog)]
+PoolDep = Annotated[PlanPool, Depends(get_pool)]
+PlanStoreDep = Annotated[PlanStore, Depends(get_plan_store)]
+LinkDep = Annotated[ControllerLink, Depends(get_link)]
+
+
+def get_plan_entry(plan_id: str, plans: PlanStoreDep) -> dict:
+    """The stored ``{"plan": …, "robot": …}`` of the path's ``plan_id``."""
+    return plans.get(plan_id)
+
+
+def get_execution(execution_id: str, link: LinkDep) -> Execution:
+    """The execution of the path's ``execution_id``."""
+    return link.get(execution_id)
+
+
+PlanEntryDep = Annotated[dict, Depends(get_plan_entry)]
+ExecutionDep = Annotated[Execution, Depends(get_execution)]

@@ -5,9 +5,10 @@ from __future__ import annotations
 import hmac
 from typing import Annotated
 
-from fastapi import Depends, Request
+from fastapi import Depends
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
+from .deps import get_app_settings
 from .errors import Problem
 from .settings import Settings
 
@@ -15,9 +16,9 @@ bearer = HTTPBearer(auto_error=False, description="required when TRUNKPLAN_API_T
 
 
 def require_token(
-    request: Request, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
+    settings: Annotated[Settings, Depends(get_app_settings)],
+    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
 ) -> None:
-    settings: Settings = request.app.state.settings
     if settings.api_token is None:
         return
     if credentials is None or credentials.scheme.lower() != "bearer":

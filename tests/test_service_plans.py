@@ -10,7 +10,11 @@ import pytest
 from fastapi.testclient import TestClient
 from tests.test_service_basic import ROOT, assert_problem
 from trunkplan import kinematics
+from trunkplan.hardware.executor import Executor
+from trunkplan.hardware.inprocess import InProcessController
+from trunkplan.hardware.trajectory import trajectory_from_plan
 from trunkplan.service.app import create_app
+from trunkplan.service.catalog import Catalog
 from trunkplan.service.settings import Settings
 
 SCENE = {
@@ -72,6 +76,41 @@ def test_plan_is_stored_and_setpoints_stream(client, goal_plan):
     assert_problem(client.get("/v1/plans/nope"), 404, "NOT_FOUND", "plan_id")
     assert_problem(client.get(f"/v1/plans/{goal_plan['id']}/setpoints", params={"rate_hz": 0}), 422,
                    "INVALID_REQUEST", "rate_hz")
+
+
+def test_setpoints_route_serves_what_the_executor_streams(client, goal_plan):
+    """One sampler: the route's rows are the executor's setpoints, and those are what went on the wire."""
+    rate = 100.0
+    r = client.get(f"/v1/plans/{goal_plan['id']}/setpoints", params={"rate_hz": rate})
+    rows = [json.loads(x) for x in r.text.strip().split("\n")]
+    route_t = np.array([x["t"] for x in rows])
+    route_l, route_p = (np.array([x[k] for x in rows]) for k in ("lengths", "pressures_kpa"))
+
+    sent = []
+
+    class Recording(InProcessController):  # the real in-process backend, keeping what it was sent
+        def send_setpoint(self, pressures):
+            sent.append(np.array(pressures, dtype=float))
+            return super().send_setpoint(pressures)
+
+    robot = Catalog(ROOT / "scenes").robot(goal_plan["robot"])
+    trajectory = trajectory_from_plan(goal_plan)
+    with Recording(robot, start=trajectory.sections[0]) as ctl:
+        executor = Executor(ctl)
+        record = executor.execute(trajectory, rate)
+    assert record.status == "SUCCEEDED", record.detail
+    sp = executor.setpoints
+    np.testing.assert_array_equal(sp.t, route_t)  # JSON floats round-trip exactly
+    np.testing.assert_array_equal(sp.lengths, route_l)
+    np.testing.assert_array_equal(sp.pressures, route_p)
+    # every setpoint sent is one of the rows, in order (late periods skipped), the last row last
+    i = 0
+    for p in sent:
+        while i < len(route_p) and not np.array_equal(route_p[i], p):
+            i += 1
+        assert i < len(route_p), "a setpoint was sent that the route does not serve"
+    assert np.array_equal(sent[0], route_p[0]) and np.array_equal(sent[-1], route_p[-1])
+    assert len(sent) >= len(route_p) - record.missed_deadlines
 
 
 def test_planning_failures_are_problems_with_plan_status(client):

@@ -8,6 +8,7 @@ import json
 from fastapi import APIRouter, Depends, Request
 from fastapi.responses import StreamingResponse
 
+from ..deps import ExecutionDep, LinkDep, PlanStoreDep
 from ..schemas import ExecutionModel, ExecutionRequest
 from ..security import require_token
 
@@ -19,23 +20,22 @@ GUARDED = {401: {"description": "bearer token missing"}, 403: {"description": "b
 
 @router.post("", status_code=202, response_model=ExecutionModel, responses=GUARDED,
              dependencies=[Depends(require_token)])
-def create_execution(req: ExecutionRequest, request: Request) -> dict:
+def create_execution(req: ExecutionRequest, plans: PlanStoreDep, link: LinkDep) -> dict:
     """Start streaming a stored plan; 202 with the execution resource."""
-    entry = request.app.state.plans.get(req.plan_id)
-    ex = request.app.state.link.start(entry["plan"], entry["robot"], req.rate_hz)
+    entry = plans.get(req.plan_id)
+    ex = link.start(entry["plan"], entry["robot"], req.rate_hz)
     return ex.view()
 
 
 @router.get("/{execution_id}", response_model=ExecutionModel, responses={404: {"description": "unknown"}})
-def get_execution(execution_id: str, request: Request) -> dict:
-    return request.app.state.link.get(execution_id).view()
+def get_execution(execution_id: str, ex: ExecutionDep) -> dict:
+    return ex.view()
 
 
 @router.post("/{execution_id}/cancel", response_model=ExecutionModel, responses=GUARDED,
              dependencies=[Depends(require_token)])
-async def cancel_execution(execution_id: str, request: Request) -> dict:
+async def cancel_execution(execution_id: str, ex: ExecutionDep) -> dict:
     """Stop within one control period and hold; returns the execution once it has stopped."""
-    ex = request.app.state.link.get(execution_id)
     ex.executor.cancel()
     await asyncio.to_thread(ex.executor.wait, 2.0)
     return ex.view()
@@ -43,9 +43,8 @@ async def cancel_execution(execution_id: str, request: Request) -> dict:
 
 @router.get("/{execution_id}/events", responses={200: {"content": {"text/event-stream": {}},
                                                        "description": "status, progress and final events"}})
-async def execution_events(execution_id: str, request: Request):
+async def execution_events(execution_id: str, ex: ExecutionDep, request: Request):
     """Server-Sent Events: every event from the start, then live ones, ending with ``final``."""
-    ex = request.app.state.link.get(execution_id)
 
     async def stream():
         past, queue = ex.subscribe()

@@ -7,18 +7,18 @@ import hashlib
 import json
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Query, Request
+from fastapi import APIRouter, Query
 from fastapi.responses import StreamingResponse
 from trunkplan.planner.files import SceneError
 from trunkplan.planner.registry import PLANNERS
 from trunkplan.planner.scene import query_from_mapping
 
 from ..catalog import Catalog, scene_problem
-from ..deps import get_app_settings, get_catalog
+from ..controller_link import ControllerLink
+from ..deps import CatalogDep, LinkDep, PlanEntryDep, PlanStoreDep, PoolDep, SettingsDep
 from ..errors import Problem
 from ..jobs import run_plan
 from ..schemas import PlanRequest, PlanResponse
-from ..settings import Settings
 
 router = APIRouter(prefix="/v1/plans", tags=["plans"])
 FAILURE = {422: {"description": "invalid request, or the planner failed: problem+json whose `code` is the "
@@ -38,9 +38,9 @@ def _scene_ref(req: PlanRequest, catalog: Catalog):
     return scene, ref
 
 
-def _current_start(request: Request, scene) -> dict:
+def _current_start(link: ControllerLink, scene) -> dict:
     """The controller's measured posture as a start (MoveIt's "start state = current")."""
-    status = request.app.state.link.status()
+    status = link.status()
     if not status["connected"] or status["sections"] is None:
         raise Problem(409, "CONTROLLER_UNAVAILABLE", "start: \"current\" needs a connected controller with "
                       "feedback", field="start")
@@ -50,10 +50,10 @@ def _current_start(request: Request, scene) -> dict:
     return {"sections": status["sections"]}
 
 
-def _query(req: PlanRequest, scene, request: Request):
+def _query(req: PlanRequest, scene, link: ControllerLink):
     fields = {k: getattr(req, k) for k in ("mode", "links", "start", "goal") if getattr(req, k) is not None}
     if fields.get("start") == "current":
-        fields["start"] = _current_start(request, scene)
+        fields["start"] = _current_start(link, scene)
     if req.query is not None:
         try:
             query = scene.query(req.query)
@@ -97,14 +97,16 @@ def _query_document(query) -> dict:
 @router.post("", response_model=PlanResponse, responses=FAILURE)
 async def create_plan(
     req: PlanRequest,
-    request: Request,
-    settings: Annotated[Settings, Depends(get_app_settings)],
-    catalog: Annotated[Catalog, Depends(get_catalog)],
+    settings: SettingsDep,
+    catalog: CatalogDep,
+    pool: PoolDep,
+    plans: PlanStoreDep,
+    link: LinkDep,
 ):
     """Plan in a scene (by name or inline). 200 with the result on SUCCESS; failures are 422 problems."""
     # loading a scene parses YAML and meshes: off the event loop, like the planning itself
     scene, ref = await asyncio.to_thread(_scene_ref, req, catalog)
-    query, doc = await asyncio.to_thread(_query, req, scene, request)
+    query, doc = await asyncio.to_thread(_query, req, scene, link)
     qname = req.query if doc is None else None
     planner_name = req.planner or query.planner
     if planner_name not in PLANNERS:
@@ -116,11 +118,11 @@ async def create_plan(
                       f"{settings.max_time_limit:g} s", field="time_limit")
     overrides = {"planner": planner_name, "time_limit": time_limit}
     seed = req.seed if req.seed is not None else query.seed
-    result = await request.app.state.pool.submit(
+    result = await pool.submit(
         run_plan, ref, doc, qname, overrides, seed, req.attempts, req.objective,
         timeout=time_limit * req.attempts + 60.0,
     )
-    request.app.state.plans.put(result, scene.robot)
+    plans.put(result, scene.robot)
     if result["status"] != "SUCCESS":
         raise Problem(422, result["status"], result["detail"], title="Planning failed",
                       extra={"plan_id": result["id"], "metrics": result["metrics"]})
@@ -128,35 +130,30 @@ async def create_plan(
 
 
 @router.get("/{plan_id}", response_model=PlanResponse, responses={404: {"description": "unknown plan"}})
-def get_plan(plan_id: str, request: Request):
-    return request.app.state.plans.get(plan_id)["plan"]
+def get_plan(plan_id: str, entry: PlanEntryDep):
+    return entry["plan"]
 
 
 @router.get("/{plan_id}/setpoints", responses={200: {"content": {"application/x-ndjson": {}},
                                                      "description": "one JSON setpoint a line"},
                                                404: {"description": "unknown plan"}})
-def stream_setpoints(plan_id: str, request: Request,
+def stream_setpoints(plan_id: str, entry: PlanEntryDep,
                      rate_hz: Annotated[float, Query(ge=1.0, le=1000.0, allow_inf_nan=False)] = 100.0):
-    """The plan sampled at ``rate_hz``: time, actuator lengths [m] and pressures [kPa] per section."""
+    """The plan sampled at ``rate_hz`` as the executor streams it: time, actuator lengths [m] and pressures [kPa]."""
     from trunkplan.hardware.model import OctArmModel
-    from trunkplan.hardware.trajectory import sample_lengths, trajectory_from_plan
+    from trunkplan.hardware.trajectory import sample_setpoints, trajectory_from_plan
 
-    entry = request.app.state.plans.get(plan_id)
     plan, robot = entry["plan"], entry["robot"]
     if plan["status"] != "SUCCESS" or not plan["trajectory"]:
         raise Problem(409, "NO_TRAJECTORY", f"plan_id: plan {plan_id} has status {plan['status']} and no trajectory",
                       field="plan_id")
     if robot.actuators is None:
         raise Problem(409, "NO_ACTUATORS", f"robot {robot.name} has no actuators section", field="plan_id")
-    model = OctArmModel(robot)
-    traj = trajectory_from_plan(plan)
-    lengths_wp = model.lengths_from_sections(traj.sections)
-    t, lengths = sample_lengths(traj.t, lengths_wp, rate_hz)
+    sp = sample_setpoints(OctArmModel(robot), trajectory_from_plan(plan), rate_hz)
 
     def lines():
-        for i in range(len(t)):
-            p = model.pressures_from_lengths(lengths[i])
-            yield json.dumps({"seq": i, "t": float(t[i]), "lengths": lengths[i].tolist(),
-                              "pressures_kpa": p.tolist()}) + "\n"
+        for i in range(len(sp)):
+            yield json.dumps({"seq": i, "t": float(sp.t[i]), "lengths": sp.lengths[i].tolist(),
+                              "pressures_kpa": sp.pressures[i].tolist()}) + "\n"
 
     return StreamingResponse(lines(), media_type="application/x-ndjson")

@@ -2,20 +2,19 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Any
 
-from fastapi import APIRouter, Depends
+from fastapi import APIRouter
 from trunkplan.planner.robots import robot_to_mapping
 
-from ..catalog import Catalog
-from ..deps import get_catalog
+from ..deps import CatalogDep
 from ..schemas import RobotSummary
 
 router = APIRouter(prefix="/v1/robots", tags=["robots"])
 
 
 @router.get("", response_model=list[RobotSummary])
-def list_robots(catalog: Annotated[Catalog, Depends(get_catalog)]) -> list[RobotSummary]:
+def list_robots(catalog: CatalogDep) -> list[RobotSummary]:
     out = []
     for name in catalog.robot_names():
         robot = catalog.robot(name)
@@ -24,6 +23,6 @@ def list_robots(catalog: Annotated[Catalog, Depends(get_catalog)]) -> list[Robot
 
 
 @router.get("/{name}", response_model=dict[str, Any], responses={404: {"description": "unknown robot"}})
-def get_robot(name: str, catalog: Annotated[Catalog, Depends(get_catalog)]) -> dict[str, Any]:
+def get_robot(name: str, catalog: CatalogDep) -> dict[str, Any]:
     """The robot as a ``trunkplan-robot/1`` document."""
     return robot_to_mapping(catalog.robot(name))

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Body, Depends, Response
+from fastapi import APIRouter, Body, Response
 
-from ..catalog import Catalog
-from ..deps import get_catalog
+from ..deps import CatalogDep
 from ..errors import Problem
 from ..schemas import SceneStored, SceneSummary
 
@@ -20,7 +19,7 @@ def _summary(scene) -> dict:
 
 
 @router.get("", response_model=list[SceneSummary])
-def list_scenes(catalog: Annotated[Catalog, Depends(get_catalog)]) -> list[SceneSummary]:
+def list_scenes(catalog: CatalogDep) -> list[SceneSummary]:
     """Every valid scene in the scenes folder (invalid files are left out: `trunkplan scenes check` names them)."""
     out = []
     for name in catalog.scene_names():
@@ -32,7 +31,7 @@ def list_scenes(catalog: Annotated[Catalog, Depends(get_catalog)]) -> list[Scene
 
 
 @router.get("/{name}", response_model=dict[str, Any], responses={404: {"description": "unknown scene"}})
-def get_scene(name: str, catalog: Annotated[Catalog, Depends(get_catalog)]) -> dict[str, Any]:
+def get_scene(name: str, catalog: CatalogDep) -> dict[str, Any]:
     """The scene as its ``trunkplan-scene/1`` document."""
     return catalog.scene_document(name)
 
@@ -42,7 +41,7 @@ def get_scene(name: str, catalog: Annotated[Catalog, Depends(get_catalog)]) -> d
 def put_scene(
     name: str,
     response: Response,
-    catalog: Annotated[Catalog, Depends(get_catalog)],
+    catalog: CatalogDep,
     document: Annotated[dict[str, Any], Body(description="a trunkplan-scene/1 document as JSON")],
 ) -> SceneStored:
     """Validate and store a scene atomically; an invalid upload changes nothing."""
