@@ -7,6 +7,7 @@ import ast
 import subprocess
 import sys
 import textwrap
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -47,10 +48,13 @@ def _imports(path: Path) -> set[str]:
 
 
 def test_only_the_viewer_and_its_commands_import_viser_or_matplotlib():
+    # the installed package's own folders (not tests/, nor build/ or venvs a checkout may hold)
+    packages = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    folders = [ROOT.joinpath(*name.split(".")[1:]) for name in packages]
     offenders = []
-    for path in sorted(ROOT.rglob("*.py")):
+    for path in sorted({p for folder in folders for p in folder.glob("*.py")}):
         rel = path.relative_to(ROOT).as_posix()
-        if rel.startswith(("tests/", ".")) or "/." in rel or rel in ALLOWED:
+        if rel in ALLOWED:
             continue
         hits = _imports(path) & set(EXTRA)
         if hits:
