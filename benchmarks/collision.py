@@ -42,7 +42,7 @@ class Settings:
 def bench_scene(seed: int = 1):
     """octarm-vi among 19 random primitives (boxes, spheres, cylinders, capsules) and a torus mesh."""
     import trimesh
-    from trunkplan.planner.robots import load_robot
+    from trunkplan.formats import load_robot
     from trunkplan.planner.scene import Obstacle
 
     rng = np.random.default_rng(seed)

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 from trunkplan import locations
-from trunkplan.planner.result import STATUSES
+from trunkplan.formats import PlanStatus
 
 
 @dataclass
@@ -108,7 +108,7 @@ def _baseline(scene, query, planner, tl, seed) -> Run:
     return Run(r.status, r.time, r.path_length, r.min_clearance, r.max_tip_error)
 
 
-STATUS_ENUM = STATUSES  # OMPL log enum order: the planner's statuses, SUCCESS first
+STATUS_ENUM = tuple(PlanStatus)  # OMPL log enum order: the planner's statuses, SUCCESS first
 
 
 def write_ompl_log(path: Path, experiment: str, cells: list[Cell], settings: Settings, total: float) -> None:

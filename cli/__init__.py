@@ -4,6 +4,10 @@ Each subcommand lives in its own module under :mod:`trunkplan.cli` (or, for
 benchmarks, :mod:`benchmarks`) exposing ``add_arguments(parser)`` and ``run(args) -> int``.
 Modules are imported only when their command runs, so ``trunkplan --help`` stays fast.
 Exit codes: 0 success, 1 the task failed, 2 bad input.
+
+One error path: a command raises :class:`trunkplan.formats.InputError` for bad input (a file,
+a field, an option) and :func:`main` prints it as ``trunkplan COMMAND: SOURCE: FIELD: PROBLEM``
+and exits 2; commands print no error lines of their own.
 """
 
 from __future__ import annotations
@@ -49,11 +53,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from trunkplan.formats import InputError
+
     args = build_parser().parse_args(argv)
+    name = " ".join(str(part) for part in (args.command, getattr(args, "action", None)) if part)
     try:
         return int(args._module.run(args) or 0)
+    except InputError as exc:
+        print(f"trunkplan {name}: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
+        print(f"trunkplan {name}: interrupted", file=sys.stderr)
         return 130
 
 

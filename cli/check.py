@@ -1,10 +1,10 @@
 """``trunkplan check SCENE.yaml --sections JSON | --sections-file FILE [--json]``.
 
 Validity of postures in a scene: within limits, obstacle contact, self-contact, clearance,
-one result a posture. The sections may be one posture (``[{"s":…,"kappa":…,"phi":…}, …]`` or
-``[[s, kappa, phi], …]`` or ``{"sections": [...]}``), a list of postures, or a plan result
-(every trajectory waypoint is checked). Exit 0 when every posture is valid, 1 when one is not,
-2 on bad input.
+one result a posture. The sections are a posture list (:mod:`trunkplan.formats.posture`): one
+posture (``[{"s":…,"kappa":…,"phi":…}, …]`` or ``[[s, kappa, phi], …]`` or ``{"sections": [...]}``),
+a list of postures, or a plan document (every trajectory waypoint is checked). Exit 0 when every
+posture is valid, 1 when one is not, 2 on bad input.
 """
 
 from __future__ import annotations
@@ -23,63 +23,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print a JSON list of results on stdout and nothing else")
 
 
-def _is_section(x) -> bool:
-    if isinstance(x, dict):
-        return "s" in x and "kappa" in x
-    return isinstance(x, list | tuple) and len(x) == 3 and all(isinstance(v, int | float) for v in x)
-
-
-def postures_from_json(data) -> list[list]:
-    """Normalize the accepted JSON shapes to a list of postures (each a list of sections)."""
-    if isinstance(data, dict):
-        if "trajectory" in data:
-            return [wp["sections"] for wp in data["trajectory"]]
-        if "sections" in data:
-            return [data["sections"]]
-        if "postures" in data:
-            return postures_from_json(data["postures"])
-        raise ValueError("expected a list of sections, a list of postures, {\"sections\": …} or a plan result")
-    if isinstance(data, list) and data and all(_is_section(x) for x in data):
-        return [data]
-    if isinstance(data, list) and data and all(isinstance(p, list | dict) for p in data):
-        out = []
-        for i, p in enumerate(data):
-            if isinstance(p, dict) and "sections" in p:
-                p = p["sections"]
-            if not (isinstance(p, list) and p and all(_is_section(x) for x in p)):
-                raise ValueError(f"postures[{i}]: expected a list of sections {{s, kappa, phi}} or [s, kappa, phi]")
-            out.append(p)
-        return out
-    raise ValueError("expected a list of sections, a list of postures, {\"sections\": …} or a plan result")
-
-
 def run(args: argparse.Namespace) -> int:
+    from trunkplan.formats import parse_json, postures_from_json, read_text
     from trunkplan.planner.collision import TrunkChecker
-    from trunkplan.planner.scene import SceneError, load_scene
+    from trunkplan.planner.scene import load_scene
 
-    try:
-        scene = load_scene(args.scene)
-    except SceneError as exc:
-        print(f"trunkplan check: {exc}", file=sys.stderr)
-        return 2
-    try:
-        text = args.sections if args.sections is not None else Path(args.sections_file).read_text(encoding="utf-8")
-        postures = postures_from_json(json.loads(text))
-    except OSError as exc:
-        print(f"trunkplan check: --sections-file: {exc}", file=sys.stderr)
-        return 2
-    except (json.JSONDecodeError, ValueError, KeyError, TypeError) as exc:
-        where = "--sections" if args.sections is not None else args.sections_file
-        print(f"trunkplan check: {where}: {exc}", file=sys.stderr)
-        return 2
+    scene = load_scene(args.scene)
+    if args.sections is not None:
+        source, text = "--sections", args.sections
+    else:
+        source = args.sections_file
+        text = read_text(Path(args.sections_file), "postures file")
+    postures = postures_from_json(parse_json(text, source), source, scene.robot.n)
     checker = TrunkChecker(scene.robot, scene.obstacles)
-    results = []
-    for i, p in enumerate(postures):
-        try:
-            results.append(checker.check(p))
-        except (ValueError, TypeError) as exc:
-            print(f"trunkplan check: postures[{i}]: {exc}", file=sys.stderr)
-            return 2
+    results = [checker.check(p) for p in postures]  # validated by formats: finite, s, kappa >= 0, n sections
     if args.json:
         json.dump([r.as_dict() for r in results], sys.stdout)
         sys.stdout.write("\n")

@@ -1,15 +1,15 @@
 """``trunkplan execute PLAN.json``: stream a plan to a controller; exit 0 only on SUCCEEDED.
 
-Without ``--controller`` an embedded simulated controller is started (over a real loopback
-socket) at the plan's first waypoint. ``--json`` prints the execution record on stdout only.
+The plan document is self-contained: the adapter drives the robot it carries, so no robot file
+is needed, and a controller whose robot has another robot hash refuses the handshake. Without
+``--controller`` an embedded simulated controller is started (over a real loopback socket) at
+the plan's first waypoint. ``--json`` prints the execution record on stdout only.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
-from pathlib import Path
 
 from trunkplan import locations
 
@@ -20,39 +20,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_execute_arguments(parser)
 
 
-def _fail(message: str) -> int:
-    print(f"execute: {message}", file=sys.stderr)
-    return 2
-
-
 def run(args: argparse.Namespace) -> int:
+    """Bad input raises :class:`trunkplan.formats.InputError`; ``trunkplan`` prints it and exits 2."""
+    from trunkplan.formats import InputError, load_plan, load_robot, robot_label
     from trunkplan.hardware.controller import controller_from_url
     from trunkplan.hardware.errors import ConnectionLost, HandshakeError, LimitViolation
     from trunkplan.hardware.executor import Code, ExecutionConfig, ExecutionRecord, Executor, Status
-    from trunkplan.hardware.robotfile import RobotFileError, load_robot
     from trunkplan.hardware.sim import SimulatorThread
     from trunkplan.hardware.tolerances import REALTIME_PRIORITY
     from trunkplan.hardware.trajectory import trajectory_from_plan
 
-    path = Path(args.plan)
-    try:
-        plan = json.loads(path.read_text(encoding="utf-8"))
-        trajectory = trajectory_from_plan(plan, str(path))
-    except OSError as exc:
-        return _fail(f"{path}: cannot read plan: {exc.strerror or exc}")
-    except ValueError as exc:
-        return _fail(f"{path}: {exc}" if not str(exc).startswith(str(path)) else str(exc))
-    robot_path = args.robot or locations.robots_dir() / f"{plan.get('robot', '')}.yaml"
-    if not args.robot and not plan.get("robot"):
-        return _fail(f"{path}: field 'robot' missing; give --robot FILE")
-    try:
-        robot = load_robot(robot_path)
-    except RobotFileError as exc:
-        return _fail(f"{exc} (give the robot file with --robot)" if not args.robot else str(exc))
+    source = str(args.plan)
+    plan = load_plan(locations.user_path(args.plan))
+    trajectory = trajectory_from_plan(plan, source)
+    # The adapter drives the plan's own robot unless --robot names the controller's robot file.
+    robot = load_robot(locations.user_path(args.robot)) if args.robot else plan.robot
     if robot.actuators is None:
-        return _fail(f"{robot_path}: robot {robot.name!r} has no 'actuators'; it cannot be driven")
+        raise InputError(args.robot or source, "actuators" if args.robot else "robot.actuators",
+                         f"robot {robot.name!r} has no actuators; it cannot be driven")
     if not 1 <= args.rate_hz <= 2000:
-        return _fail(f"--rate-hz: expected 1..2000, got {args.rate_hz}")
+        raise InputError("--rate-hz", None, f"expected 1..2000, got {args.rate_hz}")
 
     embedded = None
     try:
@@ -69,12 +56,15 @@ def run(args: argparse.Namespace) -> int:
         try:
             controller = controller_from_url(url, robot)
         except ValueError as exc:
-            return _fail(f"--controller: {exc}")
+            raise InputError("--controller", None, str(exc).removeprefix("controller: ")) from None
         try:
             controller.open()
         except (ConnectionLost, HandshakeError) as exc:
             code = Code.HANDSHAKE_FAILED if isinstance(exc, HandshakeError) else Code.COMMUNICATION_FAILURE
-            record = ExecutionRecord(status=Status.FAILED, code=code, detail=str(exc), rate_hz=args.rate_hz,
+            detail = str(exc)
+            if isinstance(exc, HandshakeError):
+                detail += f"; the plan is for {robot_label(plan.robot, plan.robot_hash)}"
+            record = ExecutionRecord(status=Status.FAILED, code=code, detail=detail, rate_hz=args.rate_hz,
                                      controller=url)
             return _report(record, args.json)
         with controller:
@@ -122,4 +112,4 @@ def _report(record, as_json: bool) -> int:
         print(line)
     if record.status == Status.SUCCEEDED:
         return 0
-    return 2 if record.code == Code.INVALID_TRAJECTORY else 1
+    return 2 if record.code in (Code.INVALID_TRAJECTORY, Code.ROBOT_MISMATCH) else 1

@@ -22,46 +22,39 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print only the result JSON on stdout")
 
 
-def _bad(message: str) -> int:
-    print(f"trunkplan plan: error: {message}", file=sys.stderr)
-    return 2
-
-
 def run(args: argparse.Namespace) -> int:
     import dataclasses
 
     from rich.console import Console
-    from trunkplan.planner.files import SceneError
+    from trunkplan.formats import InputError
     from trunkplan.planner.plan import plan
     from trunkplan.planner.problem import quiet_exit
     from trunkplan.planner.registry import planner_spec
     from trunkplan.planner.scene import load_scene
 
     err = Console(stderr=True)
-    try:
-        scene = load_scene(args.scene)
-    except (SceneError, OSError) as exc:
-        return _bad(str(exc))
+    scene = load_scene(args.scene)
     if not scene.queries:
-        return _bad(f"{args.scene}: queries: the scene has no queries to plan")
+        raise InputError(args.scene, "queries", "the scene has no queries to plan")
     try:
         query = scene.query(args.query) if args.query else scene.queries[0]
     except KeyError as exc:
-        return _bad(f"{args.scene}: {exc.args[0]}")
+        raise InputError("--query", None, exc.args[0]) from None
     changes = {}
     if args.planner:
         changes["planner"] = args.planner
     if args.time_limit is not None:
         if not args.time_limit > 0:
-            return _bad(f"--time-limit: expected a positive number of seconds, got {args.time_limit}")
+            raise InputError("--time-limit", None, f"expected a positive number of seconds, got {args.time_limit}")
         changes["time_limit"] = args.time_limit
     query = dataclasses.replace(query, **changes)
     try:
         planner_spec(query.planner)
     except ValueError as exc:
-        return _bad(str(exc))
+        raise InputError("--planner" if args.planner else args.scene, None if args.planner else "planner",
+                         str(exc).removeprefix("planner: ")) from None
     if args.attempts < 1:
-        return _bad(f"--attempts: expected at least 1, got {args.attempts}")
+        raise InputError("--attempts", None, f"expected at least 1, got {args.attempts}")
 
     with err.status(f"planning {scene.name}:{query.name} ({query.mode}, {query.planner})"):
         result = plan(scene, query, seed=args.seed, attempts=args.attempts, objective=args.objective)
@@ -77,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _summary(result, scene_name: str, query_name: str) -> None:
     m = result.metrics
-    print(f"{scene_name}:{query_name}  {result.status}  ({result.mode}, {result.planner}, robot {result.robot})")
+    print(f"{scene_name}:{query_name}  {result.status}  ({result.mode}, {result.planner}, robot {result.robot.name})")
     print(f"  {result.detail}")
     if result.success:
         print(

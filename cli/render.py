@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 
@@ -64,25 +63,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
 
 
-def _fail(msg: str) -> int:
-    print(f"trunkplan render: error: {msg}", file=sys.stderr)
-    return 2
+def _fail(option: str, problem: str) -> int:
+    """Bad input: one line, through the CLI's one error path (``trunkplan render: OPTION: PROBLEM``)."""
+    from trunkplan.formats import InputError
+
+    raise InputError(option, None, problem)
 
 
 def run(args: argparse.Namespace) -> int:
     import numpy as np
     from trunkplan.kinematics import KinematicsError
-    from trunkplan.planner.files import SceneError
-    from trunkplan.viewer.inputs import InputError, goal_marks, initial_posture, load_inputs
+    from trunkplan.viewer.inputs import goal_marks, initial_posture, load_inputs
 
     if args.frames < 1 or args.slices < 1 or args.angles < 2:
-        return _fail("--frames and --slices must be >= 1, --angles >= 2")
+        return _fail("--frames", "--frames and --slices must be >= 1, --angles >= 2")
     if args.out.suffix.lower() != ".png":
-        return _fail(f"--out: expected a .png file, got {args.out}")
-    try:
-        scene, query, plan, posture = load_inputs(args.scene, args.query, args.plan, args.posture)
-    except (SceneError, InputError) as exc:
-        return _fail(str(exc))
+        return _fail("--out", f"expected a .png file, got {args.out}")
+    scene, query, plan, posture = load_inputs(args.scene, args.query, args.plan, args.posture)
 
     from trunkplan.planner.collision import TrunkChecker
     from trunkplan.viewer.render import Picture, render_figure, save_png
@@ -97,14 +94,14 @@ def run(args: argparse.Namespace) -> int:
         try:
             summary["solution_space"] = _add_space(picture, scene, checker, plan, posture, query, args)
         except (KinematicsError, ValueError) as exc:
-            return _fail(f"--solution-space: {exc}")
+            return _fail("--solution-space", str(exc))
     shown = picture.postures[-1] if picture.postures else plan.sections[-1]
     summary["posture"] = [dict(zip(("s", "kappa", "phi"), map(float, row), strict=True)) for row in shown]
     summary["check"] = checker.check(np.asarray(shown)).as_dict()
     try:
         save_png(render_figure(picture), args.out)
     except OSError as exc:
-        return _fail(f"--out: cannot write {args.out}: {exc}")
+        return _fail("--out", f"cannot write {args.out}: {exc}")
     summary["bytes"] = args.out.stat().st_size
     if args.json:
         print(json.dumps(summary, indent=2))

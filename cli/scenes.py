@@ -56,27 +56,19 @@ def run(args: argparse.Namespace) -> int:
 
 def _import(args: argparse.Namespace) -> int:
     from trunkplan.planner.moveit_scene import load_moveit_scene
-    from trunkplan.planner.scene import SceneError, save_scene
+    from trunkplan.planner.scene import save_scene
 
-    try:
-        scene = load_moveit_scene(args.file, args.robot, cone=args.cone)
-        path = save_scene(scene, args.out)
-    except SceneError as exc:
-        print(f"trunkplan scenes import: {exc}", file=sys.stderr)
-        return 2
+    scene = load_moveit_scene(args.file, args.robot, cone=args.cone)  # InputError: printed by trunkplan.cli
+    path = save_scene(scene, args.out)
     print(f"wrote {path} ({len(scene.obstacles)} obstacles)", file=sys.stderr)
     return 0
 
 
 def _export(args: argparse.Namespace) -> int:
     from trunkplan.planner.moveit_scene import moveit_from_scene
-    from trunkplan.planner.scene import SceneError, load_scene
+    from trunkplan.planner.scene import load_scene
 
-    try:
-        text = moveit_from_scene(load_scene(args.scene))
-    except SceneError as exc:
-        print(f"trunkplan scenes export: {exc}", file=sys.stderr)
-        return 2
+    text = moveit_from_scene(load_scene(args.scene))  # InputError: printed by trunkplan.cli
     if args.out:
         Path(args.out).write_text(text, encoding="utf-8")
     else:
@@ -89,8 +81,9 @@ def _check(args: argparse.Namespace) -> int:
 
     folder = locations.user_path(args.dir) if args.dir else locations.scenes_dir()
     if not folder.is_dir():
-        print(f"trunkplan scenes check: {folder}: not a folder", file=sys.stderr)
-        return 2
+        from trunkplan.formats import InputError
+
+        raise InputError(args.dir or folder, None, "not a folder")
     runner = None if args.no_plan else query_runner()
     if runner is None and not args.no_plan:
         print("trunkplan scenes check: planner.plan.run_query not available: validating files only", file=sys.stderr)

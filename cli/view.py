@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import signal
-import sys
 from pathlib import Path
 
 
@@ -21,21 +20,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", type=int, default=8080, help="port (default 8080; 0 picks a free one)")
 
 
-def _fail(msg: str) -> int:
-    print(f"trunkplan view: error: {msg}", file=sys.stderr)
-    return 2
+def _fail(option: str, problem: str) -> int:
+    from trunkplan.formats import InputError
+
+    raise InputError(option, None, problem)  # printed by trunkplan.cli as "trunkplan view: OPTION: PROBLEM"
 
 
 def run(args: argparse.Namespace) -> int:
-    from trunkplan.planner.files import SceneError
-    from trunkplan.viewer.inputs import InputError, load_inputs
+    from trunkplan.viewer.inputs import load_inputs
 
     if not 0 <= args.port <= 65535:
-        return _fail(f"--port: expected 0..65535, got {args.port}")
-    try:
-        scene, query, plan, posture = load_inputs(args.scene, args.query, args.plan, args.posture)
-    except (SceneError, InputError) as exc:
-        return _fail(str(exc))
+        return _fail("--port", f"expected 0..65535, got {args.port}")
+    scene, query, plan, posture = load_inputs(args.scene, args.query, args.plan, args.posture)  # InputError: cli
 
     from trunkplan.viewer.viewer import Viewer
 
@@ -50,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             url = viewer.start()
         except OSError as exc:
-            return _fail(f"cannot listen on {args.host}:{args.port}: {exc}")
+            return _fail("--port", f"cannot listen on {args.host}:{args.port}: {exc}")
         print(f"trunkplan view: {scene.name} at {url}  (Ctrl+C to stop)", flush=True)
         viewer.wait()
     except KeyboardInterrupt:

@@ -19,7 +19,6 @@ _EXPORTS = {
     "Executor": "executor", "ExecutionConfig": "executor", "ExecutionRecord": "executor",
     "Status": "executor", "Code": "executor",
     "Trajectory": "trajectory", "trajectory_from_plan": "trajectory", "trajectory_from_waypoints": "trajectory",
-    "load_robot": "robotfile", "robot_from_mapping": "robotfile", "RobotFileError": "robotfile",
     "ControllerError": "errors", "ConnectionLost": "errors", "HandshakeError": "errors",
     "ProtocolError": "errors", "LimitViolation": "errors", "WatchdogTimeout": "errors",
     "ControllerFault": "errors",

@@ -27,7 +27,8 @@ def add_execute_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller", help="controller URL, tcp://HOST:PORT (default: an embedded simulated "
                         "controller, started at the plan's first waypoint)")
     parser.add_argument("--rate-hz", type=float, default=100.0, help="setpoint rate [Hz] (default 100)")
-    parser.add_argument("--robot", help="robot file (default: the shipped robot of the plan's name)")
+    parser.add_argument("--robot", help="the controller's robot file (default: the robot the plan carries); "
+                        "a plan for a robot with another robot hash is refused")
     parser.add_argument("--no-realtime", action="store_true",
                         help="stream at normal priority (default: SCHED_FIFO priority 10 where the OS allows it)")
     parser.add_argument("--json", action="store_true", help="print the execution record as JSON on stdout")

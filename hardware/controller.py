@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import ClassVar, Self
 
 import numpy as np
+from trunkplan.formats import robot_hash, short_hash
 from trunkplan.kinematics import Robot
 
 from .errors import ConnectionLost, ControllerError, ControllerFault, HandshakeError, ProtocolError, WatchdogTimeout
@@ -70,6 +71,7 @@ class Controller(ABC):
 
     def __init__(self, robot: Robot, *, timeout: float = 2.0) -> None:
         self.robot = robot
+        self.robot_hash = robot_hash(robot)
         self.model = OctArmModel(robot)
         self.timeout = timeout
         self.controller_hello: Hello | None = None
@@ -264,7 +266,7 @@ class Controller(ABC):
         with self._cond:
             self.controller_hello = None
         m = self.model
-        self._send_msg(Hello(self.robot.name, m.n, m.m))
+        self._send_msg(Hello(self.robot.name, m.n, m.m, robot_hash=self.robot_hash))
         end = time.monotonic() + self.timeout
         with self._cond:
             while self.controller_hello is None:
@@ -277,10 +279,11 @@ class Controller(ABC):
                     raise HandshakeError(f"controller {self.url}: no handshake reply within {self.timeout} s")
                 self._cond.wait(left)
             hello = self.controller_hello
-        if (hello.robot, hello.n_sections, hello.n_actuators) != (self.robot.name, m.n, m.m):
+        if (hello.robot_hash, hello.n_sections, hello.n_actuators) != (self.robot_hash, m.n, m.m):
             raise HandshakeError(
-                f"controller {self.url} drives {hello.robot!r} with {hello.n_sections}x{hello.n_actuators} "
-                f"actuators; this adapter is for {self.robot.name!r} with {m.n}x{m.m}"
+                f"controller {self.url} drives {hello.robot!r} (robot hash {short_hash(hello.robot_hash)}, "
+                f"{hello.n_sections}x{hello.n_actuators} actuators); this adapter is for {self.robot.name!r} "
+                f"(robot hash {short_hash(self.robot_hash)}, {m.n}x{m.m})"
             )
 
     def receiver_threads(self) -> list[int]:

@@ -1,4 +1,4 @@
-"""An OctArm-VI-like robot and a self-motion trajectory made with kinematics alone.
+"""A demo robot (``demo-trunk``, OctArm-VI-like) and a self-motion trajectory made with kinematics alone.
 
 Used by the streaming benchmark, the README example and the tests, where no planner runs:
 the tip stays put while the redundancy angle θ1 swings (the paper's Fig. 1 maneuver) under a
@@ -14,9 +14,12 @@ from trunkplan.kinematics import ActuatorSpec, Robot, SectionSpec, forward, redu
 
 from .model import OctArmModel
 
+#: The demo robot's name: its limits differ from the shipped ``octarm-vi``, so it has a name of its own.
+DEMO_ROBOT = "demo-trunk"
 
-def example_robot(name: str = "octarm-vi", angles_deg=(90.0, 210.0, 330.0)) -> Robot:
-    """Three sections with ARCHITECTURE.md §4's example numbers for the base, tapering to the tip."""
+
+def example_robot(name: str = DEMO_ROBOT, angles_deg=(90.0, 210.0, 330.0)) -> Robot:
+    """Three sections with OctArm-VI-like numbers, tapering to the tip (not the shipped ``octarm-vi``)."""
     return Robot(
         name=name,
         sections=(
@@ -67,28 +70,26 @@ def self_motion(robot: Robot, start=START, swing: float = 0.5, duration: float =
 
 
 def plan_document(robot: Robot, trajectory: list[dict]) -> dict:
-    """A planner-result-shaped document (ARCHITECTURE.md §5) around ``trajectory``."""
-    return {"id": "demo-self-motion", "status": "SUCCESS", "detail": "made by hardware.demo", "mode": "self_motion",
-            "planner": "none", "robot": robot.name, "trajectory": trajectory,
-            "metrics": {"duration": trajectory[-1]["t"] - trajectory[0]["t"]}}
+    """A plan document (ARCHITECTURE.md §5, with the robot's definition and hash) around ``trajectory``.
+
+    It was not planned in a scene, so its ``scene`` is null.
+    """
+    from trunkplan.formats import PlanResult, waypoints_from_list
+
+    waypoints = waypoints_from_list(trajectory, "trajectory", n=robot.n)
+    return PlanResult("SUCCESS", "made by hardware.demo", "self_motion", "none", robot, trajectory=waypoints,
+                      metrics={"duration": trajectory[-1]["t"] - trajectory[0]["t"]}, id="demo-self-motion").to_dict()
 
 
 def robot_document(robot: Robot) -> dict:
     """The ``trunkplan-robot/1`` mapping (ARCHITECTURE.md §4) of ``robot``, for writing a robot file."""
-    doc = {"format": "trunkplan-robot/1", "name": robot.name,
-           "sections": [{"name": s.name, "length": [s.s_min, s.s_max], "max_curvature": s.kappa_max,
-                         "radius": s.radius, "dead_length": s.dead_length} for s in robot.sections]}
-    if (act := robot.actuators) is not None:
-        doc["actuators"] = {"angles_deg": list(act.angles_deg), "ring_radius": list(act.ring_radius),
-                            "pressure_kpa": list(act.pressure_kpa), "speed": act.speed,
-                            "acceleration": act.acceleration}
-        if act.calibration is not None:
-            doc["actuators"]["calibration"] = dict(act.calibration)
-    return doc
+    from trunkplan.formats import robot_to_mapping
+
+    return robot_to_mapping(robot)
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m hardware.demo DIR``: write DIR/octarm-vi.yaml and DIR/plan-self-motion.json."""
+    """``python -m hardware.demo DIR``: write DIR/demo-trunk.yaml and DIR/plan-self-motion.json."""
     import argparse
     import json
     from pathlib import Path
@@ -102,7 +103,8 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.dir)
     out.mkdir(parents=True, exist_ok=True)
     robot = example_robot()
-    header = ("# Demo robot written by `python -m hardware.demo` (OctArm-VI-like numbers, ARCHITECTURE.md §4).\n"
+    header = ("# Demo robot written by `python -m hardware.demo` (OctArm-VI-like numbers, not the shipped\n"
+              "# octarm-vi; see the README's \"Files\" section for the format).\n"
               "# No actuators.calibration: hardware ASSUMES its default affine calibration (each section's\n"
               "# actuator length range mapped onto pressure_kpa). Measure one before driving hardware.\n")
     (out / f"{robot.name}.yaml").write_text(header + yaml.safe_dump(robot_document(robot), sort_keys=False))

@@ -17,6 +17,7 @@ FAILED     TIMED_OUT                duration monitor: longer than expected × 1.
 FAILED     COMMUNICATION_FAILURE    link lost, or no feedback (controller stalled)
 FAILED     CONTROLLER_FAULT         the controller reported a fault (watchdog, limit, ...)
 FAILED     HANDSHAKE_FAILED         (callers opening a controller) it drives another robot
+FAILED     ROBOT_MISMATCH           the plan is for another robot (robot hash) than the controller's
 FAILED     INTERNAL_ERROR           a bug in trunkplan; the controller was told to hold
 CANCELED   CANCELED                 :meth:`Executor.cancel`; the controller holds
 ========== ======================== =====================================================
@@ -33,6 +34,7 @@ from dataclasses import asdict, dataclass, field
 from enum import StrEnum
 
 import numpy as np
+from trunkplan.formats import InputError, PlanResult, short_hash
 
 from .controller import Controller, FeedbackSample
 from .errors import ConnectionLost, ControllerError, ControllerFault, LimitViolation
@@ -50,7 +52,7 @@ from .tolerances import (
     START_TOLERANCE,
     SWITCH_INTERVAL,
 )
-from .trajectory import Trajectory, sample_lengths, trajectory_from_waypoints
+from .trajectory import Trajectory, sample_lengths, trajectory_from_plan, trajectory_from_waypoints
 
 log = logging.getLogger(__name__)
 
@@ -74,6 +76,7 @@ class Code(StrEnum):
     COMMUNICATION_FAILURE = "COMMUNICATION_FAILURE"
     CONTROLLER_FAULT = "CONTROLLER_FAULT"
     HANDSHAKE_FAILED = "HANDSHAKE_FAILED"
+    ROBOT_MISMATCH = "ROBOT_MISMATCH"
     INTERNAL_ERROR = "INTERNAL_ERROR"
 
 
@@ -243,9 +246,15 @@ class Executor:
         if not (isinstance(rate_hz, int | float) and 1.0 <= rate_hz <= 2000.0):
             raise _Stop(Status.FAILED, Code.INVALID_TRAJECTORY, f"rate_hz: expected 1..2000 Hz, got {rate_hz!r}")
         try:
-            traj = trajectory if isinstance(trajectory, Trajectory) else trajectory_from_waypoints(trajectory)
-        except ValueError as exc:
+            if isinstance(trajectory, PlanResult):
+                traj = trajectory_from_plan(trajectory)
+            elif isinstance(trajectory, Trajectory):
+                traj = trajectory
+            else:
+                traj = trajectory_from_waypoints(trajectory)
+        except InputError as exc:
             raise _Stop(Status.FAILED, Code.INVALID_TRAJECTORY, str(exc)) from exc
+        self._check_robot(traj)
         m = self.model
         if traj.sections.shape[1] != m.n:
             raise _Stop(Status.FAILED, Code.INVALID_TRAJECTORY,
@@ -267,6 +276,19 @@ class Executor:
         self.record.expected_duration = traj.duration
         self.record.setpoints_planned = len(times)
         return times, lengths, pressures
+
+    def _check_robot(self, traj: Trajectory) -> None:
+        """A plan's trajectory runs only on the robot it was planned for (same robot hash)."""
+        if traj.robot_hash is None:
+            return
+        ctl = self.controller
+        hello = ctl.controller_hello
+        theirs = hello.robot_hash if hello is not None else ctl.robot_hash
+        name = hello.robot if hello is not None else ctl.robot.name
+        if traj.robot_hash != theirs:
+            raise _Stop(Status.FAILED, Code.ROBOT_MISMATCH,
+                        f"the plan is for robot {traj.robot_name!r} (robot hash {short_hash(traj.robot_hash)}), "
+                        f"the controller {ctl.url} drives {name!r} (robot hash {short_hash(theirs)})")
 
     def _check_start(self, first: np.ndarray) -> None:
         ctl = self.controller

@@ -30,7 +30,7 @@ import numpy as np
 from .errors import ProtocolError
 
 MAGIC = b"TP"
-VERSION = 1
+VERSION = 2  # 2: HELLO carries the robot hash
 _HEAD = struct.Struct(">2sI")  # magic, length
 _META = struct.Struct(">BBIq")  # version, type, seq, timestamp
 _CRC = struct.Struct(">I")
@@ -56,7 +56,7 @@ class FaultCode(IntEnum):
     OUT_OF_ORDER = 4  # sequence number not above the previous one
     BAD_PAYLOAD = 5  # payload does not decode for its type
     UNEXPECTED = 6  # a valid message not allowed now (setpoint before hello, feedback to a controller)
-    HANDSHAKE = 7  # robot name or actuator count differ
+    HANDSHAKE = 7  # robot hash, name or actuator count differ
     LIMIT = 8  # setpoint outside pressure, actuator or section limits
     WATCHDOG = 9  # no setpoint within the watchdog period while streaming
     BUSY = 10  # another client is connected
@@ -71,28 +71,41 @@ class ControllerState(IntEnum):
 
 
 # --- messages ---------------------------------------------------------------------------------
+#: ``robot_hash`` of a HELLO that does not know its robot's definition (never matches a real one).
+NO_HASH = "0" * 64
+
+
 @dataclass(frozen=True)
 class Hello:
-    """Handshake, both directions. The controller answers with its own values."""
+    """Handshake, both directions. The controller answers with its own values.
+
+    robot_hash : SHA-256 hex of the robot definition (:func:`trunkplan.formats.robot_hash`),
+        sent as 32 raw bytes; the robot's identity, the name is for messages
+    """
 
     robot: str
     n_sections: int
     n_actuators: int
     rate_hz: float = 0.0  # sender's control (or streaming) rate
     watchdog_s: float = 0.0  # controller's watchdog; 0 from the adapter
+    robot_hash: str = NO_HASH
     type = MsgType.HELLO
-    _S = struct.Struct(">BBddH")
+    _S = struct.Struct(">BBdd32sH")
 
     def payload(self) -> bytes:
         name = self.robot.encode("utf-8")
-        return self._S.pack(self.n_sections, self.n_actuators, self.rate_hz, self.watchdog_s, len(name)) + name
+        digest = bytes.fromhex(self.robot_hash)
+        if len(digest) != 32:
+            raise ValueError(f"robot_hash: expected 64 hex digits, got {self.robot_hash!r}")
+        return self._S.pack(self.n_sections, self.n_actuators, self.rate_hz, self.watchdog_s, digest,
+                            len(name)) + name
 
     @classmethod
     def parse(cls, data: bytes) -> Hello:
-        n, m, rate, wd, size = cls._S.unpack_from(data)
+        n, m, rate, wd, digest, size = cls._S.unpack_from(data)
         if len(data) != cls._S.size + size:
             raise ValueError("name length does not match payload")
-        return cls(data[cls._S.size:].decode("utf-8"), n, m, rate, wd)
+        return cls(data[cls._S.size:].decode("utf-8"), n, m, rate, wd, digest.hex())
 
 
 @dataclass(frozen=True)

@@ -10,11 +10,9 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import json
 import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 from trunkplan import locations
@@ -185,21 +183,17 @@ class SimulatorThread:
 
 # --- command line (also ``trunkplan controller-sim``) ---------------------------------------------
 def start_from_args(args: argparse.Namespace) -> np.ndarray | None:
-    """The initial posture the options ask for; ValueError names the option."""
+    """The initial posture the options ask for; InputError names the option or file."""
     if args.start:
-        try:
-            return np.array([[q["s"], q["kappa"], q["phi"]] for q in json.loads(args.start)], dtype=float)
-        except (ValueError, TypeError, KeyError) as exc:
-            raise ValueError(f"--start: expected a JSON list of {{s, kappa, phi}}: {exc}") from exc
+        from trunkplan.formats import parse_json, posture_from_json
+
+        return posture_from_json(parse_json(args.start, "--start"), "--start")
     if args.start_plan:
+        from trunkplan.formats import load_plan
+
         from .trajectory import trajectory_from_plan
 
-        path = Path(args.start_plan)
-        try:
-            plan = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
-            raise ValueError(f"--start-plan {path}: {exc}") from exc
-        return trajectory_from_plan(plan, str(path)).sections[0]
+        return trajectory_from_plan(load_plan(args.start_plan), args.start_plan).sections[0]
     return None
 
 
@@ -217,19 +211,22 @@ async def _serve(core: SimCore, host: str, port: int, realtime_priority: int | N
 
 
 def run(args: argparse.Namespace) -> int:
-    from .robotfile import RobotFileError, load_robot
+    """``trunkplan controller-sim``: bad input raises :class:`trunkplan.formats.InputError` (the CLI prints it)."""
+    from trunkplan.formats import InputError, load_robot
 
+    robot = load_robot(args.robot or locations.robots_dir() / "octarm-vi.yaml")
+    start = start_from_args(args)
+    if start is not None and start.shape[0] != robot.n:
+        raise InputError("--start-plan" if args.start_plan else "--start", None,
+                         f"expected {robot.n} sections (robot {robot.name!r} has {robot.n}), got {start.shape[0]}")
     try:
-        robot = load_robot(args.robot or locations.robots_dir() / "octarm-vi.yaml")
-        core = SimCore(robot, start_from_args(args), rate_hz=args.rate_hz, watchdog_s=args.watchdog_ms / 1e3,
-                       tau=args.tau)
-    except (RobotFileError, ValueError) as exc:
-        print(f"controller-sim: {exc}", file=sys.stderr)
-        return 2
+        core = SimCore(robot, start, rate_hz=args.rate_hz, watchdog_s=args.watchdog_ms / 1e3, tau=args.tau)
+    except ValueError as exc:  # LimitViolation of the start posture, or a robot without actuators
+        raise InputError("--start" if start is not None else "--robot", None, str(exc)) from None
     try:
         asyncio.run(_serve(core, args.host, args.port, args.realtime_priority))
     except OSError as exc:
-        print(f"controller-sim: cannot listen on {args.host}:{args.port}: {exc}", file=sys.stderr)
+        print(f"trunkplan controller-sim: cannot listen on {args.host}:{args.port}: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         pass
@@ -237,9 +234,15 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from trunkplan.formats import InputError
+
     parser = argparse.ArgumentParser(prog="python -m hardware.sim", description="simulated OctArm controller")
     add_sim_arguments(parser)
-    return run(parser.parse_args(argv))
+    try:
+        return run(parser.parse_args(argv))
+    except InputError as exc:
+        print(f"controller-sim: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from trunkplan.formats import robot_hash, short_hash
 from trunkplan.kinematics import Robot
 
 from .errors import LimitViolation, ProtocolError
@@ -66,6 +67,7 @@ class SimCore:
                  tau: float = SIM_TAU) -> None:
         self.model = OctArmModel(robot)
         self.robot = robot
+        self.robot_hash = robot_hash(robot)
         self.rate_hz, self.watchdog_s, self.tau = float(rate_hz), float(watchdog_s), float(tau)
         posture = default_start(robot) if start is None else np.asarray(start, dtype=float).reshape(robot.n, 3)
         self.model.check_sections(posture, "start posture")
@@ -130,14 +132,16 @@ class SimCore:
     def _handle(self, msg: Message, seq: int, now: float) -> tuple[list[bytes], bool]:
         if isinstance(msg, Hello):
             m = self.model
-            if (msg.robot, msg.n_sections, msg.n_actuators) != (self.robot.name, m.n, m.m):
-                text = (f"this controller drives {self.robot.name!r} ({m.n}x{m.m} actuators), "
-                        f"not {msg.robot!r} ({msg.n_sections}x{msg.n_actuators})")
+            if (msg.robot_hash, msg.n_sections, msg.n_actuators) != (self.robot_hash, m.n, m.m):
+                text = (f"this controller drives {self.robot.name!r} (robot hash {short_hash(self.robot_hash)}, "
+                        f"{m.n}x{m.m} actuators), not {msg.robot!r} (robot hash {short_hash(msg.robot_hash)}, "
+                        f"{msg.n_sections}x{msg.n_actuators})")
                 return [self._fault(FaultCode.HANDSHAKE, text)], True
             self._handshaken = True
             if self.state == ControllerState.FAULTED:
                 self.state = ControllerState.HOLDING
-            return [self._frame(Hello(self.robot.name, m.n, m.m, self.rate_hz, self.watchdog_s))], False
+            return [self._frame(Hello(self.robot.name, m.n, m.m, self.rate_hz, self.watchdog_s,
+                                      self.robot_hash))], False
         if not self._handshaken:
             return [self._fault(FaultCode.UNEXPECTED, f"{msg.type.name} before HELLO")], True
         if isinstance(msg, Setpoint):

@@ -1,4 +1,4 @@
-"""Trajectories as the planner writes them (ARCHITECTURE.md §5) and their sampling at a control rate."""
+"""Trajectories of plan documents (ARCHITECTURE.md §5, read by :mod:`trunkplan.formats`) and their sampling."""
 
 from __future__ import annotations
 
@@ -7,69 +7,52 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from trunkplan.formats import PlanResult, plan_from_dict, waypoints_from_list
 
 
 @dataclass(frozen=True)
 class Trajectory:
     """Time-parameterized postures.
 
-    t : ndarray, shape (K,) — strictly increasing times [s]
+    t : ndarray, shape (K,) — non-decreasing times [s]
     sections : ndarray, shape (K, n, 3) — (s, kappa, phi) per section per waypoint
+    robot_hash : str or None — the robot the trajectory was planned for (from a plan document);
+        the executor refuses it on a controller whose robot has another hash
+    robot_name : str — for messages
     """
 
     t: np.ndarray
     sections: np.ndarray
+    robot_hash: str | None = None
+    robot_name: str = ""
 
     @property
     def duration(self) -> float:
         return float(self.t[-1] - self.t[0])
 
 
-def _number(value, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ValueError(f"{where}: expected a finite number, got {value!r}")
-    return float(value)
-
-
 def trajectory_from_waypoints(waypoints: Sequence[Mapping], where: str = "trajectory") -> Trajectory:
-    """Parse a list of ``{t, sections: [{s, kappa, phi}, ...], ...}``; ValueError names the field."""
-    if not isinstance(waypoints, Sequence) or isinstance(waypoints, str) or len(waypoints) == 0:
-        raise ValueError(f"{where}: expected a non-empty list of waypoints")
-    times, postures = [], []
-    for k, wp in enumerate(waypoints):
-        at = f"{where}[{k}]"
-        if not isinstance(wp, Mapping):
-            raise ValueError(f"{at}: expected a mapping, got {type(wp).__name__}")
-        if "t" not in wp or "sections" not in wp:
-            raise ValueError(f"{at}: expected fields 't' and 'sections'")
-        times.append(_number(wp["t"], f"{at}.t"))
-        secs = wp["sections"]
-        if not isinstance(secs, Sequence) or not secs:
-            raise ValueError(f"{at}.sections: expected a non-empty list")
-        row = []
-        for i, sec in enumerate(secs):
-            if not isinstance(sec, Mapping):
-                raise ValueError(f"{at}.sections[{i}]: expected {{s, kappa, phi}}, got {sec!r}")
-            row.append([_number(sec.get(key), f"{at}.sections[{i}].{key}") for key in ("s", "kappa", "phi")])
-        if postures and len(row) != len(postures[0]):
-            raise ValueError(f"{at}.sections: expected {len(postures[0])} sections, got {len(row)}")
-        postures.append(row)
-    t = np.array(times)
-    if np.any(np.diff(t) <= 0):
-        k = int(np.argmax(np.diff(t) <= 0))
-        raise ValueError(f"{where}[{k + 1}].t: times must strictly increase, got {t[k]} then {t[k + 1]}")
-    return Trajectory(t, np.array(postures))
+    """Parse a list of ``{t, sections: [{s, kappa, phi}, ...], ...}`` under the plan document's rules
+    (:func:`trunkplan.formats.waypoints_from_list`); raises InputError naming the field."""
+    wps = waypoints_from_list(list(waypoints) if isinstance(waypoints, tuple) else waypoints, where)
+    return _arrays(wps)
 
 
-def trajectory_from_plan(plan: Mapping, where: str = "plan") -> Trajectory:
-    """The trajectory of a planner result (ARCHITECTURE.md §5)."""
-    if not isinstance(plan, Mapping):
-        raise ValueError(f"{where}: expected a JSON object, got {type(plan).__name__}")
-    if plan.get("status", "SUCCESS") != "SUCCESS":
-        raise ValueError(f"{where}: status {plan.get('status')!r}: only a SUCCESS plan has a trajectory to execute")
-    if "trajectory" not in plan:
-        raise ValueError(f"{where}: missing field 'trajectory'")
-    return trajectory_from_waypoints(plan["trajectory"], f"{where}: trajectory")
+def _arrays(wps) -> Trajectory:
+    t = np.array([w.t for w in wps], dtype=float)
+    q = np.array([[[x["s"], x["kappa"], x["phi"]] for x in w.sections] for w in wps], dtype=float)
+    return Trajectory(t, q)
+
+
+def trajectory_from_plan(plan: Mapping | PlanResult, where: str = "plan") -> Trajectory:
+    """The trajectory of a plan document (ARCHITECTURE.md §5), read by :func:`trunkplan.formats.plan_from_dict`.
+
+    Raises InputError unless it is a valid SUCCESS plan.
+    """
+    doc = plan if isinstance(plan, PlanResult) else plan_from_dict(plan, where)
+    doc.require_trajectory(where)
+    traj = _arrays(doc.trajectory)
+    return Trajectory(traj.t, traj.sections, doc.robot_hash, doc.robot.name)
 
 
 def sample_lengths(t_wp: np.ndarray, lengths_wp: np.ndarray, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:

@@ -29,10 +29,9 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
+from trunkplan.formats import InputError, load_robot
 from trunkplan.kinematics import Robot
 
-from .files import SceneError
-from .robots import load_robot
 from .scene import Obstacle, Scene, quaternion_from_rotation, rotation_from_quaternion
 
 
@@ -53,8 +52,8 @@ class _Reader:
             self.row += 1
         return True
 
-    def error(self, problem: str) -> SceneError:
-        return SceneError(self.source, f"line {max(self.row, 1)}", problem)
+    def error(self, problem: str) -> InputError:
+        return InputError(self.source, f"line {max(self.row, 1)}", problem)
 
     def token(self, what: str) -> str:
         if not self._fill():
@@ -146,7 +145,7 @@ def scene_from_moveit(text: str, robot: Robot | str, *, name: str | None = None,
         robot = load_robot(robot)
     lines = text.splitlines()
     if not lines or not lines[0].strip():
-        raise SceneError(source, "line 1", "expected the scene name on the first line")
+        raise InputError(source, "line 1", "expected the scene name on the first line")
     new = _new_layout(lines)
     rd = _Reader(text, source)
     rd.row = 1
@@ -188,7 +187,7 @@ def load_moveit_scene(path: str | Path, robot: Robot | str, *, cone: str = "mesh
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
-        raise SceneError(p, None, f"cannot read the file: {exc}") from None
+        raise InputError(p, None, f"cannot read the file: {exc}") from None
     return scene_from_moveit(text, robot, source=p, cone=cone)
 
 

@@ -318,7 +318,7 @@ def _result_from_states(
         )
     metrics["planning_time"] = time.perf_counter() - t_start
     links = [float(v) for v in chain_redundancy_from_endpoints(sol.endpoints[-1])[0]]
-    res = PlanResult("SUCCESS", detail, query.mode, spec_name, robot.name, links, traj, metrics)
+    res = PlanResult("SUCCESS", detail, query.mode, spec_name, robot, links, traj, metrics, scene=scene.ref)
     res.cost = objective.path_cost(metrics, s, kappa)
     return res
 
@@ -433,8 +433,9 @@ def _attempt(scene, query, seed, objective_name, checker, t0) -> PlanResult:
             exc.detail,
             query.mode,
             spec_name,
-            robot.name,
+            robot,
             metrics={"planning_time": time.perf_counter() - t0},
+            scene=scene.ref,
         )
     except KinematicsError as exc:  # a goal the kinematics rejects outright
         return PlanResult(
@@ -442,8 +443,9 @@ def _attempt(scene, query, seed, objective_name, checker, t0) -> PlanResult:
             str(exc),
             query.mode,
             spec_name,
-            robot.name,
+            robot,
             metrics={"planning_time": time.perf_counter() - t0},
+            scene=scene.ref,
         )
 
 

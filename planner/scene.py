@@ -5,42 +5,45 @@ at the origin and its first section starts along +z; obstacle poses are given in
 (``position`` [m], ``orientation`` [qx, qy, qz, qw]), SI units throughout.
 
 :func:`load_scene` reads a file, :func:`scene_from_mapping` validates an already parsed
-mapping (the service's inline scenes). Every problem raises one :class:`SceneError` naming
-the file, the field and the problem.
+mapping (the service's inline scenes). The schema and its validation are
+:mod:`trunkplan.formats.scene`'s; this module builds the planner's objects from the validated
+document (meshes, collision geometry, the checks that need the robot). Every problem raises one
+:class:`trunkplan.formats.InputError` naming the file, the field and the problem.
 """
 
 from __future__ import annotations
 
-import math
+import hashlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import trimesh
-from pydantic import Field, ValidationError, field_validator, model_validator
+from trunkplan.formats import InputError, PlanStatus, SceneRef, load_robot, robot_file, robot_from_mapping, sha256_hex
+from trunkplan.formats.common import read_yaml
+from trunkplan.formats.robot import robot_to_mapping
+from trunkplan.formats.scene import (
+    DEFAULT_TIME_LIMIT,
+    DEFAULT_TOLERANCE,
+    FILE_REVISION,
+    MODES,
+    SCENE_FORMAT,
+    SHAPES,
+    GoalFile,
+    ObstacleFile,
+    QueryFile,
+    parse_query,
+    parse_scene,
+    scene_hash,
+)
 from trunkplan.kinematics import Robot, Section
 
-from .files import Finite, NonNegative, Positive, SceneError, Strict, Vec3, raise_validation, read_yaml
-from .robots import load_robot, robot_from_mapping
+__all__ = ["DEFAULT_TIME_LIMIT", "DEFAULT_TOLERANCE", "MODES", "SCENE_FORMAT", "SHAPES"]  # re-exported constants
 
-SCENE_FORMAT = "trunkplan-scene/1"
-SHAPES = ("box", "sphere", "cylinder", "capsule", "mesh")
-MODES = ("posture", "self_motion", "goal", "follow")
-STATUSES = (
-    "SUCCESS", "PLANNING_FAILED", "TIMED_OUT", "START_STATE_IN_COLLISION", "START_STATE_INVALID",
-    "GOAL_IN_COLLISION", "NO_IK_SOLUTION", "INVALID_GOAL",
-)
 #: Default limit on mesh faces: bigger meshes make every validity check slow.
 MAX_FACES = 200_000
-DEFAULT_TOLERANCE = 1e-3  # [m] tip goal tolerance when a query gives none
-DEFAULT_TIME_LIMIT = 2.0  # [s]
-
-_REQUIRED = {"box": ("size",), "sphere": ("radius",), "cylinder": ("radius", "length"),
-             "capsule": ("radius", "length"), "mesh": ("file",)}
-_OPTIONAL = {"mesh": ("scale",)}
-_SIZE_FIELDS = ("size", "radius", "length", "file", "scale")
 
 
 # ---------------------------------------------------------------------------- domain types
@@ -153,7 +156,7 @@ Goal = TipGoal | PathGoal | RedundancyGoal | SectionEndGoal
 class Expect:
     """What a correct planner must achieve: status, and optional bounds on the result's metrics."""
 
-    status: str = "SUCCESS"
+    status: PlanStatus = PlanStatus.SUCCESS
     max_tip_error: float | None = None
     min_clearance: float | None = None
 
@@ -175,7 +178,12 @@ class Query:
 
 @dataclass(frozen=True)
 class Scene:
-    """A robot, its obstacles and stored queries. ``path`` is the file it came from (or None)."""
+    """A robot, its obstacles and stored queries. ``path`` is the file it came from (or None).
+
+    hash : str — content hash of the scene document (:func:`trunkplan.formats.scene_hash`);
+        empty for scenes built in code, whose :attr:`ref` hashes their built content instead
+    revision : int — 1 for files
+    """
 
     name: str
     robot: Robot
@@ -184,6 +192,25 @@ class Scene:
     path: Path | None = None
     description: str = ""
     extra: Mapping = field(default_factory=dict)
+    hash: str = ""
+    revision: int = FILE_REVISION
+
+    @property
+    def ref(self) -> SceneRef:
+        """The scene's identity as a plan document carries it: name, revision, content hash."""
+        return SceneRef(self.name, self.revision, self.hash or self._built_hash())
+
+    def _built_hash(self) -> str:
+        obstacles = []
+        for o in self.obstacles:
+            item = {"name": o.name, "shape": o.shape, "dims": [float(v) for v in o.dims],
+                    "position": [float(v) for v in o.position], "orientation": [float(v) for v in o.orientation]}
+            if o.mesh is not None:
+                h = hashlib.sha256(np.ascontiguousarray(o.mesh.vertices, dtype="<f8").tobytes())
+                h.update(np.ascontiguousarray(o.mesh.faces, dtype="<i8").tobytes())
+                item["mesh_sha256"] = h.hexdigest()
+            obstacles.append(item)
+        return sha256_hex({"name": self.name, "robot": robot_to_mapping(self.robot), "obstacles": obstacles})
 
     def query(self, name: str) -> Query:
         for q in self.queries:
@@ -197,147 +224,6 @@ class Scene:
             if o.name == name:
                 return o
         raise KeyError(f"scene {self.name!r} has no obstacle {name!r}")
-
-
-# ---------------------------------------------------------------------------- file schema
-
-
-class ObstacleFile(Strict):
-    name: str = Field(min_length=1)
-    shape: Literal["box", "sphere", "cylinder", "capsule", "mesh"]
-    size: tuple[Positive, Positive, Positive] | None = None
-    radius: Positive | None = None
-    length: Positive | None = None
-    file: str | None = None
-    scale: Positive | tuple[Positive, Positive, Positive] | None = None
-    position: Vec3 = (0.0, 0.0, 0.0)
-    orientation: tuple[Finite, Finite, Finite, Finite] = (0.0, 0.0, 0.0, 1.0)
-    color: list[NonNegative] | None = None
-
-    @model_validator(mode="after")
-    def _fields_of_shape(self) -> ObstacleFile:
-        need = _REQUIRED[self.shape]
-        allowed = need + _OPTIONAL.get(self.shape, ())
-        for f in need:
-            if getattr(self, f) is None:
-                raise ValueError(f"shape {self.shape} needs '{f}'")
-        for f in _SIZE_FIELDS:
-            if f not in allowed and getattr(self, f) is not None:
-                raise ValueError(f"'{f}' does not apply to shape {self.shape} (it takes {', '.join(allowed)})")
-        if math.sqrt(sum(q * q for q in self.orientation)) < 1e-9:
-            raise ValueError(f"orientation: cannot normalize the quaternion {list(self.orientation)} (zero length)")
-        return self
-
-
-class SectionState(Strict):
-    s: NonNegative
-    kappa: NonNegative
-    phi: Finite = 0.0
-
-
-class StartFile(Strict):
-    sections: list[SectionState] = Field(min_length=1)
-
-
-class RedundancyFile(Strict):
-    r1: Finite | None = None
-    theta1: Finite | None = None
-    theta2: Finite | None = None
-    radii: list[Finite] | None = None
-    dihedrals: list[Finite] | None = None
-
-    @model_validator(mode="after")
-    def _one_form(self) -> RedundancyFile:
-        paper = (self.r1, self.theta1, self.theta2)
-        general = (self.radii, self.dihedrals)
-        if all(v is not None for v in paper) and all(v is None for v in general):
-            return self
-        if all(v is None for v in paper) and all(v is not None for v in general):
-            return self
-        raise ValueError("give either {r1, theta1, theta2} (three sections) or {radii, dihedrals}")
-
-
-class SectionEndFile(Strict):
-    section: int = Field(ge=1)
-    point: Vec3
-
-
-class GoalFile(Strict):
-    tip: Vec3 | None = None
-    path: list[Vec3] | None = Field(default=None, min_length=2)
-    tolerance: Positive | None = None
-    redundancy: RedundancyFile | None = None
-    section_end: SectionEndFile | None = None
-
-    @model_validator(mode="after")
-    def _one_form(self) -> GoalFile:
-        forms = [k for k in ("tip", "path", "redundancy", "section_end") if getattr(self, k) is not None]
-        if len(forms) != 1:
-            raise ValueError(f"expected exactly one of tip, path, redundancy, section_end; got {forms or 'none'}")
-        if self.tolerance is not None and forms[0] not in ("tip", "path"):
-            raise ValueError("tolerance applies to tip and path goals only")
-        return self
-
-
-class ExpectFile(Strict):
-    status: Literal[STATUSES] = "SUCCESS"  # type: ignore[valid-type]
-    max_tip_error: NonNegative | None = None
-    min_clearance: Finite | None = None
-
-
-_GOALS_OF_MODE = {"posture": ("tip",), "goal": ("tip",), "follow": ("path",),
-                  "self_motion": ("redundancy", "section_end")}
-
-
-class QueryFile(Strict):
-    name: str = Field(min_length=1)
-    mode: Literal["posture", "self_motion", "goal", "follow"]
-    links: Literal["free", "fixed"] | None = None
-    start: StartFile | None = None
-    goal: GoalFile
-    planner: str = "RRTConnect"
-    time_limit: Positive = DEFAULT_TIME_LIMIT
-    seed: int | None = Field(default=None, ge=0)
-    expect: ExpectFile | None = None
-
-    @model_validator(mode="after")
-    def _mode_fits(self) -> QueryFile:
-        forms = [k for k in ("tip", "path", "redundancy", "section_end") if getattr(self.goal, k) is not None]
-        allowed = _GOALS_OF_MODE[self.mode]
-        if forms and forms[0] not in allowed:
-            raise ValueError(f"mode {self.mode} takes a goal with {' or '.join(allowed)}, got {forms[0]}")
-        if self.mode in ("self_motion", "goal", "follow") and self.start is None:
-            raise ValueError(f"mode {self.mode} needs a start posture ('start: {{sections: [...]}}')")
-        return self
-
-
-class SceneFile(Strict):
-    format: Literal["trunkplan-scene/1"]
-    name: str = Field(min_length=1)
-    description: str = ""
-    robot: str | dict[str, Any]
-    obstacles: list[ObstacleFile] = Field(default_factory=list)
-    queries: list[QueryFile] = Field(default_factory=list)
-
-    @field_validator("obstacles")
-    @classmethod
-    def _unique_obstacles(cls, v: list[ObstacleFile]) -> list[ObstacleFile]:
-        _unique([o.name for o in v], "obstacle")
-        return v
-
-    @field_validator("queries")
-    @classmethod
-    def _unique_queries(cls, v: list[QueryFile]) -> list[QueryFile]:
-        _unique([q.name for q in v], "query")
-        return v
-
-
-def _unique(names: list[str], what: str) -> None:
-    seen = set()
-    for n in names:
-        if n in seen:
-            raise ValueError(f"duplicate {what} name {n!r}")
-        seen.add(n)
 
 
 # ---------------------------------------------------------------------------- building
@@ -360,27 +246,29 @@ def quaternion_from_rotation(R) -> np.ndarray:
     return -q if q[3] < 0 else q
 
 
-def _load_mesh(rel: str, base_dir: Path, source, fpath: str, max_faces: int) -> trimesh.Trimesh:
+def _load_mesh(rel: str, base_dir: Path, source, fpath: str, max_faces: int,
+               digests: dict[str, str]) -> trimesh.Trimesh:
     root = base_dir.resolve()
     target = (base_dir / rel).resolve()
     if not target.is_relative_to(root):
-        raise SceneError(source, fpath, f"mesh path {rel!r} leaves the scene's folder {root}")
+        raise InputError(source, fpath, f"mesh path {rel!r} leaves the scene's folder")
     if not target.is_file():
-        raise SceneError(source, fpath, f"mesh file not found: {target}")
+        raise InputError(source, fpath, f"mesh file not found: {rel}")
+    digests[rel] = hashlib.sha256(target.read_bytes()).hexdigest()
     try:
         mesh = trimesh.load(target, force="mesh")
     except Exception as exc:  # trimesh raises many types for unreadable files
-        raise SceneError(source, fpath, f"cannot load mesh {rel!r}: {exc}") from None
+        raise InputError(source, fpath, f"cannot load mesh {rel!r}: {exc}") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise SceneError(source, fpath, f"mesh {rel!r} has no triangles")
+        raise InputError(source, fpath, f"mesh {rel!r} has no triangles")
     if len(mesh.faces) > max_faces:
-        raise SceneError(source, fpath, f"mesh {rel!r} has {len(mesh.faces)} faces, over the limit of {max_faces}")
+        raise InputError(source, fpath, f"mesh {rel!r} has {len(mesh.faces)} faces, over the limit of {max_faces}")
     if not np.all(np.isfinite(mesh.vertices)):
-        raise SceneError(source, fpath, f"mesh {rel!r} has non-finite vertices")
+        raise InputError(source, fpath, f"mesh {rel!r} has non-finite vertices")
     return mesh
 
 
-def _obstacle(o: ObstacleFile, i: int, base_dir: Path, source, max_faces: int) -> Obstacle:
+def _obstacle(o: ObstacleFile, i: int, base_dir: Path, source, max_faces: int, digests: dict[str, str]) -> Obstacle:
     q = np.array(o.orientation, dtype=float)
     q /= np.linalg.norm(q)
     mesh = None
@@ -393,7 +281,7 @@ def _obstacle(o: ObstacleFile, i: int, base_dir: Path, source, max_faces: int) -
     else:
         scale = o.scale if o.scale is not None else 1.0
         dims = tuple(scale) if isinstance(scale, tuple) else (scale, scale, scale)
-        mesh = _load_mesh(o.file, base_dir, source, f"obstacles[{i}].file", max_faces)
+        mesh = _load_mesh(o.file, base_dir, source, f"obstacles[{i}].file", max_faces, digests)
         mesh.apply_scale(dims)
     return Obstacle(o.name, o.shape, tuple(float(v) for v in dims), np.array(o.position, dtype=float), q, mesh,
                     o.file)
@@ -418,21 +306,21 @@ def _query(q: QueryFile, i: int, robot: Robot, source) -> Query:
     start = None
     if q.start is not None:
         if len(q.start.sections) != robot.n:
-            raise SceneError(source, f"{where}.start.sections",
+            raise InputError(source, f"{where}.start.sections",
                              f"robot {robot.name} has {robot.n} sections, got {len(q.start.sections)}")
         start = tuple(Section(s.s, s.kappa, s.phi) for s in q.start.sections)
     goal = _goal(q.goal)
     if isinstance(goal, RedundancyGoal):
         want = (max(robot.n - 2, 0), max(robot.n - 1, 0))
         if (len(goal.radii), len(goal.dihedrals)) != want:
-            raise SceneError(source, f"{where}.goal.redundancy",
+            raise InputError(source, f"{where}.goal.redundancy",
                              f"robot {robot.name} has {robot.n} sections: expected {want[0]} radii and "
                              f"{want[1]} dihedrals, got {len(goal.radii)} and {len(goal.dihedrals)}")
     if isinstance(goal, SectionEndGoal) and goal.section >= robot.n:
-        raise SceneError(source, f"{where}.goal.section_end.section",
+        raise InputError(source, f"{where}.goal.section_end.section",
                          f"expected a section boundary 1 … {robot.n - 1} (the tip is held), got {goal.section}")
     if q.links == "free" and not any(s.extensible for s in robot.sections):
-        raise SceneError(source, f"{where}.links", f"robot {robot.name} has no extensible section: use 'fixed'")
+        raise InputError(source, f"{where}.links", f"robot {robot.name} has no extensible section: use 'fixed'")
     e = q.expect
     expect = None if e is None else Expect(e.status, e.max_tip_error, e.min_clearance)
     return Query(q.name, q.mode, goal, q.links, start, q.planner, q.time_limit, q.seed, expect)
@@ -453,35 +341,28 @@ def scene_from_mapping(data: Any, base_dir: str | Path | None = None, source: st
     max_faces : int — largest mesh accepted
     """
     base = Path(base_dir) if base_dir is not None else Path.cwd()
-    if not isinstance(data, Mapping):
-        raise SceneError(source, None, f"expected a scene mapping, got {type(data).__name__}")
-    try:
-        model = SceneFile.model_validate(dict(data))
-    except ValidationError as exc:
-        raise_validation(exc, source)
+    if isinstance(data, Mapping) and not isinstance(data, dict):
+        data = dict(data)
+    model = parse_scene(data, source)
     robot = _robot(model.robot, base, source, robots_dir)
-    obstacles = tuple(_obstacle(o, i, base, source, max_faces) for i, o in enumerate(model.obstacles))
+    digests: dict[str, str] = {}
+    obstacles = tuple(_obstacle(o, i, base, source, max_faces, digests) for i, o in enumerate(model.obstacles))
     queries = tuple(_query(q, i, robot, source) for i, q in enumerate(model.queries))
     path = Path(source) if source is not None and Path(str(source)).suffix in (".yaml", ".yml") else None
-    return Scene(model.name, robot, obstacles, queries, path, model.description)
+    return Scene(model.name, robot, obstacles, queries, path, model.description, hash=scene_hash(model, digests))
 
 
 def _robot(spec: str | dict, base: Path, source, robots_dir) -> Robot:
     if isinstance(spec, dict):
         return robot_from_mapping(spec, source, "robot")
     local = base / "robots" / f"{spec}.yaml"
-    try:
-        if robots_dir is None and local.is_file():
-            return load_robot(local)
-        return load_robot(spec, robots_dir)
-    except SceneError as exc:
-        if exc.field == "robot":  # unknown name: report it against the scene file
-            raise SceneError(source, "robot", exc.problem) from None
-        raise
+    if robots_dir is None and local.is_file():
+        return load_robot(local)
+    return load_robot(robot_file(spec, robots_dir, str(source) if source is not None else "<scene>", "robot"))
 
 
 def load_scene(path: str | Path, *, robots_dir: str | Path | None = None, max_faces: int = MAX_FACES) -> Scene:
-    """Load and validate a scene file (meshes relative to its folder). Raises :class:`SceneError`."""
+    """Load and validate a scene file (meshes relative to its folder). Raises :class:`~trunkplan.formats.InputError`."""
     p = Path(path)
     data = read_yaml(p)
     return scene_from_mapping(data, p.parent, p, robots_dir=robots_dir, max_faces=max_faces)
@@ -508,8 +389,6 @@ def scene_to_mapping(scene: Scene, folder: str | Path, *, robot_by_name: bool = 
     Meshes without a file (imported ones) are written to ``folder/meshes/SCENE-OBSTACLE.stl``;
     meshes with a file keep their path, which must then be valid relative to ``folder``.
     """
-    from .robots import robot_to_mapping
-
     folder = Path(folder)
     obstacles = []
     for ob in scene.obstacles:
@@ -546,7 +425,7 @@ def scene_to_mapping(scene: Scene, folder: str | Path, *, robot_by_name: bool = 
         if q.seed is not None:
             m["seed"] = q.seed
         if q.expect is not None:
-            m["expect"] = {k: v for k, v in vars(q.expect).items() if v is not None}
+            m["expect"] = {k: (str(v) if k == "status" else v) for k, v in vars(q.expect).items() if v is not None}
         queries.append(m)
     out: dict[str, Any] = {"format": SCENE_FORMAT, "name": scene.name}
     if scene.description:
@@ -573,15 +452,10 @@ def query_from_mapping(data: Any, robot: Robot, source: str | Path | None = None
     """One query given on its own (e.g. an HTTP request body) for ``robot``.
 
     ``data`` has the fields of a scene's query (ARCHITECTURE.md §4); ``name`` defaults to ``request``.
-    Raises :class:`SceneError` naming the field (without a ``queries[i]`` prefix).
+    Raises :class:`~trunkplan.formats.InputError` naming the field (without a ``queries[i]`` prefix).
     """
-    if not isinstance(data, Mapping):
-        raise SceneError(source, None, f"expected a query mapping, got {type(data).__name__}")
-    try:
-        model = QueryFile.model_validate({"name": "request", **dict(data)})
-    except ValidationError as exc:
-        raise_validation(exc, source)
+    model = parse_query(data, source)
     try:
         return _query(model, 0, robot, source)
-    except SceneError as exc:
-        raise SceneError(source, exc.field.removeprefix("queries[0]").lstrip("."), exc.problem) from None
+    except InputError as exc:
+        raise InputError(source, exc.field.removeprefix("queries[0]").lstrip("."), exc.problem) from None

@@ -14,8 +14,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .files import SceneError
-from .robots import load_robot
+from trunkplan.formats import InputError, load_robot
+
 from .scene import Expect, Query, Scene, load_scene
 
 QueryRunner = Callable[[Scene, Query], Mapping]
@@ -95,7 +95,7 @@ def check_robot_file(path: Path) -> FileReport:
     rep = FileReport(path, "robot")
     try:
         robot = load_robot(path)
-    except SceneError as exc:
+    except InputError as exc:
         rep.problems.append(str(exc))
         return rep
     if robot.name != path.stem:
@@ -110,7 +110,7 @@ def check_scene_file(path: Path, run_query: QueryRunner | None = None) -> FileRe
     rep = FileReport(path, "scene")
     try:
         scene = load_scene(path)
-    except SceneError as exc:
+    except InputError as exc:
         rep.problems.append(str(exc))
         return rep
     rep.summary = f"robot {scene.robot.name}, {len(scene.obstacles)} obstacles, {len(scene.queries)} queries"

@@ -10,11 +10,10 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from trunkplan.planner.files import SceneError, read_yaml
-from trunkplan.planner.robots import load_robot, robot_names
+from trunkplan.formats import InputError, load_robot, read_yaml, robot_names
 from trunkplan.planner.scene import Scene, load_scene, scene_from_mapping
 
-from .errors import Problem
+from .errors import Problem, input_problem
 
 NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*(\.[A-Za-z0-9_-]+)*$")
 
@@ -27,11 +26,12 @@ def check_name(name: str, field: str = "name") -> str:
     return name
 
 
-def scene_problem(exc: SceneError, field_prefix: str = "") -> Problem:
-    field = exc.field or None
-    if field and field_prefix:
-        field = f"{field_prefix}.{field}"
-    return Problem(422, "INVALID_SCENE", str(exc), field=field or field_prefix or None)
+def scene_problem(exc: InputError, field_prefix: str = "") -> Problem:
+    """A bad scene (or a part of one) as a 422 ``INVALID_SCENE`` problem, from the error's attributes."""
+    p = input_problem(exc, field_prefix, "INVALID_SCENE")
+    if p.field is None and field_prefix:
+        p.field = field_prefix
+    return p
 
 
 class Catalog:
@@ -54,7 +54,7 @@ class Catalog:
                           field="name")
         try:
             return load_robot(name, self.robots_dir)
-        except SceneError as exc:
+        except InputError as exc:
             raise scene_problem(exc) from None
 
     # ---------------------------------------------------------------- scenes
@@ -76,7 +76,7 @@ class Catalog:
                 return hit[1]
         try:
             scene = load_scene(path, robots_dir=self.robots_dir)
-        except SceneError as exc:
+        except InputError as exc:
             raise scene_problem(exc) from None
         with self._lock:
             self._cache[path] = (mtime, scene)
@@ -89,7 +89,7 @@ class Catalog:
     def inline_scene(self, data: dict, field: str = "scene") -> Scene:
         try:
             return scene_from_mapping(data, self.scenes_dir, "<inline scene>", robots_dir=self.robots_dir)
-        except SceneError as exc:
+        except InputError as exc:
             raise scene_problem(exc, field) from None
 
     def put_scene(self, name: str, data: dict) -> tuple[Scene, bool]:
@@ -101,7 +101,7 @@ class Catalog:
         data = {**data, "name": name}
         try:
             scene = scene_from_mapping(data, self.scenes_dir, f"{name}.yaml", robots_dir=self.robots_dir)
-        except SceneError as exc:
+        except InputError as exc:
             raise scene_problem(exc) from None
         self.scenes_dir.mkdir(parents=True, exist_ok=True)
         created = not path.exists()

@@ -13,6 +13,7 @@ import uuid
 from dataclasses import dataclass, field
 from typing import Any
 
+from trunkplan.formats import PlanResult, plan_from_dict, robot_hash, robot_label
 from trunkplan.kinematics import Robot
 
 from .errors import Problem
@@ -79,6 +80,7 @@ class ControllerLink:
 
     def __init__(self, robot: Robot, url: str | None, history: int = 64):
         self.robot = robot
+        self.robot_hash = robot_hash(robot)
         self.requested_url = url
         self.sim = None
         self.controller = None
@@ -129,23 +131,31 @@ class ControllerLink:
             raise Problem(503, "CONTROLLER_UNAVAILABLE", f"controller {self.url}: cannot connect: {exc}",
                           headers={"Retry-After": "2"}) from None
 
-    def start(self, plan: dict, robot: Robot, rate_hz: float) -> Execution:
+    def start(self, plan: dict | PlanResult, rate_hz: float, field: str = "plan_id") -> Execution:
+        """Execute a plan document (one the service made, or one posted whole, already validated).
+
+        Refused (409) when it has no trajectory, or when it was planned for a robot whose robot
+        hash differs from the controller's robot.
+        """
         from trunkplan.hardware.executor import Executor
         from trunkplan.hardware.trajectory import trajectory_from_plan
 
-        if plan["status"] != "SUCCESS" or not plan["trajectory"]:
-            raise Problem(409, "NO_TRAJECTORY", f"plan_id: plan {plan['id']} has status {plan['status']} and no "
-                          "trajectory to execute", field="plan_id")
-        if robot.name != self.robot.name or robot.n != self.robot.n:
-            raise Problem(409, "ROBOT_MISMATCH", f"plan_id: the plan is for robot {robot.name!r}, the controller "
-                          f"drives {self.robot.name!r}", field="plan_id")
-        trajectory = trajectory_from_plan(plan)
+        doc = plan if isinstance(plan, PlanResult) else plan_from_dict(plan, "plan")
+        if not doc.success or not doc.trajectory:
+            raise Problem(409, "NO_TRAJECTORY", f"{field}: plan {doc.id} has status {doc.status} and no "
+                          "trajectory to execute", field=field)
+        if doc.robot_hash != self.robot_hash:
+            raise Problem(409, "ROBOT_MISMATCH", f"{field}: the plan is for robot "
+                          f"{robot_label(doc.robot, doc.robot_hash)}, the controller drives "
+                          f"{robot_label(self.robot, self.robot_hash)}", field=field,
+                          extra={"plan_robot_hash": doc.robot_hash, "controller_robot_hash": self.robot_hash})
+        trajectory = trajectory_from_plan(doc)
         with self._lock:
             if self.current is not None and not self.current.done:
                 raise Problem(409, "CONTROLLER_BUSY", f"execution {self.current.id} is running on {self.url}; "
                               "cancel it or wait", extra={"execution_id": self.current.id})
             self._ensure_connected()
-            ex = Execution(uuid.uuid4().hex, plan["id"], rate_hz, Executor(self.controller))
+            ex = Execution(uuid.uuid4().hex, doc.id, rate_hz, Executor(self.controller))
             self.executions[ex.id] = ex
             while len(self.executions) > self.history:
                 oldest = next(iter(self.executions))
@@ -167,7 +177,8 @@ class ControllerLink:
         fault = self.controller.fault if self.controller is not None else None
         lost = self.controller.lost if self.controller is not None else None
         running = self.current.id if self.current is not None and not self.current.done else None
-        out = {"url": self.url, "robot": self.robot.name, "embedded": self.embedded, "connected": self._connected(),
+        out = {"url": self.url, "robot": self.robot.name, "robot_hash": self.robot_hash, "embedded": self.embedded,
+               "connected": self._connected(),
                "state": None, "fault": str(fault or lost) if (fault or lost) else None, "sections": None,
                "feedback_age_s": None, "execution": running}
         if fb is not None:

@@ -4,6 +4,10 @@ Every response that is not a success is ``application/problem+json`` with ``type
 ``title``, ``status``, ``detail`` and a machine ``code`` (MoveIt-style names where
 they fit), and, for validation errors, the offending ``field``. No traceback ever
 reaches a client.
+
+Bad input is a :class:`trunkplan.formats.InputError` (or a kinematics error) and is answered
+422 from its attributes (``source``, ``field``, ``problem``); messages are never parsed. Any
+other exception — a plain ``ValueError`` included — is a server bug: logged, answered 500.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from trunkplan import kinematics
+from trunkplan.formats import InputError
 
 PROBLEM = "application/problem+json"
 log = logging.getLogger("trunkplan.service")
@@ -89,22 +94,28 @@ def _allowed(request: Request) -> set[str]:
     return methods
 
 
+def input_problem(exc: InputError, field_prefix: str = "", code: str = "INVALID_REQUEST") -> Problem:
+    """The problem document of bad input: ``field`` is the error's field under ``field_prefix``
+    (the request part it came in, e.g. ``scene``), ``source`` names where it was found."""
+    from trunkplan.formats.errors import join_field
+
+    field = join_field(field_prefix, exc.field) or None
+    return Problem(422, code, str(exc), field=field, extra={"source": exc.source, "problem": exc.problem})
+
+
+def _input(request: Request, exc: InputError) -> JSONResponse:
+    return problem_response(input_problem(exc))
+
+
 _FIELD = re.compile(r"^([A-Za-z_][\w.\[\]]*):")
 
 
-def field_of(message: str) -> str | None:
-    """The field a domain error names: its messages start with ``field: ...``."""
-    m = _FIELD.match(message)
-    return m.group(1) if m else None
-
-
 def _kinematics(request: Request, exc: kinematics.KinematicsError) -> JSONResponse:
+    # kinematics (numpy and the standard library only) has no structured error yet; its messages
+    # start with the argument they are about ("tip: ..."), which is the request field of the same name
     code = "NO_IK_SOLUTION" if isinstance(exc, kinematics.UnreachableError) else "INVALID_GOAL"
-    return problem_response(Problem(422, code, str(exc), field=field_of(str(exc))))
-
-
-def _value(request: Request, exc: ValueError) -> JSONResponse:
-    return problem_response(Problem(422, "INVALID_REQUEST", str(exc), field=field_of(str(exc))))
+    m = _FIELD.match(str(exc))
+    return problem_response(Problem(422, code, str(exc), field=m.group(1) if m else None))
 
 
 def _unexpected(request: Request, exc: Exception) -> JSONResponse:
@@ -116,6 +127,6 @@ def install(app: FastAPI) -> None:
     app.add_exception_handler(Problem, lambda r, e: problem_response(e))
     app.add_exception_handler(RequestValidationError, _validation)
     app.add_exception_handler(StarletteHTTPException, _http)
+    app.add_exception_handler(InputError, _input)
     app.add_exception_handler(kinematics.KinematicsError, _kinematics)
-    app.add_exception_handler(ValueError, _value)
     app.add_exception_handler(Exception, _unexpected)

@@ -32,8 +32,8 @@ def _warm() -> None:
 
     import ompl  # noqa: F401  (imports are the slow part of a worker's first plan)
     import trunkplan.planner.plan  # noqa: F401
+    from trunkplan.formats import load_robot, robot_names
     from trunkplan.planner.collision import TrunkChecker
-    from trunkplan.planner.robots import load_robot, robot_names
     from trunkplan.planner.scene import Obstacle
 
     names = robot_names()

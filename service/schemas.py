@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+from trunkplan.formats import PlanStatus
 
 # strict: JSON booleans and numeric strings are not numbers here
 # strict: JSON booleans and numeric strings are not numbers here. Magnitudes are bounded far
@@ -47,6 +48,11 @@ class ForwardRequest(Strict):
                      {"s": 0.28, "kappa": 0.0, "phi": 0.0}],
         "dead_lengths": [0.03, 0.025, 0.02], "points_per_section": 8}]})
 
+    @model_validator(mode="after")
+    def _one_dead_length_a_section(self) -> ForwardRequest:
+        _same_count(self.dead_lengths, len(self.sections), "dead_lengths", "sections")
+        return self
+
 
 class ForwardResponse(BaseModel):
     tip: list[float]
@@ -65,6 +71,18 @@ class InverseRequest(Strict):
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{
         "endpoints": [[0.05, 0.0, 0.37], [0.12, 0.05, 0.68], [0.1, 0.05, 0.95]], "convention": "bending_ends"}]})
+
+    @model_validator(mode="after")
+    def _one_a_section(self) -> InverseRequest:
+        _same_count(self.dead_lengths, len(self.endpoints), "dead_lengths", "endpoints")
+        _same_count(self.phi_hints, len(self.endpoints), "phi_hints", "endpoints")
+        return self
+
+
+def _same_count(values, n: int, name: str, of: str) -> None:
+    """Per-section lists must have one entry a section (a request error, not a kinematics one)."""
+    if values is not None and len(values) != n:
+        raise ValueError(f"{name}: expected {n} values (one per entry of {of}), got {len(values)}")
 
 
 class SectionsResponse(BaseModel):
@@ -150,13 +168,25 @@ class Metrics(BaseModel):
     duration: float | None = None
 
 
+class SceneRefModel(BaseModel):
+    """The scene a plan was made in: name, revision (1 for files) and content hash (SHA-256 hex)."""
+
+    name: str
+    revision: int
+    hash: str
+
+
 class PlanResponse(BaseModel):
+    """A plan document (ARCHITECTURE.md §5): self-contained, with the robot it is for."""
+
     id: str
-    status: str
+    status: PlanStatus
     detail: str
     mode: str
     planner: str
-    robot: str
+    robot: dict[str, Any] = Field(description="the full robot definition (trunkplan-robot/1) planned for")
+    robot_hash: str = Field(description="SHA-256 hex of the robot definition's canonical JSON")
+    scene: SceneRefModel | None = None
     links: list[float]
     trajectory: list[WaypointModel]
     metrics: Metrics
@@ -164,7 +194,8 @@ class PlanResponse(BaseModel):
 
 # ---------------------------------------------------------------- executions and controller
 class ExecutionRequest(Strict):
-    plan_id: str = Field(min_length=1, max_length=64)
+    plan_id: str | None = Field(None, min_length=1, max_length=64, description="a plan stored by this service")
+    plan: dict[str, Any] | None = Field(None, description="or a whole plan document (e.g. from `trunkplan plan`)")
     rate_hz: float = Field(100.0, ge=1.0, le=1000.0, strict=True, allow_inf_nan=False)
 
 
@@ -185,6 +216,7 @@ class ExecutionModel(BaseModel):
 class ControllerModel(BaseModel):
     url: str
     robot: str
+    robot_hash: str = Field(description="SHA-256 hex of the controller's robot definition")
     embedded: bool
     connected: bool
     state: str | None = None

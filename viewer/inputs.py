@@ -1,21 +1,28 @@
-"""Inputs of ``view`` and ``render``: plan JSON (ARCHITECTURE.md §5), posture JSON, and what a scene's queries show.
+"""Inputs of ``view`` and ``render``: plan documents (ARCHITECTURE.md §5), postures, and what a scene's queries show.
 
-Every problem raises :class:`InputError` naming the file (or option) and the field.
+Files are read by :mod:`trunkplan.formats` (the same rules as every other reader); every problem
+raises :class:`trunkplan.formats.InputError` naming the file (or option) and the field.
 """
 
 from __future__ import annotations
 
-import json
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from trunkplan.formats import (
+    InputError,
+    PlanResult,
+    plan_from_dict,
+    posture_from_json,
+    read_posture_text,
+    robot_hash,
+    robot_label,
+)
+from trunkplan.formats import load_plan as read_plan
 from trunkplan.kinematics import Robot, Section, forward, links_from_endpoints
 
-
-class InputError(ValueError):
-    """Bad plan or posture input: the message names the source and the field."""
+__all__ = ["InputError", "PlanView", "load_plan", "parse_posture", "plan_from_mapping", "sections_from_json"]
 
 
 @dataclass(frozen=True)
@@ -50,98 +57,38 @@ class PlanView:
         return float(self.times[-1] - self.times[0])
 
 
-def _finite(value, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise InputError(f"{where}: expected a finite number, got {value!r}")
-    return float(value)
-
-
 def sections_from_json(data, where: str, n: int) -> np.ndarray:
-    """(n, 3) array from ``[{s, kappa, phi}, …]`` or ``{"sections": [...]}``; errors name ``where``."""
-    if isinstance(data, dict) and "sections" in data:
-        data, where = data["sections"], f"{where}.sections"
-    if not isinstance(data, list):
-        raise InputError(f"{where}: expected a list of {{s, kappa, phi}} mappings, got {type(data).__name__}")
-    if len(data) != n:
-        raise InputError(f"{where}: expected {n} sections (the robot has {n}), got {len(data)}")
-    out = np.empty((n, 3))
-    for i, sec in enumerate(data):
-        w = f"{where}[{i}]"
-        if isinstance(sec, dict):
-            missing = [k for k in ("s", "kappa") if k not in sec]
-            if missing:
-                raise InputError(f"{w}: missing {', '.join(missing)}")
-            vals = (sec["s"], sec["kappa"], sec.get("phi", 0.0))
-        elif isinstance(sec, list) and len(sec) == 3:
-            vals = tuple(sec)
-        else:
-            raise InputError(f"{w}: expected {{s, kappa, phi}}, got {sec!r}")
-        out[i] = [_finite(v, f"{w}.{k}") for v, k in zip(vals, ("s", "kappa", "phi"), strict=True)]
-        if out[i, 0] < 0 or out[i, 1] < 0:
-            raise InputError(f"{w}: expected s >= 0 and kappa >= 0, got s={out[i, 0]}, kappa={out[i, 1]}")
-    return out
+    """(n, 3) array from a posture (``[{s, kappa, phi}, …]``, ``[[s, kappa, phi], …]`` or ``{"sections": [...]}``)."""
+    return posture_from_json(data, where, "", n)
 
 
 def load_plan(path: str | Path, robot: Robot) -> PlanView:
-    """Read a plan result (ARCHITECTURE.md §5) for ``robot``; raise InputError naming the file and field."""
-    path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{path}: plan file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: cannot read the plan: {exc}") from None
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path}: not JSON: {exc}") from None
-    return plan_from_mapping(data, robot, str(path))
+    """Read a plan document (ARCHITECTURE.md §5) for ``robot``; raise InputError naming the file and field."""
+    return _view(read_plan(path), robot, str(path))
 
 
 def plan_from_mapping(data, robot: Robot, source: str = "plan") -> PlanView:
-    """Validate an already parsed plan result (e.g. ``PlanResult.to_dict()``)."""
-    if not isinstance(data, dict):
-        raise InputError(f"{source}: expected a plan result object, got {type(data).__name__}")
-    status = str(data.get("status", "SUCCESS"))
-    name = data.get("robot")
-    if name is not None and name != robot.name:
-        raise InputError(f"{source}: robot: the plan is for {name!r}, the scene's robot is {robot.name!r}")
-    traj = data.get("trajectory")
-    if not isinstance(traj, list):
-        raise InputError(f"{source}: trajectory: expected a list of waypoints, got {type(traj).__name__}")
-    if not traj:
-        detail = data.get("detail", "")
-        raise InputError(f"{source}: trajectory: empty (status {status}{': ' + detail if detail else ''})")
-    times = np.empty(len(traj))
-    secs = np.empty((len(traj), robot.n, 3))
-    for k, wp in enumerate(traj):
-        where = f"{source}: trajectory[{k}]"
-        if not isinstance(wp, dict):
-            raise InputError(f"{where}: expected a waypoint object, got {wp!r}")
-        times[k] = _finite(wp.get("t"), f"{where}.t")
-        secs[k] = sections_from_json(wp.get("sections"), f"{where}.sections", robot.n)
-    if np.any(np.diff(times) < 0):
-        k = int(np.nonzero(np.diff(times) < 0)[0][0]) + 1
-        raise InputError(f"{source}: trajectory[{k}].t: times must not decrease ({times[k - 1]} then {times[k]})")
-    tips = np.array([forward(list(map(tuple, s)), robot.dead_lengths, 1).tip for s in secs])
-    return PlanView(times, secs, tips, status, str(data.get("mode", "")), str(name or robot.name),
-                    str(data.get("detail", "")), dict(data.get("metrics") or {}))
+    """Validate an already parsed plan document (e.g. ``PlanResult.to_dict()``) for ``robot``."""
+    return _view(plan_from_dict(data, source), robot, source)
+
+
+def _view(plan: PlanResult, robot: Robot, source: str) -> PlanView:
+    if plan.robot_hash != robot_hash(robot):
+        raise InputError(source, "robot_hash", f"the plan is for {robot_label(plan.robot, plan.robot_hash)}, the "
+                         f"scene's robot is {robot_label(robot)}")
+    if not plan.trajectory:
+        raise InputError(source, "trajectory", f"empty (status {plan.status}"
+                         f"{': ' + plan.detail if plan.detail else ''})")
+    secs = plan.sections_array()
+    tips = np.array([forward(list(map(tuple, q)), robot.dead_lengths, 1).tip for q in secs])
+    return PlanView(plan.times(), secs, tips, str(plan.status), plan.mode, plan.robot.name, plan.detail,
+                    dict(plan.metrics))
 
 
 def parse_posture(text: str, robot: Robot, option: str = "--posture") -> np.ndarray:
     """A posture from JSON text or a JSON file path: ``[{s, kappa, phi}, …]`` or ``{"sections": […]}``."""
-    stripped = text.strip()
-    source = option
-    if not stripped.startswith(("[", "{")):
-        path = Path(stripped)
-        try:
-            stripped = path.read_text()
-        except OSError as exc:
-            raise InputError(f"{option}: expected JSON or a JSON file, cannot read {path}: {exc}") from None
-        source = str(path)
-    try:
-        data = json.loads(stripped)
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{source}: not JSON: {exc}") from None
-    return sections_from_json(data, source, robot.n)
+    data, source = read_posture_text(text, option)
+    return posture_from_json(data, source, "", robot.n)
 
 
 def links_of(robot: Robot, sections) -> np.ndarray:
@@ -193,7 +140,7 @@ def initial_posture(scene, query=None, plan: PlanView | None = None) -> np.ndarr
 def load_inputs(scene_path, query_name: str | None, plan_path, posture_text: str | None):
     """What ``view`` and ``render`` read from their arguments: (scene, query, plan, posture).
 
-    Raises SceneError or InputError naming the file and field.
+    Raises InputError naming the file and field.
     """
     from trunkplan.planner.scene import load_scene
 

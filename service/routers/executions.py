@@ -7,12 +7,15 @@ import json
 
 from fastapi import APIRouter, Depends, Request
 from fastapi.responses import StreamingResponse
+from trunkplan.formats import InputError, plan_from_dict
 
+from ..errors import Problem, input_problem
 from ..schemas import ExecutionModel, ExecutionRequest
 from ..security import require_token
 
 router = APIRouter(prefix="/v1/executions", tags=["executions"])
 GUARDED = {401: {"description": "bearer token missing"}, 403: {"description": "bearer token wrong"},
+           422: {"description": "invalid request or plan document (problem+json naming the field)"},
            404: {"description": "unknown plan"}, 409: {"description": "controller busy, robot mismatch, or no "
                                                                           "trajectory"}}
 
@@ -20,9 +23,23 @@ GUARDED = {401: {"description": "bearer token missing"}, 403: {"description": "b
 @router.post("", status_code=202, response_model=ExecutionModel, responses=GUARDED,
              dependencies=[Depends(require_token)])
 def create_execution(req: ExecutionRequest, request: Request) -> dict:
-    """Start streaming a stored plan; 202 with the execution resource."""
+    """Start streaming a stored plan (``plan_id``) or a posted plan document (``plan``); 202 with the execution.
+
+    409 ``ROBOT_MISMATCH`` when the plan's robot hash is not the controller's robot's.
+    """
+    if (req.plan_id is None) == (req.plan is None):
+        raise Problem(422, "INVALID_REQUEST", "plan_id: give either plan_id or plan (a plan document), not "
+                      f"{'both' if req.plan is not None else 'neither'}", field="plan_id")
+    if req.plan is not None:
+        try:
+            doc = plan_from_dict(req.plan, "plan")
+        except InputError as exc:
+            raise input_problem(exc, "plan", "INVALID_PLAN") from None
+        ex = request.app.state.link.start(doc, req.rate_hz, field="plan")
+        request.app.state.plans.put(doc.to_dict(), doc.robot)
+        return ex.view()
     entry = request.app.state.plans.get(req.plan_id)
-    ex = request.app.state.link.start(entry["plan"], entry["robot"], req.rate_hz)
+    ex = request.app.state.link.start(entry["plan"], req.rate_hz)
     return ex.view()
 
 

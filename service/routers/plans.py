@@ -9,7 +9,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import StreamingResponse
-from trunkplan.planner.files import SceneError
+from trunkplan.formats import InputError, robot_hash, robot_label, short_hash
 from trunkplan.planner.registry import PLANNERS
 from trunkplan.planner.scene import query_from_mapping
 
@@ -44,9 +44,10 @@ def _current_start(request: Request, scene) -> dict:
     if not status["connected"] or status["sections"] is None:
         raise Problem(409, "CONTROLLER_UNAVAILABLE", "start: \"current\" needs a connected controller with "
                       "feedback", field="start")
-    if status["robot"] != scene.robot.name:
-        raise Problem(409, "ROBOT_MISMATCH", f"start: the controller drives {status['robot']!r}, the scene's robot "
-                      f"is {scene.robot.name!r}", field="start")
+    if status["robot_hash"] != robot_hash(scene.robot):
+        raise Problem(409, "ROBOT_MISMATCH", f"start: the controller drives {status['robot']!r} (robot hash "
+                      f"{short_hash(status['robot_hash'])}), the scene's robot is {robot_label(scene.robot)}",
+                      field="start")
     return {"sections": status["sections"]}
 
 
@@ -57,7 +58,7 @@ def _query(req: PlanRequest, scene, request: Request):
     if req.query is not None:
         try:
             query = scene.query(req.query)
-        except (KeyError, ValueError):
+        except KeyError:
             raise Problem(404, "NOT_FOUND", f"query: scene {scene.name!r} has no query {req.query!r}; known: "
                           f"{[q.name for q in scene.queries]}", field="query") from None
         extra = sorted(set(fields) - {"start"})
@@ -71,14 +72,14 @@ def _query(req: PlanRequest, scene, request: Request):
         doc["start"] = fields["start"]
         try:
             return query_from_mapping(doc, scene.robot, "request"), doc
-        except SceneError as exc:
+        except InputError as exc:
             raise scene_problem(exc) from None
     if "mode" not in fields or "goal" not in fields:
         missing = "mode" if "mode" not in fields else "goal"
         raise Problem(422, "INVALID_REQUEST", f"{missing}: required unless a scene query is named", field=missing)
     try:
         return query_from_mapping(fields, scene.robot, "request"), fields
-    except SceneError as exc:
+    except InputError as exc:
         raise scene_problem(exc) from None
 
 

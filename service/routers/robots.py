@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends
-from trunkplan.planner.robots import robot_to_mapping
+from trunkplan.formats import robot_to_mapping
 
 from ..catalog import Catalog
 from ..deps import get_catalog

@@ -1,0 +1,130 @@
+"""Machinery shared by the format modules: the strict schema base, number types, pydantic
+error translation, YAML/JSON reading and canonical JSON hashing."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Annotated, Any
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from .errors import InputError, join_field
+
+
+class Strict(BaseModel):
+    """Base of every file schema: unknown keys are errors (they are usually typos), values immutable."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+# strict numbers: ``true`` or ``"0.3"`` is not a number in any trunkplan file (an int is)
+Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+Positive = Annotated[float, Field(strict=True, gt=0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(strict=True, ge=0, allow_inf_nan=False)]
+Int = Annotated[int, Field(strict=True)]
+Vec3 = tuple[Finite, Finite, Finite]
+
+DOCS = "see the README's \"Files\" section for the format"
+
+
+def field_path(loc: tuple[Any, ...]) -> str:
+    """``("sections", 0, "radius")`` -> ``"sections[0].radius"``; drops pydantic's union tags."""
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif isinstance(part, str) and ("[" in part or part.startswith("function-")):
+            continue  # a union member tag such as 'tuple[float, float, float]'
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+def _message(err: dict) -> str:
+    kind = err["type"]
+    if kind == "extra_forbidden":
+        return f"unknown field (check the spelling; {DOCS})"
+    if kind == "missing":
+        return "required field is missing"
+    msg = err["msg"].removeprefix("Value error, ").removeprefix("Assertion failed, ")
+    inp = err.get("input")
+    if not isinstance(inp, dict | list):
+        msg += f", got {inp!r}"
+    return msg
+
+
+def raise_validation(exc: ValidationError, source, prefix: str = "") -> None:
+    """Turn pydantic's first error into an InputError (naming how many more there were).
+
+    Unknown fields are reported first: a misspelt key also makes its correct twin "missing",
+    and the typo is what the user must fix.
+    """
+    errors = exc.errors(include_url=False)
+    errors.sort(key=lambda e: e["type"] != "extra_forbidden")
+    first = errors[0]
+    msg = _message(first)
+    if len(errors) > 1:
+        msg += f" (and {len(errors) - 1} more problem{'s' if len(errors) > 2 else ''})"
+    raise InputError(source, join_field(prefix, field_path(first["loc"])), msg) from None
+
+
+def validate(model: type[BaseModel], data: Any, source, prefix: str = "", what: str = "mapping"):
+    """``model.model_validate(data)`` with errors as InputError; ``data`` must be a mapping."""
+    if not isinstance(data, dict):
+        raise InputError(source, prefix or None, f"expected a {what}, got {type(data).__name__}")
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise_validation(exc, source, prefix)
+
+
+def read_text(path: Path, what: str = "file") -> str:
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(path, None, f"{what} not found") from None
+    except IsADirectoryError:
+        raise InputError(path, None, f"expected a {what}, got a folder") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(path, None, f"cannot read the {what}: {getattr(exc, 'strerror', None) or exc}") from None
+
+
+def parse_yaml(text: str, source) -> Any:
+    """Parse YAML text; malformed text raises InputError naming the line."""
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc)
+        raise InputError(source, None, f"malformed YAML{where}: {problem}") from None
+
+
+def read_yaml(path: str | Path) -> Any:
+    """Parse a YAML file; unreadable or malformed files raise InputError naming the line."""
+    return parse_yaml(read_text(Path(path)), path)
+
+
+def parse_json(text: str, source) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(source, None, f"not JSON: {exc.msg} at line {exc.lineno}, column {exc.colno}") from None
+
+
+def read_json(path: str | Path, what: str = "file") -> Any:
+    """Parse a JSON file; unreadable or malformed files raise InputError."""
+    return parse_json(read_text(Path(path), what), path)
+
+
+def canonical_json(data: Any) -> str:
+    """Sorted keys, no whitespace, floats as Python's repr (what ``json.dumps`` writes)."""
+    return json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=False, allow_nan=False)
+
+
+def sha256_hex(data: Any) -> str:
+    """SHA-256 hex of :func:`canonical_json` of ``data`` (UTF-8)."""
+    return hashlib.sha256(canonical_json(data).encode("utf-8")).hexdigest()

@@ -1,0 +1,271 @@
+"""Robot files (``trunkplan-robot/1``, ARCHITECTURE.md §4) <-> :class:`kinematics.Robot`, and robot identity.
+
+A robot is named (``octarm-vi`` -> ``<robots folder>/octarm-vi.yaml``), given as a path, or
+given inline as a mapping (inside a scene, or the ``robot`` of a plan document). One schema,
+validated with pydantic, for every reader; the domain type stays the plain
+:class:`kinematics.Robot`.
+
+**Identity.** :func:`robot_definition` is the normalized mapping of a robot (every default
+filled in, ``ring_radius`` one number a section, numbers as floats); :func:`robot_hash` is the
+SHA-256 hex of its canonical JSON (sorted keys, no whitespace, floats as Python's repr). Two
+files that describe the same robot (key order, ``ring_radius: 0.02`` vs ``[0.02, 0.02]``,
+``1`` vs ``1.0``) have the same hash; any changed number changes it.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import Field, field_validator, model_validator
+from trunkplan import locations
+from trunkplan.kinematics import ActuatorSpec, Robot, SectionSpec
+
+from .common import Finite, NonNegative, Positive, Strict, read_yaml, sha256_hex, validate
+from .errors import InputError, join_field
+
+ROBOT_FORMAT = "trunkplan-robot/1"
+NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+
+
+class SectionFile(Strict):
+    name: str | None = Field(default=None, min_length=1)
+    length: tuple[NonNegative, NonNegative] = Field(description="arc-length limits s_min, s_max [m]")
+    max_curvature: NonNegative
+    radius: Positive
+    dead_length: NonNegative = 0.0
+
+    @model_validator(mode="after")
+    def _consistent(self) -> SectionFile:
+        lo, hi = self.length
+        if lo > hi:
+            raise ValueError(f"length: expected s_min <= s_max, got [{lo}, {hi}]")
+        if hi <= 0:
+            raise ValueError("length: s_max must be > 0")
+        if self.radius * self.max_curvature >= 1.0:
+            # a tube thicker than its bend radius folds into itself: no physical trunk does that
+            raise ValueError(
+                f"radius * max_curvature = {self.radius * self.max_curvature:.3g}: the tube radius must be "
+                "smaller than the tightest bend radius 1/max_curvature"
+            )
+        return self
+
+
+#: a number, one number a section, or one list of m numbers a section
+PerActuator = Finite | list[Finite] | list[list[Finite]]
+
+
+class CalibrationFile(Strict):
+    """``p = offset_kpa + gain_kpa_per_m · l`` per actuator [kPa] (hardware's pressure model)."""
+
+    model: Literal["affine"] = "affine"
+    gain_kpa_per_m: PerActuator
+    offset_kpa: PerActuator
+
+
+class ActuatorsFile(Strict):
+    angles_deg: list[Finite] = Field(min_length=3)
+    ring_radius: list[Positive] | Positive
+    pressure_kpa: tuple[Finite, Finite]
+    speed: Positive
+    acceleration: Positive
+    calibration: CalibrationFile | None = None
+
+    @field_validator("pressure_kpa")
+    @classmethod
+    def _ordered(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if v[0] >= v[1]:
+            raise ValueError(f"expected [low, high] with low < high, got {list(v)}")
+        return v
+
+
+class RobotFile(Strict):
+    format: Literal["trunkplan-robot/1"]
+    name: str
+    description: str = ""
+    assumptions: list[str] | str | None = None
+    sections: list[SectionFile] = Field(min_length=1)
+    actuators: ActuatorsFile | None = None
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        if not NAME.match(v):
+            raise ValueError(f"expected letters, digits, '-', '_' or '.', got {v!r}")
+        return v
+
+
+def _per_actuator(value, n: int, m: int, source, where: str) -> list:
+    """Check a calibration value's shape against n sections x m actuators; returns it as floats."""
+    if isinstance(value, int | float):
+        return float(value)
+    if all(isinstance(v, int | float) for v in value):
+        if len(value) != n:
+            raise InputError(source, where, f"expected a number, {n} numbers (one a section) or {n} lists of {m} "
+                             f"(one an actuator), got {len(value)} numbers")
+        return [float(v) for v in value]
+    if len(value) != n or any(not isinstance(row, list) or len(row) != m for row in value):
+        raise InputError(source, where, f"expected a number, {n} numbers (one a section) or {n} lists of {m} "
+                         "(one an actuator)")
+    return [[float(v) for v in row] for row in value]
+
+
+def _floats(x) -> Any:
+    if isinstance(x, list):
+        return [_floats(v) for v in x]
+    return float(x) if isinstance(x, int | float) and not isinstance(x, bool) else x
+
+
+def _gains_positive(gain) -> bool:
+    flat = gain if isinstance(gain, list) else [gain]
+    return all(_gains_positive(g) if isinstance(g, list) else g > 0 for g in flat)
+
+
+def robot_from_mapping(data: Any, source: str | Path | None = None, prefix: str = "") -> Robot:
+    """Validate a ``trunkplan-robot/1`` mapping and build the :class:`kinematics.Robot`.
+
+    Parameters
+    ----------
+    data : mapping — the parsed YAML or JSON
+    source : str or Path, optional — named in error messages
+    prefix : str — field path of the mapping inside a larger document (``"robot"`` for inline robots)
+
+    Raises
+    ------
+    InputError
+        Naming ``source``, the dotted field and the problem.
+    """
+    model: RobotFile = validate(RobotFile, data, source, prefix, "robot mapping")
+    sections = tuple(
+        SectionSpec(
+            name=sec.name or f"section{i + 1}",
+            s_min=float(sec.length[0]),
+            s_max=float(sec.length[1]),
+            kappa_max=float(sec.max_curvature),
+            radius=float(sec.radius),
+            dead_length=float(sec.dead_length),
+        )
+        for i, sec in enumerate(model.sections)
+    )
+    actuators = None
+    if model.actuators is not None:
+        a = model.actuators
+        rings = a.ring_radius if isinstance(a.ring_radius, list) else [a.ring_radius] * len(sections)
+        where = join_field(prefix, "actuators.ring_radius")
+        if len(rings) != len(sections):
+            raise InputError(source, where, f"expected {len(sections)} radii (one a section), got {len(rings)}")
+        if any(r >= sec.radius for r, sec in zip(rings, sections, strict=True)):
+            raise InputError(source, where, "each actuator ring must lie inside its section's tube radius")
+        calibration = None
+        if a.calibration is not None:
+            n, m = len(sections), len(a.angles_deg)
+            c = a.calibration
+            at = join_field(prefix, "actuators.calibration")
+            gain = _per_actuator(c.gain_kpa_per_m, n, m, source, f"{at}.gain_kpa_per_m")
+            offset = _per_actuator(c.offset_kpa, n, m, source, f"{at}.offset_kpa")
+            if not _gains_positive(gain):
+                raise InputError(source, f"{at}.gain_kpa_per_m", "expected positive gains (pressure extends)")
+            calibration = {"model": c.model, "gain_kpa_per_m": gain, "offset_kpa": offset}
+        actuators = ActuatorSpec(
+            angles_deg=tuple(float(v) for v in a.angles_deg),
+            ring_radius=tuple(float(r) for r in rings),
+            pressure_kpa=(float(a.pressure_kpa[0]), float(a.pressure_kpa[1])),
+            speed=float(a.speed),
+            acceleration=float(a.acceleration),
+            calibration=calibration,
+        )
+    extra: dict[str, Any] = {}
+    if model.assumptions is not None:
+        extra["assumptions"] = [model.assumptions] if isinstance(model.assumptions, str) else list(model.assumptions)
+    if source is not None:
+        extra["source"] = str(source)
+    return Robot(model.name, sections, actuators, model.description, extra)
+
+
+def robot_to_mapping(robot: Robot) -> dict[str, Any]:
+    """The normalized ``trunkplan-robot/1`` mapping of ``robot`` (inverse of :func:`robot_from_mapping`).
+
+    Every default is written out, numbers are floats, ``ring_radius`` is one number a section:
+    this is the robot's *definition*, the input of :func:`robot_hash`.
+    """
+    out: dict[str, Any] = {"format": ROBOT_FORMAT, "name": robot.name, "description": robot.description or ""}
+    assumptions = robot.extra.get("assumptions") if robot.extra else None
+    if assumptions:
+        out["assumptions"] = [assumptions] if isinstance(assumptions, str) else [str(a) for a in assumptions]
+    out["sections"] = [
+        {"name": s.name, "length": [float(s.s_min), float(s.s_max)], "max_curvature": float(s.kappa_max),
+         "radius": float(s.radius), "dead_length": float(s.dead_length)}
+        for s in robot.sections
+    ]
+    a = robot.actuators
+    if a is not None:
+        out["actuators"] = {"angles_deg": _floats(list(a.angles_deg)), "ring_radius": _floats(list(a.ring_radius)),
+                            "pressure_kpa": _floats(list(a.pressure_kpa)), "speed": float(a.speed),
+                            "acceleration": float(a.acceleration)}
+        if a.calibration is not None:
+            cal = dict(a.calibration)
+            out["actuators"]["calibration"] = {"model": cal.get("model", "affine"),
+                                               **{k: _floats(v) for k, v in cal.items() if k != "model"}}
+    return out
+
+
+robot_definition = robot_to_mapping
+
+
+def robot_hash(robot: Robot | Mapping) -> str:
+    """SHA-256 hex of the canonical JSON of the robot's definition (:func:`robot_to_mapping`).
+
+    ``robot`` may be a :class:`kinematics.Robot` or a ``trunkplan-robot/1`` mapping (validated first).
+    """
+    if not isinstance(robot, Robot):
+        robot = robot_from_mapping(robot)
+    return sha256_hex(robot_to_mapping(robot))
+
+
+def short_hash(digest: str) -> str:
+    """The first 12 hex digits, for messages."""
+    return digest[:12]
+
+
+def robot_label(robot: Robot, digest: str | None = None) -> str:
+    """``'octarm-vi' (robot hash 3f2a…)`` for messages that must tell two robots apart."""
+    return f"{robot.name!r} (robot hash {short_hash(digest or robot_hash(robot))})"
+
+
+def robot_names(robots_dir: str | Path | None = None) -> list[str]:
+    """Names of the robot files in ``robots_dir`` (default :func:`trunkplan.locations.robots_dir`)."""
+    d = Path(robots_dir) if robots_dir is not None else locations.robots_dir()
+    return sorted(p.stem for p in d.glob("*.yaml")) if d.is_dir() else []
+
+
+def robot_file(name: str, robots_dir: str | Path | None = None, source: str = "robot", field: str = "") -> Path:
+    """The file of the robot called ``name``; an unknown name raises InputError listing the known ones."""
+    d = Path(robots_dir) if robots_dir is not None else locations.robots_dir()
+    path = d / f"{name}.yaml"
+    if not NAME.match(name) or not path.is_file():
+        known = ", ".join(robot_names(d)) or "none"
+        raise InputError(source, field, f"unknown robot {name!r} (known: {known})")
+    return path
+
+
+def load_robot(path_or_name: str | Path, robots_dir: str | Path | None = None) -> Robot:
+    """Load a robot by file path or by name.
+
+    Parameters
+    ----------
+    path_or_name : str or Path — a ``.yaml`` path, or a name looked up as ``robots_dir/NAME.yaml``
+    robots_dir : str or Path, optional — where names are looked up (default :func:`trunkplan.locations.robots_dir`)
+
+    Raises
+    ------
+    InputError
+        Unknown robot name, unreadable or malformed file, or a schema violation.
+    """
+    p = Path(path_or_name)
+    path = p if p.suffix in (".yaml", ".yml") or p.is_file() else robot_file(str(path_or_name), robots_dir)
+    robot = robot_from_mapping(read_yaml(path), path)
+    if p.suffix not in (".yaml", ".yml") and robot.name != p.name:
+        raise InputError(path, "name", f"file is named {p.name!r} but declares robot {robot.name!r}")
+    return robot

@@ -1,0 +1,223 @@
+"""Scene files (``trunkplan-scene/1``, ARCHITECTURE.md §4): the schema, its validation and the scene's content hash.
+
+This module says what a valid scene document is; :mod:`trunkplan.planner.scene` builds the
+planner's :class:`~trunkplan.planner.scene.Scene` from the validated document (meshes, collision
+geometry, the robot's own checks on queries).
+
+**Content hash.** :func:`scene_hash` is the SHA-256 hex of the canonical JSON (sorted keys, no
+whitespace, floats as Python's repr) of the *normalized* scene: the validated document with
+every default filled in, an inline robot replaced by its normalized definition, and each mesh
+obstacle carrying ``file_sha256``, the SHA-256 of the mesh file's bytes. Re-ordering keys or
+writing ``1`` for ``1.0`` leaves it unchanged; any changed number, name or mesh byte changes it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import Field, field_validator, model_validator
+
+from .common import Finite, Int, NonNegative, Positive, Strict, Vec3, read_yaml, sha256_hex, validate
+from .errors import InputError
+from .robot import robot_definition, robot_from_mapping
+from .status import PlanStatus
+
+SCENE_FORMAT = "trunkplan-scene/1"
+SHAPES = ("box", "sphere", "cylinder", "capsule", "mesh")
+MODES = ("posture", "self_motion", "goal", "follow")
+DEFAULT_TOLERANCE = 1e-3  # [m] tip goal tolerance when a query gives none
+DEFAULT_TIME_LIMIT = 2.0  # [s]
+#: A scene read from a file has revision 1 (stored revisions come with a durable scene store).
+FILE_REVISION = 1
+
+_REQUIRED = {"box": ("size",), "sphere": ("radius",), "cylinder": ("radius", "length"),
+             "capsule": ("radius", "length"), "mesh": ("file",)}
+_OPTIONAL = {"mesh": ("scale",)}
+_SIZE_FIELDS = ("size", "radius", "length", "file", "scale")
+
+
+class ObstacleFile(Strict):
+    name: str = Field(min_length=1)
+    shape: Literal["box", "sphere", "cylinder", "capsule", "mesh"]
+    size: tuple[Positive, Positive, Positive] | None = None
+    radius: Positive | None = None
+    length: Positive | None = None
+    file: str | None = None
+    scale: Positive | tuple[Positive, Positive, Positive] | None = None
+    position: Vec3 = (0.0, 0.0, 0.0)
+    orientation: tuple[Finite, Finite, Finite, Finite] = (0.0, 0.0, 0.0, 1.0)
+    color: list[NonNegative] | None = None
+
+    @model_validator(mode="after")
+    def _fields_of_shape(self) -> ObstacleFile:
+        need = _REQUIRED[self.shape]
+        allowed = need + _OPTIONAL.get(self.shape, ())
+        for f in need:
+            if getattr(self, f) is None:
+                raise ValueError(f"shape {self.shape} needs '{f}'")
+        for f in _SIZE_FIELDS:
+            if f not in allowed and getattr(self, f) is not None:
+                raise ValueError(f"'{f}' does not apply to shape {self.shape} (it takes {', '.join(allowed)})")
+        if math.sqrt(sum(q * q for q in self.orientation)) < 1e-9:
+            raise ValueError(f"orientation: cannot normalize the quaternion {list(self.orientation)} (zero length)")
+        return self
+
+
+class SectionState(Strict):
+    """One section of a posture: arc length s [m], curvature kappa [1/m], bending direction phi [rad]."""
+
+    s: NonNegative
+    kappa: NonNegative
+    phi: Finite = 0.0
+
+
+class StartFile(Strict):
+    sections: list[SectionState] = Field(min_length=1)
+
+
+class RedundancyFile(Strict):
+    r1: Finite | None = None
+    theta1: Finite | None = None
+    theta2: Finite | None = None
+    radii: list[Finite] | None = None
+    dihedrals: list[Finite] | None = None
+
+    @model_validator(mode="after")
+    def _one_form(self) -> RedundancyFile:
+        paper = (self.r1, self.theta1, self.theta2)
+        general = (self.radii, self.dihedrals)
+        if all(v is not None for v in paper) and all(v is None for v in general):
+            return self
+        if all(v is None for v in paper) and all(v is not None for v in general):
+            return self
+        raise ValueError("give either {r1, theta1, theta2} (three sections) or {radii, dihedrals}")
+
+
+class SectionEndFile(Strict):
+    section: Int = Field(ge=1)
+    point: Vec3
+
+
+class GoalFile(Strict):
+    tip: Vec3 | None = None
+    path: list[Vec3] | None = Field(default=None, min_length=2)
+    tolerance: Positive | None = None
+    redundancy: RedundancyFile | None = None
+    section_end: SectionEndFile | None = None
+
+    @model_validator(mode="after")
+    def _one_form(self) -> GoalFile:
+        forms = [k for k in ("tip", "path", "redundancy", "section_end") if getattr(self, k) is not None]
+        if len(forms) != 1:
+            raise ValueError(f"expected exactly one of tip, path, redundancy, section_end; got {forms or 'none'}")
+        if self.tolerance is not None and forms[0] not in ("tip", "path"):
+            raise ValueError("tolerance applies to tip and path goals only")
+        return self
+
+    @property
+    def form(self) -> str:
+        return next(k for k in ("tip", "path", "redundancy", "section_end") if getattr(self, k) is not None)
+
+
+class ExpectFile(Strict):
+    status: PlanStatus = PlanStatus.SUCCESS
+    max_tip_error: NonNegative | None = None
+    min_clearance: Finite | None = None
+
+
+GOALS_OF_MODE = {"posture": ("tip",), "goal": ("tip",), "follow": ("path",),
+                 "self_motion": ("redundancy", "section_end")}
+
+
+class QueryFile(Strict):
+    name: str = Field(min_length=1)
+    mode: Literal["posture", "self_motion", "goal", "follow"]
+    links: Literal["free", "fixed"] | None = None
+    start: StartFile | None = None
+    goal: GoalFile
+    planner: str = "RRTConnect"
+    time_limit: Positive = DEFAULT_TIME_LIMIT
+    seed: Int | None = Field(default=None, ge=0)
+    expect: ExpectFile | None = None
+
+    @model_validator(mode="after")
+    def _mode_fits(self) -> QueryFile:
+        allowed = GOALS_OF_MODE[self.mode]
+        if self.goal.form not in allowed:
+            raise ValueError(f"mode {self.mode} takes a goal with {' or '.join(allowed)}, got {self.goal.form}")
+        if self.mode in ("self_motion", "goal", "follow") and self.start is None:
+            raise ValueError(f"mode {self.mode} needs a start posture ('start: {{sections: [...]}}')")
+        return self
+
+
+class SceneFile(Strict):
+    format: Literal["trunkplan-scene/1"]
+    name: str = Field(min_length=1)
+    description: str = ""
+    robot: str | dict[str, Any]
+    obstacles: list[ObstacleFile] = Field(default_factory=list)
+    queries: list[QueryFile] = Field(default_factory=list)
+
+    @field_validator("obstacles")
+    @classmethod
+    def _unique_obstacles(cls, v: list[ObstacleFile]) -> list[ObstacleFile]:
+        _unique([o.name for o in v], "obstacle")
+        return v
+
+    @field_validator("queries")
+    @classmethod
+    def _unique_queries(cls, v: list[QueryFile]) -> list[QueryFile]:
+        _unique([q.name for q in v], "query")
+        return v
+
+
+def _unique(names: list[str], what: str) -> None:
+    seen = set()
+    for n in names:
+        if n in seen:
+            raise ValueError(f"duplicate {what} name {n!r}")
+        seen.add(n)
+
+
+def parse_scene(data: Any, source: str | Path | None = None) -> SceneFile:
+    """Validate a parsed ``trunkplan-scene/1`` mapping (an inline robot is validated too). Raises InputError."""
+    model: SceneFile = validate(SceneFile, data, source, "", "scene mapping")
+    if isinstance(model.robot, dict):
+        robot_from_mapping(model.robot, source, "robot")
+    return model
+
+
+def parse_query(data: Any, source: str | Path | None = None) -> QueryFile:
+    """One query given on its own (e.g. an HTTP request body); ``name`` defaults to ``request``."""
+    if isinstance(data, Mapping) and not isinstance(data, dict):
+        data = dict(data)
+    if isinstance(data, dict):
+        data = {"name": "request", **data}
+    return validate(QueryFile, data, source, "", "query mapping")
+
+
+def read_scene(path: str | Path) -> SceneFile:
+    """Read and validate a scene file (meshes are not opened here). Raises InputError."""
+    return parse_scene(read_yaml(path), path)
+
+
+def normalized_scene(model: SceneFile, mesh_sha256: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """The normalized scene mapping hashed by :func:`scene_hash` (see the module docstring)."""
+    doc = model.model_dump(mode="json")
+    if isinstance(model.robot, dict):
+        doc["robot"] = robot_definition(robot_from_mapping(model.robot))
+    for ob in doc["obstacles"]:
+        if ob.get("file") is not None:
+            digest = (mesh_sha256 or {}).get(ob["file"])
+            if digest is None:
+                raise InputError(model.name, "obstacles.file", f"no content hash for mesh {ob['file']!r}")
+            ob["file_sha256"] = digest
+    return doc
+
+
+def scene_hash(model: SceneFile, mesh_sha256: Mapping[str, str] | None = None) -> str:
+    """SHA-256 hex of the normalized scene's canonical JSON; ``mesh_sha256``: mesh file (as written) -> SHA-256."""
+    return sha256_hex(normalized_scene(model, mesh_sha256))
