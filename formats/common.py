@@ -30,14 +30,17 @@ Vec3 = tuple[Finite, Finite, Finite]
 DOCS = "see the README's \"Files\" section for the format"
 
 
+_UNION_TAGS = {"float", "int", "str", "bool", "list", "dict", "tuple", "none"}
+
+
 def field_path(loc: tuple[Any, ...]) -> str:
     """``("sections", 0, "radius")`` -> ``"sections[0].radius"``; drops pydantic's union tags."""
     out = ""
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
-        elif isinstance(part, str) and ("[" in part or part.startswith("function-")):
-            continue  # a union member tag such as 'tuple[float, float, float]'
+        elif isinstance(part, str) and ("[" in part or part.startswith("function-") or part in _UNION_TAGS):
+            continue  # a union member tag such as 'tuple[float, float, float]' or 'float'
         else:
             out += ("." if out else "") + str(part)
     return out
@@ -65,10 +68,16 @@ def raise_validation(exc: ValidationError, source, prefix: str = "") -> None:
     errors = exc.errors(include_url=False)
     errors.sort(key=lambda e: e["type"] != "extra_forbidden")
     first = errors[0]
+    path = field_path(first["loc"])
+    # the members of a union each report the same field: that is one problem, not several
+    others = {field_path(e["loc"]) for e in errors[1:]} - {path}
     msg = _message(first)
-    if len(errors) > 1:
-        msg += f" (and {len(errors) - 1} more problem{'s' if len(errors) > 2 else ''})"
-    raise InputError(source, join_field(prefix, field_path(first["loc"])), msg) from None
+    if len(errors) > 1 and not others and any(isinstance(p, str) and ("[" in p or p in _UNION_TAGS)
+                                              for p in first["loc"]):
+        msg = f"does not match any accepted form ({msg})"
+    if others:
+        msg += f" (and {len(others)} more problem{'s' if len(others) > 1 else ''})"
+    raise InputError(source, join_field(prefix, path), msg) from None
 
 
 def validate(model: type[BaseModel], data: Any, source, prefix: str = "", what: str = "mapping"):

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
+from trunkplan.formats import load_robot
 from trunkplan.kinematics import Section, forward
-from trunkplan.planner.robots import load_robot
 from trunkplan.planner.scene import Obstacle, Query, Scene
 
 STRAIGHT = (Section(0.38, 0.0, 0.0), Section(0.33, 0.0, 0.0), Section(0.31, 0.0, 0.0))

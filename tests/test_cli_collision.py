@@ -7,6 +7,7 @@ from pathlib import Path
 
 import yaml
 from trunkplan.cli import main
+from trunkplan.formats import PlanResult, Waypoint, load_robot
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 STRAIGHT = '[{"s":0.38,"kappa":0,"phi":0},{"s":0.35,"kappa":0,"phi":0},{"s":0.33,"kappa":0,"phi":0}]'
@@ -25,8 +26,9 @@ def test_check_json_one_result_a_posture(capsys):
 
 
 def test_check_sections_file_and_plan_trajectory(tmp_path, capsys):
-    plan = {"status": "SUCCESS", "trajectory": [{"t": 0.0, "sections": json.loads(STRAIGHT)},
-                                                {"t": 1.0, "sections": json.loads(STRAIGHT)}]}
+    robot = load_robot("octarm-vi")
+    plan = PlanResult("SUCCESS", "", "posture", "none", robot,
+                      trajectory=[Waypoint(t, None, json.loads(STRAIGHT)) for t in (0.0, 1.0)]).to_dict()
     f = tmp_path / "plan.json"
     f.write_text(json.dumps(plan))
     assert main(["check", str(SCENES / "fig1-hold-tip.yaml"), "--sections-file", str(f), "--json"]) == 0

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import trimesh
 from trunkplan import kinematics as K
+from trunkplan.formats import load_robot
 from trunkplan.kinematics import ActuatorSpec, Robot, SectionSpec
 from trunkplan.planner.collision import TrunkChecker
-from trunkplan.planner.robots import load_robot
 from trunkplan.planner.scene import Obstacle, quaternion_from_rotation
 from trunkplan.planner.tube import Tube
 

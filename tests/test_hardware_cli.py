@@ -16,7 +16,7 @@ from trunkplan.hardware.demo import main as write_demo
 def demo(tmp_path_factory):
     folder = tmp_path_factory.mktemp("demo")
     assert write_demo([str(folder), "--duration", "0.5"]) == 0
-    return folder / "octarm-vi.yaml", folder / "plan-self-motion.json"
+    return folder / "demo-trunk.yaml", folder / "plan-self-motion.json"
 
 
 def run_cli(capsys, *argv) -> tuple[int, str, str]:
@@ -37,11 +37,9 @@ def test_execute_with_embedded_controller_json(capsys, demo):
     assert record["controller"].startswith("tcp://127.0.0.1:")
 
 
-def test_execute_default_robot_path_and_human_output(capsys, demo, tmp_path, monkeypatch):
-    robot, plan = demo
-    (tmp_path / "scenes" / "robots").mkdir(parents=True)
-    (tmp_path / "scenes" / "robots" / "octarm-vi.yaml").write_text(robot.read_text())
-    monkeypatch.chdir(tmp_path)
+def test_execute_uses_the_plans_own_robot_and_human_output(capsys, demo, tmp_path, monkeypatch):
+    _, plan = demo
+    monkeypatch.chdir(tmp_path)  # an empty working directory: no robot file anywhere near
     code, out, _ = run_cli(capsys, "execute", str(plan), "--rate-hz", "200")
     assert code == 0 and out.startswith("SUCCEEDED OK") and "at 200 Hz" in out, out
 
@@ -76,14 +74,15 @@ def test_execute_failures_exit_1(capsys, demo):
 def test_execute_handshake_failure(capsys, demo, tmp_path):
     robot, plan = demo
     other = tmp_path / "other.yaml"
-    other.write_text(robot.read_text().replace("name: octarm-vi", "name: octarm-vii"))
+    other.write_text(robot.read_text().replace("name: demo-trunk", "name: octarm-vii"))
     proc = subprocess.Popen([sys.executable, "-m", "trunkplan.hardware.sim", "--port", "0", "--robot", str(other)],
                             stdout=subprocess.PIPE, text=True)
     try:
         url = proc.stdout.readline().strip().rsplit(" ", 1)[1]
-        code, out, _ = run_cli(capsys, "execute", str(plan), "--robot", str(robot), "--controller", url, "--json")
+        code, out, _ = run_cli(capsys, "execute", str(plan), "--controller", url, "--json")
         record = json.loads(out)
         assert code == 1 and record["code"] == "HANDSHAKE_FAILED" and "octarm-vii" in record["detail"]
+        assert "'demo-trunk' (robot hash" in record["detail"]
     finally:
         proc.kill()
         proc.wait(5)
@@ -91,27 +90,28 @@ def test_execute_handshake_failure(capsys, demo, tmp_path):
 
 def test_execute_bad_input_exits_2(capsys, demo, tmp_path):
     robot, plan = demo
-    code, _, err = run_cli(capsys, "execute", str(tmp_path / "missing.json"), "--robot", str(robot))
-    assert code == 2 and "missing.json: cannot read plan" in err
+    code, _, err = run_cli(capsys, "execute", str(tmp_path / "missing.json"))
+    assert code == 2 and err.startswith("trunkplan execute: ") and "missing.json: plan file not found" in err
     broken = tmp_path / "broken.json"
     doc = json.loads(plan.read_text())
     doc["trajectory"][3]["t"] = "soon"
     broken.write_text(json.dumps(doc))
-    code, _, err = run_cli(capsys, "execute", str(broken), "--robot", str(robot))
-    assert code == 2 and "broken.json: trajectory[3].t: expected a finite number" in err
+    code, _, err = run_cli(capsys, "execute", str(broken))
+    assert code == 2 and "broken.json: trajectory[3].t: Input should be a valid number, got 'soon'" in err
     code, _, err = run_cli(capsys, "execute", str(plan), "--robot", str(tmp_path / "none.yaml"))
-    assert code == 2 and "none.yaml: cannot read robot file" in err
-    code, _, err = run_cli(capsys, "execute", str(plan), "--robot", str(robot), "--controller", "udp://x")
-    assert code == 2 and "--controller" in err
+    assert code == 2 and "none.yaml: file not found" in err
+    code, _, err = run_cli(capsys, "execute", str(plan), "--controller", "udp://x")
+    assert code == 2 and err.startswith("trunkplan execute: --controller: expected one of")
     failed = tmp_path / "failed.json"
-    failed.write_text(json.dumps({"status": "PLANNING_FAILED", "robot": "octarm-vi", "trajectory": []}))
-    code, _, err = run_cli(capsys, "execute", str(failed), "--robot", str(robot))
-    assert code == 2 and "only a SUCCESS plan" in err
+    failed.write_text(json.dumps({**doc, "status": "PLANNING_FAILED", "trajectory": []}))
+    code, _, err = run_cli(capsys, "execute", str(failed))
+    assert code == 2 and "failed.json: status: the plan's status is PLANNING_FAILED" in err
+    assert "only a SUCCESS plan" in err
 
 
 def test_controller_sim_bad_robot_exits_2(capsys, tmp_path):
     code, _, err = run_cli(capsys, "controller-sim", "--robot", str(tmp_path / "x.yaml"), "--port", "0")
-    assert code == 2 and "x.yaml: cannot read robot file" in err
+    assert code == 2 and err.startswith("trunkplan controller-sim: ") and "x.yaml: file not found" in err
 
 
 def test_streaming_bench_json(capsys, tmp_path):
@@ -147,6 +147,6 @@ def test_execute_refuses_out_of_limit_and_misfit_plans(capsys, demo, tmp_path):
     for wp in doc["trajectory"]:
         wp["sections"] = wp["sections"][:2]
     bad.write_text(json.dumps(doc))
-    code, out, _ = run_cli(capsys, "execute", str(bad), "--robot", str(robot), "--json")
-    record = json.loads(out)
-    assert code == 2 and record["code"] == "INVALID_TRAJECTORY" and "2 sections" in record["detail"]
+    code, out, err = run_cli(capsys, "execute", str(bad), "--json")
+    assert code == 2 and out == ""  # the plan reader refuses it: the plan's robot has 3 sections
+    assert "bad.json: trajectory[0].sections: expected 3 sections (the robot has 3), got 2" in err

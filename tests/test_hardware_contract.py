@@ -17,6 +17,7 @@ from trunkplan.hardware.model import OctArmModel
 from trunkplan.hardware.protocol import ControllerState
 from trunkplan.hardware.sim import SimulatorThread
 from trunkplan.hardware.simcore import SimCore
+from trunkplan.formats import robot_hash
 from trunkplan.kinematics import ActuatorSpec, Robot, forward
 
 ROBOT = example_robot()
@@ -77,7 +78,8 @@ def test_handshake_and_feedback_at_the_control_rate(make_rig):
     rig = make_rig(rate_hz=200.0)
     with rig.controller as ctl:
         hello = ctl.controller_hello
-        assert (hello.robot, hello.n_sections, hello.n_actuators) == ("octarm-vi", 3, 3)
+        assert (hello.robot, hello.n_sections, hello.n_actuators) == ("demo-trunk", 3, 3)
+        assert hello.robot_hash == robot_hash(ROBOT)
         assert (hello.rate_hz, hello.watchdog_s) == (200.0, WATCHDOG)
         first = ctl.wait_feedback(time.monotonic(), 1.0)
         time.sleep(0.25)
@@ -142,7 +144,7 @@ def test_out_of_limit_setpoint_is_never_sent(make_rig):
 def test_handshake_refused_for_another_robot(make_rig):
     other = Robot("octarm-vii", ROBOT.sections, ROBOT.actuators)
     rig = make_rig(robot=other, controller_robot=ROBOT)
-    with pytest.raises(HandshakeError, match="drives 'octarm-vi'.*not 'octarm-vii'"):
+    with pytest.raises(HandshakeError, match="drives 'demo-trunk'.*not 'octarm-vii'"):
         rig.controller.open()
     assert rig.controller.lost is not None
 
@@ -285,21 +287,31 @@ def test_duration_monitor_times_out(make_rig):
 
 
 def test_controller_fault_mid_stream(make_rig):
-    """The controller's pressure range is narrower than the adapter's: it refuses a setpoint."""
+    """The controller narrows its pressure range after the handshake (a safety limit set on the
+    controller): it refuses the first setpoint, and the executor reports the controller's fault."""
     act = ROBOT.actuators
-    narrow = Robot(ROBOT.name, ROBOT.sections, ActuatorSpec(act.angles_deg, act.ring_radius, (0.0, 800.0),
-                                                            act.speed, act.acceleration,
-                                                            {"gain_kpa_per_m": 1000.0, "offset_kpa": 0.0}))
-    # adapter calibration 1250 kPa/m: only postures with every actuator below 0.64 m fit the controller
-    wide = Robot(ROBOT.name, ROBOT.sections, ActuatorSpec(act.angles_deg, act.ring_radius, (0.0, 1000.0),
-                                                          act.speed, act.acceleration,
-                                                          {"gain_kpa_per_m": 2000.0, "offset_kpa": 0.0}))
-    rig = make_rig(robot=wide, controller_robot=narrow)
+    narrow = Robot(ROBOT.name, ROBOT.sections, ActuatorSpec(act.angles_deg, act.ring_radius, (0.0, 100.0),
+                                                            act.speed, act.acceleration))
+    rig = make_rig()
     with rig.controller as ctl:
+        rig.core.model = OctArmModel(narrow)
         record = Executor(ctl).execute(TRAJ, rate_hz=100)
     assert (record.status, record.code) == (Status.FAILED, Code.CONTROLLER_FAULT)
     assert "LIMIT" in record.detail and record.setpoints_sent >= 1
     assert rig.core.stats.setpoints_applied == 0
+
+
+def test_handshake_refuses_a_robot_that_differs_only_in_its_numbers(make_rig):
+    """Same name, same actuator counts, another calibration: another robot (robot hash), refused."""
+    act = ROBOT.actuators
+    other = Robot(ROBOT.name, ROBOT.sections, ActuatorSpec(act.angles_deg, act.ring_radius, (0.0, 1000.0),
+                                                           act.speed, act.acceleration,
+                                                           {"gain_kpa_per_m": 2000.0, "offset_kpa": 0.0}))
+    rig = make_rig(robot=other, controller_robot=ROBOT)
+    with pytest.raises(HandshakeError, match=rf"drives 'demo-trunk' \(robot hash {robot_hash(ROBOT)[:12]}, 3x3 "
+                       rf"actuators\), not 'demo-trunk' \(robot hash {robot_hash(other)[:12]}, 3x3\)"):
+        rig.controller.open()
+    assert rig.core.stats.setpoints_received == 0
 
 
 def test_execute_runs_in_a_thread_one_trajectory_per_executor(make_rig):

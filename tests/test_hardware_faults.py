@@ -17,6 +17,7 @@ import time
 import numpy as np
 import pytest
 import yaml
+from trunkplan.formats import robot_hash
 from trunkplan.hardware.controller import controller_from_url
 from trunkplan.hardware.demo import START, example_robot, robot_document, self_motion
 from trunkplan.hardware.executor import Code, Executor, Status
@@ -30,7 +31,7 @@ PERIOD = 0.01  # 100 Hz
 
 
 def robot_file(tmp_path) -> str:
-    path = tmp_path / "octarm-vi.yaml"
+    path = tmp_path / "demo-trunk.yaml"
     path.write_text(yaml.safe_dump(robot_document(ROBOT)))
     return str(path)
 
@@ -118,7 +119,7 @@ class Raw:
         self.sock.sendall(raw if raw is not None else encode(msg, self.seq, time.monotonic_ns(), **kw))
 
     def hello(self) -> None:
-        self.send(Hello(ROBOT.name, 3, 3))
+        self.send(Hello(ROBOT.name, 3, 3, robot_hash=robot_hash(ROBOT)))
         assert isinstance(self.next(Hello), Hello)
 
     def next(self, kind, timeout: float = 1.0):
@@ -210,7 +211,7 @@ def test_truncated_frame_is_never_acted_on(sim):
 def test_wrong_version(sim):
     c = Raw(sim.url)
     c.hello()
-    c.send(valid_setpoint(), version=2)
+    c.send(valid_setpoint(), version=1)  # version 1: HELLO without a robot hash
     assert fault_of(c) == "BAD_VERSION"
     assert c.closed()
     untouched(sim)

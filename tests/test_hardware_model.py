@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 import yaml
+from trunkplan.formats import InputError, load_robot
 from trunkplan.hardware.demo import example_robot
 from trunkplan.hardware.errors import LimitViolation
 from trunkplan.hardware.model import OctArmModel
-from trunkplan.hardware.robotfile import RobotFileError, load_robot
 from trunkplan.kinematics import ActuatorSpec, Robot, SectionSpec
 
 LAYOUTS = [(90, 210, 330), (0, 120, 240), (0, 90, 180, 270), (10, 100, 250)]
@@ -158,14 +158,14 @@ def test_robot_file_round_trip_and_errors(tmp_path):
     assert loaded.actuators == robot.actuators
     doc["actuators"]["ring_radius"] = [0.033, 0.027]
     path.write_text(yaml.safe_dump(doc))
-    with pytest.raises(RobotFileError, match=r"octarm-vi.yaml: actuators.ring_radius: expected a list of 3"):
+    with pytest.raises(InputError, match=r"octarm-vi.yaml: actuators.ring_radius: expected 3 radii"):
         load_robot(path)
     doc["actuators"]["ring_radius"] = [0.033, 0.027, 0.021]
     doc["actuators"]["calibration"] = {"gain_kpa_per_m": "x", "offset_kpa": 0}
     path.write_text(yaml.safe_dump(doc))
-    with pytest.raises(RobotFileError, match=r"actuators.calibration.gain_kpa_per_m: expected numbers"):
+    with pytest.raises(InputError, match=r"actuators.calibration.gain_kpa_per_m: "):
         load_robot(path)
-    with pytest.raises(RobotFileError, match=r"nope.yaml: cannot read robot file"):
+    with pytest.raises(InputError, match=r"nope.yaml: file not found"):
         load_robot(tmp_path / "nope.yaml")
 
 

@@ -25,7 +25,7 @@ from trunkplan.hardware.protocol import (
 )
 
 MESSAGES = [
-    Hello("octarm-vi", 3, 3, 500.0, 0.1),
+    Hello("octarm-vi", 3, 3, 500.0, 0.1, "3f" * 32),
     Setpoint(np.arange(9.0).reshape(3, 3) * 91.5),
     Feedback(17, ControllerState.TRACKING, np.full((3, 4), 0.31), np.array([[0.3, 1.0, 2.0]] * 3)),
     Heartbeat(),
@@ -62,7 +62,7 @@ def test_every_message_round_trips_whole_and_byte_by_byte():
 def test_frame_layout_is_as_documented():
     data = encode(Hold(), 7, 123456789)
     magic, length, version, mtype, seq, ts = struct.unpack_from(">2sIBBIq", data)
-    assert (magic, length, version, mtype, seq, ts) == (b"TP", 18, 1, 5, 7, 123456789)
+    assert (magic, length, version, mtype, seq, ts) == (b"TP", 18, 2, 5, 7, 123456789)
     (crc,) = struct.unpack_from(">I", data, len(data) - 4)
     assert crc == zlib.crc32(data[6:-4])
     assert len(data) == 6 + length
@@ -97,7 +97,8 @@ def test_flipped_bit_fails_the_checksum():
 
 
 def test_wrong_version():
-    assert code_of(encode(Hold(), 1, 0, version=2)) == "BAD_VERSION"
+    assert code_of(encode(Hold(), 1, 0, version=1)) == "BAD_VERSION"  # version 1 had no robot hash in HELLO
+    assert code_of(encode(Hold(), 1, 0, version=3)) == "BAD_VERSION"
 
 
 def test_out_of_order_and_duplicate_sequence_numbers():
@@ -111,10 +112,10 @@ def test_out_of_order_and_duplicate_sequence_numbers():
 
 
 def test_payload_that_does_not_fit_its_type():
-    body = struct.pack(">BBIq", 1, 2, 1, 0) + struct.pack(">BB", 3, 3) + b"\0" * 16  # 9 pressures promised, 2 sent
+    body = struct.pack(">BBIq", 2, 2, 1, 0) + struct.pack(">BB", 3, 3) + b"\0" * 16  # 9 pressures promised, 2 sent
     body += struct.pack(">I", zlib.crc32(body))
     assert code_of(b"TP" + struct.pack(">I", len(body)) + body) == "BAD_PAYLOAD"
-    body = struct.pack(">BBIq", 1, 99, 1, 0)
+    body = struct.pack(">BBIq", 2, 99, 1, 0)
     body += struct.pack(">I", zlib.crc32(body))
     assert code_of(b"TP" + struct.pack(">I", len(body)) + body) == "BAD_PAYLOAD"
 

@@ -7,9 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from trunkplan.formats import InputError
 from trunkplan.planner.collision import TrunkChecker
 from trunkplan.planner.moveit_scene import load_moveit_scene, moveit_from_scene, scene_from_moveit
-from trunkplan.planner.scene import SceneError, load_scene, save_scene
+from trunkplan.planner.scene import load_scene, save_scene
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 
@@ -103,7 +104,7 @@ def test_new_layout_composes_object_and_shape_poses():
     ("", "scene name"),
 ])
 def test_import_errors(text, problem):
-    with pytest.raises(SceneError, match=problem) as info:
+    with pytest.raises(InputError, match=problem) as info:
         scene_from_moveit(text, "octarm-vi", source="x.scene")
     assert str(info.value).startswith("x.scene: line ")
 

@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from trunkplan.formats import load_robot
 from trunkplan.kinematics import Section, chain_radius_bounds, forward, solve_chain
-from trunkplan.planner.robots import load_robot
 from trunkplan.planner.spaces import Polyline, TrunkSpace, backbones, chord_bounds, radii_from_normalized
 
 ROBOTS = ("duo-trunk", "octarm-vi", "quad-trunk")

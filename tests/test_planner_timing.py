@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from ruckig import InputParameter, Ruckig, Trajectory
-from trunkplan.planner.robots import load_robot
+from trunkplan.formats import load_robot
 from trunkplan.planner.timing import actuator_paths, finite_rates, time_parameterize
 
 

@@ -9,11 +9,10 @@ import numpy as np
 import pytest
 import trimesh
 import yaml
-from trunkplan.planner.robots import load_robot, robot_from_mapping
+from trunkplan.formats import InputError, load_robot, robot_from_mapping
 from trunkplan.planner.scene import (
     PathGoal,
     RedundancyGoal,
-    SceneError,
     SectionEndGoal,
     TipGoal,
     load_scene,
@@ -38,7 +37,7 @@ def write(tmp_path: Path, data, name="scene.yaml") -> Path:
 
 def error_of(tmp_path: Path, data, **kw) -> str:
     p = write(tmp_path, data)
-    with pytest.raises(SceneError) as info:
+    with pytest.raises(InputError) as info:
         load_scene(p, **kw)
     msg = str(info.value)
     assert msg.startswith(str(p) + ": "), msg  # names the file
@@ -156,7 +155,7 @@ def test_malformed_yaml(tmp_path):
 
 def test_not_a_mapping_and_missing_file(tmp_path):
     assert "expected a scene mapping" in error_of(tmp_path, "- 1\n- 2\n")
-    with pytest.raises(SceneError, match="file not found"):
+    with pytest.raises(InputError, match="file not found"):
         load_scene(tmp_path / "absent.yaml")
 
 
@@ -180,22 +179,22 @@ def test_mesh_errors(tmp_path):
 
 
 def test_robot_file_errors(tmp_path):
-    with pytest.raises(SceneError, match=r"unknown robot 'nope' \(known: .*octarm-vi"):
+    with pytest.raises(InputError, match=r"unknown robot 'nope' \(known: .*octarm-vi"):
         load_robot("nope")
     bad = {"format": "trunkplan-robot/1", "name": "x", "sections": [{"length": [0.2, 0.3], "max_curvature": 2,
                                                                      "radius": 0.05}],
            "actuators": {"angles_deg": [0, 120, 240], "ring_radius": [0.02, 0.02], "pressure_kpa": [0, 100],
                          "speed": 0.1, "acceleration": 0.5}}
-    with pytest.raises(SceneError, match=r"actuators.ring_radius: expected 1 radii"):
+    with pytest.raises(InputError, match=r"actuators.ring_radius: expected 1 radii"):
         robot_from_mapping(bad, "x.yaml")
     bad["sections"] = []
-    with pytest.raises(SceneError, match=r"x.yaml: sections: "):
+    with pytest.raises(InputError, match=r"x.yaml: sections: "):
         robot_from_mapping(bad, "x.yaml")
     p = tmp_path / "other.yaml"
     p.write_text(yaml.safe_dump({"format": "trunkplan-robot/1", "name": "x", "sections": [
         {"length": [0.2, 0.3], "max_curvature": 2, "radius": 0.05}]}))
     assert load_robot(p).name == "x"
-    with pytest.raises(SceneError, match="unknown robot"):
+    with pytest.raises(InputError, match="unknown robot"):
         load_robot("other", robots_dir=tmp_path / "none")
 
 

@@ -83,7 +83,7 @@ def test_checker_reports_depth_for_a_sphere_on_the_tube_axis():
 
     code = """
 import numpy as np
-from trunkplan.planner.robots import load_robot
+from trunkplan.formats import load_robot
 from trunkplan.planner.scene import Obstacle
 from trunkplan.planner.collision import TrunkChecker
 robot = load_robot("octarm-vi")

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 from tests.view_helpers import BENT
+from trunkplan.formats import load_robot
 from trunkplan.kinematics import UnreachableError, forward, r1_bounds, solve
-from trunkplan.planner.robots import load_robot
 from trunkplan.viewer.geometry import posture_geometry, section_violations, straight_posture, tube_mesh
 from trunkplan.viewer.operator import Operator, link_range
 

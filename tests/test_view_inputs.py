@@ -5,9 +5,12 @@ import json
 import numpy as np
 import pytest
 from tests.view_helpers import BENT, scene, self_motion_plan, write_plan
+from trunkplan.formats import load_robot, robot_hash, robot_to_mapping
 from trunkplan.kinematics import forward
-from trunkplan.planner.robots import load_robot
 from trunkplan.viewer.inputs import InputError, load_plan, parse_posture, pick_query
+
+THINNER = robot_to_mapping(load_robot("octarm-vi"))
+THINNER["sections"][2]["radius"] = 0.03
 
 
 @pytest.fixture(scope="module")
@@ -37,13 +40,20 @@ def _write(tmp_path, data) -> str:
 @pytest.mark.parametrize(
     ("mutate", "message"),
     [
-        (lambda d: d.update(robot="quad-trunk"), "robot: the plan is for 'quad-trunk'"),
-        (lambda d: d.update(trajectory=[]), "trajectory: empty"),
-        (lambda d: d["trajectory"][3].update(t="soon"), r"trajectory\[3\]\.t: expected a finite number"),
+        (lambda d: d.update(robot=THINNER, robot_hash=robot_hash(THINNER)),  # same name, thinner tube
+         r"robot_hash: the plan is for 'octarm-vi' \(robot hash [0-9a-f]{12}\), the scene's robot is 'octarm-vi' "
+         r"\(robot hash [0-9a-f]{12}\)"),
+        (lambda d: d.update(robot_hash="0" * 64), r"robot_hash: 000000000000… is not the hash of the plan's robot"),
+        (lambda d: d["robot"]["sections"][0].update(dead_lenght=0.1), r"robot\.sections\[0\]\.dead_lenght: unknown"),
+        (lambda d: d.update(trajectory=[]), "trajectory: a SUCCESS plan needs at least one waypoint"),
+        (lambda d: d["trajectory"][3].update(t="soon"), r"trajectory\[3\]\.t: Input should be a valid number"),
         (lambda d: d["trajectory"][2]["sections"].pop(), r"trajectory\[2\]\.sections: expected 3 sections"),
-        (lambda d: d["trajectory"][1]["sections"][0].pop("kappa"), r"trajectory\[1\]\.sections\[0\]: missing kappa"),
+        (lambda d: d["trajectory"][1]["sections"][0].pop("kappa"),
+         r"trajectory\[1\]\.sections\[0\]\.kappa: required field is missing"),
         (lambda d: d["trajectory"][4].update(t=0.0), r"trajectory\[4\]\.t: times must not decrease"),
-        (lambda d: d["trajectory"][0]["sections"][1].update(s=-1.0), r"sections\[1\]: expected s >= 0"),
+        (lambda d: d["trajectory"][0]["sections"][1].update(s=-1.0),
+         r"trajectory\[0\]\.sections\[1\]\.s: Input should be greater than or equal to 0"),
+        (lambda d: d.update(extra=1), r"bad\.json: extra: unknown field"),
     ],
 )
 def test_bad_plans_name_file_and_field(tmp_path, octarm, mutate, message):
@@ -70,9 +80,9 @@ def test_posture_from_text_and_file(tmp_path, octarm):
     np.testing.assert_allclose(parse_posture(str(f), octarm), BENT)
     with pytest.raises(InputError, match=r"--posture: expected 3 sections"):
         parse_posture("[[0.4, 0, 0]]", octarm)
-    with pytest.raises(InputError, match="cannot read"):
+    with pytest.raises(InputError, match="nothing.json: posture file not found"):
         parse_posture(str(tmp_path / "nothing.json"), octarm)
-    with pytest.raises(InputError, match=r"--posture\[0\]\.kappa: expected a finite number"):
+    with pytest.raises(InputError, match=r"--posture: \[0\]\.kappa: Input should be a valid number"):
         parse_posture('[{"s": 0.4, "kappa": "x"}, {"s": 0.3, "kappa": 0}, {"s": 0.3, "kappa": 0}]', octarm)
 
 

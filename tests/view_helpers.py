@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+from trunkplan.formats import robot_hash, robot_to_mapping
 from trunkplan.planner.scene import load_scene
 from trunkplan.viewer.operator import Operator
 
@@ -58,7 +59,8 @@ def self_motion_plan(robot, start=BENT, steps: int = 11, dt: float = 0.1) -> dic
             "redundancy": {"r1": op.radii[0], "theta1": float(th), "theta2": float(t2)},
         })
     return {"id": "test", "status": "SUCCESS", "detail": "", "mode": "self_motion", "planner": "none",
-            "robot": robot.name, "links": op.links.tolist(), "trajectory": waypoints,
+            "robot": robot_to_mapping(robot), "robot_hash": robot_hash(robot), "scene": None,
+            "links": op.links.tolist(), "trajectory": waypoints,
             "metrics": {"min_clearance": 0.05, "duration": dt * (steps - 1)}}
 
 

@@ -123,7 +123,7 @@ def pick_query(scene, name: str | None):
     try:
         return scene.query(name)
     except KeyError as exc:
-        raise InputError(f"--query: {exc.args[0]}") from None
+        raise InputError("--query", None, exc.args[0]) from None
 
 
 def initial_posture(scene, query=None, plan: PlanView | None = None) -> np.ndarray:
