@@ -207,13 +207,15 @@ def test_result_json_has_the_design_shape():
     scene = octarm_scene()
     res = plan(scene, query("self_motion", RedundancyGoal((0.7,), (1.0, 0.5))))
     doc = json.loads(res.to_json())
-    assert list(doc) == ["id", "status", "detail", "mode", "planner", "robot", "links", "trajectory", "metrics"]
+    assert list(doc) == ["id", "status", "detail", "mode", "planner", "robot", "robot_hash", "scene", "links",
+                         "trajectory", "metrics"]
     assert set(doc["metrics"]) == {"planning_time", "min_clearance", "path_length", "max_tip_error", "duration"}
     w = doc["trajectory"][0]
     assert set(w) == {"t", "tip", "sections", "redundancy"}
     assert set(w["redundancy"]) == {"r1", "theta1", "theta2"}
     assert set(w["sections"][0]) == {"s", "kappa", "phi"}
-    assert doc["mode"] == "self_motion" and doc["planner"] == "RRTConnect" and doc["robot"] == "octarm-vi"
+    assert doc["mode"] == "self_motion" and doc["planner"] == "RRTConnect" and doc["robot"]["name"] == "octarm-vi"
+    assert doc["scene"] == {"name": scene.name, "revision": 1, "hash": scene.ref.hash}
 
 
 @pytest.mark.parametrize("name", available())

@@ -10,6 +10,8 @@ import pytest
 from fastapi.testclient import TestClient
 from tests.test_service_basic import ROOT, assert_problem
 from trunkplan import kinematics
+from trunkplan.formats import load_robot, robot_hash, robot_to_mapping
+from trunkplan.planner.scene import scene_from_mapping
 from trunkplan.service.app import create_app
 from trunkplan.service.settings import Settings
 
@@ -48,8 +50,14 @@ AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
 
 def test_goal_plan_result_is_design_json(goal_plan):
-    assert set(goal_plan) == {"id", "status", "detail", "mode", "planner", "robot", "links", "trajectory", "metrics"}
+    assert set(goal_plan) == {"id", "status", "detail", "mode", "planner", "robot", "robot_hash", "scene", "links",
+                              "trajectory", "metrics"}
     assert goal_plan["status"] == "SUCCESS" and goal_plan["mode"] == "goal"
+    # self-contained: the full robot definition, its hash, and the inline scene's identity
+    octarm = load_robot(ROOT / "scenes" / "robots" / "octarm-vi.yaml")
+    assert goal_plan["robot"] == robot_to_mapping(octarm) and goal_plan["robot_hash"] == robot_hash(octarm)
+    inline = scene_from_mapping(SCENE, ROOT / "scenes", robots_dir=ROOT / "scenes" / "robots")
+    assert goal_plan["scene"] == {"name": "ball", "revision": 1, "hash": inline.hash}
     wp = goal_plan["trajectory"]
     assert wp[0]["t"] == 0.0 and all(b["t"] > a["t"] for a, b in zip(wp, wp[1:], strict=False))
     secs = [kinematics.Section(**s) for s in wp[-1]["sections"]]

@@ -147,7 +147,7 @@ def test_render_cli_bad_input_exits_2(tmp_path, capsys, extra, message):
     out = tmp_path / "x.png"
     assert main(["render", str(scene), "--out", str(out), "--quiet", *extra]) == 2
     err = capsys.readouterr().err
-    assert "trunkplan render: error:" in err
+    assert err.startswith("trunkplan render: ") and err.count("\n") == 1
     assert re.search(message, err), err
     assert not out.exists()
 
