@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from trunkplan.formats import robot_hash
 from trunkplan.hardware.controller import BACKENDS, Controller, controller_from_url
 from trunkplan.hardware.demo import START, example_robot, self_motion
 from trunkplan.hardware.errors import ConnectionLost, ControllerFault, HandshakeError, LimitViolation, WatchdogTimeout
@@ -17,7 +18,6 @@ from trunkplan.hardware.model import OctArmModel
 from trunkplan.hardware.protocol import ControllerState
 from trunkplan.hardware.sim import SimulatorThread
 from trunkplan.hardware.simcore import SimCore
-from trunkplan.formats import robot_hash
 from trunkplan.kinematics import ActuatorSpec, Robot, forward
 
 ROBOT = example_robot()
