@@ -440,3 +440,34 @@ def test_execute_a_plan_of_an_inline_robot_scene_from_an_empty_folder(tmp_path):
     record = json.loads(run.stdout)
     assert (record["status"], record["code"]) == ("SUCCEEDED", "OK")
     assert not any((empty / "no-robots").iterdir())
+
+
+# ------------------------------------------------------------------------------------ typed errors
+def test_a_plain_value_error_in_the_service_is_a_logged_500_and_input_errors_are_422(caplog):
+    app = create_app(Settings(scenes_dir=SHIPPED, pool_size=1))
+
+    def bug():
+        raise ValueError("sections: a bug, not bad input")
+
+    def bad_input():
+        raise InputError("scene", "obstacles[0].radius", "Input should be greater than 0, got -1")
+
+    app.add_api_route("/v1/test-bug", bug)
+    app.add_api_route("/v1/test-input", bad_input)
+    client = TestClient(app, raise_server_exceptions=False)  # no lifespan: no pool, no controller needed
+    with caplog.at_level("ERROR", logger="trunkplan.service"):
+        r = client.get("/v1/test-bug")
+    assert r.status_code == 500 and r.json()["code"] == "INTERNAL_ERROR"
+    assert "a bug" not in r.text and "Traceback" not in r.text
+    assert any("unhandled error on GET /v1/test-bug" in rec.getMessage() for rec in caplog.records)
+    body = client.get("/v1/test-input").json()
+    assert (body["status"], body["code"], body["field"]) == (422, "INVALID_REQUEST", "obstacles[0].radius")
+    assert (body["source"], body["problem"]) == ("scene", "Input should be greater than 0, got -1")
+
+
+def test_plan_status_is_one_enumeration():
+    assert [str(s) for s in PlanStatus][:1] == ["SUCCESS"] and len(PlanStatus) == 8
+    robot = example_robot()
+    with pytest.raises(ValueError, match="NO_IK_SOLUTON"):
+        PlanResult("NO_IK_SOLUTON", "", "posture", "none", robot)
+    assert PlanResult("NO_IK_SOLUTION", "", "posture", "none", robot).status is PlanStatus.NO_IK_SOLUTION
