@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 from trunkplan.formats import PlanStatus
 
 # strict: JSON booleans and numeric strings are not numbers here
@@ -48,10 +48,10 @@ class ForwardRequest(Strict):
                      {"s": 0.28, "kappa": 0.0, "phi": 0.0}],
         "dead_lengths": [0.03, 0.025, 0.02], "points_per_section": 8}]})
 
-    @model_validator(mode="after")
-    def _one_dead_length_a_section(self) -> ForwardRequest:
-        _same_count(self.dead_lengths, len(self.sections), "dead_lengths", "sections")
-        return self
+    @field_validator("dead_lengths")
+    @classmethod
+    def _one_dead_length_a_section(cls, v, info: ValidationInfo):
+        return _same_count(v, info.data.get("sections"), "sections")
 
 
 class ForwardResponse(BaseModel):
@@ -72,17 +72,17 @@ class InverseRequest(Strict):
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{
         "endpoints": [[0.05, 0.0, 0.37], [0.12, 0.05, 0.68], [0.1, 0.05, 0.95]], "convention": "bending_ends"}]})
 
-    @model_validator(mode="after")
-    def _one_a_section(self) -> InverseRequest:
-        _same_count(self.dead_lengths, len(self.endpoints), "dead_lengths", "endpoints")
-        _same_count(self.phi_hints, len(self.endpoints), "phi_hints", "endpoints")
-        return self
+    @field_validator("dead_lengths", "phi_hints")
+    @classmethod
+    def _one_a_section(cls, v, info: ValidationInfo):
+        return _same_count(v, info.data.get("endpoints"), "endpoints")
 
 
-def _same_count(values, n: int, name: str, of: str) -> None:
+def _same_count(values, per, of: str):
     """Per-section lists must have one entry a section (a request error, not a kinematics one)."""
-    if values is not None and len(values) != n:
-        raise ValueError(f"{name}: expected {n} values (one per entry of {of}), got {len(values)}")
+    if values is not None and per is not None and len(values) != len(per):
+        raise ValueError(f"expected {len(per)} values (one per entry of {of}), got {len(values)}")
+    return values
 
 
 class SectionsResponse(BaseModel):

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 from fastapi import APIRouter
+from pydantic import ValidationError
 from trunkplan import kinematics
+from trunkplan.formats import InputError
 
 from ..schemas import (
     EndpointsRequest,
@@ -19,8 +21,13 @@ router = APIRouter(prefix="/v1/kinematics", tags=["kinematics"])
 PROBLEMS = {422: {"description": "invalid input or unreachable point (problem+json)"}}
 
 
-def _sections(secs) -> list[SectionModel]:
-    return [SectionModel(s=float(x.s), kappa=float(x.kappa), phi=float(x.phi)) for x in secs]
+def _sections(secs, field: str) -> list[SectionModel]:
+    """The answer's sections; ones beyond the API's documented ranges are the request's fault, not a 500."""
+    try:
+        return [SectionModel(s=float(x.s), kappa=float(x.kappa), phi=float(x.phi)) for x in secs]
+    except ValidationError:
+        raise InputError("request", field, "the sections through these points are beyond the API's ranges "
+                         "(s <= 1000 m, kappa <= 1e6 1/m)") from None
 
 
 @router.post("/forward", response_model=ForwardResponse, responses=PROBLEMS)
@@ -38,7 +45,7 @@ def forward(req: ForwardRequest) -> ForwardResponse:
 def inverse(req: InverseRequest) -> SectionsResponse:
     """Sections through given endpoints (paper §III; ``boundaries`` per ARCHITECTURE.md §3)."""
     secs = kinematics.sections_from_endpoints(req.endpoints, req.dead_lengths, req.convention, req.phi_hints)
-    return SectionsResponse(sections=_sections(secs))
+    return SectionsResponse(sections=_sections(secs, "endpoints"))
 
 
 @router.post("/endpoints", response_model=EndpointsResponse, responses=PROBLEMS)
@@ -46,4 +53,5 @@ def endpoints(req: EndpointsRequest) -> EndpointsResponse:
     """Section boundaries from the redundancy (paper §IV), eq. (4) bounds, and the fitted sections."""
     lo, hi = kinematics.r1_bounds(req.tip, req.links)
     sol = kinematics.solve(req.tip, req.links, req.r1, req.theta1, req.theta2, req.dead_lengths)
-    return EndpointsResponse(endpoints=sol.endpoints.tolist(), r1_bounds=[lo, hi], sections=_sections(sol.sections))
+    return EndpointsResponse(endpoints=sol.endpoints.tolist(), r1_bounds=[lo, hi],
+                             sections=_sections(sol.sections, "tip"))
