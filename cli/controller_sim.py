@@ -8,10 +8,9 @@ exit 0 then, 2 on bad input, 1 when it cannot listen.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-from pathlib import Path
 
+from trunkplan import locations
 from trunkplan.hardware.tolerances import SIM_RATE_HZ, SIM_TAU, WATCHDOG
 
 
@@ -30,29 +29,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     start.add_argument("--start-plan", help="take the initial posture from a plan's first waypoint")
 
 
-def _fail(message: str, code: int = 2) -> int:
-    print(f"controller-sim: {message}", file=sys.stderr)
-    return code
-
-
 def start_posture(args: argparse.Namespace):
-    """The initial posture the options ask for, or None; ValueError names the option."""
-    import numpy as np
-
+    """The initial posture the options ask for, or None; InputError names the option or file."""
     if args.start:
-        try:
-            return np.array([[q["s"], q["kappa"], q["phi"]] for q in json.loads(args.start)], dtype=float)
-        except (ValueError, TypeError, KeyError) as exc:
-            raise ValueError(f"--start: expected a JSON list of {{s, kappa, phi}}: {exc}") from exc
+        from trunkplan.formats import parse_json, posture_from_json
+
+        return posture_from_json(parse_json(args.start, "--start"), "--start")
     if args.start_plan:
+        from trunkplan.formats import load_plan
         from trunkplan.hardware.trajectory import trajectory_from_plan
 
-        path = Path(args.start_plan)
-        try:
-            plan = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
-            raise ValueError(f"--start-plan {path}: {exc}") from exc
-        return trajectory_from_plan(plan, str(path)).sections[0]
+        path = locations.user_path(args.start_plan)
+        return trajectory_from_plan(load_plan(path), str(args.start_plan)).sections[0]
     return None
 
 
@@ -64,22 +52,27 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _serve(args: argparse.Namespace, stop) -> int:
-    from trunkplan import locations
-    from trunkplan.hardware.robotfile import RobotFileError, load_robot
+    """Bad input raises :class:`trunkplan.formats.InputError` (the CLI prints it, exit 2)."""
+    from trunkplan.formats import InputError, load_robot
     from trunkplan.hardware.sim import SimulatorThread
 
+    robot = load_robot(locations.user_path(args.robot) if args.robot else locations.robots_dir() / "octarm-vi.yaml")
+    start = start_posture(args)
+    if start is not None and start.shape[0] != robot.n:
+        raise InputError("--start-plan" if args.start_plan else "--start", None,
+                         f"expected {robot.n} sections (robot {robot.name!r} has {robot.n}), got {start.shape[0]}")
     try:
-        robot = load_robot(args.robot or locations.robots_dir() / "octarm-vi.yaml")
-        sim = SimulatorThread(robot, start_posture(args), host=args.host, port=args.port,
+        sim = SimulatorThread(robot, start, host=args.host, port=args.port,
                               realtime_priority=args.realtime_priority, rate_hz=args.rate_hz,
                               watchdog_s=args.watchdog_ms / 1e3, tau=args.tau)
-    except (RobotFileError, ValueError) as exc:
-        return _fail(str(exc))
+    except ValueError as exc:  # LimitViolation of the start posture, or a robot without actuators
+        raise InputError("--start" if start is not None else "--robot", None, str(exc)) from None
     try:
         try:
             sim.start()
         except OSError as exc:
-            return _fail(f"cannot listen on {args.host}:{args.port}: {exc}", 1)
+            print(f"trunkplan controller-sim: cannot listen on {args.host}:{args.port}: {exc}", file=sys.stderr)
+            return 1
         if args.realtime_priority is not None and not sim.realtime:
             print("controller-sim: SCHED_FIFO not allowed here; running at normal priority", file=sys.stderr)
         print(f"controller-sim: robot {robot.name} listening on {sim.url}", flush=True)

@@ -7,7 +7,6 @@ bad input. Binds 127.0.0.1 unless ``--host`` says otherwise.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 
@@ -20,9 +19,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", type=int, default=8080, help="port (default 8080; 0 picks a free one)")
 
 
-def _fail(msg: str) -> int:
-    print(f"trunkplan view: error: {msg}", file=sys.stderr)
-    return 2
+def _fail(option: str, problem: str) -> int:
+    from trunkplan.formats import InputError
+
+    raise InputError(option, None, problem)  # printed by trunkplan.cli as "trunkplan view: OPTION: PROBLEM"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -36,19 +36,15 @@ def run(args: argparse.Namespace) -> int:
 
 def _serve(args: argparse.Namespace, stop) -> int:
     if not 0 <= args.port <= 65535:
-        return _fail(f"--port: expected 0..65535, got {args.port}")
+        return _fail("--port", f"expected 0..65535, got {args.port}")
     from ._view_extra import require_view_extra
 
     missing = require_view_extra("view")
     if missing:
         return missing
-    from trunkplan.planner.files import SceneError
-    from trunkplan.viewer.inputs import InputError, load_inputs
+    from trunkplan.viewer.inputs import load_inputs
 
-    try:
-        scene, query, plan, posture = load_inputs(args.scene, args.query, args.plan, args.posture)
-    except (SceneError, InputError) as exc:
-        return _fail(str(exc))
+    scene, query, plan, posture = load_inputs(args.scene, args.query, args.plan, args.posture)  # InputError: cli
     from trunkplan.viewer.viewer import Viewer
 
     viewer = Viewer(scene, plan=plan, posture=posture, query=query.name if query else None,
@@ -59,7 +55,7 @@ def _serve(args: argparse.Namespace, stop) -> int:
         try:
             url = viewer.start()
         except OSError as exc:
-            return _fail(f"cannot listen on {args.host}:{args.port}: {exc}")
+            return _fail("--port", f"cannot listen on {args.host}:{args.port}: {exc}")
         print(f"trunkplan view: {scene.name} at {url}  (Ctrl+C to stop)", flush=True)
         stop.wait()
     finally:

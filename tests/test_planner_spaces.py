@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from trunkplan.formats import load_robot
 from trunkplan.kinematics import (
     Section,
     chain_radius_bounds,
@@ -14,7 +15,6 @@ from trunkplan.kinematics import (
     radii_from_normalized_many,
     solve_chain,
 )
-from trunkplan.planner.robots import load_robot
 from trunkplan.planner.spaces import Polyline, TrunkSpace, backbones
 
 ROBOTS = ("duo-trunk", "octarm-vi", "quad-trunk")

@@ -65,8 +65,8 @@ class Request:
     def failed(self, status: str, detail: str) -> PlanResult:
         """The result of an attempt that ended early."""
         q = self.query
-        return PlanResult(status, detail, q.mode, self.planner_name, self.robot.name,
-                          metrics={"planning_time": self.elapsed()})
+        return PlanResult(status, detail, q.mode, self.planner_name, self.robot,
+                          metrics={"planning_time": self.elapsed()}, scene=self.scene.ref)
 
 
 @dataclass

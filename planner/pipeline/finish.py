@@ -106,6 +106,6 @@ def result_from_states(req: Request, setup: Setup, planner: str, X: np.ndarray, 
         )
     metrics["planning_time"] = time.perf_counter() - req.t0
     links = [float(v) for v in chain_redundancy_from_endpoints(sol.endpoints[-1])[0]]
-    res = PlanResult("SUCCESS", detail, query.mode, planner, robot.name, links, traj, metrics)
+    res = PlanResult("SUCCESS", detail, query.mode, planner, robot, links, traj, metrics, scene=req.scene.ref)
     res.cost = objective.path_cost(metrics, s, kappa)
     return res

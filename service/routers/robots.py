@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi import APIRouter
-from trunkplan.planner.robots import robot_to_mapping
+from trunkplan.formats import robot_to_mapping
 
 from ..deps import CatalogDep
 from ..schemas import RobotSummary
