@@ -119,7 +119,7 @@ def test_controller_sim_bad_robot_exits_2(capsys, tmp_path):
 def test_controller_sim_bad_start_exits_2_and_taken_port_exits_1(capsys, demo):
     robot, _ = demo
     code, _, err = run_cli(capsys, "controller-sim", "--robot", str(robot), "--port", "0", "--start", "[{\"s\": 1}]")
-    assert code == 2 and err.startswith("controller-sim: --start: expected a JSON list of {s, kappa, phi}")
+    assert code == 2 and err == "trunkplan controller-sim: --start: [0].kappa: required field is missing\n"
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
@@ -138,7 +138,7 @@ def test_controller_sim_stops_on_a_signal(demo, how):
                             preexec_fn=preexec)
     try:
         line = proc.stdout.readline()
-        assert line.startswith("controller-sim: robot octarm-vi listening on tcp://127.0.0.1:"), proc.stderr.read()
+        assert line.startswith("controller-sim: robot demo-trunk listening on tcp://127.0.0.1:"), line
         port = int(line.strip().rsplit(":", 1)[1])
         with socket.create_connection(("127.0.0.1", port), timeout=5):  # it serves
             pass
