@@ -13,6 +13,10 @@ Linux, ``~/Library/Application Support/trunkplan`` on macOS and ``%LOCALAPPDATA%
 on Windows. A relative path is resolved against the working directory only when a user
 typed it (a command-line argument or one of the variables above); nothing here looks at
 the working directory on its own.
+
+A scene given on the command line (``trunkplan plan SCENE`` and the other commands that take
+one) is found by :func:`scene_file`: a file of that path if there is one, else a scene of that
+name in the scenes folder in effect (``fig1-hold-tip`` or ``fig1-hold-tip.yaml``).
 """
 
 from __future__ import annotations
@@ -73,3 +77,26 @@ def data_dir() -> Path:
 def user_path(text: str | os.PathLike[str]) -> Path:
     """A path a user typed: ``~`` expanded, a relative one taken from the working directory."""
     return Path(text).expanduser().resolve()
+
+
+def scene_file(text: str | os.PathLike[str]) -> Path:
+    """The scene file a user means by ``text`` (a command-line argument).
+
+    In this order:
+
+    1. ``text`` is the path of an existing file (a relative one from the working directory): that
+       path, as typed;
+    2. ``text`` is a bare name (no folder part) and :func:`scenes_dir` holds ``NAME.yaml`` (the
+       name given with or without ``.yaml``): that shipped (or ``TRUNKPLAN_SCENES_DIR``) scene;
+    3. otherwise the path as typed, so reading it fails naming what the user wrote.
+    """
+    raw = os.fspath(text)
+    typed = Path(raw).expanduser()  # relative: opened from the working directory, as typed
+    if typed.is_file():
+        return typed
+    if raw and Path(raw).name == raw and raw not in (".", ".."):
+        d = scenes_dir()
+        for candidate in (d / raw, d / f"{raw}.yaml"):
+            if candidate.suffix in (".yaml", ".yml") and candidate.is_file():
+                return candidate
+    return typed

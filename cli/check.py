@@ -14,9 +14,11 @@ import json
 import sys
 from pathlib import Path
 
+from trunkplan import locations
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("scene", help="scene file (trunkplan-scene/1)")
+    parser.add_argument("scene", help="scene file (trunkplan-scene/1) or the name of a shipped scene")
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("--sections", help="postures as JSON text")
     src.add_argument("--sections-file", help="file with postures as JSON (or a plan result)")
@@ -58,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     from trunkplan.planner.scene import SceneError, load_scene
 
     try:
-        scene = load_scene(args.scene)
+        scene = load_scene(locations.scene_file(args.scene))
     except SceneError as exc:
         print(f"trunkplan check: {exc}", file=sys.stderr)
         return 2

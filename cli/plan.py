@@ -10,9 +10,11 @@ import argparse
 import os
 import sys
 
+from trunkplan import locations
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("scene", help="scene file (trunkplan-scene/1)")
+    parser.add_argument("scene", help="scene file (trunkplan-scene/1) or the name of a shipped scene")
     parser.add_argument("--query", help="name of the query to plan (default: the scene's first)")
     parser.add_argument("--seed", type=int, help="random seed; the same seed gives the same plan")
     parser.add_argument("--planner", help="override the query's planner (e.g. RRTConnect, BITstar, PRM)")
@@ -39,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
 
     err = Console(stderr=True)
     try:
-        scene = load_scene(args.scene)
+        scene = load_scene(locations.scene_file(args.scene))
     except (SceneError, OSError) as exc:
         return _bad(str(exc))
     if not scene.queries:

@@ -13,6 +13,8 @@ import json
 import sys
 from pathlib import Path
 
+from trunkplan import locations
+
 
 def _pair(text: str, sep: str, kind, what: str):
     parts = text.lower().split(sep)
@@ -46,7 +48,7 @@ def _tip(text: str) -> tuple[float, float, float]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("scene", type=Path, help="scene file (trunkplan-scene/1)")
+    parser.add_argument("scene", help="scene file (trunkplan-scene/1) or the name of a shipped scene")
     parser.add_argument("--out", type=Path, required=True, help="PNG file to write")
     parser.add_argument("--plan", type=Path, help="plan document JSON: overlay waypoints and the tip path")
     parser.add_argument("--posture", help="posture JSON [{s, kappa, phi}, …] (text or a file)")
@@ -80,7 +82,8 @@ def run(args: argparse.Namespace) -> int:
     if args.out.suffix.lower() != ".png":
         return _fail(f"--out: expected a .png file, got {args.out}")
     try:
-        scene, query, plan, posture = load_inputs(args.scene, args.query, args.plan, args.posture)
+        scene_path = locations.scene_file(args.scene)
+        scene, query, plan, posture = load_inputs(scene_path, args.query, args.plan, args.posture)
     except (SceneError, InputError) as exc:
         return _fail(str(exc))
 

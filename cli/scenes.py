@@ -73,7 +73,7 @@ def _export(args: argparse.Namespace) -> int:
     from trunkplan.planner.scene import SceneError, load_scene
 
     try:
-        text = moveit_from_scene(load_scene(args.scene))
+        text = moveit_from_scene(load_scene(locations.scene_file(args.scene)))
     except SceneError as exc:
         print(f"trunkplan scenes export: {exc}", file=sys.stderr)
         return 2

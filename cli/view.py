@@ -11,9 +11,11 @@ import signal
 import sys
 from pathlib import Path
 
+from trunkplan import locations
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("scene", type=Path, help="scene file (trunkplan-scene/1)")
+    parser.add_argument("scene", help="scene file (trunkplan-scene/1) or the name of a shipped scene")
     parser.add_argument("--plan", type=Path, help="plan result JSON (ARCHITECTURE.md §5) to play back")
     parser.add_argument("--posture", help="first posture, JSON [{s, kappa, phi}, …] (text or a file)")
     parser.add_argument("--query", help="scene query whose goal to mark first (default: the first)")
@@ -33,7 +35,8 @@ def run(args: argparse.Namespace) -> int:
     if not 0 <= args.port <= 65535:
         return _fail(f"--port: expected 0..65535, got {args.port}")
     try:
-        scene, query, plan, posture = load_inputs(args.scene, args.query, args.plan, args.posture)
+        scene_path = locations.scene_file(args.scene)
+        scene, query, plan, posture = load_inputs(scene_path, args.query, args.plan, args.posture)
     except (SceneError, InputError) as exc:
         return _fail(str(exc))
 

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from trunkplan import locations
 from trunkplan.planner.files import SceneError, read_yaml
 from trunkplan.planner.robots import load_robot, robot_names
 from trunkplan.planner.scene import Scene, load_scene, scene_from_mapping
@@ -35,11 +36,11 @@ def scene_problem(exc: SceneError, field_prefix: str = "") -> Problem:
 
 
 class Catalog:
-    """The scenes folder (``scenes_dir``) and its ``robots/`` subfolder."""
+    """The scenes folder (``scenes_dir``) and its robots (``robots/`` in it, or ``TRUNKPLAN_ROBOTS_DIR``)."""
 
     def __init__(self, scenes_dir: Path):
         self.scenes_dir = Path(scenes_dir)
-        self.robots_dir = self.scenes_dir / "robots"
+        self.robots_dir = locations.robots_dir(self.scenes_dir)
         self._cache: dict[Path, tuple[float, Scene]] = {}
         self._lock = threading.Lock()
 
