@@ -1,12 +1,31 @@
 """Planner benchmark: shipped scenes × planners × runs, against the 3n-D section-space baseline.
 
-``trunkplan bench planning [--runs N] [--planners A,B] [--time-limit S] [--out DIR] [--json]``
+``trunkplan bench planning [--quick] [--runs N] [--planners A,B] [--time-limit S] [--scenes DIR]
+[--only TEXT] [--out DIR] [--json]``
 
 Writes one OMPL benchmark log a query (``DIR/<scene>.<query>.log``, OMPL's log format, so
 ``ompl_benchmark_statistics DIR/*.log -d planning.db`` builds the SQLite database Planner
 Arena reads), a JSON summary (``DIR/planning.json``), and prints a table: success rate,
 median and 95th-percentile time, path length and clearance, for the redundancy planner and,
 side by side in the same process, the baseline with the same planner and checker.
+
+``--quick`` is a smoke run of the whole benchmark (:data:`QUICK`: two planners, two runs
+each, short time limits). Finding no work is bad input (exit 2): a scenes folder that does
+not exist or holds no scene file, or no feasible query matching ``--only``.
+
+What the logs hold, so Planner Arena shows every plot:
+
+* a run counts as solved only when it finished within the time limit (the same rule for
+  both methods: a baseline run whose IK, search and finishing took longer is ``TIMED_OUT``);
+* ``min_clearance`` is left out of the log of a scene without obstacles (the clearance is
+  infinite there: OMPL's reader stores ``inf`` as missing); an unsolved run has no path, so its
+  ``path_length``, ``min_clearance`` and ``max_tip_error`` are empty (missing), as OMPL writes them;
+* ``N runs per planner`` is the number of runs of every planner in the log; when the baseline
+  makes a different number of runs (``--baseline-runs``) it gets a log of its own,
+  ``DIR/<scene>.<query>.baseline-3nD.log``;
+* each planner's settings are its common properties: the method, time limit and objective,
+  and OMPL's parameters of the planner (their defaults, with which both methods run;
+  ``range = 0`` means OMPL chooses the range from the state space).
 """
 
 from __future__ import annotations
@@ -24,6 +43,13 @@ from pathlib import Path
 import numpy as np
 from trunkplan import locations
 from trunkplan.planner.result import STATUSES
+
+#: ``--quick``: the settings of a smoke run (about a minute for the shipped scenes on two cores).
+QUICK = {"planners": ("RRTConnect", "KPIECE1"), "runs": 2, "baseline_runs": 2, "time_limit": 0.5}
+
+
+class NoWork(Exception):
+    """The benchmark found nothing to run (bad input: exit 2)."""
 
 
 @dataclass
@@ -53,6 +79,12 @@ class Run:
     def solved(self) -> bool:
         return self.status == "SUCCESS"
 
+    def within(self, time_limit: float) -> Run:
+        """This run, unsolved (``TIMED_OUT``, no path) when it took longer than ``time_limit``."""
+        if self.solved and self.time > time_limit:
+            return Run("TIMED_OUT", self.time, None, None, None)
+        return self
+
 
 @dataclass
 class Cell:
@@ -68,8 +100,8 @@ class Cell:
         t = np.array([r.time for r in self.runs])
         ok = [r for r in self.runs if r.solved]
 
-        def med(key):
-            vals = [getattr(r, key) for r in ok if getattr(r, key) is not None]
+        def med(key):  # None when no solved run has a finite value (JSON has no infinity)
+            vals = [v for r in ok if (v := getattr(r, key)) is not None and np.isfinite(v)]
             return float(np.median(vals)) if vals else None
 
         return {
@@ -96,7 +128,8 @@ def _ours(scene, query, planner, tl, seed) -> Run:
 
     res = plan(scene, dataclasses.replace(query, planner=planner, time_limit=tl), seed=seed)
     m = res.metrics
-    return Run(res.status, m["planning_time"], m["path_length"], m["min_clearance"], m["max_tip_error"])
+    return Run(str(res.status), m["planning_time"], m["path_length"], m["min_clearance"],
+               m["max_tip_error"]).within(tl)
 
 
 def _baseline(scene, query, planner, tl, seed) -> Run:
@@ -105,16 +138,84 @@ def _baseline(scene, query, planner, tl, seed) -> Run:
     from ._baseline9d import baseline_plan
 
     r = baseline_plan(scene, query, checker_for(scene), planner, tl, seed)
-    return Run(r.status, r.time, r.path_length, r.min_clearance, r.max_tip_error)
+    return Run(r.status, r.time, r.path_length, r.min_clearance, r.max_tip_error).within(tl)
 
 
-STATUS_ENUM = STATUSES  # OMPL log enum order: the planner's statuses, SUCCESS first
+STATUS_ENUM = tuple(str(s) for s in STATUSES)  # OMPL log enum order: the planner's statuses, SUCCESS first
+
+#: OMPL planner parameters (OMPL's names) and the getters that read them; a planner logs those it has.
+OMPL_PARAMS = {
+    "range": "getRange",
+    "goal_bias": "getGoalBias",
+    "intermediate_states": "getIntermediateStates",
+    "max_nearest_neighbors": "getMaxNearestNeighbors",
+    "border_fraction": "getBorderFraction",
+    "failed_expansion_score_factor": "getFailedExpansionCellScoreFactor",
+    "min_valid_path_fraction": "getMinValidPathFraction",
+    "rewire_factor": "getRewireFactor",
+    "use_k_nearest": "getKNearest",
+    "delay_collision_checking": "getDelayCC",
+    "informed_sampling": "getInformedSampling",
+    "samples_per_batch": "getSamplesPerBatch",
+    "prune_threshold": "getPruneThreshold",
+}
+
+_PARAMS_CACHE: dict[str, dict[str, str]] = {}
 
 
-def write_ompl_log(path: Path, experiment: str, cells: list[Cell], settings: Settings, total: float) -> None:
-    """One experiment in OMPL's benchmark log format (what ompl::tools::Benchmark::saveResultsToFile writes)."""
+def ompl_planner_params(name: str) -> dict[str, str]:
+    """OMPL's parameters of planner ``name`` as the benchmark runs it (its defaults), values as text."""
+    if name not in _PARAMS_CACHE:
+        from ompl import base as ob
+        from trunkplan.planner.problem import compound_space
+        from trunkplan.planner.registry import planner_spec
+
+        space = compound_space(np.array([[0.0, 1.0]]), 1)
+        si = ob.SpaceInformation(space)
+        si.setStateValidityChecker(lambda state: True)
+        si.setup()
+        planner = planner_spec(name).create(si, space)
+        params = {}
+        for param, getter in OMPL_PARAMS.items():
+            if hasattr(planner, getter):
+                value = getattr(planner, getter)()
+                params[param] = str(int(value)) if isinstance(value, bool) else f"{value:g}"
+        _PARAMS_CACHE[name] = params
+    return _PARAMS_CACHE[name]
+
+
+def planner_properties(cell: Cell, time_limit: float) -> dict[str, str]:
+    """The common properties of a planner in the log: its settings."""
+    from trunkplan.planner.objectives import objective
+
+    own = {
+        "method": cell.method,
+        "planner": cell.planner,
+        "time_limit": f"{time_limit:g}",
+        "objective": objective(None, cell.mode).name if cell.method == "redundancy" else "length",
+    }
+    return own | ompl_planner_params(cell.planner)
+
+
+def _value(v: float | None) -> str:
+    """A run's value in the log: empty (missing) when there is none or it is not finite, never ``inf``."""
+    return "" if v is None or not np.isfinite(v) else f"{v:.6g}"
+
+
+def write_ompl_log(path: Path, experiment: str, cells: list[Cell], settings: Settings, total: float,
+                   clearance: bool = True) -> None:
+    """One experiment in OMPL's benchmark log format (what ompl::tools::Benchmark::saveResultsToFile writes).
+
+    Every cell has the same number of runs (the log's ``runs per planner``); ``clearance``
+    False leaves ``min_clearance`` out (a scene without obstacles).
+    """
     from importlib.metadata import version
 
+    counts = {len(c.runs) for c in cells}
+    if len(counts) > 1:
+        raise ValueError(f"one OMPL log holds planners of one run count, got {sorted(counts)}")
+    runcount = counts.pop() if counts else 0
+    values = ["path_length", "min_clearance", "max_tip_error"] if clearance else ["path_length", "max_tip_error"]
     lines = [
         f"OMPL version {version('ompl')}",
         f"Experiment {experiment}",
@@ -132,49 +233,61 @@ def write_ompl_log(path: Path, experiment: str, cells: list[Cell], settings: Set
         f"{settings.seed} is the random seed",
         f"{settings.time_limit} seconds per run",
         "8192 MB per run",
-        f"{settings.runs} runs per planner",
+        f"{runcount} runs per planner",
         f"{total:.3f} seconds spent to collect the data",
         "1 enum types",
         "status|" + "|".join(STATUS_ENUM),
         f"{len(cells)} planners",
     ]
     for c in cells:
-        lines += [
-            f"{c.method}_{c.planner}",
-            "0 common properties",
-            "6 properties for each run",
-            "time REAL",
-            "solved BOOLEAN",
-            "status ENUM",
-            "path_length REAL",
-            "min_clearance REAL",
-            "max_tip_error REAL",
-            f"{len(c.runs)} runs",
-        ]
+        common = planner_properties(c, settings.time_limit)
+        lines += [f"{c.method}_{c.planner}", f"{len(common)} common properties"]
+        lines += [f"{k} = {v}" for k, v in sorted(common.items())]
+        lines += [f"{3 + len(values)} properties for each run", "time REAL", "solved BOOLEAN", "status ENUM"]
+        lines += [f"{v} REAL" for v in values]
+        lines.append(f"{len(c.runs)} runs")
         for r in c.runs:
             vals = [f"{r.time:.6f}", "1" if r.solved else "0", str(STATUS_ENUM.index(r.status))]
-            vals += ["nan" if v is None else f"{v:.6g}" for v in (r.path_length, r.min_clearance, r.max_tip_error)]
+            vals += [_value(getattr(r, v)) for v in values]
             lines.append("; ".join(vals) + "; ")
         lines.append(".")
     path.write_text("\n".join(lines) + "\n")
 
 
-def _queries(settings: Settings):
+def queries(settings: Settings) -> list:
+    """The (scene, query) pairs to run: feasible queries of the scene files matching ``only``.
+
+    Raises :class:`NoWork` when there are none, naming why; a bad scene file raises its
+    SceneError.
+    """
     from trunkplan.planner.scene import load_scene
 
-    for f in sorted(settings.scenes.glob("*.yaml")):
+    folder = settings.scenes
+    if not folder.is_dir():
+        raise NoWork(f"--scenes: {folder}: no such folder")
+    files = sorted(folder.glob("*.yaml"))
+    if not files:
+        raise NoWork(f"--scenes: {folder}: no scene files (*.yaml) in the folder")
+    out = []
+    for f in files:
         scene = load_scene(f)
         for q in scene.queries:
             feasible = q.expect is None or q.expect.status == "SUCCESS"
             name = f"{scene.name}.{q.name}"
             if feasible and (not settings.only or any(o in name for o in settings.only)):
-                yield scene, q
+                out.append((scene, q))
+    if not out:
+        what = f" matching --only {','.join(settings.only)}" if settings.only else ""
+        raise NoWork(f"no feasible query{what} in the {len(files)} scene files of {folder}")
+    return out
 
 
 def run_benchmark(settings: Settings, progress=None) -> list[Cell]:
+    """Run every query (raises :class:`NoWork` when there is none); write one OMPL log a query."""
+    work = queries(settings)
     settings.out.mkdir(parents=True, exist_ok=True)
     all_cells: list[Cell] = []
-    for scene, q in _queries(settings):
+    for scene, q in work:
         cells, t0 = [], time.perf_counter()
         _ours(scene, q, "RRTConnect", settings.time_limit, settings.seed)  # warm-up: imports, checker, caches
         for planner in settings.planners:
@@ -192,13 +305,16 @@ def run_benchmark(settings: Settings, progress=None) -> list[Cell]:
                     if progress:
                         progress(f"{scene.name}.{q.name} {planner} {method} run {i + 1}/{n_runs}")
                 cells.append(cell)
-        write_ompl_log(
-            settings.out / f"{scene.name}.{q.name}.log",
-            f"{scene.name}.{q.name}",
-            cells,
-            settings,
-            time.perf_counter() - t0,
-        )
+        total = time.perf_counter() - t0
+        experiment = f"{scene.name}.{q.name}"
+        clearance = bool(scene.obstacles)
+        if len({len(c.runs) for c in cells}) == 1:
+            write_ompl_log(settings.out / f"{experiment}.log", experiment, cells, settings, total, clearance)
+        else:  # one run count a log: the baseline apart
+            for method in dict.fromkeys(c.method for c in cells):
+                name = experiment if method == "redundancy" else f"{experiment}.{method}"
+                write_ompl_log(settings.out / f"{name}.log", name, [c for c in cells if c.method == method],
+                               settings, total, clearance)
         all_cells += cells
     return all_cells
 
@@ -232,32 +348,54 @@ def _table(summaries: list[dict]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="trunkplan bench planning", description=__doc__.splitlines()[0])
-    p.add_argument("--runs", type=int, default=Settings.runs)
+    p.add_argument("--quick", action="store_true",
+                   help="a smoke run: planners {planners}, {runs} runs, {time_limit} s limits "
+                        "(other options still apply)".format(**{k: v if not isinstance(v, tuple) else ",".join(v)
+                                                                for k, v in QUICK.items()}))
+    p.add_argument("--runs", type=int, help=f"runs of each planner a query (default {Settings.runs})")
     p.add_argument("--baseline-runs", type=int, help="runs of the baseline (default: --runs)")
-    p.add_argument("--planners", default=",".join(Settings.planners), help="comma-separated planner names")
-    p.add_argument("--time-limit", type=float, default=Settings.time_limit)
+    p.add_argument("--planners", help=f"comma-separated planner names (default {','.join(Settings.planners)})")
+    p.add_argument("--time-limit", type=float, help=f"time limit of a run [s] (default {Settings.time_limit})")
     p.add_argument("--seed", type=int, default=Settings.seed)
-    p.add_argument("--scenes", type=Path, default=None)
+    p.add_argument("--scenes", type=Path, default=None,
+                   help="folder of scene files (default: the shipped scenes or $TRUNKPLAN_SCENES_DIR)")
     p.add_argument("--out", type=Path, default=Settings.out)
     p.add_argument("--only", default="", help="comma-separated substrings of scene.query names to run")
     p.add_argument("--no-baseline", action="store_true")
     p.add_argument("--json", action="store_true", help="print only the JSON summary on stdout")
     args = p.parse_args(argv)
+    from trunkplan.planner.files import SceneError
     from trunkplan.planner.registry import planner_spec
 
-    planners = tuple(x for x in args.planners.split(",") if x)
+    def bad(message: str) -> int:
+        print(f"trunkplan bench planning: error: {message}", file=sys.stderr)
+        return 2
+
+    base = QUICK if args.quick else {}
+
+    def pick(name):
+        given = getattr(args, name)
+        return given if given is not None else base.get(name, getattr(Settings, name, None))
+
+    planners = tuple(x for x in args.planners.split(",") if x) if args.planners is not None else pick("planners")
+    if not planners:
+        return bad("--planners: expected at least one planner name")
     try:
         for name in planners:
             planner_spec(name)
     except ValueError as exc:
-        print(f"trunkplan bench planning: error: {exc}", file=sys.stderr)
-        return 2
+        return bad(str(exc))
+    runs, baseline_runs, time_limit = pick("runs"), pick("baseline_runs"), pick("time_limit")
+    if runs < 1 or (baseline_runs is not None and baseline_runs < 1):
+        return bad("--runs, --baseline-runs: expected at least 1 run")
+    if not time_limit > 0:
+        return bad(f"--time-limit: expected a positive number of seconds, got {time_limit}")
     settings = Settings(
         locations.user_path(args.scenes) if args.scenes else locations.scenes_dir(),
         planners,
-        args.runs,
-        args.baseline_runs,
-        args.time_limit,
+        runs,
+        baseline_runs,
+        time_limit,
         args.seed,
         not args.no_baseline,
         args.out,
@@ -266,8 +404,11 @@ def main(argv: list[str] | None = None) -> int:
     from rich.console import Console
 
     err = Console(stderr=True)
-    with err.status("benchmarking") as status:
-        cells = run_benchmark(settings, progress=lambda msg: status.update(msg))
+    try:
+        with err.status("benchmarking") as status:
+            cells = run_benchmark(settings, progress=lambda msg: status.update(msg))
+    except (NoWork, SceneError) as exc:
+        return bad(str(exc))
     summaries = [c.summary() for c in cells]
     doc = {
         "settings": {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(settings).items()},

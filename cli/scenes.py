@@ -7,7 +7,7 @@ Each file is loaded and validated; each stored query's start posture is checked 
 expected status with the collision model. Once the planner exists (``planner.plan`` with a
 ``run_query(scene, query) -> result mapping``), every query is also planned and its result
 compared with ``expect``; ``--no-plan`` skips that. Exit 0 when all pass, 1 when one fails,
-2 when DIR is not a folder.
+2 when DIR is not a folder or holds no robot or scene file (nothing checked is not a pass).
 """
 
 from __future__ import annotations
@@ -110,6 +110,10 @@ def _check(args: argparse.Namespace) -> int:
                 print(f"       query {q.name}: " + "; ".join(q.problems), file=out)
 
     reports = check_folder(folder, runner, show)
+    if not reports:
+        print(f"trunkplan scenes check: {folder}: no robot or scene files (robots/*.yaml, *.yaml) to check",
+              file=sys.stderr)
+        return 2
     failed = [r for r in reports if not r.ok]
     if args.json:
         json.dump({"dir": str(folder), "ok": not failed, "planned": runner is not None,
