@@ -24,7 +24,7 @@ class Settings(BaseSettings):
     scenes_dir: Path = Field(default_factory=_default_scenes_dir)
     api_token: SecretStr | None = Field(None, description="bearer token required to command hardware")
     controller: str | None = Field(None, description="tcp://HOST:PORT; unset: embedded simulated controller")
-    robot: str = Field("octarm-vi", description="the robot the controller drives (a name in scenes/robots)")
+    robot: str = Field("octarm-vi", description="the robot the controller drives (a name in the robots folder)")
     max_body_bytes: int = Field(5 * 1024 * 1024, ge=1024)
     max_time_limit: float = Field(30.0, gt=0)
     plan_store_size: int = Field(256, ge=1)
