@@ -20,6 +20,7 @@ from typing import Any, Literal
 import numpy as np
 import trimesh
 from pydantic import Field, ValidationError, field_validator, model_validator
+from trunkplan import locations
 from trunkplan.kinematics import Robot, Section
 
 from .files import Finite, NonNegative, Positive, SceneError, Strict, Vec3, raise_validation, read_yaml
@@ -446,13 +447,14 @@ def scene_from_mapping(data: Any, base_dir: str | Path | None = None, source: st
     ----------
     data : mapping — the parsed YAML (or a JSON body)
     base_dir : str or Path, optional — folder that mesh paths are relative to and may not leave
-        (default: the current directory)
+        (default: the scenes folder in effect, :func:`trunkplan.locations.scenes_dir`, as for
+        an inline scene sent to the service; never the working directory)
     source : str or Path, optional — named in error messages (default ``<scene>``)
     robots_dir : str or Path, optional — where robot names are looked up; a scene's own
         ``robots/`` folder is searched first
     max_faces : int — largest mesh accepted
     """
-    base = Path(base_dir) if base_dir is not None else Path.cwd()
+    base = Path(base_dir) if base_dir is not None else locations.scenes_dir()
     if not isinstance(data, Mapping):
         raise SceneError(source, None, f"expected a scene mapping, got {type(data).__name__}")
     try:

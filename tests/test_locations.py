@@ -159,3 +159,17 @@ def test_service_catalog_uses_the_robots_override(monkeypatch, tmp_path):
     catalog = Catalog(mine)
     assert catalog.robot_names() == ["my-trunk"]
     assert catalog.scene("fig1-hold-tip").robot.name == "my-trunk"
+
+
+def test_an_inline_scene_without_a_folder_takes_meshes_from_the_scenes_folder_not_the_working_directory(elsewhere):
+    from trunkplan.planner.scene import SceneError, scene_from_mapping
+
+    doc = {"format": "trunkplan-scene/1", "name": "inline", "robot": "octarm-vi",
+           "obstacles": [{"name": "rock", "shape": "mesh", "file": "meshes/rock.obj", "position": [0.3, 0, 0.4]}]}
+    scene = scene_from_mapping(doc)
+    assert scene.obstacles[0].name == "rock"
+    (elsewhere / "meshes").mkdir()
+    (elsewhere / "meshes" / "mine.obj").write_text((locations.shipped_scenes_dir() / "meshes" / "rock.obj").read_text())
+    doc["obstacles"][0]["file"] = "meshes/mine.obj"  # only in the working directory: not looked at
+    with pytest.raises(SceneError, match="mine.obj"):
+        scene_from_mapping(doc)
