@@ -349,9 +349,8 @@ def _table(summaries: list[dict]) -> str:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="trunkplan bench planning", description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true",
-                   help="a smoke run: planners {planners}, {runs} runs, {time_limit} s limits "
-                        "(other options still apply)".format(**{k: v if not isinstance(v, tuple) else ",".join(v)
-                                                                for k, v in QUICK.items()}))
+                   help=f"a smoke run: planners {','.join(QUICK['planners'])}, {QUICK['runs']} runs, "
+                        f"{QUICK['time_limit']} s limits (options given beside it still apply)")
     p.add_argument("--runs", type=int, help=f"runs of each planner a query (default {Settings.runs})")
     p.add_argument("--baseline-runs", type=int, help="runs of the baseline (default: --runs)")
     p.add_argument("--planners", help=f"comma-separated planner names (default {','.join(Settings.planners)})")

@@ -156,3 +156,13 @@ def test_bench_planning_logs_real_counts_settings_and_the_time_limit(tmp_path):
     late = [(solved, status) for t, solved, status in runs if t > limit]
     assert late, "the baseline (numerical IK, search, finishing) takes longer than 0.15 s"
     assert all(not solved and status != success for solved, status in late)
+
+
+def test_planner_settings_are_ompls_parameters():
+    from trunkplan.benchmarks.planning import ompl_planner_params
+
+    # OMPL's documented defaults
+    assert ompl_planner_params("RRT") == {"range": "0", "goal_bias": "0.05", "intermediate_states": "0"}
+    kpiece = ompl_planner_params("KPIECE1")
+    assert (kpiece["border_fraction"], kpiece["goal_bias"], kpiece["min_valid_path_fraction"]) == ("0.9", "0.05", "0.2")
+    assert ompl_planner_params("RRTstar")["rewire_factor"] == "1.1"
