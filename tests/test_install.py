@@ -6,14 +6,14 @@ trunkplan-*.whl``. The wheelhouse (tests/wheelhouse.py) holds wheels repacked fr
 distributions this test environment runs; pip resolves the wheel's declared dependencies from
 their metadata and installs those and nothing else, so a module that trunkplan imports but
 pyproject.toml does not declare is missing there and a step below fails. No network, no
-download: about 10 s for the build and the install, the rest is the commands themselves.
+download: about 15 s for the build and the install, the rest is the commands themselves (the
+quick benchmark runs beside ``scenes check``; the timing-sensitive executions run alone).
 
 Marked ``install``: ``python -m pytest -m install`` runs only these, ``-m "not install"`` skips them.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -48,19 +48,6 @@ def _setuptools_builds() -> bool:
     return int(setuptools.__version__.split(".")[0]) >= 77
 
 
-def _wheelhouse(cache_root: Path) -> Path:
-    """The wheelhouse for this environment's distributions (kept between runs while they are the same)."""
-    deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
-    dists = wheelhouse.closure(deps)
-    key = hashlib.sha256(repr(sorted((n, d.version) for n, d in dists.items())).encode()).hexdigest()[:16]
-    folder = cache_root / f"wheelhouse-{key}"
-    for old in cache_root.glob("wheelhouse-*"):
-        if old != folder:
-            shutil.rmtree(old, ignore_errors=True)
-    wheelhouse.build(deps, folder, exclude=("trunkplan",))
-    return folder
-
-
 class Installed:
     """The fresh environment, an empty working folder and an environment for its commands."""
 
@@ -81,7 +68,7 @@ class Installed:
 
 
 @pytest.fixture(scope="module")
-def installed(tmp_path_factory, request) -> Installed:
+def installed(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("install")
     src = tmp / "src" / "trunkplan"
     shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(*JUNK))  # the working tree, built outside the clone
@@ -91,17 +78,20 @@ def installed(tmp_path_factory, request) -> Installed:
     p = subprocess.run(build, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stdout + p.stderr
     (wheel,) = (tmp / "dist").glob("trunkplan-*.whl")
-    cache = request.config.cache.mkdir("trunkplan-install") if request.config.cache is not None else tmp
-    house = _wheelhouse(Path(cache))
+    deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    house = tmp / "wheelhouse"
+    wheelhouse.build(deps, house, exclude=("trunkplan",))  # about 550 MB, a few seconds: not kept
     venv = tmp / "venv"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)
     p = subprocess.run([sys.executable, "-m", "pip", "--python", str(venv / "bin" / "python"), "install", "-q",
                         "--no-index", "--find-links", str(house), "--no-compile", str(wheel)],
                        capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stdout + p.stderr
+    shutil.rmtree(house)
     work = tmp / "empty"
     work.mkdir()
-    return Installed(venv, wheel, work)
+    yield Installed(venv, wheel, work)
+    shutil.rmtree(tmp, ignore_errors=True)  # the environment is about 600 MB
 
 
 def _site_packages(inst: Installed) -> Path:
@@ -238,7 +228,7 @@ def test_serve_plans_a_shipped_scene_and_executes_it_on_the_embedded_controller(
             assert time.monotonic() < deadline, execution
             time.sleep(0.2)
             _, execution = _http("GET", f"{base}/v1/executions/{execution['id']}")
-        assert (execution["status"], execution["code"]) == ("SUCCEEDED", "OK"), execution
+        assert (execution["status"], execution["code"]) == ("SUCCEEDED", "OK"), json.dumps(execution)
         assert execution["setpoints_sent"] >= 2
     finally:
         err = _stop(proc)
