@@ -12,11 +12,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
+
+from trunkplan import locations
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("scene", help="scene file (trunkplan-scene/1)")
+    parser.add_argument("scene", help="scene file (trunkplan-scene/1) or the name of a shipped scene")
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("--sections", help="postures as JSON text")
     src.add_argument("--sections-file", help="file with postures as JSON (or a plan result)")
@@ -28,12 +29,12 @@ def run(args: argparse.Namespace) -> int:
     from trunkplan.planner.collision import TrunkChecker
     from trunkplan.planner.scene import load_scene
 
-    scene = load_scene(args.scene)
+    scene = load_scene(locations.scene_file(args.scene))
     if args.sections is not None:
         source, text = "--sections", args.sections
     else:
         source = args.sections_file
-        text = read_text(Path(args.sections_file), "postures file")
+        text = read_text(locations.user_path(args.sections_file), "postures file")
     postures = postures_from_json(parse_json(text, source), source, scene.robot.n)
     checker = TrunkChecker(scene.robot, scene.obstacles)
     results = [checker.check(p) for p in postures]  # validated by formats: finite, s, kappa >= 0, n sections

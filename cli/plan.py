@@ -10,9 +10,11 @@ import argparse
 import os
 import sys
 
+from trunkplan import locations
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("scene", help="scene file (trunkplan-scene/1)")
+    parser.add_argument("scene", help="scene file (trunkplan-scene/1) or the name of a shipped scene")
     parser.add_argument("--query", help="name of the query to plan (default: the scene's first)")
     parser.add_argument("--seed", type=int, help="random seed; the same seed gives the same plan")
     parser.add_argument("--planner", help="override the query's planner (e.g. RRTConnect, BITstar, PRM)")
@@ -33,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     from trunkplan.planner.scene import load_scene
 
     err = Console(stderr=True)
-    scene = load_scene(args.scene)
+    scene = load_scene(locations.scene_file(args.scene))
     if not scene.queries:
         raise InputError(args.scene, "queries", "the scene has no queries to plan")
     try:

@@ -12,6 +12,8 @@ import argparse
 import json
 from pathlib import Path
 
+from trunkplan import locations
+
 
 def _pair(text: str, sep: str, kind, what: str):
     parts = text.lower().split(sep)
@@ -45,7 +47,7 @@ def _tip(text: str) -> tuple[float, float, float]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("scene", type=Path, help="scene file (trunkplan-scene/1)")
+    parser.add_argument("scene", help="scene file (trunkplan-scene/1) or the name of a shipped scene")
     parser.add_argument("--out", type=Path, required=True, help="PNG file to write")
     parser.add_argument("--plan", type=Path, help="plan document JSON: overlay waypoints and the tip path")
     parser.add_argument("--posture", help="posture JSON [{s, kappa, phi}, …] (text or a file)")
@@ -84,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
     missing = require_view_extra("render")
     if missing:
         return missing
-    scene, query, plan, posture = load_inputs(args.scene, args.query, args.plan, args.posture)
+    scene_path = locations.scene_file(args.scene)
+    scene, query, plan, posture = load_inputs(scene_path, args.query, args.plan, args.posture)
 
     from trunkplan.planner.collision import TrunkChecker
     from trunkplan.viewer.render import Picture, render_figure, save_png

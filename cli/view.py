@@ -9,9 +9,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from trunkplan import locations
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("scene", type=Path, help="scene file (trunkplan-scene/1)")
+    parser.add_argument("scene", help="scene file (trunkplan-scene/1) or the name of a shipped scene")
     parser.add_argument("--plan", type=Path, help="plan result JSON (ARCHITECTURE.md §5) to play back")
     parser.add_argument("--posture", help="first posture, JSON [{s, kappa, phi}, …] (text or a file)")
     parser.add_argument("--query", help="scene query whose goal to mark first (default: the first)")
@@ -44,7 +46,8 @@ def _serve(args: argparse.Namespace, stop) -> int:
         return missing
     from trunkplan.viewer.inputs import load_inputs
 
-    scene, query, plan, posture = load_inputs(args.scene, args.query, args.plan, args.posture)  # InputError: cli
+    scene_path = locations.scene_file(args.scene)
+    scene, query, plan, posture = load_inputs(scene_path, args.query, args.plan, args.posture)  # InputError: cli
     from trunkplan.viewer.viewer import Viewer
 
     viewer = Viewer(scene, plan=plan, posture=posture, query=query.name if query else None,

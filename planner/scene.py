@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 import trimesh
+from trunkplan import locations
 from trunkplan.formats import InputError, PlanStatus, SceneRef, load_robot, robot_file, robot_from_mapping, sha256_hex
 from trunkplan.formats.common import read_yaml
 from trunkplan.formats.robot import robot_to_mapping
@@ -334,13 +335,14 @@ def scene_from_mapping(data: Any, base_dir: str | Path | None = None, source: st
     ----------
     data : mapping — the parsed YAML (or a JSON body)
     base_dir : str or Path, optional — folder that mesh paths are relative to and may not leave
-        (default: the current directory)
+        (default: the scenes folder in effect, :func:`trunkplan.locations.scenes_dir`, as for
+        an inline scene sent to the service; never the working directory)
     source : str or Path, optional — named in error messages (default ``<scene>``)
     robots_dir : str or Path, optional — where robot names are looked up; a scene's own
         ``robots/`` folder is searched first
     max_faces : int — largest mesh accepted
     """
-    base = Path(base_dir) if base_dir is not None else Path.cwd()
+    base = Path(base_dir) if base_dir is not None else locations.scenes_dir()
     if isinstance(data, Mapping) and not isinstance(data, dict):
         data = dict(data)
     model = parse_scene(data, source)
