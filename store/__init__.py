@@ -1,0 +1,106 @@
+"""Stored state: scene revisions, plans, executions, execution logs, controller leases.
+
+One interface (:class:`Store`), two backends on SQLAlchemy 2 (:class:`SqlStore`):
+
+- SQLite, the embedded default: ``<data dir>/trunkplan.sqlite3`` (the data directory is
+  :func:`trunkplan.locations.data_dir`, ``TRUNKPLAN_DATA_DIR``), WAL mode, migrated to the
+  newest schema automatically when opened;
+- PostgreSQL by URL (``TRUNKPLAN_DATABASE_URL=postgresql://user:pass@host/db``, psycopg 3),
+  for deployments and several service processes sharing one store; migrated only by
+  ``trunkplan db upgrade`` (opening an outdated schema raises :class:`SchemaOutdated`).
+
+Imports: the standard library, SQLAlchemy, Alembic, PyYAML and :mod:`trunkplan.locations`;
+the service imports this, this imports nothing of the service.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import sqlalchemy as sa
+from sqlalchemy.exc import ArgumentError
+
+from .base import (
+    INTERRUPTED,
+    Conflict,
+    ExecutionRecord,
+    InvalidInput,
+    Lease,
+    LogRow,
+    NotFound,
+    Page,
+    PlanExpired,
+    PlanRecord,
+    Retention,
+    SceneInfo,
+    SceneRevision,
+    SchemaOutdated,
+    SchemaTooNew,
+    Store,
+    StoreError,
+    canonical_json,
+    content_hash,
+)
+from .lease import LeaseKeeper
+from .sql import SqlStore
+
+URL_ENV = "TRUNKPLAN_DATABASE_URL"
+SQLITE_NAME = "trunkplan.sqlite3"
+
+__all__ = [
+    "INTERRUPTED", "Conflict", "ExecutionRecord", "InvalidInput", "Lease", "LeaseKeeper", "LogRow", "NotFound",
+    "Page", "PlanExpired", "PlanRecord", "Retention", "SceneInfo", "SceneRevision", "SchemaOutdated",
+    "SchemaTooNew", "SqlStore", "Store", "StoreError", "canonical_json", "content_hash", "open_store",
+    "resolve_url",
+]
+
+
+def database_url(text: str) -> sa.URL:
+    """A user's database URL as a SQLAlchemy URL with trunkplan's driver (psycopg 3 for PostgreSQL)."""
+    try:
+        url = sa.make_url(text.strip())
+    except ArgumentError:
+        raise InvalidInput("database_url", "expected postgresql://USER:PASSWORD@HOST:PORT/DATABASE or "
+                           "sqlite:///FILE") from None
+    backend = url.get_backend_name()
+    if backend in ("postgresql", "postgres"):
+        return url.set(drivername="postgresql+psycopg")
+    if backend == "sqlite":
+        if not url.database or url.database == ":memory:":
+            raise InvalidInput("database_url", "an SQLite store is a file: sqlite:///PATH")
+        return url.set(drivername="sqlite+pysqlite")
+    raise InvalidInput("database_url", f"unsupported database {backend!r}: expected postgresql:// or sqlite:///")
+
+
+def resolve_url(database_url_text: str | None = None, data_dir: str | os.PathLike | None = None
+                ) -> tuple[sa.URL, str]:
+    """Which database a command or the service uses, and how ``trunkplan db upgrade`` names it.
+
+    An explicit URL, else ``TRUNKPLAN_DATABASE_URL``, else the SQLite file in ``data_dir``
+    (else in :func:`trunkplan.locations.data_dir`). The data directory is created (mode 0700).
+    """
+    from trunkplan import locations
+
+    if database_url_text:
+        url = database_url(database_url_text)
+        shown = url.set(drivername=url.get_backend_name()).render_as_string(hide_password=True)
+        return url, f"trunkplan db upgrade --database-url '{shown}'"
+    env = os.environ.get(URL_ENV, "").strip()
+    if env and data_dir is None:
+        return database_url(env), f"trunkplan db upgrade   (with {URL_ENV} set as now)"
+    folder = Path(data_dir).expanduser().resolve() if data_dir is not None else locations.data_dir()
+    folder.mkdir(parents=True, exist_ok=True, mode=0o700)
+    return sa.URL.create("sqlite+pysqlite", database=str(folder / SQLITE_NAME)), \
+        f"trunkplan db upgrade --data-dir {folder}"
+
+
+def open_store(database_url: str | None = None, data_dir: str | os.PathLike | None = None, *,
+               retention: Retention | None = None, migrate: bool | None = None, **options) -> SqlStore:
+    """Open the store in effect (see :func:`resolve_url`).
+
+    ``migrate``: None = SQLite yes, PostgreSQL no (raise :class:`SchemaOutdated` instead).
+    ``options`` go to :class:`SqlStore` (``clock``, ``synchronous``, ``log_interval``).
+    """
+    url, command = resolve_url(database_url, data_dir)
+    return SqlStore(url, migrate_schema=migrate, retention=retention, upgrade_command=command, **options)
