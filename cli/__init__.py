@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("trunkplan.cli.bench", "run a benchmark against its baseline"),
     "view": ("trunkplan.cli.view", "interactive 3D viewer in the browser"),
     "render": ("trunkplan.cli.render", "static picture of a scene, posture or plan"),
+    "db": ("trunkplan.cli.db", "the store's database: schema upgrade and status"),
 }
 
 

@@ -230,7 +230,6 @@ class SqlStore(Store):
 
     def seed_scenes(self, directory=None) -> list[str]:
         import yaml
-
         from trunkplan import locations
 
         folder = Path(directory) if directory is not None else locations.scenes_dir()
@@ -450,11 +449,11 @@ class SqlStore(Store):
                 q = q.where(t.kind == kind)
             with self._read() as conn:
                 rows = conn.execute(q.order_by(t.id).limit(LOG_CHUNK)).all()
-            for r in rows:
-                yield LogRow(r.kind, r.t, r.sections, r.lengths, r.pressures, r.tracking_error, r.seq)
+            for _id, kind_, t_, seq, sections, lengths, pressures, err in rows:
+                yield LogRow(kind_, t_, sections, lengths, pressures, err, seq)
             if len(rows) < LOG_CHUNK:
                 return
-            last = rows[-1].id
+            last = rows[-1][0]
 
     # -- controller leases
     @staticmethod

@@ -9,6 +9,7 @@ in ``/usr/lib/postgresql/<version>/bin`` (the newest).
 
 from __future__ import annotations
 
+import contextlib
 import glob
 import os
 import secrets
@@ -152,11 +153,9 @@ class ThrowawayPostgres:
         if self.dir is None:
             return
         if (self.dir / "data" / "postmaster.pid").exists():
-            try:
+            with contextlib.suppress(RuntimeError, subprocess.TimeoutExpired):
                 self._run(str(self.bin / "pg_ctl"), "-D", str(self.dir / "data"), "-m", "immediate", "-w",
                           "stop", timeout=60)
-            except (RuntimeError, subprocess.TimeoutExpired):
-                pass
         self._remove()
 
     def _remove(self) -> None:

@@ -1,0 +1,80 @@
+"""``trunkplan db upgrade|status [--database-url URL | --data-dir DIR] [--json]``: the store's schema.
+
+``upgrade`` migrates the database to the newest schema revision this trunkplan knows (one
+transaction; running it again does nothing). SQLite stores are also upgraded whenever they
+are opened; a PostgreSQL store only by this command. ``status`` shows the database's
+revision and the newest one without changing anything. The database is the one the
+service would use: ``--database-url``, else ``TRUNKPLAN_DATABASE_URL``, else the SQLite
+file in ``--data-dir`` / ``TRUNKPLAN_DATA_DIR`` / the per-user data directory.
+Exit codes: 0 done (``status``: up to date), 1 the database failed or (``status``) needs an
+upgrade, 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="action", required=True, metavar="ACTION")
+    for name, help_ in (("upgrade", "migrate the database to the newest schema revision"),
+                        ("status", "show the database's schema revision and the newest one")):
+        p = sub.add_parser(name, help=help_, description=help_)
+        where = p.add_mutually_exclusive_group()
+        where.add_argument("--database-url", metavar="URL",
+                           help="postgresql://USER:PASSWORD@HOST:PORT/DB or sqlite:///FILE "
+                                "(default: $TRUNKPLAN_DATABASE_URL, else the SQLite file in the data directory)")
+        where.add_argument("--data-dir", metavar="DIR",
+                           help="the data directory whose SQLite file to use (default: $TRUNKPLAN_DATA_DIR or "
+                                "the per-user data directory)")
+        p.add_argument("--json", action="store_true", help="print one JSON document on stdout")
+
+
+def _fail(message: str, code: int) -> int:
+    print(f"trunkplan db: {message}", file=sys.stderr)
+    return code
+
+
+def run(args: argparse.Namespace) -> int:
+    import sqlalchemy as sa
+    from trunkplan import locations
+    from trunkplan.store import InvalidInput, migrate, resolve_url
+    from trunkplan.store.sql import make_engine
+
+    try:
+        data_dir = locations.user_path(args.data_dir) if args.data_dir else None
+        url, _ = resolve_url(args.database_url, data_dir)
+    except InvalidInput as exc:
+        return _fail(str(exc), 2)
+    except OSError as exc:
+        return _fail(f"--data-dir: cannot create the data directory: {exc.strerror}", 2)
+    shown = url.set(drivername=url.get_backend_name()).render_as_string(hide_password=True)
+    engine = make_engine(url, pool_size=1)
+    head = migrate.head()
+    try:
+        with engine.connect() as conn:
+            before = migrate.current(conn)
+        if before is not None and before not in migrate.revisions():
+            return _fail(f"the database {shown} has schema revision {before}, unknown to this trunkplan "
+                         f"(newest known: {head}): a newer trunkplan migrated it", 1)
+        after = before
+        if args.action == "upgrade" and before != head:
+            before, after = migrate.upgrade(engine)
+    except sa.exc.SQLAlchemyError as exc:
+        reason = str(getattr(exc, "orig", None) or exc).strip().splitlines()[0]
+        return _fail(f"{shown}: {reason}", 1)
+    finally:
+        engine.dispose()
+    doc = {"database": shown, "backend": url.get_backend_name(), "before": before, "revision": after,
+           "head": head, "up_to_date": after == head}
+    if args.json:
+        print(json.dumps(doc))
+    elif args.action == "upgrade":
+        print(f"{shown}: " + (f"already at revision {head}" if before == after else
+                             f"upgraded from {before or 'an empty database'} to revision {after}"))
+    else:
+        print(f"{shown}: revision {after or 'none (empty database)'}; newest {head}"
+              + ("" if after == head else " -- run `trunkplan db upgrade`"))
+    return 0 if after == head else 1
