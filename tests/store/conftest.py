@@ -8,17 +8,11 @@ the reason; with CI=true they fail instead.
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
 import warnings
-from pathlib import Path
 
 import pytest
-
 from trunkplan.store import open_store
 from trunkplan.store.testing import ThrowawayPostgres, unavailable_reason
-
-CHILD = Path(__file__).with_name("_store_child.py")
 
 
 @pytest.fixture(scope="session")
@@ -68,9 +62,3 @@ class Clock:
 @pytest.fixture
 def clock() -> Clock:
     return Clock()
-
-
-def child(*args: str, **kw) -> subprocess.Popen:
-    """The helper script of the process tests, as a real process."""
-    return subprocess.Popen([sys.executable, str(CHILD), *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, bufsize=1, **kw)

@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 import sqlalchemy as sa
 import yaml
-
 from trunkplan import locations
 from trunkplan.store import (
     INTERRUPTED,
@@ -353,7 +352,6 @@ def test_everything_survives_reopen(db_url):
 def test_schema_matches_the_models(store):
     from alembic.autogenerate import compare_metadata
     from alembic.runtime.migration import MigrationContext
-
     from trunkplan.store.schema import metadata
 
     with store.engine.connect() as conn:

@@ -1,0 +1,115 @@
+"""Schema versions: from an empty database, from the previous revision, and who migrates when."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+import sqlalchemy as sa
+from trunkplan.store import SchemaOutdated, SchemaTooNew, database_url, migrate, open_store
+
+
+def engine_for(url: str) -> sa.Engine:
+    return sa.create_engine(database_url(url))
+
+
+def revision_of(url: str) -> str | None:
+    eng = engine_for(url)
+    try:
+        with eng.connect() as conn:
+            return migrate.current(conn)
+    finally:
+        eng.dispose()
+
+
+def db_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "trunkplan.cli", "db", *args], capture_output=True, text=True,
+                          timeout=60)
+
+
+def test_revisions_are_a_chain():
+    revs = migrate.revisions()
+    assert revs[0] == "0001" and revs[-1] == migrate.head() and len(revs) >= 2
+
+
+def test_upgrade_from_empty_with_the_command(db_url):
+    assert revision_of(db_url) is None
+    status = db_cli("status", "--database-url", db_url, "--json")
+    assert status.returncode == 1 and json.loads(status.stdout)["revision"] is None
+    up = db_cli("upgrade", "--database-url", db_url)
+    assert up.returncode == 0, up.stderr
+    assert f"to revision {migrate.head()}" in up.stdout
+    assert revision_of(db_url) == migrate.head()
+    again = db_cli("upgrade", "--database-url", db_url, "--json")
+    assert again.returncode == 0 and json.loads(again.stdout)["before"] == migrate.head()
+    with open_store(db_url) as s:      # PostgreSQL opens without migrating: it is at head
+        s.put_scene("x", {"a": 1})
+
+
+def test_upgrade_from_the_previous_revision_keeps_data(backend, db_url):
+    eng = engine_for(db_url)
+    assert migrate.upgrade(eng, "0001") == (None, "0001")
+    with eng.begin() as conn:      # data written by the 0001 schema, in plain SQL
+        conn.execute(sa.text("INSERT INTO plans (id, created_at, status, request, result, robot_hash, scene_name) "
+                             "VALUES ('old', 1.0, 'SUCCESS', '{\"a\": 1}', '{\"status\": \"SUCCESS\"}', 'h', 'shelf')"))
+        conn.execute(sa.text("INSERT INTO executions (id, plan_id, controller, robot_hash, status, detail, "
+                             "started_at) VALUES ('e-old', 'old', 'arm', 'h', 'RUNNING', '', 2.0)"))
+        conn.execute(sa.text("INSERT INTO execution_log (execution_id, kind, t, pressures) "
+                             "VALUES ('e-old', 'setpoint', 0.5, '[1.0, 2.0]')"))
+        assert "controller_leases" not in sa.inspect(conn).get_table_names()
+    eng.dispose()
+    if backend == "postgresql":
+        with pytest.raises(SchemaOutdated) as e:
+            open_store(db_url)
+        assert "0001" in str(e.value) and "trunkplan db upgrade" in str(e.value)
+        assert revision_of(db_url) == "0001"          # refusing changed nothing
+        assert db_cli("upgrade", "--database-url", db_url).returncode == 0
+    with open_store(db_url) as s:                     # SQLite: migrated here, on opening
+        assert revision_of(db_url) == migrate.head()
+        assert s.get_plan("old").request == {"a": 1}
+        ex = s.get_execution("e-old")
+        assert ex.owner is None and ex.status == "RUNNING"
+        assert [r.pressures for r in s.read_log("e-old")] == [[1.0, 2.0]]
+        assert [p.id for p in s.list_plans(scene="shelf").items] == ["old"]
+        assert s.recover_interrupted() == ["e-old"]
+        assert s.acquire_lease("arm", "me", "http://me", 5).owner == "me"
+
+
+def test_postgresql_is_not_migrated_on_open(pg_cluster):
+    url = pg_cluster.create_database()
+    with pytest.raises(SchemaOutdated) as e:
+        open_store(url)
+    msg = str(e.value)
+    assert "no trunkplan schema" in msg and "trunkplan db upgrade --database-url" in msg
+    assert pg_cluster.password not in msg            # the password is never printed
+    assert revision_of(url) is None
+
+
+def test_sqlite_file_in_data_dir_is_migrated_on_open(tmp_path, monkeypatch):
+    monkeypatch.delenv("TRUNKPLAN_DATABASE_URL", raising=False)
+    monkeypatch.setenv("TRUNKPLAN_DATA_DIR", str(tmp_path / "data"))
+    with open_store() as s:
+        assert s.url.endswith("/data/trunkplan.sqlite3")
+    assert (tmp_path / "data" / "trunkplan.sqlite3").is_file()
+    assert revision_of(f"sqlite:///{tmp_path / 'data' / 'trunkplan.sqlite3'}") == migrate.head()
+    st = db_cli("status", "--data-dir", str(tmp_path / "data"))
+    assert st.returncode == 0 and "newest " + migrate.head() in st.stdout
+
+
+def test_newer_schema_is_refused(db_url):
+    eng = engine_for(db_url)
+    migrate.upgrade(eng)
+    with eng.begin() as conn:
+        conn.execute(sa.text("UPDATE alembic_version SET version_num = '9999'"))
+    eng.dispose()
+    with pytest.raises(SchemaTooNew):
+        open_store(db_url, migrate=True)
+    r = db_cli("upgrade", "--database-url", db_url)
+    assert r.returncode == 1 and "9999" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_bad_url_is_input_error():
+    r = db_cli("upgrade", "--database-url", "mysql://somewhere/x")
+    assert r.returncode == 2 and "database_url" in r.stderr and "Traceback" not in r.stderr
