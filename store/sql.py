@@ -19,6 +19,7 @@ import socket
 import threading
 import time
 import uuid
+from collections import OrderedDict
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -62,8 +63,8 @@ MAX_LIMIT = 1000
 LOG_CHUNK = 5000
 
 
-def _dumps(value: Any) -> str:
-    return json.dumps(value, separators=(",", ":"), allow_nan=False)
+# one encoder for every JSON column (json.dumps with options would build one per call)
+_dumps = json.JSONEncoder(separators=(",", ":"), allow_nan=False).encode
 
 
 def _pid_alive(pid: int) -> bool:
@@ -136,6 +137,11 @@ class SqlStore(Store):
         self._writer: LogWriter | None = None
         self._writer_lock = threading.Lock()
         self._last_sweep = float("-inf")
+        # plans are immutable once stored: the documents of recent ones are kept decoded here
+        # (a lookup still asks the database whether the plan expired)
+        self._recent: OrderedDict[str, PlanRecord] = OrderedDict()
+        self._recent_lock = threading.Lock()
+        self.recent_size = 256
         try:
             self._check_schema(self.backend == "sqlite" if migrate_schema is None else migrate_schema,
                                upgrade_command)
@@ -284,12 +290,24 @@ class SqlStore(Store):
             if isinstance(exc.orig, ValueError | TypeError):
                 raise InvalidInput("result", f"not representable as JSON ({exc.orig})") from None
             raise
+        self._remember(rec)
         self._maybe_sweep()
         return rec
 
+    def _remember(self, rec: PlanRecord) -> None:
+        with self._recent_lock:
+            self._recent[rec.id] = rec
+            self._recent.move_to_end(rec.id)
+            while len(self._recent) > self.recent_size:
+                self._recent.popitem(last=False)
+
     def get_plan(self, plan_id: str) -> PlanRecord:
+        """The plan (treat its request/result as read-only: recent ones are shared)."""
+        with self._recent_lock:
+            known = self._recent.get(plan_id)
+        cols = [plans.c.created_at, plans.c.expired_at] if known is not None else [plans]
         with self._read() as conn:
-            row = conn.execute(sa.select(plans).where(plans.c.id == plan_id)).first()
+            row = conn.execute(sa.select(*cols).where(plans.c.id == plan_id)).first()
             if row is None:
                 raise NotFound("plan", plan_id, field="plan_id")
             if row.expired_at is not None:
@@ -299,7 +317,11 @@ class SqlStore(Store):
                 used = conn.execute(sa.select(executions.c.id).where(executions.c.plan_id == plan_id).limit(1)).first()
                 if used is None:
                     raise PlanExpired(plan_id, row.created_at + age)
-        return self._plan(row)
+        if known is not None:
+            return known
+        rec = self._plan(row)
+        self._remember(rec)
+        return rec
 
     def _page(self, conn, q, table, time_col: str, limit: int, cursor: str | None, make) -> Page:
         tc, ic = table.c[time_col], table.c.id

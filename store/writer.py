@@ -32,10 +32,9 @@ def _floats(values) -> list[float | None] | None:
         return None
     if hasattr(values, "tolist"):
         values = values.tolist()
-    out = []
-    for v in values:
-        f = float(v)
-        out.append(f if math.isfinite(f) else None)
+    out = [float(v) for v in values]
+    if not all(map(math.isfinite, out)):
+        out = [v if math.isfinite(v) else None for v in out]
     return out
 
 
