@@ -203,7 +203,8 @@ def main(argv=None) -> int:
                     added[name] = float(np.median(t)) - base_p50
                     report.row(case=f"per plan: {name}", p50_ms=float(np.median(t)) * 1e3,
                                p99_ms=float(np.percentile(t, 99)) * 1e3, added_p50_ms=added[name] * 1e3,
-                               cpu_ms=cpu * 1e3, write_p50_ms=float(np.median(w)) * 1e3, read_p50_ms=float(np.median(r)) * 1e3,
+                               cpu_ms=cpu * 1e3, write_p50_ms=float(np.median(w)) * 1e3,
+                               read_p50_ms=float(np.median(r)) * 1e3,
                                cold_read_p50_ms=float(np.median(rc)) * 1e3)
                     prog.advance(task)
                     thr = log_throughput(store, n_rows)
