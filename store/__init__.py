@@ -51,8 +51,8 @@ SQLITE_NAME = "trunkplan.sqlite3"
 __all__ = [
     "INTERRUPTED", "Conflict", "ExecutionRecord", "InvalidInput", "Lease", "LeaseKeeper", "LogRow", "NotFound",
     "Page", "PlanExpired", "PlanRecord", "Retention", "SceneInfo", "SceneRevision", "SchemaOutdated",
-    "SchemaTooNew", "SqlStore", "Store", "StoreError", "canonical_json", "content_hash", "open_store",
-    "resolve_url",
+    "SchemaTooNew", "SqlStore", "Store", "StoreError", "canonical_json", "content_hash", "database_url",
+    "open_store", "resolve_url",
 ]
 
 

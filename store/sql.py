@@ -97,6 +97,9 @@ def _limit(limit: int) -> int:
 
 
 def make_engine(url: sa.URL, synchronous: str = "NORMAL", pool_size: int = 5) -> sa.Engine:
+    synchronous = str(synchronous).upper()
+    if synchronous not in ("NORMAL", "FULL", "EXTRA"):
+        raise InvalidInput("synchronous", f"expected NORMAL, FULL or EXTRA, got {synchronous!r}")
     if url.get_backend_name() == "sqlite":
         engine = sa.create_engine(url, json_serializer=_dumps, pool_size=pool_size,
                                   connect_args={"check_same_thread": False, "timeout": 30})
