@@ -203,6 +203,52 @@ def run_benchmark(settings: Settings, progress=None) -> list[Cell]:
     return all_cells
 
 
+_SCENES: dict[str, object] = {}
+
+
+def _run_spec(scene_file: str, query: str, method: str, planner: str, tl: float, seed: int) -> Run:
+    """One run named by file and query, in any process (a Ray task): each process loads a scene once."""
+    from trunkplan.planner.scene import load_scene
+
+    scene = _SCENES.get(scene_file)
+    if scene is None:
+        scene = _SCENES[scene_file] = load_scene(Path(scene_file))
+    fn = _ours if method == "redundancy" else _baseline
+    return fn(scene, scene.query(query), planner, tl, seed)
+
+
+def run_benchmark_ray(settings: Settings, address: str | None, progress=None) -> list[Cell]:
+    """:func:`run_benchmark` with every run a Ray task (``trunkplan.cluster.sweep``): the same cells,
+    runs and OMPL logs for the same seeds; only the times differ."""
+    from trunkplan.cluster.sweep import fan_out
+
+    settings.out.mkdir(parents=True, exist_ok=True)
+    groups, specs, owners = [], [], []
+    for scene, q in _queries(settings):
+        cells = []
+        for planner in settings.planners:
+            methods = ["redundancy"]
+            if settings.baseline and q.mode in ("goal", "self_motion"):
+                methods.append("baseline-3nD")
+            for method in methods:
+                cell = Cell(scene.name, q.name, q.mode, scene.robot.name, planner, method)
+                n_runs = settings.runs if method == "redundancy" else (settings.baseline_runs or settings.runs)
+                for i in range(n_runs):
+                    specs.append((str(scene.path), q.name, method, planner, settings.time_limit, settings.seed + i))
+                    owners.append(cell)
+                cells.append(cell)
+        groups.append((scene, q, cells))
+    t0 = time.perf_counter()
+    runs = fan_out(_run_spec, specs, address=address,
+                   progress=(lambda done, total: progress(f"ray: run {done}/{total}")) if progress else None)
+    for cell, run in zip(owners, runs, strict=True):
+        cell.runs.append(run)
+    total = time.perf_counter() - t0
+    for scene, q, cells in groups:
+        write_ompl_log(settings.out / f"{scene.name}.{q.name}.log", f"{scene.name}.{q.name}", cells, settings, total)
+    return [c for _, _, cells in groups for c in cells]
+
+
 def _table(summaries: list[dict]) -> str:
     head = (
         f"{'query':34s} {'mode':11s} {'planner':10s} {'method':12s} {'succ':>5s} {'<=1s':>5s} "
@@ -242,6 +288,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--only", default="", help="comma-separated substrings of scene.query names to run")
     p.add_argument("--no-baseline", action="store_true")
     p.add_argument("--json", action="store_true", help="print only the JSON summary on stdout")
+    p.add_argument("--ray", metavar="ADDRESS", help="run every run as a Ray task on this cluster (auto, HOST:PORT, "
+                   "ray://HOST:PORT); needs the [ray] extra")
     args = p.parse_args(argv)
     from trunkplan.planner.registry import planner_spec
 
@@ -267,7 +315,10 @@ def main(argv: list[str] | None = None) -> int:
 
     err = Console(stderr=True)
     with err.status("benchmarking") as status:
-        cells = run_benchmark(settings, progress=lambda msg: status.update(msg))
+        if args.ray:
+            cells = run_benchmark_ray(settings, args.ray, progress=lambda msg: status.update(msg))
+        else:
+            cells = run_benchmark(settings, progress=lambda msg: status.update(msg))
     summaries = [c.summary() for c in cells]
     doc = {
         "settings": {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(settings).items()},

@@ -1,0 +1,55 @@
+"""The Ray planner backend behind the local pool's interface (``serve --planner ray``).
+
+:class:`RayPlanPool` has :class:`~trunkplan.service.jobs.PlanPool`'s surface — ``start()``,
+``shutdown()``, ``pending``, ``workers``, ``capacity``, ``retry_after`` and
+``await submit(run_plan, *args, timeout=...)`` — so the service switches backends at one place
+(the lifespan in app.py); the cluster's errors become the service's problems:
+full queue → 503 SERVER_BUSY with Retry-After, past the time bound → 504 TIMED_OUT,
+actor or node lost twice / no actor in time → 503 PLANNER_UNAVAILABLE with Retry-After.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from trunkplan.cluster import pool as cluster_pool
+
+from .errors import Problem
+from .jobs import run_plan
+
+
+class RayPlanPool:
+    """Plans on Ray actors (see :mod:`trunkplan.cluster.pool`), with the local pool's interface."""
+
+    def __init__(self, address: str | None = "auto", queue: int = 8, retry_after_s: int = 2,
+                 actors: int | None = None, checkers: int = 8, grace_s: float = 10.0):
+        self.backend = cluster_pool.RayPlanPool(address=address, actors=actors, queue=queue,
+                                                retry_after_s=retry_after_s, checkers=checkers, grace_s=grace_s)
+        self.retry_after = retry_after_s
+
+    def start(self) -> None:
+        self.backend.start()
+
+    def shutdown(self) -> None:
+        self.backend.shutdown()
+
+    @property
+    def pending(self) -> int:
+        return self.backend.pending
+
+    @property
+    def workers(self) -> int:
+        return self.backend.workers
+
+    @property
+    def capacity(self) -> int:
+        return self.backend.capacity
+
+    async def submit(self, fn, *args, timeout: float) -> Any:
+        if fn is not run_plan:
+            raise TypeError("the Ray planner pool runs trunkplan.service.jobs.run_plan jobs only")
+        try:
+            return await self.backend.run(cluster_pool.plan_job(*args), timeout=timeout)
+        except cluster_pool.ClusterError as exc:
+            headers = {"Retry-After": str(exc.retry_after)} if exc.retry_after is not None else None
+            raise Problem(exc.status, exc.code, str(exc), headers=headers) from None
