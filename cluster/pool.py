@@ -7,7 +7,10 @@
     pool.shutdown()
 
 A *job* is the mapping :func:`plan_job` builds from the arguments the service passes to its
-local pool's worker (``run_plan(ref, query_doc, query_name, overrides, seed, attempts, objective)``).
+local pool's worker (``run_plan(ref, query_doc, query_name, overrides, seed, attempts, objective)``):
+``{"scene": ref, "query": doc | None, "query_name": str | None, "overrides": {...}, "seed", "attempts",
+"objective"}``, plus an optional ``"time_limit"``: the per-attempt limit the pool enforces (default:
+``overrides["time_limit"]``, else ``default_time_limit``).
 
 Behaviour
   * **Warm actors, routed by scene.** ``actors`` long-lived :class:`~trunkplan.cluster.replica.PlannerReplica`
@@ -156,11 +159,12 @@ class RayPlanPool:
     def __init__(self, address: str | None = "auto", actors: int | None = None, queue: int = 8,
                  retry_after_s: int = 2, checkers: int = 8, grace_s: float = 10.0, num_cpus: float = 1.0,
                  max_wait_s: float = 60.0, start_timeout_s: float = 120.0, namespace: str = "trunkplan",
-                 init_kwargs: dict | None = None):
+                 default_time_limit: float = 30.0, init_kwargs: dict | None = None):
         self.address, self.n_actors, self.queue_size = address, actors, queue
         self.retry_after, self.checkers, self.grace_s = retry_after_s, checkers, grace_s
         self.num_cpus, self.max_wait_s, self.start_timeout_s = num_cpus, max_wait_s, start_timeout_s
         self.namespace, self.init_kwargs = namespace, dict(init_kwargs or {})
+        self.default_time_limit = default_time_limit
         self._slots: list[_Slot] = []
         self._queue: deque[_Job] = deque()
         self._events: queue_mod.SimpleQueue = queue_mod.SimpleQueue()
@@ -221,7 +225,7 @@ class RayPlanPool:
         """Queue a plan; the future resolves to the result document or fails with a :class:`ClusterError`."""
         if not self._running:
             raise ClusterError("the Ray planner pool is not running", retry_after=self.retry_after)
-        tl = float(job.get("overrides", {}).get("time_limit") or job.get("time_limit") or 1.0)
+        tl = float(job.get("time_limit") or (job.get("overrides") or {}).get("time_limit") or self.default_time_limit)
         bound = tl * max(1, int(job.get("attempts") or 1)) + self.grace_s
         key = scene_hash(job["scene"])
         now = time.monotonic()

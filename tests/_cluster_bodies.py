@@ -65,7 +65,7 @@ def routing() -> dict:
     """Sequential plans over two scenes: a scene goes to its home actor, its checker is built once."""
     from trunkplan.cluster.pool import plan_job, rendezvous_order, scene_hash
 
-    pool = _pool(actors=2, queue=4, checkers=1)
+    pool = _pool(actors=2, queue=4)
     try:
         seq = [("error-cases", "start-in-collision"), ("fig1-hold-tip", "hold-tip-bend-section-2")] * 3
         for s, q in seq:
@@ -170,19 +170,20 @@ def _kill_running(pool, exclude=None, timeout: float = 30.0) -> dict:
 
 
 def time_bound() -> dict:
-    """A plan past time_limit + grace is abandoned and its actor replaced.
+    """A plan past its declared time limit + grace is abandoned and its actor replaced.
 
-    RRTstar optimizes until its time limit and then simplifies, so with no grace the plan always
-    runs past the bound.
+    The job declares a 1 s limit to the pool while its planner (RRTstar, which optimizes for its
+    whole limit) is given 5 s: a worker that overruns its bound, by construction.
     """
     from trunkplan.cluster.pool import PlanTimedOut, plan_job
 
-    pool = _pool(actors=1, queue=2, grace_s=0.0)
+    pool = _pool(actors=1, queue=2, grace_s=0.5)
     out: dict = {}
     try:
         pid0 = pool.actor_info()[0]["pid"]
-        job = plan_job(*job_args("narrow-window", "window-posture", time_limit=2.0, seed=1))
+        job = plan_job(*job_args("fig1-hold-tip", "hold-tip-bend-section-2", time_limit=5.0, seed=1))
         job["overrides"]["planner"] = "RRTstar"
+        job["time_limit"] = 1.0
         t0 = time.monotonic()
         try:
             pool.submit(job).result(60)

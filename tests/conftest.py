@@ -9,3 +9,29 @@ settings.load_profile("ci")
 @pytest.fixture
 def rng():
     return np.random.default_rng(20261212)
+
+
+@pytest.fixture(scope="session")
+def ray_cluster():
+    """A Ray head and one worker node (1 CPU each, token auth) in a private network namespace.
+
+    Test code reaches it with ``ray_cluster.call("_cluster_bodies:NAME", {...})``. Needs root
+    (CI runs as root) and Ray (the [ray] extra): without them the cluster tests skip, loudly.
+    """
+    import os
+    import shutil
+    from pathlib import Path
+
+    pytest.importorskip("ray", reason="the [ray] extra is not installed: cluster tests SKIPPED")
+    if os.geteuid() != 0 or shutil.which("unshare") is None:
+        pytest.skip("cluster tests need root and unshare (a private network namespace): SKIPPED")
+    from trunkplan.cluster.local import LocalCluster
+
+    tests = str(Path(__file__).parent)
+    cluster = LocalCluster(workers=1, num_cpus=1, object_store_mb=100,
+                           extra_env={"PYTHONPATH": os.pathsep.join([tests, os.environ.get("PYTHONPATH", "")])})
+    cluster.start()
+    try:
+        yield cluster
+    finally:
+        cluster.stop()
