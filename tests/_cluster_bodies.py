@@ -205,7 +205,8 @@ def sweep_local_and_ray(out: str) -> dict:
 
     from trunkplan.benchmarks.planning import Settings, run_benchmark, run_benchmark_ray
 
-    base = Settings(planners=("RRTConnect", "KPIECE1"), runs=3, baseline_runs=1, time_limit=1.0, seed=1,
+    # a generous limit: these planners stop at their first solution, so the limit only guards a loaded machine
+    base = Settings(planners=("RRTConnect", "KPIECE1"), runs=3, baseline_runs=1, time_limit=10.0, seed=1,
                     only=("fig1-hold-tip.reach-past-the-ball",))
     t0 = time.perf_counter()
     local = run_benchmark(dataclasses.replace(base, out=Path(out) / "local"))

@@ -1,0 +1,62 @@
+"""Planning-benchmark sweeps as Ray tasks: the same per-run records and OMPL logs as a local run."""
+
+from __future__ import annotations
+
+import pytest
+
+pytestmark = pytest.mark.slow
+
+
+def _without_time(cells):
+    return [{**c, "runs": [{k: v for k, v in r.items() if k != "time"} for r in c["runs"]]} for c in cells]
+
+
+def _log_body(path):
+    """An OMPL log without its time-dependent lines and the time column."""
+    keep = []
+    for line in path.read_text().splitlines():
+        if line.startswith(("Starting at", "Running on")) or "seconds spent" in line:
+            continue
+        if line.endswith("; "):
+            line = "; ".join(line.split("; ")[1:])  # drop the time column
+        keep.append(line)
+    return keep
+
+
+def test_sweep_on_ray_has_the_local_records(ray_cluster, tmp_path):
+    r = ray_cluster.call("_cluster_bodies:sweep_local_and_ray", {"out": str(tmp_path)}, timeout=300)
+    local, remote = r["local"], r["ray"]
+    assert [(c["planner"], c["method"], len(c["runs"])) for c in local] == [
+        ("RRTConnect", "redundancy", 3), ("RRTConnect", "baseline-3nD", 1),
+        ("KPIECE1", "redundancy", 3), ("KPIECE1", "baseline-3nD", 1)]
+    ours = [i for i, c in enumerate(local) if c["method"] == "redundancy"]
+    # the redundancy planner's runs: status, length, clearance, tip error bit for bit
+    assert [_without_time(remote)[i] for i in ours] == [_without_time(local)[i] for i in ours]
+    # the 3n-D baseline repeats a seed only within one process history (its OMPL RNG seeding depends on
+    # what ran before in the process), so across processes only its statuses are compared
+    assert [[r["status"] for r in c["runs"]] for c in remote] == [[r["status"] for r in c["runs"]] for c in local]
+    assert all(run["time"] > 0 for c in remote for run in c["runs"])
+    assert any(run["status"] == "SUCCESS" for c in local for run in c["runs"])
+    assert r["progress"][-1] == "ray: run 8/8" and len(r["progress"]) == 8
+    name = "fig1-hold-tip.reach-past-the-ball.log"
+    local_log, ray_log = _blocks(tmp_path / "local" / name), _blocks(tmp_path / "ray" / name)
+    assert local_log.keys() == ray_log.keys() == {"header", "redundancy_RRTConnect", "baseline-3nD_RRTConnect",
+                                                  "redundancy_KPIECE1", "baseline-3nD_KPIECE1"}
+    assert local_log["header"] == ray_log["header"]
+    assert local_log["redundancy_RRTConnect"] == ray_log["redundancy_RRTConnect"]
+    assert local_log["redundancy_KPIECE1"] == ray_log["redundancy_KPIECE1"]
+
+
+def _blocks(path) -> dict[str, list[str]]:
+    """The log's header and each planner's block (its properties and runs, times dropped)."""
+    lines = _log_body(path)
+    first = next(k for k in range(len(lines) - 1) if lines[k + 1] == "0 common properties")
+    out, name = {"header": lines[:first]}, None
+    for line in lines[first:]:
+        if name is None:
+            name, out[line] = line, []
+        elif line == ".":
+            name = None
+        else:
+            out[name].append(line)
+    return out

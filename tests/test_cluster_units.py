@@ -1,0 +1,83 @@
+"""Pieces of the Ray backend that need no cluster: routing order, job mapping, the per-actor scene LRU."""
+
+from __future__ import annotations
+
+import inspect
+from pathlib import Path
+
+import numpy as np
+import pytest
+from trunkplan import locations
+from trunkplan.cluster.pool import plan_job, rendezvous_order, scene_hash
+from trunkplan.cluster.replica import SceneCache, execute
+from trunkplan.service.jobs import run_plan
+
+
+def _ref(name: str) -> dict:
+    scenes = locations.scenes_dir()
+    return {"kind": "file", "path": str(scenes / f"{name}.yaml"), "robots_dir": str(locations.robots_dir(scenes))}
+
+
+def test_rendezvous_order_is_a_stable_permutation_and_moves_few_keys():
+    keys = [f"scene-{i}" for i in range(400)]
+    for k in keys[:20]:
+        assert sorted(rendezvous_order(k, 5)) == list(range(5))
+        assert rendezvous_order(k, 5) == rendezvous_order(k, 5)
+    homes4 = [rendezvous_order(k, 4)[0] for k in keys]
+    homes5 = [rendezvous_order(k, 5)[0] for k in keys]
+    moved = sum(a != b for a, b in zip(homes4, homes5, strict=True))
+    assert moved == sum(h == 4 for h in homes5)  # adding an actor moves only the keys it now wins
+    assert 40 < moved < 130  # about a fifth
+    assert min(np.bincount(homes5, minlength=5)) > 40  # spread
+
+
+def test_plan_job_takes_run_plan_arguments():
+    params = list(inspect.signature(run_plan).parameters)
+    assert list(inspect.signature(plan_job).parameters) == ["ref", *params[1:]]
+    job = plan_job(_ref("error-cases"), None, "unreachable-tip", {"time_limit": 1.0}, 3, 1, None)
+    assert job["query_name"] == "unreachable-tip" and job["overrides"] == {"time_limit": 1.0} and job["seed"] == 3
+
+
+def test_scene_hash_is_the_file_content_hash(tmp_path):
+    import hashlib
+    import shutil
+
+    ref = _ref("error-cases")
+    assert scene_hash(ref) == hashlib.sha256(Path(ref["path"]).read_bytes()).hexdigest()
+    copy = tmp_path / "copy.yaml"
+    shutil.copy(ref["path"], copy)
+    assert scene_hash({**ref, "path": str(copy)}) == scene_hash(ref)
+    assert scene_hash({"kind": "inline", "digest": "abc", "data": {}}) == "abc"
+    assert scene_hash({**ref, "hash": "rev-7"}) == "rev-7"
+
+
+def test_scene_cache_is_lru_bounded_and_execute_matches_run_plan():
+    cache = SceneCache(size=1)
+    a, b = _ref("error-cases"), _ref("fig1-hold-tip")
+    cache.get(a)
+    cache.get(a)
+    assert (cache.built, cache.hits) == (1, 1)
+    cache.get(b)
+    cache.get(a)  # a was dropped for b
+    assert (cache.built, cache.hits) == (3, 1) and len(cache.scene_keys()) == 1
+    args = (a, None, "start-in-collision", {"planner": "RRTConnect", "time_limit": 1.0}, None, 1, None)
+    ours, theirs = execute(plan_job(*args), cache), run_plan(*args)
+    assert ours["status"] == theirs["status"] == "START_STATE_IN_COLLISION"
+    assert ours["detail"] == theirs["detail"]
+
+
+def test_fan_out_without_ray_says_how_to_install(monkeypatch):
+    import builtins
+
+    from trunkplan.cluster import sweep
+
+    real = builtins.__import__
+
+    def no_ray(name, *args, **kw):
+        if name == "ray":
+            raise ImportError("no ray")
+        return real(name, *args, **kw)
+
+    monkeypatch.setattr(builtins, "__import__", no_ray)
+    with pytest.raises(RuntimeError, match=r"pip install 'trunkplan\[ray\]'"):
+        sweep.connect("auto")
