@@ -59,12 +59,11 @@ def body(plans: int = 40, throughput_plans: int = 8, sweep_tasks: int = 200, ser
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
+    import ray
     from trunkplan.cluster import local
     from trunkplan.cluster.pool import RayPlanPool, plan_job
     from trunkplan.cluster.sweep import fan_out
     from trunkplan.service.jobs import _warm, run_plan
-
-    import ray
 
     out: dict = {}
     # ---- per-plan overhead, sequential, the same job

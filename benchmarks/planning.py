@@ -305,18 +305,22 @@ def run_benchmark(settings: Settings, progress=None) -> list[Cell]:
                     if progress:
                         progress(f"{scene.name}.{q.name} {planner} {method} run {i + 1}/{n_runs}")
                 cells.append(cell)
-        total = time.perf_counter() - t0
-        experiment = f"{scene.name}.{q.name}"
-        clearance = bool(scene.obstacles)
-        if len({len(c.runs) for c in cells}) == 1:
-            write_ompl_log(settings.out / f"{experiment}.log", experiment, cells, settings, total, clearance)
-        else:  # one run count a log: the baseline apart
-            for method in dict.fromkeys(c.method for c in cells):
-                name = experiment if method == "redundancy" else f"{experiment}.{method}"
-                write_ompl_log(settings.out / f"{name}.log", name, [c for c in cells if c.method == method],
-                               settings, total, clearance)
+        _write_logs(settings, scene, q, cells, time.perf_counter() - t0)
         all_cells += cells
     return all_cells
+
+
+def _write_logs(settings: Settings, scene, q, cells: list[Cell], total: float) -> None:
+    """One OMPL log a query, or one a method when their run counts differ (the baseline apart)."""
+    experiment = f"{scene.name}.{q.name}"
+    clearance = bool(scene.obstacles)
+    if len({len(c.runs) for c in cells}) == 1:
+        write_ompl_log(settings.out / f"{experiment}.log", experiment, cells, settings, total, clearance)
+        return
+    for method in dict.fromkeys(c.method for c in cells):
+        name = experiment if method == "redundancy" else f"{experiment}.{method}"
+        write_ompl_log(settings.out / f"{name}.log", name, [c for c in cells if c.method == method],
+                       settings, total, clearance)
 
 
 _SCENES: dict[str, object] = {}
@@ -338,9 +342,10 @@ def run_benchmark_ray(settings: Settings, address: str | None, progress=None) ->
     runs and OMPL logs for the same seeds; only the times differ."""
     from trunkplan.cluster.sweep import fan_out
 
+    work = queries(settings)  # NoWork when there is none, as locally
     settings.out.mkdir(parents=True, exist_ok=True)
     groups, specs, owners = [], [], []
-    for scene, q in _queries(settings):
+    for scene, q in work:
         cells = []
         for planner in settings.planners:
             methods = ["redundancy"]
@@ -361,7 +366,7 @@ def run_benchmark_ray(settings: Settings, address: str | None, progress=None) ->
         cell.runs.append(run)
     total = time.perf_counter() - t0
     for scene, q, cells in groups:
-        write_ompl_log(settings.out / f"{scene.name}.{q.name}.log", f"{scene.name}.{q.name}", cells, settings, total)
+        _write_logs(settings, scene, q, cells, total)
     return [c for _, _, cells in groups for c in cells]
 
 

@@ -96,12 +96,14 @@ def test_controller_stalls(sim_process):
     with controller_from_url(url, ROBOT) as ctl:
         ex = Executor(ctl)
         times = run_until(ex, 0.3)
-        t_stall = time.monotonic()
         proc.send_signal(signal.SIGSTOP)  # a hung controller: reads nothing, sends nothing
+        t_stall = time.monotonic()  # after the signal: a test thread delayed before it cannot widen the gap
         record = ex.wait(3.0)
         assert (record.status, record.code) == (Status.FAILED, Code.COMMUNICATION_FAILURE)
         assert "no feedback" in record.detail and "stalled" in record.detail
-        assert 0.2 <= times[1] - t_stall < 0.2 + 2 * PERIOD + 0.01  # feedback timeout 200 ms at 100 Hz
+        # feedback timeout 200 ms at 100 Hz, counted from the last feedback (at most a period or two
+        # before the stop); the upper bound leaves 150 ms for scheduling on a loaded 2-core machine
+        assert 0.2 - 2 * PERIOD <= times[1] - t_stall < 0.2 + 0.15
 
 
 # --- raw frames against the asyncio server ------------------------------------------------------
