@@ -6,7 +6,7 @@ import argparse
 import importlib
 import importlib.util
 
-NAMES = ("kinematics", "collision", "planning", "streaming", "service")
+NAMES = ("kinematics", "collision", "planning", "streaming", "service", "direction", "pointcloud")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
