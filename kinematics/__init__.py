@@ -22,6 +22,14 @@ from .batch import (
     solve_many,
     tips_from_sections,
 )
+from .direction import (
+    DirectionSolutions,
+    DirectionUnreachable,
+    OrientationGoalError,
+    check_direction_goal,
+    closest_angle,
+    solve_direction,
+)
 from .endpoints import (
     Redundancy,
     chain_endpoints_from_redundancy,
@@ -79,4 +87,11 @@ __all__ = [
     "tip_from_section",
     "tips_from_sections",
     "UnreachableError",
+    # tip direction goals (direction.py)
+    "check_direction_goal",
+    "closest_angle",
+    "DirectionSolutions",
+    "DirectionUnreachable",
+    "OrientationGoalError",
+    "solve_direction",
 ]

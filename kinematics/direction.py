@@ -91,7 +91,7 @@ CONE_ROUNDS = 4
 #: Postures of random redundancy sampled to estimate the closest reachable angle [-], and the
 #: bisection steps that then narrow it along the great circle towards the direction [-].
 CLOSEST_SAMPLES = 4096
-NARROW_STEPS = 8
+NARROW_STEPS = 10
 
 
 class DirectionUnreachable(UnreachableError):
@@ -481,9 +481,10 @@ def solve_direction(
             dirs, samples, parents = d[None, :], SAMPLES, elites
         else:
             dirs, samples, parents = _cone(d, tol_a, CONE_DIRECTIONS, rng), max(2, SAMPLES // CONE_DIRECTIONS), None
+        coarse = COARSE
         if robot.n == 2:  # nothing to sample before the pair: the family is the ω circle alone
-            samples = 1
-        *hit, elites = _search(robot, lim, p, dirs, rng, samples, COARSE, FINE, parents, SPREAD)
+            samples, coarse = 1, COARSE * SAMPLES
+        *hit, elites = _search(robot, lim, p, dirs, rng, samples, coarse, FINE, parents, SPREAD)
         if len(hit[0]):
             parts.append((*hit[1:], dirs[hit[0]]))
             found += len(hit[0])
@@ -625,12 +626,19 @@ def _closest(robot: Robot, p, d, rng):
     e = best_dir - (best_dir @ d) * d
     if np.linalg.norm(e) > 1e-12 and n >= 2:
         e = e / np.linalg.norm(e)
+        samples, coarse = (1, COARSE * SAMPLES) if n == 2 else (2 * SAMPLES, COARSE)
+        parents = None
         for _ in range(NARROW_STEPS):
             mid = 0.5 * (lo_a + hi_a)
             trial = math.cos(mid) * d + math.sin(mid) * e
-            hit = _search(robot, lim, p, trial[None, :], rng, 1 if n == 2 else 2 * SAMPLES, COARSE, FINE)
+            for _attempt in range(2):  # near the boundary hits are rare: a second, guided try
+                hit = _search(robot, lim, p, trial[None, :], rng, samples, coarse, FINE, parents, SPREAD)
+                parents = hit[-1]  # the best margins so far guide the next samples
+                if len(hit[0]):
+                    break
             if len(hit[0]):
                 hi_a, found_dir, found = mid, trial, hit
+                parents = (hit[1], hit[2], hit[3])
             else:
                 lo_a = mid
     return float(hi_a), found_dir, found
