@@ -15,6 +15,10 @@ Two ways in:
 Both use the same capsule model (:mod:`planner.tube`) and agree exactly (tests check it).
 fcl results accumulate, so every query gets fresh request/result objects.
 
+Point clouds arrive as octree chunks (shape ``octree``, :mod:`planner.pointcloud`): fcl
+collides and measures capsules against them directly; their contact depth stands in for a
+signed distance, as for meshes.
+
 Watertight meshes are solids: fcl only tests their surface, but the tube is connected, so a
 posture that touches no surface is either wholly outside or wholly inside; which one is fixed
 by whether the trunk's base lies inside the mesh, decided once per scene.
@@ -72,6 +76,8 @@ class CheckResult:
 
 
 def _geometry(ob: Obstacle):
+    if ob.shape == "octree":  # a point-cloud chunk (planner.pointcloud): its fcl OcTree is built already
+        return ob.geometry
     if ob.shape == "box":
         return fcl.Box(*ob.dims)
     if ob.shape == "sphere":
@@ -91,6 +97,9 @@ def _geometry(ob: Obstacle):
 
 def _aabb(ob: Obstacle) -> tuple[np.ndarray, np.ndarray]:
     """World AABB of an obstacle (exact for primitives)."""
+    if ob.shape == "octree":
+        lo, hi = ob.aabb()
+        return lo - AABB_PAD, hi + AABB_PAD
     R = ob.rotation
     if ob.shape == "mesh":
         v = ob.mesh.vertices @ R.T + ob.position
@@ -108,6 +117,8 @@ def _aabb(ob: Obstacle) -> tuple[np.ndarray, np.ndarray]:
 
 def _bounding_radius(ob: Obstacle) -> float:
     """Radius of a sphere about the obstacle's position that contains it [m]."""
+    if ob.shape == "octree":
+        return ob.bounding_radius() + AABB_PAD
     if ob.shape == "box":
         return 0.5 * math.sqrt(sum(v * v for v in ob.dims)) + AABB_PAD
     if ob.shape == "sphere":
@@ -175,8 +186,12 @@ class TrunkChecker:
         self._ob_obj = [fcl.CollisionObject(g, fcl.Transform(o.rotation, o.position))
                         for g, o in zip(self._ob_geom, self.obstacles, strict=True)]
         self._ob_manager = fcl.DynamicAABBTreeCollisionManager()
-        if self._ob_obj:
-            self._ob_manager.registerObjects(self._ob_obj)
+        # octree chunks stay out of the manager: its traversal calls back once per touching octree
+        # cell (~1600 Python callbacks a posture on a scan); they are tested pair by pair instead
+        self._octree = np.array([o.shape == "octree" for o in self.obstacles], dtype=bool)
+        managed = [obj for obj, is_oct in zip(self._ob_obj, self._octree, strict=True) if not is_oct]
+        if managed:
+            self._ob_manager.registerObjects(managed)
         self._ob_manager.setup()
         boxes = [_aabb(o) for o in self.obstacles]
         N = len(boxes)
@@ -348,7 +363,7 @@ class TrunkChecker:
             return None
         return (a[1], b[1]) if a[0] == "capsule" else (b[1], a[1])
 
-    def _contacts(self) -> list[tuple[int, int, float]]:
+    def _contacts(self, caps: Capsules) -> list[tuple[int, int, float]]:
         """Every non-exempt (capsule, obstacle, depth) contact of the current trunk pose.
 
         The trunk manager traverses first, so fcl hands the capsule as o1: fcl's box-capsule
@@ -368,6 +383,18 @@ class TrunkChecker:
             return False
 
         self._trunk_manager.collide(self._ob_manager, None, callback)
+        if self._octree.any():
+            cand = _kernels.obstacle_candidates(caps.start, caps.end, caps.radius, self._ob_lo, self._ob_hi,
+                                                self._ob_centre, self._ob_bound, self._checked,
+                                                np.zeros(1, dtype=np.int64))
+            req = fcl.CollisionRequest(num_max_contacts=1, enable_contact=True)
+            for _, c, j in cand.tolist():
+                if not self._octree[j]:
+                    continue
+                res = fcl.CollisionResult()
+                if fcl.collide(self._cap_obj[c], self._ob_obj[j], req, res):  # capsule first
+                    depth = float(res.contacts[0].penetration_depth) if res.contacts else 0.0
+                    found.append((c, j, depth))
         return found
 
     def _self_contact(self, caps: Capsules) -> bool:
@@ -437,7 +464,7 @@ class TrunkChecker:
         an open triangle soup).
         """
         ob = self.obstacles[j]
-        if ob.shape == "mesh":
+        if ob.shape in ("mesh", "octree"):
             return -max(contact_depth, 0.0)
         d = capsule_signed_distance(caps.start[0, c], caps.end[0, c], float(caps.radius[0, c]), ob.shape,
                                     ob.dims, ob.position, ob.rotation)
@@ -458,7 +485,7 @@ class TrunkChecker:
         self_hit = self._self_contact(caps)
         if not self.obstacles:
             return CheckResult(within, False, self_hit, math.inf, None, None)
-        contacts = self._contacts()
+        contacts = self._contacts(caps)
         if self.buried.any() and not contacts:
             # wholly inside a solid mesh: report how deep the nearest tube part is below its surface
             j = int(np.nonzero(self.buried)[0][0])
