@@ -68,8 +68,9 @@ def test_random_reachable_goals_are_solved_exactly(name):
             continue
         assert_solutions(robot, sol, tip, d)
         solved += 1
-        # the exact direction has postures within limits, so they are exact in direction
-        assert sol.angle.max() < 1e-9
+        # the exact direction has postures within limits: the first answers are exact in direction
+        # (directions inside the tolerance cone only top up a short list)
+        assert sol.angle[0] < 1e-9
     assert solved >= 39  # >= 97.5 % here; the benchmark measures the rate on 1000 goals
 
 
