@@ -6,7 +6,7 @@ import argparse
 import importlib
 import importlib.util
 
-NAMES = ("kinematics", "collision", "planning", "streaming", "service", "store", "cluster")
+NAMES = ("kinematics", "collision", "planning", "streaming", "service", "store", "cluster", "direction", "pointcloud")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

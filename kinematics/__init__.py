@@ -34,6 +34,14 @@ from .bounds import (
     radii_from_normalized,
     radii_from_normalized_many,
 )
+from .direction import (
+    DirectionSolutions,
+    DirectionUnreachable,
+    OrientationGoalError,
+    check_direction_goal,
+    closest_angle,
+    solve_direction,
+)
 from .endpoints import (
     Redundancy,
     chain_endpoints_from_redundancy,
@@ -106,4 +114,11 @@ __all__ = [
     "tips_from_sections",
     "UnreachableError",
     "within_limits_many",
+    # tip direction goals (direction.py)
+    "check_direction_goal",
+    "closest_angle",
+    "DirectionSolutions",
+    "DirectionUnreachable",
+    "OrientationGoalError",
+    "solve_direction",
 ]
