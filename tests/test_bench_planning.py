@@ -118,12 +118,16 @@ def test_a_run_past_its_time_limit_is_unsolved():
 
 
 def test_bench_planning_logs_real_counts_settings_and_the_time_limit(tmp_path):
-    """A scene without obstacles, fewer baseline runs, a time limit the baseline cannot keep."""
+    """A scene without obstacles, fewer baseline runs, a time limit the baseline cannot keep.
+
+    2 ms: the baseline's numerical IK alone (scipy least_squares) takes longer on any machine, so
+    late runs exist however fast or loaded the machine is.
+    """
     scenes = tmp_path / "scenes"
     scenes.mkdir()
     shutil.copy(SHIPPED / "singular-configurations.yaml", scenes)  # robot by name: the shipped robots folder
     out = tmp_path / "out"
-    limit = 0.15
+    limit = 0.002
     p = _run("bench", "planning", "--scenes", "scenes", "--only", "fig9-flat-triangle", "--planners", "RRTConnect",
              "--runs", "3", "--baseline-runs", "2", "--time-limit", str(limit), "--out", "out", "--json",
              cwd=tmp_path, timeout=300)
@@ -154,7 +158,7 @@ def test_bench_planning_logs_real_counts_settings_and_the_time_limit(tmp_path):
     runs = con.execute("SELECT time, solved, status FROM runs").fetchall()
     assert all(t <= limit for t, solved, _ in runs if solved)  # solved means solved within the limit
     late = [(solved, status) for t, solved, status in runs if t > limit]
-    assert late, "the baseline (numerical IK, search, finishing) takes longer than 0.15 s"
+    assert late, "the baseline (numerical IK, search, finishing) takes longer than 2 ms"
     assert all(not solved and status != success for solved, status in late)
 
 

@@ -260,7 +260,7 @@ def test_controller_sim_executes_a_plan_of_an_inline_robot_without_a_robot_file(
         p = installed.run("trunkplan", "plan", scene_file.name, "--query", "hold-tip-bend-section-2", "--seed", "4",
                           "--json")
         assert p.returncode == 0, p.stderr
-        assert json.loads(p.stdout)["robot"] == "my-inline-trunk"
+        assert json.loads(p.stdout)["robot"]["name"] == "my-inline-trunk"
         (installed.work / "plan.json").write_text(p.stdout)
         sim = installed.popen("trunkplan", "controller-sim", "--port", "0", "--robot", str(robot_file),
                               "--start-plan", "plan.json")

@@ -113,7 +113,7 @@ def test_commands_take_a_shipped_scene_by_name_from_any_directory(tmp_path):
     p = _cli("plan", "fig1-hold-tip", "--query", "hold-tip-bend-section-2", "--seed", "4", "--json", cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     doc = json.loads(p.stdout)
-    assert doc["status"] == "SUCCESS" and doc["robot"] == "octarm-vi"
+    assert doc["status"] == "SUCCESS" and doc["robot"]["name"] == "octarm-vi"
     (tmp_path / "plan.json").write_text(p.stdout)
     c = _cli("check", "fig1-hold-tip", "--sections-file", "plan.json", "--json", cwd=tmp_path)
     assert c.returncode == 0, c.stderr
@@ -132,7 +132,7 @@ def test_a_name_means_the_scenes_folder_in_effect_and_unknown_names_fail_cleanly
     p = _cli("plan", "fig1-hold-tip", "--query", "hold-tip-bend-section-2", "--seed", "4", "--json", cwd=tmp_path,
              env={locations.SCENES_ENV: str(mine)})
     assert p.returncode == 0, p.stderr
-    assert json.loads(p.stdout)["robot"] == "my-trunk"
+    assert json.loads(p.stdout)["robot"]["name"] == "my-trunk"
     missing = _cli("plan", "fig1-hold-tp", cwd=tmp_path)
     assert missing.returncode == 2
     assert "fig1-hold-tp" in missing.stderr and "not found" in missing.stderr
@@ -146,7 +146,7 @@ def test_a_scene_file_beside_the_user_wins_over_a_shipped_name(tmp_path):
     p = _cli("plan", "fig1-hold-tip.yaml", "--query", "hold-tip-bend-section-2", "--seed", "4", "--json",
              cwd=tmp_path / "work")
     assert p.returncode == 0, p.stderr
-    assert json.loads(p.stdout)["robot"] == "my-trunk"  # its own robots/ folder, not the shipped robot
+    assert json.loads(p.stdout)["robot"]["name"] == "my-trunk"  # its own robots/ folder, not the shipped robot
 
 
 def test_service_catalog_uses_the_robots_override(monkeypatch, tmp_path):
