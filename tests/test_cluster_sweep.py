@@ -50,7 +50,7 @@ def test_sweep_on_ray_has_the_local_records(ray_cluster, tmp_path):
 def _blocks(path) -> dict[str, list[str]]:
     """The log's header and each planner's block (its properties and runs, times dropped)."""
     lines = _log_body(path)
-    first = next(k for k in range(len(lines) - 1) if lines[k + 1] == "0 common properties")
+    first = next(k for k in range(len(lines) - 1) if lines[k + 1].endswith(" common properties"))
     out, name = {"header": lines[:first]}, None
     for line in lines[first:]:
         if name is None:
