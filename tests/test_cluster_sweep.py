@@ -40,8 +40,11 @@ def test_sweep_on_ray_has_the_local_records(ray_cluster, tmp_path):
     assert r["progress"][-1] == "ray: run 8/8" and len(r["progress"]) == 8
     name = "fig1-hold-tip.reach-past-the-ball.log"
     local_log, ray_log = _blocks(tmp_path / "local" / name), _blocks(tmp_path / "ray" / name)
-    assert local_log.keys() == ray_log.keys() == {"header", "redundancy_RRTConnect", "baseline-3nD_RRTConnect",
-                                                  "redundancy_KPIECE1", "baseline-3nD_KPIECE1"}
+    # 3 redundancy runs and 1 baseline run a planner: one log a run count, the baseline in its own
+    assert local_log.keys() == ray_log.keys() == {"header", "redundancy_RRTConnect", "redundancy_KPIECE1"}
+    base = "fig1-hold-tip.reach-past-the-ball.baseline-3nD.log"
+    assert _blocks(tmp_path / "local" / base).keys() == _blocks(tmp_path / "ray" / base).keys() == {
+        "header", "baseline-3nD_RRTConnect", "baseline-3nD_KPIECE1"}
     assert local_log["header"] == ray_log["header"]
     assert local_log["redundancy_RRTConnect"] == ray_log["redundancy_RRTConnect"]
     assert local_log["redundancy_KPIECE1"] == ray_log["redundancy_KPIECE1"]
