@@ -17,7 +17,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
-from trunkplan.kinematics import Robot, actuator_lengths_from_sections, sections_from_actuator_lengths
+from trunkplan.kinematics import (
+    Robot,
+    actuator_lengths_from_sections,
+    sections_from_actuator_lengths,
+    within_limits_many,
+)
 
 from .errors import LimitViolation
 from .tolerances import LENGTH_SLACK, PRESSURE_SLACK, SPEED_REL
@@ -189,18 +194,23 @@ class OctArmModel:
             )
 
     def check_sections(self, sections, label: str = "waypoint") -> None:
-        """Raise :class:`LimitViolation` naming the first section outside its (s, kappa) limits."""
+        """Raise :class:`LimitViolation` naming the first section outside its (s, kappa) limits.
+
+        The limits and their slack are kinematics' (:func:`trunkplan.kinematics.within_limits_many`),
+        the same as the planner's.
+        """
         q = np.asarray(sections, dtype=float).reshape(-1, self.n, 3)
-        for k, posture in enumerate(q):
-            for i, (spec, (s, kappa, _)) in enumerate(zip(self.robot.sections, posture, strict=True)):
-                lim = spec.limits
-                slack = 1e-9 * max(1.0, lim.s_max)
-                if not (lim.s_min - slack <= s <= lim.s_max + slack):
-                    raise LimitViolation(f"{label} {k}: section {i + 1}: s = {s:.4f} m outside "
-                                         f"[{lim.s_min:g}, {lim.s_max:g}] m")
-                if not (0 <= kappa <= lim.kappa_max * (1 + 1e-9)):
-                    raise LimitViolation(f"{label} {k}: section {i + 1}: kappa = {kappa:.4f} 1/m outside "
-                                         f"[0, {lim.kappa_max:g}] 1/m")
+        ok = within_limits_many(self.robot, q[..., 0], q[..., 1])
+        if ok.all():
+            return
+        k, i = (int(v) for v in np.argwhere(~ok)[0])
+        lim = self.robot.sections[i].limits
+        s, kappa = q[k, i, 0], q[k, i, 1]
+        if within_limits_many(self.robot, q[k, :, 0], np.zeros(self.n))[i]:  # s is fine: kappa is not
+            raise LimitViolation(f"{label} {k}: section {i + 1}: kappa = {kappa:.4f} 1/m outside "
+                                 f"[0, {lim.kappa_max:g}] 1/m")
+        raise LimitViolation(f"{label} {k}: section {i + 1}: s = {s:.4f} m outside "
+                             f"[{lim.s_min:g}, {lim.s_max:g}] m")
 
     def check_speeds(self, t, lengths, label: str = "waypoint") -> None:
         """Raise :class:`LimitViolation` when an actuator moves faster than ``speed`` between waypoints."""

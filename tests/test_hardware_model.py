@@ -136,6 +136,12 @@ def test_limit_checks_name_the_actuator():
     q = np.array([[[0.38, 0.0, 0.0], [0.33, 6.5, 0.0], [0.28, 0.0, 0.0]]])
     with pytest.raises(LimitViolation, match=r"waypoint 0: section 2: kappa = 6.5000 1/m outside \[0, 6\]"):
         model.check_sections(q)
+    ok = [[x.limits.s_min, 0.0, 0.0] for x in model.robot.sections]
+    q2 = np.array([ok, ok[:2] + [[9.0, 99.0, 0.0]]])
+    with pytest.raises(LimitViolation, match=r"waypoint 1: section 3: s = 9.0000 m outside"):
+        model.check_sections(q2)  # both fields out: the arc length is named first
+    lim = [sec.limits for sec in model.robot.sections]
+    model.check_sections(np.array([[[x.s_max, x.kappa_max, 1.0] for x in lim]]))  # limit-exact is allowed
     t = np.array([0.0, 0.1])
     L2 = np.stack([np.full((3, 3), 0.3), np.full((3, 3), 0.3)])
     L2[1, 2, 0] += 0.02  # 0.2 m/s against 0.10 m/s
