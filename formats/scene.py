@@ -7,8 +7,8 @@ geometry, the robot's own checks on queries).
 **Content hash.** :func:`scene_hash` is the SHA-256 hex of the canonical JSON (sorted keys, no
 whitespace, floats as Python's repr) of the *normalized* scene: the validated document with
 every default filled in, an inline robot replaced by its normalized definition, and each mesh
-obstacle carrying ``file_sha256``, the SHA-256 of the mesh file's bytes. Re-ordering keys or
-writing ``1`` for ``1.0`` leaves it unchanged; any changed number, name or mesh byte changes it.
+or point-cloud obstacle carrying ``file_sha256``, the SHA-256 of its file's bytes. Re-ordering keys or
+writing ``1`` for ``1.0`` leaves it unchanged; any changed number, name or file byte changes it.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from .robot import robot_definition, robot_from_mapping
 from .status import PlanStatus
 
 SCENE_FORMAT = "trunkplan-scene/1"
-SHAPES = ("box", "sphere", "cylinder", "capsule", "mesh")
+SHAPES = ("box", "sphere", "cylinder", "capsule", "mesh", "pointcloud")
 MODES = ("posture", "self_motion", "goal", "follow")
 DEFAULT_TOLERANCE = 1e-3  # [m] tip goal tolerance when a query gives none
 DEFAULT_TIME_LIMIT = 2.0  # [s]
@@ -34,19 +34,26 @@ DEFAULT_TIME_LIMIT = 2.0  # [s]
 FILE_REVISION = 1
 
 _REQUIRED = {"box": ("size",), "sphere": ("radius",), "cylinder": ("radius", "length"),
-             "capsule": ("radius", "length"), "mesh": ("file",)}
+             "capsule": ("radius", "length"), "mesh": ("file",), "pointcloud": ("file", "resolution")}
 _OPTIONAL = {"mesh": ("scale",)}
-_SIZE_FIELDS = ("size", "radius", "length", "file", "scale")
+_SIZE_FIELDS = ("size", "radius", "length", "file", "scale", "resolution")
+
+# --- point-cloud obstacles (issue 14 §3) ------------------------------------------------------
+#: Voxel size bounds of a ``pointcloud`` obstacle [m]: finer than 2 mm is below any depth
+#: sensor's noise (and makes huge octrees), coarser than 0.5 m is no longer a model of the scan.
+CLOUD_RESOLUTION = (0.002, 0.5)
+CLOUD_SUFFIXES = (".npy", ".ply", ".pcd")
 
 
 class ObstacleFile(Strict):
     name: str = Field(min_length=1)
-    shape: Literal["box", "sphere", "cylinder", "capsule", "mesh"]
+    shape: Literal["box", "sphere", "cylinder", "capsule", "mesh", "pointcloud"]
     size: tuple[Positive, Positive, Positive] | None = None
     radius: Positive | None = None
     length: Positive | None = None
     file: str | None = None
     scale: Positive | tuple[Positive, Positive, Positive] | None = None
+    resolution: Positive | None = None  # pointcloud: voxel size [m]
     position: Vec3 = (0.0, 0.0, 0.0)
     orientation: tuple[Finite, Finite, Finite, Finite] = (0.0, 0.0, 0.0, 1.0)
     color: list[NonNegative] | None = None
@@ -61,9 +68,19 @@ class ObstacleFile(Strict):
         for f in _SIZE_FIELDS:
             if f not in allowed and getattr(self, f) is not None:
                 raise ValueError(f"'{f}' does not apply to shape {self.shape} (it takes {', '.join(allowed)})")
+        if self.shape == "pointcloud":
+            _check_cloud(self)
         if math.sqrt(sum(q * q for q in self.orientation)) < 1e-9:
             raise ValueError(f"orientation: cannot normalize the quaternion {list(self.orientation)} (zero length)")
         return self
+
+
+def _check_cloud(o: ObstacleFile) -> None:
+    lo, hi = CLOUD_RESOLUTION
+    if not lo <= o.resolution <= hi:
+        raise ValueError(f"resolution: expected a voxel size of {lo:g} … {hi:g} m, got {o.resolution:g}")
+    if not o.file.lower().endswith(CLOUD_SUFFIXES):
+        raise ValueError(f"file: a point cloud is a {', '.join(CLOUD_SUFFIXES)} file, got {o.file!r}")
 
 
 class SectionState(Strict):
@@ -107,19 +124,63 @@ class GoalFile(Strict):
     tolerance: Positive | None = None
     redundancy: RedundancyFile | None = None
     section_end: SectionEndFile | None = None
+    # a tip goal's direction (issue 14 §1): see _check_direction
+    direction: Vec3 | None = None
+    angle_tolerance: Finite | None = None
+    orientation: Any = None  # never valid: read only to explain why
 
     @model_validator(mode="after")
     def _one_form(self) -> GoalFile:
+        _no_orientation(self)
         forms = [k for k in ("tip", "path", "redundancy", "section_end") if getattr(self, k) is not None]
         if len(forms) != 1:
             raise ValueError(f"expected exactly one of tip, path, redundancy, section_end; got {forms or 'none'}")
         if self.tolerance is not None and forms[0] not in ("tip", "path"):
             raise ValueError("tolerance applies to tip and path goals only")
+        _check_direction(self, forms[0])
         return self
 
     @property
     def form(self) -> str:
         return next(k for k in ("tip", "path", "redundancy", "section_end") if getattr(self, k) is not None)
+
+
+# --- tip direction goals (issue 14 §1) ----------------------------------------------------------
+#: A direction must be a unit vector within this (then it is normalized); anything further off
+#: is rejected, as it is most likely a point given where a direction was meant [-].
+DIRECTION_UNIT_TOL = 1e-3
+DEFAULT_ANGLE_TOLERANCE = 0.05  # [rad]
+
+
+def _no_orientation(g: GoalFile) -> None:
+    """A full orientation is rejected with the reason (a torsion-free trunk's roll is not free)."""
+    from trunkplan.kinematics.direction import OrientationGoalError, check_direction_goal
+
+    if g.orientation is not None:
+        try:
+            check_direction_goal(g.direction, g.orientation)
+        except OrientationGoalError as exc:
+            raise ValueError(str(exc)) from None
+
+
+def _check_direction(g: GoalFile, form: str) -> None:
+    """A direction goal: ``tip`` + unit ``direction`` (+ ``angle_tolerance`` in (0, π/2])."""
+    if form != "tip":
+        for k in ("direction", "angle_tolerance"):
+            if getattr(g, k) is not None:
+                raise ValueError(f"{k} applies to tip goals only (modes posture and goal)")
+        return
+    if g.direction is None:
+        if g.angle_tolerance is not None:
+            raise ValueError("angle_tolerance applies to a goal with a direction only")
+        return
+    norm = math.sqrt(sum(v * v for v in g.direction))
+    if abs(norm - 1.0) > DIRECTION_UNIT_TOL:
+        raise ValueError(f"direction: expected a unit vector (length 1 within {DIRECTION_UNIT_TOL:g}), got "
+                         f"{list(g.direction)} of length {norm:.6g}; divide it by its length")
+    object.__setattr__(g, "direction", tuple(v / norm for v in g.direction))  # the model is frozen
+    if g.angle_tolerance is not None and not 0.0 < g.angle_tolerance <= math.pi / 2:
+        raise ValueError(f"angle_tolerance: expected an angle in (0, π/2] rad, got {g.angle_tolerance:g}")
 
 
 class ExpectFile(Strict):
@@ -207,6 +268,7 @@ def read_scene(path: str | Path) -> SceneFile:
 def normalized_scene(model: SceneFile, mesh_sha256: Mapping[str, str] | None = None) -> dict[str, Any]:
     """The normalized scene mapping hashed by :func:`scene_hash` (see the module docstring)."""
     doc = model.model_dump(mode="json")
+    _drop_unset_extensions(doc)
     if isinstance(model.robot, dict):
         doc["robot"] = robot_definition(robot_from_mapping(model.robot))
     for ob in doc["obstacles"]:
@@ -216,6 +278,21 @@ def normalized_scene(model: SceneFile, mesh_sha256: Mapping[str, str] | None = N
                 raise InputError(model.name, "obstacles.file", f"no content hash for mesh {ob['file']!r}")
             ob["file_sha256"] = digest
     return doc
+
+
+def _drop_unset_extensions(doc: dict[str, Any]) -> None:
+    """Direction and point-cloud fields are left out when unused (scenes without them hash as before);
+    a direction goal's angle_tolerance is filled in."""
+    for ob in doc["obstacles"]:
+        if ob.get("resolution") is None:
+            ob.pop("resolution", None)
+    for q in doc["queries"]:
+        g = q["goal"]
+        for k in ("direction", "angle_tolerance", "orientation"):
+            if g.get(k) is None:
+                g.pop(k, None)
+        if "direction" in g:
+            g.setdefault("angle_tolerance", DEFAULT_ANGLE_TOLERANCE)
 
 
 def scene_hash(model: SceneFile, mesh_sha256: Mapping[str, str] | None = None) -> str:

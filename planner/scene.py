@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +26,7 @@ from trunkplan.formats import InputError, PlanStatus, SceneRef, load_robot, robo
 from trunkplan.formats.common import read_yaml
 from trunkplan.formats.robot import robot_to_mapping
 from trunkplan.formats.scene import (
+    DEFAULT_ANGLE_TOLERANCE,
     DEFAULT_TIME_LIMIT,
     DEFAULT_TOLERANCE,
     FILE_REVISION,
@@ -104,10 +105,16 @@ class Obstacle:
 
 @dataclass(frozen=True)
 class TipGoal:
-    """Reach ``tip`` (shape (3,), m) within ``tolerance`` [m] (modes posture, goal)."""
+    """Reach ``tip`` (shape (3,), m) within ``tolerance`` [m] (modes posture, goal).
+
+    direction : unit (3,) or None — a direction goal: the tip tangent (z axis of the last
+        section frame) within ``angle_tolerance`` [rad] of it (``kinematics.direction``)
+    """
 
     tip: tuple[float, float, float]
     tolerance: float = DEFAULT_TOLERANCE
+    direction: tuple[float, float, float] | None = None
+    angle_tolerance: float = DEFAULT_ANGLE_TOLERANCE
 
 
 @dataclass(frozen=True)
@@ -184,6 +191,8 @@ class Scene:
     hash : str — content hash of the scene document (:func:`trunkplan.formats.scene_hash`);
         empty for scenes built in code, whose :attr:`ref` hashes their built content instead
     revision : int — 1 for files
+    clouds : the ``pointcloud`` obstacles as written (file, resolution, model); each one's
+        octree chunks are obstacles of shape ``octree`` named ``NAME#i`` in ``obstacles``
     """
 
     name: str
@@ -195,6 +204,8 @@ class Scene:
     extra: Mapping = field(default_factory=dict)
     hash: str = ""
     revision: int = FILE_REVISION
+    #: point-cloud obstacles by name (their chunks are in ``obstacles``, shape ``octree``)
+    clouds: Mapping[str, CloudSource] = field(default_factory=dict)
 
     @property
     def ref(self) -> SceneRef:
@@ -210,6 +221,8 @@ class Scene:
                 h = hashlib.sha256(np.ascontiguousarray(o.mesh.vertices, dtype="<f8").tobytes())
                 h.update(np.ascontiguousarray(o.mesh.faces, dtype="<i8").tobytes())
                 item["mesh_sha256"] = h.hexdigest()
+            if o.shape == "octree":  # a point-cloud chunk: its voxels
+                item["keys_sha256"] = hashlib.sha256(np.ascontiguousarray(o.keys, dtype="<i8").tobytes()).hexdigest()
             obstacles.append(item)
         return sha256_hex({"name": self.name, "robot": robot_to_mapping(self.robot), "obstacles": obstacles})
 
@@ -249,13 +262,7 @@ def quaternion_from_rotation(R) -> np.ndarray:
 
 def _load_mesh(rel: str, base_dir: Path, source, fpath: str, max_faces: int,
                digests: dict[str, str]) -> trimesh.Trimesh:
-    root = base_dir.resolve()
-    target = (base_dir / rel).resolve()
-    if not target.is_relative_to(root):
-        raise InputError(source, fpath, f"mesh path {rel!r} leaves the scene's folder")
-    if not target.is_file():
-        raise InputError(source, fpath, f"mesh file not found: {rel}")
-    digests[rel] = hashlib.sha256(target.read_bytes()).hexdigest()
+    target = _scene_file(rel, base_dir, source, fpath, "mesh", digests)
     try:
         mesh = trimesh.load(target, force="mesh")
     except Exception as exc:  # trimesh raises many types for unreadable files
@@ -267,6 +274,55 @@ def _load_mesh(rel: str, base_dir: Path, source, fpath: str, max_faces: int,
     if not np.all(np.isfinite(mesh.vertices)):
         raise InputError(source, fpath, f"mesh {rel!r} has non-finite vertices")
     return mesh
+
+
+def _scene_file(rel: str, base_dir: Path, source, fpath: str, what: str, digests: dict[str, str]) -> Path:
+    """The file of a mesh or cloud obstacle: inside the scene's folder, existing; its SHA-256 recorded."""
+    root = base_dir.resolve()
+    target = (base_dir / rel).resolve()
+    if not target.is_relative_to(root):
+        raise InputError(source, fpath, f"{what} path {rel!r} leaves the scene's folder")
+    if not target.is_file():
+        raise InputError(source, fpath, f"{what} file not found: {rel}")
+    digests[rel] = hashlib.sha256(target.read_bytes()).hexdigest()
+    return target
+
+
+@dataclass(frozen=True)
+class CloudSource:
+    """A ``pointcloud`` obstacle as written in its scene: the chunks in ``Scene.obstacles`` come from it.
+
+    model : planner.pointcloud.CloudModel — voxels, error bound, metadata
+    """
+
+    name: str
+    file: str
+    resolution: float
+    position: np.ndarray
+    orientation: np.ndarray
+    model: Any = None
+
+
+def _cloud(o: ObstacleFile, i: int, base_dir: Path, source, digests: dict[str, str]) -> CloudSource:
+    from .pointcloud import PointCloudError, cloud_collision_objects, load_points
+
+    fpath = f"obstacles[{i}].file"
+    target = _scene_file(o.file, base_dir, source, fpath, "point cloud", digests)
+    q = np.array(o.orientation, dtype=float)
+    q /= np.linalg.norm(q)
+    try:
+        pts, dropped = load_points(target, fpath)
+    except PointCloudError as exc:
+        raise InputError(source, fpath, f"cannot read point cloud {o.file!r}: {exc}") from None
+    # the points are in the obstacle frame; position and orientation (default identity) place them
+    pts = pts @ rotation_from_quaternion(q).T + np.asarray(o.position, dtype=float)
+    try:
+        model = cloud_collision_objects(pts, o.resolution, o.name, dropped)
+    except PointCloudError as exc:
+        raise InputError(source, f"obstacles[{i}]", str(exc)) from None
+    chunks = [replace(c, file=o.file) for c in model.chunks]
+    model = replace(model, chunks=chunks)
+    return CloudSource(o.name, o.file, float(o.resolution), np.array(o.position, dtype=float), q, model)
 
 
 def _obstacle(o: ObstacleFile, i: int, base_dir: Path, source, max_faces: int, digests: dict[str, str]) -> Obstacle:
@@ -291,6 +347,9 @@ def _obstacle(o: ObstacleFile, i: int, base_dir: Path, source, max_faces: int, d
 def _goal(g: GoalFile) -> Goal:
     tol = g.tolerance if g.tolerance is not None else DEFAULT_TOLERANCE
     if g.tip is not None:
+        if g.direction is not None:
+            at = g.angle_tolerance if g.angle_tolerance is not None else DEFAULT_ANGLE_TOLERANCE
+            return TipGoal(tuple(g.tip), tol, tuple(g.direction), at)
         return TipGoal(tuple(g.tip), tol)
     if g.path is not None:
         return PathGoal(tuple(tuple(p) for p in g.path), tol)
@@ -322,6 +381,12 @@ def _query(q: QueryFile, i: int, robot: Robot, source) -> Query:
                          f"expected a section boundary 1 … {robot.n - 1} (the tip is held), got {goal.section}")
     if q.links == "free" and not any(s.extensible for s in robot.sections):
         raise InputError(source, f"{where}.links", f"robot {robot.name} has no extensible section: use 'fixed'")
+    if isinstance(goal, TipGoal) and goal.direction is not None and (
+            q.links == "fixed" or (q.links is None and not any(s.extensible for s in robot.sections))):
+        # fixed chords leave a direction goal a 1-dimensional family (3 sections) that the
+        # closed form does not enumerate: rejected rather than searched numerically
+        raise InputError(source, f"{where}.links", "a goal with a direction needs links: free (the closed-form "
+                         "direction solver varies the chord lengths); links: fixed is not supported with a direction")
     e = q.expect
     expect = None if e is None else Expect(e.status, e.max_tip_error, e.min_clearance)
     return Query(q.name, q.mode, goal, q.links, start, q.planner, q.time_limit, q.seed, expect)
@@ -348,10 +413,18 @@ def scene_from_mapping(data: Any, base_dir: str | Path | None = None, source: st
     model = parse_scene(data, source)
     robot = _robot(model.robot, base, source, robots_dir)
     digests: dict[str, str] = {}
-    obstacles = tuple(_obstacle(o, i, base, source, max_faces, digests) for i, o in enumerate(model.obstacles))
+    obstacles: list[Obstacle] = []
+    clouds: dict[str, CloudSource] = {}
+    for i, o in enumerate(model.obstacles):
+        if o.shape == "pointcloud":  # one obstacle of shape octree per chunk of the cloud
+            clouds[o.name] = _cloud(o, i, base, source, digests)
+            obstacles.extend(clouds[o.name].model.chunks)
+        else:
+            obstacles.append(_obstacle(o, i, base, source, max_faces, digests))
     queries = tuple(_query(q, i, robot, source) for i, q in enumerate(model.queries))
     path = Path(source) if source is not None and Path(str(source)).suffix in (".yaml", ".yml") else None
-    return Scene(model.name, robot, obstacles, queries, path, model.description, hash=scene_hash(model, digests))
+    return Scene(model.name, robot, tuple(obstacles), queries, path, model.description,
+                 hash=scene_hash(model, digests), clouds=clouds)
 
 
 def _robot(spec: str | dict, base: Path, source, robots_dir) -> Robot:
@@ -375,6 +448,9 @@ def load_scene(path: str | Path, *, robots_dir: str | Path | None = None, max_fa
 
 def _goal_mapping(g: Goal) -> dict[str, Any]:
     if isinstance(g, TipGoal):
+        if g.direction is not None:
+            return {"tip": list(g.tip), "tolerance": g.tolerance, "direction": list(g.direction),
+                    "angle_tolerance": g.angle_tolerance}
         return {"tip": list(g.tip), "tolerance": g.tolerance}
     if isinstance(g, PathGoal):
         return {"path": [list(p) for p in g.path], "tolerance": g.tolerance}
@@ -389,11 +465,16 @@ def scene_to_mapping(scene: Scene, folder: str | Path, *, robot_by_name: bool = 
     """A ``trunkplan-scene/1`` mapping of ``scene`` to be saved in ``folder``.
 
     Meshes without a file (imported ones) are written to ``folder/meshes/SCENE-OBSTACLE.stl``;
-    meshes with a file keep their path, which must then be valid relative to ``folder``.
+    meshes with a file keep their path, which must then be valid relative to ``folder``; so do
+    point clouds (one ``pointcloud`` obstacle for all the chunks of a cloud).
     """
     folder = Path(folder)
     obstacles = []
+    written_clouds: set[str] = set()
     for ob in scene.obstacles:
+        if ob.shape == "octree":
+            obstacles.extend(_cloud_mapping(scene, ob, written_clouds))
+            continue
         o: dict[str, Any] = {"name": ob.name, "shape": ob.shape}
         if ob.shape == "box":
             o["size"] = list(ob.dims)
@@ -437,6 +518,19 @@ def scene_to_mapping(scene: Scene, folder: str | Path, *, robot_by_name: bool = 
     if queries:
         out["queries"] = queries
     return out
+
+
+def _cloud_mapping(scene: Scene, chunk, written: set[str]) -> list[dict[str, Any]]:
+    """The ``pointcloud`` obstacle of an octree chunk, once per cloud (its file keeps its path)."""
+    name = getattr(chunk, "cloud", "")
+    if name in written:
+        return []
+    src = scene.clouds.get(name)
+    if src is None:
+        raise ValueError(f"obstacle {chunk.name!r} is an octree chunk of no point-cloud file: it cannot be saved")
+    written.add(name)
+    return [{"name": src.name, "shape": "pointcloud", "file": src.file, "resolution": src.resolution,
+             "position": [float(v) for v in src.position], "orientation": [float(v) for v in src.orientation]}]
 
 
 def save_scene(scene: Scene, path: str | Path, *, robot_by_name: bool = True) -> Path:
