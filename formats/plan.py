@@ -33,7 +33,7 @@ from .robot import robot_from_mapping, robot_hash, robot_to_mapping, short_hash
 from .scene import SectionState
 from .status import PlanStatus
 
-METRICS = ("planning_time", "min_clearance", "path_length", "max_tip_error", "duration")
+METRICS = ("planning_time", "min_clearance", "path_length", "max_tip_error", "duration", "angle_error")
 
 _HEX = r"^[0-9a-f]{64}$"
 
@@ -57,6 +57,7 @@ class MetricsFile(Strict):
     path_length: Finite | None = None
     max_tip_error: Finite | None = None
     duration: Finite | None = None
+    angle_error: Finite | None = None  # direction goals: final tip tangent vs the direction [rad]
 
 
 class PlanFile(Strict):

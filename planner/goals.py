@@ -20,7 +20,13 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from trunkplan.kinematics import normalized_from_radii_many, radii_from_normalized_many, solve_chain_many
+from trunkplan.kinematics import (
+    frames_from_sections,
+    normalized_from_radii_many,
+    radii_from_normalized_many,
+    solve_chain_many,
+)
+from trunkplan.kinematics.direction import DirectionUnreachable, solve_direction
 
 from .spaces import TrunkSpace
 from .validity import Validity
@@ -158,6 +164,53 @@ def section_end_sampler(space: TrunkSpace, section: int, point):
         return space.states_from_endpoints(ends)
 
     return draw
+
+
+#: Direction solutions asked of the closed form per draw [-] (it stops at this many).
+DIRECTION_COUNT = 32
+
+
+def direction_sampler(space: TrunkSpace, tip, direction, angle_tolerance: float, head: np.ndarray | None):
+    """Sampler of states whose posture puts the tip at ``tip`` with its tangent within
+    ``angle_tolerance`` [rad] of the unit ``direction``: the closed form of
+    :func:`trunkplan.kinematics.direction.solve_direction` (free links only), its boundaries
+    turned into states of ``space``, each checked again by forward kinematics of the state's IK.
+
+    The first draw raises :class:`~trunkplan.kinematics.direction.DirectionUnreachable` (with the
+    closest angle) when no posture within limits exists; later draws then return nothing.
+    """
+    tip = np.asarray(tip, dtype=float)
+    d = np.asarray(direction, dtype=float)
+    if space.fixed_links is not None:
+        raise ValueError("a direction goal needs free links")
+    first = [True]
+
+    def draw(rng, B):
+        try:
+            sols = solve_direction(space.robot, tip, d, angle_tolerance, count=min(B, DIRECTION_COUNT), rng=rng)
+        except DirectionUnreachable:
+            if first[0]:
+                raise
+            return np.empty((0, space.dim))
+        finally:
+            first[0] = False
+        ends = sols.endpoints.copy()
+        ends[:, -1] = tip  # exact: the state's tip is the goal's
+        X = space.states_from_endpoints(ends, head)
+        return X[direction_errors(space, X, d) <= angle_tolerance]
+
+    return draw
+
+
+def direction_errors(space: TrunkSpace, X: np.ndarray, direction) -> np.ndarray:
+    """Angle [rad] between the tip tangent of each state's posture (FK of its IK) and ``direction``;
+    NaN-free: a state without IK gets π."""
+    sol = space.solve(X)
+    F = frames_from_sections(sol.s, sol.kappa, sol.phi, space.robot.dead_lengths)
+    tz = F[:, -1, :3, 2]
+    d = np.asarray(direction, dtype=float)
+    ang = np.arctan2(np.linalg.norm(np.cross(tz, d), axis=-1), tz @ d)
+    return np.where(sol.exists & np.isfinite(ang), ang, math.pi)
 
 
 def find_goals(

@@ -33,6 +33,10 @@ TIME_SHARE = 0.8
 def refine_posture(req: Request, setup: Setup) -> tuple[np.ndarray, str]:
     """The best state found (1, dim) and the result's detail sentence."""
     space, validity, rng = setup.space, setup.validity, req.rng
+    if getattr(req.query.goal, "direction", None) is not None:
+        # perturbing the state would turn the tip tangent: the best ranked closed-form solution is the answer
+        return setup.goals.X[:1], (f"best posture by {req.objective.name} among the valid closed-form solutions "
+                                   f"of the direction goal ({setup.goals.within_limits} within limits)")
     rank = ranker(req.objective, validity)
     deadline = req.deadline(TIME_SHARE)
     best = setup.goals.X[:1]

@@ -92,6 +92,17 @@ def expectation_problems(expect: Expect | None, result: Mapping) -> list[str]:
     return out
 
 
+def direction_problems(query: Query, result: Mapping) -> list[str]:
+    """A successful plan of a direction goal must end with its tip tangent within the angle tolerance."""
+    d = getattr(query.goal, "direction", None)
+    if d is None or result.get("status") != "SUCCESS":
+        return []
+    err = (result.get("metrics") or {}).get("angle_error")
+    if err is None or not err <= query.goal.angle_tolerance:
+        return [f"angle_error {err}, expected <= {query.goal.angle_tolerance} (the goal's angle_tolerance)"]
+    return []
+
+
 def check_robot_file(path: Path) -> FileReport:
     rep = FileReport(path, "robot")
     try:
@@ -114,7 +125,9 @@ def check_scene_file(path: Path, run_query: QueryRunner | None = None) -> FileRe
     except InputError as exc:
         rep.problems.append(str(exc))
         return rep
-    rep.summary = f"robot {scene.robot.name}, {len(scene.obstacles)} obstacles, {len(scene.queries)} queries"
+    n_ob = len(scene.obstacles) - sum(len(c.model.chunks) - 1 for c in scene.clouds.values())
+    clouds = f" ({len(scene.clouds)} point clouds)" if scene.clouds else ""
+    rep.summary = f"robot {scene.robot.name}, {n_ob} obstacles{clouds}, {len(scene.queries)} queries"
     checker = TrunkChecker(scene.robot, scene.obstacles)
     if checker.buried.any():
         names = [o.name for o, b in zip(scene.obstacles, checker.buried, strict=True) if b]
@@ -132,6 +145,7 @@ def check_scene_file(path: Path, run_query: QueryRunner | None = None) -> FileRe
             else:
                 qr.status = result.get("status")
                 qr.problems.extend(expectation_problems(q.expect, result))
+                qr.problems.extend(direction_problems(q, result))
         rep.queries.append(qr)
     return rep
 

@@ -36,3 +36,18 @@ queries:
     time_limit: 10.0
     seed: 5
     expect: {status: SUCCESS, max_tip_error: 0.002, min_clearance: 0.0}
+  - name: shelf-posture-pointing-in
+    mode: posture
+    links: free
+    goal: {tip: [0.46, 0.02, 0.68], tolerance: 0.002, direction: [1.0, 0.0, 0.0], angle_tolerance: 0.05}
+    time_limit: 10.0
+    seed: 5
+    expect: {status: SUCCESS, max_tip_error: 0.002, min_clearance: 0.0}
+  - name: reach-into-shelf-pointing-in
+    mode: goal
+    links: free
+    start: {sections: [{s: 0.38, kappa: 0.0, phi: 0.0}, {s: 0.35, kappa: 0.0, phi: 0.0}, {s: 0.33, kappa: 0.0, phi: 0.0}]}
+    goal: {tip: [0.46, 0.02, 0.68], tolerance: 0.002, direction: [1.0, 0.0, 0.0], angle_tolerance: 0.05}
+    time_limit: 20.0
+    seed: 5
+    expect: {status: SUCCESS, max_tip_error: 0.002, min_clearance: 0.0}

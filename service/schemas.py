@@ -128,7 +128,8 @@ class SceneStored(SceneSummary):
 
 # ---------------------------------------------------------------- plans
 class PlanGoal(BaseModel):
-    """One goal form (ARCHITECTURE.md §4): tip + tolerance, path + tolerance, redundancy or section_end."""
+    """One goal form (ARCHITECTURE.md §4): tip + tolerance (+ direction, angle_tolerance), path + tolerance,
+    redundancy or section_end."""
 
     model_config = ConfigDict(extra="allow")
 
@@ -140,7 +141,8 @@ class PlanRequest(Strict):
     links: Literal["free", "fixed"] | None = None
     start: Literal["current"] | dict[str, Any] | None = Field(
         None, description="{sections: [{s, kappa, phi}, ...]}, or \"current\": the controller's measured posture")
-    goal: dict[str, Any] | None = Field(None, description="tip+tolerance, path+tolerance, redundancy or section_end")
+    goal: dict[str, Any] | None = Field(None, description="tip+tolerance (optionally with a unit direction [dx, dy, "
+                                        "dz] and angle_tolerance [rad]), path+tolerance, redundancy or section_end")
     planner: str | None = None
     time_limit: Annotated[float, Field(strict=True, gt=0, allow_inf_nan=False)] | None = None
     seed: Annotated[int, Field(strict=True, ge=0, le=2**31 - 1)] | None = None
@@ -150,6 +152,8 @@ class PlanRequest(Strict):
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
         {"scene": "fig1-hold-tip", "query": "bend-section-2-around-obstacle", "seed": 1},
         {"scene": "fig1-hold-tip", "mode": "posture", "goal": {"tip": [0.15, 0.0, 1.0], "tolerance": 0.001}},
+        {"scene": "cluttered-shelf", "mode": "posture", "links": "free",
+         "goal": {"tip": [0.46, 0.02, 0.68], "direction": [1.0, 0.0, 0.0], "angle_tolerance": 0.05}},
     ]})
 
 
@@ -166,6 +170,8 @@ class Metrics(BaseModel):
     path_length: float | None = None
     max_tip_error: float | None = None
     duration: float | None = None
+    angle_error: float | None = Field(None, description="direction goals: angle between the final tip tangent "
+                                                        "and the goal's direction [rad]")
 
 
 class SceneRefModel(BaseModel):

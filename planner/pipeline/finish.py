@@ -104,6 +104,10 @@ def result_from_states(req: Request, setup: Setup, planner: str, X: np.ndarray, 
                 redundancy_dict(radii, dih),
             )
         )
+    direction = getattr(query.goal, "direction", None)
+    if direction is not None:  # the final tip tangent against the goal's direction [rad]
+        d, tz = np.asarray(direction, dtype=float), F[-1, -1, :3, 2]
+        metrics["angle_error"] = float(math.atan2(np.linalg.norm(np.cross(tz, d)), float(tz @ d)))
     metrics["planning_time"] = time.perf_counter() - req.t0
     links = [float(v) for v in chain_redundancy_from_endpoints(sol.endpoints[-1])[0]]
     res = PlanResult("SUCCESS", detail, query.mode, planner, robot, links, traj, metrics, scene=req.scene.ref)

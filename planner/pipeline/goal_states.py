@@ -16,6 +16,7 @@ import math
 
 import numpy as np
 from trunkplan.kinematics import forward
+from trunkplan.kinematics.direction import DirectionUnreachable
 
 from .. import goals as samplers
 from ..objectives import Objective
@@ -65,7 +66,10 @@ def ranker(objective: Objective, validity: Validity, start: np.ndarray | None = 
 
 def _find(req: Request, validity: Validity, draw, x0, what: str):
     rank = ranker(req.objective, validity, x0)
-    return samplers.find_goals(validity, draw, req.rng, rank, what, req.deadline(GOAL_SHARE))
+    try:
+        return samplers.find_goals(validity, draw, req.rng, rank, what, req.deadline(GOAL_SHARE))
+    except DirectionUnreachable as exc:  # the closed form found no posture: its closest angle is in the message
+        raise PlanningError("NO_IK_SOLUTION", str(exc)) from None
 
 
 def _start_state(space: TrunkSpace, start, head=None) -> np.ndarray:
@@ -95,7 +99,9 @@ def _fixed_tip(req: Request, start: Start) -> Setup:
     validity = Validity(space, req.checker)
     # a posture query's start only lends its links: it is not part of the answer
     x0 = None if posture else _start_state(space, start.sections)
-    if posture:
+    if posture and _direction(query.goal) is not None:
+        draw, what = _direction_draw(space, query.goal, tip, None)
+    elif posture:
         draw, what = samplers.tip_sampler(space, tip, None), f"the tip {fmt(tip)}"
     else:
         draw, what = _self_motion_goal(space, query.goal, robot)
@@ -112,8 +118,28 @@ def _tip_goal(req: Request, start: Start) -> Setup:
     space = TrunkSpace(robot, "tip", fixed_links=start.fixed_links, tip_bounds=np.stack([lo, hi], axis=1))
     validity = Validity(space, req.checker)
     x0 = _start_state(space, start.sections, tip0)
-    gs = _find(req, validity, samplers.tip_sampler(space, target, target), x0, f"the tip {fmt(target)}")
+    if _direction(req.query.goal) is not None:
+        draw, what = _direction_draw(space, req.query.goal, target, target)
+    else:
+        draw, what = samplers.tip_sampler(space, target, target), f"the tip {fmt(target)}"
+    gs = _find(req, validity, draw, x0, what)
     return Setup(space, validity, x0, gs, target, start.sections)
+
+
+def _direction(goal):
+    """The unit direction of a direction goal, else None."""
+    d = getattr(goal, "direction", None)
+    return None if d is None else np.asarray(d, dtype=float)
+
+
+def _direction_draw(space: TrunkSpace, goal, tip: np.ndarray, head):
+    """Goal states of a direction goal (closed form, :func:`planner.goals.direction_sampler`)."""
+    if space.fixed_links is not None:
+        raise PlanningError("INVALID_GOAL", "a goal with a direction needs links: free (the closed-form direction "
+                                            "solver varies the chord lengths)")
+    d = _direction(goal)
+    return (samplers.direction_sampler(space, tip, d, goal.angle_tolerance, head),
+            f"the tip {fmt(tip)} with its tangent within {goal.angle_tolerance:.4g} rad of {fmt(d)}")
 
 
 def _follow(req: Request, start: Start) -> Setup:
