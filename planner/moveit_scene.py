@@ -200,7 +200,17 @@ def _pose_lines(position, quaternion) -> list[str]:
 
 
 def moveit_from_scene(scene: Scene) -> str:
-    """MoveIt ``.scene`` text (new layout) of a scene's obstacles, full float precision."""
+    """MoveIt ``.scene`` text (new layout) of a scene's obstacles, full float precision.
+
+    Point-cloud obstacles are refused (InputError naming the obstacle): a ``.scene`` file holds
+    primitives and meshes, and thousands of voxel boxes would be no use to MoveIt, which takes a
+    depth sensor's points into its own octomap instead.
+    """
+    for name, cloud in getattr(scene, "clouds", {}).items():
+        raise InputError(scene.path or scene.name, "obstacles", f"obstacle {name!r} is a point cloud ({cloud.file}): "
+                         "MoveIt .scene files hold primitives and meshes only; give MoveIt the points through its "
+                         "octomap (a PointCloud2 or octomap message) and export the other obstacles from a scene "
+                         "without the cloud")
     out = [scene.name]
     for ob in scene.obstacles:
         out.append(f"* {ob.name}")
