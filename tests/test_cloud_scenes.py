@@ -121,3 +121,19 @@ def test_shipped_scan_scene_copied_elsewhere_keeps_its_hash(tmp_path):
     shutil.copy(SCAN, tmp_path / "shelf-scan.yaml")
     assert load_scene(tmp_path / "shelf-scan.yaml", robots_dir=ROOT / "scenes" / "robots").hash == \
         load_scene(SCAN).hash
+
+
+def test_the_viewer_draws_a_cloud_as_a_bounded_set_of_boxes_covering_its_voxels():
+    from trunkplan.viewer.geometry import CLOUD_BOXES, drawable_obstacles, obstacle_meshes
+
+    scene = load_scene(SCAN)
+    drawn = drawable_obstacles(scene.obstacles)
+    assert [d.name for d in drawn] == ["scan"]
+    prev = drawn[0]
+    assert len(prev.centres) <= CLOUD_BOXES
+    vox = np.vstack([o.voxel_centres() for o in scene.obstacles])
+    # every voxel centre lies inside a drawn box
+    cells = {tuple(k) for k in np.floor(prev.centres / prev.cell).astype(int)}
+    assert {tuple(k) for k in np.floor(vox / prev.cell).astype(int)} <= cells
+    (name, v, f), = obstacle_meshes(scene.obstacles)
+    assert name == "scan" and len(f) == 12 * len(prev.centres)

@@ -153,10 +153,54 @@ def tube_mesh(curve: SectionCurve, around: int = 16, caps: bool = True) -> tuple
     return verts, faces.astype(np.int64)
 
 
-def obstacle_meshes(obstacles: Sequence) -> list[tuple[str, np.ndarray, np.ndarray]]:
-    """(name, vertices (V, 3), faces (F, 3)) of each obstacle in the world frame."""
-    out = []
+#: Boxes drawn at most for one point cloud [-]: its voxels are merged onto a coarser grid.
+CLOUD_BOXES = 3000
+
+
+@dataclass(frozen=True)
+class CloudPreview:
+    """How a point cloud is drawn: boxes on a grid coarse enough for at most CLOUD_BOXES of them,
+    each containing the cloud's voxels there (never smaller than the collision model)."""
+
+    name: str
+    cell: float
+    centres: np.ndarray
+
+    def world_mesh(self):
+        import trimesh
+
+        box = trimesh.creation.box(extents=[self.cell] * 3)
+        k = len(self.centres)
+        v = (np.asarray(box.vertices)[None] + self.centres[:, None, :]).reshape(-1, 3)
+        f = (np.asarray(box.faces)[None] + 8 * np.arange(k)[:, None, None]).reshape(-1, 3)
+        return trimesh.Trimesh(v, f, process=False)
+
+
+def drawable_obstacles(obstacles: Sequence) -> list:
+    """The obstacles as drawn: the octree chunks of each point cloud become one :class:`CloudPreview`."""
+    out, clouds = [], {}
     for ob in obstacles:
+        if getattr(ob, "shape", "") == "octree":
+            clouds.setdefault(getattr(ob, "cloud", "") or ob.name, []).append(ob)
+        else:
+            out.append(ob)
+    for name, chunks in clouds.items():
+        cen = np.vstack([c.voxel_centres() for c in chunks])
+        cell = chunks[0].resolution
+        while True:
+            keys = np.unique(np.floor(cen / cell).astype(np.int64), axis=0)
+            if len(keys) <= CLOUD_BOXES:
+                break
+            cell *= 2.0
+        out.append(CloudPreview(name, cell, (keys + 0.5) * cell))
+    return out
+
+
+def obstacle_meshes(obstacles: Sequence) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """(name, vertices (V, 3), faces (F, 3)) of each obstacle in the world frame (a point cloud: one
+    mesh of boxes, :func:`drawable_obstacles`)."""
+    out = []
+    for ob in drawable_obstacles(obstacles):
         m = ob.world_mesh()
         out.append((ob.name, np.asarray(m.vertices, dtype=float), np.asarray(m.faces, dtype=np.int64)))
     return out
@@ -166,7 +210,7 @@ def scene_bounds(obstacles: Sequence, postures: Sequence[PostureGeometry] = (), 
                                                                                                      np.ndarray]:
     """Axis-aligned box (lo, hi), each shape (3,), around obstacles, postures (tubes) and extra points."""
     pts = [np.zeros((1, 3))]
-    for ob in obstacles:
+    for ob in drawable_obstacles(obstacles):
         pts.append(np.asarray(ob.world_mesh().bounds, dtype=float))
     for g in postures:
         for c in g.curves:

@@ -30,6 +30,7 @@ from .geometry import (  # noqa: E402
     LIMIT_COLOR,
     OBSTACLE_COLOR,
     PostureGeometry,
+    drawable_obstacles,
     posture_geometry,
     scene_bounds,
     section_color,
@@ -114,7 +115,8 @@ def _shade(verts: np.ndarray, faces: np.ndarray, color: np.ndarray, alpha: float
 
 def _obstacle_polys(obstacles, edge: float, hit: str | None) -> list[tuple[np.ndarray, np.ndarray]]:
     out = []
-    for ob in obstacles:
+    hit = None if hit is None else hit.split("#")[0]  # a point-cloud chunk NAME#i is drawn as the cloud NAME
+    for ob in drawable_obstacles(obstacles):
         m = ob.world_mesh()
         # matplotlib sorts whole polygons by mean depth: big box faces would hide the trunk wrongly
         v, f = trimesh.remesh.subdivide_to_size(m.vertices, m.faces, max_edge=edge, max_iter=6)
