@@ -226,6 +226,11 @@ class Scene:
             obstacles.append(item)
         return sha256_hex({"name": self.name, "robot": robot_to_mapping(self.robot), "obstacles": obstacles})
 
+    @property
+    def obstacle_count(self) -> int:
+        """Obstacles as the scene file declares them (a point cloud counts once, not per chunk)."""
+        return len(self.obstacles) - sum(len(c.model.chunks) - 1 for c in self.clouds.values())
+
     def query(self, name: str) -> Query:
         for q in self.queries:
             if q.name == name:

@@ -125,9 +125,8 @@ def check_scene_file(path: Path, run_query: QueryRunner | None = None) -> FileRe
     except InputError as exc:
         rep.problems.append(str(exc))
         return rep
-    n_ob = len(scene.obstacles) - sum(len(c.model.chunks) - 1 for c in scene.clouds.values())
     clouds = f" ({len(scene.clouds)} point clouds)" if scene.clouds else ""
-    rep.summary = f"robot {scene.robot.name}, {n_ob} obstacles{clouds}, {len(scene.queries)} queries"
+    rep.summary = f"robot {scene.robot.name}, {scene.obstacle_count} obstacles{clouds}, {len(scene.queries)} queries"
     checker = TrunkChecker(scene.robot, scene.obstacles)
     if checker.buried.any():
         names = [o.name for o, b in zip(scene.obstacles, checker.buried, strict=True) if b]

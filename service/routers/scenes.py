@@ -14,7 +14,7 @@ router = APIRouter(prefix="/v1/scenes", tags=["scenes"])
 
 
 def _summary(scene) -> dict:
-    return {"name": scene.name, "robot": scene.robot.name, "obstacles": len(scene.obstacles),
+    return {"name": scene.name, "robot": scene.robot.name, "obstacles": scene.obstacle_count,
             "queries": [q.name for q in scene.queries], "description": scene.description or ""}
 
 
