@@ -209,7 +209,8 @@ def test_result_json_has_the_design_shape():
     doc = json.loads(res.to_json())
     assert list(doc) == ["id", "status", "detail", "mode", "planner", "robot", "robot_hash", "scene", "links",
                          "trajectory", "metrics"]
-    assert set(doc["metrics"]) == {"planning_time", "min_clearance", "path_length", "max_tip_error", "duration"}
+    assert set(doc["metrics"]) == {"planning_time", "min_clearance", "path_length", "max_tip_error", "duration",
+                                "angle_error"}
     w = doc["trajectory"][0]
     assert set(w) == {"t", "tip", "sections", "redundancy"}
     assert set(w["redundancy"]) == {"r1", "theta1", "theta2"}

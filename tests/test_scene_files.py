@@ -206,6 +206,7 @@ def test_save_and_reload_every_shipped_scene(tmp_path):
         (tmp_path / f.stem / "meshes").mkdir(parents=True)
         for ob in scene.obstacles:  # keep the scene's mesh paths valid beside the copy
             if ob.file:
+                (tmp_path / f.stem / ob.file).parent.mkdir(parents=True, exist_ok=True)  # meshes/, clouds/
                 (tmp_path / f.stem / ob.file).write_bytes((f.parent / ob.file).read_bytes())
         again = load_scene(save_scene(scene, tmp_path / f.stem / f.name, robot_by_name=f.stem != "fig7-paper-units"))
         assert again.name == scene.name and again.description == scene.description

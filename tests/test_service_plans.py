@@ -67,7 +67,8 @@ def test_goal_plan_result_is_design_json(goal_plan):
     secs = [kinematics.Section(**s) for s in wp[-1]["sections"]]
     tip = kinematics.forward(secs, [0.03, 0.025, 0.02]).tip
     assert np.linalg.norm(tip - [0.15, 0.0, 1.0]) <= 0.002 + 1e-9
-    assert set(goal_plan["metrics"]) == {"planning_time", "min_clearance", "path_length", "max_tip_error", "duration"}
+    assert set(goal_plan["metrics"]) == {"planning_time", "min_clearance", "path_length", "max_tip_error", "duration",
+                                        "angle_error"}
 
 
 def test_plan_is_stored_and_setpoints_stream(client, goal_plan):
