@@ -147,3 +147,20 @@ def test_direction_goals_are_saved_and_hashed(tmp_path):
     assert a.hash != b.hash and b.hash == c.hash
     saved = load_scene(save_scene(a, tmp_path / "d.yaml"))
     assert saved.query("q").goal == a.query("q").goal  # direction and angle tolerance written out
+
+
+def test_scenes_check_compares_the_angle_error_with_the_goal(tmp_path):
+    from trunkplan.planner.validate import check_scene_file, direction_problems
+
+    q = load_scene(SHELF).query("shelf-posture-pointing-in")
+    ok = {"status": "SUCCESS", "metrics": {"angle_error": 0.01}}
+    assert direction_problems(q, ok) == []
+    bad = direction_problems(q, {"status": "SUCCESS", "metrics": {"angle_error": 0.2}})
+    assert len(bad) == 1 and "angle_error 0.2" in bad[0]
+    assert direction_problems(q, {"status": "SUCCESS", "metrics": {"angle_error": None}})
+    # the runner's result is compared: a planner that ignores the direction fails the check
+    rep = check_scene_file(SHELF, lambda scene, query: {"status": "SUCCESS", "metrics": {
+        "max_tip_error": 0.0, "min_clearance": 0.01, "angle_error": 0.5 if query.goal.__dict__.get("direction")
+        else None}})
+    failed = {r.name for r in rep.queries if r.problems}
+    assert failed == {"shelf-posture-pointing-in", "reach-into-shelf-pointing-in"}
