@@ -287,7 +287,7 @@ def _drop_unset_extensions(doc: dict[str, Any]) -> None:
         if ob.get("resolution") is None:
             ob.pop("resolution", None)
     for q in doc["queries"]:
-        g = q["goal"]
+        g = q.get("goal") or {}  # (a query without a goal has nothing to drop)
         for k in ("direction", "angle_tolerance", "orientation"):
             if g.get(k) is None:
                 g.pop(k, None)
