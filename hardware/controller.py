@@ -87,6 +87,7 @@ class Controller(ABC):
         self._sent_at: dict[int, float] = {}
         self._last_ack = 0
         self._listeners: list[Callable[[], None]] = []
+        self._feedback_listeners: list[Callable[[FeedbackSample], None]] = []
         self._opened = False
         self._closed = False
         self.lost_at: float | None = None  # monotonic time the link was found broken
@@ -216,6 +217,14 @@ class Controller(ABC):
         if callback in self._listeners:
             self._listeners.remove(callback)
 
+    def add_feedback_listener(self, callback: Callable[[FeedbackSample], None]) -> None:
+        """Call ``callback(sample)`` (from the receiving thread, keep it short) for every feedback frame."""
+        self._feedback_listeners.append(callback)
+
+    def remove_feedback_listener(self, callback: Callable[[FeedbackSample], None]) -> None:
+        if callback in self._feedback_listeners:
+            self._feedback_listeners.remove(callback)
+
     # --- receiving (called by backends) -------------------------------------------------------
     def _deliver(self, data: bytes) -> None:
         now = time.monotonic()
@@ -244,6 +253,8 @@ class Controller(ABC):
                         del self._sent_at[old]
                     self._last_ack = msg.ack_seq
                 self._latest = FeedbackSample(now, seq, ts, msg.ack_seq, msg.state, msg.lengths, msg.sections)
+                for callback in list(self._feedback_listeners):
+                    callback(self._latest)
             elif isinstance(msg, Hello):
                 self.controller_hello = msg
             elif isinstance(msg, Fault) and self._fault is None:  # keep the first: it is the cause

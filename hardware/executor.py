@@ -157,6 +157,13 @@ class Executor:
     model : OctArmModel, optional — default the controller's
     config : ExecutionConfig, optional
 
+    recorder : callable, optional — ``recorder(kind, t, sections, lengths, pressures,
+        tracking_error, seq)`` is called for every setpoint sent (``kind="setpoint"``, from the
+        streaming thread) and every feedback frame received while streaming (``"feedback"``, from
+        the controller's receiving thread); ``t`` is seconds since streaming started, the arrays
+        are numpy (sections (n, 3), lengths (n, m) or flat, pressures [kPa] or None). It must not
+        block (the service's queues a row for the execution log); its errors are logged, never raised.
+
     :meth:`execute` blocks; :meth:`start` runs it in a thread. Events passed to ``on_event``
     (from the executing thread; keep the callback short) are dicts with ``type`` one of
     ``status`` (status, code, detail), ``progress`` (t, fraction, setpoints_sent, tracking_error)
@@ -164,8 +171,12 @@ class Executor:
     """
 
     def __init__(self, controller: Controller, model: OctArmModel | None = None,
-                 config: ExecutionConfig | None = None) -> None:
+                 config: ExecutionConfig | None = None, recorder: Callable[..., None] | None = None) -> None:
         self.controller = controller
+        self.recorder = recorder
+        self._commanded: dict[int, int] = {}
+        self._sp_lengths: np.ndarray | None = None
+        self._sp_sections: np.ndarray | None = None
         self.model = model or controller.model
         self.config = config or ExecutionConfig()
         self.record = ExecutionRecord()
@@ -270,10 +281,12 @@ class Executor:
             sp = sample_setpoints(m, traj, rate_hz)
             # Interpolated setpoints stay inside convex length and pressure limits; curvature is
             # not convex in lengths, so check what will actually be sent.
-            m.check_sections(m.sections_from_lengths(sp.lengths), "setpoint")
+            sp_sections = m.sections_from_lengths(sp.lengths)
+            m.check_sections(sp_sections, "setpoint")
         except (LimitViolation, ValueError) as exc:
             raise _Stop(Status.FAILED, Code.LIMIT_VIOLATION, f"refused before start: {exc}") from exc
         self.setpoints = sp
+        self._sp_sections = sp_sections
         self.record.expected_duration = traj.duration
         self.record.setpoints_planned = len(sp)
         return sp.t, sp.lengths, sp.pressures
@@ -320,11 +333,25 @@ class Executor:
                                                  FEEDBACK_TIMEOUT_MIN)
         limit = rec.expected_duration * cfg.duration_scale + cfg.duration_margin
         last = len(times) - 1
-        commanded: dict[int, int] = {}  # seq -> sample index, for tracking error
+        commanded: dict[int, int] = self._commanded  # seq -> sample index, for tracking error
         final_seq: int | None = None
         next_progress = 0.0
         t0 = self._t0 = time.monotonic()
         k = 0
+        recorder = self.recorder
+        if recorder is not None:
+            self._sp_lengths = lengths
+            ctl.add_feedback_listener(self._record_feedback)
+        try:
+            self._stream_loop(times, lengths, pressures, period, spin, fb_timeout, limit, last, commanded,
+                              final_seq, next_progress, t0, k, recorder)
+        finally:
+            if recorder is not None:
+                ctl.remove_feedback_listener(self._record_feedback)
+
+    def _stream_loop(self, times, lengths, pressures, period, spin, fb_timeout, limit, last, commanded,
+                     final_seq, next_progress, t0, k, recorder) -> None:
+        ctl, cfg, rec = self.controller, self.config, self.record
         while True:
             # Supervise before waiting, so the deadline itself only costs a send.
             now = time.monotonic()
@@ -374,14 +401,35 @@ class Executor:
             except ControllerError as exc:
                 self._raise_link_failures()
                 raise _Stop(Status.FAILED, Code.COMMUNICATION_FAILURE, str(exc)) from exc
-            rec.send_times.append(time.monotonic())
+            sent = time.monotonic()
+            rec.send_times.append(sent)
             rec.setpoints_sent += 1
             commanded[seq] = idx
+            if recorder is not None:
+                self._record("setpoint", sent - t0, self._sp_sections[idx], lengths[idx], pressures[idx], None, seq)
             if idx == last and final_seq is None:
                 final_seq = seq
             k += 1
 
     # --- helpers ------------------------------------------------------------------------------
+    def _record(self, *row) -> None:
+        try:
+            self.recorder(*row)
+        except Exception:  # the log must never stop a moving trunk
+            log.exception("executor: recorder failed")
+
+    def _record_feedback(self, fb: FeedbackSample) -> None:
+        """Controller feedback listener (receiving thread): one log row per frame."""
+        t0, lengths = self._t0, self._sp_lengths
+        if t0 is None or lengths is None:
+            return
+        try:
+            idx = self._commanded.get(fb.ack_seq)
+            err = None if idx is None else float(np.max(np.abs(fb.lengths - lengths[idx])))
+            self.recorder("feedback", fb.received - t0, fb.sections, fb.lengths, None, err, fb.seq)
+        except Exception:  # never break the receiving thread
+            log.exception("executor: recorder failed")
+
     def _wait_until(self, deadline: float, spin: float) -> bool:
         """Sleep until ``deadline`` (monotonic s); True when woken early by a listener.
 

@@ -1,4 +1,10 @@
-"""The FastAPI application: routers, problem+json errors, limits, lifespan."""
+"""The FastAPI application: routers, problem+json errors, limits, lifespan.
+
+Start-up (the lifespan, ARCHITECTURE.md §8.1): open the store (SQLite is migrated; an
+outdated PostgreSQL schema refuses to start), import the shipped scenes as revision 1, mark
+executions left running by a dead process FAILED/INTERRUPTED, then the planning pool, the
+controller lease and the controller connection.
+"""
 
 from __future__ import annotations
 
@@ -6,37 +12,63 @@ import logging
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
+from trunkplan.store import Retention, StoreError, open_store
 
 from . import errors
 from .catalog import Catalog
 from .controller_link import ControllerLink
-from .jobs import PlanPool, PlanStore
+from .jobs import PlanPool
 from .limits import BodyLimit
+from .records import PlanEntries, store_problem
 from .routers import controller, executions, health, kinematics, plans, robots, scenes
 from .settings import Settings, get_settings
 
 log = logging.getLogger("trunkplan.service")
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
+def open_service_store(settings: Settings):
+    """The store the settings name (``database_url``, else the SQLite file in ``data_dir``), with their
+    retention. Raises :class:`~trunkplan.store.SchemaOutdated` (PostgreSQL behind) and friends."""
+    url = settings.database_url.get_secret_value() if settings.database_url is not None else None
+    retention = Retention(plan_max_age_s=settings.plan_max_age_s, plan_max_count=settings.plan_max_count,
+                          execution_max_age_s=settings.execution_max_age_s,
+                          execution_max_count=settings.execution_max_count)
+    return open_store(url, settings.data_dir, retention=retention)
+
+
+def create_app(settings: Settings | None = None, store=None) -> FastAPI:
+    """The app; ``store`` (optional) is an open store it then owns (``trunkplan serve`` opens it first,
+    to refuse an outdated schema before serving), else the lifespan opens the one the settings name."""
     settings = settings or get_settings()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         catalog: Catalog = app.state.catalog
-        app.state.plans = PlanStore(settings.plan_store_size)
-        app.state.pool = PlanPool(settings.pool_size, settings.queue_size, settings.retry_after_s)
-        app.state.pool.start()
-        app.state.link = ControllerLink(catalog.robot(settings.robot), settings.controller)
+        st = app.state.given_store or open_service_store(settings)
+        app.state.given_store = None
         try:
-            app.state.link.open()
-        except Exception as exc:  # serve anyway: planning works, executions answer 503 until it is reachable
-            log.warning("controller %s: not connected at start-up: %s", settings.controller, exc)
-        try:
-            yield
+            st.seed_scenes(settings.scenes_dir)
+            interrupted = st.recover_interrupted()
+            if interrupted:
+                log.warning("executions left running by a stopped process, now FAILED/INTERRUPTED: %s",
+                            ", ".join(interrupted))
+            app.state.store = st
+            app.state.plans = PlanEntries(st)
+            app.state.pool = PlanPool(settings.pool_size, settings.queue_size, settings.retry_after_s)
+            app.state.pool.start()
+            app.state.link = ControllerLink(catalog.robot(settings.robot), settings.controller, st,
+                                            address=settings.address, lease_ttl_s=settings.lease_ttl_s)
+            try:
+                app.state.link.start_up()
+            except Exception as exc:  # serve anyway: planning works, executions answer 503 until it is reachable
+                log.warning("controller %s: not connected at start-up: %s", settings.controller, exc)
+            try:
+                yield
+            finally:
+                app.state.link.close()
+                app.state.pool.shutdown()
         finally:
-            app.state.link.close()
-            app.state.pool.shutdown()
+            st.close()
 
     app = FastAPI(
         title="trunkplan",
@@ -46,7 +78,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.catalog = Catalog(settings.scenes_dir)
+    app.state.given_store = store
     errors.install(app)
+    app.add_exception_handler(StoreError, lambda r, e: errors.problem_response(store_problem(e)))
     for module in (health, kinematics, robots, scenes, plans, executions, controller):
         app.include_router(module.router)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)

@@ -93,6 +93,47 @@ class Catalog:
         except InputError as exc:
             raise scene_problem(exc, field) from None
 
+    # ---------------------------------------------------------------- stored scenes (revisions)
+    def stored_scene(self, store, name: str, revision: int | None = None, field: str = "name"):
+        """``(Scene, SceneRevision)`` of a scene revision in the store (latest when ``revision`` is None);
+        the Scene carries the revision, so plans made in it record it."""
+        import dataclasses
+
+        from trunkplan.store import NotFound
+
+        check_name(name, field)
+        try:
+            rev = store.get_scene(name, revision)
+        except NotFound as exc:
+            raise Problem(404, "NOT_FOUND", f"{field}: {exc}" if exc.field == "name" else str(exc),
+                          field=field if exc.field == "name" else exc.field) from None
+        key = ("stored", rev.name, rev.revision, rev.hash)
+        with self._lock:
+            hit = self._cache.get(key)
+        if hit is not None:
+            return hit[1], rev
+        try:
+            scene = scene_from_mapping(rev.content, self.scenes_dir, f"{name}.yaml", robots_dir=self.robots_dir)
+        except InputError as exc:
+            raise scene_problem(exc) from None
+        scene = dataclasses.replace(scene, revision=rev.revision)
+        with self._lock:
+            self._cache[key] = (0, scene)
+            if len(self._cache) > 128:
+                self._cache.pop(next(iter(self._cache)))
+        return scene, rev
+
+    def validate_scene(self, name: str, data: dict) -> tuple[dict, Scene]:
+        """The document as it will be stored (its ``name`` the URL's) and the scene it builds; 422 when invalid."""
+        if data.get("name", name) != name:
+            raise Problem(422, "INVALID_SCENE", f"name: the body names scene {data.get('name')!r} but the URL "
+                          f"names {name!r}", field="name")
+        data = {**data, "name": check_name(name)}
+        try:
+            return data, scene_from_mapping(data, self.scenes_dir, f"{name}.yaml", robots_dir=self.robots_dir)
+        except InputError as exc:
+            raise scene_problem(exc) from None
+
     def put_scene(self, name: str, data: dict) -> tuple[Scene, bool]:
         """Validate and store a scene atomically (temporary file + rename). Returns (scene, created)."""
         path = self.scene_path(name)

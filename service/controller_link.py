@@ -2,43 +2,82 @@
 
 With no ``TRUNKPLAN_CONTROLLER`` the simulated OctArm controller runs embedded (its real
 TCP server on a free loopback port), so a fresh machine runs the whole system.
+
+Executions are records in the store (:mod:`trunkplan.store`): created when streaming starts,
+finished (after the execution log is flushed) when the executor ends; every setpoint and
+feedback frame goes to the store's execution log through the executor's ``recorder``. Only
+the executions running in this process are kept in memory (for their live events and
+cancel). Several processes sharing one database take a lease on the controller
+(:class:`~trunkplan.store.LeaseKeeper`); only the owner connects to it, and an execution
+posted to another process is refused with 409 ``CONTROLLER_OWNED_ELSEWHERE`` naming the
+owner's address.
 """
 
 from __future__ import annotations
 
 import asyncio
+import logging
 import threading
 import time
 import uuid
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
 
 from trunkplan.formats import PlanResult, plan_from_dict, robot_hash, robot_label
 from trunkplan.kinematics import Robot
+from trunkplan.store import Conflict, ExecutionRecord, LeaseKeeper, NotFound, Store
+from trunkplan.store.base import TERMINAL, iso
 
 from .errors import Problem
+from .records import recorder_for
+
+log = logging.getLogger("trunkplan.service")
+SUMMARY = ("setpoints_sent", "setpoints_planned", "max_tracking_error", "expected_duration", "duration")
 
 
 @dataclass
 class Execution:
+    """One execution: running here (``executor`` set), or a stored record only (``executor`` None)."""
+
     id: str
     plan_id: str
     rate_hz: float
-    executor: Any
+    executor: Any = None
+    stored: ExecutionRecord | None = None
     events: list[dict] = field(default_factory=list)
     subscribers: list[tuple[asyncio.AbstractEventLoop, asyncio.Queue]] = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     @property
     def done(self) -> bool:
+        if self.executor is None:
+            return self.stored is not None and self.stored.status in TERMINAL
         return self.executor.status in ("SUCCEEDED", "FAILED", "CANCELED")
 
     def view(self) -> dict:
+        r = self.stored
+        where = {} if r is None else {"controller": r.controller, "owner": r.owner, "started_at": iso(r.started_at),
+                                      "ended_at": None if r.ended_at is None else iso(r.ended_at)}
+        if self.executor is None:
+            summary = r.summary or {}
+            return {"id": self.id, "plan_id": self.plan_id, "status": r.status, "code": r.code,
+                    "detail": r.detail or "", "rate_hz": r.rate_hz or self.rate_hz,
+                    **{k: summary[k] for k in SUMMARY if summary.get(k) is not None}, **where}
         rec = self.executor.record.to_dict()
         return {"id": self.id, "plan_id": self.plan_id, "status": str(self.executor.status),
-                **{k: rec.get(k) for k in ("code", "detail", "setpoints_sent", "setpoints_planned",
-                                           "max_tracking_error", "expected_duration", "duration")},
-                "rate_hz": self.rate_hz, "detail": rec.get("detail") or ""}
+                **{k: rec.get(k) for k in ("code", "detail", *SUMMARY)},
+                "rate_hz": self.rate_hz, "detail": rec.get("detail") or "", **where}
+
+    @classmethod
+    def from_record(cls, r: ExecutionRecord) -> Execution:
+        """A stored execution (ended, or running in another process): its events are its final state."""
+        ex = cls(r.id, r.plan_id, r.rate_hz or 0.0, stored=r)
+        ex.events.append({"type": "status", "status": r.status, "code": r.code, "detail": r.detail or ""})
+        if r.status in TERMINAL:
+            ex.events.append({"type": "final", "record": {**(r.summary or {}), "status": r.status, "code": r.code,
+                                                          "detail": r.detail or ""}})
+        return ex
 
     # events come from the executor's thread; subscribers live on the event loop
     def publish(self, event: dict) -> None:
@@ -78,14 +117,17 @@ def _jsonable(value):
 class ControllerLink:
     """Owns the controller connection (and the embedded simulator when there is one)."""
 
-    def __init__(self, robot: Robot, url: str | None, history: int = 64):
+    def __init__(self, robot: Robot, url: str | None, store: Store, address: str = "", lease_ttl_s: float = 10.0,
+                 history: int = 16):
         self.robot = robot
         self.robot_hash = robot_hash(robot)
         self.requested_url = url
         self.sim = None
         self.controller = None
         self.url = url or ""
-        self.executions: dict[str, Execution] = {}
+        self.store, self.address, self.lease_ttl_s = store, address, lease_ttl_s
+        self.lease: LeaseKeeper | None = None
+        self.live: OrderedDict[str, Execution] = OrderedDict()   # executions of this process
         self.current: Execution | None = None
         self.history = history
         self._lock = threading.Lock()
@@ -104,10 +146,49 @@ class ControllerLink:
             self.url = self.sim.url
         self.controller = controller_from_url(self.url, self.robot).open()
 
+    def start_up(self) -> None:
+        """Lifespan start: the embedded simulator and connection, the lease (shared databases),
+        then the connection to an external controller if this process owns it."""
+        error = None
+        if self.embedded:
+            try:
+                self.open()
+            except Exception as exc:
+                error = exc
+        key = self.url or self.requested_url or f"embedded@{self.address}"
+        self.lease = LeaseKeeper(self.store, key, self.address, self.lease_ttl_s, on_change=self._lease_changed).start()
+        if not self.embedded and self.owned:
+            self.open()
+        if error is not None:
+            raise error
+
+    @property
+    def owned(self) -> bool:
+        return self.lease is None or self.lease.owned
+
+    def _lease_changed(self, owned: bool) -> None:
+        if not owned and self.current is not None and not self.current.done:
+            log.error("controller %s: lease lost during execution %s; canceling it", self.url, self.current.id)
+            self.current.executor.cancel()
+
+    def _refuse_not_owner(self, field: str) -> None:
+        try:
+            holder = self.lease.holder() if self.lease is not None else None
+        except Exception:
+            holder = None
+        where = holder.address if holder is not None else None
+        raise Problem(409, "CONTROLLER_OWNED_ELSEWHERE",
+                      f"{field}: controller {self.requested_url or self.url} is owned by another trunkplan process"
+                      f"{' at ' + where if where else ' (lease changing hands; retry shortly)'}; post the "
+                      "execution there", field=field, extra={"owner": where},
+                      headers=None if where else {"Retry-After": "2"})
+
     def close(self) -> None:
         if self.current is not None and not self.current.done:
             self.current.executor.cancel()
             self.current.executor.wait(1.0)
+        if self.lease is not None:
+            self.lease.stop(release=True)
         if self.controller is not None:
             self.controller.close()
         if self.sim is not None:
@@ -150,27 +231,52 @@ class ControllerLink:
                           f"{robot_label(self.robot, self.robot_hash)}", field=field,
                           extra={"plan_robot_hash": doc.robot_hash, "controller_robot_hash": self.robot_hash})
         trajectory = trajectory_from_plan(doc)
+        if not self.owned:
+            self._refuse_not_owner(field)
         with self._lock:
             if self.current is not None and not self.current.done:
                 raise Problem(409, "CONTROLLER_BUSY", f"execution {self.current.id} is running on {self.url}; "
                               "cancel it or wait", extra={"execution_id": self.current.id})
             self._ensure_connected()
-            ex = Execution(uuid.uuid4().hex, doc.id, rate_hz, Executor(self.controller))
-            self.executions[ex.id] = ex
-            while len(self.executions) > self.history:
-                oldest = next(iter(self.executions))
-                if not self.executions[oldest].done:
+            eid = uuid.uuid4().hex
+            stored = self.store.create_execution(plan_id=doc.id, controller=self.url, robot_hash=self.robot_hash,
+                                                 rate_hz=rate_hz, owner=self.address, execution_id=eid)
+            ex = Execution(eid, doc.id, rate_hz, Executor(self.controller, recorder=recorder_for(self.store, eid)),
+                           stored=stored)
+            self.live[ex.id] = ex
+            while len(self.live) > self.history:
+                oldest = next(iter(self.live))
+                if not self.live[oldest].done:
                     break
-                del self.executions[oldest]
+                del self.live[oldest]
             self.current = ex
-        ex.executor.start(trajectory, rate_hz, on_event=ex.publish)
+        ex.executor.start(trajectory, rate_hz, on_event=lambda event: self._on_event(ex, event))
         return ex
 
+    def _on_event(self, ex: Execution, event: dict) -> None:
+        """Executor thread: the final event is published once the log and the record are stored."""
+        if event.get("type") == "final":
+            rec = ex.executor.record
+            try:
+                self.store.flush_log(2.0)
+                ex.stored = self.store.finish_execution(
+                    ex.id, status=str(rec.status), code=None if rec.code is None else str(rec.code),
+                    detail=rec.detail, summary=_jsonable(rec.to_dict()))
+            except Conflict as exc:   # another process recovered it (this one lost the lease)
+                log.error("execution %s: %s", ex.id, exc)
+            except Exception:
+                log.exception("execution %s: storing its end failed", ex.id)
+        ex.publish(event)
+
     def get(self, execution_id: str) -> Execution:
-        ex = self.executions.get(execution_id)
-        if ex is None:
-            raise Problem(404, "NOT_FOUND", f"execution_id: no execution {execution_id!r}", field="execution_id")
-        return ex
+        ex = self.live.get(execution_id)
+        if ex is not None:
+            return ex
+        try:
+            return Execution.from_record(self.store.get_execution(execution_id))
+        except NotFound:
+            raise Problem(404, "NOT_FOUND", f"execution_id: no execution {execution_id!r}",
+                          field="execution_id") from None
 
     def status(self) -> dict:
         fb = self.controller.latest_feedback() if self.controller is not None else None
@@ -180,7 +286,8 @@ class ControllerLink:
         out = {"url": self.url, "robot": self.robot.name, "robot_hash": self.robot_hash, "embedded": self.embedded,
                "connected": self._connected(),
                "state": None, "fault": str(fault or lost) if (fault or lost) else None, "sections": None,
-               "feedback_age_s": None, "execution": running}
+               "feedback_age_s": None, "execution": running, "owned": self.owned,
+               "owner": self.lease.lease.address if self.lease is not None and self.lease.lease is not None else None}
         if fb is not None:
             out["state"] = str(getattr(fb.state, "name", fb.state))
             out["sections"] = [{"s": float(s), "kappa": float(k), "phi": float(p)} for s, k, p in fb.sections]

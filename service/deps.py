@@ -1,12 +1,13 @@
 """The resources routes get through FastAPI dependencies (ARCHITECTURE.md §8).
 
 :func:`~trunkplan.service.app.create_app` makes each resource once (settings and the catalog at
-creation, the job pool, plan store and controller link in the lifespan) and keeps it on
+creation; the store, job pool and controller link in the lifespan) and keeps it on
 ``app.state``; this module is the only reader of ``app.state``. Routes declare what they use
 with the ``Annotated`` aliases below, and tests swap a resource with
-``app.dependency_overrides[get_…]``. The controller link also keeps the registry of executions;
-:func:`get_execution` and :func:`get_plan_entry` resolve a path's id against theirs (404 problem
-when unknown).
+``app.dependency_overrides[get_…]``. Plans and executions live in the store
+(:mod:`trunkplan.store`); :func:`get_plan_entry` and :func:`get_execution` resolve a path's id
+(404 problem when unknown, 410 for an expired plan); the controller link keeps only the
+executions running in this process (their live events).
 """
 
 from __future__ import annotations
@@ -14,10 +15,12 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import Depends, Request
+from trunkplan.store import Store
 
 from .catalog import Catalog
 from .controller_link import ControllerLink, Execution
-from .jobs import PlanPool, PlanStore
+from .jobs import PlanPool
+from .records import PlanEntries
 from .settings import Settings
 
 
@@ -33,7 +36,11 @@ def get_pool(request: Request) -> PlanPool:
     return request.app.state.pool
 
 
-def get_plan_store(request: Request) -> PlanStore:
+def get_store(request: Request) -> Store:
+    return request.app.state.store
+
+
+def get_plan_store(request: Request) -> PlanEntries:
     return request.app.state.plans
 
 
@@ -44,12 +51,13 @@ def get_link(request: Request) -> ControllerLink:
 SettingsDep = Annotated[Settings, Depends(get_app_settings)]
 CatalogDep = Annotated[Catalog, Depends(get_catalog)]
 PoolDep = Annotated[PlanPool, Depends(get_pool)]
-PlanStoreDep = Annotated[PlanStore, Depends(get_plan_store)]
+StoreDep = Annotated[Store, Depends(get_store)]
+PlanStoreDep = Annotated[PlanEntries, Depends(get_plan_store)]
 LinkDep = Annotated[ControllerLink, Depends(get_link)]
 
 
 def get_plan_entry(plan_id: str, plans: PlanStoreDep) -> dict:
-    """The stored ``{"plan": …, "robot": …}`` of the path's ``plan_id``."""
+    """The stored ``{"plan": …, "robot": …, "record": …}`` of the path's ``plan_id``."""
     return plans.get(plan_id)
 
 

@@ -1,8 +1,10 @@
-"""Planning off the event loop: a bounded process pool, admission control, a bounded plan store.
+"""Planning off the event loop: a bounded process pool and admission control (plans are kept in the store).
 
 python-fcl holds the GIL, so plans run in worker processes (spawned, so no threads or
-locks are inherited from the server). Each worker caches scenes (by file and mtime) and
-their collision checkers, so repeated plans in one scene pay for the fcl set-up once.
+locks are inherited from the server). Each worker caches scenes (stored revisions by name,
+revision and hash; inline scenes by digest) and their collision checkers, so repeated plans
+in one scene pay for the fcl set-up once. A stored scene arrives with its content (from the
+store): workers never re-read scene files, which may have changed since.
 """
 
 from __future__ import annotations
@@ -11,7 +13,6 @@ import asyncio
 import multiprocessing
 import os
 import threading
-from collections import OrderedDict
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -50,7 +51,15 @@ def _warm() -> None:
 def _scene_in_worker(ref: dict):
     from trunkplan.planner.scene import load_scene, scene_from_mapping
 
-    if ref["kind"] == "file":
+    if ref["kind"] == "stored":
+        key = ("stored", ref["name"], ref["revision"], ref["hash"])
+        if key not in _scenes:
+            import dataclasses
+
+            scene = scene_from_mapping(ref["data"], ref["base_dir"], f"{ref['name']}.yaml",
+                                       robots_dir=ref["robots_dir"])
+            _scenes[key] = dataclasses.replace(scene, revision=ref["revision"])
+    elif ref["kind"] == "file":
         path = Path(ref["path"])
         key = ("file", str(path), path.stat().st_mtime_ns)
         if key not in _scenes:
@@ -127,32 +136,3 @@ class PlanPool:
         finally:
             with self._lock:
                 self._pending -= 1
-
-
-class PlanStore:
-    """The most recent ``size`` plans by id (least recently used dropped first)."""
-
-    def __init__(self, size: int):
-        self.size = size
-        self._items: OrderedDict[str, dict[str, Any]] = OrderedDict()
-        self._lock = threading.Lock()
-
-    def put(self, plan: dict, robot) -> None:
-        """Store a result with the robot it was planned for (inline robots have no file)."""
-        with self._lock:
-            self._items[plan["id"]] = {"plan": plan, "robot": robot}
-            self._items.move_to_end(plan["id"])
-            while len(self._items) > self.size:
-                self._items.popitem(last=False)
-
-    def get(self, plan_id: str) -> dict:
-        with self._lock:
-            plan = self._items.get(plan_id)
-            if plan is None:
-                raise Problem(404, "NOT_FOUND", f"plan_id: no stored plan {plan_id!r} (the store keeps the last "
-                              f"{self.size})", field="plan_id")
-            self._items.move_to_end(plan_id)
-            return plan
-
-    def __len__(self) -> int:
-        return len(self._items)

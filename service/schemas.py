@@ -124,6 +124,29 @@ class SceneSummary(BaseModel):
 
 class SceneStored(SceneSummary):
     created: bool
+    revision: int = Field(description="the revision this upload became (1 for a new name)")
+    hash: str = Field(description="the scene's content hash, as plan documents carry it")
+
+
+class SceneRevisionModel(BaseModel):
+    revision: int
+    hash: str = Field(description="the scene's content hash, as plan documents carry it")
+    created_at: str = Field(description="ISO 8601 UTC")
+    source: str = Field(description="shipped (from the scenes folder) or api (PUT)")
+
+
+class PlanSummary(BaseModel):
+    id: str
+    created_at: str = Field(description="ISO 8601 UTC")
+    status: str
+    robot_hash: str
+    scene: dict[str, Any] | None = Field(None, description="{name, revision, hash}; null for an inline scene")
+    client: str | None = None
+
+
+class PlanPage(BaseModel):
+    items: list[PlanSummary]
+    next_cursor: str | None = Field(None, description="pass as ?cursor= for the next page; null on the last")
 
 
 # ---------------------------------------------------------------- plans
@@ -211,6 +234,15 @@ class ExecutionModel(BaseModel):
     max_tracking_error: float = 0.0
     expected_duration: float = 0.0
     duration: float = 0.0
+    controller: str | None = Field(None, description="the controller it ran on")
+    owner: str | None = Field(None, description="address of the service process that ran it")
+    started_at: str | None = Field(None, description="ISO 8601 UTC")
+    ended_at: str | None = Field(None, description="ISO 8601 UTC; null while running")
+
+
+class ExecutionPage(BaseModel):
+    items: list[ExecutionModel]
+    next_cursor: str | None = Field(None, description="pass as ?cursor= for the next page; null on the last")
 
 
 class ControllerModel(BaseModel):
@@ -224,6 +256,8 @@ class ControllerModel(BaseModel):
     sections: list[SectionModel] | None = Field(None, description="posture implied by the latest feedback")
     feedback_age_s: float | None = None
     execution: str | None = Field(None, description="id of the running execution, if any")
+    owned: bool = Field(True, description="this process holds the controller's lease (executions start here)")
+    owner: str | None = Field(None, description="address of the process holding the controller's lease")
 
 
 class ProblemModel(BaseModel):

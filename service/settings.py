@@ -27,7 +27,23 @@ class Settings(BaseSettings):
     robot: str = Field("octarm-vi", description="the robot the controller drives (a name in the robots folder)")
     max_body_bytes: int = Field(5 * 1024 * 1024, ge=1024)
     max_time_limit: float = Field(30.0, gt=0)
-    plan_store_size: int = Field(256, ge=1)
+    data_dir: Path | None = Field(None, description="folder of the SQLite store (default: the per-user data "
+                                  "folder, trunkplan.locations.data_dir())")
+    database_url: SecretStr | None = Field(None, description="postgresql://USER:PASSWORD@HOST:PORT/DB (or "
+                                           "sqlite:///FILE) instead of the SQLite file in data_dir")
+    plan_max_age_s: float | None = Field(None, gt=0, description="retention: plans older than this expire (410)")
+    plan_max_count: int | None = Field(None, ge=1, description="retention: keep at most this many plans")
+    execution_max_age_s: float | None = Field(None, gt=0, description="retention: ended executions older than "
+                                              "this are deleted with their logs")
+    execution_max_count: int | None = Field(None, ge=1, description="retention: keep at most this many executions")
+    lease_ttl_s: float = Field(10.0, gt=0.5, le=300, description="controller lease: renewed every ttl/3; a dead "
+                               "owner's lease is taken over after at most this long")
+    public_url: str | None = Field(None, description="where this process answers (named in a 409 from another "
+                                   "process sharing the database); default http://HOST:PORT")
+
+    @property
+    def address(self) -> str:
+        return self.public_url or f"http://{self.host}:{self.port}"
     pool_size: int = Field(2, ge=1, description="planning worker processes")
     queue_size: int = Field(8, ge=0, description="plans waiting beyond the busy workers before 503")
     retry_after_s: int = Field(2, ge=1)

@@ -6,6 +6,21 @@ settings.register_profile("ci", max_examples=60, deadline=None)
 settings.load_profile("ci")
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _private_data_dir(tmp_path_factory):
+    """No test writes the user's data folder: the service's store defaults to a session folder
+    (tests that need a store of their own pass ``data_dir``)."""
+    import os
+
+    old = os.environ.get("TRUNKPLAN_DATA_DIR")
+    os.environ["TRUNKPLAN_DATA_DIR"] = str(tmp_path_factory.mktemp("trunkplan-data"))
+    yield
+    if old is None:
+        os.environ.pop("TRUNKPLAN_DATA_DIR", None)
+    else:
+        os.environ["TRUNKPLAN_DATA_DIR"] = old
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(20261212)

@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 from fastapi.testclient import TestClient
 from trunkplan import kinematics
 from trunkplan.service.app import create_app
@@ -24,8 +23,8 @@ def scenes_dir(tmp_path):
 
 
 @pytest.fixture
-def client(scenes_dir):
-    with TestClient(create_app(Settings(scenes_dir=scenes_dir))) as c:
+def client(scenes_dir, tmp_path):
+    with TestClient(create_app(Settings(scenes_dir=scenes_dir, data_dir=tmp_path / "data"))) as c:
         yield c
 
 
@@ -125,22 +124,32 @@ SCENE = {
 }
 
 
-def test_put_scene_stores_atomically_and_rejects_invalid(client, scenes_dir):
+def test_put_scene_makes_revisions_and_rejects_invalid(client, scenes_dir):
     r = client.put("/v1/scenes/ball", json=SCENE)
     assert r.status_code == 201, r.text
-    assert r.json()["created"] is True
-    stored = yaml.safe_load((scenes_dir / "ball.yaml").read_text())
-    assert stored["obstacles"][0]["radius"] == 0.05
-    assert client.get("/v1/scenes/ball").json()["obstacles"][0]["shape"] == "sphere"
+    first = r.json()
+    assert first["created"] is True and first["revision"] == 1
+    got = client.get("/v1/scenes/ball")
+    assert got.json()["obstacles"][0]["radius"] == 0.05
+    assert got.headers["scene-revision"] == "1" and got.headers["scene-hash"] == first["hash"]
     assert [s["name"] for s in client.get("/v1/scenes").json()] == ["ball"]
+    assert not list(scenes_dir.glob("*.yaml"))   # scenes live in the store, not in the folder
     # an invalid upload changes nothing
     bad = {**SCENE, "obstacles": [{"name": "ball", "shape": "sphere", "radius": -1, "position": [0, 0, 1]}]}
     body = assert_problem(client.put("/v1/scenes/ball", json=bad), 422, "INVALID_SCENE")
     assert "radius" in body["detail"]
-    assert yaml.safe_load((scenes_dir / "ball.yaml").read_text()) == stored
-    assert not list(scenes_dir.glob(".*.tmp"))
-    # replacing is 200
-    assert client.put("/v1/scenes/ball", json=SCENE).status_code == 200
+    assert [r["revision"] for r in client.get("/v1/scenes/ball/revisions").json()] == [1]
+    # a new upload is revision 2 (200); revision 1 stays readable, with its own hash
+    bigger = {**SCENE, "obstacles": [{**SCENE["obstacles"][0], "radius": 0.08}]}
+    r2 = client.put("/v1/scenes/ball", json=bigger)
+    assert r2.status_code == 200 and r2.json()["revision"] == 2 and r2.json()["hash"] != first["hash"]
+    assert client.get("/v1/scenes/ball").json()["obstacles"][0]["radius"] == 0.08
+    old = client.get("/v1/scenes/ball", params={"revision": 1})
+    assert old.json()["obstacles"][0]["radius"] == 0.05 and old.headers["scene-hash"] == first["hash"]
+    assert_problem(client.get("/v1/scenes/ball", params={"revision": 3}), 404, "NOT_FOUND", "revision")
+    revs = client.get("/v1/scenes/ball/revisions").json()
+    assert [(r["revision"], r["hash"], r["source"]) for r in revs] == [(1, first["hash"], "api"),
+                                                                       (2, r2.json()["hash"], "api")]
     assert_problem(client.put("/v1/scenes/other", json=SCENE), 422, "INVALID_SCENE", "name")
 
 
@@ -150,3 +159,4 @@ def test_scene_names_cannot_escape(client, scenes_dir, name):
     assert r.status_code in (404, 422)
     assert r.headers["content-type"].startswith("application/problem+json")
     assert list(scenes_dir.parent.glob("*.yaml")) == []
+    assert client.get("/v1/scenes").json() == []

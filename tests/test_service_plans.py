@@ -34,6 +34,9 @@ TOKEN = "s3cret-token"
 
 
 def settings(**kw):
+    import tempfile
+
+    kw.setdefault("data_dir", tempfile.mkdtemp(prefix="trunkplan-test-"))
     return Settings(scenes_dir=ROOT / "scenes", pool_size=1, **kw)
 
 

@@ -1,17 +1,24 @@
-"""Executions: stream a stored plan to the controller, follow it (SSE), cancel it."""
+"""Executions: stream a stored plan to the controller, follow it (SSE), cancel it, list them, read their logs.
+
+Executions and their logs are kept in the store; the log holds every setpoint sent and every
+feedback frame received (``GET /v1/executions/{id}/log``, NDJSON or ``?format=csv``).
+"""
 
 from __future__ import annotations
 
 import asyncio
 import json
+from typing import Annotated, Literal
 
-from fastapi import APIRouter, Depends, Request
+from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import StreamingResponse
 from trunkplan.formats import InputError, plan_from_dict
+from trunkplan.store import Conflict
 
-from ..deps import ExecutionDep, LinkDep, PlanStoreDep
+from ..controller_link import Execution
+from ..deps import ExecutionDep, LinkDep, PlanStoreDep, StoreDep
 from ..errors import Problem, input_problem
-from ..schemas import ExecutionModel, ExecutionRequest
+from ..schemas import ExecutionModel, ExecutionPage, ExecutionRequest
 from ..security import require_token
 
 router = APIRouter(prefix="/v1/executions", tags=["executions"])
@@ -23,10 +30,14 @@ GUARDED = {401: {"description": "bearer token missing"}, 403: {"description": "b
 
 @router.post("", status_code=202, response_model=ExecutionModel, responses=GUARDED,
              dependencies=[Depends(require_token)])
-def create_execution(req: ExecutionRequest, plans: PlanStoreDep, link: LinkDep) -> dict:
-    """Start streaming a stored plan (``plan_id``) or a posted plan document (``plan``); 202 with the execution.
+def create_execution(req: ExecutionRequest, plans: PlanStoreDep, store: StoreDep, link: LinkDep,
+                     request: Request) -> dict:
+    """Start streaming a stored plan (``plan_id``) or a posted plan document (``plan``, stored first);
+    202 with the execution.
 
-    409 ``ROBOT_MISMATCH`` when the plan's robot hash is not the controller's robot's.
+    409 ``ROBOT_MISMATCH`` when the plan's robot hash is not the controller's robot's; 409
+    ``CONTROLLER_OWNED_ELSEWHERE`` (with ``owner``, that process's address) when another service
+    process sharing the database holds the controller's lease; 410 when the plan expired.
     """
     if (req.plan_id is None) == (req.plan is None):
         raise Problem(422, "INVALID_REQUEST", "plan_id: give either plan_id or plan (a plan document), not "
@@ -36,12 +47,50 @@ def create_execution(req: ExecutionRequest, plans: PlanStoreDep, link: LinkDep) 
             doc = plan_from_dict(req.plan, "plan")
         except InputError as exc:
             raise input_problem(exc, "plan", "INVALID_PLAN") from None
+        body = doc.to_dict()
+        sref = body.get("scene") or {}
+        try:
+            store.put_plan(request={"plan": "posted"}, result=body, robot_hash=doc.robot_hash,
+                           scene_hash=sref.get("hash"), plan_id=doc.id,
+                           client=request.client.host if request.client is not None else None)
+        except Conflict:
+            if plans.get(doc.id)["plan"] != body:
+                raise Problem(409, "CONFLICT", f"plan.id: another plan with id {doc.id!r} is stored; give the "
+                              "posted plan a new id", field="plan.id") from None
         ex = link.start(doc, req.rate_hz, field="plan")
-        plans.put(doc.to_dict(), doc.robot)
         return ex.view()
     entry = plans.get(req.plan_id)
     ex = link.start(entry["plan"], req.rate_hz)
     return ex.view()
+
+
+@router.get("", response_model=ExecutionPage)
+def list_executions(store: StoreDep,
+                    status: Annotated[Literal["PENDING", "RUNNING", "SUCCEEDED", "FAILED", "CANCELED"] | None,
+                                      Query()] = None,
+                    plan_id: Annotated[str | None, Query(max_length=64)] = None,
+                    controller: Annotated[str | None, Query(max_length=200)] = None,
+                    limit: Annotated[int, Query(ge=1, le=1000)] = 50,
+                    cursor: Annotated[str | None, Query(max_length=512, description="next_cursor of the previous "
+                                                        "page")] = None) -> ExecutionPage:
+    """Stored executions, newest first, filtered; cursor pagination."""
+    page = store.list_executions(status=status, plan_id=plan_id, controller=controller, limit=limit, cursor=cursor)
+    return ExecutionPage(items=[Execution.from_record(r).view() for r in page.items], next_cursor=page.next_cursor)
+
+
+@router.get("/{execution_id}/log", responses={200: {"content": {"application/x-ndjson": {}, "text/csv": {}},
+                                                    "description": "one row a setpoint sent or feedback frame "
+                                                                   "received"},
+                                              404: {"description": "unknown execution"}})
+def execution_log(execution_id: str, store: StoreDep,
+                  format: Annotated[Literal["ndjson", "csv"], Query()] = "ndjson"):
+    """The execution log: every setpoint sent and feedback frame received, in order (``kind``, ``t`` [s since
+    streaming started], ``seq``, ``sections``, ``lengths`` [m], ``pressures`` [kPa], ``tracking_error`` [m])."""
+    store.get_execution(execution_id)   # 404 before the response starts
+    if format == "csv":
+        return StreamingResponse(store.log_csv(execution_id), media_type="text/csv",
+                                 headers={"Content-Disposition": f'attachment; filename="{execution_id}.csv"'})
+    return StreamingResponse(store.log_ndjson(execution_id), media_type="application/x-ndjson")
 
 
 @router.get("/{execution_id}", response_model=ExecutionModel, responses={404: {"description": "unknown"}})
@@ -53,6 +102,13 @@ def get_execution(execution_id: str, ex: ExecutionDep) -> dict:
              dependencies=[Depends(require_token)])
 async def cancel_execution(execution_id: str, ex: ExecutionDep) -> dict:
     """Stop within one control period and hold; returns the execution once it has stopped."""
+    if ex.executor is None:
+        if ex.done:
+            return ex.view()
+        owner = ex.stored.owner if ex.stored is not None else None
+        raise Problem(409, "CONTROLLER_OWNED_ELSEWHERE", f"execution_id: execution {execution_id} runs in "
+                      f"another trunkplan process{' at ' + owner if owner else ''}; cancel it there",
+                      field="execution_id", extra={"owner": owner})
     ex.executor.cancel()
     await asyncio.to_thread(ex.executor.wait, 2.0)
     return ex.view()

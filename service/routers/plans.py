@@ -1,4 +1,8 @@
-"""Planning: POST a query, fetch stored plans, stream their setpoints (NDJSON)."""
+"""Planning: POST a query, list and fetch stored plans, stream their setpoints (NDJSON).
+
+Plans are kept in the store with their request, result, robot hash, scene revision and client;
+an expired plan answers 410 Gone saying when it expired.
+"""
 
 from __future__ import annotations
 
@@ -7,18 +11,20 @@ import hashlib
 import json
 from typing import Annotated
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Query, Request
 from fastapi.responses import StreamingResponse
 from trunkplan.formats import InputError, robot_hash, robot_label, short_hash
 from trunkplan.planner.registry import PLANNERS
 from trunkplan.planner.scene import query_from_mapping
+from trunkplan.store import Store
+from trunkplan.store.base import iso
 
 from ..catalog import Catalog, scene_problem
 from ..controller_link import ControllerLink
-from ..deps import CatalogDep, LinkDep, PlanEntryDep, PlanStoreDep, PoolDep, SettingsDep
+from ..deps import CatalogDep, LinkDep, PlanEntryDep, PoolDep, SettingsDep, StoreDep
 from ..errors import Problem
 from ..jobs import run_plan
-from ..schemas import PlanRequest, PlanResponse
+from ..schemas import PlanPage, PlanRequest, PlanResponse, PlanSummary
 
 router = APIRouter(prefix="/v1/plans", tags=["plans"])
 FAILURE = {422: {"description": "invalid request, or the planner failed: problem+json whose `code` is the "
@@ -26,10 +32,12 @@ FAILURE = {422: {"description": "invalid request, or the planner failed: problem
            503: {"description": "the planning pool is full; see Retry-After"}}
 
 
-def _scene_ref(req: PlanRequest, catalog: Catalog):
+def _scene_ref(req: PlanRequest, catalog: Catalog, store: Store):
     if isinstance(req.scene, str):
-        scene = catalog.scene(req.scene, field="scene")
-        ref = {"kind": "file", "path": str(catalog.scene_path(req.scene)), "robots_dir": str(catalog.robots_dir)}
+        # the latest stored revision, sent to the worker whole (never a file that may have changed)
+        scene, rev = catalog.stored_scene(store, req.scene, field="scene")
+        ref = {"kind": "stored", "name": rev.name, "revision": rev.revision, "hash": scene.hash, "data": rev.content,
+               "base_dir": str(catalog.scenes_dir), "robots_dir": str(catalog.robots_dir)}
     else:
         scene = catalog.inline_scene(req.scene)
         digest = hashlib.sha256(json.dumps(req.scene, sort_keys=True).encode()).hexdigest()
@@ -101,12 +109,14 @@ async def create_plan(
     settings: SettingsDep,
     catalog: CatalogDep,
     pool: PoolDep,
-    plans: PlanStoreDep,
+    store: StoreDep,
     link: LinkDep,
+    request: Request,
 ):
-    """Plan in a scene (by name or inline). 200 with the result on SUCCESS; failures are 422 problems."""
+    """Plan in a scene (by name: its latest revision; or inline). 200 with the result on SUCCESS; failures
+    are 422 problems. Either way the result is stored (``GET /v1/plans/{id}``)."""
     # loading a scene parses YAML and meshes: off the event loop, like the planning itself
-    scene, ref = await asyncio.to_thread(_scene_ref, req, catalog)
+    scene, ref = await asyncio.to_thread(_scene_ref, req, catalog, store)
     query, doc = await asyncio.to_thread(_query, req, scene, link)
     qname = req.query if doc is None else None
     planner_name = req.planner or query.planner
@@ -123,14 +133,37 @@ async def create_plan(
         run_plan, ref, doc, qname, overrides, seed, req.attempts, req.objective,
         timeout=time_limit * req.attempts + 60.0,
     )
-    plans.put(result, scene.robot)
+    sref = result.get("scene") or {}
+    client = request.client.host if request.client is not None else None
+    await asyncio.to_thread(
+        store.put_plan, request=req.model_dump(mode="json", exclude_none=True), result=result,
+        robot_hash=result["robot_hash"], scene_name=sref.get("name") if ref["kind"] == "stored" else None,
+        scene_revision=sref.get("revision") if ref["kind"] == "stored" else None,
+        scene_hash=sref.get("hash"), client=client, plan_id=result["id"])
     if result["status"] != "SUCCESS":
         raise Problem(422, result["status"], result["detail"], title="Planning failed",
                       extra={"plan_id": result["id"], "metrics": result["metrics"]})
     return result
 
 
-@router.get("/{plan_id}", response_model=PlanResponse, responses={404: {"description": "unknown plan"}})
+@router.get("", response_model=PlanPage)
+def list_plans(store: StoreDep,
+               scene: Annotated[str | None, Query(max_length=200, description="scene name")] = None,
+               status: Annotated[str | None, Query(max_length=64, description="e.g. SUCCESS")] = None,
+               limit: Annotated[int, Query(ge=1, le=1000)] = 50,
+               cursor: Annotated[str | None, Query(max_length=512, description="next_cursor of the previous page")]
+               = None) -> PlanPage:
+    """Stored plans, newest first, filtered by scene name and status; cursor pagination."""
+    page = store.list_plans(scene=scene, status=status, limit=limit, cursor=cursor)
+    return PlanPage(items=[PlanSummary(
+        id=p.id, created_at=iso(p.created_at), status=p.status, robot_hash=p.robot_hash, client=p.client,
+        scene=None if p.scene_name is None else {"name": p.scene_name, "revision": p.scene_revision,
+                                                 "hash": p.scene_hash}) for p in page.items],
+        next_cursor=page.next_cursor)
+
+
+@router.get("/{plan_id}", response_model=PlanResponse, responses={404: {"description": "unknown plan"},
+                                                                   410: {"description": "expired (retention)"}})
 def get_plan(plan_id: str, entry: PlanEntryDep):
     return entry["plan"]
 

@@ -1,14 +1,20 @@
-"""Scene files (``scenes/*.yaml``): list, read, validate-and-store."""
+"""Scenes with revisions, in the store: list, read (any revision), validate-and-store a new revision.
+
+The shipped scene files are imported as revision 1 of their names when a store is first
+opened; every ``PUT`` stores a new revision; planning a scene by name uses its latest revision.
+"""
 
 from __future__ import annotations
 
+import asyncio
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Body, Response
+from fastapi import APIRouter, Body, Query, Response
+from trunkplan.store.base import iso
 
-from ..deps import CatalogDep
+from ..deps import CatalogDep, StoreDep
 from ..errors import Problem
-from ..schemas import SceneStored, SceneSummary
+from ..schemas import SceneRevisionModel, SceneStored, SceneSummary
 
 router = APIRouter(prefix="/v1/scenes", tags=["scenes"])
 
@@ -19,32 +25,55 @@ def _summary(scene) -> dict:
 
 
 @router.get("", response_model=list[SceneSummary])
-def list_scenes(catalog: CatalogDep) -> list[SceneSummary]:
-    """Every valid scene in the scenes folder (invalid files are left out: `trunkplan scenes check` names them)."""
+def list_scenes(catalog: CatalogDep, store: StoreDep) -> list[SceneSummary]:
+    """Every stored scene at its latest revision (invalid ones are left out)."""
     out = []
-    for name in catalog.scene_names():
+    for info in store.list_scenes():
         try:
-            out.append(SceneSummary(**_summary(catalog.scene(name))))
+            scene, _ = catalog.stored_scene(store, info.name)
         except Problem:
             continue
+        out.append(SceneSummary(**_summary(scene)))
     return out
 
 
-@router.get("/{name}", response_model=dict[str, Any], responses={404: {"description": "unknown scene"}})
-def get_scene(name: str, catalog: CatalogDep) -> dict[str, Any]:
-    """The scene as its ``trunkplan-scene/1`` document."""
-    return catalog.scene_document(name)
+@router.get("/{name}", response_model=dict[str, Any], responses={404: {"description": "unknown scene or revision"}})
+def get_scene(name: str, catalog: CatalogDep, store: StoreDep, response: Response,
+              revision: Annotated[int | None, Query(ge=1, description="default: the latest")] = None
+              ) -> dict[str, Any]:
+    """The scene as its ``trunkplan-scene/1`` document; headers ``Scene-Revision`` and ``Scene-Hash``."""
+    scene, rev = catalog.stored_scene(store, name, revision)
+    response.headers["Scene-Revision"] = str(rev.revision)
+    response.headers["Scene-Hash"] = scene.hash
+    return rev.content
+
+
+@router.get("/{name}/revisions", response_model=list[SceneRevisionModel],
+            responses={404: {"description": "unknown scene"}})
+def scene_revisions(name: str, catalog: CatalogDep, store: StoreDep) -> list[SceneRevisionModel]:
+    """Every revision of the scene, oldest first."""
+    out = []
+    for rev in store.scene_revisions(name):
+        scene, _ = catalog.stored_scene(store, name, rev.revision)
+        out.append(SceneRevisionModel(revision=rev.revision, hash=scene.hash, created_at=iso(rev.created_at),
+                                      source=rev.source))
+    if not out:
+        raise Problem(404, "NOT_FOUND", f"name: no stored scene {name!r}", field="name")
+    return out
 
 
 @router.put("/{name}", response_model=SceneStored, responses={201: {"description": "created"},
                                                                422: {"description": "invalid scene; nothing stored"}})
-def put_scene(
+async def put_scene(
     name: str,
     response: Response,
     catalog: CatalogDep,
+    store: StoreDep,
     document: Annotated[dict[str, Any], Body(description="a trunkplan-scene/1 document as JSON")],
 ) -> SceneStored:
-    """Validate and store a scene atomically; an invalid upload changes nothing."""
-    scene, created = catalog.put_scene(name, document)
+    """Validate the scene and store it as a new revision; an invalid upload changes nothing."""
+    data, scene = await asyncio.to_thread(catalog.validate_scene, name, document)
+    rev = await asyncio.to_thread(store.put_scene, name, data)
+    created = rev.revision == 1
     response.status_code = 201 if created else 200
-    return SceneStored(**_summary(scene), created=created)
+    return SceneStored(**_summary(scene), created=created, revision=rev.revision, hash=scene.hash)
