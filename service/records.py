@@ -66,8 +66,10 @@ def recorder_for(store: Store, execution_id: str):
     log = store.log
 
     def record(kind, t, sections, lengths, pressures, tracking_error, seq) -> None:
-        if lengths is not None and getattr(lengths, "ndim", 1) > 1:
+        if lengths is not None and getattr(lengths, "ndim", 1) > 1:   # (sections, actuators) -> flat
             lengths = lengths.reshape(-1)
+        if pressures is not None and getattr(pressures, "ndim", 1) > 1:
+            pressures = pressures.reshape(-1)
         log(execution_id, LogRow(kind, t, sections, lengths, pressures, tracking_error, seq))
 
     return record

@@ -103,7 +103,11 @@ class LogWriter:
                 if isinstance(item, threading.Event):
                     markers.append(item)
                     break
-                batch.append(row_values(*item))
+                try:
+                    batch.append(row_values(*item))
+                except (TypeError, ValueError) as exc:   # a malformed row must not stop the writer
+                    self.dropped += 1
+                    log.error("execution log: row dropped (%s)", exc)
                 if len(batch) >= self.max_batch:
                     break
                 remaining = deadline - time.monotonic()

@@ -104,7 +104,7 @@ def test_setpoints_route_serves_what_the_executor_streams(client, goal_plan):
             sent.append(np.array(pressures, dtype=float))
             return super().send_setpoint(pressures)
 
-    robot = Catalog(ROOT / "scenes").robot(goal_plan["robot"])
+    robot = Catalog(ROOT / "scenes").robot(goal_plan["robot"]["name"])
     trajectory = trajectory_from_plan(goal_plan)
     with Recording(robot, start=trajectory.sections[0]) as ctl:
         executor = Executor(ctl)
