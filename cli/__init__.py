@@ -30,6 +30,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "view": ("trunkplan.cli.view", "interactive 3D viewer in the browser"),
     "render": ("trunkplan.cli.render", "static picture of a scene, posture or plan"),
     "db": ("trunkplan.cli.db", "the store's database: schema upgrade and status"),
+    "executions": ("trunkplan.cli.executions", "stored executions and their logs (setpoints and feedback)"),
 }
 
 

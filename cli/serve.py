@@ -16,6 +16,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenes-dir", type=Path, default=None,
                         help="scenes folder (default: the shipped scenes, or TRUNKPLAN_SCENES_DIR)")
     parser.add_argument("--workers", type=int, default=None, help="planning processes (default 2)")
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--data-dir", type=Path, default=None, metavar="DIR",
+                       help="keep scenes, plans, executions and logs in DIR/trunkplan.sqlite3 (default: "
+                            "$TRUNKPLAN_DATA_DIR, else the per-user data folder)")
+    where.add_argument("--database-url", default=None, metavar="URL",
+                       help="postgresql://USER:PASSWORD@HOST:PORT/DB instead (default: $TRUNKPLAN_DATABASE_URL); "
+                            "migrate it first with `trunkplan db upgrade`")
+    parser.add_argument("--public-url", default=None, metavar="URL",
+                        help="where this process answers, named to clients of other processes sharing the "
+                             "database (default http://HOST:PORT)")
 
 
 def is_loopback(host: str) -> bool:
@@ -29,11 +39,16 @@ def is_loopback(host: str) -> bool:
 
 def run(args: argparse.Namespace) -> int:
     import uvicorn
-    from trunkplan.service.app import create_app
+    from trunkplan.service.app import create_app, open_service_store
     from trunkplan.service.settings import Settings
+    from trunkplan.store import StoreError
 
     overrides = {k: v for k, v in {"host": args.host, "port": args.port, "controller": args.controller,
-                                   "scenes_dir": args.scenes_dir, "pool_size": args.workers}.items() if v is not None}
+                                   "scenes_dir": args.scenes_dir, "pool_size": args.workers,
+                                   "data_dir": args.data_dir, "database_url": args.database_url,
+                                   "public_url": args.public_url}.items() if v is not None}
+    if args.data_dir is not None:   # an explicit folder wins over $TRUNKPLAN_DATABASE_URL
+        overrides["database_url"] = None
     try:
         settings = Settings(**overrides)
     except ValueError as exc:
@@ -46,8 +61,24 @@ def run(args: argparse.Namespace) -> int:
     if not settings.scenes_dir.is_dir():
         print(f"trunkplan serve: scenes folder {settings.scenes_dir} does not exist (--scenes-dir)", file=sys.stderr)
         return 2
-    app = create_app(settings)
+    try:   # before serving: an outdated PostgreSQL schema (or a bad URL) refuses to start
+        store = open_service_store(settings)
+    except StoreError as exc:
+        print(f"trunkplan serve: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"trunkplan serve: --data-dir: cannot create the data folder: {exc.strerror}", file=sys.stderr)
+        return 2
+    except Exception as exc:   # the database is unreachable
+        import sqlalchemy as sa
+
+        if not isinstance(exc, sa.exc.SQLAlchemyError):
+            raise
+        reason = str(getattr(exc, "orig", None) or exc).strip().splitlines()[0]
+        print(f"trunkplan serve: the database is not usable: {reason}", file=sys.stderr)
+        return 2
+    app = create_app(settings, store=store)
     print(f"trunkplan: serving on http://{settings.host}:{settings.port} (docs at /docs); scenes from "
-          f"{settings.scenes_dir}", file=sys.stderr)
+          f"{settings.scenes_dir}; stored state in {store.url}", file=sys.stderr)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning")
     return 0

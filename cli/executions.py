@@ -1,0 +1,78 @@
+"""``trunkplan executions log ID [--format ndjson|csv]`` and ``trunkplan executions list``: the stored
+executions and their logs, read straight from the store (no service needed).
+
+The database is the one the service uses: ``--database-url``, else ``TRUNKPLAN_DATABASE_URL``,
+else the SQLite file in ``--data-dir`` / ``TRUNKPLAN_DATA_DIR`` / the per-user data folder.
+The store is opened without migrating it. Exit codes: 0 done, 1 the database failed, 2 bad
+input (an unknown execution id included).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="action", required=True, metavar="ACTION")
+    log = sub.add_parser("log", help="print an execution's log (every setpoint sent and feedback frame received)",
+                         description="print an execution's log: every setpoint sent and feedback frame received")
+    log.add_argument("id", help="the execution id")
+    log.add_argument("--format", choices=("ndjson", "csv"), default="ndjson")
+    ls = sub.add_parser("list", help="list stored executions, newest first",
+                        description="list stored executions, newest first (one JSON object a line)")
+    ls.add_argument("--status", default=None)
+    ls.add_argument("--plan-id", default=None)
+    ls.add_argument("--limit", type=int, default=50)
+    for p in (log, ls):
+        where = p.add_mutually_exclusive_group()
+        where.add_argument("--database-url", metavar="URL", help="postgresql://… or sqlite:///FILE (default: "
+                           "$TRUNKPLAN_DATABASE_URL, else the SQLite file in the data folder)")
+        where.add_argument("--data-dir", metavar="DIR", help="the data folder whose SQLite file to read (default: "
+                           "$TRUNKPLAN_DATA_DIR or the per-user data folder)")
+
+
+def _fail(message: str, code: int) -> int:
+    print(f"trunkplan executions: {message}", file=sys.stderr)
+    return code
+
+
+def run(args: argparse.Namespace) -> int:
+    import sqlalchemy as sa
+    from trunkplan import locations
+    from trunkplan.store import InvalidInput, NotFound, StoreError, open_store
+    from trunkplan.store.base import iso
+
+    try:
+        data_dir = locations.user_path(args.data_dir) if args.data_dir else None
+        store = open_store(args.database_url, data_dir, migrate=False)
+    except InvalidInput as exc:
+        return _fail(str(exc), 2)
+    except StoreError as exc:
+        return _fail(str(exc), 1)
+    except sa.exc.SQLAlchemyError as exc:
+        return _fail(f"the database is not usable: {str(getattr(exc, 'orig', None) or exc).splitlines()[0]}", 1)
+    out = sys.stdout
+    try:
+        if args.action == "log":
+            lines = store.log_csv(args.id) if args.format == "csv" else store.log_ndjson(args.id)
+            for line in lines:
+                out.write(line)
+        else:
+            page = store.list_executions(status=args.status, plan_id=args.plan_id, limit=args.limit)
+            for r in page.items:
+                out.write(json.dumps({"id": r.id, "plan_id": r.plan_id, "status": r.status, "code": r.code,
+                                      "controller": r.controller, "owner": r.owner, "started_at": iso(r.started_at),
+                                      "ended_at": None if r.ended_at is None else iso(r.ended_at),
+                                      "detail": r.detail}) + "\n")
+        out.flush()
+    except NotFound as exc:
+        return _fail(str(exc).replace("execution_id: ", "ID: "), 2)
+    except InvalidInput as exc:
+        return _fail(str(exc), 2)
+    except BrokenPipeError:
+        return 0
+    finally:
+        store.close()
+    return 0
