@@ -58,7 +58,8 @@ class Execution:
     def view(self) -> dict:
         r = self.stored
         where = {} if r is None else {"controller": r.controller, "owner": r.owner, "started_at": iso(r.started_at),
-                                      "ended_at": None if r.ended_at is None else iso(r.ended_at)}
+                                      "ended_at": None if r.ended_at is None else iso(r.ended_at),
+                                      "streaming_started_at": (r.summary or {}).get("streaming_started_at")}
         if self.executor is None:
             summary = r.summary or {}
             return {"id": self.id, "plan_id": self.plan_id, "status": r.status, "code": r.code,
@@ -255,13 +256,20 @@ class ControllerLink:
 
     def _on_event(self, ex: Execution, event: dict) -> None:
         """Executor thread: the final event is published once the log and the record are stored."""
+        if event.get("type") == "status" and event.get("status") == "RUNNING":
+            try:   # the wall-clock origin of the log's times (streaming starts right after this)
+                ex.stored = self.store.update_execution(ex.id, detail="streaming",
+                                                        summary={"streaming_started_at": time.time()})
+            except Exception:
+                log.exception("execution %s: storing its start failed", ex.id)
         if event.get("type") == "final":
             rec = ex.executor.record
             try:
                 self.store.flush_log(2.0)
                 ex.stored = self.store.finish_execution(
                     ex.id, status=str(rec.status), code=None if rec.code is None else str(rec.code),
-                    detail=rec.detail, summary=_jsonable(rec.to_dict()))
+                    detail=rec.detail,
+                    summary={**(ex.stored.summary if ex.stored is not None else {}), **_jsonable(rec.to_dict())})
             except Conflict as exc:   # another process recovered it (this one lost the lease)
                 log.error("execution %s: %s", ex.id, exc)
             except Exception:

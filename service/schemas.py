@@ -238,6 +238,8 @@ class ExecutionModel(BaseModel):
     owner: str | None = Field(None, description="address of the service process that ran it")
     started_at: str | None = Field(None, description="ISO 8601 UTC")
     ended_at: str | None = Field(None, description="ISO 8601 UTC; null while running")
+    streaming_started_at: float | None = Field(None, description="Unix time [s] the first setpoint was due: the "
+                                               "origin of the log's `t`")
 
 
 class ExecutionPage(BaseModel):

@@ -1,0 +1,97 @@
+"""Real `trunkplan serve` processes for the store tests: start, wait for health, stop or kill -9."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Serve:
+    def __init__(self, *args: str, env: dict | None = None, port: int | None = None):
+        self.port = port or free_port()
+        self.base = f"http://127.0.0.1:{self.port}"
+        self.args = ["serve", "--port", str(self.port), "--workers", "1", *args]
+        self.env = {**os.environ, **(env or {})}
+        self.env.pop("TRUNKPLAN_API_TOKEN", None)
+        self.proc: subprocess.Popen | None = None
+        self.err = ""
+
+    def start(self, timeout: float = 90.0) -> Serve:
+        self.proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", *self.args], env=self.env,
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                self.get("/v1/health")
+                return self
+            except OSError:
+                if self.proc.poll() is not None:
+                    raise AssertionError(f"serve exited {self.proc.returncode}: {self.proc.stderr.read()}") from None
+                if time.monotonic() > deadline:
+                    raise AssertionError("serve did not start") from None
+                time.sleep(0.2)
+
+    def request(self, method: str, path: str, body=None, timeout: float = 60.0) -> tuple[int, dict | str]:
+        data = None if body is None else json.dumps(body).encode()
+        req = urllib.request.Request(self.base + path, data=data, method=method,
+                                     headers={"Content-Type": "application/json"} if data else {})
+        try:
+            with urllib.request.urlopen(req, timeout=timeout) as r:
+                status, text, ctype = r.status, r.read().decode(), r.headers.get("content-type", "")
+        except urllib.error.HTTPError as e:
+            status, text, ctype = e.code, e.read().decode(), e.headers.get("content-type", "")
+        return status, (json.loads(text) if "json" in ctype and "ndjson" not in ctype else text)
+
+    def get(self, path: str, **kw):
+        status, body = self.request("GET", path, **kw)
+        if status >= 500:
+            raise AssertionError(f"GET {path}: {status} {body}")
+        return status, body
+
+    def stop(self) -> str:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                _, self.err = self.proc.communicate(timeout=30)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                _, self.err = self.proc.communicate()
+        return self.err
+
+    def kill9(self) -> float:
+        """SIGKILL now; returns the wall-clock time it was sent."""
+        t = time.time()
+        os.kill(self.proc.pid, signal.SIGKILL)
+        self.proc.wait(10)
+        self.proc.stderr.close()
+        return t
+
+
+def wait_status(serve: Serve, eid: str, statuses, timeout: float = 30.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while True:
+        _, ex = serve.get(f"/v1/executions/{eid}")
+        if ex["status"] in statuses:
+            return ex
+        assert time.monotonic() < deadline, f"execution stayed {ex['status']}"
+        time.sleep(0.05)
+
+
+def ndjson(text: str) -> list[dict]:
+    return [json.loads(line) for line in text.splitlines() if line.strip()]

@@ -1,0 +1,228 @@
+"""The service on its store, with real `trunkplan serve` processes: what was planned, executed and
+logged survives a restart, a kill -9 mid-execution leaves a FAILED/INTERRUPTED execution with its log,
+and two processes sharing one PostgreSQL see the same plans while exactly one owns the controller."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+from tests._serve_helpers import Serve, free_port, ndjson, wait_status
+from tests.test_service_plans import GOAL_PLAN, SCENE, START
+
+BALL_REQ = {"scene": "ball", "mode": "goal", "start": START, "goal": {"tip": [0.15, 0.0, 1.0], "tolerance": 0.002},
+            "seed": 1, "time_limit": 5.0}
+
+
+def _slow(plan: dict, factor: float, new_id: str) -> dict:
+    """The same path, ``factor`` times slower (a longer execution to interrupt)."""
+    doc = json.loads(json.dumps(plan))
+    doc["id"] = new_id
+    for w in doc["trajectory"]:
+        w["t"] *= factor
+    doc["metrics"]["duration"] = doc["trajectory"][-1]["t"]
+    return doc
+
+
+def test_plans_executions_logs_and_scene_revisions_survive_a_restart(tmp_path):
+    data = str(tmp_path / "data")
+    a = Serve("--data-dir", data).start()
+    try:
+        status, rev1 = a.request("PUT", "/v1/scenes/ball", SCENE)
+        assert status == 201 and rev1["revision"] == 1
+        moved = {**SCENE, "obstacles": [{**SCENE["obstacles"][0], "position": [0.3, 0.1, 0.6]}]}
+        status, rev2 = a.request("PUT", "/v1/scenes/ball", moved)
+        assert status == 200 and rev2["revision"] == 2 and rev2["hash"] != rev1["hash"]
+        # planning by name uses the latest revision, and the plan records it
+        status, plan = a.request("POST", "/v1/plans", BALL_REQ)
+        assert status == 200, plan
+        assert plan["scene"] == {"name": "ball", "revision": 2, "hash": rev2["hash"]}
+        status, ex = a.request("POST", "/v1/executions", {"plan_id": plan["id"], "rate_hz": 100})
+        assert status == 202, ex
+        done = wait_status(a, ex["id"], {"SUCCEEDED", "FAILED", "CANCELED"})
+        assert done["status"] == "SUCCEEDED", done
+        _, log_before = a.get(f"/v1/executions/{ex['id']}/log")
+        _, csv_before = a.get(f"/v1/executions/{ex['id']}/log?format=csv")
+        _, listed = a.get("/v1/plans?scene=ball")
+    finally:
+        err = a.stop()
+    assert "Traceback" not in err
+
+    rows = ndjson(log_before)
+    sent = [r for r in rows if r["kind"] == "setpoint"]
+    fed = [r for r in rows if r["kind"] == "feedback"]
+    # every setpoint sent is logged, in order, with its section parameters, lengths and pressures
+    assert len(sent) == done["setpoints_sent"] > 10
+    assert [r["seq"] for r in sent] == sorted(r["seq"] for r in sent)
+    assert all(len(r["sections"]) == 3 and len(r["lengths"]) == 9 and len(r["pressures"]) == 9 for r in sent)
+    assert all(len(r["sections"]) == 3 and len(r["lengths"]) == 9 for r in fed)
+    assert len(fed) > 10 and max(r["tracking_error"] for r in fed if r["tracking_error"] is not None) \
+        == pytest.approx(done["max_tracking_error"], rel=0.5)
+    # the first setpoint is the plan's start posture
+    assert sent[0]["sections"][0][0] == pytest.approx(START["sections"][0]["s"], abs=1e-6)
+    assert listed["items"][0]["id"] == plan["id"] and listed["items"][0]["scene"]["revision"] == 2
+
+    b = Serve("--data-dir", data).start()
+    try:
+        assert b.get(f"/v1/plans/{plan['id']}") == (200, plan)
+        status, again = b.get(f"/v1/executions/{ex['id']}")
+        assert status == 200 and again["status"] == "SUCCEEDED" and again["setpoints_sent"] == done["setpoints_sent"]
+        assert b.get(f"/v1/executions/{ex['id']}/log")[1] == log_before
+        assert b.get(f"/v1/executions/{ex['id']}/log?format=csv")[1] == csv_before
+        assert b.get("/v1/scenes/ball?revision=1")[1]["obstacles"][0]["position"] == [0.3, 0.0, 0.6]
+        assert b.get("/v1/scenes/ball")[1]["obstacles"][0]["position"] == [0.3, 0.1, 0.6]
+        _, revs = b.get("/v1/scenes/ball/revisions")
+        assert [r["hash"] for r in revs] == [rev1["hash"], rev2["hash"]]
+        _, page = b.get(f"/v1/executions?plan_id={plan['id']}")
+        assert [e["id"] for e in page["items"]] == [ex["id"]] and page["next_cursor"] is None
+    finally:
+        b.stop()
+    # the CLI reads the same log from the store, no service needed
+    cli = subprocess.run([sys.executable, "-m", "trunkplan.cli", "executions", "log", ex["id"], "--data-dir", data],
+                         capture_output=True, text=True, timeout=60)
+    assert cli.returncode == 0, cli.stderr
+    assert cli.stdout == log_before
+    cli = subprocess.run([sys.executable, "-m", "trunkplan.cli", "executions", "log", ex["id"], "--format", "csv",
+                          "--data-dir", data], capture_output=True, text=True, timeout=60)
+    assert cli.stdout == csv_before and cli.stdout.startswith("kind,t,seq,s1,kappa1,phi1,")
+    cli = subprocess.run([sys.executable, "-m", "trunkplan.cli", "executions", "log", "nope", "--data-dir", data],
+                         capture_output=True, text=True, timeout=60)
+    assert cli.returncode == 2 and "nope" in cli.stderr and data not in cli.stderr
+
+
+def test_kill_9_mid_execution_leaves_it_interrupted_with_its_log(tmp_path):
+    data = str(tmp_path / "data")
+    a = Serve("--data-dir", data).start()
+    try:
+        status, plan = a.request("POST", "/v1/plans", {**GOAL_PLAN})
+        assert status == 200, plan
+        slow = _slow(plan, 8.0, "slow-" + plan["id"][:20])
+        assert slow["metrics"]["duration"] > 2.0
+        status, ex = a.request("POST", "/v1/executions", {"plan": slow, "rate_hz": 100})
+        assert status == 202, ex
+        running = wait_status(a, ex["id"], {"RUNNING"}, timeout=10)
+        time.sleep(1.0)
+        assert a.get(f"/v1/executions/{ex['id']}")[1]["status"] == "RUNNING"
+        killed_at = a.kill9()
+    finally:
+        a.stop()
+    b = Serve("--data-dir", data).start()
+    try:
+        status, after = b.get(f"/v1/executions/{ex['id']}")
+        assert status == 200
+        assert (after["status"], after["code"]) == ("FAILED", "INTERRUPTED"), after
+        _, page = b.get("/v1/executions?status=RUNNING")
+        assert page["items"] == []
+        rows = ndjson(b.get(f"/v1/executions/{ex['id']}/log")[1])
+        t0 = running["streaming_started_at"] or after["streaming_started_at"]
+        assert t0 is not None
+        last = max(r["t"] for r in rows)
+        crash = killed_at - t0
+        # the log reaches at most 100 ms before the crash (the streaming origin is taken a little before
+        # the first setpoint, so this bound is slightly stricter than the requirement)
+        assert crash - 0.1 <= last <= crash + 0.05, (crash, last)
+        assert sum(r["kind"] == "setpoint" for r in rows) > 50
+        # the plan of an execution stays stored
+        assert b.get(f"/v1/plans/{slow['id']}")[0] == 200
+    finally:
+        b.stop()
+
+
+@pytest.fixture(scope="module")
+def pg():
+    from trunkplan.store.testing import ThrowawayPostgres, unavailable_reason
+
+    reason = unavailable_reason()
+    if reason:
+        pytest.skip(f"POSTGRESQL SERVICE TESTS SKIPPED: {reason}")
+    with ThrowawayPostgres() as cluster:
+        yield cluster
+
+
+def test_two_serve_processes_share_postgresql_and_one_owns_the_controller(pg, tmp_path):
+    url = pg.create_database()
+    # an outdated (here: empty) schema: serve refuses to start and says the command
+    port = free_port()
+    refused = subprocess.run([sys.executable, "-m", "trunkplan.cli", "serve", "--port", str(port), "--database-url",
+                              url], capture_output=True, text=True, timeout=60)
+    assert refused.returncode == 2
+    assert "trunkplan db upgrade --database-url" in refused.stderr and pg.password not in refused.stderr
+    up = subprocess.run([sys.executable, "-m", "trunkplan.cli", "db", "upgrade", "--database-url", url],
+                        capture_output=True, text=True, timeout=120)
+    assert up.returncode == 0, up.stderr
+
+    sim_port = free_port()
+    sim = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "controller-sim", "--port", str(sim_port)],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    controller = f"tcp://127.0.0.1:{sim_port}"
+    env = {"TRUNKPLAN_LEASE_TTL_S": "1.5"}
+    a = b = None
+    try:
+        time.sleep(1.0)
+        a = Serve("--database-url", url, "--controller", controller, env=env).start()
+        b = Serve("--database-url", url, "--controller", controller, env=env).start()
+        _, ca = a.get("/v1/controller")
+        _, cb = b.get("/v1/controller")
+        assert ca["owned"] and ca["connected"] and not cb["owned"] and not cb["connected"]
+        assert cb["owner"] == a.base
+        # a plan made on one is visible from the other
+        status, plan = a.request("POST", "/v1/plans", GOAL_PLAN)
+        assert status == 200, plan
+        assert b.get(f"/v1/plans/{plan['id']}") == (200, plan)
+        assert b.get("/v1/plans")[1]["items"][0]["id"] == plan["id"]
+        # an execution posted to the other is refused with the owner's address
+        status, body = b.request("POST", "/v1/executions", {"plan_id": plan["id"]})
+        assert status == 409 and body["code"] == "CONTROLLER_OWNED_ELSEWHERE" and body["owner"] == a.base, body
+        status, ex = a.request("POST", "/v1/executions", {"plan_id": plan["id"]})
+        assert status == 202, ex
+        done = wait_status(b, ex["id"], {"SUCCEEDED", "FAILED", "CANCELED"})   # followed from the other
+        assert done["status"] == "SUCCEEDED", done
+        assert len(ndjson(b.get(f"/v1/executions/{ex['id']}/log")[1])) > done["setpoints_sent"]
+        # the owner stops: the other takes the lease over and executes
+        a.stop()
+        deadline = time.monotonic() + 10
+        while not b.get("/v1/controller")[1]["owned"]:
+            assert time.monotonic() < deadline, "the lease was not taken over"
+            time.sleep(0.2)
+        back = _slow(done_plan := plan, 1.0, "back-" + plan["id"][:20])
+        back["trajectory"] = [{**w, "t": done_plan["trajectory"][-1]["t"] - w["t"]}
+                              for w in reversed(done_plan["trajectory"])]
+        status, ex2 = b.request("POST", "/v1/executions", {"plan": back})
+        assert status == 202, ex2
+        assert wait_status(b, ex2["id"], {"SUCCEEDED", "FAILED", "CANCELED"})["status"] == "SUCCEEDED"
+    finally:
+        for s in (a, b):
+            if s is not None:
+                s.stop()
+        sim.terminate()
+        sim.communicate(timeout=20)
+
+
+def test_two_writers_plan_at_once_into_one_sqlite_store(tmp_path):
+    """Two processes on one SQLite file (WAL, BEGIN IMMEDIATE): concurrent plans are all stored."""
+    data = str(tmp_path / "data")
+    a, b = Serve("--data-dir", data).start(), Serve("--data-dir", data).start()
+    try:
+        ids: list[str] = []
+
+        def burst(s):
+            for k in range(3):
+                status, p = s.request("POST", "/v1/plans", {**GOAL_PLAN, "seed": k + 10 * (s is b)})
+                assert status == 200, p
+                ids.append(p["id"])
+
+        threads = [threading.Thread(target=burst, args=(s,)) for s in (a, b)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        _, page = a.get("/v1/plans?limit=4")
+        _, rest = a.get(f"/v1/plans?limit=4&cursor={page['next_cursor']}")
+        assert sorted(p["id"] for p in page["items"] + rest["items"]) == sorted(ids) and rest["next_cursor"] is None
+    finally:
+        a.stop()
+        b.stop()
