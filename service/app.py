@@ -32,7 +32,8 @@ def open_service_store(settings: Settings):
     url = settings.database_url.get_secret_value() if settings.database_url is not None else None
     retention = Retention(plan_max_age_s=settings.plan_max_age_s, plan_max_count=settings.plan_max_count,
                           execution_max_age_s=settings.execution_max_age_s,
-                          execution_max_count=settings.execution_max_count)
+                          execution_max_count=settings.execution_max_count,
+                          sweep_interval_s=settings.retention_sweep_s)
     return open_store(url, settings.data_dir, retention=retention)
 
 

@@ -36,6 +36,8 @@ class Settings(BaseSettings):
     execution_max_age_s: float | None = Field(None, gt=0, description="retention: ended executions older than "
                                               "this are deleted with their logs")
     execution_max_count: int | None = Field(None, ge=1, description="retention: keep at most this many executions")
+    retention_sweep_s: float = Field(10.0, ge=0, description="retention: apply the limits at most this often "
+                                     "(when plans are stored)")
     lease_ttl_s: float = Field(10.0, gt=0.5, le=300, description="controller lease: renewed every ttl/3; a dead "
                                "owner's lease is taken over after at most this long")
     public_url: str | None = Field(None, description="where this process answers (named in a 409 from another "

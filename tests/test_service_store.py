@@ -226,3 +226,28 @@ def test_two_writers_plan_at_once_into_one_sqlite_store(tmp_path):
     finally:
         a.stop()
         b.stop()
+
+
+def test_retention_expires_plans_with_410_but_keeps_executed_ones(tmp_path):
+    from fastapi.testclient import TestClient
+    from tests.test_service_plans import settings
+    from trunkplan.service.app import create_app
+
+    with TestClient(create_app(settings(data_dir=tmp_path, plan_max_count=1, retention_sweep_s=0))) as c:
+        p1 = c.post("/v1/plans", json=GOAL_PLAN).json()
+        ex = c.post("/v1/executions", json={"plan_id": p1["id"]}).json()
+        p2 = c.post("/v1/plans", json={**GOAL_PLAN, "seed": 2}).json()
+        p3 = c.post("/v1/plans", json={**GOAL_PLAN, "seed": 3}).json()
+        r = c.get(f"/v1/plans/{p2['id']}")
+        assert r.status_code == 410 and r.headers["content-type"].startswith("application/problem+json")
+        body = r.json()
+        assert body["code"] == "PLAN_EXPIRED" and body["field"] == "plan_id" and body["expired_at"] in body["detail"]
+        assert c.get(f"/v1/plans/{p2['id']}/setpoints").status_code == 410
+        assert c.post("/v1/executions", json={"plan_id": p2["id"]}).status_code == 410
+        assert c.get(f"/v1/plans/{p1['id']}").status_code == 200      # an execution refers to it
+        assert c.get(f"/v1/plans/{p3['id']}").status_code == 200      # the newest
+        assert {p["id"] for p in c.get("/v1/plans").json()["items"]} == {p1["id"], p3["id"]}
+        assert c.get("/v1/plans", params={"status": "NO_IK_SOLUTION"}).json()["items"] == []
+        bad = c.get("/v1/plans", params={"cursor": "not-a-cursor"})
+        assert bad.status_code == 422 and bad.json()["field"] == "cursor"
+        c.post(f"/v1/executions/{ex['id']}/cancel")
