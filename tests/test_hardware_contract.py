@@ -386,3 +386,44 @@ def test_a_new_execution_clears_an_old_controller_fault(make_rig):
         assert eventually(lambda: ctl.fault is not None)  # watchdog: nothing more was sent
         record = Executor(ctl).execute(TRAJ, rate_hz=100)
         assert (record.status, record.code) == (Status.SUCCEEDED, Code.OK), record.detail
+
+
+def test_recorder_sees_every_setpoint_sent_and_every_feedback_frame(make_rig):
+    rig = make_rig()
+    rows: list[tuple] = []
+    frames: list = []
+    with rig.controller as ctl:
+        sent_pressures: list = []
+        real_send = ctl.send_setpoint
+
+        def send(pressures):   # what the backend is handed, recorded independently of the executor
+            sent_pressures.append(np.array(pressures, dtype=float))
+            return real_send(pressures)
+
+        ctl.send_setpoint = send
+        ex = Executor(ctl, recorder=lambda *row: rows.append(row))
+        ctl.add_feedback_listener(frames.append)
+        record = ex.execute(TRAJ, rate_hz=200)
+        ctl.remove_feedback_listener(frames.append)
+    assert record.status == Status.SUCCEEDED, record.detail
+    sp = [r for r in rows if r[0] == "setpoint"]
+    fb = [r for r in rows if r[0] == "feedback"]
+    assert len(sp) == record.setpoints_sent == len(sent_pressures)
+    for (_, _t, sections, lengths, pressures, err, seq), sent in zip(sp, sent_pressures, strict=True):
+        np.testing.assert_array_equal(pressures, sent)
+        # the logged section parameters are the posture the logged lengths imply
+        np.testing.assert_allclose(ctl.model.lengths_from_sections(np.asarray(sections)), lengths, atol=1e-9)
+        assert err is None and seq > 0
+    assert [r[1] for r in sp] == sorted(r[1] for r in sp) and sp[0][1] < 0.01
+    # every frame received while streaming is logged once, with the frame's own seq and lengths
+    streamed = {f.seq: f for f in frames}
+    assert len(fb) >= 0.5 * record.duration * (ctl.controller_hello.rate_hz or 100)
+    for _, _t, sections, lengths, _p, _err, seq in fb:
+        np.testing.assert_array_equal(lengths, streamed[seq].lengths)
+        np.testing.assert_array_equal(sections, streamed[seq].sections)
+    logged = [r[6] for r in fb]
+    assert len(set(logged)) == len(logged)
+    # no gap: every frame between the first and the last logged one is logged
+    assert sorted(logged) == [s for s in sorted(streamed) if min(logged) <= s <= max(logged)]
+    errs = [r[5] for r in fb if r[5] is not None]
+    assert errs and max(errs) <= record.max_tracking_error + 1e-3
