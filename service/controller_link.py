@@ -219,9 +219,14 @@ class ControllerLink:
         Refused (409) when it has no trajectory, or when it was planned for a robot whose robot
         hash differs from the controller's robot.
         """
-        from trunkplan.hardware.executor import Executor
         from trunkplan.hardware.trajectory import trajectory_from_plan
 
+        doc = self.check(plan, field)
+        trajectory = trajectory_from_plan(doc)
+        return self._start(doc, trajectory, rate_hz, field)
+
+    def check(self, plan: dict | PlanResult, field: str = "plan_id") -> PlanResult:
+        """The refusals that need no controller: no trajectory, or another robot (409)."""
         doc = plan if isinstance(plan, PlanResult) else plan_from_dict(plan, "plan")
         if not doc.success or not doc.trajectory:
             raise Problem(409, "NO_TRAJECTORY", f"{field}: plan {doc.id} has status {doc.status} and no "
@@ -231,7 +236,11 @@ class ControllerLink:
                           f"{robot_label(doc.robot, doc.robot_hash)}, the controller drives "
                           f"{robot_label(self.robot, self.robot_hash)}", field=field,
                           extra={"plan_robot_hash": doc.robot_hash, "controller_robot_hash": self.robot_hash})
-        trajectory = trajectory_from_plan(doc)
+        return doc
+
+    def _start(self, doc: PlanResult, trajectory, rate_hz: float, field: str) -> Execution:
+        from trunkplan.hardware.executor import Executor
+
         if not self.owned:
             self._refuse_not_owner(field)
         with self._lock:

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import threading
 import time
+import urllib.request
 
 import pytest
 from tests._serve_helpers import Serve, free_port, ndjson, wait_status
@@ -179,7 +180,18 @@ def test_two_serve_processes_share_postgresql_and_one_owns_the_controller(pg, tm
         assert status == 409 and body["code"] == "CONTROLLER_OWNED_ELSEWHERE" and body["owner"] == a.base, body
         status, ex = a.request("POST", "/v1/executions", {"plan_id": plan["id"]})
         assert status == 202, ex
-        done = wait_status(b, ex["id"], {"SUCCEEDED", "FAILED", "CANCELED"})   # followed from the other
+        # followed from the other process: its events come from the stored record
+        events = []
+        with urllib.request.urlopen(f"{b.base}/v1/executions/{ex['id']}/events", timeout=30) as stream:
+            for raw in stream:
+                line = raw.decode().strip()
+                if line.startswith("event: "):
+                    events.append(line[7:])
+                if line.startswith("data: ") and events[-1] == "final":
+                    final = json.loads(line[6:])
+                    break
+        assert events[0] == "status" and events[-1] == "final" and final["record"]["status"] == "SUCCEEDED", final
+        done = wait_status(b, ex["id"], {"SUCCEEDED", "FAILED", "CANCELED"})
         assert done["status"] == "SUCCEEDED", done
         assert len(ndjson(b.get(f"/v1/executions/{ex['id']}/log")[1])) > done["setpoints_sent"]
         # the owner stops: the other takes the lease over and executes
@@ -188,9 +200,9 @@ def test_two_serve_processes_share_postgresql_and_one_owns_the_controller(pg, tm
         while not b.get("/v1/controller")[1]["owned"]:
             assert time.monotonic() < deadline, "the lease was not taken over"
             time.sleep(0.2)
-        back = _slow(done_plan := plan, 1.0, "back-" + plan["id"][:20])
-        back["trajectory"] = [{**w, "t": done_plan["trajectory"][-1]["t"] - w["t"]}
-                              for w in reversed(done_plan["trajectory"])]
+        back = _slow(plan, 1.0, "back-" + plan["id"][:20])   # the same path backwards, from where it ended
+        end = plan["trajectory"][-1]["t"]
+        back["trajectory"] = [{**w, "t": end - w["t"]} for w in reversed(plan["trajectory"])]
         status, ex2 = b.request("POST", "/v1/executions", {"plan": back})
         assert status == 202, ex2
         assert wait_status(b, ex2["id"], {"SUCCEEDED", "FAILED", "CANCELED"})["status"] == "SUCCEEDED"

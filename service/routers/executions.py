@@ -47,6 +47,7 @@ def create_execution(req: ExecutionRequest, plans: PlanStoreDep, store: StoreDep
             doc = plan_from_dict(req.plan, "plan")
         except InputError as exc:
             raise input_problem(exc, "plan", "INVALID_PLAN") from None
+        link.check(doc, field="plan")   # nothing is stored for a plan that would be refused
         body = doc.to_dict()
         sref = body.get("scene") or {}
         try:
@@ -116,8 +117,12 @@ async def cancel_execution(execution_id: str, ex: ExecutionDep) -> dict:
 
 @router.get("/{execution_id}/events", responses={200: {"content": {"text/event-stream": {}},
                                                        "description": "status, progress and final events"}})
-async def execution_events(execution_id: str, ex: ExecutionDep, request: Request):
+async def execution_events(execution_id: str, ex: ExecutionDep, store: StoreDep, request: Request):
     """Server-Sent Events: every event from the start, then live ones, ending with ``final``."""
+
+    if ex.executor is None and not ex.done:   # running in another process: follow its record
+        return StreamingResponse(_follow_stored(execution_id, store, request), media_type="text/event-stream",
+                                 headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
 
     async def stream():
         past, queue = ex.subscribe()
@@ -142,6 +147,23 @@ async def execution_events(execution_id: str, ex: ExecutionDep, request: Request
 
     return StreamingResponse(stream(), media_type="text/event-stream",
                              headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+
+
+async def _follow_stored(execution_id: str, store, request: Request, period: float = 0.5):
+    """Events of an execution another process runs, from its stored record (status changes, then final)."""
+    last = None
+    while True:
+        ex = Execution.from_record(await asyncio.to_thread(store.get_execution, execution_id))
+        status = ex.events[0]
+        if status != last:
+            last = status
+            yield _sse(status)
+        if ex.done:
+            yield _sse(ex.events[-1])
+            return
+        if await request.is_disconnected():
+            return
+        await asyncio.sleep(period)
 
 
 def _sse(event: dict) -> str:
