@@ -36,8 +36,9 @@ def _scene_ref(req: PlanRequest, catalog: Catalog, store: Store):
     if isinstance(req.scene, str):
         # the latest stored revision, sent to the worker whole (never a file that may have changed)
         scene, rev = catalog.stored_scene(store, req.scene, field="scene")
+        # ("digest" too: a backend that knows only file and inline refs caches it like an inline scene)
         ref = {"kind": "stored", "name": rev.name, "revision": rev.revision, "hash": scene.hash, "data": rev.content,
-               "base_dir": str(catalog.scenes_dir), "robots_dir": str(catalog.robots_dir)}
+               "digest": scene.hash, "base_dir": str(catalog.scenes_dir), "robots_dir": str(catalog.robots_dir)}
     else:
         scene = catalog.inline_scene(req.scene)
         digest = hashlib.sha256(json.dumps(req.scene, sort_keys=True).encode()).hexdigest()
@@ -133,6 +134,8 @@ async def create_plan(
         run_plan, ref, doc, qname, overrides, seed, req.attempts, req.objective,
         timeout=time_limit * req.attempts + 60.0,
     )
+    if ref["kind"] == "stored":   # the revision planned in, whatever the backend's scene cache knows of revisions
+        result["scene"] = {"name": ref["name"], "revision": ref["revision"], "hash": ref["hash"]}
     sref = result.get("scene") or {}
     client = request.client.host if request.client is not None else None
     await asyncio.to_thread(
