@@ -107,7 +107,8 @@ def test_kill_9_mid_execution_leaves_it_interrupted_with_its_log(tmp_path):
         assert status == 202, ex
         running = wait_status(a, ex["id"], {"RUNNING"}, timeout=10)
         time.sleep(1.0)
-        assert a.get(f"/v1/executions/{ex['id']}")[1]["status"] == "RUNNING"
+        now = a.get(f"/v1/executions/{ex['id']}")[1]
+        assert now["status"] == "RUNNING", now   # (a stall of the embedded simulator on a starved machine ends it)
         killed_at = a.kill9()
     finally:
         a.stop()
