@@ -181,8 +181,14 @@ def baseline_plan(scene, query, checker, planner: str, time_limit: float, seed: 
     ss.solve(remaining)
     if not ss.haveExactSolutionPath():
         return BaselineRun("TIMED_OUT", time.perf_counter() - t0)
-    ss.simplifySolution(0.05)
+    # fixed step counts, not a time budget (``simplifySolution(t)`` shortcuts until the clock runs out, so
+    # the path depended on the machine's load and on what ran earlier): as the redundancy planner does
     p = ss.getSolutionPath()
+    ps = og.PathSimplifier(si, goal)
+    ps.reduceVertices(p)
+    ps.partialShortcutPath(p)
+    ps.reduceVertices(p)
+    ps.collapseCloseVertices(p)
     path = np.array([vec(p.getState(i)) for i in range(p.getStateCount())])
     dense, ok = validity.densify(path, WAYPOINT_RESOLUTION)
     if not ok or not validity.states(dense).all():

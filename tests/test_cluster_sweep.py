@@ -29,12 +29,8 @@ def test_sweep_on_ray_has_the_local_records(ray_cluster, tmp_path):
     assert [(c["planner"], c["method"], len(c["runs"])) for c in local] == [
         ("RRTConnect", "redundancy", 3), ("RRTConnect", "baseline-3nD", 1),
         ("KPIECE1", "redundancy", 3), ("KPIECE1", "baseline-3nD", 1)]
-    ours = [i for i, c in enumerate(local) if c["method"] == "redundancy"]
-    # the redundancy planner's runs: status, length, clearance, tip error bit for bit
-    assert [_without_time(remote)[i] for i in ours] == [_without_time(local)[i] for i in ours]
-    # the 3n-D baseline repeats a seed only within one process history (its OMPL RNG seeding depends on
-    # what ran before in the process), so across processes only its statuses are compared
-    assert [[r["status"] for r in c["runs"]] for c in remote] == [[r["status"] for r in c["runs"]] for c in local]
+    # every run, the redundancy planner's and the 3n-D baseline's: status, length, clearance, tip error bit for bit
+    assert _without_time(remote) == _without_time(local)
     assert all(run["time"] > 0 for c in remote for run in c["runs"])
     assert any(run["status"] == "SUCCESS" for c in local for run in c["runs"])
     assert r["progress"][-1] == "ray: run 8/8" and len(r["progress"]) == 8
@@ -43,8 +39,7 @@ def test_sweep_on_ray_has_the_local_records(ray_cluster, tmp_path):
     assert local_log.keys() == ray_log.keys() == {"header", "redundancy_RRTConnect", "baseline-3nD_RRTConnect",
                                                   "redundancy_KPIECE1", "baseline-3nD_KPIECE1"}
     assert local_log["header"] == ray_log["header"]
-    assert local_log["redundancy_RRTConnect"] == ray_log["redundancy_RRTConnect"]
-    assert local_log["redundancy_KPIECE1"] == ray_log["redundancy_KPIECE1"]
+    assert local_log == ray_log
 
 
 def _blocks(path) -> dict[str, list[str]]:
