@@ -16,6 +16,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenes-dir", type=Path, default=None,
                         help="scenes folder (default: the shipped scenes, or TRUNKPLAN_SCENES_DIR)")
     parser.add_argument("--workers", type=int, default=None, help="planning processes (default 2)")
+    parser.add_argument("--planner", choices=("local", "ray"), default=None,
+                        help="where plans run: local worker processes (default) or actors on a Ray cluster "
+                             "(TRUNKPLAN_PLANNER; needs the [ray] extra)")
+    parser.add_argument("--ray-address", default=None, metavar="auto|HOST:PORT|ray://HOST:PORT",
+                        help="the Ray cluster for --planner ray (default auto: RAY_ADDRESS or a head on this "
+                             "machine; TRUNKPLAN_RAY_ADDRESS)")
+    parser.add_argument("--ray-actors", type=int, default=None,
+                        help="planner actors on the cluster (default: one per cluster CPU)")
 
 
 def is_loopback(host: str) -> bool:
@@ -33,7 +41,9 @@ def run(args: argparse.Namespace) -> int:
     from trunkplan.service.settings import Settings
 
     overrides = {k: v for k, v in {"host": args.host, "port": args.port, "controller": args.controller,
-                                   "scenes_dir": args.scenes_dir, "pool_size": args.workers}.items() if v is not None}
+                                   "scenes_dir": args.scenes_dir, "pool_size": args.workers,
+                                   "planner": args.planner, "ray_address": args.ray_address,
+                                   "ray_actors": args.ray_actors}.items() if v is not None}
     try:
         settings = Settings(**overrides)
     except ValueError as exc:
@@ -46,8 +56,38 @@ def run(args: argparse.Namespace) -> int:
     if not settings.scenes_dir.is_dir():
         print(f"trunkplan serve: scenes folder {settings.scenes_dir} does not exist (--scenes-dir)", file=sys.stderr)
         return 2
+    if settings.planner == "ray":
+        problem = connect_ray(settings.ray_address)
+        if problem:
+            print(f"trunkplan serve: {problem}", file=sys.stderr)
+            return 2
     app = create_app(settings)
+    where = f"Ray cluster {settings.ray_address}" if settings.planner == "ray" else f"{settings.pool_size} processes"
     print(f"trunkplan: serving on http://{settings.host}:{settings.port} (docs at /docs); scenes from "
-          f"{settings.scenes_dir}", file=sys.stderr)
+          f"{settings.scenes_dir}; planning on {where}", file=sys.stderr)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning")
     return 0
+
+
+def connect_ray(address: str) -> str | None:
+    """Connect this process to the Ray cluster before serving; a sentence on failure (no traceback)."""
+    try:
+        import ray
+    except ImportError:
+        return "--planner ray needs Ray: pip install 'trunkplan[ray]'"
+    import os
+    import socket
+
+    target = os.environ.get("RAY_ADDRESS") if address == "auto" else address
+    if target and target != "auto":  # fail in seconds, not after Ray's minutes of retries, when nothing listens
+        host, _, port = target.removeprefix("ray://").rpartition(":")
+        try:
+            socket.create_connection((host.strip("[]"), int(port)), timeout=5).close()
+        except (OSError, ValueError) as exc:
+            return f"cannot connect to the Ray cluster at {target} (--ray-address): {exc.strerror or exc}"
+    try:
+        ray.init(address=address, namespace="trunkplan", log_to_driver=False, logging_level="ERROR")
+    except Exception as exc:  # ConnectionError, auth failures, bad addresses: one line for the operator
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        return f"cannot connect to the Ray cluster at {address} (--ray-address): {first}"
+    return None

@@ -214,6 +214,13 @@ class RayPlanPool:
             self._thread = None
         self._kill_all()
 
+    def status(self) -> dict:
+        """What the service's health reports: running, recovering (no actor ready) or stopped; actors; plans pending."""
+        ready = sum(1 for s in self._slots if s.state == "ready")
+        state = "stopped" if not self._running else ("running" if ready else "recovering")
+        return {"state": state, "actors": len(self._slots), "ready": ready, "pending": self._pending,
+                "capacity": self.capacity, **{k: self.stats[k] for k in ("retried", "timed_out", "lost", "replaced")}}
+
     def actor_info(self, timeout: float = 30.0) -> list[dict]:
         """Each actor's pid, node, plan count and cached scenes (slot order)."""
         import ray

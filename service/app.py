@@ -25,7 +25,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI):
         catalog: Catalog = app.state.catalog
         app.state.plans = PlanStore(settings.plan_store_size)
-        app.state.pool = PlanPool(settings.pool_size, settings.queue_size, settings.retry_after_s)
+        app.state.pool = make_pool(settings)
         app.state.pool.start()
         app.state.link = ControllerLink(catalog.robot(settings.robot), settings.controller)
         try:
@@ -52,6 +52,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
     app.openapi = lambda: _openapi(app)
     return app
+
+
+def make_pool(settings: Settings):
+    """The planner backend ``settings.planner`` names: local worker processes, or actors on a Ray cluster."""
+    if settings.planner == "ray":
+        from .ray_pool import RayPlanPool
+
+        return RayPlanPool(address=settings.ray_address, queue=settings.queue_size,
+                           retry_after_s=settings.retry_after_s, actors=settings.ray_actors)
+    return PlanPool(settings.pool_size, settings.queue_size, settings.retry_after_s)
 
 
 def _openapi(app: FastAPI) -> dict:

@@ -108,6 +108,11 @@ class PlanPool:
     def pending(self) -> int:
         return self._pending
 
+    def status(self) -> dict:
+        """The health document's ``planner`` entry."""
+        return {"kind": "local", "state": "running" if self._executor is not None else "stopped",
+                "workers": self.workers, "pending": self._pending, "capacity": self.capacity}
+
     async def submit(self, fn, *args, timeout: float) -> Any:
         with self._lock:
             if self._pending >= self.capacity:

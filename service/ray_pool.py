@@ -30,6 +30,10 @@ class RayPlanPool:
     def start(self) -> None:
         self.backend.start()
 
+    def status(self) -> dict:
+        """The health document's ``planner`` entry."""
+        return {"kind": "ray", "address": self.backend.address, **self.backend.status()}
+
     def shutdown(self) -> None:
         self.backend.shutdown()
 

@@ -33,9 +33,27 @@ class SectionModel(Strict):
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{"s": 0.38, "kappa": 1.2, "phi": 0.5}]})
 
 
+class PlannerStatus(BaseModel):
+    """Where plans run and the state of that backend (the Ray entries only with ``kind: ray``)."""
+
+    kind: Literal["local", "ray"]
+    state: Literal["running", "recovering", "stopped"]
+    pending: int
+    capacity: int
+    workers: int | None = None
+    address: str | None = None
+    actors: int | None = None
+    ready: int | None = None
+    retried: int | None = None
+    timed_out: int | None = None
+    lost: int | None = None
+    replaced: int | None = None
+
+
 class Health(BaseModel):
     status: Literal["ok"] = "ok"
     version: str
+    planner: PlannerStatus | None = None
 
 
 class ForwardRequest(Strict):

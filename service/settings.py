@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import re
 from functools import lru_cache
 from pathlib import Path
+from typing import Literal
 
-from pydantic import Field, SecretStr
+from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 from trunkplan import locations
 
@@ -31,6 +33,21 @@ class Settings(BaseSettings):
     pool_size: int = Field(2, ge=1, description="planning worker processes")
     queue_size: int = Field(8, ge=0, description="plans waiting beyond the busy workers before 503")
     retry_after_s: int = Field(2, ge=1)
+    planner: Literal["local", "ray"] = Field("local", description="where plans run: local worker processes "
+                                             "or actors on a Ray cluster")
+    ray_address: str = Field("auto", description="the Ray cluster with --planner ray: auto (RAY_ADDRESS or the "
+                             "local head), HOST:PORT (its GCS) or ray://HOST:PORT (Ray Client)")
+    ray_actors: int | None = Field(None, ge=1, description="planner actors (default: one per cluster CPU)")
+
+    @field_validator("ray_address")
+    @classmethod
+    def _ray_address(cls, v: str) -> str:
+        if v != "auto" and not _RAY_ADDRESS.fullmatch(v):
+            raise ValueError(f"ray_address: {v!r} is not auto, HOST:PORT or ray://HOST:PORT")
+        return v
+
+
+_RAY_ADDRESS = re.compile(r"(ray://)?(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.-]+):[0-9]{1,5}")
 
 
 @lru_cache

@@ -1,10 +1,11 @@
-"""Liveness."""
+"""Liveness, and the planner backend's state."""
 
 from importlib.metadata import PackageNotFoundError, version
 
 from fastapi import APIRouter
 
-from ..schemas import Health
+from ..deps import PoolDep
+from ..schemas import Health, PlannerStatus
 
 router = APIRouter(prefix="/v1", tags=["health"])
 
@@ -15,5 +16,6 @@ except PackageNotFoundError:  # running from a source tree
 
 
 @router.get("/health", response_model=Health)
-def health() -> Health:
-    return Health(version=VERSION)
+def health(pool: PoolDep) -> Health:
+    """The service is up; ``planner`` says which planner backend it uses (local or ray) and its state."""
+    return Health(version=VERSION, planner=PlannerStatus(**pool.status()))
