@@ -35,8 +35,8 @@ def warm() -> dict:
     t0 = time.perf_counter()
     import ompl  # noqa: F401
     import trunkplan.planner.plan  # noqa: F401
+    from trunkplan.formats import load_robot, robot_names
     from trunkplan.planner.collision import TrunkChecker
-    from trunkplan.planner.robots import load_robot, robot_names
     from trunkplan.planner.scene import Obstacle
 
     names = robot_names()

@@ -221,3 +221,162 @@ def sweep_local_and_ray(out: str) -> dict:
                  "runs": [dataclasses.asdict(r) for r in c.runs]} for c in cs]
 
     return {"local": cells(local), "ray": cells(remote), "progress": seen, "local_s": t1 - t0, "ray_s": t2 - t1}
+
+
+# ---------------------------------------------------------------- the service on Ray, and the deployment's topology
+def _serve(port: int, planner: str, log, env: dict | None = None, *extra: str):
+    import subprocess
+    import sys
+
+    argv = [sys.executable, "-m", "trunkplan.cli", "serve", "--port", str(port), "--planner", planner, *extra]
+    if planner == "ray":
+        argv += ["--ray-address", os.environ["RAY_ADDRESS"], "--ray-actors", "1"]
+    else:
+        argv += ["--workers", "1"]
+    return subprocess.Popen(argv, env={**os.environ, **(env or {})}, stdout=log, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+
+
+def _wait_health(client, urls: list[str], procs: list, logs: list, timeout: float = 180.0) -> None:
+    from pathlib import Path
+
+    import httpx
+
+    deadline = time.monotonic() + timeout
+    for url, proc, log in zip(urls, procs, logs, strict=True):
+        while True:
+            if proc is not None and proc.poll() is not None:
+                raise RuntimeError(f"{url}: the process exited with {proc.returncode}: {Path(log).read_text()[-3000:]}")
+            try:
+                if client.get(f"{url}/v1/health").status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"{url} did not answer within {timeout:.0f} s")
+            time.sleep(0.2)
+
+
+def _plan_actor_pids() -> list[int]:
+    """Processes of planner actors running a plan (Ray titles them ``ray::PlannerReplica.plan``)."""
+    pids = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/cmdline", "rb") as f:
+                    if f.read().startswith(b"ray::PlannerReplica.plan"):
+                        pids.append(int(d))
+            except OSError:
+                pass
+    return pids
+
+
+def service_topology(tmp: str) -> dict:
+    """The deployment's topology on loopback, and the service on Ray against the local service.
+
+    A throwaway PostgreSQL; two API replicas ``serve --planner ray`` (one planner actor each, on the
+    two-node cluster) sharing it; nginx with deploy/nginx.conf in front of them; and one
+    ``serve --planner local`` for comparison. The same named queries and seeds through the balancer
+    and through the local service; each plan read back through both replicas and the balancer; a
+    replica's planner actor SIGKILLed mid-plan.
+    """
+    import subprocess
+    import threading
+    from pathlib import Path
+
+    import httpx
+    from trunkplan.store.testing import ThrowawayPostgres
+
+    tmpd = Path(tmp)
+    out: dict = {}
+    procs: list = []
+    pg = ThrowawayPostgres()
+    pg.start()
+    try:
+        url = pg.create_database()
+        up = subprocess.run(["trunkplan", "db", "upgrade", "--database-url", url], capture_output=True, text=True)
+        out["db_upgrade"] = up.returncode
+        db_env = {"TRUNKPLAN_DATABASE_URL": url}
+        ports = {"a": 8101, "b": 8102, "local": 8103, "lb": 8100}
+        logs = {k: open(tmpd / f"{k}.log", "w", buffering=1) for k in ports}  # noqa: SIM115 (the servers' stdout)
+        procs.append(_serve(ports["a"], "ray", logs["a"], db_env))
+        procs.append(_serve(ports["b"], "ray", logs["b"], db_env))
+        procs.append(_serve(ports["local"], "local", logs["local"]))
+        conf = (Path(__file__).parent.parent / "deploy" / "nginx.conf").read_text()
+        conf = conf.replace("server api1:8000", f"server 127.0.0.1:{ports['a']}")
+        conf = conf.replace("server api2:8000", f"server 127.0.0.1:{ports['b']}")
+        conf = conf.replace("listen 8080;", f"listen 127.0.0.1:{ports['lb']};")
+        (tmpd / "nginx").mkdir()
+        (tmpd / "nginx" / "nginx.conf").write_text(conf)
+        procs.append(subprocess.Popen(
+            ["nginx", "-p", str(tmpd / "nginx"), "-c", str(tmpd / "nginx" / "nginx.conf"), "-g",
+             f"daemon off; pid {tmpd / 'nginx' / 'nginx.pid'};"], stdout=logs["lb"], stderr=subprocess.STDOUT,
+            start_new_session=True))
+        base = {k: f"http://127.0.0.1:{p}" for k, p in ports.items()}
+        with httpx.Client(timeout=120) as client:
+            t0 = time.monotonic()
+            _wait_health(client, [base["a"], base["b"], base["local"], base["lb"]], procs,
+                         [tmpd / f"{k}.log" for k in ("a", "b", "local", "lb")])
+            out["start_s"] = time.monotonic() - t0
+            out["health"] = {k: client.get(f"{base[k]}/v1/health").json() for k in ("a", "local")}
+            body = {"planner": "RRTConnect", "time_limit": 5.0, "seed": 3}
+            out["cases"], out["local"], out["ray"], out["upstreams"] = CASES, [], [], []
+            for scene, query in CASES:
+                req = {"scene": scene, "query": query, **body}
+                r_local = client.post(f"{base['local']}/v1/plans", json=req)
+                r_lb = client.post(f"{base['lb']}/v1/plans", json=req)
+                out["local"].append({"code": r_local.status_code, "body": r_local.json()})
+                out["ray"].append({"code": r_lb.status_code, "body": r_lb.json()})
+                out["upstreams"].append(r_lb.headers.get("x-trunkplan-upstream"))
+            # every plan made through the balancer, read through each replica and the balancer
+            ids = [r["body"].get("id") or r["body"].get("plan_id") for r in out["ray"]]
+            out["reads"] = {k: [client.get(f"{base[k]}/v1/plans/{i}").status_code for i in ids]
+                            for k in ("a", "b", "lb")}
+            # a planner actor killed mid-plan, through replica a (b is idle: the only plan running is a's)
+            slow = {"scene": "fig1-hold-tip", "query": "hold-tip-bend-section-2", "planner": "RRTstar",
+                    "time_limit": 2.0, "seed": 1}
+            box: dict = {}
+
+            def post():
+                t = time.monotonic()
+                r = client.post(f"{base['a']}/v1/plans", json=slow)
+                box.update(code=r.status_code, body=r.json(), elapsed=time.monotonic() - t)
+
+            th = threading.Thread(target=post)
+            th.start()
+            deadline = time.monotonic() + 30
+            pids: list[int] = []
+            while not pids and time.monotonic() < deadline:
+                pids = _plan_actor_pids()
+                time.sleep(0.01)
+            time.sleep(0.3)
+            for pid in pids:
+                os.kill(pid, signal.SIGKILL)
+            th.join(90)
+            out["killed"] = {"pids": pids, "code": box.get("code"), "status": box.get("body", {}).get("status"),
+                             "code_field": box.get("body", {}).get("code"), "elapsed": box.get("elapsed"),
+                             "trajectory": box.get("body", {}).get("trajectory"),
+                             "hung": th.is_alive()}
+            out["health_after"] = client.get(f"{base['a']}/v1/health").json()
+    finally:
+        for p in procs:
+            _end(p)
+        pg.stop()
+    out["logs"] = {k: (tmpd / f"{k}.log").read_text()[-2000:] for k in ("a", "b", "local", "lb")}
+    return out
+
+
+def _end(proc) -> None:
+    """End a process started here: SIGTERM to its group (uvicorn shuts the pool down), SIGKILL after 10 s."""
+    import contextlib
+    import subprocess
+
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()

@@ -1,0 +1,83 @@
+"""`trunkplan serve --planner ray` and the deployment's topology as real processes on loopback.
+
+Inside the test cluster's private namespace: a throwaway PostgreSQL, two API replicas
+(`serve --planner ray`, sharing the database), nginx with deploy/nginx.conf in front of them, and a
+`serve --planner local` for comparison. Plans through the balancer equal the local service's in
+HTTP status, plan status and validity (every posture re-checked with the planner's checker); a
+planner actor SIGKILLed mid-plan is retried (200) or a clear 503, never a hang.
+"""
+
+from __future__ import annotations
+
+import shutil
+
+import pytest
+from test_cluster_backend import _all_valid, _checker
+from trunkplan.service.settings import Settings
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def topo(ray_cluster, tmp_path_factory):
+    from trunkplan.store.testing import unavailable_reason
+
+    if shutil.which("nginx") is None:
+        pytest.skip("nginx is not installed (apt-get install nginx): the topology test SKIPPED")
+    why = unavailable_reason()
+    if why:
+        pytest.skip(f"PostgreSQL is not available ({why}): the topology test SKIPPED")
+    return ray_cluster.call("_cluster_bodies:service_topology", {"tmp": str(tmp_path_factory.mktemp("topo"))},
+                            timeout=400)
+
+
+def test_health_names_the_planner_and_its_state(topo):
+    ray_h, local_h = topo["health"]["a"]["planner"], topo["health"]["local"]["planner"]
+    assert ray_h["kind"] == "ray" and ray_h["state"] == "running", topo["logs"]["a"]
+    assert ray_h["actors"] == ray_h["ready"] == 1 and ray_h["address"] == "127.0.0.1:6379"
+    assert local_h == {**local_h, "kind": "local", "state": "running", "workers": 1}
+
+
+def test_plans_through_the_balancer_equal_the_local_service(topo):
+    assert {r["code"] for r in topo["ray"]} == {200, 422}
+    for (scene, query), local, ray in zip(topo["cases"], topo["local"], topo["ray"], strict=True):
+        assert ray["code"] == local["code"], (scene, query, ray["body"])
+        if local["code"] == 200:
+            assert ray["body"]["status"] == local["body"]["status"] == "SUCCESS"
+            checker = _checker(scene)
+            assert _all_valid(checker, ray["body"]["trajectory"]) and _all_valid(checker, local["body"]["trajectory"])
+            assert ray["body"]["metrics"]["path_length"] == pytest.approx(local["body"]["metrics"]["path_length"],
+                                                                          rel=1e-9)
+        else:  # the same failure status, as a problem document
+            assert ray["body"]["code"] == local["body"]["code"] != "SUCCESS", (scene, query)
+            assert ray["body"]["plan_id"]
+
+
+def test_the_balancer_spreads_requests_over_both_replicas(topo):
+    assert set(topo["upstreams"]) == {"127.0.0.1:8101", "127.0.0.1:8102"}
+
+
+def test_a_plan_made_through_one_replica_is_read_through_the_other_and_the_balancer(topo):
+    reads = topo["reads"]
+    if "database_url" not in Settings.model_fields:
+        # AWAITS the PostgreSQL store in the service (issue 12, branch durable): until then each replica
+        # keeps its own plans in memory, so only the replica that made a plan knows it
+        assert all(code in (200, 404) for k in reads for code in reads[k])
+        pytest.xfail("plans are shared across replicas once the service stores them in PostgreSQL (durable)")
+    assert topo["db_upgrade"] == 0
+    assert reads == {"a": [200] * len(topo["cases"]), "b": [200] * len(topo["cases"]),
+                     "lb": [200] * len(topo["cases"])}
+
+
+def test_a_planner_actor_killed_mid_plan_is_retried_or_a_clear_503(topo):
+    k = topo["killed"]
+    assert k["pids"], "no planner actor was seen running the plan"
+    assert not k["hung"] and k["elapsed"] < 60
+    if k["code"] == 200:
+        assert k["status"] == "SUCCESS"
+        assert _all_valid(_checker("fig1-hold-tip"), k["trajectory"])
+        assert topo["health_after"]["planner"]["retried"] == 1
+    else:
+        assert k["code"] == 503 and k["code_field"] == "PLANNER_UNAVAILABLE"
+    assert topo["health_after"]["planner"]["replaced"] >= 1
+    assert topo["health_after"]["planner"]["state"] == "running"
