@@ -1,4 +1,4 @@
-"""``trunkplan scenes check [DIR] [--json]``: validate every robot and scene file of a folder.
+"""``trunkplan scenes check [DIR] [--json] [--ray ADDRESS]``: validate every robot and scene file of a folder.
 
 Also ``trunkplan scenes import FILE.scene --robot NAME --out SCENE.yaml`` and
 ``trunkplan scenes export SCENE.yaml [--out FILE.scene]`` convert from and to MoveIt's text format.
@@ -6,7 +6,8 @@ Also ``trunkplan scenes import FILE.scene --robot NAME --out SCENE.yaml`` and
 Each file is loaded and validated; each stored query's start posture is checked against its
 expected status with the collision model. Once the planner exists (``planner.plan`` with a
 ``run_query(scene, query) -> result mapping``), every query is also planned and its result
-compared with ``expect``; ``--no-plan`` skips that. Exit 0 when all pass, 1 when one fails,
+compared with ``expect``; ``--no-plan`` skips that; ``--ray ADDRESS`` plans the queries as Ray
+tasks (same results, the same report). Exit 0 when all pass, 1 when one fails,
 2 when DIR is not a folder or holds no robot or scene file (nothing checked is not a pass).
 """
 
@@ -17,6 +18,7 @@ import importlib
 import importlib.util
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from trunkplan import locations
@@ -30,6 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="folder of scene files (default: the shipped scenes or $TRUNKPLAN_SCENES_DIR)")
     p.add_argument("--json", action="store_true", help="print one JSON report on stdout and nothing else")
     p.add_argument("--no-plan", action="store_true", help="validate only; do not run the queries")
+    p.add_argument("--ray", metavar="ADDRESS", default=None,
+                   help="plan the queries as Ray tasks on this cluster (auto, HOST:PORT or ray://HOST:PORT; "
+                        "the folder must be readable at the same path on every node), with a progress bar")
     imp = sub.add_parser("import", help="convert a MoveIt .scene file to a scene file",
                          description="convert a MoveIt .scene file (old or new layout) to a trunkplan scene file")
     imp.add_argument("file", help="MoveIt .scene file")
@@ -88,6 +93,24 @@ def _check(args: argparse.Namespace) -> int:
     if runner is None and not args.no_plan:
         print("trunkplan scenes check: planner.plan.run_query not available: validating files only", file=sys.stderr)
 
+    if runner is not None and args.ray:
+        from trunkplan.progress import progress
+
+        with progress(f"planning on Ray {args.ray}", total=None) as bar:
+            def step(done: int, total: int) -> None:
+                bar.describe(f"planning on Ray {args.ray}: query {done}/{total}")
+                bar.advance(1)
+
+            try:
+                planned = plan_folder_on_ray(folder, args.ray, step)
+            except (ConnectionError, RuntimeError) as exc:
+                print(f"trunkplan scenes check: --ray {args.ray}: {str(exc).strip().splitlines()[0]}",
+                      file=sys.stderr)
+                return 2
+
+        def runner(scene, query):  # the results computed on the cluster, in check_folder's order
+            return planned[(str(scene.path), query.name)]
+
     def show(rep) -> None:
         mark = "ok  " if rep.ok else "FAIL"
         try:
@@ -115,3 +138,21 @@ def _check(args: argparse.Namespace) -> int:
     else:
         print(f"{len(reports) - len(failed)} of {len(reports)} files ok")
     return 1 if failed else 0
+
+
+def plan_folder_on_ray(folder: str | Path, address: str, progress: Callable[[int, int], None] | None = None) -> dict:
+    """Every stored query of the folder's loadable scene files, planned as Ray tasks: ``{(path, query): result}``."""
+    from trunkplan.cluster.sweep import fan_out
+    from trunkplan.formats import InputError
+    from trunkplan.planner.scene import load_scene
+    from trunkplan.planner.validate import plan_stored_query
+
+    jobs = []
+    for p in sorted(Path(folder).glob("*.yaml")):
+        try:
+            scene = load_scene(p)
+        except InputError:
+            continue  # reported by check_scene_file
+        jobs += [(str(p), q.name) for q in scene.queries]
+    results = fan_out(plan_stored_query, jobs, address=address, progress=progress)
+    return dict(zip(jobs, results, strict=True))

@@ -150,3 +150,22 @@ def check_folder(folder: str | Path, run_query: QueryRunner | None = None,
         if progress:
             progress(reports[-1])
     return reports
+
+
+def plan_stored_query(path: str, query: str, run_query: str = "trunkplan.planner.plan:run_query") -> dict:
+    """Load a scene file and plan one of its queries with ``run_query`` (a Ray task of ``scenes check --ray``).
+
+    Module level and by names, so Ray ships it by reference; a worker caches the scene it loaded last.
+    """
+    import importlib
+
+    key = (path, Path(path).stat().st_mtime_ns)
+    if _LAST.get("key") != key:
+        _LAST.update(key=key, scene=load_scene(Path(path)))
+    mod, _, name = run_query.partition(":")
+    scene = _LAST["scene"]
+    return getattr(importlib.import_module(mod), name)(scene, scene.query(query))
+
+
+_LAST: dict = {}
+

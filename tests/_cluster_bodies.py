@@ -380,3 +380,19 @@ def _end(proc) -> None:
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+
+
+def scenes_check_local_and_ray(folder: str) -> dict:
+    """``trunkplan scenes check DIR --json`` locally and with ``--ray``: the two reports."""
+    import json
+    import subprocess
+    import sys
+
+    def check(*extra: str) -> dict:
+        t0 = time.perf_counter()
+        r = subprocess.run([sys.executable, "-m", "trunkplan.cli", "scenes", "check", folder, "--json", *extra],
+                           capture_output=True, text=True, timeout=300)
+        return {"code": r.returncode, "report": json.loads(r.stdout) if r.stdout.strip() else None,
+                "stderr": r.stderr[-2000:], "s": time.perf_counter() - t0}
+
+    return {"local": check(), "ray": check("--ray", os.environ["RAY_ADDRESS"])}

@@ -34,18 +34,18 @@ def test_sweep_on_ray_has_the_local_records(ray_cluster, tmp_path):
     assert all(run["time"] > 0 for c in remote for run in c["runs"])
     assert any(run["status"] == "SUCCESS" for c in local for run in c["runs"])
     assert r["progress"][-1] == "ray: run 8/8" and len(r["progress"]) == 8
-    name = "fig1-hold-tip.reach-past-the-ball.log"
-    local_log, ray_log = _blocks(tmp_path / "local" / name), _blocks(tmp_path / "ray" / name)
-    assert local_log.keys() == ray_log.keys() == {"header", "redundancy_RRTConnect", "baseline-3nD_RRTConnect",
-                                                  "redundancy_KPIECE1", "baseline-3nD_KPIECE1"}
-    assert local_log["header"] == ray_log["header"]
-    assert local_log == ray_log
+    for name, planners in (("fig1-hold-tip.reach-past-the-ball.log", ("redundancy_RRTConnect", "redundancy_KPIECE1")),
+                           ("fig1-hold-tip.reach-past-the-ball.baseline-3nD.log",
+                            ("baseline-3nD_RRTConnect", "baseline-3nD_KPIECE1"))):
+        local_log, ray_log = _blocks(tmp_path / "local" / name), _blocks(tmp_path / "ray" / name)
+        assert local_log.keys() == {"header", *planners}
+        assert local_log == ray_log  # the header and every planner's properties and runs, times dropped
 
 
 def _blocks(path) -> dict[str, list[str]]:
     """The log's header and each planner's block (its properties and runs, times dropped)."""
     lines = _log_body(path)
-    first = next(k for k in range(len(lines) - 1) if lines[k + 1] == "0 common properties")
+    first = next(k for k, line in enumerate(lines) if line.endswith(" planners")) + 1
     out, name = {"header": lines[:first]}, None
     for line in lines[first:]:
         if name is None:
@@ -55,3 +55,21 @@ def _blocks(path) -> dict[str, list[str]]:
         else:
             out[name].append(line)
     return out
+
+
+def test_scenes_check_on_ray_has_the_local_report(ray_cluster, tmp_path):
+    import shutil
+
+    from trunkplan import locations
+
+    src = locations.scenes_dir()
+    shutil.copytree(src / "robots", tmp_path / "robots")
+    for name in ("error-cases", "fig1-hold-tip"):  # failures the planner reports, and successes
+        shutil.copy(src / f"{name}.yaml", tmp_path)
+    r = ray_cluster.call("_cluster_bodies:scenes_check_local_and_ray", {"folder": str(tmp_path)}, timeout=400)
+    local, remote = r["local"], r["ray"]
+    assert local["code"] == remote["code"] == 0, (local["stderr"], remote["stderr"])
+    assert remote["report"] == local["report"]
+    queries = [q for f in local["report"]["files"] for q in f.get("queries", [])]
+    assert len(queries) >= 4 and {q["status"] for q in queries} >= {"SUCCESS"}
+    assert "planning on Ray" in remote["stderr"] or remote["report"]["planned"]
