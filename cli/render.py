@@ -46,9 +46,21 @@ def _tip(text: str) -> tuple[float, float, float]:
     return vals
 
 
+def _scales(text: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected positive factors S1,S2,…, got {text!r}") from None
+    if not vals or any(not (v > 0 and v < 100) for v in vals):
+        raise argparse.ArgumentTypeError(f"expected positive factors S1,S2,…, got {text!r}")
+    return vals
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scene", help="scene file (trunkplan-scene/1) or the name of a shipped scene")
-    parser.add_argument("--out", type=Path, required=True, help="PNG file to write")
+    parser.add_argument("--out", type=Path, required=True,
+                        help="PNG file to write; with --solution-space a .npz file instead writes the map's "
+                             "arrays (grid axes, feasibility class, clearance) and no picture")
     parser.add_argument("--plan", type=Path, help="plan document JSON: overlay waypoints and the tip path")
     parser.add_argument("--posture", help="posture JSON [{s, kappa, phi}, …] (text or a file)")
     parser.add_argument("--query", help="scene query whose goal (and start posture) to show; default the first")
@@ -57,6 +69,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tip", type=_tip, help="tip goal X,Y,Z [m] of the solution space (default: the posture's)")
     parser.add_argument("--slices", type=int, default=4, help="r1 slices of the solution space (default 4)")
     parser.add_argument("--angles", type=int, default=48, help="θ1 and θ2 samples a slice (default 48)")
+    parser.add_argument("--link-scales", type=_scales, default=(1.0,), metavar="S1,S2,…",
+                        help="solution-space map over link lengths: these multiples of the posture's links "
+                             "(default 1; the picture shows the first)")
+    parser.add_argument("--ray", metavar="ADDRESS", default=None,
+                        help="compute the solution space's chunks (one r1 slice of one link set each) as Ray "
+                             "tasks on this cluster (auto, HOST:PORT or ray://HOST:PORT)")
     parser.add_argument("--size", type=_size, default=(1000, 800), help="WxH in pixels (default 1000x800)")
     parser.add_argument("--view", type=_view, default=(22.0, -60.0), help="camera ELEV,AZIM [deg] (default 22,-60)")
     parser.add_argument("--title", help="figure title (default: the scene name)")
@@ -79,8 +97,15 @@ def run(args: argparse.Namespace) -> int:
 
     if args.frames < 1 or args.slices < 1 or args.angles < 2:
         return _fail("--frames", "--frames and --slices must be >= 1, --angles >= 2")
-    if args.out.suffix.lower() != ".png":
-        return _fail("--out", f"expected a .png file, got {args.out}")
+    suffix = args.out.suffix.lower()
+    if suffix == ".npz":
+        if not args.solution_space:
+            return _fail("--out", "a .npz file holds a solution-space map: add --solution-space")
+        return _write_map(args)
+    if suffix != ".png":
+        return _fail("--out", f"expected a .png (or, with --solution-space, .npz) file, got {args.out}")
+    if args.ray and not args.solution_space:
+        return _fail("--ray", "only the solution space is computed on Ray: add --solution-space")
     from ._view_extra import require_view_extra
 
     missing = require_view_extra("render")
@@ -134,8 +159,11 @@ def _add_space(picture, scene, checker, plan, posture, query, args) -> dict:
     own_tip = args.tip is None
     tip = op.tip if own_tip else np.asarray(args.tip, dtype=float)
     u = slice_positions(args.slices, float(op.u[0]) if own_tip and len(op.u) else None)
-    space = sample_solution_space(scene.robot, checker, tip, op.links, u=u, angles=args.angles,
-                                  show_progress=not args.quiet)
+    if args.ray or len(args.link_scales) > 1:
+        space = _map(scene, tip, op.links, u, args).space(0)
+    else:
+        space = sample_solution_space(scene.robot, checker, tip, op.links, u=u, angles=args.angles,
+                                      show_progress=not args.quiet)
     picture.space = space
     if own_tip:
         picture.marker = (float(op.u[0]), float(op.dihedrals[0]), float(op.dihedrals[1]))
@@ -152,3 +180,53 @@ def _add_space(picture, scene, checker, plan, posture, query, args) -> dict:
         "r1": space.r1.tolist(), "samples": int(space.status.size),
         "fractions": {name: space.fraction(c) for c, name in enumerate(names)},
     }
+
+
+def _map(scene, tip, links, u, args):
+    """The solution-space map over ``--link-scales`` × r1 slices, in chunks: here, or as Ray tasks (``--ray``)."""
+    import numpy as np
+    from trunkplan.viewer.solution_space import sample_solution_map
+
+    mapper = None
+    if args.ray:
+        from trunkplan.cluster.sweep import fan_out
+
+        def mapper(fn, items, step):
+            return fan_out(fn, items, address=args.ray, progress=step)
+
+    link_sets = [np.asarray(links, dtype=float) * f for f in args.link_scales]
+    return sample_solution_map(scene.path, tip, link_sets, u, angles=args.angles, mapper=mapper,
+                               show_progress=not args.quiet)
+
+
+def _write_map(args) -> int:
+    """``--solution-space --out map.npz``: the map's arrays, no picture (no [view] extra needed)."""
+    import numpy as np
+    from trunkplan.kinematics import KinematicsError
+    from trunkplan.viewer.inputs import initial_posture, load_inputs
+    from trunkplan.viewer.operator import Operator
+    from trunkplan.viewer.solution_space import CLASS_NAMES, slice_positions
+
+    scene, query, plan, posture = load_inputs(locations.scene_file(args.scene), args.query, args.plan, args.posture)
+    op = Operator(scene.robot, posture if posture is not None else initial_posture(scene, query, plan))
+    own_tip = args.tip is None
+    tip = op.tip if own_tip else np.asarray(args.tip, dtype=float)
+    u = slice_positions(args.slices, float(op.u[0]) if own_tip and len(op.u) else None)
+    try:
+        smap = _map(scene, tip, op.links, u, args)
+    except (KinematicsError, ValueError) as exc:
+        return _fail("--solution-space", str(exc))
+    except ConnectionError as exc:
+        return _fail("--ray", str(exc).strip().splitlines()[0])
+    try:
+        smap.save_npz(args.out)
+    except OSError as exc:
+        return _fail("--out", f"cannot write {args.out}: {exc.strerror}")
+    summary = {"out": str(args.out), "shape": list(smap.status.shape), "links": smap.links.tolist(),
+               "fractions": {name: float(np.mean(smap.status == c)) for c, name in enumerate(CLASS_NAMES)},
+               "on": f"ray {args.ray}" if args.ray else "local", "bytes": args.out.stat().st_size}
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(f"wrote {args.out} ({' x '.join(map(str, smap.status.shape))} samples: link sets x r1 x θ1 x θ2)")
+    return 0

@@ -396,3 +396,25 @@ def scenes_check_local_and_ray(folder: str) -> dict:
                 "stderr": r.stderr[-2000:], "s": time.perf_counter() - t0}
 
     return {"local": check(), "ray": check("--ray", os.environ["RAY_ADDRESS"])}
+
+
+def solution_map_local_and_ray(out: str) -> dict:
+    """``render --solution-space --out map.npz`` locally and with ``--ray``: are the arrays the same?"""
+    import subprocess
+    import sys
+
+    import numpy as np
+
+    def render(name: str, *extra: str) -> dict:
+        path = f"{out}/{name}.npz"
+        r = subprocess.run([sys.executable, "-m", "trunkplan.cli", "render", "fig1-hold-tip", "--solution-space",
+                            "--out", path, "--angles", "12", "--slices", "3", "--link-scales", "1,1.05", "--quiet",
+                            *extra], capture_output=True, text=True, timeout=300)
+        return {"code": r.returncode, "stderr": r.stderr[-2000:], "path": path}
+
+    local, remote = render("local"), render("ray", "--ray", os.environ["RAY_ADDRESS"])
+    same = {}
+    if local["code"] == remote["code"] == 0:
+        a, b = np.load(local["path"]), np.load(remote["path"])
+        same = {k: bool(np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f")) for k in a.files}
+    return {"local": local, "ray": remote, "same": same}

@@ -73,3 +73,9 @@ def test_scenes_check_on_ray_has_the_local_report(ray_cluster, tmp_path):
     queries = [q for f in local["report"]["files"] for q in f.get("queries", [])]
     assert len(queries) >= 4 and {q["status"] for q in queries} >= {"SUCCESS"}
     assert "planning on Ray" in remote["stderr"] or remote["report"]["planned"]
+
+
+def test_solution_map_on_ray_equals_the_local_map(ray_cluster, tmp_path):
+    r = ray_cluster.call("_cluster_bodies:solution_map_local_and_ray", {"out": str(tmp_path)}, timeout=400)
+    assert r["local"]["code"] == r["ray"]["code"] == 0, (r["local"]["stderr"], r["ray"]["stderr"])
+    assert r["same"] and all(r["same"].values()), r["same"]  # every array: axes, classes, clearance

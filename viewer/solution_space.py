@@ -127,3 +127,97 @@ def sample_solution_space(
     secs = np.stack([sol.s, sol.kappa, sol.phi], axis=-1)
     return SolutionSpace(tip, links, (float(lo), float(hi)), u, r1, th, th.copy(), status.reshape(shape),
                          clear.reshape(shape), secs)
+
+
+# ---------------------------------------------------------------- big maps, in chunks
+_CHUNK_SCENE: dict = {}
+
+
+def map_chunk(scene_path: str, tip, links, u: float, angles: int, clearance: bool = True) -> dict:
+    """One chunk of a big map: the θ1 × θ2 slice at normalized r1 ``u`` for one set of link lengths.
+
+    Module level and by file name, so it runs as a Ray task as well as in-process; a process keeps
+    the scene and its checker of the last file it loaded.
+    """
+    from pathlib import Path
+
+    from trunkplan.planner.collision import TrunkChecker
+    from trunkplan.planner.scene import load_scene
+
+    key = (scene_path, Path(scene_path).stat().st_mtime_ns)
+    if _CHUNK_SCENE.get("key") != key:
+        scene = load_scene(Path(scene_path))
+        _CHUNK_SCENE.update(key=key, robot=scene.robot, checker=TrunkChecker(scene.robot, scene.obstacles))
+    sp = sample_solution_space(_CHUNK_SCENE["robot"], _CHUNK_SCENE["checker"], tip, links, u=[u], angles=angles,
+                               clearance=clearance, show_progress=False)
+    return {"r1": float(sp.r1[0]), "r1_bounds": sp.r1_bounds, "status": sp.status[0], "clearance": sp.clearance[0],
+            "sections": sp.sections[0]}
+
+
+@dataclass(frozen=True)
+class SolutionMap:
+    """Fig. 7-style map over link lengths × (r1, θ1, θ2) for one tip goal.
+
+    links : (m, 3) [m] — the link-length sets;  u : (k,) normalized r1 slices
+    r1, r1_lo, r1_hi : (m, k), (m,), (m,) [m];  theta1, theta2 : (a,), (b,) [rad]
+    status : (m, k, a, b) int — NO_IK, LIMITS, COLLISION, VALID;  clearance : (m, k, a, b) [m], NaN unless valid
+    """
+
+    tip: np.ndarray
+    links: np.ndarray
+    u: np.ndarray
+    r1: np.ndarray
+    r1_lo: np.ndarray
+    r1_hi: np.ndarray
+    theta1: np.ndarray
+    theta2: np.ndarray
+    status: np.ndarray
+    clearance: np.ndarray
+    sections: np.ndarray
+
+    def space(self, i: int = 0) -> SolutionSpace:
+        """The map's ``i``-th link set as a :class:`SolutionSpace` (what the picture draws)."""
+        return SolutionSpace(self.tip, self.links[i], (float(self.r1_lo[i]), float(self.r1_hi[i])), self.u,
+                             self.r1[i], self.theta1, self.theta2, self.status[i], self.clearance[i],
+                             self.sections[i])
+
+    def save_npz(self, path) -> None:
+        """Machine-readable: the grid axes, the feasibility class and clearance arrays (``np.load``)."""
+        np.savez_compressed(path, tip=self.tip, links=self.links, u=self.u, r1=self.r1, r1_lo=self.r1_lo,
+                            r1_hi=self.r1_hi, theta1=self.theta1, theta2=self.theta2,
+                            status=self.status.astype(np.int8), clearance=self.clearance,
+                            class_names=np.array(CLASS_NAMES))
+
+
+def sample_solution_map(scene_path, tip, link_sets, u, angles: int = 48, clearance: bool = True,
+                        mapper=None, show_progress: bool = True) -> SolutionMap:
+    """Sample every (link set, r1 slice) chunk with :func:`map_chunk`.
+
+    ``mapper(fn, items, progress)`` computes ``[fn(*item) for item in items]`` — by default in this
+    process; ``trunkplan.cluster.sweep.fan_out`` runs the chunks as Ray tasks (same results).
+    """
+    tip = np.asarray(tip, dtype=float).reshape(3)
+    links = np.atleast_2d(np.asarray(link_sets, dtype=float))
+    u = np.clip(np.asarray(u, dtype=float).reshape(-1), 0.0, 1.0)
+    items = [(str(scene_path), tip.tolist(), lk.tolist(), float(uu), int(angles), bool(clearance))
+             for lk in links for uu in u]
+    with progress("solution map", total=len(items), enabled=show_progress) as bar:
+        def step(done: int, total: int) -> None:
+            bar.advance(1)
+
+        if mapper is None:
+            chunks = []
+            for item in items:
+                chunks.append(map_chunk(*item))
+                step(len(chunks), len(items))
+        else:
+            chunks = mapper(map_chunk, items, step)
+    m, k = len(links), len(u)
+    th = -np.pi + 2.0 * np.pi * np.arange(angles) / angles
+
+    def stack(name):
+        return np.stack([c[name] for c in chunks]).reshape((m, k) + np.shape(chunks[0][name]))
+
+    bounds = np.array([chunks[i * k]["r1_bounds"] for i in range(m)])
+    return SolutionMap(tip, links, u, stack("r1"), bounds[:, 0], bounds[:, 1], th, th.copy(), stack("status"),
+                       stack("clearance"), stack("sections"))
