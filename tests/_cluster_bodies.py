@@ -418,3 +418,29 @@ def solution_map_local_and_ray(out: str) -> dict:
         a, b = np.load(local["path"]), np.load(remote["path"])
         same = {k: bool(np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f")) for k in a.files}
     return {"local": local, "ray": remote, "same": same}
+
+
+def many(bodies: list) -> dict:
+    """Several bodies in one driver process (one Ray connection, one start-up): ``{name: result}``.
+
+    A body that raises gives ``{"__error__": traceback}`` for its name; the others still run.
+    """
+    import traceback
+
+    out = {}
+    for name, kwargs in bodies:
+        t0 = time.perf_counter()
+        try:
+            out[name] = globals()[name](**kwargs)
+        except Exception:
+            out[name] = {"__error__": traceback.format_exc()}
+        out.setdefault("__s__", {})[name] = time.perf_counter() - t0
+    return out
+
+
+def part(results: dict, name: str):
+    """One body's result from :func:`many` (raises with the body's traceback when it failed)."""
+    r = results[name]
+    if isinstance(r, dict) and "__error__" in r:
+        raise AssertionError(f"{name} failed in the cluster namespace:\n{r['__error__']}")
+    return r

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _cluster_bodies import part
 from trunkplan import locations
 from trunkplan.planner.collision import TrunkChecker
 from trunkplan.planner.scene import load_scene
@@ -29,9 +30,18 @@ def _all_valid(checker, trajectory) -> bool:
     return True
 
 
+BODIES = ["plans_local_and_ray", "routing", "admission", "killed_mid_plan", "time_bound"]
+
+
 @pytest.fixture(scope="module")
-def equal_run(ray_cluster):
-    return ray_cluster.call("_cluster_bodies:plans_local_and_ray", timeout=300)
+def backend(ray_cluster):
+    """Every body of this module in one driver process (the test budget: one start-up, one connection)."""
+    return ray_cluster.call("_cluster_bodies:many", {"bodies": [[b, {}] for b in BODIES]}, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def equal_run(backend):
+    return part(backend, "plans_local_and_ray")
 
 
 def test_ray_plans_equal_local_in_status_and_validity(equal_run):
@@ -65,8 +75,8 @@ def test_actors_spread_over_both_nodes_and_keep_checkers_warm(equal_run):
         assert a["checkers_built"] + a["cache_hits"] == a["plans"]
 
 
-def test_sequential_plans_go_to_the_scene_home_actor(ray_cluster):
-    r = ray_cluster.call("_cluster_bodies:routing", timeout=120)
+def test_sequential_plans_go_to_the_scene_home_actor(backend):
+    r = part(backend, "routing")
     homes, actors = r["homes"], r["actors"]
     per_actor = {i: [s for s in ("error-cases", "fig1-hold-tip") if homes[s] == i] for i in range(2)}
     for i, a in enumerate(actors):
@@ -74,8 +84,8 @@ def test_sequential_plans_go_to_the_scene_home_actor(ray_cluster):
         assert a["checkers_built"] == len(per_actor[i])  # each scene's checker built once
 
 
-def test_full_queue_is_refused_with_retry_after(ray_cluster):
-    r = ray_cluster.call("_cluster_bodies:admission", timeout=120)
+def test_full_queue_is_refused_with_retry_after(backend):
+    r = part(backend, "admission")
     assert r["capacity"] == 2  # one actor + a queue of one
     assert r["third"]["retry_after"] == 3 and "capacity 2" in r["third"]["busy"]
     assert r["service"]["status"] == 503 and r["service"]["code"] == "SERVER_BUSY"
@@ -84,8 +94,8 @@ def test_full_queue_is_refused_with_retry_after(ray_cluster):
     assert r["after"] == "NO_IK_SOLUTION" and r["pending_after"] == 0
 
 
-def test_actor_killed_mid_plan_is_retried_then_fails_clearly(ray_cluster):
-    r = ray_cluster.call("_cluster_bodies:killed_mid_plan", timeout=180)
+def test_actor_killed_mid_plan_is_retried_then_fails_clearly(backend):
+    r = part(backend, "killed_mid_plan")
     retried = r["retried"]
     assert retried["status"] == "SUCCESS" and retried["stats"]["retried"] == 1
     assert _all_valid(_checker("fig1-hold-tip"), retried["trajectory"])
@@ -100,8 +110,8 @@ def test_actor_killed_mid_plan_is_retried_then_fails_clearly(ray_cluster):
     assert len({a["pid"] for a in r["actors"]}) == 2
 
 
-def test_plan_past_its_time_bound_is_cancelled_and_its_actor_replaced(ray_cluster):
-    r = ray_cluster.call("_cluster_bodies:time_bound", timeout=120)
+def test_plan_past_its_time_bound_is_cancelled_and_its_actor_replaced(backend):
+    r = part(backend, "time_bound")
     assert isinstance(r["result"], dict), "the plan should have been abandoned"
     assert "did not finish within 1.5 s" in r["result"]["error"]
     assert 1.5 <= r["result"]["elapsed"] < 4.0  # well before the planner's own 5 s

@@ -3,8 +3,28 @@
 from __future__ import annotations
 
 import pytest
+from _cluster_bodies import part
 
 pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def sweeps(ray_cluster, tmp_path_factory):
+    """The module's three bodies in one driver process: a planning sweep, scenes check, a solution map."""
+    import shutil
+
+    from trunkplan import locations
+
+    src = locations.scenes_dir()
+    folder = tmp_path_factory.mktemp("scenes")
+    shutil.copytree(src / "robots", folder / "robots")
+    for name in ("error-cases", "fig1-hold-tip"):  # failures the planner reports, and successes
+        shutil.copy(src / f"{name}.yaml", folder)
+    dirs = {k: tmp_path_factory.mktemp(k) for k in ("sweep", "map")}
+    bodies = [["sweep_local_and_ray", {"out": str(dirs["sweep"])}],
+              ["scenes_check_local_and_ray", {"folder": str(folder)}],
+              ["solution_map_local_and_ray", {"out": str(dirs["map"])}]]
+    return {"dirs": dirs, **ray_cluster.call("_cluster_bodies:many", {"bodies": bodies}, timeout=900)}
 
 
 def _without_time(cells):
@@ -23,8 +43,9 @@ def _log_body(path):
     return keep
 
 
-def test_sweep_on_ray_has_the_local_records(ray_cluster, tmp_path):
-    r = ray_cluster.call("_cluster_bodies:sweep_local_and_ray", {"out": str(tmp_path)}, timeout=300)
+def test_sweep_on_ray_has_the_local_records(sweeps):
+    r = part(sweeps, "sweep_local_and_ray")
+    tmp_path = sweeps["dirs"]["sweep"]
     local, remote = r["local"], r["ray"]
     assert [(c["planner"], c["method"], len(c["runs"])) for c in local] == [
         ("RRTConnect", "redundancy", 3), ("RRTConnect", "baseline-3nD", 1),
@@ -57,16 +78,8 @@ def _blocks(path) -> dict[str, list[str]]:
     return out
 
 
-def test_scenes_check_on_ray_has_the_local_report(ray_cluster, tmp_path):
-    import shutil
-
-    from trunkplan import locations
-
-    src = locations.scenes_dir()
-    shutil.copytree(src / "robots", tmp_path / "robots")
-    for name in ("error-cases", "fig1-hold-tip"):  # failures the planner reports, and successes
-        shutil.copy(src / f"{name}.yaml", tmp_path)
-    r = ray_cluster.call("_cluster_bodies:scenes_check_local_and_ray", {"folder": str(tmp_path)}, timeout=400)
+def test_scenes_check_on_ray_has_the_local_report(sweeps):
+    r = part(sweeps, "scenes_check_local_and_ray")
     local, remote = r["local"], r["ray"]
     assert local["code"] == remote["code"] == 0, (local["stderr"], remote["stderr"])
     assert remote["report"] == local["report"]
@@ -75,7 +88,7 @@ def test_scenes_check_on_ray_has_the_local_report(ray_cluster, tmp_path):
     assert "planning on Ray" in remote["stderr"] or remote["report"]["planned"]
 
 
-def test_solution_map_on_ray_equals_the_local_map(ray_cluster, tmp_path):
-    r = ray_cluster.call("_cluster_bodies:solution_map_local_and_ray", {"out": str(tmp_path)}, timeout=400)
+def test_solution_map_on_ray_equals_the_local_map(sweeps):
+    r = part(sweeps, "solution_map_local_and_ray")
     assert r["local"]["code"] == r["ray"]["code"] == 0, (r["local"]["stderr"], r["ray"]["stderr"])
     assert r["same"] and all(r["same"].values()), r["same"]  # every array: axes, classes, clearance
