@@ -26,6 +26,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--public-url", default=None, metavar="URL",
                         help="where this process answers, named to clients of other processes sharing the "
                              "database (default http://HOST:PORT)")
+    parser.add_argument("--planner", choices=("local", "ray"), default=None,
+                        help="where plans run: local worker processes (default) or actors on a Ray cluster "
+                             "(TRUNKPLAN_PLANNER; needs the [ray] extra)")
+    parser.add_argument("--ray-address", default=None, metavar="auto|HOST:PORT|ray://HOST:PORT",
+                        help="the Ray cluster for --planner ray (default auto: RAY_ADDRESS or a head on this "
+                             "machine; TRUNKPLAN_RAY_ADDRESS)")
+    parser.add_argument("--ray-actors", type=int, default=None,
+                        help="planner actors on the cluster (default: one per cluster CPU)")
 
 
 def is_loopback(host: str) -> bool:
@@ -46,7 +54,9 @@ def run(args: argparse.Namespace) -> int:
     overrides = {k: v for k, v in {"host": args.host, "port": args.port, "controller": args.controller,
                                    "scenes_dir": args.scenes_dir, "pool_size": args.workers,
                                    "data_dir": args.data_dir, "database_url": args.database_url,
-                                   "public_url": args.public_url}.items() if v is not None}
+                                   "public_url": args.public_url, "planner": args.planner,
+                                   "ray_address": args.ray_address, "ray_actors": args.ray_actors}.items()
+                 if v is not None}
     if args.data_dir is not None:   # an explicit folder wins over $TRUNKPLAN_DATABASE_URL
         overrides["database_url"] = None
     try:
@@ -61,6 +71,11 @@ def run(args: argparse.Namespace) -> int:
     if not settings.scenes_dir.is_dir():
         print(f"trunkplan serve: scenes folder {settings.scenes_dir} does not exist (--scenes-dir)", file=sys.stderr)
         return 2
+    if settings.planner == "ray":
+        problem = connect_ray(settings.ray_address)
+        if problem:
+            print(f"trunkplan serve: {problem}", file=sys.stderr)
+            return 2
     try:   # before serving: an outdated PostgreSQL schema (or a bad URL) refuses to start
         store = open_service_store(settings)
     except StoreError as exc:
@@ -78,7 +93,32 @@ def run(args: argparse.Namespace) -> int:
         print(f"trunkplan serve: the database is not usable: {reason}", file=sys.stderr)
         return 2
     app = create_app(settings, store=store)
+    where = f"Ray cluster {settings.ray_address}" if settings.planner == "ray" else f"{settings.pool_size} processes"
     print(f"trunkplan: serving on http://{settings.host}:{settings.port} (docs at /docs); scenes from "
-          f"{settings.scenes_dir}; stored state in {store.url}", file=sys.stderr)
+          f"{settings.scenes_dir}; stored state in {store.url}; planning on {where}", file=sys.stderr)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning")
     return 0
+
+
+def connect_ray(address: str) -> str | None:
+    """Connect this process to the Ray cluster before serving; a sentence on failure (no traceback)."""
+    try:
+        import ray
+    except ImportError:
+        return "--planner ray needs Ray: pip install 'trunkplan[ray]'"
+    import os
+    import socket
+
+    target = os.environ.get("RAY_ADDRESS") if address == "auto" else address
+    if target and target != "auto":  # fail in seconds, not after Ray's minutes of retries, when nothing listens
+        host, _, port = target.removeprefix("ray://").rpartition(":")
+        try:
+            socket.create_connection((host.strip("[]"), int(port)), timeout=5).close()
+        except (OSError, ValueError) as exc:
+            return f"cannot connect to the Ray cluster at {target} (--ray-address): {exc.strerror or exc}"
+    try:
+        ray.init(address=address, namespace="trunkplan", log_to_driver=False, logging_level="ERROR")
+    except Exception as exc:  # ConnectionError, auth failures, bad addresses: one line for the operator
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        return f"cannot connect to the Ray cluster at {address} (--ray-address): {first}"
+    return None
