@@ -13,7 +13,6 @@ import shutil
 
 import pytest
 from test_cluster_backend import _all_valid, _checker
-from trunkplan.service.settings import Settings
 
 pytestmark = pytest.mark.slow
 
@@ -59,11 +58,6 @@ def test_the_balancer_spreads_requests_over_both_replicas(topo):
 
 def test_a_plan_made_through_one_replica_is_read_through_the_other_and_the_balancer(topo):
     reads = topo["reads"]
-    if "database_url" not in Settings.model_fields:
-        # AWAITS the PostgreSQL store in the service (issue 12, branch durable): until then each replica
-        # keeps its own plans in memory, so only the replica that made a plan knows it
-        assert all(code in (200, 404) for k in reads for code in reads[k])
-        pytest.xfail("plans are shared across replicas once the service stores them in PostgreSQL (durable)")
     assert topo["db_upgrade"] == 0
     assert reads == {"a": [200] * len(topo["cases"]), "b": [200] * len(topo["cases"]),
                      "lb": [200] * len(topo["cases"])}
