@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "check": ("trunkplan.cli.check", "validity of postures in a scene: limits, collision, clearance"),
     "plan": ("trunkplan.cli.plan", "plan a scene query; prints the result JSON"),
     "execute": ("trunkplan.cli.execute", "stream a plan to a controller"),
+    "live": ("trunkplan.cli.live", "hold the tip (or work towards a goal) while obstacles move, in real time"),
     "demo": ("trunkplan.cli.demo", "write a demo robot and self-motion plan (to try execute on)"),
     "scenes": ("trunkplan.cli.scenes", "validate robot and scene files and run their queries"),
     "bench": ("trunkplan.cli.bench", "run a benchmark against its baseline"),

@@ -27,7 +27,7 @@ from .status import PlanStatus
 
 SCENE_FORMAT = "trunkplan-scene/1"
 SHAPES = ("box", "sphere", "cylinder", "capsule", "mesh")
-MODES = ("posture", "self_motion", "goal", "follow")
+MODES = ("posture", "self_motion", "goal", "follow", "live")
 DEFAULT_TOLERANCE = 1e-3  # [m] tip goal tolerance when a query gives none
 DEFAULT_TIME_LIMIT = 2.0  # [s]
 #: A scene read from a file has revision 1 (stored revisions come with a durable scene store).
@@ -132,12 +132,30 @@ GOALS_OF_MODE = {"posture": ("tip",), "goal": ("tip",), "follow": ("path",),
                  "self_motion": ("redundancy", "section_end")}
 
 
+# -- live mode (README "Live mode"): hold the tip or work towards a tip while obstacles move --------
+#: Fastest scripted obstacle [m/s]: beyond it no trunk (actuators at ~0.1 m/s) can get out of the way.
+MAX_OBSTACLE_SPEED = 2.0
+#: Tip tolerance of ``hold: tip`` when a live query gives none [m].
+DEFAULT_LIVE_TOLERANCE = 0.005
+
+
+class MovingFile(Strict):
+    """A scripted obstacle: its centre moves from its scene position through ``waypoints`` at ``speed``, then stops."""
+
+    obstacle: str = Field(min_length=1)
+    waypoints: list[Vec3] = Field(min_length=1)
+    speed: Positive = Field(le=MAX_OBSTACLE_SPEED)
+
+
 class QueryFile(Strict):
     name: str = Field(min_length=1)
-    mode: Literal["posture", "self_motion", "goal", "follow"]
+    mode: Literal["posture", "self_motion", "goal", "follow", "live"]
     links: Literal["free", "fixed"] | None = None
     start: StartFile | None = None
-    goal: GoalFile
+    goal: GoalFile | None = None  # required except by a live query with hold
+    hold: Literal["tip"] | None = None  # live: keep the tip where the start puts it
+    tolerance: Positive | None = None  # live with hold: the tip tolerance [m]
+    moving: list[MovingFile] = Field(default_factory=list)  # live: scripted obstacle motion
     planner: str = "RRTConnect"
     time_limit: Positive = DEFAULT_TIME_LIMIT
     seed: Int | None = Field(default=None, ge=0)
@@ -145,11 +163,29 @@ class QueryFile(Strict):
 
     @model_validator(mode="after")
     def _mode_fits(self) -> QueryFile:
+        if self.mode == "live":
+            return self._live_fits()
+        extra = [k for k in ("hold", "tolerance") if getattr(self, k) is not None] + (["moving"] if self.moving else [])
+        if extra:
+            raise ValueError(f"{', '.join(extra)}: only a live query (mode: live) takes these")
+        if self.goal is None:
+            raise ValueError(f"mode {self.mode} needs a goal")
         allowed = GOALS_OF_MODE[self.mode]
         if self.goal.form not in allowed:
             raise ValueError(f"mode {self.mode} takes a goal with {' or '.join(allowed)}, got {self.goal.form}")
         if self.mode in ("self_motion", "goal", "follow") and self.start is None:
             raise ValueError(f"mode {self.mode} needs a start posture ('start: {{sections: [...]}}')")
+        return self
+
+    def _live_fits(self) -> QueryFile:
+        if self.start is None:
+            raise ValueError("mode live needs a start posture ('start: {sections: [...]}')")
+        if (self.hold is None) == (self.goal is None):
+            raise ValueError("mode live takes either 'hold: tip' or a goal with a tip, not both or neither")
+        if self.goal is not None and self.goal.form != "tip":
+            raise ValueError(f"mode live takes a goal with tip, got {self.goal.form}")
+        if self.tolerance is not None and self.hold is None:
+            raise ValueError("tolerance: with a goal, give goal.tolerance")
         return self
 
 
@@ -187,6 +223,13 @@ def parse_scene(data: Any, source: str | Path | None = None) -> SceneFile:
     model: SceneFile = validate(SceneFile, data, source, "", "scene mapping")
     if isinstance(model.robot, dict):
         robot_from_mapping(model.robot, source, "robot")
+    names = {o.name for o in model.obstacles}
+    for i, q in enumerate(model.queries):
+        for k, m in enumerate(q.moving):
+            if m.obstacle not in names:
+                known = ", ".join(sorted(names)) or "none"
+                raise InputError(source, f"queries[{i}].moving[{k}].obstacle",
+                                 f"no obstacle {m.obstacle!r} in the scene (obstacles: {known})")
     return model
 
 

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import fcl
 import numpy as np
@@ -497,6 +497,19 @@ class TrunkChecker:
     def clearance(self, s, kappa, phi) -> float:
         """Smallest tube-obstacle distance of one posture [m] (≤ 0 on contact, inf without obstacles)."""
         return self.check(np.stack([np.asarray(v, dtype=float) for v in (s, kappa, phi)], axis=-1)).min_clearance
+
+    def move_obstacle(self, j: int, position) -> None:
+        """Put obstacle j's centre at ``position`` [m] (live mode): its fcl transform, broadphase entry,
+        AABB and bounding sphere move with it. Which obstacles the base is mounted on is decided when
+        the checker is built and is not re-decided."""
+        ob = replace(self.obstacles[j], position=np.asarray(position, dtype=float).reshape(3).copy())
+        self.obstacles = self.obstacles[:j] + (ob,) + self.obstacles[j + 1:]
+        obj = self._ob_obj[j]
+        obj.setTranslation(ob.position)
+        if not self._octree[j]:
+            self._ob_manager.update(obj)
+        self._ob_lo[j], self._ob_hi[j] = _aabb(ob)
+        self._ob_centre[j] = ob.position
 
     def check_many(self, sections_list) -> list[CheckResult]:
         """:meth:`check` for each posture of a list."""

@@ -47,6 +47,11 @@ def plan(
     PlanResult — status, detail, trajectory and metrics (ARCHITECTURE.md §5)
     """
     t0 = time.perf_counter()
+    if query.mode == "live":
+        from trunkplan.formats import InputError
+
+        raise InputError("query", "mode", "a live query runs against a controller (`trunkplan live`, "
+                         "WebSocket /v1/live), not through the planner")
     seed = query.seed if seed is None else seed
     if attempts <= 1:
         return run_attempt(scene, query, seed, objective, checker, t0)

@@ -26,6 +26,7 @@ from trunkplan.formats import InputError, PlanStatus, SceneRef, load_robot, robo
 from trunkplan.formats.common import read_yaml
 from trunkplan.formats.robot import robot_to_mapping
 from trunkplan.formats.scene import (
+    DEFAULT_LIVE_TOLERANCE,
     DEFAULT_TIME_LIMIT,
     DEFAULT_TOLERANCE,
     FILE_REVISION,
@@ -39,7 +40,7 @@ from trunkplan.formats.scene import (
     parse_scene,
     scene_hash,
 )
-from trunkplan.kinematics import Robot, Section
+from trunkplan.kinematics import Robot, Section, forward
 
 __all__ = ["DEFAULT_TIME_LIMIT", "DEFAULT_TOLERANCE", "MODES", "SCENE_FORMAT", "SHAPES"]  # re-exported constants
 
@@ -163,8 +164,21 @@ class Expect:
 
 
 @dataclass(frozen=True)
+class MovingObstacle:
+    """A live query's scripted obstacle: its centre goes from its scene position through ``waypoints`` at ``speed``."""
+
+    obstacle: str
+    waypoints: tuple[tuple[float, float, float], ...]
+    speed: float
+
+
+@dataclass(frozen=True)
 class Query:
-    """One planning request stored in a scene (ARCHITECTURE.md §4, §5)."""
+    """One planning request stored in a scene (ARCHITECTURE.md §4, §5).
+
+    A live query (``mode == "live"``) has ``hold == "tip"`` (and ``goal`` the start's tip with the
+    hold tolerance) or a tip goal to work towards, and its scripted obstacles in ``moving``.
+    """
 
     name: str
     mode: str
@@ -175,6 +189,8 @@ class Query:
     time_limit: float = DEFAULT_TIME_LIMIT
     seed: int | None = None
     expect: Expect | None = None
+    hold: str | None = None
+    moving: tuple[MovingObstacle, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -310,7 +326,11 @@ def _query(q: QueryFile, i: int, robot: Robot, source) -> Query:
             raise InputError(source, f"{where}.start.sections",
                              f"robot {robot.name} has {robot.n} sections, got {len(q.start.sections)}")
         start = tuple(Section(s.s, s.kappa, s.phi) for s in q.start.sections)
-    goal = _goal(q.goal)
+    if q.hold is not None:  # live: hold the start's tip
+        tol = q.tolerance if q.tolerance is not None else DEFAULT_LIVE_TOLERANCE
+        goal = TipGoal(tuple(float(v) for v in forward(start, robot.dead_lengths).tip), tol)
+    else:
+        goal = _goal(q.goal)
     if isinstance(goal, RedundancyGoal):
         want = (max(robot.n - 2, 0), max(robot.n - 1, 0))
         if (len(goal.radii), len(goal.dihedrals)) != want:
@@ -324,7 +344,8 @@ def _query(q: QueryFile, i: int, robot: Robot, source) -> Query:
         raise InputError(source, f"{where}.links", f"robot {robot.name} has no extensible section: use 'fixed'")
     e = q.expect
     expect = None if e is None else Expect(e.status, e.max_tip_error, e.min_clearance)
-    return Query(q.name, q.mode, goal, q.links, start, q.planner, q.time_limit, q.seed, expect)
+    moving = tuple(MovingObstacle(m.obstacle, tuple(tuple(w) for w in m.waypoints), m.speed) for m in q.moving)
+    return Query(q.name, q.mode, goal, q.links, start, q.planner, q.time_limit, q.seed, expect, q.hold, moving)
 
 
 def scene_from_mapping(data: Any, base_dir: str | Path | None = None, source: str | Path | None = None,
@@ -422,7 +443,13 @@ def scene_to_mapping(scene: Scene, folder: str | Path, *, robot_by_name: bool = 
             m["links"] = q.links
         if q.start is not None:
             m["start"] = {"sections": [s.as_dict() for s in q.start]}
-        m["goal"] = _goal_mapping(q.goal)
+        if q.hold is not None:
+            m.update(hold=q.hold, tolerance=q.goal.tolerance)
+        else:
+            m["goal"] = _goal_mapping(q.goal)
+        if q.moving:
+            m["moving"] = [{"obstacle": mv.obstacle, "waypoints": [list(w) for w in mv.waypoints], "speed": mv.speed}
+                           for mv in q.moving]
         m.update(planner=q.planner, time_limit=q.time_limit)
         if q.seed is not None:
             m["seed"] = q.seed

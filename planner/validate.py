@@ -124,7 +124,7 @@ def check_scene_file(path: Path, run_query: QueryRunner | None = None) -> FileRe
         problem = start_problem(scene, q, checker)
         if problem:
             qr.problems.append(problem)
-        if run_query is not None and not qr.problems:
+        if run_query is not None and not qr.problems and q.mode != "live":  # live runs with `trunkplan live`
             try:
                 result = run_query(scene, q)
             except Exception as exc:  # a planner crash is a failed query, reported, not a traceback

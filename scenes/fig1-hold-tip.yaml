@@ -34,3 +34,14 @@ queries:
     time_limit: 10.0
     seed: 2
     expect: {status: SUCCESS, max_tip_error: 0.002, min_clearance: 0.0}
+  - name: live-ball-crossing
+    # live mode (`trunkplan live`): the ball swings in and crosses the trunk at the height of
+    # section 2 while the tip is held; the body has to get out of its way.
+    mode: live
+    links: free
+    hold: tip
+    tolerance: 0.005
+    start: {sections: [{s: 0.38, kappa: 0.0, phi: 0.0}, {s: 0.35, kappa: 0.0, phi: 0.0}, {s: 0.33, kappa: 0.0, phi: 0.0}]}
+    moving:
+      - {obstacle: ball, waypoints: [[0.45, 0.09, 0.60], [-0.45, 0.09, 0.60]], speed: 0.3}
+    time_limit: 12.0

@@ -18,7 +18,8 @@ from trunkplan.planner.plan import plan
 from trunkplan.planner.scene import load_scene
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
-CASES = [(f, q.name) for f in sorted(SCENES.glob("*.yaml")) for q in load_scene(f).queries]
+CASES = [(f, q.name) for f in sorted(SCENES.glob("*.yaml")) for q in load_scene(f).queries
+         if q.mode != "live"]  # live queries: tests/test_live.py
 
 
 def test_there_are_shipped_queries_of_every_mode():

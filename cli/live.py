@@ -1,0 +1,107 @@
+"""``trunkplan live SCENE.yaml --query NAME [--controller URL] [--json]``: run a live query in real time.
+
+The trunk holds its tip (``hold: tip``) or works towards a tip goal while the query's scripted
+obstacles move; the engine replans from the controller's measured posture and streams setpoints
+without stopping (README, "Live mode"). Without ``--controller`` an embedded simulated controller
+(over a loopback socket) starts at the query's start posture. ``--json`` prints the result
+document (with the log) on stdout only. Exit 0 when the run SUCCEEDED, 1 otherwise, 2 on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from trunkplan import locations
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scene", help="scene file (trunkplan-scene/1) or the name of a shipped scene")
+    parser.add_argument("--query", help="name of the live query (default: the scene's first live query)")
+    parser.add_argument("--controller", help="controller URL, tcp://HOST:PORT or sim:// (default: an embedded "
+                        "simulated controller at the query's start posture)")
+    parser.add_argument("--speed", type=float, help="override every scripted obstacle's speed [m/s]")
+    parser.add_argument("--time-limit", type=float, help="override the query's time limit [s]")
+    parser.add_argument("--rate-hz", type=float, default=100.0, help="setpoint rate [Hz] (default 100)")
+    parser.add_argument("--json", action="store_true", help="print the result document as JSON on stdout")
+
+
+def run(args: argparse.Namespace) -> int:
+    from trunkplan.formats import InputError
+    from trunkplan.formats.scene import MAX_OBSTACLE_SPEED
+    from trunkplan.hardware.controller import controller_from_url
+    from trunkplan.hardware.errors import ConnectionLost, HandshakeError
+    from trunkplan.hardware.sim import SimulatorThread
+    from trunkplan.hardware.tolerances import REALTIME_PRIORITY
+    from trunkplan.planner.scene import load_scene
+    from trunkplan.service.live import LiveSession
+
+    scene = load_scene(locations.scene_file(args.scene))
+    live = [q for q in scene.queries if q.mode == "live"]
+    if args.query:
+        try:
+            query = scene.query(args.query)
+        except KeyError as exc:
+            raise InputError("--query", None, exc.args[0]) from None
+        if query.mode != "live":
+            names = ", ".join(q.name for q in live) or "none"
+            raise InputError("--query", None, f"query {query.name!r} has mode {query.mode}; "
+                             f"`trunkplan live` runs mode live (live queries: {names})")
+    elif live:
+        query = live[0]
+    else:
+        raise InputError(args.scene, "queries", "the scene has no live query (mode: live)")
+    if args.speed is not None and not 0 < args.speed <= MAX_OBSTACLE_SPEED:
+        raise InputError("--speed", None, f"expected 0 < speed <= {MAX_OBSTACLE_SPEED} m/s, got {args.speed}")
+    if args.time_limit is not None and not args.time_limit > 0:
+        raise InputError("--time-limit", None, f"expected a positive number of seconds, got {args.time_limit}")
+    if not 1 <= args.rate_hz <= 1000:
+        raise InputError("--rate-hz", None, f"expected 1..1000, got {args.rate_hz}")
+    robot = scene.robot
+    if robot.actuators is None:
+        raise InputError(args.scene, "robot.actuators", f"robot {robot.name!r} has no actuators; it cannot be driven")
+
+    embedded = None
+    try:
+        if args.controller is None:
+            embedded = SimulatorThread(robot, [[s.s, s.kappa, s.phi] for s in query.start],
+                                       realtime_priority=REALTIME_PRIORITY).start()
+            url = embedded.url
+        else:
+            url = args.controller
+        try:
+            controller = controller_from_url(url, robot)
+        except ValueError as exc:
+            raise InputError("--controller", None, str(exc).removeprefix("controller: ")) from None
+        try:
+            controller.open()
+        except (ConnectionLost, HandshakeError) as exc:
+            doc = {"status": "FAILED", "detail": str(exc), "scene": scene.name, "query": query.name, "log": []}
+            return _report(doc, args.json)
+        with controller:
+            session = LiveSession(scene, query, controller, rate_hz=args.rate_hz, speed=args.speed,
+                                  time_limit=args.time_limit)
+            doc = session.run()
+    finally:
+        if embedded is not None:
+            embedded.stop()
+    return _report(doc, args.json)
+
+
+def _report(doc: dict, as_json: bool) -> int:
+    if as_json:
+        print(json.dumps(doc, ensure_ascii=False))
+    else:
+        def ms(v):
+            return "-" if v is None else f"{v * 1e3:.1f} ms"
+
+        def mm(v):
+            return "-" if v is None else f"{v * 1e3:.1f} mm"
+
+        print(f"{doc['status']}: {doc['detail']}")
+        if "replans" in doc:
+            print(f"  {doc['replans']} replans in {doc['duration']:.2f} s ({doc['replan_rate_hz']:.1f} Hz), reaction "
+                  f"latency p50 {ms(doc['reaction_latency_p50'])} p99 {ms(doc['reaction_latency_p99'])}\n"
+                  f"  min clearance {mm(doc['min_clearance'])}, max tip error {mm(doc['max_tip_error'])} "
+                  f"(tolerance {mm(doc['tolerance'])}), {len(doc['log'])} log rows at {doc['log_rate_hz']:.1f} Hz")
+    return 0 if doc["status"] == "SUCCEEDED" else 1

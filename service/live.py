@@ -1,0 +1,232 @@
+"""A live session (README, "Live mode"): the replanning engine, a controller and obstacle reports.
+
+:class:`LiveSession` joins :class:`trunkplan.planner.live.LivePlanner` (where to go) and
+:class:`trunkplan.hardware.stream.Streamer` (setpoints at the control rate) on one open
+controller. Obstacle reports come from the query's script (a feeder thread plays it at
+``tracker_hz``, as a tracker would report) or from :meth:`LiveSession.report` (the WebSocket).
+The planner replans as soon as a report arrives (and at least at ``tracker_hz`` without one), from
+the controller's latest measured posture; the streamer keeps the trunk moving meanwhile.
+
+The result (:meth:`LiveSession.run`) is the ``trunkplan live --json`` document: ``status``,
+``detail``, ``replans``, ``replan_rate_hz``, ``reaction_latency_p50`` / ``_p99`` [s] (a report's
+arrival → the first setpoint sent after the replan that used it or a newer one),
+``min_clearance`` and ``max_tip_error`` [m] recomputed from the ``log`` (measured postures and the
+obstacles' true positions at ≥ 20 Hz).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+from trunkplan.hardware.errors import ControllerError, LimitViolation
+from trunkplan.hardware.stream import Streamer
+from trunkplan.planner.live import LivePlanner, evaluate_log, scripts_of
+
+#: Rate at which the script is reported, as a tracker would [Hz].
+TRACKER_HZ = 30.0
+#: Log every this many control periods (100 Hz → 25 Hz) [-].
+LOG_EVERY = 4
+#: The trunk has settled when the measured lengths are this close to the command [m].
+SETTLE_TOL = 0.002
+
+
+class LiveSession:
+    """One live run of a ``mode: live`` query on an open controller.
+
+    scene, query : planner.scene.Scene, Query
+    controller : hardware Controller — open, at (or near) the query's start
+    scripted : play the query's ``moving`` block (False: reports come through :meth:`report`)
+    speed : overrides every scripted obstacle's speed [m/s]
+    time_limit : [s], default the query's
+    """
+
+    def __init__(self, scene, query, controller, *, rate_hz: float = 100.0, scripted: bool = True,
+                 speed: float | None = None, time_limit: float | None = None, tracker_hz: float = TRACKER_HZ,
+                 seed: int = 0) -> None:
+        self.scene, self.query, self.controller = scene, query, controller
+        self.planner = LivePlanner(scene, query, seed=seed)
+        self.scripts = scripts_of(scene, query, speed) if scripted else []
+        self.time_limit = float(time_limit if time_limit is not None else query.time_limit)
+        self.tracker_hz = float(tracker_hz)
+        self.rate_hz = float(rate_hz)
+        self.names = [o.name for o in scene.obstacles]
+        self._truth = {n: np.asarray(scene.obstacle(n).position, dtype=float) for n in self.planner.tracks}
+        self._lock = threading.Lock()
+        self._queue: list[tuple[int, str, np.ndarray, float]] = []
+        self._arrivals: dict[int, float] = {}
+        self._seq = 0
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self.t0: float | None = None
+        self.state = "PENDING"
+        self.replans = 0
+        self.holds = 0
+        self.last: dict = {}
+
+    # -- reports -------------------------------------------------------------------------------------
+    def report(self, name: str, position) -> None:
+        """Obstacle ``name``'s centre is now at ``position`` [m]. KeyError (unknown name), ValueError (not finite)."""
+        if name not in self.names:
+            raise KeyError(f"no obstacle {name!r} in scene {self.scene.name!r} (obstacles: {', '.join(self.names)})")
+        p = np.asarray(position, dtype=float).reshape(3)
+        if not np.all(np.isfinite(p)):
+            raise ValueError(f"position of {name!r} must be 3 finite numbers")
+        now = time.monotonic()
+        with self._lock:
+            self._seq += 1
+            self._queue.append((self._seq, name, p, now))
+            self._arrivals[self._seq] = now
+            self._truth[name] = p
+        self._wake.set()
+
+    def stop(self) -> None:
+        """End the run (from any thread)."""
+        self._stop.set()
+        self._wake.set()
+
+    def _obstacles_now(self) -> dict:
+        with self._lock:
+            return {n: [float(v) for v in p] for n, p in self._truth.items()}
+
+    def _feed(self) -> None:
+        period = 1.0 / self.tracker_hz
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            t = time.monotonic() - self.t0
+            for sc in self.scripts:
+                self.report(sc.name, sc.at(t))
+            if t > max(sc.duration for sc in self.scripts) + period:
+                return
+            next_t += period
+            self._stop.wait(max(0.0, next_t - time.monotonic()))
+
+    # -- the run -------------------------------------------------------------------------------------
+    def run(self, on_status: Callable[[dict], None] | None = None, status_every: float = 0.1) -> dict:
+        """Run until the scripted obstacles have stopped and the trunk has settled, :meth:`stop`, a
+        controller failure or the time limit; returns the result document."""
+        ctl = self.controller
+        streamer = Streamer(ctl, self.rate_hz, LOG_EVERY, on_log=self._obstacles_now)
+        status, detail = "SUCCEEDED", ""
+        replan_times: list[float] = []
+        try:
+            streamer.start()
+        except ControllerError as exc:
+            return self._document("FAILED", str(exc), streamer, replan_times)
+        self.t0 = streamer.t0
+        self.state = "RUNNING"
+        feeder = None
+        if self.scripts:
+            feeder = threading.Thread(target=self._feed, name="live-feeder", daemon=True)
+            feeder.start()
+        end_script = max((sc.duration for sc in self.scripts), default=math.inf)
+        last_status = 0.0
+        held = False
+        period = 1.0 / self.tracker_hz
+        try:
+            while True:
+                self._wake.wait(period)
+                self._wake.clear()
+                now = time.monotonic()
+                t = now - self.t0
+                if streamer.error is not None:
+                    status, detail = "FAILED", f"controller: {streamer.error}"
+                    break
+                if self._stop.is_set():
+                    status, detail = "STOPPED", "stopped by the client"
+                    break
+                if t > self.time_limit:
+                    status, detail = "TIME_LIMIT", f"time limit {self.time_limit:g} s reached before the trunk settled"
+                    break
+                with self._lock:
+                    batch, self._queue = self._queue, []
+                for _seq, name, p, arrived in batch:
+                    self.planner.update_obstacle(name, p, arrived - self.t0)
+                tag = batch[-1][0] if batch else 0
+                fb = ctl.latest_feedback()
+                if fb is None:
+                    continue
+                r = self.planner.replan(fb.sections)
+                self.replans += 1
+                replan_times.append(r.seconds)
+                if r.kind == "move":
+                    try:
+                        streamer.set_path(r.path, tag)
+                        held = False
+                    except LimitViolation as exc:  # the engine checks limits; the actuator model is stricter
+                        r.kind, r.detail = "hold", f"target refused by the actuator model: {exc}"
+                if r.kind == "hold":
+                    if not held:
+                        streamer.stop_here(tag)
+                        self.holds += 1
+                        held = True
+                    else:
+                        streamer.keep(tag)
+                    detail = r.detail
+                elif r.kind == "stay":
+                    streamer.keep(tag)
+                    held = False
+                self.state = "HOLDING" if r.kind == "hold" else "RUNNING"
+                self.last = {"t": t, "kind": r.kind, "clearance": r.clearance, "detail": r.detail}
+                if on_status is not None and now - last_status >= status_every:
+                    last_status = now
+                    on_status({"type": "status", "state": self.state, "t": t, "replans": self.replans,
+                               "decision": r.kind, "predicted_clearance": _finite(r.clearance), "detail": r.detail})
+                if self.scripts and t >= end_script and r.kind != "move" and streamer.settled(SETTLE_TOL):
+                    break
+        finally:
+            self._stop.set()
+            streamer.stop()
+            if feeder is not None:
+                feeder.join(timeout=1.0)
+        if status == "SUCCEEDED" and self.holds:
+            status = "NO_SAFE_POSTURE"
+            detail = f"held {self.holds} time(s) with no safe posture; last: {detail}"
+        elif status == "SUCCEEDED":
+            detail = "obstacles stopped and the trunk settled"
+        self.state = status
+        return self._document(status, detail, streamer, replan_times)
+
+    def _latencies(self, streamer: Streamer) -> np.ndarray:
+        tags = np.array(sorted(streamer.first_sent))
+        sent = np.array([streamer.first_sent[t] for t in tags])
+        out = []
+        for seq, arrived in self._arrivals.items():
+            k = np.searchsorted(tags, seq)
+            if k < len(tags):
+                out.append(sent[k] - arrived)
+        return np.array(out)
+
+    def _document(self, status: str, detail: str, streamer: Streamer, replan_times: list[float]) -> dict:
+        log = streamer.log
+        duration = log[-1]["t"] if log else 0.0
+        lat = self._latencies(streamer) if streamer.first_sent else np.zeros(0)
+        clear, err = evaluate_log(self.scene, log, self.planner.tip0 if self.planner.hold_tip else None,
+                               self.planner.goal)
+        if status == "SUCCEEDED" and clear < 0:
+            status, detail = "COLLISION", f"the measured trunk touched an obstacle (clearance {clear:.4f} m)"
+        return {
+            "status": status, "detail": detail, "scene": self.scene.name, "query": self.query.name,
+            "hold": self.query.hold, "goal": None if self.planner.hold_tip else [float(v) for v in self.planner.goal],
+            "tolerance": self.planner.tolerance, "controller": self.controller.url, "duration": duration,
+            "replans": self.replans, "replan_rate_hz": self.replans / duration if duration > 0 else 0.0,
+            "replan_time_p50": _pct(replan_times, 50), "replan_time_p99": _pct(replan_times, 99),
+            "reaction_latency_p50": _pct(lat, 50), "reaction_latency_p99": _pct(lat, 99),
+            "obstacle_updates": len(self._arrivals), "holds": self.holds,
+            "min_clearance": _finite(clear), "max_tip_error": err,
+            "setpoints_sent": streamer.sent, "missed_deadlines": streamer.missed,
+            "log_rate_hz": (len(log) - 1) / duration if duration > 0 and len(log) > 1 else 0.0,
+            "log": log,
+        }
+
+
+def _pct(values, q: float) -> float | None:
+    v = np.asarray(values, dtype=float)
+    return float(np.percentile(v, q)) if v.size else None
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
