@@ -6,7 +6,7 @@ import argparse
 import importlib
 import importlib.util
 
-NAMES = ("kinematics", "collision", "planning", "streaming", "service", "store", "cluster", "direction", "pointcloud")
+NAMES = ("kinematics", "collision", "planning", "streaming", "service", "store", "cluster", "direction", "pointcloud", "live")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

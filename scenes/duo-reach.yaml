@@ -23,3 +23,14 @@ queries:
     time_limit: 10.0
     seed: 10
     expect: {status: SUCCESS, max_tip_error: 0.002, min_clearance: 0.0}
+  - name: live-ball-crossing
+    # live mode (`trunkplan live`): the ball crosses the trunk near the end of section 1 while
+    # the two-section trunk holds its tip.
+    mode: live
+    links: free
+    hold: tip
+    tolerance: 0.005
+    start: {sections: [{s: 0.40, kappa: 0.0, phi: 0.0}, {s: 0.35, kappa: 0.0, phi: 0.0}]}
+    moving:
+      - {obstacle: ball, waypoints: [[0.35, 0.06, 0.40], [-0.35, 0.06, 0.40]], speed: 0.2}
+    time_limit: 16.0

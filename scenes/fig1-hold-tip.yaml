@@ -44,4 +44,4 @@ queries:
     start: {sections: [{s: 0.38, kappa: 0.0, phi: 0.0}, {s: 0.35, kappa: 0.0, phi: 0.0}, {s: 0.33, kappa: 0.0, phi: 0.0}]}
     moving:
       - {obstacle: ball, waypoints: [[0.45, 0.09, 0.60], [-0.45, 0.09, 0.60]], speed: 0.3}
-    time_limit: 12.0
+    time_limit: 16.0

@@ -42,13 +42,14 @@ class LiveSession:
     scripted : play the query's ``moving`` block (False: reports come through :meth:`report`)
     speed : overrides every scripted obstacle's speed [m/s]
     time_limit : [s], default the query's
+    planner : the engine (default a :class:`LivePlanner`; the benchmark passes its baseline)
     """
 
     def __init__(self, scene, query, controller, *, rate_hz: float = 100.0, scripted: bool = True,
                  speed: float | None = None, time_limit: float | None = None, tracker_hz: float = TRACKER_HZ,
-                 seed: int = 0) -> None:
+                 seed: int = 0, planner=None) -> None:
         self.scene, self.query, self.controller = scene, query, controller
-        self.planner = LivePlanner(scene, query, seed=seed)
+        self.planner = planner if planner is not None else LivePlanner(scene, query, seed=seed)
         self.scripts = scripts_of(scene, query, speed) if scripted else []
         self.time_limit = float(time_limit if time_limit is not None else query.time_limit)
         self.tracker_hz = float(tracker_hz)
@@ -118,6 +119,8 @@ class LiveSession:
             return self._document("FAILED", str(exc), streamer, replan_times)
         self.t0 = streamer.t0
         self.state = "RUNNING"
+        if hasattr(self.planner, "stop_trunk"):  # a planner that stops the trunk before it plans (baseline)
+            self.planner.stop_trunk = lambda: streamer.stop_here(0)
         feeder = None
         if self.scripts:
             feeder = threading.Thread(target=self._feed, name="live-feeder", daemon=True)
