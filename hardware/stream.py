@@ -126,9 +126,9 @@ class Streamer:
                 lengths, tag = self._pending
                 self._pending = None
                 # a path planned from the measured posture starts behind the command (actuator lag):
-                # join it at its point nearest the command instead of walking back
+                # head for the point after the one nearest the command instead of walking back
                 near = np.abs(lengths - self._cmd[None]).reshape(len(lengths), -1).max(axis=1)
-                self._path, self._k = lengths, int(np.argmin(near))
+                self._path, self._k = lengths, min(int(np.argmin(near)) + 1, len(lengths) - 1)
                 self._tag_waiting.append(tag)
             left = step
             while left > 0 and self._k < len(self._path):

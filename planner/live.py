@@ -47,9 +47,9 @@ LATENCY = 0.06
 #: Short horizon beyond the latency over which the prediction must stay clear [s].
 REACH = 0.1
 #: Long horizon of the soft score: which side of an obstacle's course to be on [s].
-LOOKAHEAD = 2.5
+LOOKAHEAD = 3.0
 #: Clearance beyond which more is worth nothing [m]: a trunk this clear of every prediction stays.
-WANTED = 0.05
+WANTED = 0.08
 #: Candidates a replan draws [-].
 CANDIDATES = 64
 #: Step scales of the local search: links [m], normalized radii [-], dihedrals [rad].

@@ -12,7 +12,7 @@ from .catalog import Catalog
 from .controller_link import ControllerLink
 from .jobs import PlanPool, PlanStore
 from .limits import BodyLimit
-from .routers import controller, executions, health, kinematics, plans, robots, scenes
+from .routers import controller, executions, health, kinematics, live, plans, robots, scenes
 from .settings import Settings, get_settings
 
 log = logging.getLogger("trunkplan.service")
@@ -47,7 +47,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.catalog = Catalog(settings.scenes_dir)
     errors.install(app)
-    for module in (health, kinematics, robots, scenes, plans, executions, controller):
+    for module in (health, kinematics, robots, scenes, plans, executions, controller, live):
         app.include_router(module.router)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
     app.openapi = lambda: _openapi(app)

@@ -87,6 +87,7 @@ class ControllerLink:
         self.url = url or ""
         self.executions: dict[str, Execution] = {}
         self.current: Execution | None = None
+        self.live = None  # set while a live session (routers/live.py) holds the controller
         self.history = history
         self._lock = threading.Lock()
 
@@ -154,6 +155,8 @@ class ControllerLink:
             if self.current is not None and not self.current.done:
                 raise Problem(409, "CONTROLLER_BUSY", f"execution {self.current.id} is running on {self.url}; "
                               "cancel it or wait", extra={"execution_id": self.current.id})
+            if self.live is not None:
+                raise Problem(409, "CONTROLLER_BUSY", f"a live session (/v1/live) is running on {self.url}")
             self._ensure_connected()
             ex = Execution(uuid.uuid4().hex, doc.id, rate_hz, Executor(self.controller))
             self.executions[ex.id] = ex

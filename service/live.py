@@ -23,13 +23,17 @@ from collections.abc import Callable
 
 import numpy as np
 from trunkplan.hardware.errors import ControllerError, LimitViolation
+from trunkplan.hardware.realtime import realtime_priority
 from trunkplan.hardware.stream import Streamer
+from trunkplan.hardware.tolerances import REALTIME_PRIORITY
 from trunkplan.planner.live import LivePlanner, evaluate_log, scripts_of
 
 #: Rate at which the script is reported, as a tracker would [Hz].
 TRACKER_HZ = 30.0
 #: Log every this many control periods (100 Hz → 25 Hz) [-].
 LOG_EVERY = 4
+#: SCHED_FIFO priority of the planning thread: just below the streamer's.
+PLANNER_PRIORITY = REALTIME_PRIORITY - 1
 #: The trunk has settled when the measured lengths are this close to the command [m].
 SETTLE_TOL = 0.002
 
@@ -125,6 +129,10 @@ class LiveSession:
         if self.scripts:
             feeder = threading.Thread(target=self._feed, name="live-feeder", daemon=True)
             feeder.start()
+        # The planner runs under SCHED_FIFO just below the streamer (where the OS allows it): preempted
+        # by other processes while it holds the GIL, it would stall the streamer (priority inversion).
+        rt = realtime_priority(PLANNER_PRIORITY, ctl.receiver_threads())
+        rt.__enter__()
         end_script = max((sc.duration for sc in self.scripts), default=math.inf)
         last_status = 0.0
         held = False
@@ -181,6 +189,7 @@ class LiveSession:
                 if self.scripts and t >= end_script and r.kind != "move" and streamer.settled(SETTLE_TOL):
                     break
         finally:
+            rt.__exit__(None, None, None)
             self._stop.set()
             streamer.stop()
             if feeder is not None:

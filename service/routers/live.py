@@ -1,0 +1,160 @@
+"""``WebSocket /v1/live``: a live session on the service's controller, fed obstacle poses by a tracker.
+
+Messages are JSON objects with a ``type`` (README, "Live mode"):
+
+client → server: ``start`` ``{scene, query, time_limit?, scripted?}`` (first; a ``mode: live``
+query of a catalog scene), ``obstacle`` ``{name, position: [x, y, z]}`` (any rate, e.g. 30 Hz),
+``stop``.
+server → client: ``started`` ``{scene, query, obstacles, tip}``, ``status`` (about 10 Hz:
+``state``, ``t``, ``replans``, ``decision``, ``predicted_clearance``, ``detail``), ``final``
+``{result}`` (the ``trunkplan live --json`` document), ``error`` ``{code, detail, field}``.
+
+The bearer token (when the service has one) goes in the ``Authorization`` header, as for
+executions; without it the socket is closed with code 1008 before anything runs. The session
+starts from the controller's measured posture (the query's ``start`` is not used) and takes the
+controller for its duration: executions are refused meanwhile (409), and a live session is
+refused while an execution runs.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import hmac
+import math
+
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from trunkplan.kinematics import Section, forward
+
+from ..errors import Problem
+
+router = APIRouter(tags=["live"])
+
+
+async def _error(ws: WebSocket, code: str, detail: str, field: str | None = None, close: int = 1008) -> None:
+    await ws.send_json({"type": "error", "code": code, "detail": detail, "field": field})
+    await ws.close(code=close)
+
+
+def _authorized(ws: WebSocket) -> bool:
+    token = ws.app.state.settings.api_token
+    if token is None:
+        return True
+    scheme, _, given = (ws.headers.get("authorization") or "").partition(" ")
+    return scheme.lower() == "bearer" and hmac.compare_digest(given.encode(), token.get_secret_value().encode())
+
+
+@router.websocket("/v1/live")
+async def live(ws: WebSocket) -> None:
+    if not _authorized(ws):
+        await ws.close(code=1008, reason="Authorization: a valid bearer token is required to command hardware")
+        return
+    await ws.accept()
+    try:
+        msg = await ws.receive_json()
+    except (WebSocketDisconnect, ValueError):
+        return
+    if not isinstance(msg, dict) or msg.get("type") != "start":
+        await _error(ws, "INVALID_MESSAGE", "type: the first message must be {\"type\": \"start\", ...}", "type")
+        return
+    link, catalog = ws.app.state.link, ws.app.state.catalog
+    try:
+        scene = catalog.scene(str(msg.get("scene", "")), "scene")
+        try:
+            query = scene.query(str(msg.get("query", "")))
+        except KeyError as exc:
+            raise Problem(404, "NOT_FOUND", f"query: {exc.args[0]}", field="query") from None
+        if query.mode != "live":
+            raise Problem(422, "INVALID_QUERY", f"query: {query.name!r} has mode {query.mode}, not live", field="query")
+        limit = msg.get("time_limit", query.time_limit)
+        if isinstance(limit, bool) or not isinstance(limit, int | float) or not 0 < limit <= 3600:
+            raise Problem(422, "INVALID_MESSAGE", "time_limit: expected 0 < seconds <= 3600", field="time_limit")
+        if scene.robot.name != link.robot.name:
+            raise Problem(409, "ROBOT_MISMATCH", f"scene: {scene.name!r} is for robot {scene.robot.name!r}, the "
+                          f"controller drives {link.robot.name!r}", field="scene")
+    except Problem as p:
+        await _error(ws, p.code, p.detail, p.field)
+        return
+    with link._lock:
+        busy = (link.current is not None and not link.current.done) or getattr(link, "live", None) is not None
+        if not busy:
+            link._ensure_connected()
+            link.live = True
+    if busy:
+        await _error(ws, "CONTROLLER_BUSY", "the controller is running an execution or another live session")
+        return
+    try:
+        await _session(ws, link, scene, query, float(limit), bool(msg.get("scripted", False)))
+    finally:
+        link.live = None
+
+
+async def _session(ws: WebSocket, link, scene, query, limit: float, scripted: bool) -> None:
+    from ..live import LiveSession
+
+    ctl = link.controller
+    fb = ctl.wait_feedback(0.0, 1.0)
+    if fb is None:
+        await _error(ws, "CONTROLLER_UNAVAILABLE", f"no feedback from {link.url}", close=1011)
+        return
+    start = tuple(Section(*map(float, r)) for r in fb.sections)
+    goal = query.goal
+    if query.hold == "tip":
+        goal = dataclasses.replace(goal, tip=tuple(float(v) for v in forward(start, scene.robot.dead_lengths).tip))
+    query = dataclasses.replace(query, start=start, goal=goal)
+    loop = asyncio.get_running_loop()
+    events: asyncio.Queue = asyncio.Queue()
+    session = LiveSession(scene, query, ctl, scripted=scripted, time_limit=limit)
+    await ws.send_json({"type": "started", "scene": scene.name, "query": query.name,
+                        "obstacles": [o.name for o in scene.obstacles], "tip": list(map(float, session.planner.tip0))})
+    runner = loop.run_in_executor(None, lambda: session.run(
+        on_status=lambda ev: loop.call_soon_threadsafe(events.put_nowait, ev)))
+
+    async def receive() -> None:
+        while True:
+            try:
+                m = await ws.receive_json()
+            except WebSocketDisconnect:
+                session.stop()
+                return
+            except ValueError:
+                await ws.send_json({"type": "error", "code": "INVALID_MESSAGE", "detail": "expected JSON",
+                                    "field": None})
+                continue
+            kind = m.get("type") if isinstance(m, dict) else None
+            if kind == "stop":
+                session.stop()
+                return
+            if kind != "obstacle":
+                await ws.send_json({"type": "error", "code": "INVALID_MESSAGE",
+                                    "detail": f"type: expected obstacle or stop, got {kind!r}", "field": "type"})
+                continue
+            pos = m.get("position")
+            if not (isinstance(pos, list) and len(pos) == 3 and all(
+                    isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in pos)):
+                await ws.send_json({"type": "error", "code": "INVALID_MESSAGE",
+                                    "detail": "position: expected 3 finite numbers [m]", "field": "position"})
+                continue
+            try:
+                session.report(str(m.get("name")), pos)
+            except KeyError as exc:
+                await ws.send_json({"type": "error", "code": "NOT_FOUND", "detail": f"name: {exc.args[0]}",
+                                    "field": "name"})
+
+    receiver = asyncio.create_task(receive())
+    try:
+        while not runner.done():
+            try:
+                ev = await asyncio.wait_for(events.get(), 0.2)
+            except TimeoutError:
+                continue
+            await ws.send_json(ev)
+        result = await runner
+    finally:
+        session.stop()
+        receiver.cancel()
+    try:
+        await ws.send_json({"type": "final", "result": result})
+        await ws.close()
+    except (WebSocketDisconnect, RuntimeError):
+        pass

@@ -1,0 +1,228 @@
+"""Live mode: real-time runs against the simulated controller with a scripted obstacle.
+
+Clearance and tip error are recomputed here from each run's ``log`` independently of the
+engine: a new trunk checker per log row with the obstacles at their logged positions (no
+``move_obstacle``), and forward kinematics for the tip.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+from starlette.websockets import WebSocketDisconnect
+from trunkplan.formats import InputError
+from trunkplan.hardware.controller import controller_from_url
+from trunkplan.hardware.sim import SimulatorThread
+from trunkplan.kinematics import Section, forward
+from trunkplan.planner.collision import TrunkChecker
+from trunkplan.planner.scene import load_scene, scene_from_mapping
+from trunkplan.service.app import create_app
+from trunkplan.service.live import LiveSession
+from trunkplan.service.settings import Settings
+
+ROOT = Path(__file__).resolve().parents[1]
+STRAIGHT = [{"s": 0.38, "kappa": 0.0, "phi": 0.0}, {"s": 0.35, "kappa": 0.0, "phi": 0.0},
+            {"s": 0.33, "kappa": 0.0, "phi": 0.0}]
+
+
+def recompute(scene, log):
+    """(min clearance, tips (k, 3)) of a log, from scratch."""
+    clear, tips = math.inf, []
+    for row in log:
+        obs = [dataclasses.replace(o, position=np.array(row["obstacles"][o.name], dtype=float))
+               if o.name in row["obstacles"] else o for o in scene.obstacles]
+        secs = [Section(x["s"], x["kappa"], x["phi"]) for x in row["sections"]]
+        clear = min(clear, TrunkChecker(scene.robot, obs).check(secs).min_clearance)
+        tips.append(forward(secs, scene.robot.dead_lengths).tip)
+    return clear, np.array(tips)
+
+
+def run(scene, query, speed=None):
+    start = [[s.s, s.kappa, s.phi] for s in query.start]
+    with SimulatorThread(scene.robot, start, realtime_priority=10) as sim, \
+            controller_from_url(sim.url, scene.robot) as ctl:
+        return LiveSession(scene, query, ctl, speed=speed).run()
+
+
+def check_log_rate(doc):
+    t = np.array([row["t"] for row in doc["log"]])
+    assert len(t) > 20
+    assert (len(t) - 1) / (t[-1] - t[0]) >= 20.0
+    assert np.diff(t).max() < 0.2  # no long gap: the streamer kept going
+
+
+def test_schema_names_fields():
+    base = {"format": "trunkplan-scene/1", "name": "s", "robot": "octarm-vi",
+            "obstacles": [{"name": "ball", "shape": "sphere", "radius": 0.05, "position": [0.3, 0, 0.5]}]}
+
+    def query(**kw):
+        q = {"name": "q", "mode": "live", "hold": "tip", "start": {"sections": STRAIGHT},
+             "moving": [{"obstacle": "ball", "waypoints": [[0, 0, 0.5]], "speed": 0.1}]}
+        q.update(kw)
+        return {**base, "queries": [{k: v for k, v in q.items() if v is not None}]}
+
+    assert scene_from_mapping(query()).queries[0].moving[0].speed == 0.1
+    cases = [
+        (query(moving=[{"obstacle": "drone", "waypoints": [[0, 0, 1]], "speed": 0.1}]), "queries[0].moving[0].obstacle",
+         "no obstacle 'drone'"),
+        (query(moving=[{"obstacle": "ball", "waypoints": [[0, 0, 1]], "speed": 9.0}]), "queries[0].moving[0].speed",
+         "less than or equal to 2"),
+        (query(moving=[{"obstacle": "ball", "waypoints": [[0, float("nan"), 1]], "speed": 0.1}]),
+         "queries[0].moving[0].waypoints[0][1]", "finite"),
+        (query(moving=[{"obstacle": "ball", "waypoints": [], "speed": 0.1}]), "queries[0].moving[0].waypoints",
+         "at least 1"),
+        (query(goal={"tip": [0, 0, 1]}), "queries[0]", "not both"),
+        (query(hold=None), "queries[0]", "not both or neither"),
+        (query(start=None), "queries[0]", "needs a start"),
+        ({**base, "queries": [{"name": "q", "mode": "goal", "hold": "tip", "start": {"sections": STRAIGHT},
+                               "goal": {"tip": [0, 0, 1]}}]}, "queries[0]", "only a live query"),
+    ]
+    for doc, field, text in cases:
+        with pytest.raises(InputError) as err:
+            scene_from_mapping(doc)
+        assert err.value.field == field, (err.value.field, str(err.value))
+        assert text in err.value.problem, err.value.problem
+
+
+def test_planner_refuses_a_live_query():
+    from trunkplan.planner.plan import plan
+
+    scene = load_scene(ROOT / "scenes" / "fig1-hold-tip.yaml")
+    with pytest.raises(InputError, match="live query runs against a controller"):
+        plan(scene, scene.query("live-ball-crossing"))
+
+
+def test_hold_tip_while_a_ball_crosses_duo_reach():
+    scene = load_scene(ROOT / "scenes" / "duo-reach.yaml")
+    query = scene.query("live-ball-crossing")
+    doc = run(scene, query, speed=0.15)
+    assert doc["status"] == "SUCCEEDED", doc["detail"]
+    check_log_rate(doc)
+    clear, tips = recompute(scene, doc["log"])
+    tip0 = forward(query.start, scene.robot.dead_lengths).tip
+    err = np.linalg.norm(tips - tip0, axis=1).max()
+    assert clear > 0.0
+    assert err <= query.goal.tolerance
+    assert doc["min_clearance"] == pytest.approx(clear, abs=1e-9)
+    assert doc["max_tip_error"] == pytest.approx(err, abs=1e-9)
+    # the ball really crossed where the straight trunk was: the trunk had to move
+    straight = TrunkChecker(scene.robot, [dataclasses.replace(scene.obstacle("ball"), position=np.array(
+        [0.0, 0.06, 0.40]))]).check(query.start)
+    assert straight.in_collision
+    moved = max(abs(a["kappa"] - b["kappa"]) for row in doc["log"] for a, b in zip(
+        row["sections"], doc["log"][0]["sections"], strict=True))
+    assert moved > 0.2
+    assert doc["replans"] >= 20 and doc["reaction_latency_p99"] is not None
+
+
+def test_no_safe_posture_holds_and_says_so():
+    # a straight trunk with fixed links has no self-motion: nothing can get out of the way
+    doc = {"format": "trunkplan-scene/1", "name": "stuck", "robot": "octarm-vi",
+           "obstacles": [{"name": "ball", "shape": "sphere", "radius": 0.06, "position": [0.4, 0.0, 0.5]}],
+           "queries": [{"name": "q", "mode": "live", "links": "fixed", "hold": "tip", "start": {"sections": STRAIGHT},
+                        "moving": [{"obstacle": "ball", "waypoints": [[-0.4, 0.0, 0.5]], "speed": 0.4}],
+                        "time_limit": 6.0}]}
+    scene = scene_from_mapping(doc)
+    doc = run(scene, scene.queries[0])
+    assert doc["status"] == "NO_SAFE_POSTURE"
+    assert "no safe posture" in doc["detail"] and doc["holds"] >= 1
+    clear, tips = recompute(scene, doc["log"])
+    assert clear < 0  # the ball went through the held trunk, and the log shows it
+    first = np.array([[x["s"], x["kappa"]] for x in doc["log"][0]["sections"]])
+    still = max(np.abs(np.array([[x["s"], x["kappa"]] for x in row["sections"]]) - first).max() for row in doc["log"])
+    assert still < 1e-3  # it held: no motion at all
+
+
+def test_cli_json(tmp_path):
+    env = {**os.environ, "PYTHONPATH": os.environ.get("PYTHONPATH", "")}
+    out = subprocess.run([sys.executable, "-m", "trunkplan.cli", "live", "fig1-hold-tip", "--query",
+                          "live-ball-crossing", "--speed", "0.15", "--json"], capture_output=True, text=True,
+                         env=env, timeout=60)
+    doc = json.loads(out.stdout)
+    assert out.returncode == (0 if doc["status"] == "SUCCEEDED" else 1)
+    for key in ("status", "replans", "replan_rate_hz", "reaction_latency_p50", "reaction_latency_p99",
+                "min_clearance", "max_tip_error", "log"):
+        assert key in doc
+    assert doc["status"] == "SUCCEEDED", doc["detail"]
+    scene = load_scene(ROOT / "scenes" / "fig1-hold-tip.yaml")
+    clear, tips = recompute(scene, doc["log"])
+    tip0 = forward(scene.query("live-ball-crossing").start, scene.robot.dead_lengths).tip
+    assert clear > 0 and np.linalg.norm(tips - tip0, axis=1).max() <= 0.005
+    bad = subprocess.run([sys.executable, "-m", "trunkplan.cli", "live", "fig1-hold-tip", "--query",
+                          "reach-past-the-ball"], capture_output=True, text=True, env=env, timeout=60)
+    assert bad.returncode == 2 and "runs mode live" in bad.stderr and "Traceback" not in bad.stderr
+
+
+@pytest.fixture
+def scenes_dir(tmp_path):
+    d = tmp_path / "scenes"
+    shutil.copytree(ROOT / "scenes" / "robots", d / "robots")
+    shutil.copy(ROOT / "scenes" / "fig1-hold-tip.yaml", d)
+    return d
+
+
+def test_websocket_token_required(scenes_dir):
+    with TestClient(create_app(Settings(scenes_dir=scenes_dir, api_token="s3cret"))) as c:
+        with pytest.raises(WebSocketDisconnect) as err, c.websocket_connect("/v1/live") as ws:
+            ws.receive_json()
+        assert err.value.code == 1008
+        with pytest.raises(WebSocketDisconnect), c.websocket_connect(
+                "/v1/live", headers={"Authorization": "Bearer wrong"}) as ws:
+            ws.receive_json()
+        with c.websocket_connect("/v1/live", headers={"Authorization": "Bearer s3cret"}) as ws:
+            ws.send_json({"type": "start", "scene": "fig1-hold-tip", "query": "reach-past-the-ball"})
+            msg = ws.receive_json()
+            assert msg["type"] == "error" and msg["field"] == "query" and "not live" in msg["detail"]
+
+
+def test_websocket_tracker_updates(scenes_dir):
+    scene = load_scene(scenes_dir / "fig1-hold-tip.yaml")
+    with TestClient(create_app(Settings(scenes_dir=scenes_dir))) as c, c.websocket_connect("/v1/live") as ws:
+        ws.send_json({"type": "start", "scene": "fig1-hold-tip", "query": "live-ball-crossing", "time_limit": 20})
+        started = ws.receive_json()
+        assert started["type"] == "started" and "ball" in started["obstacles"]
+        tip0 = np.array(started["tip"])
+        ws.send_json({"type": "obstacle", "name": "nope", "position": [0, 0, 0]})
+        ws.send_json({"type": "obstacle", "name": "ball", "position": [0, "x", 0]})
+        stop = threading.Event()
+        statuses, errors = [], []
+
+        def tracker():  # 30 Hz: the ball comes past the trunk at 0.15 m/s, 9 cm off its axis
+            t0 = time.monotonic()
+            while not stop.is_set():
+                t = time.monotonic() - t0
+                ws.send_json({"type": "obstacle", "name": "ball", "position": [0.45 - 0.15 * t, 0.09, 0.6]})
+                if t > 3.0:
+                    ws.send_json({"type": "stop"})
+                    return
+                time.sleep(1 / 30)
+
+        th = threading.Thread(target=tracker)
+        th.start()
+        while True:
+            msg = ws.receive_json()
+            if msg["type"] == "final":
+                break
+            (statuses if msg["type"] == "status" else errors).append(msg)
+        stop.set()
+        th.join()
+    assert {e["field"] for e in errors} == {"name", "position"}
+    assert statuses and statuses[0]["state"] in ("RUNNING", "HOLDING")
+    result = msg["result"]
+    assert result["status"] == "STOPPED"
+    assert result["obstacle_updates"] >= 60 and result["replans"] >= 40
+    clear, tips = recompute(scene, result["log"])
+    assert clear > 0
+    assert np.linalg.norm(tips - tip0, axis=1).max() <= 0.005
