@@ -24,13 +24,14 @@ queries:
     seed: 10
     expect: {status: SUCCESS, max_tip_error: 0.002, min_clearance: 0.0}
   - name: live-ball-crossing
-    # live mode (`trunkplan live`): the ball crosses the trunk near the end of section 1 while
-    # the two-section trunk holds its tip.
+    # live mode (`trunkplan live`): the trunk starts in an S bend; the ball swings round and
+    # crosses it at the end of section 1 while the two-section trunk holds its tip (its
+    # self-motion: the bend swings about the base-tip line).
     mode: live
     links: free
     hold: tip
     tolerance: 0.005
-    start: {sections: [{s: 0.40, kappa: 0.0, phi: 0.0}, {s: 0.35, kappa: 0.0, phi: 0.0}]}
+    start: {sections: [{s: 0.40, kappa: 1.2, phi: 3.14159265}, {s: 0.35, kappa: 1.2, phi: 0.0}]}
     moving:
-      - {obstacle: ball, waypoints: [[0.35, 0.06, 0.40], [-0.35, 0.06, 0.40]], speed: 0.2}
+      - {obstacle: ball, waypoints: [[-0.11, 0.40, 0.41], [-0.11, -0.40, 0.41]], speed: 0.2}
     time_limit: 16.0

@@ -107,7 +107,7 @@ def test_planner_refuses_a_live_query():
 def test_hold_tip_while_a_ball_crosses_duo_reach():
     scene = load_scene(ROOT / "scenes" / "duo-reach.yaml")
     query = scene.query("live-ball-crossing")
-    doc = run(scene, query, speed=0.15)
+    doc = run(scene, query, speed=0.3)
     assert doc["status"] == "SUCCEEDED", doc["detail"]
     check_log_rate(doc)
     clear, tips = recompute(scene, doc["log"])
@@ -117,13 +117,12 @@ def test_hold_tip_while_a_ball_crosses_duo_reach():
     assert err <= query.goal.tolerance
     assert doc["min_clearance"] == pytest.approx(clear, abs=1e-9)
     assert doc["max_tip_error"] == pytest.approx(err, abs=1e-9)
-    # the ball really crossed where the straight trunk was: the trunk had to move
-    straight = TrunkChecker(scene.robot, [dataclasses.replace(scene.obstacle("ball"), position=np.array(
-        [0.0, 0.06, 0.40]))]).check(query.start)
-    assert straight.in_collision
-    moved = max(abs(a["kappa"] - b["kappa"]) for row in doc["log"] for a, b in zip(
-        row["sections"], doc["log"][0]["sections"], strict=True))
-    assert moved > 0.2
+    # the ball really crossed where the start posture was: the trunk had to move
+    crossing = dataclasses.replace(scene.obstacle("ball"), position=np.array([-0.11, 0.0, 0.41]))
+    assert TrunkChecker(scene.robot, [crossing]).check(query.start).in_collision
+    ends = [forward([Section(x["s"], x["kappa"], x["phi"]) for x in row["sections"]],
+                    scene.robot.dead_lengths).boundaries[0] for row in doc["log"]]
+    assert np.linalg.norm(np.array(ends) - ends[0], axis=1).max() > 0.05
     assert doc["replans"] >= 20 and doc["reaction_latency_p99"] is not None
 
 
