@@ -12,11 +12,12 @@ obstacle positions at 25 Hz).
 from __future__ import annotations
 
 import dataclasses
+import sys
 import time
 
 import numpy as np
 
-from .common import Report, make_progress, parser
+from .common import Report, parser
 
 SCENES = (("fig1-hold-tip", "live-ball-crossing"), ("duo-reach", "live-ball-crossing"))
 SPEEDS = (0.1, 0.2, 0.3)
@@ -84,8 +85,8 @@ def main(argv=None) -> int:
     report = Report("live", meta={"speeds_m_per_s": list(SPEEDS), "quick": args.quick,
                                   "naive_trigger_m": NAIVE_TRIGGER, "naive_time_limit_s": NAIVE_TIME})
     live_rows = []
-    with make_progress() as prog:
-        task = prog.add_task("live runs", total=2 * len(cases))
+    details = {}
+    if True:  # no progress bar: its normal-priority thread would take the GIL from the real-time ones
         for name, qname, speed in cases:
             scene = load_scene(locations.scene_file(name))
             query = scene.query(qname)
@@ -98,11 +99,13 @@ def main(argv=None) -> int:
                        "latency_p99_ms": _ms(doc["reaction_latency_p99"]),
                        "min_clearance_mm": _ms(doc["min_clearance"]), "max_tip_error_mm": _ms(doc["max_tip_error"]),
                        "tolerance_mm": _ms(doc["tolerance"]), "holds": doc["holds"],
-                       "log_hz": doc["log_rate_hz"], "wall_s": time.perf_counter() - t0, "detail": doc["detail"][:60]}
+                       "log_hz": doc["log_rate_hz"], "wall_s": time.perf_counter() - t0}
+                details[f"{name}:{qname}:{method}:{speed}"] = doc["detail"]
+                print(f"{name} {method} {speed} m/s: {doc['status']}: {doc['detail']}", file=sys.stderr)
                 report.row(**row)
                 if method == "live":
                     live_rows.append(row)
-                prog.advance(task)
+    report.meta["details"] = details
     rate = min(r["replan_hz"] for r in live_rows)
     p99 = max(r["latency_p99_ms"] or float("inf") for r in live_rows)
     clear = min(r["min_clearance_mm"] if r["min_clearance_mm"] is not None else float("inf") for r in live_rows)

@@ -23,7 +23,7 @@ from collections.abc import Callable
 
 import numpy as np
 from trunkplan.hardware.errors import ControllerError, LimitViolation
-from trunkplan.hardware.realtime import realtime_priority
+from trunkplan.hardware.realtime import make_thread_realtime, realtime_priority
 from trunkplan.hardware.stream import Streamer
 from trunkplan.hardware.tolerances import REALTIME_PRIORITY
 from trunkplan.planner.live import LivePlanner, evaluate_log, scripts_of
@@ -98,6 +98,7 @@ class LiveSession:
             return {n: [float(v) for v in p] for n, p in self._truth.items()}
 
     def _feed(self) -> None:
+        make_thread_realtime(PLANNER_PRIORITY)  # it takes the GIL 30 times a second (see run)
         period = 1.0 / self.tracker_hz
         next_t = time.monotonic()
         while not self._stop.is_set():
