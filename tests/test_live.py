@@ -225,3 +225,9 @@ def test_websocket_tracker_updates(scenes_dir):
     clear, tips = recompute(scene, result["log"])
     assert clear > 0
     assert np.linalg.norm(tips - tip0, axis=1).max() <= 0.005
+
+
+def test_plans_route_refuses_a_live_query(scenes_dir):
+    with TestClient(create_app(Settings(scenes_dir=scenes_dir))) as c:
+        r = c.post("/v1/plans", json={"scene": "fig1-hold-tip", "query": "live-ball-crossing"})
+        assert r.status_code == 422 and r.json()["field"] == "query" and "/v1/live" in r.json()["detail"]

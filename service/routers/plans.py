@@ -61,6 +61,9 @@ def _query(req: PlanRequest, scene, link: ControllerLink):
         except KeyError:
             raise Problem(404, "NOT_FOUND", f"query: scene {scene.name!r} has no query {req.query!r}; known: "
                           f"{[q.name for q in scene.queries]}", field="query") from None
+        if query.mode == "live":
+            raise Problem(422, "INVALID_QUERY", f"query: {query.name!r} is a live query; run it with WebSocket "
+                          "/v1/live", field="query")
         extra = sorted(set(fields) - {"start"})
         if extra:
             raise Problem(422, "INVALID_REQUEST", f"query: give either a query name or {extra}, not both",
