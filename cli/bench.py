@@ -6,7 +6,8 @@ import argparse
 import importlib
 import importlib.util
 
-NAMES = ("kinematics", "collision", "planning", "streaming", "service", "store", "cluster", "direction", "pointcloud", "live")
+NAMES = ("kinematics", "collision", "planning", "streaming", "service", "store", "cluster", "direction", "pointcloud",
+         "live")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
