@@ -261,6 +261,10 @@ class LivePlanner:
         if x0 is None:
             x0 = self.last_state.copy()
             x0[:3] = head
+        # motions start at the measured posture; with a goal its tip is not the head of x0
+        x_from = x0 if self.hold_tip else self.state_of(measured, snap_to_axis(tip_now))
+        if x_from is None:
+            x_from = x0
         speed = self.speed()
         short = self._predictions(self.latency + REACH, 4)
         long = self._predictions(self.lookahead, 16)
@@ -296,7 +300,9 @@ class LivePlanner:
         safe = cs >= need
         if safe.any():
             gain = (np.minimum(cl, WANTED) - min(c0l, WANTED)) / secs
-            order = [k for k in np.argsort(-gain) if safe[k] and (gain[k] > 0 or not here_ok or c0s < need)]
+            rank = gain - 1e-3 * secs  # among equal gains, the quickest motion
+            moving_on = not here_ok or c0s < need or not tip_done
+            order = [k for k in np.argsort(-rank) if safe[k] and (gain[k] > 0 or moving_on)]
             what = "moving to clearance"
         else:  # nothing is clear by the margin: escape towards more clearance than here, if any
             gain = (cs - c0s) / secs
@@ -304,11 +310,11 @@ class LivePlanner:
             what = "escaping: under the margin, towards clearance"
         for k in order[:6]:
             i = int(idx[k])
-            if i == 0:  # x0 itself is the best: stay (the tip may still be settling)
+            if i == 0 and tip_done:  # x0 itself is the best: stay
                 self.last_state = x0
                 return Replan("stay", None, float(cs[k]), "the measured posture is the best one")
             floor = min(need, c0s) if here_ok else 0.0
-            path = self._motion(x0, X[i], short, max(min(floor, cs[k]), 0.0) if floor > 0 else floor)
+            path = self._motion(x_from, X[i], short, max(min(floor, cs[k]), 0.0) if floor > 0 else floor)
             if path is not None:
                 self.last_state = X[i]
                 return Replan("move", path, float(cs[k]), f"{what} {cs[k] * 1e3:.0f} mm")

@@ -54,6 +54,7 @@ class LiveSession:
                  seed: int = 0, planner=None) -> None:
         self.scene, self.query, self.controller = scene, query, controller
         self.planner = planner if planner is not None else LivePlanner(scene, query, seed=seed)
+        self.scripted = scripted
         self.scripts = scripts_of(scene, query, speed) if scripted else []
         self.time_limit = float(time_limit if time_limit is not None else query.time_limit)
         self.tracker_hz = float(tracker_hz)
@@ -134,7 +135,7 @@ class LiveSession:
         # by other processes while it holds the GIL, it would stall the streamer (priority inversion).
         rt = realtime_priority(PLANNER_PRIORITY, ctl.receiver_threads())
         rt.__enter__()
-        end_script = max((sc.duration for sc in self.scripts), default=math.inf)
+        end_script = max((sc.duration for sc in self.scripts), default=0.0 if self.scripted else math.inf)
         last_status = 0.0
         held = False
         period = 1.0 / self.tracker_hz
@@ -187,7 +188,7 @@ class LiveSession:
                     last_status = now
                     on_status({"type": "status", "state": self.state, "t": t, "replans": self.replans,
                                "decision": r.kind, "predicted_clearance": _finite(r.clearance), "detail": r.detail})
-                if self.scripts and t >= end_script and r.kind != "move" and streamer.settled(SETTLE_TOL):
+                if t >= end_script and r.kind != "move" and streamer.settled(SETTLE_TOL):
                     break
         finally:
             rt.__exit__(None, None, None)

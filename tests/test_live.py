@@ -231,3 +231,21 @@ def test_plans_route_refuses_a_live_query(scenes_dir):
     with TestClient(create_app(Settings(scenes_dir=scenes_dir))) as c:
         r = c.post("/v1/plans", json={"scene": "fig1-hold-tip", "query": "live-ball-crossing"})
         assert r.status_code == 422 and r.json()["field"] == "query" and "/v1/live" in r.json()["detail"]
+
+
+def test_goal_mode_works_towards_the_tip():
+    goal = [0.15, 0.05, 1.0]
+    doc = {"format": "trunkplan-scene/1", "name": "towards", "robot": "octarm-vi",
+           "obstacles": [{"name": "ball", "shape": "sphere", "radius": 0.06, "position": [0.4, 0.0, 0.5]}],
+           "queries": [{"name": "q", "mode": "live", "links": "free", "start": {"sections": STRAIGHT},
+                        "goal": {"tip": goal, "tolerance": 0.005},
+                        "moving": [{"obstacle": "ball", "waypoints": [[0.4, 0.3, 0.5]], "speed": 0.2}],
+                        "time_limit": 12.0}]}
+    scene = scene_from_mapping(doc)
+    result = run(scene, scene.queries[0])
+    assert result["status"] == "SUCCEEDED", result["detail"]
+    clear, tips = recompute(scene, result["log"])
+    assert clear > 0
+    assert np.linalg.norm(tips[0] - goal) > 0.1  # it started far from the goal
+    assert np.linalg.norm(tips[-1] - goal) <= 0.005
+    assert result["max_tip_error"] == pytest.approx(np.linalg.norm(tips[-1] - goal), abs=1e-9)
