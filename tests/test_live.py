@@ -104,10 +104,10 @@ def test_planner_refuses_a_live_query():
         plan(scene, scene.query("live-ball-crossing"))
 
 
-def test_hold_tip_while_a_ball_crosses_duo_reach():
-    scene = load_scene(ROOT / "scenes" / "duo-reach.yaml")
+def test_hold_tip_while_a_ball_crosses_fig1():
+    scene = load_scene(ROOT / "scenes" / "fig1-hold-tip.yaml")
     query = scene.query("live-ball-crossing")
-    doc = run(scene, query, speed=0.3)
+    doc = run(scene, query, speed=0.15)
     assert doc["status"] == "SUCCEEDED", doc["detail"]
     check_log_rate(doc)
     clear, tips = recompute(scene, doc["log"])
@@ -118,11 +118,11 @@ def test_hold_tip_while_a_ball_crosses_duo_reach():
     assert doc["min_clearance"] == pytest.approx(clear, abs=1e-9)
     assert doc["max_tip_error"] == pytest.approx(err, abs=1e-9)
     # the ball really crossed where the start posture was: the trunk had to move
-    crossing = dataclasses.replace(scene.obstacle("ball"), position=np.array([-0.11, 0.0, 0.41]))
+    crossing = dataclasses.replace(scene.obstacle("ball"), position=np.array([0.0, 0.09, 0.60]))
     assert TrunkChecker(scene.robot, [crossing]).check(query.start).in_collision
     ends = [forward([Section(x["s"], x["kappa"], x["phi"]) for x in row["sections"]],
                     scene.robot.dead_lengths).boundaries[0] for row in doc["log"]]
-    assert np.linalg.norm(np.array(ends) - ends[0], axis=1).max() > 0.05
+    assert np.linalg.norm(np.array(ends) - ends[0], axis=1).max() > 0.03
     assert doc["replans"] >= 20 and doc["reaction_latency_p99"] is not None
 
 
@@ -144,10 +144,10 @@ def test_no_safe_posture_holds_and_says_so():
     assert still < 1e-3  # it held: no motion at all
 
 
-def test_cli_json(tmp_path):
+def test_cli_json(capsys):
     env = {**os.environ, "PYTHONPATH": os.environ.get("PYTHONPATH", "")}
-    out = subprocess.run([sys.executable, "-m", "trunkplan.cli", "live", "fig1-hold-tip", "--query",
-                          "live-ball-crossing", "--speed", "0.15", "--json"], capture_output=True, text=True,
+    out = subprocess.run([sys.executable, "-m", "trunkplan.cli", "live", "duo-reach", "--query",
+                          "live-ball-crossing", "--speed", "0.3", "--json"], capture_output=True, text=True,
                          env=env, timeout=60)
     doc = json.loads(out.stdout)
     assert out.returncode == (0 if doc["status"] == "SUCCEEDED" else 1)
@@ -155,13 +155,15 @@ def test_cli_json(tmp_path):
                 "min_clearance", "max_tip_error", "log"):
         assert key in doc
     assert doc["status"] == "SUCCEEDED", doc["detail"]
-    scene = load_scene(ROOT / "scenes" / "fig1-hold-tip.yaml")
+    scene = load_scene(ROOT / "scenes" / "duo-reach.yaml")
     clear, tips = recompute(scene, doc["log"])
     tip0 = forward(scene.query("live-ball-crossing").start, scene.robot.dead_lengths).tip
     assert clear > 0 and np.linalg.norm(tips - tip0, axis=1).max() <= 0.005
-    bad = subprocess.run([sys.executable, "-m", "trunkplan.cli", "live", "fig1-hold-tip", "--query",
-                          "reach-past-the-ball"], capture_output=True, text=True, env=env, timeout=60)
-    assert bad.returncode == 2 and "runs mode live" in bad.stderr and "Traceback" not in bad.stderr
+    from trunkplan.cli import main
+
+    assert main(["live", "fig1-hold-tip", "--query", "reach-past-the-ball"]) == 2
+    err = capsys.readouterr().err
+    assert "runs mode live" in err and "Traceback" not in err
 
 
 @pytest.fixture
