@@ -75,11 +75,15 @@ async def live(ws: WebSocket) -> None:
     except Problem as p:
         await _error(ws, p.code, p.detail, p.field)
         return
-    with link._lock:
-        busy = (link.current is not None and not link.current.done) or getattr(link, "live", None) is not None
-        if not busy:
-            link._ensure_connected()
-            link.live = True
+    try:
+        with link._lock:
+            busy = (link.current is not None and not link.current.done) or getattr(link, "live", None) is not None
+            if not busy:
+                link._ensure_connected()
+                link.live = True
+    except Problem as p:  # the controller cannot be reached
+        await _error(ws, p.code, p.detail, p.field, close=1011)
+        return
     if busy:
         await _error(ws, "CONTROLLER_BUSY", "the controller is running an execution or another live session")
         return
