@@ -200,11 +200,12 @@ def test_websocket_tracker_updates(scenes_dir):
         stop = threading.Event()
         statuses, errors = [], []
 
-        def tracker():  # 30 Hz: the ball comes past the trunk at 0.15 m/s, 9 cm off its axis
+        def tracker():  # 30 Hz: the ball comes past the trunk at 0.15 m/s, 15 cm off its axis (the protocol
+            # is under test here; avoidance is tested above)
             t0 = time.monotonic()
             while not stop.is_set():
                 t = time.monotonic() - t0
-                ws.send_json({"type": "obstacle", "name": "ball", "position": [0.45 - 0.15 * t, 0.09, 0.6]})
+                ws.send_json({"type": "obstacle", "name": "ball", "position": [0.45 - 0.15 * t, 0.15, 0.6]})
                 if t > 3.0:
                     ws.send_json({"type": "stop"})
                     return
