@@ -24,9 +24,12 @@ from collections.abc import Callable
 import numpy as np
 
 from .controller import Controller
-from .errors import ControllerError, LimitViolation
+from .errors import ControllerError, ControllerFault, LimitViolation, WatchdogTimeout
 from .realtime import lower_switch_interval, make_thread_realtime
 from .tolerances import REALTIME_PRIORITY, SWITCH_INTERVAL
+
+#: Controller watchdog faults a stream recovers from (re-handshake) before it gives up [-].
+MAX_FAULTS = 3
 
 #: Share of the actuator speed limit the streamer uses [-] (the rest absorbs rounding).
 SPEED_SHARE = 0.9
@@ -55,6 +58,7 @@ class Streamer:
         self.sent = 0
         self.missed = 0
         self.error: str | None = None
+        self.faults: list[str] = []  # controller watchdog faults recovered from
         self.t0: float | None = None
         self._lock = threading.Lock()
         self._pending: tuple[np.ndarray, int] | None = None
@@ -145,6 +149,23 @@ class Streamer:
                     self._cmd = self._cmd + d * (left / far)
                     left = 0.0
 
+    def _recover(self) -> bool:
+        """Handshake again after a controller fault (a few tries: replies to setpoints sent while
+        it held may still arrive) and take the measured posture as the command."""
+        ctl = self.controller
+        for _ in range(5):
+            time.sleep(0.02)
+            try:
+                ctl.reset()
+                fb = ctl.wait_feedback(time.monotonic(), 0.5)
+            except ControllerError:
+                continue
+            if fb is not None and ctl.fault is None:
+                with self._lock:
+                    self._cmd = fb.lengths.copy()
+                return True
+        return False
+
     def _run(self) -> None:
         ctl, period = self.controller, 1.0 / self.rate_hz
         step = self.model.speed * SPEED_SHARE * period
@@ -157,6 +178,21 @@ class Streamer:
                 self._advance(step)
                 try:
                     ctl.send_setpoint(self.model.pressures_from_lengths(self._cmd))
+                except ControllerFault as exc:
+                    # a watchdog fault: the controller held after a gap in the setpoints (a starved
+                    # machine); FAULTED: a stale reply from before the last recovery. Say so, handshake
+                    # again and carry on from where the trunk is, at most MAX_FAULTS times.
+                    stale = getattr(exc, "code", "") == "FAULTED" and bool(self.faults)
+                    if not (isinstance(exc, WatchdogTimeout) or stale):
+                        self.error = str(exc)
+                        return
+                    if not stale:
+                        self.faults.append(str(exc))
+                    if len(self.faults) > MAX_FAULTS or not self._recover():
+                        self.error = str(exc)
+                        return
+                    next_t = time.monotonic()
+                    continue
                 except (ControllerError, LimitViolation) as exc:
                     self.error = str(exc)
                     return

@@ -100,8 +100,10 @@ class ControllerLink:
 
         if self.embedded and self.sim is None:
             from trunkplan.hardware.sim import SimulatorThread
+            from trunkplan.hardware.tolerances import REALTIME_PRIORITY
 
-            self.sim = SimulatorThread(self.robot).start()
+            # real-time where allowed, as a controller's loop is: live sessions stream against it
+            self.sim = SimulatorThread(self.robot, realtime_priority=REALTIME_PRIORITY).start()
             self.url = self.sim.url
         self.controller = controller_from_url(self.url, self.robot).open()
 

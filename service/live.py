@@ -201,6 +201,8 @@ class LiveSession:
             detail = f"held {self.holds} time(s) with no safe posture; last: {detail}"
         elif status == "SUCCEEDED":
             detail = "obstacles stopped and the trunk settled"
+        if streamer.faults and status != "FAILED":
+            detail += f" ({len(streamer.faults)} controller watchdog fault(s) recovered: {streamer.faults[0]})"
         self.state = status
         return self._document(status, detail, streamer, replan_times)
 
@@ -232,6 +234,7 @@ class LiveSession:
             "obstacle_updates": len(self._arrivals), "holds": self.holds,
             "min_clearance": _finite(clear), "max_tip_error": err,
             "setpoints_sent": streamer.sent, "missed_deadlines": streamer.missed,
+            "controller_faults": list(streamer.faults),
             "log_rate_hz": (len(log) - 1) / duration if duration > 0 and len(log) > 1 else 0.0,
             "log": log,
         }
