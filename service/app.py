@@ -20,7 +20,7 @@ from .controller_link import ControllerLink
 from .jobs import PlanPool
 from .limits import BodyLimit
 from .records import PlanEntries, store_problem
-from .routers import controller, executions, health, kinematics, plans, robots, scenes
+from .routers import controller, executions, health, kinematics, live, plans, robots, scenes
 from .settings import Settings, get_settings
 
 log = logging.getLogger("trunkplan.service")
@@ -82,7 +82,7 @@ def create_app(settings: Settings | None = None, store=None) -> FastAPI:
     app.state.given_store = store
     errors.install(app)
     app.add_exception_handler(StoreError, lambda r, e: errors.problem_response(store_problem(e)))
-    for module in (health, kinematics, robots, scenes, plans, executions, controller):
+    for module in (health, kinematics, robots, scenes, plans, executions, controller, live):
         app.include_router(module.router)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
     app.openapi = lambda: _openapi(app)

@@ -130,6 +130,7 @@ class ControllerLink:
         self.lease: LeaseKeeper | None = None
         self.live: OrderedDict[str, Execution] = OrderedDict()   # executions of this process
         self.current: Execution | None = None
+        self.live = None  # set while a live session (routers/live.py) holds the controller
         self.history = history
         self._lock = threading.Lock()
 
@@ -142,8 +143,10 @@ class ControllerLink:
 
         if self.embedded and self.sim is None:
             from trunkplan.hardware.sim import SimulatorThread
+            from trunkplan.hardware.tolerances import REALTIME_PRIORITY
 
-            self.sim = SimulatorThread(self.robot).start()
+            # real-time where allowed, as a controller's loop is: live sessions stream against it
+            self.sim = SimulatorThread(self.robot, realtime_priority=REALTIME_PRIORITY).start()
             self.url = self.sim.url
         self.controller = controller_from_url(self.url, self.robot).open()
 
@@ -247,6 +250,8 @@ class ControllerLink:
             if self.current is not None and not self.current.done:
                 raise Problem(409, "CONTROLLER_BUSY", f"execution {self.current.id} is running on {self.url}; "
                               "cancel it or wait", extra={"execution_id": self.current.id})
+            if self.live is not None:
+                raise Problem(409, "CONTROLLER_BUSY", f"a live session (/v1/live) is running on {self.url}")
             self._ensure_connected()
             eid = uuid.uuid4().hex
             stored = self.store.create_execution(plan_id=doc.id, controller=self.url, robot_hash=self.robot_hash,
