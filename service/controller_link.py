@@ -130,7 +130,7 @@ class ControllerLink:
         self.lease: LeaseKeeper | None = None
         self.live: OrderedDict[str, Execution] = OrderedDict()   # executions of this process
         self.current: Execution | None = None
-        self.live = None  # set while a live session (routers/live.py) holds the controller
+        self.live_session = None  # set while a live session (routers/live.py) holds the controller
         self.history = history
         self._lock = threading.Lock()
 
@@ -250,7 +250,7 @@ class ControllerLink:
             if self.current is not None and not self.current.done:
                 raise Problem(409, "CONTROLLER_BUSY", f"execution {self.current.id} is running on {self.url}; "
                               "cancel it or wait", extra={"execution_id": self.current.id})
-            if self.live is not None:
+            if self.live_session is not None:
                 raise Problem(409, "CONTROLLER_BUSY", f"a live session (/v1/live) is running on {self.url}")
             self._ensure_connected()
             eid = uuid.uuid4().hex

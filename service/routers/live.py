@@ -76,11 +76,13 @@ async def live(ws: WebSocket) -> None:
         await _error(ws, p.code, p.detail, p.field)
         return
     try:
+        if not link.owned:  # another service process holds the controller's lease
+            link._refuse_not_owner("controller")
         with link._lock:
-            busy = (link.current is not None and not link.current.done) or getattr(link, "live", None) is not None
+            busy = (link.current is not None and not link.current.done) or link.live_session is not None
             if not busy:
                 link._ensure_connected()
-                link.live = True
+                link.live_session = True
     except Problem as p:  # the controller cannot be reached
         await _error(ws, p.code, p.detail, p.field, close=1011)
         return
@@ -90,7 +92,7 @@ async def live(ws: WebSocket) -> None:
     try:
         await _session(ws, link, scene, query, float(limit), bool(msg.get("scripted", False)))
     finally:
-        link.live = None
+        link.live_session = None
 
 
 async def _session(ws: WebSocket, link, scene, query, limit: float, scripted: bool) -> None:
