@@ -25,7 +25,24 @@ Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 Positive = Annotated[float, Field(strict=True, gt=0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(strict=True, ge=0, allow_inf_nan=False)]
 Int = Annotated[int, Field(strict=True)]
-Vec3 = tuple[Finite, Finite, Finite]
+
+# Physical-plausibility bounds (README "Threat model"): far beyond any trunk or workcell, small
+# enough that no arithmetic on them overflows or allocates without bound. Checked by the schema,
+# before any work is done with a value.
+MAX_LENGTH = 20.0  #: [m] section length, dead length, obstacle size (the paper-units scene is 14 long)
+MAX_CURVATURE = 1000.0  #: [1/m]
+MAX_COORD = 100.0  #: [m] |coordinate| of a position, tip or point
+MAX_ANGLE = 1000.0  #: [rad] or [deg]: any angle, well beyond a few turns
+MAX_NAME = 64  #: characters of a robot, section, obstacle, query or scene name
+MAX_TEXT = 4096  #: characters of a description
+Coord = Annotated[float, Field(strict=True, ge=-MAX_COORD, le=MAX_COORD, allow_inf_nan=False)]
+Length = Annotated[float, Field(strict=True, ge=0, le=MAX_LENGTH, allow_inf_nan=False)]
+PositiveLength = Annotated[float, Field(strict=True, gt=0, le=MAX_LENGTH, allow_inf_nan=False)]
+Curvature = Annotated[float, Field(strict=True, ge=0, le=MAX_CURVATURE, allow_inf_nan=False)]
+Angle = Annotated[float, Field(strict=True, ge=-MAX_ANGLE, le=MAX_ANGLE, allow_inf_nan=False)]
+Name = Annotated[str, Field(min_length=1, max_length=MAX_NAME)]
+Text = Annotated[str, Field(max_length=MAX_TEXT)]
+Vec3 = tuple[Coord, Coord, Coord]
 
 DOCS = "see the README's \"Files\" section for the format"
 
@@ -54,8 +71,10 @@ def _message(err: dict) -> str:
         return "required field is missing"
     msg = err["msg"].removeprefix("Value error, ").removeprefix("Assertion failed, ")
     inp = err.get("input")
-    if not isinstance(inp, dict | list):
-        msg += f", got {inp!r}"
+    if not isinstance(inp, dict | list | tuple):
+        got = repr(inp)
+        # short: a detail names the field and the problem, it never replays a long input
+        msg += f", got {got if len(got) <= 40 else got[:37] + '...'}"
     return msg
 
 

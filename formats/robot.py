@@ -17,25 +17,50 @@ from __future__ import annotations
 import re
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 from trunkplan import locations
 from trunkplan.kinematics import ActuatorSpec, Robot, SectionSpec
 
-from .common import Finite, NonNegative, Positive, Strict, read_yaml, sha256_hex, validate
+from .common import (
+    MAX_CURVATURE,
+    MAX_LENGTH,
+    MAX_NAME,
+    Curvature,
+    Length,
+    Name,
+    PositiveLength,
+    Strict,
+    Text,
+    read_yaml,
+    sha256_hex,
+    validate,
+)
 from .errors import InputError, join_field
 
 ROBOT_FORMAT = "trunkplan-robot/1"
 NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+MAX_SECTIONS = 64  #: sections of one robot
+MAX_ACTUATORS = 16  #: actuators of one section
+MAX_PRESSURE_KPA = 1e5  #: |pressure| [kPa] (1 GPa: no pneumatic or hydraulic trunk comes near)
+MAX_SPEED = 100.0  #: actuator speed [m/s]
+MAX_ACCELERATION = 1e4  #: actuator acceleration [m/s^2]
+Pressure = Annotated[float, Field(strict=True, ge=-MAX_PRESSURE_KPA, le=MAX_PRESSURE_KPA, allow_inf_nan=False)]
+Gain = Annotated[float, Field(strict=True, ge=-1e9, le=1e9, allow_inf_nan=False)]
+
+
+def is_robot_name(name: str) -> bool:
+    """A robot name (never a path): letters, digits, ``_ - .``, at most :data:`MAX_NAME` characters, no ``..``."""
+    return isinstance(name, str) and len(name) <= MAX_NAME and ".." not in name and bool(NAME.match(name))
 
 
 class SectionFile(Strict):
-    name: str | None = Field(default=None, min_length=1)
-    length: tuple[NonNegative, NonNegative] = Field(description="arc-length limits s_min, s_max [m]")
-    max_curvature: NonNegative
-    radius: Positive
-    dead_length: NonNegative = 0.0
+    name: Name | None = None
+    length: tuple[Length, Length] = Field(description=f"arc-length limits s_min, s_max [m] (<= {MAX_LENGTH:g})")
+    max_curvature: Curvature = Field(description=f"[1/m] (<= {MAX_CURVATURE:g})")
+    radius: PositiveLength
+    dead_length: Length = 0.0
 
     @model_validator(mode="after")
     def _consistent(self) -> SectionFile:
@@ -54,7 +79,7 @@ class SectionFile(Strict):
 
 
 #: a number, one number a section, or one list of m numbers a section
-PerActuator = Finite | list[Finite] | list[list[Finite]]
+PerActuator = Gain | list[Gain] | list[list[Gain]]
 
 
 class CalibrationFile(Strict):
@@ -66,11 +91,12 @@ class CalibrationFile(Strict):
 
 
 class ActuatorsFile(Strict):
-    angles_deg: list[Finite] = Field(min_length=3)
-    ring_radius: list[Positive] | Positive
-    pressure_kpa: tuple[Finite, Finite]
-    speed: Positive
-    acceleration: Positive
+    angles_deg: list[Annotated[float, Field(strict=True, ge=-360, le=360, allow_inf_nan=False)]] = Field(
+        min_length=3, max_length=MAX_ACTUATORS)
+    ring_radius: list[PositiveLength] | PositiveLength
+    pressure_kpa: tuple[Pressure, Pressure]
+    speed: Annotated[float, Field(strict=True, gt=0, le=MAX_SPEED, allow_inf_nan=False)]
+    acceleration: Annotated[float, Field(strict=True, gt=0, le=MAX_ACCELERATION, allow_inf_nan=False)]
     calibration: CalibrationFile | None = None
 
     @field_validator("pressure_kpa")
@@ -83,10 +109,10 @@ class ActuatorsFile(Strict):
 
 class RobotFile(Strict):
     format: Literal["trunkplan-robot/1"]
-    name: str
-    description: str = ""
-    assumptions: list[str] | str | None = None
-    sections: list[SectionFile] = Field(min_length=1)
+    name: Name
+    description: Text = ""
+    assumptions: list[Text] | Text | None = None
+    sections: list[SectionFile] = Field(min_length=1, max_length=MAX_SECTIONS)
     actuators: ActuatorsFile | None = None
 
     @field_validator("name")
@@ -243,9 +269,13 @@ def robot_names(robots_dir: str | Path | None = None) -> list[str]:
 def robot_file(name: str, robots_dir: str | Path | None = None, source: str = "robot", field: str = "") -> Path:
     """The file of the robot called ``name``; an unknown name raises InputError listing the known ones."""
     d = Path(robots_dir) if robots_dir is not None else locations.robots_dir()
+    known = ", ".join(robot_names(d)) or "none"
+    if not is_robot_name(name):
+        shown = name if len(name) <= 40 else name[:37] + "..."
+        raise InputError(source, field, f"{shown!r} is not a robot name (letters, digits, '_', '-', '.', at most "
+                         f"{MAX_NAME} characters; never a path); known: {known}")
     path = d / f"{name}.yaml"
-    if not NAME.match(name) or not path.is_file():
-        known = ", ".join(robot_names(d)) or "none"
+    if not path.is_file():
         raise InputError(source, field, f"unknown robot {name!r} (known: {known})")
     return path
 

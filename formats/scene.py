@@ -16,13 +16,28 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from .common import Finite, Int, NonNegative, Positive, Strict, Vec3, read_yaml, sha256_hex, validate
+from .common import (
+    MAX_LENGTH,
+    Angle,
+    Curvature,
+    Finite,
+    Int,
+    Length,
+    Name,
+    PositiveLength,
+    Strict,
+    Text,
+    Vec3,
+    read_yaml,
+    sha256_hex,
+    validate,
+)
 from .errors import InputError
-from .robot import robot_definition, robot_from_mapping
+from .robot import MAX_NAME, is_robot_name, robot_definition, robot_from_mapping
 from .status import PlanStatus
 
 SCENE_FORMAT = "trunkplan-scene/1"
@@ -32,6 +47,12 @@ DEFAULT_TOLERANCE = 1e-3  # [m] tip goal tolerance when a query gives none
 DEFAULT_TIME_LIMIT = 2.0  # [s]
 #: A scene read from a file has revision 1 (stored revisions come with a durable scene store).
 FILE_REVISION = 1
+MAX_OBSTACLES = 256  #: obstacles of one scene
+MAX_MESHES = 32  #: mesh obstacles of one scene (each mesh is bounded by planner.scene.MAX_FACES triangles)
+MAX_QUERIES = 64  #: queries of one scene
+MAX_PATH_POINTS = 10000  #: points of one path goal
+MAX_TIME_LIMIT = 300.0  #: [s] a query's time_limit (the service has its own, lower maximum)
+MAX_TOLERANCE = 1.0  #: [m]
 
 _REQUIRED = {"box": ("size",), "sphere": ("radius",), "cylinder": ("radius", "length"),
              "capsule": ("radius", "length"), "mesh": ("file",)}
@@ -40,16 +61,18 @@ _SIZE_FIELDS = ("size", "radius", "length", "file", "scale")
 
 
 class ObstacleFile(Strict):
-    name: str = Field(min_length=1)
+    name: Name
     shape: Literal["box", "sphere", "cylinder", "capsule", "mesh"]
-    size: tuple[Positive, Positive, Positive] | None = None
-    radius: Positive | None = None
-    length: Positive | None = None
-    file: str | None = None
-    scale: Positive | tuple[Positive, Positive, Positive] | None = None
+    size: tuple[PositiveLength, PositiveLength, PositiveLength] | None = Field(
+        None, description=f"[m] (each <= {MAX_LENGTH:g})")
+    radius: PositiveLength | None = None
+    length: PositiveLength | None = None
+    file: str | None = Field(None, min_length=1, max_length=256)
+    scale: PositiveLength | tuple[PositiveLength, PositiveLength, PositiveLength] | None = None
     position: Vec3 = (0.0, 0.0, 0.0)
     orientation: tuple[Finite, Finite, Finite, Finite] = (0.0, 0.0, 0.0, 1.0)
-    color: list[NonNegative] | None = None
+    color: list[Annotated[float, Field(strict=True, ge=0, le=255, allow_inf_nan=False)]] | None = Field(
+        None, max_length=4)
 
     @model_validator(mode="after")
     def _fields_of_shape(self) -> ObstacleFile:
@@ -69,21 +92,21 @@ class ObstacleFile(Strict):
 class SectionState(Strict):
     """One section of a posture: arc length s [m], curvature kappa [1/m], bending direction phi [rad]."""
 
-    s: NonNegative
-    kappa: NonNegative
-    phi: Finite = 0.0
+    s: Length
+    kappa: Curvature
+    phi: Angle = 0.0
 
 
 class StartFile(Strict):
-    sections: list[SectionState] = Field(min_length=1)
+    sections: list[SectionState] = Field(min_length=1, max_length=64)
 
 
 class RedundancyFile(Strict):
-    r1: Finite | None = None
-    theta1: Finite | None = None
-    theta2: Finite | None = None
-    radii: list[Finite] | None = None
-    dihedrals: list[Finite] | None = None
+    r1: Length | None = None
+    theta1: Angle | None = None
+    theta2: Angle | None = None
+    radii: list[Length] | None = Field(None, max_length=64)
+    dihedrals: list[Angle] | None = Field(None, max_length=64)
 
     @model_validator(mode="after")
     def _one_form(self) -> RedundancyFile:
@@ -97,14 +120,14 @@ class RedundancyFile(Strict):
 
 
 class SectionEndFile(Strict):
-    section: Int = Field(ge=1)
+    section: Int = Field(ge=1, le=64)
     point: Vec3
 
 
 class GoalFile(Strict):
     tip: Vec3 | None = None
-    path: list[Vec3] | None = Field(default=None, min_length=2)
-    tolerance: Positive | None = None
+    path: list[Vec3] | None = Field(default=None, min_length=2, max_length=MAX_PATH_POINTS)
+    tolerance: Annotated[float, Field(strict=True, gt=0, le=MAX_TOLERANCE, allow_inf_nan=False)] | None = None
     redundancy: RedundancyFile | None = None
     section_end: SectionEndFile | None = None
 
@@ -124,7 +147,7 @@ class GoalFile(Strict):
 
 class ExpectFile(Strict):
     status: PlanStatus = PlanStatus.SUCCESS
-    max_tip_error: NonNegative | None = None
+    max_tip_error: Length | None = None
     min_clearance: Finite | None = None
 
 
@@ -133,14 +156,14 @@ GOALS_OF_MODE = {"posture": ("tip",), "goal": ("tip",), "follow": ("path",),
 
 
 class QueryFile(Strict):
-    name: str = Field(min_length=1)
+    name: Name
     mode: Literal["posture", "self_motion", "goal", "follow"]
     links: Literal["free", "fixed"] | None = None
     start: StartFile | None = None
     goal: GoalFile
-    planner: str = "RRTConnect"
-    time_limit: Positive = DEFAULT_TIME_LIMIT
-    seed: Int | None = Field(default=None, ge=0)
+    planner: str = Field("RRTConnect", max_length=MAX_NAME)
+    time_limit: Annotated[float, Field(strict=True, gt=0, le=MAX_TIME_LIMIT, allow_inf_nan=False)] = DEFAULT_TIME_LIMIT
+    seed: Int | None = Field(default=None, ge=0, le=2**32 - 1)
     expect: ExpectFile | None = None
 
     @model_validator(mode="after")
@@ -155,11 +178,28 @@ class QueryFile(Strict):
 
 class SceneFile(Strict):
     format: Literal["trunkplan-scene/1"]
-    name: str = Field(min_length=1)
-    description: str = ""
-    robot: str | dict[str, Any]
-    obstacles: list[ObstacleFile] = Field(default_factory=list)
-    queries: list[QueryFile] = Field(default_factory=list)
+    name: Name
+    description: Text = ""
+    robot: str | dict[str, Any] = Field(description="a robot name from the robots folder, or an inline robot mapping;"
+                                        " never a path")
+    obstacles: list[ObstacleFile] = Field(default_factory=list, max_length=MAX_OBSTACLES)
+    queries: list[QueryFile] = Field(default_factory=list, max_length=MAX_QUERIES)
+
+    @field_validator("robot")
+    @classmethod
+    def _robot_name(cls, v):
+        if isinstance(v, str) and not is_robot_name(v):
+            raise ValueError(f"expected a robot name (letters, digits, '_', '-', '.', at most {MAX_NAME} characters; "
+                             "never a path) or an inline robot mapping")
+        return v
+
+    @field_validator("obstacles")
+    @classmethod
+    def _few_meshes(cls, v: list[ObstacleFile]) -> list[ObstacleFile]:
+        meshes = sum(o.shape == "mesh" for o in v)
+        if meshes > MAX_MESHES:
+            raise ValueError(f"{meshes} mesh obstacles, over the limit of {MAX_MESHES}")
+        return v
 
     @field_validator("obstacles")
     @classmethod

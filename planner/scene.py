@@ -24,7 +24,7 @@ import trimesh
 from trunkplan import locations
 from trunkplan.formats import InputError, PlanStatus, SceneRef, load_robot, robot_file, robot_from_mapping, sha256_hex
 from trunkplan.formats.common import read_yaml
-from trunkplan.formats.robot import robot_to_mapping
+from trunkplan.formats.robot import is_robot_name, robot_to_mapping
 from trunkplan.formats.scene import (
     DEFAULT_TIME_LIMIT,
     DEFAULT_TOLERANCE,
@@ -357,6 +357,8 @@ def scene_from_mapping(data: Any, base_dir: str | Path | None = None, source: st
 def _robot(spec: str | dict, base: Path, source, robots_dir) -> Robot:
     if isinstance(spec, dict):
         return robot_from_mapping(spec, source, "robot")
+    if not is_robot_name(spec):  # a name, never a path (the schema says so too)
+        robot_file(spec, robots_dir, str(source) if source is not None else "<scene>", "robot")
     local = base / "robots" / f"{spec}.yaml"
     if robots_dir is None and local.is_file():
         return load_robot(local)
