@@ -34,11 +34,22 @@ def run(args: argparse.Namespace) -> int:
 
     overrides = {k: v for k, v in {"host": args.host, "port": args.port, "controller": args.controller,
                                    "scenes_dir": args.scenes_dir, "pool_size": args.workers}.items() if v is not None}
+    from pydantic import ValidationError
+
     try:
         settings = Settings(**overrides)
+    except ValidationError as exc:  # one short line a problem, naming the setting (never a token's value)
+        for err in exc.errors(include_url=False, include_input=False):
+            name = ".".join(str(x) for x in err["loc"])
+            msg = err["msg"].removeprefix("Value error, ")
+            var = f"TRUNKPLAN_{name.upper()}"
+            print(f"trunkplan serve: {var}: {msg.removeprefix(name + ': ')}", file=sys.stderr)
+        return 2
     except ValueError as exc:
         print(f"trunkplan serve: {exc}", file=sys.stderr)
         return 2
+    if not is_loopback(settings.host):  # planning off loopback needs a token too
+        settings = settings.model_copy(update={"open_planning": False})
     if not is_loopback(settings.host) and settings.api_token is None:
         print(f"trunkplan serve: refusing to listen on {settings.host}, which is not a loopback address, without "
               "an API token: set TRUNKPLAN_API_TOKEN (commanding hardware needs it)", file=sys.stderr)

@@ -1,28 +1,127 @@
-"""Bearer-token guard for routes that command hardware."""
+"""Bearer tokens (README "Threat model"): who may write, plan and command hardware.
+
+* ``TRUNKPLAN_API_TOKEN`` (the operator token) is needed for every write: executions and their
+  cancel, scene PUT and DELETE, anything that changes stored state.
+* ``TRUNKPLAN_PLAN_TOKEN`` (optional, read/plan-only) is accepted for planning, never for writes.
+* Planning (``POST /v1/plans``) and reads stay open when the service listens on loopback and no
+  plan token is set (rate limited per client); on any other address, or once a plan token is
+  set, planning needs one of the two tokens.
+
+Tokens are compared in constant time (:func:`hmac.compare_digest`). A client that presents
+:data:`MAX_FAILURES` wrong or missing tokens within :data:`WINDOW_S` is answered 429 with
+Retry-After, without any comparison, until its back-off has passed; failures are logged.
+"""
 
 from __future__ import annotations
 
 import hmac
+import logging
+import threading
+import time
 from typing import Annotated
 
-from fastapi import Depends
+from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from .deps import get_app_settings
 from .errors import Problem
 from .settings import Settings
 
-bearer = HTTPBearer(auto_error=False, description="required when TRUNKPLAN_API_TOKEN is set")
+log = logging.getLogger("trunkplan.service")
+bearer = HTTPBearer(auto_error=False, description="the operator token (TRUNKPLAN_API_TOKEN) for writes; the plan "
+                    "token (TRUNKPLAN_PLAN_TOKEN) or the operator token for planning when planning is guarded")
+
+MAX_FAILURES = 5  #: wrong or missing tokens from one client within WINDOW_S before back-off
+WINDOW_S = 60.0
+BACKOFF_S = 30.0  #: the first back-off; it doubles with each further failure, up to MAX_BACKOFF_S
+MAX_BACKOFF_S = 600.0
+
+
+class FailureTracker:
+    """Per-client count of authentication failures, and the back-off they earn."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._fails: dict[str, list[float]] = {}
+        self._blocked: dict[str, float] = {}
+
+    def blocked_for(self, client: str, now: float) -> float:
+        with self._lock:
+            until = self._blocked.get(client, 0.0)
+            return max(0.0, until - now)
+
+    def fail(self, client: str, now: float) -> None:
+        with self._lock:
+            recent = [t for t in self._fails.get(client, []) if now - t < WINDOW_S] + [now]
+            self._fails[client] = recent
+            if len(recent) >= MAX_FAILURES:
+                backoff = min(MAX_BACKOFF_S, BACKOFF_S * 2 ** (len(recent) - MAX_FAILURES))
+                self._blocked[client] = now + backoff
+            if len(self._fails) > 10000:  # bounded: forget the quietest clients
+                for k in list(self._fails)[:5000]:
+                    self._fails.pop(k, None)
+                    self._blocked.pop(k, None)
+
+    def succeed(self, client: str) -> None:
+        with self._lock:
+            self._fails.pop(client, None)
+            self._blocked.pop(client, None)
+
+
+def client_of(request: Request) -> str:
+    return request.client.host if request.client is not None else "unknown"
+
+
+def _tracker(request: Request) -> FailureTracker:
+    state = request.app.state
+    if getattr(state, "auth_failures", None) is None:
+        state.auth_failures = FailureTracker()
+    return state.auth_failures
+
+
+def _matches(given: str, secret) -> bool:
+    return secret is not None and hmac.compare_digest(given.encode(), secret.get_secret_value().encode())
+
+
+def _check(request: Request, settings: Settings, credentials, *, plan_ok: bool, what: str) -> None:
+    tracker, client, now = _tracker(request), client_of(request), time.monotonic()
+    wait = tracker.blocked_for(client, now)
+    if wait > 0:
+        raise Problem(429, "TOO_MANY_FAILURES", f"Authorization: too many failed attempts from {client}; retry in "
+                      f"{wait:.0f} s", field="Authorization", headers={"Retry-After": str(max(1, round(wait)))})
+    if credentials is None or credentials.scheme.lower() != "bearer":
+        tracker.fail(client, now)
+        log.warning("auth: %s %s from %s: no bearer token", request.method, request.url.path, client)
+        raise Problem(401, "UNAUTHORIZED", f"Authorization: a bearer token is required to {what}",
+                      field="Authorization", headers={"WWW-Authenticate": "Bearer"})
+    given = credentials.credentials
+    ok = _matches(given, settings.api_token) or (plan_ok and _matches(given, settings.plan_token))
+    if not ok:
+        tracker.fail(client, now)
+        log.warning("auth: %s %s from %s: token refused", request.method, request.url.path, client)
+        extra = "" if plan_ok or not _matches(given, settings.plan_token) else " (the plan token cannot write)"
+        raise Problem(403, "FORBIDDEN", f"Authorization: the bearer token is not valid to {what}{extra}",
+                      field="Authorization")
+    tracker.succeed(client)
 
 
 def require_token(
+    request: Request,
     settings: Annotated[Settings, Depends(get_app_settings)],
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
 ) -> None:
+    """Writes: the operator token (when one is set)."""
     if settings.api_token is None:
         return
-    if credentials is None or credentials.scheme.lower() != "bearer":
-        raise Problem(401, "UNAUTHORIZED", "Authorization: a bearer token is required to command hardware",
-                      field="Authorization", headers={"WWW-Authenticate": "Bearer"})
-    if not hmac.compare_digest(credentials.credentials.encode(), settings.api_token.get_secret_value().encode()):
-        raise Problem(403, "FORBIDDEN", "Authorization: the bearer token is not valid", field="Authorization")
+    _check(request, settings, credentials, plan_ok=False, what="change stored state or command hardware")
+
+
+def require_plan_token(
+    request: Request,
+    settings: Annotated[Settings, Depends(get_app_settings)],
+    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
+) -> None:
+    """Planning: open on loopback without a plan token; otherwise the plan or the operator token."""
+    if not settings.planning_guarded:
+        return
+    _check(request, settings, credentials, plan_ok=True, what="plan")

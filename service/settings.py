@@ -5,13 +5,16 @@ from __future__ import annotations
 from functools import lru_cache
 from pathlib import Path
 
-from pydantic import Field, SecretStr
+from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 from trunkplan import locations
 
 
 def _default_scenes_dir() -> Path:
     return locations.scenes_dir()
+
+
+MIN_TOKEN = 16  #: characters of a token, at least
 
 
 class Settings(BaseSettings):
@@ -22,7 +25,9 @@ class Settings(BaseSettings):
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=1, le=65535)
     scenes_dir: Path = Field(default_factory=_default_scenes_dir)
-    api_token: SecretStr | None = Field(None, description="bearer token required to command hardware")
+    api_token: SecretStr | None = Field(None, description="operator token: every write and every execution")
+    plan_token: SecretStr | None = Field(None, description="read/plan-only token (optional)")
+    open_planning: bool = Field(True, description="planning without a token (loopback only; `serve` sets it)")
     controller: str | None = Field(None, description="tcp://HOST:PORT; unset: embedded simulated controller")
     robot: str = Field("octarm-vi", description="the robot the controller drives (a name in the robots folder)")
     max_body_bytes: int = Field(5 * 1024 * 1024, ge=1024)
@@ -31,6 +36,28 @@ class Settings(BaseSettings):
     pool_size: int = Field(2, ge=1, description="planning worker processes")
     queue_size: int = Field(8, ge=0, description="plans waiting beyond the busy workers before 503")
     retry_after_s: int = Field(2, ge=1)
+    plan_rate_per_s: float = Field(5.0, gt=0, description="POST /v1/plans per client and second (sustained)")
+    plan_burst: int = Field(30, ge=1, description="POST /v1/plans per client in a burst")
+    worker_memory_mb: int = Field(4096, ge=256, description="address-space limit of a planning worker (RLIMIT_AS)")
+    plan_grace_s: float = Field(10.0, gt=0, description="a plan running this long past its time limit is killed")
+
+    @field_validator("api_token", "plan_token")
+    @classmethod
+    def _strong(cls, v: SecretStr | None, info) -> SecretStr | None:
+        if v is None:
+            return v
+        secret = v.get_secret_value()
+        if not secret.strip():
+            raise ValueError(f"{info.field_name}: empty or blank; unset it or use at least {MIN_TOKEN} characters")
+        if len(secret) < MIN_TOKEN or secret != secret.strip():
+            raise ValueError(f"{info.field_name}: too short or padded with blanks; use at least {MIN_TOKEN} "
+                             "characters (e.g. `python -c 'import secrets; print(secrets.token_urlsafe())'`)")
+        return v
+
+    @property
+    def planning_guarded(self) -> bool:
+        """Planning needs a token: a plan token is set, or planning is not open (non-loopback)."""
+        return self.plan_token is not None or (not self.open_planning and self.api_token is not None)
 
 
 @lru_cache

@@ -45,7 +45,7 @@ from trunkplan.viewer.inputs import load_plan as view_plan
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "scenes"
-TOKEN = "formats-token"
+TOKEN = "formats-token-0123456"
 OCTARM = load_robot(SHIPPED / "robots" / "octarm-vi.yaml")
 TYPO = "unknown field (check the spelling; see the README's \"Files\" section for the format)"
 
@@ -170,7 +170,8 @@ def robot_readers(tmp_path, capsys, service, robot: dict) -> dict[str, tuple[str
         "hardware: plan": strip("robot.", from_error(lambda: trajectory_from_plan(plan))),
         "viewer: scene": strip("robot.", from_error(lambda: load_inputs(scene_file, None, None, None))),
         "viewer: plan": strip("robot.", from_error(lambda: view_plan(plan_file, OCTARM))),
-        "service: PUT scene": from_problem(service.put("/v1/scenes/fig1-hold-tip", json=scene_doc(robot)),
+        "service: PUT scene": from_problem(service.put("/v1/scenes/fig1-hold-tip", json=scene_doc(robot),
+                                                       headers={"Authorization": f"Bearer {TOKEN}"}),
                                            "robot."),
         "service: POST plan": from_problem(service.post("/v1/plans", json={"scene": scene_doc(robot)}),
                                            "scene.robot."),

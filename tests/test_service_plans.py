@@ -30,7 +30,7 @@ START = {"sections": [{"s": 0.375, "kappa": 0.0, "phi": 0.0}, {"s": 0.35, "kappa
                       {"s": 0.33, "kappa": 0.0, "phi": 0.0}]}
 GOAL_PLAN = {"scene": SCENE, "mode": "goal", "start": START, "goal": {"tip": [0.15, 0.0, 1.0], "tolerance": 0.002},
              "seed": 1, "time_limit": 5.0}
-TOKEN = "s3cret-token"
+TOKEN = "s3cret-token-0123456"
 
 
 def settings(**kw):

@@ -7,7 +7,7 @@ import hashlib
 import json
 from typing import Annotated
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Depends, Query
 from fastapi.responses import StreamingResponse
 from trunkplan.formats import InputError, robot_hash, robot_label, short_hash
 from trunkplan.planner.registry import PLANNERS
@@ -19,6 +19,7 @@ from ..deps import CatalogDep, LinkDep, PlanEntryDep, PlanStoreDep, PoolDep, Set
 from ..errors import Problem
 from ..jobs import run_plan
 from ..schemas import PlanRequest, PlanResponse
+from ..security import require_plan_token
 
 router = APIRouter(prefix="/v1/plans", tags=["plans"])
 FAILURE = {422: {"description": "invalid request, or the planner failed: problem+json whose `code` is the "
@@ -95,7 +96,7 @@ def _query_document(query) -> dict:
     return doc
 
 
-@router.post("", response_model=PlanResponse, responses=FAILURE)
+@router.post("", response_model=PlanResponse, responses=FAILURE, dependencies=[Depends(require_plan_token)])
 async def create_plan(
     req: PlanRequest,
     settings: SettingsDep,

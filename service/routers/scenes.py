@@ -4,11 +4,12 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Body, Response
+from fastapi import APIRouter, Body, Depends, Response
 
 from ..deps import CatalogDep
 from ..errors import Problem
 from ..schemas import SceneStored, SceneSummary
+from ..security import require_token
 
 router = APIRouter(prefix="/v1/scenes", tags=["scenes"])
 
@@ -36,8 +37,9 @@ def get_scene(name: str, catalog: CatalogDep) -> dict[str, Any]:
     return catalog.scene_document(name)
 
 
-@router.put("/{name}", response_model=SceneStored, responses={201: {"description": "created"},
-                                                               422: {"description": "invalid scene; nothing stored"}})
+@router.put("/{name}", response_model=SceneStored, dependencies=[Depends(require_token)],
+            responses={201: {"description": "created"}, 422: {"description": "invalid scene; nothing stored"},
+                       401: {"description": "bearer token missing"}, 403: {"description": "bearer token wrong"}})
 def put_scene(
     name: str,
     response: Response,
