@@ -13,6 +13,7 @@ from .controller_link import ControllerLink
 from .jobs import PlanPool, PlanStore
 from .limits import BodyLimit
 from .routers import controller, executions, health, kinematics, plans, robots, scenes
+from .security import FailureTracker
 from .settings import Settings, get_settings
 
 log = logging.getLogger("trunkplan.service")
@@ -25,7 +26,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI):
         catalog: Catalog = app.state.catalog
         app.state.plans = PlanStore(settings.plan_store_size)
-        app.state.pool = PlanPool(settings.pool_size, settings.queue_size, settings.retry_after_s)
+        app.state.pool = PlanPool(settings.pool_size, settings.queue_size, settings.retry_after_s,
+                                  settings.worker_memory_mb)
         app.state.pool.start()
         app.state.link = ControllerLink(catalog.robot(settings.robot), settings.controller)
         try:
@@ -46,6 +48,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.catalog = Catalog(settings.scenes_dir)
+    app.state.auth_failures = FailureTracker()
     errors.install(app)
     for module in (health, kinematics, robots, scenes, plans, executions, controller):
         app.include_router(module.router)

@@ -37,6 +37,11 @@ def get_plan_store(request: Request) -> PlanStore:
     return request.app.state.plans
 
 
+def get_auth_failures(request: Request):
+    """The per-client record of failed tokens (:class:`~trunkplan.service.security.FailureTracker`)."""
+    return request.app.state.auth_failures
+
+
 def get_link(request: Request) -> ControllerLink:
     return request.app.state.link
 

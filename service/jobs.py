@@ -8,17 +8,21 @@ their collision checkers, so repeated plans in one scene pay for the fcl set-up 
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import logging
 import multiprocessing
 import os
 import threading
+import time
 from collections import OrderedDict
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .errors import Problem
+
+log = logging.getLogger("trunkplan.service")
 
 # ---------------------------------------------------------------- worker side
 _scenes: dict[tuple, Any] = {}
@@ -84,29 +88,251 @@ def run_plan(ref: dict, query_doc: dict | None, query_name: str | None, override
     return result.to_dict()
 
 
-# ---------------------------------------------------------------- server side
-class PlanPool:
-    """At most ``workers`` plans run and ``queue`` wait; beyond that, 503 with Retry-After."""
+# ---------------------------------------------------------------- worker process
+def _die_with_parent(parent_pid: int) -> None:
+    """Exit when the server dies, even by SIGKILL: PR_SET_PDEATHSIG on Linux, and a watch thread
+    (the death signal follows the thread that spawned the worker; the watch covers any race)."""
+    import signal
 
-    def __init__(self, workers: int, queue: int, retry_after_s: int):
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the watch thread alone
+        pass
+    if os.getppid() != parent_pid:
+        os._exit(1)
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+def _limit_memory(memory_mb: int | None) -> None:
+    if memory_mb:
+        import resource
+
+        limit = int(memory_mb) * 1024 * 1024
+        soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+        if hard != resource.RLIM_INFINITY:
+            limit = min(limit, hard)
+        resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
+
+
+def _worker_main(conn, parent_pid: int, memory_mb: int | None) -> None:
+    """One planning worker: warm up, say ready, then run one job at a time from the pipe."""
+    _die_with_parent(parent_pid)
+    _limit_memory(memory_mb)
+    _warm()
+    conn.send(("ready", os.getpid()))
+    while True:
+        try:
+            job = conn.recv()
+        except (EOFError, OSError):
+            return
+        if job is None:
+            return
+        fn, args = job
+        try:
+            out = ("ok", fn(*args))
+        except MemoryError:
+            out = ("oom", memory_mb)
+        except BaseException as exc:  # noqa: BLE001 — reported to the server, which logs it as a 500
+            out = ("err", exc)
+        try:
+            conn.send(out)
+        except Exception as exc:  # an unpicklable exception: send its text
+            conn.send(("err", RuntimeError(f"{type(out[1]).__name__}: {exc}")))
+
+
+# ---------------------------------------------------------------- server side
+class _Worker:
+    def __init__(self, ctx, memory_mb: int | None):
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_worker_main, args=(child, os.getpid(), memory_mb), name="trunkplan-worker")
+        self.proc.start()
+        child.close()
+
+    @property
+    def pid(self) -> int | None:
+        return self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc.is_alive()
+
+    def kill(self) -> None:
+        with contextlib.suppress(Exception):
+            self.proc.kill()
+        with contextlib.suppress(Exception):
+            self.proc.join(2.0)
+        with contextlib.suppress(Exception):
+            self.conn.close()
+
+
+ACQUIRE_TIMEOUT_S = 120.0  #: a queued plan waits this long for a worker at most
+
+
+class _WorkerLost(Exception):
+    pass
+
+
+class PlanPool:
+    """At most ``workers`` plans run and ``queue`` wait; beyond that, 503 with Retry-After.
+
+    Self-healing: a worker that dies (OOM killer, kill -9) is replaced, and while the pool has
+    fewer ready workers than it should :attr:`health` is ``"degraded"``; a plan running past its
+    timeout is killed with its worker, which is replaced. Each worker's address space is bounded
+    (RLIMIT_AS, ``memory_mb``), and workers exit when the server dies.
+    """
+
+    def __init__(self, workers: int, queue: int, retry_after_s: int, memory_mb: int | None = None):
         self.workers, self.capacity, self.retry_after = workers, workers + queue, retry_after_s
-        self._executor: ProcessPoolExecutor | None = None
+        self.memory_mb = memory_mb
+        self._ctx = multiprocessing.get_context("spawn")
         self._pending = 0
         self._lock = threading.Lock()
+        self._all: list[_Worker] = []  # every live worker (busy, idle or warming up)
+        self._idle: asyncio.Queue | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._stop = threading.Event()
+        self._wake = threading.Event()
+        self._monitor: threading.Thread | None = None
+        self.replaced = 0
+        self._healing = 0  # replacements under way
 
     def start(self) -> None:
-        ctx = multiprocessing.get_context("spawn")
-        self._executor = ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_warm)
+        try:
+            self._loop = asyncio.get_running_loop()
+        except RuntimeError:
+            self._loop = None
+        self._idle = asyncio.Queue()
+        # the monitor thread spawns every worker (PR_SET_PDEATHSIG follows the spawning thread: it must live)
+        self._monitor = threading.Thread(target=self._watch, name="plan-pool-monitor", daemon=True)
+        self._monitor.start()
+
+    def _spawn_ready(self) -> None:
+        w = _Worker(self._ctx, self.memory_mb)
+        with self._lock:
+            self._all.append(w)
+        try:
+            if not w.conn.poll(300) or w.conn.recv()[0] != "ready":
+                raise EOFError
+        except (EOFError, OSError):
+            log.error("planning worker %s died while warming up", w.pid)
+            self._forget(w)
+            time.sleep(1.0)
+            return
+        if self._loop is not None and not self._stop.is_set():
+            self._loop.call_soon_threadsafe(self._idle.put_nowait, w)
+
+    def _forget(self, w: _Worker) -> None:
+        w.kill()
+        with self._lock:
+            if w in self._all:
+                self._all.remove(w)
+        self._wake.set()
+
+    def _watch(self) -> None:
+        first = True
+        while not self._stop.is_set():
+            with self._lock:
+                dead = [w for w in self._all if not w.alive()]
+            if dead:
+                self._healing = len(dead)
+            for w in dead:
+                log.warning("planning worker %s died (exit code %s); replacing it", w.pid, w.proc.exitcode)
+                self._forget(w)
+            with self._lock:
+                missing = self.workers - len(self._all)
+            if missing > 0 and not first:
+                self._healing = missing
+            for _ in range(max(0, missing)):
+                if self._stop.is_set():
+                    break
+                if not first:
+                    self.replaced += 1
+                self._spawn_ready()
+            self._healing = 0
+            first = False
+            self._wake.wait(0.25)
+            self._wake.clear()
 
     def shutdown(self) -> None:
-        if self._executor is not None:
-            # waiting lets workers exit cleanly (a running plan ends within its time limit)
-            self._executor.shutdown(wait=True, cancel_futures=True)
-            self._executor = None
+        self._stop.set()
+        self._wake.set()
+        if self._monitor is not None:
+            self._monitor.join(10.0)
+        with self._lock:
+            workers, self._all = list(self._all), []
+        for w in workers:  # a running plan ends within its time limit; then the worker reads None and exits
+            with contextlib.suppress(Exception):
+                w.conn.send(None)
+        deadline = time.monotonic() + 5.0
+        for w in workers:
+            w.proc.join(max(0.0, deadline - time.monotonic()))
+            w.kill()
 
     @property
     def pending(self) -> int:
         return self._pending
+
+    def pids(self) -> list[int]:
+        with self._lock:
+            return [w.pid for w in self._all if w.pid is not None]
+
+    @property
+    def health(self) -> str:
+        """``"degraded"`` from a worker's death until its replacement is ready, else ``"ok"``."""
+        with self._lock:
+            dead = any(not w.alive() for w in self._all)
+        return "degraded" if dead or self._healing else "ok"
+
+    async def _acquire(self) -> _Worker:
+        while True:
+            w = await self._idle.get()
+            if w.alive():
+                w.busy = True
+                return w
+            self._forget(w)
+
+    def _release(self, w: _Worker) -> None:
+        w.busy = False
+        if w.alive() and not self._stop.is_set():
+            self._idle.put_nowait(w)
+        else:
+            self._forget(w)
+
+    async def _call(self, w: _Worker, fn, args, timeout: float):
+        loop = asyncio.get_running_loop()
+        try:
+            w.conn.send((fn, args))
+        except (OSError, EOFError, ValueError):
+            raise _WorkerLost from None
+        ready = loop.create_future()
+        fd = w.conn.fileno()
+        loop.add_reader(fd, lambda: ready.done() or ready.set_result(None))
+        try:
+            await asyncio.wait_for(ready, timeout)
+        except TimeoutError:
+            log.warning("plan on worker %s past its bound of %.1f s: killing the worker", w.pid, timeout)
+            w.kill()
+            raise Problem(504, "TIMED_OUT", f"the plan did not finish within {timeout:.1f} s; it was stopped") from None
+        finally:
+            loop.remove_reader(fd)
+        try:
+            kind, value = await asyncio.to_thread(w.conn.recv)
+        except (EOFError, OSError):
+            raise _WorkerLost from None
+        if kind == "oom":
+            w.kill()  # a worker that ran out of memory is not trusted again: it is replaced
+            raise Problem(422, "OUT_OF_MEMORY", f"the plan needed more than a worker's memory bound ({value} MB)")
+        if kind == "err":
+            raise value
+        return value
 
     async def submit(self, fn, *args, timeout: float) -> Any:
         with self._lock:
@@ -115,15 +341,27 @@ class PlanPool:
                               f"{self.capacity}); retry later", headers={"Retry-After": str(self.retry_after)})
             self._pending += 1
         try:
-            if self._executor is None:
+            if self._idle is None or self._stop.is_set():
                 raise Problem(503, "SERVER_BUSY", "the planning pool is not running",
                               headers={"Retry-After": str(self.retry_after)})
-            fut = self._executor.submit(fn, *args)
-            try:
-                return await asyncio.wait_for(asyncio.wrap_future(fut), timeout)
-            except TimeoutError:
-                fut.cancel()
-                raise Problem(504, "TIMED_OUT", f"the plan did not finish within {timeout:.1f} s") from None
+            for attempt in range(2):  # a worker lost under a plan: once more on another (plans are pure)
+                try:
+                    w = await asyncio.wait_for(self._acquire(), ACQUIRE_TIMEOUT_S)
+                except TimeoutError:
+                    raise Problem(503, "PLANNER_UNAVAILABLE", f"no planning worker was free within "
+                                  f"{ACQUIRE_TIMEOUT_S:.0f} s; retry later",
+                                  headers={"Retry-After": str(self.retry_after)}) from None
+                try:
+                    return await self._call(w, fn, args, timeout)
+                except _WorkerLost:
+                    log.warning("planning worker %s died during a plan (exit code %s)", w.pid, w.proc.exitcode)
+                    w.kill()
+                    if attempt:
+                        raise Problem(503, "WORKER_LOST", "the planning worker died during the plan (e.g. out of "
+                                      "memory); it is being replaced, retry later",
+                                      headers={"Retry-After": str(self.retry_after)}) from None
+                finally:
+                    self._release(w)
         finally:
             with self._lock:
                 self._pending -= 1

@@ -34,7 +34,7 @@ class SectionModel(Strict):
 
 
 class Health(BaseModel):
-    status: Literal["ok"] = "ok"
+    status: Literal["ok", "degraded"] = "ok"
     version: str
 
 

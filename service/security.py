@@ -23,7 +23,7 @@ from typing import Annotated
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from .deps import get_app_settings
+from .deps import get_app_settings, get_auth_failures
 from .errors import Problem
 from .settings import Settings
 
@@ -72,19 +72,12 @@ def client_of(request: Request) -> str:
     return request.client.host if request.client is not None else "unknown"
 
 
-def _tracker(request: Request) -> FailureTracker:
-    state = request.app.state
-    if getattr(state, "auth_failures", None) is None:
-        state.auth_failures = FailureTracker()
-    return state.auth_failures
-
-
 def _matches(given: str, secret) -> bool:
     return secret is not None and hmac.compare_digest(given.encode(), secret.get_secret_value().encode())
 
 
 def _check(request: Request, settings: Settings, credentials, *, plan_ok: bool, what: str) -> None:
-    tracker, client, now = _tracker(request), client_of(request), time.monotonic()
+    tracker, client, now = get_auth_failures(request), client_of(request), time.monotonic()
     wait = tracker.blocked_for(client, now)
     if wait > 0:
         raise Problem(429, "TOO_MANY_FAILURES", f"Authorization: too many failed attempts from {client}; retry in "

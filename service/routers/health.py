@@ -4,6 +4,7 @@ from importlib.metadata import PackageNotFoundError, version
 
 from fastapi import APIRouter
 
+from ..deps import PoolDep
 from ..schemas import Health
 
 router = APIRouter(prefix="/v1", tags=["health"])
@@ -15,5 +16,6 @@ except PackageNotFoundError:  # running from a source tree
 
 
 @router.get("/health", response_model=Health)
-def health() -> Health:
-    return Health(version=VERSION)
+def health(pool: PoolDep) -> Health:
+    """``ok``, or ``degraded`` while the planning pool replaces a dead worker."""
+    return Health(version=VERSION, status=getattr(pool, "health", "ok"))

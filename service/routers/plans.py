@@ -106,6 +106,10 @@ async def create_plan(
     link: LinkDep,
 ):
     """Plan in a scene (by name or inline). 200 with the result on SUCCESS; failures are 422 problems."""
+    # admission first: a full pool answers 503 before any parsing is paid for
+    if pool.pending >= pool.capacity:
+        raise Problem(503, "SERVER_BUSY", f"{pool.pending} plans are running or queued (capacity {pool.capacity}); "
+                      "retry later", headers={"Retry-After": str(pool.retry_after)})
     # loading a scene parses YAML and meshes: off the event loop, like the planning itself
     scene, ref = await asyncio.to_thread(_scene_ref, req, catalog)
     query, doc = await asyncio.to_thread(_query, req, scene, link)
@@ -122,7 +126,7 @@ async def create_plan(
     seed = req.seed if req.seed is not None else query.seed
     result = await pool.submit(
         run_plan, ref, doc, qname, overrides, seed, req.attempts, req.objective,
-        timeout=time_limit * req.attempts + 60.0,
+        timeout=time_limit + settings.plan_grace_s,  # attempts run side by side: past this the worker is killed
     )
     plans.put(result, scene.robot)
     if result["status"] != "SUCCESS":
