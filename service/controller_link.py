@@ -75,6 +75,26 @@ def _jsonable(value):
     return str(value)
 
 
+RECONNECT_MIN_S = 0.25  #: first reconnect delay; doubles up to RECONNECT_MAX_S while the controller is away
+RECONNECT_MAX_S = 2.0
+STALE_FEEDBACK_S = 0.5  #: feedback older than this is not reported as the controller's state
+RETRY_AFTER_S = 2
+
+
+def unavailable(detail: str) -> Problem:
+    """The one "controller unavailable" answer of every route: 503 with Retry-After."""
+    return Problem(503, "CONTROLLER_UNAVAILABLE", detail, headers={"Retry-After": str(RETRY_AFTER_S)})
+
+
+def _short(exc: Exception) -> str:
+    text = str(exc)
+    # the hardware layer names the URL and says "cannot connect"; say each once
+    for prefix in ("controller ",):
+        if text.startswith(prefix) and ": " in text:
+            text = text.split(": ", 1)[1]
+    return text[:300]
+
+
 class ControllerLink:
     """Owns the controller connection (and the embedded simulator when there is one)."""
 
@@ -89,12 +109,61 @@ class ControllerLink:
         self.current: Execution | None = None
         self.history = history
         self._lock = threading.Lock()
+        self._watch: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._last_feedback: float | None = None  # monotonic arrival of the last feedback seen on any link
+        self._last_error: str | None = None
+        self.reconnects = 0
 
     @property
     def embedded(self) -> bool:
         return self.requested_url is None
 
     def open(self) -> None:
+        """Connect (raises when the controller is unreachable); from then on a background thread
+        keeps reconnecting, with back-off, whenever the link is down and no execution runs."""
+        self._start_watch()
+        with self._lock:
+            try:
+                self._reopen()
+            except Exception as exc:
+                self._last_error = _short(exc)
+                raise
+
+    def _start_watch(self) -> None:
+        if self._watch is None:
+            self._watch = threading.Thread(target=self._reconnect_loop, name="controller-link", daemon=True)
+            self._watch.start()
+
+    def _reconnect_loop(self) -> None:
+        delay = RECONNECT_MIN_S
+        while not self._stop.wait(delay if not self._connected() else RECONNECT_MIN_S):
+            if self._connected():
+                self._note_feedback()
+                delay = RECONNECT_MIN_S
+                continue
+            with self._lock:
+                if self._stop.is_set() or (self.current is not None and not self.current.done):
+                    continue  # never during an execution: it reports its own failure
+                try:
+                    self._reopen()
+                    self.reconnects += 1
+                    delay = RECONNECT_MIN_S
+                except Exception as exc:
+                    self._last_error = _short(exc)
+                    delay = min(RECONNECT_MAX_S, delay * 2)
+
+    def _note_feedback(self) -> None:
+        c = self.controller
+        fb = c.latest_feedback() if c is not None else None
+        if fb is not None:
+            self._last_feedback = max(self._last_feedback or 0.0, fb.received)
+
+    def _reopen(self) -> None:
+        if self.controller is not None:
+            self._note_feedback()
+            self.controller.close()
+            self.controller = None
         from trunkplan.hardware.controller import controller_from_url
 
         if self.embedded and self.sim is None:
@@ -103,8 +172,12 @@ class ControllerLink:
             self.sim = SimulatorThread(self.robot).start()
             self.url = self.sim.url
         self.controller = controller_from_url(self.url, self.robot).open()
+        self._last_error = None
 
     def close(self) -> None:
+        self._stop.set()
+        if self._watch is not None and self._watch is not threading.current_thread():
+            self._watch.join(5.0)
         if self.current is not None and not self.current.done:
             self.current.executor.cancel()
             self.current.executor.wait(1.0)
@@ -124,12 +197,10 @@ class ControllerLink:
                 self.controller.reset()
             return
         try:
-            if self.controller is not None:
-                self.controller.close()
-            self.open()
+            self._reopen()
         except Exception as exc:
-            raise Problem(503, "CONTROLLER_UNAVAILABLE", f"controller {self.url}: cannot connect: {exc}",
-                          headers={"Retry-After": "2"}) from None
+            self._last_error = _short(exc)
+            raise unavailable(f"controller {self.url} is unavailable: {self._last_error}") from None
 
     def start(self, plan: dict | PlanResult, rate_hz: float, field: str = "plan_id") -> Execution:
         """Execute a plan document (one the service made, or one posted whole, already validated).
@@ -177,12 +248,16 @@ class ControllerLink:
         fault = self.controller.fault if self.controller is not None else None
         lost = self.controller.lost if self.controller is not None else None
         running = self.current.id if self.current is not None and not self.current.done else None
+        connected = self._connected()
+        self._note_feedback()
+        now = time.monotonic()
+        reason = str(fault or lost) if (fault or lost) else (None if connected else self._last_error)
         out = {"url": self.url, "robot": self.robot.name, "robot_hash": self.robot_hash, "embedded": self.embedded,
-               "connected": self._connected(),
-               "state": None, "fault": str(fault or lost) if (fault or lost) else None, "sections": None,
-               "feedback_age_s": None, "execution": running}
-        if fb is not None:
+               "connected": connected, "state": None, "fault": reason, "sections": None,
+               "feedback_age_s": None if self._last_feedback is None else max(0.0, now - self._last_feedback),
+               "execution": running}
+        # state and posture only from a live link's fresh feedback: never the last words of a lost one
+        if connected and fb is not None and now - fb.received <= STALE_FEEDBACK_S:
             out["state"] = str(getattr(fb.state, "name", fb.state))
             out["sections"] = [{"s": float(s), "kappa": float(k), "phi": float(p)} for s, k, p in fb.sections]
-            out["feedback_age_s"] = max(0.0, time.monotonic() - fb.received)
         return out

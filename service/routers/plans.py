@@ -14,7 +14,7 @@ from trunkplan.planner.registry import PLANNERS
 from trunkplan.planner.scene import query_from_mapping
 
 from ..catalog import Catalog, scene_problem
-from ..controller_link import ControllerLink
+from ..controller_link import ControllerLink, unavailable
 from ..deps import CatalogDep, LinkDep, PlanEntryDep, PlanStoreDep, PoolDep, SettingsDep
 from ..errors import Problem
 from ..jobs import run_plan
@@ -43,8 +43,9 @@ def _current_start(link: ControllerLink, scene) -> dict:
     """The controller's measured posture as a start (MoveIt's "start state = current")."""
     status = link.status()
     if not status["connected"] or status["sections"] is None:
-        raise Problem(409, "CONTROLLER_UNAVAILABLE", "start: \"current\" needs a connected controller with "
-                      "feedback", field="start")
+        p = unavailable("start: \"current\" needs a connected controller with fresh feedback")
+        p.field = "start"
+        raise p
     if status["robot_hash"] != robot_hash(scene.robot):
         raise Problem(409, "ROBOT_MISMATCH", f"start: the controller drives {status['robot']!r} (robot hash "
                       f"{short_hash(status['robot_hash'])}), the scene's robot is {robot_label(scene.robot)}",
