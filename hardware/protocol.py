@@ -49,6 +49,9 @@ class MsgType(IntEnum):
     FAULT = 6
 
 
+MAX_FAULT_TEXT = 1000  #: bytes of a FAULT message's text (UTF-8), at most
+
+
 class FaultCode(IntEnum):
     BAD_FRAME = 1  # bad magic, bad length, truncated
     BAD_CHECKSUM = 2
@@ -196,12 +199,14 @@ class Fault:
     type = MsgType.FAULT
 
     def payload(self) -> bytes:
-        text = self.message.encode("utf-8")[:1000]
+        text = self.message.encode("utf-8")[:MAX_FAULT_TEXT]
         return struct.pack(">HH", int(self.code), len(text)) + text
 
     @classmethod
     def parse(cls, data: bytes) -> Fault:
         code, size = struct.unpack_from(">HH", data)
+        if size > MAX_FAULT_TEXT:
+            raise ValueError(f"fault text of {size} bytes exceeds the limit of {MAX_FAULT_TEXT}")
         if len(data) != 4 + size:
             raise ValueError("message length does not match payload")
         return cls(FaultCode(code), data[4:].decode("utf-8", errors="replace"))

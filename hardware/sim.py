@@ -19,6 +19,9 @@ from .simcore import SimCore
 
 #: Unsent feedback kept for a client that stopped reading [bytes]: ~12 s at 500 Hz (175-byte frames).
 _WRITE_BUFFER_LIMIT = 1 << 20
+HANDSHAKE_TIMEOUT_S = 1.0  #: a client must send HELLO this soon after connecting
+FRAME_TIMEOUT_S = 1.0  #: a started frame must be complete this soon (else BAD_FRAME, truncated)
+IDLE_TIMEOUT_S = 10.0  #: a handshaken client sends something (a HEARTBEAT at least) this often
 
 
 class SimulatedController:
@@ -28,8 +31,12 @@ class SimulatedController:
     host, port : where to listen; port 0 picks a free one (see :attr:`port` after :meth:`start`)
     """
 
-    def __init__(self, core: SimCore, host: str = "127.0.0.1", port: int = 9750) -> None:
+    def __init__(self, core: SimCore, host: str = "127.0.0.1", port: int = 9750, *,
+                 handshake_timeout_s: float = HANDSHAKE_TIMEOUT_S, frame_timeout_s: float = FRAME_TIMEOUT_S,
+                 idle_timeout_s: float = IDLE_TIMEOUT_S) -> None:
         self.core = core
+        self.handshake_timeout_s, self.frame_timeout_s = handshake_timeout_s, frame_timeout_s
+        self.idle_timeout_s = idle_timeout_s
         self.host, self.port = host, port
         self._server: asyncio.Server | None = None
         self._writer: asyncio.StreamWriter | None = None
@@ -99,9 +106,26 @@ class SimulatedController:
         self.core.connect()
         try:
             while True:
-                data = await reader.read(65536)
+                # the one client slot is not held by a silent client: HELLO within the handshake
+                # timeout, a started frame finished within the frame timeout, some bytes (a
+                # HEARTBEAT at least) within the idle timeout
+                if not self.core.handshaken:
+                    wait = self.handshake_timeout_s
+                elif self.core.partial_frame:
+                    wait = self.frame_timeout_s
+                else:
+                    wait = self.idle_timeout_s
+                try:
+                    data = await asyncio.wait_for(reader.read(65536), wait)
+                except TimeoutError:
+                    for r in self.core.end_of_stream():  # a partial frame: BAD_FRAME
+                        writer.write(r)
+                    if not self.core.handshaken:
+                        writer.write(self.core.timeout_reply(f"no HELLO within {wait:g} s"))
+                    break
                 if not data:
-                    self.core.end_of_stream()
+                    for r in self.core.end_of_stream():
+                        writer.write(r)
                     break
                 replies, close = self.core.receive(data, time.monotonic())
                 for r in replies:

@@ -100,6 +100,11 @@ class SimCore:
             self._session = self._handshaken = False
             self._hold()
 
+    def timeout_reply(self, text: str) -> bytes:
+        """FAULT HANDSHAKE for a client that did not say HELLO in time."""
+        with self._lock:
+            return self._frame(Fault(FaultCode.HANDSHAKE, text))
+
     def busy_reply(self) -> bytes:
         """Bytes to send a second client before closing it."""
         with self._lock:
@@ -121,13 +126,23 @@ class SimCore:
             return out, False
 
     def end_of_stream(self) -> list[bytes]:
-        """The client closed its side; a partial frame left over is a truncated frame."""
+        """The client closed its side (or stalled inside a frame): a partial frame left over is a
+        truncated frame, answered FAULT BAD_FRAME."""
         with self._lock:
             try:
                 self._decoder.close()
             except ProtocolError as exc:
-                self.stats.faults.append((exc.code, exc.message))
+                return [self._fault(FaultCode[exc.code], exc.message)]
             return []
+
+    @property
+    def handshaken(self) -> bool:
+        return self._handshaken
+
+    @property
+    def partial_frame(self) -> bool:
+        """Bytes of an unfinished frame are waiting."""
+        return bool(self._decoder._buf)
 
     def _handle(self, msg: Message, seq: int, now: float) -> tuple[list[bytes], bool]:
         if isinstance(msg, Hello):

@@ -7,6 +7,7 @@ TCP server on a free loopback port), so a fresh machine runs the whole system.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import threading
 import time
 import uuid
@@ -79,6 +80,7 @@ RECONNECT_MIN_S = 0.25  #: first reconnect delay; doubles up to RECONNECT_MAX_S 
 RECONNECT_MAX_S = 2.0
 STALE_FEEDBACK_S = 0.5  #: feedback older than this is not reported as the controller's state
 RETRY_AFTER_S = 2
+HEARTBEAT_S = 1.0  #: an idle link sends a HEARTBEAT this often
 
 
 def unavailable(detail: str) -> Problem:
@@ -137,10 +139,16 @@ class ControllerLink:
 
     def _reconnect_loop(self) -> None:
         delay = RECONNECT_MIN_S
+        last_beat = 0.0
         while not self._stop.wait(delay if not self._connected() else RECONNECT_MIN_S):
             if self._connected():
                 self._note_feedback()
                 delay = RECONNECT_MIN_S
+                now = time.monotonic()
+                if now - last_beat >= HEARTBEAT_S and (self.current is None or self.current.done):
+                    last_beat = now  # an idle link says it is alive (the controller drops silent clients)
+                    with contextlib.suppress(Exception):
+                        self.controller.heartbeat()
                 continue
             with self._lock:
                 if self._stop.is_set() or (self.current is not None and not self.current.done):
