@@ -13,7 +13,7 @@ from .controller_link import ControllerLink
 from .jobs import PlanPool, PlanStore
 from .limits import BodyLimit
 from .routers import controller, executions, health, kinematics, plans, robots, scenes
-from .security import FailureTracker
+from .security import FailureTracker, RateLimiter
 from .settings import Settings, get_settings
 
 log = logging.getLogger("trunkplan.service")
@@ -49,6 +49,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.catalog = Catalog(settings.scenes_dir)
     app.state.auth_failures = FailureTracker()
+    app.state.plan_limiter = RateLimiter(settings.plan_rate_per_s, settings.plan_burst)
     errors.install(app)
     for module in (health, kinematics, robots, scenes, plans, executions, controller):
         app.include_router(module.router)

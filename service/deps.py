@@ -42,6 +42,11 @@ def get_auth_failures(request: Request):
     return request.app.state.auth_failures
 
 
+def get_plan_limiter(request: Request):
+    """The per-client rate limit of ``POST /v1/plans`` (:class:`~trunkplan.service.security.RateLimiter`)."""
+    return request.app.state.plan_limiter
+
+
 def get_link(request: Request) -> ControllerLink:
     return request.app.state.link
 

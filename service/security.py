@@ -23,7 +23,7 @@ from typing import Annotated
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from .deps import get_app_settings, get_auth_failures
+from .deps import get_app_settings, get_auth_failures, get_plan_limiter
 from .errors import Problem
 from .settings import Settings
 
@@ -118,3 +118,40 @@ def require_plan_token(
     if not settings.planning_guarded:
         return
     _check(request, settings, credentials, plan_ok=True, what="plan")
+
+
+class RateLimiter:
+    """Token bucket per client: ``rate`` requests a second sustained, ``burst`` at once.
+
+    Used for ``POST /v1/plans`` (README "Threat model"): beyond it, 429 with Retry-After.
+    """
+
+    def __init__(self, rate: float, burst: int) -> None:
+        self.rate, self.burst = float(rate), float(burst)
+        self._lock = threading.Lock()
+        self._buckets: dict[str, tuple[float, float]] = {}  # client -> (tokens, last time)
+
+    def take(self, client: str, now: float) -> float:
+        """0 when admitted, else the seconds until a request would be."""
+        with self._lock:
+            tokens, last = self._buckets.get(client, (self.burst, now))
+            tokens = min(self.burst, tokens + (now - last) * self.rate)
+            if tokens >= 1.0:
+                self._buckets[client] = (tokens - 1.0, now)
+                return 0.0
+            self._buckets[client] = (tokens, now)
+            if len(self._buckets) > 10000:
+                full = [k for k, (t, ts) in self._buckets.items() if t + (now - ts) * self.rate >= self.burst]
+                for k in full:
+                    self._buckets.pop(k, None)
+            return (1.0 - tokens) / self.rate
+
+
+def limit_plans(request: Request) -> None:
+    """Dependency of ``POST /v1/plans``: the per-client rate limit, checked before anything else."""
+    limiter: RateLimiter = get_plan_limiter(request)
+    wait = limiter.take(client_of(request), time.monotonic())
+    if wait > 0:
+        raise Problem(429, "TOO_MANY_REQUESTS", f"more than {limiter.burst:g} plans at once or {limiter.rate:g} a "
+                      f"second from {client_of(request)}; retry in {wait:.1f} s",
+                      headers={"Retry-After": str(max(1, int(wait + 0.999)))})

@@ -19,7 +19,7 @@ from ..deps import CatalogDep, LinkDep, PlanEntryDep, PlanStoreDep, PoolDep, Set
 from ..errors import Problem
 from ..jobs import run_plan
 from ..schemas import PlanRequest, PlanResponse
-from ..security import require_plan_token
+from ..security import limit_plans, require_plan_token
 
 router = APIRouter(prefix="/v1/plans", tags=["plans"])
 FAILURE = {422: {"description": "invalid request, or the planner failed: problem+json whose `code` is the "
@@ -97,7 +97,8 @@ def _query_document(query) -> dict:
     return doc
 
 
-@router.post("", response_model=PlanResponse, responses=FAILURE, dependencies=[Depends(require_plan_token)])
+@router.post("", response_model=PlanResponse, responses=FAILURE,
+             dependencies=[Depends(limit_plans), Depends(require_plan_token)])
 async def create_plan(
     req: PlanRequest,
     settings: SettingsDep,
