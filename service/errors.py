@@ -100,7 +100,18 @@ def input_problem(exc: InputError, field_prefix: str = "", code: str = "INVALID_
     from trunkplan.formats.errors import join_field
 
     field = join_field(field_prefix, exc.field) or None
-    return Problem(422, code, str(exc), field=field, extra={"source": exc.source, "problem": exc.problem})
+    source, problem = scrub_paths(exc.source), scrub_paths(exc.problem)[:MAX_DETAIL]
+    where = f"{source}: {exc.field}: " if exc.field else f"{source}: "
+    return Problem(422, code, where + problem, field=field, extra={"source": source, "problem": problem})
+
+
+MAX_DETAIL = 500  #: characters of a problem's text, at most
+_ABS_PATH = re.compile(r"(?<![\w.:/])/(?:[^/\s'\"]+/)+(?=[^/\s'\"]*)")
+
+
+def scrub_paths(text: str) -> str:
+    """Server paths never reach a client: ``/srv/x/scenes/ball.yaml`` -> ``ball.yaml``."""
+    return _ABS_PATH.sub("", text)
 
 
 def _input(request: Request, exc: InputError) -> JSONResponse:

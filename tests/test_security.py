@@ -1,0 +1,450 @@
+"""Issue 11 ("safe to expose"): every numbered attack reproduced, and the fixed behaviour asserted.
+
+In-process (TestClient) where no process boundary is involved; a real ``trunkplan serve``
+subprocess, a real ``trunkplan controller-sim`` and raw sockets where one is (worker death,
+orphans, reconnect, the simulator's client slot, token refusal at start).
+"""
+
+import json
+import os
+import shutil
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+import zlib
+from pathlib import Path
+
+import pytest
+import yaml
+from fastapi.testclient import TestClient
+from trunkplan.formats import InputError, load_robot
+from trunkplan.hardware import protocol as P
+from trunkplan.hardware.controller import controller_from_url
+from trunkplan.hardware.sim import SimulatorThread
+from trunkplan.planner.scene import scene_from_mapping
+from trunkplan.service.app import create_app
+from trunkplan.service.settings import Settings
+
+ROOT = Path(__file__).resolve().parents[1]
+TOKEN = "operator-token-0123456789"
+PLAN_TOKEN = "plan-only-token-0123456789"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+BALL = {"format": "trunkplan-scene/1", "name": "ball", "robot": "octarm-vi",
+        "obstacles": [{"name": "ball", "shape": "sphere", "radius": 0.05, "position": [0.3, 0.0, 0.6]}]}
+START = {"sections": [{"s": 0.375, "kappa": 0.0, "phi": 0.0}, {"s": 0.35, "kappa": 0.0, "phi": 0.0},
+                      {"s": 0.33, "kappa": 0.0, "phi": 0.0}]}
+GOAL = {"mode": "goal", "start": START, "goal": {"tip": [0.15, 0.0, 1.0], "tolerance": 0.002}, "seed": 1,
+        "time_limit": 5.0}
+SECTION = {"length": [0.1, 0.3], "max_curvature": 2.0, "radius": 0.02}
+
+
+def _robot(**section):
+    return {"format": "trunkplan-robot/1", "name": "r", "sections": [{**SECTION, **section}]}
+
+
+def _scene(robot, **kw):
+    return {"format": "trunkplan-scene/1", "name": "inline", "robot": robot, **kw}
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory):
+    d = tmp_path_factory.mktemp("scenes")
+    shutil.copytree(ROOT / "scenes" / "robots", d / "robots")
+    (d / "ball.yaml").write_text(yaml.safe_dump(BALL))
+    return d
+
+
+@pytest.fixture(scope="module")
+def client(scenes):
+    s = Settings(scenes_dir=scenes, pool_size=1, api_token=TOKEN, plan_token=PLAN_TOKEN, plan_burst=1000)
+    with TestClient(create_app(s)) as c:
+        yield c
+
+
+def _problem(r, status, code=None, field=None):
+    assert r.status_code == status, r.text
+    assert r.headers["content-type"].startswith("application/problem+json")
+    body = r.json()
+    if code is not None:
+        assert body["code"] == code, body
+    if field is not None:
+        assert body["field"] == field, body
+    assert len(r.text) < 2000, "details are short"
+    return body
+
+
+# ---------------------------------------------------------------- 1: no file read via the robot
+def test_1_robot_path_is_never_read(client, tmp_path):
+    secret = tmp_path / "secret.yaml"
+    secret.write_text("format: trunkplan-robot/1\nname: SECRET-value-42\nsections: []\n")
+    bodies = []
+    for robot in (str(secret), str(tmp_path / "missing.yaml"), str(tmp_path / "secret"), "../robots/octarm-vi",
+                  "/proc/self/environ"):
+        r = client.post("/v1/plans", json={"scene": _scene(robot), "mode": "posture",
+                                           "goal": {"tip": [0.1, 0.0, 0.9]}}, headers=AUTH)
+        body = _problem(r, 422, "INVALID_SCENE", "scene.robot")
+        assert "SECRET" not in r.text and TOKEN not in r.text
+        assert str(tmp_path) not in r.text, "no server path in a detail"
+        bodies.append(body["problem"])
+    # the answer does not depend on whether the file exists (nothing to learn from it)
+    assert bodies[0] == bodies[1] == bodies[2]
+    # the library (CLI) refuses a path for a robot too, with or without a robots folder
+    for robots_dir in (None, ROOT / "scenes" / "robots"):
+        with pytest.raises(InputError) as err:
+            scene_from_mapping(_scene(str(tmp_path / "secret")), tmp_path, "s.yaml", robots_dir=robots_dir)
+        assert err.value.field == "robot" and "SECRET" not in str(err.value)
+
+
+def test_1_named_scene_detail_names_no_server_path(client, scenes):
+    (scenes / "broken.yaml").write_text(yaml.safe_dump({**BALL, "name": "broken", "obstacles": [
+        {"name": "m", "shape": "mesh", "file": "meshes/nothing.stl"}]}))
+    try:
+        r = client.post("/v1/plans", json={"scene": "broken", "mode": "posture", "goal": {"tip": [0.1, 0, 0.9]}},
+                        headers=AUTH)
+        _problem(r, 422, "INVALID_SCENE")
+        assert str(scenes) not in r.text and "/" + scenes.name not in r.text
+    finally:
+        (scenes / "broken.yaml").unlink()
+
+
+# ---------------------------------------------------------------- 2: every write needs the token
+def test_2_scene_writes_need_the_operator_token(client):
+    doc = {**BALL, "obstacles": []}
+    _problem(client.put("/v1/scenes/ball", json=doc), 401, "UNAUTHORIZED", "Authorization")
+    r = client.put("/v1/scenes/ball", json=doc, headers={"Authorization": f"Bearer {PLAN_TOKEN}"})
+    assert "plan token cannot write" in _problem(r, 403, "FORBIDDEN")["detail"]
+    assert client.get("/v1/scenes/ball").json()["obstacles"], "unchanged"
+
+
+def test_2_execution_refuses_a_plan_whose_scene_changed(client):
+    plan = client.post("/v1/plans", json={"scene": "ball", **GOAL}, headers=AUTH)
+    assert plan.status_code == 200, plan.text
+    plan = plan.json()
+    assert plan["scene"]["name"] == "ball"
+    moved = {**BALL, "obstacles": [{**BALL["obstacles"][0], "position": [0.2, 0.0, 0.9]}]}
+    assert client.put("/v1/scenes/ball", json=moved, headers=AUTH).status_code == 200
+    try:
+        body = _problem(client.post("/v1/executions", json={"plan_id": plan["id"]}, headers=AUTH), 409,
+                        "SCENE_CHANGED", "plan_id")
+        assert body["plan_scene_hash"] == plan["scene"]["hash"] != body["scene_hash"]
+        _problem(client.post("/v1/executions", json={"plan": plan}, headers=AUTH), 409, "SCENE_CHANGED", "plan")
+    finally:
+        assert client.put("/v1/scenes/ball", json=BALL, headers=AUTH).status_code == 200
+    # the scene is back as it was: the same plan executes
+    r = client.post("/v1/executions", json={"plan_id": plan["id"]}, headers=AUTH)
+    assert r.status_code == 202, r.text
+    client.post(f"/v1/executions/{r.json()['id']}/cancel", headers=AUTH)
+
+
+def test_2_plan_token_plans_but_planning_is_guarded_when_set(client):
+    r = client.post("/v1/plans", json={"scene": "ball", "mode": "posture", "goal": {"tip": [9.0, 0, 0]}})
+    _problem(r, 401, "UNAUTHORIZED")
+    r = client.post("/v1/plans", json={"scene": "ball", "mode": "posture", "goal": {"tip": [0.0, 0.0, 1.05]},
+                                       "time_limit": 2.0}, headers={"Authorization": f"Bearer {PLAN_TOKEN}"})
+    assert r.status_code in (200, 422) and r.json().get("code") != "FORBIDDEN", r.text
+    assert client.get("/v1/scenes/ball").status_code == 200, "reads stay open"
+
+
+# ---------------------------------------------------------------- 3: bounds before any work
+@pytest.mark.parametrize(("robot", "field"), [
+    (_robot(length=[1e-300, 1e300]), "scene.robot.sections[0].length[1]"),
+    (_robot(length=[0.3, 1000.0]), "scene.robot.sections[0].length[1]"),
+    (_robot(dead_length=1e300), "scene.robot.sections[0].dead_length"),
+    (_robot(max_curvature=5000.0), "scene.robot.sections[0].max_curvature"),
+    ({**_robot(), "name": "n" * 3000}, "scene.robot.name"),
+    ({**_robot(), "sections": [SECTION] * 65}, "scene.robot.sections"),
+    ("n" * 3000, "scene.robot"),
+])
+def test_3_robot_numbers_are_bounded(client, robot, field):
+    t0 = time.monotonic()
+    r = client.post("/v1/plans", json={"scene": _scene(robot), "mode": "posture", "goal": {"tip": [0.1, 0, 0.2]},
+                                       "time_limit": 2.0}, headers=AUTH)
+    _problem(r, 422, "INVALID_SCENE", field)
+    assert time.monotonic() - t0 < 2.0
+
+
+def test_3_scene_counts_are_bounded(client):
+    meshes = [{"name": f"m{i}", "shape": "mesh", "file": "meshes/x.stl"} for i in range(33)]
+    r = client.post("/v1/plans", json={"scene": _scene("octarm-vi", obstacles=meshes), "mode": "posture",
+                                       "goal": {"tip": [0.1, 0, 0.9]}}, headers=AUTH)
+    assert "33 mesh obstacles" in _problem(r, 422, "INVALID_SCENE", "scene.obstacles")["detail"]
+    far = [{"name": "b", "shape": "sphere", "radius": 0.1, "position": [1e9, 0, 0]}]
+    r = client.post("/v1/plans", json={"scene": _scene("octarm-vi", obstacles=far), "mode": "posture",
+                                       "goal": {"tip": [0.1, 0, 0.9]}}, headers=AUTH)
+    _problem(r, 422, "INVALID_SCENE", "scene.obstacles[0].position[0]")
+
+
+# ---------------------------------------------------------------- 10: booleans, short details
+def test_10_booleans_and_huge_numbers_are_refused_naming_the_field(client):
+    r = client.post("/v1/plans", json={"scene": "ball", "mode": "posture", "goal": {"tip": [True, False, True]}},
+                    headers=AUTH)
+    _problem(r, 422, None, "goal.tip[0]")
+    r = client.post("/v1/plans", json={"scene": "ball", "mode": "posture", "goal": {"tip": [1e308, 0, 0]}},
+                    headers=AUTH)
+    body = _problem(r, 422, None, "goal.tip[0]")
+    assert "inf" not in body["detail"] and len(body["detail"]) < 200
+    r = client.post("/v1/plans", json={"scene": "ball", "time_limit": True, **{k: GOAL[k] for k in ("mode", "goal")}},
+                    headers=AUTH)
+    body = _problem(r, 422, "INVALID_REQUEST", "time_limit")
+    assert "errors.pydantic.dev" not in r.text
+
+
+# ---------------------------------------------------------------- 7 and 8: flooding, admission first
+def test_7_plans_are_rate_limited_per_client(scenes):
+    with TestClient(create_app(Settings(scenes_dir=scenes, pool_size=1, plan_burst=5, plan_rate_per_s=0.5))) as c:
+        bad = {"scene": "nowhere", "mode": "posture", "goal": {"tip": [0.1, 0, 0.9]}}
+        codes = [c.post("/v1/plans", json=bad) for _ in range(8)]
+        assert [r.status_code for r in codes[:5]] == [404] * 5
+        limited = _problem(codes[5], 429, "TOO_MANY_REQUESTS")
+        assert int(codes[5].headers["retry-after"]) >= 1 and "retry in" in limited["detail"]
+        assert all(r.status_code == 429 for r in codes[5:])
+        assert c.get("/v1/scenes/ball").status_code == 200, "reads are not rate limited"
+
+
+def test_8_a_full_pool_answers_before_parsing(scenes):
+    import threading
+
+    slow = {"scene": "ball", "mode": "goal", "start": START, "goal": {"tip": [0.5, 0.5, 0.2], "tolerance": 1e-4},
+            "time_limit": 4.0, "seed": 3}
+    with TestClient(create_app(Settings(scenes_dir=scenes, pool_size=1, queue_size=0))) as c:
+        worker = threading.Thread(target=lambda: c.post("/v1/plans", json=slow))
+        worker.start()
+        try:
+            deadline = time.monotonic() + 10
+            while c.app.state.pool.pending < 1 and time.monotonic() < deadline:
+                time.sleep(0.02)
+            # this scene is invalid (no such mesh): a 503, not a 422, proves it was never parsed
+            heavy = _scene("octarm-vi", obstacles=[{"name": "m", "shape": "mesh", "file": "meshes/none.stl"}])
+            r = c.post("/v1/plans", json={"scene": heavy, "mode": "posture", "goal": {"tip": [0.1, 0, 0.9]}})
+            _problem(r, 503, "SERVER_BUSY")
+            assert r.headers["retry-after"]
+        finally:
+            worker.join(30)
+
+
+# ---------------------------------------------------------------- 6: the simulator's client slot
+def _frame(mtype: int, payload: bytes, seq: int = 1) -> bytes:
+    body = struct.pack(">BBIq", P.VERSION, mtype, seq, 0) + payload
+    body += struct.pack(">I", zlib.crc32(body))
+    return b"TP" + struct.pack(">I", len(body)) + body
+
+
+def _read_faults(sock: socket.socket, timeout: float) -> tuple[list[int], float]:
+    """Read until the peer closes; the FAULT codes seen and the seconds it took."""
+    t0 = time.monotonic()
+    sock.settimeout(timeout)
+    data = b""
+    try:
+        while chunk := sock.recv(65536):
+            data += chunk
+    except TimeoutError:
+        pytest.fail(f"the simulator kept the connection open for {timeout} s")
+    except ConnectionResetError:
+        pass
+    frames = P.FrameDecoder().feed(data) if data else []
+    return [f.msg.code for f in frames if isinstance(f.msg, P.Fault)], time.monotonic() - t0
+
+
+def test_6_silent_and_half_clients_are_dropped_and_the_adapter_connects():
+    robot = load_robot("octarm-vi")
+    with SimulatorThread(robot) as sim:
+        host, port = sim.server.host, sim.server.port
+        with socket.create_connection((host, port)) as s:  # sends nothing
+            codes, took = _read_faults(s, 5.0)
+        assert codes == [P.FaultCode.HANDSHAKE] and took < 1.8
+        with socket.create_connection((host, port)) as s:  # half a header
+            s.sendall(b"TP\x00")
+            codes, took = _read_faults(s, 5.0)
+        assert P.FaultCode.BAD_FRAME in codes and took < 1.8
+        ctl = controller_from_url(sim.url, robot).open()  # the slot is free again
+        try:
+            assert ctl.wait_feedback(0.0, 2.0) is not None
+        finally:
+            ctl.close()
+
+
+def test_6_truncated_frame_is_bad_frame_and_fault_text_is_limited():
+    robot = load_robot("octarm-vi")
+    from trunkplan.formats import robot_hash
+    from trunkplan.hardware.model import OctArmModel
+
+    m = OctArmModel(robot)
+    hello = P.encode(P.Hello(robot.name, m.n, m.m, 100.0, 0.0, robot_hash(robot)), 1, 0)
+    with SimulatorThread(robot) as sim:
+        with socket.create_connection((sim.server.host, sim.server.port)) as s:
+            s.sendall(hello + hello[:9])
+            s.shutdown(socket.SHUT_WR)
+            codes, _ = _read_faults(s, 5.0)
+        assert P.FaultCode.BAD_FRAME in codes
+        with socket.create_connection((sim.server.host, sim.server.port)) as s:
+            text = b"x" * 1200
+            s.sendall(hello + _frame(int(P.MsgType.FAULT), struct.pack(">HH", 6, len(text)) + text, seq=2))
+            codes, _ = _read_faults(s, 5.0)
+        assert P.FaultCode.BAD_PAYLOAD in codes
+
+
+# ---------------------------------------------------------------- 9: token hygiene
+@pytest.mark.parametrize("token", ["", "   ", "x", "fifteen-chars!!"])
+def test_9_serve_refuses_weak_tokens(token):
+    env = {**os.environ, "TRUNKPLAN_API_TOKEN": token}
+    proc = subprocess.run([sys.executable, "-m", "trunkplan.cli", "serve", "--host", "0.0.0.0", "--port", "1"],
+                          capture_output=True, text=True, timeout=60, env=env)
+    assert proc.returncode == 2
+    assert "TRUNKPLAN_API_TOKEN" in proc.stderr and "16 characters" in proc.stderr
+    assert "Traceback" not in proc.stderr and "pydantic.dev" not in proc.stderr
+    if token.strip():
+        assert token not in proc.stderr
+
+
+def test_9_repeated_wrong_tokens_back_off(scenes):
+    with TestClient(create_app(Settings(scenes_dir=scenes, pool_size=1, api_token=TOKEN))) as c:
+        wrong = {"Authorization": "Bearer " + "w" * 20}
+        codes = [c.put("/v1/scenes/ball", json=BALL, headers=wrong).status_code for _ in range(5)]
+        assert codes == [403] * 5
+        r = c.put("/v1/scenes/ball", json=BALL, headers=AUTH)  # even the right token waits now
+        _problem(r, 429, "TOO_MANY_FAILURES")
+        assert int(r.headers["retry-after"]) >= 20
+
+
+# ---------------------------------------------------------------- 4 and 5: a real service
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _get(url: str, timeout: float = 5.0):
+    try:
+        with urllib.request.urlopen(url, timeout=timeout) as r:
+            return r.status, json.loads(r.read()), dict(r.headers)
+    except urllib.error.HTTPError as e:
+        return e.code, json.loads(e.read()), dict(e.headers)
+
+
+def _post(url: str, body: dict, timeout: float = 60.0):
+    req = urllib.request.Request(url, json.dumps(body).encode(), {"Content-Type": "application/json", **AUTH})
+    try:
+        with urllib.request.urlopen(req, timeout=timeout) as r:
+            return r.status, json.loads(r.read()), dict(r.headers)
+    except urllib.error.HTTPError as e:
+        return e.code, json.loads(e.read()), dict(e.headers)
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        out += [int(c) for c in (task / "children").read_text().split()]
+    return out
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _until(check, timeout: float, step: float = 0.1):
+    deadline = time.monotonic() + timeout
+    while True:
+        value = check()
+        if value or time.monotonic() > deadline:
+            return value
+        time.sleep(step)
+
+
+def _controller_sim(port: int) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "controller-sim", "--port", str(port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc.stdout.readline()  # it prints its URL once listening
+    return proc
+
+
+@pytest.fixture(scope="module")
+def service(scenes):
+    ctl_port, port = _free_port(), _free_port()
+    sim = _controller_sim(ctl_port)
+    env = {**os.environ, "TRUNKPLAN_API_TOKEN": TOKEN}
+    proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "serve", "--port", str(port), "--workers", "1",
+                             "--scenes-dir", str(scenes), "--controller", f"tcp://127.0.0.1:{ctl_port}"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        assert _until(lambda: _up(base), 60, 0.2), "server did not start"
+        yield {"base": base, "proc": proc, "sim": sim, "ctl_port": ctl_port}
+    finally:
+        for p in (proc, sim):
+            if p.poll() is None:
+                p.kill()
+            p.wait(10)
+
+
+def _up(base: str) -> bool:
+    try:
+        return _get(base + "/v1/health", 1)[0] == 200
+    except OSError:
+        return False
+
+
+def _worker_pids(pid: int) -> list[int]:
+    return [c for c in _children(pid) if "resource_tracker" not in _cmdline(c) and "multiprocessing" in _cmdline(c)]
+
+
+def test_4_a_killed_worker_is_replaced_and_health_says_degraded_meanwhile(service):
+    base, proc = service["base"], service["proc"]
+    workers = _until(lambda: _worker_pids(proc.pid), 30)
+    assert len(workers) == 1
+    assert _post(base + "/v1/plans", {"scene": "ball", **GOAL})[0] == 200
+    os.kill(workers[0], signal.SIGKILL)
+    assert _until(lambda: _get(base + "/v1/health")[1]["status"] == "degraded", 3, 0.05)
+    # the next plan succeeds (on the replacement, once it is warm), and health heals
+    status, body, _ = _post(base + "/v1/plans", {"scene": "ball", **GOAL})
+    assert status == 200, body
+    assert _until(lambda: _get(base + "/v1/health")[1]["status"] == "ok", 30)
+    assert _worker_pids(proc.pid) and workers[0] not in _worker_pids(proc.pid)
+
+
+def test_5_controller_restart_is_seen_without_anyone_posting(service):
+    base = service["base"]
+    assert _until(lambda: _get(base + "/v1/controller")[1]["connected"], 10)
+    ctl = _get(base + "/v1/controller")[1]
+    assert ctl["state"] is not None and ctl["sections"] is not None
+    sim = service["sim"]
+    sim.kill()
+    sim.wait(10)
+    down = _until(lambda: (lambda c: c if not c["connected"] else None)(_get(base + "/v1/controller")[1]), 5, 0.05)
+    assert down, "the lost link is reported"
+    assert down["state"] is None and down["sections"] is None, "no stale state"
+    assert down["fault"] and down["fault"].count("cannot connect") <= 1
+    # controller unavailable is one answer across routes: 503 with Retry-After
+    status, body, headers = _post(base + "/v1/plans", {"scene": "ball", "start": "current", "mode": "goal",
+                                                       "goal": {"tip": [0.15, 0.0, 1.0]}})
+    assert (status, body["code"]) == (503, "CONTROLLER_UNAVAILABLE") and headers.get("Retry-After")
+    service["sim"] = _controller_sim(service["ctl_port"])
+    t0 = time.monotonic()
+    assert _until(lambda: _get(base + "/v1/controller")[1]["connected"], 8, 0.1), "reconnected in the background"
+    assert time.monotonic() - t0 < 8
+    up = _until(lambda: (lambda c: c if c["state"] else None)(_get(base + "/v1/controller")[1]), 3)
+    assert up and up["feedback_age_s"] < 1.0
+
+
+def test_4_workers_exit_when_the_service_is_killed(service):
+    proc = service["proc"]
+    family = _children(proc.pid)
+    assert _worker_pids(proc.pid)
+    proc.kill()
+    proc.wait(10)
+    _until(lambda: not [p for p in family if _alive(p)], 6)
+    assert [p for p in family if _alive(p)] == [], [_cmdline(p) for p in family if _alive(p)]
