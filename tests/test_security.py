@@ -321,18 +321,18 @@ def _free_port() -> int:
 def _get(url: str, timeout: float = 5.0):
     try:
         with urllib.request.urlopen(url, timeout=timeout) as r:
-            return r.status, json.loads(r.read()), dict(r.headers)
+            return r.status, json.loads(r.read()), {k.lower(): v for k, v in r.headers.items()}
     except urllib.error.HTTPError as e:
-        return e.code, json.loads(e.read()), dict(e.headers)
+        return e.code, json.loads(e.read()), {k.lower(): v for k, v in e.headers.items()}
 
 
 def _post(url: str, body: dict, timeout: float = 60.0):
     req = urllib.request.Request(url, json.dumps(body).encode(), {"Content-Type": "application/json", **AUTH})
     try:
         with urllib.request.urlopen(req, timeout=timeout) as r:
-            return r.status, json.loads(r.read()), dict(r.headers)
+            return r.status, json.loads(r.read()), {k.lower(): v for k, v in r.headers.items()}
     except urllib.error.HTTPError as e:
-        return e.code, json.loads(e.read()), dict(e.headers)
+        return e.code, json.loads(e.read()), {k.lower(): v for k, v in e.headers.items()}
 
 
 def _children(pid: int) -> list[int]:
@@ -431,7 +431,7 @@ def test_5_controller_restart_is_seen_without_anyone_posting(service):
     # controller unavailable is one answer across routes: 503 with Retry-After
     status, body, headers = _post(base + "/v1/plans", {"scene": "ball", "start": "current", "mode": "goal",
                                                        "goal": {"tip": [0.15, 0.0, 1.0]}})
-    assert (status, body["code"]) == (503, "CONTROLLER_UNAVAILABLE") and headers.get("Retry-After")
+    assert (status, body["code"]) == (503, "CONTROLLER_UNAVAILABLE") and headers.get("retry-after")
     service["sim"] = _controller_sim(service["ctl_port"])
     t0 = time.monotonic()
     assert _until(lambda: _get(base + "/v1/controller")[1]["connected"], 8, 0.1), "reconnected in the background"
