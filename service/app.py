@@ -48,7 +48,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.catalog = Catalog(settings.scenes_dir)
-    app.state.auth_failures = FailureTracker()
+    app.state.auth_failures = FailureTracker(settings.auth_failures)
     app.state.plan_limiter = RateLimiter(settings.plan_rate_per_s, settings.plan_burst)
     errors.install(app)
     for module in (health, kinematics, robots, scenes, plans, executions, controller):
@@ -80,6 +80,10 @@ def _openapi(app: FastAPI) -> dict:
                 codes |= {"400": "unreadable request body", "413": "request body too large"}
             if "{" in path or op.get("operationId", "").startswith("create_plan"):
                 codes["404"] = "not found"
+            guarded = "401" in responses or op.get("operationId", "").startswith("create_plan")
+            if guarded:
+                codes |= {"401": "bearer token missing", "403": "bearer token not valid here",
+                          "429": "too many requests or failed tokens from this client; see Retry-After"}
             for code, text in codes.items():
                 responses.setdefault(code, {"description": text})
             for code, resp in responses.items():

@@ -31,7 +31,7 @@ log = logging.getLogger("trunkplan.service")
 bearer = HTTPBearer(auto_error=False, description="the operator token (TRUNKPLAN_API_TOKEN) for writes; the plan "
                     "token (TRUNKPLAN_PLAN_TOKEN) or the operator token for planning when planning is guarded")
 
-MAX_FAILURES = 5  #: wrong or missing tokens from one client within WINDOW_S before back-off
+MAX_FAILURES = 5  #: wrong or missing tokens from one client within WINDOW_S before back-off (default)
 WINDOW_S = 60.0
 BACKOFF_S = 30.0  #: the first back-off; it doubles with each further failure, up to MAX_BACKOFF_S
 MAX_BACKOFF_S = 600.0
@@ -40,7 +40,8 @@ MAX_BACKOFF_S = 600.0
 class FailureTracker:
     """Per-client count of authentication failures, and the back-off they earn."""
 
-    def __init__(self) -> None:
+    def __init__(self, max_failures: int = MAX_FAILURES) -> None:
+        self.max_failures = max_failures
         self._lock = threading.Lock()
         self._fails: dict[str, list[float]] = {}
         self._blocked: dict[str, float] = {}
@@ -54,8 +55,8 @@ class FailureTracker:
         with self._lock:
             recent = [t for t in self._fails.get(client, []) if now - t < WINDOW_S] + [now]
             self._fails[client] = recent
-            if len(recent) >= MAX_FAILURES:
-                backoff = min(MAX_BACKOFF_S, BACKOFF_S * 2 ** (len(recent) - MAX_FAILURES))
+            if len(recent) >= self.max_failures:
+                backoff = min(MAX_BACKOFF_S, BACKOFF_S * 2 ** min(10, len(recent) - self.max_failures))
                 self._blocked[client] = now + backoff
             if len(self._fails) > 10000:  # bounded: forget the quietest clients
                 for k in list(self._fails)[:5000]:

@@ -38,6 +38,7 @@ class Settings(BaseSettings):
     retry_after_s: int = Field(2, ge=1)
     plan_rate_per_s: float = Field(5.0, gt=0, description="POST /v1/plans per client and second (sustained)")
     plan_burst: int = Field(30, ge=1, description="POST /v1/plans per client in a burst")
+    auth_failures: int = Field(5, ge=1, description="wrong or missing tokens from one client in 60 s before back-off")
     worker_memory_mb: int = Field(4096, ge=256, description="address-space limit of a planning worker (RLIMIT_AS)")
     plan_grace_s: float = Field(10.0, gt=0, description="a plan running this long past its time limit is killed")
 

@@ -21,7 +21,9 @@ ROOT = Path(__file__).resolve().parents[1]
 _tmp = Path(tempfile.mkdtemp(prefix="trunkplan-st-"))
 shutil.copytree(ROOT / "scenes", _tmp / "scenes")
 TOKEN = "schemathesis-token"
-app = create_app(Settings(scenes_dir=_tmp / "scenes", pool_size=1, max_time_limit=2.0, api_token=TOKEN))
+# schemathesis sends token-less requests on purpose: no back-off or rate limit in its way
+app = create_app(Settings(scenes_dir=_tmp / "scenes", pool_size=1, max_time_limit=2.0, api_token=TOKEN,
+                          auth_failures=10**6, plan_burst=10**6))
 _client = TestClient(app)
 _client.__enter__()  # run the lifespan (pool, controller) for the whole module
 
