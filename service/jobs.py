@@ -222,6 +222,9 @@ class PlanPool:
             if not w.conn.poll(300) or w.conn.recv()[0] != "ready":
                 raise EOFError
         except (EOFError, OSError):
+            if self._stop.is_set():  # shut down while warming up
+                self._forget(w)
+                return
             log.error("planning worker %s died while warming up", w.pid)
             self._forget(w)
             time.sleep(1.0)

@@ -110,14 +110,16 @@ def require_token(
     _check(request, settings, credentials, plan_ok=False, what="change stored state or command hardware")
 
 
-def require_plan_token(
-    request: Request,
-    settings: Annotated[Settings, Depends(get_app_settings)],
-    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
-) -> None:
-    """Planning: open on loopback without a plan token; otherwise the plan or the operator token."""
+def require_plan_token(request: Request, settings: Annotated[Settings, Depends(get_app_settings)]) -> None:
+    """Planning: open on loopback without a plan token; otherwise the plan or the operator token.
+
+    The header is read here rather than declared as a security scheme: whether planning needs a
+    token depends on how the service runs, and the OpenAPI document must not claim it always does.
+    """
     if not settings.planning_guarded:
         return
+    scheme, _, token = request.headers.get("authorization", "").partition(" ")
+    credentials = HTTPAuthorizationCredentials(scheme=scheme, credentials=token.strip()) if token.strip() else None
     _check(request, settings, credentials, plan_ok=True, what="plan")
 
 
