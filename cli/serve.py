@@ -28,9 +28,7 @@ def is_loopback(host: str) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
-    import uvicorn
-    from trunkplan.service.app import create_app
-    from trunkplan.service.settings import Settings
+    from trunkplan.service.settings import Settings  # light: bad settings are refused before the heavy imports
 
     overrides = {k: v for k, v in {"host": args.host, "port": args.port, "controller": args.controller,
                                    "scenes_dir": args.scenes_dir, "pool_size": args.workers}.items() if v is not None}
@@ -57,6 +55,9 @@ def run(args: argparse.Namespace) -> int:
     if not settings.scenes_dir.is_dir():
         print(f"trunkplan serve: scenes folder {settings.scenes_dir} does not exist (--scenes-dir)", file=sys.stderr)
         return 2
+    import uvicorn
+    from trunkplan.service.app import create_app
+
     app = create_app(settings)
     print(f"trunkplan: serving on http://{settings.host}:{settings.port} (docs at /docs); scenes from "
           f"{settings.scenes_dir}", file=sys.stderr)

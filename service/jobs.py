@@ -219,7 +219,11 @@ class PlanPool:
         with self._lock:
             self._all.append(w)
         try:
-            if not w.conn.poll(300) or w.conn.recv()[0] != "ready":
+            deadline = time.monotonic() + 300
+            while not w.conn.poll(0.2):
+                if self._stop.is_set() or not w.alive() or time.monotonic() > deadline:
+                    raise EOFError
+            if w.conn.recv()[0] != "ready":
                 raise EOFError
         except (EOFError, OSError):
             if self._stop.is_set():  # shut down while warming up
@@ -229,7 +233,10 @@ class PlanPool:
             self._forget(w)
             time.sleep(1.0)
             return
-        if self._loop is not None and not self._stop.is_set():
+        w.ready = True
+        if self._stop.is_set():
+            self._forget(w)
+        elif self._loop is not None:
             self._loop.call_soon_threadsafe(self._idle.put_nowait, w)
 
     def _forget(self, w: _Worker) -> None:
@@ -267,17 +274,20 @@ class PlanPool:
     def shutdown(self) -> None:
         self._stop.set()
         self._wake.set()
-        if self._monitor is not None:
-            self._monitor.join(10.0)
         with self._lock:
             workers, self._all = list(self._all), []
-        for w in workers:  # a running plan ends within its time limit; then the worker reads None and exits
-            with contextlib.suppress(Exception):
+        for w in workers:
+            if not getattr(w, "ready", False):
+                w.kill()  # still warming up: nothing to finish
+                continue
+            with contextlib.suppress(Exception):  # idle: exits at once; busy: after its plan
                 w.conn.send(None)
         deadline = time.monotonic() + 5.0
         for w in workers:
             w.proc.join(max(0.0, deadline - time.monotonic()))
             w.kill()
+        if self._monitor is not None:
+            self._monitor.join(5.0)
 
     @property
     def pending(self) -> int:

@@ -289,7 +289,17 @@ def test_6_truncated_frame_is_bad_frame_and_fault_text_is_limited():
 
 
 # ---------------------------------------------------------------- 9: token hygiene
-@pytest.mark.parametrize("token", ["", "   ", "x", "fifteen-chars!!"])
+@pytest.mark.parametrize("token", ["", "x", "\t ", "fifteen-chars!!", " padded-token-0123456789 "])
+def test_9_weak_tokens_are_refused_by_the_settings(token):
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match="16 characters"):
+        Settings(api_token=token)
+    with pytest.raises(ValidationError, match="16 characters"):
+        Settings(plan_token=token)
+
+
+@pytest.mark.parametrize("token", ["   ", "fifteen-chars!!"])
 def test_9_serve_refuses_weak_tokens(token):
     env = {**os.environ, "TRUNKPLAN_API_TOKEN": token}
     proc = subprocess.run([sys.executable, "-m", "trunkplan.cli", "serve", "--host", "0.0.0.0", "--port", "1"],
