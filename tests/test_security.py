@@ -458,3 +458,33 @@ def test_4_workers_exit_when_the_service_is_killed(service):
     proc.wait(10)
     _until(lambda: not [p for p in family if _alive(p)], 6)
     assert [p for p in family if _alive(p)] == [], [_cmdline(p) for p in family if _alive(p)]
+
+
+def test_3_4_a_plan_past_its_bound_is_killed_and_memory_is_bounded():
+    """The pool itself: a job past its timeout is killed with its worker (which is replaced), and a
+    job that needs more than the worker's address-space bound fails cleanly (RLIMIT_AS)."""
+    import asyncio
+
+    from trunkplan.service.errors import Problem
+    from trunkplan.service.jobs import PlanPool
+
+    async def run() -> None:
+        pool = PlanPool(1, 0, 1, memory_mb=4096)
+        pool.start()
+        try:
+            assert await pool.submit(len, "abc", timeout=120) == 3  # waits for the warm worker
+            before = pool.pids()
+            t0 = time.monotonic()
+            with pytest.raises(Problem) as err:
+                await pool.submit(time.sleep, 60, timeout=1.0)
+            assert err.value.code == "TIMED_OUT" and time.monotonic() - t0 < 3.0
+            assert not _alive(before[0]), "the stuck worker was killed"
+            with pytest.raises(Problem) as err:
+                await pool.submit(bytearray, 8 << 30, timeout=60)  # 8 GiB > 4 GiB
+            assert err.value.code == "OUT_OF_MEMORY"
+            assert await pool.submit(len, "abcd", timeout=120) == 4  # a fresh worker took over
+            assert before[0] not in pool.pids()
+        finally:
+            pool.shutdown()
+
+    asyncio.run(run())
