@@ -56,7 +56,8 @@ def field_path(loc: tuple[Any, ...]) -> str:
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
-        elif isinstance(part, str) and ("[" in part or part.startswith("function-") or part in _UNION_TAGS):
+        elif isinstance(part, str) and ("[" in part or part.startswith(("function-", "constrained-"))
+                                        or part in _UNION_TAGS):
             continue  # a union member tag such as 'tuple[float, float, float]' or 'float'
         else:
             out += ("." if out else "") + str(part)
