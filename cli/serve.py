@@ -46,10 +46,7 @@ def is_loopback(host: str) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
-    import uvicorn
-    from trunkplan.service.app import create_app, open_service_store
-    from trunkplan.service.settings import Settings
-    from trunkplan.store import StoreError
+    from trunkplan.service.settings import Settings  # light: bad settings are refused before the heavy imports
 
     overrides = {k: v for k, v in {"host": args.host, "port": args.port, "controller": args.controller,
                                    "scenes_dir": args.scenes_dir, "pool_size": args.workers,
@@ -59,11 +56,22 @@ def run(args: argparse.Namespace) -> int:
                  if v is not None}
     if args.data_dir is not None:   # an explicit folder wins over $TRUNKPLAN_DATABASE_URL
         overrides["database_url"] = None
+    from pydantic import ValidationError
+
     try:
         settings = Settings(**overrides)
+    except ValidationError as exc:  # one short line a problem, naming the setting (never a token's value)
+        for err in exc.errors(include_url=False, include_input=False):
+            name = ".".join(str(x) for x in err["loc"])
+            msg = err["msg"].removeprefix("Value error, ")
+            var = f"TRUNKPLAN_{name.upper()}"
+            print(f"trunkplan serve: {var}: {msg.removeprefix(name + ': ')}", file=sys.stderr)
+        return 2
     except ValueError as exc:
         print(f"trunkplan serve: {exc}", file=sys.stderr)
         return 2
+    if not is_loopback(settings.host):  # planning off loopback needs a token too
+        settings = settings.model_copy(update={"open_planning": False})
     if not is_loopback(settings.host) and settings.api_token is None:
         print(f"trunkplan serve: refusing to listen on {settings.host}, which is not a loopback address, without "
               "an API token: set TRUNKPLAN_API_TOKEN (commanding hardware needs it)", file=sys.stderr)
@@ -71,6 +79,10 @@ def run(args: argparse.Namespace) -> int:
     if not settings.scenes_dir.is_dir():
         print(f"trunkplan serve: scenes folder {settings.scenes_dir} does not exist (--scenes-dir)", file=sys.stderr)
         return 2
+    import uvicorn
+    from trunkplan.service.app import create_app, open_service_store
+    from trunkplan.store import StoreError
+
     if settings.planner == "ray":
         problem = connect_ray(settings.ray_address)
         if problem:

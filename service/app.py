@@ -21,6 +21,7 @@ from .jobs import PlanPool
 from .limits import BodyLimit
 from .records import PlanEntries, store_problem
 from .routers import controller, executions, health, kinematics, live, plans, robots, scenes
+from .security import FailureTracker, RateLimiter
 from .settings import Settings, get_settings
 
 log = logging.getLogger("trunkplan.service")
@@ -80,6 +81,8 @@ def create_app(settings: Settings | None = None, store=None) -> FastAPI:
     app.state.settings = settings
     app.state.catalog = Catalog(settings.scenes_dir)
     app.state.given_store = store
+    app.state.auth_failures = FailureTracker(settings.auth_failures)
+    app.state.plan_limiter = RateLimiter(settings.plan_rate_per_s, settings.plan_burst)
     errors.install(app)
     app.add_exception_handler(StoreError, lambda r, e: errors.problem_response(store_problem(e)))
     for module in (health, kinematics, robots, scenes, plans, executions, controller, live):
@@ -96,7 +99,7 @@ def make_pool(settings: Settings):
 
         return RayPlanPool(address=settings.ray_address, queue=settings.queue_size,
                            retry_after_s=settings.retry_after_s, actors=settings.ray_actors)
-    return PlanPool(settings.pool_size, settings.queue_size, settings.retry_after_s)
+    return PlanPool(settings.pool_size, settings.queue_size, settings.retry_after_s, settings.worker_memory_mb)
 
 
 def _openapi(app: FastAPI) -> dict:
@@ -121,6 +124,10 @@ def _openapi(app: FastAPI) -> dict:
                 codes |= {"400": "unreadable request body", "413": "request body too large"}
             if "{" in path or op.get("operationId", "").startswith("create_plan"):
                 codes["404"] = "not found"
+            guarded = "401" in responses or op.get("operationId", "").startswith("create_plan")
+            if guarded:
+                codes |= {"401": "bearer token missing", "403": "bearer token not valid here",
+                          "429": "too many requests or failed tokens from this client; see Retry-After"}
             for code, text in codes.items():
                 responses.setdefault(code, {"description": text})
             for code, resp in responses.items():

@@ -51,7 +51,7 @@ class PlannerStatus(BaseModel):
 
 
 class Health(BaseModel):
-    status: Literal["ok"] = "ok"
+    status: Literal["ok", "degraded"] = "ok"
     version: str
     planner: PlannerStatus | None = None
 

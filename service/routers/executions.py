@@ -16,7 +16,7 @@ from trunkplan.formats import InputError, plan_from_dict
 from trunkplan.store import Conflict
 
 from ..controller_link import Execution
-from ..deps import ExecutionDep, LinkDep, PlanStoreDep, StoreDep
+from ..deps import CatalogDep, ExecutionDep, LinkDep, PlanStoreDep, StoreDep
 from ..errors import Problem, input_problem
 from ..schemas import ExecutionModel, ExecutionPage, ExecutionRequest
 from ..security import require_token
@@ -31,11 +31,12 @@ GUARDED = {401: {"description": "bearer token missing"}, 403: {"description": "b
 @router.post("", status_code=202, response_model=ExecutionModel, responses=GUARDED,
              dependencies=[Depends(require_token)])
 def create_execution(req: ExecutionRequest, plans: PlanStoreDep, store: StoreDep, link: LinkDep,
-                     request: Request) -> dict:
+                     catalog: CatalogDep, request: Request) -> dict:
     """Start streaming a stored plan (``plan_id``) or a posted plan document (``plan``, stored first);
     202 with the execution.
 
     409 ``ROBOT_MISMATCH`` when the plan's robot hash is not the controller's robot's; 409
+    ``SCENE_CHANGED`` when the stored scene the plan was made in has changed since; 409
     ``CONTROLLER_OWNED_ELSEWHERE`` (with ``owner``, that process's address) when another service
     process sharing the database holds the controller's lease; 410 when the plan expired.
     """
@@ -48,6 +49,7 @@ def create_execution(req: ExecutionRequest, plans: PlanStoreDep, store: StoreDep
         except InputError as exc:
             raise input_problem(exc, "plan", "INVALID_PLAN") from None
         link.check(doc, field="plan")   # nothing is stored for a plan that would be refused
+        _same_scene(doc.to_dict().get("scene"), catalog, store, "plan")
         body = doc.to_dict()
         sref = body.get("scene") or {}
         try:
@@ -61,6 +63,7 @@ def create_execution(req: ExecutionRequest, plans: PlanStoreDep, store: StoreDep
         ex = link.start(doc, req.rate_hz, field="plan")
         return ex.view()
     entry = plans.get(req.plan_id)
+    _same_scene(entry["plan"].get("scene"), catalog, store, "plan_id")
     ex = link.start(entry["plan"], req.rate_hz)
     return ex.view()
 
@@ -92,6 +95,24 @@ def execution_log(execution_id: str, store: StoreDep,
         return StreamingResponse(store.log_csv(execution_id), media_type="text/csv",
                                  headers={"Content-Disposition": f'attachment; filename="{execution_id}.csv"'})
     return StreamingResponse(store.log_ndjson(execution_id), media_type="application/x-ndjson")
+def _same_scene(ref: dict | None, catalog, store, field: str) -> None:
+    """An execution re-checks the scene its plan was made in: when the latest stored revision of that
+    name has another content hash (an obstacle moved, added or removed), 409 SCENE_CHANGED. A plan of
+    an inline scene, or of a name the store does not hold, has nothing to re-check."""
+    if not ref or not ref.get("name"):
+        return
+    try:
+        current, _ = catalog.stored_scene(store, ref["name"])
+    except Problem as exc:
+        if exc.status == 404:
+            return
+        current = None  # the latest revision does not load: it has changed too
+    if current is None or current.hash != ref.get("hash"):
+        now = "is no longer valid" if current is None else f"now has hash {current.hash[:12]}"
+        raise Problem(409, "SCENE_CHANGED", f"{field}: the plan was made in scene {ref['name']!r} (revision "
+                      f"{ref.get('revision')}, hash {str(ref.get('hash'))[:12]}); the scene {now}: plan again",
+                      field=field, extra={"plan_scene_hash": ref.get("hash"),
+                                          "scene_hash": None if current is None else current.hash})
 
 
 @router.get("/{execution_id}", response_model=ExecutionModel, responses={404: {"description": "unknown"}})

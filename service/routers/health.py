@@ -17,5 +17,6 @@ except PackageNotFoundError:  # running from a source tree
 
 @router.get("/health", response_model=Health)
 def health(pool: PoolDep) -> Health:
-    """The service is up; ``planner`` says which planner backend it uses (local or ray) and its state."""
-    return Health(version=VERSION, planner=PlannerStatus(**pool.status()))
+    """``ok``, or ``degraded`` while the planning pool replaces a dead worker; ``planner`` says which
+    planner backend it uses (local or ray) and its state."""
+    return Health(version=VERSION, status=getattr(pool, "health", "ok"), planner=PlannerStatus(**pool.status()))

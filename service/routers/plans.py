@@ -11,7 +11,7 @@ import hashlib
 import json
 from typing import Annotated
 
-from fastapi import APIRouter, Query, Request
+from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import StreamingResponse
 from trunkplan.formats import InputError, robot_hash, robot_label, short_hash
 from trunkplan.planner.registry import PLANNERS
@@ -20,11 +20,12 @@ from trunkplan.store import Store
 from trunkplan.store.base import iso
 
 from ..catalog import Catalog, scene_problem
-from ..controller_link import ControllerLink
+from ..controller_link import ControllerLink, unavailable
 from ..deps import CatalogDep, LinkDep, PlanEntryDep, PoolDep, SettingsDep, StoreDep
 from ..errors import Problem
 from ..jobs import run_plan
 from ..schemas import PlanPage, PlanRequest, PlanResponse, PlanSummary
+from ..security import limit_plans, require_plan_token
 
 router = APIRouter(prefix="/v1/plans", tags=["plans"])
 FAILURE = {422: {"description": "invalid request, or the planner failed: problem+json whose `code` is the "
@@ -51,8 +52,9 @@ def _current_start(link: ControllerLink, scene) -> dict:
     """The controller's measured posture as a start (MoveIt's "start state = current")."""
     status = link.status()
     if not status["connected"] or status["sections"] is None:
-        raise Problem(409, "CONTROLLER_UNAVAILABLE", "start: \"current\" needs a connected controller with "
-                      "feedback", field="start")
+        p = unavailable("start: \"current\" needs a connected controller with fresh feedback")
+        p.field = "start"
+        raise p
     if status["robot_hash"] != robot_hash(scene.robot):
         raise Problem(409, "ROBOT_MISMATCH", f"start: the controller drives {status['robot']!r} (robot hash "
                       f"{short_hash(status['robot_hash'])}), the scene's robot is {robot_label(scene.robot)}",
@@ -107,7 +109,8 @@ def _query_document(query) -> dict:
     return doc
 
 
-@router.post("", response_model=PlanResponse, responses=FAILURE)
+@router.post("", response_model=PlanResponse, responses=FAILURE,
+             dependencies=[Depends(limit_plans), Depends(require_plan_token)])
 async def create_plan(
     req: PlanRequest,
     settings: SettingsDep,
@@ -119,6 +122,11 @@ async def create_plan(
 ):
     """Plan in a scene (by name: its latest revision; or inline). 200 with the result on SUCCESS; failures
     are 422 problems. Either way the result is stored (``GET /v1/plans/{id}``)."""
+    # admission first: a full pool answers 503 before any parsing is paid for
+    if pool.pending >= pool.capacity:
+        retry = getattr(pool, "retry_after", settings.retry_after_s)
+        raise Problem(503, "SERVER_BUSY", f"{pool.pending} plans are running or queued (capacity {pool.capacity}); "
+                      "retry later", headers={"Retry-After": str(retry)})
     # loading a scene parses YAML and meshes: off the event loop, like the planning itself
     scene, ref = await asyncio.to_thread(_scene_ref, req, catalog, store)
     query, doc = await asyncio.to_thread(_query, req, scene, link)
@@ -135,7 +143,7 @@ async def create_plan(
     seed = req.seed if req.seed is not None else query.seed
     result = await pool.submit(
         run_plan, ref, doc, qname, overrides, seed, req.attempts, req.objective,
-        timeout=time_limit * req.attempts + 60.0,
+        timeout=time_limit + settings.plan_grace_s,  # attempts run side by side: past this the worker is killed
     )
     if ref["kind"] == "stored":   # the revision planned in, whatever the backend's scene cache knows of revisions
         result["scene"] = {"name": ref["name"], "revision": ref["revision"], "hash": ref["hash"]}

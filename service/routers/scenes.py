@@ -9,12 +9,13 @@ from __future__ import annotations
 import asyncio
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Body, Query, Response
+from fastapi import APIRouter, Body, Depends, Query, Response
 from trunkplan.store.base import iso
 
 from ..deps import CatalogDep, StoreDep
 from ..errors import Problem
 from ..schemas import SceneRevisionModel, SceneStored, SceneSummary
+from ..security import require_token
 
 router = APIRouter(prefix="/v1/scenes", tags=["scenes"])
 
@@ -62,8 +63,9 @@ def scene_revisions(name: str, catalog: CatalogDep, store: StoreDep) -> list[Sce
     return out
 
 
-@router.put("/{name}", response_model=SceneStored, responses={201: {"description": "created"},
-                                                               422: {"description": "invalid scene; nothing stored"}})
+@router.put("/{name}", response_model=SceneStored, dependencies=[Depends(require_token)],
+            responses={201: {"description": "created"}, 422: {"description": "invalid scene; nothing stored"},
+                       401: {"description": "bearer token missing"}, 403: {"description": "bearer token wrong"}})
 async def put_scene(
     name: str,
     response: Response,
