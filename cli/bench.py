@@ -6,7 +6,8 @@ import argparse
 import importlib
 import importlib.util
 
-NAMES = ("kinematics", "collision", "planning", "streaming", "service", "store", "cluster", "direction", "pointcloud")
+NAMES = ("kinematics", "collision", "planning", "streaming", "service", "store", "cluster", "direction", "pointcloud",
+         "startup")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -17,10 +17,9 @@ import hashlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import trimesh
 from trunkplan import locations
 from trunkplan.formats import InputError, PlanStatus, SceneRef, load_robot, robot_file, robot_from_mapping, sha256_hex
 from trunkplan.formats.common import read_yaml
@@ -40,6 +39,9 @@ from trunkplan.formats.scene import (
     scene_hash,
 )
 from trunkplan.kinematics import Robot, Section
+
+if TYPE_CHECKING:  # trimesh (with scipy) is imported only by scenes that build meshes
+    import trimesh
 
 __all__ = ["DEFAULT_TIME_LIMIT", "DEFAULT_TOLERANCE", "MODES", "SCENE_FORMAT", "SHAPES"]  # re-exported constants
 
@@ -88,6 +90,8 @@ class Obstacle:
 
     def world_mesh(self) -> trimesh.Trimesh:
         """A triangle mesh of the obstacle in the world frame (primitives tessellated)."""
+        import trimesh
+
         if self.mesh is not None:
             m = self.mesh.copy()
         elif self.shape == "box":
@@ -242,6 +246,8 @@ def rotation_from_quaternion(q) -> np.ndarray:
 
 def quaternion_from_rotation(R) -> np.ndarray:
     """Unit quaternion [qx, qy, qz, qw] (qw >= 0) of a rotation matrix."""
+    import trimesh
+
     q = trimesh.transformations.quaternion_from_matrix(np.asarray(R, dtype=float))  # [w, x, y, z]
     q = np.array([q[1], q[2], q[3], q[0]])
     return -q if q[3] < 0 else q
@@ -256,6 +262,8 @@ def _load_mesh(rel: str, base_dir: Path, source, fpath: str, max_faces: int,
     if not target.is_file():
         raise InputError(source, fpath, f"mesh file not found: {rel}")
     digests[rel] = hashlib.sha256(target.read_bytes()).hexdigest()
+    import trimesh
+
     try:
         mesh = trimesh.load(target, force="mesh")
     except Exception as exc:  # trimesh raises many types for unreadable files

@@ -12,8 +12,11 @@ limits waypoint to waypoint.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
+import sys
+import types
 
 import numpy as np
 from trunkplan.kinematics import Robot, actuator_lengths_from_sections
@@ -51,10 +54,39 @@ def finite_rates(L: np.ndarray, t: np.ndarray) -> tuple[float, float]:
     return vmax, float(np.abs(a).max(initial=0.0))
 
 
+class _Deferred(types.ModuleType):
+    """Stands in for a module while a library that imports it only for plotting is imported;
+    the real module is imported on first use of an attribute."""
+
+    def __getattr__(self, attr: str):
+        import importlib
+
+        return getattr(importlib.import_module(self.__name__), attr)
+
+
+@contextlib.contextmanager
+def _deferred_matplotlib():
+    """toppra imports ``matplotlib.pyplot`` (~0.4 s) only for its plot helpers: import toppra
+    with stand-ins so a plan does not pay for it; ``sys.modules`` is restored at once."""
+    if "matplotlib" in sys.modules:
+        yield
+        return
+    parent, pyplot = _Deferred("matplotlib"), _Deferred("matplotlib.pyplot")
+    parent.pyplot = pyplot
+    sys.modules["matplotlib"], sys.modules["matplotlib.pyplot"] = parent, pyplot
+    try:
+        yield
+    finally:
+        for name, stand_in in (("matplotlib", parent), ("matplotlib.pyplot", pyplot)):
+            if sys.modules.get(name) is stand_in:
+                del sys.modules[name]
+
+
 def _toppra_times(L: np.ndarray, speed: float, accel: float) -> np.ndarray | None:
-    import toppra as ta
-    import toppra.algorithm as algo
-    import toppra.constraint as constraint
+    with _deferred_matplotlib():
+        import toppra as ta
+        import toppra.algorithm as algo
+        import toppra.constraint as constraint
 
     logging.getLogger("toppra").setLevel(logging.ERROR)
     seg = np.linalg.norm(np.diff(L, axis=0), axis=1)

@@ -14,6 +14,7 @@ from .jobs import PlanPool, PlanStore
 from .limits import BodyLimit
 from .routers import controller, executions, health, kinematics, plans, robots, scenes
 from .settings import Settings, get_settings
+from .warmup import warm_catalog
 
 log = logging.getLogger("trunkplan.service")
 
@@ -25,8 +26,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI):
         catalog: Catalog = app.state.catalog
         app.state.plans = PlanStore(settings.plan_store_size)
-        app.state.pool = PlanPool(settings.pool_size, settings.queue_size, settings.retry_after_s)
-        app.state.pool.start()
+        app.state.pool = PlanPool(settings.pool_size, settings.queue_size, settings.retry_after_s,
+                                  warm=(str(catalog.scenes_dir), str(catalog.robots_dir)) if settings.warm_up else None)
+        app.state.pool.start(before_ready=lambda: warm_catalog(catalog))
         app.state.link = ControllerLink(catalog.robot(settings.robot), settings.controller)
         try:
             app.state.link.open()

@@ -24,9 +24,10 @@ from .errors import Problem
 _scenes: dict[tuple, Any] = {}
 
 
-def _warm() -> None:
-    """Worker initializer: import the heavy modules once, and keep nanobind's exit-time
-    "leaked ..." report (harmless, from OMPL's bindings) off the server's stderr."""
+def _warm(scenes_dir: str | None = None, robots_dir: str | None = None) -> None:
+    """Worker initializer: import the heavy modules once, warm the scenes folder's checkers
+    (:func:`.warmup.warm_worker`), and keep nanobind's exit-time "leaked ..." report
+    (harmless, from OMPL's bindings) off the server's stderr."""
     import atexit
 
     import ompl  # noqa: F401  (imports are the slow part of a worker's first plan)
@@ -45,6 +46,9 @@ def _warm() -> None:
         os.dup2(devnull, 2)
 
     atexit.register(_quiet_exit)
+    from .warmup import warm_worker
+
+    warm_worker(scenes_dir, robots_dir)
 
 
 def _scene_in_worker(ref: dict):
@@ -88,15 +92,32 @@ def run_plan(ref: dict, query_doc: dict | None, query_name: str | None, override
 class PlanPool:
     """At most ``workers`` plans run and ``queue`` wait; beyond that, 503 with Retry-After."""
 
-    def __init__(self, workers: int, queue: int, retry_after_s: int):
+    def __init__(self, workers: int, queue: int, retry_after_s: int, warm: tuple[str, str] | None = None):
         self.workers, self.capacity, self.retry_after = workers, workers + queue, retry_after_s
+        self._warm_args = tuple(warm) if warm else (None, None)  # (scenes_dir, robots_dir) each worker warms
+        self._warm_up = warm is not None
+        self.readiness = None
         self._executor: ProcessPoolExecutor | None = None
         self._pending = 0
         self._lock = threading.Lock()
 
-    def start(self) -> None:
+    def start(self, before_ready=None) -> None:
+        """Start the workers; ``before_ready`` (a callable, e.g. the catalog's warm-up) runs in the
+        readiness thread before the pool counts as ready."""
         ctx = multiprocessing.get_context("spawn")
-        self._executor = ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_warm)
+        self._executor = ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_warm,
+                                             initargs=self._warm_args)
+        if not self._warm_up:  # workers start on demand, cold; /v1/health/ready answers 200 at once
+            return
+        from .warmup import Readiness
+
+        # spawns every worker now; each warms up in its initializer before it answers a probe
+        self.readiness = Readiness(self._executor, self.workers, before=before_ready)
+
+    @property
+    def ready(self) -> bool:
+        """Every worker has started and warmed up (GET /v1/health/ready)."""
+        return not self._warm_up or (self.readiness is not None and self.readiness.ready)
 
     def shutdown(self) -> None:
         if self._executor is not None:

@@ -38,6 +38,12 @@ class Health(BaseModel):
     version: str
 
 
+class Ready(BaseModel):
+    status: Literal["ready"] = "ready"
+    workers: int = Field(description="planning worker processes, all warm")
+    warm_s: float | None = Field(description="seconds from start-up until every worker was warm")
+
+
 class ForwardRequest(Strict):
     sections: list[SectionModel] = Field(min_length=1, max_length=32)
     dead_lengths: list[Length] | None = Field(None, max_length=32)

@@ -31,6 +31,8 @@ class Settings(BaseSettings):
     pool_size: int = Field(2, ge=1, description="planning worker processes")
     queue_size: int = Field(8, ge=0, description="plans waiting beyond the busy workers before 503")
     retry_after_s: int = Field(2, ge=1)
+    warm_up: bool = Field(True, description="warm every planning worker (imports, kernels, the scenes folder's "
+                          "checkers) at start-up; GET /v1/health/ready answers 503 until they are warm")
 
 
 @lru_cache

@@ -1,9 +1,14 @@
+import os
+
 import numpy as np
 import pytest
 from hypothesis import settings
 
 settings.register_profile("ci", max_examples=60, deadline=None)
 settings.load_profile("ci")
+
+# service apps in tests start cold (workers on demand) unless a test asks for warm-up (Settings(warm_up=True))
+os.environ.setdefault("TRUNKPLAN_WARM_UP", "0")
 
 
 @pytest.fixture

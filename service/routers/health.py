@@ -1,10 +1,12 @@
-"""Liveness."""
+"""Liveness (``GET /v1/health``) and readiness (``GET /v1/health/ready``)."""
 
 from importlib.metadata import PackageNotFoundError, version
 
 from fastapi import APIRouter
 
-from ..schemas import Health
+from ..deps import PoolDep
+from ..errors import Problem
+from ..schemas import Health, Ready
 
 router = APIRouter(prefix="/v1", tags=["health"])
 
@@ -17,3 +19,18 @@ except PackageNotFoundError:  # running from a source tree
 @router.get("/health", response_model=Health)
 def health() -> Health:
     return Health(version=VERSION)
+
+
+@router.get("/health/ready", response_model=Ready,
+            responses={503: {"description": "the planning workers are still warming up; see Retry-After"}})
+def ready(pool: PoolDep) -> Ready:
+    """200 once every planning worker has warmed up (imports, kernels, the scenes folder's
+    checkers), so a first plan is as fast as later ones; 503 with Retry-After before."""
+    readiness = getattr(pool, "readiness", None)
+    if readiness is None:  # a pool without a warm-up of its own (e.g. Ray actors): ready when running
+        return Ready(workers=getattr(pool, "workers", 0), warm_s=None)
+    if not readiness.ready:
+        why = f" ({readiness.error})" if readiness.error else ""
+        raise Problem(503, "NOT_READY", f"the planning workers are warming up{why}; retry shortly",
+                      headers={"Retry-After": "1"})
+    return Ready(workers=pool.workers, warm_s=round(readiness.warm_s, 3))

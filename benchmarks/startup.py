@@ -1,0 +1,226 @@
+"""Cold start: a one-shot ``trunkplan plan``, the first plan after ``trunkplan serve`` starts, memory.
+
+Side by side in one run, so a busy machine shows as a slow baseline and not as a regression:
+
+* one-shot: ``python -m trunkplan.cli plan SCENE --json`` against ``python -c pass`` (the
+  interpreter's own start), alternating, wall time and CPU time (user + system) of the child;
+  then one ``python -X importtime`` run of the same command, summed by top-level package, and
+  the heavy packages the command must not import (fastapi, viser, matplotlib, sqlalchemy, ray);
+* serve: a ``trunkplan serve`` subprocess (1 worker); time until ``GET /v1/health/ready`` says
+  200, then the first ``POST /v1/plans`` of a shipped scene against the median of later ones;
+* memory: resident set (``VmRSS`` from ``/proc``) of the service process and of its planning
+  worker after the first plan, and what importing each heavy package adds to a fresh interpreter.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+from trunkplan.benchmarks.common import Report, parser
+from trunkplan.benchmarks.service import _free_port
+
+SCENE = "quad-curl"
+QUERY = "turn-the-chain"  # its first query (self-motion)
+#: Packages a plan on the command line must not import (only the service, viewer and store need them).
+NOT_ON_PLAN_PATH = ("fastapi", "uvicorn", "viser", "matplotlib", "sqlalchemy", "ray", "trimesh")
+#: Packages whose import cost (resident memory, time) the memory table lists, in import order.
+PACKAGES = ("numpy", "pydantic", "yaml", "fcl", "ompl", "numba", "scipy.interpolate", "toppra", "trimesh",
+            "fastapi", "uvicorn")
+
+
+def _timed(cmd: list[str], env: dict) -> tuple[float, float, int]:
+    """Wall and CPU (user + sys) seconds of a child process, and its exit code."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    return wall, usage.ru_utime + usage.ru_stime, proc.returncode
+
+
+def one_shot(report: Report, rounds: int, env: dict) -> None:
+    plan_cmd = [sys.executable, "-m", "trunkplan.cli", "plan", SCENE, "--json"]
+    base_cmd = [sys.executable, "-c", "pass"]
+    _timed(plan_cmd, env)  # the numba cache and the OS file cache: the second run of an install is the figure
+    base, plan = [], []
+    for _ in range(rounds):
+        base.append(_timed(base_cmd, env))
+        plan.append(_timed(plan_cmd, env))
+    if any(code != 0 for *_, code in plan):
+        raise RuntimeError(f"trunkplan plan {SCENE} failed")
+    bw, bc = statistics.median(w for w, _, _ in base), statistics.median(c for _, c, _ in base)
+    pw, pc = statistics.median(w for w, _, _ in plan), statistics.median(c for _, c, _ in plan)
+    report.row(case="python -c pass (baseline)", runs=rounds, wall_s=bw, cpu_s=bc, ratio=1.0)
+    report.row(case=f"trunkplan plan {SCENE} --json", runs=rounds, wall_s=pw, cpu_s=pc, ratio=pw / bw)
+    report.target("one-shot trunkplan plan wall", "<= 0.4 s", pw, pw <= 0.4)
+    report.meta["one_shot"] = {"baseline_wall_s": bw, "baseline_cpu_s": bc, "plan_wall_s": pw, "plan_cpu_s": pc,
+                               "plan_minus_baseline_s": pw - bw}
+
+
+def import_breakdown(report: Report, env: dict, top: int = 12) -> None:
+    """``python -X importtime`` of the one-shot command, self time summed by top-level package."""
+    out = subprocess.run([sys.executable, "-X", "importtime", "-m", "trunkplan.cli", "plan", SCENE, "--json"],
+                         env=env, capture_output=True, text=True, timeout=300).stderr
+    by_root: dict[str, float] = {}
+    names = set()
+    for line in out.splitlines():
+        if not line.startswith("import time:") or "|" not in line:
+            continue
+        self_us, _cumulative, name = line.split(":", 1)[1].split("|")
+        if not self_us.strip().isdigit():
+            continue
+        mod = name.strip()
+        names.add(mod)
+        root = mod.split(".")[0]
+        by_root[root] = by_root.get(root, 0.0) + int(self_us) / 1e6
+    total = sum(by_root.values())
+    rows = sorted(by_root.items(), key=lambda kv: -kv[1])[:top]
+    for root, secs in rows:
+        report.row(case=f"import {root}", import_s=secs, share=secs / total if total else 0.0)
+    report.row(case="import (all modules)", import_s=total, share=1.0)
+    heavy = sorted({n.split(".")[0] for n in names} & set(NOT_ON_PLAN_PATH))
+    report.meta["importtime"] = {"total_s": total, "by_package_s": dict(rows), "heavy_imported": heavy}
+    report.target("heavy packages on the plan path", "none of " + ", ".join(NOT_ON_PLAN_PATH),
+                  len(heavy), not heavy)
+
+
+def _rss_mib(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if int((d / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
+                    out.append(int(d.name))
+            except (OSError, IndexError, ValueError):
+                continue
+    return out
+
+
+def _request(url: str, body: dict | None = None, timeout: float = 120) -> tuple[int, dict]:
+    data = None if body is None else json.dumps(body).encode()
+    req = urllib.request.Request(url, data, {"Content-Type": "application/json"})
+    try:
+        with urllib.request.urlopen(req, timeout=timeout) as r:
+            return r.status, json.loads(r.read())
+    except urllib.error.HTTPError as e:
+        return e.code, json.loads(e.read() or b"{}")
+
+
+def serve(report: Report, later: int, env: dict) -> None:
+    port = _free_port()
+    url = f"http://127.0.0.1:{port}"
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "serve", "--port", str(port), "--workers", "1"],
+                            env={**env, "TRUNKPLAN_WARM_UP": "1"}, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        not_ready = 0
+        up = None
+        while True:
+            if proc.poll() is not None:
+                raise RuntimeError("trunkplan serve exited during start-up")
+            if time.perf_counter() - t0 > 300:
+                raise RuntimeError("trunkplan serve was not ready within 300 s")
+            try:
+                code, _ = _request(url + "/v1/health/ready", timeout=2)
+            except OSError:
+                time.sleep(0.05)
+                continue
+            up = up or time.perf_counter() - t0
+            if code == 200:
+                break
+            not_ready += 1
+            time.sleep(0.05)
+        ready_s = time.perf_counter() - t0
+        body = {"scene": SCENE, "query": QUERY, "seed": 1}
+        times = []
+        for _ in range(1 + later):
+            t = time.perf_counter()
+            code, doc = _request(url + "/v1/plans", body)
+            times.append(time.perf_counter() - t)
+            if code != 200:
+                raise RuntimeError(f"POST /v1/plans answered {code}: {doc}")
+        first, warm = times[0], statistics.median(times[1:])
+        report.row(case="serve: listening", wall_s=up)
+        report.row(case="serve: ready (/v1/health/ready 200)", wall_s=ready_s, not_ready_answers=not_ready)
+        report.row(case=f"serve: later plans of {SCENE} (baseline)", runs=later, wall_s=warm, ratio=1.0)
+        report.row(case=f"serve: first plan of {SCENE}", runs=1, wall_s=first, ratio=first / warm)
+        report.target("first plan after serve is ready", "<= 0.150 s", first, first <= 0.150)
+        server = _rss_mib(proc.pid)
+        workers = [_rss_mib(p) for p in _children(proc.pid)]
+        worker = max(workers) if workers else float("nan")
+        report.row(case="memory: service process", rss_mib=server)
+        report.row(case="memory: planning worker after its first plans", rss_mib=worker)
+        report.target("service process resident", "<= 100 MiB", server, server <= 100)
+        report.target("planning worker resident", "<= 150 MiB", worker, worker <= 150)
+        report.meta["serve"] = {"ready_s": ready_s, "first_plan_s": first, "later_plan_median_s": warm,
+                                "service_rss_mib": server, "worker_rss_mib": workers}
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+_MEASURE = r"""
+import importlib, json, sys, time
+def rss():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+out = [("python", rss(), 0.0)]
+for name in sys.argv[1:]:
+    t = time.perf_counter()
+    importlib.import_module(name)
+    out.append((name, rss(), time.perf_counter() - t))
+print(json.dumps(out))
+"""
+
+
+def module_costs(report: Report, env: dict) -> None:
+    """Resident memory each heavy package adds, imported one after another into one fresh interpreter."""
+    out = subprocess.run([sys.executable, "-c", _MEASURE, *PACKAGES], env=env, capture_output=True, text=True,
+                         timeout=300, check=True).stdout
+    steps = json.loads(out)
+    prev = steps[0][1]
+    report.row(case="memory: python -c pass", rss_mib=prev)
+    for name, rss, secs in steps[1:]:
+        report.row(case=f"memory: + import {name}", rss_mib=rss, added_mib=rss - prev, import_s=secs)
+        prev = rss
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = parser("startup", __doc__.splitlines()[0])
+    p.add_argument("--rounds", type=int, default=None, help="one-shot runs of each command (default 7, quick 3)")
+    p.add_argument("--no-serve", action="store_true", help="skip the service part")
+    args = p.parse_args(argv)
+    rounds = args.rounds or (3 if args.quick else 7)
+    env = dict(os.environ)
+    report = Report("startup")
+    one_shot(report, rounds, env)
+    import_breakdown(report, env)
+    if not args.no_serve:
+        serve(report, 3 if args.quick else 7, env)
+        module_costs(report, env)
+    report.emit(args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
