@@ -21,6 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--time-limit", type=float, help="override the query's time limit [s]")
     parser.add_argument("--attempts", type=int, default=1, help="parallel attempts; the best one is returned")
     parser.add_argument("--objective", choices=("clearance", "bending", "length"), help="optimization objective")
+    parser.add_argument("--budget", type=float, help="seconds the posture refinement may take (posture queries; "
+                        "default 0.1); the best posture so far is returned")
     parser.add_argument("--json", action="store_true", help="print only the result JSON on stdout")
 
 
@@ -55,11 +57,19 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise InputError("--planner" if args.planner else args.scene, None if args.planner else "planner",
                          str(exc).removeprefix("planner: ")) from None
+    if args.budget is not None:
+        from trunkplan.planner.posture import budget_seconds
+
+        try:
+            budget_seconds(args.budget)
+        except ValueError as exc:
+            raise InputError("--budget", None, str(exc).removeprefix("budget: ")) from None
     if args.attempts < 1:
         raise InputError("--attempts", None, f"expected at least 1, got {args.attempts}")
 
     with err.status(f"planning {scene.name}:{query.name} ({query.mode}, {query.planner})"), AttemptPool() as pool:
-        result = plan(scene, query, seed=args.seed, attempts=args.attempts, objective=args.objective, pool=pool)
+        result = plan(scene, query, seed=args.seed, attempts=args.attempts, objective=args.objective, pool=pool,
+                      budget=args.budget)
     code = 0 if result.success else 1
     if args.json:
         print(result.to_json())

@@ -55,6 +55,8 @@ class GoalSet:
     status: str = "SUCCESS"
     detail: str = ""
     within_limits: int = 0
+    #: perf_counter time at which the first valid state was found (None: none was)
+    first_valid_at: float | None = None
 
     @property
     def ok(self) -> bool:
@@ -175,7 +177,7 @@ def find_goals(
     what : the goal in words, for the detail sentence;  deadline : perf_counter time to stop drawing
     """
     space = validity.space
-    valid_rows, within = [], 0
+    valid_rows, within, first_at = [], 0, None
     for i in range(MAX_BATCHES):
         X = draw(rng, FIRST_BATCH if i == 0 else BATCH)
         if len(X):
@@ -184,6 +186,7 @@ def find_goals(
             ok = validity.states(X, sol)
             if ok.any():
                 valid_rows.append(X[ok])
+                first_at = first_at or time.perf_counter()
         found = sum(len(v) for v in valid_rows)
         if found >= RANKED or getattr(draw, "exhaustive", False) or (i >= 1 and time.perf_counter() > deadline):
             break
@@ -201,4 +204,4 @@ def find_goals(
     X = np.concatenate(valid_rows)[:RANKED]
     sol = space.solve(X)
     order = np.argsort(rank(X, sol), kind="stable")
-    return GoalSet(X[order[:max_goals]], within_limits=within)
+    return GoalSet(X[order[:max_goals]], within_limits=within, first_valid_at=first_at)

@@ -27,6 +27,7 @@ def plan(
     objective: str | None = None,
     checker=None,
     pool: AttemptPool | None = None,
+    budget: float | None = None,
 ) -> PlanResult:
     """Plan ``query`` in ``scene``.
 
@@ -41,6 +42,9 @@ def plan(
     objective : ``clearance`` | ``bending`` | ``length`` (default: clearance for posture, else length)
     checker : a trunk checker to use instead of the scene's cached one
     pool : the AttemptPool that runs ``attempts > 1`` (default: one made and closed for this call)
+    budget : seconds the posture refinement may take (``posture`` queries; default
+        :data:`planner.posture.DEFAULT_BUDGET`, at most :data:`planner.posture.MAX_BUDGET`); it is
+        anytime: the best posture found when the budget is spent is returned
 
     Returns
     -------
@@ -49,10 +53,10 @@ def plan(
     t0 = time.perf_counter()
     seed = query.seed if seed is None else seed
     if attempts <= 1:
-        return run_attempt(scene, query, seed, objective, checker, t0)
+        return run_attempt(scene, query, seed, objective, checker, t0, budget)
     planner_spec(query.planner)  # bad input raises here, in the caller, not in a child
     checker = checker or checker_for(scene)  # built once, inherited by every child
-    jobs = [(scene, query, None if seed is None else seed + i, objective, checker) for i in range(attempts)]
+    jobs = [(scene, query, None if seed is None else seed + i, objective, checker, budget) for i in range(attempts)]
     if pool is None:
         with AttemptPool() as own:
             results = own.run(_attempt, jobs)
@@ -65,9 +69,9 @@ def plan(
     return best
 
 
-def _attempt(scene, query, seed, objective, checker) -> PlanResult:
+def _attempt(scene, query, seed, objective, checker, budget=None) -> PlanResult:
     """One attempt in a child: its own clock, the inherited checker."""
-    return run_attempt(scene, query, seed, objective, checker, time.perf_counter())
+    return run_attempt(scene, query, seed, objective, checker, time.perf_counter(), budget)
 
 
 def run_query(scene, query) -> dict:

@@ -3,8 +3,10 @@
 Goal sampling (stage 2) ranks valid states at the tip; this refines the best one by a shrinking
 random search in the state space: a round draws perturbed candidates around the best state so
 far (the tip stays exact by construction: it is not part of the state), keeps the best valid one
-if it improves, and shrinks the step otherwise. The schedule is fixed (the deadline is only a
-safety net), so a seed repeats the posture.
+if it improves, and shrinks the step otherwise. The search is anytime: it stops when its budget
+(the request's ``budget``, default :data:`DEFAULT_BUDGET`) or the time limit is spent, and
+returns the best posture so far, which is valid from the start (the best goal sample). Within the
+budget the schedule is fixed, so a seed repeats the posture when the rounds end first.
 """
 
 from __future__ import annotations
@@ -29,20 +31,36 @@ STEP, SHRINK, MIN_STEP = 0.2, 0.6, 1e-3
 #: Share of the time limit after which no new round starts [-].
 TIME_SHARE = 0.8
 
+#: Time the refinement takes by default, and at most [s] (a request's ``budget``).
+DEFAULT_BUDGET, MAX_BUDGET = 0.1, 10.0
+
+
+def budget_seconds(budget: float | None) -> float:
+    """A request's refinement budget [s]: the default when unset, clamped to (0, MAX_BUDGET]."""
+    if budget is None:
+        return DEFAULT_BUDGET
+    if not 0 < budget <= MAX_BUDGET:
+        raise ValueError(f"budget: expected 0 < budget <= {MAX_BUDGET:g} s, got {budget!r}")
+    return float(budget)
+
 
 def refine_posture(req: Request, setup: Setup) -> tuple[np.ndarray, str]:
     """The best state found (1, dim) and the result's detail sentence."""
     space, validity, rng = setup.space, setup.validity, req.rng
     rank = ranker(req.objective, validity)
-    deadline = req.deadline(TIME_SHARE)
+    t_start = time.perf_counter()
+    budget = budget_seconds(req.budget)
+    deadline = min(req.deadline(TIME_SHARE), t_start + budget)
     best = setup.goals.X[:1]
     best_cost = float(rank(best, space.solve(best))[0])
     sigma = STEP
     lo_hi = space.real_bounds()
     scale = np.r_[lo_hi[:, 1] - lo_hi[:, 0], [1.0] * space.n_angles]
+    rounds = 0
     for _ in range(ROUNDS):
         if sigma <= MIN_STEP or time.perf_counter() > deadline:
             break
+        rounds += 1
         cand = best + rng.normal(0.0, sigma, (BATCH, space.dim)) * scale
         cand[:, : space.n_real] = np.clip(cand[:, : space.n_real], lo_hi[:, 0], lo_hi[:, 1])
         ok = validity.states(cand)
@@ -54,4 +72,8 @@ def refine_posture(req: Request, setup: Setup) -> tuple[np.ndarray, str]:
                 best, best_cost = cv[i : i + 1], float(costs[i])
                 continue
         sigma *= SHRINK
-    return best, f"best posture by {req.objective.name} among {setup.goals.within_limits} in-limit samples"
+    spent = time.perf_counter() - t_start
+    first = "" if setup.goals.first_valid_at is None else \
+        f"first valid posture after {1e3 * (setup.goals.first_valid_at - req.t0):.0f} ms; "
+    return best, (f"best posture by {req.objective.name} among {setup.goals.within_limits} in-limit samples ({first}"
+                  f"{rounds} refinement rounds in {1e3 * spent:.0f} ms of a {1e3 * budget:.0f} ms budget)")

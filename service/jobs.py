@@ -78,13 +78,16 @@ def run_plan(ref: dict, query_doc: dict | None, query_name: str | None, override
     from trunkplan.planner.scene import query_from_mapping
 
     scene = _scene_in_worker(ref)
+    overrides = dict(overrides)
+    budget = overrides.pop("budget", None)  # the posture refinement's, not a query field
     query = scene.query(query_name) if query_name else query_from_mapping(query_doc, scene.robot, "request")
     if overrides:
         query = dataclasses.replace(query, **overrides)
     checker = checker_for(scene)  # the planner's checker cache: built once a scene
     # this worker owns the forks of the plan's parallel attempts; leaving the block reaps them
     with AttemptPool() as pool:
-        result = plan(scene, query, seed=seed, attempts=attempts, objective=objective, checker=checker, pool=pool)
+        result = plan(scene, query, seed=seed, attempts=attempts, objective=objective, checker=checker, pool=pool,
+                      budget=budget)
     return result.to_dict()
 
 

@@ -260,3 +260,30 @@ def test_optimizing_planner_with_each_objective(objective):
     q = query("self_motion", SectionEndGoal(2, (0.1, 0.0, 0.72)), planner="RRTstar", time_limit=0.3)
     res = plan(scene, q, objective=objective)
     assert_good_trajectory(scene, q, res)
+
+
+def test_posture_budget_is_anytime_and_only_improves():
+    """A tiny budget returns the best goal sample unrefined (valid all the same); a larger one refines
+    it: the same seed draws the same samples, and a refinement round keeps only improvements."""
+    wall = box("wall", (0.25, 0.0, 0.6), (0.05, 0.6, 0.3))
+    scene = octarm_scene(wall)
+    q = query("posture", TipGoal((0.35, 0.05, 0.85), 1e-3), start=None, time_limit=10.0)
+    quick = plan(scene, q, budget=1e-6)
+    full = plan(scene, q, budget=5.0)
+    checker = TrunkChecker(scene.robot, scene.obstacles)
+    for res in (quick, full):
+        assert res.status == "SUCCESS", res.detail
+        secs = sections_of(res)[0]
+        assert checker.check(secs).valid
+        np.testing.assert_allclose(forward(secs, scene.robot.dead_lengths).tip, (0.35, 0.05, 0.85), atol=1e-9)
+    assert "0 refinement rounds" in quick.detail and "first valid posture after" in quick.detail
+    assert "0 refinement rounds" not in full.detail
+    assert full.metrics["min_clearance"] >= quick.metrics["min_clearance"] - 1e-12  # never worse than its start
+
+
+@pytest.mark.parametrize("budget", [0.0, -1.0, 11.0])
+def test_posture_budget_out_of_bounds_is_refused(budget):
+    scene = octarm_scene()
+    q = query("posture", TipGoal((0.35, 0.05, 0.85), 1e-3), start=None)
+    with pytest.raises(ValueError, match="budget"):
+        plan(scene, q, budget=budget)

@@ -42,13 +42,15 @@ from .start import check_start
 __all__ = ["PlanningError", "Request", "run_attempt"]
 
 
-def run_attempt(scene, query, seed: int | None, objective_name: str | None, checker, t0: float) -> PlanResult:
+def run_attempt(scene, query, seed: int | None, objective_name: str | None, checker, t0: float,
+                budget: float | None = None) -> PlanResult:
     """One attempt of a plan: the stages in order; a stage's early end becomes the result's status.
 
     An unknown planner or objective is bad input and raises ``ValueError`` (not a planning status).
     """
     spec = planner_spec(query.planner)
-    req = Request(scene, query, make_objective(objective_name, query.mode), spec, np.random.default_rng(seed), t0)
+    req = Request(scene, query, make_objective(objective_name, query.mode), spec, np.random.default_rng(seed), t0,
+                  budget=budget)
     try:
         seed_ompl(seed)
         req.checker = checker or checker_for(scene)

@@ -32,7 +32,7 @@ class Request:
 
     scene, query : the scene and its query;  objective : the attempt's objective
     spec : the OMPL planner;  rng : the attempt's random numbers (seeded);  t0 : its start (perf_counter)
-    checker : the scene's trunk checker
+    checker : the scene's trunk checker;  budget : the posture refinement's time [s]
     """
 
     scene: object
@@ -42,6 +42,8 @@ class Request:
     rng: np.random.Generator
     t0: float
     checker: object = None
+    #: time the posture refinement may take [s] (None: planner.posture.DEFAULT_BUDGET)
+    budget: float | None = None
 
     @property
     def robot(self):

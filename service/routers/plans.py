@@ -118,6 +118,8 @@ async def create_plan(
         raise Problem(422, "INVALID_REQUEST", f"time_limit: {time_limit:g} s exceeds the maximum "
                       f"{settings.max_time_limit:g} s", field="time_limit")
     overrides = {"planner": planner_name, "time_limit": time_limit}
+    if req.budget is not None:  # not a query field: run_plan hands it to the posture refinement
+        overrides["budget"] = req.budget
     seed = req.seed if req.seed is not None else query.seed
     result = await pool.submit(
         run_plan, ref, doc, qname, overrides, seed, req.attempts, req.objective,
