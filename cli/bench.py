@@ -7,7 +7,7 @@ import importlib
 import importlib.util
 
 NAMES = ("kinematics", "collision", "planning", "streaming", "service", "store", "cluster", "direction", "pointcloud",
-         "startup")
+         "startup", "latency")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -56,9 +56,10 @@ def refine_posture(req: Request, setup: Setup) -> tuple[np.ndarray, str]:
     sigma = STEP
     lo_hi = space.real_bounds()
     scale = np.r_[lo_hi[:, 1] - lo_hi[:, 0], [1.0] * space.n_angles]
-    rounds = 0
+    rounds, round_s = 0, 0.0
     for _ in range(ROUNDS):
-        if sigma <= MIN_STEP or time.perf_counter() > deadline:
+        now = time.perf_counter()
+        if sigma <= MIN_STEP or now + round_s > deadline:  # no round that would overrun the budget
             break
         rounds += 1
         cand = best + rng.normal(0.0, sigma, (BATCH, space.dim)) * scale
@@ -70,8 +71,10 @@ def refine_posture(req: Request, setup: Setup) -> tuple[np.ndarray, str]:
             i = int(np.argmin(costs))
             if costs[i] < best_cost:
                 best, best_cost = cv[i : i + 1], float(costs[i])
+                round_s = max(round_s, time.perf_counter() - now)
                 continue
         sigma *= SHRINK
+        round_s = max(round_s, time.perf_counter() - now)
     spent = time.perf_counter() - t_start
     first = "" if setup.goals.first_valid_at is None else \
         f"first valid posture after {1e3 * (setup.goals.first_valid_at - req.t0):.0f} ms; "

@@ -1,0 +1,138 @@
+"""Warm plan latency on the shipped scenes, by mode, with a profile of where the time goes.
+
+Every shipped scene's queries are planned once to warm up (checker, kernels, imports), then
+``--runs`` times with different seeds; the table gives each mode's median over its queries'
+medians and the stages' shares: start check, goal sampling, the OMPL search, OMPL's
+simplification, densification and its validity re-check, time parameterization (TOPP-RA).
+Posture queries also report when the first valid posture was found and how long the
+refinement took against its budget; the baseline in the same run is the old fixed schedule
+(a budget large enough for every round).
+"""
+
+from __future__ import annotations
+
+import statistics
+import sys
+import time
+from collections import defaultdict
+from contextlib import contextmanager
+
+from trunkplan.benchmarks.common import Report, parser
+
+#: The issue's targets: warm median per mode [s].
+GOALS = {"posture": None, "self_motion": 0.020, "goal": 0.050, "follow": 0.050}
+#: The shipped scenes whose queries are planned (error-cases holds failing queries on purpose).
+SKIP = ("error-cases",)
+
+
+@contextmanager
+def _profiled(times: dict[str, float]):
+    """Time the pipeline's stages by wrapping them where the pipeline looks them up."""
+    import trunkplan.planner.pipeline as pipeline
+    import trunkplan.planner.pipeline.finish as finish
+    import trunkplan.planner.validity as validity
+
+    def wrap(owner, name, label):
+        f = getattr(owner, name)
+
+        def timed(*a, **k):
+            t = time.perf_counter()
+            try:
+                return f(*a, **k)
+            finally:
+                times[label] += time.perf_counter() - t
+
+        setattr(owner, name, timed)
+        return owner, name, f
+
+    saved = [
+        wrap(pipeline, "check_start", "start check"),
+        wrap(pipeline, "sample_goals", "goal sampling"),
+        wrap(pipeline, "search", "search + simplify"),
+        wrap(pipeline, "refine_posture", "posture refinement"),
+        wrap(finish, "time_parameterize", "time parameterization"),
+        wrap(validity.Validity, "densify", "densification"),
+    ]
+    try:
+        yield
+    finally:
+        for owner, name, f in saved:
+            setattr(owner, name, f)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = parser("latency", __doc__.splitlines()[0])
+    p.add_argument("--runs", type=int, default=None, help="timed plans a query (default 9, quick 3)")
+    args = p.parse_args(argv)
+    runs = args.runs or (3 if args.quick else 9)
+
+    from trunkplan import locations
+    from trunkplan.planner.plan import plan
+    from trunkplan.planner.posture import MAX_BUDGET
+    from trunkplan.planner.scene import load_scene
+
+    report = Report("latency")
+    by_mode: dict[str, list[float]] = defaultdict(list)
+    stages: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
+    totals: dict[str, float] = defaultdict(float)
+    first_valid, refine, fixed = [], [], []
+    names = sorted(f.stem for f in locations.shipped_scenes_dir().glob("*.yaml") if f.stem not in SKIP)
+    for name in names:
+        scene = load_scene(locations.scene_file(name))
+        for q in scene.queries:
+            warm = plan(scene, q, seed=0)
+            if not warm.success:
+                report.row(case=f"{name}:{q.name}", mode=q.mode, status=warm.status)
+                continue
+            ts = []
+            for i in range(runs):
+                t = time.perf_counter()
+                with _profiled(stages[q.mode]):
+                    res = plan(scene, q, seed=1 + i)
+                ts.append(time.perf_counter() - t)
+                totals[q.mode] += ts[-1]
+                if q.mode == "posture" and res.success:
+                    first_valid.append(_ms_after(res.detail, "first valid posture after "))
+                    refine.append(_ms_after(res.detail, "refinement rounds in "))
+            if q.mode == "posture":  # the old fixed schedule: every round, however long
+                for i in range(runs):
+                    t = time.perf_counter()
+                    plan(scene, q, seed=1 + i, budget=MAX_BUDGET)
+                    fixed.append(time.perf_counter() - t)
+            med = statistics.median(ts)
+            by_mode[q.mode].append(med)
+            report.row(case=f"{name}:{q.name}", mode=q.mode, status=res.status, median_ms=1e3 * med,
+                       max_ms=1e3 * max(ts))
+    for mode, meds in sorted(by_mode.items()):
+        m = statistics.median(meds)
+        shares = {k: v / totals[mode] for k, v in stages[mode].items() if totals[mode] > 0}
+        rest = 1.0 - sum(shares.values())
+        report.row(case=f"mode {mode}: median of its queries' medians", mode=mode, median_ms=1e3 * m)
+        for stage, share in sorted(shares.items(), key=lambda kv: -kv[1]) + [("other", rest)]:
+            report.row(case=f"  {mode} profile: {stage}", mode=mode, share_pct=100 * share)
+        if GOALS.get(mode) is not None:
+            report.target(f"warm median, {mode}", f"<= {1e3 * GOALS[mode]:.0f} ms", 1e3 * m, m <= GOALS[mode])
+    if first_valid:
+        fv = statistics.median(v for v in first_valid if v is not None)
+        rf = statistics.median(v for v in refine if v is not None)
+        report.row(case="posture: first valid posture (median)", mode="posture", median_ms=fv)
+        report.row(case="posture: refinement (median, budget 100 ms)", mode="posture", median_ms=rf,
+                   max_ms=max(v for v in refine if v is not None))
+        report.row(case="posture: whole plan, fixed schedule (baseline)", mode="posture",
+                   median_ms=1e3 * statistics.median(fixed), max_ms=1e3 * max(fixed))
+        report.target("posture: first valid posture, median", "<= 20 ms", fv, fv <= 20)
+        report.target("posture: refinement within its budget, median", "<= 100 ms", rf, rf <= 100)
+    report.meta["runs"] = runs
+    report.emit(args)
+    return 0
+
+
+def _ms_after(detail: str, marker: str) -> float | None:
+    i = detail.find(marker)
+    if i < 0:
+        return None
+    return float(detail[i + len(marker):].split(" ", 1)[0])
+
+
+if __name__ == "__main__":
+    sys.exit(main())
