@@ -498,6 +498,49 @@ class TrunkChecker:
         """Smallest tube-obstacle distance of one posture [m] (≤ 0 on contact, inf without obstacles)."""
         return self.check(np.stack([np.asarray(v, dtype=float) for v in (s, kappa, phi)], axis=-1)).min_clearance
 
+    def min_clearance(self, S, K, P, stride: int = 8) -> float:
+        """The smallest :meth:`clearance` of postures (B, n) [m], without a distance query for every one.
+
+        Made for a path's waypoints: the clearance is queried exactly at every ``stride``-th
+        posture (the anchors); any other posture's clearance is at least an anchor's minus how far
+        its capsules moved from the anchor's (the largest end-point displacement plus the radius
+        change: a capsule's distance to a fixed obstacle is 1-Lipschitz in those), and at least
+        the AABB / bounding-sphere gaps of :meth:`_nearest`. Postures are then queried in order
+        of that lower bound until the next bound is no smaller than the best clearance found, so
+        the answer is that of querying every posture (inf without obstacles or postures).
+        """
+        S, K, P = (np.require(v, np.float64, ("C", "W")) for v in (S, K, P))
+        B = len(S)
+        if not self.obstacles or B == 0:
+            return math.inf
+        caps = self.tube.capsules_flat(S, K, P)
+        lower = np.empty(B)
+        for b in range(B):
+            lb = _kernels.distance_lower_bounds(caps.start, caps.end, caps.radius, self._ob_lo, self._ob_hi,
+                                                self._ob_centre, self._ob_bound, b)
+            lb[self._exempt] = math.inf
+            lower[b] = lb.min()
+        clear = np.full(B, math.nan)
+        anchors = np.unique(np.r_[np.arange(0, B, max(1, stride)), B - 1])
+        for a in anchors.tolist():
+            clear[a] = self.clearance(S[a], K[a], P[a])
+        best = float(np.nanmin(clear))
+        if best <= 0:  # a contact: no bound helps below zero, measure every posture
+            return float(min(best, *(self.clearance(S[b], K[b], P[b]) for b in range(B))))
+        rows = np.arange(B)
+        for side in (np.searchsorted(anchors, rows, side="right") - 1, np.searchsorted(anchors, rows, side="left")):
+            a = anchors[np.clip(side, 0, len(anchors) - 1)]
+            move = np.maximum(np.linalg.norm(caps.start - caps.start[a], axis=-1),
+                              np.linalg.norm(caps.end - caps.end[a], axis=-1))
+            move += np.abs(caps.radius - caps.radius[a])
+            lower = np.maximum(lower, clear[a] - move.max(axis=1))
+        lower[anchors] = math.inf  # measured already
+        for b in np.argsort(lower, kind="stable").tolist():
+            if lower[b] >= best:
+                break
+            best = min(best, self.clearance(S[b], K[b], P[b]))
+        return float(best)
+
     def check_many(self, sections_list) -> list[CheckResult]:
         """:meth:`check` for each posture of a list."""
         return [self.check(x) for x in sections_list]

@@ -299,3 +299,21 @@ def test_conservative_for_meshes_against_trimesh_distances(octarm):
         elif valid[b]:
             assert ch.check(np.stack([S[b], Kp[b], P[b]], -1)).min_clearance <= true_min
     assert touching >= 10
+
+
+def test_min_clearance_of_many_postures_equals_the_smallest_single_clearance(octarm):
+    """The bounded search over postures (result metrics) finds exactly what querying every posture finds."""
+    rng = np.random.default_rng(21)
+    torus = trimesh.creation.torus(major_radius=0.32, minor_radius=0.04)
+    obstacles = [ob("ring", "mesh", [1, 1, 1], [0, 0, 0.7], IDENTITY, torus),
+                 ob("ball", "sphere", [0.1], [0.4, 0, 0.5]),
+                 ob("crate", "box", [0.2, 0.3, 0.2], [-0.3, 0.3, 1.0], [0.2, 0.1, 0.0, 0.9746794])]
+    ch = TrunkChecker(octarm, obstacles)
+    S, Kp, P = random_postures(octarm, 200, rng)
+    single = np.array([ch.clearance(S[b], Kp[b], P[b]) for b in range(200)])
+    free = single > 0
+    assert free.sum() > 20 and (~free).sum() > 0  # both kinds in the sample
+    for rows in (np.nonzero(free)[0], np.arange(200), np.nonzero(free)[0][:1]):
+        assert ch.min_clearance(S[rows], Kp[rows], P[rows]) == single[rows].min()
+    assert TrunkChecker(octarm, []).min_clearance(S, Kp, P) == math.inf
+    assert ch.min_clearance(S[:0], Kp[:0], P[:0]) == math.inf

@@ -12,7 +12,6 @@ Ends the plan with PLANNING_FAILED when neither path survives the final check.
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
@@ -75,10 +74,8 @@ def result_from_states(req: Request, setup: Setup, planner: str, X: np.ndarray, 
             s[0, j], kappa[0, j], phi[0, j] = sec.s, sec.kappa, sec.phi
     F = frames_from_sections(s, kappa, phi, robot.dead_lengths)
     tips = F[:, -1, :3, 3]
-    if req.scene.obstacles:
-        clear = np.array([validity.checker.clearance(s[i], kappa[i], phi[i]) for i in range(len(X))])
-    else:  # nothing to be near: skip one distance query a waypoint
-        clear = np.full(len(X), math.inf)
+    # the smallest waypoint clearance; distance queries only where a bound says it may be the smallest
+    min_clear = validity.checker.min_clearance(s, kappa, phi)
     if query.mode == "self_motion":
         tip_err = float(np.linalg.norm(tips - setup.reference_tip, axis=1).max())
     elif query.mode == "follow":
@@ -88,7 +85,7 @@ def result_from_states(req: Request, setup: Setup, planner: str, X: np.ndarray, 
     t = time_parameterize(robot, s, kappa, phi)
     P = backbones(robot, s, kappa, phi)
     metrics = {
-        "min_clearance": float(clear.min()),
+        "min_clearance": min_clear,
         "path_length": tube_path_length(P),
         "max_tip_error": tip_err,
         "duration": float(t[-1]),
