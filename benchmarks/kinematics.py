@@ -176,6 +176,22 @@ def main(argv=None) -> int:
             report.row(case=f"solve_many ({size:.0e})", calls=size, median_us=best / size * 1e6,
                        per_second=size / best, valid_fraction=float(out.valid.mean()))
             prog.advance(task)
+        # the compiled form (planner.fastik, what the planner's state space uses) on the same inputs
+        from trunkplan.planner import fastik
+
+        fastik.solve_many(T[:1000], L[:1000], R1[:1000], T1[:1000], T2[:1000], DEAD, LIMITS)  # compile / load
+        best = math.inf
+        for _ in range(3):
+            t0 = time.perf_counter()
+            fast = fastik.solve_many(T, L, R1, T1, T2, DEAD, LIMITS)
+            best = min(best, time.perf_counter() - t0)
+        diff = max(float(np.nanmax(np.abs(getattr(fast, f) - getattr(out, f)), initial=0.0))
+                   for f in ("s", "kappa", "phi", "endpoints"))
+        same_masks = bool(np.array_equal(fast.valid, out.valid) and np.array_equal(fast.exists, out.exists)
+                          and np.array_equal(np.isnan(fast.s), np.isnan(out.s)))
+        fast_rate = size / best
+        report.row(case=f"solve_many compiled, planner.fastik ({size:.0e})", calls=size, median_us=best / size * 1e6,
+                   per_second=fast_rate, valid_fraction=float(fast.valid.mean()), max_diff_to_numpy=diff)
 
         lo = np.array([v for lim in LIMITS for v in (lim.s_min, 0.0, -4 * math.pi)])
         hi = np.array([v for lim in LIMITS for v in (lim.s_max, lim.kappa_max, 4 * math.pi)])
@@ -198,6 +214,9 @@ def main(argv=None) -> int:
     checked = report.rows[0]["median_us"]
     unchecked = report.rows[1]["median_us"]
     batch = report.rows[3 + len(batch_sizes) - 1]["per_second"]
+    report.target("solve_many compiled (planner.fastik), one core", ">= 2e7 /s", fast_rate, fast_rate >= 2e7)
+    report.target("compiled equals numpy on the same inputs", "<= 1e-12, same masks", diff,
+                  diff <= 1e-12 and same_masks)
     report.row(case="ratio plain numpy / solve (checked)", median_us=plain_median * 1e6 / checked)
     report.row(case="ratio DLS / solve (checked)", median_us=dls_median * 1e6 / checked)
     report.target("one full solve, median", "<= 10 us", unchecked, unchecked <= 10)
