@@ -177,6 +177,69 @@ def self_candidates(start, end, radius, length, pi, pj, rows):
 
 
 @njit(cache=True)
+def self_candidates_grouped(start, end, radius, length, pi, pj, rows, group, n_groups, block_lo, block_hi):
+    """:func:`self_candidates` with a group pre-filter: the same (b, p), found faster on long tubes.
+
+    Capsules are in ``n_groups`` groups (``group[c]``); pairs are sorted so that the pairs of
+    one group pair are the block ``block_lo[q]:block_hi[q]``. A group's bounding sphere holds
+    every capsule's bounding sphere, so when two groups' spheres are apart no pair between
+    them can overlap and the whole block is skipped.
+    """
+    C = radius.shape[1]
+    Q = block_lo.shape[0]
+    out = np.empty((64, 2), dtype=np.int64)
+    gc = np.empty((n_groups, 3))
+    gr = np.empty(n_groups)
+    cnt = np.empty(n_groups)
+    k = 0
+    for bi in range(rows.shape[0]):
+        b = rows[bi]
+        gc[:] = 0.0
+        gr[:] = 0.0
+        cnt[:] = 0.0
+        for c in range(C):
+            g = group[c]
+            gc[g, 0] += 0.5 * (start[b, c, 0] + end[b, c, 0])
+            gc[g, 1] += 0.5 * (start[b, c, 1] + end[b, c, 1])
+            gc[g, 2] += 0.5 * (start[b, c, 2] + end[b, c, 2])
+            cnt[g] += 1.0
+        for g in range(n_groups):
+            if cnt[g] > 0:
+                gc[g, 0] /= cnt[g]
+                gc[g, 1] /= cnt[g]
+                gc[g, 2] /= cnt[g]
+        for c in range(C):
+            g = group[c]
+            mx = 0.5 * (start[b, c, 0] + end[b, c, 0]) - gc[g, 0]
+            my = 0.5 * (start[b, c, 1] + end[b, c, 1]) - gc[g, 1]
+            mz = 0.5 * (start[b, c, 2] + end[b, c, 2]) - gc[g, 2]
+            reach = math.sqrt(mx * mx + my * my + mz * mz) + 0.5 * length[b, c] + radius[b, c]
+            if reach > gr[g]:
+                gr[g] = reach
+        for q in range(Q):
+            lo, hi = block_lo[q], block_hi[q]
+            gi, gj = group[pi[lo]], group[pj[lo]]
+            dx, dy, dz = gc[gi, 0] - gc[gj, 0], gc[gi, 1] - gc[gj, 1], gc[gi, 2] - gc[gj, 2]
+            both = gr[gi] + gr[gj]
+            if dx * dx + dy * dy + dz * dz >= both * both * (1.0 + 1e-9) + 1e-18:
+                continue  # the groups are apart: so is every pair of the block
+            for p in range(lo, hi):
+                i, j = pi[p], pj[p]
+                dx = 0.5 * (start[b, i, 0] + end[b, i, 0] - start[b, j, 0] - end[b, j, 0])
+                dy = 0.5 * (start[b, i, 1] + end[b, i, 1] - start[b, j, 1] - end[b, j, 1])
+                dz = 0.5 * (start[b, i, 2] + end[b, i, 2] - start[b, j, 2] - end[b, j, 2])
+                reach = 0.5 * (length[b, i] + length[b, j]) + radius[b, i] + radius[b, j]
+                if dx * dx + dy * dy + dz * dz < reach * reach:
+                    if k == out.shape[0]:
+                        bigger = np.empty((2 * k, 2), dtype=np.int64)
+                        bigger[:k] = out
+                        out = bigger
+                    out[k, 0], out[k, 1] = b, p
+                    k += 1
+    return out[:k]
+
+
+@njit(cache=True)
 def within_limits(S, K, P, s_lo, s_hi, kappa_hi):
     """Per posture: every section within [s_lo, s_hi], 0 <= kappa <= kappa_hi and phi finite.
 

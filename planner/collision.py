@@ -39,6 +39,10 @@ from .scene import Obstacle
 from .signed_distance import capsule_signed_distance
 from .tube import Capsules, Tube, rotations_from_axes
 
+#: Capsules a group of the self-collision pre-filter, and the pair count from which it is used [-]
+#: (long tubes: 85 capsules have 2674 non-neighbour pairs, most of them between far-apart groups).
+GROUP, GROUPED_FROM = 8, 400
+
 #: Obstacle AABBs are padded by this much [m] so that round-off never drops a touching pair.
 AABB_PAD = 1e-7
 
@@ -213,7 +217,29 @@ class TrunkChecker:
         self._ob_bound = np.array([_bounding_radius(o) for o in self.obstacles], dtype=np.float64)
         self._pi = np.ascontiguousarray(self.tube.pairs[:, 0], dtype=np.int64)
         self._pj = np.ascontiguousarray(self.tube.pairs[:, 1], dtype=np.int64)
+        self._group_pairs()
         self._compile_kernels()
+
+    def _group_pairs(self) -> None:
+        """Capsules in groups of GROUP consecutive ones, pairs sorted into blocks by group pair (for
+        :func:`_kernels.self_candidates_grouped`, used on tubes with more than GROUPED_FROM pairs)."""
+        C = self.tube.size
+        self._group = np.ascontiguousarray(np.arange(C) // GROUP, dtype=np.int64)
+        self._n_groups = int(self._group.max(initial=0)) + 1
+        key = self._group[self._pi] * self._n_groups + self._group[self._pj]
+        order = np.argsort(key, kind="stable")
+        self._pi, self._pj, key = (np.ascontiguousarray(a[order]) for a in (self._pi, self._pj, key))
+        edges = np.flatnonzero(np.diff(key)) + 1 if len(key) else np.zeros(0, dtype=np.int64)
+        self._block_lo = np.ascontiguousarray(np.r_[0, edges] if len(key) else edges, dtype=np.int64)
+        self._block_hi = np.ascontiguousarray(np.r_[edges, len(key)] if len(key) else edges, dtype=np.int64)
+        self._grouped = len(self._pi) > GROUPED_FROM
+
+    def _self_candidates(self, caps: Capsules, rows: np.ndarray) -> np.ndarray:
+        if self._grouped:
+            return _kernels.self_candidates_grouped(caps.start, caps.end, caps.radius, caps.length, self._pi,
+                                                    self._pj, rows, self._group, self._n_groups, self._block_lo,
+                                                    self._block_hi)
+        return _kernels.self_candidates(caps.start, caps.end, caps.radius, caps.length, self._pi, self._pj, rows)
 
     def _compile_kernels(self) -> None:
         """Run every numba kernel once, so that their first compilation (seconds, on a fresh
@@ -288,7 +314,7 @@ class TrunkChecker:
                 self._narrow_obstacles(caps, cand, valid)
                 rows = np.nonzero(valid)[0]
         if len(rows) and len(self._pi):
-            cand = _kernels.self_candidates(caps.start, caps.end, caps.radius, caps.length, self._pi, self._pj, rows)
+            cand = self._self_candidates(caps, rows)
             if len(cand):
                 self._narrow_self(caps, cand, valid)
         return valid

@@ -317,3 +317,27 @@ def test_min_clearance_of_many_postures_equals_the_smallest_single_clearance(oct
         assert ch.min_clearance(S[rows], Kp[rows], P[rows]) == single[rows].min()
     assert TrunkChecker(octarm, []).min_clearance(S, Kp, P) == math.inf
     assert ch.min_clearance(S[:0], Kp[:0], P[:0]) == math.inf
+
+
+def test_grouped_self_prefilter_finds_the_same_pairs():
+    """The group pre-filter of long tubes skips only pairs the plain sphere test would also skip."""
+    from trunkplan import locations
+    from trunkplan.planner import _kernels
+    from trunkplan.planner.scene import load_scene
+
+    robot = load_scene(locations.scene_file("fig7-paper-units")).robot  # 85 capsules
+    ch = TrunkChecker(robot, [])
+    assert ch._grouped and ch._n_groups > 2
+    rng = np.random.default_rng(5)
+    S, Kp, P = random_postures(robot, 300, rng, kappa_scale=1.0)
+    caps = ch.tube.capsules_flat(*(np.ascontiguousarray(v) for v in (S, Kp, P)))
+    rows = np.arange(300, dtype=np.int64)
+    plain = _kernels.self_candidates(caps.start, caps.end, caps.radius, caps.length, ch._pi, ch._pj, rows)
+    grouped = ch._self_candidates(caps, rows)
+    assert len(plain) > 0
+    assert sorted(map(tuple, plain.tolist())) == sorted(map(tuple, grouped.tolist()))
+    # and the verdicts: the fast path against one full check a posture
+    fast = ch.is_valid_many(S, Kp, P)
+    slow = np.array([ch.check(np.stack([S[b], Kp[b], P[b]], -1)).valid for b in range(300)])
+    np.testing.assert_array_equal(fast, slow)
+    assert (~fast).any()
