@@ -64,13 +64,14 @@ class Server:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             try:
-                urllib.request.urlopen(self.url + "/v1/health", timeout=1).read()
+                # ready: every planning worker warm (before, plans would queue behind the warm-up)
+                urllib.request.urlopen(self.url + "/v1/health/ready", timeout=1).read()
                 return
             except OSError:
                 if self.proc.poll() is not None:
                     raise RuntimeError(f"server exited: {self.proc.stderr.read()}") from None
                 time.sleep(0.2)
-        raise RuntimeError("server did not start within 60 s")
+        raise RuntimeError("server was not ready within 60 s")
 
     def post(self, path: str, body: dict) -> tuple[int, dict]:
         req = urllib.request.Request(self.url + path, json.dumps(body).encode(), {"Content-Type": "application/json"})
@@ -86,6 +87,27 @@ class Server:
             self.proc.wait(10)
         except subprocess.TimeoutExpired:
             self.proc.kill()
+
+
+class TrivialServer(Server):
+    """The baseline: :mod:`benchmarks._trivial_app` under uvicorn, the same way ``trunkplan serve`` runs."""
+
+    def __init__(self):
+        self.port = _free_port()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "uvicorn", "trunkplan.benchmarks._trivial_app:app", "--port", str(self.port),
+             "--log-level", "warning"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        self.url = f"http://127.0.0.1:{self.port}"
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                self.post("/echo", ENDPOINTS_BODY)
+                return
+            except OSError:
+                if self.proc.poll() is not None:
+                    raise RuntimeError(f"baseline server exited: {self.proc.stderr.read()}") from None
+                time.sleep(0.2)
+        raise RuntimeError("baseline server did not start within 60 s")
 
 
 def wrk(url: str, path: str, body: dict | None, connections: int, seconds: float, threads: int = 1) -> dict:
@@ -117,7 +139,14 @@ def main(argv=None) -> int:
     secs = 2.0 if args.quick else 8.0
     report = Report("service", meta={"load_generator": "wrk (separate process)", "seconds_per_run": secs})
     with make_progress() as prog:
-        task = prog.add_task("service benchmark", total=8)
+        task = prog.add_task("service benchmark", total=9)
+        trivial = TrivialServer()
+        try:
+            r = wrk(trivial.url, "/echo", ENDPOINTS_BODY, 32, secs, threads=2)
+            report.row(case="POST /echo, trivial FastAPI app (baseline)", clients=32, workers=0, **r)
+            prog.advance(task)
+        finally:
+            trivial.stop()
         server = Server(workers=1)
         try:
             for conns in (1, 32):
@@ -158,7 +187,11 @@ def main(argv=None) -> int:
     one = next(x for x in report.rows if x["case"].startswith("POST /v1/kin") and x["clients"] == 1)
     many = next(x for x in report.rows if x["case"].startswith("POST /v1/kin") and x["clients"] == 32)
     base = next(x for x in report.rows if x["case"].startswith("GET") and x["clients"] == 32)
+    trivial_row = next(x for x in report.rows if x["case"].startswith("POST /echo"))
     report.row(case="ratio endpoints / health throughput (32 clients)", rps=many["rps"] / base["rps"])
+    vs_trivial = many["rps"] / trivial_row["rps"]
+    report.row(case="ratio endpoints / trivial FastAPI route (32 clients)", rps=vs_trivial)
+    report.target("endpoints vs a trivial FastAPI route, 32 clients", ">= 0.9x", vs_trivial, vs_trivial >= 0.9)
     report.target("endpoints p50, 1 client", "<= 2 ms", one["p50_ms"], one["p50_ms"] <= 2)
     report.target("endpoints p99, 1 client", "<= 5 ms", one["p99_ms"], one["p99_ms"] <= 5)
     report.target("endpoints throughput, 32 clients", ">= 1000 /s", many["rps"], many["rps"] >= 1000)

@@ -49,8 +49,9 @@ def inverse(req: InverseRequest) -> SectionsResponse:
 
 
 @router.post("/endpoints", response_model=EndpointsResponse, responses=PROBLEMS)
-def endpoints(req: EndpointsRequest) -> EndpointsResponse:
+async def endpoints(req: EndpointsRequest) -> EndpointsResponse:
     """Section boundaries from the redundancy (paper §IV), eq. (4) bounds, and the fitted sections."""
+    # async: the closed form takes microseconds, less than the thread-pool hop of a sync route
     lo, hi = kinematics.r1_bounds(req.tip, req.links)
     sol = kinematics.solve(req.tip, req.links, req.r1, req.theta1, req.theta2, req.dead_lengths)
     return EndpointsResponse(endpoints=sol.endpoints.tolist(), r1_bounds=[lo, hi],
