@@ -89,6 +89,20 @@ class Server:
             self.proc.kill()
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process so far, from /proc [s]."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def wrk_cpu(server: Server, path: str, body: dict | None, connections: int, seconds: float, threads: int) -> dict:
+    """:func:`wrk`, plus the server process's CPU time a request (robust to other load on the machine)."""
+    c0 = cpu_seconds(server.proc.pid)
+    r = wrk(server.url, path, body, connections, seconds, threads=threads)
+    r["server_cpu_us_per_request"] = (cpu_seconds(server.proc.pid) - c0) / max(r["requests"], 1) * 1e6
+    return r
+
+
 class TrivialServer(Server):
     """The baseline: :mod:`benchmarks._trivial_app` under uvicorn, the same way ``trunkplan serve`` runs."""
 
@@ -142,18 +156,23 @@ def main(argv=None) -> int:
         task = prog.add_task("service benchmark", total=9)
         trivial = TrivialServer()
         try:
-            r = wrk(trivial.url, "/echo", ENDPOINTS_BODY, 32, secs, threads=2)
+            r = wrk_cpu(trivial, "/echo", ENDPOINTS_BODY, 32, secs, threads=2)
             report.row(case="POST /echo, trivial FastAPI app (baseline)", clients=32, workers=0, **r)
             prog.advance(task)
         finally:
             trivial.stop()
         server = Server(workers=1)
         try:
+            c0 = cpu_seconds(server.proc.pid)
+            time.sleep(secs)
+            report.meta["idle_server_cpu_share"] = (cpu_seconds(server.proc.pid) - c0) / secs
+            report.row(case="idle service process (embedded simulator's feedback)", clients=0, workers=1,
+                       cpu_share=report.meta["idle_server_cpu_share"])
             for conns in (1, 32):
                 for label, path, body in (("GET /v1/health (baseline)", "/v1/health", None),
                                           ("POST /v1/kinematics/endpoints", "/v1/kinematics/endpoints",
                                            ENDPOINTS_BODY)):
-                    r = wrk(server.url, path, body, conns, secs, threads=2 if conns > 1 else 1)
+                    r = wrk_cpu(server, path, body, conns, secs, threads=2 if conns > 1 else 1)
                     report.row(case=label, clients=conns, workers=1, **r)
                     prog.advance(task)
             status, first = server.post("/v1/plans", PLAN_BODY)
@@ -192,6 +211,8 @@ def main(argv=None) -> int:
     vs_trivial = many["rps"] / trivial_row["rps"]
     report.row(case="ratio endpoints / trivial FastAPI route (32 clients)", rps=vs_trivial)
     report.target("endpoints vs a trivial FastAPI route, 32 clients", ">= 0.9x", vs_trivial, vs_trivial >= 0.9)
+    cpu_ratio = trivial_row["server_cpu_us_per_request"] / many["server_cpu_us_per_request"]
+    report.row(case="ratio trivial / endpoints server CPU a request (32 clients)", rps=cpu_ratio)
     report.target("endpoints p50, 1 client", "<= 2 ms", one["p50_ms"], one["p50_ms"] <= 2)
     report.target("endpoints p99, 1 client", "<= 5 ms", one["p99_ms"], one["p99_ms"] <= 5)
     report.target("endpoints throughput, 32 clients", ">= 1000 /s", many["rps"], many["rps"] >= 1000)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Response
 from pydantic import ValidationError
 from trunkplan import kinematics
 from trunkplan.formats import InputError
@@ -49,10 +49,13 @@ def inverse(req: InverseRequest) -> SectionsResponse:
 
 
 @router.post("/endpoints", response_model=EndpointsResponse, responses=PROBLEMS)
-async def endpoints(req: EndpointsRequest) -> EndpointsResponse:
+async def endpoints(req: EndpointsRequest) -> Response:
     """Section boundaries from the redundancy (paper §IV), eq. (4) bounds, and the fitted sections."""
-    # async: the closed form takes microseconds, less than the thread-pool hop of a sync route
+    # async: the closed form takes microseconds, less than the thread-pool hop of a sync route; the
+    # request is validated (pydantic), so the kinematics' own input checks are skipped, and the
+    # response model, built and validated here, is written out directly (not validated twice)
     lo, hi = kinematics.r1_bounds(req.tip, req.links)
-    sol = kinematics.solve(req.tip, req.links, req.r1, req.theta1, req.theta2, req.dead_lengths)
-    return EndpointsResponse(endpoints=sol.endpoints.tolist(), r1_bounds=[lo, hi],
-                             sections=_sections(sol.sections, "tip"))
+    sol = kinematics.solve(req.tip, req.links, req.r1, req.theta1, req.theta2, req.dead_lengths, check=False)
+    out = EndpointsResponse(endpoints=sol.endpoints.tolist(), r1_bounds=[lo, hi],
+                            sections=_sections(sol.sections, "tip"))
+    return Response(out.model_dump_json(), media_type="application/json")
