@@ -21,6 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--time-limit", type=float, help="override the query's time limit [s]")
     parser.add_argument("--attempts", type=int, default=1, help="parallel attempts; the best one is returned")
     parser.add_argument("--objective", choices=("clearance", "bending", "length"), help="optimization objective")
+    parser.add_argument("--first", action="store_true",
+                        help="with --attempts N: return the first successful attempt (stop the others)")
     parser.add_argument("--budget", type=float, help="seconds the posture refinement may take (posture queries; "
                         "default 0.1); the best posture so far is returned")
     parser.add_argument("--json", action="store_true", help="print only the result JSON on stdout")
@@ -69,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
 
     with err.status(f"planning {scene.name}:{query.name} ({query.mode}, {query.planner})"), AttemptPool() as pool:
         result = plan(scene, query, seed=args.seed, attempts=args.attempts, objective=args.objective, pool=pool,
-                      budget=args.budget)
+                      budget=args.budget, first=args.first)
     code = 0 if result.success else 1
     if args.json:
         print(result.to_json())

@@ -44,8 +44,11 @@ class AttemptPool:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def run(self, fn, jobs: list[tuple]) -> list:
+    def run(self, fn, jobs: list[tuple], until=None) -> list:
         """``[fn(*job) for job in jobs]``, each call in a forked child; results in job order.
+
+        until : callable, optional — when a result satisfies ``until(result)``, the children still
+            running are stopped, jobs not started are dropped, and their results are None (first wins)
 
         Re-raises an exception a call raised (in the parent, as raised in the child) and raises
         :class:`AttemptError` for a child that died without answering.
@@ -74,6 +77,10 @@ class AttemptPool:
                     if kind == "error":
                         raise value
                     results[i] = value
+                    if until is not None and until(value):
+                        pending.clear()
+                        self._stop_live()
+                        return results
         except BaseException:
             self._stop_live()
             raise

@@ -28,6 +28,7 @@ def plan(
     checker=None,
     pool: AttemptPool | None = None,
     budget: float | None = None,
+    first: bool = False,
 ) -> PlanResult:
     """Plan ``query`` in ``scene``.
 
@@ -45,6 +46,8 @@ def plan(
     budget : seconds the posture refinement may take (``posture`` queries; default
         :data:`planner.posture.DEFAULT_BUDGET`, at most :data:`planner.posture.MAX_BUDGET`); it is
         anytime: the best posture found when the budget is spent is returned
+    first : with ``attempts > 1``, return the first successful attempt and stop the others
+        (the fastest answer) instead of waiting for all and returning the best
 
     Returns
     -------
@@ -57,15 +60,20 @@ def plan(
     planner_spec(query.planner)  # bad input raises here, in the caller, not in a child
     checker = checker or checker_for(scene)  # built once, inherited by every child
     jobs = [(scene, query, None if seed is None else seed + i, objective, checker, budget) for i in range(attempts)]
+    until = (lambda r: r.success) if first else None
     if pool is None:
         with AttemptPool() as own:
-            results = own.run(_attempt, jobs)
+            results = own.run(_attempt, jobs, until=until)
     else:
-        results = pool.run(_attempt, jobs)
-    ok = [r for r in results if r.success]
-    best = min(ok, key=lambda r: r.cost) if ok else results[0]
+        results = pool.run(_attempt, jobs, until=until)
+    done = [r for r in results if r is not None]
+    ok = [r for r in done if r.success]
+    best = min(ok, key=lambda r: r.cost) if ok else done[0]
     best.metrics["planning_time"] = time.perf_counter() - t0
-    best.detail += f" (best of {attempts} parallel attempts, {len(ok)} succeeded)"
+    if first and ok:
+        best.detail += f" (first success of {attempts} parallel attempts; the others were stopped)"
+    else:
+        best.detail += f" (best of {attempts} parallel attempts, {len(ok)} succeeded)"
     return best
 
 

@@ -80,6 +80,7 @@ def run_plan(ref: dict, query_doc: dict | None, query_name: str | None, override
     scene = _scene_in_worker(ref)
     overrides = dict(overrides)
     budget = overrides.pop("budget", None)  # the posture refinement's, not a query field
+    first = overrides.pop("first", False)  # how parallel attempts are picked
     query = scene.query(query_name) if query_name else query_from_mapping(query_doc, scene.robot, "request")
     if overrides:
         query = dataclasses.replace(query, **overrides)
@@ -87,7 +88,7 @@ def run_plan(ref: dict, query_doc: dict | None, query_name: str | None, override
     # this worker owns the forks of the plan's parallel attempts; leaving the block reaps them
     with AttemptPool() as pool:
         result = plan(scene, query, seed=seed, attempts=attempts, objective=objective, checker=checker, pool=pool,
-                      budget=budget)
+                      budget=budget, first=first)
     return result.to_dict()
 
 

@@ -151,6 +151,8 @@ class PlanRequest(Strict):
     time_limit: Annotated[float, Field(strict=True, gt=0, allow_inf_nan=False)] | None = None
     seed: Annotated[int, Field(strict=True, ge=0, le=2**31 - 1)] | None = None
     attempts: int = Field(1, ge=1, le=8, strict=True, description="parallel attempts; the best result is returned")
+    first: bool = Field(False, strict=True, description="with attempts > 1: return the first successful attempt and "
+                        "stop the others (the fastest answer), not the best of all")
     budget: Annotated[float, Field(gt=0, le=10.0, allow_inf_nan=False)] | None = Field(
         None, description="seconds the posture refinement may take (posture queries; default 0.1): it returns "
         "the best posture found when the budget is spent")

@@ -94,3 +94,32 @@ def _interval_then_fail(pidfile, fail=False):
     while not os.path.exists(pidfile):  # fail once the sleeper is surely running
         time.sleep(0.01)
     raise ValueError("attempt failed")
+
+
+def _sleep_or_answer(pidfile, answer):
+    if answer is None:
+        _sleep_forever(pidfile)
+    while not os.path.exists(pidfile):  # answer once the sleeper is surely running
+        time.sleep(0.01)
+    return answer
+
+
+def test_first_wins_stops_and_reaps_the_others(tmp_path):
+    pidfile = tmp_path / "pid"
+    with AttemptPool(2) as pool:
+        t0 = time.monotonic()
+        out = pool.run(_sleep_or_answer, [(pidfile, None), (pidfile, "found")], until=lambda r: r == "found")
+        assert time.monotonic() - t0 < 30  # the sleeper was not waited for
+        assert out == [None, "found"]
+        assert not _alive(int(pidfile.read_text()))
+        # a result that does not satisfy ``until`` is kept and the run goes on; the pool stays usable
+        assert pool.run(_pid_and_value, [(2,), (3,)], until=lambda r: r[1] == 9)[1][1] == 9
+
+
+def test_plan_first_returns_a_successful_attempt():
+    from _planner_common import octarm_scene, query
+    from trunkplan.planner.plan import plan
+    from trunkplan.planner.scene import TipGoal
+
+    res = plan(octarm_scene(), query("goal", TipGoal((0.3, 0.0, 0.9), 1e-3)), seed=4, attempts=2, first=True)
+    assert res.status == "SUCCESS" and "first success of 2 parallel attempts" in res.detail

@@ -120,6 +120,8 @@ async def create_plan(
     overrides = {"planner": planner_name, "time_limit": time_limit}
     if req.budget is not None:  # not a query field: run_plan hands it to the posture refinement
         overrides["budget"] = req.budget
+    if req.first:  # not a query field either: how parallel attempts are picked
+        overrides["first"] = True
     seed = req.seed if req.seed is not None else query.seed
     result = await pool.submit(
         run_plan, ref, doc, qname, overrides, seed, req.attempts, req.objective,
