@@ -122,9 +122,50 @@ def main(argv: list[str] | None = None) -> int:
                    median_ms=1e3 * statistics.median(fixed), max_ms=1e3 * max(fixed))
         report.target("posture: first valid posture, median", "<= 20 ms", fv, fv <= 20)
         report.target("posture: refinement within its budget, median", "<= 100 ms", rf, rf <= 100)
+    _first_wins(report, names, 5 if args.quick else 15)
     report.meta["runs"] = runs
     report.emit(args)
     return 0
+
+
+#: The queries whose times are heavy-tailed (a seed's search time varies by 10x and more).
+HEAVY = (("cluttered-shelf", "reach-into-shelf"), ("fig1-hold-tip", "reach-past-the-ball"),
+         ("narrow-window", "through-the-window"), ("mesh-obstacles", "over-the-rock"))
+
+
+def _first_wins(report: Report, names: list[str], seeds: int) -> None:
+    """attempts: 2 with the first success winning against one attempt, the same seeds, in one run."""
+    from trunkplan import locations
+    from trunkplan.planner.attempts import AttemptPool
+    from trunkplan.planner.plan import plan
+    from trunkplan.planner.scene import load_scene
+
+    ratios = []
+    with AttemptPool(2) as pool:
+        for scene_name, query_name in HEAVY:
+            if scene_name not in names:
+                continue
+            scene = load_scene(locations.scene_file(scene_name))
+            q = scene.query(query_name)
+            plan(scene, q, seed=0)
+            plan(scene, q, seed=0, attempts=2, first=True, pool=pool)
+            one, two = [], []
+            for i in range(seeds):  # alternating, so both see the same load
+                t = time.perf_counter()
+                plan(scene, q, seed=100 + 2 * i)
+                one.append(time.perf_counter() - t)
+                t = time.perf_counter()
+                plan(scene, q, seed=100 + 2 * i, attempts=2, first=True, pool=pool)
+                two.append(time.perf_counter() - t)
+            m1, m2 = statistics.median(one), statistics.median(two)
+            ratios.append(m2 / m1)
+            report.row(case=f"{scene_name}:{query_name}, 1 attempt (baseline)", mode=q.mode, median_ms=1e3 * m1,
+                       max_ms=1e3 * max(one))
+            report.row(case=f"{scene_name}:{query_name}, 2 attempts first wins", mode=q.mode, median_ms=1e3 * m2,
+                       max_ms=1e3 * max(two), ratio=m2 / m1)
+    if ratios:
+        r = statistics.median(ratios)
+        report.target("2 attempts first-wins / 1 attempt, median on heavy-tailed queries", "<= 0.7", r, r <= 0.7)
 
 
 def _ms_after(detail: str, marker: str) -> float | None:
