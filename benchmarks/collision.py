@@ -35,6 +35,7 @@ class Settings:
     singles: int = 4_000  # is_valid calls timed one by one
     clearance: int = 1_000  # clearance queries timed
     baseline: int = 60  # postures for the trimesh baseline
+    oracle: int = 120  # postures compared with the dense-capsule oracle
     points_per_section: int = 32  # baseline backbone density (spacing ≈ 1.4 cm at s_max)
     repeats: int = 3  # best of this many timings
 
@@ -102,6 +103,44 @@ class Baseline:
         return self.clearance(s, kappa, phi) > 0.0
 
 
+class Oracle:
+    """The true tube's clearance, densely: short capsules between backbone points ``points_per_section``
+    apart (chords of ~1 mm, whose sagitta is far below a micrometre), each with its section's radius,
+    against the exact primitives (:func:`planner.signed_distance.capsule_signed_distance`); meshes by
+    trimesh's signed distance of the backbone points minus the radius."""
+
+    def __init__(self, robot, obstacles, points_per_section: int = 256) -> None:
+        import trimesh.proximity
+        from trunkplan.planner.collision import _bounding_radius
+
+        self.robot, self.obstacles, self.pps = robot, list(obstacles), points_per_section
+        self.bound = [_bounding_radius(o) for o in self.obstacles]
+        self.queries = {j: trimesh.proximity.ProximityQuery(o.world_mesh())
+                        for j, o in enumerate(self.obstacles) if o.shape == "mesh"}
+
+    def clearance(self, s, kappa, phi) -> float:
+        from trunkplan import kinematics as K
+        from trunkplan.planner.signed_distance import capsule_signed_distance
+
+        f = K.forward([K.Section(*x) for x in zip(s, kappa, phi, strict=True)], self.robot.dead_lengths, self.pps)
+        pts, radius = f.backbone, self.robot.radii[f.backbone_section]
+        seg_r = np.minimum(radius[:-1], radius[1:])
+        best = math.inf
+        for j, ob in enumerate(self.obstacles):
+            gap = np.linalg.norm(pts - ob.position, axis=1) - self.bound[j] - radius  # a lower bound a point
+            if gap.min() >= best:
+                continue
+            if j in self.queries:
+                best = min(best, float(np.min(-self.queries[j].signed_distance(pts) - radius)))
+                continue
+            near = np.minimum(gap[:-1], gap[1:]) < best
+            for i in np.nonzero(near)[0]:
+                d = capsule_signed_distance(pts[i], pts[i + 1], float(seg_r[i]), ob.shape, ob.dims, ob.position,
+                                            ob.rotation)
+                best = min(best, d)
+        return best
+
+
 def _best_time(fn, repeats: int) -> float:
     best = math.inf
     for _ in range(repeats):
@@ -159,6 +198,16 @@ def run(settings: Settings, progress=None) -> dict:
     missed = int(np.sum(valid[:nb] & ~base_valid))  # baseline finds contact, trunkplan says free
     stricter = int(np.sum(~valid[:nb] & base_valid))
 
+    no = min(settings.oracle, len(S))
+    say(f"oracle: {no} postures, dense capsules against exact primitives")
+    oracle = Oracle(robot, obstacles)
+    truth = np.array([oracle.clearance(S[i], K[i], P[i]) for i in range(no)])
+    ours_o = np.array([checker.clearance(S[i], K[i], P[i]) for i in range(no)])
+    free = truth > 0
+    err = (ours_o - truth)[free]
+    err_lo = float(err.min(initial=math.inf))
+    err_hi = float(err.max(initial=-math.inf))
+
     ours_rate = len(S) / t_batch
     single_rate = n1 / t_single
     base_rate = nb / t_base
@@ -186,6 +235,10 @@ def run(settings: Settings, progress=None) -> dict:
                       # on free postures distances are exact, and the model's may only be smaller
                       "max_clearance_excess": float(np.max((ours_clear - base_clear)[base_valid], initial=-math.inf)),
                       "target_validity_per_s": 20_000, "target_met": bool(ours_rate >= 20_000)},
+        "oracle": {"postures": no, "free": int(free.sum()), "clearance_error_min_m": err_lo,
+                   "clearance_error_max_m": err_hi, "verdicts_agree": bool(np.all((ours_o > 0) == free)),
+                   "target": "clearance within [-1 mm, 0] of the oracle's",
+                   "target_met": bool(err_lo >= -1e-3 and err_hi <= 0.0)},
     }
 
 
@@ -211,6 +264,11 @@ def _table(result: dict) -> None:
               f"where trunkplan said free {a['baseline_contact_but_free']} times, and trunkplan was stricter "
               f"{a['free_for_baseline_but_contact']} times. Target 20,000 validity checks/s: "
               f"{'met' if a['target_met'] else 'NOT met'}.")
+    o = result["oracle"]
+    con.print(f"against the dense-capsule oracle on {o['postures']} postures ({o['free']} free): reported clearance "
+              f"minus the truth in [{1e3 * o['clearance_error_min_m']:+.3f}, {1e3 * o['clearance_error_max_m']:+.3f}] "
+              f"mm, verdicts agree: {o['verdicts_agree']}; target [-1, 0] mm: "
+              f"{'met' if o['target_met'] else 'NOT met'}.")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -222,7 +280,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     settings = Settings(seed=args.seed)
     if args.quick:
-        settings = Settings(seed=args.seed, postures=2_000, singles=500, clearance=100, baseline=10, repeats=1)
+        settings = Settings(seed=args.seed, postures=2_000, singles=500, clearance=100, baseline=10, oracle=20,
+                            repeats=1)
 
     def progress(msg: str) -> None:
         print(f"[bench collision] {msg}", file=sys.stderr)
