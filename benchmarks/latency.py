@@ -4,7 +4,9 @@ Every shipped scene's queries are planned once to warm up (checker, kernels, imp
 ``--runs`` times with different seeds; the table gives each mode's median over its queries'
 medians and the stages' shares: start check, goal sampling, the OMPL search, OMPL's
 simplification, densification and its validity re-check, time parameterization (TOPP-RA).
-Posture queries also report when the first valid posture was found and how long the
+Each plan's CPU time (``time.process_time``) is given next to its wall time: on a machine
+shared with other work the CPU time is the better figure of what a plan costs. Posture queries
+also report when the first valid posture was found and how long the
 refinement took against its budget; the baseline in the same run is the old fixed schedule
 (a budget large enough for every round).
 """
@@ -73,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
 
     report = Report("latency")
     by_mode: dict[str, list[float]] = defaultdict(list)
+    cpu_by_mode: dict[str, list[float]] = defaultdict(list)  # CPU time: less sensitive to a busy machine
     stages: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
     totals: dict[str, float] = defaultdict(float)
     first_valid, refine, fixed = [], [], []
@@ -84,12 +87,13 @@ def main(argv: list[str] | None = None) -> int:
             if not warm.success:
                 report.row(case=f"{name}:{q.name}", mode=q.mode, status=warm.status)
                 continue
-            ts = []
+            ts, cpu = [], []
             for i in range(runs):
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.process_time()
                 with _profiled(stages[q.mode]):
                     res = plan(scene, q, seed=1 + i)
                 ts.append(time.perf_counter() - t)
+                cpu.append(time.process_time() - c)
                 totals[q.mode] += ts[-1]
                 if q.mode == "posture" and res.success:
                     first_valid.append(_ms_after(res.detail, "first valid posture after "))
@@ -101,13 +105,15 @@ def main(argv: list[str] | None = None) -> int:
                     fixed.append(time.perf_counter() - t)
             med = statistics.median(ts)
             by_mode[q.mode].append(med)
+            cpu_by_mode[q.mode].append(statistics.median(cpu))
             report.row(case=f"{name}:{q.name}", mode=q.mode, status=res.status, median_ms=1e3 * med,
-                       max_ms=1e3 * max(ts))
+                       max_ms=1e3 * max(ts), cpu_median_ms=1e3 * statistics.median(cpu))
     for mode, meds in sorted(by_mode.items()):
         m = statistics.median(meds)
         shares = {k: v / totals[mode] for k, v in stages[mode].items() if totals[mode] > 0}
         rest = 1.0 - sum(shares.values())
-        report.row(case=f"mode {mode}: median of its queries' medians", mode=mode, median_ms=1e3 * m)
+        report.row(case=f"mode {mode}: median of its queries' medians", mode=mode, median_ms=1e3 * m,
+                   cpu_median_ms=1e3 * statistics.median(cpu_by_mode[mode]))
         for stage, share in sorted(shares.items(), key=lambda kv: -kv[1]) + [("other", rest)]:
             report.row(case=f"  {mode} profile: {stage}", mode=mode, share_pct=100 * share)
         if GOALS.get(mode) is not None:
