@@ -24,7 +24,7 @@ import contextlib, io, json, sys
 from trunkplan.cli import main
 out = io.StringIO()
 with contextlib.redirect_stdout(out):
-    code = main(["plan", "quad-curl", "--json", "--seed", "1"])
+    code = main(["plan", "quad-curl", "--json", "--seed", "1", "--time-limit", "30"])
 print(json.dumps({"code": code, "status": json.loads(out.getvalue())["status"], "modules": sorted(sys.modules)}))
 """
 
@@ -32,7 +32,7 @@ print(json.dumps({"code": code, "status": json.loads(out.getvalue())["status"], 
 def test_one_shot_plan_imports_only_what_it_needs():
     out = subprocess.run([sys.executable, "-c", RUN_PLAN], capture_output=True, text=True, timeout=300, check=True)
     doc = json.loads(out.stdout.strip().splitlines()[-1])
-    assert doc["code"] == 0 and doc["status"] == "SUCCESS"  # a real plan ran, toppra and the kernels included
+    assert doc["code"] == 0 and doc["status"] == "SUCCESS", doc["status"]  # a real plan ran, time parameterized
     modules = set(doc["modules"])
     assert {"ompl", "fcl", "numba", "toppra", "trunkplan.planner.timing"} <= modules
     assert not {m for m in modules if m in NOT_ON_PLAN_PATH or m.split(".")[0] in NOT_ON_PLAN_PATH}
