@@ -61,7 +61,7 @@ class Server:
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
         )
         self.url = f"http://127.0.0.1:{self.port}"
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 300  # the workers' warm-up takes seconds, minutes on a loaded machine
         while time.monotonic() < deadline:
             try:
                 # ready: every planning worker warm (before, plans would queue behind the warm-up)
@@ -71,7 +71,7 @@ class Server:
                 if self.proc.poll() is not None:
                     raise RuntimeError(f"server exited: {self.proc.stderr.read()}") from None
                 time.sleep(0.2)
-        raise RuntimeError("server was not ready within 60 s")
+        raise RuntimeError("server was not ready within 300 s")
 
     def post(self, path: str, body: dict) -> tuple[int, dict]:
         req = urllib.request.Request(self.url + path, json.dumps(body).encode(), {"Content-Type": "application/json"})
