@@ -61,16 +61,17 @@ class Server:
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
         )
         self.url = f"http://127.0.0.1:{self.port}"
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 300  # the workers' warm-up takes seconds, minutes on a loaded machine
         while time.monotonic() < deadline:
             try:
-                urllib.request.urlopen(self.url + "/v1/health", timeout=1).read()
+                # ready: every planning worker warm (before, plans would queue behind the warm-up)
+                urllib.request.urlopen(self.url + "/v1/health/ready", timeout=1).read()
                 return
             except OSError:
                 if self.proc.poll() is not None:
                     raise RuntimeError(f"server exited: {self.proc.stderr.read()}") from None
                 time.sleep(0.2)
-        raise RuntimeError("server did not start within 60 s")
+        raise RuntimeError("server was not ready within 300 s")
 
     def post(self, path: str, body: dict) -> tuple[int, dict]:
         req = urllib.request.Request(self.url + path, json.dumps(body).encode(), {"Content-Type": "application/json"})
@@ -86,6 +87,41 @@ class Server:
             self.proc.wait(10)
         except subprocess.TimeoutExpired:
             self.proc.kill()
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process so far, from /proc [s]."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def wrk_cpu(server: Server, path: str, body: dict | None, connections: int, seconds: float, threads: int) -> dict:
+    """:func:`wrk`, plus the server process's CPU time a request (robust to other load on the machine)."""
+    c0 = cpu_seconds(server.proc.pid)
+    r = wrk(server.url, path, body, connections, seconds, threads=threads)
+    r["server_cpu_us_per_request"] = (cpu_seconds(server.proc.pid) - c0) / max(r["requests"], 1) * 1e6
+    return r
+
+
+class TrivialServer(Server):
+    """The baseline: :mod:`benchmarks._trivial_app` under uvicorn, the same way ``trunkplan serve`` runs."""
+
+    def __init__(self):
+        self.port = _free_port()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "uvicorn", "trunkplan.benchmarks._trivial_app:app", "--port", str(self.port),
+             "--log-level", "warning"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        self.url = f"http://127.0.0.1:{self.port}"
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                self.post("/echo", ENDPOINTS_BODY)
+                return
+            except OSError:
+                if self.proc.poll() is not None:
+                    raise RuntimeError(f"baseline server exited: {self.proc.stderr.read()}") from None
+                time.sleep(0.2)
+        raise RuntimeError("baseline server did not start within 60 s")
 
 
 def wrk(url: str, path: str, body: dict | None, connections: int, seconds: float, threads: int = 1) -> dict:
@@ -117,14 +153,26 @@ def main(argv=None) -> int:
     secs = 2.0 if args.quick else 8.0
     report = Report("service", meta={"load_generator": "wrk (separate process)", "seconds_per_run": secs})
     with make_progress() as prog:
-        task = prog.add_task("service benchmark", total=8)
+        task = prog.add_task("service benchmark", total=9)
+        trivial = TrivialServer()
+        try:
+            r = wrk_cpu(trivial, "/echo", ENDPOINTS_BODY, 32, secs, threads=2)
+            report.row(case="POST /echo, trivial FastAPI app (baseline)", clients=32, workers=0, **r)
+            prog.advance(task)
+        finally:
+            trivial.stop()
         server = Server(workers=1)
         try:
+            c0 = cpu_seconds(server.proc.pid)
+            time.sleep(secs)
+            report.meta["idle_server_cpu_share"] = (cpu_seconds(server.proc.pid) - c0) / secs
+            report.row(case="idle service process (embedded simulator's feedback)", clients=0, workers=1,
+                       cpu_share=report.meta["idle_server_cpu_share"])
             for conns in (1, 32):
                 for label, path, body in (("GET /v1/health (baseline)", "/v1/health", None),
                                           ("POST /v1/kinematics/endpoints", "/v1/kinematics/endpoints",
                                            ENDPOINTS_BODY)):
-                    r = wrk(server.url, path, body, conns, secs, threads=2 if conns > 1 else 1)
+                    r = wrk_cpu(server, path, body, conns, secs, threads=2 if conns > 1 else 1)
                     report.row(case=label, clients=conns, workers=1, **r)
                     prog.advance(task)
             status, first = server.post("/v1/plans", PLAN_BODY)
@@ -158,7 +206,13 @@ def main(argv=None) -> int:
     one = next(x for x in report.rows if x["case"].startswith("POST /v1/kin") and x["clients"] == 1)
     many = next(x for x in report.rows if x["case"].startswith("POST /v1/kin") and x["clients"] == 32)
     base = next(x for x in report.rows if x["case"].startswith("GET") and x["clients"] == 32)
+    trivial_row = next(x for x in report.rows if x["case"].startswith("POST /echo"))
     report.row(case="ratio endpoints / health throughput (32 clients)", rps=many["rps"] / base["rps"])
+    vs_trivial = many["rps"] / trivial_row["rps"]
+    report.row(case="ratio endpoints / trivial FastAPI route (32 clients)", rps=vs_trivial)
+    report.target("endpoints vs a trivial FastAPI route, 32 clients", ">= 0.9x", vs_trivial, vs_trivial >= 0.9)
+    cpu_ratio = trivial_row["server_cpu_us_per_request"] / many["server_cpu_us_per_request"]
+    report.row(case="ratio trivial / endpoints server CPU a request (32 clients)", rps=cpu_ratio)
     report.target("endpoints p50, 1 client", "<= 2 ms", one["p50_ms"], one["p50_ms"] <= 2)
     report.target("endpoints p99, 1 client", "<= 5 ms", one["p99_ms"], one["p99_ms"] <= 5)
     report.target("endpoints throughput, 32 clients", ">= 1000 /s", many["rps"], many["rps"] >= 1000)

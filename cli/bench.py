@@ -7,7 +7,7 @@ import importlib
 import importlib.util
 
 NAMES = ("kinematics", "collision", "planning", "streaming", "service", "store", "cluster", "direction", "pointcloud",
-         "live")
+         "live", "startup", "latency")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -39,6 +39,10 @@ from .scene import Obstacle
 from .signed_distance import capsule_signed_distance
 from .tube import Capsules, Tube, rotations_from_axes
 
+#: Capsules a group of the self-collision pre-filter, and the pair count from which it is used [-]
+#: (long tubes: 85 capsules have 2674 non-neighbour pairs, most of them between far-apart groups).
+GROUP, GROUPED_FROM = 8, 400
+
 #: Obstacle AABBs are padded by this much [m] so that round-off never drops a touching pair.
 AABB_PAD = 1e-7
 
@@ -213,7 +217,29 @@ class TrunkChecker:
         self._ob_bound = np.array([_bounding_radius(o) for o in self.obstacles], dtype=np.float64)
         self._pi = np.ascontiguousarray(self.tube.pairs[:, 0], dtype=np.int64)
         self._pj = np.ascontiguousarray(self.tube.pairs[:, 1], dtype=np.int64)
+        self._group_pairs()
         self._compile_kernels()
+
+    def _group_pairs(self) -> None:
+        """Capsules in groups of GROUP consecutive ones, pairs sorted into blocks by group pair (for
+        :func:`_kernels.self_candidates_grouped`, used on tubes with more than GROUPED_FROM pairs)."""
+        C = self.tube.size
+        self._group = np.ascontiguousarray(np.arange(C) // GROUP, dtype=np.int64)
+        self._n_groups = int(self._group.max(initial=0)) + 1
+        key = self._group[self._pi] * self._n_groups + self._group[self._pj]
+        order = np.argsort(key, kind="stable")
+        self._pi, self._pj, key = (np.ascontiguousarray(a[order]) for a in (self._pi, self._pj, key))
+        edges = np.flatnonzero(np.diff(key)) + 1 if len(key) else np.zeros(0, dtype=np.int64)
+        self._block_lo = np.ascontiguousarray(np.r_[0, edges] if len(key) else edges, dtype=np.int64)
+        self._block_hi = np.ascontiguousarray(np.r_[edges, len(key)] if len(key) else edges, dtype=np.int64)
+        self._grouped = len(self._pi) > GROUPED_FROM
+
+    def _self_candidates(self, caps: Capsules, rows: np.ndarray) -> np.ndarray:
+        if self._grouped:
+            return _kernels.self_candidates_grouped(caps.start, caps.end, caps.radius, caps.length, self._pi,
+                                                    self._pj, rows, self._group, self._n_groups, self._block_lo,
+                                                    self._block_hi)
+        return _kernels.self_candidates(caps.start, caps.end, caps.radius, caps.length, self._pi, self._pj, rows)
 
     def _compile_kernels(self) -> None:
         """Run every numba kernel once, so that their first compilation (seconds, on a fresh
@@ -288,7 +314,7 @@ class TrunkChecker:
                 self._narrow_obstacles(caps, cand, valid)
                 rows = np.nonzero(valid)[0]
         if len(rows) and len(self._pi):
-            cand = _kernels.self_candidates(caps.start, caps.end, caps.radius, caps.length, self._pi, self._pj, rows)
+            cand = self._self_candidates(caps, rows)
             if len(cand):
                 self._narrow_self(caps, cand, valid)
         return valid
@@ -510,6 +536,48 @@ class TrunkChecker:
             self._ob_manager.update(obj)
         self._ob_lo[j], self._ob_hi[j] = _aabb(ob)
         self._ob_centre[j] = ob.position
+    def min_clearance(self, S, K, P, stride: int = 8) -> float:
+        """The smallest :meth:`clearance` of postures (B, n) [m], without a distance query for every one.
+
+        Made for a path's waypoints: the clearance is queried exactly at every ``stride``-th
+        posture (the anchors); any other posture's clearance is at least an anchor's minus how far
+        its capsules moved from the anchor's (the largest end-point displacement plus the radius
+        change: a capsule's distance to a fixed obstacle is 1-Lipschitz in those), and at least
+        the AABB / bounding-sphere gaps of :meth:`_nearest`. Postures are then queried in order
+        of that lower bound until the next bound is no smaller than the best clearance found, so
+        the answer is that of querying every posture (inf without obstacles or postures).
+        """
+        S, K, P = (np.require(v, np.float64, ("C", "W")) for v in (S, K, P))
+        B = len(S)
+        if not self.obstacles or B == 0:
+            return math.inf
+        caps = self.tube.capsules_flat(S, K, P)
+        lower = np.empty(B)
+        for b in range(B):
+            lb = _kernels.distance_lower_bounds(caps.start, caps.end, caps.radius, self._ob_lo, self._ob_hi,
+                                                self._ob_centre, self._ob_bound, b)
+            lb[self._exempt] = math.inf
+            lower[b] = lb.min()
+        clear = np.full(B, math.nan)
+        anchors = np.unique(np.r_[np.arange(0, B, max(1, stride)), B - 1])
+        for a in anchors.tolist():
+            clear[a] = self.clearance(S[a], K[a], P[a])
+        best = float(np.nanmin(clear))
+        if best <= 0:  # a contact: no bound helps below zero, measure every posture
+            return float(min(best, *(self.clearance(S[b], K[b], P[b]) for b in range(B))))
+        rows = np.arange(B)
+        for side in (np.searchsorted(anchors, rows, side="right") - 1, np.searchsorted(anchors, rows, side="left")):
+            a = anchors[np.clip(side, 0, len(anchors) - 1)]
+            move = np.maximum(np.linalg.norm(caps.start - caps.start[a], axis=-1),
+                              np.linalg.norm(caps.end - caps.end[a], axis=-1))
+            move += np.abs(caps.radius - caps.radius[a])
+            lower = np.maximum(lower, clear[a] - move.max(axis=1))
+        lower[anchors] = math.inf  # measured already
+        for b in np.argsort(lower, kind="stable").tolist():
+            if lower[b] >= best:
+                break
+            best = min(best, self.clearance(S[b], K[b], P[b]))
+        return float(best)
 
     def check_many(self, sections_list) -> list[CheckResult]:
         """:meth:`check` for each posture of a list."""

@@ -23,6 +23,7 @@ from .records import PlanEntries, store_problem
 from .routers import controller, executions, health, kinematics, live, plans, robots, scenes
 from .security import FailureTracker, RateLimiter
 from .settings import Settings, get_settings
+from .warmup import warm_catalog
 
 log = logging.getLogger("trunkplan.service")
 
@@ -56,8 +57,8 @@ def create_app(settings: Settings | None = None, store=None) -> FastAPI:
                             ", ".join(interrupted))
             app.state.store = st
             app.state.plans = PlanEntries(st)
-            app.state.pool = make_pool(settings)
-            app.state.pool.start()
+            app.state.pool = make_pool(settings, catalog)
+            app.state.pool.start(before_ready=lambda: warm_catalog(catalog))
             app.state.link = ControllerLink(catalog.robot(settings.robot), settings.controller, st,
                                             address=settings.address, lease_ttl_s=settings.lease_ttl_s)
             try:
@@ -92,14 +93,18 @@ def create_app(settings: Settings | None = None, store=None) -> FastAPI:
     return app
 
 
-def make_pool(settings: Settings):
-    """The planner backend ``settings.planner`` names: local worker processes, or actors on a Ray cluster."""
+def make_pool(settings: Settings, catalog: Catalog | None = None):
+    """The planner backend ``settings.planner`` names: local worker processes, or actors on a Ray cluster.
+
+    Local workers warm up on the catalog's scenes folder when ``settings.warm_up`` (readiness)."""
     if settings.planner == "ray":
         from .ray_pool import RayPlanPool
 
         return RayPlanPool(address=settings.ray_address, queue=settings.queue_size,
                            retry_after_s=settings.retry_after_s, actors=settings.ray_actors)
-    return PlanPool(settings.pool_size, settings.queue_size, settings.retry_after_s, settings.worker_memory_mb)
+    warm = (str(catalog.scenes_dir), str(catalog.robots_dir)) if settings.warm_up and catalog is not None else None
+    return PlanPool(settings.pool_size, settings.queue_size, settings.retry_after_s, settings.worker_memory_mb,
+                    warm=warm)
 
 
 def _openapi(app: FastAPI) -> dict:

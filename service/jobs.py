@@ -29,9 +29,10 @@ log = logging.getLogger("trunkplan.service")
 _scenes: dict[tuple, Any] = {}
 
 
-def _warm() -> None:
-    """Worker initializer: import the heavy modules once, and keep nanobind's exit-time
-    "leaked ..." report (harmless, from OMPL's bindings) off the server's stderr."""
+def _warm(scenes_dir: str | None = None, robots_dir: str | None = None) -> None:
+    """Worker initializer: import the heavy modules once, warm the scenes folder's checkers
+    (:func:`.warmup.warm_worker`), and keep nanobind's exit-time "leaked ..." report
+    (harmless, from OMPL's bindings) off the server's stderr."""
     import atexit
 
     import ompl  # noqa: F401  (imports are the slow part of a worker's first plan)
@@ -50,6 +51,9 @@ def _warm() -> None:
         os.dup2(devnull, 2)
 
     atexit.register(_quiet_exit)
+    from .warmup import warm_worker
+
+    warm_worker(scenes_dir, robots_dir)
 
 
 def _scene_in_worker(ref: dict):
@@ -87,13 +91,17 @@ def run_plan(ref: dict, query_doc: dict | None, query_name: str | None, override
     from trunkplan.planner.scene import query_from_mapping
 
     scene = _scene_in_worker(ref)
+    overrides = dict(overrides)
+    budget = overrides.pop("budget", None)  # the posture refinement's, not a query field
+    first = overrides.pop("first", False)  # how parallel attempts are picked
     query = scene.query(query_name) if query_name else query_from_mapping(query_doc, scene.robot, "request")
     if overrides:
         query = dataclasses.replace(query, **overrides)
     checker = checker_for(scene)  # the planner's checker cache: built once a scene
     # this worker owns the forks of the plan's parallel attempts; leaving the block reaps them
     with AttemptPool() as pool:
-        result = plan(scene, query, seed=seed, attempts=attempts, objective=objective, checker=checker, pool=pool)
+        result = plan(scene, query, seed=seed, attempts=attempts, objective=objective, checker=checker, pool=pool,
+                      budget=budget, first=first)
     return result.to_dict()
 
 
@@ -132,11 +140,12 @@ def _limit_memory(memory_mb: int | None) -> None:
         resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
 
 
-def _worker_main(conn, parent_pid: int, memory_mb: int | None) -> None:
-    """One planning worker: warm up, say ready, then run one job at a time from the pipe."""
+def _worker_main(conn, parent_pid: int, memory_mb: int | None, warm_args: tuple = (None, None)) -> None:
+    """One planning worker: warm up (``warm_args``: the scenes and robots folders whose checkers it
+    builds before its first plan), say ready, then run one job at a time from the pipe."""
     _die_with_parent(parent_pid)
     _limit_memory(memory_mb)
-    _warm()
+    _warm(*warm_args)
     conn.send(("ready", os.getpid()))
     while True:
         try:
@@ -160,9 +169,10 @@ def _worker_main(conn, parent_pid: int, memory_mb: int | None) -> None:
 
 # ---------------------------------------------------------------- server side
 class _Worker:
-    def __init__(self, ctx, memory_mb: int | None):
+    def __init__(self, ctx, memory_mb: int | None, warm_args: tuple = (None, None)):
         self.conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_worker_main, args=(child, os.getpid(), memory_mb), name="trunkplan-worker")
+        self.proc = ctx.Process(target=_worker_main, args=(child, os.getpid(), memory_mb, warm_args),
+                                name="trunkplan-worker")
         self.proc.start()
         child.close()
 
@@ -189,6 +199,24 @@ class _WorkerLost(Exception):
     pass
 
 
+class Readiness:
+    """When the pool's first workers were all warm (``ready``, ``warm_s``), or why not (``error``)."""
+
+    def __init__(self) -> None:
+        self.ready, self.error, self.warm_s = False, None, None
+        self._t0 = time.monotonic()
+
+    def mark(self, before=None) -> None:
+        if before is not None:
+            try:
+                before()
+            except Exception as exc:  # noqa: BLE001 — ready anyway; the health detail says what failed
+                self.error = f"warm-up of the app process failed: {exc}"
+                log.warning("%s", self.error)
+        self.warm_s = time.monotonic() - self._t0
+        self.ready = True
+
+
 class PlanPool:
     """At most ``workers`` plans run and ``queue`` wait; beyond that, 503 with Retry-After.
 
@@ -198,9 +226,13 @@ class PlanPool:
     (RLIMIT_AS, ``memory_mb``), and workers exit when the server dies.
     """
 
-    def __init__(self, workers: int, queue: int, retry_after_s: int, memory_mb: int | None = None):
+    def __init__(self, workers: int, queue: int, retry_after_s: int, memory_mb: int | None = None,
+                 warm: tuple[str, str] | None = None):
         self.workers, self.capacity, self.retry_after = workers, workers + queue, retry_after_s
         self.memory_mb = memory_mb
+        self._warm_args = tuple(warm) if warm else (None, None)  # (scenes_dir, robots_dir) each worker warms
+        self.readiness = Readiness() if warm is not None else None  # GET /v1/health/ready
+        self._before_ready = None
         self._ctx = multiprocessing.get_context("spawn")
         self._pending = 0
         self._lock = threading.Lock()
@@ -213,7 +245,10 @@ class PlanPool:
         self.replaced = 0
         self._healing = 0  # replacements under way
 
-    def start(self) -> None:
+    def start(self, before_ready=None) -> None:
+        """Spawn the workers (in the monitor thread); ``before_ready`` (a callable, e.g. the
+        catalog's warm-up) runs once the first workers are up, before the pool counts as ready."""
+        self._before_ready = before_ready
         try:
             self._loop = asyncio.get_running_loop()
         except RuntimeError:
@@ -224,7 +259,7 @@ class PlanPool:
         self._monitor.start()
 
     def _spawn_ready(self) -> None:
-        w = _Worker(self._ctx, self.memory_mb)
+        w = _Worker(self._ctx, self.memory_mb, self._warm_args)
         with self._lock:
             self._all.append(w)
         try:
@@ -276,9 +311,16 @@ class PlanPool:
                     self.replaced += 1
                 self._spawn_ready()
             self._healing = 0
+            if first and self.readiness is not None:
+                self.readiness.mark(self._before_ready)
             first = False
             self._wake.wait(0.25)
             self._wake.clear()
+
+    @property
+    def ready(self) -> bool:
+        """Every worker has started and warmed up (GET /v1/health/ready)."""
+        return self.readiness is None or self.readiness.ready
 
     def shutdown(self) -> None:
         self._stop.set()

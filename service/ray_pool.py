@@ -27,8 +27,11 @@ class RayPlanPool:
                                                 retry_after_s=retry_after_s, checkers=checkers, grace_s=grace_s)
         self.retry_after = retry_after_s
 
-    def start(self) -> None:
+    def start(self, before_ready=None) -> None:
+        """Start the actors; ``before_ready`` (the app process's own warm-up) runs after them."""
         self.backend.start()
+        if before_ready is not None:
+            before_ready()
 
     def status(self) -> dict:
         """The health document's ``planner`` entry."""

@@ -56,6 +56,12 @@ class Health(BaseModel):
     planner: PlannerStatus | None = None
 
 
+class Ready(BaseModel):
+    status: Literal["ready"] = "ready"
+    workers: int = Field(description="planning worker processes, all warm")
+    warm_s: float | None = Field(description="seconds from start-up until every worker was warm")
+
+
 class ForwardRequest(Strict):
     sections: list[SectionModel] = Field(min_length=1, max_length=32)
     dead_lengths: list[Length] | None = Field(None, max_length=32)
@@ -188,6 +194,11 @@ class PlanRequest(Strict):
     time_limit: Annotated[float, Field(strict=True, gt=0, allow_inf_nan=False)] | None = None
     seed: Annotated[int, Field(strict=True, ge=0, le=2**31 - 1)] | None = None
     attempts: int = Field(1, ge=1, le=8, strict=True, description="parallel attempts; the best result is returned")
+    first: bool = Field(False, strict=True, description="with attempts > 1: return the first successful attempt and "
+                        "stop the others (the fastest answer), not the best of all")
+    budget: Annotated[float, Field(gt=0, le=10.0, allow_inf_nan=False)] | None = Field(
+        None, description="seconds the posture refinement may take (posture queries; default 0.1): it returns "
+        "the best posture found when the budget is spent")
     objective: Literal["clearance", "bending", "length"] | None = None
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [

@@ -74,6 +74,8 @@ class Settings(BaseSettings):
     auth_failures: int = Field(5, ge=1, description="wrong or missing tokens from one client in 60 s before back-off")
     worker_memory_mb: int = Field(4096, ge=256, description="address-space limit of a planning worker (RLIMIT_AS)")
     plan_grace_s: float = Field(10.0, gt=0, description="a plan running this long past its time limit is killed")
+    warm_up: bool = Field(True, description="warm every planning worker (imports, kernels, the scenes folder's "
+                          "checkers) at start-up; GET /v1/health/ready answers 503 until they are warm")
 
     @field_validator("api_token", "plan_token")
     @classmethod

@@ -299,3 +299,45 @@ def test_conservative_for_meshes_against_trimesh_distances(octarm):
         elif valid[b]:
             assert ch.check(np.stack([S[b], Kp[b], P[b]], -1)).min_clearance <= true_min
     assert touching >= 10
+
+
+def test_min_clearance_of_many_postures_equals_the_smallest_single_clearance(octarm):
+    """The bounded search over postures (result metrics) finds exactly what querying every posture finds."""
+    rng = np.random.default_rng(21)
+    torus = trimesh.creation.torus(major_radius=0.32, minor_radius=0.04)
+    obstacles = [ob("ring", "mesh", [1, 1, 1], [0, 0, 0.7], IDENTITY, torus),
+                 ob("ball", "sphere", [0.1], [0.4, 0, 0.5]),
+                 ob("crate", "box", [0.2, 0.3, 0.2], [-0.3, 0.3, 1.0], [0.2, 0.1, 0.0, 0.9746794])]
+    ch = TrunkChecker(octarm, obstacles)
+    S, Kp, P = random_postures(octarm, 200, rng)
+    single = np.array([ch.clearance(S[b], Kp[b], P[b]) for b in range(200)])
+    free = single > 0
+    assert free.sum() > 20 and (~free).sum() > 0  # both kinds in the sample
+    for rows in (np.nonzero(free)[0], np.arange(200), np.nonzero(free)[0][:1]):
+        assert ch.min_clearance(S[rows], Kp[rows], P[rows]) == single[rows].min()
+    assert TrunkChecker(octarm, []).min_clearance(S, Kp, P) == math.inf
+    assert ch.min_clearance(S[:0], Kp[:0], P[:0]) == math.inf
+
+
+def test_grouped_self_prefilter_finds_the_same_pairs():
+    """The group pre-filter of long tubes skips only pairs the plain sphere test would also skip."""
+    from trunkplan import locations
+    from trunkplan.planner import _kernels
+    from trunkplan.planner.scene import load_scene
+
+    robot = load_scene(locations.scene_file("fig7-paper-units")).robot  # 85 capsules
+    ch = TrunkChecker(robot, [])
+    assert ch._grouped and ch._n_groups > 2
+    rng = np.random.default_rng(5)
+    S, Kp, P = random_postures(robot, 300, rng, kappa_scale=1.0)
+    caps = ch.tube.capsules_flat(*(np.ascontiguousarray(v) for v in (S, Kp, P)))
+    rows = np.arange(300, dtype=np.int64)
+    plain = _kernels.self_candidates(caps.start, caps.end, caps.radius, caps.length, ch._pi, ch._pj, rows)
+    grouped = ch._self_candidates(caps, rows)
+    assert len(plain) > 0
+    assert sorted(map(tuple, plain.tolist())) == sorted(map(tuple, grouped.tolist()))
+    # and the verdicts: the fast path against one full check a posture
+    fast = ch.is_valid_many(S, Kp, P)
+    slow = np.array([ch.check(np.stack([S[b], Kp[b], P[b]], -1)).valid for b in range(300)])
+    np.testing.assert_array_equal(fast, slow)
+    assert (~fast).any()

@@ -1,11 +1,12 @@
-"""Liveness, and the planner backend's state."""
+"""Liveness and the planner backend's state (``GET /v1/health``), readiness (``GET /v1/health/ready``)."""
 
 from importlib.metadata import PackageNotFoundError, version
 
 from fastapi import APIRouter
 
 from ..deps import PoolDep
-from ..schemas import Health, PlannerStatus
+from ..errors import Problem
+from ..schemas import Health, PlannerStatus, Ready
 
 router = APIRouter(prefix="/v1", tags=["health"])
 
@@ -20,3 +21,18 @@ def health(pool: PoolDep) -> Health:
     """``ok``, or ``degraded`` while the planning pool replaces a dead worker; ``planner`` says which
     planner backend it uses (local or ray) and its state."""
     return Health(version=VERSION, status=getattr(pool, "health", "ok"), planner=PlannerStatus(**pool.status()))
+
+
+@router.get("/health/ready", response_model=Ready,
+            responses={503: {"description": "the planning workers are still warming up; see Retry-After"}})
+def ready(pool: PoolDep) -> Ready:
+    """200 once every planning worker has warmed up (imports, kernels, the scenes folder's
+    checkers), so a first plan is as fast as later ones; 503 with Retry-After before."""
+    readiness = getattr(pool, "readiness", None)
+    if readiness is None:  # a pool without a warm-up of its own (e.g. Ray actors): ready when running
+        return Ready(workers=getattr(pool, "workers", 0), warm_s=None)
+    if not readiness.ready:
+        why = f" ({readiness.error})" if readiness.error else ""
+        raise Problem(503, "NOT_READY", f"the planning workers are warming up{why}; retry shortly",
+                      headers={"Retry-After": "1"})
+    return Ready(workers=pool.workers, warm_s=round(readiness.warm_s, 3))
