@@ -272,7 +272,7 @@ def queries(settings: Settings) -> list:
     for f in files:
         scene = load_scene(f)
         for q in scene.queries:
-            feasible = q.expect is None or q.expect.status == "SUCCESS"
+            feasible = q.mode != "live" and (q.expect is None or q.expect.status == "SUCCESS")
             name = f"{scene.name}.{q.name}"
             if feasible and (not settings.only or any(o in name for o in settings.only)):
                 out.append((scene, q))

@@ -153,6 +153,6 @@ def plan_folder_on_ray(folder: str | Path, address: str, progress: Callable[[int
             scene = load_scene(p)
         except InputError:
             continue  # reported by check_scene_file
-        jobs += [(str(p), q.name) for q in scene.queries]
+        jobs += [(str(p), q.name) for q in scene.queries if q.mode != "live"]  # live runs with `trunkplan live`
     results = fan_out(plan_stored_query, jobs, address=address, progress=progress)
     return dict(zip(jobs, results, strict=True))

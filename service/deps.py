@@ -14,7 +14,8 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import Depends, Request
+from fastapi import Depends
+from starlette.requests import HTTPConnection  # a Request or a WebSocket: the same dependencies serve both
 from trunkplan.store import Store
 
 from .catalog import Catalog
@@ -24,37 +25,37 @@ from .records import PlanEntries
 from .settings import Settings
 
 
-def get_app_settings(request: Request) -> Settings:
+def get_app_settings(request: HTTPConnection) -> Settings:
     return request.app.state.settings
 
 
-def get_catalog(request: Request) -> Catalog:
+def get_catalog(request: HTTPConnection) -> Catalog:
     return request.app.state.catalog
 
 
-def get_pool(request: Request) -> PlanPool:
+def get_pool(request: HTTPConnection) -> PlanPool:
     return request.app.state.pool
 
 
-def get_store(request: Request) -> Store:
+def get_store(request: HTTPConnection) -> Store:
     return request.app.state.store
 
 
-def get_plan_store(request: Request) -> PlanEntries:
+def get_plan_store(request: HTTPConnection) -> PlanEntries:
     return request.app.state.plans
 
 
-def get_auth_failures(request: Request):
+def get_auth_failures(request: HTTPConnection):
     """The per-client record of failed tokens (:class:`~trunkplan.service.security.FailureTracker`)."""
     return request.app.state.auth_failures
 
 
-def get_plan_limiter(request: Request):
+def get_plan_limiter(request: HTTPConnection):
     """The per-client rate limit of ``POST /v1/plans`` (:class:`~trunkplan.service.security.RateLimiter`)."""
     return request.app.state.plan_limiter
 
 
-def get_link(request: Request) -> ControllerLink:
+def get_link(request: HTTPConnection) -> ControllerLink:
     return request.app.state.link
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 import asyncio
 import os
 import signal
+import sys
 import time
 
 from trunkplan import locations
@@ -294,7 +295,8 @@ def service_topology(tmp: str) -> dict:
     pg.start()
     try:
         url = pg.create_database()
-        up = subprocess.run(["trunkplan", "db", "upgrade", "--database-url", url], capture_output=True, text=True)
+        up = subprocess.run([sys.executable, "-m", "trunkplan.cli", "db", "upgrade", "--database-url", url],
+                            capture_output=True, text=True)
         out["db_upgrade"] = up.returncode
         db_env = {"TRUNKPLAN_DATABASE_URL": url}
         ports = {"a": 8101, "b": 8102, "local": 8103, "lb": 8100}

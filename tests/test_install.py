@@ -216,6 +216,15 @@ def test_serve_plans_a_shipped_scene_and_executes_it_on_the_embedded_controller(
                 assert time.monotonic() < deadline, "the server did not start"
                 time.sleep(0.2)
         assert status == 200 and health["status"] == "ok"
+        while True:  # the documented start: plan once the workers are warm (their warm-up takes the CPUs)
+            try:
+                status, _ = _http("GET", f"{base}/v1/health/ready", timeout=1)
+            except OSError:
+                status = None
+            if status == 200:
+                break
+            assert time.monotonic() < deadline + 120, "the workers did not get ready"
+            time.sleep(0.5)
         status, plan = _http("POST", f"{base}/v1/plans", {"scene": "fig1-hold-tip", "query": "hold-tip-bend-section-2",
                                                            "start": "current", "seed": 1})
         assert status == 200 and plan["status"] == "SUCCESS", plan

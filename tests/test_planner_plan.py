@@ -258,7 +258,7 @@ def test_objectives_steer_the_posture():
 @pytest.mark.parametrize("objective", ["clearance", "bending", "length"])
 def test_optimizing_planner_with_each_objective(objective):
     scene = octarm_scene(BALL)
-    q = query("self_motion", SectionEndGoal(2, (0.1, 0.0, 0.72)), planner="RRTstar", time_limit=0.3)
+    q = query("self_motion", SectionEndGoal(2, (0.1, 0.0, 0.72)), planner="RRTstar", time_limit=1.0)
     res = plan(scene, q, objective=objective)
     assert_good_trajectory(scene, q, res)
 

@@ -101,15 +101,14 @@ def test_1_robot_path_is_never_read(client, tmp_path):
 
 
 def test_1_named_scene_detail_names_no_server_path(client, scenes):
-    (scenes / "broken.yaml").write_text(yaml.safe_dump({**BALL, "name": "broken", "obstacles": [
-        {"name": "m", "shape": "mesh", "file": "meshes/nothing.stl"}]}))
-    try:
-        r = client.post("/v1/plans", json={"scene": "broken", "mode": "posture", "goal": {"tip": [0.1, 0, 0.9]}},
-                        headers=AUTH)
-        _problem(r, 422, "INVALID_SCENE")
-        assert str(scenes) not in r.text and "/" + scenes.name not in r.text
-    finally:
-        (scenes / "broken.yaml").unlink()
+    """A scene whose mesh file is missing, stored under a name: the 422 names the file as the
+    client wrote it, never the server's scenes folder."""
+    doc = {**BALL, "name": "broken", "obstacles": [{"name": "m", "shape": "mesh", "file": "meshes/nothing.stl"}]}
+    r = client.put("/v1/scenes/broken", json=doc, headers=AUTH)
+    _problem(r, 422, "INVALID_SCENE")
+    assert "meshes/nothing.stl" in r.text
+    assert str(scenes) not in r.text and "/" + scenes.name not in r.text
+    assert client.get("/v1/scenes/broken").status_code == 404  # nothing stored
 
 
 # ---------------------------------------------------------------- 2: every write needs the token

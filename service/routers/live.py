@@ -26,6 +26,7 @@ import math
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from trunkplan.kinematics import Section, forward
 
+from ..deps import CatalogDep, LinkDep, SettingsDep, StoreDep
 from ..errors import Problem
 
 router = APIRouter(tags=["live"])
@@ -36,8 +37,8 @@ async def _error(ws: WebSocket, code: str, detail: str, field: str | None = None
     await ws.close(code=close)
 
 
-def _authorized(ws: WebSocket) -> bool:
-    token = ws.app.state.settings.api_token
+def _authorized(ws: WebSocket, settings) -> bool:
+    token = settings.api_token
     if token is None:
         return True
     scheme, _, given = (ws.headers.get("authorization") or "").partition(" ")
@@ -45,8 +46,8 @@ def _authorized(ws: WebSocket) -> bool:
 
 
 @router.websocket("/v1/live")
-async def live(ws: WebSocket) -> None:
-    if not _authorized(ws):
+async def live(ws: WebSocket, settings: SettingsDep, link: LinkDep, catalog: CatalogDep, store: StoreDep) -> None:
+    if not _authorized(ws, settings):
         await ws.close(code=1008, reason="Authorization: a valid bearer token is required to command hardware")
         return
     await ws.accept()
@@ -57,9 +58,8 @@ async def live(ws: WebSocket) -> None:
     if not isinstance(msg, dict) or msg.get("type") != "start":
         await _error(ws, "INVALID_MESSAGE", "type: the first message must be {\"type\": \"start\", ...}", "type")
         return
-    link, catalog = ws.app.state.link, ws.app.state.catalog
     try:
-        scene = catalog.scene(str(msg.get("scene", "")), "scene")
+        scene, _ = catalog.stored_scene(store, str(msg.get("scene", "")), field="scene")
         try:
             query = scene.query(str(msg.get("query", "")))
         except KeyError as exc:
