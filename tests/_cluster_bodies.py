@@ -359,7 +359,13 @@ def service_topology(tmp: str) -> dict:
                              "code_field": box.get("body", {}).get("code"), "elapsed": box.get("elapsed"),
                              "trajectory": box.get("body", {}).get("trajectory"),
                              "hung": th.is_alive()}
-            out["health_after"] = client.get(f"{base['a']}/v1/health").json()
+            # the killed actor's replacement warms up (imports, kernels) before the pool is running again
+            settle = time.monotonic() + 90
+            while True:
+                out["health_after"] = client.get(f"{base['a']}/v1/health").json()
+                if out["health_after"]["planner"]["state"] != "recovering" or time.monotonic() > settle:
+                    break
+                time.sleep(0.5)
     finally:
         for p in procs:
             _end(p)
