@@ -10,9 +10,11 @@ store): workers never re-read scene files, which may have changed since.
 from __future__ import annotations
 
 import asyncio
+import atexit
 import contextlib
 import logging
 import multiprocessing
+import multiprocessing.util  # noqa: F401 — registers its exit hook (join every child) before any pool's
 import os
 import threading
 import time
@@ -257,6 +259,9 @@ class PlanPool:
         # the monitor thread spawns every worker (PR_SET_PDEATHSIG follows the spawning thread: it must live)
         self._monitor = threading.Thread(target=self._watch, name="plan-pool-monitor", daemon=True)
         self._monitor.start()
+        # A process that exits without closing the pool (no lifespan shutdown) must not hang in
+        # multiprocessing's exit hook, which joins children: atexit runs this one first (LIFO).
+        atexit.register(self.shutdown)
 
     def _spawn_ready(self) -> None:
         w = _Worker(self._ctx, self.memory_mb, self._warm_args)
@@ -323,6 +328,7 @@ class PlanPool:
         return self.readiness is None or self.readiness.ready
 
     def shutdown(self) -> None:
+        atexit.unregister(self.shutdown)
         self._stop.set()
         self._wake.set()
         with self._lock:
