@@ -13,6 +13,8 @@ import json
 
 from trunkplan import locations
 
+from ._controller import controller_for
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("plan", help="planner result JSON (ARCHITECTURE.md §5) with a trajectory")
@@ -29,10 +31,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Bad input raises :class:`trunkplan.formats.InputError`; ``trunkplan`` prints it and exits 2."""
     from trunkplan.formats import InputError, load_plan, load_robot, robot_label
-    from trunkplan.hardware.controller import controller_from_url
-    from trunkplan.hardware.errors import ConnectionLost, HandshakeError, LimitViolation
+    from trunkplan.hardware.errors import ConnectionLost, HandshakeError
     from trunkplan.hardware.executor import Code, ExecutionConfig, ExecutionRecord, Executor, Status
-    from trunkplan.hardware.sim import SimulatorThread
     from trunkplan.hardware.tolerances import REALTIME_PRIORITY
     from trunkplan.hardware.trajectory import trajectory_from_plan
 
@@ -47,22 +47,10 @@ def run(args: argparse.Namespace) -> int:
     if not 1 <= args.rate_hz <= 2000:
         raise InputError("--rate-hz", None, f"expected 1..2000, got {args.rate_hz}")
 
-    embedded = None
-    try:
-        if args.controller is None:
-            rt = None if args.no_realtime else REALTIME_PRIORITY
-            try:
-                embedded = SimulatorThread(robot, trajectory.sections[0], realtime_priority=rt)
-            except (LimitViolation, ValueError):  # no valid first posture: the executor will say why
-                embedded = SimulatorThread(robot, realtime_priority=rt)
-            embedded.start()
-            url = embedded.url
-        else:
-            url = args.controller
-        try:
-            controller = controller_from_url(url, robot)
-        except ValueError as exc:
-            raise InputError("--controller", None, str(exc).removeprefix("controller: ")) from None
+    rt = None if args.no_realtime else REALTIME_PRIORITY
+    with controller_for(robot, args.controller, trajectory.sections[0], realtime_priority=rt,
+                        fallback_start=True) as controller:  # no valid first posture: the executor says why
+        url = controller.url
         try:
             controller.open()
         except (ConnectionLost, HandshakeError) as exc:
@@ -76,9 +64,6 @@ def run(args: argparse.Namespace) -> int:
         with controller:
             config = ExecutionConfig(realtime_priority=None) if args.no_realtime else ExecutionConfig()
             record = _stream(Executor(controller, config=config), trajectory, args.rate_hz)
-    finally:
-        if embedded is not None:
-            embedded.stop()
     return _report(record, args.json)
 
 

@@ -14,6 +14,8 @@ import json
 
 from trunkplan import locations
 
+from ._controller import controller_for
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scene", help="scene file (trunkplan-scene/1) or the name of a shipped scene")
@@ -29,9 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from trunkplan.formats import InputError
     from trunkplan.formats.scene import MAX_OBSTACLE_SPEED
-    from trunkplan.hardware.controller import controller_from_url
     from trunkplan.hardware.errors import ConnectionLost, HandshakeError
-    from trunkplan.hardware.sim import SimulatorThread
     from trunkplan.hardware.tolerances import REALTIME_PRIORITY
     from trunkplan.planner.scene import load_scene
     from trunkplan.service.live import LiveSession
@@ -61,30 +61,19 @@ def run(args: argparse.Namespace) -> int:
     if robot.actuators is None:
         raise InputError(args.scene, "robot.actuators", f"robot {robot.name!r} has no actuators; it cannot be driven")
 
-    embedded = None
-    try:
-        if args.controller is None:
-            embedded = SimulatorThread(robot, [[s.s, s.kappa, s.phi] for s in query.start],
-                                       realtime_priority=REALTIME_PRIORITY).start()
-            url = embedded.url
-        else:
-            url = args.controller
-        try:
-            controller = controller_from_url(url, robot)
-        except ValueError as exc:
-            raise InputError("--controller", None, str(exc).removeprefix("controller: ")) from None
+    start = [[s.s, s.kappa, s.phi] for s in query.start]
+    with controller_for(robot, args.controller, start, realtime_priority=REALTIME_PRIORITY) as controller:
+        # the engine is built (its escape library sampled, its code compiled) before the controller
+        # link opens: a link opened and left without setpoints would trip the controller's watchdog
+        session = LiveSession(scene, query, controller, rate_hz=args.rate_hz, speed=args.speed,
+                              time_limit=args.time_limit)
         try:
             controller.open()
         except (ConnectionLost, HandshakeError) as exc:
             doc = {"status": "FAILED", "detail": str(exc), "scene": scene.name, "query": query.name, "log": []}
             return _report(doc, args.json)
         with controller:
-            session = LiveSession(scene, query, controller, rate_hz=args.rate_hz, speed=args.speed,
-                                  time_limit=args.time_limit)
             doc = session.run()
-    finally:
-        if embedded is not None:
-            embedded.stop()
     return _report(doc, args.json)
 
 
