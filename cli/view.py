@@ -1,4 +1,8 @@
-"""``trunkplan view SCENE.yaml [--plan PLAN.json] [--port 8080]``: the interactive 3-D viewer in the browser.
+"""``trunkplan view SCENE.yaml [--plan PLAN.json] [--live [QUERY]] [--port 8080]``: the interactive 3-D viewer.
+
+With ``--live`` it runs a live query (README, "Live mode") against an embedded simulated
+controller at the query's start posture (or ``--controller URL``) and shows the measured trunk and
+the moving obstacles as the session runs; its "Live" folder runs it again.
 
 Prints the URL on stdout and serves until interrupted (Ctrl+C or SIGTERM); exit 0 then, 2 on
 bad input. Binds 127.0.0.1 unless ``--host`` says otherwise.
@@ -17,6 +21,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plan", type=Path, help="plan result JSON (ARCHITECTURE.md §5) to play back")
     parser.add_argument("--posture", help="first posture, JSON [{s, kappa, phi}, …] (text or a file)")
     parser.add_argument("--query", help="scene query whose goal to mark first (default: the first)")
+    parser.add_argument("--live", nargs="?", const="", metavar="QUERY",
+                        help="run a live query (default: the scene's first) and show the session")
+    parser.add_argument("--controller", help="with --live: controller URL, tcp://HOST:PORT (default: an embedded "
+                        "simulated controller at the query's start posture, a new one each run)")
+    parser.add_argument("--speed", type=float, help="with --live: override every scripted obstacle's speed [m/s]")
     parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     parser.add_argument("--port", type=int, default=8080, help="port (default 8080; 0 picks a free one)")
 
@@ -48,8 +57,15 @@ def _serve(args: argparse.Namespace, stop) -> int:
 
     scene_path = locations.scene_file(args.scene)
     scene, query, plan, posture = load_inputs(scene_path, args.query, args.plan, args.posture)  # InputError: cli
+    live = _live_query(scene, args) if args.live is not None else None
+    if live is None and (args.controller is not None or args.speed is not None):
+        return _fail("--controller" if args.controller is not None else "--speed", "needs --live")
     from trunkplan.viewer.viewer import Viewer
 
+    if live is not None:
+        query = live
+        if posture is None and plan is None:
+            posture = [tuple(s) for s in live.start]
     viewer = Viewer(scene, plan=plan, posture=posture, query=query.name if query else None,
                     host=args.host, port=args.port)
     if stop.requested is not None:  # stopped while loading: do not start serving at all
@@ -60,7 +76,63 @@ def _serve(args: argparse.Namespace, stop) -> int:
         except OSError as exc:
             return _fail("--port", f"cannot listen on {args.host}:{args.port}: {exc}")
         print(f"trunkplan view: {scene.name} at {url}  (Ctrl+C to stop)", flush=True)
+        run = None
+        if live is not None:
+            run = _start_live(viewer, live, args)
         stop.wait()
+        if run is not None:
+            run.stop()
+            run.wait(3.0)
     finally:
         viewer.stop()
     return 0
+
+
+def _live_query(scene, args):
+    """The live query ``--live`` names (or the scene's first); InputError otherwise."""
+    from trunkplan.formats import InputError
+    from trunkplan.formats.scene import MAX_OBSTACLE_SPEED
+
+    live = [q for q in scene.queries if q.mode == "live"]
+    names = ", ".join(q.name for q in live) or "none"
+    if args.live:
+        try:
+            query = scene.query(args.live)
+        except KeyError as exc:
+            raise InputError("--live", None, exc.args[0]) from None
+        if query.mode != "live":
+            raise InputError("--live", None, f"query {query.name!r} has mode {query.mode}; --live shows a live "
+                             f"query (live queries: {names})")
+    elif live:
+        query = live[0]
+    else:
+        raise InputError("--live", None, f"scene {scene.name!r} has no live query (mode: live)")
+    if args.speed is not None and not 0 < args.speed <= MAX_OBSTACLE_SPEED:
+        raise InputError("--speed", None, f"expected 0 < speed <= {MAX_OBSTACLE_SPEED} m/s, got {args.speed}")
+    if scene.robot.actuators is None:
+        raise InputError(args.scene, "robot.actuators", f"robot {scene.robot.name!r} has no actuators; it cannot "
+                         "be driven")
+    if args.controller is not None:
+        from trunkplan.hardware.controller import controller_from_url
+
+        try:
+            controller_from_url(args.controller, scene.robot)
+        except ValueError as exc:
+            raise InputError("--controller", None, str(exc).removeprefix("controller: ")) from None
+    return query
+
+
+def _start_live(viewer, query, args):
+    from trunkplan.hardware.tolerances import REALTIME_PRIORITY
+    from trunkplan.viewer.live import LiveRun
+
+    from ._controller import controller_for
+
+    start = [[s.s, s.kappa, s.phi] for s in query.start]
+
+    def connect():
+        return controller_for(viewer.robot, args.controller, start, realtime_priority=REALTIME_PRIORITY)
+
+    run = LiveRun(viewer, query, connect, speed=args.speed)
+    run.start()
+    return run

@@ -94,7 +94,8 @@ class LiveSession:
         self._stop.set()
         self._wake.set()
 
-    def _obstacles_now(self) -> dict:
+    def obstacles(self) -> dict:
+        """The moving obstacles' latest true positions {name: [x, y, z]} (what the log records)."""
         with self._lock:
             return {n: [float(v) for v in p] for n, p in self._truth.items()}
 
@@ -116,7 +117,7 @@ class LiveSession:
         """Run until the scripted obstacles have stopped and the trunk has settled, :meth:`stop`, a
         controller failure or the time limit; returns the result document."""
         ctl = self.controller
-        streamer = Streamer(ctl, self.rate_hz, LOG_EVERY, on_log=self._obstacles_now)
+        streamer = Streamer(ctl, self.rate_hz, LOG_EVERY, on_log=self.obstacles)
         status, detail = "SUCCEEDED", ""
         replan_times: list[float] = []
         try:

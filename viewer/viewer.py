@@ -161,6 +161,8 @@ class Viewer:
                     cell_size=cell, section_size=cell * 5)
         sc.add_frame("/base", axes_length=0.12 * self._size, axes_radius=0.004 * self._size)
         self._obstacles = {}
+        self._ob_index = {o.name: j for j, o in enumerate(self.scene.obstacles)}
+        self._ob_origin = {o.name: np.asarray(o.position, dtype=float) for o in self.scene.obstacles}
         for name, v, f in obstacle_meshes(self.scene.obstacles):
             self._obstacles[name] = sc.add_mesh_simple(f"/obstacles/{name}", v, f, color=OBSTACLE_COLOR,
                                                        opacity=0.55, side="double")
@@ -213,6 +215,16 @@ class Viewer:
             seg = np.stack([self.plan.tips[:-1], self.plan.tips[1:]], axis=1)
             self._plan_path = self.server.scene.add_line_segments("/plan/tip_path", seg, (20, 20, 20),
                                                                   thickness=0.004 * self._size)
+
+    def move_obstacle(self, name: str, position) -> None:
+        """Put obstacle ``name``'s centre at ``position`` [m] (live sessions): its mesh moves and the
+        status check sees it there. KeyError when the scene has no such obstacle."""
+        p = np.asarray(position, dtype=float).reshape(3)
+        with self._lock:
+            self.checker.move_obstacle(self._ob_index[name], p)
+            mesh = self._obstacles.get(name)
+            if mesh is not None:
+                mesh.position = tuple(float(x) for x in p - self._ob_origin[name])
 
     # ------------------------------------------------------------------ GUI
 
