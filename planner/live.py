@@ -64,6 +64,11 @@ WANTED = 0.08
 CANDIDATES = 64
 #: Step scales of the local search: links [m], normalized radii [-], dihedrals [rad].
 STEP = (0.006, 0.03, 0.06)
+#: Replans between searches of the library while the current target stays good [-].
+LIBRARY_EVERY = 6
+#: A replan checks and streams the first this many seconds of actuator motion towards its target;
+#: the next replans (30 a second) carry on from where the trunk is by then [s].
+PREFIX = 0.25
 #: How far the tip moves towards a goal in one replan [m].
 TIP_STEP = 0.01
 
@@ -238,6 +243,8 @@ class LivePlanner:
         self.static_validity = Validity(self.space, TrunkChecker(
             scene.robot, [o for o in scene.obstacles if o.name not in moving]))
         self.target: np.ndarray | None = None  # the escape target being streamed towards
+        self._target_value = -math.inf  # its course clearance (capped at WANTED) when chosen
+        self._since_library = 0  # replans since the library was last searched
         self.names = [o.name for o in scene.obstacles]
         self.tracks: dict[str, Track] = {}
         for mv in query.moving:
@@ -458,8 +465,19 @@ class LivePlanner:
         caps = self._caps(sol.s[idx], sol.kappa[idx], sol.phi[idx])
         cs, cl = self._clear_caps(caps, short), self._clear_caps(caps, long)
         secs = self._seconds(sol0, sol, idx)
-        XL, solL, capsL, lenL = self._library_at(head)
+        t_hit = self._time_to_hit(caps0, need) if here_ok else 0.0
+        budget = IN_TIME * max(t_hit - self.latency, 0.0)
+        # the library is searched when there is no target, the target is no longer safe, in time
+        # and as clear as when it was chosen, or every LIBRARY_EVERY replans for a better one
+        self._since_library += 1
+        keep = False
+        if i_target >= 0 and self._since_library < LIBRARY_EVERY:
+            kt = int(np.nonzero(idx == i_target)[0][0])
+            keep = bool(cs[kt] >= need and secs[kt] + 0.05 <= budget
+                        and min(cl[kt], WANTED) >= self._target_value - 0.005)
+        XL, solL, capsL, lenL = self._library_at(head) if not keep else (np.zeros((0, X.shape[1])),) * 4
         if len(XL):
+            self._since_library = 0
             # the library is checked against the static obstacles; the moving ones by their course
             # (which starts where they are now); a chosen target is checked exactly below
             X = np.vstack([X, XL])
@@ -474,9 +492,8 @@ class LivePlanner:
         if safe.any():
             # the course reaches the measured posture in t_hit: prefer targets the actuators reach
             # well before that, the clearest of them (capped at WANTED), then the quickest
-            t_hit = self._time_to_hit(caps0, need) if here_ok else 0.0
             v = np.minimum(cl, WANTED)
-            in_time = safe & (secs <= IN_TIME * max(t_hit - self.latency, 0.0))
+            in_time = safe & (secs <= budget)
             if in_time.any():
                 best = float(v[in_time].max())
                 pick = in_time & (v >= best - 0.005)
@@ -502,10 +519,12 @@ class LivePlanner:
                 self.last_state, self.target = x0, None
                 return Replan("stay", None, float(cs[k]), "the measured posture is the best one")
             floor = min(need, c0s) if here_ok else 0.0
-            path = self._motion(x_from, X[i], short, max(min(floor, cs[k]), 0.0) if floor > 0 else floor)
+            path = self._motion(x_from, X[i], short, max(min(floor, cs[k]), 0.0) if floor > 0 else floor,
+                                float(secs[k]) - 0.05)
             if path is not None:
                 self.last_state = X[i]
                 self.target = X[i].copy() if i > 0 else None
+                self._target_value = float(v[k]) if safe.any() else -math.inf
                 return Replan("move", path, float(cs[k]), f"{what} {cs[k] * 1e3:.0f} mm")
         self.target = None
         return self._hold(here_ok, c0s, need, f"none of {len(order)} better postures is reachable by a safe motion"
@@ -554,9 +573,15 @@ class LivePlanner:
                 x = y
         return x
 
-    def _motion(self, xa: np.ndarray, xb: np.ndarray, short, floor: float) -> np.ndarray | None:
-        """Postures (k, n, 3) from xa to xb, each valid and clear of ``short`` by ``floor``; None if not."""
-        e = self.validity.edge(self._aligned(xa, xb), xb, 0.01)
+    def _motion(self, xa: np.ndarray, xb: np.ndarray, short, floor: float,
+                seconds: float = 0.0) -> np.ndarray | None:
+        """Postures (k, n, 3) from xa towards xb, each valid and clear of ``short`` by ``floor``; None
+        if not. A motion that takes the actuators ``seconds`` > :data:`PREFIX` is cut to its first
+        PREFIX seconds (its end is a checked posture where the trunk may stop)."""
+        xa = self._aligned(xa, xb)
+        if seconds > PREFIX:
+            xb = self.space.interpolate(xa, xb, np.array([PREFIX / seconds]))[0]
+        e = self.validity.edge(xa, xb, 0.01)
         if not e.ok:
             return None
         S, K, P = e.sol.s, e.sol.kappa, e.sol.phi
