@@ -57,7 +57,11 @@ LIBRARY_SIZE = 1500
 #: the predicted course reaches the current posture (the rest absorbs acceleration and lag) [-].
 IN_TIME = 0.7
 #: Horizons at which the time before the course reaches the current posture is read off [s].
-HIT_HORIZONS = (0.1, 0.2, 0.3, 0.45, 0.6, 0.8, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0)
+HIT_HORIZONS = (0.1, 0.2, 0.3, 0.45, 0.6, 0.8, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.5, 8.0)
+#: The long horizon covers at least this much of a slow obstacle's course [m] (at most MAX_LOOKAHEAD) …
+COURSE_REACH = 1.0
+#: … [s].
+MAX_LOOKAHEAD = 8.0
 #: Clearance beyond which more is worth nothing [m]: a trunk this clear of every prediction stays.
 WANTED = 0.08
 #: Candidates a replan draws [-].
@@ -352,6 +356,13 @@ class LivePlanner:
         v = np.array([tr.velocity() for tr in tracks])
         return a, a + horizon * v, np.array([tr.radius for tr in tracks])
 
+    def _horizon(self) -> float:
+        """The long horizon [s]: ``lookahead``, longer for slow obstacles so that the predicted course
+        covers COURSE_REACH (a slow ball's 3 s course may stop short of the trunk it is heading for)."""
+        v = self.speed()
+        return self.lookahead if v <= 0 else float(np.clip(COURSE_REACH / v, self.lookahead,
+                                                           max(self.lookahead, MAX_LOOKAHEAD)))
+
     def speed(self) -> float:
         return max((float(np.linalg.norm(t.velocity())) for t in self.tracks.values()), default=0.0)
 
@@ -380,7 +391,7 @@ class LivePlanner:
         tracks = list(self.tracks.values())
         if not tracks:
             return math.inf
-        hs = [h for h in HIT_HORIZONS if h <= self.lookahead] or [self.lookahead]
+        hs = [h for h in HIT_HORIZONS if h <= self._horizon()] or [self._horizon()]
         a, _, r = self._course(0.0, tracks)
         v = np.array([tr.velocity() for tr in tracks])
         A = np.repeat(a[None], len(hs), 0).reshape(-1, 3)
@@ -416,9 +427,9 @@ class LivePlanner:
         out.seconds = time.perf_counter() - t0
         return out
 
-    def _replan(self, measured: np.ndarray) -> Replan:
+    def _replan(self, measured: np.ndarray, again: bool = False) -> Replan:
         tip_now = forward([Section(*map(float, r)) for r in measured], self.robot.dead_lengths).tip
-        if not self.hold_tip:  # work towards the goal a step at a time
+        if not self.hold_tip and not again:  # work towards the goal a step at a time
             d = self.goal - self.tip_target
             dist = float(np.linalg.norm(d))
             self.tip_target = self.goal.copy() if dist <= TIP_STEP else self.tip_target + d * (TIP_STEP / dist)
@@ -433,7 +444,7 @@ class LivePlanner:
             x_from = x0
         speed = self.speed()
         short = self._course(self.latency + REACH)
-        long = self._course(self.lookahead)
+        long = self._course(self._horizon())
         need = self.margin + speed * self.latency
         sol0 = self.space.solve(x0[None])
         here_ok = bool(self.validity.states(x0[None], sol0)[0])
@@ -508,12 +519,15 @@ class LivePlanner:
                     rank[kt] = np.inf  # keep going where the trunk already goes
             moving_on = not here_ok or c0s < need or not tip_done
             base = min(c0l, WANTED)
-            order = [k for k in np.argsort(-rank) if rank[k] > -np.inf and (v[k] > base + 1e-3 or moving_on)]
+            order = [k for k in np.argsort(-rank) if rank[k] > -np.inf and (v[k] > base + 1e-3 or moving_on)][:6]
+            if here_ok and c0s < 2 * need:  # close: also the local steps that gain clearance quickest
+                gain = (cs - c0s) / secs
+                order += [k for k in np.argsort(-gain)[:4] if gain[k] > 0 and k not in order]
         else:  # nothing is clear by the margin: escape towards more clearance than here, if any
             gain = (cs - c0s) / secs
             order = [k for k in np.argsort(-gain) if gain[k] > 0]
             what = "escaping: under the margin, towards clearance"
-        for k in order[:6]:
+        for k in order[:10]:
             i = int(idx[k])
             if i == 0 and tip_done:  # x0 itself is the best: stay
                 self.last_state, self.target = x0, None
@@ -527,6 +541,9 @@ class LivePlanner:
                 self._target_value = float(v[k]) if safe.any() else -math.inf
                 return Replan("move", path, float(cs[k]), f"{what} {cs[k] * 1e3:.0f} mm")
         self.target = None
+        if keep:  # the kept target is no longer reachable: search the library now
+            self._since_library = LIBRARY_EVERY
+            return self._replan(measured, again=True)
         return self._hold(here_ok, c0s, need, f"none of {len(order)} better postures is reachable by a safe motion"
                           if order else f"no posture clearer than here among {len(idx)} valid ones")
 
