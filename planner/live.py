@@ -7,16 +7,20 @@ normalized chain radii, dihedrals; the tip is the state's head, held fixed):
 
 1. the checker's obstacles are moved to their latest reported positions
    (:meth:`TrunkChecker.move_obstacle`), and each moving obstacle's velocity is estimated from its
-   reports (the engine never reads a script ahead);
-2. local search: candidate states around the measured one at four step scales; each must have
-   IK, be within limits and collide with nothing now (the checker's batch fast path);
-3. each candidate is scored by its distance to the obstacles' *predicted* positions (constant
-   velocity): a hard condition over the short horizon (``latency`` + ``reach``: what can happen
-   before the trunk has answered) with the margin ``margin + speed × latency``, and a soft score
-   over the long horizon ``lookahead`` (which side of the obstacle's course to be on) minus a
-   small cost of motion;
-4. the best candidates, in order, get a motion check from the measured state: the edge densified
-   to ≤ 1 cm of backbone motion, every state valid and clear of the short-horizon prediction.
+   reports (the engine never reads a script ahead); its *predicted course* over a horizon is its
+   bounding sphere swept along the constant-velocity line — a capsule, so the distance of a
+   tube capsule from it is an exact segment–segment distance (:func:`_course_clearance`);
+2. candidates: the measured state, local steps around it at four step scales, the target already
+   being streamed towards and the *escape library* (valid states for the tip sampled over the
+   whole redundancy space at start-up); each must be valid now and clear of the short-horizon
+   course (``latency`` + ``reach``) by ``margin + speed × latency``;
+3. from the long-horizon course (``lookahead``, longer for slow obstacles) the engine reads when
+   it reaches the measured posture (``t_hit``) and picks, among the candidates the actuators reach
+   well within that time, the clearest from the whole course (capped at ``WANTED``), then the
+   quickest; it keeps its target while that stays as good;
+4. the chosen candidates, in order, get a motion check from the measured state over the first
+   ``PREFIX`` seconds of the motion: the edge densified to ≤ 1 cm of backbone motion, every state
+   valid and clear of the short-horizon course.
 
 The answer is a :class:`Replan`: ``move`` (a short path of postures to stream), ``stay`` (the
 current posture is already clear by the wanted amount: the trunk settles) or ``hold`` (no safe

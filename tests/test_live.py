@@ -104,10 +104,36 @@ def test_planner_refuses_a_live_query():
         plan(scene, scene.query("live-ball-crossing"))
 
 
+def test_course_distances_are_exact():
+    """The engine's segment–segment distances (numpy and compiled) against a dense sampling."""
+    from trunkplan.planner.live import _course_clearance, _seg_seg_distance
+
+    rng = np.random.default_rng(3)
+    a0, a1 = rng.normal(size=(2, 40, 3))
+    b0, b1 = rng.normal(size=(2, 3, 3))
+    a1[:5] = a0[:5]  # points
+    b1[1] = b0[1]
+    a1[5:10] = a0[5:10] + 1e-3 * (b1[0] - b0[0])  # nearly parallel to course 0
+    d = _seg_seg_distance(a0, a1, b0, b1)
+    u = np.linspace(0.0, 1.0, 801)
+    for i in range(40):
+        for j in range(3):
+            P = a0[i] + u[:, None] * (a1[i] - a0[i])
+            Q = b0[j] + u[:, None] * (b1[j] - b0[j])
+            brute = np.linalg.norm(P[:, None] - Q[None], axis=-1).min()
+            assert brute - 5e-3 <= d[i, j] <= brute + 1e-12
+    radius, r = rng.uniform(0, 0.1, (40, 1)), rng.uniform(0, 0.1, 3)
+    out = np.empty(40)
+    _course_clearance(a0[:, None], a1[:, None], radius, b0, b1, r, out)
+    np.testing.assert_allclose(out, (d - radius - r).min(axis=1), atol=1e-12)
+
+
 def test_hold_tip_while_a_ball_crosses_fig1():
+    # 0.3 m/s, the fastest benchmark speed: the straight trunk must get section 2 out of the ball's
+    # way within about 1 s of the ball turning towards it
     scene = load_scene(ROOT / "scenes" / "fig1-hold-tip.yaml")
     query = scene.query("live-ball-crossing")
-    doc = run(scene, query, speed=0.15)
+    doc = run(scene, query, speed=0.3)
     assert doc["status"] == "SUCCEEDED", doc["detail"]
     check_log_rate(doc)
     clear, tips = recompute(scene, doc["log"])
