@@ -110,7 +110,9 @@ async def _session(ws: WebSocket, link, scene, query, limit: float, scripted: bo
     query = dataclasses.replace(query, start=start, goal=goal)
     loop = asyncio.get_running_loop()
     events: asyncio.Queue = asyncio.Queue()
-    session = LiveSession(scene, query, ctl, scripted=scripted, time_limit=limit)
+    # building the engine samples its escape library (about a second): not on the event loop
+    session = await loop.run_in_executor(None, lambda: LiveSession(scene, query, ctl, scripted=scripted,
+                                                                   time_limit=limit))
     await ws.send_json({"type": "started", "scene": scene.name, "query": query.name,
                         "obstacles": [o.name for o in scene.obstacles], "tip": list(map(float, session.planner.tip0))})
     runner = loop.run_in_executor(None, lambda: session.run(
