@@ -72,6 +72,8 @@ WANTED = 0.08
 CANDIDATES = 64
 #: Step scales of the local search: links [m], normalized radii [-], dihedrals [rad].
 STEP = (0.006, 0.03, 0.06)
+#: Time a replan spends on motion checks beyond the first one [s] (bounds its worst case).
+MOTION_BUDGET = 0.015
 #: Replans between searches of the library while the current target stays good [-].
 LIBRARY_EVERY = 6
 #: A replan checks and streams the first this many seconds of actuator motion towards its target;
@@ -531,7 +533,10 @@ class LivePlanner:
             gain = (cs - c0s) / secs
             order = [k for k in np.argsort(-gain) if gain[k] > 0]
             what = "escaping: under the margin, towards clearance"
-        for k in order[:10]:
+        deadline = time.perf_counter() + MOTION_BUDGET
+        for n_tried, k in enumerate(order[:10]):
+            if n_tried and time.perf_counter() > deadline:  # the next replan comes within 33 ms
+                break
             i = int(idx[k])
             if i == 0 and tip_done:  # x0 itself is the best: stay
                 self.last_state, self.target = x0, None
