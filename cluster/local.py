@@ -187,7 +187,8 @@ class LocalCluster:
                 "--num-cpus", str(cpus), "--object-store-memory", str(self.object_store_mb * 1024 * 1024),
                 "--disable-usage-stats", "--include-log-monitor", "false"]
         if head:
-            argv += ["--head", "--port", str(HEAD_PORT), "--include-dashboard", "false",
+            # no dashboard and no autoscaler monitor: a fixed cluster needs neither (one Python process less)
+            argv += ["--head", "--port", str(HEAD_PORT), "--include-dashboard", "false", "--no-monitor",
                      "--temp-dir", str(self.root / "ray")]
         else:
             argv += ["--address", self.address]

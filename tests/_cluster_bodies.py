@@ -22,6 +22,9 @@ CASES = [
     ("narrow-window", "window-posture"),
     ("fig1-hold-tip", "hold-tip-bend-section-2"),
 ]
+# a posture goal answered by the best-clearance posture refined within a time budget (100 ms): its posture
+# depends on how many refinement rounds fit, so it is compared by status, validity and goal, not bit for bit
+TIME_BUDGETED = {("narrow-window", "window-posture")}
 
 
 def ref_of(scene: str) -> dict:
@@ -42,113 +45,139 @@ def _pool(**kw):
     return pool
 
 
-def plans_local_and_ray() -> dict:
+def plans_local_and_ray(pool) -> dict:
     """Each case planned in-process with the service's worker function and through the Ray pool (twice)."""
     from trunkplan.cluster.pool import plan_job
     from trunkplan.service.jobs import run_plan
 
     local = [run_plan(*job_args(s, q)) for s, q in CASES]
-    pool = _pool(actors=2, queue=16)
-    try:
-        t0 = time.perf_counter()
-        futures = [pool.submit(plan_job(*job_args(s, q))) for s, q in CASES]
-        first = [f.result(120) for f in futures]
-        second = [pool.submit(plan_job(*job_args(s, q))).result(120) for s, q in CASES]  # one at a time
-        wall = time.perf_counter() - t0
-        info = pool.actor_info()
-    finally:
-        pool.shutdown()
-    return {"cases": CASES, "local": local, "ray": first, "ray_sequential": second, "actors": info,
-            "wall_s": wall}
+    before = pool.actor_info()
+    t0 = time.perf_counter()
+    futures = [pool.submit(plan_job(*job_args(s, q))) for s, q in CASES]
+    first = [f.result(120) for f in futures]
+    second = [pool.submit(plan_job(*job_args(s, q))).result(120) for s, q in CASES]  # one at a time
+    wall = time.perf_counter() - t0
+    return {"cases": CASES, "local": local, "ray": first, "ray_sequential": second, "actors_before": before,
+            "actors": pool.actor_info(), "wall_s": wall}
 
 
-def routing() -> dict:
-    """Sequential plans over two scenes: a scene goes to its home actor, its checker is built once."""
+def routing(pool) -> dict:
+    """Sequential plans over two scenes on a fresh pool: a scene goes to its home actor, its checker is built once."""
     from trunkplan.cluster.pool import plan_job, rendezvous_order, scene_hash
 
-    pool = _pool(actors=2, queue=4)
+    seq = [("error-cases", "start-in-collision"), ("fig1-hold-tip", "hold-tip-bend-section-2")] * 3
+    for s, q in seq:
+        pool.submit(plan_job(*job_args(s, q, time_limit=2.0))).result(120)
+    homes = {s: rendezvous_order(scene_hash(ref_of(s)), 2)[0] for s, _ in seq}
+    return {"actors": pool.actor_info(), "homes": homes, "n": len(seq)}
+
+
+def _parts(out: dict, name: str, fn, *args) -> None:
+    """``out[name] = fn(*args)``, or the traceback as :func:`many` records it (the next parts still run)."""
+    import traceback
+
+    t0 = time.perf_counter()
     try:
-        seq = [("error-cases", "start-in-collision"), ("fig1-hold-tip", "hold-tip-bend-section-2")] * 3
-        for s, q in seq:
-            pool.submit(plan_job(*job_args(s, q, time_limit=2.0))).result(120)
-        info = pool.actor_info()
-        homes = {s: rendezvous_order(scene_hash(ref_of(s)), 2)[0] for s, _ in seq}
+        out[name] = fn(*args)
+    except Exception:
+        out[name] = {"__error__": traceback.format_exc()}
+    out.setdefault("__s__", {})[name] = time.perf_counter() - t0
+
+
+def two_actor_pool() -> dict:
+    """One pool of two actors (one per node) for routing, then the local/Ray comparison, then actor kills.
+
+    Routing runs first, on the fresh pool (its counts are exact); the comparison reads the plan counts
+    as a difference; the kills come last (they replace actors).
+    """
+    pool = _pool(actors=2, queue=8)
+    out: dict = {}
+    try:
+        _parts(out, "routing", routing, pool)
+        _parts(out, "plans_local_and_ray", plans_local_and_ray, pool)
+        _parts(out, "killed_mid_plan", killed_mid_plan, pool)
     finally:
         pool.shutdown()
-    return {"actors": info, "homes": homes, "n": len(seq)}
+    return {"__parts__": out}
 
 
-def admission() -> dict:
-    """Beyond actors + queue the pool refuses at once; through the service adapter that is a 503 problem."""
-    from trunkplan.cluster.pool import ClusterBusy, plan_job
-    from trunkplan.service.errors import Problem
-    from trunkplan.service.jobs import run_plan
+def one_actor_pool() -> dict:
+    """One actor and a queue of one behind the service's adapter: admission, then the time bound."""
     from trunkplan.service.ray_pool import RayPlanPool
 
     adapter = RayPlanPool(address=os.environ["RAY_ADDRESS"], queue=1, actors=1, retry_after_s=3)
     adapter.start()
-    pool = adapter.backend
-    out: dict = {"capacity": adapter.capacity}
+    out: dict = {}
     try:
-        slow = plan_job(*job_args("narrow-window", "window-posture", time_limit=2.0, seed=1))
-        held = [pool.submit(slow) for _ in range(adapter.capacity)]
-        try:
-            pool.submit(slow)
-            out["third"] = "accepted"
-        except ClusterBusy as exc:
-            out["third"] = {"busy": str(exc), "retry_after": exc.retry_after}
-
-        async def via_service():
-            try:
-                await adapter.submit(run_plan, *job_args("error-cases", "unreachable-tip"), timeout=30)
-                return "accepted"
-            except Problem as p:
-                return {"status": p.status, "code": p.code, "headers": p.headers, "detail": p.detail}
-
-        out["service"] = asyncio.run(via_service())
-        out["held"] = [f.result(120)["status"] for f in held]
-
-        async def ok_via_service():
-            r = await adapter.submit(run_plan, *job_args("error-cases", "unreachable-tip"), timeout=30)
-            return r["status"]
-
-        out["after"] = asyncio.run(ok_via_service())
-        out["pending_after"] = adapter.pending
+        _parts(out, "admission", admission, adapter)
+        adapter.backend.grace_s = 0.5  # read at submit: the time-bound plan's bound is its limit + 0.5 s
+        _parts(out, "time_bound", time_bound, adapter.backend)
     finally:
         adapter.shutdown()
+    return {"__parts__": out}
+
+
+def admission(adapter) -> dict:
+    """Beyond actors + queue the pool refuses at once; through the service adapter that is a 503 problem."""
+    from trunkplan.cluster.pool import ClusterBusy, plan_job
+    from trunkplan.service.errors import Problem
+    from trunkplan.service.jobs import run_plan
+
+    pool = adapter.backend
+    out: dict = {"capacity": adapter.capacity}
+    slow = plan_job(*job_args("narrow-window", "window-posture", time_limit=2.0, seed=1))
+    held = [pool.submit(slow) for _ in range(adapter.capacity)]
+    try:
+        pool.submit(slow)
+        out["third"] = "accepted"
+    except ClusterBusy as exc:
+        out["third"] = {"busy": str(exc), "retry_after": exc.retry_after}
+
+    async def via_service():
+        try:
+            await adapter.submit(run_plan, *job_args("error-cases", "unreachable-tip"), timeout=30)
+            return "accepted"
+        except Problem as p:
+            return {"status": p.status, "code": p.code, "headers": p.headers, "detail": p.detail}
+
+    out["service"] = asyncio.run(via_service())
+    out["held"] = [f.result(120)["status"] for f in held]
+
+    async def ok_via_service():
+        r = await adapter.submit(run_plan, *job_args("error-cases", "unreachable-tip"), timeout=30)
+        return r["status"]
+
+    out["after"] = asyncio.run(ok_via_service())
+    out["pending_after"] = adapter.pending
     return out
 
 
-def killed_mid_plan() -> dict:
+def killed_mid_plan(pool) -> dict:
     """SIGKILL the actor running a plan: retried on the other actor; killed again there → PlanLost, never a hang."""
     from trunkplan.cluster.pool import PlanLost, plan_job
 
-    pool = _pool(actors=2, queue=4)
     out: dict = {}
+    # RRTstar optimizes for its whole time limit: the plan is surely running when it is killed
+    job = plan_job(*job_args("fig1-hold-tip", "hold-tip-bend-section-2", time_limit=2.0, seed=1))
+    job["overrides"]["planner"] = "RRTstar"
+    t0 = time.monotonic()
+    fut = pool.submit(job)
+    first = _kill_running(pool)
+    res = fut.result(60)
+    out["retried"] = {"status": res["status"], "trajectory": res["trajectory"], "elapsed": time.monotonic() - t0,
+                      "killed": first, "stats": dict(pool.stats)}
+    t0 = time.monotonic()
+    fut = pool.submit(job)
+    killed = [_kill_running(pool), _kill_running(pool, exclude=None)]
     try:
-        # RRTstar optimizes for its whole time limit: the plan is surely running when it is killed
-        job = plan_job(*job_args("fig1-hold-tip", "hold-tip-bend-section-2", time_limit=2.0, seed=1))
-        job["overrides"]["planner"] = "RRTstar"
-        t0 = time.monotonic()
-        fut = pool.submit(job)
-        first = _kill_running(pool)
-        res = fut.result(60)
-        out["retried"] = {"status": res["status"], "trajectory": res["trajectory"], "elapsed": time.monotonic() - t0,
-                          "killed": first, "stats": dict(pool.stats)}
-        t0 = time.monotonic()
-        fut = pool.submit(job)
-        killed = [_kill_running(pool), _kill_running(pool, exclude=None)]
-        try:
-            fut.result(60)
-            out["twice"] = "no error"
-        except PlanLost as exc:
-            out["twice"] = {"error": str(exc), "elapsed": time.monotonic() - t0, "killed": killed}
-        # the pool recovers: the replacements plan again
-        out["after"] = pool.submit(plan_job(*job_args("error-cases", "unreachable-tip"))).result(60)["status"]
-        out["stats"] = dict(pool.stats)
-        out["actors"] = pool.actor_info()
-    finally:
-        pool.shutdown()
+        fut.result(60)
+        out["twice"] = "no error"
+    except PlanLost as exc:
+        out["twice"] = {"error": str(exc), "elapsed": time.monotonic() - t0, "killed": killed}
+    # the pool recovers: the replacements plan again
+    out["after"] = pool.submit(plan_job(*job_args("error-cases", "unreachable-tip"))).result(60)["status"]
+    out["stats"] = dict(pool.stats)
+    out["actors"] = pool.actor_info()
     return out
 
 
@@ -170,32 +199,28 @@ def _kill_running(pool, exclude=None, timeout: float = 30.0) -> dict:
     raise TimeoutError("no plan started on a live actor")
 
 
-def time_bound() -> dict:
+def time_bound(pool) -> dict:
     """A plan past its declared time limit + grace is abandoned and its actor replaced.
 
-    The job declares a 1 s limit to the pool while its planner (RRTstar, which optimizes for its
-    whole limit) is given 5 s: a worker that overruns its bound, by construction.
+    The job declares a 1 s limit to the pool (grace 0.5 s) while its planner (RRTstar, which
+    optimizes for its whole limit) is given 5 s: a worker that overruns its bound, by construction.
     """
     from trunkplan.cluster.pool import PlanTimedOut, plan_job
 
-    pool = _pool(actors=1, queue=2, grace_s=0.5)
     out: dict = {}
+    pid0 = pool.actor_info()[0]["pid"]
+    job = plan_job(*job_args("fig1-hold-tip", "hold-tip-bend-section-2", time_limit=5.0, seed=1))
+    job["overrides"]["planner"] = "RRTstar"
+    job["time_limit"] = 1.0
+    t0 = time.monotonic()
     try:
-        pid0 = pool.actor_info()[0]["pid"]
-        job = plan_job(*job_args("fig1-hold-tip", "hold-tip-bend-section-2", time_limit=5.0, seed=1))
-        job["overrides"]["planner"] = "RRTstar"
-        job["time_limit"] = 1.0
-        t0 = time.monotonic()
-        try:
-            pool.submit(job).result(60)
-            out["result"] = "finished"
-        except PlanTimedOut as exc:
-            out["result"] = {"error": str(exc), "elapsed": time.monotonic() - t0}
-        out["after"] = pool.submit(plan_job(*job_args("error-cases", "unreachable-tip"))).result(60)["status"]
-        out["pids"] = [pid0, pool.actor_info()[0]["pid"]]
-        out["stats"] = dict(pool.stats)
-    finally:
-        pool.shutdown()
+        pool.submit(job).result(60)
+        out["result"] = "finished"
+    except PlanTimedOut as exc:
+        out["result"] = {"error": str(exc), "elapsed": time.monotonic() - t0}
+    out["after"] = pool.submit(plan_job(*job_args("error-cases", "unreachable-tip"))).result(60)["status"]
+    out["pids"] = [pid0, pool.actor_info()[0]["pid"]]
+    out["stats"] = dict(pool.stats)
     return out
 
 
@@ -283,6 +308,7 @@ def service_topology(tmp: str) -> dict:
     """
     import subprocess
     import threading
+    from concurrent.futures import ThreadPoolExecutor
     from pathlib import Path
 
     import httpx
@@ -291,13 +317,22 @@ def service_topology(tmp: str) -> dict:
     tmpd = Path(tmp)
     out: dict = {}
     procs: list = []
+    t0 = time.monotonic()
+    phases: dict = {}
+    out["phases"] = phases
+
+    def mark(name: str) -> None:
+        phases[name] = round(time.monotonic() - t0, 2)
+
     pg = ThrowawayPostgres()
     pg.start()
     try:
+        mark("postgres")
         url = pg.create_database()
         up = subprocess.run([sys.executable, "-m", "trunkplan.cli", "db", "upgrade", "--database-url", url],
                             capture_output=True, text=True)
         out["db_upgrade"] = up.returncode
+        mark("db_upgrade")
         db_env = {"TRUNKPLAN_DATABASE_URL": url}
         ports = {"a": 8101, "b": 8102, "local": 8103, "lb": 8100}
         logs = {k: open(tmpd / f"{k}.log", "w", buffering=1) for k in ports}  # noqa: SIM115 (the servers' stdout)
@@ -316,24 +351,31 @@ def service_topology(tmp: str) -> dict:
             start_new_session=True))
         base = {k: f"http://127.0.0.1:{p}" for k, p in ports.items()}
         with httpx.Client(timeout=120) as client:
-            t0 = time.monotonic()
             _wait_health(client, [base["a"], base["b"], base["local"], base["lb"]], procs,
                          [tmpd / f"{k}.log" for k in ("a", "b", "local", "lb")])
-            out["start_s"] = time.monotonic() - t0
+            mark("healthy")
             out["health"] = {k: client.get(f"{base[k]}/v1/health").json() for k in ("a", "local")}
             body = {"planner": "RRTConnect", "time_limit": 5.0, "seed": 3}
-            out["cases"], out["local"], out["ray"], out["upstreams"] = CASES, [], [], []
-            for scene, query in CASES:
-                req = {"scene": scene, "query": query, **body}
-                r_local = client.post(f"{base['local']}/v1/plans", json=req)
-                r_lb = client.post(f"{base['lb']}/v1/plans", json=req)
-                out["local"].append({"code": r_local.status_code, "body": r_local.json()})
-                out["ray"].append({"code": r_lb.status_code, "body": r_lb.json()})
-                out["upstreams"].append(r_lb.headers.get("x-trunkplan-upstream"))
+
+            def post_all(where: str) -> list:
+                """The cases one after another through one front (the local service or the balancer)."""
+                answers = []
+                for scene, query in CASES:
+                    r = client.post(f"{base[where]}/v1/plans", json={"scene": scene, "query": query, **body})
+                    answers.append({"code": r.status_code, "body": r.json(),
+                                    "upstream": r.headers.get("x-trunkplan-upstream")})
+                return answers
+
+            with ThreadPoolExecutor(2) as ex:  # the local service and the balancer side by side
+                local_f, lb_f = ex.submit(post_all, "local"), ex.submit(post_all, "lb")
+                out["cases"], out["local"], out["ray"] = CASES, local_f.result(), lb_f.result()
+            out["upstreams"] = [r.pop("upstream") for r in out["ray"]]
+            mark("planned")
             # every plan made through the balancer, read through each replica and the balancer
             ids = [r["body"].get("id") or r["body"].get("plan_id") for r in out["ray"]]
             out["reads"] = {k: [client.get(f"{base[k]}/v1/plans/{i}").status_code for i in ids]
                             for k in ("a", "b", "lb")}
+            mark("read")
             # a planner actor killed mid-plan, through replica a (b is idle: the only plan running is a's)
             slow = {"scene": "fig1-hold-tip", "query": "hold-tip-bend-section-2", "planner": "RRTstar",
                     "time_limit": 2.0, "seed": 1}
@@ -359,66 +401,83 @@ def service_topology(tmp: str) -> dict:
                              "code_field": box.get("body", {}).get("code"), "elapsed": box.get("elapsed"),
                              "trajectory": box.get("body", {}).get("trajectory"),
                              "hung": th.is_alive()}
+            mark("killed")
+            _end(*procs[1:])  # replica b, the local service and nginx are done: they stop while a recovers
             # the killed actor's replacement warms up (imports, kernels) before the pool is running again
             settle = time.monotonic() + 90
             while True:
                 out["health_after"] = client.get(f"{base['a']}/v1/health").json()
                 if out["health_after"]["planner"]["state"] != "recovering" or time.monotonic() > settle:
                     break
-                time.sleep(0.5)
+                time.sleep(0.1)
+            mark("recovered")
     finally:
-        for p in procs:
-            _end(p)
+        _end(*procs)
         pg.stop()
+        mark("stopped")
     out["logs"] = {k: (tmpd / f"{k}.log").read_text()[-2000:] for k in ("a", "b", "local", "lb")}
     return out
 
 
-def _end(proc) -> None:
-    """End a process started here: SIGTERM to its group (uvicorn shuts the pool down), SIGKILL after 10 s."""
+def _end(*procs) -> None:
+    """End processes started here, side by side: SIGTERM to each group (uvicorn shuts its pool down),
+    SIGKILL to those still running 10 s later."""
     import contextlib
     import subprocess
 
-    if proc.poll() is None:
+    running = [p for p in procs if p.poll() is None]
+    for proc in running:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(proc.pid, signal.SIGTERM)
+    deadline = time.monotonic() + 10
+    for proc in running:
         try:
-            proc.wait(10)
+            proc.wait(max(0.0, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
 
 
+def _cli(*argv: str) -> dict:
+    """``trunkplan ARGV`` in this driver process: exit code, stdout, stderr.
+
+    In-process, not a subprocess: the Ray runs then reuse this driver's connection and its warm
+    task workers (a new driver would start new workers, each importing the planner again).
+    """
+    import contextlib
+    import io
+
+    from trunkplan.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    t0 = time.perf_counter()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(list(argv))
+    return {"code": code, "stdout": out.getvalue(), "stderr": err.getvalue()[-2000:], "s": time.perf_counter() - t0}
+
+
 def scenes_check_local_and_ray(folder: str) -> dict:
     """``trunkplan scenes check DIR --json`` locally and with ``--ray``: the two reports."""
     import json
-    import subprocess
-    import sys
 
     def check(*extra: str) -> dict:
-        t0 = time.perf_counter()
-        r = subprocess.run([sys.executable, "-m", "trunkplan.cli", "scenes", "check", folder, "--json", *extra],
-                           capture_output=True, text=True, timeout=300)
-        return {"code": r.returncode, "report": json.loads(r.stdout) if r.stdout.strip() else None,
-                "stderr": r.stderr[-2000:], "s": time.perf_counter() - t0}
+        r = _cli("scenes", "check", folder, "--json", *extra)
+        r["report"] = json.loads(r.pop("stdout")) if r["stdout"].strip() else None
+        return r
 
     return {"local": check(), "ray": check("--ray", os.environ["RAY_ADDRESS"])}
 
 
 def solution_map_local_and_ray(out: str) -> dict:
     """``render --solution-space --out map.npz`` locally and with ``--ray``: are the arrays the same?"""
-    import subprocess
-    import sys
-
     import numpy as np
 
     def render(name: str, *extra: str) -> dict:
         path = f"{out}/{name}.npz"
-        r = subprocess.run([sys.executable, "-m", "trunkplan.cli", "render", "fig1-hold-tip", "--solution-space",
-                            "--out", path, "--angles", "12", "--slices", "3", "--link-scales", "1,1.05", "--quiet",
-                            *extra], capture_output=True, text=True, timeout=300)
-        return {"code": r.returncode, "stderr": r.stderr[-2000:], "path": path}
+        r = _cli("render", "fig1-hold-tip", "--solution-space", "--out", path, "--angles", "12", "--slices", "3",
+                 "--link-scales", "1,1.05", "--quiet", *extra)
+        return {**r, "path": path}
 
     local, remote = render("local"), render("ray", "--ray", os.environ["RAY_ADDRESS"])
     same = {}
@@ -443,11 +502,18 @@ def many(bodies: list) -> dict:
         except Exception:
             out[name] = {"__error__": traceback.format_exc()}
         out.setdefault("__s__", {})[name] = time.perf_counter() - t0
+        parts = out[name].pop("__parts__", None) if isinstance(out[name], dict) else None
+        if parts is not None:  # a body that ran several parts on one pool: each part by its own name
+            out["__s__"].update(parts.pop("__s__", {}))
+            out.update(parts)
     return out
 
 
 def part(results: dict, name: str):
     """One body's result from :func:`many` (raises with the body's traceback when it failed)."""
+    if name not in results:  # the body that runs it failed before it
+        failed = {k: v["__error__"] for k, v in results.items() if isinstance(v, dict) and "__error__" in v}
+        raise AssertionError(f"{name} did not run in the cluster namespace: {failed}")
     r = results[name]
     if isinstance(r, dict) and "__error__" in r:
         raise AssertionError(f"{name} failed in the cluster namespace:\n{r['__error__']}")

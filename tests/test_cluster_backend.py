@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _cluster_bodies import part
+from _cluster_bodies import TIME_BUDGETED, part
 from trunkplan import locations
 from trunkplan.planner.collision import TrunkChecker
 from trunkplan.planner.scene import load_scene
@@ -30,12 +30,14 @@ def _all_valid(checker, trajectory) -> bool:
     return True
 
 
-BODIES = ["plans_local_and_ray", "routing", "admission", "killed_mid_plan", "time_bound"]
+# two pools in one driver process (the test budget: one start-up, one connection, three actors started):
+# two actors for routing, the local/Ray comparison and the actor kills; one actor for admission and the time bound
+BODIES = ["two_actor_pool", "one_actor_pool"]
 
 
 @pytest.fixture(scope="module")
 def backend(ray_cluster):
-    """Every body of this module in one driver process (the test budget: one start-up, one connection)."""
+    """Every body of this module in one driver process."""
     return ray_cluster.call("_cluster_bodies:many", {"bodies": [[b, {}] for b in BODIES]}, timeout=600)
 
 
@@ -55,6 +57,10 @@ def test_ray_plans_equal_local_in_status_and_validity(equal_run):
                 assert _all_valid(checker, res["trajectory"]), (scene, query)
             # same seed, same planner, same code: the same path on the cluster
             assert first["metrics"]["path_length"] == pytest.approx(local["metrics"]["path_length"], rel=1e-9)
+            for res in (local, first, again):  # the goal is met
+                assert res["metrics"]["max_tip_error"] < 1e-9, (scene, query)
+            if (scene, query) in TIME_BUDGETED:
+                continue
             def last(res):
                 return [sec[k] for sec in res["trajectory"][-1]["sections"] for k in ("s", "kappa", "phi")]
 
@@ -65,11 +71,12 @@ def test_ray_plans_equal_local_in_status_and_validity(equal_run):
 
 
 def test_actors_spread_over_both_nodes_and_keep_checkers_warm(equal_run):
-    actors = equal_run["actors"]
+    actors, before = equal_run["actors"], equal_run["actors_before"]
     assert len({a["node_id"] for a in actors}) == 2  # SPREAD: one actor on the head, one on the worker node
+    assert [a["pid"] for a in actors] == [a["pid"] for a in before]  # the same warm actors throughout
     n_plans = 2 * len(equal_run["cases"])
-    assert sum(a["plans"] for a in actors) == n_plans
-    scenes = {s for s, _ in equal_run["cases"]}
+    assert sum(a["plans"] for a in actors) - sum(a["plans"] for a in before) == n_plans
+    scenes = {s for s, _ in equal_run["cases"]}  # the routing plans before were in two of these scenes
     for a in actors:  # a checker per scene and actor at most: the rest were cache hits
         assert a["checkers_built"] <= len(scenes)
         assert a["checkers_built"] + a["cache_hits"] == a["plans"]
