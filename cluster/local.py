@@ -235,13 +235,17 @@ class LocalCluster:
                                 preexec_fn=_die_with_parent, **kwargs)
 
     def call(self, target: str, kwargs: dict | None = None, timeout: float = 120.0,
-             env: dict[str, str] | None = None):
+             env: dict[str, str] | None = None, connect: bool = True):
         """Run ``module:function(**kwargs)`` in a new Python process inside the namespace; return its JSON result.
 
-        The process is connected to the cluster (``ray.init(address=...)``) before the function runs;
-        the function may use ``trunkplan.cluster.local.current()`` for node control (kill a node).
+        The process is connected to the cluster (``ray.init(address=...)``) before the function runs,
+        unless ``connect=False`` (a function that only starts other processes: no driver, so Ray
+        starts no worker processes for it); the function may use ``trunkplan.cluster.local.current()``
+        for node control (kill a node).
         """
         argv = [sys.executable, "-m", "trunkplan.cluster.local", target, json.dumps(kwargs or {})]
+        if not connect:
+            argv.append("--no-connect")
         extra = {"TRUNKPLAN_CLUSTER_CONTROL": str(self.root / "control")} if self.root else {}
         proc = self.popen(argv, env={**extra, **(env or {})}, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                           text=True)
@@ -368,15 +372,16 @@ def _tail(text: str | None, n: int = 2000) -> str:
 
 
 def _main(argv: list[str]) -> int:
-    """``python -m trunkplan.cluster.local module:function KWARGS_JSON`` (what :meth:`LocalCluster.call` runs)."""
+    """``python -m trunkplan.cluster.local module:function KWARGS_JSON [--no-connect]`` (what :meth:`LocalCluster.call` runs)."""
     import importlib
     import traceback
 
     target, kwargs = argv[0], json.loads(argv[1]) if len(argv) > 1 else {}
     try:
-        import ray
+        if "--no-connect" not in argv[2:]:
+            import ray
 
-        ray.init(address=os.environ["RAY_ADDRESS"], log_to_driver=False, logging_level="ERROR")
+            ray.init(address=os.environ["RAY_ADDRESS"], log_to_driver=False, logging_level="ERROR")
         module, _, name = target.partition(":")
         fn = getattr(importlib.import_module(module), name)
         doc = {"result": fn(**kwargs)}

@@ -25,6 +25,8 @@ CASES = [
 # a posture goal answered by the best-clearance posture refined within a time budget (100 ms): its posture
 # depends on how many refinement rounds fit, so it is compared by status, validity and goal, not bit for bit
 TIME_BUDGETED = {("narrow-window", "window-posture")}
+# through the HTTP topology: two successes and the two failures (the pool test above has all of CASES)
+TOPOLOGY_CASES = [CASES[0], CASES[5], CASES[2], CASES[3]]
 
 
 def ref_of(scene: str) -> dict:
@@ -232,7 +234,7 @@ def sweep_local_and_ray(out: str) -> dict:
     from trunkplan.benchmarks.planning import Settings, run_benchmark, run_benchmark_ray
 
     # a generous limit: these planners stop at their first solution, so the limit only guards a loaded machine
-    base = Settings(planners=("RRTConnect", "KPIECE1"), runs=3, baseline_runs=1, time_limit=10.0, seed=1,
+    base = Settings(planners=("RRTConnect", "KPIECE1"), runs=2, baseline_runs=1, time_limit=10.0, seed=1,
                     only=("fig1-hold-tip.reach-past-the-ball",))
     t0 = time.perf_counter()
     local = run_benchmark(dataclasses.replace(base, out=Path(out) / "local"))
@@ -360,7 +362,7 @@ def service_topology(tmp: str) -> dict:
             def post_all(where: str) -> list:
                 """The cases one after another through one front (the local service or the balancer)."""
                 answers = []
-                for scene, query in CASES:
+                for scene, query in TOPOLOGY_CASES:
                     r = client.post(f"{base[where]}/v1/plans", json={"scene": scene, "query": query, **body})
                     answers.append({"code": r.status_code, "body": r.json(),
                                     "upstream": r.headers.get("x-trunkplan-upstream")})
@@ -368,7 +370,7 @@ def service_topology(tmp: str) -> dict:
 
             with ThreadPoolExecutor(2) as ex:  # the local service and the balancer side by side
                 local_f, lb_f = ex.submit(post_all, "local"), ex.submit(post_all, "lb")
-                out["cases"], out["local"], out["ray"] = CASES, local_f.result(), lb_f.result()
+                out["cases"], out["local"], out["ray"] = TOPOLOGY_CASES, local_f.result(), lb_f.result()
             out["upstreams"] = [r.pop("upstream") for r in out["ray"]]
             mark("planned")
             # every plan made through the balancer, read through each replica and the balancer

@@ -26,8 +26,9 @@ def topo(ray_cluster, tmp_path_factory):
     why = unavailable_reason()
     if why:
         pytest.skip(f"PostgreSQL is not available ({why}): the topology test SKIPPED")
+    # not a Ray driver itself: the API replicas are the cluster's clients
     return ray_cluster.call("_cluster_bodies:service_topology", {"tmp": str(tmp_path_factory.mktemp("topo"))},
-                            timeout=400)
+                            timeout=400, connect=False)
 
 
 def test_health_names_the_planner_and_its_state(topo):

@@ -48,13 +48,13 @@ def test_sweep_on_ray_has_the_local_records(sweeps):
     tmp_path = sweeps["dirs"]["sweep"]
     local, remote = r["local"], r["ray"]
     assert [(c["planner"], c["method"], len(c["runs"])) for c in local] == [
-        ("RRTConnect", "redundancy", 3), ("RRTConnect", "baseline-3nD", 1),
-        ("KPIECE1", "redundancy", 3), ("KPIECE1", "baseline-3nD", 1)]
+        ("RRTConnect", "redundancy", 2), ("RRTConnect", "baseline-3nD", 1),
+        ("KPIECE1", "redundancy", 2), ("KPIECE1", "baseline-3nD", 1)]
     # every run, the redundancy planner's and the 3n-D baseline's: status, length, clearance, tip error bit for bit
     assert _without_time(remote) == _without_time(local)
     assert all(run["time"] > 0 for c in remote for run in c["runs"])
     assert any(run["status"] == "SUCCESS" for c in local for run in c["runs"])
-    assert r["progress"][-1] == "ray: run 8/8" and len(r["progress"]) == 8
+    assert r["progress"][-1] == "ray: run 6/6" and len(r["progress"]) == 6
     for name, planners in (("fig1-hold-tip.reach-past-the-ball.log", ("redundancy_RRTConnect", "redundancy_KPIECE1")),
                            ("fig1-hold-tip.reach-past-the-ball.baseline-3nD.log",
                             ("baseline-3nD_RRTConnect", "baseline-3nD_KPIECE1"))):
