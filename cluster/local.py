@@ -372,7 +372,7 @@ def _tail(text: str | None, n: int = 2000) -> str:
 
 
 def _main(argv: list[str]) -> int:
-    """``python -m trunkplan.cluster.local module:function KWARGS_JSON [--no-connect]`` (what :meth:`LocalCluster.call` runs)."""
+    """``python -m trunkplan.cluster.local module:function KWARGS_JSON [--no-connect]`` (:meth:`LocalCluster.call`)."""
     import importlib
     import traceback
 

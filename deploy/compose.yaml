@@ -73,12 +73,12 @@ services:
       sh -c 'exec trunkplan db upgrade --database-url
       "postgresql://trunkplan:$$(cat /run/secrets/postgres_password)@postgres:5432/trunkplan"'
 
-  ray-head:  # the GCS and one node's CPUs for planner actors; no dashboard
+  ray-head:  # the GCS and one node's CPUs for planner actors; no dashboard. Like the worker, it finds its
+    # own address on the compose network (--node-ip-address wants an IP address, not a service name)
     <<: *trunkplan
     shm_size: 1g  # Ray's object store lives in /dev/shm
     command: >-
-      ray start --head --block --port 6379 --node-ip-address ray-head --include-dashboard false
-      --disable-usage-stats
+      ray start --head --block --port 6379 --include-dashboard false --disable-usage-stats
     healthcheck:
       test: ["CMD", "ray", "status", "--address", "ray-head:6379"]
       interval: 5s

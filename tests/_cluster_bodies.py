@@ -303,7 +303,8 @@ def service_topology(tmp: str) -> dict:
     """The deployment's topology on loopback, and the service on Ray against the local service.
 
     A throwaway PostgreSQL; two API replicas ``serve --planner ray`` (one planner actor each, on the
-    two-node cluster) sharing it; nginx with deploy/nginx.conf in front of them; and one
+    two-node cluster) sharing it; nginx with deploy/nginx.conf (only its addresses replaced:
+    ``_deploy_conf.render_nginx_conf``) in front of them; and one
     ``serve --planner local`` for comparison. The same named queries and seeds through the balancer
     and through the local service; each plan read back through both replicas and the balancer; a
     replica's planner actor SIGKILLed mid-plan.
@@ -314,6 +315,7 @@ def service_topology(tmp: str) -> dict:
     from pathlib import Path
 
     import httpx
+    from _deploy_conf import render_nginx_conf
     from trunkplan.store.testing import ThrowawayPostgres
 
     tmpd = Path(tmp)
@@ -341,12 +343,10 @@ def service_topology(tmp: str) -> dict:
         procs.append(_serve(ports["a"], "ray", logs["a"], db_env))
         procs.append(_serve(ports["b"], "ray", logs["b"], db_env))
         procs.append(_serve(ports["local"], "local", logs["local"]))
-        conf = (Path(__file__).parent.parent / "deploy" / "nginx.conf").read_text()
-        conf = conf.replace("server api1:8000", f"server 127.0.0.1:{ports['a']}")
-        conf = conf.replace("server api2:8000", f"server 127.0.0.1:{ports['b']}")
-        conf = conf.replace("listen 8080;", f"listen 127.0.0.1:{ports['lb']};")
+        conf = render_nginx_conf(f"127.0.0.1:{ports['a']}", f"127.0.0.1:{ports['b']}", f"127.0.0.1:{ports['lb']}")
         (tmpd / "nginx").mkdir()
         (tmpd / "nginx" / "nginx.conf").write_text(conf)
+        out["nginx_conf"] = conf
         procs.append(subprocess.Popen(
             ["nginx", "-p", str(tmpd / "nginx"), "-c", str(tmpd / "nginx" / "nginx.conf"), "-g",
              f"daemon off; pid {tmpd / 'nginx' / 'nginx.pid'};"], stdout=logs["lb"], stderr=subprocess.STDOUT,

@@ -1,7 +1,8 @@
 """`trunkplan serve --planner ray` and the deployment's topology as real processes on loopback.
 
 Inside the test cluster's private namespace: a throwaway PostgreSQL, two API replicas
-(`serve --planner ray`, sharing the database), nginx with deploy/nginx.conf in front of them, and a
+(`serve --planner ray`, sharing the database), nginx with deploy/nginx.conf (only its three address
+lines replaced, checked below) in front of them, and a
 `serve --planner local` for comparison. Plans through the balancer equal the local service's in
 HTTP status, plan status and validity (every posture re-checked with the planner's checker); a
 planner actor SIGKILLed mid-plan is retried (200) or a clear 503, never a hang.
@@ -12,6 +13,7 @@ from __future__ import annotations
 import shutil
 
 import pytest
+from _deploy_conf import NGINX_CONF, render_nginx_conf
 from test_cluster_backend import _all_valid, _checker
 
 pytestmark = pytest.mark.slow
@@ -51,6 +53,18 @@ def test_plans_through_the_balancer_equal_the_local_service(topo):
         else:  # the same failure status, as a problem document
             assert ray["body"]["code"] == local["body"]["code"] != "SUCCESS", (scene, query)
             assert ray["body"]["plan_id"]
+
+
+def test_the_balancer_runs_the_shipped_nginx_conf(topo):
+    """Only the three address lines differ from deploy/nginx.conf (the rest is the shipped file)."""
+    shipped = NGINX_CONF.read_text().splitlines()
+    ran = topo["nginx_conf"].splitlines()
+    assert topo["nginx_conf"] == render_nginx_conf("127.0.0.1:8101", "127.0.0.1:8102", "127.0.0.1:8100")
+    changed = [(a.strip(), b.strip()) for a, b in zip(shipped, ran, strict=True) if a != b]
+    tail = " max_fails=1 fail_timeout=10s;"
+    assert changed == [(f"server api1:8000{tail}", f"server 127.0.0.1:8101{tail}"),
+                       (f"server api2:8000{tail}", f"server 127.0.0.1:8102{tail}"),
+                       ("listen 8080;", "listen 127.0.0.1:8100;")]
 
 
 def test_the_balancer_spreads_requests_over_both_replicas(topo):
