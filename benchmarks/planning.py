@@ -324,17 +324,24 @@ def _write_logs(settings: Settings, scene, q, cells: list[Cell], total: float) -
 
 
 _SCENES: dict[str, object] = {}
+_WARMED: set[tuple[str, str]] = set()
 
 
 def _run_spec(scene_file: str, query: str, method: str, planner: str, tl: float, seed: int) -> Run:
-    """One run named by file and query, in any process (a Ray task): each process loads a scene once."""
+    """One run named by file and query, in any process (a Ray task): each process loads a scene once,
+    and warms up on a query once before its first measured run, as :func:`run_benchmark` does (else a
+    fresh worker's imports, checker and kernels count in that run's time, and can push it past the limit)."""
     from trunkplan.planner.scene import load_scene
 
     scene = _SCENES.get(scene_file)
     if scene is None:
         scene = _SCENES[scene_file] = load_scene(Path(scene_file))
+    q = scene.query(query)
+    if (scene_file, query) not in _WARMED:
+        _ours(scene, q, "RRTConnect", tl, seed)  # the local run's warm-up: imports, checker, caches
+        _WARMED.add((scene_file, query))
     fn = _ours if method == "redundancy" else _baseline
-    return fn(scene, scene.query(query), planner, tl, seed)
+    return fn(scene, q, planner, tl, seed)
 
 
 def run_benchmark_ray(settings: Settings, address: str | None, progress=None) -> list[Cell]:
