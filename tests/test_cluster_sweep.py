@@ -51,7 +51,8 @@ def test_sweep_on_ray_has_the_local_records(sweeps):
         ("RRTConnect", "redundancy", 2), ("RRTConnect", "baseline-3nD", 1),
         ("KPIECE1", "redundancy", 2), ("KPIECE1", "baseline-3nD", 1)]
     # every run, the redundancy planner's and the 3n-D baseline's: status, length, clearance, tip error bit for bit
-    differ = [(c["planner"], c["method"], i, a, b) for c, d in zip(_without_time(local), _without_time(remote), strict=True)
+    pairs = zip(_without_time(local), _without_time(remote), strict=True)
+    differ = [(c["planner"], c["method"], i, a, b) for c, d in pairs
               for i, (a, b) in enumerate(zip(c["runs"], d["runs"], strict=True)) if a != b]
     assert differ == [] and _without_time(remote) == _without_time(local)
     assert all(run["time"] > 0 for c in remote for run in c["runs"])
