@@ -1,6 +1,8 @@
 """Test bodies that run inside the loopback cluster's namespace (via LocalCluster.call).
 
 Each returns plain JSON; the assertions live in tests/test_cluster_*.py, outside the namespace.
+Start-ups are what these tests pay for on 2 cores, so the bodies share them: one driver process per
+test module (:func:`many`), pools shared by several parts, CLI runs in the driver (:func:`_cli`).
 """
 
 from __future__ import annotations
@@ -492,7 +494,9 @@ def solution_map_local_and_ray(out: str) -> dict:
 def many(bodies: list) -> dict:
     """Several bodies in one driver process (one Ray connection, one start-up): ``{name: result}``.
 
-    A body that raises gives ``{"__error__": traceback}`` for its name; the others still run.
+    A body that raises gives ``{"__error__": traceback}`` for its name; the others still run. A body
+    that runs several parts on one pool (:func:`two_actor_pool`, :func:`one_actor_pool`) returns
+    ``{"__parts__": {part: result}}``: each part is then filed under its own name.
     """
     import traceback
 
