@@ -4,15 +4,14 @@ The compose deployment is never run here (this machine has the docker client but
 the same topology runs as processes in tests/test_cluster_service.py, with this nginx.conf (only its
 addresses replaced). These tests check what that one cannot: the compose file against the Compose
 Specification's JSON schema (tests/data/compose-spec.json: schema/compose-spec.json of the
-compose-spec/compose-spec repository, commit 170098ba, Apache-2.0), its wiring, and, where the docker
-client has its compose plugin, ``docker compose config`` (which needs no daemon); ``nginx -t`` on the
-shipped nginx.conf.
+compose-spec/compose-spec repository, commit 170098ba, Apache-2.0), its wiring, and ``nginx -t`` on the
+shipped nginx.conf. (``docker compose config`` is not tested: this machine's docker client has no
+compose plugin, so such a test could never run here.)
 """
 
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -60,50 +59,6 @@ def test_compose_has_the_issue_topology(compose):
     assert [n for n, s in services.items() if "ports" in s] == ["nginx"]
     assert services["nginx"]["volumes"] == ["./nginx.conf:/etc/nginx/nginx.conf:ro"]
     assert (DEPLOY / compose["services"]["api1"]["build"]["dockerfile"].removeprefix("deploy/")).is_file()
-
-
-def _compose_plugin() -> str | None:
-    """Why ``docker compose`` cannot be run here, or None when it can."""
-    if shutil.which("docker") is None:
-        return "the docker client is not installed"
-    r = subprocess.run(["docker", "compose", "version"], capture_output=True, text=True, timeout=60)
-    if r.returncode != 0:
-        return f"the docker client has no compose plugin ({(r.stderr or r.stdout).strip().splitlines()[0]})"
-    return None
-
-
-@pytest.fixture
-def deploy_copy(tmp_path):
-    """deploy/ copied with throwaway secrets (`config` reads the compose file and the secret paths, no daemon)."""
-    why = _compose_plugin()
-    if why:
-        pytest.skip(f"{why}: `docker compose config` SKIPPED (the schema test above still checks the file)")
-    folder = tmp_path / "deploy"
-    shutil.copytree(DEPLOY, folder, ignore=shutil.ignore_patterns("secrets"))
-    (folder / "secrets").mkdir()
-    for name in ("ray_token", "postgres_password"):
-        (folder / "secrets" / name).write_text("not-a-real-secret\n")
-    return folder
-
-
-def test_docker_compose_config_accepts_the_file(deploy_copy):
-    env = {**os.environ, "TRUNKPLAN_API_TOKEN": "t" * 16}  # the user's HOME: the plugin may live in ~/.docker
-    r = subprocess.run(["docker", "compose", "-f", str(deploy_copy / "compose.yaml"), "config", "--format", "json"],
-                       capture_output=True, text=True, env=env, timeout=60)
-    assert r.returncode == 0, r.stderr
-    model = json.loads(r.stdout)
-    services = model["services"]
-    assert set(services) == {"postgres", "ray-head", "ray-worker", "api1", "api2", "nginx", "migrate"}
-    # `$$` is a literal `$` for the container's shell; the token came from the environment
-    assert "$(cat /run/secrets/postgres_password)" in " ".join(services["api1"]["command"])
-    assert services["api2"]["environment"]["TRUNKPLAN_API_TOKEN"] == "t" * 16
-    assert [p["published"] for p in services["nginx"]["ports"]] == ["8080"]
-    assert model["secrets"]["ray_token"]["file"] == str(deploy_copy / "secrets" / "ray_token")
-    # without the API token the file refuses to render, naming the variable
-    del env["TRUNKPLAN_API_TOKEN"]
-    r = subprocess.run(["docker", "compose", "-f", str(deploy_copy / "compose.yaml"), "config"],
-                       capture_output=True, text=True, env=env, timeout=60)
-    assert r.returncode != 0 and "TRUNKPLAN_API_TOKEN" in r.stderr
 
 
 def test_nginx_accepts_the_shipped_conf(tmp_path):
