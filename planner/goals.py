@@ -228,6 +228,8 @@ def find_goals(
 
     draw : (rng, B) -> states (≤ B, dim);  rank : (X, sol) -> costs (lower is better)
     what : the goal in words, for the detail sentence;  deadline : perf_counter time to stop drawing
+    (after two batches at least); the validity's own deadline (:attr:`Validity.deadline`) stops it at
+    once, its states then count as unchecked (:attr:`Validity.expired`)
     """
     space = validity.space
     valid_rows, within, first_at = [], 0, None
@@ -242,6 +244,8 @@ def find_goals(
                 first_at = first_at or time.perf_counter()
         found = sum(len(v) for v in valid_rows)
         if found >= RANKED or getattr(draw, "exhaustive", False) or (i >= 1 and time.perf_counter() > deadline):
+            break
+        if validity.past():  # the plan's hard deadline: the caller ends it TIMED_OUT
             break
     if not valid_rows:
         if within == 0:

@@ -27,6 +27,10 @@ RATE_SLACK = 1e-6
 #: Speed of the section arcs [m/s] used when a robot has no actuator description.
 FALLBACK_SPEED = 0.05
 
+#: A conservative cost of TOPP-RA per waypoint [s] (about 65 µs measured on one idle core): the
+#: pipeline does not start a time parameterization whose estimate would pass the plan's deadline.
+SECONDS_PER_WAYPOINT = 2e-4
+
 
 def actuator_paths(robot: Robot, s: np.ndarray, kappa: np.ndarray, phi: np.ndarray) -> np.ndarray:
     """Actuator lengths along a path: (m, n) section arrays -> (m, n · a) [m]."""

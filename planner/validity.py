@@ -10,6 +10,7 @@ further than that, so thin obstacles cannot slip between checks.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,6 +39,9 @@ _MAX_GUESS = 64
 #: Progress may not decrease along a ``follow`` motion by more than this (round-off) [-].
 _PROGRESS_SLACK = 1e-9
 
+#: States collision-checked between two looks at the deadline [-].
+DEADLINE_CHUNK = 256
+
 
 @dataclass
 class Edge:
@@ -56,15 +60,27 @@ class Validity:
     checker : the trunk checker (``is_valid_many(S, K, P)`` on (B, n) arrays, ``clearance(s, κ, φ)``)
     resolution : float — motion-check resolution as max tube displacement [m]
     monotone : bool — reject motions whose progress (state[0]) decreases (``follow``)
+    deadline : perf_counter time after which every check answers "invalid" at once and sets
+        :attr:`expired` (None: no deadline); the plan's stages then end it TIMED_OUT. Answering
+        invalid is the safe side: nothing past the deadline is ever taken for valid.
     """
 
-    def __init__(self, space: TrunkSpace, checker, resolution: float = MOTION_RESOLUTION, monotone: bool = False):
+    def __init__(self, space: TrunkSpace, checker, resolution: float = MOTION_RESOLUTION, monotone: bool = False,
+                 deadline: float | None = None):
         self.space = space
         self.checker = checker
         self.resolution = float(resolution)
         self.monotone = monotone
+        self.deadline = deadline
+        self.expired = False
         self.state_checks = 0
         self.motion_checks = 0
+
+    def past(self) -> bool:
+        """True (and :attr:`expired` set) once the deadline has passed."""
+        if self.deadline is not None and time.perf_counter() > self.deadline:
+            self.expired = True
+        return self.expired
 
     # -- states ----------------------------------------------------------------------------------
     def kinematic(self, X: np.ndarray) -> BatchSolution:
@@ -75,9 +91,17 @@ class Validity:
         X = np.atleast_2d(X)
         sol = self.kinematic(X) if sol is None else sol
         out = np.asarray(sol.valid, dtype=bool).copy()
-        if out.any():
+        if self.past():
+            out[:] = False
+        elif out.any():
             idx = np.nonzero(out)[0]
-            out[idx] = self.checker.is_valid_many(sol.s[idx], sol.kappa[idx], sol.phi[idx])
+            step = len(idx) if self.deadline is None else DEADLINE_CHUNK
+            for a in range(0, len(idx), step):
+                if a and self.past():  # the rest is unchecked: invalid
+                    out[idx[a:]] = False
+                    break
+                i = idx[a : a + step]
+                out[i] = self.checker.is_valid_many(sol.s[i], sol.kappa[i], sol.phi[i])
         self.state_checks += len(X)
         return out
 
@@ -95,6 +119,8 @@ class Validity:
         guess = min(_MAX_GUESS, max(1, math.ceil(space.distance(xa, xb) / _STATE_STEP * (0.01 / resolution))))
         t = np.linspace(0.0, 1.0, guess + 1)
         for _ in range(_MAX_REFINE + 1):
+            if self.past():
+                return Edge(space.interpolate(xa, xb, t[[0, -1]]), None, None, False)
             X = space.interpolate(xa, xb, t)
             sol = space.solve(X)
             if not np.all(sol.valid):
@@ -115,7 +141,7 @@ class Validity:
     def motion(self, xa: np.ndarray, xb: np.ndarray) -> bool:
         """True when the motion xa → xb is valid (xa is assumed valid, as in OMPL)."""
         self.motion_checks += 1
-        if self.monotone and xb[0] < xa[0] - _PROGRESS_SLACK:
+        if self.past() or (self.monotone and xb[0] < xa[0] - _PROGRESS_SLACK):
             return False
         e = self.edge(xa, xb, self.resolution)
         if not e.ok:
@@ -127,12 +153,15 @@ class Validity:
     def densify(self, path: np.ndarray, resolution: float = WAYPOINT_RESOLUTION) -> tuple[np.ndarray, bool]:
         """Dense states along a path (m, dim) so no backbone point moves more than ``resolution``.
 
-        Returns the states and whether every segment could be subdivided within the limits.
-        The states are not collision-checked here: the caller checks them all again.
+        Returns the states and whether every segment could be subdivided within the limits
+        (False too when the deadline passed: :attr:`expired`). The states are not
+        collision-checked here: the caller checks them all again.
         """
         out = [path[:1]]
         ok = True
         for a, b in zip(path[:-1], path[1:], strict=True):
+            if self.past():
+                return np.concatenate(out), False
             e = self.edge(a, b, resolution)
             ok &= e.ok
             out.append(e.X[1:])

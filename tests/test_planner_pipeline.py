@@ -24,9 +24,10 @@ _CACHE = CheckerCache(4)
 
 
 def _request(scene, q, seed=3) -> Request:
+    checker = _CACHE.get(scene)  # built (JIT, fcl) before the plan's clock starts, as run_attempt does
     req = Request(scene, q, objective(None, q.mode), planner_spec(q.planner), np.random.default_rng(seed),
                   time.perf_counter())
-    req.checker = _CACHE.get(scene)
+    req.checker = checker
     return req
 
 

@@ -17,12 +17,20 @@ stage              does                                                    may e
                    the metrics and builds the result
 =================  ======================================================  ==========================
 
+Every phase — goal sampling, search, simplification, densification, its re-check, time
+parameterization, posture refinement, metrics — checks the hard deadline ``time_limit +``
+:data:`~.common.DEADLINE_GRACE_S` (also inside, between batches of validity checks, which
+answer "invalid" once it has passed); a phase past it ends the plan ``TIMED_OUT``, the detail
+naming the phase. The service's worker kill (``TRUNKPLAN_PLAN_GRACE_S``) is only the backstop.
+
 A stage ends the plan early by raising :class:`~.common.PlanningError` (a status and its
 detail); :func:`run_attempt` turns that into a result. :func:`planner.plan.plan` runs one
 attempt, or several in parallel through a :class:`planner.attempts.AttemptPool`.
 """
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 from trunkplan.kinematics import KinematicsError
@@ -53,11 +61,19 @@ def run_attempt(scene, query, seed: int | None, objective_name: str | None, chec
                   budget=budget)
     try:
         seed_ompl(seed)
-        req.checker = checker or checker_for(scene)
+        if checker is None:
+            t_build = time.perf_counter()
+            checker = checker_for(scene)  # cached per scene: slow only the first time (JIT, fcl set-up)
+            req.setup_s = time.perf_counter() - t_build
+        req.checker = checker
         start = check_start(req)
+        req.enter("goal sampling")
         setup = sample_goals(req, start)
         if query.mode == "posture":
+            req.enter("posture refinement")
             best, detail = refine_posture(req, setup)
+            if setup.validity.expired:
+                raise req.timed_out()
             return result_from_states(req, setup, "posture-search", best, detail)
         return finish_path(req, setup, search(req, setup))
     except PlanningError as exc:

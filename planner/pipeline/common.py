@@ -17,6 +17,13 @@ from ..validity import Validity
 #: Share of the time limit spent finding goal states before the search [-].
 GOAL_SHARE = 0.25
 
+#: Slack past ``time_limit`` a plan may take [s]: the search ends by the time limit, and
+#: finishing (simplification, densification, the re-check, time parameterization, metrics) must
+#: be done by ``time_limit + DEADLINE_GRACE_S``. Every phase checks this hard deadline between
+#: units of work that each take well under the grace; a phase past it ends the plan TIMED_OUT,
+#: its detail naming the phase (:meth:`Request.check_time`).
+DEADLINE_GRACE_S = 1.0
+
 
 class PlanningError(Exception):
     """A plan that ends early with a status (not a bug): carries the status and its detail."""
@@ -44,6 +51,11 @@ class Request:
     checker: object = None
     #: time the posture refinement may take [s] (None: planner.posture.DEFAULT_BUDGET)
     budget: float | None = None
+    #: the phase running now, named by a TIMED_OUT detail
+    phase: str = "start check"
+    #: seconds spent building the scene's collision checker in this attempt (once per scene and
+    #: process, then cached): not counted against the hard deadline
+    setup_s: float = 0.0
 
     @property
     def robot(self):
@@ -61,8 +73,28 @@ class Request:
         """perf_counter time at which ``share`` of the time limit is used up."""
         return self.t0 + share * self.time_limit
 
+    @property
+    def hard_deadline(self) -> float:
+        """perf_counter time past which no phase goes on: ``t0 + time_limit + DEADLINE_GRACE_S`` (plus the
+        one-time build of the scene's checker, :attr:`setup_s`)."""
+        return self.t0 + self.setup_s + self.time_limit + DEADLINE_GRACE_S
+
     def elapsed(self) -> float:
         return time.perf_counter() - self.t0
+
+    def enter(self, phase: str) -> None:
+        """End the running phase (TIMED_OUT naming it when past the hard deadline) and start ``phase``."""
+        self.check_time()
+        self.phase = phase
+
+    def check_time(self, phase: str | None = None) -> None:
+        """Raise TIMED_OUT naming the phase when the hard deadline has passed."""
+        if time.perf_counter() > self.hard_deadline:
+            raise self.timed_out(phase)
+
+    def timed_out(self, phase: str | None = None) -> PlanningError:
+        return PlanningError("TIMED_OUT", f"{phase or self.phase}: past the time limit of {self.time_limit:g} s "
+                             f"(+ {DEADLINE_GRACE_S:g} s grace) after {self.elapsed():.2f} s; the plan was stopped")
 
     def failed(self, status: str, detail: str) -> PlanResult:
         """The result of an attempt that ended early."""

@@ -7,7 +7,9 @@ first path that passes is time-parameterized under the actuator limits
 (:func:`planner.timing.time_parameterize`) and measured: clearance, tube path length, tip error,
 duration, planning time and the objective's cost.
 
-Ends the plan with PLANNING_FAILED when neither path survives the final check.
+Ends the plan with PLANNING_FAILED when neither path survives the final check, and with TIMED_OUT
+when a phase (densification, its re-check, time parameterization, metrics) is past the hard
+deadline (:attr:`~.common.Request.hard_deadline`), the detail naming the phase.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from ..objectives import tube_path_length
 from ..problem import Solved
 from ..result import PlanResult, Waypoint, redundancy_dict
 from ..spaces import backbones
-from ..timing import time_parameterize
+from ..timing import SECONDS_PER_WAYPOINT, time_parameterize
 from ..validity import MOTION_RESOLUTION, WAYPOINT_RESOLUTION, Validity
 from .common import PlanningError, Request, Setup
 
@@ -30,13 +32,18 @@ from .common import PlanningError, Request, Setup
 def finish_path(req: Request, setup: Setup, solved: Solved) -> PlanResult:
     validity, spec, objective = setup.validity, req.spec, req.objective
     for label, path in (("simplified", solved.simplified), ("raw", solved.raw)):
+        req.enter("densification")
         path = _append_goal(validity, path, setup.goals.X)
+        _expired(req, validity)
         if path is None:
             continue
         dense, ok = validity.densify(path, min(WAYPOINT_RESOLUTION, MOTION_RESOLUTION))
+        _expired(req, validity)
         if not ok:
             continue
+        req.enter("densification re-check")
         valid = validity.states(dense)
+        _expired(req, validity)
         if validity.monotone and np.any(np.diff(dense[:, 0]) < -1e-9):
             continue
         if valid.all():
@@ -48,6 +55,29 @@ def finish_path(req: Request, setup: Setup, solved: Solved) -> PlanResult:
                 detail += f" ({spec.name} searches with path length and one goal state, not by {objective.name})"
             return result_from_states(req, setup, spec.name, dense, detail)
     raise PlanningError("PLANNING_FAILED", "the planner's path failed the final check of its densified waypoints")
+
+
+def _expired(req: Request, validity: Validity) -> None:
+    """TIMED_OUT naming the phase when the validity's checks were cut short by the hard deadline."""
+    if validity.expired:
+        raise req.timed_out()
+    req.check_time()
+
+
+#: Waypoints whose clearance is bounded in one go between looks at the deadline [-].
+CLEARANCE_CHUNK = 512
+
+
+def _min_clearance(req: Request, checker, s, kappa, phi) -> float:
+    """The smallest waypoint clearance (the minimum of the chunks' minima is the minimum), the
+    deadline checked between chunks."""
+    best = math.inf
+    for a in range(0, len(s), CLEARANCE_CHUNK):
+        if a:
+            req.check_time()
+        b = a + CLEARANCE_CHUNK
+        best = min(best, float(checker.min_clearance(s[a:b], kappa[a:b], phi[a:b])))
+    return best
 
 
 def _append_goal(validity: Validity, path: np.ndarray, goals: np.ndarray) -> np.ndarray | None:
@@ -73,17 +103,24 @@ def result_from_states(req: Request, setup: Setup, planner: str, X: np.ndarray, 
         # the first waypoint is the start itself (its state reproduces it to round-off, checked in stage 2)
         for j, sec in enumerate(setup.start_sections):
             s[0, j], kappa[0, j], phi[0, j] = sec.s, sec.kappa, sec.phi
+    req.enter("metrics")
     F = frames_from_sections(s, kappa, phi, robot.dead_lengths)
     tips = F[:, -1, :3, 3]
     # the smallest waypoint clearance; distance queries only where a bound says it may be the smallest
-    min_clear = validity.checker.min_clearance(s, kappa, phi)
+    min_clear = _min_clearance(req, validity.checker, s, kappa, phi)
     if query.mode == "self_motion":
         tip_err = float(np.linalg.norm(tips - setup.reference_tip, axis=1).max())
     elif query.mode == "follow":
         tip_err = float(setup.reference_path.distance(tips).max())
     else:
         tip_err = float(np.linalg.norm(tips[-1] - setup.reference_tip))
+    req.enter("time parameterization")
+    # TOPP-RA is one call that cannot be stopped: it does not start when its cost would pass the deadline
+    cost = len(X) * SECONDS_PER_WAYPOINT
+    if time.perf_counter() + cost > req.hard_deadline:
+        raise req.timed_out(f"time parameterization ({len(X)} waypoints, about {cost:.2g} s)")
     t = time_parameterize(robot, s, kappa, phi)
+    req.enter("metrics")
     P = backbones(robot, s, kappa, phi)
     metrics = {
         "min_clearance": min_clear,

@@ -67,9 +67,13 @@ def ranker(objective: Objective, validity: Validity, start: np.ndarray | None = 
 def _find(req: Request, validity: Validity, draw, x0, what: str):
     rank = ranker(req.objective, validity, x0)
     try:
-        return samplers.find_goals(validity, draw, req.rng, rank, what, req.deadline(GOAL_SHARE))
+        gs = samplers.find_goals(validity, draw, req.rng, rank, what, req.deadline(GOAL_SHARE))
     except DirectionUnreachable as exc:  # the closed form found no posture: its closest angle is in the message
         raise PlanningError("NO_IK_SOLUTION", str(exc)) from None
+    if validity.expired:  # states past the deadline were never checked: no verdict on the goal
+        raise req.timed_out("goal sampling")
+    req.check_time("goal sampling")
+    return gs
 
 
 def _start_state(space: TrunkSpace, start, head=None) -> np.ndarray:
@@ -96,7 +100,7 @@ def _fixed_tip(req: Request, start: Start) -> Setup:
     if not posture:
         tip = snap_to_axis(tip)
     space = TrunkSpace(robot, "none", tip=tip, fixed_links=start.fixed_links)
-    validity = Validity(space, req.checker)
+    validity = Validity(space, req.checker, deadline=req.hard_deadline)
     # a posture query's start only lends its links: it is not part of the answer
     x0 = None if posture else _start_state(space, start.sections)
     if posture and _direction(query.goal) is not None:
@@ -116,7 +120,7 @@ def _tip_goal(req: Request, start: Start) -> Setup:
     lo = np.minimum(tip0, target) - TIP_MARGIN
     hi = np.maximum(tip0, target) + TIP_MARGIN
     space = TrunkSpace(robot, "tip", fixed_links=start.fixed_links, tip_bounds=np.stack([lo, hi], axis=1))
-    validity = Validity(space, req.checker)
+    validity = Validity(space, req.checker, deadline=req.hard_deadline)
     x0 = _start_state(space, start.sections, tip0)
     if _direction(req.query.goal) is not None:
         draw, what = _direction_draw(space, req.query.goal, target, target)
@@ -159,7 +163,7 @@ def _follow(req: Request, start: Start) -> Setup:
     # start posture is the trajectory's first waypoint and every tip stays within tolerance
     searched = Polyline(np.vstack([tip0, path.points[1:]]))
     space = TrunkSpace(robot, "progress", path=searched, fixed_links=start.fixed_links)
-    validity = Validity(space, req.checker, monotone=True)
+    validity = Validity(space, req.checker, monotone=True, deadline=req.hard_deadline)
     x0 = space.state_from_sections(start.sections, 0.0)
     if not validity.state(x0):
         raise PlanningError("START_STATE_INVALID", "the start posture moved onto the path start is not valid")
