@@ -305,14 +305,20 @@ def _load_mesh(rel: str, base_dir: Path, source, fpath: str, max_faces: int,
     return mesh
 
 
-def _scene_file(rel: str, base_dir: Path, source, fpath: str, what: str, digests: dict[str, str]) -> Path:
-    """The file of a mesh or cloud obstacle: inside the scene's folder, existing; its SHA-256 recorded."""
+def _scene_path(rel: str, base_dir: Path, source, fpath: str, what: str) -> Path:
+    """The file of a mesh or cloud obstacle: inside the scene's folder, existing (not opened)."""
     root = base_dir.resolve()
     target = (base_dir / rel).resolve()
     if not target.is_relative_to(root):
         raise InputError(source, fpath, f"{what} path {rel!r} leaves the scene's folder")
     if not target.is_file():
         raise InputError(source, fpath, f"{what} file not found: {rel}")
+    return target
+
+
+def _scene_file(rel: str, base_dir: Path, source, fpath: str, what: str, digests: dict[str, str]) -> Path:
+    """The file of a mesh or cloud obstacle: inside the scene's folder, existing; its SHA-256 recorded."""
+    target = _scene_path(rel, base_dir, source, fpath, what)
     digests[rel] = hashlib.sha256(target.read_bytes()).hexdigest()
     return target
 
@@ -459,6 +465,39 @@ def scene_from_mapping(data: Any, base_dir: str | Path | None = None, source: st
     path = Path(source) if source is not None and Path(str(source)).suffix in (".yaml", ".yml") else None
     return Scene(model.name, robot, tuple(obstacles), queries, path, model.description,
                  hash=scene_hash(model, digests), clouds=clouds)
+
+
+@dataclass(frozen=True)
+class SceneOutline:
+    """A scene document checked and built without its geometry (:func:`scene_outline`): the robot,
+    the queries and the declared obstacles, no mesh or point cloud opened. What the service
+    process needs to admit a plan or list a scene; the planning worker builds the :class:`Scene`."""
+
+    name: str
+    robot: Robot
+    queries: tuple[Query, ...] = ()
+    description: str = ""
+    obstacle_count: int = 0
+
+    query = Scene.query
+
+
+def scene_outline(data: Any, base_dir: str | Path | None = None, source: str | Path | None = None,
+                  *, robots_dir: str | Path | None = None) -> SceneOutline:
+    """Everything :func:`scene_from_mapping` checks except what needs the geometry's files opened:
+    the schema (sizes, counts, bounds, unknown keys), the robot, the queries, and that each mesh or
+    point-cloud path stays inside the scene's folder and names a file. Cheap: no mesh is read.
+    Raises :class:`~trunkplan.formats.InputError` naming the field."""
+    base = Path(base_dir) if base_dir is not None else locations.scenes_dir()
+    if isinstance(data, Mapping) and not isinstance(data, dict):
+        data = dict(data)
+    model = parse_scene(data, source)
+    robot = _robot(model.robot, base, source, robots_dir)
+    for i, o in enumerate(model.obstacles):
+        if o.shape in ("mesh", "pointcloud"):
+            _scene_path(o.file, base, source, f"obstacles[{i}].file", "mesh" if o.shape == "mesh" else "point cloud")
+    queries = tuple(_query(q, i, robot, source) for i, q in enumerate(model.queries))
+    return SceneOutline(model.name, robot, queries, model.description or "", len(model.obstacles))
 
 
 def _robot(spec: str | dict, base: Path, source, robots_dir) -> Robot:

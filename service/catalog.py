@@ -1,4 +1,9 @@
-"""Robots and scenes on disk as the service sees them: names checked, files cached by mtime."""
+"""Robots and scenes on disk as the service sees them: names checked, files cached by mtime.
+
+The service process builds scene *outlines* (:func:`trunkplan.planner.scene.scene_outline`: the
+schema, the robot, the queries, mesh paths checked but never opened) to admit plans and list
+scenes; meshes and point clouds are parsed in the planning workers (:mod:`.jobs`).
+"""
 
 from __future__ import annotations
 
@@ -12,7 +17,7 @@ from typing import Any
 import yaml
 from trunkplan import locations
 from trunkplan.formats import InputError, load_robot, read_yaml, robot_names
-from trunkplan.planner.scene import Scene, load_scene, scene_from_mapping
+from trunkplan.planner.scene import Scene, SceneOutline, load_scene, scene_from_mapping, scene_outline
 
 from .errors import Problem, input_problem
 
@@ -86,6 +91,39 @@ class Catalog:
     def scene_document(self, name: str) -> dict[str, Any]:
         self.scene(name)  # validates
         return read_yaml(self.scene_path(name))
+
+    def inline_outline(self, data: dict, field: str = "scene") -> SceneOutline:
+        """An inline scene checked without its geometry (no mesh opened); 422 naming the field."""
+        try:
+            return scene_outline(data, self.scenes_dir, "<inline scene>", robots_dir=self.robots_dir)
+        except InputError as exc:
+            raise scene_problem(exc, field) from None
+
+    def stored_outline(self, store, name: str, revision: int | None = None, field: str = "name"):
+        """``(SceneOutline, SceneRevision)`` of a stored revision (latest when ``revision`` is None),
+        cached by revision and content hash; no mesh is opened."""
+        from trunkplan.store import NotFound
+
+        check_name(name, field)
+        try:
+            rev = store.get_scene(name, revision)
+        except NotFound as exc:
+            raise Problem(404, "NOT_FOUND", f"{field}: {exc}" if exc.field == "name" else str(exc),
+                          field=field if exc.field == "name" else exc.field) from None
+        key = ("outline", rev.name, rev.revision, rev.hash)
+        with self._lock:
+            hit = self._cache.get(key)
+        if hit is not None:
+            return hit[1], rev
+        try:
+            outline = scene_outline(rev.content, self.scenes_dir, f"{name}.yaml", robots_dir=self.robots_dir)
+        except InputError as exc:
+            raise scene_problem(exc) from None
+        with self._lock:
+            self._cache[key] = (0, outline)
+            if len(self._cache) > 128:
+                self._cache.pop(next(iter(self._cache)))
+        return outline, rev
 
     def inline_scene(self, data: dict, field: str = "scene") -> Scene:
         try:

@@ -1,7 +1,10 @@
 """Planning off the event loop: a bounded process pool and admission control (plans are kept in the store).
 
 python-fcl holds the GIL, so plans run in worker processes (spawned, so no threads or
-locks are inherited from the server). Each worker caches scenes (stored revisions by name,
+locks are inherited from the server). Admission (:meth:`PlanPool.reserve`) comes before any
+parsing; the server checks a scene's outline only, and the worker parses its meshes and point
+clouds (a bad mesh comes back as the worker's InputError, answered 422 naming the field).
+Each worker caches scenes (stored revisions by name,
 revision and hash; inline scenes by digest) and their collision checkers, so repeated plans
 in one scene pay for the fcl set-up once. A stored scene arrives with its content (from the
 store): workers never re-read scene files, which may have changed since.
@@ -92,7 +95,7 @@ def run_plan(ref: dict, query_doc: dict | None, query_name: str | None, override
     from trunkplan.planner.plan import AttemptPool, checker_for, plan
     from trunkplan.planner.scene import query_from_mapping
 
-    scene = _scene_in_worker(ref)
+    scene = _scene_in_worker(ref)  # meshes and point clouds are parsed here, never in the server
     overrides = dict(overrides)
     budget = overrides.pop("budget", None)  # the posture refinement's, not a query field
     first = overrides.pop("first", False)  # how parallel attempts are picked
@@ -413,12 +416,25 @@ class PlanPool:
             raise value
         return value
 
-    async def submit(self, fn, *args, timeout: float) -> Any:
+    def reserve(self) -> Slot:
+        """Admission: take a place among the running and queued plans, or 503 SERVER_BUSY at once.
+
+        Taken before the request's scene is parsed, so a full pool costs a flood nothing; hand the
+        slot to :meth:`submit` (which gives it back) or :meth:`Slot.release` it."""
         with self._lock:
             if self._pending >= self.capacity:
                 raise Problem(503, "SERVER_BUSY", f"{self._pending} plans are running or queued (capacity "
                               f"{self.capacity}); retry later", headers={"Retry-After": str(self.retry_after)})
             self._pending += 1
+        return Slot(self)
+
+    def _give_back(self) -> None:
+        with self._lock:
+            self._pending -= 1
+
+    async def submit(self, fn, *args, timeout: float, slot: Slot | None = None) -> Any:
+        """Run ``fn(*args)`` on a worker; ``slot`` from :meth:`reserve` (else one is reserved here)."""
+        slot = slot if slot is not None else self.reserve()
         try:
             if self._idle is None or self._stop.is_set():
                 raise Problem(503, "SERVER_BUSY", "the planning pool is not running",
@@ -442,5 +458,16 @@ class PlanPool:
                 finally:
                     self._release(w)
         finally:
-            with self._lock:
-                self._pending -= 1
+            slot.release()
+
+
+class Slot:
+    """A place in a :class:`PlanPool` taken at admission; given back exactly once."""
+
+    def __init__(self, pool: PlanPool) -> None:
+        self._pool, self._held = pool, True
+
+    def release(self) -> None:
+        if self._held:
+            self._held = False
+            self._pool._give_back()

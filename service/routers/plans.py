@@ -34,14 +34,16 @@ FAILURE = {422: {"description": "invalid request, or the planner failed: problem
 
 
 def _scene_ref(req: PlanRequest, catalog: Catalog, store: Store):
+    """The scene's outline (robot, queries: no mesh opened) and the reference the worker builds it from."""
     if isinstance(req.scene, str):
-        # the latest stored revision, sent to the worker whole (never a file that may have changed)
-        scene, rev = catalog.stored_scene(store, req.scene, field="scene")
+        # the latest stored revision, sent to the worker whole (never a file that may have changed);
+        # "hash" is the revision's content hash, a cache key: the plan records the scene hash the worker computes
+        scene, rev = catalog.stored_outline(store, req.scene, field="scene")
         # ("digest" too: a backend that knows only file and inline refs caches it like an inline scene)
-        ref = {"kind": "stored", "name": rev.name, "revision": rev.revision, "hash": scene.hash, "data": rev.content,
-               "digest": scene.hash, "base_dir": str(catalog.scenes_dir), "robots_dir": str(catalog.robots_dir)}
+        ref = {"kind": "stored", "name": rev.name, "revision": rev.revision, "hash": rev.hash, "data": rev.content,
+               "digest": rev.hash, "base_dir": str(catalog.scenes_dir), "robots_dir": str(catalog.robots_dir)}
     else:
-        scene = catalog.inline_scene(req.scene)
+        scene = catalog.inline_outline(req.scene)
         digest = hashlib.sha256(json.dumps(req.scene, sort_keys=True).encode()).hexdigest()
         ref = {"kind": "inline", "data": req.scene, "digest": digest, "base_dir": str(catalog.scenes_dir),
                "robots_dir": str(catalog.robots_dir)}
@@ -122,12 +124,31 @@ async def create_plan(
 ):
     """Plan in a scene (by name: its latest revision; or inline). 200 with the result on SUCCESS; failures
     are 422 problems. Either way the result is stored (``GET /v1/plans/{id}``)."""
-    # admission first: a full pool answers 503 before any parsing is paid for
+    # admission first: a full pool answers 503 before any parsing is paid for; the place is held
+    # from here, so concurrent requests cannot all pass the check and parse
+    slot = _admit(pool, settings)
+    try:
+        return await _plan(req, settings, catalog, pool, store, link, request, slot)
+    finally:
+        if slot is not None:
+            slot.release()
+
+
+def _admit(pool, settings):
+    """A reserved place in the pool (its ``reserve``), or for a backend without one the check alone."""
+    reserve = getattr(pool, "reserve", None)
+    if reserve is not None:
+        return reserve()
     if pool.pending >= pool.capacity:
         retry = getattr(pool, "retry_after", settings.retry_after_s)
         raise Problem(503, "SERVER_BUSY", f"{pool.pending} plans are running or queued (capacity {pool.capacity}); "
                       "retry later", headers={"Retry-After": str(retry)})
-    # loading a scene parses YAML and meshes: off the event loop, like the planning itself
+    return None
+
+
+async def _plan(req: PlanRequest, settings, catalog: Catalog, pool, store: Store, link: ControllerLink,
+                request: Request, slot) -> dict:
+    # the outline only (schema, robot, queries, mesh paths): meshes are parsed by the worker
     scene, ref = await asyncio.to_thread(_scene_ref, req, catalog, store)
     query, doc = await asyncio.to_thread(_query, req, scene, link)
     qname = req.query if doc is None else None
@@ -145,12 +166,17 @@ async def create_plan(
     if req.first:  # not a query field either: how parallel attempts are picked
         overrides["first"] = True
     seed = req.seed if req.seed is not None else query.seed
-    result = await pool.submit(
-        run_plan, ref, doc, qname, overrides, seed, req.attempts, req.objective,
-        timeout=time_limit + settings.plan_grace_s,  # attempts run side by side: past this the worker is killed
-    )
+    kw = {"slot": slot} if slot is not None else {}
+    try:
+        result = await pool.submit(
+            run_plan, ref, doc, qname, overrides, seed, req.attempts, req.objective,
+            timeout=time_limit + settings.plan_grace_s,  # attempts run side by side: past this the worker is killed
+            **kw)
+    except InputError as exc:  # the worker's full parse (a mesh or point cloud that does not load)
+        raise scene_problem(exc, "scene" if ref["kind"] == "inline" else "") from None
     if ref["kind"] == "stored":   # the revision planned in, whatever the backend's scene cache knows of revisions
-        result["scene"] = {"name": ref["name"], "revision": ref["revision"], "hash": ref["hash"]}
+        planned = (result.get("scene") or {}).get("hash")
+        result["scene"] = {"name": ref["name"], "revision": ref["revision"], "hash": planned or ref["hash"]}
     sref = result.get("scene") or {}
     client = request.client.host if request.client is not None else None
     await asyncio.to_thread(

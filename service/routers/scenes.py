@@ -27,11 +27,12 @@ def _summary(scene) -> dict:
 
 @router.get("", response_model=list[SceneSummary])
 def list_scenes(catalog: CatalogDep, store: StoreDep) -> list[SceneSummary]:
-    """Every stored scene at its latest revision (invalid ones are left out)."""
+    """Every stored scene at its latest revision (invalid ones are left out). No mesh is parsed: the
+    summary comes from the document's outline."""
     out = []
     for info in store.list_scenes():
         try:
-            scene, _ = catalog.stored_scene(store, info.name)
+            scene, _ = catalog.stored_outline(store, info.name)
         except Problem:
             continue
         out.append(SceneSummary(**_summary(scene)))
