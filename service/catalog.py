@@ -172,6 +172,18 @@ class Catalog:
         except InputError as exc:
             raise scene_problem(exc) from None
 
+    def check_upload(self, name: str, data: dict) -> tuple[dict, SceneOutline]:
+        """The document as it will be stored (its ``name`` the URL's) and its outline (no mesh
+        opened); 422 naming the field when its structure is invalid."""
+        if data.get("name", name) != name:
+            raise Problem(422, "INVALID_SCENE", f"name: the body names scene {data.get('name')!r} but the URL "
+                          f"names {name!r}", field="name")
+        data = {**data, "name": check_name(name)}
+        try:
+            return data, scene_outline(data, self.scenes_dir, f"{name}.yaml", robots_dir=self.robots_dir)
+        except InputError as exc:
+            raise scene_problem(exc) from None
+
     def put_scene(self, name: str, data: dict) -> tuple[Scene, bool]:
         """Validate and store a scene atomically (temporary file + rename). Returns (scene, created)."""
         path = self.scene_path(name)

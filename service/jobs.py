@@ -110,6 +110,14 @@ def run_plan(ref: dict, query_doc: dict | None, query_name: str | None, override
     return result.to_dict()
 
 
+def scene_hash_job(data: dict, base_dir: str, source: str, robots_dir: str) -> str:
+    """Worker entry point of a scene upload: build the whole scene (meshes, point clouds) and
+    return its content hash; an InputError names the bad field."""
+    from trunkplan.planner.scene import scene_from_mapping
+
+    return scene_from_mapping(data, base_dir, source, robots_dir=robots_dir).hash
+
+
 # ---------------------------------------------------------------- worker process
 def _die_with_parent(parent_pid: int) -> None:
     """Exit when the server dies, even by SIGKILL: PR_SET_PDEATHSIG on Linux, and a watch thread

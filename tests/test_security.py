@@ -55,6 +55,7 @@ def _scene(robot, **kw):
 def scenes(tmp_path_factory):
     d = tmp_path_factory.mktemp("scenes")
     shutil.copytree(ROOT / "scenes" / "robots", d / "robots")
+    shutil.copytree(ROOT / "scenes" / "meshes", d / "meshes")
     (d / "ball.yaml").write_text(yaml.safe_dump(BALL))
     return d
 
@@ -224,6 +225,87 @@ def test_8_a_full_pool_answers_before_parsing(scenes):
             assert r.headers["retry-after"]
         finally:
             worker.join(30)
+
+
+def _meshy(n: int = 32, name: str = "inline", file: str = "meshes/rock.obj") -> dict:
+    """A scene of ``n`` mesh obstacles (32 is the schema's limit) far from the trunk: parsing its
+    meshes costs about half a second; its outline (schema, robot, mesh paths) a few milliseconds."""
+    obstacles = [{"name": f"m{i}", "shape": "mesh", "file": file, "position": [5.0 + i, 5.0, 5.0]} for i in range(n)]
+    return _scene("octarm-vi", name=name, obstacles=obstacles)
+
+
+def test_8_sixteen_heavy_inline_plans_get_their_503_at_once(scenes):
+    import concurrent.futures
+
+    heavy = _meshy()
+    t = time.perf_counter()
+    scene_from_mapping(heavy, scenes)  # what the server process used to pay per request
+    parse_s = time.perf_counter() - t
+    body = {"scene": heavy, "mode": "posture", "goal": {"tip": [0.1, 0.0, 0.9]}, "time_limit": 1.0}
+    with TestClient(create_app(Settings(scenes_dir=scenes, pool_size=1, queue_size=1, plan_burst=1000))) as c:
+        assert _until(lambda: c.get("/v1/health/ready").status_code == 200, 60)
+        done: dict[int, float] = {}
+        t0 = time.perf_counter()
+
+        def post(i: int):
+            r = c.post("/v1/plans", json=body)
+            done[i] = time.perf_counter() - t0
+            return r
+
+        with concurrent.futures.ThreadPoolExecutor(16) as ex:
+            rs = list(ex.map(post, range(16)))
+        busy = [i for i, r in enumerate(rs) if r.status_code == 503]
+        assert len(busy) == 14, [r.status_code for r in rs]  # capacity 2: one running, one queued
+        for i in busy:
+            _problem(rs[i], 503, "SERVER_BUSY")
+            assert rs[i].headers["retry-after"]
+        # every 503 before a single scene's meshes could have been parsed, let alone 16 of them
+        assert max(done[i] for i in busy) < 1.0 + parse_s
+        assert 16 * parse_s > 2 * (1.0 + parse_s) or parse_s < 0.1  # (the old cost, when the machine is not idle)
+        admitted = [r for r in rs if r.status_code != 503]
+        assert all(r.status_code == 200 for r in admitted), [r.text for r in admitted]
+
+
+def test_8_meshes_are_parsed_in_the_worker_and_bad_ones_named(scenes, tmp_path):
+    (scenes / "meshes" / "garbage.stl").write_bytes(b"solid x\nthis is not a mesh\n")
+    with TestClient(create_app(Settings(scenes_dir=scenes, pool_size=1, plan_burst=1000))) as c:
+        post = {"mode": "posture", "goal": {"tip": [0.1, 0.0, 0.9]}, "time_limit": 1.0}
+        # the outline (in the server) refuses a missing file at once
+        r = c.post("/v1/plans", json={"scene": _meshy(1, file="meshes/none.stl"), **post})
+        assert "none.stl" in _problem(r, 422, "INVALID_SCENE", "scene.obstacles[0].file")["detail"]
+        # a file that exists but is no mesh is found by the worker's parse: the same 422, naming the field
+        r = c.post("/v1/plans", json={"scene": _meshy(1, file="meshes/garbage.stl"), **post})
+        body = _problem(r, 422, "INVALID_SCENE", "scene.obstacles[0].file")
+        assert str(scenes) not in body["detail"]
+        # a stored scene with meshes plans by name (the worker builds it), recording the full scene hash
+        assert c.put("/v1/scenes/meshy", json=_meshy(2, name="meshy")).status_code == 201
+        r = c.post("/v1/plans", json={"scene": "meshy", **post})
+        assert r.status_code == 200, r.text
+        assert r.json()["scene"]["hash"] == scene_from_mapping(_meshy(2, name="meshy"), scenes).hash
+        # an upload whose mesh does not load changes nothing (the worker builds it)
+        r = c.put("/v1/scenes/meshy", json=_meshy(1, name="meshy", file="meshes/garbage.stl"))
+        _problem(r, 422, "INVALID_SCENE", "obstacles[0].file")
+        assert c.get("/v1/scenes/meshy").headers["scene-revision"] == "1"
+
+
+def test_8_uploads_of_meshy_scenes_do_not_slow_the_listing(scenes):
+    mesh = scenes / "meshes" / "listed.ply"
+    shutil.copyfile(scenes / "meshes" / "boulder.ply", mesh)
+    with TestClient(create_app(Settings(scenes_dir=scenes, pool_size=1, api_token=TOKEN))) as c:
+        t = time.perf_counter()
+        assert c.get("/v1/scenes").status_code == 200
+        before = time.perf_counter() - t
+        for i in range(10):
+            r = c.put(f"/v1/scenes/meshy-{i}", json=_meshy(32, f"meshy-{i}", "meshes/listed.ply"), headers=AUTH)
+            assert r.status_code in (200, 201), r.text
+        mesh.write_bytes(b"ply\nnot a mesh any more\n")  # listing never opens a mesh: it lists them all even now
+        t = time.perf_counter()
+        listed = c.get("/v1/scenes")
+        after = time.perf_counter() - t
+        assert listed.status_code == 200
+        assert {f"meshy-{i}" for i in range(10)} <= {s["name"] for s in listed.json()}
+        assert next(s for s in listed.json() if s["name"] == "meshy-3")["obstacles"] == 32
+        assert after < before + 0.5  # ten 32-mesh scenes take seconds to parse
 
 
 # ---------------------------------------------------------------- 6: the simulator's client slot

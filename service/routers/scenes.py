@@ -10,10 +10,13 @@ import asyncio
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, Depends, Query, Response
+from trunkplan.formats import InputError
 from trunkplan.store.base import iso
 
-from ..deps import CatalogDep, StoreDep
+from ..catalog import scene_problem
+from ..deps import CatalogDep, PoolDep, StoreDep
 from ..errors import Problem
+from ..jobs import PlanPool, scene_hash_job
 from ..schemas import SceneRevisionModel, SceneStored, SceneSummary
 from ..security import require_token
 
@@ -72,11 +75,32 @@ async def put_scene(
     response: Response,
     catalog: CatalogDep,
     store: StoreDep,
+    pool: PoolDep,
     document: Annotated[dict[str, Any], Body(description="a trunkplan-scene/1 document as JSON")],
 ) -> SceneStored:
-    """Validate the scene and store it as a new revision; an invalid upload changes nothing."""
-    data, scene = await asyncio.to_thread(catalog.validate_scene, name, document)
+    """Validate the scene and store it as a new revision; an invalid upload changes nothing.
+
+    The structure is checked here; a scene with meshes or point clouds is then built in a planning
+    worker (the server never parses meshes), so it takes a place in the pool like a plan (503 when full)."""
+    data, outline = await asyncio.to_thread(catalog.check_upload, name, document)
+    digest = await _scene_hash(data, name, catalog, pool)
     rev = await asyncio.to_thread(store.put_scene, name, data)
     created = rev.revision == 1
     response.status_code = 201 if created else 200
-    return SceneStored(**_summary(scene), created=created, revision=rev.revision, hash=scene.hash)
+    return SceneStored(**_summary(outline), created=created, revision=rev.revision, hash=digest)
+
+
+#: Seconds a worker may take to build an uploaded scene (bounded meshes: far less).
+UPLOAD_TIMEOUT_S = 60.0
+
+
+async def _scene_hash(data: dict, name: str, catalog, pool) -> str:
+    """The full scene's content hash (meshes and clouds read): in a worker when it has geometry files."""
+    args = (data, str(catalog.scenes_dir), f"{name}.yaml", str(catalog.robots_dir))
+    files = any(isinstance(o, dict) and o.get("shape") in ("mesh", "pointcloud") for o in data.get("obstacles") or ())
+    try:
+        if files and isinstance(pool, PlanPool):
+            return await pool.submit(scene_hash_job, *args, timeout=UPLOAD_TIMEOUT_S)
+        return await asyncio.to_thread(scene_hash_job, *args)
+    except InputError as exc:
+        raise scene_problem(exc) from None
