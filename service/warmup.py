@@ -46,10 +46,15 @@ def warm_worker(scenes_dir: str | None, robots_dir: str | None) -> None:
 
 
 def warm_catalog(catalog) -> None:
-    """In the server: load the folder's scenes into the catalog's cache (a plan request validates
-    its scene there first). Invalid scene files are skipped."""
+    """In the server: check the folder's scenes as outlines (schema, robot, queries), so the code a
+    plan request's admission runs is warm. No mesh is parsed in the server (the workers do that).
+    Invalid scene files are skipped."""
+    from trunkplan.formats import read_yaml
+    from trunkplan.planner.scene import scene_outline
+
     for name in catalog.scene_names()[:MAX_WARM_SCENES]:
         try:
-            catalog.scene(name)
+            path = catalog.scene_path(name)
+            scene_outline(read_yaml(path), path.parent, path, robots_dir=catalog.robots_dir)
         except Exception as exc:  # noqa: BLE001 — the request that names it gets the error
             log.debug("warm-up of scene %s skipped: %s", name, exc)

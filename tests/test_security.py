@@ -62,7 +62,11 @@ def scenes(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def client(scenes):
-    s = Settings(scenes_dir=scenes, pool_size=1, api_token=TOKEN, plan_token=PLAN_TOKEN, plan_burst=1000)
+    # one app (and one planning worker) for every in-process test that does not need other settings;
+    # capacity 2 (one running, one queued) so admission is quick to exercise; no warm-up of the
+    # scenes folder: no test here measures a first plan's latency
+    s = Settings(scenes_dir=scenes, pool_size=1, queue_size=1, api_token=TOKEN, plan_token=PLAN_TOKEN,
+                 plan_burst=1000, warm_up=False)
     with TestClient(create_app(s)) as c:
         yield c
 
@@ -196,7 +200,8 @@ def test_10_booleans_and_huge_numbers_are_refused_naming_the_field(client):
 
 # ---------------------------------------------------------------- 7 and 8: flooding, admission first
 def test_7_plans_are_rate_limited_per_client(scenes):
-    with TestClient(create_app(Settings(scenes_dir=scenes, pool_size=1, plan_burst=5, plan_rate_per_s=0.5))) as c:
+    with TestClient(create_app(Settings(scenes_dir=scenes, pool_size=1, plan_burst=5, plan_rate_per_s=0.5,
+                                        warm_up=False))) as c:
         bad = {"scene": "nowhere", "mode": "posture", "goal": {"tip": [0.1, 0, 0.9]}}
         codes = [c.post("/v1/plans", json=bad) for _ in range(8)]
         assert [r.status_code for r in codes[:5]] == [404] * 5
@@ -206,106 +211,103 @@ def test_7_plans_are_rate_limited_per_client(scenes):
         assert c.get("/v1/scenes/ball").status_code == 200, "reads are not rate limited"
 
 
-def test_8_a_full_pool_answers_before_parsing(scenes):
-    import threading
-
-    slow = {"scene": "ball", "mode": "goal", "start": START, "goal": {"tip": [0.5, 0.5, 0.2], "tolerance": 1e-4},
-            "time_limit": 4.0, "seed": 3}
-    with TestClient(create_app(Settings(scenes_dir=scenes, pool_size=1, queue_size=0))) as c:
-        worker = threading.Thread(target=lambda: c.post("/v1/plans", json=slow))
-        worker.start()
-        try:
-            deadline = time.monotonic() + 10
-            while c.app.state.pool.pending < 1 and time.monotonic() < deadline:
-                time.sleep(0.02)
-            # this scene is invalid (no such mesh): a 503, not a 422, proves it was never parsed
-            heavy = _scene("octarm-vi", obstacles=[{"name": "m", "shape": "mesh", "file": "meshes/none.stl"}])
-            r = c.post("/v1/plans", json={"scene": heavy, "mode": "posture", "goal": {"tip": [0.1, 0, 0.9]}})
-            _problem(r, 503, "SERVER_BUSY")
-            assert r.headers["retry-after"]
-        finally:
-            worker.join(30)
-
-
-def _meshy(n: int = 32, name: str = "inline", file: str = "meshes/rock.obj") -> dict:
+def _meshy(n: int = 32, name: str = "inline", file: str = "meshes/boulder.ply") -> dict:
     """A scene of ``n`` mesh obstacles (32 is the schema's limit) far from the trunk: parsing its
-    meshes costs about half a second; its outline (schema, robot, mesh paths) a few milliseconds."""
+    meshes costs a quarter of a second or more; its outline (schema, robot, mesh paths) milliseconds."""
     obstacles = [{"name": f"m{i}", "shape": "mesh", "file": file, "position": [5.0 + i, 5.0, 5.0]} for i in range(n)]
     return _scene("octarm-vi", name=name, obstacles=obstacles)
 
 
-def test_8_sixteen_heavy_inline_plans_get_their_503_at_once(scenes):
+def _concurrently(c, body: dict, n: int = 16):
+    """``n`` POST /v1/plans at once: the responses and when each arrived [s after the first was sent]."""
     import concurrent.futures
 
+    t0 = time.perf_counter()
+
+    def post(_):
+        r = c.post("/v1/plans", json=body, headers=AUTH)
+        return r, time.perf_counter() - t0
+
+    with concurrent.futures.ThreadPoolExecutor(n) as ex:
+        out = list(ex.map(post, range(n)))
+    return [r for r, _ in out], [s for _, s in out]
+
+
+def test_8_a_full_pool_answers_before_parsing(client, scenes):
     heavy = _meshy()
     t = time.perf_counter()
     scene_from_mapping(heavy, scenes)  # what the server process used to pay per request
     parse_s = time.perf_counter() - t
-    body = {"scene": heavy, "mode": "posture", "goal": {"tip": [0.1, 0.0, 0.9]}, "time_limit": 1.0}
-    with TestClient(create_app(Settings(scenes_dir=scenes, pool_size=1, queue_size=1, plan_burst=1000))) as c:
-        assert _until(lambda: c.get("/v1/health/ready").status_code == 200, 60)
-        done: dict[int, float] = {}
-        t0 = time.perf_counter()
-
-        def post(i: int):
-            r = c.post("/v1/plans", json=body)
-            done[i] = time.perf_counter() - t0
-            return r
-
-        with concurrent.futures.ThreadPoolExecutor(16) as ex:
-            rs = list(ex.map(post, range(16)))
-        busy = [i for i, r in enumerate(rs) if r.status_code == 503]
-        assert len(busy) == 14, [r.status_code for r in rs]  # capacity 2: one running, one queued
-        for i in busy:
-            _problem(rs[i], 503, "SERVER_BUSY")
-            assert rs[i].headers["retry-after"]
-        # every 503 before a single scene's meshes could have been parsed, let alone 16 of them
-        assert max(done[i] for i in busy) < 1.0 + parse_s
-        assert 16 * parse_s > 2 * (1.0 + parse_s) or parse_s < 0.1  # (the old cost, when the machine is not idle)
-        admitted = [r for r in rs if r.status_code != 503]
-        assert all(r.status_code == 200 for r in admitted), [r.text for r in admitted]
+    pool = client.app.state.pool
+    held = [pool.reserve() for _ in range(pool.capacity)]  # the places running and queued plans take
+    try:
+        # this scene is invalid (no such mesh): a 503, not a 422, proves it was never looked at
+        broken = _scene("octarm-vi", obstacles=[{"name": "m", "shape": "mesh", "file": "meshes/none.stl"}])
+        r = client.post("/v1/plans", json={"scene": broken, "mode": "posture", "goal": {"tip": [0.1, 0, 0.9]}},
+                        headers=AUTH)
+        _problem(r, 503, "SERVER_BUSY")
+        assert r.headers["retry-after"]
+        # issue case 8: 16 requests of heavy inline scenes get their 503s at once
+        rs, when = _concurrently(client, {"scene": heavy, "mode": "posture", "goal": {"tip": [0.1, 0.0, 0.9]}})
+        assert [r.status_code for r in rs] == [503] * 16
+        assert max(when) < min(1.0 + parse_s, 16 * parse_s)  # the old way: 16 parses in the server first
+    finally:
+        for slot in held:
+            slot.release()
+    assert pool.pending == 0
 
 
-def test_8_meshes_are_parsed_in_the_worker_and_bad_ones_named(scenes, tmp_path):
+def test_8_sixteen_concurrent_heavy_plans_take_two_places_and_the_rest_503_at_once(client, scenes):
+    """Admission holds its place from the check on: concurrent requests cannot all pass it and parse."""
+    body = {"scene": _meshy(), "mode": "posture", "goal": {"tip": [0.1, 0.0, 0.9]}, "time_limit": 1.0}
+    rs, when = _concurrently(client, body)
+    busy = [i for i, r in enumerate(rs) if r.status_code == 503]
+    assert len(busy) == 14, [r.status_code for r in rs]  # capacity 2: one running, one queued
+    for i in busy:
+        _problem(rs[i], 503, "SERVER_BUSY")
+    assert max(when[i] for i in busy) < 1.0
+    admitted = [r for r in rs if r.status_code != 503]
+    assert all(r.status_code == 200 for r in admitted), [r.text for r in admitted]
+
+
+def test_8_meshes_are_parsed_in_the_worker_and_bad_ones_named(client, scenes):
     (scenes / "meshes" / "garbage.stl").write_bytes(b"solid x\nthis is not a mesh\n")
-    with TestClient(create_app(Settings(scenes_dir=scenes, pool_size=1, plan_burst=1000))) as c:
-        post = {"mode": "posture", "goal": {"tip": [0.1, 0.0, 0.9]}, "time_limit": 1.0}
-        # the outline (in the server) refuses a missing file at once
-        r = c.post("/v1/plans", json={"scene": _meshy(1, file="meshes/none.stl"), **post})
-        assert "none.stl" in _problem(r, 422, "INVALID_SCENE", "scene.obstacles[0].file")["detail"]
-        # a file that exists but is no mesh is found by the worker's parse: the same 422, naming the field
-        r = c.post("/v1/plans", json={"scene": _meshy(1, file="meshes/garbage.stl"), **post})
-        body = _problem(r, 422, "INVALID_SCENE", "scene.obstacles[0].file")
-        assert str(scenes) not in body["detail"]
-        # a stored scene with meshes plans by name (the worker builds it), recording the full scene hash
-        assert c.put("/v1/scenes/meshy", json=_meshy(2, name="meshy")).status_code == 201
-        r = c.post("/v1/plans", json={"scene": "meshy", **post})
-        assert r.status_code == 200, r.text
-        assert r.json()["scene"]["hash"] == scene_from_mapping(_meshy(2, name="meshy"), scenes).hash
-        # an upload whose mesh does not load changes nothing (the worker builds it)
-        r = c.put("/v1/scenes/meshy", json=_meshy(1, name="meshy", file="meshes/garbage.stl"))
-        _problem(r, 422, "INVALID_SCENE", "obstacles[0].file")
-        assert c.get("/v1/scenes/meshy").headers["scene-revision"] == "1"
+    post = {"mode": "posture", "goal": {"tip": [0.1, 0.0, 0.9]}, "time_limit": 1.0}
+    # the outline (in the server) refuses a missing file at once
+    r = client.post("/v1/plans", json={"scene": _meshy(1, file="meshes/none.stl"), **post}, headers=AUTH)
+    assert "none.stl" in _problem(r, 422, "INVALID_SCENE", "scene.obstacles[0].file")["detail"]
+    # a file that exists but is no mesh is found by the worker's parse: the same 422, naming the field
+    r = client.post("/v1/plans", json={"scene": _meshy(1, file="meshes/garbage.stl"), **post}, headers=AUTH)
+    body = _problem(r, 422, "INVALID_SCENE", "scene.obstacles[0].file")
+    assert str(scenes) not in body["detail"]
+    # a stored scene with meshes plans by name (the worker builds it), recording the full scene hash
+    assert client.put("/v1/scenes/meshy", json=_meshy(2, name="meshy"), headers=AUTH).status_code == 201
+    r = client.post("/v1/plans", json={"scene": "meshy", **post}, headers=AUTH)
+    assert r.status_code == 200, r.text
+    assert r.json()["scene"]["hash"] == scene_from_mapping(_meshy(2, name="meshy"), scenes).hash
+    # an upload whose mesh does not load changes nothing (the worker builds it)
+    r = client.put("/v1/scenes/meshy", json=_meshy(1, name="meshy", file="meshes/garbage.stl"), headers=AUTH)
+    _problem(r, 422, "INVALID_SCENE", "obstacles[0].file")
+    assert client.get("/v1/scenes/meshy").headers["scene-revision"] == "1"
 
 
-def test_8_uploads_of_meshy_scenes_do_not_slow_the_listing(scenes):
+def test_8_uploads_of_meshy_scenes_do_not_slow_the_listing(client, scenes):
     mesh = scenes / "meshes" / "listed.ply"
     shutil.copyfile(scenes / "meshes" / "boulder.ply", mesh)
-    with TestClient(create_app(Settings(scenes_dir=scenes, pool_size=1, api_token=TOKEN))) as c:
-        t = time.perf_counter()
-        assert c.get("/v1/scenes").status_code == 200
-        before = time.perf_counter() - t
-        for i in range(10):
-            r = c.put(f"/v1/scenes/meshy-{i}", json=_meshy(32, f"meshy-{i}", "meshes/listed.ply"), headers=AUTH)
-            assert r.status_code in (200, 201), r.text
-        mesh.write_bytes(b"ply\nnot a mesh any more\n")  # listing never opens a mesh: it lists them all even now
-        t = time.perf_counter()
-        listed = c.get("/v1/scenes")
-        after = time.perf_counter() - t
-        assert listed.status_code == 200
-        assert {f"meshy-{i}" for i in range(10)} <= {s["name"] for s in listed.json()}
-        assert next(s for s in listed.json() if s["name"] == "meshy-3")["obstacles"] == 32
-        assert after < before + 0.5  # ten 32-mesh scenes take seconds to parse
+    t = time.perf_counter()
+    assert client.get("/v1/scenes").status_code == 200
+    before = time.perf_counter() - t
+    for i in range(10):
+        r = client.put(f"/v1/scenes/meshy-{i}", json=_meshy(32, f"meshy-{i}", "meshes/listed.ply"), headers=AUTH)
+        assert r.status_code in (200, 201), r.text
+    mesh.write_bytes(b"ply\nnot a mesh any more\n")  # listing never opens a mesh: it lists them all even now
+    t = time.perf_counter()
+    listed = client.get("/v1/scenes")
+    after = time.perf_counter() - t
+    assert listed.status_code == 200
+    assert {f"meshy-{i}" for i in range(10)} <= {s["name"] for s in listed.json()}
+    assert next(s for s in listed.json() if s["name"] == "meshy-3")["obstacles"] == 32
+    assert after < before + 0.5  # ten 32-mesh scenes take seconds to parse
 
 
 # ---------------------------------------------------------------- 6: the simulator's client slot
@@ -393,7 +395,7 @@ def test_9_serve_refuses_weak_tokens(token):
 
 
 def test_9_repeated_wrong_tokens_back_off(scenes):
-    with TestClient(create_app(Settings(scenes_dir=scenes, pool_size=1, api_token=TOKEN))) as c:
+    with TestClient(create_app(Settings(scenes_dir=scenes, pool_size=1, api_token=TOKEN, warm_up=False))) as c:
         wrong = {"Authorization": "Bearer " + "w" * 20}
         codes = [c.put("/v1/scenes/ball", json=BALL, headers=wrong).status_code for _ in range(5)]
         assert codes == [403] * 5
