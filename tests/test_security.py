@@ -469,7 +469,8 @@ def _controller_sim(port: int) -> subprocess.Popen:
 def service(scenes):
     ctl_port, port = _free_port(), _free_port()
     sim = _controller_sim(ctl_port)
-    env = {**os.environ, "TRUNKPLAN_API_TOKEN": TOKEN}
+    # no scenes warm-up: the worker-death test waits for a replacement, which then only imports
+    env = {**os.environ, "TRUNKPLAN_API_TOKEN": TOKEN, "TRUNKPLAN_WARM_UP": "0"}
     proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "serve", "--port", str(port), "--workers", "1",
                              "--scenes-dir", str(scenes), "--controller", f"tcp://127.0.0.1:{ctl_port}"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
