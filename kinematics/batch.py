@@ -129,7 +129,7 @@ def sections_from_points(points, dead_lengths=0.0, phi_hint=0.0):
         idx = tuple(int(i) for i in np.argwhere(~ok)[0])
         raise UnreachableError(
             f"points{list(idx)} = {p[idx].tolist()}: at the section base, on the -z axis "
-            "or inside the dead length on the axis (paper §II.B)"
+            "or inside the dead length on the axis (paper §II.B)", f"points{list(idx)}"
         )
     return s, kappa, phi
 

@@ -102,8 +102,8 @@ class DirectionUnreachable(UnreachableError):
         NaN when no posture within limits reaches the tip position at all)
     """
 
-    def __init__(self, message: str, closest_angle: float):
-        super().__init__(message)
+    def __init__(self, message: str, closest_angle: float, field: str | None = None):
+        super().__init__(message, field)
         self.closest_angle = closest_angle
 
 
@@ -501,13 +501,14 @@ def solve_direction(
             return out
     if math.isnan(closest):
         raise DirectionUnreachable(
-            f"tip: no posture within the section limits reaches {np.round(p, 6).tolist()} at all", closest
+            f"tip: no posture within the section limits reaches {np.round(p, 6).tolist()} at all", closest, "tip"
         )
     raise DirectionUnreachable(
         f"direction: no posture within the section limits reaches the tip {np.round(p, 6).tolist()} with its "
         f"tangent within {tol_a:.4g} rad of {np.round(d, 6).tolist()}; the closest angle found is "
         f"{closest:.4g} rad",
         closest,
+        "direction",
     )
 
 
@@ -561,7 +562,8 @@ def _single(robot, p, d, tol_a, tol_p) -> DirectionSolutions:
     sol = solve_chain_many(p[None, :], [float(np.linalg.norm(p))], np.empty((1, 0)), np.empty((1, 0)),
                            [sec.dead_length], [sec.limits])
     if not sol.valid[0]:
-        raise DirectionUnreachable("tip: no posture of the single section within its limits reaches it", math.nan)
+        raise DirectionUnreachable("tip: no posture of the single section within its limits reaches it", math.nan,
+                                   "tip")
     s, k, phi = sol.s, sol.kappa, sol.phi
     F = frames_from_sections(s, k, phi, [sec.dead_length])
     tz = F[:, -1, :3, 2]
@@ -570,7 +572,7 @@ def _single(robot, p, d, tol_a, tol_p) -> DirectionSolutions:
     if angle[0] > tol_a or tip_err[0] > tol_p:
         raise DirectionUnreachable(
             f"direction: a single section's tangent at this tip is fixed, {float(angle[0]):.4g} rad from the "
-            f"requested direction (tolerance {tol_a:.4g} rad)", float(angle[0])
+            f"requested direction (tolerance {tol_a:.4g} rad)", float(angle[0]), "direction"
         )
     return _pack(robot, s, k, phi, F, tip_err, angle, tz)
 

@@ -67,10 +67,11 @@ def _snap(r: float, lo: float, hi: float, k: int) -> float:
     if lo > hi + tol:
         raise UnreachableError(
             f"{name}: no feasible value: the bounds are [{lo:.6g}, {hi:.6g}] m (eq. 4), "
-            "so the tip is out of reach of these link lengths"
+            "so the tip is out of reach of these link lengths", name
         )
     if r < lo - tol or r > hi + tol:
-        raise RedundancyOutOfBounds(f"{name}: {r:.6g} m is outside its bounds [{lo:.6g}, {hi:.6g}] m (eq. 4)")
+        raise RedundancyOutOfBounds(f"{name}: {r:.6g} m is outside its bounds [{lo:.6g}, {hi:.6g}] m (eq. 4)",
+                                    name)
     return min(max(r, lo), max(lo, hi))
 
 
@@ -115,7 +116,7 @@ def _tip_norm(tip) -> float:
     if R <= ORIGIN_ABS:
         raise UnreachableError(
             "tip: at the base origin the triangles of §IV are undefined (any sphere of "
-            "section-2 boundaries fits); choose a tip away from the base"
+            "section-2 boundaries fits); choose a tip away from the base", "tip"
         )
     return R
 
@@ -127,7 +128,8 @@ def _chain(tip, links, radii, dihedrals) -> list[tuple[float, float, float]]:
     R = _tip_norm(P)
     if n == 1:
         if abs(R - links[0]) > BOUND_REL * max(1.0, links[0]):
-            raise UnreachableError(f"tip: a single link of length {links[0]:.6g} m cannot reach |tip| = {R:.6g} m")
+            raise UnreachableError(f"tip: a single link of length {links[0]:.6g} m cannot reach |tip| = {R:.6g} m",
+                                   "tip")
         return [P]
     pts = [P]
     for j in range(n - 1, 0, -1):  # p_j, j = n-1 ... 1
@@ -142,13 +144,14 @@ def _chain(tip, links, radii, dihedrals) -> list[tuple[float, float, float]]:
             r = links[0]
             if r < lo - BOUND_REL * max(1.0, hi) or r > hi + BOUND_REL * max(1.0, hi):
                 raise UnreachableError(
-                    f"links: l1 = {r:.6g} m and l2 = {l_out:.6g} m cannot span |p2| = {R:.6g} m"
+                    f"links: l1 = {r:.6g} m and l2 = {l_out:.6g} m cannot span |p2| = {R:.6g} m", "links"
                 )
         p = _on_circle(P, R, r, l_out, dihedrals[n - 1 - j])
         pts.append(p)
         if r <= ORIGIN_ABS and j > 1:
             raise RedundancyOutOfBounds(
-                f"r{j - 1} = 0 puts boundary p{j} at the base, where the next triangle is undefined"
+                f"r{j - 1}: r{j - 1} = 0 puts boundary p{j} at the base, where the next triangle is undefined",
+                f"r{j - 1}"
             )
         P, R = p, r
     pts.reverse()
@@ -189,7 +192,7 @@ def r1_bounds(tip, links) -> tuple[float, float]:
     if lo > hi + BOUND_REL * max(1.0, hi):
         raise UnreachableError(
             f"tip: |tip| = {_tip_norm(tip):.6g} m cannot be reached with links {links}: "
-            f"eq. (4) leaves r1 in the empty interval [{lo:.6g}, {hi:.6g}] m"
+            f"eq. (4) leaves r1 in the empty interval [{lo:.6g}, {hi:.6g}] m", "tip"
         )
     return lo, max(lo, hi)
 

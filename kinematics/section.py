@@ -152,22 +152,22 @@ def _solve_local(
         if d > ORIGIN_ABS:
             raise UnreachableError(
                 "point coincides with the section base: a section with a dead piece "
-                "cannot end where it starts"
+                "cannot end where it starts", "point"
             )
         raise UnreachableError(
             "point is at the section base (origin): every full circle reaches it, "
-            "so the section is undetermined (paper §II.B, case 2)"
+            "so the section is undetermined (paper §II.B, case 2)", "point"
         )
     if rho <= AXIS_REL * dist:
         if z <= 0.0:
             raise UnreachableError(
                 f"point lies on the -z axis (z = {z:.6g} m): a constant-curvature section "
-                "cannot reach behind its base (paper §II.B, case 3)"
+                "cannot reach behind its base (paper §II.B, case 3)", "point"
             )
         if z <= d:
             raise UnreachableError(
                 f"point lies on the +z axis at z = {z:.6g} m, inside the dead length "
-                f"{d:.6g} m: no straight or bent section ends there"
+                f"{d:.6g} m: no straight or bent section ends there", "point"
             )
         return z - d, 0.0, 0.0 if phi_hint is None else phi_hint
     chord2 = dist * dist - d * d
@@ -182,7 +182,7 @@ def _solve_local(
     if not math.isfinite(kappa):
         raise UnreachableError(
             f"point is exactly one dead length ({d:.6g} m) from the base off the axis: "
-            "the section would need zero arc length and infinite curvature"
+            "the section would need zero arc length and infinite curvature", "point"
         )
     return theta / kappa, kappa, phi
 

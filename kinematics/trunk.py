@@ -115,7 +115,8 @@ def _sections_from_local(
         try:
             s, kappa, phi = _solve_local(x, y, z, d, hints[i])
         except UnreachableError as exc:
-            raise UnreachableError(f"{label}[{i}]: section {i + 1} cannot reach it: {exc}") from None
+            raise UnreachableError(f"{label}[{i}]: section {i + 1} cannot reach it: {exc}",
+                                   f"{label}[{i}]") from None
         out.append(Section(s, kappa, phi))
         if i + 1 == n:
             break

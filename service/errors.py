@@ -118,15 +118,11 @@ def _input(request: Request, exc: InputError) -> JSONResponse:
     return problem_response(input_problem(exc))
 
 
-_FIELD = re.compile(r"^([A-Za-z_][\w.\[\]]*):")
-
-
 def _kinematics(request: Request, exc: kinematics.KinematicsError) -> JSONResponse:
-    # kinematics (numpy and the standard library only) has no structured error yet; its messages
-    # start with the argument they are about ("tip: ..."), which is the request field of the same name
+    # the error's field is the argument it is about ("tip", "links", "r1", "endpoints[2]"), which is
+    # the request field of the same name
     code = "NO_IK_SOLUTION" if isinstance(exc, kinematics.UnreachableError) else "INVALID_GOAL"
-    m = _FIELD.match(str(exc))
-    return problem_response(Problem(422, code, str(exc), field=m.group(1) if m else None))
+    return problem_response(Problem(422, code, scrub_paths(str(exc))[:MAX_DETAIL], field=exc.field))
 
 
 def _unexpected(request: Request, exc: Exception) -> JSONResponse:
