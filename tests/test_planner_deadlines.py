@@ -1,4 +1,4 @@
-"""Every planner phase checks the hard deadline ``time_limit + DEADLINE_GRACE_S`` (issue 11).
+"""Every planner phase checks the hard deadline ``time_limit + grace_s(time_limit)`` (issue 11).
 
 A plan that would run far past its time limit (a long robot: huge densification, a long re-check
 and time parameterization) returns TIMED_OUT within the bound, in-process, with no worker killed;
@@ -26,7 +26,7 @@ from trunkplan.planner.scene import TipGoal, query_from_mapping, scene_from_mapp
 from trunkplan.planner.timing import SECONDS_PER_WAYPOINT
 from trunkplan.planner.validity import Validity
 
-GRACE = common.DEADLINE_GRACE_S
+GRACE = common.grace_s
 SLACK = 1.0  #: on top of the bound: load on a shared machine, never the behaviour under test
 PHASES = ("start check", "goal sampling", "search", "simplification", "densification", "densification re-check",
           "time parameterization", "posture refinement", "metrics")
@@ -58,24 +58,25 @@ def _timed_plan(scene, q):
 def test_a_plan_of_a_long_trunk_ends_timed_out_within_the_bound_naming_its_phase(monkeypatch):
     scene = _long_trunk_scene()
     q = _long_goal_query(scene, 0.5)
+    bound = q.time_limit + GRACE(q.time_limit)
     res, took = _timed_plan(scene, q)
     assert res.status == "TIMED_OUT", res.detail
-    assert took < q.time_limit + GRACE + SLACK
+    assert took < bound + SLACK
     phase = res.detail.split(":")[0]
     assert phase in PHASES and "past the time limit of 0.5 s" in res.detail
-    assert res.metrics["planning_time"] < q.time_limit + GRACE + SLACK
+    assert res.metrics["planning_time"] < bound + SLACK
     # the old behaviour: no hard deadline; the same plan outlives time_limit + grace by far
-    monkeypatch.setattr(common, "DEADLINE_GRACE_S", 1e9)
+    monkeypatch.setattr(common, "DEADLINE_GRACE_S", 1e9)  # (grace_s reads it at call time)
     old, old_took = _timed_plan(scene, q)
     assert old.status == "SUCCESS", old.detail
     assert len(old.trajectory) > 1000  # thousands of waypoints densified, checked and timed
-    assert old_took > q.time_limit + GRACE
+    assert old_took > bound
 
 
 def _request(scene, q, left: float) -> Request:
     """A request whose hard deadline is ``left`` seconds away."""
     checker = CheckerCache(2).get(scene)
-    t0 = time.perf_counter() - q.time_limit - GRACE + left
+    t0 = time.perf_counter() - q.time_limit - GRACE(q.time_limit) + left
     req = Request(scene, q, objective(None, q.mode), planner_spec(q.planner), np.random.default_rng(1), t0)
     req.checker = checker
     return req
@@ -113,7 +114,7 @@ def test_time_parameterization_does_not_start_when_its_cost_would_pass_the_deadl
     setup = sample_goals(req, check_start(req))
     m = 20_000
     X = np.repeat(setup.goals.X[:1], m, axis=0)
-    req.t0 = time.perf_counter() - req.time_limit - GRACE + 0.5 * m * SECONDS_PER_WAYPOINT
+    req.t0 = time.perf_counter() - req.time_limit - GRACE(req.time_limit) + 0.5 * m * SECONDS_PER_WAYPOINT
     t = time.perf_counter()
     with pytest.raises(common.PlanningError) as exc:
         result_from_states(req, setup, "test", X, "")
@@ -133,5 +134,5 @@ def test_posture_refinement_takes_nothing_checked_past_the_deadline_and_the_atte
     np.testing.assert_array_equal(best, setup.goals.X[:1])  # no candidate past the deadline was taken
     assert setup.validity.expired
     # through the whole attempt: a time limit the start check and goal sampling already use up
-    res = run_attempt(scene, q, 1, None, req.checker, time.perf_counter() - q.time_limit - GRACE - 1.0)
+    res = run_attempt(scene, q, 1, None, req.checker, time.perf_counter() - q.time_limit - GRACE(q.time_limit) - 1.0)
     assert res.status == "TIMED_OUT" and res.detail.split(":")[0] in PHASES

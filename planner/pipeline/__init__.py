@@ -19,7 +19,7 @@ stage              does                                                    may e
 
 Every phase — goal sampling, search, simplification, densification, its re-check, time
 parameterization, posture refinement, metrics — checks the hard deadline ``time_limit +``
-:data:`~.common.DEADLINE_GRACE_S` (also inside, between batches of validity checks, which
+:func:`~.common.grace_s` (1 s + 25 % of the time limit; also inside, between batches of validity checks, which
 answer "invalid" once it has passed); a phase past it ends the plan ``TIMED_OUT``, the detail
 naming the phase. The service's worker kill (``TRUNKPLAN_PLAN_GRACE_S``) is only the backstop.
 

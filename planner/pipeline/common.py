@@ -17,12 +17,20 @@ from ..validity import Validity
 #: Share of the time limit spent finding goal states before the search [-].
 GOAL_SHARE = 0.25
 
-#: Slack past ``time_limit`` a plan may take [s]: the search ends by the time limit, and
-#: finishing (simplification, densification, the re-check, time parameterization, metrics) must
-#: be done by ``time_limit + DEADLINE_GRACE_S``. Every phase checks this hard deadline between
-#: units of work that each take well under the grace; a phase past it ends the plan TIMED_OUT,
-#: its detail naming the phase (:meth:`Request.check_time`).
+#: Slack past ``time_limit`` a plan may take: ``DEADLINE_GRACE_S + GRACE_SHARE × time_limit``
+#: [s] (:func:`grace_s`; 1.5 s for a 2 s plan). The search ends by the time limit, and finishing
+#: (simplification, densification, the re-check, time parameterization, metrics) must be done
+#: by the hard deadline ``time_limit + grace``; the share keeps a plan that found its path late
+#: on a loaded machine from failing for want of a second. Every phase checks the hard deadline
+#: between units of work that each take well under the grace; a phase past it ends the plan
+#: TIMED_OUT, its detail naming the phase (:meth:`Request.check_time`).
 DEADLINE_GRACE_S = 1.0
+GRACE_SHARE = 0.25
+
+
+def grace_s(time_limit: float) -> float:
+    """The grace past ``time_limit`` [s] before a plan is stopped."""
+    return DEADLINE_GRACE_S + GRACE_SHARE * float(time_limit)
 
 
 class PlanningError(Exception):
@@ -75,9 +83,9 @@ class Request:
 
     @property
     def hard_deadline(self) -> float:
-        """perf_counter time past which no phase goes on: ``t0 + time_limit + DEADLINE_GRACE_S`` (plus the
+        """perf_counter time past which no phase goes on: ``t0 + time_limit +`` :func:`grace_s` (plus the
         one-time build of the scene's checker, :attr:`setup_s`)."""
-        return self.t0 + self.setup_s + self.time_limit + DEADLINE_GRACE_S
+        return self.t0 + self.setup_s + self.time_limit + grace_s(self.time_limit)
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.t0
@@ -94,7 +102,8 @@ class Request:
 
     def timed_out(self, phase: str | None = None) -> PlanningError:
         return PlanningError("TIMED_OUT", f"{phase or self.phase}: past the time limit of {self.time_limit:g} s "
-                             f"(+ {DEADLINE_GRACE_S:g} s grace) after {self.elapsed():.2f} s; the plan was stopped")
+                             f"(+ {grace_s(self.time_limit):.3g} s grace) after {self.elapsed():.2f} s; "
+                             "the plan was stopped")
 
     def failed(self, status: str, detail: str) -> PlanResult:
         """The result of an attempt that ended early."""
