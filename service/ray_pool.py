@@ -10,12 +10,23 @@ actor or node lost twice / no actor in time → 503 PLANNER_UNAVAILABLE with Ret
 
 from __future__ import annotations
 
+import asyncio
 from typing import Any
 
 from trunkplan.cluster import pool as cluster_pool
 
 from .errors import Problem
 from .jobs import run_plan
+
+
+def _reparse(ref: dict) -> None:
+    """Build a failed job's scene in this process, only to raise its InputError with the field (the
+    actor's error crosses Ray as text). The success path never parses a mesh here."""
+    from trunkplan.planner.scene import scene_from_mapping
+
+    if ref.get("kind") in ("inline", "stored"):
+        source = "<inline scene>" if ref["kind"] == "inline" else f"{ref['name']}.yaml"
+        scene_from_mapping(ref["data"], ref["base_dir"], source, robots_dir=ref.get("robots_dir"))
 
 
 class RayPlanPool:
@@ -57,6 +68,10 @@ class RayPlanPool:
             raise TypeError("the Ray planner pool runs trunkplan.service.jobs.run_plan jobs only")
         try:
             return await self.backend.run(cluster_pool.plan_job(*args), timeout=timeout)
+        except cluster_pool.PlanFailed as exc:
+            if "raised InputError" in str(exc):  # the actor's parse of the scene (a mesh that does not load):
+                await asyncio.to_thread(_reparse, args[0])  # the same parse here raises it with its field (422)
+            raise Problem(exc.status, exc.code, str(exc)) from None
         except cluster_pool.ClusterError as exc:
             headers = {"Retry-After": str(exc.retry_after)} if exc.retry_after is not None else None
             raise Problem(exc.status, exc.code, str(exc), headers=headers) from None
