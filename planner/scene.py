@@ -478,6 +478,9 @@ class SceneOutline:
     queries: tuple[Query, ...] = ()
     description: str = ""
     obstacle_count: int = 0
+    #: the content hash the built scene has (:attr:`Scene.hash`): the document and the SHA-256 of
+    #: each mesh and cloud file's bytes (read, not parsed)
+    hash: str = ""
 
     query = Scene.query
 
@@ -486,18 +489,22 @@ def scene_outline(data: Any, base_dir: str | Path | None = None, source: str | P
                   *, robots_dir: str | Path | None = None) -> SceneOutline:
     """Everything :func:`scene_from_mapping` checks except what needs the geometry's files opened:
     the schema (sizes, counts, bounds, unknown keys), the robot, the queries, and that each mesh or
-    point-cloud path stays inside the scene's folder and names a file. Cheap: no mesh is read.
+    point-cloud path stays inside the scene's folder and names a file, whose bytes are hashed for
+    the scene's content hash. Cheap: no mesh or cloud is parsed.
     Raises :class:`~trunkplan.formats.InputError` naming the field."""
     base = Path(base_dir) if base_dir is not None else locations.scenes_dir()
     if isinstance(data, Mapping) and not isinstance(data, dict):
         data = dict(data)
     model = parse_scene(data, source)
     robot = _robot(model.robot, base, source, robots_dir)
+    digests: dict[str, str] = {}
     for i, o in enumerate(model.obstacles):
         if o.shape in ("mesh", "pointcloud"):
-            _scene_path(o.file, base, source, f"obstacles[{i}].file", "mesh" if o.shape == "mesh" else "point cloud")
+            _scene_file(o.file, base, source, f"obstacles[{i}].file", "mesh" if o.shape == "mesh" else "point cloud",
+                        digests)
     queries = tuple(_query(q, i, robot, source) for i, q in enumerate(model.queries))
-    return SceneOutline(model.name, robot, queries, model.description or "", len(model.obstacles))
+    return SceneOutline(model.name, robot, queries, model.description or "", len(model.obstacles),
+                        scene_hash(model, digests))
 
 
 def _robot(spec: str | dict, base: Path, source, robots_dir) -> Robot:

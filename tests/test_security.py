@@ -284,7 +284,9 @@ def test_8_meshes_are_parsed_in_the_worker_and_bad_ones_named(client, scenes):
     assert client.put("/v1/scenes/meshy", json=_meshy(2, name="meshy"), headers=AUTH).status_code == 201
     r = client.post("/v1/plans", json={"scene": "meshy", **post}, headers=AUTH)
     assert r.status_code == 200, r.text
-    assert r.json()["scene"]["hash"] == scene_from_mapping(_meshy(2, name="meshy"), scenes).hash
+    full = scene_from_mapping(_meshy(2, name="meshy"), scenes).hash
+    assert r.json()["scene"]["hash"] == full
+    assert client.get("/v1/scenes/meshy").headers["scene-hash"] == full  # the same hash, no mesh parsed for it
     # an upload whose mesh does not load changes nothing (the worker builds it)
     r = client.put("/v1/scenes/meshy", json=_meshy(1, name="meshy", file="meshes/garbage.stl"), headers=AUTH)
     _problem(r, 422, "INVALID_SCENE", "obstacles[0].file")
@@ -308,6 +310,9 @@ def test_8_uploads_of_meshy_scenes_do_not_slow_the_listing(client, scenes):
     assert {f"meshy-{i}" for i in range(10)} <= {s["name"] for s in listed.json()}
     assert next(s for s in listed.json() if s["name"] == "meshy-3")["obstacles"] == 32
     assert after < before + 0.5  # ten 32-mesh scenes take seconds to parse
+    # nor do a scene's document and its revisions (their hashes hash the files' bytes)
+    assert client.get("/v1/scenes/meshy-3").status_code == 200
+    assert client.get("/v1/scenes/meshy-3/revisions").status_code == 200
 
 
 # ---------------------------------------------------------------- 6: the simulator's client slot

@@ -102,7 +102,7 @@ def _same_scene(ref: dict | None, catalog, store, field: str) -> None:
     if not ref or not ref.get("name"):
         return
     try:
-        current, _ = catalog.stored_scene(store, ref["name"])
+        current, _ = catalog.stored_outline(store, ref["name"])  # its hash: mesh bytes hashed, not parsed
     except Problem as exc:
         if exc.status == 404:
             return

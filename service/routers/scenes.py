@@ -47,7 +47,7 @@ def get_scene(name: str, catalog: CatalogDep, store: StoreDep, response: Respons
               revision: Annotated[int | None, Query(ge=1, description="default: the latest")] = None
               ) -> dict[str, Any]:
     """The scene as its ``trunkplan-scene/1`` document; headers ``Scene-Revision`` and ``Scene-Hash``."""
-    scene, rev = catalog.stored_scene(store, name, revision)
+    scene, rev = catalog.stored_outline(store, name, revision)  # the hash without parsing a mesh
     response.headers["Scene-Revision"] = str(rev.revision)
     response.headers["Scene-Hash"] = scene.hash
     return rev.content
@@ -59,7 +59,7 @@ def scene_revisions(name: str, catalog: CatalogDep, store: StoreDep) -> list[Sce
     """Every revision of the scene, oldest first."""
     out = []
     for rev in store.scene_revisions(name):
-        scene, _ = catalog.stored_scene(store, name, rev.revision)
+        scene, _ = catalog.stored_outline(store, name, rev.revision)
         out.append(SceneRevisionModel(revision=rev.revision, hash=scene.hash, created_at=iso(rev.created_at),
                                       source=rev.source))
     if not out:
