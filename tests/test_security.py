@@ -259,13 +259,17 @@ def test_8_a_full_pool_answers_before_parsing(client, scenes):
 
 def test_8_sixteen_concurrent_heavy_plans_take_two_places_and_the_rest_503_at_once(client, scenes):
     """Admission holds its place from the check on: concurrent requests cannot all pass it and parse."""
-    body = {"scene": _meshy(), "mode": "posture", "goal": {"tip": [0.1, 0.0, 0.9]}, "time_limit": 1.0}
+    heavy = _meshy()
+    t = time.perf_counter()
+    scene_from_mapping(heavy, scenes)  # what each request cost the server process when it parsed first
+    parse_s = time.perf_counter() - t
+    body = {"scene": heavy, "mode": "posture", "goal": {"tip": [0.1, 0.0, 0.9]}, "time_limit": 1.0}
     rs, when = _concurrently(client, body)
     busy = [i for i, r in enumerate(rs) if r.status_code == 503]
     assert len(busy) == 14, [r.status_code for r in rs]  # capacity 2: one running, one queued
     for i in busy:
         _problem(rs[i], 503, "SERVER_BUSY")
-    assert max(when[i] for i in busy) < 1.0
+    assert max(when[i] for i in busy) < min(1.0 + parse_s, 14 * parse_s)  # the old way: 14 parses first
     admitted = [r for r in rs if r.status_code != 503]
     assert all(r.status_code == 200 for r in admitted), [r.text for r in admitted]
 
