@@ -17,8 +17,9 @@ from ..validity import Validity
 #: Share of the time limit spent finding goal states before the search [-].
 GOAL_SHARE = 0.25
 
-#: Slack past ``time_limit`` a plan may take: ``DEADLINE_GRACE_S + GRACE_SHARE × time_limit``
-#: [s] (:func:`grace_s`; 1.5 s for a 2 s plan). The search ends by the time limit, and finishing
+#: Slack past ``time_limit`` a plan may take: ``DEADLINE_GRACE_S + GRACE_SHARE × time_limit``,
+#: at most ``GRACE_MAX_S`` [s] (:func:`grace_s`; 1.5 s for a 2 s plan, 4 s from 12 s on: always
+#: inside the service's worker kill bound, ``plan_grace_s`` = 10 s). The search ends by the time limit, and finishing
 #: (simplification, densification, the re-check, time parameterization, metrics) must be done
 #: by the hard deadline ``time_limit + grace``; the share keeps a plan that found its path late
 #: on a loaded machine from failing for want of a second. Every phase checks the hard deadline
@@ -26,11 +27,12 @@ GOAL_SHARE = 0.25
 #: TIMED_OUT, its detail naming the phase (:meth:`Request.check_time`).
 DEADLINE_GRACE_S = 1.0
 GRACE_SHARE = 0.25
+GRACE_MAX_S = 4.0
 
 
 def grace_s(time_limit: float) -> float:
     """The grace past ``time_limit`` [s] before a plan is stopped."""
-    return DEADLINE_GRACE_S + GRACE_SHARE * float(time_limit)
+    return min(DEADLINE_GRACE_S + GRACE_SHARE * float(time_limit), GRACE_MAX_S)
 
 
 class PlanningError(Exception):
