@@ -66,7 +66,8 @@ def test_a_plan_of_a_long_trunk_ends_timed_out_within_the_bound_naming_its_phase
     assert phase in PHASES and "past the time limit of 0.5 s" in res.detail
     assert res.metrics["planning_time"] < bound + SLACK
     # the old behaviour: no hard deadline; the same plan outlives time_limit + grace by far
-    monkeypatch.setattr(common, "DEADLINE_GRACE_S", 1e9)  # (grace_s reads it at call time)
+    monkeypatch.setattr(common, "DEADLINE_GRACE_S", 1e9)  # (grace_s reads them at call time)
+    monkeypatch.setattr(common, "GRACE_MAX_S", 1e9)
     old, old_took = _timed_plan(scene, q)
     assert old.status == "SUCCESS", old.detail
     assert len(old.trajectory) > 1000  # thousands of waypoints densified, checked and timed
@@ -136,3 +137,10 @@ def test_posture_refinement_takes_nothing_checked_past_the_deadline_and_the_atte
     # through the whole attempt: a time limit the start check and goal sampling already use up
     res = run_attempt(scene, q, 1, None, req.checker, time.perf_counter() - q.time_limit - GRACE(q.time_limit) - 1.0)
     assert res.status == "TIMED_OUT" and res.detail.split(":")[0] in PHASES
+
+
+def test_the_grace_is_capped_inside_the_worker_kill_bound():
+    from trunkplan.service.settings import Settings
+
+    assert GRACE(2.0) == pytest.approx(1.5)
+    assert GRACE(30.0) == common.GRACE_MAX_S < Settings().plan_grace_s
