@@ -3,7 +3,9 @@
 numpy's per-call overhead (about a microsecond an operation) made one posture cost ~200 µs in
 vectorized numpy; these loops do the same arithmetic in a few microseconds and leave only the
 fcl narrowphase of the few surviving pairs to Python. The math is that of :mod:`planner.tube`.
-``cache=True`` keeps the compiled code in ``__pycache__`` so only the first run pays for it.
+Callers import them through :mod:`planner.kernels`, which serves them compiled ahead of time (no
+numba import) and falls back to these numba functions; ``cache=True`` keeps numba's compiled code
+in ``__pycache__`` so only the first run pays for it.
 """
 
 from __future__ import annotations
@@ -287,3 +289,17 @@ def distance_lower_bounds(start, end, radius, ob_lo, ob_hi, ob_centre, ob_bound,
             sphere = math.sqrt(gx * gx + gy * gy + gz * gz) - r - ob_bound[j]
             out[c, j] = max(math.sqrt(g2), sphere, 0.0)
     return out
+
+
+# Exact argument types of each kernel, for the ahead-of-time module (planner/kernels.py): the
+# compiled functions take these and only these (C-contiguous arrays), unchecked.
+_F3, _F2, _F1, _I1, _B1, _B2 = "f8[:,:,::1]", "f8[:,::1]", "f8[::1]", "i8[::1]", "b1[::1]", "b1[:,::1]"
+SIGNATURES = {
+    "capsules": f"void({_F2},{_F2},{_F2},{_I1},{_F1},{_F1},{_F1},{_F1},{_B1},{_F1},{_F1},{_F1},f8,"
+                f"{_F3},{_F3},{_F3},{_F3},{_F2},{_F2},{_F3})",
+    "obstacle_candidates": f"i8[:,::1]({_F3},{_F3},{_F2},{_F2},{_F2},{_F2},{_F1},{_B2},{_I1})",
+    "self_candidates": f"i8[:,::1]({_F3},{_F3},{_F2},{_F2},{_I1},{_I1},{_I1})",
+    "self_candidates_grouped": f"i8[:,::1]({_F3},{_F3},{_F2},{_F2},{_I1},{_I1},{_I1},{_I1},i8,{_I1},{_I1})",
+    "within_limits": f"b1[::1]({_F2},{_F2},{_F2},{_F1},{_F1},{_F1})",
+    "distance_lower_bounds": f"f8[:,::1]({_F3},{_F3},{_F2},{_F2},{_F2},{_F2},{_F1},i8)",
+}

@@ -34,7 +34,7 @@ import fcl
 import numpy as np
 from trunkplan.kinematics import Robot, Section, limit_arrays, within_limits_many
 
-from . import _kernels
+from . import kernels as _kernels
 from .scene import Obstacle
 from .signed_distance import capsule_signed_distance
 from .tube import Capsules, Tube, rotations_from_axes

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from trunkplan.kinematics import Robot
 
-from . import _kernels
+from . import kernels as _kernels
 
 #: Chord error allowed at the worst in-limit bend, relative to the section's tube radius.
 CHORD_TOL_REL = 0.1
