@@ -15,13 +15,16 @@ from __future__ import annotations
 import logging
 import re
 from http import HTTPStatus
+from typing import TYPE_CHECKING
 
-from fastapi import FastAPI, Request
-from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
-from starlette.exceptions import HTTPException as StarletteHTTPException
 from trunkplan import kinematics
 from trunkplan.formats import InputError
+
+if TYPE_CHECKING:  # FastAPI is imported where a response is made: planning workers import Problem only
+    from fastapi import FastAPI, Request
+    from fastapi.exceptions import RequestValidationError
+    from fastapi.responses import JSONResponse
+    from starlette.exceptions import HTTPException as StarletteHTTPException
 
 PROBLEM = "application/problem+json"
 log = logging.getLogger("trunkplan.service")
@@ -40,6 +43,8 @@ class Problem(Exception):
 
 
 def problem_response(p: Problem) -> JSONResponse:
+    from fastapi.responses import JSONResponse
+
     body = {
         "type": f"https://trunkplan.dev/problems/{p.code.lower().replace('_', '-')}",
         "title": p.title,
@@ -135,6 +140,9 @@ def _unexpected(request: Request, exc: Exception) -> JSONResponse:
 
 
 def install(app: FastAPI) -> None:
+    from fastapi.exceptions import RequestValidationError
+    from starlette.exceptions import HTTPException as StarletteHTTPException
+
     app.add_exception_handler(Problem, lambda r, e: problem_response(e))
     app.add_exception_handler(RequestValidationError, _validation)
     app.add_exception_handler(StarletteHTTPException, _http)
