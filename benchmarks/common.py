@@ -34,8 +34,12 @@ class Report:
     def row(self, **values) -> None:
         self.rows.append(values)
 
-    def target(self, what: str, goal: str, value: float, met: bool) -> None:
-        self.targets.append({"target": what, "goal": goal, "measured": value, "met": bool(met)})
+    def target(self, what: str, goal: str, value: float, met: bool, baseline=None) -> None:
+        """A goal and whether it is met; ``baseline``: the same-run figure it is compared with (shown when given)."""
+        row = {"target": what, "goal": goal, "measured": value, "met": bool(met)}
+        if baseline is not None:
+            row["baseline"] = baseline
+        self.targets.append(row)
 
     def as_dict(self) -> dict:
         return {
@@ -68,10 +72,12 @@ class Report:
             table.add_row(*(_fmt(r.get(c)) for c in cols))
         console.print(table)
         t = Table(title="targets")
-        for c in ("target", "goal", "measured", "met"):
+        with_base = any("baseline" in r for r in self.targets)
+        for c in ("target", "goal", "measured", *(("baseline",) if with_base else ()), "met"):
             t.add_column(c)
         for r in self.targets:
-            t.add_row(r["target"], r["goal"], _fmt(r["measured"]), "yes" if r["met"] else "NO")
+            base = (_fmt(r.get("baseline")),) if with_base else ()
+            t.add_row(r["target"], r["goal"], _fmt(r["measured"]), *base, "yes" if r["met"] else "NO")
         console.print(t)
         console.print(f"results written to {args.out}")
 

@@ -9,7 +9,13 @@ Side by side in one run, so a busy machine shows as a slow baseline and not as a
 * serve: a ``trunkplan serve`` subprocess (1 worker); time until ``GET /v1/health/ready`` says
   200, then the first ``POST /v1/plans`` of a shipped scene against the median of later ones;
 * memory: resident set (``VmRSS`` from ``/proc``) of the service process and of its planning
-  worker after the first plan, and what importing each heavy package adds to a fresh interpreter.
+  worker after the first plan (against a bare interpreter's), and what importing each heavy
+  package adds to a fresh interpreter.
+
+Every target row prints goal, measured value, its same-run baseline and met / NO; the load
+average at the start and the end of the run is a row too (absolute figures mean little on a busy
+machine), and the collision kernels' mode (``aot``: compiled ahead of time, no numba import;
+``jit``: numba) is reported, since it decides whether numba is on the plan path.
 """
 
 from __future__ import annotations
@@ -30,10 +36,10 @@ from trunkplan.benchmarks.service import _free_port
 SCENE = "quad-curl"
 QUERY = "turn-the-chain"  # its first query (self-motion)
 #: Packages a plan on the command line must not import (only the service, viewer and store need them).
-NOT_ON_PLAN_PATH = ("fastapi", "uvicorn", "viser", "matplotlib", "sqlalchemy", "ray", "trimesh")
+NOT_ON_PLAN_PATH = ("fastapi", "uvicorn", "viser", "matplotlib", "sqlalchemy", "ray", "trimesh", "numba", "llvmlite")
 #: Packages whose import cost (resident memory, time) the memory table lists, in import order.
-PACKAGES = ("numpy", "pydantic", "yaml", "fcl", "ompl", "numba", "scipy.interpolate", "toppra", "trimesh",
-            "fastapi", "uvicorn")
+PACKAGES = ("numpy", "pydantic", "yaml", "fcl", "ompl", "trunkplan.planner.kernels", "scipy.interpolate", "toppra",
+            "trimesh", "fastapi", "sqlalchemy", "alembic", "uvicorn", "numba")
 
 
 def _timed(cmd: list[str], env: dict) -> tuple[float, float, int]:
@@ -60,7 +66,8 @@ def one_shot(report: Report, rounds: int, env: dict) -> None:
     pw, pc = statistics.median(w for w, _, _ in plan), statistics.median(c for _, c, _ in plan)
     report.row(case="python -c pass (baseline)", runs=rounds, wall_s=bw, cpu_s=bc, ratio=1.0)
     report.row(case=f"trunkplan plan {SCENE} --json", runs=rounds, wall_s=pw, cpu_s=pc, ratio=pw / bw)
-    report.target("one-shot trunkplan plan wall", "<= 0.4 s", pw, pw <= 0.4)
+    report.row(case="plan minus baseline", wall_s=pw - bw, cpu_s=pc - bc)
+    report.target(f"one-shot plan {SCENE} --json, wall [s]", "<= 0.4", pw, pw <= 0.4, baseline=bw)
     report.meta["one_shot"] = {"baseline_wall_s": bw, "baseline_cpu_s": bc, "plan_wall_s": pw, "plan_cpu_s": pc,
                                "plan_minus_baseline_s": pw - bw}
 
@@ -89,7 +96,7 @@ def import_breakdown(report: Report, env: dict, top: int = 12) -> None:
     heavy = sorted({n.split(".")[0] for n in names} & set(NOT_ON_PLAN_PATH))
     report.meta["importtime"] = {"total_s": total, "by_package_s": dict(rows), "heavy_imported": heavy}
     report.target("heavy packages on the plan path", "none of " + ", ".join(NOT_ON_PLAN_PATH),
-                  len(heavy), not heavy)
+                  ", ".join(heavy) or "none", not heavy)
 
 
 def _rss_mib(pid: int) -> float:
@@ -160,14 +167,15 @@ def serve(report: Report, later: int, env: dict) -> None:
         report.row(case="serve: ready (/v1/health/ready 200)", wall_s=ready_s, not_ready_answers=not_ready)
         report.row(case=f"serve: later plans of {SCENE} (baseline)", runs=later, wall_s=warm, ratio=1.0)
         report.row(case=f"serve: first plan of {SCENE}", runs=1, wall_s=first, ratio=first / warm)
-        report.target("first plan after serve is ready", "<= 0.150 s", first, first <= 0.150)
+        report.target("first plan after serve is ready [s]", "<= 0.150", first, first <= 0.150, baseline=warm)
         server = _rss_mib(proc.pid)
         workers = [_rss_mib(p) for p in _children(proc.pid)]
         worker = max(workers) if workers else float("nan")
         report.row(case="memory: service process", rss_mib=server)
         report.row(case="memory: planning worker after its first plans", rss_mib=worker)
-        report.target("service process resident", "<= 100 MiB", server, server <= 100)
-        report.target("planning worker resident", "<= 150 MiB", worker, worker <= 150)
+        bare = _bare_rss(env)
+        report.target("service process resident [MiB]", "<= 100", server, server <= 100, baseline=bare)
+        report.target("planning worker resident [MiB]", "<= 150", worker, worker <= 150, baseline=bare)
         report.meta["serve"] = {"ready_s": ready_s, "first_plan_s": first, "later_plan_median_s": warm,
                                 "service_rss_mib": server, "worker_rss_mib": workers}
     finally:
@@ -176,6 +184,24 @@ def serve(report: Report, later: int, env: dict) -> None:
             proc.wait(30)
         except subprocess.TimeoutExpired:
             proc.kill()
+
+
+def _bare_rss(env: dict) -> float:
+    """Resident MiB of a bare interpreter (the memory targets' baseline)."""
+    out = subprocess.run([sys.executable, "-c", _MEASURE], env=env, capture_output=True, text=True, timeout=60,
+                         check=True).stdout
+    return json.loads(out)[0][1]
+
+
+def kernel_mode(env: dict) -> str:
+    """``aot`` or ``jit``: how the collision kernels are served (planner/kernels.py)."""
+    out = subprocess.run([sys.executable, "-c", "from trunkplan.planner import kernels; print(kernels.MODE)"],
+                         env=env, capture_output=True, text=True, timeout=600)
+    return out.stdout.strip() or "unknown"
+
+
+def _load() -> str:
+    return " / ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
 _MEASURE = r"""
@@ -187,7 +213,12 @@ def rss():
 out = [("python", rss(), 0.0)]
 for name in sys.argv[1:]:
     t = time.perf_counter()
-    importlib.import_module(name)
+    if name == "toppra":  # as a plan imports it: without its plot helpers' matplotlib
+        from trunkplan.planner.timing import _deferred_matplotlib
+        with _deferred_matplotlib():
+            importlib.import_module(name)
+    else:
+        importlib.import_module(name)
     out.append((name, rss(), time.perf_counter() - t))
 print(json.dumps(out))
 """
@@ -213,11 +244,19 @@ def main(argv: list[str] | None = None) -> int:
     rounds = args.rounds or (3 if args.quick else 7)
     env = dict(os.environ)
     report = Report("startup")
+    start_load = _load()
+    mode = kernel_mode(env)  # builds the ahead-of-time kernels first if they are missing
+    report.row(case="collision kernels", mode=mode)
+    report.meta["kernels"] = mode
     one_shot(report, rounds, env)
     import_breakdown(report, env)
     if not args.no_serve:
         serve(report, 3 if args.quick else 7, env)
         module_costs(report, env)
+    end_load = _load()
+    report.row(case="load average 1/5/15 min, at start", load=start_load)
+    report.row(case="load average 1/5/15 min, at end", load=end_load)
+    report.meta["loadavg"] = {"start": start_load, "end": end_load, "cores": os.cpu_count()}
     report.emit(args)
     return 0
 

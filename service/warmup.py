@@ -6,10 +6,14 @@ tens of milliseconds. So every worker, in its initializer (:func:`warm_worker`),
 what a plan needs, loads the scenes of the service's scenes folder into its scene cache,
 builds their checkers and runs one short plan, before it tells the pool it is ready
 (:class:`trunkplan.service.jobs.PlanPool`): only when its first workers all are is the pool ready.
+The collision kernels are compiled ahead of time (:mod:`trunkplan.planner.kernels`), so a worker
+does not import numba; what the warm-up made is then frozen out of the garbage collector
+(``gc.freeze``): a full collection in a later request does not walk the scenes' objects again.
 """
 
 from __future__ import annotations
 
+import gc
 import logging
 from pathlib import Path
 
@@ -43,6 +47,8 @@ def warm_worker(scenes_dir: str | None, robots_dir: str | None) -> None:
                 planned = True
         except Exception as exc:  # noqa: BLE001 — a bad scene file must not stop the worker
             log.debug("warm-up of %s skipped: %s", path.name, exc)
+    gc.collect()
+    gc.freeze()  # the warm scenes, checkers and modules live as long as the worker
 
 
 def warm_catalog(catalog) -> None:

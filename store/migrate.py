@@ -3,22 +3,32 @@
 The migration scripts ship inside the package (``trunkplan/store/migrations``); no
 ``alembic.ini`` is read. SQLite files are upgraded when a store opens them; PostgreSQL
 only by :func:`upgrade` (``trunkplan db upgrade``).
+
+Alembic is imported only when a schema is read through it or changed: a store whose database is
+already at :data:`HEAD` opens without it (:func:`at_head`), which keeps it out of the service
+process (10 MiB resident).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import sqlalchemy as sa
-from alembic import command
-from alembic.config import Config
-from alembic.runtime.migration import MigrationContext
-from alembic.script import ScriptDirectory
+
+if TYPE_CHECKING:
+    from alembic.config import Config
+    from alembic.script import ScriptDirectory
+
+#: The newest revision of ``migrations/versions`` (a test checks it is Alembic's head).
+HEAD = "0002"
 
 MIGRATIONS = Path(__file__).resolve().parent / "migrations"
 
 
 def config(connection: sa.Connection | None = None) -> Config:
+    from alembic.config import Config
+
     cfg = Config()
     cfg.set_main_option("script_location", str(MIGRATIONS))
     cfg.attributes["connection"] = connection
@@ -26,6 +36,8 @@ def config(connection: sa.Connection | None = None) -> Config:
 
 
 def script() -> ScriptDirectory:
+    from alembic.script import ScriptDirectory
+
     return ScriptDirectory.from_config(config())
 
 
@@ -41,7 +53,17 @@ def revisions() -> list[str]:
 
 def current(connection: sa.Connection) -> str | None:
     """The database's revision (None: no trunkplan schema yet)."""
+    from alembic.runtime.migration import MigrationContext
+
     return MigrationContext.configure(connection).get_current_revision()
+
+
+def at_head(connection: sa.Connection) -> bool:
+    """Whether the database is at :data:`HEAD`, read from Alembic's version table without Alembic."""
+    if not sa.inspect(connection).has_table("alembic_version"):
+        return False
+    rows = connection.execute(sa.text("SELECT version_num FROM alembic_version")).scalars().all()
+    return rows == [HEAD]
 
 
 def upgrade(engine: sa.Engine, revision: str = "head") -> tuple[str | None, str | None]:
@@ -50,6 +72,8 @@ def upgrade(engine: sa.Engine, revision: str = "head") -> tuple[str | None, str 
     Concurrent upgrades of one database serialize (SQLite: ``BEGIN IMMEDIATE``; PostgreSQL:
     an advisory transaction lock), so the second finds nothing left to do.
     """
+    from alembic import command
+
     with engine.connect() as conn:
         if conn.dialect.name == "sqlite":
             conn = conn.execution_options(trunkplan_immediate=True)

@@ -154,6 +154,9 @@ class SqlStore(Store):
 
     # -- schema
     def _check_schema(self, do_migrate: bool, upgrade_command: str) -> None:
+        with self.engine.connect() as conn:
+            if migrate.at_head(conn):  # the usual case, without importing Alembic
+                return
         head = migrate.head()
         with self.engine.connect() as conn:
             current = migrate.current(conn)

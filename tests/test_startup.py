@@ -1,11 +1,14 @@
 """Cold start: what a one-shot ``trunkplan plan`` imports, and warm planning workers behind /v1/health/ready."""
 
 import json
+import os
+import shutil
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import pytest
 from fastapi.testclient import TestClient
 from trunkplan import locations
 from trunkplan.planner import checkers
@@ -15,9 +18,12 @@ from trunkplan.service.settings import Settings
 from trunkplan.service.warmup import warm_worker
 
 ROOT = Path(__file__).resolve().parents[1]
-#: Only the service, the viewer, the store, the cluster backend and mesh scenes need these.
+#: Only the service, the viewer, the store, the cluster backend and mesh scenes need these; numba only
+#: where the collision kernels cannot be compiled ahead of time (planner/kernels.py).
 NOT_ON_PLAN_PATH = {"fastapi", "starlette", "uvicorn", "viser", "matplotlib", "sqlalchemy", "alembic", "ray",
-                    "trimesh"}
+                    "trimesh", "numba", "llvmlite"}
+#: The ahead-of-time kernels need a C compiler to be built; where there is none, numba serves them.
+HAVE_CC = shutil.which(os.environ.get("CC", "cc")) is not None or shutil.which("gcc") is not None
 
 RUN_PLAN = """
 import contextlib, io, json, sys
@@ -25,7 +31,9 @@ from trunkplan.cli import main
 out = io.StringIO()
 with contextlib.redirect_stdout(out):
     code = main(["plan", "quad-curl", "--json", "--seed", "1", "--time-limit", "30"])
-print(json.dumps({"code": code, "status": json.loads(out.getvalue())["status"], "modules": sorted(sys.modules)}))
+from trunkplan.planner import kernels
+print(json.dumps({"code": code, "status": json.loads(out.getvalue())["status"], "modules": sorted(sys.modules),
+                  "kernels": kernels.MODE}))
 """
 
 
@@ -34,8 +42,88 @@ def test_one_shot_plan_imports_only_what_it_needs():
     doc = json.loads(out.stdout.strip().splitlines()[-1])
     assert doc["code"] == 0 and doc["status"] == "SUCCESS", doc["status"]  # a real plan ran, time parameterized
     modules = set(doc["modules"])
-    assert {"ompl", "fcl", "numba", "toppra", "trunkplan.planner.timing"} <= modules
+    assert {"ompl", "fcl", "toppra", "trunkplan.planner.timing", "trunkplan.planner.kernels"} <= modules
+    if not HAVE_CC:
+        pytest.skip("no C compiler: the kernels come from numba")
+    assert doc["kernels"] == "aot"
     assert not {m for m in modules if m in NOT_ON_PLAN_PATH or m.split(".")[0] in NOT_ON_PLAN_PATH}
+
+
+CHECK_POSTURES = """
+import json, sys
+import numpy as np
+from trunkplan import locations
+from trunkplan.planner import kernels
+from trunkplan.planner.collision import TrunkChecker
+from trunkplan.planner.scene import load_scene
+scene = load_scene(locations.shipped_scenes_dir() / sys.argv[1])
+ch = TrunkChecker(scene.robot, scene.obstacles)
+rng = np.random.default_rng(7)
+lim = np.array([[s.s_min, s.s_max, s.kappa_max] for s in scene.robot.sections])
+B = 300
+S = rng.uniform(lim[:, 0], lim[:, 1], (B, len(lim)))
+K = rng.uniform(0.0, lim[:, 2], (B, len(lim)))
+P = rng.uniform(-np.pi, np.pi, (B, len(lim)))
+valid = ch.is_valid_many(S, K, P)
+caps = ch.capsules(S, K, P)
+clear = [ch.check(np.stack([S[b], K[b], P[b]], axis=-1)).min_clearance for b in range(0, B, 10)]
+print(json.dumps({"mode": kernels.MODE, "valid": valid.tolist(), "start": caps.start.tolist(),
+                  "radius": caps.radius.tolist(), "quat": caps.quat.tolist(), "clearance": clear}))
+"""
+
+
+@pytest.mark.parametrize("scene", ["fig7-paper-units.yaml", "cluttered-shelf.yaml"])
+def test_ahead_of_time_kernels_answer_as_numba_does(scene):
+    """The compiled module and numba's JIT of the same loops: bit-identical capsules, the same
+    verdicts and clearances on random postures (fig7: 85 capsules, the grouped self-contact filter;
+    the shelf: primitives and a mesh)."""
+    if not HAVE_CC:
+        pytest.skip("no C compiler: the kernels come from numba")
+    run = {}
+    for mode in ("aot", "jit"):
+        out = subprocess.run([sys.executable, "-c", CHECK_POSTURES, scene], capture_output=True, text=True,
+                             timeout=300, check=True, env={**os.environ, "TRUNKPLAN_KERNELS": mode})
+        run[mode] = json.loads(out.stdout.strip().splitlines()[-1])
+    assert run["aot"]["mode"] == "aot" and run["jit"]["mode"] == "jit"
+    assert 0 < sum(run["aot"]["valid"]) < len(run["aot"]["valid"])  # both verdicts occur
+    for key in ("valid", "start", "radius", "quat", "clearance"):
+        assert run["aot"][key] == run["jit"][key], key
+
+
+def test_kernel_signatures_cover_every_kernel():
+    """Every numba kernel has its ahead-of-time signature, so none silently brings numba back."""
+    from numba.core.registry import CPUDispatcher
+    from trunkplan.planner import _kernels, kernels
+
+    compiled = {n for n, f in vars(_kernels).items() if isinstance(f, CPUDispatcher) and not n.startswith("_")}
+    assert compiled == set(_kernels.SIGNATURES)
+    if HAVE_CC:
+        assert kernels.MODE == "aot"
+        assert all(type(getattr(kernels, n)).__name__ == "builtin_function_or_method" for n in compiled)
+
+
+def test_a_worker_and_a_store_at_head_import_no_web_or_migration_stack(tmp_path):
+    """A planning worker imports the planner, not FastAPI; a store whose schema is current opens
+    without Alembic (the service process pays for neither)."""
+    code = ("import sys\n"
+            "import trunkplan.service.jobs, trunkplan.service.warmup\n"
+            "worker = sorted({m.split('.')[0] for m in sys.modules} & {'fastapi', 'starlette', 'uvicorn'})\n"
+            "from trunkplan.store import open_store\n"
+            f"open_store('sqlite:///{tmp_path}/a.sqlite3').close()\n"  # creates and migrates: Alembic
+            "import subprocess, json\n"
+            "again = subprocess.run([sys.executable, '-c', 'import sys; from trunkplan.store import open_store; "
+            f"open_store(\"sqlite:///{tmp_path}/a.sqlite3\").close(); print(\"alembic\" in sys.modules)'], "
+            "capture_output=True, text=True, check=True).stdout.strip()\n"
+            "print(json.dumps({'worker': worker, 'alembic_at_head': again}))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
+    doc = json.loads(out.stdout.strip().splitlines()[-1])
+    assert doc == {"worker": [], "alembic_at_head": "False"}
+
+
+def test_store_head_constant_is_alembics_head():
+    from trunkplan.store import migrate
+
+    assert migrate.HEAD == migrate.head() == migrate.revisions()[-1]
 
 
 def test_toppra_still_plots_when_asked():
