@@ -128,31 +128,82 @@ def _request(url: str, body: dict | None = None, timeout: float = 120) -> tuple[
         return e.code, json.loads(e.read() or b"{}")
 
 
-def serve(report: Report, later: int, env: dict) -> None:
+def _start(env: dict, data_dir: str, scenes_dir: str | None = None) -> tuple[subprocess.Popen, str]:
     port = _free_port()
-    url = f"http://127.0.0.1:{port}"
-    t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "serve", "--port", str(port), "--workers", "1"],
-                            env={**env, "TRUNKPLAN_WARM_UP": "1"}, stdout=subprocess.DEVNULL,
+    cmd = [sys.executable, "-m", "trunkplan.cli", "serve", "--port", str(port), "--workers", "1",
+           "--data-dir", data_dir, *(("--scenes-dir", scenes_dir) if scenes_dir else ())]
+    proc = subprocess.Popen(cmd, env={**env, "TRUNKPLAN_WARM_UP": "1"}, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
-    try:
-        not_ready = 0
-        up = None
-        while True:
-            if proc.poll() is not None:
-                raise RuntimeError("trunkplan serve exited during start-up")
-            if time.perf_counter() - t0 > 300:
-                raise RuntimeError("trunkplan serve was not ready within 300 s")
-            try:
-                code, _ = _request(url + "/v1/health/ready", timeout=2)
-            except OSError:
-                time.sleep(0.05)
-                continue
-            up = up or time.perf_counter() - t0
-            if code == 200:
-                break
-            not_ready += 1
+    return proc, f"http://127.0.0.1:{port}"
+
+
+def _wait_ready(proc: subprocess.Popen, url: str, t0: float) -> tuple[float | None, int]:
+    """Poll ``/v1/health/ready`` until 200: (seconds until it first answered, 503 answers seen)."""
+    not_ready, up = 0, None
+    while True:
+        if proc.poll() is not None:
+            raise RuntimeError("trunkplan serve exited during start-up")
+        if time.perf_counter() - t0 > 300:
+            raise RuntimeError("trunkplan serve was not ready within 300 s")
+        try:
+            code, _ = _request(url + "/v1/health/ready", timeout=2)
+        except OSError:
             time.sleep(0.05)
+            continue
+        up = up or time.perf_counter() - t0
+        if code == 200:
+            return up, not_ready
+        not_ready += 1
+        time.sleep(0.05)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    proc.terminate()
+    try:
+        proc.wait(30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+
+
+def serve_without_geometry(report: Report, env: dict) -> None:
+    """The service process when no scene of its folder has a mesh or a point cloud (its catalog
+    then never imports trimesh): what the app itself costs, the first plan against later ones."""
+    import shutil
+    import tempfile
+
+    from trunkplan import locations
+
+    shipped = locations.shipped_scenes_dir()
+    with tempfile.TemporaryDirectory(prefix="trunkplan-bench-") as tmp:
+        scenes = Path(tmp) / "scenes"
+        scenes.mkdir()
+        shutil.copy(shipped / f"{SCENE}.yaml", scenes)
+        shutil.copytree(locations.robots_dir(shipped), scenes / "robots")
+        proc, url = _start(env, str(Path(tmp) / "data"), str(scenes))
+        try:
+            _wait_ready(proc, url, time.perf_counter())
+            body = {"scene": SCENE, "query": QUERY, "seed": 1}
+            for _ in range(4):
+                code, doc = _request(url + "/v1/plans", body)
+                if code != 200:
+                    raise RuntimeError(f"POST /v1/plans answered {code}: {doc}")
+            server = _rss_mib(proc.pid)
+            workers = [_rss_mib(p) for p in _children(proc.pid)]
+        finally:
+            _stop(proc)
+    report.row(case=f"memory: service process, folder of {SCENE} only (no meshes)", rss_mib=server)
+    report.row(case=f"memory: planning worker, folder of {SCENE} only", rss_mib=max(workers) if workers else None)
+    report.meta["serve_without_geometry"] = {"service_rss_mib": server, "worker_rss_mib": workers}
+
+
+def serve(report: Report, later: int, env: dict) -> None:
+    import tempfile
+
+    tmp = tempfile.TemporaryDirectory(prefix="trunkplan-bench-")
+    t0 = time.perf_counter()
+    proc, url = _start(env, tmp.name)
+    try:
+        up, not_ready = _wait_ready(proc, url, t0)
         ready_s = time.perf_counter() - t0
         body = {"scene": SCENE, "query": QUERY, "seed": 1}
         times = []
@@ -179,11 +230,8 @@ def serve(report: Report, later: int, env: dict) -> None:
         report.meta["serve"] = {"ready_s": ready_s, "first_plan_s": first, "later_plan_median_s": warm,
                                 "service_rss_mib": server, "worker_rss_mib": workers}
     finally:
-        proc.terminate()
-        try:
-            proc.wait(30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        _stop(proc)
+        tmp.cleanup()
 
 
 def _bare_rss(env: dict) -> float:
@@ -252,6 +300,7 @@ def main(argv: list[str] | None = None) -> int:
     import_breakdown(report, env)
     if not args.no_serve:
         serve(report, 3 if args.quick else 7, env)
+        serve_without_geometry(report, env)
         module_costs(report, env)
     end_load = _load()
     report.row(case="load average 1/5/15 min, at start", load=start_load)

@@ -13,6 +13,7 @@ does not import numba; what the warm-up made is then frozen out of the garbage c
 
 from __future__ import annotations
 
+import atexit
 import gc
 import logging
 from pathlib import Path
@@ -47,8 +48,13 @@ def warm_worker(scenes_dir: str | None, robots_dir: str | None) -> None:
                 planned = True
         except Exception as exc:  # noqa: BLE001 — a bad scene file must not stop the worker
             log.debug("warm-up of %s skipped: %s", path.name, exc)
+    # A full collection walks every tracked object: after the warm-up that took ~0.1 s, and the first
+    # such collection fell into an early request. Frozen objects are skipped (they live as long as
+    # the worker); unfrozen again at exit, so the interpreter's shutdown frees them as before
+    # (nanobind reports OMPL objects it never saw freed).
     gc.collect()
-    gc.freeze()  # the warm scenes, checkers and modules live as long as the worker
+    gc.freeze()
+    atexit.register(gc.unfreeze)
 
 
 def warm_catalog(catalog) -> None:
