@@ -55,7 +55,9 @@ def _timed(cmd: list[str], env: dict) -> tuple[float, float, int]:
 def one_shot(report: Report, rounds: int, env: dict) -> None:
     plan_cmd = [sys.executable, "-m", "trunkplan.cli", "plan", SCENE, "--json"]
     base_cmd = [sys.executable, "-c", "pass"]
-    _timed(plan_cmd, env)  # the numba cache and the OS file cache: the second run of an install is the figure
+    # the OS file cache and trunkplan's bytecode (written even where PYTHONDONTWRITEBYTECODE is set, as an
+    # install compiles it): the second run of an install is the figure
+    _timed(plan_cmd, {k: v for k, v in env.items() if k != "PYTHONDONTWRITEBYTECODE"})
     base, plan = [], []
     for _ in range(rounds):
         base.append(_timed(base_cmd, env))

@@ -45,11 +45,15 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The command line; with ``only``, just that command's module is imported and its options
+    added (the others are listed by name and help), so a command starts without the others' imports."""
     parser = _Parser(prog="trunkplan", description="Obstacle-aware redundancy planning for continuum trunks.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
     for name, (module, help_) in _available().items():
         p = sub.add_parser(name, help=help_, description=help_)
+        if only is not None and name != only:
+            continue
         mod = importlib.import_module(module)
         mod.add_arguments(p)
         p.set_defaults(_module=mod)
@@ -59,7 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     from trunkplan.formats import InputError
 
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    first = next((a for a in argv if not a.startswith("-")), None)  # the command (there are no global options)
+    args = build_parser(first if first in COMMANDS else None).parse_args(argv)
     name = " ".join(str(part) for part in (args.command, getattr(args, "action", None)) if part)
     try:
         return int(args._module.run(args) or 0)

@@ -29,16 +29,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import contextlib
     import dataclasses
 
-    from rich.console import Console
     from trunkplan.formats import InputError
     from trunkplan.planner.plan import AttemptPool, plan
     from trunkplan.planner.problem import quiet_exit
     from trunkplan.planner.registry import planner_spec
     from trunkplan.planner.scene import load_scene
 
-    err = Console(stderr=True)
     scene = load_scene(locations.scene_file(args.scene))
     if not scene.queries:
         raise InputError(args.scene, "queries", "the scene has no queries to plan")
@@ -69,7 +68,12 @@ def run(args: argparse.Namespace) -> int:
     if args.attempts < 1:
         raise InputError("--attempts", None, f"expected at least 1, got {args.attempts}")
 
-    with err.status(f"planning {scene.name}:{query.name} ({query.mode}, {query.planner})"), AttemptPool() as pool:
+    status = contextlib.nullcontext()
+    if sys.stderr.isatty():  # the spinner; rich is not imported when nobody would see it
+        from rich.console import Console
+
+        status = Console(stderr=True).status(f"planning {scene.name}:{query.name} ({query.mode}, {query.planner})")
+    with status, AttemptPool() as pool:
         result = plan(scene, query, seed=args.seed, attempts=args.attempts, objective=args.objective, pool=pool,
                       budget=args.budget, first=args.first)
     code = 0 if result.success else 1
