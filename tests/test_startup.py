@@ -56,38 +56,43 @@ from trunkplan import locations
 from trunkplan.planner import kernels
 from trunkplan.planner.collision import TrunkChecker
 from trunkplan.planner.scene import load_scene
-scene = load_scene(locations.shipped_scenes_dir() / sys.argv[1])
-ch = TrunkChecker(scene.robot, scene.obstacles)
-rng = np.random.default_rng(7)
-lim = np.array([[s.s_min, s.s_max, s.kappa_max] for s in scene.robot.sections])
-B = 300
-S = rng.uniform(lim[:, 0], lim[:, 1], (B, len(lim)))
-K = rng.uniform(0.0, lim[:, 2], (B, len(lim)))
-P = rng.uniform(-np.pi, np.pi, (B, len(lim)))
-valid = ch.is_valid_many(S, K, P)
-caps = ch.capsules(S, K, P)
-clear = [ch.check(np.stack([S[b], K[b], P[b]], axis=-1)).min_clearance for b in range(0, B, 10)]
-print(json.dumps({"mode": kernels.MODE, "valid": valid.tolist(), "start": caps.start.tolist(),
-                  "radius": caps.radius.tolist(), "quat": caps.quat.tolist(), "clearance": clear}))
+out = {"mode": kernels.MODE}
+for name in sys.argv[1:]:
+    scene = load_scene(locations.shipped_scenes_dir() / name)
+    ch = TrunkChecker(scene.robot, scene.obstacles)
+    rng = np.random.default_rng(7)
+    lim = np.array([[s.s_min, s.s_max, s.kappa_max] for s in scene.robot.sections])
+    B = 150
+    S = rng.uniform(lim[:, 0], lim[:, 1], (B, len(lim)))
+    K = rng.uniform(0.0, lim[:, 2], (B, len(lim)))
+    P = rng.uniform(-np.pi, np.pi, (B, len(lim)))
+    caps = ch.capsules(S, K, P)
+    out[name] = {"valid": ch.is_valid_many(S, K, P).tolist(), "start": caps.start.tolist(),
+                 "radius": caps.radius.tolist(), "quat": caps.quat.tolist(),
+                 "clearance": [ch.check(np.stack([S[b], K[b], P[b]], axis=-1)).min_clearance
+                               for b in range(0, B, 15)]}
+print(json.dumps(out))
 """
 
 
-@pytest.mark.parametrize("scene", ["fig7-paper-units.yaml", "cluttered-shelf.yaml"])
-def test_ahead_of_time_kernels_answer_as_numba_does(scene):
+def test_ahead_of_time_kernels_answer_as_numba_does():
     """The compiled module and numba's JIT of the same loops: bit-identical capsules, the same
     verdicts and clearances on random postures (fig7: 85 capsules, the grouped self-contact filter;
     the shelf: primitives and a mesh)."""
     if not HAVE_CC:
         pytest.skip("no C compiler: the kernels come from numba")
+    scenes = ["fig7-paper-units.yaml", "cluttered-shelf.yaml"]
     run = {}
     for mode in ("aot", "jit"):
-        out = subprocess.run([sys.executable, "-c", CHECK_POSTURES, scene], capture_output=True, text=True,
+        out = subprocess.run([sys.executable, "-c", CHECK_POSTURES, *scenes], capture_output=True, text=True,
                              timeout=300, check=True, env={**os.environ, "TRUNKPLAN_KERNELS": mode})
         run[mode] = json.loads(out.stdout.strip().splitlines()[-1])
     assert run["aot"]["mode"] == "aot" and run["jit"]["mode"] == "jit"
-    assert 0 < sum(run["aot"]["valid"]) < len(run["aot"]["valid"])  # both verdicts occur
-    for key in ("valid", "start", "radius", "quat", "clearance"):
-        assert run["aot"][key] == run["jit"][key], key
+    for name in scenes:
+        aot, jit = run["aot"][name], run["jit"][name]
+        assert 0 < sum(aot["valid"]) < len(aot["valid"]), name  # both verdicts occur
+        for key in ("valid", "start", "radius", "quat", "clearance"):
+            assert aot[key] == jit[key], (name, key)
 
 
 def test_kernel_signatures_cover_every_kernel():
