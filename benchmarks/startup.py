@@ -263,9 +263,9 @@ def rss():
 out = [("python", rss(), 0.0)]
 for name in sys.argv[1:]:
     t = time.perf_counter()
-    if name == "toppra":  # as a plan imports it: without its plot helpers' matplotlib
-        from trunkplan.planner.timing import _deferred_matplotlib
-        with _deferred_matplotlib():
+    if name in ("scipy.interpolate", "toppra"):  # as a plan imports them (planner/timing.py)
+        from trunkplan.planner.timing import _deferred_matplotlib, _deferred_numpy_dev_modules
+        with _deferred_matplotlib(), _deferred_numpy_dev_modules():
             importlib.import_module(name)
     else:
         importlib.import_module(name)

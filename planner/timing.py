@@ -82,8 +82,31 @@ def _deferred_matplotlib():
                 del sys.modules[name]
 
 
+#: numpy submodules numpy imports on first attribute access, for developers (f2py brings
+#: charset_normalizer, testing brings unittest): scipy's vendored array-api-compat reads every
+#: attribute of numpy when scipy.interpolate is imported (toppra's import), which imported them.
+NUMPY_DEV_MODULES = ("f2py", "testing")
+
+
+@contextlib.contextmanager
+def _deferred_numpy_dev_modules():
+    """While toppra (and so scipy) is imported, numpy's developer submodules are stand-ins that
+    import the real module on first use; numpy's own attributes are restored at once."""
+    placed = {}
+    for name in NUMPY_DEV_MODULES:
+        if f"numpy.{name}" not in sys.modules and name not in np.__dict__:
+            placed[name] = _Deferred(f"numpy.{name}")
+            setattr(np, name, placed[name])
+    try:
+        yield
+    finally:
+        for name, stand_in in placed.items():
+            if np.__dict__.get(name) is stand_in:
+                delattr(np, name)  # numpy's lazy __getattr__ serves it again
+
+
 def _toppra_times(L: np.ndarray, speed: float, accel: float) -> np.ndarray | None:
-    with _deferred_matplotlib():
+    with _deferred_matplotlib(), _deferred_numpy_dev_modules():
         import toppra as ta
         import toppra.algorithm as algo
         import toppra.constraint as constraint

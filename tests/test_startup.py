@@ -47,6 +47,21 @@ def test_one_shot_plan_imports_only_what_it_needs():
         pytest.skip("no C compiler: the kernels come from numba")
     assert doc["kernels"] == "aot"
     assert not {m for m in modules if m in NOT_ON_PLAN_PATH or m.split(".")[0] in NOT_ON_PLAN_PATH}
+    # numpy's developer submodules, which scipy's import used to pull in (with charset_normalizer, unittest)
+    assert not {"numpy.f2py", "numpy.testing", "charset_normalizer", "unittest"} & modules
+
+
+def test_numpy_dev_modules_work_after_the_deferred_toppra_import():
+    code = ("import sys, numpy as np\n"
+            "from trunkplan.planner.timing import _toppra_times\n"
+            "_toppra_times(np.linspace([0.0, 0.0], [0.1, 0.05], 5), 0.05, 0.2)\n"
+            "assert 'numpy.testing' not in sys.modules and 'numpy.f2py' not in sys.modules\n"
+            "assert 'testing' not in np.__dict__ and 'f2py' not in np.__dict__\n"
+            "np.testing.assert_allclose(1.0, 1.0)\n"  # numpy's own lazy import, the real module
+            "assert type(np.testing).__name__ == 'module' and type(np.f2py).__name__ == 'module'\n"
+            "import scipy._lib.array_api_compat.numpy as xp\n"
+            "xp.testing.assert_allclose(2.0, 2.0)\n")  # scipy's copy: the stand-in resolves to the real one
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=300)
 
 
 CHECK_POSTURES = """
