@@ -83,8 +83,13 @@ def _load(path: Path, name: str):
 def build(folder: Path, name: str) -> Path:
     """Compile :mod:`planner._kernels` with ``numba.pycc`` to ``folder/name<suffix>`` (atomically)."""
     import tempfile
+    import warnings
 
-    from numba.pycc import CC
+    from numba.core.errors import NumbaPendingDeprecationWarning
+
+    with warnings.catch_warnings():  # pycc is "pending deprecation"; when it is gone, numba's JIT serves
+        warnings.simplefilter("ignore", NumbaPendingDeprecationWarning)
+        from numba.pycc import CC
 
     from . import _kernels
 
@@ -125,7 +130,8 @@ def _compiled():
                     build(folder, name)
                 except Exception as exc:  # noqa: BLE001 — no compiler, no numba.pycc: numba's JIT instead
                     failed.write_text(f"{type(exc).__name__}: {exc}\n")
-                    log.warning("ahead-of-time kernels not built (%s); using numba", exc)
+                    first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+                    log.warning("ahead-of-time kernels not built (%s; see %s); using numba", first, failed)
                     return None
         return _load(path, name)
     except (OSError, ImportError) as exc:

@@ -110,6 +110,26 @@ def test_ahead_of_time_kernels_answer_as_numba_does():
             assert aot[key] == jit[key], (name, key)
 
 
+def test_without_a_compiler_numba_serves_the_kernels_and_the_build_is_not_retried(tmp_path):
+    code = ("import numpy as np\n"
+            "from trunkplan.planner import kernels\n"
+            "ok = kernels.within_limits(np.full((2, 1), 0.5), np.zeros((2, 1)), np.zeros((2, 1)),\n"
+            "                           np.zeros(1), np.ones(1), np.ones(1))\n"
+            "print(kernels.MODE, ok.tolist())\n")
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path), "CC": str(tmp_path / "no-such-cc")}
+    for attempt in range(2):
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env,
+                             check=True)
+        assert out.stdout.split() == ["jit", "[True,", "True]"], out.stdout + out.stderr
+        if attempt == 0:
+            assert "ahead-of-time kernels not built" in out.stderr and str(tmp_path) in out.stderr
+        else:
+            assert "not built" not in out.stderr  # the .failed marker: no second attempt
+    (failed,) = tmp_path.glob("trunkplan_kernels_*.failed")
+    assert "compiler" in failed.read_text()
+    assert not list(tmp_path.glob("trunkplan_kernels_*.so"))
+
+
 def test_kernel_signatures_cover_every_kernel():
     """Every numba kernel has its ahead-of-time signature, so none silently brings numba back."""
     from numba.core.registry import CPUDispatcher
