@@ -1,5 +1,6 @@
 """Cold start: what a one-shot ``trunkplan plan`` imports, and warm planning workers behind /v1/health/ready."""
 
+import gc
 import json
 import os
 import shutil
@@ -182,7 +183,11 @@ def test_warm_worker_loads_and_checks_the_folder_scenes():
     shipped = locations.shipped_scenes_dir()
     jobs._scenes.clear()
     checkers._DEFAULT.clear()
-    warm_worker(str(shipped), str(locations.robots_dir(shipped)))
+    try:
+        warm_worker(str(shipped), str(locations.robots_dir(shipped)))
+        assert gc.get_freeze_count() > 0  # what the warm-up made is out of the collector's way
+    finally:
+        gc.unfreeze()  # this is the test process, not a worker
     loaded = {Path(key[1]).stem for key in jobs._scenes if key[0] == "file"}
     valid = {"quad-curl", "fig1-hold-tip", "mesh-obstacles", "narrow-window"}
     assert valid <= loaded
