@@ -6,10 +6,15 @@ tens of milliseconds. So every worker, in its initializer (:func:`warm_worker`),
 what a plan needs, loads the scenes of the service's scenes folder into its scene cache,
 builds their checkers and runs one short plan, before it tells the pool it is ready
 (:class:`trunkplan.service.jobs.PlanPool`): only when its first workers all are is the pool ready.
+The collision kernels are compiled ahead of time (:mod:`trunkplan.planner.kernels`), so a worker
+does not import numba; what the warm-up made is then frozen out of the garbage collector
+(``gc.freeze``): a full collection in a later request does not walk the scenes' objects again.
 """
 
 from __future__ import annotations
 
+import atexit
+import gc
 import logging
 from pathlib import Path
 
@@ -43,6 +48,13 @@ def warm_worker(scenes_dir: str | None, robots_dir: str | None) -> None:
                 planned = True
         except Exception as exc:  # noqa: BLE001 — a bad scene file must not stop the worker
             log.debug("warm-up of %s skipped: %s", path.name, exc)
+    # A full collection walks every tracked object: after the warm-up that took ~0.1 s, and the first
+    # such collection fell into an early request. Frozen objects are skipped (they live as long as
+    # the worker); unfrozen again at exit, so the interpreter's shutdown frees them as before
+    # (nanobind reports OMPL objects it never saw freed).
+    gc.collect()
+    gc.freeze()
+    atexit.register(gc.unfreeze)
 
 
 def warm_catalog(catalog) -> None:

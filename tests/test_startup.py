@@ -1,11 +1,15 @@
 """Cold start: what a one-shot ``trunkplan plan`` imports, and warm planning workers behind /v1/health/ready."""
 
+import gc
 import json
+import os
+import shutil
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import pytest
 from fastapi.testclient import TestClient
 from trunkplan import locations
 from trunkplan.planner import checkers
@@ -15,9 +19,12 @@ from trunkplan.service.settings import Settings
 from trunkplan.service.warmup import warm_worker
 
 ROOT = Path(__file__).resolve().parents[1]
-#: Only the service, the viewer, the store, the cluster backend and mesh scenes need these.
+#: Only the service, the viewer, the store, the cluster backend and mesh scenes need these; numba only
+#: where the collision kernels cannot be compiled ahead of time (planner/kernels.py).
 NOT_ON_PLAN_PATH = {"fastapi", "starlette", "uvicorn", "viser", "matplotlib", "sqlalchemy", "alembic", "ray",
-                    "trimesh"}
+                    "trimesh", "numba", "llvmlite"}
+#: The ahead-of-time kernels need a C compiler to be built; where there is none, numba serves them.
+HAVE_CC = shutil.which(os.environ.get("CC", "cc")) is not None or shutil.which("gcc") is not None
 
 RUN_PLAN = """
 import contextlib, io, json, sys
@@ -25,7 +32,9 @@ from trunkplan.cli import main
 out = io.StringIO()
 with contextlib.redirect_stdout(out):
     code = main(["plan", "quad-curl", "--json", "--seed", "1", "--time-limit", "30"])
-print(json.dumps({"code": code, "status": json.loads(out.getvalue())["status"], "modules": sorted(sys.modules)}))
+from trunkplan.planner import kernels
+print(json.dumps({"code": code, "status": json.loads(out.getvalue())["status"], "modules": sorted(sys.modules),
+                  "kernels": kernels.MODE}))
 """
 
 
@@ -34,8 +43,128 @@ def test_one_shot_plan_imports_only_what_it_needs():
     doc = json.loads(out.stdout.strip().splitlines()[-1])
     assert doc["code"] == 0 and doc["status"] == "SUCCESS", doc["status"]  # a real plan ran, time parameterized
     modules = set(doc["modules"])
-    assert {"ompl", "fcl", "numba", "toppra", "trunkplan.planner.timing"} <= modules
+    assert {"ompl", "fcl", "toppra", "trunkplan.planner.timing", "trunkplan.planner.kernels"} <= modules
+    if not HAVE_CC:
+        pytest.skip("no C compiler: the kernels come from numba")
+    assert doc["kernels"] == "aot"
     assert not {m for m in modules if m in NOT_ON_PLAN_PATH or m.split(".")[0] in NOT_ON_PLAN_PATH}
+    # numpy's developer submodules, which scipy's import used to pull in (with charset_normalizer, unittest)
+    assert not {"numpy.f2py", "numpy.testing", "charset_normalizer", "unittest"} & modules
+
+
+def test_numpy_dev_modules_work_after_the_deferred_toppra_import():
+    code = ("import sys, numpy as np\n"
+            "from trunkplan.planner.timing import _toppra_times\n"
+            "_toppra_times(np.linspace([0.0, 0.0], [0.1, 0.05], 5), 0.05, 0.2)\n"
+            "assert 'numpy.testing' not in sys.modules and 'numpy.f2py' not in sys.modules\n"
+            "assert 'testing' not in np.__dict__ and 'f2py' not in np.__dict__\n"
+            "np.testing.assert_allclose(1.0, 1.0)\n"  # numpy's own lazy import, the real module
+            "assert type(np.testing).__name__ == 'module' and type(np.f2py).__name__ == 'module'\n"
+            "import scipy._lib.array_api_compat.numpy as xp\n"
+            "xp.testing.assert_allclose(2.0, 2.0)\n")  # scipy's copy: the stand-in resolves to the real one
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=300)
+
+
+CHECK_POSTURES = """
+import json, sys
+import numpy as np
+from trunkplan import locations
+from trunkplan.planner import kernels
+from trunkplan.planner.collision import TrunkChecker
+from trunkplan.planner.scene import load_scene
+out = {"mode": kernels.MODE}
+for name in sys.argv[1:]:
+    scene = load_scene(locations.shipped_scenes_dir() / name)
+    ch = TrunkChecker(scene.robot, scene.obstacles)
+    rng = np.random.default_rng(7)
+    lim = np.array([[s.s_min, s.s_max, s.kappa_max] for s in scene.robot.sections])
+    B = 150
+    S = rng.uniform(lim[:, 0], lim[:, 1], (B, len(lim)))
+    K = rng.uniform(0.0, lim[:, 2], (B, len(lim)))
+    P = rng.uniform(-np.pi, np.pi, (B, len(lim)))
+    caps = ch.capsules(S, K, P)
+    out[name] = {"valid": ch.is_valid_many(S, K, P).tolist(), "start": caps.start.tolist(),
+                 "radius": caps.radius.tolist(), "quat": caps.quat.tolist(),
+                 "clearance": [ch.check(np.stack([S[b], K[b], P[b]], axis=-1)).min_clearance
+                               for b in range(0, B, 15)]}
+print(json.dumps(out))
+"""
+
+
+def test_ahead_of_time_kernels_answer_as_numba_does():
+    """The compiled module and numba's JIT of the same loops: bit-identical capsules, the same
+    verdicts and clearances on random postures (fig7: 85 capsules, the grouped self-contact filter;
+    the shelf: primitives and a mesh)."""
+    if not HAVE_CC:
+        pytest.skip("no C compiler: the kernels come from numba")
+    scenes = ["fig7-paper-units.yaml", "cluttered-shelf.yaml"]
+    run = {}
+    for mode in ("aot", "jit"):
+        out = subprocess.run([sys.executable, "-c", CHECK_POSTURES, *scenes], capture_output=True, text=True,
+                             timeout=300, check=True, env={**os.environ, "TRUNKPLAN_KERNELS": mode})
+        run[mode] = json.loads(out.stdout.strip().splitlines()[-1])
+    assert run["aot"]["mode"] == "aot" and run["jit"]["mode"] == "jit"
+    for name in scenes:
+        aot, jit = run["aot"][name], run["jit"][name]
+        assert 0 < sum(aot["valid"]) < len(aot["valid"]), name  # both verdicts occur
+        for key in ("valid", "start", "radius", "quat", "clearance"):
+            assert aot[key] == jit[key], (name, key)
+
+
+def test_without_a_compiler_numba_serves_the_kernels_and_the_build_is_not_retried(tmp_path):
+    code = ("import numpy as np\n"
+            "from trunkplan.planner import kernels\n"
+            "ok = kernels.within_limits(np.full((2, 1), 0.5), np.zeros((2, 1)), np.zeros((2, 1)),\n"
+            "                           np.zeros(1), np.ones(1), np.ones(1))\n"
+            "print(kernels.MODE, ok.tolist())\n")
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path), "CC": str(tmp_path / "no-such-cc")}
+    for attempt in range(2):
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env,
+                             check=True)
+        assert out.stdout.split() == ["jit", "[True,", "True]"], out.stdout + out.stderr
+        if attempt == 0:
+            assert "ahead-of-time kernels not built" in out.stderr and str(tmp_path) in out.stderr
+        else:
+            assert "not built" not in out.stderr  # the .failed marker: no second attempt
+    (failed,) = tmp_path.glob("trunkplan_kernels_*.failed")
+    assert "compiler" in failed.read_text()
+    assert not list(tmp_path.glob("trunkplan_kernels_*.so"))
+
+
+def test_kernel_signatures_cover_every_kernel():
+    """Every numba kernel has its ahead-of-time signature, so none silently brings numba back."""
+    from numba.core.registry import CPUDispatcher
+    from trunkplan.planner import _kernels, kernels
+
+    compiled = {n for n, f in vars(_kernels).items() if isinstance(f, CPUDispatcher) and not n.startswith("_")}
+    assert compiled == set(_kernels.SIGNATURES)
+    if HAVE_CC:
+        assert kernels.MODE == "aot"
+        assert all(type(getattr(kernels, n)).__name__ == "builtin_function_or_method" for n in compiled)
+
+
+def test_a_worker_and_a_store_at_head_import_no_web_or_migration_stack(tmp_path):
+    """A planning worker imports the planner, not FastAPI; a store whose schema is current opens
+    without Alembic (the service process pays for neither)."""
+    code = ("import sys\n"
+            "import trunkplan.service.jobs, trunkplan.service.warmup\n"
+            "worker = sorted({m.split('.')[0] for m in sys.modules} & {'fastapi', 'starlette', 'uvicorn'})\n"
+            "from trunkplan.store import open_store\n"
+            f"open_store('sqlite:///{tmp_path}/a.sqlite3').close()\n"  # creates and migrates: Alembic
+            "import subprocess, json\n"
+            "again = subprocess.run([sys.executable, '-c', 'import sys; from trunkplan.store import open_store; "
+            f"open_store(\"sqlite:///{tmp_path}/a.sqlite3\").close(); print(\"alembic\" in sys.modules)'], "
+            "capture_output=True, text=True, check=True).stdout.strip()\n"
+            "print(json.dumps({'worker': worker, 'alembic_at_head': again}))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
+    doc = json.loads(out.stdout.strip().splitlines()[-1])
+    assert doc == {"worker": [], "alembic_at_head": "False"}
+
+
+def test_store_head_constant_is_alembics_head():
+    from trunkplan.store import migrate
+
+    assert migrate.HEAD == migrate.head() == migrate.revisions()[-1]
 
 
 def test_toppra_still_plots_when_asked():
@@ -54,7 +183,11 @@ def test_warm_worker_loads_and_checks_the_folder_scenes():
     shipped = locations.shipped_scenes_dir()
     jobs._scenes.clear()
     checkers._DEFAULT.clear()
-    warm_worker(str(shipped), str(locations.robots_dir(shipped)))
+    try:
+        warm_worker(str(shipped), str(locations.robots_dir(shipped)))
+        assert gc.get_freeze_count() > 0  # what the warm-up made is out of the collector's way
+    finally:
+        gc.unfreeze()  # this is the test process, not a worker
     loaded = {Path(key[1]).stem for key in jobs._scenes if key[0] == "file"}
     valid = {"quad-curl", "fig1-hold-tip", "mesh-obstacles", "narrow-window"}
     assert valid <= loaded
