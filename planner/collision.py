@@ -26,6 +26,7 @@ by whether the trunk's base lies inside the mesh, decided once per scene.
 
 from __future__ import annotations
 
+import heapq
 import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, replace
@@ -37,11 +38,15 @@ from trunkplan.kinematics import Robot, Section, limit_arrays, within_limits_man
 from . import _kernels
 from .scene import Obstacle
 from .signed_distance import capsule_signed_distance
-from .tube import Capsules, Tube, rotations_from_axes
+from .tube import CHORD_TOL_REL, Capsules, Tube, refinement, rotations_from_axes
 
 #: Capsules a group of the self-collision pre-filter, and the pair count from which it is used [-]
 #: (long tubes: 85 capsules have 2674 non-neighbour pairs, most of them between far-apart groups).
 GROUP, GROUPED_FROM = 8, 400
+
+#: Largest chord error of the fine tube that clearance is measured on [m]: the reported clearance is
+#: at most twice this (plus the model's 10 µm pad) below the true tube's, and never above it.
+CLEARANCE_TOL = 4e-4
 
 #: Obstacle AABBs are padded by this much [m] so that round-off never drops a touching pair.
 AABB_PAD = 1e-7
@@ -175,6 +180,9 @@ class TrunkChecker:
     def __init__(self, robot: Robot, obstacles: Sequence[Obstacle] = (), tol_rel: float | None = None) -> None:
         self.robot = robot
         self.tube = Tube(robot) if tol_rel is None else Tube(robot, tol_rel)
+        # the fine tube of clearance queries: each capsule split so that its chord error is ≤ CLEARANCE_TOL
+        tol = CHORD_TOL_REL if tol_rel is None else tol_rel
+        self.fine = Tube(robot, tol, refine=refinement(robot, CLEARANCE_TOL, tol))
         self.obstacles = tuple(obstacles)
         n = robot.n
         self._limits = limit_arrays(robot)  # the kinematics' limits with their slack, for the compiled check
@@ -204,12 +212,15 @@ class TrunkChecker:
         self._trunk_manager = fcl.DynamicAABBTreeCollisionManager()
         self._trunk_manager.registerObjects(self._cap_obj)
         self._trunk_manager.setup()
+        self._fine_geom = [fcl.Capsule(0.01, 0.01) for _ in range(self.fine.size)]
+        self._fine_obj = [fcl.CollisionObject(g) for g in self._fine_geom]
         self._owner = {id(g): ("obstacle", j) for j, g in enumerate(self._ob_geom)}
         self._owner.update({id(g): ("capsule", c) for c, g in enumerate(self._cap_geom)})
 
         self.mount_obstacles = self._find_mount_obstacles()
         # pairs the mount rule exempts: (capsule, obstacle) -> bool, shape (C, N)
         self._exempt = self.tube.mount[:, None] & self.mount_obstacles[None, :]
+        self._fine_exempt = self._exempt[self.fine.parent]  # a fine capsule is exempt where its parent is
         self.buried = self._find_buried()
         self._buried_any = bool(self.buried.any())
         self._checked = np.ascontiguousarray(~self._exempt)
@@ -320,18 +331,19 @@ class TrunkChecker:
         return valid
 
     def _place(self, caps: Capsules, b: int, c: int, R: np.ndarray | None = None,
-               local_aabb: bool = False) -> fcl.CollisionObject:
-        """Size and pose capsule c's fcl object as in posture b of the batch.
+               local_aabb: bool = False, fine: bool = False) -> fcl.CollisionObject:
+        """Size and pose capsule c's fcl object as in posture b of the batch (of the fine tube's
+        objects with ``fine``).
 
         Narrowphase reads the geometry's size directly; only the broadphase managers need the
         local AABB refreshed (``local_aabb``), which setRotation/setTranslation then carry to the world AABB.
         """
-        g = self._cap_geom[c]
+        g = (self._fine_geom if fine else self._cap_geom)[c]
         g.radius = float(caps.radius[b, c])
         g.lz = float(caps.length[b, c])
         if local_aabb:
             g.computeLocalAABB()
-        obj = self._cap_obj[c]
+        obj = (self._fine_obj if fine else self._cap_obj)[c]
         if R is None:
             obj.setQuatRotation(caps.quat[b, c])
         else:
@@ -455,6 +467,63 @@ class TrunkChecker:
                 best, arg = d, (j, c)
         return best, arg[0], arg[1]
 
+    def _nearest_fine(self, fine: Capsules) -> tuple[float, int | None, int | None]:
+        """(distance, obstacle, fine capsule) of the nearest non-exempt pair of the fine tube,
+        posture 0 of ``fine``, while the coarse tube holds the same posture (:meth:`_update_trunk`).
+
+        The same best-first search, with a second bound: a fine capsule lies inside its coarse
+        parent dilated by its own inflation, so its distance is at least the parent's minus that.
+        The parent's distance is measured (one fcl call for up to four children) the first time
+        one of its children comes up; children that bound rules out wait in a heap and are
+        mostly never measured. Exact: the result is the minimum over every fine pair (tests
+        compare it with brute force).
+        """
+        lb = _kernels.distance_lower_bounds(fine.start, fine.end, fine.radius, self._ob_lo, self._ob_hi,
+                                            self._ob_centre, self._ob_bound, 0)
+        lb[self._fine_exempt] = math.inf
+        flat = lb.ravel()
+        N = len(self.obstacles)
+        parent, bend = self.fine.parent, self.fine._bend
+        slack = (fine.radius[0] - self.fine._r).tolist()  # ≥ each fine capsule's chord error
+        order = np.argsort(flat, kind="stable").tolist()
+        bounds = flat.tolist()
+        best, arg = math.inf, (None, None)
+        req = fcl.DistanceRequest()
+        coarse: dict[int, float] = {}
+        deferred: list[tuple[float, int]] = []
+        placed = set()
+        pos = 0
+        while True:
+            if pos < len(order) and (not deferred or bounds[order[pos]] <= deferred[0][0]):
+                k = order[pos]
+                pos += 1
+                lower = bounds[k]
+            elif deferred:
+                lower, k = heapq.heappop(deferred)
+            else:
+                break
+            if lower >= best:
+                break
+            f, j = divmod(k, N)
+            key = int(parent[f]) * N + j
+            if key not in coarse:
+                coarse[key] = fcl.distance(self._cap_obj[key // N], self._ob_obj[j], req, fcl.DistanceResult())
+            by_parent = coarse[key] - slack[f]
+            if by_parent > lower:
+                if by_parent < best:
+                    heapq.heappush(deferred, (by_parent, k))
+                continue
+            if not bend[f]:  # a dead piece is the same capsule in both tubes
+                d = coarse[key]
+            else:
+                if f not in placed:
+                    self._place(fine, 0, f, fine=True)
+                    placed.add(f)
+                d = fcl.distance(self._fine_obj[f], self._ob_obj[j], req, fcl.DistanceResult())  # capsule first
+            if d < best:
+                best, arg = d, (j, f)
+        return best, arg[0], arg[1]
+
     def _nearest_by_managers(self) -> tuple[float, int | None, int | None]:
         """The same answer as :meth:`_nearest` from the broadphase managers' distance traversal (for tests)."""
         best = [math.inf, None, None]
@@ -515,10 +584,15 @@ class TrunkChecker:
         if contacts:
             c, j, depth = min(((c, j, self._penetration(caps, c, j, d)) for c, j, d in contacts), key=lambda t: t[2])
             return CheckResult(within, True, self_hit, depth, self.obstacles[j].name, int(caps.section[c]) + 1)
-        d, j, c = self._nearest(caps)
+        # free: the clearance of the fine tube, which lies within 2 CLEARANCE_TOL + PAD below the true tube's
+        fine = self.fine.capsules_flat(*(np.ascontiguousarray(v.reshape(1, -1)) for v in (s, kappa, phi)))
+        d, j, c = self._nearest_fine(fine)
         if j is None:
             return CheckResult(within, False, self_hit, math.inf, None, None)
-        return CheckResult(within, False, self_hit, float(d), self.obstacles[j].name, int(caps.section[c]) + 1)
+        if d <= 0.0:  # the fine tube is not inside the coarse one: a sliver of it may touch; both are conservative
+            d, j, c = self._nearest(caps)
+            fine = caps
+        return CheckResult(within, False, self_hit, float(d), self.obstacles[j].name, int(fine.section[c]) + 1)
 
     def clearance(self, s, kappa, phi) -> float:
         """Smallest tube-obstacle distance of one posture [m] (≤ 0 on contact, inf without obstacles)."""
@@ -546,18 +620,28 @@ class TrunkChecker:
         the AABB / bounding-sphere gaps of :meth:`_nearest`. Postures are then queried in order
         of that lower bound until the next bound is no smaller than the best clearance found, so
         the answer is that of querying every posture (inf without obstacles or postures).
+
+        Two tubes are involved (the coarse one decides contact, the fine one measures clearance;
+        either lies within its dilation, twice its inflation, of the true tube), so a posture's
+        bound from an anchor is the smaller of the fine tube's (the anchor's clearance minus the
+        fine capsules' motion and the fine dilation) and the coarse tube's (minus the coarse
+        capsules' motion and the coarse dilation; it reaches 0 before a coarse contact can start).
         """
         S, K, P = (np.require(v, np.float64, ("C", "W")) for v in (S, K, P))
         B = len(S)
         if not self.obstacles or B == 0:
             return math.inf
         caps = self.tube.capsules_flat(S, K, P)
+        fine = self.fine.capsules_flat(S, K, P)
         lower = np.empty(B)
         for b in range(B):
             lb = _kernels.distance_lower_bounds(caps.start, caps.end, caps.radius, self._ob_lo, self._ob_hi,
                                                 self._ob_centre, self._ob_bound, b)
             lb[self._exempt] = math.inf
-            lower[b] = lb.min()
+            lbf = _kernels.distance_lower_bounds(fine.start, fine.end, fine.radius, self._ob_lo, self._ob_hi,
+                                                 self._ob_centre, self._ob_bound, b)
+            lbf[self._fine_exempt] = math.inf
+            lower[b] = min(lb.min(), lbf.min())
         clear = np.full(B, math.nan)
         anchors = np.unique(np.r_[np.arange(0, B, max(1, stride)), B - 1])
         for a in anchors.tolist():
@@ -566,12 +650,18 @@ class TrunkChecker:
         if best <= 0:  # a contact: no bound helps below zero, measure every posture
             return float(min(best, *(self.clearance(S[b], K[b], P[b]) for b in range(B))))
         rows = np.arange(B)
+        dil_c = 2.0 * (caps.radius - self.tube._r).max(axis=1)  # per posture
+        dil_f = 2.0 * (fine.radius - self.fine._r).max(axis=1)
+
+        def motion(cp: Capsules, a: np.ndarray) -> np.ndarray:
+            move = np.maximum(np.linalg.norm(cp.start - cp.start[a], axis=-1),
+                              np.linalg.norm(cp.end - cp.end[a], axis=-1))
+            return (move + np.abs(cp.radius - cp.radius[a])).max(axis=1)
+
         for side in (np.searchsorted(anchors, rows, side="right") - 1, np.searchsorted(anchors, rows, side="left")):
             a = anchors[np.clip(side, 0, len(anchors) - 1)]
-            move = np.maximum(np.linalg.norm(caps.start - caps.start[a], axis=-1),
-                              np.linalg.norm(caps.end - caps.end[a], axis=-1))
-            move += np.abs(caps.radius - caps.radius[a])
-            lower = np.maximum(lower, clear[a] - move.max(axis=1))
+            drop = np.maximum(motion(fine, a) + dil_f[a], motion(caps, a) + dil_c[a])
+            lower = np.maximum(lower, clear[a] - drop)
         lower[anchors] = math.inf  # measured already
         for b in np.argsort(lower, kind="stable").tolist():
             if lower[b] >= best:

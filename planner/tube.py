@@ -84,20 +84,29 @@ class Tube:
     ----------
     robot : kinematics.Robot
     tol_rel : float — chord-error tolerance relative to each section's radius
+    refine : sequence of int, optional — split each section's capsules into this many more
+        (the fine tube of clearance queries, :func:`refinement`); ``parent`` maps each capsule
+        to the capsule of the unrefined tube whose arc contains its arc
     """
 
-    def __init__(self, robot: Robot, tol_rel: float = CHORD_TOL_REL) -> None:
+    def __init__(self, robot: Robot, tol_rel: float = CHORD_TOL_REL, refine=None) -> None:
         self.robot = robot
         secs = robot.sections
-        self.counts = tuple(capsules_for_section(s.s_max, s.kappa_max, s.radius, tol_rel) for s in secs)
-        sec, f0, f1, fa, o1, bend, rad, m_of = [], [], [], [], [], [], [], []
+        base = tuple(capsules_for_section(s.s_max, s.kappa_max, s.radius, tol_rel) for s in secs)
+        split = tuple(refine) if refine is not None else (1,) * len(secs)
+        self.counts = tuple(m * k for m, k in zip(base, split, strict=True))
+        sec, f0, f1, fa, o1, bend, rad, m_of, parent = [], [], [], [], [], [], [], [], []
         for i, (spec, m) in enumerate(zip(secs, self.counts, strict=True)):
+            first = len(set(parent))  # capsules of the unrefined tube before section i
             for k in range(m):
                 sec.append(i), f0.append(k / m), f1.append((k + 1) / m), fa.append((k + 0.5) / m)
                 o1.append(0.0), bend.append(True), rad.append(spec.radius), m_of.append(m)
+                parent.append(first + k // split[i])
             if spec.dead_length > 0:
                 sec.append(i), f0.append(1.0), f1.append(1.0), fa.append(1.0)
                 o1.append(spec.dead_length), bend.append(False), rad.append(spec.radius), m_of.append(1)
+                parent.append(first + base[i])
+        self.parent = np.array(parent, dtype=np.int64)
         self.section = np.array(sec, dtype=np.int64)
         self._f0, self._f1, self._fa = np.array(f0), np.array(f1), np.array(fa)
         self._o1 = np.array(o1)
@@ -177,6 +186,19 @@ class Tube:
         _kernels.capsules(S, K, P, self.section, self._f0, self._f1, self._fa, self._o1, self._bend, self._r,
                           self._m, self._dead, PAD, start, end, centre, axis, length, radius, quat)
         return Capsules(start, end, centre, axis, length, radius, self.section, quat)
+
+
+def refinement(robot: Robot, tol: float, tol_rel: float = CHORD_TOL_REL) -> tuple[int, ...]:
+    """Per section, the split of each capsule for which the sagitta at the worst in-limit bend
+    is at most ``tol`` [m] (the sagitta of an arc shrinks with the square of its length)."""
+    out = []
+    for s in robot.sections:
+        m = capsules_for_section(s.s_max, s.kappa_max, s.radius, tol_rel)
+        k = 1
+        while float(Tube._sagitta(np.array(s.s_max / (m * k)), np.array(s.kappa_max))) > tol:
+            k += 1
+        out.append(k)
+    return tuple(out)
 
 
 def rotations_from_axes(axis: np.ndarray) -> np.ndarray:

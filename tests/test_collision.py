@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import fcl
 import numpy as np
 import pytest
 import trimesh
@@ -270,8 +271,17 @@ def test_clearance_search_equals_manager_distance(octarm):
         r = ch.check(np.stack([S[b], Kp[b], P[b]], -1))
         if r.in_collision:
             continue
-        d, j, _ = ch._nearest_by_managers()  # the trunk manager holds this posture after check()
-        assert r.min_clearance == pytest.approx(d, abs=1e-12) and r.nearest_obstacle == obstacles[j].name
+        # the coarse tube's distance from the managers' traversal (the trunk manager holds this posture)
+        d, j, _ = ch._nearest_by_managers()
+        assert ch._nearest(ch.tube.capsules(S[b][None], Kp[b][None], P[b][None]))[0] == pytest.approx(d, abs=1e-12)
+        # the reported clearance is the fine tube's: every fine capsule against every obstacle, by brute force
+        fine = ch.fine.capsules(S[b][None], Kp[b][None], P[b][None])
+        brute = min((fcl.distance(ch._place(fine, 0, c, fine=True), ch._ob_obj[k], fcl.DistanceRequest(),
+                                  fcl.DistanceResult()), k)
+                    for c in range(ch.fine.size) for k in range(len(obstacles)) if not ch._fine_exempt[c, k])
+        assert r.min_clearance == pytest.approx(brute[0], abs=1e-12) and r.nearest_obstacle == obstacles[brute[1]].name
+        # the fine tube lies in the coarse one dilated by its chord error, the coarse one within twice its own
+        assert d - ch.fine.max_inflation.max() - 1e-9 <= r.min_clearance <= d + 2 * ch.tube.max_inflation.max() + 1e-4
         compared += 1
     assert compared > 20
 
