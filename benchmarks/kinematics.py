@@ -125,6 +125,17 @@ def _plain(tip, links, r1, theta1, theta2, dead, limits):
     return plain_solve(tip, links, r1, theta1, theta2, dead)
 
 
+def _vectorized(fastik) -> bool:
+    """Whether LLVM vectorized planner.fastik's 3-section loop: packed double multiplies in a fresh,
+    uncached compilation of it (cached code cannot be inspected)."""
+    from numba import njit
+
+    fresh = njit(error_model="numpy")(fastik._solve3.py_func)
+    z3, b1 = np.zeros(3), np.zeros(1, dtype=np.bool_)
+    fresh(z3, z3, np.zeros(1), np.zeros(1), np.zeros(1), z3, z3, z3, z3, z3, z3, z3, z3, np.zeros(9), b1, z3 > 0, b1)
+    return "vmulpd" in fresh.inspect_asm(fresh.signatures[0])
+
+
 def main(argv=None) -> int:
     args = parser("kinematics", __doc__.splitlines()[0]).parse_args(argv)
     rng = np.random.default_rng(args.seed)
@@ -173,6 +184,7 @@ def main(argv=None) -> int:
                 t0 = time.perf_counter()
                 out = K.solve_many(T, L, R1, T1, T2, DEAD, LIMITS)
                 best = min(best, time.perf_counter() - t0)
+            numpy_best = best
             report.row(case=f"solve_many ({size:.0e})", calls=size, median_us=best / size * 1e6,
                        per_second=size / best, valid_fraction=float(out.valid.mean()))
             prog.advance(task)
@@ -186,12 +198,19 @@ def main(argv=None) -> int:
             fast = fastik.solve_many(T, L, R1, T1, T2, DEAD, LIMITS)
             best = min(best, time.perf_counter() - t0)
         diff = max(float(np.nanmax(np.abs(getattr(fast, f) - getattr(out, f)), initial=0.0))
-                   for f in ("s", "kappa", "phi", "endpoints"))
+                   for f in ("s", "kappa", "endpoints"))
+        # phi of a nearly straight section is ill-conditioned (a 1-ulp change of its end point turns it by
+        # ~1e-16 / rho): it is compared weighted by the bend it turns, theta = kappa s (capped at 1 rad)
+        bend = np.minimum(np.nan_to_num(out.kappa * out.s), 1.0)
+        phi_raw = float(np.nanmax(np.abs(fast.phi - out.phi), initial=0.0))
+        diff = max(diff, float(np.nanmax(np.abs(fast.phi - out.phi) * bend, initial=0.0)))
         same_masks = bool(np.array_equal(fast.valid, out.valid) and np.array_equal(fast.exists, out.exists)
                           and np.array_equal(np.isnan(fast.s), np.isnan(out.s)))
         fast_rate = size / best
         report.row(case=f"solve_many compiled, planner.fastik ({size:.0e})", calls=size, median_us=best / size * 1e6,
-                   per_second=fast_rate, valid_fraction=float(fast.valid.mean()), max_diff_to_numpy=diff)
+                   per_second=fast_rate, valid_fraction=float(fast.valid.mean()), max_diff_to_numpy=diff,
+                   max_raw_phi_diff=phi_raw, ratio_to_numpy=fast_rate / (size / numpy_best),
+                   simd=_vectorized(fastik))
 
         lo = np.array([v for lim in LIMITS for v in (lim.s_min, 0.0, -4 * math.pi)])
         hi = np.array([v for lim in LIMITS for v in (lim.s_max, lim.kappa_max, 4 * math.pi)])
@@ -215,7 +234,7 @@ def main(argv=None) -> int:
     unchecked = report.rows[1]["median_us"]
     batch = report.rows[3 + len(batch_sizes) - 1]["per_second"]
     report.target("solve_many compiled (planner.fastik), one core", ">= 2e7 /s", fast_rate, fast_rate >= 2e7)
-    report.target("compiled equals numpy on the same inputs", "<= 1e-12, same masks", diff,
+    report.target("compiled equals numpy on the same inputs (phi weighted by the bend)", "<= 1e-12, same masks", diff,
                   diff <= 1e-12 and same_masks)
     report.row(case="ratio plain numpy / solve (checked)", median_us=plain_median * 1e6 / checked)
     report.row(case="ratio DLS / solve (checked)", median_us=dls_median * 1e6 / checked)

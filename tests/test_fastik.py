@@ -77,3 +77,37 @@ def test_kinematics_stays_numpy_only():
     code = "import sys, trunkplan.kinematics; print(sorted(m for m in sys.modules if m.startswith(('numba', 'scipy'))))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_three_section_chains_take_the_vectorized_loop_and_equal_the_numpy_path(rng):
+    """solve_chain_many of 3 sections with one set of dead lengths and hints runs _solve3; nearly straight
+    sections (tiny kappa) included: their phi is ill-conditioned, so it is compared weighted by the bend."""
+    from trunkplan.benchmarks.kinematics import random_goals
+
+    tips, links, r1, t1, t2, post = random_goals(rng, 3000)
+    tips[::50] *= 3.0  # some out of reach
+    hints = np.array([0.1, -0.2, 0.3])
+    ref = K.solve_chain_many(tips, links, r1[:, None], np.stack([t1, t2], -1), DEAD, LIMITS, hints)
+    got = fastik.solve_chain_many(tips, links, r1[:, None], np.stack([t1, t2], -1), DEAD, LIMITS, hints)
+    np.testing.assert_array_equal(got.valid, ref.valid)
+    np.testing.assert_array_equal(got.within_limits, ref.within_limits)
+    for f in ("s", "kappa", "endpoints"):
+        np.testing.assert_allclose(getattr(got, f), getattr(ref, f), rtol=0, atol=1e-12, equal_nan=True)
+    bend = np.nan_to_num(ref.kappa * ref.s)
+    assert np.nanmax(np.abs(got.phi - ref.phi) * np.minimum(bend, 1.0)) <= 1e-12
+    ok = ref.exists
+    assert (~ok).any() and ok.mean() > 0.9
+    # the solutions reach their tips
+    F = K.frames_from_sections(got.s[ok], got.kappa[ok], got.phi[ok], DEAD)
+    assert np.abs(F[:, -1, :3, 3] - tips[ok]).max() < 1e-9
+
+
+def test_the_vectorized_loop_broadcasts_links_and_scalars_like_the_numpy_path(rng):
+    tips = rng.normal([0.1, 0.0, 0.8], 0.35, (7, 3))
+    for args in [(tips, LINKS, 0.5, 0.3, -1.0), (tips[0], LINKS, 0.5, 0.3, -1.0),
+                 (tips, np.tile(LINKS, (7, 1)), rng.uniform(0.2, 0.8, 7), 0.0, rng.uniform(-3, 3, 7))]:
+        _same(fastik.solve_many(*args, dead_lengths=DEAD), K.solve_many(*args, dead_lengths=DEAD))
+        _same(fastik.solve_many(*args, dead_lengths=DEAD, limits=LIMITS),
+              K.solve_many(*args, dead_lengths=DEAD, limits=LIMITS))
+    with pytest.raises(ValueError, match="do not broadcast"):
+        fastik.solve_many(tips, np.tile(LINKS, (5, 1)), 0.5, 0.0, 0.0)
