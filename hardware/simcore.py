@@ -74,6 +74,8 @@ class SimCore:
         self.lengths = self.model.lengths_from_sections(posture)
         self.target = self.lengths.copy()
         self._phi_hint = posture[:, 2].copy()
+        self._sections_key: bytes | None = None  # lengths and hint of _sections_value (see _sections)
+        self._sections_value = posture
         self.state = ControllerState.IDLE
         self.stats = SimStats()
         self._lock = threading.Lock()
@@ -207,10 +209,20 @@ class SimCore:
                 late = (now - self._last_setpoint) * 1e3
                 out.append(self._fault(FaultCode.WATCHDOG, f"no setpoint for {late:.0f} ms; holding"))
             if self._handshaken:
-                sections = self.model.sections_from_lengths(self.lengths, self._phi_hint)
+                sections = self._sections()
                 self._phi_hint = sections[:, 2]
                 out.append(self._frame(Feedback(self._ack, self.state, self.lengths, sections)))
             return out
+
+    def _sections(self) -> np.ndarray:
+        """The actuator model's inverse of the current lengths (lock held), remembered for the last
+        lengths and hint: a holding plant's lengths stop changing, and the inverse (most of a tick's
+        cost, ~15 % of a core at 500 Hz) need not be recomputed for the same feedback."""
+        key = self.lengths.tobytes() + np.asarray(self._phi_hint, dtype=float).tobytes()
+        if key != self._sections_key:
+            self._sections_key = key
+            self._sections_value = self.model.sections_from_lengths(self.lengths, self._phi_hint)
+        return self._sections_value.copy()
 
     def posture(self) -> np.ndarray:
         """Current posture, shape (n, 3)."""

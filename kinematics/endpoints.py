@@ -173,7 +173,7 @@ def chain_radius_bounds(tip, links, radii_outer=()) -> tuple[float, float]:
     return _bounds(R, links[j], links[:j])
 
 
-def r1_bounds(tip, links) -> tuple[float, float]:
+def r1_bounds(tip, links, check: bool = True) -> tuple[float, float]:
     """Feasible interval of r1 = |p2| for a 3-section trunk (eq. 4).
 
     ``max(|r2 − l3|, |l1 − l2|) <= r1 <= min(r2 + l3, l1 + l2)``, r2 = |tip|.
@@ -181,10 +181,12 @@ def r1_bounds(tip, links) -> tuple[float, float]:
     tip : array-like, shape (3,) — [m];  links : array-like, shape (3,) — l1, l2, l3 [m]
 
     Raises UnreachableError when the interval is empty (tip out of reach) or the tip is
-    at the base.
+    at the base. ``check=False`` skips the input checks (lists of floats already validated, as
+    the HTTP API's are).
     """
-    tip = check_point(tip, "tip").tolist()
-    links = check_lengths(links, "links", 3).tolist()
+    if check:
+        tip = check_point(tip, "tip").tolist()
+        links = check_lengths(links, "links", 3).tolist()
     lo, hi = chain_radius_bounds(tip, links)
     if lo > hi + BOUND_REL * max(1.0, hi):
         raise UnreachableError(

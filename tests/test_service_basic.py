@@ -55,6 +55,11 @@ def test_endpoints_route_matches_library(client):
     assert body["r1_bounds"] == pytest.approx(list(kinematics.r1_bounds(GOAL["tip"], GOAL["links"])))
     secs = [kinematics.Section(**s) for s in body["sections"]]
     assert np.allclose(kinematics.forward(secs).tip, GOAL["tip"])
+    # written without a response model, the answer is still exactly the documented schema's
+    from trunkplan.service.schemas import EndpointsResponse
+
+    assert r.headers["content-type"] == "application/json"
+    assert EndpointsResponse.model_validate(body).model_dump() == body
 
 
 def test_forward_and_inverse_round_trip(client):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 from fastapi import APIRouter, Response
 from pydantic import ValidationError
 from trunkplan import kinematics
@@ -18,6 +20,8 @@ from ..schemas import (
 )
 
 router = APIRouter(prefix="/v1/kinematics", tags=["kinematics"])
+#: SectionModel's ranges (schemas: Length, Curvature, Finite), checked on the hot route without a model
+MAX_S, MAX_KAPPA, MAX_PHI = 1e3, 1e6, 1e6
 PROBLEMS = {422: {"description": "invalid input or unreachable point (problem+json)"}}
 
 
@@ -51,11 +55,20 @@ def inverse(req: InverseRequest) -> SectionsResponse:
 @router.post("/endpoints", response_model=EndpointsResponse, responses=PROBLEMS)
 async def endpoints(req: EndpointsRequest) -> Response:
     """Section boundaries from the redundancy (paper §IV), eq. (4) bounds, and the fitted sections."""
-    # async: the closed form takes microseconds, less than the thread-pool hop of a sync route; the
-    # request is validated (pydantic), so the kinematics' own input checks are skipped, and the
-    # response model, built and validated here, is written out directly (not validated twice)
-    lo, hi = kinematics.r1_bounds(req.tip, req.links)
-    sol = kinematics.solve(req.tip, req.links, req.r1, req.theta1, req.theta2, req.dead_lengths, check=False)
-    out = EndpointsResponse(endpoints=sol.endpoints.tolist(), r1_bounds=[lo, hi],
-                            sections=_sections(sol.sections, "tip"))
-    return Response(out.model_dump_json(), media_type="application/json")
+    # the hot route (ARCHITECTURE.md §8): async, because the closed form takes microseconds, less than
+    # the thread-pool hop of a sync route; the request is validated (pydantic), so the kinematics' own
+    # input checks (numpy conversions, most of its cost) are skipped; the answer is checked against the
+    # response schema's ranges with plain comparisons and written with json, not built as a response
+    # model and validated field by field (EndpointsResponse stays the documented schema, tests compare)
+    tip, links = req.tip, req.links
+    lo, hi = kinematics.r1_bounds(tip, links, check=False)
+    sol = kinematics.solve(tip, links, req.r1, req.theta1, req.theta2, req.dead_lengths, check=False)
+    sections = []
+    for x in sol.sections:
+        s, kappa, phi = float(x.s), float(x.kappa), float(x.phi)
+        if not (0.0 <= s <= MAX_S and 0.0 <= kappa <= MAX_KAPPA and -MAX_PHI <= phi <= MAX_PHI):
+            _sections(sol.sections, "tip")  # raises the InputError naming the ranges
+        sections.append({"s": s, "kappa": kappa, "phi": phi})
+    body = json.dumps({"endpoints": sol.endpoints.tolist(), "r1_bounds": [lo, hi], "sections": sections},
+                      allow_nan=False, separators=(",", ":"))
+    return Response(body, media_type="application/json")
