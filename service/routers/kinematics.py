@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import json
-
 from fastapi import APIRouter, Response
 from pydantic import ValidationError
+from pydantic_core import to_json
 from trunkplan import kinematics
 from trunkplan.formats import InputError
 
@@ -58,7 +57,7 @@ async def endpoints(req: EndpointsRequest) -> Response:
     # the hot route (ARCHITECTURE.md §8): async, because the closed form takes microseconds, less than
     # the thread-pool hop of a sync route; the request is validated (pydantic), so the kinematics' own
     # input checks (numpy conversions, most of its cost) are skipped; the answer is checked against the
-    # response schema's ranges with plain comparisons and written with json, not built as a response
+    # response schema's ranges with plain comparisons and serialized by pydantic-core, not built as a response
     # model and validated field by field (EndpointsResponse stays the documented schema, tests compare)
     tip, links = req.tip, req.links
     lo, hi = kinematics.r1_bounds(tip, links, check=False)
@@ -69,6 +68,5 @@ async def endpoints(req: EndpointsRequest) -> Response:
         if not (0.0 <= s <= MAX_S and 0.0 <= kappa <= MAX_KAPPA and -MAX_PHI <= phi <= MAX_PHI):
             _sections(sol.sections, "tip")  # raises the InputError naming the ranges
         sections.append({"s": s, "kappa": kappa, "phi": phi})
-    body = json.dumps({"endpoints": sol.endpoints.tolist(), "r1_bounds": [lo, hi], "sections": sections},
-                      allow_nan=False, separators=(",", ":"))
+    body = to_json({"endpoints": sol.endpoints.tolist(), "r1_bounds": [lo, hi], "sections": sections})
     return Response(body, media_type="application/json")
