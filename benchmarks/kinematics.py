@@ -212,6 +212,17 @@ def main(argv=None) -> int:
                    max_raw_phi_diff=phi_raw, ratio_to_numpy=fast_rate / (size / numpy_best),
                    simd=_vectorized(fastik))
 
+        # the same into the previous result's arrays (out=): no fresh memory to fault in
+        best_out = math.inf
+        for _ in range(3):
+            t0 = time.perf_counter()
+            again = fastik.solve_many(T, L, R1, T1, T2, DEAD, LIMITS, out=fast)
+            best_out = min(best_out, time.perf_counter() - t0)
+        assert np.array_equal(again.valid, out.valid)
+        out_rate = size / best_out
+        report.row(case=f"solve_many compiled, planner.fastik, out= ({size:.0e})", calls=size,
+                   median_us=best_out / size * 1e6, per_second=out_rate, ratio_to_numpy=out_rate / (size / numpy_best))
+
         lo = np.array([v for lim in LIMITS for v in (lim.s_min, 0.0, -4 * math.pi)])
         hi = np.array([v for lim in LIMITS for v in (lim.s_max, lim.kappa_max, 4 * math.pi)])
         q0 = np.array([v for lim in LIMITS for v in ((lim.s_min + lim.s_max) / 2, 0.2 * lim.kappa_max, 0.0)])
@@ -234,6 +245,7 @@ def main(argv=None) -> int:
     unchecked = report.rows[1]["median_us"]
     batch = report.rows[3 + len(batch_sizes) - 1]["per_second"]
     report.target("solve_many compiled (planner.fastik), one core", ">= 2e7 /s", fast_rate, fast_rate >= 2e7)
+    report.target("solve_many compiled into out= arrays, one core", ">= 2e7 /s", out_rate, out_rate >= 2e7)
     report.target("compiled equals numpy on the same inputs (phi weighted by the bend)", "<= 1e-12, same masks", diff,
                   diff <= 1e-12 and same_masks)
     report.row(case="ratio plain numpy / solve (checked)", median_us=plain_median * 1e6 / checked)

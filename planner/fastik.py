@@ -295,7 +295,31 @@ def _solve3(tips, links, r1, t1, t2, dead, hints, s_lo, s_hi, k_hi, s, kappa, ph
         valid[b] = w0 & w1 & w2
 
 
-def _fast3(tips, links, r1, t1, t2, dead, hints, lim, B) -> BatchSolution:
+def _out_arrays(out: BatchSolution | None, B: tuple, flat: int, limited: bool):
+    """s, kappa, phi, ends, exists, within, valid with flat leading axis: new, or views of ``out``'s arrays."""
+    if out is None:
+        return (np.empty((flat, 3)), np.empty((flat, 3)), np.empty((flat, 3)), np.empty((flat, 3, 3)),
+                np.empty(flat, dtype=np.bool_), np.empty((flat, 3), dtype=np.bool_), np.empty(flat, dtype=np.bool_))
+    shape = B + (3,)
+    arrays = [(out.s, shape, np.float64), (out.kappa, shape, np.float64), (out.phi, shape, np.float64),
+              (out.endpoints, shape + (3,), np.float64), (out.exists, B, np.bool_)]
+    if limited:
+        if out.within_limits is None or out.valid is out.exists:
+            raise ValueError("out: a solution without limits cannot take one with limits")
+        arrays += [(out.within_limits, shape, np.bool_), (out.valid, B, np.bool_)]
+    for a, want, dtype in arrays:
+        if a.shape != want or a.dtype != dtype or not a.flags.c_contiguous or not a.flags.writeable:
+            raise ValueError(f"out: expected writeable C-contiguous {np.dtype(dtype).name} arrays of shape {want}, "
+                             f"got {a.dtype.name} {a.shape}")
+    if not limited and out.within_limits is not None:
+        raise ValueError("out: a solution with limits cannot take one without (its flags would be stale)")
+    views = [a.reshape((flat,) + a.shape[len(B):]) for a, _, _ in arrays]
+    if not limited:
+        views += [np.empty((flat, 3), dtype=np.bool_), np.empty(flat, dtype=np.bool_)]
+    return tuple(views)
+
+
+def _fast3(tips, links, r1, t1, t2, dead, hints, lim, B, out=None) -> BatchSolution:
     """:func:`_solve3` on broadcast inputs: tips B + (3,), links (3,) or B + (3,), r1/t1/t2 B; dead, hints (3,)."""
     flat = int(np.prod(B, dtype=np.int64))
 
@@ -307,10 +331,7 @@ def _fast3(tips, links, r1, t1, t2, dead, hints, lim, B) -> BatchSolution:
         r, a, c = (col(v, 0) for v in (r1, t1, t2))
     except ValueError as exc:
         raise ValueError(f"tips, links, radii, dihedrals: leading shapes do not broadcast to {B}") from exc
-    s, kappa, phi = np.empty((flat, 3)), np.empty((flat, 3)), np.empty((flat, 3))
-    ends = np.empty((flat, 3, 3))
-    exists, valid = np.empty(flat, dtype=np.bool_), np.empty(flat, dtype=np.bool_)
-    within = np.empty((flat, 3), dtype=np.bool_)
+    s, kappa, phi, ends, exists, within, valid = _out_arrays(out, B, flat, lim is not None)
     if lim is None:
         bounds = (np.full(3, -np.inf), np.full(3, np.inf), np.full(3, np.inf))
     else:
@@ -320,6 +341,8 @@ def _fast3(tips, links, r1, t1, t2, dead, hints, lim, B) -> BatchSolution:
         _solve3(tp, lk, r, a, c, np.ascontiguousarray(dead, dtype=np.float64),
                 np.ascontiguousarray(hints, dtype=np.float64), *bounds, s.reshape(-1), kappa.reshape(-1),
                 phi.reshape(-1), ends.reshape(-1), exists, within.reshape(-1), valid)
+    if out is not None:  # filled in place
+        return out
     shape = B + (3,)
     exists = exists.reshape(B)
     if lim is None:
@@ -384,15 +407,23 @@ def solve_chain_many(tips, links, radii, dihedrals, dead_lengths=None, limits=No
     return BatchSolution(s, kappa, phi, ends.reshape(shape + (3,)), exists, within, valid)
 
 
-def solve_many(tips, links, r1, theta1, theta2, dead_lengths=None, limits=None, phi_hints=None) -> BatchSolution:
+def solve_many(tips, links, r1, theta1, theta2, dead_lengths=None, limits=None, phi_hints=None,
+               out: BatchSolution | None = None) -> BatchSolution:
     """:func:`kinematics.solve_many` (3-section trunks), compiled and vectorized: the same arguments,
-    checks and result (to round-off; ``trunkplan bench kinematics`` and the tests compare them)."""
+    checks and result (to round-off; ``trunkplan bench kinematics`` and the tests compare them).
+
+    out : BatchSolution, optional — a previous result of the same shape (and with limits when
+        ``limits`` is given) whose arrays are overwritten and returned, instead of new ones: for
+        repeated large batches, where filling fresh memory costs as much as the solves.
+    """
     tips, links, n, _, _, dead, hints = _inputs(tips, links, dead_lengths, phi_hints)
     B = tips.shape[:-1]
     if n != 3:
         raise ValueError(f"links: expected shape (..., 3), got shape {links.shape}")
     r1, theta1, theta2 = (np.broadcast_to(np.asarray(v, dtype=float), B) for v in (r1, theta1, theta2))
     if dead.shape != (3,) or hints.shape != (3,):
+        if out is not None:
+            raise ValueError("out: only for one set of dead lengths and hints (shape (3,))")
         return solve_chain_many(tips, links, r1[..., None], np.stack([theta1, theta2], axis=-1), dead, limits, hints)
     lim = None if limits is None else _limits_array(limits, 3)
-    return _fast3(tips, links, r1, theta1, theta2, dead, hints, lim, B)
+    return _fast3(tips, links, r1, theta1, theta2, dead, hints, lim, B, out)

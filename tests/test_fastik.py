@@ -111,3 +111,20 @@ def test_the_vectorized_loop_broadcasts_links_and_scalars_like_the_numpy_path(rn
               K.solve_many(*args, dead_lengths=DEAD, limits=LIMITS))
     with pytest.raises(ValueError, match="do not broadcast"):
         fastik.solve_many(tips, np.tile(LINKS, (5, 1)), 0.5, 0.0, 0.0)
+
+
+def test_solve_many_into_a_previous_result_overwrites_it_with_the_same_answer(rng):
+    tips = rng.normal([0.1, 0.0, 0.8], 0.35, (300, 3))
+    r1, t1, t2 = rng.uniform(0.0, 0.9, 300), rng.uniform(-3, 3, 300), rng.uniform(-3, 3, 300)
+    first = fastik.solve_many(tips, LINKS, r1, t1, t2, dead_lengths=DEAD, limits=LIMITS)
+    again = fastik.solve_many(tips[::-1], LINKS, r1[::-1], t1[::-1], t2[::-1], dead_lengths=DEAD, limits=LIMITS,
+                              out=first)
+    assert again.s is first.s and again.valid is first.valid
+    _same(again, K.solve_many(tips[::-1], LINKS, r1[::-1], t1[::-1], t2[::-1], dead_lengths=DEAD, limits=LIMITS))
+    with pytest.raises(ValueError, match="out: expected"):
+        fastik.solve_many(tips[:10], LINKS, r1[:10], t1[:10], t2[:10], dead_lengths=DEAD, limits=LIMITS, out=first)
+    bare = fastik.solve_many(tips, LINKS, r1, t1, t2, dead_lengths=DEAD)
+    with pytest.raises(ValueError, match="without limits"):
+        fastik.solve_many(tips, LINKS, r1, t1, t2, dead_lengths=DEAD, limits=LIMITS, out=bare)
+    _same(fastik.solve_many(tips, LINKS, r1, t1, t2, dead_lengths=DEAD, out=bare),
+          K.solve_many(tips, LINKS, r1, t1, t2, dead_lengths=DEAD))
