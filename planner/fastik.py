@@ -5,7 +5,8 @@ and ``trunkplan bench kinematics`` compare them with the numpy path).
 Two loops:
 
 * ``_solve3``, three sections (every shipped robot) with one set of dead lengths and hints:
-  branch-free, with flat arrays, so that LLVM vectorizes it (4 solves per AVX2 instruction).
+  branch-free, with flat arrays, so that LLVM vectorizes it (8 solves an AVX-512 instruction, 4 with
+  AVX2).
   sin/cos and atan2 are inlined polynomials (Cephes' coefficients, within 2 ulp of libm)
   because LLVM cannot vectorize calls into libm without SVML (not in PyPI's llvmlite); the
   rotation into each section's frame takes cos/sin of φ from (x, y) / ρ and of θ from the
@@ -32,10 +33,11 @@ from trunkplan.kinematics.limits import limit_arrays, within_limits_many
 from trunkplan.kinematics.tolerances import AXIS_REL, BOUND_REL, ORIGIN_ABS
 
 _LLVM_OPTIONS = ("--runtime-memory-check-threshold=256", "--vectorize-scev-check-threshold=256")
-if not getattr(_llvm, "_trunkplan_vector_options", False):  # LLVM rejects an option given twice
+if not getattr(_llvm, "_trunkplan_vector_options", False):  # once a process
     for _opt in _LLVM_OPTIONS:
         _llvm.set_option("trunkplan", _opt)
     _llvm._trunkplan_vector_options = True
+_SOLVE3_READY = False  # _solve3 compiled (or loaded from the cache) in this process
 
 
 @njit(cache=True, error_model="numpy")
@@ -295,6 +297,25 @@ def _solve3(tips, links, r1, t1, t2, dead, hints, s_lo, s_hi, k_hi, s, kappa, ph
         valid[b] = w0 & w1 & w2
 
 
+def _call3(*args) -> None:
+    """:func:`_solve3`; its first call in a process compiles it 8 doubles wide where the CPU has AVX-512
+    (LLVM's cost model prefers 256-bit vectors on these CPUs; 512 measured 1.35x faster for this loop),
+    forcing the width only while this one function compiles."""
+    global _SOLVE3_READY
+    if _SOLVE3_READY:
+        _solve3(*args)
+        return
+    wide = "avx512f" in _llvm.get_host_cpu_features().flatten()
+    if wide:
+        _llvm.set_option("trunkplan", "--force-vector-width=8")
+    try:
+        _solve3(*args)
+    finally:
+        if wide:
+            _llvm.set_option("trunkplan", "--force-vector-width=0")  # 0: the cost model decides again
+        _SOLVE3_READY = True
+
+
 def _out_arrays(out: BatchSolution | None, B: tuple, flat: int, limited: bool):
     """s, kappa, phi, ends, exists, within, valid with flat leading axis: new, or views of ``out``'s arrays."""
     if out is None:
@@ -338,7 +359,7 @@ def _fast3(tips, links, r1, t1, t2, dead, hints, lim, B, out=None) -> BatchSolut
         la = limit_arrays(lim)
         bounds = (la.s_lo, la.s_hi, la.kappa_hi)
     if flat:
-        _solve3(tp, lk, r, a, c, np.ascontiguousarray(dead, dtype=np.float64),
+        _call3(tp, lk, r, a, c, np.ascontiguousarray(dead, dtype=np.float64),
                 np.ascontiguousarray(hints, dtype=np.float64), *bounds, s.reshape(-1), kappa.reshape(-1),
                 phi.reshape(-1), ends.reshape(-1), exists, within.reshape(-1), valid)
     if out is not None:  # filled in place
