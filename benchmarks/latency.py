@@ -83,6 +83,8 @@ def main(argv: list[str] | None = None) -> int:
     for name in names:
         scene = load_scene(locations.scene_file(name))
         for q in scene.queries:
+            if q.mode == "live":  # runs against a controller (trunkplan live), not through plan()
+                continue
             warm = plan(scene, q, seed=0)
             if not warm.success:
                 report.row(case=f"{name}:{q.name}", mode=q.mode, status=warm.status)
