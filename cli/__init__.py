@@ -61,12 +61,27 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from trunkplan.formats import InputError
+    import signal
+    import threading
 
-    argv = sys.argv[1:] if argv is None else list(argv)
-    first = next((a for a in argv if not a.startswith("-")), None)  # the command (there are no global options)
-    args = build_parser(first if first in COMMANDS else None).parse_args(argv)
-    name = " ".join(str(part) for part in (args.command, getattr(args, "action", None)) if part)
+    from ._stop import StopSignals
+
+    # While the command's modules are imported, a Ctrl-C is a stop request honoured right after:
+    # a KeyboardInterrupt raised inside an import can be swallowed or wrapped (pydantic-core turns
+    # one during schema building into a SchemaError traceback; trimesh swallows it: cli/_stop.py).
+    # Not where SIGINT is ignored (a background job) nor off the main thread (no handler there).
+    main_thread = threading.current_thread() is threading.main_thread()
+    own = main_thread and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN
+    with StopSignals((signal.SIGINT,) if own else ()) as early:
+        from trunkplan.formats import InputError
+
+        argv = sys.argv[1:] if argv is None else list(argv)
+        first = next((a for a in argv if not a.startswith("-")), None)  # the command (no global options)
+        args = build_parser(first if first in COMMANDS else None).parse_args(argv)
+        name = " ".join(str(part) for part in (args.command, getattr(args, "action", None)) if part)
+    if early.requested is not None:
+        print(f"trunkplan {name}: interrupted", file=sys.stderr)
+        return 130
     try:
         return int(args._module.run(args) or 0)
     except InputError as exc:

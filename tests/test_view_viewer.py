@@ -278,3 +278,21 @@ def test_view_cli_bad_input_exits_2(tmp_path, capsys):
     assert "plan file not found" in capsys.readouterr().err
     assert main(["view", str(path), "--port", "70000"]) == 2
     assert "--port" in capsys.readouterr().err
+
+
+def test_a_ctrl_c_during_the_command_imports_exits_130_without_a_traceback(monkeypatch, capsys):
+    """A SIGINT while main() imports the command's modules (where pydantic-core would wrap a
+    KeyboardInterrupt into a SchemaError traceback) is a stop request: 130 and one line."""
+    import trunkplan.cli as cli
+
+    real = cli.build_parser
+
+    def parser_interrupted(command):
+        os.kill(os.getpid(), signal.SIGINT)  # delivered now: the handler runs before the next bytecode
+        return real(command)
+
+    monkeypatch.setattr(cli, "build_parser", parser_interrupted)
+    assert cli.main(["plan", "fig1-hold-tip", "--json"]) == 130
+    err = capsys.readouterr().err
+    assert err.strip() == "trunkplan plan: interrupted"
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler is given back
