@@ -484,11 +484,12 @@ def service(scenes):
                              "--scenes-dir", str(scenes), "--controller", f"tcp://127.0.0.1:{ctl_port}"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     base = f"http://127.0.0.1:{port}"
+    state = {"base": base, "proc": proc, "sim": sim, "ctl_port": ctl_port}
     try:
         assert _until(lambda: _up(base), 60, 0.2), "server did not start"
-        yield {"base": base, "proc": proc, "sim": sim, "ctl_port": ctl_port}
+        yield state
     finally:
-        for p in (proc, sim):
+        for p in (proc, sim, state["sim"]):  # test 5 restarts the controller: state["sim"] is the new one
             if p.poll() is None:
                 p.kill()
             p.wait(10)
