@@ -160,7 +160,7 @@ def _on_circle(P, R, r, l, theta):  # noqa: E741  (l: the link length, as in the
     with np.errstate(divide="ignore", invalid="ignore"):
         c = np.clip((r * r + R * R - l * l) / (2.0 * r * R), -1.0, 1.0)
         inv = 1.0 / R
-    k = [P[0] * inv, P[1] * inv, P[2] * inv]
+        k = [P[0] * inv, P[1] * inv, P[2] * inv]  # R = 0 (a tip at the base) gives NaN here
     d = r * c
     h = r * np.sqrt(1.0 - c * c)
     (e1x, e1y, e1z), (e2x, e2y, _) = _axes(k)
