@@ -51,6 +51,23 @@ CLEARANCE_TOL = 4e-4
 #: Obstacle AABBs are padded by this much [m] so that round-off never drops a touching pair.
 AABB_PAD = 1e-7
 
+#: Triangles a patch of a mesh's bounding spheres (the clearance search's lower bounds) [-].
+PATCH = 16
+
+
+def _mesh_patches(mesh) -> tuple[np.ndarray, np.ndarray]:
+    """Spheres (centres (M, 3) in mesh coordinates, radii (M,)) that together contain a mesh's
+    surface: consecutive faces in patches of PATCH, each sphere about its patch's vertices' mean and
+    through its farthest vertex (a triangle lies in the convex hull of its vertices)."""
+    tri = np.asarray(mesh.vertices, dtype=np.float64)[np.asarray(mesh.faces)]  # (T, 3, 3)
+    centres, radii = [], []
+    for a in range(0, len(tri), PATCH):
+        v = tri[a:a + PATCH].reshape(-1, 3)
+        c = v.mean(axis=0)
+        centres.append(c)
+        radii.append(float(np.linalg.norm(v - c, axis=1).max()) + AABB_PAD)
+    return np.array(centres).reshape(-1, 3), np.array(radii)
+
 
 @dataclass(frozen=True)
 class CheckResult:
@@ -226,6 +243,7 @@ class TrunkChecker:
         self._checked = np.ascontiguousarray(~self._exempt)
         self._ob_centre = np.array([o.position for o in self.obstacles]).reshape(N, 3)
         self._ob_bound = np.array([_bounding_radius(o) for o in self.obstacles], dtype=np.float64)
+        self._patches = {j: _mesh_patches(o.mesh) for j, o in enumerate(self.obstacles) if o.shape == "mesh"}
         self._pi = np.ascontiguousarray(self.tube.pairs[:, 0], dtype=np.int64)
         self._pj = np.ascontiguousarray(self.tube.pairs[:, 1], dtype=np.int64)
         self._group_pairs()
@@ -633,6 +651,16 @@ class TrunkChecker:
             return math.inf
         caps = self.tube.capsules_flat(S, K, P)
         fine = self.fine.capsules_flat(S, K, P)
+        if not self._buried_any and np.all(S >= 0) and np.all(K >= 0):
+            free = np.ones(B, dtype=bool)
+            cand = _kernels.obstacle_candidates(caps.start, caps.end, caps.radius, self._ob_lo, self._ob_hi,
+                                                self._ob_centre, self._ob_bound, self._checked, np.arange(B))
+            if len(cand):
+                self._narrow_obstacles(caps, cand, free)
+            if free.all():  # no coarse contact: each posture's clearance is its fine tube's (see check)
+                best = self._nearest_fine_many(caps, fine)
+                if best > 0.0:
+                    return best
         lower = np.empty(B)
         for b in range(B):
             lb = _kernels.distance_lower_bounds(caps.start, caps.end, caps.radius, self._ob_lo, self._ob_hi,
@@ -668,6 +696,85 @@ class TrunkChecker:
                 break
             best = min(best, self.clearance(S[b], K[b], P[b]))
         return float(best)
+
+    def _nearest_fine_many(self, caps: Capsules, fine: Capsules) -> float:
+        """The smallest :meth:`_nearest_fine` distance over every posture of ``caps`` / ``fine``
+        (the coarse and fine tubes of the same postures).
+
+        One best-first search over every (posture, fine capsule, obstacle) triple, with the bounds
+        of :meth:`_nearest_fine`: a triple is measured only while its lower bound is below the
+        smallest distance found over all postures so far, so a posture far from the minimum costs
+        no fcl call at all (querying the postures one by one certifies each one's own minimum).
+        The fcl objects are posed exactly as :meth:`_update_trunk` and :meth:`_nearest_fine` pose
+        them, so the result is the same number.
+        """
+        B, F = fine.radius.shape
+        N = len(self.obstacles)
+        lb = np.empty((B, F, N))
+        for b in range(B):
+            lb[b] = _kernels.distance_lower_bounds(fine.start, fine.end, fine.radius, self._ob_lo, self._ob_hi,
+                                                   self._ob_centre, self._ob_bound, b)
+        lb[:, self._fine_exempt] = math.inf
+        parent, bend = self.fine.parent, self.fine._bend
+        slack = fine.radius - self.fine._r[None, :]  # ≥ each fine capsule's chord error
+        for j, (centres, radii) in self._patches.items():  # meshes: the patch spheres bound far tighter
+            # on the coarse tube (a third of the capsules); a fine capsule is within its parent dilated by its slack
+            lb[:, :, j] = np.maximum(lb[:, :, j], self._patch_bounds(caps, j, centres, radii)[:, parent] - slack)
+        flat = lb.ravel()
+        order = np.argsort(flat, kind="stable").tolist()
+        bounds = flat.tolist()
+        FN = F * N
+        best = math.inf
+        req = fcl.DistanceRequest()
+        coarse: dict[tuple[int, int, int], float] = {}
+        rots: dict[int, np.ndarray] = {}
+        deferred: list[tuple[float, int]] = []
+        pos = 0
+        while True:
+            if pos < len(order) and (not deferred or bounds[order[pos]] <= deferred[0][0]):
+                k = order[pos]
+                pos += 1
+                lower = bounds[k]
+            elif deferred:
+                lower, k = heapq.heappop(deferred)
+            else:
+                break
+            if lower >= best:
+                break
+            b, rest = divmod(k, FN)
+            f, j = divmod(rest, N)
+            c = int(parent[f])
+            key = (b, c, j)
+            if key not in coarse:
+                if b not in rots:
+                    rots[b] = rotations_from_axes(caps.axis[b])
+                obj = self._place(caps, b, c, rots[b][c])
+                coarse[key] = fcl.distance(obj, self._ob_obj[j], req, fcl.DistanceResult())  # capsule first
+            by_parent = coarse[key] - float(slack[b, f])
+            if by_parent > lower:
+                if by_parent < best:
+                    heapq.heappush(deferred, (by_parent, k))
+                continue
+            if not bend[f]:  # a dead piece is the same capsule in both tubes
+                d = coarse[key]
+            else:
+                obj = self._place(fine, b, f, fine=True)
+                d = fcl.distance(obj, self._ob_obj[j], req, fcl.DistanceResult())  # capsule first
+            if d < best:
+                best = d
+        return float(best)
+
+    def _patch_bounds(self, caps: Capsules, j: int, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        """Lower bounds (B, C) on the distance of every capsule to mesh obstacle j: the smallest gap
+        between the capsule and a patch sphere (:func:`_mesh_patches`), less 1 µm for fcl's round-off."""
+        ob = self.obstacles[j]
+        W = centres @ ob.rotation.T + ob.position  # (M, 3) world centres
+        a, d = caps.start, caps.end - caps.start  # (B, C, 3)
+        w = W[None, None, :, :] - a[:, :, None, :]  # (B, C, M, 3)
+        dd = np.einsum("bci,bci->bc", d, d)[:, :, None]
+        tt = np.clip(np.einsum("bcmi,bci->bcm", w, d) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
+        gap = np.linalg.norm(w - tt[..., None] * d[:, :, None, :], axis=-1) - radii  # (B, C, M)
+        return gap.min(axis=-1) - caps.radius - 1e-6
 
     def check_many(self, sections_list) -> list[CheckResult]:
         """:meth:`check` for each posture of a list."""
