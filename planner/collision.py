@@ -644,6 +644,10 @@ class TrunkChecker:
         bound from an anchor is the smaller of the fine tube's (the anchor's clearance minus the
         fine capsules' motion and the fine dilation) and the coarse tube's (minus the coarse
         capsules' motion and the coarse dilation; it reaches 0 before a coarse contact can start).
+
+        In a scene with a mesh, postures free of coarse contact are instead searched all at once
+        (:meth:`_nearest_fine_many`, with the mesh's patch-sphere bounds): the same value, with a
+        fraction of the fcl calls. Contacts, buried bases and a fine clearance ≤ 0 take the way above.
         """
         S, K, P = (np.require(v, np.float64, ("C", "W")) for v in (S, K, P))
         B = len(S)
@@ -651,7 +655,9 @@ class TrunkChecker:
             return math.inf
         caps = self.tube.capsules_flat(S, K, P)
         fine = self.fine.capsules_flat(S, K, P)
-        if not self._buried_any and np.all(S >= 0) and np.all(K >= 0):
+        # with a mesh, the one search over every posture with the mesh's patch bounds (primitives and
+        # octrees have tight enough bounds of their own: the anchors below prune more there, measured)
+        if self._patches and not self._buried_any and np.all(S >= 0) and np.all(K >= 0):
             free = np.ones(B, dtype=bool)
             cand = _kernels.obstacle_candidates(caps.start, caps.end, caps.radius, self._ob_lo, self._ob_hi,
                                                 self._ob_centre, self._ob_bound, self._checked, np.arange(B))
