@@ -329,6 +329,28 @@ def test_min_clearance_of_many_postures_equals_the_smallest_single_clearance(oct
     assert ch.min_clearance(S[:0], Kp[:0], P[:0]) == math.inf
 
 
+def test_mesh_patch_bounds_never_exceed_the_distance_and_beat_the_box(octarm):
+    """The patch-sphere bounds that prune the path clearance search are below every capsule's fcl
+    distance to the mesh, and positive for capsules inside the mesh's AABB (where the box bound is 0)."""
+    rng = np.random.default_rng(5)
+    torus = trimesh.creation.torus(major_radius=0.32, minor_radius=0.04)
+    ch = TrunkChecker(octarm, [ob("ring", "mesh", [1, 1, 1], [0.02, 0, 0.7], [0.2588190, 0, 0, 0.9659258], torus)])
+    S, Kp, P = random_postures(octarm, 40, rng)
+    caps = ch.fine.capsules_flat(S, Kp, P)
+    centres, radii = ch._patches[0]
+    bound = ch._patch_bounds(caps, 0, centres, radii)
+    tighter = 0
+    for b in range(len(S)):
+        for f in range(ch.fine.size):
+            obj = ch._place(caps, b, f, fine=True)
+            d = fcl.distance(obj, ch._ob_obj[0], fcl.DistanceRequest(), fcl.DistanceResult())
+            if d > 0:
+                assert bound[b, f] <= d
+                inside = np.all(caps.start[b, f] > ch._ob_lo[0]) and np.all(caps.start[b, f] < ch._ob_hi[0])
+                tighter += bool(inside and bound[b, f] > 0.01)
+    assert tighter > 20
+
+
 def test_grouped_self_prefilter_finds_the_same_pairs():
     """The group pre-filter of long tubes skips only pairs the plain sphere test would also skip."""
     from trunkplan import locations
