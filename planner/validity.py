@@ -42,10 +42,14 @@ _PROGRESS_SLACK = 1e-9
 #: States collision-checked between two looks at the deadline [-].
 DEADLINE_CHUNK = 256
 
+#: Subdivided edges a Validity keeps (its motion checks' edges are the densified path's again) [-].
+EDGE_CACHE = 256
+
 
 @dataclass
 class Edge:
-    """States along an edge and their kinematics; ``ok`` False when IK or limits fail somewhere."""
+    """States along an edge and their kinematics; ``ok`` False when IK or limits fail somewhere
+    (``points``, the backbones, only as computed: None on an edge from :meth:`Validity.edge`'s cache)."""
 
     X: np.ndarray
     sol: BatchSolution | None
@@ -75,6 +79,7 @@ class Validity:
         self.expired = False
         self.state_checks = 0
         self.motion_checks = 0
+        self._edges: dict[tuple[bytes, bytes, float], Edge] = {}
 
     def past(self) -> bool:
         """True (and :attr:`expired` set) once the deadline has passed."""
@@ -113,7 +118,25 @@ class Validity:
 
     # -- motions ---------------------------------------------------------------------------------
     def edge(self, xa: np.ndarray, xb: np.ndarray, resolution: float) -> Edge:
-        """Subdivide the edge xa → xb until no backbone point moves more than ``resolution``."""
+        """Subdivide the edge xa → xb until no backbone point moves more than ``resolution``.
+
+        Pure kinematics (no obstacle is involved), so an edge is computed once: OMPL checks some
+        motions more than once, and densification subdivides the motions the search checked. An
+        edge cut short by the deadline is not kept. Callers must not modify the returned arrays.
+        """
+        key = (np.asarray(xa, dtype=np.float64).tobytes(), np.asarray(xb, dtype=np.float64).tobytes(),
+               float(resolution))
+        e = self._edges.get(key)
+        if e is None:
+            e = self._edge(xa, xb, resolution)
+            if not self.expired:
+                if len(self._edges) >= EDGE_CACHE:
+                    self._edges.clear()
+                e = Edge(e.X, e.sol, None, e.ok)  # kept without its backbone points (memory)
+                self._edges[key] = e
+        return e
+
+    def _edge(self, xa: np.ndarray, xb: np.ndarray, resolution: float) -> Edge:
         space = self.space
         # a first guess of the subdivision from the state distance saves a refinement round
         guess = min(_MAX_GUESS, max(1, math.ceil(space.distance(xa, xb) / _STATE_STEP * (0.01 / resolution))))

@@ -80,3 +80,26 @@ def test_follow_motions_must_not_go_back(monotone):
     x1[0] = 0.3
     assert validity.motion(x0, x1)
     assert validity.motion(x1, x0) is (not monotone)
+
+
+def test_an_edge_is_subdivided_once_and_equals_a_fresh_subdivision():
+    """Motion checks and densification share subdivided edges: the cached edge is the one a fresh
+    Validity computes (kinematics only), and an edge cut short by the deadline is not kept."""
+    import time
+
+    space, validity = _space_and_validity()
+    xa, _ = _bent_state(space, 0.0)
+    xb, _ = _bent_state(space, 2.5)
+    assert validity.motion(xa, xb)
+    dense, ok = validity.densify(np.stack([xa, xb]), 0.01)
+    e = validity.edge(xa, xb, 0.01)
+    assert ok and validity.edge(xa.copy(), xb.copy(), 0.01) is e  # the same edge, from its values
+    _, fresh = _space_and_validity()
+    f = fresh._edge(xa, xb, 0.01)
+    assert np.array_equal(f.X, e.X) and np.array_equal(f.sol.s, e.sol.s) and np.array_equal(dense, f.X)
+    assert validity.edge(xa, xb, 0.005) is not e and len(validity.edge(xa, xb, 0.005).X) > len(e.X)
+
+    late = Validity(space, validity.checker, deadline=time.perf_counter() - 1.0)
+    assert not late.edge(xa, xb, 0.01).ok and late.expired
+    late.deadline, late.expired = None, False
+    assert late.edge(xa, xb, 0.01).ok  # computed again once there is time, not taken from a cut-short run
