@@ -18,7 +18,7 @@ import math
 import time
 
 import numpy as np
-from trunkplan.kinematics import chain_redundancy_from_endpoints, frames_from_sections
+from trunkplan.kinematics import BatchSolution, chain_redundancy_from_endpoints, frames_from_sections
 
 from ..objectives import tube_path_length
 from ..problem import Solved
@@ -42,7 +42,8 @@ def finish_path(req: Request, setup: Setup, solved: Solved) -> PlanResult:
         if not ok:
             continue
         req.enter("densification re-check")
-        valid = validity.states(dense)
+        sol = validity.kinematic(dense)  # the waypoints' IK, kept for the result
+        valid = validity.states(dense, sol)
         _expired(req, validity)
         if validity.monotone and np.any(np.diff(dense[:, 0]) < -1e-9):
             continue
@@ -53,7 +54,7 @@ def finish_path(req: Request, setup: Setup, solved: Solved) -> PlanResult:
             )
             if spec.threaded and objective.name != "length":
                 detail += f" ({spec.name} searches with path length and one goal state, not by {objective.name})"
-            return result_from_states(req, setup, spec.name, dense, detail)
+            return result_from_states(req, setup, spec.name, dense, detail, sol)
     raise PlanningError("PLANNING_FAILED", "the planner's path failed the final check of its densified waypoints")
 
 
@@ -93,11 +94,13 @@ def _append_goal(validity: Validity, path: np.ndarray, goals: np.ndarray) -> np.
     return np.vstack([path, goals[j][None]])
 
 
-def result_from_states(req: Request, setup: Setup, planner: str, X: np.ndarray, detail: str) -> PlanResult:
-    """The SUCCESS result of checked states X (m, dim): waypoints, timing and metrics."""
+def result_from_states(req: Request, setup: Setup, planner: str, X: np.ndarray, detail: str,
+                       sol: BatchSolution | None = None) -> PlanResult:
+    """The SUCCESS result of checked states X (m, dim): waypoints, timing and metrics (``sol``: the
+    IK of X when the caller has it already, ``setup.space.solve(X)``)."""
     robot, query, objective = req.robot, req.query, req.objective
     space, validity = setup.space, setup.validity
-    sol = space.solve(X)
+    sol = space.solve(X) if sol is None else sol
     s, kappa, phi = sol.s.copy(), sol.kappa.copy(), sol.phi.copy()
     if setup.start_sections is not None:
         # the first waypoint is the start itself (its state reproduces it to round-off, checked in stage 2)
