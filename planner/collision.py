@@ -657,16 +657,19 @@ class TrunkChecker:
         fine = self.fine.capsules_flat(S, K, P)
         # with a mesh, the one search over every posture with the mesh's patch bounds (primitives and
         # octrees have tight enough bounds of their own: the anchors below prune more there, measured)
-        if self._patches and not self._buried_any and np.all(S >= 0) and np.all(K >= 0):
+        measure = self._clearance_at
+        if not self._buried_any and np.all(S >= 0) and np.all(K >= 0):
             free = np.ones(B, dtype=bool)
             cand = _kernels.obstacle_candidates(caps.start, caps.end, caps.radius, self._ob_lo, self._ob_hi,
                                                 self._ob_centre, self._ob_bound, self._checked, np.arange(B))
             if len(cand):
                 self._narrow_obstacles(caps, cand, free)
             if free.all():  # no coarse contact: each posture's clearance is its fine tube's (see check)
-                best = self._nearest_fine_many(caps, fine)
-                if best > 0.0:
-                    return best
+                measure = self._free_clearance_at
+                if self._patches:
+                    best = self._nearest_fine_many(caps, fine)
+                    if best > 0.0:
+                        return best
         lower = np.empty(B)
         for b in range(B):
             lb = _kernels.distance_lower_bounds(caps.start, caps.end, caps.radius, self._ob_lo, self._ob_hi,
@@ -679,7 +682,7 @@ class TrunkChecker:
         clear = np.full(B, math.nan)
         anchors = np.unique(np.r_[np.arange(0, B, max(1, stride)), B - 1])
         for a in anchors.tolist():
-            clear[a] = self.clearance(S[a], K[a], P[a])
+            clear[a] = measure(S[a], K[a], P[a])
         best = float(np.nanmin(clear))
         if best <= 0:  # a contact: no bound helps below zero, measure every posture
             return float(min(best, *(self.clearance(S[b], K[b], P[b]) for b in range(B))))
@@ -700,8 +703,27 @@ class TrunkChecker:
         for b in np.argsort(lower, kind="stable").tolist():
             if lower[b] >= best:
                 break
-            best = min(best, self.clearance(S[b], K[b], P[b]))
+            best = min(best, measure(S[b], K[b], P[b]))
         return float(best)
+
+    def _clearance_at(self, s: np.ndarray, kappa: np.ndarray, phi: np.ndarray) -> float:
+        return self.clearance(s, kappa, phi)
+
+    def _free_clearance_at(self, s: np.ndarray, kappa: np.ndarray, phi: np.ndarray) -> float:
+        """:meth:`clearance` of a posture known to have no coarse obstacle contact (nor a buried base):
+        :meth:`check`'s fine-tube distance without its contact and self-contact queries, the fcl
+        objects posed as there (the same number); a fine clearance ≤ 0 is left to :meth:`check`."""
+        caps = self.tube.capsules(s[None], kappa[None], phi[None])
+        Rs = rotations_from_axes(caps.axis[0])
+        for c in range(self.tube.size):
+            self._place(caps, 0, c, Rs[c])
+        fine = self.fine.capsules_flat(*(np.ascontiguousarray(v.reshape(1, -1)) for v in (s, kappa, phi)))
+        d, j, _ = self._nearest_fine(fine)
+        if j is None:
+            return math.inf
+        if d <= 0.0:
+            return self.clearance(s, kappa, phi)
+        return float(d)
 
     def _nearest_fine_many(self, caps: Capsules, fine: Capsules) -> float:
         """The smallest :meth:`_nearest_fine` distance over every posture of ``caps`` / ``fine``
