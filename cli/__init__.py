@@ -69,10 +69,10 @@ def main(argv: list[str] | None = None) -> int:
     # While the command's modules are imported, a Ctrl-C is a stop request honoured right after:
     # a KeyboardInterrupt raised inside an import can be swallowed or wrapped (pydantic-core turns
     # one during schema building into a SchemaError traceback; trimesh swallows it: cli/_stop.py).
-    # Not where SIGINT is ignored (a background job) nor off the main thread (no handler there).
+    # Also where SIGINT was inherited as ignored (a background job of a non-interactive shell):
+    # the previous disposition comes back after the imports. Not off the main thread (no handler there).
     main_thread = threading.current_thread() is threading.main_thread()
-    own = main_thread and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN
-    with StopSignals((signal.SIGINT,) if own else ()) as early:
+    with StopSignals((signal.SIGINT,) if main_thread else ()) as early:
         from trunkplan.formats import InputError
 
         argv = sys.argv[1:] if argv is None else list(argv)

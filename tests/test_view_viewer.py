@@ -292,7 +292,12 @@ def test_a_ctrl_c_during_the_command_imports_exits_130_without_a_traceback(monke
         return real(command)
 
     monkeypatch.setattr(cli, "build_parser", parser_interrupted)
-    assert cli.main(["plan", "fig1-hold-tip", "--json"]) == 130
-    err = capsys.readouterr().err
-    assert err.strip() == "trunkplan plan: interrupted"
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler is given back
+    for before in (signal.default_int_handler, signal.SIG_IGN):  # SIG_IGN: inherited by a background job
+        previous = signal.signal(signal.SIGINT, before)
+        try:
+            assert cli.main(["plan", "fig1-hold-tip", "--json"]) == 130
+            assert signal.getsignal(signal.SIGINT) is before  # the disposition is given back
+        finally:
+            signal.signal(signal.SIGINT, previous)
+        err = capsys.readouterr().err
+        assert err.strip() == "trunkplan plan: interrupted"
