@@ -99,9 +99,9 @@ class Catalog:
         except InputError as exc:
             raise scene_problem(exc, field) from None
 
-    def stored_outline(self, store, name: str, revision: int | None = None, field: str = "name"):
-        """``(SceneOutline, SceneRevision)`` of a stored revision (latest when ``revision`` is None),
-        cached by revision and content hash; no mesh is opened."""
+    def _stored(self, store, name: str, revision: int | None, field: str, kind: str, build):
+        """``(build(revision), SceneRevision)`` of a stored revision (latest when ``revision`` is None),
+        cached by ``kind``, revision and content hash."""
         from trunkplan.store import NotFound
 
         check_name(name, field)
@@ -110,20 +110,26 @@ class Catalog:
         except NotFound as exc:
             raise Problem(404, "NOT_FOUND", f"{field}: {exc}" if exc.field == "name" else str(exc),
                           field=field if exc.field == "name" else exc.field) from None
-        key = ("outline", rev.name, rev.revision, rev.hash)
+        key = (kind, rev.name, rev.revision, rev.hash)
         with self._lock:
             hit = self._cache.get(key)
         if hit is not None:
             return hit[1], rev
         try:
-            outline = scene_outline(rev.content, self.scenes_dir, f"{name}.yaml", robots_dir=self.robots_dir)
+            value = build(rev)
         except InputError as exc:
             raise scene_problem(exc) from None
         with self._lock:
-            self._cache[key] = (0, outline)
+            self._cache[key] = (0, value)
             if len(self._cache) > 128:
                 self._cache.pop(next(iter(self._cache)))
-        return outline, rev
+        return value, rev
+
+    def stored_outline(self, store, name: str, revision: int | None = None, field: str = "name"):
+        """``(SceneOutline, SceneRevision)`` of a stored revision (latest when ``revision`` is None),
+        cached by revision and content hash; no mesh is opened."""
+        return self._stored(store, name, revision, field, "outline", lambda rev: scene_outline(
+            rev.content, self.scenes_dir, f"{name}.yaml", robots_dir=self.robots_dir))
 
     def inline_scene(self, data: dict, field: str = "scene") -> Scene:
         try:
@@ -137,29 +143,11 @@ class Catalog:
         the Scene carries the revision, so plans made in it record it."""
         import dataclasses
 
-        from trunkplan.store import NotFound
-
-        check_name(name, field)
-        try:
-            rev = store.get_scene(name, revision)
-        except NotFound as exc:
-            raise Problem(404, "NOT_FOUND", f"{field}: {exc}" if exc.field == "name" else str(exc),
-                          field=field if exc.field == "name" else exc.field) from None
-        key = ("stored", rev.name, rev.revision, rev.hash)
-        with self._lock:
-            hit = self._cache.get(key)
-        if hit is not None:
-            return hit[1], rev
-        try:
+        def build(rev):
             scene = scene_from_mapping(rev.content, self.scenes_dir, f"{name}.yaml", robots_dir=self.robots_dir)
-        except InputError as exc:
-            raise scene_problem(exc) from None
-        scene = dataclasses.replace(scene, revision=rev.revision)
-        with self._lock:
-            self._cache[key] = (0, scene)
-            if len(self._cache) > 128:
-                self._cache.pop(next(iter(self._cache)))
-        return scene, rev
+            return dataclasses.replace(scene, revision=rev.revision)
+
+        return self._stored(store, name, revision, field, "stored", build)
 
     def validate_scene(self, name: str, data: dict) -> tuple[dict, Scene]:
         """The document as it will be stored (its ``name`` the URL's) and the scene it builds; 422 when invalid."""
