@@ -43,3 +43,32 @@ def controller_for(robot, url: str | None, start, *, realtime_priority: int | No
     finally:
         if embedded is not None:
             embedded.stop()
+
+
+def live_query_of(scene, name: str | None, option: str, purpose: str, speed: float | None,
+                  missing: tuple[str, str | None] | None = None):
+    """The live query ``name`` of ``scene`` (its first live query when ``name`` is empty), with the
+    ``--speed`` override checked; :class:`InputError` naming ``option`` (or ``--speed``) otherwise.
+    ``purpose`` ends the wrong-mode message (e.g. "`trunkplan live` runs mode live"); ``missing``
+    is the (source, field) named when the scene has no live query (default: ``option``)."""
+    from trunkplan.formats import InputError
+    from trunkplan.formats.scene import MAX_OBSTACLE_SPEED
+
+    live = [q for q in scene.queries if q.mode == "live"]
+    if name:
+        try:
+            query = scene.query(name)
+        except KeyError as exc:
+            raise InputError(option, None, exc.args[0]) from None
+        if query.mode != "live":
+            names = ", ".join(q.name for q in live) or "none"
+            raise InputError(option, None, f"query {query.name!r} has mode {query.mode}; {purpose} "
+                             f"(live queries: {names})")
+    elif live:
+        query = live[0]
+    else:
+        source, field = missing or (option, None)
+        raise InputError(source, field, f"scene {scene.name!r} has no live query (mode: live)")
+    if speed is not None and not 0 < speed <= MAX_OBSTACLE_SPEED:
+        raise InputError("--speed", None, f"expected 0 < speed <= {MAX_OBSTACLE_SPEED} m/s, got {speed}")
+    return query

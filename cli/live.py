@@ -14,7 +14,7 @@ import json
 
 from trunkplan import locations
 
-from ._controller import controller_for
+from ._controller import controller_for, live_query_of
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -30,29 +30,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from trunkplan.formats import InputError
-    from trunkplan.formats.scene import MAX_OBSTACLE_SPEED
     from trunkplan.hardware.errors import ConnectionLost, HandshakeError
     from trunkplan.hardware.tolerances import REALTIME_PRIORITY
     from trunkplan.planner.scene import load_scene
     from trunkplan.service.live import LiveSession
 
     scene = load_scene(locations.scene_file(args.scene))
-    live = [q for q in scene.queries if q.mode == "live"]
-    if args.query:
-        try:
-            query = scene.query(args.query)
-        except KeyError as exc:
-            raise InputError("--query", None, exc.args[0]) from None
-        if query.mode != "live":
-            names = ", ".join(q.name for q in live) or "none"
-            raise InputError("--query", None, f"query {query.name!r} has mode {query.mode}; "
-                             f"`trunkplan live` runs mode live (live queries: {names})")
-    elif live:
-        query = live[0]
-    else:
-        raise InputError(args.scene, "queries", "the scene has no live query (mode: live)")
-    if args.speed is not None and not 0 < args.speed <= MAX_OBSTACLE_SPEED:
-        raise InputError("--speed", None, f"expected 0 < speed <= {MAX_OBSTACLE_SPEED} m/s, got {args.speed}")
+    query = live_query_of(scene, args.query, "--query", "`trunkplan live` runs mode live", args.speed,
+                          missing=(args.scene, "queries"))
     if args.time_limit is not None and not args.time_limit > 0:
         raise InputError("--time-limit", None, f"expected a positive number of seconds, got {args.time_limit}")
     if not 1 <= args.rate_hz <= 1000:

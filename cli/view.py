@@ -91,24 +91,10 @@ def _serve(args: argparse.Namespace, stop) -> int:
 def _live_query(scene, args):
     """The live query ``--live`` names (or the scene's first); InputError otherwise."""
     from trunkplan.formats import InputError
-    from trunkplan.formats.scene import MAX_OBSTACLE_SPEED
 
-    live = [q for q in scene.queries if q.mode == "live"]
-    names = ", ".join(q.name for q in live) or "none"
-    if args.live:
-        try:
-            query = scene.query(args.live)
-        except KeyError as exc:
-            raise InputError("--live", None, exc.args[0]) from None
-        if query.mode != "live":
-            raise InputError("--live", None, f"query {query.name!r} has mode {query.mode}; --live shows a live "
-                             f"query (live queries: {names})")
-    elif live:
-        query = live[0]
-    else:
-        raise InputError("--live", None, f"scene {scene.name!r} has no live query (mode: live)")
-    if args.speed is not None and not 0 < args.speed <= MAX_OBSTACLE_SPEED:
-        raise InputError("--speed", None, f"expected 0 < speed <= {MAX_OBSTACLE_SPEED} m/s, got {args.speed}")
+    from ._controller import live_query_of
+
+    query = live_query_of(scene, args.live, "--live", "--live shows a live query", args.speed)
     if scene.robot.actuators is None:
         raise InputError(args.scene, "robot.actuators", f"robot {scene.robot.name!r} has no actuators; it cannot "
                          "be driven")
