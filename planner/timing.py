@@ -68,34 +68,93 @@ class _Deferred(types.ModuleType):
         return getattr(importlib.import_module(self.__name__), attr)
 
 
+class _DeferredName:
+    """What ``from module import name`` binds while ``module`` is a :class:`_DeferredNames`
+    stand-in: the real ``module.name`` is imported when it is called or an attribute of it is read."""
+
+    def __init__(self, module: str, name: str) -> None:
+        self._where = (module, name)
+
+    def _real(self):
+        import importlib
+
+        module, name = self._where
+        return getattr(importlib.import_module(module), name)
+
+    def __call__(self, *args, **kwargs):
+        return self._real()(*args, **kwargs)
+
+    def __getattr__(self, attr: str):
+        if attr.startswith("__") or attr == "_where":
+            raise AttributeError(attr)
+        return getattr(self._real(), attr)
+
+    def __repr__(self) -> str:
+        return f"<deferred {'.'.join(self._where)}>"
+
+
+class _DeferredNames(_Deferred):
+    """A stand-in whose every name is a :class:`_DeferredName`, so ``from module import name``
+    does not import the module."""
+
+    def __getattr__(self, attr: str):
+        if attr.startswith("__"):
+            raise AttributeError(attr)
+        return _DeferredName(self.__name__, attr)
+
+
 @contextlib.contextmanager
-def _deferred_matplotlib():
-    """toppra imports ``matplotlib.pyplot`` (~0.4 s) only for its plot helpers: import toppra
-    with stand-ins so a plan does not pay for it; ``sys.modules`` is restored at once."""
-    if "matplotlib" in sys.modules:
-        yield
-        return
-    parent, pyplot = _Deferred("matplotlib"), _Deferred("matplotlib.pyplot")
-    parent.pyplot = pyplot
-    sys.modules["matplotlib"], sys.modules["matplotlib.pyplot"] = parent, pyplot
+def _stand_ins(modules: dict[str, types.ModuleType]):
+    """Put the stand-ins ``modules`` into ``sys.modules`` where the real one is not imported yet
+    (each a child attribute of its parent), and take out again what is still a stand-in."""
+    placed = {name: mod for name, mod in modules.items() if name not in sys.modules}
+    for name, mod in placed.items():
+        parent, _, child = name.rpartition(".")
+        if parent in placed:
+            setattr(placed[parent], child, mod)
+        sys.modules[name] = mod
     try:
         yield
     finally:
-        for name, stand_in in (("matplotlib", parent), ("matplotlib.pyplot", pyplot)):
+        for name, stand_in in placed.items():
             if sys.modules.get(name) is stand_in:
                 del sys.modules[name]
 
 
+def _deferred_matplotlib():
+    """toppra imports ``matplotlib.pyplot`` (~0.4 s) only for its plot helpers: import toppra
+    with stand-ins so a plan does not pay for it; ``sys.modules`` is restored at once."""
+    if "matplotlib" in sys.modules:
+        return contextlib.nullcontext()
+    return _stand_ins({"matplotlib": _Deferred("matplotlib"), "matplotlib.pyplot": _Deferred("matplotlib.pyplot")})
+
+
+#: What toppra's import takes from scipy (~0.25 s of import, 40 MiB): ``toppra.interpolator`` and
+#: ``toppra.simplepath`` take spline classes (``from scipy.interpolate import …``), the ECOS wrapper
+#: ``import scipy.sparse``. A plan uses none of them: its path is :func:`_spline_path` (numpy) and its
+#: solver the seidel wrapper (compiled, no scipy).
+SCIPY_AT_TOPPRA_IMPORT = ("scipy", "scipy.interpolate", "scipy.sparse")
+
+
+def _deferred_scipy():
+    """While toppra is imported, scipy's modules are stand-ins: toppra's names for scipy's classes
+    import the real ones when they are first used (a ``toppra.SplineInterpolator`` still works)."""
+    if "scipy" in sys.modules:  # already paid for (a process that uses scipy anyway): the real thing
+        return contextlib.nullcontext()
+    return _stand_ins({"scipy": _Deferred("scipy"), "scipy.interpolate": _DeferredNames("scipy.interpolate"),
+                       "scipy.sparse": _Deferred("scipy.sparse")})
+
+
 #: numpy submodules numpy imports on first attribute access, for developers (f2py brings
 #: charset_normalizer, testing brings unittest): scipy's vendored array-api-compat reads every
-#: attribute of numpy when scipy.interpolate is imported (toppra's import), which imported them.
+#: attribute of numpy when scipy.interpolate is imported, which imported them.
 NUMPY_DEV_MODULES = ("f2py", "testing")
 
 
 @contextlib.contextmanager
 def _deferred_numpy_dev_modules():
-    """While toppra (and so scipy) is imported, numpy's developer submodules are stand-ins that
-    import the real module on first use; numpy's own attributes are restored at once."""
+    """While toppra (and so, where it is real, scipy) is imported, numpy's developer submodules are
+    stand-ins that import the real module on first use; numpy's own attributes are restored at once."""
     placed = {}
     for name in NUMPY_DEV_MODULES:
         if f"numpy.{name}" not in sys.modules and name not in np.__dict__:
@@ -109,24 +168,174 @@ def _deferred_numpy_dev_modules():
                 delattr(np, name)  # numpy's lazy __getattr__ serves it again
 
 
-def _toppra_times(L: np.ndarray, speed: float, accel: float) -> np.ndarray | None:
-    with _deferred_matplotlib(), _deferred_numpy_dev_modules():
-        import toppra as ta
-        import toppra.algorithm as algo
-        import toppra.constraint as constraint
-
+def _import_toppra():
+    """toppra, imported without matplotlib and scipy (see the stand-ins above)."""
+    with _deferred_matplotlib(), _deferred_scipy(), _deferred_numpy_dev_modules():
+        import toppra
+        import toppra.algorithm
+        import toppra.constraint
     logging.getLogger("toppra").setLevel(logging.ERROR)
+    return toppra
+
+
+def solve_tridiagonal(lower: np.ndarray, diag: np.ndarray, upper: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """x (n, k) with ``lower[i]·x[i-1] + diag[i]·x[i] + upper[i]·x[i+1] = rhs[i]`` (``lower[0]`` and
+    ``upper[-1]`` unused), for a diagonally dominant system: cyclic reduction, each level halves the
+    unknowns in a few whole-array operations (log2 n levels, no loop over the rows)."""
+    n = len(diag)
+    if n == 1:
+        return rhs / diag[0]
+    # a virtual row (0·x + 1·x = 0) on each side, so every row has both neighbours
+    a = np.concatenate([[0.0], lower, [0.0]])
+    b = np.concatenate([[1.0], diag, [1.0]])
+    c = np.concatenate([[0.0], upper, [0.0]])
+    a[1], c[-2] = 0.0, 0.0
+    d = np.concatenate([np.zeros((1,) + rhs.shape[1:]), rhs, np.zeros((1,) + rhs.shape[1:])])
+    x = np.zeros_like(d)
+    _reduce(a, b, c, d, x)
+    return x[1:-1]
+
+
+def _reduce(a, b, c, d, x) -> None:
+    """Solve the padded system (first and last rows virtual) into x by eliminating the odd rows."""
+    n = len(b)
+    if n <= 3:  # one real row between the virtual ones
+        x[1:-1] = d[1:-1] / b[1:-1, None]
+        return
+    ev = slice(2, n - 1, 2)  # real rows kept: 2, 4, …; their neighbours 1, 3, … are eliminated
+    lo, hi = slice(1, n - 2, 2), slice(3, n, 2)
+    alpha = -a[ev] / b[lo]
+    gamma = -c[ev] / b[hi]
+    ra = np.concatenate([[0.0], alpha * a[lo], [0.0]])
+    rb = np.concatenate([[1.0], b[ev] + alpha * c[lo] + gamma * a[hi], [1.0]])
+    rc = np.concatenate([[0.0], gamma * c[hi], [0.0]])
+    rd = np.concatenate([d[:1] * 0.0, d[ev] + alpha[:, None] * d[lo] + gamma[:, None] * d[hi], d[:1] * 0.0])
+    rx = np.zeros_like(rd)
+    _reduce(ra, rb, rc, rd, rx)
+    x[ev] = rx[1:-1]
+    odd = slice(1, n - 1, 2)
+    x[odd] = (d[odd] - a[odd, None] * x[0:n - 2:2] - c[odd, None] * x[2:n:2]) / b[odd, None]
+
+
+def not_a_knot_slopes(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """First derivatives (m, k) at the knots x (m,) of the C2 cubic spline through y (m, k) with
+    not-a-knot ends: the linear system of ``scipy.interpolate.CubicSpline`` (the same rows, and
+    its line for two knots and parabola for three)."""
+    n = len(x)
+    dx = np.diff(x)
+    slope = np.diff(y, axis=0) / dx[:, None]
+    if n == 2:
+        return np.vstack([slope[0], slope[0]])
+    if n == 3:
+        A = np.array([[1.0, 1.0, 0.0], [dx[1], 2.0 * (dx[0] + dx[1]), dx[0]], [0.0, 1.0, 1.0]])
+        b = np.stack([2.0 * slope[0], 3.0 * (dx[0] * slope[1] + dx[1] * slope[0]), 2.0 * slope[1]])
+        return np.linalg.solve(A, b)
+    # rows 1 … n-2: dx[i]·s[i-1] + 2 (dx[i-1] + dx[i])·s[i] + dx[i-1]·s[i+1] = rhs[i]
+    lower, upper = dx[1:].copy(), dx[:-1].copy()
+    diag = 2.0 * (dx[:-1] + dx[1:])
+    rhs = 3.0 * (dx[1:, None] * slope[:-1] + dx[:-1, None] * slope[1:])
+    # the not-a-knot rows (scipy's): dx[1]·s[0] + (x[2] − x[0])·s[1] = r0, and at the end
+    # (x[-1] − x[-3])·s[-2] + dx[-2]·s[-1] = r1; s[0] and s[-1] are eliminated from rows 1 and n-2
+    # with them, which leaves a diagonally dominant system in s[1] … s[n-2]
+    d0, d1 = x[2] - x[0], x[-1] - x[-3]
+    r0 = ((dx[0] + 2.0 * d0) * dx[1] * slope[0] + dx[0] ** 2 * slope[1]) / d0
+    r1 = (dx[-1] ** 2 * slope[-2] + (2.0 * d1 + dx[-1]) * dx[-2] * slope[-1]) / d1
+    w0, w1 = lower[0] / dx[1], upper[-1] / dx[-2]
+    diag[0] -= w0 * d0
+    rhs[0] -= w0 * r0
+    diag[-1] -= w1 * d1
+    rhs[-1] -= w1 * r1
+    inner = solve_tridiagonal(lower, diag, upper, rhs)
+    s = np.empty((n, y.shape[1]))
+    s[1:-1] = inner
+    s[0] = (r0 - d0 * inner[0]) / dx[1]
+    s[-1] = (r1 - d1 * inner[-1]) / dx[-2]
+    return s
+
+
+_SPLINE_PATH = None
+
+
+def _spline_path(ss: np.ndarray, waypoints: np.ndarray):
+    """The geometric path TOPP-RA parameterizes: the not-a-knot cubic spline through the waypoints
+    (m, k) at path positions ss (m,), as ``toppra.SplineInterpolator(ss, waypoints)`` builds with
+    scipy's CubicSpline, here in numpy (a toppra ``AbstractGeometricPath``)."""
+    global _SPLINE_PATH
+    if _SPLINE_PATH is None:
+        _SPLINE_PATH = _spline_path_class(_import_toppra().interpolator.AbstractGeometricPath)
+    return _SPLINE_PATH(ss, waypoints)
+
+
+def _spline_path_class(base):
+    class CubicSplinePath(base):
+        """Piecewise cubic in local coordinates u = s − ss[i] on [ss[i], ss[i+1]] (the last
+        interval also beyond the ends), evaluated in the order scipy's PPoly sums the terms."""
+
+        def __init__(self, ss, waypoints):
+            x = np.asarray(ss, dtype=float)
+            y = np.asarray(waypoints, dtype=float)
+            if y.ndim != 2 or len(x) != len(y) or len(x) < 2 or np.any(np.diff(x) <= 0):
+                raise ValueError("a spline path needs increasing positions (m,) and waypoints (m, k), m >= 2")
+            self.ss_waypoints, self._q_waypoints = x, y
+            dx = np.diff(x)[:, None]
+            s = not_a_knot_slopes(x, y)
+            slope = np.diff(y, axis=0) / dx
+            t = (s[:-1] + s[1:] - 2.0 * slope) / dx
+            c3 = t / dx  # the coefficients of u³, u², u, 1 (as CubicHermiteSpline forms them)
+            c2 = (slope - s[:-1]) / dx - t
+            self._coeffs = (
+                (c3, c2, s[:-1], y[:-1]),
+                (3.0 * c3, 2.0 * c2, s[:-1]),
+                (6.0 * c3, 2.0 * c2),
+            )
+
+        def __call__(self, path_positions, order=0):
+            if order not in (0, 1, 2):
+                raise ValueError(f"Invalid order {order}")
+            p = np.asarray(path_positions, dtype=float)
+            flat = p.reshape(-1)
+            x = self.ss_waypoints
+            i = np.clip(np.searchsorted(x, flat, side="right") - 1, 0, len(x) - 2)
+            u = (flat - x[i])[:, None]
+            coeffs = self._coeffs[order]
+            res = coeffs[-1][i].copy()
+            z = np.ones_like(u)
+            for c in coeffs[-2::-1]:
+                z = z * u
+                res += c[i] * z
+            return res.reshape(p.shape + (self.dof,))
+
+        @property
+        def dof(self):
+            return self._q_waypoints.shape[1]
+
+        @property
+        def path_interval(self):
+            return np.array([self.ss_waypoints[0], self.ss_waypoints[-1]])
+
+        @property
+        def waypoints(self):
+            return self.ss_waypoints, self._q_waypoints
+
+    return CubicSplinePath
+
+
+def _toppra_times(L: np.ndarray, speed: float, accel: float, path_class=None) -> np.ndarray | None:
+    """TOPP-RA's times of the waypoints L (m, k) (None where it finds none); ``path_class`` (a
+    toppra geometric path class, e.g. ``toppra.SplineInterpolator``) replaces the numpy spline."""
+    ta = _import_toppra()
     seg = np.linalg.norm(np.diff(L, axis=0), axis=1)
     keep = np.concatenate([[True], seg > 1e-12])
     Lk = L[keep]
     if len(Lk) < 2:
         return None
     ss = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(Lk, axis=0), axis=1))])
-    path = ta.SplineInterpolator(ss, Lk)
+    path = _spline_path(ss, Lk) if path_class is None else path_class(ss, Lk)
     dof = L.shape[1]
-    vel = constraint.JointVelocityConstraint(np.tile([-speed, speed], (dof, 1)))
-    acc = constraint.JointAccelerationConstraint(np.tile([-accel, accel], (dof, 1)))
-    inst = algo.TOPPRA([vel, acc], path, gridpoints=ss, parametrizer="ParametrizeConstAccel")
+    vel = ta.constraint.JointVelocityConstraint(np.tile([-speed, speed], (dof, 1)))
+    acc = ta.constraint.JointAccelerationConstraint(np.tile([-accel, accel], (dof, 1)))
+    inst = ta.algorithm.TOPPRA([vel, acc], path, gridpoints=ss, parametrizer="ParametrizeConstAccel",
+                               solver_wrapper="seidel")
     out = inst.compute_parameterization(0.0, 0.0)
     sd = out[1]
     if sd is None or not np.all(np.isfinite(sd)):
