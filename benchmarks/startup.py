@@ -5,7 +5,7 @@ Side by side in one run, so a busy machine shows as a slow baseline and not as a
 * one-shot: ``python -m trunkplan.cli plan SCENE --json`` against ``python -c pass`` (the
   interpreter's own start), alternating, wall time and CPU time (user + system) of the child;
   then one ``python -X importtime`` run of the same command, summed by top-level package, and
-  the heavy packages the command must not import (fastapi, viser, matplotlib, sqlalchemy, ray);
+  the heavy packages the command must not import (fastapi, viser, matplotlib, sqlalchemy, ray, scipy, …);
 * serve: a ``trunkplan serve`` subprocess (1 worker); time until ``GET /v1/health/ready`` says
   200, then the first ``POST /v1/plans`` of a shipped scene against the median of later ones;
 * memory: resident set (``VmRSS`` from ``/proc``) of the service process and of its planning
@@ -36,9 +36,10 @@ from trunkplan.benchmarks.service import _free_port
 SCENE = "quad-curl"
 QUERY = "turn-the-chain"  # its first query (self-motion)
 #: Packages a plan on the command line must not import (only the service, viewer and store need them).
-NOT_ON_PLAN_PATH = ("fastapi", "uvicorn", "viser", "matplotlib", "sqlalchemy", "ray", "trimesh", "numba", "llvmlite")
+NOT_ON_PLAN_PATH = ("fastapi", "uvicorn", "viser", "matplotlib", "sqlalchemy", "ray", "trimesh", "numba", "llvmlite",
+                    "scipy")
 #: Packages whose import cost (resident memory, time) the memory table lists, in import order.
-PACKAGES = ("numpy", "pydantic", "yaml", "fcl", "ompl", "trunkplan.planner.kernels", "scipy.interpolate", "toppra",
+PACKAGES = ("numpy", "pydantic", "yaml", "fcl", "ompl", "trunkplan.planner.kernels", "toppra", "scipy.interpolate",
             "trimesh", "fastapi", "sqlalchemy", "alembic", "uvicorn", "numba")
 
 
@@ -263,10 +264,9 @@ def rss():
 out = [("python", rss(), 0.0)]
 for name in sys.argv[1:]:
     t = time.perf_counter()
-    if name in ("scipy.interpolate", "toppra"):  # as a plan imports them (planner/timing.py)
-        from trunkplan.planner.timing import _deferred_matplotlib, _deferred_numpy_dev_modules
-        with _deferred_matplotlib(), _deferred_numpy_dev_modules():
-            importlib.import_module(name)
+    if name == "toppra":  # as a plan imports it, without matplotlib and scipy (planner/timing.py)
+        from trunkplan.planner.timing import _import_toppra
+        _import_toppra()
     else:
         importlib.import_module(name)
     out.append((name, rss(), time.perf_counter() - t))

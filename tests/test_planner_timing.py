@@ -67,3 +67,79 @@ def test_fallback_trapezoid_matches_closed_form():
     short = _trapezoid_times(np.linspace(0.0, 0.01, 20)[:, None], 0.1, 0.5)
     assert short[-1] == pytest.approx(2 * np.sqrt(0.01 / 0.5), rel=1e-9)  # triangle: never reaches full speed
     assert np.all(np.diff(t) > 0)
+
+
+def _knots(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    x = np.concatenate([[0.0], np.cumsum(10.0 ** rng.uniform(-3, 0, n - 1))])  # spacings over three decades
+    return x, rng.normal(size=(n, 4))
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 5, 6, 9, 47, 301])
+def test_numpy_spline_path_is_the_not_a_knot_cubic_spline(n):
+    """The path TOPP-RA parameterizes: it interpolates, is C2, its third derivative is continuous at the
+    second and the last but one knot (not-a-knot), and it equals scipy's CubicSpline (toppra's
+    SplineInterpolator) at the knots, between them and beyond the ends."""
+    from scipy.interpolate import CubicSpline
+    from trunkplan.planner.timing import _spline_path
+
+    x, y = _knots(n, n)
+    path = _spline_path(x, y)
+    assert path.dof == 4 and path.path_interval.tolist() == [x[0], x[-1]]
+    np.testing.assert_allclose(path(x), y, rtol=0, atol=1e-10)  # the last knot by the polynomial of the last piece
+    ref = CubicSpline(x, y)
+    rng = np.random.default_rng(1)
+    at = np.concatenate([x, rng.uniform(x[0], x[-1], 200), [x[0] - 0.1, x[-1] + 0.1]])
+    for order in (0, 1, 2):
+        want = ref(at, order)
+        np.testing.assert_allclose(path(at, order), want, rtol=0, atol=1e-11 * np.abs(want).max())
+    assert path(x[1], 1).shape == (4,) and path(x, 2).shape == (n, 4)
+    if n >= 4:
+        mid = 0.5 * (x[1:] + x[:-1])
+        eps = 0.25 * np.diff(x)
+        third = (path(mid + eps, 2) - path(mid - eps, 2)) / (2 * eps)[:, None]  # exact: f'' is linear per piece
+        scale = np.abs(third).max()
+        np.testing.assert_allclose(third[0], third[1], rtol=0, atol=1e-8 * scale)
+        np.testing.assert_allclose(third[-1], third[-2], rtol=0, atol=1e-8 * scale)
+        inner = x[1:-1]
+        for order in (1, 2):  # continuity of f' and f'' at the interior knots, from both sides
+            left = path(inner - 1e-9 * np.diff(x)[:-1], order)
+            np.testing.assert_allclose(left, path(inner, order), rtol=0, atol=1e-6 * np.abs(path(x, order)).max())
+
+
+def _plan_paths():
+    """Actuator paths of real plans: the shipped scenes' first queries."""
+    from trunkplan import locations
+    from trunkplan.planner.plan import plan
+    from trunkplan.planner.scene import load_scene
+
+    out = []
+    for name in ("quad-curl", "fig1-hold-tip", "narrow-window"):
+        scene = load_scene(locations.scene_file(name))
+        res = plan(scene, scene.queries[0], seed=1)
+        assert res.status == "SUCCESS", (name, res.detail)
+        S, K, P = (np.array([[sec[f] for sec in w.sections] for w in res.trajectory]) for f in ("s", "kappa", "phi"))
+        out.append((name, scene.robot, actuator_paths(scene.robot, S, K, P)))
+    return out
+
+
+def test_toppra_times_with_the_numpy_path_equal_the_scipy_path():
+    """TOPP-RA (seidel) on the numpy spline and on toppra's own SplineInterpolator (scipy): the same
+    waypoint times on plans of shipped scenes and on the bending path above."""
+    import toppra
+    from trunkplan.planner.timing import _toppra_times
+
+    paths = _plan_paths()
+    robot = load_robot("octarm-vi")
+    u = np.linspace(0.0, 1.0, 120)[:, None]
+    s = 0.35 + 0.05 * np.sin(np.pi * u) * np.array([1.0, -0.5, 0.3])
+    kappa = np.abs(3.0 * np.sin(2 * np.pi * u) * np.array([1.0, 0.8, 0.6]))
+    phi = np.pi * u * np.array([1.0, -1.0, 2.0])
+    paths.append(("bending", robot, actuator_paths(robot, s, kappa, phi)))
+    for name, robot, L in paths:
+        speed, accel = robot.actuators.speed, robot.actuators.acceleration
+        fast = _toppra_times(L, speed, accel)
+        slow = _toppra_times(L, speed, accel, path_class=toppra.SplineInterpolator)
+        assert fast is not None and slow is not None and len(fast) == len(L) >= 10, name
+        assert np.all(np.diff(fast) >= 0) and fast[-1] > 0, name
+        np.testing.assert_allclose(fast, slow, rtol=1e-9, atol=1e-12, err_msg=name)

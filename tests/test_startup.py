@@ -20,9 +20,10 @@ from trunkplan.service.warmup import warm_worker
 
 ROOT = Path(__file__).resolve().parents[1]
 #: Only the service, the viewer, the store, the cluster backend and mesh scenes need these; numba only
-#: where the collision kernels cannot be compiled ahead of time (planner/kernels.py).
+#: where the collision kernels cannot be compiled ahead of time (planner/kernels.py); scipy only
+#: point clouds and toppra's own scipy splines (a plan's TOPP-RA path is numpy: planner/timing.py).
 NOT_ON_PLAN_PATH = {"fastapi", "starlette", "uvicorn", "viser", "matplotlib", "sqlalchemy", "alembic", "ray",
-                    "trimesh", "numba", "llvmlite"}
+                    "trimesh", "numba", "llvmlite", "scipy"}
 #: The ahead-of-time kernels need a C compiler to be built; where there is none, numba serves them.
 HAVE_CC = shutil.which(os.environ.get("CC", "cc")) is not None or shutil.which("gcc") is not None
 
@@ -44,6 +45,7 @@ def test_one_shot_plan_imports_only_what_it_needs():
     assert doc["code"] == 0 and doc["status"] == "SUCCESS", doc["status"]  # a real plan ran, time parameterized
     modules = set(doc["modules"])
     assert {"ompl", "fcl", "toppra", "trunkplan.planner.timing", "trunkplan.planner.kernels"} <= modules
+    assert not {m for m in modules if m.split(".")[0] == "scipy"}  # TOPP-RA ran (SUCCESS) without it
     if not HAVE_CC:
         pytest.skip("no C compiler: the kernels come from numba")
     assert doc["kernels"] == "aot"
@@ -165,6 +167,26 @@ def test_store_head_constant_is_alembics_head():
     from trunkplan.store import migrate
 
     assert migrate.HEAD == migrate.head() == migrate.revisions()[-1]
+
+
+def test_toppras_scipy_classes_work_after_the_deferred_import():
+    """The scipy stand-ins of toppra's import are gone afterwards: toppra's SplineInterpolator and
+    SimplePath (scipy's CubicSpline and BPoly) import the real scipy when used, and agree with it."""
+    code = ("import sys, numpy as np\n"
+            "from trunkplan.planner.timing import _toppra_times\n"
+            "assert _toppra_times(np.linspace([0.0, 0.0], [0.1, 0.05], 5), 0.05, 0.2) is not None\n"
+            "assert not [m for m in sys.modules if m.split('.')[0] == 'scipy'], 'scipy imported'\n"
+            "import toppra, toppra.simplepath\n"
+            "x = np.array([0.0, 0.3, 1.0, 1.2]); y = np.array([[0.0, 1.0], [0.2, 0.5], [0.1, 0.0], [0.4, 0.3]])\n"
+            "got = toppra.SplineInterpolator(x, y)(x, 1)\n"
+            "assert type(sys.modules['scipy.interpolate']).__name__ == 'module'\n"
+            "from scipy.interpolate import CubicSpline\n"
+            "assert np.array_equal(got, CubicSpline(x, y)(x, 1))\n"
+            "p = toppra.simplepath.SimplePath(x, y)\n"
+            "assert np.allclose(p(x), y)\n"
+            "import scipy.sparse\n"
+            "assert scipy.sparse.csc_matrix(np.eye(2)).nnz == 2\n")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=300)
 
 
 def test_toppra_still_plots_when_asked():
