@@ -53,26 +53,38 @@ def _timed(cmd: list[str], env: dict) -> tuple[float, float, int]:
     return wall, usage.ru_utime + usage.ru_stime, proc.returncode
 
 
-def one_shot(report: Report, rounds: int, env: dict) -> None:
+def one_shot(report: Report, rounds: int, env: dict, against: str | None = None) -> None:
+    """The one-shot plan against ``python -c pass``, alternating; with ``against`` (another tree's
+    PYTHONPATH, e.g. main's) that tree's one-shot plan too, in the same rounds (an A/B)."""
     plan_cmd = [sys.executable, "-m", "trunkplan.cli", "plan", SCENE, "--json"]
     base_cmd = [sys.executable, "-c", "pass"]
+    other_env = None if against is None else {**env, "PYTHONPATH": against}
     # the OS file cache and trunkplan's bytecode (written even where PYTHONDONTWRITEBYTECODE is set, as an
     # install compiles it): the second run of an install is the figure
-    _timed(plan_cmd, {k: v for k, v in env.items() if k != "PYTHONDONTWRITEBYTECODE"})
-    base, plan = [], []
+    for e in (env, other_env):
+        if e is not None:
+            _timed(plan_cmd, {k: v for k, v in e.items() if k != "PYTHONDONTWRITEBYTECODE"})
+    base, plan, other = [], [], []
     for _ in range(rounds):
         base.append(_timed(base_cmd, env))
         plan.append(_timed(plan_cmd, env))
-    if any(code != 0 for *_, code in plan):
+        if other_env is not None:
+            other.append(_timed(plan_cmd, other_env))
+    if any(code != 0 for *_, code in plan + other):
         raise RuntimeError(f"trunkplan plan {SCENE} failed")
     bw, bc = statistics.median(w for w, _, _ in base), statistics.median(c for _, c, _ in base)
     pw, pc = statistics.median(w for w, _, _ in plan), statistics.median(c for _, c, _ in plan)
     report.row(case="python -c pass (baseline)", runs=rounds, wall_s=bw, cpu_s=bc, ratio=1.0)
     report.row(case=f"trunkplan plan {SCENE} --json", runs=rounds, wall_s=pw, cpu_s=pc, ratio=pw / bw)
     report.row(case="plan minus baseline", wall_s=pw - bw, cpu_s=pc - bc)
-    report.target(f"one-shot plan {SCENE} --json, wall [s]", "<= 0.4", pw, pw <= 0.4, baseline=bw)
     report.meta["one_shot"] = {"baseline_wall_s": bw, "baseline_cpu_s": bc, "plan_wall_s": pw, "plan_cpu_s": pc,
                                "plan_minus_baseline_s": pw - bw}
+    if other:
+        ow, oc = statistics.median(w for w, _, _ in other), statistics.median(c for _, c, _ in other)
+        report.row(case=f"trunkplan plan {SCENE} --json, PYTHONPATH={against}", runs=rounds, wall_s=ow, cpu_s=oc,
+                   ratio=ow / bw, this_vs_that_wall=pw / ow, this_vs_that_cpu=pc / oc)
+        report.meta["one_shot"].update(against=against, against_wall_s=ow, against_cpu_s=oc)
+    report.target(f"one-shot plan {SCENE} --json, wall [s]", "<= 0.4", pw, pw <= 0.4, baseline=bw)
 
 
 def import_breakdown(report: Report, env: dict, top: int = 12) -> None:
@@ -290,6 +302,8 @@ def main(argv: list[str] | None = None) -> int:
     p = parser("startup", __doc__.splitlines()[0])
     p.add_argument("--rounds", type=int, default=None, help="one-shot runs of each command (default 7, quick 3)")
     p.add_argument("--no-serve", action="store_true", help="skip the service part")
+    p.add_argument("--against", metavar="PYTHONPATH",
+                   help="also time the one-shot plan of another trunkplan tree (its PYTHONPATH), alternating")
     args = p.parse_args(argv)
     rounds = args.rounds or (3 if args.quick else 7)
     env = dict(os.environ)
@@ -298,7 +312,7 @@ def main(argv: list[str] | None = None) -> int:
     mode = kernel_mode(env)  # builds the ahead-of-time kernels first if they are missing
     report.row(case="collision kernels", mode=mode)
     report.meta["kernels"] = mode
-    one_shot(report, rounds, env)
+    one_shot(report, rounds, env, args.against)
     import_breakdown(report, env)
     if not args.no_serve:
         serve(report, 3 if args.quick else 7, env)
