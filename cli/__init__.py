@@ -60,6 +60,21 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+#: Commands whose linear algebra is a few small matrices at a time (where more cores help, they run
+#: processes: ``--attempts``): OpenBLAS starting its thread pool costs them more than it ever gives back.
+SMALL_MATRIX_COMMANDS = ("plan", "check", "scenes")
+
+
+def single_threaded_blas(command: str | None) -> None:
+    """One OpenBLAS thread for :data:`SMALL_MATRIX_COMMANDS`, unless the user chose a number: starting
+    OpenBLAS's threads is ~40 % of numpy's import (60 ms of CPU on 2 cores). Only before numpy is
+    imported (the variable is read then), so a caller that already runs numpy is left alone."""
+    import os
+
+    if command in SMALL_MATRIX_COMMANDS and "numpy" not in sys.modules:
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+
 def main(argv: list[str] | None = None) -> int:
     import signal
     import threading
@@ -73,10 +88,11 @@ def main(argv: list[str] | None = None) -> int:
     # the previous disposition comes back after the imports. Not off the main thread (no handler there).
     main_thread = threading.current_thread() is threading.main_thread()
     with StopSignals((signal.SIGINT,) if main_thread else ()) as early:
-        from trunkplan.formats import InputError
-
         argv = sys.argv[1:] if argv is None else list(argv)
         first = next((a for a in argv if not a.startswith("-")), None)  # the command (no global options)
+        single_threaded_blas(first)
+        from trunkplan.formats import InputError
+
         args = build_parser(first if first in COMMANDS else None).parse_args(argv)
         name = " ".join(str(part) for part in (args.command, getattr(args, "action", None)) if part)
     if early.requested is not None:

@@ -34,8 +34,9 @@ out = io.StringIO()
 with contextlib.redirect_stdout(out):
     code = main(["plan", "quad-curl", "--json", "--seed", "1", "--time-limit", "30"])
 from trunkplan.planner import kernels
+import os
 print(json.dumps({"code": code, "status": json.loads(out.getvalue())["status"], "modules": sorted(sys.modules),
-                  "kernels": kernels.MODE}))
+                  "kernels": kernels.MODE, "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS")}))
 """
 
 
@@ -46,12 +47,37 @@ def test_one_shot_plan_imports_only_what_it_needs():
     modules = set(doc["modules"])
     assert {"ompl", "fcl", "toppra", "trunkplan.planner.timing", "trunkplan.planner.kernels"} <= modules
     assert not {m for m in modules if m.split(".")[0] == "scipy"}  # TOPP-RA ran (SUCCESS) without it
+    assert doc["blas_threads"] == "1"  # set before numpy's import (cli.single_threaded_blas)
     if not HAVE_CC:
         pytest.skip("no C compiler: the kernels come from numba")
     assert doc["kernels"] == "aot"
     assert not {m for m in modules if m in NOT_ON_PLAN_PATH or m.split(".")[0] in NOT_ON_PLAN_PATH}
     # numpy's developer submodules, which scipy's import used to pull in (with charset_normalizer, unittest)
     assert not {"numpy.f2py", "numpy.testing", "charset_normalizer", "unittest"} & modules
+
+
+BLAS_THREADS = """
+import os, sys
+from trunkplan.cli import single_threaded_blas
+single_threaded_blas(sys.argv[1])
+import numpy
+print(len(os.listdir("/proc/self/task")), os.environ.get("OPENBLAS_NUM_THREADS"))
+"""
+
+
+@pytest.mark.parametrize("command, user, threads", [("plan", None, 1), ("plan", "2", 2), ("serve", None, None)])
+def test_one_shot_commands_start_numpy_with_one_blas_thread(command, user, threads):
+    """OpenBLAS starts one thread a core at numpy's import: a plan starts none (the threads of the
+    process, from /proc), a user's OPENBLAS_NUM_THREADS is kept, other commands keep OpenBLAS's default."""
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    if user is not None:
+        env["OPENBLAS_NUM_THREADS"] = user
+    out = subprocess.run([sys.executable, "-c", BLAS_THREADS, command], capture_output=True, text=True, timeout=120,
+                         check=True, env=env).stdout.split()
+    if threads is None:  # left to OpenBLAS (its default: a thread a core)
+        assert out[1] == "None"
+    else:
+        assert out == [str(threads), user or "1"]
 
 
 def test_numpy_dev_modules_work_after_the_deferred_toppra_import():
