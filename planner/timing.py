@@ -13,6 +13,7 @@ limits waypoint to waypoint.
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import math
 import sys
@@ -320,6 +321,18 @@ def _spline_path_class(base):
     return CubicSplinePath
 
 
+@functools.lru_cache(maxsize=64)
+def _limit_constraints(dof: int, speed: float, accel: float) -> tuple:
+    """toppra's joint velocity and acceleration constraints ``|v| <= speed``, ``|a| <= accel`` for
+    ``dof`` joints. They hold no state of a path, so one pair serves every path of a robot: building
+    them formats every joint's limits into a description string (about half of a warm TOPP-RA call
+    for 16 actuators)."""
+    ta = _import_toppra()
+    vel = ta.constraint.JointVelocityConstraint(np.tile([-speed, speed], (dof, 1)))
+    acc = ta.constraint.JointAccelerationConstraint(np.tile([-accel, accel], (dof, 1)))
+    return vel, acc
+
+
 def _toppra_times(L: np.ndarray, speed: float, accel: float, path_class=None) -> np.ndarray | None:
     """TOPP-RA's times of the waypoints L (m, k) (None where it finds none); ``path_class`` (a
     toppra geometric path class, e.g. ``toppra.SplineInterpolator``) replaces the numpy spline."""
@@ -331,11 +344,8 @@ def _toppra_times(L: np.ndarray, speed: float, accel: float, path_class=None) ->
         return None
     ss = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(Lk, axis=0), axis=1))])
     path = _spline_path(ss, Lk) if path_class is None else path_class(ss, Lk)
-    dof = L.shape[1]
-    vel = ta.constraint.JointVelocityConstraint(np.tile([-speed, speed], (dof, 1)))
-    acc = ta.constraint.JointAccelerationConstraint(np.tile([-accel, accel], (dof, 1)))
-    inst = ta.algorithm.TOPPRA([vel, acc], path, gridpoints=ss, parametrizer="ParametrizeConstAccel",
-                               solver_wrapper="seidel")
+    inst = ta.algorithm.TOPPRA(list(_limit_constraints(L.shape[1], speed, accel)), path, gridpoints=ss,
+                               parametrizer="ParametrizeConstAccel", solver_wrapper="seidel")
     out = inst.compute_parameterization(0.0, 0.0)
     sd = out[1]
     if sd is None or not np.all(np.isfinite(sd)):

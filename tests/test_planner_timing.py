@@ -123,10 +123,26 @@ def _plan_paths():
     return out
 
 
-def test_toppra_times_with_the_numpy_path_equal_the_scipy_path():
-    """TOPP-RA (seidel) on the numpy spline and on toppra's own SplineInterpolator (scipy): the same
-    waypoint times on plans of shipped scenes and on the bending path above."""
+def _toppra_reference(L: np.ndarray, speed: float, accel: float) -> np.ndarray:
+    """toppra's documented use, built afresh: SplineInterpolator (scipy) through the waypoints at
+    their cumulative distances, new joint limit constraints, TOPPRA, times from the velocities."""
     import toppra
+    import toppra.algorithm
+    import toppra.constraint
+
+    ss = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(L, axis=0), axis=1))])
+    dof = L.shape[1]
+    cons = [toppra.constraint.JointVelocityConstraint(np.tile([-speed, speed], (dof, 1))),
+            toppra.constraint.JointAccelerationConstraint(np.tile([-accel, accel], (dof, 1)))]
+    inst = toppra.algorithm.TOPPRA(cons, toppra.SplineInterpolator(ss, L), gridpoints=ss)
+    sd = np.maximum(inst.compute_parameterization(0.0, 0.0)[1], 0.0)
+    return np.concatenate([[0.0], np.cumsum(2.0 * np.diff(ss) / (sd[1:] + sd[:-1]))])
+
+
+def test_toppra_times_with_the_numpy_path_equal_the_scipy_path():
+    """TOPP-RA (seidel) on the numpy spline with the shared constraints, and toppra used afresh on
+    its own SplineInterpolator (scipy): the same waypoint times on plans of shipped scenes and on
+    the bending path above, call after call."""
     from trunkplan.planner.timing import _toppra_times
 
     paths = _plan_paths()
@@ -137,9 +153,11 @@ def test_toppra_times_with_the_numpy_path_equal_the_scipy_path():
     phi = np.pi * u * np.array([1.0, -1.0, 2.0])
     paths.append(("bending", robot, actuator_paths(robot, s, kappa, phi)))
     for name, robot, L in paths:
+        assert np.all(np.linalg.norm(np.diff(L, axis=0), axis=1) > 1e-12), name  # no duplicates to drop
         speed, accel = robot.actuators.speed, robot.actuators.acceleration
         fast = _toppra_times(L, speed, accel)
-        slow = _toppra_times(L, speed, accel, path_class=toppra.SplineInterpolator)
-        assert fast is not None and slow is not None and len(fast) == len(L) >= 10, name
+        ref = _toppra_reference(L, speed, accel)
+        assert fast is not None and len(fast) == len(L) >= 10, name
         assert np.all(np.diff(fast) >= 0) and fast[-1] > 0, name
-        np.testing.assert_allclose(fast, slow, rtol=1e-9, atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(fast, ref, rtol=1e-9, atol=1e-12, err_msg=name)
+        np.testing.assert_array_equal(_toppra_times(L, speed, accel), fast)  # the shared constraints keep no state
