@@ -210,8 +210,10 @@ def test_toppras_scipy_classes_work_after_the_deferred_import():
             "assert np.array_equal(got, CubicSpline(x, y)(x, 1))\n"
             "p = toppra.simplepath.SimplePath(x, y)\n"
             "assert np.allclose(p(x), y)\n"
+            "import toppra.solverwrapper.ecos_solverwrapper as ecos\n"  # bound the scipy stand-in at import
+            "assert ecos.scipy.sparse.csc_matrix(np.eye(2)).nnz == 2\n"
             "import scipy.sparse\n"
-            "assert scipy.sparse.csc_matrix(np.eye(2)).nnz == 2\n")
+            "assert type(sys.modules['scipy.sparse']).__name__ == 'module'\n")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=300)
 
 
