@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import os
 import sys
-from importlib.resources import files
 from pathlib import Path
 
 SCENES_ENV = "TRUNKPLAN_SCENES_DIR"
@@ -32,8 +31,16 @@ DATA_ENV = "TRUNKPLAN_DATA_DIR"
 
 
 def shipped_scenes_dir() -> Path:
-    """The scenes shipped inside the package (robots/, meshes/ and the scene files)."""
-    return Path(str(files("trunkplan.scenes")))
+    """The scenes shipped inside the package (robots/, meshes/ and the scene files): the folder of the
+    package ``trunkplan.scenes`` (package data on the file system, as every install of trunkplan has
+    it). Found without importing it or importlib.resources (which brings tempfile, shutil and zipfile
+    into a one-shot plan)."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("trunkplan.scenes")
+    if spec is None or not spec.submodule_search_locations:
+        raise RuntimeError("trunkplan's shipped scenes (package trunkplan.scenes) are not installed")
+    return Path(next(iter(spec.submodule_search_locations)))
 
 
 def _from_env(name: str) -> Path | None:

@@ -60,19 +60,25 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
-#: Commands whose linear algebra is a few small matrices at a time (where more cores help, they run
-#: processes: ``--attempts``): OpenBLAS starting its thread pool costs them more than it ever gives back.
+#: One-shot commands whose linear algebra is a few small matrices at a time (where more cores help,
+#: they run processes: ``--attempts``): OpenBLAS starting its thread pool costs them more than it
+#: ever gives back, and they have no use for pydantic plugins (observability hooks; looking them up
+#: reads every installed package's metadata).
 SMALL_MATRIX_COMMANDS = ("plan", "check", "scenes")
+#: What :func:`one_shot_environment` sets for them, where the user has not set it.
+ONE_SHOT_ENVIRONMENT = {"OPENBLAS_NUM_THREADS": "1", "PYDANTIC_DISABLE_PLUGINS": "__all__"}
 
 
-def single_threaded_blas(command: str | None) -> None:
-    """One OpenBLAS thread for :data:`SMALL_MATRIX_COMMANDS`, unless the user chose a number: starting
-    OpenBLAS's threads is ~40 % of numpy's import (60 ms of CPU on 2 cores). Only before numpy is
-    imported (the variable is read then), so a caller that already runs numpy is left alone."""
+def one_shot_environment(command: str | None) -> None:
+    """:data:`ONE_SHOT_ENVIRONMENT` for :data:`SMALL_MATRIX_COMMANDS`, unless the user chose a value
+    (``PYDANTIC_DISABLE_PLUGINS=`` keeps pydantic plugins): starting OpenBLAS's threads is ~40 % of
+    numpy's import (60 ms of CPU on 2 cores). Only before numpy is imported (both are read then), so
+    a caller that already runs numpy is left alone."""
     import os
 
     if command in SMALL_MATRIX_COMMANDS and "numpy" not in sys.modules:
-        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+        for key, value in ONE_SHOT_ENVIRONMENT.items():
+            os.environ.setdefault(key, value)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -90,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     with StopSignals((signal.SIGINT,) if main_thread else ()) as early:
         argv = sys.argv[1:] if argv is None else list(argv)
         first = next((a for a in argv if not a.startswith("-")), None)  # the command (no global options)
-        single_threaded_blas(first)
+        one_shot_environment(first)
         from trunkplan.formats import InputError
 
         args = build_parser(first if first in COMMANDS else None).parse_args(argv)

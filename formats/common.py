@@ -3,12 +3,21 @@ error translation, YAML/JSON reading and canonical JSON hashing."""
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 from pathlib import Path
 from typing import Annotated, Any
 
 import yaml
+from trunkplan.standins import DeferredNames, stand_ins
+
+# pydantic's plugin lookup takes ``entry_points`` from importlib.metadata at its import, which brings
+# email, zipfile, csv and socket (10–30 ms of a one-shot plan); it is called only where pydantic
+# plugins are enabled (never where PYDANTIC_DISABLE_PLUGINS is set, as ``trunkplan plan`` sets it):
+# imported with a stand-in that imports importlib.metadata when pydantic first looks plugins up.
+with stand_ins({"importlib.metadata": DeferredNames("importlib.metadata")}), contextlib.suppress(ImportError):
+    import pydantic.plugin._loader  # noqa: F401  (private: where pydantic moves it, nothing is deferred)
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from .errors import InputError, join_field

@@ -17,10 +17,10 @@ import functools
 import logging
 import math
 import sys
-import types
 
 import numpy as np
 from trunkplan.kinematics import Robot, actuator_lengths_from_sections
+from trunkplan.standins import Deferred, DeferredNames, stand_ins
 
 #: Slack on the limits when checking the finite-difference rates of the result [-].
 RATE_SLACK = 1e-6
@@ -59,75 +59,12 @@ def finite_rates(L: np.ndarray, t: np.ndarray) -> tuple[float, float]:
     return vmax, float(np.abs(a).max(initial=0.0))
 
 
-class _Deferred(types.ModuleType):
-    """Stands in for a module while a library that imports it only for plotting is imported;
-    the real module is imported on first use of an attribute."""
-
-    def __getattr__(self, attr: str):
-        import importlib
-
-        return getattr(importlib.import_module(self.__name__), attr)
-
-
-class _DeferredName:
-    """What ``from module import name`` binds while ``module`` is a :class:`_DeferredNames`
-    stand-in: the real ``module.name`` is imported when it is called or an attribute of it is read."""
-
-    def __init__(self, module: str, name: str) -> None:
-        self._where = (module, name)
-
-    def _real(self):
-        import importlib
-
-        module, name = self._where
-        return getattr(importlib.import_module(module), name)
-
-    def __call__(self, *args, **kwargs):
-        return self._real()(*args, **kwargs)
-
-    def __getattr__(self, attr: str):
-        if attr.startswith("__") or attr == "_where":
-            raise AttributeError(attr)
-        return getattr(self._real(), attr)
-
-    def __repr__(self) -> str:
-        return f"<deferred {'.'.join(self._where)}>"
-
-
-class _DeferredNames(_Deferred):
-    """A stand-in whose every name is a :class:`_DeferredName`, so ``from module import name``
-    does not import the module."""
-
-    def __getattr__(self, attr: str):
-        if attr.startswith("__"):
-            raise AttributeError(attr)
-        return _DeferredName(self.__name__, attr)
-
-
-@contextlib.contextmanager
-def _stand_ins(modules: dict[str, types.ModuleType]):
-    """Put the stand-ins ``modules`` into ``sys.modules`` where the real one is not imported yet
-    (each a child attribute of its parent), and take out again what is still a stand-in."""
-    placed = {name: mod for name, mod in modules.items() if name not in sys.modules}
-    for name, mod in placed.items():
-        parent, _, child = name.rpartition(".")
-        if parent in placed:
-            setattr(placed[parent], child, mod)
-        sys.modules[name] = mod
-    try:
-        yield
-    finally:
-        for name, stand_in in placed.items():
-            if sys.modules.get(name) is stand_in:
-                del sys.modules[name]
-
-
 def _deferred_matplotlib():
     """toppra imports ``matplotlib.pyplot`` (~0.4 s) only for its plot helpers: import toppra
     with stand-ins so a plan does not pay for it; ``sys.modules`` is restored at once."""
     if "matplotlib" in sys.modules:
         return contextlib.nullcontext()
-    return _stand_ins({"matplotlib": _Deferred("matplotlib"), "matplotlib.pyplot": _Deferred("matplotlib.pyplot")})
+    return stand_ins({"matplotlib": Deferred("matplotlib"), "matplotlib.pyplot": Deferred("matplotlib.pyplot")})
 
 
 #: What toppra's import takes from scipy (~0.25 s of import, 40 MiB): ``toppra.interpolator`` and
@@ -142,8 +79,8 @@ def _deferred_scipy():
     import the real ones when they are first used (a ``toppra.SplineInterpolator`` still works)."""
     if "scipy" in sys.modules:  # already paid for (a process that uses scipy anyway): the real thing
         return contextlib.nullcontext()
-    return _stand_ins({"scipy": _Deferred("scipy"), "scipy.interpolate": _DeferredNames("scipy.interpolate"),
-                       "scipy.sparse": _Deferred("scipy.sparse")})
+    return stand_ins({"scipy": Deferred("scipy"), "scipy.interpolate": DeferredNames("scipy.interpolate"),
+                      "scipy.sparse": Deferred("scipy.sparse")})
 
 
 #: numpy submodules numpy imports on first attribute access, for developers (f2py brings
@@ -159,7 +96,7 @@ def _deferred_numpy_dev_modules():
     placed = {}
     for name in NUMPY_DEV_MODULES:
         if f"numpy.{name}" not in sys.modules and name not in np.__dict__:
-            placed[name] = _Deferred(f"numpy.{name}")
+            placed[name] = Deferred(f"numpy.{name}")
             setattr(np, name, placed[name])
     try:
         yield

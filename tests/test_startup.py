@@ -47,7 +47,7 @@ def test_one_shot_plan_imports_only_what_it_needs():
     modules = set(doc["modules"])
     assert {"ompl", "fcl", "toppra", "trunkplan.planner.timing", "trunkplan.planner.kernels"} <= modules
     assert not {m for m in modules if m.split(".")[0] == "scipy"}  # TOPP-RA ran (SUCCESS) without it
-    assert doc["blas_threads"] == "1"  # set before numpy's import (cli.single_threaded_blas)
+    assert doc["blas_threads"] == "1"  # set before numpy's import (cli.one_shot_environment)
     if not HAVE_CC:
         pytest.skip("no C compiler: the kernels come from numba")
     assert doc["kernels"] == "aot"
@@ -58,8 +58,8 @@ def test_one_shot_plan_imports_only_what_it_needs():
 
 BLAS_THREADS = """
 import os, sys
-from trunkplan.cli import single_threaded_blas
-single_threaded_blas(sys.argv[1])
+from trunkplan.cli import one_shot_environment
+one_shot_environment(sys.argv[1])
 import numpy
 print(len(os.listdir("/proc/self/task")), os.environ.get("OPENBLAS_NUM_THREADS"))
 """
