@@ -48,6 +48,8 @@ def test_one_shot_plan_imports_only_what_it_needs():
     assert {"ompl", "fcl", "toppra", "trunkplan.planner.timing", "trunkplan.planner.kernels"} <= modules
     assert not {m for m in modules if m.split(".")[0] == "scipy"}  # TOPP-RA ran (SUCCESS) without it
     assert doc["blas_threads"] == "1"  # set before numpy's import (cli.one_shot_environment)
+    # importlib.metadata (pydantic's plugin lookup: email, zipfile, csv) and importlib.resources
+    assert not {"importlib.metadata", "email", "zipfile", "csv", "importlib.resources"} & modules
     if not HAVE_CC:
         pytest.skip("no C compiler: the kernels come from numba")
     assert doc["kernels"] == "aot"
@@ -78,6 +80,48 @@ def test_one_shot_commands_start_numpy_with_one_blas_thread(command, user, threa
         assert out[1] == "None"
     else:
         assert out == [str(threads), user or "1"]
+
+
+PLUGIN_RUN = """
+import os, sys
+from trunkplan.cli import one_shot_environment
+if sys.argv[1] != "-":
+    one_shot_environment(sys.argv[1])
+from trunkplan.formats import load_robot
+load_robot("quad-trunk")
+import fakeplug
+print(sorted(set(fakeplug.SEEN)), "importlib.metadata" in sys.modules, type(sys.modules.get("importlib.metadata")).__name__)
+"""
+
+
+@pytest.mark.parametrize("command, user, sees", [("-", None, True), ("plan", None, False), ("plan", "", True),
+                                                 ("serve", None, True)])
+def test_pydantic_plugins_load_unless_a_one_shot_command_turns_them_off(tmp_path, command, user, sees):
+    """A pydantic plugin (an entry point of group ``pydantic``, here a package on the path) sees the
+    schema models, importlib.metadata imported for real, except under a one-shot command, which sets
+    PYDANTIC_DISABLE_PLUGINS (then importlib.metadata is not imported at all) unless the user set it."""
+    (tmp_path / "fakeplug.py").write_text(
+        "SEEN = []\n"
+        "class Plugin:\n"
+        "    def new_schema_validator(self, schema, schema_type, schema_type_path, schema_kind, config, settings):\n"
+        "        SEEN.append(schema_type.__name__)\n"
+        "        return None, None, None\n"
+        "plugin = Plugin()\n")
+    dist = tmp_path / "fakeplug-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: fakeplug\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[pydantic]\nfake = fakeplug:plugin\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("PYDANTIC_DISABLE_PLUGINS", "OPENBLAS_NUM_THREADS")}
+    env["PYTHONPATH"] = os.pathsep.join([str(tmp_path), env.get("PYTHONPATH", "")])
+    if user is not None:
+        env["PYDANTIC_DISABLE_PLUGINS"] = user
+    out = subprocess.run([sys.executable, "-c", PLUGIN_RUN, command], capture_output=True, text=True, timeout=120,
+                         check=True, env=env).stdout.strip()
+    if sees:
+        assert out.startswith("[") and "'RobotFile'" in out and "'SceneFile'" in out, out
+        assert out.endswith("True module"), out  # the real importlib.metadata, imported for the lookup
+    else:
+        assert out == "[] False NoneType", out
 
 
 def test_numpy_dev_modules_work_after_the_deferred_toppra_import():
