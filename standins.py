@@ -26,11 +26,17 @@ def real_module(name: str) -> types.ModuleType:
     return importlib.import_module(name)
 
 
+#: What the import system and introspection probe on a module: a stand-in answers these itself
+#: (not there), so a probe does not import the real module at an unexpected time.
+PROBED = frozenset({"__path__", "__file__", "__spec__", "__loader__", "__package__", "__cached__",
+                    "__builtins__", "__wrapped__"})
+
+
 class Deferred(types.ModuleType):
     """Stands in for a module: the real module is imported on first use of an attribute."""
 
     def __getattr__(self, attr: str):
-        if attr.startswith("__"):
+        if attr in PROBED:
             raise AttributeError(attr)
         return getattr(real_module(self.__name__), attr)
 

@@ -90,7 +90,8 @@ if sys.argv[1] != "-":
 from trunkplan.formats import load_robot
 load_robot("quad-trunk")
 import fakeplug
-print(sorted(set(fakeplug.SEEN)), "importlib.metadata" in sys.modules, type(sys.modules.get("importlib.metadata")).__name__)
+meta = sys.modules.get("importlib.metadata")
+print(sorted(set(fakeplug.SEEN)), meta is not None, type(meta).__name__)
 """
 
 
