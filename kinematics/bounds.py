@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from .batch import frames_from_sections
+from .batch import rotations_from_sections, tips_from_sections
 from .checks import check_array, check_points, check_vector
 from .robot import Robot
 from .tolerances import BOUND_REL, INTERVAL_ABS, ORIGIN_ABS
@@ -236,8 +236,11 @@ def chord_bounds(robot: Robot) -> np.ndarray:
             s = np.linspace(sec.s_min, sec.s_max, CHORD_GRID)[:, None]
             k = np.linspace(0.0, sec.kappa_max, CHORD_GRID)[None, :]
             s, k = np.broadcast_arrays(s, k)
-            F = frames_from_sections(s[..., None], k[..., None], np.zeros_like(s)[..., None], [sec.dead_length])
-            chord = np.linalg.norm(F[..., 0, :3, 3], axis=-1)
+            # the boundary of a one-section trunk, as frames_from_sections places it (the same
+            # operations, bit for bit: tip + d · the tip's z axis), without building 4 × 4 frames
+            zero = np.zeros_like(s)
+            end = tips_from_sections(s, k, zero) + sec.dead_length * rotations_from_sections(s, k, zero)[..., :, 2]
+            chord = np.linalg.norm(end, axis=-1)
             out[i] = chord.min(), chord.max()
         _CHORDS[key] = out
     return _CHORDS[key].copy()

@@ -191,6 +191,25 @@ def test_chord_bounds_by_forward_kinematics():
     assert chord_bounds(ROBOT)[0, 0] > 0
 
 
+def test_chord_bounds_equal_the_one_section_frames_bit_for_bit():
+    """The chord grid without 4 x 4 frames gives exactly what frames_from_sections gives (so link
+    bounds, and with them the sampled postures of a seed, are unchanged)."""
+    from trunkplan.formats import load_robot, robot_names
+    from trunkplan.kinematics import bounds
+    from trunkplan.kinematics.batch import frames_from_sections
+
+    for robot in [ROBOT, *(load_robot(name) for name in robot_names())]:
+        want = np.empty((robot.n, 2))
+        for i, sec in enumerate(robot.sections):
+            s = np.linspace(sec.s_min, sec.s_max, bounds.CHORD_GRID)[:, None]
+            k = np.linspace(0.0, sec.kappa_max, bounds.CHORD_GRID)[None, :]
+            s, k = np.broadcast_arrays(s, k)
+            F = frames_from_sections(s[..., None], k[..., None], np.zeros_like(s)[..., None], [sec.dead_length])
+            chord = np.linalg.norm(F[..., 0, :3, 3], axis=-1)
+            want[i] = chord.min(), chord.max()
+        np.testing.assert_array_equal(chord_bounds(robot), want)
+
+
 s_val = st.floats(0.0, 0.6)
 k_val = st.floats(-1.0, 10.0)
 
