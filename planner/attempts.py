@@ -1,11 +1,21 @@
-"""Parallel plan attempts: independent seeds of one plan in forked processes, the best one kept.
+"""Parallel plan attempts: independent seeds of one plan in forked processes, the best (or first) kept.
 
 python-fcl holds the GIL, so attempts run in processes. An :class:`AttemptPool` is owned by
 whoever runs plans (the service's planning worker, the CLI) and handed to
 :func:`planner.plan.plan`; it forks one child an attempt, at most ``workers`` at a time. A child
 inherits the scene, the query and the scene's trunk checker by fork (nothing is pickled on the
-way in) and sends its result back through a pipe. :meth:`AttemptPool.close` (or leaving its
-``with`` block) stops children still running and reaps them all; no state lives in module globals.
+way in), writes its pickled result to a pipe and leaves with ``os._exit`` (no interpreter
+teardown). No state lives in module globals.
+
+The fork is kept cheap, since with ``first`` it is on the critical path of the answer
+(``trunkplan bench latency``): a bare ``os.fork`` (no ``multiprocessing`` bootstrap), and the
+collector's objects frozen across the fork so that the child's collections do not write to (and
+so copy) every page of the parent's heap. When a result satisfies ``until`` (first success wins),
+:meth:`AttemptPool.run` kills the children still running (SIGKILL: an attempt holds no resource
+outside its process) and returns at once; killed and finished children are reaped at the
+start of the pool's next run and by :meth:`AttemptPool.close` (or leaving its ``with`` block),
+which waits for every child it ever started. No child outlives the pool, and none is left
+running when ``run`` returns or raises.
 
 Fork needs a parent without other threads holding locks: the service's planning workers are
 spawned single-threaded processes and the CLI is single-threaded.
@@ -13,13 +23,12 @@ spawned single-threaded processes and the CLI is single-threaded.
 
 from __future__ import annotations
 
-import multiprocessing
+import contextlib
+import gc
 import os
-import time
-from multiprocessing.connection import wait
-
-#: Seconds a child gets to exit after its result arrived or on close before it is killed [s].
-_REAP_S = 5.0
+import pickle
+import selectors
+import signal
 
 
 class AttemptError(RuntimeError):
@@ -34,8 +43,8 @@ class AttemptPool:
 
     def __init__(self, workers: int | None = None) -> None:
         self.workers = max(1, workers or os.cpu_count() or 1)
-        self._ctx = multiprocessing.get_context("fork")
-        self._live: dict = {}  # connection -> (index, process)
+        self._live: dict[int, tuple[int, int, bytearray]] = {}  # read fd -> (job index, pid, bytes so far)
+        self._unreaped: set[int] = set()  # pids that ended or were killed, not yet waited for
         self._closed = False
 
     def __enter__(self) -> AttemptPool:
@@ -44,82 +53,139 @@ class AttemptPool:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    @property
+    def children(self) -> set[int]:
+        """Pids of this pool's children not yet reaped (running, dying or exited)."""
+        return {pid for _, pid, _ in self._live.values()} | self._unreaped
+
     def run(self, fn, jobs: list[tuple], until=None) -> list:
         """``[fn(*job) for job in jobs]``, each call in a forked child; results in job order.
 
         until : callable, optional — when a result satisfies ``until(result)``, the children still
-            running are stopped, jobs not started are dropped, and their results are None (first wins)
+            running are killed, jobs not started are dropped, their results are None and the call
+            returns at once (first wins); the killed children are reaped by the next run or close
 
         Re-raises an exception a call raised (in the parent, as raised in the child) and raises
         :class:`AttemptError` for a child that died without answering.
         """
         if self._closed:
             raise RuntimeError("the attempt pool is closed")
+        self.reap()
         results: list = [None] * len(jobs)
         pending = list(enumerate(jobs))
+        sel = selectors.DefaultSelector()
         try:
             while pending or self._live:
                 while pending and len(self._live) < self.workers:
                     i, job = pending.pop(0)
-                    self._fork(i, fn, job)
-                for conn in wait(list(self._live)):
-                    i, proc = self._live.pop(conn)
-                    try:
-                        kind, value = conn.recv()
-                    except EOFError:
-                        proc.join(_REAP_S)
-                        raise AttemptError(
-                            f"attempt {i + 1} ended without a result (exit code {proc.exitcode})"
-                        ) from None
-                    finally:
-                        conn.close()
-                    proc.join(_REAP_S)
+                    sel.register(self._fork(i, fn, job), selectors.EVENT_READ)
+                for key, _ in sel.select():
+                    fd = key.fd
+                    i, pid, buf = self._live[fd]
+                    chunk = os.read(fd, 1 << 20)
+                    if chunk:
+                        buf += chunk
+                        continue
+                    sel.unregister(fd)  # EOF: the child wrote its whole answer, or died
+                    os.close(fd)
+                    del self._live[fd]
+                    self._unreaped.add(pid)
+                    if not buf:
+                        raise AttemptError(f"attempt {i + 1} ended without a result (exit code {self._wait(pid)})")
+                    kind, value = pickle.loads(buf)
                     if kind == "error":
                         raise value
                     results[i] = value
                     if until is not None and until(value):
                         pending.clear()
-                        self._stop_live()
+                        self._kill_live()
                         return results
         except BaseException:
-            self._stop_live()
+            self._kill_live()
+            self.reap()
             raise
+        finally:
+            sel.close()
         return results
 
-    def _fork(self, i: int, fn, job: tuple) -> None:
-        recv, send = self._ctx.Pipe(duplex=False)
-        proc = self._ctx.Process(target=_child, args=(send, fn, job), name=f"trunkplan-attempt-{i + 1}", daemon=True)
-        proc.start()
-        send.close()  # the child holds the sending end: EOF here when it dies
-        self._live[recv] = (i, proc)
+    def _fork(self, i: int, fn, job: tuple) -> int:
+        r, w = os.pipe()
+        # the parent's objects out of the child's collections, which would otherwise write to (and
+        # so copy) every page of the heap; a process that froze them itself (the service's warm
+        # worker) keeps its frozen set, and only what was frozen here is given back below
+        own = gc.get_freeze_count() == 0
+        if own:
+            gc.freeze()
+        try:
+            pid = os.fork()
+        except BaseException:
+            if own:
+                gc.unfreeze()
+            os.close(r)
+            os.close(w)
+            raise
+        if pid == 0:  # the child: never returns into the caller's code
+            try:
+                os.close(r)
+                _child(w, fn, job)
+            finally:
+                os._exit(1)
+        if own:
+            gc.unfreeze()
+        os.close(w)  # the child holds the writing end: EOF here when it is done or dies
+        self._live[r] = (i, pid, bytearray())
+        return r
 
-    def _stop_live(self) -> None:
-        for conn, (_, proc) in list(self._live.items()):
-            if proc.is_alive():
-                proc.terminate()
-            conn.close()
-        deadline = time.monotonic() + _REAP_S
-        for _, proc in self._live.values():
-            proc.join(max(0.0, deadline - time.monotonic()))
-            if proc.is_alive():
-                proc.kill()
-                proc.join()
+    def _kill_live(self) -> None:
+        """Kill the children still running (they are reaped later) and drop their pipes."""
+        for fd, (_, pid, _) in self._live.items():
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+            os.close(fd)
+            self._unreaped.add(pid)
         self._live.clear()
 
+    def _wait(self, pid: int) -> int | None:
+        """Reap ``pid``; its exit code (negative: the signal that ended it)."""
+        try:
+            _, status = os.waitpid(pid, 0)
+        except ChildProcessError:  # reaped elsewhere
+            status = None
+        self._unreaped.discard(pid)
+        return None if status is None else os.waitstatus_to_exitcode(status)
+
+    def reap(self) -> None:
+        """Wait for the children that ended or were killed (none of them is still working)."""
+        for pid in list(self._unreaped):
+            self._wait(pid)
+
     def close(self) -> None:
-        """Stop children still running, reap them; the pool takes no more work."""
-        self._stop_live()
+        """Kill children still running, reap every child; the pool takes no more work."""
+        self._kill_live()
+        self.reap()
         self._closed = True
 
+    def __del__(self) -> None:  # a pool dropped without close still leaves no zombie behind
+        try:
+            if not self._closed and (self._live or self._unreaped):
+                self.close()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass
 
-def _child(conn, fn, job) -> None:
+
+def _child(fd: int, fn, job) -> None:
+    """Run ``fn(*job)`` and write ``("ok", result)`` or ``("error", exception)`` pickled to ``fd``."""
     try:
         out = ("ok", fn(*job))
     except BaseException as exc:  # noqa: BLE001 - reported to the parent, which re-raises it
         out = ("error", exc)
     try:
-        conn.send(out)
-    except Exception as exc:  # an unpicklable exception: send its text
-        conn.send(("error", AttemptError(f"{type(out[1]).__name__}: {out[1]}" if out[0] == "error" else repr(exc))))
-    finally:
-        conn.close()
+        data = pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL)
+    except Exception as exc:  # an unpicklable result or exception: send its text
+        text = f"{type(out[1]).__name__}: {out[1]}" if out[0] == "error" else f"unpicklable result: {exc!r}"
+        data = pickle.dumps(("error", AttemptError(text)))
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view):]
+    os.close(fd)
+    os._exit(0)

@@ -104,16 +104,80 @@ def _sleep_or_answer(pidfile, answer):
     return answer
 
 
-def test_first_wins_stops_and_reaps_the_others(tmp_path):
+def _children() -> set[int]:
+    """This process's children, from the kernel (not from the pool's own bookkeeping)."""
+    out: set[int] = set()
+    for task in os.listdir("/proc/self/task"):
+        with open(f"/proc/self/task/{task}/children") as f:
+            out |= {int(p) for p in f.read().split()}
+    return out
+
+
+def _not_running(pid: int, timeout: float = 10.0) -> bool:
+    """True once ``pid`` is a zombie or gone (a SIGKILLed child takes a moment to die)."""
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if not _alive(pid):
+            return True
+        time.sleep(0.01)
+    return False
+
+
+def test_first_wins_returns_at_once_kills_the_others_and_close_reaps_every_child(tmp_path):
     pidfile = tmp_path / "pid"
+    before = _children()
     with AttemptPool(2) as pool:
         t0 = time.monotonic()
         out = pool.run(_sleep_or_answer, [(pidfile, None), (pidfile, "found")], until=lambda r: r == "found")
         assert time.monotonic() - t0 < 30  # the sleeper was not waited for
         assert out == [None, "found"]
-        assert not _alive(int(pidfile.read_text()))
-        # a result that does not satisfy ``until`` is kept and the run goes on; the pool stays usable
+        sleeper = int(pidfile.read_text())
+        assert sleeper in pool.children and _not_running(sleeper)  # killed at once, reaped later
+        # a result that does not satisfy ``until`` is kept and the run goes on; the pool stays usable,
+        # and the next run reaped the first run's children
         assert pool.run(_pid_and_value, [(2,), (3,)], until=lambda r: r[1] == 9)[1][1] == 9
+        assert sleeper not in _children()
+        with pytest.raises(ChildProcessError):
+            os.waitpid(sleeper, os.WNOHANG)  # reaped: no longer a child of this process
+    assert _children() == before and not pool.children  # close reaped every child, none is left
+
+
+def test_plan_with_attempts_leaves_no_child_behind():
+    from _planner_common import octarm_scene, query
+    from trunkplan.planner.plan import plan
+    from trunkplan.planner.scene import TipGoal
+
+    before = _children()
+    for first in (True, False):  # its own pool, closed before plan returns
+        res = plan(octarm_scene(), query("goal", TipGoal((0.3, 0.0, 0.9), 1e-3)), seed=4, attempts=2, first=first)
+        assert res.success
+        assert _children() == before
+
+
+def test_a_frozen_collector_stays_frozen_and_an_unfrozen_one_is_given_back():
+    import gc
+
+    with AttemptPool(1) as pool:
+        assert gc.get_freeze_count() == 0
+        pool.run(_pid_and_value, [(1,)])
+        assert gc.get_freeze_count() == 0  # frozen for the fork only
+        gc.freeze()  # as the service's warm worker does
+        try:
+            frozen = gc.get_freeze_count()
+            assert frozen > 0
+            pool.run(_pid_and_value, [(1,)])
+            assert gc.get_freeze_count() == frozen  # not unfrozen by the pool
+        finally:
+            gc.unfreeze()
+
+
+def _unpicklable():
+    return lambda: None
+
+
+def test_an_unpicklable_result_is_an_attempt_error():
+    with AttemptPool(1) as pool, pytest.raises(AttemptError, match="unpicklable result"):
+        pool.run(_unpicklable, [()])
 
 
 def test_plan_first_returns_a_successful_attempt():
