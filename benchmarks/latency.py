@@ -130,50 +130,124 @@ def main(argv: list[str] | None = None) -> int:
                    median_ms=1e3 * statistics.median(fixed), max_ms=1e3 * max(fixed))
         report.target("posture: first valid posture, median", "<= 20 ms", fv, fv <= 20)
         report.target("posture: refinement within its budget, median", "<= 100 ms", rf, rf <= 100)
-    _first_wins(report, names, 5 if args.quick else 15)
+    _first_wins(report, names, args.quick)
     report.meta["runs"] = runs
     report.emit(args)
     return 0
 
 
-#: The queries whose times are heavy-tailed (a seed's search time varies by 10x and more).
-HEAVY = (("cluttered-shelf", "reach-into-shelf"), ("fig1-hold-tip", "reach-past-the-ball"),
-         ("narrow-window", "through-the-window"), ("mesh-obstacles", "over-the-rock"))
+#: First wins: a query counts as heavy-tailed when one attempt's CPU time over the selection seeds
+#: has p90 / p50 at or above this [-] (CPU time: the tail of the plan itself, not of the machine's load).
+TAIL_MIN = 1.8
+#: Modes whose plan time can be heavy-tailed (a posture query runs to its refinement budget).
+FIRST_WINS_MODES = ("goal", "self_motion", "follow")
 
 
-def _first_wins(report: Report, names: list[str], seeds: int) -> None:
-    """attempts: 2 with the first success winning against one attempt, the same seeds, in one run."""
+def _first_wins(report: Report, names: list[str], quick: bool) -> None:
+    """attempts: 2 with the first success winning against one attempt, on the heavy-tailed queries.
+
+    Selection: every goal, self_motion and follow query of the shipped scenes is planned with one
+    attempt on ``sel`` seeds (1000, 1001, ...); it is heavy-tailed when the CPU times' p90 / p50 is
+    at least :data:`TAIL_MIN`. Measurement on other seeds: pair i is seeds (a, a + 1), a = 200 + 2i;
+    one attempt runs with a and with a + 1 (the baseline: its median over both, so it draws from
+    the same seeds as the two attempts), ``attempts: 2, first: true`` with seed a runs them
+    together; the three alternate so that all see the same load. The zero-overhead bound is the
+    median over the pairs of min(t(a), t(a + 1)) over the baseline median: what first-wins would
+    give with free forks and two idle cores. On a machine shared with other work two attempts
+    get less than two cores, so the rows also give CPU times: of all processes (the parent and
+    both children, reaped), and of the critical path (the parent's CPU time plus the winning
+    child's, from its fork to its answer, copy-on-write faults included), which is about what
+    the wall time would be with two idle cores.
+    """
+    import resource
+
     from trunkplan import locations
     from trunkplan.planner.attempts import AttemptPool
     from trunkplan.planner.plan import plan
     from trunkplan.planner.scene import load_scene
 
-    ratios = []
-    with AttemptPool(2) as pool:
-        for scene_name, query_name in HEAVY:
-            if scene_name not in names:
+    sel, pairs = (8, 5) if quick else (20, 12)
+    report.meta["first_wins_rule"] = (
+        f"heavy-tailed: one attempt's CPU time p90/p50 >= {TAIL_MIN} over {sel} seeds (1000..); modes "
+        f"{', '.join(FIRST_WINS_MODES)}; then {pairs} seed pairs (a, a+1), a = 200 + 2i: baseline = one "
+        "attempt with a and with a+1, against attempts 2 first wins with a (seeds a, a+1)")
+    heavy = []
+    for scene_name in names:
+        scene = load_scene(locations.scene_file(scene_name))
+        for q in scene.queries:
+            if q.mode not in FIRST_WINS_MODES or not plan(scene, q, seed=0).success:
                 continue
-            scene = load_scene(locations.scene_file(scene_name))
-            q = scene.query(query_name)
-            plan(scene, q, seed=0)
+            cpu = []
+            for i in range(sel):
+                c = time.process_time()
+                plan(scene, q, seed=1000 + i)
+                cpu.append(time.process_time() - c)
+            cpu.sort()
+            p50, p90 = statistics.median(cpu), cpu[round(0.9 * (len(cpu) - 1))]
+            tail = p90 / p50
+            report.row(case=f"first wins, selection: {scene_name}:{q.name}", mode=q.mode, cpu_median_ms=1e3 * p50,
+                       cpu_p90_ms=1e3 * p90, tail=tail, heavy="yes" if tail >= TAIL_MIN else "no")
+            if tail >= TAIL_MIN:
+                heavy.append((scene_name, scene, q))
+    ratios, bounds, cpu_ratios, path_ratios = [], [], [], []
+    with AttemptPool(2) as pool:
+        for scene_name, scene, q in heavy:
             plan(scene, q, seed=0, attempts=2, first=True, pool=pool)
-            one, two = [], []
-            for i in range(seeds):  # alternating, so both see the same load
+            one, best, two, cpu_one, cpu_two, cpu_path = [], [], [], [], [], []
+            for i in range(pairs):
+                a = 200 + 2 * i
+                t_a = _timed_plan(scene, q, a, cpu_one)
+                pool.reap()
+                ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+                c = time.process_time()
                 t = time.perf_counter()
-                plan(scene, q, seed=100 + 2 * i)
-                one.append(time.perf_counter() - t)
-                t = time.perf_counter()
-                plan(scene, q, seed=100 + 2 * i, attempts=2, first=True, pool=pool)
+                plan(scene, q, seed=a, attempts=2, first=True, pool=pool)
                 two.append(time.perf_counter() - t)
+                c = time.process_time() - c
+                cpu_path.append(c + pool.cpu[pool.answered[-1]])
+                pool.reap()  # the children's CPU time counts once they are reaped
+                ch2 = resource.getrusage(resource.RUSAGE_CHILDREN)
+                cpu_two.append(c + ch2.ru_utime + ch2.ru_stime - ch.ru_utime - ch.ru_stime)
+                t_b = _timed_plan(scene, q, a + 1, cpu_one)
+                one += [t_a, t_b]
+                best.append(min(t_a, t_b))
             m1, m2 = statistics.median(one), statistics.median(two)
             ratios.append(m2 / m1)
-            report.row(case=f"{scene_name}:{query_name}, 1 attempt (baseline)", mode=q.mode, median_ms=1e3 * m1,
-                       max_ms=1e3 * max(one))
-            report.row(case=f"{scene_name}:{query_name}, 2 attempts first wins", mode=q.mode, median_ms=1e3 * m2,
-                       max_ms=1e3 * max(two), ratio=m2 / m1)
-    if ratios:
-        r = statistics.median(ratios)
-        report.target("2 attempts first-wins / 1 attempt, median on heavy-tailed queries", "<= 0.7", r, r <= 0.7)
+            bounds.append(statistics.median(best) / m1)
+            cpu_ratios.append(statistics.median(cpu_two) / statistics.median(cpu_one))
+            path_ratios.append(statistics.median(cpu_path) / statistics.median(cpu_one))
+            name = f"{scene_name}:{q.name}"
+            report.row(case=f"{name}, 1 attempt (baseline, seeds a and a+1)", mode=q.mode, median_ms=1e3 * m1,
+                       max_ms=1e3 * max(one), cpu_median_ms=1e3 * statistics.median(cpu_one))
+            report.row(case=f"{name}, 2 attempts first wins", mode=q.mode, median_ms=1e3 * m2, max_ms=1e3 * max(two),
+                       cpu_median_ms=1e3 * statistics.median(cpu_two), ratio=m2 / m1)
+            report.row(case=f"{name}, 2 attempts first wins: critical-path CPU (parent + winner)", mode=q.mode,
+                       cpu_median_ms=1e3 * statistics.median(cpu_path), ratio=path_ratios[-1])
+            report.row(case=f"{name}, zero-overhead bound: min of the pair's one-attempt times", mode=q.mode,
+                       median_ms=1e3 * statistics.median(best), ratio=bounds[-1])
+    if not heavy:
+        report.row(case=f"first wins: no query with CPU p90/p50 >= {TAIL_MIN}", mode="")
+        return
+    r = statistics.median(ratios)
+    report.row(case=f"first wins over {len(heavy)} heavy-tailed queries: median ratio", mode="", ratio=r)
+    report.row(case="  zero-overhead bound, median ratio", mode="", ratio=statistics.median(bounds))
+    report.row(case="  critical-path CPU (parent + winner) / 1 attempt's CPU, median", mode="",
+               ratio=statistics.median(path_ratios))
+    report.row(case="  CPU time of all processes, 2 attempts / 1 attempt, median", mode="",
+               ratio=statistics.median(cpu_ratios))
+    report.target("2 attempts first-wins / 1 attempt, median on heavy-tailed queries", "<= 0.7", r, r <= 0.7,
+                  baseline=statistics.median(bounds))
+
+
+def _timed_plan(scene, q, seed: int, cpu: list[float]) -> float:
+    """Wall time of one attempt's plan [s]; its CPU time is appended to ``cpu``."""
+    from trunkplan.planner.plan import plan
+
+    c, t = time.process_time(), time.perf_counter()
+    plan(scene, q, seed=seed)
+    t = time.perf_counter() - t
+    cpu.append(time.process_time() - c)
+    return t
 
 
 def _ms_after(detail: str, marker: str) -> float | None:

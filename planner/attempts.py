@@ -29,6 +29,7 @@ import os
 import pickle
 import selectors
 import signal
+import time
 
 
 class AttemptError(RuntimeError):
@@ -46,6 +47,12 @@ class AttemptPool:
         self._live: dict[int, tuple[int, int, bytearray]] = {}  # read fd -> (job index, pid, bytes so far)
         self._unreaped: set[int] = set()  # pids that ended or were killed, not yet waited for
         self._closed = False
+        #: CPU seconds each job of the last :meth:`run` took in its child, from the fork to its
+        #: answer (its copy-on-write page faults included); None for a job without an answer
+        self.cpu: list[float | None] = []
+        #: indices of the last run's jobs in the order their answers arrived (with ``until``, the
+        #: last one is the answer that satisfied it)
+        self.answered: list[int] = []
 
     def __enter__(self) -> AttemptPool:
         return self
@@ -72,6 +79,7 @@ class AttemptPool:
             raise RuntimeError("the attempt pool is closed")
         self.reap()
         results: list = [None] * len(jobs)
+        self.cpu, self.answered = [None] * len(jobs), []
         pending = list(enumerate(jobs))
         sel = selectors.DefaultSelector()
         try:
@@ -92,7 +100,8 @@ class AttemptPool:
                     self._unreaped.add(pid)
                     if not buf:
                         raise AttemptError(f"attempt {i + 1} ended without a result (exit code {self._wait(pid)})")
-                    kind, value = pickle.loads(buf)
+                    kind, value, self.cpu[i] = pickle.loads(buf)
+                    self.answered.append(i)
                     if kind == "error":
                         raise value
                     results[i] = value
@@ -174,16 +183,17 @@ class AttemptPool:
 
 
 def _child(fd: int, fn, job) -> None:
-    """Run ``fn(*job)`` and write ``("ok", result)`` or ``("error", exception)`` pickled to ``fd``."""
+    """Run ``fn(*job)``; write ``("ok", result, cpu)`` or ``("error", exception, cpu)`` pickled to ``fd``."""
     try:
         out = ("ok", fn(*job))
     except BaseException as exc:  # noqa: BLE001 - reported to the parent, which re-raises it
         out = ("error", exc)
+    cpu = time.process_time()  # a forked child's clock starts at the fork
     try:
-        data = pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL)
+        data = pickle.dumps((*out, cpu), protocol=pickle.HIGHEST_PROTOCOL)
     except Exception as exc:  # an unpicklable result or exception: send its text
         text = f"{type(out[1]).__name__}: {out[1]}" if out[0] == "error" else f"unpicklable result: {exc!r}"
-        data = pickle.dumps(("error", AttemptError(text)))
+        data = pickle.dumps(("error", AttemptError(text), cpu))
     view = memoryview(data)
     while view:
         view = view[os.write(fd, view):]
