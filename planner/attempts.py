@@ -24,6 +24,7 @@ spawned single-threaded processes and the CLI is single-threaded.
 from __future__ import annotations
 
 import contextlib
+import functools
 import gc
 import os
 import pickle
@@ -40,10 +41,13 @@ class AttemptPool:
     """Forked processes for parallel attempts of plans.
 
     workers : int, optional — attempts running at once (default: the CPU count)
+    spare_cores_only : fork attempts of a plan only onto cores no other task is running on
+        (:meth:`parallel_now`, which :func:`planner.plan.plan` asks); False: always fork
     """
 
-    def __init__(self, workers: int | None = None) -> None:
+    def __init__(self, workers: int | None = None, spare_cores_only: bool = True) -> None:
         self.workers = max(1, workers or os.cpu_count() or 1)
+        self.spare_cores_only = spare_cores_only
         self._live: dict[int, tuple[int, int, bytearray]] = {}  # read fd -> (job index, pid, bytes so far)
         self._unreaped: set[int] = set()  # pids that ended or were killed, not yet waited for
         self._closed = False
@@ -60,17 +64,29 @@ class AttemptPool:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    def parallel_now(self, attempts: int) -> int:
+        """How many of ``attempts`` to run at once now: at most ``workers``, and with
+        ``spare_cores_only`` at most the cores no other task is running on (this process's own
+        included). Two attempts sharing one core take twice as long each, plus the forks: on a
+        busy machine one attempt after another in the caller's process answers sooner.
+        """
+        n = min(attempts, self.workers)
+        if self.spare_cores_only and n > 1:
+            n = min(n, spare_cores())
+        return max(1, n)
+
     @property
     def children(self) -> set[int]:
         """Pids of this pool's children not yet reaped (running, dying or exited)."""
         return {pid for _, pid, _ in self._live.values()} | self._unreaped
 
-    def run(self, fn, jobs: list[tuple], until=None) -> list:
+    def run(self, fn, jobs: list[tuple], until=None, workers: int | None = None) -> list:
         """``[fn(*job) for job in jobs]``, each call in a forked child; results in job order.
 
         until : callable, optional — when a result satisfies ``until(result)``, the children still
             running are killed, jobs not started are dropped, their results are None and the call
             returns at once (first wins); the killed children are reaped by the next run or close
+        workers : int, optional — at most this many at once (default and upper bound: the pool's)
 
         Re-raises an exception a call raised (in the parent, as raised in the child) and raises
         :class:`AttemptError` for a child that died without answering.
@@ -78,13 +94,14 @@ class AttemptPool:
         if self._closed:
             raise RuntimeError("the attempt pool is closed")
         self.reap()
+        limit = min(self.workers, workers or self.workers)
         results: list = [None] * len(jobs)
         self.cpu, self.answered = [None] * len(jobs), []
         pending = list(enumerate(jobs))
         sel = selectors.DefaultSelector()
         try:
             while pending or self._live:
-                while pending and len(self._live) < self.workers:
+                while pending and len(self._live) < limit:
                     i, job = pending.pop(0)
                     sel.register(self._fork(i, fn, job), selectors.EVENT_READ)
                 for key, _ in sel.select():
@@ -118,6 +135,7 @@ class AttemptPool:
         return results
 
     def _fork(self, i: int, fn, job: tuple) -> int:
+        parent, prctl = os.getpid(), _prctl()
         r, w = os.pipe()
         # the parent's objects out of the child's collections, which would otherwise write to (and
         # so copy) every page of the heap; a process that froze them itself (the service's warm
@@ -136,6 +154,7 @@ class AttemptPool:
         if pid == 0:  # the child: never returns into the caller's code
             try:
                 os.close(r)
+                _die_with_parent(parent, prctl)
                 _child(w, fn, job)
             finally:
                 os._exit(1)
@@ -180,6 +199,47 @@ class AttemptPool:
                 self.close()
         except Exception:  # noqa: BLE001 - interpreter shutdown
             pass
+
+
+@functools.cache
+def _prctl():
+    """libc's prctl (Linux), or None."""
+    try:
+        import ctypes
+
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+def _die_with_parent(parent: int, prctl) -> None:
+    """In a child: be killed when the parent dies, even by SIGKILL (a planning worker killed for
+    overrunning its plan must not leave its attempts running)."""
+    if prctl is not None:
+        prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+    if os.getppid() != parent:  # it died before the call
+        os._exit(1)
+
+
+def spare_cores(samples: int = 3, interval: float = 3e-4) -> int:
+    """Cores free for this process and its children now: the usable CPUs less the tasks other than
+    this one that are running or runnable (Linux's /proc/loadavg, the median of a few samples
+    ``interval`` seconds apart; elsewhere every usable CPU)."""
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+    counts = []
+    try:
+        for k in range(samples):
+            if k:
+                time.sleep(interval)
+            with open("/proc/loadavg") as f:
+                counts.append(int(f.read().split()[3].split("/")[0]))  # runnable tasks, this one included
+    except (OSError, ValueError, IndexError):
+        return cpus
+    others = sorted(counts)[len(counts) // 2] - 1
+    return max(1, cpus - others)
 
 
 def _child(fd: int, fn, job) -> None:

@@ -8,6 +8,8 @@ status. Several attempts run in parallel through a :class:`planner.attempts.Atte
 
 from __future__ import annotations
 
+import contextlib
+import secrets
 import time
 
 from .attempts import AttemptPool
@@ -38,8 +40,11 @@ def plan(
     query : planner.scene.Query — mode, links, start, goal, planner, time_limit, seed
     seed : int, optional — overrides the query's seed; the same seed gives the same plan
         (for planners that stop at their first solution); attempt i uses seed + i
-    attempts : int — independent attempts, run in parallel processes; the successful one
-        with the lowest objective cost is returned
+    attempts : int — independent attempts (seeds seed, seed + 1, ...; a drawn base seed when
+        none is given), run in parallel processes on the cores no other task is using
+        (:meth:`AttemptPool.parallel_now`; one after another in this process when there is none
+        to spare: the same results); the successful one with the lowest objective cost is
+        returned, and its ``detail`` names its seed
     objective : ``clearance`` | ``bending`` | ``length`` (default: clearance for posture, else length)
     checker : a trunk checker to use instead of the scene's cached one
     pool : the AttemptPool that runs ``attempts > 1`` (default: one made and closed for this call)
@@ -64,21 +69,32 @@ def plan(
         return run_attempt(scene, query, seed, objective, checker, t0, budget)
     planner_spec(query.planner)  # bad input raises here, in the caller, not in a child
     checker = checker or checker_for(scene)  # built once, inherited by every child
-    jobs = [(scene, query, None if seed is None else seed + i, objective, checker, budget) for i in range(attempts)]
-    until = (lambda r: r.success) if first else None
-    if pool is None:
-        with AttemptPool() as own:
-            results = own.run(_attempt, jobs, until=until)
-    else:
-        results = pool.run(_attempt, jobs, until=until)
+    if seed is None:  # forked children would share OMPL's random state: a base seed drawn here
+        seed = secrets.randbits(31)  # makes the attempts differ, and the returned one repeatable
+    jobs = [(scene, query, seed + i, objective, checker, budget) for i in range(attempts)]
+    with contextlib.ExitStack() as stack:
+        if pool is None:
+            pool = stack.enter_context(AttemptPool())
+        parallel = pool.parallel_now(attempts)
+        if parallel > 1:
+            results = pool.run(_attempt, jobs, until=(lambda r: r.success) if first else None, workers=parallel)
+            how, rest = "parallel attempts", "the others were stopped"
+        else:  # no core to spare: one after another in this process, no fork, the same results
+            results = [None] * attempts
+            for i, job in enumerate(jobs):
+                results[i] = _attempt(*job)
+                if first and results[i].success:
+                    break
+            how, rest = "attempts, one after another (no spare core)", "the others were not needed"
     done = [r for r in results if r is not None]
     ok = [r for r in done if r.success]
     best = min(ok, key=lambda r: r.cost) if ok else done[0]
+    best_seed = seed + next(i for i, r in enumerate(results) if r is best)
     best.metrics["planning_time"] = time.perf_counter() - t0
     if first and ok:
-        best.detail += f" (first success of {attempts} parallel attempts; the others were stopped)"
+        best.detail += f" (first success of {attempts} {how}, seed {best_seed}; {rest})"
     else:
-        best.detail += f" (best of {attempts} parallel attempts, {len(ok)} succeeded)"
+        best.detail += f" (best of {attempts} {how}, seed {best_seed}; {len(ok)} succeeded)"
     return best
 
 

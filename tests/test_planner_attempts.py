@@ -180,15 +180,83 @@ def test_an_unpicklable_result_is_an_attempt_error():
         pool.run(_unpicklable, [()])
 
 
-def test_plan_first_returns_a_successful_attempt():
+def _goal_scene_and_query(seed=4):
     from _planner_common import octarm_scene, query
-    from trunkplan.planner.plan import plan
     from trunkplan.planner.scene import TipGoal
 
-    res = plan(octarm_scene(), query("goal", TipGoal((0.3, 0.0, 0.9), 1e-3)), seed=4, attempts=2, first=True)
-    assert res.status == "SUCCESS" and "first success of 2 parallel attempts" in res.detail
+    return octarm_scene(), query("goal", TipGoal((0.3, 0.0, 0.9), 1e-3), seed=seed)
 
 
+def test_plan_first_returns_a_successful_attempt_that_its_seed_repeats():
+    from trunkplan.planner.plan import plan
+
+    scene, q = _goal_scene_and_query()
+    with AttemptPool(2, spare_cores_only=False) as pool:  # forked whatever the machine's load
+        res = plan(scene, q, seed=4, attempts=2, first=True, pool=pool)
+    assert res.status == "SUCCESS" and "first success of 2 parallel attempts, seed " in res.detail
+    seed = int(res.detail.split("seed ")[-1].split(";")[0])
+    assert seed in (4, 5)
+    again = plan(scene, q, seed=seed)  # the same attempt, alone, in this process
+    assert again.to_dict()["trajectory"] == res.to_dict()["trajectory"]
+
+
+def test_without_a_seed_the_attempts_get_a_drawn_one_that_repeats_the_plan():
+    import dataclasses
+
+    from trunkplan.planner.plan import plan
+
+    scene, q = _goal_scene_and_query()
+    q = dataclasses.replace(q, seed=None)
+    with AttemptPool(2, spare_cores_only=False) as pool:
+        res = plan(scene, q, attempts=2, pool=pool)
+        other = plan(scene, q, attempts=2, pool=pool)
+    assert res.success and "best of 2 parallel attempts, seed " in res.detail
+    seed = int(res.detail.split("seed ")[-1].split(";")[0])
+    assert seed != int(other.detail.split("seed ")[-1].split(";")[0])  # drawn afresh each plan
+    assert plan(scene, q, seed=seed).to_dict()["trajectory"] == res.to_dict()["trajectory"]
+
+
+def test_with_no_spare_core_the_attempts_run_in_this_process_with_the_same_results():
+    from trunkplan.planner.plan import plan
+
+    scene, q = _goal_scene_and_query()
+    before = _children()
+    with AttemptPool(1) as one, AttemptPool(2, spare_cores_only=False) as two:
+        first_here = plan(scene, q, seed=4, attempts=2, first=True, pool=one)
+        assert not one.children and _children() == before  # nothing was forked
+        assert "first success of 2 attempts, one after another (no spare core), seed 4;" in first_here.detail
+        assert first_here.to_dict()["trajectory"] == plan(scene, q, seed=4).to_dict()["trajectory"]
+        best_here = plan(scene, q, seed=4, attempts=2, pool=one)
+        best_forked = plan(scene, q, seed=4, attempts=2, pool=two)
+    assert "best of 2 attempts, one after another" in best_here.detail
+    assert best_here.to_dict()["trajectory"] == best_forked.to_dict()["trajectory"]
+
+
+def _spin(seconds):
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        pass
+
+
+def test_parallel_attempts_only_on_spare_cores():
+    from trunkplan.planner.attempts import spare_cores
+
+    cpus = len(os.sched_getaffinity(0))
+    assert 1 <= spare_cores() <= cpus
+    with AttemptPool(2) as pool, AttemptPool(2, spare_cores_only=False) as forced:
+        spinners = [os.fork() for _ in range(cpus)]  # a busy loop on every core
+        if 0 in spinners:
+            try:
+                _spin(3.0)
+            finally:
+                os._exit(0)
+        try:
+            assert spare_cores() == 1 and pool.parallel_now(2) == 1
+            assert forced.parallel_now(2) == min(2, forced.workers)
+        finally:
+            for pid in spinners:
+                os.kill(pid, 9)
+                os.waitpid(pid, 0)
 def _burn_or_sleep(seconds, burn):
     t_end = time.process_time() + seconds if burn else None
     if burn:
@@ -206,3 +274,28 @@ def test_each_attempt_reports_its_own_cpu_time_not_the_parents():
         burned, slept = pool.cpu
     assert 0.3 <= burned < 1.0
     assert slept < 0.1
+
+
+def test_an_attempt_dies_with_its_parent_even_by_sigkill(tmp_path):
+    import signal
+    import subprocess
+    import sys
+
+    pidfile = tmp_path / "pid"
+    code = (
+        "import sys; sys.path.insert(0, sys.argv[2]); import test_planner_attempts as t\n"
+        "from trunkplan.planner.attempts import AttemptPool\n"
+        "AttemptPool(1).run(t._sleep_forever, [(sys.argv[1],)])\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code, str(pidfile), os.path.dirname(__file__)])
+    try:
+        t_end = time.monotonic() + 60
+        while not pidfile.exists():
+            assert time.monotonic() < t_end and proc.poll() is None, "the attempt never started"
+            time.sleep(0.02)
+        attempt = int(pidfile.read_text())
+        assert _alive(attempt)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    assert _not_running(attempt)  # killed with its parent, not left running as an orphan

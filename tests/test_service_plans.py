@@ -252,4 +252,4 @@ def test_parallel_attempts_through_the_service(client):
     r = client.post("/v1/plans", json={"scene": "fig1-hold-tip", "query": "reach-past-the-ball", "attempts": 2,
                                        "seed": 4})
     assert r.status_code == 200, r.text
-    assert "best of 2 parallel attempts" in r.json()["detail"]
+    assert "best of 2 " in r.json()["detail"]  # parallel attempts, or one after another on a busy machine
