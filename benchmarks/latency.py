@@ -157,7 +157,8 @@ def _first_wins(report: Report, names: list[str], quick: bool) -> None:
     get less than two cores, so the rows also give CPU times: of all processes (the parent and
     both children, reaped), and of the critical path (the parent's CPU time plus the winning
     child's, from its fork to its answer, copy-on-write faults included), which is about what
-    the wall time would be with two idle cores.
+    the wall time would be with two idle cores. Two pools are measured: the default one (as the
+    service and the CLI use it: it forks only onto spare cores) and one that always forks.
     """
     import resource
 
@@ -189,52 +190,73 @@ def _first_wins(report: Report, names: list[str], quick: bool) -> None:
                        cpu_p90_ms=1e3 * p90, tail=tail, heavy="yes" if tail >= TAIL_MIN else "no")
             if tail >= TAIL_MIN:
                 heavy.append((scene_name, scene, q))
-    ratios, bounds, cpu_ratios, path_ratios = [], [], [], []
-    with AttemptPool(2) as pool:
+    # "default": the pool as the service and the CLI use it (forks onto spare cores only, else one
+    # attempt after another in the process); "forked": always forks, whatever the load
+    kinds = ("default", "forked")
+    ratio: dict[str, list[float]] = {k: [] for k in kinds}
+    path: dict[str, list[float]] = {k: [] for k in kinds}
+    every: dict[str, list[float]] = {k: [] for k in kinds}
+    bounds, forked_runs, runs = [], 0, 0
+    with AttemptPool(2) as default, AttemptPool(2, spare_cores_only=False) as forked:
+        pools = {"default": default, "forked": forked}
         for scene_name, scene, q in heavy:
-            plan(scene, q, seed=0, attempts=2, first=True, pool=pool)
-            one, best, two, cpu_one, cpu_two, cpu_path = [], [], [], [], [], []
+            for pool in pools.values():
+                plan(scene, q, seed=0, attempts=2, first=True, pool=pool)
+            one, best, cpu_one = [], [], []
+            two = {k: [] for k in kinds}
+            cpu_two = {k: [] for k in kinds}
+            cpu_path = {k: [] for k in kinds}
             for i in range(pairs):
                 a = 200 + 2 * i
                 t_a = _timed_plan(scene, q, a, cpu_one)
-                pool.reap()
-                ch = resource.getrusage(resource.RUSAGE_CHILDREN)
-                c = time.process_time()
-                t = time.perf_counter()
-                plan(scene, q, seed=a, attempts=2, first=True, pool=pool)
-                two.append(time.perf_counter() - t)
-                c = time.process_time() - c
-                cpu_path.append(c + pool.cpu[pool.answered[-1]])
-                pool.reap()  # the children's CPU time counts once they are reaped
-                ch2 = resource.getrusage(resource.RUSAGE_CHILDREN)
-                cpu_two.append(c + ch2.ru_utime + ch2.ru_stime - ch.ru_utime - ch.ru_stime)
+                for k in kinds if i % 2 == 0 else kinds[::-1]:
+                    pool = pools[k]
+                    pool.reap()
+                    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+                    c, t = time.process_time(), time.perf_counter()
+                    res = plan(scene, q, seed=a, attempts=2, first=True, pool=pool)
+                    two[k].append(time.perf_counter() - t)
+                    c = time.process_time() - c
+                    parallel = "parallel attempts" in res.detail
+                    cpu_path[k].append(c + (pool.cpu[pool.answered[-1]] if parallel else 0.0))
+                    pool.reap()  # the children's CPU time counts once they are reaped
+                    ch2 = resource.getrusage(resource.RUSAGE_CHILDREN)
+                    cpu_two[k].append(c + ch2.ru_utime + ch2.ru_stime - ch.ru_utime - ch.ru_stime)
+                    if k == "default":
+                        forked_runs += parallel
+                        runs += 1
                 t_b = _timed_plan(scene, q, a + 1, cpu_one)
                 one += [t_a, t_b]
                 best.append(min(t_a, t_b))
-            m1, m2 = statistics.median(one), statistics.median(two)
-            ratios.append(m2 / m1)
+            m1, c1 = statistics.median(one), statistics.median(cpu_one)
             bounds.append(statistics.median(best) / m1)
-            cpu_ratios.append(statistics.median(cpu_two) / statistics.median(cpu_one))
-            path_ratios.append(statistics.median(cpu_path) / statistics.median(cpu_one))
             name = f"{scene_name}:{q.name}"
             report.row(case=f"{name}, 1 attempt (baseline, seeds a and a+1)", mode=q.mode, median_ms=1e3 * m1,
-                       max_ms=1e3 * max(one), cpu_median_ms=1e3 * statistics.median(cpu_one))
-            report.row(case=f"{name}, 2 attempts first wins", mode=q.mode, median_ms=1e3 * m2, max_ms=1e3 * max(two),
-                       cpu_median_ms=1e3 * statistics.median(cpu_two), ratio=m2 / m1)
-            report.row(case=f"{name}, 2 attempts first wins: critical-path CPU (parent + winner)", mode=q.mode,
-                       cpu_median_ms=1e3 * statistics.median(cpu_path), ratio=path_ratios[-1])
+                       max_ms=1e3 * max(one), cpu_median_ms=1e3 * c1)
             report.row(case=f"{name}, zero-overhead bound: min of the pair's one-attempt times", mode=q.mode,
                        median_ms=1e3 * statistics.median(best), ratio=bounds[-1])
+            for k in kinds:
+                m2 = statistics.median(two[k])
+                ratio[k].append(m2 / m1)
+                path[k].append(statistics.median(cpu_path[k]) / c1)
+                every[k].append(statistics.median(cpu_two[k]) / c1)
+                report.row(case=f"{name}, 2 attempts first wins, {k} pool", mode=q.mode, median_ms=1e3 * m2,
+                           max_ms=1e3 * max(two[k]), cpu_median_ms=1e3 * statistics.median(cpu_two[k]),
+                           ratio=m2 / m1, cpu_path_ratio=path[k][-1])
     if not heavy:
-        report.row(case=f"first wins: no query with CPU p90/p50 >= {TAIL_MIN}", mode="")
+        report.row(case=f"first wins: no query with CPU p90/p50 >= {TAIL_MIN} in this run", mode="")
+        report.target("2 attempts first-wins / 1 attempt, median on heavy-tailed queries", "<= 0.7",
+                      float("nan"), False)
         return
-    r = statistics.median(ratios)
-    report.row(case=f"first wins over {len(heavy)} heavy-tailed queries: median ratio", mode="", ratio=r)
-    report.row(case="  zero-overhead bound, median ratio", mode="", ratio=statistics.median(bounds))
-    report.row(case="  critical-path CPU (parent + winner) / 1 attempt's CPU, median", mode="",
-               ratio=statistics.median(path_ratios))
-    report.row(case="  CPU time of all processes, 2 attempts / 1 attempt, median", mode="",
-               ratio=statistics.median(cpu_ratios))
+    report.row(case=f"first wins over {len(heavy)} heavy-tailed queries, medians of the ratios:", mode="")
+    report.row(case="  zero-overhead bound", mode="", ratio=statistics.median(bounds))
+    for k in kinds:
+        report.row(case=f"  {k} pool: wall; CPU of the critical path (parent + winner); CPU of all processes",
+                   mode="", ratio=statistics.median(ratio[k]), cpu_path_ratio=statistics.median(path[k]),
+                   cpu_all_ratio=statistics.median(every[k]))
+    report.meta["first_wins_default_pool_forked"] = f"{forked_runs} of {runs} plans (the others: no spare core)"
+    report.row(case=f"  default pool forked in {forked_runs} of {runs} plans (the others: no spare core)", mode="")
+    r = statistics.median(ratio["default"])
     report.target("2 attempts first-wins / 1 attempt, median on heavy-tailed queries", "<= 0.7", r, r <= 0.7,
                   baseline=statistics.median(bounds))
 
