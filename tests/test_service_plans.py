@@ -2,6 +2,7 @@
 simulated controller (a real TCP server), SSE events, cancel, tokens, 409 and 503."""
 
 import json
+import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -253,3 +254,11 @@ def test_parallel_attempts_through_the_service(client):
                                        "seed": 4})
     assert r.status_code == 200, r.text
     assert "best of 2 " in r.json()["detail"]  # parallel attempts, or one after another on a busy machine
+    r = client.post("/v1/plans", json={"scene": "fig1-hold-tip", "query": "reach-past-the-ball", "attempts": 8,
+                                       "first": True, "seed": 4})
+    assert r.status_code == 200, r.text
+    assert "first success of 8 " in r.json()["detail"]
+    for pid in client.app.state.pool.pids():  # the worker reaped every attempt it forked before answering
+        for task in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{task}/children") as f:
+                assert f.read().split() == []
