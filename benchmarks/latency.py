@@ -196,7 +196,7 @@ def _first_wins(report: Report, names: list[str], quick: bool) -> None:
     ratio: dict[str, list[float]] = {k: [] for k in kinds}
     path: dict[str, list[float]] = {k: [] for k in kinds}
     every: dict[str, list[float]] = {k: [] for k in kinds}
-    bounds, forked_runs, runs = [], 0, 0
+    bounds, cpu_bounds, forked_runs, runs = [], [], 0, 0
     with AttemptPool(2) as default, AttemptPool(2, spare_cores_only=False) as forked:
         pools = {"default": default, "forked": forked}
         for scene_name, scene, q in heavy:
@@ -230,11 +230,14 @@ def _first_wins(report: Report, names: list[str], quick: bool) -> None:
                 best.append(min(t_a, t_b))
             m1, c1 = statistics.median(one), statistics.median(cpu_one)
             bounds.append(statistics.median(best) / m1)
+            cpu_best = [min(cpu_one[2 * j], cpu_one[2 * j + 1]) for j in range(pairs)]  # a, a + 1 of pair j
+            cpu_bounds.append(statistics.median(cpu_best) / c1)
             name = f"{scene_name}:{q.name}"
             report.row(case=f"{name}, 1 attempt (baseline, seeds a and a+1)", mode=q.mode, median_ms=1e3 * m1,
                        max_ms=1e3 * max(one), cpu_median_ms=1e3 * c1)
             report.row(case=f"{name}, zero-overhead bound: min of the pair's one-attempt times", mode=q.mode,
-                       median_ms=1e3 * statistics.median(best), ratio=bounds[-1])
+                       median_ms=1e3 * statistics.median(best), ratio=bounds[-1],
+                       cpu_median_ms=1e3 * statistics.median(cpu_best), cpu_path_ratio=cpu_bounds[-1])
             for k in kinds:
                 m2 = statistics.median(two[k])
                 ratio[k].append(m2 / m1)
@@ -249,7 +252,8 @@ def _first_wins(report: Report, names: list[str], quick: bool) -> None:
                       float("nan"), False)
         return
     report.row(case=f"first wins over {len(heavy)} heavy-tailed queries, medians of the ratios:", mode="")
-    report.row(case="  zero-overhead bound", mode="", ratio=statistics.median(bounds))
+    report.row(case="  zero-overhead bound (wall; and by CPU time)", mode="", ratio=statistics.median(bounds),
+               cpu_path_ratio=statistics.median(cpu_bounds))
     for k in kinds:
         report.row(case=f"  {k} pool: wall; CPU of the critical path (parent + winner); CPU of all processes",
                    mode="", ratio=statistics.median(ratio[k]), cpu_path_ratio=statistics.median(path[k]),
