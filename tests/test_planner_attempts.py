@@ -299,3 +299,17 @@ def test_an_attempt_dies_with_its_parent_even_by_sigkill(tmp_path):
         proc.send_signal(signal.SIGKILL)
         proc.wait()
     assert _not_running(attempt)  # killed with its parent, not left running as an orphan
+
+
+def test_cli_first_wins_names_a_seed_that_repeats_the_plan(capsys):
+    import json
+
+    from trunkplan.cli import main
+
+    assert main(["plan", "quad-curl", "--json", "--seed", "1", "--attempts", "2", "--first"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["status"] == "SUCCESS" and "first success of 2 " in doc["detail"]
+    seed = int(doc["detail"].split("seed ")[-1].split(";")[0])
+    assert seed in (1, 2)
+    assert main(["plan", "quad-curl", "--json", "--seed", str(seed)]) == 0
+    assert json.loads(capsys.readouterr().out)["trajectory"] == doc["trajectory"]
