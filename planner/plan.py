@@ -71,7 +71,10 @@ def plan(
     checker = checker or checker_for(scene)  # built once, inherited by every child
     if seed is None:  # forked children would share OMPL's random state: a base seed drawn here
         seed = secrets.randbits(31)  # makes the attempts differ, and the returned one repeatable
-    jobs = [(scene, query, seed + i, objective, checker, budget) for i in range(attempts)]
+    # every attempt's deadlines count from the plan's start (perf_counter is one clock across fork):
+    # however the attempts are scheduled, the plan ends by time_limit + grace, the bound the
+    # service's worker is held to
+    jobs = [(scene, query, seed + i, objective, checker, budget, t0) for i in range(attempts)]
     with contextlib.ExitStack() as stack:
         if pool is None:
             pool = stack.enter_context(AttemptPool())
@@ -98,9 +101,9 @@ def plan(
     return best
 
 
-def _attempt(scene, query, seed, objective, checker, budget=None) -> PlanResult:
-    """One attempt in a child: its own clock, the inherited checker."""
-    return run_attempt(scene, query, seed, objective, checker, time.perf_counter(), budget)
+def _attempt(scene, query, seed, objective, checker, budget, t0) -> PlanResult:
+    """One attempt (in a child, or in this process): the plan's clock, the inherited checker."""
+    return run_attempt(scene, query, seed, objective, checker, t0, budget)
 
 
 def run_query(scene, query) -> dict:

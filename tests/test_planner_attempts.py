@@ -313,3 +313,22 @@ def test_cli_first_wins_names_a_seed_that_repeats_the_plan(capsys):
     assert seed in (1, 2)
     assert main(["plan", "quad-curl", "--json", "--seed", str(seed)]) == 0
     assert json.loads(capsys.readouterr().out)["trajectory"] == doc["trajectory"]
+
+
+@pytest.mark.parametrize("attempts, pool_args", [(4, (1,)), (6, (2, False))], ids=["one after another", "forked"])
+def test_attempts_share_the_plans_deadline_however_they_are_scheduled(attempts, pool_args):
+    from test_planner_deadlines import GRACE, SLACK, _long_goal_query, _long_trunk_scene
+    from trunkplan.planner.checkers import checker_for
+    from trunkplan.planner.plan import plan
+
+    scene = _long_trunk_scene()
+    q = _long_goal_query(scene, 0.5)  # every attempt runs out of time
+    checker_for(scene)  # the one-time build, out of the measurement
+    with AttemptPool(*pool_args) as pool:  # one at a time / two at a time: never all at once
+        t = time.perf_counter()
+        res = plan(scene, q, seed=1, attempts=attempts, pool=pool)
+        took = time.perf_counter() - t
+    assert res.status == "TIMED_OUT", res.detail
+    # one bound, not one an attempt (or a wave of attempts: 4 and 3 bounds). A loaded machine
+    # stretches the bound itself: twice the bound still tells the two apart
+    assert took < 2 * (q.time_limit + GRACE(q.time_limit)) + SLACK
