@@ -172,6 +172,7 @@ def _first_wins(report: Report, names: list[str], quick: bool) -> None:
         f"heavy-tailed: one attempt's CPU time p90/p50 >= {TAIL_MIN} over {sel} seeds (1000..); modes "
         f"{', '.join(FIRST_WINS_MODES)}; then {pairs} seed pairs (a, a+1), a = 200 + 2i: baseline = one "
         "attempt with a and with a+1, against attempts 2 first wins with a (seeds a, a+1)")
+    report.row(case=f"first wins, the rule: {report.meta['first_wins_rule']}", mode="")
     heavy = []
     for scene_name in names:
         scene = load_scene(locations.scene_file(scene_name))
@@ -184,10 +185,10 @@ def _first_wins(report: Report, names: list[str], quick: bool) -> None:
                 plan(scene, q, seed=1000 + i)
                 cpu.append(time.process_time() - c)
             cpu.sort()
-            p50, p90 = statistics.median(cpu), cpu[round(0.9 * (len(cpu) - 1))]
-            tail = p90 / p50
-            report.row(case=f"first wins, selection: {scene_name}:{q.name}", mode=q.mode, cpu_median_ms=1e3 * p50,
-                       cpu_p90_ms=1e3 * p90, tail=tail, heavy="yes" if tail >= TAIL_MIN else "no")
+            tail = cpu[round(0.9 * (len(cpu) - 1))] / statistics.median(cpu)  # p90 / p50
+            p50 = statistics.median(cpu)
+            report.row(case=f"first wins, selection: {scene_name}:{q.name} (ratio: CPU p90/p50)", mode=q.mode,
+                       status="heavy-tailed" if tail >= TAIL_MIN else "-", cpu_median_ms=1e3 * p50, ratio=tail)
             if tail >= TAIL_MIN:
                 heavy.append((scene_name, scene, q))
     # "default": the pool as the service and the CLI use it (forks onto spare cores only, else one
@@ -237,27 +238,28 @@ def _first_wins(report: Report, names: list[str], quick: bool) -> None:
                        max_ms=1e3 * max(one), cpu_median_ms=1e3 * c1)
             report.row(case=f"{name}, zero-overhead bound: min of the pair's one-attempt times", mode=q.mode,
                        median_ms=1e3 * statistics.median(best), ratio=bounds[-1],
-                       cpu_median_ms=1e3 * statistics.median(cpu_best), cpu_path_ratio=cpu_bounds[-1])
+                       cpu_median_ms=1e3 * statistics.median(cpu_best), cpu_ratio=cpu_bounds[-1])
             for k in kinds:
                 m2 = statistics.median(two[k])
                 ratio[k].append(m2 / m1)
                 path[k].append(statistics.median(cpu_path[k]) / c1)
                 every[k].append(statistics.median(cpu_two[k]) / c1)
-                report.row(case=f"{name}, 2 attempts first wins, {k} pool", mode=q.mode, median_ms=1e3 * m2,
-                           max_ms=1e3 * max(two[k]), cpu_median_ms=1e3 * statistics.median(cpu_two[k]),
-                           ratio=m2 / m1, cpu_path_ratio=path[k][-1])
+                report.row(case=f"{name}, 2 attempts first wins, {k} pool (CPU: all processes; "
+                           "cpu_ratio: critical path)", mode=q.mode, median_ms=1e3 * m2, max_ms=1e3 * max(two[k]),
+                           cpu_median_ms=1e3 * statistics.median(cpu_two[k]), ratio=m2 / m1, cpu_ratio=path[k][-1])
     if not heavy:
         report.row(case=f"first wins: no query with CPU p90/p50 >= {TAIL_MIN} in this run", mode="")
         report.target("2 attempts first-wins / 1 attempt, median on heavy-tailed queries", "<= 0.7",
                       float("nan"), False)
         return
     report.row(case=f"first wins over {len(heavy)} heavy-tailed queries, medians of the ratios:", mode="")
-    report.row(case="  zero-overhead bound (wall; and by CPU time)", mode="", ratio=statistics.median(bounds),
-               cpu_path_ratio=statistics.median(cpu_bounds))
+    report.row(case="  zero-overhead bound (ratio: wall; cpu_ratio: by CPU time)", mode="",
+               ratio=statistics.median(bounds), cpu_ratio=statistics.median(cpu_bounds))
     for k in kinds:
-        report.row(case=f"  {k} pool: wall; CPU of the critical path (parent + winner); CPU of all processes",
-                   mode="", ratio=statistics.median(ratio[k]), cpu_path_ratio=statistics.median(path[k]),
-                   cpu_all_ratio=statistics.median(every[k]))
+        report.row(case=f"  {k} pool (ratio: wall; cpu_ratio: CPU of the critical path, parent + winner)",
+                   mode="", ratio=statistics.median(ratio[k]), cpu_ratio=statistics.median(path[k]))
+        report.row(case=f"  {k} pool, CPU of all processes / one attempt's", mode="",
+                   cpu_ratio=statistics.median(every[k]))
     report.meta["first_wins_default_pool_forked"] = f"{forked_runs} of {runs} plans (the others: no spare core)"
     report.row(case=f"  default pool forked in {forked_runs} of {runs} plans (the others: no spare core)", mode="")
     r = statistics.median(ratio["default"])
