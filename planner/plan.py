@@ -9,7 +9,7 @@ status. Several attempts run in parallel through a :class:`planner.attempts.Atte
 from __future__ import annotations
 
 import contextlib
-import secrets
+import os
 import time
 
 from .attempts import AttemptPool
@@ -70,7 +70,7 @@ def plan(
     planner_spec(query.planner)  # bad input raises here, in the caller, not in a child
     checker = checker or checker_for(scene)  # built once, inherited by every child
     if seed is None:  # forked children would share OMPL's random state: a base seed drawn here
-        seed = secrets.randbits(31)  # makes the attempts differ, and the returned one repeatable
+        seed = int.from_bytes(os.urandom(4), "little") >> 1  # the attempts differ; the returned one repeats
     # every attempt's deadlines count from the plan's start (perf_counter is one clock across fork):
     # however the attempts are scheduled, the plan ends by time_limit + grace, the bound the
     # service's worker is held to
