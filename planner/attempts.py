@@ -5,7 +5,9 @@ whoever runs plans (the service's planning worker, the CLI) and handed to
 :func:`planner.plan.plan`; it forks one child an attempt, at most ``workers`` at a time. A child
 inherits the scene, the query and the scene's trunk checker by fork (nothing is pickled on the
 way in), writes its pickled result to a pipe and leaves with ``os._exit`` (no interpreter
-teardown). No state lives in module globals.
+teardown); it dies with its parent (``PR_SET_PDEATHSIG``), so a planning worker killed for
+overrunning leaves no attempt running. No state lives in module globals (but the cached handle
+of libc's ``prctl``).
 
 The fork is kept cheap, since with ``first`` it is on the critical path of the answer
 (``trunkplan bench latency``): a bare ``os.fork`` (no ``multiprocessing`` bootstrap), and the
@@ -18,7 +20,8 @@ which waits for every child it ever started. No child outlives the pool, and non
 running when ``run`` returns or raises.
 
 Fork needs a parent without other threads holding locks: the service's planning workers are
-spawned single-threaded processes and the CLI is single-threaded.
+spawned processes whose only other thread sleeps (it watches the server's pid), and the CLI is
+single-threaded.
 """
 
 from __future__ import annotations
