@@ -130,50 +130,152 @@ def main(argv: list[str] | None = None) -> int:
                    median_ms=1e3 * statistics.median(fixed), max_ms=1e3 * max(fixed))
         report.target("posture: first valid posture, median", "<= 20 ms", fv, fv <= 20)
         report.target("posture: refinement within its budget, median", "<= 100 ms", rf, rf <= 100)
-    _first_wins(report, names, 5 if args.quick else 15)
+    _first_wins(report, names, args.quick)
     report.meta["runs"] = runs
     report.emit(args)
     return 0
 
 
-#: The queries whose times are heavy-tailed (a seed's search time varies by 10x and more).
-HEAVY = (("cluttered-shelf", "reach-into-shelf"), ("fig1-hold-tip", "reach-past-the-ball"),
-         ("narrow-window", "through-the-window"), ("mesh-obstacles", "over-the-rock"))
+#: First wins: a query counts as heavy-tailed when one attempt's CPU time over the selection seeds
+#: has p90 / p50 at or above this [-] (CPU time: the tail of the plan itself, not of the machine's load).
+TAIL_MIN = 1.8
+#: Modes whose plan time can be heavy-tailed (a posture query runs to its refinement budget).
+FIRST_WINS_MODES = ("goal", "self_motion", "follow")
 
 
-def _first_wins(report: Report, names: list[str], seeds: int) -> None:
-    """attempts: 2 with the first success winning against one attempt, the same seeds, in one run."""
+def _first_wins(report: Report, names: list[str], quick: bool) -> None:
+    """attempts: 2 with the first success winning against one attempt, on the heavy-tailed queries.
+
+    Selection: every goal, self_motion and follow query of the shipped scenes is planned with one
+    attempt on ``sel`` seeds (1000, 1001, ...); it is heavy-tailed when the CPU times' p90 / p50 is
+    at least :data:`TAIL_MIN`. Measurement on other seeds: pair i is seeds (a, a + 1), a = 200 + 2i;
+    one attempt runs with a and with a + 1 (the baseline: its median over both, so it draws from
+    the same seeds as the two attempts), ``attempts: 2, first: true`` with seed a runs them
+    together; the three alternate so that all see the same load. The zero-overhead bound is the
+    median over the pairs of min(t(a), t(a + 1)) over the baseline median: what first-wins would
+    give with free forks and two idle cores. On a machine shared with other work two attempts
+    get less than two cores, so the rows also give CPU times: of all processes (the parent and
+    both children, reaped), and of the critical path (the parent's CPU time plus the winning
+    child's, from its fork to its answer, copy-on-write faults included), which is about what
+    the wall time would be with two idle cores. Two pools are measured: the default one (as the
+    service and the CLI use it: it forks only onto spare cores) and one that always forks.
+    """
+    import resource
+
     from trunkplan import locations
     from trunkplan.planner.attempts import AttemptPool
     from trunkplan.planner.plan import plan
     from trunkplan.planner.scene import load_scene
 
-    ratios = []
-    with AttemptPool(2) as pool:
-        for scene_name, query_name in HEAVY:
-            if scene_name not in names:
+    sel, pairs = (8, 5) if quick else (30, 12)
+    report.meta["first_wins_rule"] = (
+        f"heavy-tailed: one attempt's CPU time p90/p50 >= {TAIL_MIN} over {sel} seeds (1000..); modes "
+        f"{', '.join(FIRST_WINS_MODES)}; then {pairs} seed pairs (a, a+1), a = 200 + 2i: baseline = one "
+        "attempt with a and with a+1, against attempts 2 first wins with a (seeds a, a+1)")
+    report.row(case=f"first wins, the rule: {report.meta['first_wins_rule']}", mode="")
+    heavy = []
+    for scene_name in names:
+        scene = load_scene(locations.scene_file(scene_name))
+        for q in scene.queries:
+            if q.mode not in FIRST_WINS_MODES or not plan(scene, q, seed=0).success:
                 continue
-            scene = load_scene(locations.scene_file(scene_name))
-            q = scene.query(query_name)
-            plan(scene, q, seed=0)
-            plan(scene, q, seed=0, attempts=2, first=True, pool=pool)
-            one, two = [], []
-            for i in range(seeds):  # alternating, so both see the same load
-                t = time.perf_counter()
-                plan(scene, q, seed=100 + 2 * i)
-                one.append(time.perf_counter() - t)
-                t = time.perf_counter()
-                plan(scene, q, seed=100 + 2 * i, attempts=2, first=True, pool=pool)
-                two.append(time.perf_counter() - t)
-            m1, m2 = statistics.median(one), statistics.median(two)
-            ratios.append(m2 / m1)
-            report.row(case=f"{scene_name}:{query_name}, 1 attempt (baseline)", mode=q.mode, median_ms=1e3 * m1,
-                       max_ms=1e3 * max(one))
-            report.row(case=f"{scene_name}:{query_name}, 2 attempts first wins", mode=q.mode, median_ms=1e3 * m2,
-                       max_ms=1e3 * max(two), ratio=m2 / m1)
-    if ratios:
-        r = statistics.median(ratios)
-        report.target("2 attempts first-wins / 1 attempt, median on heavy-tailed queries", "<= 0.7", r, r <= 0.7)
+            cpu = []
+            for i in range(sel):
+                c = time.process_time()
+                plan(scene, q, seed=1000 + i)
+                cpu.append(time.process_time() - c)
+            cpu.sort()
+            tail = cpu[round(0.9 * (len(cpu) - 1))] / statistics.median(cpu)  # p90 / p50
+            p50 = statistics.median(cpu)
+            report.row(case=f"first wins, selection: {scene_name}:{q.name} (ratio: CPU p90/p50)", mode=q.mode,
+                       status="heavy-tailed" if tail >= TAIL_MIN else "-", cpu_median_ms=1e3 * p50, ratio=tail)
+            if tail >= TAIL_MIN:
+                heavy.append((scene_name, scene, q))
+    # "default": the pool as the service and the CLI use it (forks onto spare cores only, else one
+    # attempt after another in the process); "forked": always forks, whatever the load
+    kinds = ("default", "forked")
+    ratio: dict[str, list[float]] = {k: [] for k in kinds}
+    path: dict[str, list[float]] = {k: [] for k in kinds}
+    every: dict[str, list[float]] = {k: [] for k in kinds}
+    bounds, cpu_bounds, forked_runs, runs = [], [], 0, 0
+    with AttemptPool(2) as default, AttemptPool(2, spare_cores_only=False) as forked:
+        pools = {"default": default, "forked": forked}
+        for scene_name, scene, q in heavy:
+            for pool in pools.values():
+                plan(scene, q, seed=0, attempts=2, first=True, pool=pool)
+            one, best, cpu_one = [], [], []
+            two = {k: [] for k in kinds}
+            cpu_two = {k: [] for k in kinds}
+            cpu_path = {k: [] for k in kinds}
+            for i in range(pairs):
+                a = 200 + 2 * i
+                t_a = _timed_plan(scene, q, a, cpu_one)
+                for k in kinds if i % 2 == 0 else kinds[::-1]:
+                    pool = pools[k]
+                    pool.reap()
+                    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+                    c, t = time.process_time(), time.perf_counter()
+                    res = plan(scene, q, seed=a, attempts=2, first=True, pool=pool)
+                    two[k].append(time.perf_counter() - t)
+                    c = time.process_time() - c
+                    parallel = "parallel attempts" in res.detail
+                    cpu_path[k].append(c + (pool.cpu[pool.answered[-1]] if parallel else 0.0))
+                    pool.reap()  # the children's CPU time counts once they are reaped
+                    ch2 = resource.getrusage(resource.RUSAGE_CHILDREN)
+                    cpu_two[k].append(c + ch2.ru_utime + ch2.ru_stime - ch.ru_utime - ch.ru_stime)
+                    if k == "default":
+                        forked_runs += parallel
+                        runs += 1
+                t_b = _timed_plan(scene, q, a + 1, cpu_one)
+                one += [t_a, t_b]
+                best.append(min(t_a, t_b))
+            m1, c1 = statistics.median(one), statistics.median(cpu_one)
+            bounds.append(statistics.median(best) / m1)
+            cpu_best = [min(cpu_one[2 * j], cpu_one[2 * j + 1]) for j in range(pairs)]  # a, a + 1 of pair j
+            cpu_bounds.append(statistics.median(cpu_best) / c1)
+            name = f"{scene_name}:{q.name}"
+            report.row(case=f"{name}, 1 attempt (baseline, seeds a and a+1)", mode=q.mode, median_ms=1e3 * m1,
+                       max_ms=1e3 * max(one), cpu_median_ms=1e3 * c1)
+            report.row(case=f"{name}, zero-overhead bound: min of the pair's one-attempt times", mode=q.mode,
+                       median_ms=1e3 * statistics.median(best), ratio=bounds[-1],
+                       cpu_median_ms=1e3 * statistics.median(cpu_best), cpu_ratio=cpu_bounds[-1])
+            for k in kinds:
+                m2 = statistics.median(two[k])
+                ratio[k].append(m2 / m1)
+                path[k].append(statistics.median(cpu_path[k]) / c1)
+                every[k].append(statistics.median(cpu_two[k]) / c1)
+                report.row(case=f"{name}, 2 attempts first wins, {k} pool (CPU: all processes; "
+                           "cpu_ratio: critical path)", mode=q.mode, median_ms=1e3 * m2, max_ms=1e3 * max(two[k]),
+                           cpu_median_ms=1e3 * statistics.median(cpu_two[k]), ratio=m2 / m1, cpu_ratio=path[k][-1])
+    if not heavy:
+        report.row(case=f"first wins: no query with CPU p90/p50 >= {TAIL_MIN} in this run", mode="")
+        report.target("2 attempts first-wins / 1 attempt, median on heavy-tailed queries", "<= 0.7",
+                      float("nan"), False)
+        return
+    report.row(case=f"first wins over {len(heavy)} heavy-tailed queries, medians of the ratios:", mode="")
+    report.row(case="  zero-overhead bound (ratio: wall; cpu_ratio: by CPU time)", mode="",
+               ratio=statistics.median(bounds), cpu_ratio=statistics.median(cpu_bounds))
+    for k in kinds:
+        report.row(case=f"  {k} pool (ratio: wall; cpu_ratio: CPU of the critical path, parent + winner)",
+                   mode="", ratio=statistics.median(ratio[k]), cpu_ratio=statistics.median(path[k]))
+        report.row(case=f"  {k} pool, CPU of all processes / one attempt's", mode="",
+                   cpu_ratio=statistics.median(every[k]))
+    report.meta["first_wins_default_pool_forked"] = f"{forked_runs} of {runs} plans (the others: no spare core)"
+    report.row(case=f"  default pool forked in {forked_runs} of {runs} plans (the others: no spare core)", mode="")
+    r = statistics.median(ratio["default"])
+    report.target("2 attempts first-wins / 1 attempt, median on heavy-tailed queries", "<= 0.7", r, r <= 0.7,
+                  baseline=statistics.median(bounds))
+
+
+def _timed_plan(scene, q, seed: int, cpu: list[float]) -> float:
+    """Wall time of one attempt's plan [s]; its CPU time is appended to ``cpu``."""
+    from trunkplan.planner.plan import plan
+
+    c, t = time.process_time(), time.perf_counter()
+    plan(scene, q, seed=seed)
+    t = time.perf_counter() - t
+    cpu.append(time.process_time() - c)
+    return t
 
 
 def _ms_after(detail: str, marker: str) -> float | None:

@@ -104,22 +104,231 @@ def _sleep_or_answer(pidfile, answer):
     return answer
 
 
-def test_first_wins_stops_and_reaps_the_others(tmp_path):
+def _children() -> set[int]:
+    """This process's children, from the kernel (not from the pool's own bookkeeping)."""
+    out: set[int] = set()
+    for task in os.listdir("/proc/self/task"):
+        with open(f"/proc/self/task/{task}/children") as f:
+            out |= {int(p) for p in f.read().split()}
+    return out
+
+
+def _not_running(pid: int, timeout: float = 10.0) -> bool:
+    """True once ``pid`` is a zombie or gone (a SIGKILLed child takes a moment to die)."""
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if not _alive(pid):
+            return True
+        time.sleep(0.01)
+    return False
+
+
+def test_first_wins_returns_at_once_kills_the_others_and_close_reaps_every_child(tmp_path):
     pidfile = tmp_path / "pid"
+    before = _children()
     with AttemptPool(2) as pool:
         t0 = time.monotonic()
         out = pool.run(_sleep_or_answer, [(pidfile, None), (pidfile, "found")], until=lambda r: r == "found")
         assert time.monotonic() - t0 < 30  # the sleeper was not waited for
-        assert out == [None, "found"]
-        assert not _alive(int(pidfile.read_text()))
-        # a result that does not satisfy ``until`` is kept and the run goes on; the pool stays usable
+        assert out == [None, "found"] and pool.answered == [1] and pool.cpu[0] is None
+        sleeper = int(pidfile.read_text())
+        assert sleeper in pool.children and _not_running(sleeper)  # killed at once, reaped later
+        # a result that does not satisfy ``until`` is kept and the run goes on; the pool stays usable,
+        # and the next run reaped the first run's children
         assert pool.run(_pid_and_value, [(2,), (3,)], until=lambda r: r[1] == 9)[1][1] == 9
+        assert sleeper not in _children()
+        with pytest.raises(ChildProcessError):
+            os.waitpid(sleeper, os.WNOHANG)  # reaped: no longer a child of this process
+    assert _children() == before and not pool.children  # close reaped every child, none is left
 
 
-def test_plan_first_returns_a_successful_attempt():
+def test_plan_with_attempts_leaves_no_child_behind():
     from _planner_common import octarm_scene, query
     from trunkplan.planner.plan import plan
     from trunkplan.planner.scene import TipGoal
 
-    res = plan(octarm_scene(), query("goal", TipGoal((0.3, 0.0, 0.9), 1e-3)), seed=4, attempts=2, first=True)
-    assert res.status == "SUCCESS" and "first success of 2 parallel attempts" in res.detail
+    before = _children()
+    for first in (True, False):  # its own pool, closed before plan returns
+        res = plan(octarm_scene(), query("goal", TipGoal((0.3, 0.0, 0.9), 1e-3)), seed=4, attempts=2, first=first)
+        assert res.success
+        assert _children() == before
+
+
+def test_a_frozen_collector_stays_frozen_and_an_unfrozen_one_is_given_back():
+    import gc
+
+    with AttemptPool(1) as pool:
+        assert gc.get_freeze_count() == 0
+        pool.run(_pid_and_value, [(1,)])
+        assert gc.get_freeze_count() == 0  # frozen for the fork only
+        gc.freeze()  # as the service's warm worker does
+        try:
+            frozen = gc.get_freeze_count()
+            assert frozen > 0
+            pool.run(_pid_and_value, [(1,)])
+            assert gc.get_freeze_count() >= frozen - 100  # not unfrozen by the pool (a few were freed)
+        finally:
+            gc.unfreeze()
+
+
+def _unpicklable():
+    return lambda: None
+
+
+def test_an_unpicklable_result_is_an_attempt_error():
+    with AttemptPool(1) as pool, pytest.raises(AttemptError, match="unpicklable result"):
+        pool.run(_unpicklable, [()])
+
+
+def _goal_scene_and_query(seed=4):
+    from _planner_common import octarm_scene, query
+    from trunkplan.planner.scene import TipGoal
+
+    return octarm_scene(), query("goal", TipGoal((0.3, 0.0, 0.9), 1e-3), seed=seed)
+
+
+def test_plan_first_returns_a_successful_attempt_that_its_seed_repeats():
+    from trunkplan.planner.plan import plan
+
+    scene, q = _goal_scene_and_query()
+    with AttemptPool(2, spare_cores_only=False) as pool:  # forked whatever the machine's load
+        res = plan(scene, q, seed=4, attempts=2, first=True, pool=pool)
+    assert res.status == "SUCCESS" and "first success of 2 parallel attempts, seed " in res.detail
+    seed = int(res.detail.split("seed ")[-1].split(";")[0])
+    assert seed in (4, 5)
+    again = plan(scene, q, seed=seed)  # the same attempt, alone, in this process
+    assert again.to_dict()["trajectory"] == res.to_dict()["trajectory"]
+
+
+def test_without_a_seed_the_attempts_get_a_drawn_one_that_repeats_the_plan():
+    import dataclasses
+
+    from trunkplan.planner.plan import plan
+
+    scene, q = _goal_scene_and_query()
+    q = dataclasses.replace(q, seed=None)
+    with AttemptPool(2, spare_cores_only=False) as pool:
+        res = plan(scene, q, attempts=2, pool=pool)
+        other = plan(scene, q, attempts=2, pool=pool)
+    assert res.success and "best of 2 parallel attempts, seed " in res.detail
+    seed = int(res.detail.split("seed ")[-1].split(";")[0])
+    assert seed != int(other.detail.split("seed ")[-1].split(";")[0])  # drawn afresh each plan
+    assert plan(scene, q, seed=seed).to_dict()["trajectory"] == res.to_dict()["trajectory"]
+
+
+def test_with_no_spare_core_the_attempts_run_in_this_process_with_the_same_results():
+    from trunkplan.planner.plan import plan
+
+    scene, q = _goal_scene_and_query()
+    before = _children()
+    with AttemptPool(1) as one, AttemptPool(2, spare_cores_only=False) as two:
+        first_here = plan(scene, q, seed=4, attempts=2, first=True, pool=one)
+        assert not one.children and _children() == before  # nothing was forked
+        assert "first success of 2 attempts, one after another (no spare core), seed 4;" in first_here.detail
+        assert first_here.to_dict()["trajectory"] == plan(scene, q, seed=4).to_dict()["trajectory"]
+        best_here = plan(scene, q, seed=4, attempts=2, pool=one)
+        best_forked = plan(scene, q, seed=4, attempts=2, pool=two)
+    assert "best of 2 attempts, one after another" in best_here.detail
+    assert best_here.to_dict()["trajectory"] == best_forked.to_dict()["trajectory"]
+
+
+def _spin(seconds):
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        pass
+
+
+def test_parallel_attempts_only_on_spare_cores():
+    from trunkplan.planner.attempts import spare_cores
+
+    cpus = len(os.sched_getaffinity(0))
+    assert 1 <= spare_cores() <= cpus
+    with AttemptPool(2) as pool, AttemptPool(2, spare_cores_only=False) as forced:
+        spinners = [os.fork() for _ in range(cpus)]  # a busy loop on every core
+        if 0 in spinners:
+            try:
+                _spin(3.0)
+            finally:
+                os._exit(0)
+        try:
+            assert spare_cores() == 1 and pool.parallel_now(2) == 1
+            assert forced.parallel_now(2) == min(2, forced.workers)
+        finally:
+            for pid in spinners:
+                os.kill(pid, 9)
+                os.waitpid(pid, 0)
+def _burn_or_sleep(seconds, burn):
+    t_end = time.process_time() + seconds if burn else None
+    if burn:
+        while time.process_time() < t_end:
+            pass
+    else:
+        time.sleep(seconds)
+    return burn
+
+
+def test_each_attempt_reports_its_own_cpu_time_not_the_parents():
+    sum(range(3_000_000))  # CPU time of the parent before the fork: not an attempt's
+    with AttemptPool(2) as pool:
+        assert pool.run(_burn_or_sleep, [(0.3, True), (0.3, False)]) == [True, False]
+        burned, slept = pool.cpu
+    assert 0.3 <= burned < 1.0
+    assert slept < 0.1
+
+
+def test_an_attempt_dies_with_its_parent_even_by_sigkill(tmp_path):
+    import signal
+    import subprocess
+    import sys
+
+    pidfile = tmp_path / "pid"
+    code = (
+        "import sys; sys.path.insert(0, sys.argv[2]); import test_planner_attempts as t\n"
+        "from trunkplan.planner.attempts import AttemptPool\n"
+        "AttemptPool(1).run(t._sleep_forever, [(sys.argv[1],)])\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code, str(pidfile), os.path.dirname(__file__)])
+    try:
+        t_end = time.monotonic() + 60
+        while not pidfile.exists():
+            assert time.monotonic() < t_end and proc.poll() is None, "the attempt never started"
+            time.sleep(0.02)
+        attempt = int(pidfile.read_text())
+        assert _alive(attempt)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    assert _not_running(attempt)  # killed with its parent, not left running as an orphan
+
+
+def test_cli_first_wins_names_a_seed_that_repeats_the_plan(capsys):
+    import json
+
+    from trunkplan.cli import main
+
+    assert main(["plan", "quad-curl", "--json", "--seed", "1", "--attempts", "2", "--first"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["status"] == "SUCCESS" and "first success of 2 " in doc["detail"]
+    seed = int(doc["detail"].split("seed ")[-1].split(";")[0])
+    assert seed in (1, 2)
+    assert main(["plan", "quad-curl", "--json", "--seed", str(seed)]) == 0
+    assert json.loads(capsys.readouterr().out)["trajectory"] == doc["trajectory"]
+
+
+@pytest.mark.parametrize("attempts, pool_args", [(4, (1,)), (6, (2, False))], ids=["one after another", "forked"])
+def test_attempts_share_the_plans_deadline_however_they_are_scheduled(attempts, pool_args):
+    from test_planner_deadlines import GRACE, SLACK, _long_goal_query, _long_trunk_scene
+    from trunkplan.planner.checkers import checker_for
+    from trunkplan.planner.plan import plan
+
+    scene = _long_trunk_scene()
+    q = _long_goal_query(scene, 0.5)  # every attempt runs out of time
+    checker_for(scene)  # the one-time build, out of the measurement
+    with AttemptPool(*pool_args) as pool:  # one at a time / two at a time: never all at once
+        t = time.perf_counter()
+        res = plan(scene, q, seed=1, attempts=attempts, pool=pool)
+        took = time.perf_counter() - t
+    assert res.status == "TIMED_OUT", res.detail
+    # one bound, not one an attempt (or a wave of attempts: 4 and 3 bounds). A loaded machine
+    # stretches the bound itself: twice the bound still tells the two apart
+    assert took < 2 * (q.time_limit + GRACE(q.time_limit)) + SLACK
