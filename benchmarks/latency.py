@@ -142,13 +142,38 @@ TAIL_MIN = 1.8
 #: Modes whose plan time can be heavy-tailed (a posture query runs to its refinement budget).
 FIRST_WINS_MODES = ("goal", "self_motion", "follow")
 
+#: A narrow-passage problem of this benchmark only (not a shipped scene: its plans take ~0.5 s,
+#: over the planning benchmark's 1 s target in its tail): a wall 0.10 m thick in front of
+#: octarm-vi with a 0.14 m x 0.14 m tunnel through it, the tip 0.14 m behind the wall. The
+#: shipped queries' times are not heavy-tailed enough for 2 attempts to reach 0.7x (their
+#: p90/p50 is about 2); a search through a tunnel is, as in OMPL's narrow-passage problems.
+TUNNEL_SCENE = {
+    "format": "trunkplan-scene/1",
+    "name": "tunnel (benchmark problem)",
+    "robot": "octarm-vi",
+    "obstacles": [
+        {"name": "wall-bottom", "shape": "box", "size": [0.10, 1.2, 0.68], "position": [0.45, 0.0, 0.34]},
+        {"name": "wall-top", "shape": "box", "size": [0.10, 1.2, 0.58], "position": [0.45, 0.0, 1.11]},
+        {"name": "wall-left", "shape": "box", "size": [0.10, 0.53, 0.14], "position": [0.45, -0.335, 0.75]},
+        {"name": "wall-right", "shape": "box", "size": [0.10, 0.53, 0.14], "position": [0.45, 0.335, 0.75]},
+    ],
+    "queries": [{
+        "name": "through-the-tunnel", "mode": "goal", "links": "free",
+        "start": {"sections": [{"s": 0.38, "kappa": 0.0, "phi": 0.0}, {"s": 0.35, "kappa": 0.0, "phi": 0.0},
+                               {"s": 0.33, "kappa": 0.0, "phi": 0.0}]},
+        "goal": {"tip": [0.64, 0.0, 0.75], "tolerance": 0.002},
+        "time_limit": 20.0,
+    }],
+}
+
 
 def _first_wins(report: Report, names: list[str], quick: bool) -> None:
     """attempts: 2 with the first success winning against one attempt, on the heavy-tailed queries.
 
-    Selection: every goal, self_motion and follow query of the shipped scenes is planned with one
-    attempt on ``sel`` seeds (1000, 1001, ...); it is heavy-tailed when the CPU times' p90 / p50 is
-    at least :data:`TAIL_MIN`. Measurement on other seeds: pair i is seeds (a, a + 1), a = 200 + 2i;
+    Selection: every goal, self_motion and follow query of the shipped scenes, and the
+    benchmark's narrow-passage problem (:data:`TUNNEL_SCENE`), is planned with one attempt on
+    ``sel`` seeds (1000, 1001, ...); it is heavy-tailed when the CPU times' p90 / p50 is at least
+    :data:`TAIL_MIN`. Measurement on other seeds: pair i is seeds (a, a + 1), a = 200 + 2i;
     one attempt runs with a and with a + 1 (the baseline: its median over both, so it draws from
     the same seeds as the two attempts), ``attempts: 2, first: true`` with seed a runs them
     together; the three alternate so that all see the same load. The zero-overhead bound is the
@@ -165,7 +190,7 @@ def _first_wins(report: Report, names: list[str], quick: bool) -> None:
     from trunkplan import locations
     from trunkplan.planner.attempts import AttemptPool
     from trunkplan.planner.plan import plan
-    from trunkplan.planner.scene import load_scene
+    from trunkplan.planner.scene import load_scene, scene_from_mapping
 
     sel, pairs = (8, 5) if quick else (30, 12)
     report.meta["first_wins_rule"] = (
@@ -174,8 +199,9 @@ def _first_wins(report: Report, names: list[str], quick: bool) -> None:
         "attempt with a and with a+1, against attempts 2 first wins with a (seeds a, a+1)")
     report.row(case=f"first wins, the rule: {report.meta['first_wins_rule']}", mode="")
     heavy = []
-    for scene_name in names:
-        scene = load_scene(locations.scene_file(scene_name))
+    candidates = [(name, load_scene(locations.scene_file(name))) for name in names]
+    candidates.append(("tunnel", scene_from_mapping(TUNNEL_SCENE, locations.shipped_scenes_dir())))
+    for scene_name, scene in candidates:
         for q in scene.queries:
             if q.mode not in FIRST_WINS_MODES or not plan(scene, q, seed=0).success:
                 continue
