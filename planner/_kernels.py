@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 from numba import njit
+from trunkplan.kinematics.tolerances import AXIS_REL, BOUND_REL, ORIGIN_ABS
 
 
 @njit(cache=True, inline="always")
@@ -291,6 +292,174 @@ def distance_lower_bounds(start, end, radius, ob_lo, ob_hi, ob_centre, ob_bound,
     return out
 
 
+@njit(cache=True)
+def solve_states(tips, links, u, dih, dead, s_lo, s_hi, kappa_hi, s, kappa, phi, ends, exists, within):
+    """Batch IK of trunk states: :func:`kinematics.radii_from_normalized_many` then
+    :func:`kinematics.solve_chain_many` (φ hints 0) and its limits check, one loop per state.
+
+    tips (B, 3), links (B, n), u (B, n − 2) normalized radii, dih (B, n − 1) dihedrals; dead and
+    the limits (:func:`kinematics.limit_arrays`) (n,). Fills s, kappa, phi (B, n), ends (B, n, 3),
+    exists (B,): the radii's intervals are non-empty and the chain and every section have a
+    solution (else its numbers are NaN) and within (B, n): exists and the section within its limits.
+    """
+    Bf, n = links.shape
+    q = np.empty((n, 3))
+    for b in range(Bf):
+        px, py, pz = tips[b, 0], tips[b, 1], tips[b, 2]
+        R = math.sqrt(px * px + py * py + pz * pz)
+        ok = R > ORIGIN_ABS
+        ends[b, n - 1, 0], ends[b, n - 1, 1], ends[b, n - 1, 2] = px, py, pz
+        if n == 1:
+            ok = ok and abs(R - links[b, 0]) <= BOUND_REL * max(1.0, links[b, 0])
+        for j in range(n - 1, 0, -1):
+            l_out = links[b, j]
+            lo_rad = abs(R - l_out)
+            hi_rad = R + l_out
+            if j >= 2:
+                total = 0.0
+                longest = links[b, 0]
+                for t in range(j):
+                    total += links[b, t]
+                    longest = max(longest, links[b, t])
+                lo = max(lo_rad, max(0.0, 2.0 * longest - total))
+                hi = min(hi_rad, total)
+                tol = BOUND_REL * max(1.0, hi)
+                # the normalized radius read in its interval (kinematics.bounds.radii_from_normalized_many)
+                ok = ok and lo <= hi + tol
+                r = lo + u[b, j - 2] * max(hi - lo, 0.0)
+                # ... and checked and clamped as the chain solver does (kinematics.batch._chain_many)
+                ok = ok and (r >= lo - tol) and (r <= hi + tol)
+                r = min(max(r, lo), max(lo, hi))
+                ok = ok and r > ORIGIN_ABS
+            else:
+                r = links[b, 0]
+                tol = BOUND_REL * max(1.0, hi_rad)
+                ok = ok and (r >= lo_rad - tol) and (r <= hi_rad + tol)
+            # the next boundary on its circle (kinematics.batch._on_circle)
+            c = (r * r + R * R - l_out * l_out) / (2.0 * r * R)
+            c = min(max(c, -1.0), 1.0)
+            inv = 1.0 / R
+            kx, ky, kz = px * inv, py * inv, pz * inv
+            d = r * c
+            h = r * math.sqrt(1.0 - c * c)
+            sb = math.hypot(kx, ky)
+            if sb <= 0.0:
+                ca, sa = 1.0, 0.0
+            else:
+                ca, sa = kx / sb, ky / sb
+            e1x, e1y, e1z = ca * kz, sa * kz, -sb
+            e2x, e2y = -sa, ca
+            theta = dih[b, n - 1 - j]
+            a, bb = h * math.sin(theta), h * math.cos(theta)
+            px, py, pz = d * kx + a * e1x + bb * e2x, d * ky + a * e1y + bb * e2y, d * kz + a * e1z
+            ends[b, j - 1, 0], ends[b, j - 1, 1], ends[b, j - 1, 2] = px, py, pz
+            R = r
+        # each section's arc in its base frame (kinematics.batch._fit / _solve_points)
+        for i in range(n):
+            q[i, 0], q[i, 1], q[i, 2] = ends[b, i, 0], ends[b, i, 1], ends[b, i, 2]
+        for i in range(n):
+            x, y, z = q[i, 0], q[i, 1], q[i, 2]
+            dd = dead[i]
+            rho = math.hypot(x, y)
+            dist2 = rho * rho + z * z
+            chord2 = dist2 - dd * dd
+            ph = math.atan2(y, x)
+            if chord2 < 0.0:
+                ph = ph + math.pi if ph <= 0.0 else ph - math.pi
+                th = 2.0 * math.atan2(rho, -(z + dd))
+            else:
+                th = 2.0 * math.atan2(rho, z + dd)
+            ka = abs(2.0 * rho / chord2) if chord2 != 0.0 else math.inf
+            sv = th / ka if ka != 0.0 else math.nan
+            good = dist2 > ORIGIN_ABS * ORIGIN_ABS and chord2 != 0.0
+            if rho * rho <= (AXIS_REL * AXIS_REL) * dist2:
+                good = good and not (z <= dd)
+                sv, ka, ph = z - dd, 0.0, 0.0
+            ok = ok and good
+            s[b, i], kappa[b, i], phi[b, i] = sv, ka, ph
+            if i + 1 == n:
+                break
+            theta = ka * sv
+            cp, sp, cc, sn = math.cos(ph), math.sin(ph), math.cos(theta), math.sin(theta)
+            for j in range(i + 1, n):
+                vx, vy, vz = q[j, 0] - x, q[j, 1] - y, q[j, 2] - z
+                x1 = cp * vx + sp * vy
+                y1 = cp * vy - sp * vx
+                x2 = cc * x1 - sn * vz
+                q[j, 0], q[j, 1], q[j, 2] = cp * x2 - sp * y1, sp * x2 + cp * y1, sn * x1 + cc * vz
+        exists[b] = ok
+        for i in range(n):
+            if not ok:
+                s[b, i] = kappa[b, i] = phi[b, i] = math.nan
+                ends[b, i, 0] = ends[b, i, 1] = ends[b, i, 2] = math.nan
+                within[b, i] = False
+            else:
+                sv, ka = s[b, i], kappa[b, i]
+                within[b, i] = sv >= s_lo[i] and sv <= s_hi[i] and ka >= 0.0 and ka <= kappa_hi[i]
+
+
+@njit(cache=True)
+def backbone_points(S, K, P, dead, m, out):
+    """Backbone points of postures (:func:`planner.spaces.backbones`): out (B, n·m, 3) gets m points
+    along each section at arc fractions 1/m … 1, its last one the section's end after the dead piece."""
+    Bf, n = S.shape
+    for b in range(Bf):
+        R00, R01, R02, R10, R11, R12, R20, R21, R22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+        tx, ty, tz = 0.0, 0.0, 0.0
+        for i in range(n):
+            s, k, p = S[b, i], K[b, i], P[b, i]
+            cp, sp = math.cos(p), math.sin(p)
+            for f in range(1, m):
+                a = s * f / m
+                th = k * a
+                h = 0.5 * th
+                sh = _sinc(h)
+                rad = a * h * sh * sh
+                lx, ly, lz = rad * cp, rad * sp, a * _sinc(th)
+                o = i * m + f - 1
+                out[b, o, 0] = tx + R00 * lx + R01 * ly + R02 * lz
+                out[b, o, 1] = ty + R10 * lx + R11 * ly + R12 * lz
+                out[b, o, 2] = tz + R20 * lx + R21 * ly + R22 * lz
+            th = k * s
+            c, sn = math.cos(th), math.sin(th)
+            v = 1.0 - c
+            h = 0.5 * th
+            sh = _sinc(h)
+            rad = s * h * sh * sh + dead[i] * sn
+            lx, ly, lz = rad * cp, rad * sp, s * _sinc(th) + dead[i] * c
+            tx, ty, tz = (tx + R00 * lx + R01 * ly + R02 * lz, ty + R10 * lx + R11 * ly + R12 * lz,
+                          tz + R20 * lx + R21 * ly + R22 * lz)
+            o = i * m + m - 1
+            out[b, o, 0], out[b, o, 1], out[b, o, 2] = tx, ty, tz
+            A00, A01, A02 = c + v * sp * sp, -v * sp * cp, sn * cp
+            A10, A11, A12 = A01, c + v * cp * cp, sn * sp
+            A20, A21, A22 = -sn * cp, -sn * sp, c
+            R00, R01, R02 = (R00 * A00 + R01 * A10 + R02 * A20, R00 * A01 + R01 * A11 + R02 * A21,
+                             R00 * A02 + R01 * A12 + R02 * A22)
+            R10, R11, R12 = (R10 * A00 + R11 * A10 + R12 * A20, R10 * A01 + R11 * A11 + R12 * A21,
+                             R10 * A02 + R11 * A12 + R12 * A22)
+            R20, R21, R22 = (R20 * A00 + R21 * A10 + R22 * A20, R20 * A01 + R21 * A11 + R22 * A21,
+                             R20 * A02 + R21 * A12 + R22 * A22)
+
+
+@njit(cache=True)
+def largest_moves(pts):
+    """Per pair of consecutive postures, the largest displacement of a point: pts (B, M, 3) -> (B − 1,)."""
+    Bf, M = pts.shape[0], pts.shape[1]
+    out = np.zeros(max(Bf - 1, 0))
+    for b in range(Bf - 1):
+        best = 0.0
+        for k in range(M):
+            dx = pts[b + 1, k, 0] - pts[b, k, 0]
+            dy = pts[b + 1, k, 1] - pts[b, k, 1]
+            dz = pts[b + 1, k, 2] - pts[b, k, 2]
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 > best or d2 != d2:
+                best = d2
+        out[b] = math.sqrt(best)
+    return out
+
+
 # Exact argument types of each kernel, for the ahead-of-time module (planner/kernels.py): the
 # compiled functions take these and only these (C-contiguous arrays), unchecked.
 _F3, _F2, _F1, _I1, _B1, _B2 = "f8[:,:,::1]", "f8[:,::1]", "f8[::1]", "i8[::1]", "b1[::1]", "b1[:,::1]"
@@ -302,4 +471,7 @@ SIGNATURES = {
     "self_candidates_grouped": f"i8[:,::1]({_F3},{_F3},{_F2},{_F2},{_I1},{_I1},{_I1},{_I1},i8,{_I1},{_I1})",
     "within_limits": f"b1[::1]({_F2},{_F2},{_F2},{_F1},{_F1},{_F1})",
     "distance_lower_bounds": f"f8[:,::1]({_F3},{_F3},{_F2},{_F2},{_F2},{_F2},{_F1},i8)",
+    "solve_states": f"void({_F2},{_F2},{_F2},{_F2},{_F1},{_F1},{_F1},{_F1},{_F2},{_F2},{_F2},{_F3},{_B1},{_B2})",
+    "backbone_points": f"void({_F2},{_F2},{_F2},{_F1},i8,{_F3})",
+    "largest_moves": f"{_F1}({_F3})",
 }

@@ -8,7 +8,8 @@ only numpy: a one-shot ``trunkplan plan`` and a planning worker never import num
 
 The module is built once, by the first process that needs it, into a cache folder (numba is
 imported then, for that process only; a build takes 10–30 s), and named by a hash of
-``_kernels.py``, numpy's and Python's versions, so an edit of the loops builds a new one.
+``_kernels.py`` (and of the kinematics' tolerances it is compiled with), numpy's and Python's
+versions, so an edit of the loops builds a new one.
 Concurrent first processes wait for one build (a file lock). Where it cannot be built (no C
 compiler) or ``TRUNKPLAN_KERNELS=jit`` is set, the numba functions are used (JIT with
 ``cache=True``), with the same results; a kernel without an entry in ``SIGNATURES`` is always
@@ -40,6 +41,7 @@ MODE_ENV = "TRUNKPLAN_KERNELS"
 #: Bumped when the way the module is built changes (part of its name).
 BUILD_VERSION = "1"
 _SOURCE = Path(__file__).with_name("_kernels.py")
+_TOLERANCES = Path(__file__).parent.parent / "kinematics" / "tolerances.py"
 
 
 def module_name() -> str:
@@ -50,6 +52,7 @@ def module_name() -> str:
     for part in (BUILD_VERSION, numpy.__version__, sys.version, sysconfig.get_platform()):
         h.update(part.encode() + b"\0")
     h.update(_SOURCE.read_bytes())
+    h.update(_TOLERANCES.read_bytes())  # constants the loops are compiled with
     return "trunkplan_kernels_" + h.hexdigest()[:20]
 
 

@@ -23,29 +23,24 @@ from dataclasses import dataclass, field
 import numpy as np
 from trunkplan.kinematics import (
     BatchSolution,
-    KinematicsError,
     Robot,
     chain_redundancies_from_endpoints,
     chain_redundancy_from_endpoints,
     chord_bounds,
     forward,
     frames_from_sections,
+    limit_arrays,
     normalized_from_radii,
     normalized_from_radii_many,
-    radii_from_normalized,
-    radii_from_normalized_many,
-    solve_chain,
-    solve_chain_many,
     tips_from_sections,
 )
+
+from . import kernels as _kernels
 
 #: Backbone samples per section used to measure how far the tube moves [-]; the arc between
 #: samples (under 6 cm) is shorter than a tube diameter for every shipped robot: the largest
 #: sampled displacement bounds the tube's to within a few per cent.
 BACKBONE_SAMPLES = 8
-
-#: Up to this many states, IK loops over the scalar solver (numpy's per-call overhead dominates).
-_SCALAR_BATCH = 24
 
 def snap_to_axis(tip: np.ndarray) -> np.ndarray:
     """The tip, put exactly on the z axis when it is off it by round-off only.
@@ -109,7 +104,8 @@ class TrunkSpace:
 
     def __post_init__(self) -> None:
         self.link_bounds = chord_bounds(self.robot)
-        self._dead = self.robot.dead_lengths.tolist()
+        self._dead_arr = np.ascontiguousarray(self.robot.dead_lengths, dtype=np.float64)
+        self._limit_arrays = tuple(np.ascontiguousarray(v, dtype=np.float64) for v in limit_arrays(self.robot))
         if self.fixed_links is not None:
             self.fixed_links = np.asarray(self.fixed_links, dtype=float)
 
@@ -173,43 +169,26 @@ class TrunkSpace:
 
     # -- kinematics ------------------------------------------------------------------------------
     def solve(self, X: np.ndarray) -> BatchSolution:
-        """Batch IK of states X (B, dim): sections, boundaries and validity masks (exists, limits)."""
-        X = np.atleast_2d(X)
-        if len(X) <= _SCALAR_BATCH:
-            return self._solve_scalar(X)
-        tips, links, u, theta = self.split(X)
-        radii, ok = radii_from_normalized_many(tips, links, u)
-        sol = solve_chain_many(tips, links, radii, theta, self.robot.dead_lengths, self.robot.limits)
-        if not np.all(ok):
-            exists = sol.exists & ok
-            within = None if sol.within_limits is None else sol.within_limits & exists[:, None]
-            sol = BatchSolution(sol.s, sol.kappa, sol.phi, sol.endpoints, exists, within, sol.valid & ok)
-        return sol
+        """Batch IK of states X (B, dim): sections, boundaries and validity masks (exists, limits).
 
-    def _solve_scalar(self, X: np.ndarray) -> BatchSolution:
-        """:meth:`solve` by a loop over the scalar solver: far cheaper than numpy for a few states."""
+        The compiled loop :func:`planner._kernels.solve_states`: the same numbers as
+        :func:`kinematics.radii_from_normalized_many` and :func:`kinematics.solve_chain_many` with
+        the robot's limits (to round-off; tests compare them), without numpy's per-call overhead
+        (a motion check solves a few dozen states at a time). NaN where ``exists`` is False.
+        """
+        X = np.atleast_2d(X)
         B, n = len(X), self.n
-        s, kappa, phi = np.full((B, n), np.nan), np.full((B, n), np.nan), np.full((B, n), np.nan)
-        ends = np.full((B, n, 3), np.nan)
-        exists = np.zeros(B, dtype=bool)
-        within = np.zeros((B, n), dtype=bool)
         tips, links, u, theta = self.split(X)
-        dead, lims = self._dead, self.robot.limits
-        for b in range(B):
-            tip, lk = tips[b].tolist(), links[b].tolist()
-            radii, ok = radii_from_normalized(tip, lk, u[b].tolist(), check=False)
-            if not ok:
-                continue
-            try:
-                sol = solve_chain(tip, lk, radii, theta[b].tolist(), dead, lims, check=False)
-            except KinematicsError:
-                continue
-            exists[b] = True
-            within[b] = sol.within_limits
-            ends[b] = sol.endpoints
-            for i, sec in enumerate(sol.sections):
-                s[b, i], kappa[b, i], phi[b, i] = sec.s, sec.kappa, sec.phi
-        return BatchSolution(s, kappa, phi, ends, exists, within, exists & within.all(axis=1))
+        f8 = np.float64
+        s, kappa, phi = np.empty((B, n)), np.empty((B, n)), np.empty((B, n))
+        ends = np.empty((B, n, 3))
+        exists = np.empty(B, dtype=bool)
+        within = np.empty((B, n), dtype=bool)
+        _kernels.solve_states(np.ascontiguousarray(tips, f8), np.ascontiguousarray(links, f8),
+                              np.ascontiguousarray(u, f8).reshape(B, max(n - 2, 0)),
+                              np.ascontiguousarray(theta, f8).reshape(B, max(n - 1, 0)), self._dead_arr,
+                              *self._limit_arrays, s, kappa, phi, ends, exists, within)
+        return BatchSolution(s, kappa, phi, ends, exists, within, within.all(axis=1))
 
     def state_from_sections(self, sections, head: np.ndarray | None = None) -> np.ndarray:
         """State vector of a posture (its boundaries define links, radii and dihedrals).

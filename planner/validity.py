@@ -16,7 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 from trunkplan.kinematics import BatchSolution
 
-from .spaces import TrunkSpace, backbones
+from . import kernels as _kernels
+from .spaces import BACKBONE_SAMPLES, TrunkSpace
 
 #: Default motion-check resolution: max backbone displacement between checked states [m]. A third
 #: of the thinnest tube radius (3.5 cm on octarm-vi's tip): a check cannot skip over a contact deeper
@@ -80,6 +81,7 @@ class Validity:
         self.state_checks = 0
         self.motion_checks = 0
         self._edges: dict[tuple[bytes, bytes, float], Edge] = {}
+        self._dead = np.ascontiguousarray(space.robot.dead_lengths, dtype=np.float64)
 
     def past(self) -> bool:
         """True (and :attr:`expired` set) once the deadline has passed."""
@@ -148,8 +150,8 @@ class Validity:
             sol = space.solve(X)
             if not np.all(sol.valid):
                 return Edge(X, sol, None, False)
-            P = backbones(space.robot, sol.s, sol.kappa, sol.phi)
-            disp = np.linalg.norm(np.diff(P, axis=0), axis=-1).max(axis=-1)
+            P = self._backbones(sol)
+            disp = _kernels.largest_moves(P)
             bad = disp > resolution
             if not bad.any():
                 return Edge(X, sol, P, True)
@@ -160,6 +162,16 @@ class Validity:
                 extra.append(np.linspace(t[i], t[i + 1], k + 1)[1:-1])
             t = np.sort(np.concatenate([t, *extra]))
         return Edge(X, sol, P, False)
+
+    def _backbones(self, sol: BatchSolution) -> np.ndarray:
+        """:func:`planner.spaces.backbones` of valid solutions, by the compiled loop
+        (:func:`planner._kernels.backbone_points`; the same numbers to round-off, tests compare them)."""
+        n = self.space.n
+        P = np.empty((len(sol.s), n * BACKBONE_SAMPLES, 3))
+        f8 = np.float64
+        _kernels.backbone_points(np.ascontiguousarray(sol.s, f8), np.ascontiguousarray(sol.kappa, f8),
+                                 np.ascontiguousarray(sol.phi, f8), self._dead, BACKBONE_SAMPLES, P)
+        return P
 
     def motion(self, xa: np.ndarray, xb: np.ndarray) -> bool:
         """True when the motion xa → xb is valid (xa is assumed valid, as in OMPL)."""

@@ -12,8 +12,10 @@ from trunkplan.kinematics import (
     chain_radius_bounds,
     chord_bounds,
     forward,
+    radii_from_normalized,
     radii_from_normalized_many,
     solve_chain,
+    solve_chain_many,
 )
 from trunkplan.planner.spaces import Polyline, TrunkSpace, backbones
 
@@ -45,18 +47,55 @@ def test_state_posture_round_trip(name):
         assert np.abs(d).max() < 1e-7
 
 
+def _numpy_solve(space: TrunkSpace, X: np.ndarray):
+    """The states' IK by kinematics' numpy batch functions (the independent reference)."""
+    tips, links, u, theta = space.split(X)
+    radii, ok = radii_from_normalized_many(tips, links, u)
+    sol = solve_chain_many(tips, links, radii, theta, space.robot.dead_lengths, space.robot.limits)
+    return sol, ok
+
+
 @pytest.mark.parametrize("name", ROBOTS)
-def test_batch_and_scalar_solve_agree(name):
+@pytest.mark.parametrize("head", ["none", "tip", "progress"])
+def test_compiled_solve_equals_numpy_and_scalar_solves(name, head):
+    """TrunkSpace.solve (a compiled loop) against kinematics' numpy batch solve and the scalar
+    solve_chain, on random states of every head, free and fixed links: the same masks, the same
+    sections to round-off, NaN where no solution exists."""
     robot = load_robot(name)
-    space = TrunkSpace(robot, "tip", tip_bounds=np.array([[-0.3, 0.3], [-0.3, 0.3], [0.5, 1.0]]))
-    X = _random_states(space, np.random.default_rng(2), 60)
-    big = space.solve(np.repeat(X, 2, axis=0))  # numpy path (above the scalar threshold)
-    small = [space.solve(X[i : i + 1]) for i in range(len(X))]
-    for i, s in enumerate(small):
-        assert bool(s.valid[0]) == bool(big.valid[2 * i])
-        if s.exists[0]:
-            np.testing.assert_allclose(s.s[0], big.s[2 * i], atol=1e-12)
-            np.testing.assert_allclose(s.kappa[0], big.kappa[2 * i], atol=1e-12)
+    reach = sum(s.s_max for s in robot.sections)
+    rng = np.random.default_rng(2)
+    without = 0
+    for fixed in (None, chord_bounds(robot).mean(axis=1)):
+        kw = {"fixed_links": fixed}
+        if head == "none":
+            space = TrunkSpace(robot, tip=np.array([0.12, -0.08, 0.7 * reach]), **kw)
+        elif head == "tip":
+            space = TrunkSpace(robot, "tip", tip_bounds=np.array([[-0.3, 0.3], [-0.3, 0.3], [0.3, 0.9]]) * reach, **kw)
+        else:
+            space = TrunkSpace(robot, "progress", path=Polyline(np.array([[0, 0, 0.9], [0.2, 0, 0.6]]) * reach), **kw)
+        X = _random_states(space, rng, 3000)
+        got = space.solve(X)
+        ref, ok = _numpy_solve(space, X)
+        exists = ref.exists & ok
+        assert exists.sum() > 50
+        without += int((~exists).sum())
+        assert np.array_equal(got.exists, exists)
+        assert np.array_equal(got.within_limits, ref.within_limits & exists[:, None])
+        assert np.array_equal(got.valid, ref.valid & ok) and got.valid.any()
+        for a, b in ((got.s, ref.s), (got.kappa, ref.kappa), (got.endpoints, ref.endpoints)):
+            np.testing.assert_allclose(a[exists], b[exists], rtol=0, atol=1e-11)
+        # φ is free on a straight section: compare it weighted by the bend
+        dphi = np.abs(np.remainder(got.phi - ref.phi + math.pi, 2 * math.pi) - math.pi)[exists]
+        assert (dphi * np.minimum(1.0, (got.kappa * got.s)[exists])).max() < 1e-11
+        assert np.isnan(got.s[~exists]).all() and np.isnan(got.endpoints[~exists]).all()
+        tips, links, u, theta = space.split(X)
+        for i in np.nonzero(exists)[0][:25]:  # the scalar solver, element by element
+            r, _ = radii_from_normalized(tips[i].tolist(), links[i].tolist(), u[i].tolist(), check=False)
+            one = solve_chain(tips[i].tolist(), links[i].tolist(), r, theta[i].tolist(), robot.dead_lengths.tolist(),
+                              robot.limits, check=False)
+            np.testing.assert_allclose([sec.s for sec in one.sections], got.s[i], atol=1e-11)
+            assert bool(np.all(one.within_limits)) == bool(got.valid[i])
+    assert without > 50  # states without a solution are exercised too
 
 
 def test_normalized_radii_span_eq4_bounds():

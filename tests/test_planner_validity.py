@@ -103,3 +103,25 @@ def test_an_edge_is_subdivided_once_and_equals_a_fresh_subdivision():
     assert not late.edge(xa, xb, 0.01).ok and late.expired
     late.deadline, late.expired = None, False
     assert late.edge(xa, xb, 0.01).ok  # computed again once there is time, not taken from a cut-short run
+
+
+def test_compiled_backbones_and_moves_equal_numpy():
+    """The edge subdivision's compiled backbone points and largest moves against spaces.backbones
+    and numpy's differences, on the postures of a subdivided edge and of random states."""
+    from trunkplan.planner import kernels
+
+    space, validity = _space_and_validity()
+    xa, _ = _bent_state(space, 0.0)
+    xb, _ = _bent_state(space, 2.5)
+    e = validity.edge(xa, xb, 0.01)
+    rng = np.random.default_rng(4)
+    b = space.real_bounds()
+    X = np.concatenate([rng.uniform(b[:, 0], b[:, 1], (300, len(b))), rng.uniform(-3, 3, (300, 2))], axis=1)
+    sol = space.solve(X)
+    for S, K, P in ((e.sol.s, e.sol.kappa, e.sol.phi), (sol.s[sol.exists], sol.kappa[sol.exists], sol.phi[sol.exists])):
+        ref = backbones(space.robot, S, K, P)
+        got = validity._backbones(type(sol)(S, K, P, None, None, None, None))
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-13)
+        moves = np.linalg.norm(np.diff(ref, axis=0), axis=-1).max(axis=-1)
+        np.testing.assert_allclose(kernels.largest_moves(got), moves, rtol=0, atol=1e-13)
+        assert len(moves) == len(S) - 1 and moves.max() > 0
