@@ -460,6 +460,42 @@ def largest_moves(pts):
     return out
 
 
+@njit(cache=True)
+def all_lower_bounds(start, end, radius, ob_lo, ob_hi, ob_centre, ob_bound):
+    """:func:`distance_lower_bounds` of every posture: (B, C, N)."""
+    Bf, C = radius.shape
+    N = ob_lo.shape[0]
+    out = np.empty((Bf, C, N))
+    for b in range(Bf):
+        out[b] = distance_lower_bounds(start, end, radius, ob_lo, ob_hi, ob_centre, ob_bound, b)
+    return out
+
+
+@njit(cache=True)
+def sphere_gaps(start, end, radius, centres, radii):
+    """(B, C): the smallest gap between each capsule and any of the spheres (centres (M, 3), radii (M,)),
+    negative where they overlap (a capsule's segment-to-centre distance less both radii)."""
+    Bf, C = radius.shape
+    M = radii.shape[0]
+    out = np.empty((Bf, C))
+    for b in range(Bf):
+        for c in range(C):
+            ax, ay, az = start[b, c, 0], start[b, c, 1], start[b, c, 2]
+            dx, dy, dz = end[b, c, 0] - ax, end[b, c, 1] - ay, end[b, c, 2] - az
+            dd = dx * dx + dy * dy + dz * dz
+            best = math.inf
+            for k in range(M):
+                wx, wy, wz = centres[k, 0] - ax, centres[k, 1] - ay, centres[k, 2] - az
+                t = (wx * dx + wy * dy + wz * dz) / dd if dd > 0.0 else 0.0
+                t = min(max(t, 0.0), 1.0)
+                gx, gy, gz = wx - t * dx, wy - t * dy, wz - t * dz
+                g = math.sqrt(gx * gx + gy * gy + gz * gz) - radii[k]
+                if g < best:
+                    best = g
+            out[b, c] = best - radius[b, c]
+    return out
+
+
 # Exact argument types of each kernel, for the ahead-of-time module (planner/kernels.py): the
 # compiled functions take these and only these (C-contiguous arrays), unchecked.
 _F3, _F2, _F1, _I1, _B1, _B2 = "f8[:,:,::1]", "f8[:,::1]", "f8[::1]", "i8[::1]", "b1[::1]", "b1[:,::1]"
@@ -474,4 +510,6 @@ SIGNATURES = {
     "solve_states": f"void({_F2},{_F2},{_F2},{_F2},{_F1},{_F1},{_F1},{_F1},{_F2},{_F2},{_F2},{_F3},{_B1},{_B2})",
     "backbone_points": f"void({_F2},{_F2},{_F2},{_F1},i8,{_F3})",
     "largest_moves": f"{_F1}({_F3})",
+    "all_lower_bounds": f"{_F3}({_F3},{_F3},{_F2},{_F2},{_F2},{_F2},{_F1})",
+    "sphere_gaps": f"{_F2}({_F3},{_F3},{_F2},{_F2},{_F1})",
 }

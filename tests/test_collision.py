@@ -325,6 +325,15 @@ def test_min_clearance_of_many_postures_equals_the_smallest_single_clearance(oct
     assert free.sum() > 20 and (~free).sum() > 0  # both kinds in the sample
     for rows in (np.nonzero(free)[0], np.arange(200), np.nonzero(free)[0][:1]):
         assert ch.min_clearance(S[rows], Kp[rows], P[rows]) == single[rows].min()
+    valid = np.nonzero(ch.is_valid_many(S, Kp, P))[0]  # checked already: no contact test again
+    assert len(valid) > 20 and ch.min_clearance(S[valid], Kp[valid], P[valid], valid=True) == single[valid].min()
+    # primitives only: the all-postures search without patch bounds, and the anchors' way (contacts)
+    prim = TrunkChecker(octarm, obstacles[1:])
+    single = np.array([prim.clearance(S[b], Kp[b], P[b]) for b in range(200)])
+    free = single > 0
+    assert free.sum() > 20 and (~free).sum() > 0
+    for rows in (np.nonzero(free)[0], np.arange(200), np.nonzero(free)[0][:1]):
+        assert prim.min_clearance(S[rows], Kp[rows], P[rows]) == single[rows].min()
     assert TrunkChecker(octarm, []).min_clearance(S, Kp, P) == math.inf
     assert ch.min_clearance(S[:0], Kp[:0], P[:0]) == math.inf
 

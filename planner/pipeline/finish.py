@@ -54,7 +54,7 @@ def finish_path(req: Request, setup: Setup, solved: Solved) -> PlanResult:
             )
             if spec.threaded and objective.name != "length":
                 detail += f" ({spec.name} searches with path length and one goal state, not by {objective.name})"
-            return result_from_states(req, setup, spec.name, dense, detail, sol)
+            return result_from_states(req, setup, spec.name, dense, detail, sol, valid=True)
     raise PlanningError("PLANNING_FAILED", "the planner's path failed the final check of its densified waypoints")
 
 
@@ -69,15 +69,15 @@ def _expired(req: Request, validity: Validity) -> None:
 CLEARANCE_CHUNK = 512
 
 
-def _min_clearance(req: Request, checker, s, kappa, phi) -> float:
+def _min_clearance(req: Request, checker, s, kappa, phi, valid: bool = False) -> float:
     """The smallest waypoint clearance (the minimum of the chunks' minima is the minimum), the
-    deadline checked between chunks."""
+    deadline checked between chunks (``valid``: every waypoint passed the validity check)."""
     best = math.inf
     for a in range(0, len(s), CLEARANCE_CHUNK):
         if a:
             req.check_time()
         b = a + CLEARANCE_CHUNK
-        best = min(best, float(checker.min_clearance(s[a:b], kappa[a:b], phi[a:b])))
+        best = min(best, float(checker.min_clearance(s[a:b], kappa[a:b], phi[a:b], valid=valid)))
     return best
 
 
@@ -95,9 +95,10 @@ def _append_goal(validity: Validity, path: np.ndarray, goals: np.ndarray) -> np.
 
 
 def result_from_states(req: Request, setup: Setup, planner: str, X: np.ndarray, detail: str,
-                       sol: BatchSolution | None = None) -> PlanResult:
+                       sol: BatchSolution | None = None, valid: bool = False) -> PlanResult:
     """The SUCCESS result of checked states X (m, dim): waypoints, timing and metrics (``sol``: the
-    IK of X when the caller has it already, ``setup.space.solve(X)``)."""
+    IK of X when the caller has it already, ``setup.space.solve(X)``; ``valid``: every state passed
+    :meth:`Validity.states` with ``sol``, so the clearance need not test them for contact again)."""
     robot, query, objective = req.robot, req.query, req.objective
     space, validity = setup.space, setup.validity
     sol = space.solve(X) if sol is None else sol
@@ -110,7 +111,7 @@ def result_from_states(req: Request, setup: Setup, planner: str, X: np.ndarray, 
     F = frames_from_sections(s, kappa, phi, robot.dead_lengths)
     tips = F[:, -1, :3, 3]
     # the smallest waypoint clearance; distance queries only where a bound says it may be the smallest
-    min_clear = _min_clearance(req, validity.checker, s, kappa, phi)
+    min_clear = _min_clearance(req, validity.checker, s, kappa, phi, valid)
     if query.mode == "self_motion":
         tip_err = float(np.linalg.norm(tips - setup.reference_tip, axis=1).max())
     elif query.mode == "follow":
