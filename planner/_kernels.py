@@ -496,6 +496,35 @@ def sphere_gaps(start, end, radius, centres, radii):
     return out
 
 
+@njit(cache=True)
+def may_touch_spheres(cand, start, end, radius, first, count, centres, radii, margin):
+    """For candidate (b, c, j) triples (:func:`obstacle_candidates`): False where capsule c of
+    posture b keeps a gap above ``margin`` to every sphere of obstacle j (``centres[first[j]:
+    first[j] + count[j]]``, radii alike), True where it may touch one, or j has no spheres."""
+    K = cand.shape[0]
+    out = np.ones(K, dtype=np.bool_)
+    for k in range(K):
+        b, c, j = cand[k, 0], cand[k, 1], cand[k, 2]
+        if count[j] == 0:
+            continue
+        ax, ay, az = start[b, c, 0], start[b, c, 1], start[b, c, 2]
+        dx, dy, dz = end[b, c, 0] - ax, end[b, c, 1] - ay, end[b, c, 2] - az
+        dd = dx * dx + dy * dy + dz * dz
+        r = radius[b, c] + margin
+        touch = False
+        for m in range(first[j], first[j] + count[j]):
+            wx, wy, wz = centres[m, 0] - ax, centres[m, 1] - ay, centres[m, 2] - az
+            t = (wx * dx + wy * dy + wz * dz) / dd if dd > 0.0 else 0.0
+            t = min(max(t, 0.0), 1.0)
+            gx, gy, gz = wx - t * dx, wy - t * dy, wz - t * dz
+            reach = r + radii[m]
+            if gx * gx + gy * gy + gz * gz <= reach * reach:
+                touch = True
+                break
+        out[k] = touch
+    return out
+
+
 # Exact argument types of each kernel, for the ahead-of-time module (planner/kernels.py): the
 # compiled functions take these and only these (C-contiguous arrays), unchecked.
 _F3, _F2, _F1, _I1, _B1, _B2 = "f8[:,:,::1]", "f8[:,::1]", "f8[::1]", "i8[::1]", "b1[::1]", "b1[:,::1]"
@@ -512,4 +541,5 @@ SIGNATURES = {
     "largest_moves": f"{_F1}({_F3})",
     "all_lower_bounds": f"{_F3}({_F3},{_F3},{_F2},{_F2},{_F2},{_F2},{_F1})",
     "sphere_gaps": f"{_F2}({_F3},{_F3},{_F2},{_F2},{_F1})",
+    "may_touch_spheres": f"{_B1}(i8[:,::1],{_F3},{_F3},{_F2},{_I1},{_I1},{_F2},{_F1},f8)",
 }

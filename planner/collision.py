@@ -244,10 +244,28 @@ class TrunkChecker:
         self._ob_centre = np.array([o.position for o in self.obstacles]).reshape(N, 3)
         self._ob_bound = np.array([_bounding_radius(o) for o in self.obstacles], dtype=np.float64)
         self._patches = {j: _mesh_patches(o.mesh) for j, o in enumerate(self.obstacles) if o.shape == "mesh"}
+        self._place_patches()
         self._pi = np.ascontiguousarray(self.tube.pairs[:, 0], dtype=np.int64)
         self._pj = np.ascontiguousarray(self.tube.pairs[:, 1], dtype=np.int64)
         self._group_pairs()
         self._compile_kernels()
+
+    def _place_patches(self) -> None:
+        """Every mesh's patch spheres in world coordinates, one array (obstacle j's are rows
+        ``_patch_first[j]`` … ``+ _patch_count[j]``; no rows for other shapes): the fast path's
+        pre-filter of mesh narrowphase pairs."""
+        N = len(self.obstacles)
+        first, count, centres, radii = np.zeros(N, np.int64), np.zeros(N, np.int64), [np.zeros((0, 3))], [np.zeros(0)]
+        at = 0
+        for j, (c, r) in self._patches.items():
+            ob = self.obstacles[j]
+            centres.append(c @ ob.rotation.T + ob.position)
+            radii.append(r)
+            first[j], count[j] = at, len(r)
+            at += len(r)
+        self._patch_first, self._patch_count = first, count
+        self._patch_centres = np.ascontiguousarray(np.concatenate(centres), dtype=np.float64)
+        self._patch_radii = np.ascontiguousarray(np.concatenate(radii), dtype=np.float64)
 
     def _group_pairs(self) -> None:
         """Capsules in groups of GROUP consecutive ones, pairs sorted into blocks by group pair (for
@@ -337,8 +355,7 @@ class TrunkChecker:
             return valid
         caps = self.tube.capsules_flat(S, K, P)
         if self.obstacles:
-            cand = _kernels.obstacle_candidates(caps.start, caps.end, caps.radius, self._ob_lo, self._ob_hi,
-                                                self._ob_centre, self._ob_bound, self._checked, rows)
+            cand = self._obstacle_candidates(caps, rows)
             if len(cand):
                 self._narrow_obstacles(caps, cand, valid)
                 rows = np.nonzero(valid)[0]
@@ -347,6 +364,17 @@ class TrunkChecker:
             if len(cand):
                 self._narrow_self(caps, cand, valid)
         return valid
+
+    def _obstacle_candidates(self, caps: Capsules, rows: np.ndarray) -> np.ndarray:
+        """(b, c, j) capsule/obstacle pairs of postures ``rows`` that may touch: the AABB and
+        bounding-sphere test, then, for meshes, a patch sphere within reach (a mesh's surface lies
+        inside its patch spheres, so a capsule clear of every one cannot touch it; 1 µm margin)."""
+        cand = _kernels.obstacle_candidates(caps.start, caps.end, caps.radius, self._ob_lo, self._ob_hi,
+                                            self._ob_centre, self._ob_bound, self._checked, rows)
+        if len(cand) and self._patches:
+            cand = cand[_kernels.may_touch_spheres(cand, caps.start, caps.end, caps.radius, self._patch_first,
+                                                   self._patch_count, self._patch_centres, self._patch_radii, 1e-6)]
+        return cand
 
     def _place(self, caps: Capsules, b: int, c: int, R: np.ndarray | None = None,
                local_aabb: bool = False, fine: bool = False) -> fcl.CollisionObject:
@@ -628,6 +656,8 @@ class TrunkChecker:
             self._ob_manager.update(obj)
         self._ob_lo[j], self._ob_hi[j] = _aabb(ob)
         self._ob_centre[j] = ob.position
+        if j in self._patches:
+            self._place_patches()
 
     def min_clearance(self, S, K, P, stride: int = 8, valid: bool = False) -> float:
         """The smallest :meth:`clearance` of postures (B, n) [m], without a distance query for every one.
@@ -663,8 +693,7 @@ class TrunkChecker:
         if not self._buried_any and np.all(S >= 0) and np.all(K >= 0):
             free = np.ones(B, dtype=bool)
             if not valid:
-                cand = _kernels.obstacle_candidates(caps.start, caps.end, caps.radius, self._ob_lo, self._ob_hi,
-                                                    self._ob_centre, self._ob_bound, self._checked, np.arange(B))
+                cand = self._obstacle_candidates(caps, np.arange(B))
                 if len(cand):
                     self._narrow_obstacles(caps, cand, free)
             if free.all():  # no coarse contact: each posture's clearance is its fine tube's (see check)

@@ -382,3 +382,27 @@ def test_grouped_self_prefilter_finds_the_same_pairs():
     slow = np.array([ch.check(np.stack([S[b], Kp[b], P[b]], -1)).valid for b in range(300)])
     np.testing.assert_array_equal(fast, slow)
     assert (~fast).any()
+
+
+def test_mesh_patch_prefilter_keeps_every_contact_and_drops_far_pairs(octarm):
+    """The fast path's patch-sphere pre-filter of mesh pairs: the verdicts equal fcl's on every
+    AABB candidate pair (no contact is lost), while pairs of a trunk inside a ring's AABB are
+    dropped before fcl (here 40 %); a moved mesh's spheres move with it."""
+    from trunkplan.planner import kernels
+
+    rng = np.random.default_rng(8)
+    torus = trimesh.creation.torus(major_radius=0.3, minor_radius=0.05)
+    ch = TrunkChecker(octarm, [ob("ring", "mesh", [1, 1, 1], [0.0, 0.0, 0.75], IDENTITY, torus)])
+    S, Kp, P = random_postures(octarm, 300, rng, kappa_scale=0.6)
+    for at in ([0.0, 0.0, 0.75], [0.1, -0.05, 0.6]):
+        ch.move_obstacle(0, at)
+        caps = ch.tube.capsules_flat(S, Kp, P)
+        rows = np.arange(len(S))
+        every = kernels.obstacle_candidates(caps.start, caps.end, caps.radius, ch._ob_lo, ch._ob_hi, ch._ob_centre,
+                                            ch._ob_bound, ch._checked, rows)
+        kept = ch._obstacle_candidates(caps, rows)
+        assert len(kept) < 0.8 * len(every)  # pairs inside the ring's AABB far from its surface are dropped
+        touching = np.ones(len(S), dtype=bool)
+        ch._narrow_obstacles(caps, every, touching)  # fcl on every candidate pair: the reference
+        assert (~touching).sum() >= 10 and touching.sum() >= 10
+        np.testing.assert_array_equal(ch.is_valid_many(S, Kp, P), touching & ch.within_limits_many(S, Kp))
