@@ -238,7 +238,8 @@ def find_goals(
         if len(X):
             sol = space.solve(X)
             within += int(sol.valid.sum())
-            ok = validity.states(X, sol)
+            # only the first RANKED valid states are ranked: the rest of the batch is not checked
+            ok = validity.states(X, sol, enough=RANKED - sum(len(v) for v in valid_rows))
             if ok.any():
                 valid_rows.append(X[ok])
                 first_at = first_at or time.perf_counter()

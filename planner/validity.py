@@ -43,6 +43,9 @@ _PROGRESS_SLACK = 1e-9
 #: States collision-checked between two looks at the deadline [-].
 DEADLINE_CHUNK = 256
 
+#: States collision-checked at a time when only the first valid ones are wanted (``enough``) [-].
+ENOUGH_CHUNK = 64
+
 #: Subdivided edges a Validity keeps (its motion checks' edges are the densified path's again) [-].
 EDGE_CACHE = 256
 
@@ -93,8 +96,13 @@ class Validity:
     def kinematic(self, X: np.ndarray) -> BatchSolution:
         return self.space.solve(np.atleast_2d(X))
 
-    def states(self, X: np.ndarray, sol: BatchSolution | None = None) -> np.ndarray:
-        """Validity of states X (B, dim): IK, limits and collision, shape (B,)."""
+    def states(self, X: np.ndarray, sol: BatchSolution | None = None, enough: int | None = None) -> np.ndarray:
+        """Validity of states X (B, dim): IK, limits and collision, shape (B,).
+
+        enough : stop once this many valid states are found, in order: the states after the
+            ``enough``-th valid one are left unchecked and answer False (goal sampling keeps the
+            first valid ones only).
+        """
         X = np.atleast_2d(X)
         sol = self.kinematic(X) if sol is None else sol
         out = np.asarray(sol.valid, dtype=bool).copy()
@@ -103,12 +111,19 @@ class Validity:
         elif out.any():
             idx = np.nonzero(out)[0]
             step = len(idx) if self.deadline is None else DEADLINE_CHUNK
+            if enough is not None:
+                step = min(step, max(ENOUGH_CHUNK, enough))
+            found = 0
             for a in range(0, len(idx), step):
-                if a and self.past():  # the rest is unchecked: invalid
+                if a and (self.past() or (enough is not None and found >= enough)):  # the rest is unchecked: invalid
                     out[idx[a:]] = False
                     break
                 i = idx[a : a + step]
-                out[i] = self.checker.is_valid_many(sol.s[i], sol.kappa[i], sol.phi[i])
+                ok = self.checker.is_valid_many(sol.s[i], sol.kappa[i], sol.phi[i])
+                out[i] = ok
+                found += int(ok.sum())
+            if enough is not None and found > enough:  # only the first ``enough`` count as found
+                out[np.nonzero(out)[0][enough:]] = False
         self.state_checks += len(X)
         return out
 

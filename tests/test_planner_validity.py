@@ -125,3 +125,28 @@ def test_compiled_backbones_and_moves_equal_numpy():
         moves = np.linalg.norm(np.diff(ref, axis=0), axis=-1).max(axis=-1)
         np.testing.assert_allclose(kernels.largest_moves(got), moves, rtol=0, atol=1e-13)
         assert len(moves) == len(S) - 1 and moves.max() > 0
+
+
+def test_states_enough_checks_only_until_the_first_valid_ones():
+    """``enough``: the first valid states in order are those of the full check, the rest answer
+    False, and fewer states reach the collision checker."""
+    space, _ = _space_and_validity(sphere("ball", [0.15, 0.0, 0.6], 0.12))
+    scene = octarm_scene(sphere("ball", [0.15, 0.0, 0.6], 0.12))
+    rng = np.random.default_rng(3)
+    b = space.real_bounds()
+    X = np.concatenate([rng.uniform(b[:, 0], b[:, 1], (1500, len(b))), rng.uniform(-3, 3, (1500, 2))], axis=1)
+    checked = []
+
+    class Counting(TrunkChecker):
+        def is_valid_many(self, S, K, P):
+            checked.append(len(S))
+            return super().is_valid_many(S, K, P)
+
+    full = Validity(space, Counting(scene.robot, scene.obstacles)).states(X)
+    n_full = sum(checked)
+    valid = np.nonzero(full)[0]
+    assert len(valid) > 60 and (~full[space.solve(X).valid]).any()  # some collide
+    checked.clear()
+    some = Validity(space, Counting(scene.robot, scene.obstacles)).states(X, enough=48)
+    assert np.array_equal(np.nonzero(some)[0], valid[:48])
+    assert sum(checked) < n_full
