@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 from _planner_common import STRAIGHT, box, max_backbone_step, octarm_scene, query, sections_of, sphere
-from trunkplan.kinematics import Section, forward
+from trunkplan.kinematics import Section, chain_redundancy_from_endpoints, forward
 from trunkplan.planner.collision import TrunkChecker
 from trunkplan.planner.plan import plan
 from trunkplan.planner.registry import available
@@ -115,6 +115,9 @@ def test_other_section_counts(robot):
     res = plan(scene, q)
     assert_good_trajectory(scene, q, res)
     assert len(res.trajectory[0].redundancy) == 2 * R.n - 3
+    for secs, w in zip(sections_of(res), res.trajectory, strict=True):  # the scalar form on independent FK
+        _, radii, dih = chain_redundancy_from_endpoints(forward(secs, R.dead_lengths).boundaries)
+        assert list(w.redundancy.values()) == pytest.approx([*radii, *dih], abs=1e-9)
 
 
 def test_posture_maximizes_clearance():

@@ -18,7 +18,12 @@ import math
 import time
 
 import numpy as np
-from trunkplan.kinematics import BatchSolution, chain_redundancy_from_endpoints, frames_from_sections
+from trunkplan.kinematics import (
+    BatchSolution,
+    chain_redundancies_from_endpoints,
+    chain_redundancy_from_endpoints,
+    frames_from_sections,
+)
 
 from ..objectives import tube_path_length
 from ..problem import Solved
@@ -132,17 +137,14 @@ def result_from_states(req: Request, setup: Setup, planner: str, X: np.ndarray, 
         "max_tip_error": tip_err,
         "duration": float(t[-1]),
     }
-    traj = []
-    for i in range(len(X)):
-        _, radii, dih = chain_redundancy_from_endpoints(sol.endpoints[i])
-        traj.append(
-            Waypoint(
-                float(t[i]),
-                tips[i].tolist(),
-                [{"s": float(s[i, j]), "kappa": float(kappa[i, j]), "phi": float(phi[i, j])} for j in range(robot.n)],
-                redundancy_dict(radii, dih),
-            )
-        )
+    # every waypoint's redundancy at once (kinematics' batch form of chain_redundancy_from_endpoints)
+    _, radii, dih = chain_redundancies_from_endpoints(sol.endpoints)
+    t_, tips_, s_, k_, p_, r_, d_ = (np.asarray(a, dtype=float).tolist() for a in (t, tips, s, kappa, phi, radii, dih))
+    traj = [
+        Waypoint(t_[i], tips_[i], [{"s": a, "kappa": b, "phi": c} for a, b, c in zip(s_[i], k_[i], p_[i], strict=True)],
+                 redundancy_dict(r_[i], d_[i]))
+        for i in range(len(X))
+    ]
     direction = getattr(query.goal, "direction", None)
     if direction is not None:  # the final tip tangent against the goal's direction [rad]
         d, tz = np.asarray(direction, dtype=float), F[-1, -1, :3, 2]
