@@ -2,8 +2,9 @@
 
 Every shipped scene's queries are planned once to warm up (checker, kernels, imports), then
 ``--runs`` times with different seeds; the table gives each mode's median over its queries'
-medians and the stages' shares: start check, goal sampling, the OMPL search, OMPL's
-simplification, densification and its validity re-check, time parameterization (TOPP-RA).
+medians and the stages' shares of the time (and ms a plan): start check, goal sampling, the OMPL
+search, OMPL's simplification, densification and its validity re-check, the path's clearance, the
+other metrics and the waypoints, time parameterization (TOPP-RA).
 Each plan's CPU time (``time.process_time``) is given next to its wall time: on a machine
 shared with other work the CPU time is the better figure of what a plan costs. Posture queries
 also report when the first valid posture was found and how long the
@@ -29,20 +30,43 @@ SKIP = ("error-cases",)
 
 @contextmanager
 def _profiled(times: dict[str, float]):
-    """Time the pipeline's stages by wrapping them where the pipeline looks them up."""
+    """Time the pipeline's stages by wrapping them where the pipeline looks them up.
+
+    Each stage gets its exclusive time (a stage called inside another is taken out of the outer
+    one), so the shares add up and the rest is "other" (OMPL set-up, the start state, result
+    objects). ``search`` is split by the :class:`~planner.problem.Solved` it returns into the
+    search and OMPL's simplification; the re-check of the densified path is the IK and validity
+    of its waypoints called from :func:`~planner.pipeline.finish.finish_path`.
+    """
     import trunkplan.planner.pipeline as pipeline
     import trunkplan.planner.pipeline.finish as finish
     import trunkplan.planner.validity as validity
 
-    def wrap(owner, name, label):
+    stack: list[list] = []  # [label, time of the stages called inside]
+
+    def wrap(owner, name, label, only_in=None):
         f = getattr(owner, name)
 
         def timed(*a, **k):
-            t = time.perf_counter()
-            try:
+            if only_in is not None and (not stack or stack[-1][0] != only_in):
                 return f(*a, **k)
+            stack.append([label, 0.0])
+            t = time.perf_counter()
+            out = None
+            try:
+                out = f(*a, **k)
+                return out
             finally:
-                times[label] += time.perf_counter() - t
+                dt = time.perf_counter() - t
+                _, inner = stack.pop()
+                own = dt - inner
+                if label == "search":
+                    simp = getattr(out, "simplify_time", 0.0) or 0.0
+                    times["OMPL simplification"] += simp
+                    own -= simp
+                times[label] += own
+                if stack:
+                    stack[-1][1] += dt
 
         setattr(owner, name, timed)
         return owner, name, f
@@ -50,15 +74,20 @@ def _profiled(times: dict[str, float]):
     saved = [
         wrap(pipeline, "check_start", "start check"),
         wrap(pipeline, "sample_goals", "goal sampling"),
-        wrap(pipeline, "search", "search + simplify"),
+        wrap(pipeline, "search", "search"),
         wrap(pipeline, "refine_posture", "posture refinement"),
+        wrap(pipeline, "finish_path", "densification"),  # its own part: densify, the end on the goal state
+        wrap(validity.Validity, "kinematic", "densification re-check", only_in="densification"),
+        wrap(validity.Validity, "states", "densification re-check", only_in="densification"),
+        wrap(finish, "result_from_states", "metrics and waypoints"),
+        wrap(pipeline, "result_from_states", "metrics and waypoints"),  # posture results
+        wrap(finish, "_min_clearance", "path clearance"),
         wrap(finish, "time_parameterize", "time parameterization"),
-        wrap(validity.Validity, "densify", "densification"),
     ]
     try:
         yield
     finally:
-        for owner, name, f in saved:
+        for owner, name, f in reversed(saved):
             setattr(owner, name, f)
 
 
@@ -78,6 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     cpu_by_mode: dict[str, list[float]] = defaultdict(list)  # CPU time: less sensitive to a busy machine
     stages: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
     totals: dict[str, float] = defaultdict(float)
+    plans_by_mode: dict[str, int] = defaultdict(int)
     first_valid, refine, fixed = [], [], []
     names = sorted(f.stem for f in locations.shipped_scenes_dir().glob("*.yaml") if f.stem not in SKIP)
     for name in names:
@@ -97,6 +127,7 @@ def main(argv: list[str] | None = None) -> int:
                 ts.append(time.perf_counter() - t)
                 cpu.append(time.process_time() - c)
                 totals[q.mode] += ts[-1]
+                plans_by_mode[q.mode] += 1
                 if q.mode == "posture" and res.success:
                     first_valid.append(_ms_after(res.detail, "first valid posture after "))
                     refine.append(_ms_after(res.detail, "refinement rounds in "))
@@ -116,8 +147,10 @@ def main(argv: list[str] | None = None) -> int:
         rest = 1.0 - sum(shares.values())
         report.row(case=f"mode {mode}: median of its queries' medians", mode=mode, median_ms=1e3 * m,
                    cpu_median_ms=1e3 * statistics.median(cpu_by_mode[mode]))
+        plans = max(1, plans_by_mode[mode])
         for stage, share in sorted(shares.items(), key=lambda kv: -kv[1]) + [("other", rest)]:
-            report.row(case=f"  {mode} profile: {stage}", mode=mode, share_pct=100 * share)
+            report.row(case=f"  {mode} profile: {stage}", mode=mode, share_pct=100 * share,
+                       mean_ms=1e3 * share * totals[mode] / plans)
         if GOALS.get(mode) is not None:
             report.target(f"warm median, {mode}", f"<= {1e3 * GOALS[mode]:.0f} ms", 1e3 * m, m <= GOALS[mode])
     if first_valid:

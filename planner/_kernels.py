@@ -525,6 +525,22 @@ def may_touch_spheres(cand, start, end, radius, first, count, centres, radii, ma
     return out
 
 
+@njit(cache=True)
+def segment_sphere_gaps(a, e, r, centres, radii):
+    """Gap (M,) between one capsule (segment a-e, radius r) and each sphere (centres (M, 3), radii (M,))."""
+    M = radii.shape[0]
+    out = np.empty(M)
+    dx, dy, dz = e[0] - a[0], e[1] - a[1], e[2] - a[2]
+    dd = dx * dx + dy * dy + dz * dz
+    for k in range(M):
+        wx, wy, wz = centres[k, 0] - a[0], centres[k, 1] - a[1], centres[k, 2] - a[2]
+        t = (wx * dx + wy * dy + wz * dz) / dd if dd > 0.0 else 0.0
+        t = min(max(t, 0.0), 1.0)
+        gx, gy, gz = wx - t * dx, wy - t * dy, wz - t * dz
+        out[k] = math.sqrt(gx * gx + gy * gy + gz * gz) - radii[k] - r
+    return out
+
+
 # Exact argument types of each kernel, for the ahead-of-time module (planner/kernels.py): the
 # compiled functions take these and only these (C-contiguous arrays), unchecked.
 _F3, _F2, _F1, _I1, _B1, _B2 = "f8[:,:,::1]", "f8[:,::1]", "f8[::1]", "i8[::1]", "b1[::1]", "b1[:,::1]"
@@ -542,4 +558,5 @@ SIGNATURES = {
     "all_lower_bounds": f"{_F3}({_F3},{_F3},{_F2},{_F2},{_F2},{_F2},{_F1})",
     "sphere_gaps": f"{_F2}({_F3},{_F3},{_F2},{_F2},{_F1})",
     "may_touch_spheres": f"{_B1}(i8[:,::1],{_F3},{_F3},{_F2},{_I1},{_I1},{_F2},{_F1},f8)",
+    "segment_sphere_gaps": f"{_F1}({_F1},{_F1},f8,{_F2},{_F1})",
 }

@@ -51,22 +51,46 @@ CLEARANCE_TOL = 4e-4
 #: Obstacle AABBs are padded by this much [m] so that round-off never drops a touching pair.
 AABB_PAD = 1e-7
 
-#: Triangles a patch of a mesh's bounding spheres (the clearance search's lower bounds) [-].
-PATCH = 16
+#: Triangles a patch of a mesh's bounding spheres [-]: the lower bounds of the clearance search and
+#: of the fast path's narrowphase pairs, and the small fcl meshes distances are measured on. Of 16,
+#: 32 and 64, 32 measured fastest on the shipped meshes' plans (thread-the-ring ~0.75x of 16).
+PATCH = 32
 
 
-def _mesh_patches(mesh) -> tuple[np.ndarray, np.ndarray]:
+def _patch_faces(mesh) -> list[np.ndarray]:
+    """A mesh's faces in groups of PATCH consecutive ones (measured on the shipped meshes: spatially
+    compact groups by a median split pruned far worse on the ring, whose consecutive faces are slices)."""
+    T = len(mesh.faces)
+    return [np.arange(a, min(a + PATCH, T)) for a in range(0, T, PATCH)]
+
+
+def _mesh_patches(mesh, groups: list[np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Spheres (centres (M, 3) in mesh coordinates, radii (M,)) that together contain a mesh's
-    surface: consecutive faces in patches of PATCH, each sphere about its patch's vertices' mean and
+    surface: one a group of faces (:func:`_patch_faces`), each about its faces' vertices' mean and
     through its farthest vertex (a triangle lies in the convex hull of its vertices)."""
     tri = np.asarray(mesh.vertices, dtype=np.float64)[np.asarray(mesh.faces)]  # (T, 3, 3)
     centres, radii = [], []
-    for a in range(0, len(tri), PATCH):
-        v = tri[a:a + PATCH].reshape(-1, 3)
+    for idx in _patch_faces(mesh) if groups is None else groups:
+        v = tri[idx].reshape(-1, 3)
         c = v.mean(axis=0)
         centres.append(c)
         radii.append(float(np.linalg.norm(v - c, axis=1).max()) + AABB_PAD)
     return np.array(centres).reshape(-1, 3), np.array(radii)
+
+
+def _mesh_chunks(ob: Obstacle, groups: list[np.ndarray]) -> list[fcl.CollisionObject]:
+    """The mesh's face groups (:func:`_patch_faces`) as fcl meshes of their own, posed as the obstacle."""
+    v = np.asarray(ob.mesh.vertices, dtype=np.float64)
+    f = np.asarray(ob.mesh.faces, dtype=np.int64)
+    out = []
+    for idx in groups:
+        used, inv = np.unique(f[idx], return_inverse=True)
+        m = fcl.BVHModel()
+        m.beginModel(len(used), len(idx))
+        m.addSubModel(np.ascontiguousarray(v[used]), np.ascontiguousarray(inv.reshape(-1, 3), dtype=np.int64))
+        m.endModel()
+        out.append(fcl.CollisionObject(m, fcl.Transform(ob.rotation, ob.position)))
+    return out
 
 
 @dataclass(frozen=True)
@@ -243,7 +267,11 @@ class TrunkChecker:
         self._checked = np.ascontiguousarray(~self._exempt)
         self._ob_centre = np.array([o.position for o in self.obstacles]).reshape(N, 3)
         self._ob_bound = np.array([_bounding_radius(o) for o in self.obstacles], dtype=np.float64)
-        self._patches = {j: _mesh_patches(o.mesh) for j, o in enumerate(self.obstacles) if o.shape == "mesh"}
+        groups = {j: _patch_faces(o.mesh) for j, o in enumerate(self.obstacles) if o.shape == "mesh"}
+        self._patches = {j: _mesh_patches(self.obstacles[j].mesh, g) for j, g in groups.items()}
+        # each patch's triangles as a small fcl mesh of its own: a distance to a mesh is the smallest to
+        # the patches its sphere bounds leave (a capsule near a ring is near hundreds of its triangles)
+        self._chunks = {j: _mesh_chunks(self.obstacles[j], g) for j, g in groups.items()}
         self._place_patches()
         self._pi = np.ascontiguousarray(self.tube.pairs[:, 0], dtype=np.int64)
         self._pj = np.ascontiguousarray(self.tube.pairs[:, 1], dtype=np.int64)
@@ -489,6 +517,33 @@ class TrunkChecker:
             self._narrow_self(caps, cand, flag)
         return not flag[0]
 
+    def _distance(self, obj: fcl.CollisionObject, j: int, caps: Capsules, b: int, c: int, cutoff: float,
+                  req: fcl.DistanceRequest) -> float:
+        """fcl distance of a posed capsule (capsule c of posture b of ``caps``) to obstacle j, or a lower
+        bound of it that is ≥ ``cutoff``: exact whenever the result is below ``cutoff``.
+
+        A mesh is measured patch by patch (:func:`_mesh_chunks`) in the order of the gaps to their
+        bounding spheres, until the next gap is no smaller than the distance found or than
+        ``cutoff``: the smallest patch distance is the mesh's (the same triangles)."""
+        chunks = self._chunks.get(j)
+        if chunks is None:
+            return fcl.distance(obj, self._ob_obj[j], req, fcl.DistanceResult())  # capsule first
+        a = int(self._patch_first[j])
+        gaps = _kernels.segment_sphere_gaps(caps.start[b, c], caps.end[b, c], float(caps.radius[b, c]),
+                                            self._patch_centres[a:a + len(chunks)],
+                                            self._patch_radii[a:a + len(chunks)]) - 1e-6
+        best = math.inf
+        for m in np.argsort(gaps, kind="stable").tolist():
+            g = float(gaps[m])
+            if g >= best:
+                break
+            if g >= cutoff:
+                return g
+            d = fcl.distance(obj, chunks[m], req, fcl.DistanceResult())  # capsule first
+            if d < best:
+                best = d
+        return best
+
     def _nearest(self, caps: Capsules) -> tuple[float, int | None, int | None]:
         """(distance, obstacle, capsule) of the nearest non-exempt pair of posture 0 of ``caps``.
 
@@ -508,14 +563,15 @@ class TrunkChecker:
             if flat[k] >= best:
                 break
             c, j = divmod(k, N)
-            d = fcl.distance(self._cap_obj[c], self._ob_obj[j], req, fcl.DistanceResult())  # capsule first
+            d = self._distance(self._cap_obj[c], j, caps, 0, c, best, req)
             if d < best:
                 best, arg = d, (j, c)
         return best, arg[0], arg[1]
 
-    def _nearest_fine(self, fine: Capsules) -> tuple[float, int | None, int | None]:
+    def _nearest_fine(self, fine: Capsules, coarse_caps: Capsules) -> tuple[float, int | None, int | None]:
         """(distance, obstacle, fine capsule) of the nearest non-exempt pair of the fine tube,
-        posture 0 of ``fine``, while the coarse tube holds the same posture (:meth:`_update_trunk`).
+        posture 0 of ``fine``, while the coarse tube holds the same posture (:meth:`_update_trunk`;
+        ``coarse_caps``: its capsules).
 
         The same best-first search, with a second bound: a fine capsule lies inside its coarse
         parent dilated by its own inflation, so its distance is at least the parent's minus that.
@@ -552,8 +608,8 @@ class TrunkChecker:
                 break
             f, j = divmod(k, N)
             key = int(parent[f]) * N + j
-            if key not in coarse:
-                coarse[key] = fcl.distance(self._cap_obj[key // N], self._ob_obj[j], req, fcl.DistanceResult())
+            if key not in coarse:  # exact, or a lower bound ≥ best then (and best only falls)
+                coarse[key] = self._distance(self._cap_obj[key // N], j, coarse_caps, 0, key // N, best, req)
             by_parent = coarse[key] - slack[f]
             if by_parent > lower:
                 if by_parent < best:
@@ -565,7 +621,7 @@ class TrunkChecker:
                 if f not in placed:
                     self._place(fine, 0, f, fine=True)
                     placed.add(f)
-                d = fcl.distance(self._fine_obj[f], self._ob_obj[j], req, fcl.DistanceResult())  # capsule first
+                d = self._distance(self._fine_obj[f], j, fine, 0, f, best, req)
             if d < best:
                 best, arg = d, (j, f)
         return best, arg[0], arg[1]
@@ -632,7 +688,7 @@ class TrunkChecker:
             return CheckResult(within, True, self_hit, depth, self.obstacles[j].name, int(caps.section[c]) + 1)
         # free: the clearance of the fine tube, which lies within 2 CLEARANCE_TOL + PAD below the true tube's
         fine = self.fine.capsules_flat(*(np.ascontiguousarray(v.reshape(1, -1)) for v in (s, kappa, phi)))
-        d, j, c = self._nearest_fine(fine)
+        d, j, c = self._nearest_fine(fine, caps)
         if j is None:
             return CheckResult(within, False, self_hit, math.inf, None, None)
         if d <= 0.0:  # the fine tube is not inside the coarse one: a sliver of it may touch; both are conservative
@@ -657,6 +713,8 @@ class TrunkChecker:
         self._ob_lo[j], self._ob_hi[j] = _aabb(ob)
         self._ob_centre[j] = ob.position
         if j in self._patches:
+            for chunk in self._chunks[j]:
+                chunk.setTranslation(ob.position)
             self._place_patches()
 
     def min_clearance(self, S, K, P, stride: int = 8, valid: bool = False) -> float:
@@ -747,7 +805,7 @@ class TrunkChecker:
         for c in range(self.tube.size):
             self._place(caps, 0, c, Rs[c])
         fine = self.fine.capsules_flat(*(np.ascontiguousarray(v.reshape(1, -1)) for v in (s, kappa, phi)))
-        d, j, _ = self._nearest_fine(fine)
+        d, j, _ = self._nearest_fine(fine, caps)
         if j is None:
             return math.inf
         if d <= 0.0:
@@ -782,26 +840,27 @@ class TrunkChecker:
         coarse: dict[tuple[int, int, int], float] = {}
         rots: dict[int, np.ndarray] = {}
 
-        def parent_distance(b: int, c: int, j: int) -> float:
+        def parent_distance(b: int, c: int, j: int, cutoff: float) -> float:
+            """Exact, or a lower bound ≥ the cutoff (the best so far, which only falls)."""
             key = (b, c, j)
             if key not in coarse:
                 if b not in rots:
                     rots[b] = rotations_from_axes(caps.axis[b])
                 obj = self._place(caps, b, c, rots[b][c])
-                coarse[key] = fcl.distance(obj, self._ob_obj[j], req, fcl.DistanceResult())  # capsule first
+                coarse[key] = self._distance(obj, j, caps, b, c, cutoff, req)
             return coarse[key]
 
-        def distance(b: int, f: int, j: int) -> float:
+        def distance(b: int, f: int, j: int, cutoff: float) -> float:
             if not bend[f]:  # a dead piece is the same capsule in both tubes
-                return parent_distance(b, int(parent[f]), j)
+                return parent_distance(b, int(parent[f]), j, cutoff)
             obj = self._place(fine, b, f, fine=True)
-            return fcl.distance(obj, self._ob_obj[j], req, fcl.DistanceResult())  # capsule first
+            return self._distance(obj, j, fine, b, f, cutoff, req)
 
         k0 = int(np.argmin(flat)) if len(flat) else 0
         if not len(flat) or not math.isfinite(flat[k0]):
             return math.inf
         b, rest = divmod(k0, FN)
-        best = distance(b, *divmod(rest, N))
+        best = distance(b, *divmod(rest, N), math.inf)
         cand = np.flatnonzero(flat < best)
         order = cand[np.argsort(flat[cand], kind="stable")]
         bounds = flat[order].tolist()
@@ -822,12 +881,12 @@ class TrunkChecker:
                 continue
             b, rest = divmod(k, FN)
             f, j = divmod(rest, N)
-            by_parent = parent_distance(b, int(parent[f]), j) - float(slack[b, f])
+            by_parent = parent_distance(b, int(parent[f]), j, best) - float(slack[b, f])
             if by_parent > lower:
                 if by_parent < best:
                     heapq.heappush(deferred, (by_parent, k))
                 continue
-            d = distance(b, f, j)
+            d = distance(b, f, j, best)
             if d < best:
                 best = d
         return float(best)

@@ -406,3 +406,33 @@ def test_mesh_patch_prefilter_keeps_every_contact_and_drops_far_pairs(octarm):
         ch._narrow_obstacles(caps, every, touching)  # fcl on every candidate pair: the reference
         assert (~touching).sum() >= 10 and touching.sum() >= 10
         np.testing.assert_array_equal(ch.is_valid_many(S, Kp, P), touching & ch.within_limits_many(S, Kp))
+
+
+def test_mesh_distance_by_patches_equals_the_whole_mesh(octarm):
+    """A mesh distance measured patch by patch (small fcl meshes, in the order of their sphere gaps)
+    is the whole mesh's fcl distance; with a cutoff it is exact below the cutoff and otherwise a
+    lower bound no smaller than the cutoff."""
+    rng = np.random.default_rng(9)
+    torus = trimesh.creation.torus(major_radius=0.32, minor_radius=0.04)
+    ch = TrunkChecker(octarm, [ob("ring", "mesh", [1, 1, 1], [0.02, 0, 0.7], [0.2588190, 0, 0, 0.9659258], torus)])
+    assert len(ch._chunks[0]) > 10
+    S, Kp, P = random_postures(octarm, 30, rng)
+    caps = ch.fine.capsules_flat(S, Kp, P)
+    req = fcl.DistanceRequest()
+    below = above = 0
+    for b in range(len(S)):
+        for f in range(0, ch.fine.size, 3):
+            obj = ch._place(caps, b, f, fine=True)
+            whole = fcl.distance(obj, ch._ob_obj[0], req, fcl.DistanceResult())
+            if whole <= 0:
+                continue
+            assert ch._distance(obj, 0, caps, b, f, math.inf, req) == pytest.approx(whole, abs=1e-12)
+            cutoff = float(rng.uniform(0.0, 0.3))
+            got = ch._distance(obj, 0, caps, b, f, cutoff, req)
+            if got < cutoff:
+                assert got == pytest.approx(whole, abs=1e-12)
+                below += 1
+            else:
+                assert got <= whole + 1e-12
+                above += 1
+    assert below > 20 and above > 20
