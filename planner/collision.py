@@ -57,6 +57,20 @@ AABB_PAD = 1e-7
 PATCH = 32
 
 
+def _bisection_order(B: int) -> np.ndarray:
+    """Indices 0 … B − 1 coarse to fine: the last one, the middle, the quarters, … (each index once)."""
+    out, seen, step = [B - 1], {B - 1}, 1
+    while len(out) < B and step <= 2 * B:
+        step *= 2
+        for k in range(1, step, 2):
+            i = (k * B) // step
+            if i not in seen:
+                seen.add(i)
+                out.append(i)
+    out += [i for i in range(B) if i not in seen]
+    return np.array(out, dtype=np.int64)
+
+
 def _patch_faces(mesh) -> list[np.ndarray]:
     """A mesh's faces in groups of PATCH consecutive ones (measured on the shipped meshes: spatially
     compact groups by a median split pruned far worse on the ring, whose consecutive faces are slices)."""
@@ -373,6 +387,36 @@ class TrunkChecker:
             raise ValueError(f"S, K, P: expected equal shapes (B, {self._n}), got {S.shape}, {K.shape}, {P.shape}")
         return self._valid(S, K, P)
 
+    def all_valid(self, S, K, P) -> bool:
+        """True when every posture (B, n) is valid (:meth:`is_valid_many` all True), answered at the
+        first invalid one: a motion check needs no more. Postures are visited coarse to fine (the
+        last one, the middle, the quarters, …), where a motion's contact shows up soonest."""
+        S, K, P = (np.require(v, np.float64, ("C", "W")) for v in (S, K, P))
+        B = len(S)
+        if B == 0:
+            return True
+        if self._buried_any or not _kernels.within_limits(S, K, P, *self._limits).all():
+            return False
+        caps = self.tube.capsules_flat(S, K, P)
+        rows = np.arange(B)
+        rank = np.empty(B, dtype=np.int64)
+        rank[_bisection_order(B)] = rows
+        if self.obstacles:
+            cand = self._obstacle_candidates(caps, rows)
+            if len(cand):
+                cand = cand[np.argsort(rank[cand[:, 0]], kind="stable")]
+                if self._narrow_obstacles(caps, cand, np.ones(B, dtype=bool), first=True):
+                    return False
+        if len(self._pi):
+            cand = self._self_candidates(caps, rows)
+            if len(cand):
+                cand = cand[np.argsort(rank[cand[:, 0]], kind="stable")]
+                flag = np.ones(B, dtype=bool)
+                self._narrow_self(caps, cand, flag, first=True)
+                if not flag.all():
+                    return False
+        return True
+
     def _valid(self, S: np.ndarray, K: np.ndarray, P: np.ndarray) -> np.ndarray:
         valid = _kernels.within_limits(S, K, P, *self._limits)
         if self._buried_any:
@@ -425,12 +469,14 @@ class TrunkChecker:
         obj.setTranslation(caps.centre[b, c])
         return obj
 
-    def _narrow_obstacles(self, caps: Capsules, cand: np.ndarray, valid: np.ndarray) -> None:
-        """fcl narrowphase of candidate (b, c, j) triples, capsule first; clears ``valid[b]`` on contact."""
+    def _narrow_obstacles(self, caps: Capsules, cand: np.ndarray, valid: np.ndarray, first: bool = False) -> bool:
+        """fcl narrowphase of candidate (b, c, j) triples, capsule first; clears ``valid[b]`` on contact
+        (``first``: stops at the first contact). True when a contact was found."""
         req = fcl.CollisionRequest()
         collide, Result, obs, place = fcl.collide, fcl.CollisionResult, self._ob_obj, self._place
         last_b = last_c = -1
         obj = None
+        hit = False
         for b, c, j in cand.tolist():
             if not valid[b]:
                 continue
@@ -439,8 +485,12 @@ class TrunkChecker:
                 last_b, last_c = b, c
             if collide(obj, obs[j], req, Result()):
                 valid[b] = False
+                hit = True
+                if first:
+                    break
+        return hit
 
-    def _narrow_self(self, caps: Capsules, cand: np.ndarray, valid: np.ndarray) -> None:
+    def _narrow_self(self, caps: Capsules, cand: np.ndarray, valid: np.ndarray, first: bool = False) -> None:
         req = fcl.CollisionRequest()
         pi, pj = self._pi, self._pj
         for b, p in cand.tolist():
@@ -450,6 +500,8 @@ class TrunkChecker:
             o2 = self._place(caps, b, int(pj[p]))
             if fcl.collide(o1, o2, req, fcl.CollisionResult()):
                 valid[b] = False
+                if first:
+                    break
 
     # ------------------------------------------------------------------ full answer (managers)
 

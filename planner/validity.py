@@ -198,6 +198,9 @@ class Validity:
             return False
         S, K, P = e.sol.s[1:], e.sol.kappa[1:], e.sol.phi[1:]
         self.state_checks += len(S)
+        all_valid = getattr(self.checker, "all_valid", None)  # stops at the first invalid state
+        if all_valid is not None:
+            return bool(all_valid(S, K, P))
         return bool(np.all(self.checker.is_valid_many(S, K, P)))
 
     def densify(self, path: np.ndarray, resolution: float = WAYPOINT_RESOLUTION) -> tuple[np.ndarray, bool]:

@@ -436,3 +436,32 @@ def test_mesh_distance_by_patches_equals_the_whole_mesh(octarm):
                 assert got <= whole + 1e-12
                 above += 1
     assert below > 20 and above > 20
+
+
+def test_all_valid_answers_as_the_batch_check_does(octarm):
+    """all_valid (motion checks: stops at the first invalid posture, coarse to fine) is
+    is_valid_many(...).all() on batches with obstacle contacts, self-contacts, limit breaks and none."""
+    from trunkplan.planner.collision import _bisection_order
+
+    for B in (1, 2, 7, 64, 100):
+        assert sorted(_bisection_order(B).tolist()) == list(range(B))
+    rng = np.random.default_rng(14)
+    torus = trimesh.creation.torus(major_radius=0.32, minor_radius=0.04)
+    ch = TrunkChecker(octarm, [ob("ring", "mesh", [1, 1, 1], [0, 0, 0.7], IDENTITY, torus),
+                               ob("ball", "sphere", [0.1], [0.4, 0, 0.5])])
+    S, Kp, P = random_postures(octarm, 3000, rng, kappa_scale=1.4)
+    valid = ch.is_valid_many(S, Kp, P)
+    within = ch.within_limits_many(S, Kp)
+    good, bad = np.nonzero(valid)[0], np.nonzero(~valid)[0]
+    assert len(good) > 50 and (~within).any() and (within & ~valid).any()
+    kinds = {"valid": 0, "invalid": 0}
+    for _ in range(300):  # valid postures, half the time with one invalid one somewhere among them
+        rows = rng.choice(good, int(rng.integers(1, 24)))
+        if rng.random() < 0.5:
+            rows = np.insert(rows, int(rng.integers(0, len(rows) + 1)), rng.choice(bad))
+        want = bool(valid[rows].all())
+        assert ch.all_valid(S[rows], Kp[rows], P[rows]) is want
+        kinds["valid" if want else "invalid"] += 1
+    assert min(kinds.values()) > 100
+    ok = np.nonzero(valid)[0][:40]
+    assert ch.all_valid(S[ok], Kp[ok], P[ok]) and ch.all_valid(S[:0], Kp[:0], P[:0])
