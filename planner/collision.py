@@ -287,10 +287,19 @@ class TrunkChecker:
         # the patches its sphere bounds leave (a capsule near a ring is near hundreds of its triangles)
         self._chunks = {j: _mesh_chunks(self.obstacles[j], g) for j, g in groups.items()}
         self._place_patches()
+        # an octree chunk's voxels as spheres (about each voxel's centre, through its corners): a lower
+        # bound of a capsule's distance to the chunk far tighter than its box, ahead of fcl's distance
+        self._voxels = {j: self._voxel_spheres(o) for j, o in enumerate(self.obstacles) if o.shape == "octree"}
         self._pi = np.ascontiguousarray(self.tube.pairs[:, 0], dtype=np.int64)
         self._pj = np.ascontiguousarray(self.tube.pairs[:, 1], dtype=np.int64)
         self._group_pairs()
         self._compile_kernels()
+
+    @staticmethod
+    def _voxel_spheres(ob: Obstacle) -> tuple[np.ndarray, np.ndarray]:
+        centres = np.ascontiguousarray(ob.voxel_centres(), dtype=np.float64).reshape(-1, 3)
+        radius = 0.5 * math.sqrt(3.0) * float(ob.dims[0]) + AABB_PAD
+        return centres, np.full(len(centres), radius)
 
     def _place_patches(self) -> None:
         """Every mesh's patch spheres in world coordinates, one array (obstacle j's are rows
@@ -576,9 +585,16 @@ class TrunkChecker:
 
         A mesh is measured patch by patch (:func:`_mesh_chunks`) in the order of the gaps to their
         bounding spheres, until the next gap is no smaller than the distance found or than
-        ``cutoff``: the smallest patch distance is the mesh's (the same triangles)."""
+        ``cutoff``: the smallest patch distance is the mesh's (the same triangles). An octree chunk
+        is measured only when the gap to its voxels' spheres is below ``cutoff``."""
         chunks = self._chunks.get(j)
         if chunks is None:
+            voxels = self._voxels.get(j)
+            if voxels is not None and len(voxels[1]):  # an octree: its voxel spheres first
+                g = float(_kernels.segment_sphere_gaps(caps.start[b, c], caps.end[b, c], float(caps.radius[b, c]),
+                                                       *voxels).min()) - 1e-6
+                if g >= cutoff:
+                    return g
             return fcl.distance(obj, self._ob_obj[j], req, fcl.DistanceResult())  # capsule first
         a = int(self._patch_first[j])
         gaps = _kernels.segment_sphere_gaps(caps.start[b, c], caps.end[b, c], float(caps.radius[b, c]),
@@ -764,6 +780,8 @@ class TrunkChecker:
             self._ob_manager.update(obj)
         self._ob_lo[j], self._ob_hi[j] = _aabb(ob)
         self._ob_centre[j] = ob.position
+        if j in self._voxels:
+            self._voxels[j] = self._voxel_spheres(ob)
         if j in self._patches:
             for chunk in self._chunks[j]:
                 chunk.setTranslation(ob.position)
@@ -878,11 +896,11 @@ class TrunkChecker:
         """
         B, F = fine.radius.shape
         N = len(self.obstacles)
+        parent, bend = self.fine.parent, self.fine._bend
+        slack = fine.radius - self.fine._r[None, :]  # ≥ each fine capsule's chord error
         lb = _kernels.all_lower_bounds(fine.start, fine.end, fine.radius, self._ob_lo, self._ob_hi,
                                        self._ob_centre, self._ob_bound)
         lb[:, self._fine_exempt] = math.inf
-        parent, bend = self.fine.parent, self.fine._bend
-        slack = fine.radius - self.fine._r[None, :]  # ≥ each fine capsule's chord error
         for j, (centres, radii) in self._patches.items():  # meshes: the patch spheres bound far tighter
             # on the coarse tube (a third of the capsules); a fine capsule is within its parent dilated by its slack
             lb[:, :, j] = np.maximum(lb[:, :, j], self._patch_bounds(caps, j, centres, radii)[:, parent] - slack)

@@ -465,3 +465,37 @@ def test_all_valid_answers_as_the_batch_check_does(octarm):
     assert min(kinds.values()) > 100
     ok = np.nonzero(valid)[0][:40]
     assert ch.all_valid(S[ok], Kp[ok], P[ok]) and ch.all_valid(S[:0], Kp[:0], P[:0])
+
+
+def test_octree_distance_with_voxel_bounds_is_fcls_below_the_cutoff():
+    """An octree chunk's distance behind its voxel-sphere bound: fcl's distance when below the
+    cutoff, otherwise a lower bound no smaller than the cutoff (shelf-scan's point cloud)."""
+    from trunkplan import locations
+    from trunkplan.planner.checkers import checker_for
+    from trunkplan.planner.scene import load_scene
+
+    scene = load_scene(locations.scene_file("shelf-scan"))
+    ch = checker_for(scene)
+    octs = [j for j, o in enumerate(ch.obstacles) if o.shape == "octree"]
+    assert octs and all(len(ch._voxels[j][0]) for j in octs)
+    rng = np.random.default_rng(10)
+    S, Kp, P = random_postures(scene.robot, 20, rng)
+    caps = ch.fine.capsules_flat(S, Kp, P)
+    req = fcl.DistanceRequest()
+    below = skipped = 0
+    for b in range(len(S)):
+        for f in range(0, ch.fine.size, 7):
+            obj = ch._place(caps, b, f, fine=True)
+            for j in octs[::5]:
+                exact = fcl.distance(obj, ch._ob_obj[j], req, fcl.DistanceResult())
+                if exact <= 0:
+                    continue
+                cutoff = float(rng.uniform(0.0, 0.4))
+                got = ch._distance(obj, j, caps, b, f, cutoff, req)
+                assert got <= exact + 1e-12
+                if got < cutoff:
+                    assert got == exact
+                    below += 1
+                else:
+                    skipped += got != exact
+    assert below > 10 and skipped > 10
