@@ -157,3 +157,37 @@ def test_polyline_progress_and_distance():
         line.at(np.array([0.0, 0.5, 0.75, 1.0])), [[0, 0, 1.0], [0, 0, 0.8], [0.1, 0, 0.8], [0.2, 0, 0.8]], atol=1e-12
     )
     assert line.distance(np.array([[0.1, 0.05, 0.8], [0.0, 0.0, 0.9]])).tolist() == pytest.approx([0.05, 0.0])
+
+
+def test_planner_kernels_ahead_of_time_equal_numba():
+    """The planner's IK, backbone and bound loops compiled ahead of time answer bit for bit as
+    numba's JIT of the same source (planner._kernels)."""
+    from trunkplan.kinematics import limit_arrays
+    from trunkplan.planner import _kernels, kernels
+
+    if kernels.MODE != "aot":
+        pytest.skip("no ahead-of-time module here: numba serves the kernels already")
+    robot = load_robot("quad-trunk")
+    space = TrunkSpace(robot, "tip", tip_bounds=np.array([[-0.4, 0.4], [-0.4, 0.4], [0.2, 1.0]]))
+    X = _random_states(space, np.random.default_rng(6), 500)
+    tips, links, u, theta = (np.ascontiguousarray(a, dtype=np.float64) for a in space.split(X))
+    lim = [np.ascontiguousarray(v) for v in limit_arrays(robot)]
+    dead = np.ascontiguousarray(robot.dead_lengths, dtype=np.float64)
+    outs = []
+    for mod in (kernels, _kernels):
+        o = [np.empty((500, 4)), np.empty((500, 4)), np.empty((500, 4)), np.empty((500, 4, 3)),
+             np.empty(500, dtype=bool), np.empty((500, 4), dtype=bool)]
+        mod.solve_states(tips, links, u, theta, dead, *lim, *o)
+        ok = o[4]
+        pts = np.empty((int(ok.sum()), 32, 3))
+        mod.backbone_points(*(np.ascontiguousarray(a[ok]) for a in o[:3]), dead, 8, pts)
+        seg = np.ascontiguousarray(pts[:, :-1:4]), np.ascontiguousarray(pts[:, 1::4])
+        rad = np.full(seg[0].shape[:2], 0.03)
+        ctr, r = np.ascontiguousarray(pts[:20, 5]), np.linspace(0.01, 0.1, 20)
+        box_lo, box_hi = ctr - r[:, None], ctr + r[:, None]
+        o += [pts, mod.largest_moves(pts), mod.all_lower_bounds(*seg, rad, box_lo, box_hi, ctr, r),
+              mod.sphere_gaps(*seg, rad, ctr, r), mod.segment_sphere_gaps(seg[0][0, 0], seg[1][0, 0], 0.03, ctr, r)]
+        outs.append(o)
+    assert outs[0][4].sum() > 50
+    for a, b in zip(*outs, strict=True):
+        np.testing.assert_array_equal(a, b)
