@@ -56,6 +56,11 @@ def _timed_plan(scene, q):
 
 
 def test_a_plan_of_a_long_trunk_ends_timed_out_within_the_bound_naming_its_phase(monkeypatch):
+    # waypoints every 4 mm (5 000+ of them): at 1 cm the compiled IK and checks finish this plan
+    # within the bound, and the old behaviour below would have nothing to show
+    from trunkplan.planner.pipeline import finish
+
+    monkeypatch.setattr(finish, "WAYPOINT_RESOLUTION", 0.004)
     scene = _long_trunk_scene()
     q = _long_goal_query(scene, 0.5)
     bound = q.time_limit + GRACE(q.time_limit)
