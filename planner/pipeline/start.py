@@ -52,7 +52,10 @@ def _checked(query, robot, checker) -> tuple:
     limits = check_sections(robot, start)
     if not limits.ok:
         raise PlanningError("START_STATE_INVALID", f"the start is outside the section limits: {limits}")
-    res = checker.check(start)
+    s, kappa, phi = (np.array([getattr(sec, a) for sec in start], dtype=float) for a in ("s", "kappa", "phi"))
+    if checker.is_valid(s, kappa, phi):  # the fast path's verdict (the full check agrees; tests compare them)
+        return start
+    res = checker.check(start)  # which obstacle or section, for the detail
     if res.in_collision or res.self_collision:
         what = "itself" if res.self_collision and not res.in_collision else f"obstacle {res.nearest_obstacle!r}"
         where = f" (section {res.section})" if getattr(res, "section", None) is not None else ""
