@@ -69,6 +69,29 @@ def test_stage_1_names_the_obstacle_the_start_touches():
     assert exc.value.status == "START_STATE_IN_COLLISION" and "'on-trunk'" in exc.value.detail
 
 
+def test_stage_1_verdicts_are_the_full_checks_on_random_starts():
+    """The start check's fast verdict against the full check (contacts through the managers) on
+    random starts within the limits around two balls: a start is refused exactly when the full
+    check finds a contact, with its detail."""
+    scene = octarm_scene(sphere("a", (0.15, 0.0, 0.6), 0.15), sphere("b", (-0.2, 0.1, 0.8), 0.15))
+    rng = np.random.default_rng(11)
+    refused = 0
+    for _ in range(60):
+        start = tuple(Section(float(rng.uniform(sec.s_min, sec.s_max)), float(rng.uniform(0.0, sec.kappa_max)),
+                              float(rng.uniform(-3.1, 3.1))) for sec in scene.robot.sections)
+        req = _request(scene, query("goal", TipGoal((0.3, 0.0, 0.8)), start=start))
+        full = req.checker.check(start)
+        if full.in_collision or full.self_collision:
+            refused += 1
+            with pytest.raises(PlanningError) as exc:
+                check_start(req)
+            assert exc.value.status == "START_STATE_IN_COLLISION"
+            assert (full.nearest_obstacle or "itself") in exc.value.detail
+        else:
+            assert check_start(req).sections == start
+    assert 10 < refused < 50, refused
+
+
 def test_stage_2_ends_unreachable_goals_and_bad_section_numbers():
     scene = octarm_scene()
     req = _request(scene, query("goal", TipGoal((0.0, 0.0, 1.6), 1e-3)))
