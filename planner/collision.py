@@ -51,22 +51,60 @@ CLEARANCE_TOL = 4e-4
 #: Obstacle AABBs are padded by this much [m] so that round-off never drops a touching pair.
 AABB_PAD = 1e-7
 
-#: Triangles a patch of a mesh's bounding spheres (the clearance search's lower bounds) [-].
-PATCH = 16
+#: Triangles a patch of a mesh's bounding spheres [-]: the lower bounds of the clearance search and
+#: of the fast path's narrowphase pairs, and the small fcl meshes distances are measured on. Of 16,
+#: 32 and 64, 32 measured fastest on the shipped meshes' plans (thread-the-ring ~0.75x of 16).
+PATCH = 32
 
 
-def _mesh_patches(mesh) -> tuple[np.ndarray, np.ndarray]:
+def _bisection_order(B: int) -> np.ndarray:
+    """Indices 0 … B − 1 coarse to fine: the last one, the middle, the quarters, … (each index once)."""
+    out, seen, step = [B - 1], {B - 1}, 1
+    while len(out) < B and step <= 2 * B:
+        step *= 2
+        for k in range(1, step, 2):
+            i = (k * B) // step
+            if i not in seen:
+                seen.add(i)
+                out.append(i)
+    out += [i for i in range(B) if i not in seen]
+    return np.array(out, dtype=np.int64)
+
+
+def _patch_faces(mesh) -> list[np.ndarray]:
+    """A mesh's faces in groups of PATCH consecutive ones (measured on the shipped meshes: spatially
+    compact groups by a median split pruned far worse on the ring, whose consecutive faces are slices)."""
+    T = len(mesh.faces)
+    return [np.arange(a, min(a + PATCH, T)) for a in range(0, T, PATCH)]
+
+
+def _mesh_patches(mesh, groups: list[np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Spheres (centres (M, 3) in mesh coordinates, radii (M,)) that together contain a mesh's
-    surface: consecutive faces in patches of PATCH, each sphere about its patch's vertices' mean and
+    surface: one a group of faces (:func:`_patch_faces`), each about its faces' vertices' mean and
     through its farthest vertex (a triangle lies in the convex hull of its vertices)."""
     tri = np.asarray(mesh.vertices, dtype=np.float64)[np.asarray(mesh.faces)]  # (T, 3, 3)
     centres, radii = [], []
-    for a in range(0, len(tri), PATCH):
-        v = tri[a:a + PATCH].reshape(-1, 3)
+    for idx in _patch_faces(mesh) if groups is None else groups:
+        v = tri[idx].reshape(-1, 3)
         c = v.mean(axis=0)
         centres.append(c)
         radii.append(float(np.linalg.norm(v - c, axis=1).max()) + AABB_PAD)
     return np.array(centres).reshape(-1, 3), np.array(radii)
+
+
+def _mesh_chunks(ob: Obstacle, groups: list[np.ndarray]) -> list[fcl.CollisionObject]:
+    """The mesh's face groups (:func:`_patch_faces`) as fcl meshes of their own, posed as the obstacle."""
+    v = np.asarray(ob.mesh.vertices, dtype=np.float64)
+    f = np.asarray(ob.mesh.faces, dtype=np.int64)
+    out = []
+    for idx in groups:
+        used, inv = np.unique(f[idx], return_inverse=True)
+        m = fcl.BVHModel()
+        m.beginModel(len(used), len(idx))
+        m.addSubModel(np.ascontiguousarray(v[used]), np.ascontiguousarray(inv.reshape(-1, 3), dtype=np.int64))
+        m.endModel()
+        out.append(fcl.CollisionObject(m, fcl.Transform(ob.rotation, ob.position)))
+    return out
 
 
 @dataclass(frozen=True)
@@ -243,11 +281,42 @@ class TrunkChecker:
         self._checked = np.ascontiguousarray(~self._exempt)
         self._ob_centre = np.array([o.position for o in self.obstacles]).reshape(N, 3)
         self._ob_bound = np.array([_bounding_radius(o) for o in self.obstacles], dtype=np.float64)
-        self._patches = {j: _mesh_patches(o.mesh) for j, o in enumerate(self.obstacles) if o.shape == "mesh"}
+        groups = {j: _patch_faces(o.mesh) for j, o in enumerate(self.obstacles) if o.shape == "mesh"}
+        self._patches = {j: _mesh_patches(self.obstacles[j].mesh, g) for j, g in groups.items()}
+        # each patch's triangles as a small fcl mesh of its own: a distance to a mesh is the smallest to
+        # the patches its sphere bounds leave (a capsule near a ring is near hundreds of its triangles)
+        self._chunks = {j: _mesh_chunks(self.obstacles[j], g) for j, g in groups.items()}
+        self._place_patches()
+        # an octree chunk's voxels as spheres (about each voxel's centre, through its corners): a lower
+        # bound of a capsule's distance to the chunk far tighter than its box, ahead of fcl's distance
+        self._voxels = {j: self._voxel_spheres(o) for j, o in enumerate(self.obstacles) if o.shape == "octree"}
         self._pi = np.ascontiguousarray(self.tube.pairs[:, 0], dtype=np.int64)
         self._pj = np.ascontiguousarray(self.tube.pairs[:, 1], dtype=np.int64)
         self._group_pairs()
         self._compile_kernels()
+
+    @staticmethod
+    def _voxel_spheres(ob: Obstacle) -> tuple[np.ndarray, np.ndarray]:
+        centres = np.ascontiguousarray(ob.voxel_centres(), dtype=np.float64).reshape(-1, 3)
+        radius = 0.5 * math.sqrt(3.0) * float(ob.dims[0]) + AABB_PAD
+        return centres, np.full(len(centres), radius)
+
+    def _place_patches(self) -> None:
+        """Every mesh's patch spheres in world coordinates, one array (obstacle j's are rows
+        ``_patch_first[j]`` … ``+ _patch_count[j]``; no rows for other shapes): the fast path's
+        pre-filter of mesh narrowphase pairs."""
+        N = len(self.obstacles)
+        first, count, centres, radii = np.zeros(N, np.int64), np.zeros(N, np.int64), [np.zeros((0, 3))], [np.zeros(0)]
+        at = 0
+        for j, (c, r) in self._patches.items():
+            ob = self.obstacles[j]
+            centres.append(c @ ob.rotation.T + ob.position)
+            radii.append(r)
+            first[j], count[j] = at, len(r)
+            at += len(r)
+        self._patch_first, self._patch_count = first, count
+        self._patch_centres = np.ascontiguousarray(np.concatenate(centres), dtype=np.float64)
+        self._patch_radii = np.ascontiguousarray(np.concatenate(radii), dtype=np.float64)
 
     def _group_pairs(self) -> None:
         """Capsules in groups of GROUP consecutive ones, pairs sorted into blocks by group pair (for
@@ -327,6 +396,36 @@ class TrunkChecker:
             raise ValueError(f"S, K, P: expected equal shapes (B, {self._n}), got {S.shape}, {K.shape}, {P.shape}")
         return self._valid(S, K, P)
 
+    def all_valid(self, S, K, P) -> bool:
+        """True when every posture (B, n) is valid (:meth:`is_valid_many` all True), answered at the
+        first invalid one: a motion check needs no more. Postures are visited coarse to fine (the
+        last one, the middle, the quarters, …), where a motion's contact shows up soonest."""
+        S, K, P = (np.require(v, np.float64, ("C", "W")) for v in (S, K, P))
+        B = len(S)
+        if B == 0:
+            return True
+        if self._buried_any or not _kernels.within_limits(S, K, P, *self._limits).all():
+            return False
+        caps = self.tube.capsules_flat(S, K, P)
+        rows = np.arange(B)
+        rank = np.empty(B, dtype=np.int64)
+        rank[_bisection_order(B)] = rows
+        if self.obstacles:
+            cand = self._obstacle_candidates(caps, rows)
+            if len(cand):
+                cand = cand[np.argsort(rank[cand[:, 0]], kind="stable")]
+                if self._narrow_obstacles(caps, cand, np.ones(B, dtype=bool), first=True):
+                    return False
+        if len(self._pi):
+            cand = self._self_candidates(caps, rows)
+            if len(cand):
+                cand = cand[np.argsort(rank[cand[:, 0]], kind="stable")]
+                flag = np.ones(B, dtype=bool)
+                self._narrow_self(caps, cand, flag, first=True)
+                if not flag.all():
+                    return False
+        return True
+
     def _valid(self, S: np.ndarray, K: np.ndarray, P: np.ndarray) -> np.ndarray:
         valid = _kernels.within_limits(S, K, P, *self._limits)
         if self._buried_any:
@@ -337,8 +436,7 @@ class TrunkChecker:
             return valid
         caps = self.tube.capsules_flat(S, K, P)
         if self.obstacles:
-            cand = _kernels.obstacle_candidates(caps.start, caps.end, caps.radius, self._ob_lo, self._ob_hi,
-                                                self._ob_centre, self._ob_bound, self._checked, rows)
+            cand = self._obstacle_candidates(caps, rows)
             if len(cand):
                 self._narrow_obstacles(caps, cand, valid)
                 rows = np.nonzero(valid)[0]
@@ -347,6 +445,17 @@ class TrunkChecker:
             if len(cand):
                 self._narrow_self(caps, cand, valid)
         return valid
+
+    def _obstacle_candidates(self, caps: Capsules, rows: np.ndarray) -> np.ndarray:
+        """(b, c, j) capsule/obstacle pairs of postures ``rows`` that may touch: the AABB and
+        bounding-sphere test, then, for meshes, a patch sphere within reach (a mesh's surface lies
+        inside its patch spheres, so a capsule clear of every one cannot touch it; 1 µm margin)."""
+        cand = _kernels.obstacle_candidates(caps.start, caps.end, caps.radius, self._ob_lo, self._ob_hi,
+                                            self._ob_centre, self._ob_bound, self._checked, rows)
+        if len(cand) and self._patches:
+            cand = cand[_kernels.may_touch_spheres(cand, caps.start, caps.end, caps.radius, self._patch_first,
+                                                   self._patch_count, self._patch_centres, self._patch_radii, 1e-6)]
+        return cand
 
     def _place(self, caps: Capsules, b: int, c: int, R: np.ndarray | None = None,
                local_aabb: bool = False, fine: bool = False) -> fcl.CollisionObject:
@@ -369,12 +478,14 @@ class TrunkChecker:
         obj.setTranslation(caps.centre[b, c])
         return obj
 
-    def _narrow_obstacles(self, caps: Capsules, cand: np.ndarray, valid: np.ndarray) -> None:
-        """fcl narrowphase of candidate (b, c, j) triples, capsule first; clears ``valid[b]`` on contact."""
+    def _narrow_obstacles(self, caps: Capsules, cand: np.ndarray, valid: np.ndarray, first: bool = False) -> bool:
+        """fcl narrowphase of candidate (b, c, j) triples, capsule first; clears ``valid[b]`` on contact
+        (``first``: stops at the first contact). True when a contact was found."""
         req = fcl.CollisionRequest()
         collide, Result, obs, place = fcl.collide, fcl.CollisionResult, self._ob_obj, self._place
         last_b = last_c = -1
         obj = None
+        hit = False
         for b, c, j in cand.tolist():
             if not valid[b]:
                 continue
@@ -383,8 +494,12 @@ class TrunkChecker:
                 last_b, last_c = b, c
             if collide(obj, obs[j], req, Result()):
                 valid[b] = False
+                hit = True
+                if first:
+                    break
+        return hit
 
-    def _narrow_self(self, caps: Capsules, cand: np.ndarray, valid: np.ndarray) -> None:
+    def _narrow_self(self, caps: Capsules, cand: np.ndarray, valid: np.ndarray, first: bool = False) -> None:
         req = fcl.CollisionRequest()
         pi, pj = self._pi, self._pj
         for b, p in cand.tolist():
@@ -394,6 +509,8 @@ class TrunkChecker:
             o2 = self._place(caps, b, int(pj[p]))
             if fcl.collide(o1, o2, req, fcl.CollisionResult()):
                 valid[b] = False
+                if first:
+                    break
 
     # ------------------------------------------------------------------ full answer (managers)
 
@@ -461,6 +578,40 @@ class TrunkChecker:
             self._narrow_self(caps, cand, flag)
         return not flag[0]
 
+    def _distance(self, obj: fcl.CollisionObject, j: int, caps: Capsules, b: int, c: int, cutoff: float,
+                  req: fcl.DistanceRequest) -> float:
+        """fcl distance of a posed capsule (capsule c of posture b of ``caps``) to obstacle j, or a lower
+        bound of it that is ≥ ``cutoff``: exact whenever the result is below ``cutoff``.
+
+        A mesh is measured patch by patch (:func:`_mesh_chunks`) in the order of the gaps to their
+        bounding spheres, until the next gap is no smaller than the distance found or than
+        ``cutoff``: the smallest patch distance is the mesh's (the same triangles). An octree chunk
+        is measured only when the gap to its voxels' spheres is below ``cutoff``."""
+        chunks = self._chunks.get(j)
+        if chunks is None:
+            voxels = self._voxels.get(j)
+            if voxels is not None and len(voxels[1]):  # an octree: its voxel spheres first
+                g = float(_kernels.segment_sphere_gaps(caps.start[b, c], caps.end[b, c], float(caps.radius[b, c]),
+                                                       *voxels).min()) - 1e-6
+                if g >= cutoff:
+                    return g
+            return fcl.distance(obj, self._ob_obj[j], req, fcl.DistanceResult())  # capsule first
+        a = int(self._patch_first[j])
+        gaps = _kernels.segment_sphere_gaps(caps.start[b, c], caps.end[b, c], float(caps.radius[b, c]),
+                                            self._patch_centres[a:a + len(chunks)],
+                                            self._patch_radii[a:a + len(chunks)]) - 1e-6
+        best = math.inf
+        for m in np.argsort(gaps, kind="stable").tolist():
+            g = float(gaps[m])
+            if g >= best:
+                break
+            if g >= cutoff:
+                return g
+            d = fcl.distance(obj, chunks[m], req, fcl.DistanceResult())  # capsule first
+            if d < best:
+                best = d
+        return best
+
     def _nearest(self, caps: Capsules) -> tuple[float, int | None, int | None]:
         """(distance, obstacle, capsule) of the nearest non-exempt pair of posture 0 of ``caps``.
 
@@ -480,14 +631,15 @@ class TrunkChecker:
             if flat[k] >= best:
                 break
             c, j = divmod(k, N)
-            d = fcl.distance(self._cap_obj[c], self._ob_obj[j], req, fcl.DistanceResult())  # capsule first
+            d = self._distance(self._cap_obj[c], j, caps, 0, c, best, req)
             if d < best:
                 best, arg = d, (j, c)
         return best, arg[0], arg[1]
 
-    def _nearest_fine(self, fine: Capsules) -> tuple[float, int | None, int | None]:
+    def _nearest_fine(self, fine: Capsules, coarse_caps: Capsules) -> tuple[float, int | None, int | None]:
         """(distance, obstacle, fine capsule) of the nearest non-exempt pair of the fine tube,
-        posture 0 of ``fine``, while the coarse tube holds the same posture (:meth:`_update_trunk`).
+        posture 0 of ``fine``, while the coarse tube holds the same posture (:meth:`_update_trunk`;
+        ``coarse_caps``: its capsules).
 
         The same best-first search, with a second bound: a fine capsule lies inside its coarse
         parent dilated by its own inflation, so its distance is at least the parent's minus that.
@@ -524,8 +676,8 @@ class TrunkChecker:
                 break
             f, j = divmod(k, N)
             key = int(parent[f]) * N + j
-            if key not in coarse:
-                coarse[key] = fcl.distance(self._cap_obj[key // N], self._ob_obj[j], req, fcl.DistanceResult())
+            if key not in coarse:  # exact, or a lower bound ≥ best then (and best only falls)
+                coarse[key] = self._distance(self._cap_obj[key // N], j, coarse_caps, 0, key // N, best, req)
             by_parent = coarse[key] - slack[f]
             if by_parent > lower:
                 if by_parent < best:
@@ -537,7 +689,7 @@ class TrunkChecker:
                 if f not in placed:
                     self._place(fine, 0, f, fine=True)
                     placed.add(f)
-                d = fcl.distance(self._fine_obj[f], self._ob_obj[j], req, fcl.DistanceResult())  # capsule first
+                d = self._distance(self._fine_obj[f], j, fine, 0, f, best, req)
             if d < best:
                 best, arg = d, (j, f)
         return best, arg[0], arg[1]
@@ -604,7 +756,7 @@ class TrunkChecker:
             return CheckResult(within, True, self_hit, depth, self.obstacles[j].name, int(caps.section[c]) + 1)
         # free: the clearance of the fine tube, which lies within 2 CLEARANCE_TOL + PAD below the true tube's
         fine = self.fine.capsules_flat(*(np.ascontiguousarray(v.reshape(1, -1)) for v in (s, kappa, phi)))
-        d, j, c = self._nearest_fine(fine)
+        d, j, c = self._nearest_fine(fine, caps)
         if j is None:
             return CheckResult(within, False, self_hit, math.inf, None, None)
         if d <= 0.0:  # the fine tube is not inside the coarse one: a sliver of it may touch; both are conservative
@@ -628,7 +780,14 @@ class TrunkChecker:
             self._ob_manager.update(obj)
         self._ob_lo[j], self._ob_hi[j] = _aabb(ob)
         self._ob_centre[j] = ob.position
-    def min_clearance(self, S, K, P, stride: int = 8) -> float:
+        if j in self._voxels:
+            self._voxels[j] = self._voxel_spheres(ob)
+        if j in self._patches:
+            for chunk in self._chunks[j]:
+                chunk.setTranslation(ob.position)
+            self._place_patches()
+
+    def min_clearance(self, S, K, P, stride: int = 8, valid: bool = False) -> float:
         """The smallest :meth:`clearance` of postures (B, n) [m], without a distance query for every one.
 
         Made for a path's waypoints: the clearance is queried exactly at every ``stride``-th
@@ -645,9 +804,12 @@ class TrunkChecker:
         fine capsules' motion and the fine dilation) and the coarse tube's (minus the coarse
         capsules' motion and the coarse dilation; it reaches 0 before a coarse contact can start).
 
-        In a scene with a mesh, postures free of coarse contact are instead searched all at once
-        (:meth:`_nearest_fine_many`, with the mesh's patch-sphere bounds): the same value, with a
-        fraction of the fcl calls. Contacts, buried bases and a fine clearance ≤ 0 take the way above.
+        Postures free of coarse contact are instead searched all at once (:meth:`_nearest_fine_many`,
+        with a mesh's patch-sphere bounds): the same value, with a fraction of the fcl calls (and,
+        measured on the shipped scenes' paths, 2-30x less time than the anchors). Contacts, buried
+        bases and a fine clearance ≤ 0 take the way above. ``valid``: the caller has checked every
+        posture with :meth:`is_valid_many` (true for all), so none has a coarse contact and that
+        test is skipped.
         """
         S, K, P = (np.require(v, np.float64, ("C", "W")) for v in (S, K, P))
         B = len(S)
@@ -655,30 +817,25 @@ class TrunkChecker:
             return math.inf
         caps = self.tube.capsules_flat(S, K, P)
         fine = self.fine.capsules_flat(S, K, P)
-        # with a mesh, the one search over every posture with the mesh's patch bounds (primitives and
-        # octrees have tight enough bounds of their own: the anchors below prune more there, measured)
         measure = self._clearance_at
         if not self._buried_any and np.all(S >= 0) and np.all(K >= 0):
             free = np.ones(B, dtype=bool)
-            cand = _kernels.obstacle_candidates(caps.start, caps.end, caps.radius, self._ob_lo, self._ob_hi,
-                                                self._ob_centre, self._ob_bound, self._checked, np.arange(B))
-            if len(cand):
-                self._narrow_obstacles(caps, cand, free)
+            if not valid:
+                cand = self._obstacle_candidates(caps, np.arange(B))
+                if len(cand):
+                    self._narrow_obstacles(caps, cand, free)
             if free.all():  # no coarse contact: each posture's clearance is its fine tube's (see check)
                 measure = self._free_clearance_at
-                if self._patches:
-                    best = self._nearest_fine_many(caps, fine)
-                    if best > 0.0:
-                        return best
-        lower = np.empty(B)
-        for b in range(B):
-            lb = _kernels.distance_lower_bounds(caps.start, caps.end, caps.radius, self._ob_lo, self._ob_hi,
-                                                self._ob_centre, self._ob_bound, b)
-            lb[self._exempt] = math.inf
-            lbf = _kernels.distance_lower_bounds(fine.start, fine.end, fine.radius, self._ob_lo, self._ob_hi,
-                                                 self._ob_centre, self._ob_bound, b)
-            lbf[self._fine_exempt] = math.inf
-            lower[b] = min(lb.min(), lbf.min())
+                best = self._nearest_fine_many(caps, fine)
+                if best > 0.0:
+                    return best
+        lb = _kernels.all_lower_bounds(caps.start, caps.end, caps.radius, self._ob_lo, self._ob_hi,
+                                       self._ob_centre, self._ob_bound)
+        lb[:, self._exempt] = math.inf
+        lbf = _kernels.all_lower_bounds(fine.start, fine.end, fine.radius, self._ob_lo, self._ob_hi,
+                                        self._ob_centre, self._ob_bound)
+        lbf[:, self._fine_exempt] = math.inf
+        lower = np.minimum(lb.min(axis=(1, 2)), lbf.min(axis=(1, 2)))
         clear = np.full(B, math.nan)
         anchors = np.unique(np.r_[np.arange(0, B, max(1, stride)), B - 1])
         for a in anchors.tolist():
@@ -718,7 +875,7 @@ class TrunkChecker:
         for c in range(self.tube.size):
             self._place(caps, 0, c, Rs[c])
         fine = self.fine.capsules_flat(*(np.ascontiguousarray(v.reshape(1, -1)) for v in (s, kappa, phi)))
-        d, j, _ = self._nearest_fine(fine)
+        d, j, _ = self._nearest_fine(fine, caps)
         if j is None:
             return math.inf
         if d <= 0.0:
@@ -733,61 +890,73 @@ class TrunkChecker:
         of :meth:`_nearest_fine`: a triple is measured only while its lower bound is below the
         smallest distance found over all postures so far, so a posture far from the minimum costs
         no fcl call at all (querying the postures one by one certifies each one's own minimum).
-        The fcl objects are posed exactly as :meth:`_update_trunk` and :meth:`_nearest_fine` pose
-        them, so the result is the same number.
+        The triple of the smallest bound is measured first; only triples bounded below that
+        distance are sorted and searched. The fcl objects are posed exactly as
+        :meth:`_update_trunk` and :meth:`_nearest_fine` pose them, so the result is the same number.
         """
         B, F = fine.radius.shape
         N = len(self.obstacles)
-        lb = np.empty((B, F, N))
-        for b in range(B):
-            lb[b] = _kernels.distance_lower_bounds(fine.start, fine.end, fine.radius, self._ob_lo, self._ob_hi,
-                                                   self._ob_centre, self._ob_bound, b)
-        lb[:, self._fine_exempt] = math.inf
         parent, bend = self.fine.parent, self.fine._bend
         slack = fine.radius - self.fine._r[None, :]  # ≥ each fine capsule's chord error
+        lb = _kernels.all_lower_bounds(fine.start, fine.end, fine.radius, self._ob_lo, self._ob_hi,
+                                       self._ob_centre, self._ob_bound)
+        lb[:, self._fine_exempt] = math.inf
         for j, (centres, radii) in self._patches.items():  # meshes: the patch spheres bound far tighter
             # on the coarse tube (a third of the capsules); a fine capsule is within its parent dilated by its slack
             lb[:, :, j] = np.maximum(lb[:, :, j], self._patch_bounds(caps, j, centres, radii)[:, parent] - slack)
         flat = lb.ravel()
-        order = np.argsort(flat, kind="stable").tolist()
-        bounds = flat.tolist()
         FN = F * N
-        best = math.inf
         req = fcl.DistanceRequest()
         coarse: dict[tuple[int, int, int], float] = {}
         rots: dict[int, np.ndarray] = {}
+
+        def parent_distance(b: int, c: int, j: int, cutoff: float) -> float:
+            """Exact, or a lower bound ≥ the cutoff (the best so far, which only falls)."""
+            key = (b, c, j)
+            if key not in coarse:
+                if b not in rots:
+                    rots[b] = rotations_from_axes(caps.axis[b])
+                obj = self._place(caps, b, c, rots[b][c])
+                coarse[key] = self._distance(obj, j, caps, b, c, cutoff, req)
+            return coarse[key]
+
+        def distance(b: int, f: int, j: int, cutoff: float) -> float:
+            if not bend[f]:  # a dead piece is the same capsule in both tubes
+                return parent_distance(b, int(parent[f]), j, cutoff)
+            obj = self._place(fine, b, f, fine=True)
+            return self._distance(obj, j, fine, b, f, cutoff, req)
+
+        k0 = int(np.argmin(flat)) if len(flat) else 0
+        if not len(flat) or not math.isfinite(flat[k0]):
+            return math.inf
+        b, rest = divmod(k0, FN)
+        best = distance(b, *divmod(rest, N), math.inf)
+        cand = np.flatnonzero(flat < best)
+        order = cand[np.argsort(flat[cand], kind="stable")]
+        bounds = flat[order].tolist()
+        order = order.tolist()
         deferred: list[tuple[float, int]] = []
         pos = 0
         while True:
-            if pos < len(order) and (not deferred or bounds[order[pos]] <= deferred[0][0]):
-                k = order[pos]
+            if pos < len(order) and (not deferred or bounds[pos] <= deferred[0][0]):
+                k, lower = order[pos], bounds[pos]
                 pos += 1
-                lower = bounds[k]
             elif deferred:
                 lower, k = heapq.heappop(deferred)
             else:
                 break
             if lower >= best:
                 break
+            if k == k0:
+                continue
             b, rest = divmod(k, FN)
             f, j = divmod(rest, N)
-            c = int(parent[f])
-            key = (b, c, j)
-            if key not in coarse:
-                if b not in rots:
-                    rots[b] = rotations_from_axes(caps.axis[b])
-                obj = self._place(caps, b, c, rots[b][c])
-                coarse[key] = fcl.distance(obj, self._ob_obj[j], req, fcl.DistanceResult())  # capsule first
-            by_parent = coarse[key] - float(slack[b, f])
+            by_parent = parent_distance(b, int(parent[f]), j, best) - float(slack[b, f])
             if by_parent > lower:
                 if by_parent < best:
                     heapq.heappush(deferred, (by_parent, k))
                 continue
-            if not bend[f]:  # a dead piece is the same capsule in both tubes
-                d = coarse[key]
-            else:
-                obj = self._place(fine, b, f, fine=True)
-                d = fcl.distance(obj, self._ob_obj[j], req, fcl.DistanceResult())  # capsule first
+            d = distance(b, f, j, best)
             if d < best:
                 best = d
         return float(best)
@@ -796,13 +965,8 @@ class TrunkChecker:
         """Lower bounds (B, C) on the distance of every capsule to mesh obstacle j: the smallest gap
         between the capsule and a patch sphere (:func:`_mesh_patches`), less 1 µm for fcl's round-off."""
         ob = self.obstacles[j]
-        W = centres @ ob.rotation.T + ob.position  # (M, 3) world centres
-        a, d = caps.start, caps.end - caps.start  # (B, C, 3)
-        w = W[None, None, :, :] - a[:, :, None, :]  # (B, C, M, 3)
-        dd = np.einsum("bci,bci->bc", d, d)[:, :, None]
-        tt = np.clip(np.einsum("bcmi,bci->bcm", w, d) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
-        gap = np.linalg.norm(w - tt[..., None] * d[:, :, None, :], axis=-1) - radii  # (B, C, M)
-        return gap.min(axis=-1) - caps.radius - 1e-6
+        W = np.ascontiguousarray(centres @ ob.rotation.T + ob.position)  # (M, 3) world centres
+        return _kernels.sphere_gaps(caps.start, caps.end, caps.radius, W, np.ascontiguousarray(radii)) - 1e-6
 
     def check_many(self, sections_list) -> list[CheckResult]:
         """:meth:`check` for each posture of a list."""

@@ -16,7 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 from trunkplan.kinematics import BatchSolution
 
-from .spaces import TrunkSpace, backbones
+from . import kernels as _kernels
+from .spaces import BACKBONE_SAMPLES, TrunkSpace
 
 #: Default motion-check resolution: max backbone displacement between checked states [m]. A third
 #: of the thinnest tube radius (3.5 cm on octarm-vi's tip): a check cannot skip over a contact deeper
@@ -41,6 +42,9 @@ _PROGRESS_SLACK = 1e-9
 
 #: States collision-checked between two looks at the deadline [-].
 DEADLINE_CHUNK = 256
+
+#: States collision-checked at a time when only the first valid ones are wanted (``enough``) [-].
+ENOUGH_CHUNK = 64
 
 #: Subdivided edges a Validity keeps (its motion checks' edges are the densified path's again) [-].
 EDGE_CACHE = 256
@@ -80,6 +84,7 @@ class Validity:
         self.state_checks = 0
         self.motion_checks = 0
         self._edges: dict[tuple[bytes, bytes, float], Edge] = {}
+        self._dead = np.ascontiguousarray(space.robot.dead_lengths, dtype=np.float64)
 
     def past(self) -> bool:
         """True (and :attr:`expired` set) once the deadline has passed."""
@@ -91,8 +96,13 @@ class Validity:
     def kinematic(self, X: np.ndarray) -> BatchSolution:
         return self.space.solve(np.atleast_2d(X))
 
-    def states(self, X: np.ndarray, sol: BatchSolution | None = None) -> np.ndarray:
-        """Validity of states X (B, dim): IK, limits and collision, shape (B,)."""
+    def states(self, X: np.ndarray, sol: BatchSolution | None = None, enough: int | None = None) -> np.ndarray:
+        """Validity of states X (B, dim): IK, limits and collision, shape (B,).
+
+        enough : stop once this many valid states are found, in order: the states after the
+            ``enough``-th valid one are left unchecked and answer False (goal sampling keeps the
+            first valid ones only).
+        """
         X = np.atleast_2d(X)
         sol = self.kinematic(X) if sol is None else sol
         out = np.asarray(sol.valid, dtype=bool).copy()
@@ -101,12 +111,19 @@ class Validity:
         elif out.any():
             idx = np.nonzero(out)[0]
             step = len(idx) if self.deadline is None else DEADLINE_CHUNK
+            if enough is not None:
+                step = min(step, max(ENOUGH_CHUNK, enough))
+            found = 0
             for a in range(0, len(idx), step):
-                if a and self.past():  # the rest is unchecked: invalid
+                if a and (self.past() or (enough is not None and found >= enough)):  # the rest is unchecked: invalid
                     out[idx[a:]] = False
                     break
                 i = idx[a : a + step]
-                out[i] = self.checker.is_valid_many(sol.s[i], sol.kappa[i], sol.phi[i])
+                ok = self.checker.is_valid_many(sol.s[i], sol.kappa[i], sol.phi[i])
+                out[i] = ok
+                found += int(ok.sum())
+            if enough is not None and found > enough:  # only the first ``enough`` count as found
+                out[np.nonzero(out)[0][enough:]] = False
         self.state_checks += len(X)
         return out
 
@@ -148,8 +165,8 @@ class Validity:
             sol = space.solve(X)
             if not np.all(sol.valid):
                 return Edge(X, sol, None, False)
-            P = backbones(space.robot, sol.s, sol.kappa, sol.phi)
-            disp = np.linalg.norm(np.diff(P, axis=0), axis=-1).max(axis=-1)
+            P = self._backbones(sol)
+            disp = _kernels.largest_moves(P)
             bad = disp > resolution
             if not bad.any():
                 return Edge(X, sol, P, True)
@@ -161,6 +178,16 @@ class Validity:
             t = np.sort(np.concatenate([t, *extra]))
         return Edge(X, sol, P, False)
 
+    def _backbones(self, sol: BatchSolution) -> np.ndarray:
+        """:func:`planner.spaces.backbones` of valid solutions, by the compiled loop
+        (:func:`planner._kernels.backbone_points`; the same numbers to round-off, tests compare them)."""
+        n = self.space.n
+        P = np.empty((len(sol.s), n * BACKBONE_SAMPLES, 3))
+        f8 = np.float64
+        _kernels.backbone_points(np.ascontiguousarray(sol.s, f8), np.ascontiguousarray(sol.kappa, f8),
+                                 np.ascontiguousarray(sol.phi, f8), self._dead, BACKBONE_SAMPLES, P)
+        return P
+
     def motion(self, xa: np.ndarray, xb: np.ndarray) -> bool:
         """True when the motion xa → xb is valid (xa is assumed valid, as in OMPL)."""
         self.motion_checks += 1
@@ -171,6 +198,9 @@ class Validity:
             return False
         S, K, P = e.sol.s[1:], e.sol.kappa[1:], e.sol.phi[1:]
         self.state_checks += len(S)
+        all_valid = getattr(self.checker, "all_valid", None)  # stops at the first invalid state
+        if all_valid is not None:
+            return bool(all_valid(S, K, P))
         return bool(np.all(self.checker.is_valid_many(S, K, P)))
 
     def densify(self, path: np.ndarray, resolution: float = WAYPOINT_RESOLUTION) -> tuple[np.ndarray, bool]:

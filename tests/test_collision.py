@@ -325,6 +325,15 @@ def test_min_clearance_of_many_postures_equals_the_smallest_single_clearance(oct
     assert free.sum() > 20 and (~free).sum() > 0  # both kinds in the sample
     for rows in (np.nonzero(free)[0], np.arange(200), np.nonzero(free)[0][:1]):
         assert ch.min_clearance(S[rows], Kp[rows], P[rows]) == single[rows].min()
+    valid = np.nonzero(ch.is_valid_many(S, Kp, P))[0]  # checked already: no contact test again
+    assert len(valid) > 20 and ch.min_clearance(S[valid], Kp[valid], P[valid], valid=True) == single[valid].min()
+    # primitives only: the all-postures search without patch bounds, and the anchors' way (contacts)
+    prim = TrunkChecker(octarm, obstacles[1:])
+    single = np.array([prim.clearance(S[b], Kp[b], P[b]) for b in range(200)])
+    free = single > 0
+    assert free.sum() > 20 and (~free).sum() > 0
+    for rows in (np.nonzero(free)[0], np.arange(200), np.nonzero(free)[0][:1]):
+        assert prim.min_clearance(S[rows], Kp[rows], P[rows]) == single[rows].min()
     assert TrunkChecker(octarm, []).min_clearance(S, Kp, P) == math.inf
     assert ch.min_clearance(S[:0], Kp[:0], P[:0]) == math.inf
 
@@ -373,3 +382,120 @@ def test_grouped_self_prefilter_finds_the_same_pairs():
     slow = np.array([ch.check(np.stack([S[b], Kp[b], P[b]], -1)).valid for b in range(300)])
     np.testing.assert_array_equal(fast, slow)
     assert (~fast).any()
+
+
+def test_mesh_patch_prefilter_keeps_every_contact_and_drops_far_pairs(octarm):
+    """The fast path's patch-sphere pre-filter of mesh pairs: the verdicts equal fcl's on every
+    AABB candidate pair (no contact is lost), while pairs of a trunk inside a ring's AABB are
+    dropped before fcl (here 40 %); a moved mesh's spheres move with it."""
+    from trunkplan.planner import kernels
+
+    rng = np.random.default_rng(8)
+    torus = trimesh.creation.torus(major_radius=0.3, minor_radius=0.05)
+    ch = TrunkChecker(octarm, [ob("ring", "mesh", [1, 1, 1], [0.0, 0.0, 0.75], IDENTITY, torus)])
+    S, Kp, P = random_postures(octarm, 300, rng, kappa_scale=0.6)
+    for at in ([0.0, 0.0, 0.75], [0.1, -0.05, 0.6]):
+        ch.move_obstacle(0, at)
+        caps = ch.tube.capsules_flat(S, Kp, P)
+        rows = np.arange(len(S))
+        every = kernels.obstacle_candidates(caps.start, caps.end, caps.radius, ch._ob_lo, ch._ob_hi, ch._ob_centre,
+                                            ch._ob_bound, ch._checked, rows)
+        kept = ch._obstacle_candidates(caps, rows)
+        assert len(kept) < 0.8 * len(every)  # pairs inside the ring's AABB far from its surface are dropped
+        touching = np.ones(len(S), dtype=bool)
+        ch._narrow_obstacles(caps, every, touching)  # fcl on every candidate pair: the reference
+        assert (~touching).sum() >= 10 and touching.sum() >= 10
+        np.testing.assert_array_equal(ch.is_valid_many(S, Kp, P), touching & ch.within_limits_many(S, Kp))
+
+
+def test_mesh_distance_by_patches_equals_the_whole_mesh(octarm):
+    """A mesh distance measured patch by patch (small fcl meshes, in the order of their sphere gaps)
+    is the whole mesh's fcl distance; with a cutoff it is exact below the cutoff and otherwise a
+    lower bound no smaller than the cutoff."""
+    rng = np.random.default_rng(9)
+    torus = trimesh.creation.torus(major_radius=0.32, minor_radius=0.04)
+    ch = TrunkChecker(octarm, [ob("ring", "mesh", [1, 1, 1], [0.02, 0, 0.7], [0.2588190, 0, 0, 0.9659258], torus)])
+    assert len(ch._chunks[0]) > 10
+    S, Kp, P = random_postures(octarm, 30, rng)
+    caps = ch.fine.capsules_flat(S, Kp, P)
+    req = fcl.DistanceRequest()
+    below = above = 0
+    for b in range(len(S)):
+        for f in range(0, ch.fine.size, 3):
+            obj = ch._place(caps, b, f, fine=True)
+            whole = fcl.distance(obj, ch._ob_obj[0], req, fcl.DistanceResult())
+            if whole <= 0:
+                continue
+            assert ch._distance(obj, 0, caps, b, f, math.inf, req) == pytest.approx(whole, abs=1e-12)
+            cutoff = float(rng.uniform(0.0, 0.3))
+            got = ch._distance(obj, 0, caps, b, f, cutoff, req)
+            if got < cutoff:
+                assert got == pytest.approx(whole, abs=1e-12)
+                below += 1
+            else:
+                assert got <= whole + 1e-12
+                above += 1
+    assert below > 20 and above > 20
+
+
+def test_all_valid_answers_as_the_batch_check_does(octarm):
+    """all_valid (motion checks: stops at the first invalid posture, coarse to fine) is
+    is_valid_many(...).all() on batches with obstacle contacts, self-contacts, limit breaks and none."""
+    from trunkplan.planner.collision import _bisection_order
+
+    for B in (1, 2, 7, 64, 100):
+        assert sorted(_bisection_order(B).tolist()) == list(range(B))
+    rng = np.random.default_rng(14)
+    torus = trimesh.creation.torus(major_radius=0.32, minor_radius=0.04)
+    ch = TrunkChecker(octarm, [ob("ring", "mesh", [1, 1, 1], [0, 0, 0.7], IDENTITY, torus),
+                               ob("ball", "sphere", [0.1], [0.4, 0, 0.5])])
+    S, Kp, P = random_postures(octarm, 3000, rng, kappa_scale=1.4)
+    valid = ch.is_valid_many(S, Kp, P)
+    within = ch.within_limits_many(S, Kp)
+    good, bad = np.nonzero(valid)[0], np.nonzero(~valid)[0]
+    assert len(good) > 50 and (~within).any() and (within & ~valid).any()
+    kinds = {"valid": 0, "invalid": 0}
+    for _ in range(300):  # valid postures, half the time with one invalid one somewhere among them
+        rows = rng.choice(good, int(rng.integers(1, 24)))
+        if rng.random() < 0.5:
+            rows = np.insert(rows, int(rng.integers(0, len(rows) + 1)), rng.choice(bad))
+        want = bool(valid[rows].all())
+        assert ch.all_valid(S[rows], Kp[rows], P[rows]) is want
+        kinds["valid" if want else "invalid"] += 1
+    assert min(kinds.values()) > 100
+    ok = np.nonzero(valid)[0][:40]
+    assert ch.all_valid(S[ok], Kp[ok], P[ok]) and ch.all_valid(S[:0], Kp[:0], P[:0])
+
+
+def test_octree_distance_with_voxel_bounds_is_fcls_below_the_cutoff():
+    """An octree chunk's distance behind its voxel-sphere bound: fcl's distance when below the
+    cutoff, otherwise a lower bound no smaller than the cutoff (shelf-scan's point cloud)."""
+    from trunkplan import locations
+    from trunkplan.planner.checkers import checker_for
+    from trunkplan.planner.scene import load_scene
+
+    scene = load_scene(locations.scene_file("shelf-scan"))
+    ch = checker_for(scene)
+    octs = [j for j, o in enumerate(ch.obstacles) if o.shape == "octree"]
+    assert octs and all(len(ch._voxels[j][0]) for j in octs)
+    rng = np.random.default_rng(10)
+    S, Kp, P = random_postures(scene.robot, 20, rng)
+    caps = ch.fine.capsules_flat(S, Kp, P)
+    req = fcl.DistanceRequest()
+    below = skipped = 0
+    for b in range(len(S)):
+        for f in range(0, ch.fine.size, 7):
+            obj = ch._place(caps, b, f, fine=True)
+            for j in octs[::5]:
+                exact = fcl.distance(obj, ch._ob_obj[j], req, fcl.DistanceResult())
+                if exact <= 0:
+                    continue
+                cutoff = float(rng.uniform(0.0, 0.4))
+                got = ch._distance(obj, j, caps, b, f, cutoff, req)
+                assert got <= exact + 1e-12
+                if got < cutoff:
+                    assert got == exact
+                    below += 1
+                else:
+                    skipped += got != exact
+    assert below > 10 and skipped > 10

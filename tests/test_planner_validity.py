@@ -103,3 +103,50 @@ def test_an_edge_is_subdivided_once_and_equals_a_fresh_subdivision():
     assert not late.edge(xa, xb, 0.01).ok and late.expired
     late.deadline, late.expired = None, False
     assert late.edge(xa, xb, 0.01).ok  # computed again once there is time, not taken from a cut-short run
+
+
+def test_compiled_backbones_and_moves_equal_numpy():
+    """The edge subdivision's compiled backbone points and largest moves against spaces.backbones
+    and numpy's differences, on the postures of a subdivided edge and of random states."""
+    from trunkplan.planner import kernels
+
+    space, validity = _space_and_validity()
+    xa, _ = _bent_state(space, 0.0)
+    xb, _ = _bent_state(space, 2.5)
+    e = validity.edge(xa, xb, 0.01)
+    rng = np.random.default_rng(4)
+    b = space.real_bounds()
+    X = np.concatenate([rng.uniform(b[:, 0], b[:, 1], (300, len(b))), rng.uniform(-3, 3, (300, 2))], axis=1)
+    sol = space.solve(X)
+    for S, K, P in ((e.sol.s, e.sol.kappa, e.sol.phi), (sol.s[sol.exists], sol.kappa[sol.exists], sol.phi[sol.exists])):
+        ref = backbones(space.robot, S, K, P)
+        got = validity._backbones(type(sol)(S, K, P, None, None, None, None))
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-13)
+        moves = np.linalg.norm(np.diff(ref, axis=0), axis=-1).max(axis=-1)
+        np.testing.assert_allclose(kernels.largest_moves(got), moves, rtol=0, atol=1e-13)
+        assert len(moves) == len(S) - 1 and moves.max() > 0
+
+
+def test_states_enough_checks_only_until_the_first_valid_ones():
+    """``enough``: the first valid states in order are those of the full check, the rest answer
+    False, and fewer states reach the collision checker."""
+    space, _ = _space_and_validity(sphere("ball", [0.15, 0.0, 0.6], 0.12))
+    scene = octarm_scene(sphere("ball", [0.15, 0.0, 0.6], 0.12))
+    rng = np.random.default_rng(3)
+    b = space.real_bounds()
+    X = np.concatenate([rng.uniform(b[:, 0], b[:, 1], (1500, len(b))), rng.uniform(-3, 3, (1500, 2))], axis=1)
+    checked = []
+
+    class Counting(TrunkChecker):
+        def is_valid_many(self, S, K, P):
+            checked.append(len(S))
+            return super().is_valid_many(S, K, P)
+
+    full = Validity(space, Counting(scene.robot, scene.obstacles)).states(X)
+    n_full = sum(checked)
+    valid = np.nonzero(full)[0]
+    assert len(valid) > 60 and (~full[space.solve(X).valid]).any()  # some collide
+    checked.clear()
+    some = Validity(space, Counting(scene.robot, scene.obstacles)).states(X, enough=48)
+    assert np.array_equal(np.nonzero(some)[0], valid[:48])
+    assert sum(checked) < n_full
