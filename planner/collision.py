@@ -837,8 +837,10 @@ class TrunkChecker:
         lbf[:, self._fine_exempt] = math.inf
         lower = np.minimum(lb.min(axis=(1, 2)), lbf.min(axis=(1, 2)))
         clear = np.full(B, math.nan)
-        anchors = np.unique(np.r_[np.arange(0, B, max(1, stride)), B - 1])
-        for a in anchors.tolist():
+        anchors = list(range(0, B, max(1, stride)))  # sorted and distinct (np.unique imports numpy.ma)
+        if anchors[-1] != B - 1:
+            anchors.append(B - 1)
+        for a in anchors:
             clear[a] = measure(S[a], K[a], P[a])
         best = float(np.nanmin(clear))
         if best <= 0:  # a contact: no bound helps below zero, measure every posture
