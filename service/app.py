@@ -86,6 +86,7 @@ def create_app(settings: Settings | None = None, store=None) -> FastAPI:
     app.state.plan_limiter = RateLimiter(settings.plan_rate_per_s, settings.plan_burst)
     errors.install(app)
     app.add_exception_handler(StoreError, lambda r, e: errors.problem_response(store_problem(e)))
+    kinematics.add_hot_routes(app)  # the hot route first, not behind an included router
     for module in (health, kinematics, robots, scenes, plans, executions, controller, live):
         app.include_router(module.router)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)

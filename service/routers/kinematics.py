@@ -51,7 +51,6 @@ def inverse(req: InverseRequest) -> SectionsResponse:
     return SectionsResponse(sections=_sections(secs, "endpoints"))
 
 
-@router.post("/endpoints", response_model=EndpointsResponse, responses=PROBLEMS)
 async def endpoints(req: EndpointsRequest) -> Response:
     """Section boundaries from the redundancy (paper §IV), eq. (4) bounds, and the fitted sections."""
     # the hot route (ARCHITECTURE.md §8): async, because the closed form takes microseconds, less than
@@ -70,3 +69,13 @@ async def endpoints(req: EndpointsRequest) -> Response:
         sections.append({"s": s, "kappa": kappa, "phi": phi})
     body = to_json({"endpoints": sol.endpoints.tolist(), "r1_bounds": [lo, hi], "sections": sections})
     return Response(body, media_type="application/json")
+
+
+def add_hot_routes(app) -> None:
+    """``POST /v1/kinematics/endpoints`` as a route of the app itself, ahead of the included routers.
+
+    FastAPI matches an included router's routes twice (the router, then its route), ~17 µs a request,
+    which is most of what separates this closed form from a trivial route; the path, the documented
+    request and response schemas, the tag and the errors are the same as the router's routes'."""
+    app.add_api_route(router.prefix + "/endpoints", endpoints, methods=["POST"], response_model=EndpointsResponse,
+                      responses=PROBLEMS, tags=router.tags, summary="Endpoints")
