@@ -5,6 +5,14 @@ Side by side in one run against one server process: the trivial ``GET /v1/health
 at 1 and 32 concurrent connections; then ``POST /v1/plans`` with 1 and 2 planning workers
 (throughput should scale until the cores are busy) and an overload run far beyond the pool's
 capacity, which must answer 503 quickly instead of queueing without bound.
+
+``/v1/kinematics/endpoints`` against a trivial FastAPI app (one echo route with a pydantic body,
+:mod:`benchmarks._trivial_app`), each run paired with a run of the trivial app just before it, for
+three ways of serving: as ``trunkplan serve`` starts (the embedded simulated controller streams
+500 Hz feedback inside the service process), with the controller in its own process
+(``trunkplan controller-sim``, as with hardware: the service still receives and decodes the
+feedback) and with no controller connected (a controller URL nobody answers: executions 503,
+planning and kinematics as usual).
 """
 
 from __future__ import annotations
@@ -53,9 +61,11 @@ def _free_port() -> int:
 class Server:
     """``trunkplan serve`` in a subprocess on a free loopback port."""
 
-    def __init__(self, workers: int, queue: int = 8):
+    def __init__(self, workers: int, queue: int = 8, controller: str | None = None):
         self.port = _free_port()
         env = {**os.environ, "TRUNKPLAN_POOL_SIZE": str(workers), "TRUNKPLAN_QUEUE_SIZE": str(queue)}
+        if controller is not None:
+            env["TRUNKPLAN_CONTROLLER"] = controller
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "trunkplan.cli", "serve", "--port", str(self.port)], env=env,
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
@@ -124,6 +134,51 @@ class TrivialServer(Server):
         raise RuntimeError("baseline server did not start within 60 s")
 
 
+class ControllerProcess:
+    """``trunkplan controller-sim`` in its own process on a free loopback port (as a controller on its own
+    hardware would be), listening once its port accepts connections."""
+
+    def __init__(self):
+        self.port = _free_port()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "trunkplan.cli", "controller-sim", "--port", str(self.port)],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        self.url = f"tcp://127.0.0.1:{self.port}"
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                socket.create_connection(("127.0.0.1", self.port), timeout=1).close()
+                return
+            except OSError:
+                if self.proc.poll() is not None:
+                    raise RuntimeError(f"controller-sim exited: {self.proc.stderr.read()}") from None
+                time.sleep(0.2)
+        raise RuntimeError("controller-sim did not listen within 60 s")
+
+    def stop(self) -> None:
+        Server.stop(self)
+
+
+def paired(trivial: Server, server: Server, secs: float, pairs: int) -> tuple[dict, dict, float]:
+    """``pairs`` runs of the endpoints route at 32 clients, each right after a run of the trivial route (the
+    machine's load drifts between runs): the last pair's rows and the median ratio of throughputs."""
+    ratios = []
+    for _ in range(pairs):
+        t = wrk_cpu(trivial, "/echo", ENDPOINTS_BODY, 32, secs, threads=2)
+        e = wrk_cpu(server, "/v1/kinematics/endpoints", ENDPOINTS_BODY, 32, secs, threads=2)
+        ratios.append(e["rps"] / t["rps"])
+    ratios.sort()
+    mid = len(ratios) // 2
+    return t, e, ratios[mid] if len(ratios) % 2 else (ratios[mid - 1] + ratios[mid]) / 2
+
+
+def idle_share(server: Server, secs: float) -> float:
+    """The share of a core the service process uses while nothing asks it anything."""
+    c0 = cpu_seconds(server.proc.pid)
+    time.sleep(secs)
+    return (cpu_seconds(server.proc.pid) - c0) / secs
+
+
 def wrk(url: str, path: str, body: dict | None, connections: int, seconds: float, threads: int = 1) -> dict:
     with tempfile.NamedTemporaryFile("w", suffix=".lua", delete=False) as fh:
         fh.write(LUA.format(method="POST" if body is not None else "GET",
@@ -151,39 +206,65 @@ def main(argv=None) -> int:
         print("trunkplan bench service: needs wrk (Debian: apt-get install wrk)", file=sys.stderr)
         return 2
     secs = 2.0 if args.quick else 8.0
-    report = Report("service", meta={"load_generator": "wrk (separate process)", "seconds_per_run": secs})
+    pairs = 1 if args.quick else 3
+    report = Report("service", meta={"load_generator": "wrk (separate process)", "seconds_per_run": secs,
+                                     "pairs_per_comparison": pairs, "load_average_start": os.getloadavg()})
+    vs: dict[str, tuple[dict, dict, float, float]] = {}  # serving -> (trivial row, endpoints row, ratio, idle share)
+
+    def compare(key: str, label: str, server: Server) -> None:
+        idle = idle_share(server, min(secs, 4.0))
+        t, e, ratio = paired(trivial, server, secs, pairs)
+        vs[key] = (t, e, ratio, idle)
+        report.row(case=f"POST /echo, trivial FastAPI app (baseline of {label})", clients=32, workers=0, **t)
+        report.row(case=f"POST /v1/kinematics/endpoints, {label}", clients=32, workers=1, ratio_to_trivial=ratio,
+                   idle_cpu_share=idle, **e)
+
     with make_progress() as prog:
-        task = prog.add_task("service benchmark", total=9)
+        task = prog.add_task("service benchmark", total=12)
         trivial = TrivialServer()
         try:
-            r = wrk_cpu(trivial, "/echo", ENDPOINTS_BODY, 32, secs, threads=2)
-            report.row(case="POST /echo, trivial FastAPI app (baseline)", clients=32, workers=0, **r)
-            prog.advance(task)
+            server = Server(workers=1)
+            try:
+                report.meta["idle_server_cpu_share"] = idle_share(server, secs)
+                report.row(case="idle service process (embedded simulator's feedback)", clients=0, workers=1,
+                           cpu_share=report.meta["idle_server_cpu_share"])
+                for conns in (1, 32):
+                    for label, path, body in (("GET /v1/health (baseline)", "/v1/health", None),
+                                              ("POST /v1/kinematics/endpoints", "/v1/kinematics/endpoints",
+                                               ENDPOINTS_BODY)):
+                        r = wrk_cpu(server, path, body, conns, secs, threads=2 if conns > 1 else 1)
+                        report.row(case=label, clients=conns, workers=1, **r)
+                        prog.advance(task)
+                compare("embedded", "serve as started (embedded simulated controller)", server)
+                prog.advance(task)
+                status, first = server.post("/v1/plans", PLAN_BODY)
+                report.meta["plan_check"] = {"status_code": status,
+                                             "status": first.get("status") or first.get("code")}
+                plan_rows = {}
+                r = wrk(server.url, "/v1/plans", PLAN_BODY, 1, secs)
+                plan_rows[1] = r
+                report.row(case="POST /v1/plans (posture)", clients=1, workers=1, **r)
+                prog.advance(task)
+            finally:
+                server.stop()
+            ctl = ControllerProcess()
+            try:
+                server = Server(workers=1, controller=ctl.url)
+                try:
+                    compare("external", "controller in its own process (controller-sim)", server)
+                    prog.advance(task)
+                finally:
+                    server.stop()
+            finally:
+                ctl.stop()
+            server = Server(workers=1, controller=f"tcp://127.0.0.1:{_free_port()}")  # nobody listens there
+            try:
+                compare("none", "no controller connected", server)
+                prog.advance(task)
+            finally:
+                server.stop()
         finally:
             trivial.stop()
-        server = Server(workers=1)
-        try:
-            c0 = cpu_seconds(server.proc.pid)
-            time.sleep(secs)
-            report.meta["idle_server_cpu_share"] = (cpu_seconds(server.proc.pid) - c0) / secs
-            report.row(case="idle service process (embedded simulator's feedback)", clients=0, workers=1,
-                       cpu_share=report.meta["idle_server_cpu_share"])
-            for conns in (1, 32):
-                for label, path, body in (("GET /v1/health (baseline)", "/v1/health", None),
-                                          ("POST /v1/kinematics/endpoints", "/v1/kinematics/endpoints",
-                                           ENDPOINTS_BODY)):
-                    r = wrk_cpu(server, path, body, conns, secs, threads=2 if conns > 1 else 1)
-                    report.row(case=label, clients=conns, workers=1, **r)
-                    prog.advance(task)
-            status, first = server.post("/v1/plans", PLAN_BODY)
-            report.meta["plan_check"] = {"status_code": status, "status": first.get("status") or first.get("code")}
-            plan_rows = {}
-            r = wrk(server.url, "/v1/plans", PLAN_BODY, 1, secs)
-            plan_rows[1] = r
-            report.row(case="POST /v1/plans (posture)", clients=1, workers=1, **r)
-            prog.advance(task)
-        finally:
-            server.stop()
         server = Server(workers=2)
         try:
             server.post("/v1/plans", PLAN_BODY)
@@ -206,13 +287,16 @@ def main(argv=None) -> int:
     one = next(x for x in report.rows if x["case"].startswith("POST /v1/kin") and x["clients"] == 1)
     many = next(x for x in report.rows if x["case"].startswith("POST /v1/kin") and x["clients"] == 32)
     base = next(x for x in report.rows if x["case"].startswith("GET") and x["clients"] == 32)
-    trivial_row = next(x for x in report.rows if x["case"].startswith("POST /echo"))
     report.row(case="ratio endpoints / health throughput (32 clients)", rps=many["rps"] / base["rps"])
-    vs_trivial = many["rps"] / trivial_row["rps"]
-    report.row(case="ratio endpoints / trivial FastAPI route (32 clients)", rps=vs_trivial)
-    report.target("endpoints vs a trivial FastAPI route, 32 clients", ">= 0.9x", vs_trivial, vs_trivial >= 0.9)
-    cpu_ratio = trivial_row["server_cpu_us_per_request"] / many["server_cpu_us_per_request"]
-    report.row(case="ratio trivial / endpoints server CPU a request (32 clients)", rps=cpu_ratio)
+    labels = {"embedded": "serve as started (embedded simulated controller)",
+              "external": "controller in its own process", "none": "no controller connected"}
+    for key, label in labels.items():
+        t, e, ratio, idle = vs[key]
+        cpu_ratio = t["server_cpu_us_per_request"] / e["server_cpu_us_per_request"]
+        report.row(case=f"ratio trivial / endpoints server CPU a request (32 clients; {label})", rps=cpu_ratio)
+        report.target(f"endpoints vs a trivial FastAPI route, 32 clients; {label} (median of {pairs} paired runs)",
+                      ">= 0.9x", ratio, ratio >= 0.9, baseline=t["rps"])
+    report.meta["load_average_end"] = os.getloadavg()
     report.target("endpoints p50, 1 client", "<= 2 ms", one["p50_ms"], one["p50_ms"] <= 2)
     report.target("endpoints p99, 1 client", "<= 5 ms", one["p99_ms"], one["p99_ms"] <= 5)
     report.target("endpoints throughput, 32 clients", ">= 1000 /s", many["rps"], many["rps"] >= 1000)
