@@ -192,8 +192,21 @@ def main(argv=None) -> int:
         from trunkplan.planner import fastik
 
         fastik.solve_many(T[:1000], L[:1000], R1[:1000], T1[:1000], T2[:1000], DEAD, LIMITS)  # compile / load
-        best = math.inf
+        # first touch: every call's result in memory new to the process (the kept blocks dropped first)
+        best_cold = math.inf
         for _ in range(3):
+            fastik.release_memory()
+            t0 = time.perf_counter()
+            fast = fastik.solve_many(T, L, R1, T1, T2, DEAD, LIMITS)
+            best_cold = min(best_cold, time.perf_counter() - t0)
+        cold_rate = size / best_cold
+        report.row(case=f"solve_many compiled, planner.fastik, first touch of new memory ({size:.0e})", calls=size,
+                   median_us=best_cold / size * 1e6, per_second=cold_rate,
+                   ratio_to_numpy=cold_rate / (size / numpy_best))
+        # a loop of calls, each result dropped after the next call (new result arrays every call; the memory
+        # of results nobody references re-used)
+        best = math.inf
+        for _ in range(5):
             t0 = time.perf_counter()
             fast = fastik.solve_many(T, L, R1, T1, T2, DEAD, LIMITS)
             best = min(best, time.perf_counter() - t0)
@@ -207,7 +220,8 @@ def main(argv=None) -> int:
         same_masks = bool(np.array_equal(fast.valid, out.valid) and np.array_equal(fast.exists, out.exists)
                           and np.array_equal(np.isnan(fast.s), np.isnan(out.s)))
         fast_rate = size / best
-        report.row(case=f"solve_many compiled, planner.fastik ({size:.0e})", calls=size, median_us=best / size * 1e6,
+        report.row(case=f"solve_many compiled, planner.fastik, new arrays in a loop ({size:.0e})", calls=size,
+                   median_us=best / size * 1e6,
                    per_second=fast_rate, valid_fraction=float(fast.valid.mean()), max_diff_to_numpy=diff,
                    max_raw_phi_diff=phi_raw, ratio_to_numpy=fast_rate / (size / numpy_best),
                    simd=_vectorized(fastik))
@@ -244,7 +258,10 @@ def main(argv=None) -> int:
     checked = report.rows[0]["median_us"]
     unchecked = report.rows[1]["median_us"]
     batch = report.rows[3 + len(batch_sizes) - 1]["per_second"]
-    report.target("solve_many compiled (planner.fastik), one core", ">= 2e7 /s", fast_rate, fast_rate >= 2e7)
+    report.target("solve_many compiled (planner.fastik), new arrays each call in a loop, one core", ">= 2e7 /s",
+                  fast_rate, fast_rate >= 2e7)
+    report.target("solve_many compiled, first touch of new memory (no re-use), one core", ">= 2e7 /s", cold_rate,
+                  cold_rate >= 2e7)
     report.target("solve_many compiled into out= arrays, one core", ">= 2e7 /s", out_rate, out_rate >= 2e7)
     report.target("compiled equals numpy on the same inputs (phi weighted by the bend)", "<= 1e-12, same masks", diff,
                   diff <= 1e-12 and same_masks)

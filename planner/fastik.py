@@ -23,6 +23,8 @@ it never changes a result.
 from __future__ import annotations
 
 import math
+import sys
+import threading
 
 import llvmlite.binding as _llvm
 import numpy as np
@@ -316,11 +318,67 @@ def _call3(*args) -> None:
         _SOLVE3_READY = True
 
 
+#: A result at least this large [bytes] gets its arrays from one block, and the blocks of results that
+#: nobody references any more are re-used (see :func:`_block`); smaller ones come from numpy as usual.
+POOL_MIN_BYTES = 1 << 20
+POOL_BLOCKS = 2  #: blocks kept for re-use: the previous result is still referenced while the next is made
+_pool: list[np.ndarray] = []
+_pool_lock = threading.Lock()
+_BYTES_A_SOLVE = 8 * (3 + 3 + 3 + 9) + 1 + 3 + 1  # s, kappa, phi, ends (float64); exists, within, valid
+_ALIGN = 64
+
+
+def _block(nbytes: int) -> np.ndarray:
+    """``nbytes`` of uninitialized memory, lock held: a kept block no result references any more (its
+    pages are already in memory), else a new one, kept in place of the oldest.
+
+    Fresh memory costs the kernel zeroing each page when it is first written: ~14 ns a solve, a
+    quarter of the time of 10^6 solves. Re-using a block is safe only when nothing can see it: every
+    array of a result is a view whose ``base`` is the block (numpy keeps the owner, not the chain),
+    so the block's reference count is the pool's (and this function's) alone exactly when no array
+    of any earlier result is alive."""
+    for i in range(len(_pool)):
+        blk = _pool[i]  # references: the pool's list, this variable, getrefcount's argument
+        if nbytes <= blk.nbytes <= 2 * nbytes and sys.getrefcount(blk) == 3:
+            _pool.append(_pool.pop(i))  # most recently used last
+            return blk
+    blk = np.empty(nbytes, dtype=np.uint8)
+    _pool.append(blk)
+    if len(_pool) > POOL_BLOCKS:
+        _pool.pop(0)  # still alive while a result uses it; freed with that result
+    return blk
+
+
+def release_memory() -> None:
+    """Drop the kept output blocks (results still in use keep theirs)."""
+    with _pool_lock:
+        _pool.clear()
+
+
+def _new_arrays(flat: int):
+    """s, kappa, phi, ends, exists, within, valid with flat leading axis, uninitialized (every element is
+    written by :func:`_solve3`): separate numpy arrays when small, views of one pooled block when large."""
+    if flat * _BYTES_A_SOLVE < POOL_MIN_BYTES:
+        return (np.empty((flat, 3)), np.empty((flat, 3)), np.empty((flat, 3)), np.empty((flat, 3, 3)),
+                np.empty(flat, dtype=np.bool_), np.empty((flat, 3), dtype=np.bool_), np.empty(flat, dtype=np.bool_))
+    parts = ((np.float64, (flat, 3)), (np.float64, (flat, 3)), (np.float64, (flat, 3)), (np.float64, (flat, 3, 3)),
+             (np.bool_, (flat,)), (np.bool_, (flat, 3)), (np.bool_, (flat,)))
+    sizes = [np.dtype(dt).itemsize * math.prod(shape) for dt, shape in parts]
+    offsets, total = [], 0
+    for size in sizes:
+        offsets.append(total)
+        total += -(-size // _ALIGN) * _ALIGN
+    with _pool_lock:  # the views (references to the block) exist before another thread can look at it
+        blk = _block(total + _ALIGN)
+        start = -blk.ctypes.data % _ALIGN
+        return tuple(blk[start + off:start + off + size].view(dt).reshape(shape)
+                     for off, size, (dt, shape) in zip(offsets, sizes, parts, strict=True))
+
+
 def _out_arrays(out: BatchSolution | None, B: tuple, flat: int, limited: bool):
     """s, kappa, phi, ends, exists, within, valid with flat leading axis: new, or views of ``out``'s arrays."""
     if out is None:
-        return (np.empty((flat, 3)), np.empty((flat, 3)), np.empty((flat, 3)), np.empty((flat, 3, 3)),
-                np.empty(flat, dtype=np.bool_), np.empty((flat, 3), dtype=np.bool_), np.empty(flat, dtype=np.bool_))
+        return _new_arrays(flat)
     shape = B + (3,)
     arrays = [(out.s, shape, np.float64), (out.kappa, shape, np.float64), (out.phi, shape, np.float64),
               (out.endpoints, shape + (3,), np.float64), (out.exists, B, np.bool_)]
@@ -434,8 +492,13 @@ def solve_many(tips, links, r1, theta1, theta2, dead_lengths=None, limits=None, 
     checks and result (to round-off; ``trunkplan bench kinematics`` and the tests compare them).
 
     out : BatchSolution, optional — a previous result of the same shape (and with limits when
-        ``limits`` is given) whose arrays are overwritten and returned, instead of new ones: for
-        repeated large batches, where filling fresh memory costs as much as the solves.
+        ``limits`` is given) whose arrays are overwritten and returned, instead of new ones.
+
+    A large result (over :data:`POOL_MIN_BYTES`, ~7000 solves) has its arrays in one block of memory;
+    the last :data:`POOL_BLOCKS` blocks are kept and re-used once no array of their result is
+    referenced, so a loop that drops each result does not fault in fresh memory every call (which
+    costs about a quarter of the time of 10^6 solves). The kept blocks stay allocated until
+    :func:`release_memory`; an array kept from a large result keeps its whole block alive.
     """
     tips, links, n, _, _, dead, hints = _inputs(tips, links, dead_lengths, phi_hints)
     B = tips.shape[:-1]

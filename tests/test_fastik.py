@@ -128,3 +128,49 @@ def test_solve_many_into_a_previous_result_overwrites_it_with_the_same_answer(rn
         fastik.solve_many(tips, LINKS, r1, t1, t2, dead_lengths=DEAD, limits=LIMITS, out=bare)
     _same(fastik.solve_many(tips, LINKS, r1, t1, t2, dead_lengths=DEAD, out=bare),
           K.solve_many(tips, LINKS, r1, t1, t2, dead_lengths=DEAD))
+
+
+def test_large_results_reuse_memory_only_when_no_array_of_theirs_is_alive(rng):
+    n = fastik.POOL_MIN_BYTES // 100  # over the pooling threshold (149 bytes a solve)
+    tips = rng.normal([0.1, 0.0, 0.8], 0.35, (n, 3))
+    r1, t1, t2 = rng.uniform(0.0, 0.9, n), rng.uniform(-3, 3, n), rng.uniform(-3, 3, n)
+    fastik.release_memory()
+    a = fastik.solve_many(tips, LINKS, r1, t1, t2, dead_lengths=DEAD, limits=LIMITS)
+    _same(a, K.solve_many(tips, LINKS, r1, t1, t2, dead_lengths=DEAD, limits=LIMITS))
+    block = a.s.base
+    assert all(x.base is block for x in (a.kappa, a.phi, a.endpoints, a.exists, a.within_limits, a.valid))
+    # a result alive is never written again: the next results get other memory
+    kept_valid = a.valid  # one array of the result keeps its whole block
+    expected = a.valid.copy()
+    del a
+    for _ in range(3):
+        b = fastik.solve_many(tips[::-1], LINKS, r1[::-1], t1, t2, dead_lengths=DEAD, limits=LIMITS)
+        assert not np.shares_memory(b.s.base, kept_valid)
+        _same(b, K.solve_many(tips[::-1], LINKS, r1[::-1], t1, t2, dead_lengths=DEAD, limits=LIMITS))
+    np.testing.assert_array_equal(kept_valid, expected)
+    # once nothing of a result is referenced, its block serves the next call (no fresh pages to fault in)
+    del b, kept_valid, block
+    kept = {id(x) for x in fastik._pool}  # ids, not references (a reference would keep a block in use)
+    c = fastik.solve_many(tips, LINKS, r1, t1, t2, dead_lengths=DEAD)
+    assert id(c.s.base) in kept
+    _same(c, K.solve_many(tips, LINKS, r1, t1, t2, dead_lengths=DEAD))
+    assert len(fastik._pool) <= fastik.POOL_BLOCKS
+    fastik.release_memory()
+    assert not fastik._pool
+    _same(c, K.solve_many(tips, LINKS, r1, t1, t2, dead_lengths=DEAD))  # a result in use keeps its memory
+
+
+def test_large_results_from_threads_at_once_are_separate_and_right(rng):
+    from concurrent.futures import ThreadPoolExecutor
+
+    n = fastik.POOL_MIN_BYTES // 100
+    inputs = [(rng.normal([0.1, 0.0, 0.8], 0.35, (n, 3)), rng.uniform(0.0, 0.9, n), rng.uniform(-3, 3, n),
+               rng.uniform(-3, 3, n)) for _ in range(4)]
+    fastik.release_memory()
+    with ThreadPoolExecutor(4) as pool:
+        got = list(pool.map(lambda a: fastik.solve_many(a[0], LINKS, a[1], a[2], a[3], dead_lengths=DEAD,
+                                                        limits=LIMITS), inputs * 3))
+    for g, a in zip(got, inputs * 3, strict=True):
+        _same(g, K.solve_many(a[0], LINKS, a[1], a[2], a[3], dead_lengths=DEAD, limits=LIMITS))
+    bases = [g.s.base for g in got]
+    assert len({id(b) for b in bases}) == len(bases)  # all alive: no two share a block
