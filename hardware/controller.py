@@ -38,6 +38,7 @@ from .protocol import (
     Setpoint,
     encode,
 )
+from .tolerances import IDLE_AFTER
 
 
 @dataclass(frozen=True)
@@ -91,6 +92,8 @@ class Controller(ABC):
         self._opened = False
         self._closed = False
         self.lost_at: float | None = None  # monotonic time the link was found broken
+        self._active_until = 0.0  # monotonic: until then a receiving thread reads every frame (idle_reads)
+        self._wake = threading.Event()  # set when frames are wanted now (a command, a waiter, a listener)
 
     # --- lifecycle ----------------------------------------------------------------------------
     def open(self) -> Self:
@@ -160,7 +163,19 @@ class Controller(ABC):
     def heartbeat(self) -> None:
         self._send_msg(Heartbeat())
 
+    def _want_frames(self, until: float = 0.0) -> None:
+        """Frames are wanted as they come, for IDLE_AFTER seconds (or until ``until``) from now."""
+        self._active_until = max(self._active_until, until, time.monotonic() + IDLE_AFTER)
+        self._wake.set()
+
+    def idle_reads(self) -> bool:
+        """Whether a receiving thread may let frames gather (tolerances.IDLE_READ): no command for
+        IDLE_AFTER seconds (a heartbeat is none), nobody waiting for or listening to feedback."""
+        return not self._feedback_listeners and time.monotonic() > self._active_until and self._lost is None
+
     def _send_msg(self, msg: Message, *, track: bool = False) -> int:
+        if not isinstance(msg, Heartbeat):
+            self._want_frames()
         with self._send_lock:
             if self._lost is not None:
                 raise self._lost
@@ -199,6 +214,7 @@ class Controller(ABC):
     def wait_feedback(self, newer_than: float, timeout: float) -> FeedbackSample | None:
         """The first feedback received after ``newer_than`` (monotonic s), or None on timeout."""
         end = time.monotonic() + timeout
+        self._want_frames(end)
         with self._cond:
             while self._latest is None or self._latest.received <= newer_than:
                 if self._lost is not None:
@@ -220,6 +236,7 @@ class Controller(ABC):
     def add_feedback_listener(self, callback: Callable[[FeedbackSample], None]) -> None:
         """Call ``callback(sample)`` (from the receiving thread, keep it short) for every feedback frame."""
         self._feedback_listeners.append(callback)
+        self._want_frames()
 
     def remove_feedback_listener(self, callback: Callable[[FeedbackSample], None]) -> None:
         if callback in self._feedback_listeners:

@@ -10,6 +10,7 @@ from trunkplan.kinematics import Robot
 
 from .controller import Controller
 from .errors import ConnectionLost, ProtocolError
+from .tolerances import IDLE_READ
 
 
 class TcpController(Controller):
@@ -71,6 +72,9 @@ class TcpController(Controller):
             self._deliver(data)
             if self._lost is not None:
                 return
+            self._wake.clear()
+            if self.idle_reads():  # idle: let a few frames gather (a command or a waiter wakes it at once)
+                self._wake.wait(IDLE_READ)
 
     def receiver_threads(self) -> list[int]:
         return [self._reader.native_id] if self._reader is not None and self._reader.native_id else []

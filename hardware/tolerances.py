@@ -59,3 +59,10 @@ SIM_TAU = 0.02
 
 #: Control (and feedback) rate of the simulated controller [Hz].
 SIM_RATE_HZ = 500.0
+
+#: While idle (no command for IDLE_AFTER s, nobody waiting for or listening to feedback) a
+#: receiving thread reads the controller's feedback this often [s] instead of at every frame: the
+#: frames wait in the socket and are all decoded, 50 wake-ups a second instead of 500. A command,
+#: a wait for feedback or a feedback listener makes it read every frame again at once.
+IDLE_READ = 0.02
+IDLE_AFTER = 2.0

@@ -312,3 +312,29 @@ def test_in_process_backend_fault_injection(failure):
         record = ex.wait(3.0)
     assert (record.status, record.code) == (Status.FAILED, Code.COMMUNICATION_FAILURE)
     assert ("reset by the controller" if failure == "kill" else "no feedback") in record.detail
+
+
+def test_an_idle_tcp_link_reads_feedback_in_batches_and_every_frame_once_wanted(monkeypatch):
+    from trunkplan.hardware import controller as controller_module
+
+    monkeypatch.setattr(controller_module, "IDLE_AFTER", 0.05)  # idle soon after the handshake
+    seen = []
+    with SimulatorThread(ROBOT) as sim, controller_from_url(sim.url, ROBOT) as ctl:
+        time.sleep(0.3)
+        assert ctl.idle_reads()  # no command, nobody waiting or listening
+        first = ctl.latest_feedback()
+        time.sleep(0.4)
+        idle = ctl.latest_feedback()
+        assert idle.seq - first.seq >= 40  # the frames keep being read and decoded (500 Hz; a busy machine skips)
+        assert time.monotonic() - idle.received < 0.3
+        fresh = ctl.wait_feedback(time.monotonic(), 2.0)  # a waiter gets a frame newer than its call
+        assert fresh is not None and fresh.seq > idle.seq and not ctl.idle_reads()
+        ctl.add_feedback_listener(seen.append)
+        deadline = time.monotonic() + 5.0
+        while len(seen) < 50 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.2)  # a listener keeps it reading every frame, past IDLE_AFTER
+        assert not ctl.idle_reads()
+        ctl.remove_feedback_listener(seen.append)
+    seqs = [s.seq for s in seen]
+    assert len(seqs) >= 50 and all(b - a == 1 for a, b in zip(seqs, seqs[1:], strict=False))  # every frame
