@@ -4,7 +4,8 @@ Side by side in one run against one server process: the trivial ``GET /v1/health
 (the baseline: what FastAPI itself costs on this machine) and ``POST /v1/kinematics/endpoints``
 at 1 and 32 concurrent connections; then ``POST /v1/plans`` with 1 and 2 planning workers
 (throughput should scale until the cores are busy) and an overload run far beyond the pool's
-capacity, which must answer 503 quickly instead of queueing without bound.
+capacity, which must answer 503 quickly instead of queueing without bound. The servers run with the
+per-client rate limit of ``POST /v1/plans`` raised (wrk is one client; 429s are not plans).
 
 ``/v1/kinematics/endpoints`` against a trivial FastAPI app (one echo route with a pydantic body,
 :mod:`benchmarks._trivial_app`), each run paired with a run of the trivial app just before it, for
@@ -63,7 +64,9 @@ class Server:
 
     def __init__(self, workers: int, queue: int = 8, controller: str | None = None):
         self.port = _free_port()
-        env = {**os.environ, "TRUNKPLAN_POOL_SIZE": str(workers), "TRUNKPLAN_QUEUE_SIZE": str(queue)}
+        # wrk is one client: the per-client rate limit of POST /v1/plans (5/s) would answer 429 instead of planning
+        env = {**os.environ, "TRUNKPLAN_POOL_SIZE": str(workers), "TRUNKPLAN_QUEUE_SIZE": str(queue),
+               "TRUNKPLAN_PLAN_RATE_PER_S": "100000", "TRUNKPLAN_PLAN_BURST": "100000"}
         if controller is not None:
             env["TRUNKPLAN_CONTROLLER"] = controller
         self.proc = subprocess.Popen(
@@ -301,7 +304,8 @@ def main(argv=None) -> int:
     report.target("endpoints p99, 1 client", "<= 5 ms", one["p99_ms"], one["p99_ms"] <= 5)
     report.target("endpoints throughput, 32 clients", ">= 1000 /s", many["rps"], many["rps"] >= 1000)
     report.target("endpoints p99, 32 clients", "<= 100 ms", many["p99_ms"], many["p99_ms"] <= 100)
-    scale = plan_rows[2]["rps"] / max(plan_rows[1]["rps"], 1e-9)
+    ok = {k: (r["requests"] - r["non2xx"]) / max(r["requests"], 1) * r["rps"] for k, r in plan_rows.items()}
+    scale = ok[2] / max(ok[1], 1e-9)  # plans answered 200 a second
     report.target("plans throughput 2 workers / 1 worker", "> 1 (2 cores)", scale, scale > 1.2)
     shed = overload["non2xx"] / max(overload["requests"], 1)
     report.target("overload answered 503 (share of responses)", "> 0, fast", shed, shed > 0)
