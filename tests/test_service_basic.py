@@ -1,5 +1,6 @@
 """HTTP API: health, kinematics, robots, scenes, errors as problem+json."""
 
+import json
 import math
 import shutil
 from pathlib import Path
@@ -165,3 +166,60 @@ def test_scene_names_cannot_escape(client, scenes_dir, name):
     assert r.headers["content-type"].startswith("application/problem+json")
     assert list(scenes_dir.parent.glob("*.yaml")) == []
     assert client.get("/v1/scenes").json() == []
+
+
+def _bodies():
+    """Request bodies of POST /v1/kinematics/endpoints, valid and not, with their content types."""
+    json_ct = {"content-type": "application/json"}
+    ok = json.dumps(GOAL)
+    cases = [
+        (ok, json_ct), (json.dumps({**GOAL, "dead_lengths": [0.03, 0.025, 0.02]}), json_ct),
+        (json.dumps({**GOAL, "dead_lengths": None}), json_ct),
+        ('{"tip": [0.1, 0.05, 0.8], "links": [0.36, 0.31, 0.27], "r1": 0.626, "theta1": -3, "theta2": -3}', json_ct),
+        ('{"tip": [1e-1, 5E-2, 0.80000000000000004], "links": [0.36, 0.31, 0.27], "r1": 0.6260000000000001, '
+         '"theta1": -3.0, "theta2": -3.0}', json_ct),
+        (ok.replace('"r1": 0.626', '"r1": 0.5, "r1": 0.626'), json_ct),  # a repeated key: the last one
+        ('  \n' + ok + '\n ', json_ct), (ok.replace('"tip"', '"\\u0074ip"'), json_ct),
+        (ok.replace("0.626", "NaN"), json_ct), (ok.replace("0.626", "Infinity"), json_ct),
+        (ok.replace("0.626", "1e400"), json_ct), (ok.replace("0.626", '"0.626"'), json_ct),
+        (ok.replace("0.626", "true"), json_ct), (ok.replace("0.626", "null"), json_ct),
+        (ok.replace("0.626", "2e6"), json_ct), (ok.replace('"links": [0.36', '"links": [-0.36'), json_ct),
+        (ok.replace("[0.1, 0.05, 0.8]", "[0.1, 0.05]"), json_ct), (ok.replace("}", ', "extra": 1}'), json_ct),
+        (json.dumps({k: v for k, v in GOAL.items() if k != "theta2"}), json_ct), ("[1, 2, 3]", json_ct),
+        ('{"tip": [', json_ct), ("", json_ct), ("null", json_ct), (ok + "x", json_ct), (ok, {}),
+        (ok, {"content-type": "text/plain"}), (ok, {"content-type": "application/json; charset=utf-8"}),
+        (ok, {"content-type": "application/vnd.trunkplan+json"}),
+        (json.dumps({**GOAL, "tip": [0, 0, 5]}), json_ct), (json.dumps({**GOAL, "r1": 0.1}), json_ct),
+        (json.dumps({**GOAL, "tip": [0, 0, 0]}), json_ct),
+    ]
+    rng = np.random.default_rng(3)
+    for _ in range(40):  # many-digit numbers: the two JSON parsers must give the same floats
+        goal = {"tip": (rng.normal([0.1, 0.0, 0.8], 0.2)).tolist(), "links": rng.uniform(0.2, 0.4, 3).tolist(),
+                "r1": float(rng.uniform(0.2, 0.8)), "theta1": float(rng.uniform(-3, 3)),
+                "theta2": float(rng.uniform(-3, 3))}
+        cases.append((json.dumps(goal), json_ct))
+    return cases
+
+
+def test_endpoints_validated_from_json_answers_as_fastapis_standard_route(scenes_dir, tmp_path, monkeypatch):
+    # the hot route validates JSON bytes with pydantic-core; the reference app has the standard APIRoute
+    # (json.loads, then validation): every answer, success or problem document, must be the same
+    from fastapi.routing import APIRoute
+    from trunkplan.service.routers import kinematics as kin
+
+    fast_app = create_app(Settings(scenes_dir=scenes_dir, data_dir=tmp_path / "fast"))
+    hot = kin.add_hot_routes
+    monkeypatch.setattr(kin, "add_hot_routes", lambda app: hot(app, route_class=APIRoute))
+    ref_app = create_app(Settings(scenes_dir=scenes_dir, data_dir=tmp_path / "ref"))
+    assert any(isinstance(r, kin.ValidatedFromJSON) for r in fast_app.router.routes)
+    assert not any(isinstance(r, kin.ValidatedFromJSON) for r in ref_app.router.routes)
+    with TestClient(fast_app) as fast, TestClient(ref_app) as ref:
+        statuses = set()
+        for content, headers in _bodies():
+            a = fast.post("/v1/kinematics/endpoints", content=content, headers=headers)
+            b = ref.post("/v1/kinematics/endpoints", content=content, headers=headers)
+            assert (a.status_code, a.headers["content-type"], a.content) == \
+                (b.status_code, b.headers["content-type"], b.content), (content, headers)
+            statuses.add(a.status_code)
+        assert statuses == {200, 422}  # successes and errors were both compared
+        assert fast_app.openapi()["paths"] == ref_app.openapi()["paths"]

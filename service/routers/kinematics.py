@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Response
+from fastapi import APIRouter, Request, Response
+from fastapi.routing import APIRoute
 from pydantic import ValidationError
 from pydantic_core import to_json
 from trunkplan import kinematics
@@ -71,11 +72,42 @@ async def endpoints(req: EndpointsRequest) -> Response:
     return Response(body, media_type="application/json")
 
 
-def add_hot_routes(app) -> None:
-    """``POST /v1/kinematics/endpoints`` as a route of the app itself, ahead of the included routers.
+class ValidatedFromJSON(APIRoute):
+    """An APIRoute whose body model pydantic-core validates straight from the request's bytes
+    (``model_validate_json``) when the body is ``application/json`` and valid, then calls the endpoint:
+    FastAPI's ``json.loads``, validation of the objects and dependency solving cost ~40 µs a request,
+    more than the closed form. Anything else, another content type or a body that does not validate,
+    takes the route's standard handler (the body is cached on the request), so every error is FastAPI's
+    own (and our problem document of it) and the documented request schema is the route's; a test
+    compares the two on valid and invalid bodies. Only for a route with one body parameter and no
+    dependencies, whose endpoint is a coroutine."""
 
-    FastAPI matches an included router's routes twice (the router, then its route), ~17 µs a request,
-    which is most of what separates this closed form from a trivial route; the path, the documented
-    request and response schemas, the tag and the errors are the same as the router's routes'."""
-    app.add_api_route(router.prefix + "/endpoints", endpoints, methods=["POST"], response_model=EndpointsResponse,
-                      responses=PROBLEMS, tags=router.tags, summary="Endpoints")
+    def get_route_handler(self):
+        standard = super().get_route_handler()
+        (param,) = self.dependant.body_params
+        if self.dependant.dependencies or self.dependant.query_params or self.dependant.path_params:
+            raise TypeError(f"{self.path}: ValidatedFromJSON takes routes with one body parameter only")
+        model, name, endpoint = param.field_info.annotation, param.name, self.endpoint
+
+        async def handler(request: Request) -> Response:
+            if request.headers.get("content-type") == "application/json":
+                try:
+                    req = model.model_validate_json(await request.body())
+                except ValidationError:
+                    return await standard(request)
+                return await endpoint(**{name: req})
+            return await standard(request)
+
+        return handler
+
+
+def add_hot_routes(app, route_class: type[APIRoute] = ValidatedFromJSON) -> None:
+    """``POST /v1/kinematics/endpoints`` as a route of the app itself, ahead of the included routers,
+    its body validated from the JSON bytes (:class:`ValidatedFromJSON`).
+
+    FastAPI matches an included router's routes twice (the router, then its route), ~17 µs a request;
+    the path, the documented request and response schemas, the tag and the errors are the same as
+    the router's routes'."""
+    app.router.add_api_route(router.prefix + "/endpoints", endpoints, methods=["POST"],
+                             response_model=EndpointsResponse, responses=PROBLEMS, tags=router.tags,
+                             summary="Endpoints", route_class_override=route_class)
