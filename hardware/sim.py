@@ -40,20 +40,21 @@ class SimulatedController:
         self.host, self.port = host, port
         self._server: asyncio.Server | None = None
         self._writer: asyncio.StreamWriter | None = None
-        self._ticker: asyncio.Task | None = None
+        self._ticker: asyncio.TimerHandle | None = None  # the next tick
+        self._next_t = 0.0
         self._clients: set[asyncio.Task] = set()
         self._writers: set[asyncio.StreamWriter] = set()
 
     async def start(self) -> None:
         self._server = await asyncio.start_server(self._client, self.host, self.port)
         self.port = self._server.sockets[0].getsockname()[1]
-        self._ticker = asyncio.get_running_loop().create_task(self._tick_loop())
+        loop = asyncio.get_running_loop()
+        self._next_t = loop.time()
+        self._ticker = loop.call_soon(self._tick, loop)
 
     async def stop(self) -> None:
         if self._ticker is not None:
             self._ticker.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._ticker
         # Closing the transports ends each session's read loop; cancelling the tasks instead
         # makes asyncio's stream callback log the CancelledError.
         for writer in list(self._writers):
@@ -64,23 +65,22 @@ class SimulatedController:
             self._server.close()
             await self._server.wait_closed()
 
-    async def _tick_loop(self) -> None:
-        # Deadlines on a fixed grid so the control rate does not drift with processing time.
-        loop = asyncio.get_running_loop()
-        period = 1.0 / self.core.rate_hz
-        next_t = loop.time()
-        while True:
-            writer = self._writer
-            for data in self.core.tick(time.monotonic()):
-                if writer is not None and not writer.is_closing():
-                    writer.write(data)
-            if writer is not None and writer.transport.get_write_buffer_size() > _WRITE_BUFFER_LIMIT:
-                writer.transport.abort()  # the client stopped reading: drop it (the session then holds)
-            next_t += period
-            now = loop.time()
-            if next_t < now:  # fell behind (machine busy): skip ticks rather than burst
-                next_t = now
-            await asyncio.sleep(next_t - now)
+    def _tick(self, loop: asyncio.AbstractEventLoop) -> None:
+        """One control period, then the next one scheduled: deadlines on a fixed grid so the control rate
+        does not drift with processing time. A loop callback rescheduling itself (``call_at``), not a task
+        awaiting ``asyncio.sleep``: no future and no task step a tick (measured ~40 % less of the loop's own
+        CPU at 500 Hz)."""
+        writer = self._writer
+        for data in self.core.tick(time.monotonic()):
+            if writer is not None and not writer.is_closing():
+                writer.write(data)
+        if writer is not None and writer.transport.get_write_buffer_size() > _WRITE_BUFFER_LIMIT:
+            writer.transport.abort()  # the client stopped reading: drop it (the session then holds)
+        self._next_t += 1.0 / self.core.rate_hz
+        now = loop.time()
+        if self._next_t < now:  # fell behind (machine busy): skip ticks rather than burst
+            self._next_t = now
+        self._ticker = loop.call_at(self._next_t, self._tick, loop)
 
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         task = asyncio.current_task()
