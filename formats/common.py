@@ -1,39 +1,15 @@
-"""Machinery shared by the format modules: the strict schema base, number types, pydantic
-error translation, YAML/JSON reading and canonical JSON hashing."""
+"""Machinery shared by the format modules: YAML/JSON reading, canonical JSON hashing and the
+physical-plausibility bounds. The pydantic schema base and number types (``Strict``, ``Finite``,
+``validate``, …) are in :mod:`.schema`; they are still importable from here."""
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Any
 
-import yaml
-from trunkplan.standins import DeferredNames, stand_ins
-
-# pydantic's plugin lookup takes ``entry_points`` from importlib.metadata at its import, which brings
-# email, zipfile, csv and socket (10–30 ms of a one-shot plan); it is called only where pydantic
-# plugins are enabled (never where PYDANTIC_DISABLE_PLUGINS is set, as ``trunkplan plan`` sets it):
-# imported with a stand-in that imports importlib.metadata when pydantic first looks plugins up.
-with stand_ins({"importlib.metadata": DeferredNames("importlib.metadata")}), contextlib.suppress(ImportError):
-    import pydantic.plugin._loader  # noqa: F401  (private: where pydantic moves it, nothing is deferred)
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
-
-from .errors import InputError, join_field
-
-
-class Strict(BaseModel):
-    """Base of every file schema: unknown keys are errors (they are usually typos), values immutable."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-# strict numbers: ``true`` or ``"0.3"`` is not a number in any trunkplan file (an int is)
-Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
-Positive = Annotated[float, Field(strict=True, gt=0, allow_inf_nan=False)]
-NonNegative = Annotated[float, Field(strict=True, ge=0, allow_inf_nan=False)]
-Int = Annotated[int, Field(strict=True)]
+from .errors import InputError
 
 # Physical-plausibility bounds (README "Threat model"): far beyond any trunk or workcell, small
 # enough that no arithmetic on them overflows or allocates without bound. Checked by the schema,
@@ -44,79 +20,19 @@ MAX_COORD = 100.0  #: [m] |coordinate| of a position, tip or point
 MAX_ANGLE = 1000.0  #: [rad] or [deg]: any angle, well beyond a few turns
 MAX_NAME = 64  #: characters of a robot, section, obstacle, query or scene name
 MAX_TEXT = 4096  #: characters of a description
-Coord = Annotated[float, Field(strict=True, ge=-MAX_COORD, le=MAX_COORD, allow_inf_nan=False)]
-Length = Annotated[float, Field(strict=True, ge=0, le=MAX_LENGTH, allow_inf_nan=False)]
-PositiveLength = Annotated[float, Field(strict=True, gt=0, le=MAX_LENGTH, allow_inf_nan=False)]
-Curvature = Annotated[float, Field(strict=True, ge=0, le=MAX_CURVATURE, allow_inf_nan=False)]
-Angle = Annotated[float, Field(strict=True, ge=-MAX_ANGLE, le=MAX_ANGLE, allow_inf_nan=False)]
-Name = Annotated[str, Field(min_length=1, max_length=MAX_NAME)]
-Text = Annotated[str, Field(max_length=MAX_TEXT)]
-Vec3 = tuple[Coord, Coord, Coord]
-
 DOCS = "see the README's \"Files\" section for the format"
 
-
-_UNION_TAGS = {"float", "int", "str", "bool", "list", "dict", "tuple", "none"}
-
-
-def field_path(loc: tuple[Any, ...]) -> str:
-    """``("sections", 0, "radius")`` -> ``"sections[0].radius"``; drops pydantic's union tags."""
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        elif isinstance(part, str) and ("[" in part or part.startswith(("function-", "constrained-"))
-                                        or part in _UNION_TAGS):
-            continue  # a union member tag such as 'tuple[float, float, float]' or 'float'
-        else:
-            out += ("." if out else "") + str(part)
-    return out
+#: names of :mod:`.schema` that this module re-exports on first use (PEP 562): importing it does not import pydantic
+_SCHEMA_NAMES = frozenset({"Strict", "Finite", "Positive", "NonNegative", "Int", "Coord", "Length", "PositiveLength",
+                           "Curvature", "Angle", "Name", "Text", "Vec3", "field_path", "raise_validation", "validate"})
 
 
-def _message(err: dict) -> str:
-    kind = err["type"]
-    if kind == "extra_forbidden":
-        return f"unknown field (check the spelling; {DOCS})"
-    if kind == "missing":
-        return "required field is missing"
-    msg = err["msg"].removeprefix("Value error, ").removeprefix("Assertion failed, ")
-    inp = err.get("input")
-    if not isinstance(inp, dict | list | tuple):
-        got = repr(inp)
-        # short: a detail names the field and the problem, it never replays a long input
-        msg += f", got {got if len(got) <= 40 else got[:37] + '...'}"
-    return msg
+def __getattr__(name: str):
+    if name in _SCHEMA_NAMES:
+        from . import schema
 
-
-def raise_validation(exc: ValidationError, source, prefix: str = "") -> None:
-    """Turn pydantic's first error into an InputError (naming how many more there were).
-
-    Unknown fields are reported first: a misspelt key also makes its correct twin "missing",
-    and the typo is what the user must fix.
-    """
-    errors = exc.errors(include_url=False)
-    errors.sort(key=lambda e: e["type"] != "extra_forbidden")
-    first = errors[0]
-    path = field_path(first["loc"])
-    # the members of a union each report the same field: that is one problem, not several
-    others = {field_path(e["loc"]) for e in errors[1:]} - {path}
-    msg = _message(first)
-    if len(errors) > 1 and not others and any(isinstance(p, str) and ("[" in p or p in _UNION_TAGS)
-                                              for p in first["loc"]):
-        msg = f"does not match any accepted form ({msg})"
-    if others:
-        msg += f" (and {len(others)} more problem{'s' if len(others) > 1 else ''})"
-    raise InputError(source, join_field(prefix, path), msg) from None
-
-
-def validate(model: type[BaseModel], data: Any, source, prefix: str = "", what: str = "mapping"):
-    """``model.model_validate(data)`` with errors as InputError; ``data`` must be a mapping."""
-    if not isinstance(data, dict):
-        raise InputError(source, prefix or None, f"expected a {what}, got {type(data).__name__}")
-    try:
-        return model.model_validate(data)
-    except ValidationError as exc:
-        raise_validation(exc, source, prefix)
+        return getattr(schema, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def read_text(path: Path, what: str = "file") -> str:
@@ -132,6 +48,12 @@ def read_text(path: Path, what: str = "file") -> str:
 
 def parse_yaml(text: str, source) -> Any:
     """Parse YAML text; malformed text raises InputError naming the line."""
+    import yaml  # here, not at import: a one-shot plan of a cached scene reads no YAML
+
+    try:
+        return yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+    except yaml.YAMLError:
+        pass  # the message comes from PyYAML's own loader: libyaml words its errors differently
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:

@@ -21,57 +21,31 @@ import math
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from pydantic import Field
 from trunkplan.kinematics import Robot
 
-from .common import Finite, Int, Strict, Vec3, read_json, validate
+from .common import read_json
 from .errors import InputError, join_field
 from .robot import robot_from_mapping, robot_hash, robot_to_mapping, short_hash
-from .scene import SectionState
 from .status import PlanStatus
+
+if TYPE_CHECKING:
+    from ._plan_schema import PlanFile, WaypointFile
 
 METRICS = ("planning_time", "min_clearance", "path_length", "max_tip_error", "duration", "angle_error")
 
-_HEX = r"^[0-9a-f]{64}$"
+#: the schema's names, importable from here as before (PEP 562): importing this module does not import pydantic
+_SCHEMA_NAMES = frozenset({"WaypointFile", "SceneRefFile", "MetricsFile", "PlanFile"})
 
 
-class WaypointFile(Strict):
-    t: Finite
-    tip: Vec3 | None = None
-    sections: list[SectionState] = Field(min_length=1)
-    redundancy: dict[str, Finite] = Field(default_factory=dict)
+def __getattr__(name: str):
+    if name in _SCHEMA_NAMES:
+        from . import _plan_schema
 
-
-class SceneRefFile(Strict):
-    name: str = Field(min_length=1)
-    revision: Int = Field(ge=1)
-    hash: str = Field(pattern=_HEX)
-
-
-class MetricsFile(Strict):
-    planning_time: Finite | None = None
-    min_clearance: Finite | None = None
-    path_length: Finite | None = None
-    max_tip_error: Finite | None = None
-    duration: Finite | None = None
-    angle_error: Finite | None = None  # direction goals: final tip tangent vs the direction [rad]
-
-
-class PlanFile(Strict):
-    id: str = Field(min_length=1, max_length=128)
-    status: PlanStatus
-    detail: str = ""
-    mode: Literal["posture", "self_motion", "goal", "follow"]
-    planner: str
-    robot: dict[str, Any]
-    robot_hash: str = Field(pattern=_HEX)
-    scene: SceneRefFile | None = None
-    links: list[Finite] = Field(default_factory=list)
-    trajectory: list[WaypointFile] = Field(default_factory=list)
-    metrics: MetricsFile = Field(default_factory=MetricsFile)
+        return getattr(_plan_schema, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass
@@ -213,6 +187,9 @@ def waypoints_from_list(data: Any, source: str | Path = "trajectory", prefix: st
         raise InputError(source, prefix or None, "expected a non-empty list of waypoints "
                          f"{{t, sections: [{{s, kappa, phi}}, ...]}}, got {type(data).__name__}"
                          f"{'' if not isinstance(data, list) else ' (empty)'}")
+    from ._plan_schema import WaypointFile
+    from .schema import validate
+
     models = [validate(WaypointFile, wp, source, join_field(prefix, f"[{k}]"), "waypoint mapping")
               for k, wp in enumerate(data)]
     return _waypoints(models, n, source, prefix)
@@ -220,6 +197,9 @@ def waypoints_from_list(data: Any, source: str | Path = "trajectory", prefix: st
 
 def plan_from_dict(data: Any, source: str | Path = "plan") -> PlanResult:
     """Validate a plan document (ARCHITECTURE.md §5) and build the :class:`PlanResult`. Raises InputError."""
+    from ._plan_schema import PlanFile
+    from .schema import validate
+
     model: PlanFile = validate(PlanFile, data, source, "", "plan document (a JSON object)")
     robot = robot_from_mapping(model.robot, source, "robot")
     digest = robot_hash(robot)

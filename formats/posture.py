@@ -13,9 +13,10 @@ from typing import Any
 
 import numpy as np
 
-from .common import parse_json, read_json, validate
+from ._scene_schema import SectionState
+from .common import parse_json, read_json
 from .errors import InputError, join_field
-from .scene import SectionState
+from .schema import validate
 
 
 def _is_section(x) -> bool:

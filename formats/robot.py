@@ -17,26 +17,12 @@ from __future__ import annotations
 import re
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Any
 
-from pydantic import Field, field_validator, model_validator
 from trunkplan import locations
 from trunkplan.kinematics import ActuatorSpec, Robot, SectionSpec
 
-from .common import (
-    MAX_CURVATURE,
-    MAX_LENGTH,
-    MAX_NAME,
-    Curvature,
-    Length,
-    Name,
-    PositiveLength,
-    Strict,
-    Text,
-    read_yaml,
-    sha256_hex,
-    validate,
-)
+from .common import MAX_NAME, read_yaml, sha256_hex
 from .errors import InputError, join_field
 
 ROBOT_FORMAT = "trunkplan-robot/1"
@@ -46,8 +32,6 @@ MAX_ACTUATORS = 16  #: actuators of one section
 MAX_PRESSURE_KPA = 1e5  #: |pressure| [kPa] (1 GPa: no pneumatic or hydraulic trunk comes near)
 MAX_SPEED = 100.0  #: actuator speed [m/s]
 MAX_ACCELERATION = 1e4  #: actuator acceleration [m/s^2]
-Pressure = Annotated[float, Field(strict=True, ge=-MAX_PRESSURE_KPA, le=MAX_PRESSURE_KPA, allow_inf_nan=False)]
-Gain = Annotated[float, Field(strict=True, ge=-1e9, le=1e9, allow_inf_nan=False)]
 
 
 def is_robot_name(name: str) -> bool:
@@ -55,72 +39,17 @@ def is_robot_name(name: str) -> bool:
     return isinstance(name, str) and len(name) <= MAX_NAME and ".." not in name and bool(NAME.match(name))
 
 
-class SectionFile(Strict):
-    name: Name | None = None
-    length: tuple[Length, Length] = Field(description=f"arc-length limits s_min, s_max [m] (<= {MAX_LENGTH:g})")
-    max_curvature: Curvature = Field(description=f"[1/m] (<= {MAX_CURVATURE:g})")
-    radius: PositiveLength
-    dead_length: Length = 0.0
-
-    @model_validator(mode="after")
-    def _consistent(self) -> SectionFile:
-        lo, hi = self.length
-        if lo > hi:
-            raise ValueError(f"length: expected s_min <= s_max, got [{lo}, {hi}]")
-        if hi <= 0:
-            raise ValueError("length: s_max must be > 0")
-        if self.radius * self.max_curvature >= 1.0:
-            # a tube thicker than its bend radius folds into itself: no physical trunk does that
-            raise ValueError(
-                f"radius * max_curvature = {self.radius * self.max_curvature:.3g}: the tube radius must be "
-                "smaller than the tightest bend radius 1/max_curvature"
-            )
-        return self
+#: the schema's names, importable from here as before (PEP 562): importing this module does not import pydantic
+_SCHEMA_NAMES = frozenset({"SectionFile", "PerActuator", "CalibrationFile", "ActuatorsFile", "RobotFile", "Pressure",
+                           "Gain"})
 
 
-#: a number, one number a section, or one list of m numbers a section
-PerActuator = Gain | list[Gain] | list[list[Gain]]
+def __getattr__(name: str):
+    if name in _SCHEMA_NAMES:
+        from . import _robot_schema
 
-
-class CalibrationFile(Strict):
-    """``p = offset_kpa + gain_kpa_per_m · l`` per actuator [kPa] (hardware's pressure model)."""
-
-    model: Literal["affine"] = "affine"
-    gain_kpa_per_m: PerActuator
-    offset_kpa: PerActuator
-
-
-class ActuatorsFile(Strict):
-    angles_deg: list[Annotated[float, Field(strict=True, ge=-360, le=360, allow_inf_nan=False)]] = Field(
-        min_length=3, max_length=MAX_ACTUATORS)
-    ring_radius: list[PositiveLength] | PositiveLength
-    pressure_kpa: tuple[Pressure, Pressure]
-    speed: Annotated[float, Field(strict=True, gt=0, le=MAX_SPEED, allow_inf_nan=False)]
-    acceleration: Annotated[float, Field(strict=True, gt=0, le=MAX_ACCELERATION, allow_inf_nan=False)]
-    calibration: CalibrationFile | None = None
-
-    @field_validator("pressure_kpa")
-    @classmethod
-    def _ordered(cls, v: tuple[float, float]) -> tuple[float, float]:
-        if v[0] >= v[1]:
-            raise ValueError(f"expected [low, high] with low < high, got {list(v)}")
-        return v
-
-
-class RobotFile(Strict):
-    format: Literal["trunkplan-robot/1"]
-    name: Name
-    description: Text = ""
-    assumptions: list[Text] | Text | None = None
-    sections: list[SectionFile] = Field(min_length=1, max_length=MAX_SECTIONS)
-    actuators: ActuatorsFile | None = None
-
-    @field_validator("name")
-    @classmethod
-    def _name(cls, v: str) -> str:
-        if not NAME.match(v):
-            raise ValueError(f"expected letters, digits, '-', '_' or '.', got {v!r}")
-        return v
+        return getattr(_robot_schema, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _per_actuator(value, n: int, m: int, source, where: str) -> list:
@@ -163,6 +92,9 @@ def robot_from_mapping(data: Any, source: str | Path | None = None, prefix: str 
     InputError
         Naming ``source``, the dotted field and the problem.
     """
+    from ._robot_schema import RobotFile
+    from .schema import validate
+
     model: RobotFile = validate(RobotFile, data, source, prefix, "robot mapping")
     sections = tuple(
         SectionSpec(

@@ -33,9 +33,6 @@ from trunkplan.formats.scene import (
     MODES,
     SCENE_FORMAT,
     SHAPES,
-    GoalFile,
-    ObstacleFile,
-    QueryFile,
     parse_query,
     parse_scene,
     scene_hash,
@@ -44,6 +41,7 @@ from trunkplan.kinematics import Robot, Section, forward
 
 if TYPE_CHECKING:  # trimesh (with scipy) is imported only by scenes that build meshes
     import trimesh
+    from trunkplan.formats.scene import GoalFile, ObstacleFile, QueryFile  # (pydantic: imported when validating)
 
 __all__ = ["DEFAULT_TIME_LIMIT", "DEFAULT_TOLERANCE", "MODES", "SCENE_FORMAT", "SHAPES"]  # re-exported constants
 

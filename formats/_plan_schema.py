@@ -1,0 +1,50 @@
+"""The pydantic schema of plan documents (:mod:`.plan` writes and reads them; this module is
+imported when a plan document or a list of waypoints is validated)."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import Field
+
+from ._scene_schema import SectionState
+from .schema import Finite, Int, Strict, Vec3
+from .status import PlanStatus
+
+_HEX = r"^[0-9a-f]{64}$"
+
+
+class WaypointFile(Strict):
+    t: Finite
+    tip: Vec3 | None = None
+    sections: list[SectionState] = Field(min_length=1)
+    redundancy: dict[str, Finite] = Field(default_factory=dict)
+
+
+class SceneRefFile(Strict):
+    name: str = Field(min_length=1)
+    revision: Int = Field(ge=1)
+    hash: str = Field(pattern=_HEX)
+
+
+class MetricsFile(Strict):
+    planning_time: Finite | None = None
+    min_clearance: Finite | None = None
+    path_length: Finite | None = None
+    max_tip_error: Finite | None = None
+    duration: Finite | None = None
+    angle_error: Finite | None = None  # direction goals: final tip tangent vs the direction [rad]
+
+
+class PlanFile(Strict):
+    id: str = Field(min_length=1, max_length=128)
+    status: PlanStatus
+    detail: str = ""
+    mode: Literal["posture", "self_motion", "goal", "follow"]
+    planner: str
+    robot: dict[str, Any]
+    robot_hash: str = Field(pattern=_HEX)
+    scene: SceneRefFile | None = None
+    links: list[Finite] = Field(default_factory=list)
+    trajectory: list[WaypointFile] = Field(default_factory=list)
+    metrics: MetricsFile = Field(default_factory=MetricsFile)
