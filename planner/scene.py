@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from trunkplan import locations
 from trunkplan.formats import InputError, PlanStatus, SceneRef, load_robot, robot_file, robot_from_mapping, sha256_hex
-from trunkplan.formats.common import read_yaml
+from trunkplan.formats.common import parse_yaml, read_text
 from trunkplan.formats.robot import is_robot_name, robot_to_mapping
 from trunkplan.formats.scene import (
     DEFAULT_ANGLE_TOLERANCE,
@@ -518,9 +518,27 @@ def _robot(spec: str | dict, base: Path, source, robots_dir) -> Robot:
 
 def load_scene(path: str | Path, *, robots_dir: str | Path | None = None, max_faces: int = MAX_FACES) -> Scene:
     """Load and validate a scene file (meshes relative to its folder). Raises :class:`~trunkplan.formats.InputError`."""
+    from . import scene_cache
+
     p = Path(path)
-    data = read_yaml(p)
-    return scene_from_mapping(data, p.parent, p, robots_dir=robots_dir, max_faces=max_faces)
+    text = read_text(p)
+    cached = scene_cache.lookup(text, p, robots_dir, max_faces)
+    if cached.scene is not None:
+        return cached.scene
+    data = parse_yaml(text, p)
+    cached.depend_on(_robot_files(data, p.parent, robots_dir))
+    scene = scene_from_mapping(data, p.parent, p, robots_dir=robots_dir, max_faces=max_faces)
+    cached.store(scene)
+    return scene
+
+
+def _robot_files(data: Any, base: Path, robots_dir) -> list[Path]:
+    """The files :func:`_robot` looks the scene's robot up in (none for an inline robot)."""
+    spec = data.get("robot") if isinstance(data, dict) else None
+    if not isinstance(spec, str) or not is_robot_name(spec):
+        return []
+    local = [base / "robots" / f"{spec}.yaml"] if robots_dir is None else []
+    return [*local, (Path(robots_dir) if robots_dir is not None else locations.robots_dir()) / f"{spec}.yaml"]
 
 
 # ---------------------------------------------------------------------------- writing

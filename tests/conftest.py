@@ -17,13 +17,17 @@ def _private_data_dir(tmp_path_factory):
     (tests that need a store of their own pass ``data_dir``)."""
     import os
 
-    old = os.environ.get("TRUNKPLAN_DATA_DIR")
-    os.environ["TRUNKPLAN_DATA_DIR"] = str(tmp_path_factory.mktemp("trunkplan-data"))
+    # nor the user's cache of built scenes (planner/scene_cache.py)
+    names = {"TRUNKPLAN_DATA_DIR": "trunkplan-data", "TRUNKPLAN_SCENE_CACHE": "trunkplan-scene-cache"}
+    old = {k: os.environ.get(k) for k in names}
+    for k, folder in names.items():
+        os.environ[k] = str(tmp_path_factory.mktemp(folder))
     yield
-    if old is None:
-        os.environ.pop("TRUNKPLAN_DATA_DIR", None)
-    else:
-        os.environ["TRUNKPLAN_DATA_DIR"] = old
+    for k, v in old.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
 
 
 @pytest.fixture
