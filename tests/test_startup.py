@@ -40,8 +40,17 @@ print(json.dumps({"code": code, "status": json.loads(out.getvalue())["status"], 
 """
 
 
+#: What a one-shot plan of a scene in the cache of built scenes (planner/scene_cache.py) does not import:
+#: the document was validated when it was stored.
+NOT_ON_CACHED_PLAN_PATH = {"pydantic", "pydantic_core", "annotated_types", "yaml", "trunkplan.formats.schema",
+                           "trunkplan.formats._robot_schema", "trunkplan.formats._scene_schema",
+                           "trunkplan.formats._plan_schema"}
+
+
 def test_one_shot_plan_imports_only_what_it_needs():
-    out = subprocess.run([sys.executable, "-c", RUN_PLAN], capture_output=True, text=True, timeout=300, check=True)
+    for _ in range(2):  # the second finds the scene in the (session's) cache of built scenes
+        out = subprocess.run([sys.executable, "-c", RUN_PLAN], capture_output=True, text=True, timeout=300,
+                             check=True)
     doc = json.loads(out.stdout.strip().splitlines()[-1])
     assert doc["code"] == 0 and doc["status"] == "SUCCESS", doc["status"]  # a real plan ran, time parameterized
     modules = set(doc["modules"])
@@ -50,6 +59,7 @@ def test_one_shot_plan_imports_only_what_it_needs():
     assert doc["blas_threads"] == "1"  # set before numpy's import (cli.one_shot_environment)
     # importlib.metadata (pydantic's plugin lookup: email, zipfile, csv) and importlib.resources
     assert not {"importlib.metadata", "email", "zipfile", "csv", "importlib.resources"} & modules
+    assert not {m for m in modules if m in NOT_ON_CACHED_PLAN_PATH or m.split(".")[0] in NOT_ON_CACHED_PLAN_PATH}
     if not HAVE_CC:
         pytest.skip("no C compiler: the kernels come from numba")
     assert doc["kernels"] == "aot"
@@ -87,8 +97,9 @@ import os, sys
 from trunkplan.cli import one_shot_environment
 if sys.argv[1] != "-":
     one_shot_environment(sys.argv[1])
-from trunkplan.formats import load_robot
+from trunkplan.formats import load_robot, scene
 load_robot("quad-trunk")
+scene.SceneFile  # the scene schemas are built when first used (formats imports pydantic only to validate)
 import fakeplug
 meta = sys.modules.get("importlib.metadata")
 print(sorted(set(fakeplug.SEEN)), meta is not None, type(meta).__name__)
