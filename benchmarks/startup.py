@@ -64,27 +64,35 @@ def one_shot(report: Report, rounds: int, env: dict, against: str | None = None)
     for e in (env, other_env):
         if e is not None:
             _timed(plan_cmd, {k: v for k, v in e.items() if k != "PYTHONDONTWRITEBYTECODE"})
-    base, plan, other = [], [], []
+    # the cache of built scenes (planner/scene_cache.py) holds the scene after the first run; "off" is a
+    # miss every time (the document validated with pydantic, as on a first run or a changed scene)
+    miss_env = {**env, "TRUNKPLAN_SCENE_CACHE": "off"}
+    base, plan, other, miss = [], [], [], []
     for _ in range(rounds):
         base.append(_timed(base_cmd, env))
         plan.append(_timed(plan_cmd, env))
+        miss.append(_timed(plan_cmd, miss_env))
         if other_env is not None:
             other.append(_timed(plan_cmd, other_env))
-    if any(code != 0 for *_, code in plan + other):
+    if any(code != 0 for *_, code in plan + other + miss):
         raise RuntimeError(f"trunkplan plan {SCENE} failed")
     bw, bc = statistics.median(w for w, _, _ in base), statistics.median(c for _, c, _ in base)
     pw, pc = statistics.median(w for w, _, _ in plan), statistics.median(c for _, c, _ in plan)
     report.row(case="python -c pass (baseline)", runs=rounds, wall_s=bw, cpu_s=bc, ratio=1.0)
-    report.row(case=f"trunkplan plan {SCENE} --json", runs=rounds, wall_s=pw, cpu_s=pc, ratio=pw / bw)
+    mw, mc = statistics.median(w for w, _, _ in miss), statistics.median(c for _, c, _ in miss)
+    report.row(case=f"trunkplan plan {SCENE} --json (scene cached)", runs=rounds, wall_s=pw, cpu_s=pc, ratio=pw / bw)
     report.row(case="plan minus baseline", wall_s=pw - bw, cpu_s=pc - bc)
+    report.row(case=f"trunkplan plan {SCENE} --json, scene cache off (a miss)", runs=rounds, wall_s=mw, cpu_s=mc,
+               ratio=mw / bw)
     report.meta["one_shot"] = {"baseline_wall_s": bw, "baseline_cpu_s": bc, "plan_wall_s": pw, "plan_cpu_s": pc,
-                               "plan_minus_baseline_s": pw - bw}
+                               "plan_minus_baseline_s": pw - bw, "miss_wall_s": mw, "miss_cpu_s": mc}
     if other:
         ow, oc = statistics.median(w for w, _, _ in other), statistics.median(c for _, c, _ in other)
         report.row(case=f"trunkplan plan {SCENE} --json, PYTHONPATH={against}", runs=rounds, wall_s=ow, cpu_s=oc,
                    ratio=ow / bw, this_vs_that_wall=pw / ow, this_vs_that_cpu=pc / oc)
         report.meta["one_shot"].update(against=against, against_wall_s=ow, against_cpu_s=oc)
-    report.target(f"one-shot plan {SCENE} --json, wall [s]", "<= 0.4", pw, pw <= 0.4, baseline=bw)
+    report.target(f"one-shot plan {SCENE} --json, wall [s] (scene cached)", "<= 0.4", pw, pw <= 0.4, baseline=bw)
+    report.target(f"one-shot plan {SCENE} --json, wall [s] (cache miss)", "<= 0.4", mw, mw <= 0.4, baseline=bw)
 
 
 def import_breakdown(report: Report, env: dict, top: int = 12) -> None:
