@@ -98,7 +98,13 @@ _MODULE_OF = {
 }
 
 
+#: the submodules, as attributes of the package as before (``trunkplan.formats.scene``)
+_SUBMODULES = frozenset({"common", "errors", "plan", "posture", "robot", "scene", "schema", "status"})
+
+
 def __getattr__(name: str):
+    if name in _SUBMODULES:
+        return importlib.import_module(f".{name}", __name__)
     module = _MODULE_OF.get(name)
     if module is None:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
