@@ -134,7 +134,10 @@ def lookup(text: str, path: Path, robots_dir: Any, max_faces: int) -> Lookup:
     folder = cache_dir()
     if folder is None:
         return Lookup(None)
-    key = _key(text, path, robots_dir, max_faces)
+    try:
+        key = _key(text, path, robots_dir, max_faces)
+    except OSError:  # trunkplan's sources are not files (a zip, bytecode only): no fingerprint, no cache
+        return Lookup(None)
     entry = folder / f"{key}.pickle"
     if not (_private(folder) and _private(entry)):
         return Lookup(None, folder, key)

@@ -171,3 +171,11 @@ def test_one_shot_plans_of_a_miss_and_a_hit_are_identical_and_the_hit_imports_no
     assert miss["code"] == hit["code"] == 0
     for k in ("trajectory", "links", "scene", "robot_hash"):
         assert miss[k] == hit[k], k
+
+
+def test_without_readable_sources_there_is_no_cache(tmp_path, cache, monkeypatch):
+    scene_path, _ = _scene_with_robot(tmp_path)
+    monkeypatch.setattr(scene_cache, "_fingerprint", None)
+    monkeypatch.setattr(scene_cache, "_CODE_FILES", ("planner/no-such-file.py",))
+    _same_scene(load_scene(scene_path), _fresh(scene_path, monkeypatch))
+    assert not _entries(cache)
