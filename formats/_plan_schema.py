@@ -8,7 +8,7 @@ from typing import Any, Literal
 from pydantic import Field
 
 from ._scene_schema import SectionState
-from .schema import Finite, Int, Strict, Vec3
+from .schema import Finite, Int, Strict, Vec3, no_entries, no_items
 from .status import PlanStatus
 
 _HEX = r"^[0-9a-f]{64}$"
@@ -18,7 +18,7 @@ class WaypointFile(Strict):
     t: Finite
     tip: Vec3 | None = None
     sections: list[SectionState] = Field(min_length=1)
-    redundancy: dict[str, Finite] = Field(default_factory=dict)
+    redundancy: dict[str, Finite] = Field(default_factory=no_entries)
 
 
 class SceneRefFile(Strict):
@@ -45,6 +45,6 @@ class PlanFile(Strict):
     robot: dict[str, Any]
     robot_hash: str = Field(pattern=_HEX)
     scene: SceneRefFile | None = None
-    links: list[Finite] = Field(default_factory=list)
-    trajectory: list[WaypointFile] = Field(default_factory=list)
+    links: list[Finite] = Field(default_factory=no_items)
+    trajectory: list[WaypointFile] = Field(default_factory=no_items)
     metrics: MetricsFile = Field(default_factory=MetricsFile)

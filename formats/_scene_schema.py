@@ -27,7 +27,20 @@ from .scene import (
     MAX_TIME_LIMIT,
     MAX_TOLERANCE,
 )
-from .schema import Angle, Curvature, Finite, Int, Length, Name, Positive, PositiveLength, Strict, Text, Vec3
+from .schema import (
+    Angle,
+    Curvature,
+    Finite,
+    Int,
+    Length,
+    Name,
+    Positive,
+    PositiveLength,
+    Strict,
+    Text,
+    Vec3,
+    no_items,
+)
 from .status import PlanStatus
 
 
@@ -186,7 +199,7 @@ class QueryFile(Strict):
     goal: GoalFile | None = None  # required except by a live query with hold
     hold: Literal["tip"] | None = None  # live: keep the tip where the start puts it
     tolerance: Positive | None = None  # live with hold: the tip tolerance [m]
-    moving: list[MovingFile] = Field(default_factory=list, max_length=64)  # live: scripted obstacle motion
+    moving: list[MovingFile] = Field(default_factory=no_items, max_length=64)  # live: scripted obstacle motion
     planner: str = Field("RRTConnect", max_length=MAX_NAME)
     time_limit: Annotated[float, Field(strict=True, gt=0, le=MAX_TIME_LIMIT, allow_inf_nan=False)] = DEFAULT_TIME_LIMIT
     seed: Int | None = Field(default=None, ge=0, le=2**32 - 1)
@@ -226,8 +239,8 @@ class SceneFile(Strict):
     description: Text = ""
     robot: str | dict[str, Any] = Field(description="a robot name from the robots folder, or an inline robot mapping;"
                                         " never a path")
-    obstacles: list[ObstacleFile] = Field(default_factory=list, max_length=MAX_OBSTACLES)
-    queries: list[QueryFile] = Field(default_factory=list, max_length=MAX_QUERIES)
+    obstacles: list[ObstacleFile] = Field(default_factory=no_items, max_length=MAX_OBSTACLES)
+    queries: list[QueryFile] = Field(default_factory=no_items, max_length=MAX_QUERIES)
 
     @field_validator("robot")
     @classmethod

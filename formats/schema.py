@@ -28,6 +28,18 @@ class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+def no_items() -> list:
+    """``default_factory`` of an empty list. Not ``list`` itself: pydantic asks a default factory's
+    signature, and for a builtin that means parsing its text signature (importing tokenize and
+    compiling its regular expressions: 6–10 ms of the first validation in a process)."""
+    return []
+
+
+def no_entries() -> dict:
+    """``default_factory`` of an empty mapping (see :func:`no_items`)."""
+    return {}
+
+
 # strict numbers: ``true`` or ``"0.3"`` is not a number in any trunkplan file (an int is)
 Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 Positive = Annotated[float, Field(strict=True, gt=0, allow_inf_nan=False)]
