@@ -179,3 +179,20 @@ def test_without_readable_sources_there_is_no_cache(tmp_path, cache, monkeypatch
     monkeypatch.setattr(scene_cache, "_CODE_FILES", ("planner/no-such-file.py",))
     _same_scene(load_scene(scene_path), _fresh(scene_path, monkeypatch))
     assert not _entries(cache)
+
+
+def test_the_oldest_entries_beyond_the_limit_are_removed(tmp_path, cache, monkeypatch):
+    monkeypatch.setattr(scene_cache, "MAX_ENTRIES", 2)
+    scene_path, _ = _scene_with_robot(tmp_path)
+    text = scene_path.read_text()
+    paths = []
+    for k in range(3):
+        p = scene_path.with_name(f"copy{k}.yaml")
+        p.write_text(text)
+        load_scene(p)
+        for e in _entries(cache):  # distinct ages, oldest first, whatever the file system's clock resolution
+            if e.stat().st_mtime_ns > 10**12:
+                os.utime(e, ns=(k * 10**9, k * 10**9))
+        paths.append(p)
+    assert len(_entries(cache)) == 2
+    assert _hit(paths[2]) and _hit(paths[1]) and not _hit(paths[0])  # the oldest went
