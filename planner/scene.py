@@ -517,7 +517,11 @@ def _robot(spec: str | dict, base: Path, source, robots_dir) -> Robot:
 
 
 def load_scene(path: str | Path, *, robots_dir: str | Path | None = None, max_faces: int = MAX_FACES) -> Scene:
-    """Load and validate a scene file (meshes relative to its folder). Raises :class:`~trunkplan.formats.InputError`."""
+    """Load and validate a scene file (meshes relative to its folder). Raises :class:`~trunkplan.formats.InputError`.
+
+    A scene of primitive obstacles built before from the same text, path, robots folder and robot
+    file comes from the per-user cache of built scenes (:mod:`.scene_cache`) without validating
+    (or importing pydantic) again."""
     from . import scene_cache
 
     p = Path(path)
