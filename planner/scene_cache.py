@@ -4,8 +4,8 @@ it has seen before neither imports pydantic nor validates the document again.
 :func:`trunkplan.planner.scene.load_scene` asks :func:`lookup` first. An entry is found by the
 SHA-256 of: the scene file's text, the path as given, the robots folder in effect (argument and
 ``TRUNKPLAN_ROBOTS_DIR``), ``max_faces``, and trunkplan's own code that reads scenes (the text of
-``formats/``, ``kinematics/``, ``planner/scene.py`` and this module, with the Python and numpy
-versions). An entry also names the robot files the scene's robot was looked up in, with the
+``formats/``, ``kinematics/``, ``planner/scene.py`` and this module, with the Python, numpy,
+pydantic and PyYAML versions). An entry also names the robot files the scene's robot was looked up in, with the
 SHA-256 of each one's bytes (or that it was absent); a change to any of them is a miss. Only
 scenes that validated are stored (a bad scene is validated, and reported, every time), and only
 scenes without mesh or point-cloud obstacles (those read further files; their parsing dominates).
@@ -57,10 +57,24 @@ def code_fingerprint() -> bytes:
         h = hashlib.sha256(FORMAT)
         h.update(f"{sys.version}|{numpy.__version__}".encode())
         files = sorted(p for d in _CODE for p in (_PACKAGE / d).glob("*.py"))
-        for p in [*files, *(_PACKAGE / f for f in _CODE_FILES)]:
+        for p in [*files, *(_PACKAGE / f for f in _CODE_FILES), *_validator_files()]:
             h.update(p.name.encode() + b"\0" + p.read_bytes() + b"\0")
         _fingerprint = h.digest()
     return _fingerprint
+
+
+def _validator_files() -> list[Path]:
+    """The files that carry pydantic's and PyYAML's versions (pydantic pins pydantic-core's), found
+    without importing either: an upgrade that changes what validates is a miss."""
+    import importlib.util
+
+    out = []
+    for package, name in (("pydantic", "version.py"), ("yaml", "__init__.py")):
+        spec = importlib.util.find_spec(package)
+        if spec is None or not spec.submodule_search_locations:
+            raise OSError(f"{package} is not a package on the file system")
+        out.append(Path(next(iter(spec.submodule_search_locations))) / name)
+    return out
 
 
 def _file_sha256(path: Path) -> str | None:

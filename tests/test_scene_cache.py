@@ -196,3 +196,16 @@ def test_the_oldest_entries_beyond_the_limit_are_removed(tmp_path, cache, monkey
         paths.append(p)
     assert len(_entries(cache)) == 2
     assert _hit(paths[2]) and _hit(paths[1]) and not _hit(paths[0])  # the oldest went
+
+
+def test_another_pydantic_or_trunkplan_code_is_a_miss(tmp_path, cache, monkeypatch):
+    scene_path, _ = _scene_with_robot(tmp_path)
+    version = tmp_path / "version.py"
+    version.write_text("VERSION = '2.14.4'\n")
+    monkeypatch.setattr(scene_cache, "_validator_files", lambda: [version])
+    monkeypatch.setattr(scene_cache, "_fingerprint", None)
+    load_scene(scene_path)
+    assert _hit(scene_path)
+    version.write_text("VERSION = '2.15.0'\n")
+    monkeypatch.setattr(scene_cache, "_fingerprint", None)  # (computed once a process)
+    assert not _hit(scene_path)
