@@ -198,7 +198,7 @@ def test_the_oldest_entries_beyond_the_limit_are_removed(tmp_path, cache, monkey
     assert _hit(paths[2]) and _hit(paths[1]) and not _hit(paths[0])  # the oldest went
 
 
-def test_another_pydantic_or_trunkplan_code_is_a_miss(tmp_path, cache, monkeypatch):
+def test_another_pydantic_version_is_a_miss(tmp_path, cache, monkeypatch):
     scene_path, _ = _scene_with_robot(tmp_path)
     version = tmp_path / "version.py"
     version.write_text("VERSION = '2.14.4'\n")
