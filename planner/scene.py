@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from trunkplan import locations
 from trunkplan.formats import InputError, PlanStatus, SceneRef, load_robot, robot_file, robot_from_mapping, sha256_hex
-from trunkplan.formats.common import read_yaml
+from trunkplan.formats.common import parse_yaml, read_text
 from trunkplan.formats.robot import is_robot_name, robot_to_mapping
 from trunkplan.formats.scene import (
     DEFAULT_ANGLE_TOLERANCE,
@@ -33,9 +33,6 @@ from trunkplan.formats.scene import (
     MODES,
     SCENE_FORMAT,
     SHAPES,
-    GoalFile,
-    ObstacleFile,
-    QueryFile,
     parse_query,
     parse_scene,
     scene_hash,
@@ -44,6 +41,7 @@ from trunkplan.kinematics import Robot, Section, forward
 
 if TYPE_CHECKING:  # trimesh (with scipy) is imported only by scenes that build meshes
     import trimesh
+    from trunkplan.formats.scene import GoalFile, ObstacleFile, QueryFile  # (pydantic: imported when validating)
 
 __all__ = ["DEFAULT_TIME_LIMIT", "DEFAULT_TOLERANCE", "MODES", "SCENE_FORMAT", "SHAPES"]  # re-exported constants
 
@@ -519,10 +517,32 @@ def _robot(spec: str | dict, base: Path, source, robots_dir) -> Robot:
 
 
 def load_scene(path: str | Path, *, robots_dir: str | Path | None = None, max_faces: int = MAX_FACES) -> Scene:
-    """Load and validate a scene file (meshes relative to its folder). Raises :class:`~trunkplan.formats.InputError`."""
+    """Load and validate a scene file (meshes relative to its folder). Raises :class:`~trunkplan.formats.InputError`.
+
+    A scene of primitive obstacles built before from the same text, path, robots folder and robot
+    file comes from the per-user cache of built scenes (:mod:`.scene_cache`) without validating
+    (or importing pydantic) again."""
+    from . import scene_cache
+
     p = Path(path)
-    data = read_yaml(p)
-    return scene_from_mapping(data, p.parent, p, robots_dir=robots_dir, max_faces=max_faces)
+    text = read_text(p)
+    cached = scene_cache.lookup(text, p, robots_dir, max_faces)
+    if cached.scene is not None:
+        return cached.scene
+    data = parse_yaml(text, p)
+    cached.depend_on(_robot_files(data, p.parent, robots_dir))
+    scene = scene_from_mapping(data, p.parent, p, robots_dir=robots_dir, max_faces=max_faces)
+    cached.store(scene)
+    return scene
+
+
+def _robot_files(data: Any, base: Path, robots_dir) -> list[Path]:
+    """The files :func:`_robot` looks the scene's robot up in (none for an inline robot)."""
+    spec = data.get("robot") if isinstance(data, dict) else None
+    if not isinstance(spec, str) or not is_robot_name(spec):
+        return []
+    local = [base / "robots" / f"{spec}.yaml"] if robots_dir is None else []
+    return [*local, (Path(robots_dir) if robots_dir is not None else locations.robots_dir()) / f"{spec}.yaml"]
 
 
 # ---------------------------------------------------------------------------- writing
