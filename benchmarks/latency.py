@@ -225,7 +225,7 @@ def _first_wins(report: Report, names: list[str], quick: bool) -> None:
     from trunkplan.planner.plan import plan
     from trunkplan.planner.scene import load_scene, scene_from_mapping
 
-    sel, pairs = (8, 5) if quick else (30, 12)
+    sel, pairs = (8, 5) if quick else (30, 30)
     report.meta["first_wins_rule"] = (
         f"heavy-tailed: one attempt's CPU time p90/p50 >= {TAIL_MIN} over {sel} seeds (1000..); modes "
         f"{', '.join(FIRST_WINS_MODES)}; then {pairs} seed pairs (a, a+1), a = 200 + 2i: baseline = one "

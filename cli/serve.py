@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import ipaddress
+import os
 import sys
 from pathlib import Path
 
@@ -54,6 +55,8 @@ def run(args: argparse.Namespace) -> int:
                                    "public_url": args.public_url, "planner": args.planner,
                                    "ray_address": args.ray_address, "ray_actors": args.ray_actors}.items()
                  if v is not None}
+    if "TRUNKPLAN_SIMULATOR" not in os.environ:  # the embedded controller's 500 Hz loop off the API's GIL
+        overrides["simulator"] = "process"
     if args.data_dir is not None:   # an explicit folder wins over $TRUNKPLAN_DATABASE_URL
         overrides["database_url"] = None
     from pydantic import ValidationError

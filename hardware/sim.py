@@ -204,3 +204,105 @@ class SimulatorThread:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+#: Seconds a simulator process gets to start listening, and to exit when stopped [s].
+PROCESS_START_S = 30.0
+PROCESS_STOP_S = 5.0
+
+
+class SimulatorProcess:
+    """A :class:`SimulatorThread` in a process of its own (``trunkplan serve``'s embedded
+    controller): its 500 Hz loop then neither takes the service's GIL nor preempts its requests,
+    as a real controller would not. Same ``url``, ``start``, ``stop`` as :class:`SimulatorThread`.
+
+    The process is a fresh interpreter (multiprocessing's ``spawn``: safe from a threaded
+    parent), gets the robot pickled, and dies with its parent (``PR_SET_PDEATHSIG``) or when
+    the pipe to it closes; :attr:`alive` says whether it still runs.
+    """
+
+    def __init__(self, robot: Robot, start=None, *, host: str = "127.0.0.1", port: int = 0,
+                 realtime_priority: int | None = None, **core_options) -> None:
+        self._args = (robot, start, host, port, realtime_priority, core_options)
+        self._proc = None
+        self._conn = None
+        self._url = ""
+        self.realtime = False
+
+    @property
+    def url(self) -> str:
+        return self._url
+
+    @property
+    def alive(self) -> bool:
+        return self._proc is not None and self._proc.is_alive()
+
+    def start(self) -> SimulatorProcess:
+        """Start the process and wait until it listens (OSError when it cannot, RuntimeError when it
+        died or did not answer within :data:`PROCESS_START_S`)."""
+        import multiprocessing
+        import os
+
+        ctx = multiprocessing.get_context("spawn")
+        mine, theirs = ctx.Pipe()
+        self._proc = ctx.Process(target=_simulator_main, args=(os.getpid(), theirs, *self._args),
+                                 name="controller-sim", daemon=True)
+        self._proc.start()
+        theirs.close()
+        self._conn = mine
+        try:
+            if not mine.poll(PROCESS_START_S):
+                raise RuntimeError(f"the simulated controller's process did not start within {PROCESS_START_S:.0f} s")
+            kind, value, realtime = mine.recv()
+        except (EOFError, OSError) as exc:
+            self.stop()
+            raise RuntimeError("the simulated controller's process ended while starting") from exc
+        except RuntimeError:
+            self.stop()
+            raise
+        if kind == "error":
+            self.stop()
+            raise OSError(value)
+        self._url, self.realtime = value, realtime
+        return self
+
+    def stop(self) -> None:
+        """Ask the process to stop (closing the pipe), then kill it if it has not exited in time."""
+        if self._conn is not None:
+            with contextlib.suppress(OSError):
+                self._conn.close()
+            self._conn = None
+        if self._proc is not None:
+            self._proc.join(PROCESS_STOP_S)
+            if self._proc.is_alive():
+                self._proc.kill()
+                self._proc.join(PROCESS_STOP_S)
+            self._proc = None
+
+    def __enter__(self) -> SimulatorProcess:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+def _simulator_main(parent: int, conn, robot, start, host, port, realtime_priority, core_options) -> None:
+    """The simulator process: listen, say where, serve until the pipe closes (or the parent dies)."""
+    import signal
+
+    from trunkplan.lifetime import die_with_parent
+
+    die_with_parent(parent)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's Ctrl+C is the service's to handle
+    try:
+        sim = SimulatorThread(robot, start, host=host, port=port, realtime_priority=realtime_priority,
+                              **core_options).start()
+    except OSError as exc:
+        conn.send(("error", f"the simulated controller cannot listen on {host}:{port}: {exc.strerror or exc}", False))
+        return
+    try:
+        conn.send(("url", sim.url, sim.realtime))
+        with contextlib.suppress(EOFError, OSError):
+            conn.recv()  # blocks until the service stops us (or exits: the pipe closes)
+    finally:
+        sim.stop()

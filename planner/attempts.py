@@ -27,13 +27,14 @@ single-threaded.
 from __future__ import annotations
 
 import contextlib
-import functools
 import gc
 import os
 import pickle
 import selectors
 import signal
 import time
+
+from trunkplan.lifetime import die_with_parent, libc_prctl
 
 
 class AttemptError(RuntimeError):
@@ -204,24 +205,15 @@ class AttemptPool:
             pass
 
 
-@functools.cache
 def _prctl():
     """libc's prctl (Linux), or None."""
-    try:
-        import ctypes
-
-        return ctypes.CDLL(None, use_errno=True).prctl
-    except (OSError, AttributeError):
-        return None
+    return libc_prctl()
 
 
 def _die_with_parent(parent: int, prctl) -> None:
     """In a child: be killed when the parent dies, even by SIGKILL (a planning worker killed for
     overrunning its plan must not leave its attempts running)."""
-    if prctl is not None:
-        prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
-    if os.getppid() != parent:  # it died before the call
-        os._exit(1)
+    die_with_parent(parent, prctl)
 
 
 def spare_cores(samples: int = 3, interval: float = 3e-4) -> int:

@@ -60,7 +60,8 @@ def create_app(settings: Settings | None = None, store=None) -> FastAPI:
             app.state.pool = make_pool(settings, catalog)
             app.state.pool.start(before_ready=lambda: warm_catalog(catalog))
             app.state.link = ControllerLink(catalog.robot(settings.robot), settings.controller, st,
-                                            address=settings.address, lease_ttl_s=settings.lease_ttl_s)
+                                            address=settings.address, lease_ttl_s=settings.lease_ttl_s,
+                                            simulator=settings.simulator)
             try:
                 app.state.link.start_up()
             except Exception as exc:  # serve anyway: planning works, executions answer 503 until it is reachable

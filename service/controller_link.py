@@ -141,8 +141,9 @@ class ControllerLink:
     """Owns the controller connection (and the embedded simulator when there is one)."""
 
     def __init__(self, robot: Robot, url: str | None, store: Store, address: str = "", lease_ttl_s: float = 10.0,
-                 history: int = 16):
+                 history: int = 16, simulator: str = "thread"):
         self.robot = robot
+        self.simulator = simulator  # the embedded simulator: "thread" (in this process) or "process"
         self.robot_hash = robot_hash(robot)
         self.requested_url = url
         self.sim = None
@@ -218,12 +219,16 @@ class ControllerLink:
             self.controller = None
         from trunkplan.hardware.controller import controller_from_url
 
+        if self.embedded and self.sim is not None and not getattr(self.sim, "alive", True):
+            self.sim.stop()  # the simulator's process died (killed): start another one
+            self.sim = None
         if self.embedded and self.sim is None:
-            from trunkplan.hardware.sim import SimulatorThread
+            from trunkplan.hardware.sim import SimulatorProcess, SimulatorThread
             from trunkplan.hardware.tolerances import REALTIME_PRIORITY
 
+            kind = SimulatorProcess if self.simulator == "process" else SimulatorThread
             # real-time where allowed, as a controller's loop is: live sessions stream against it
-            self.sim = SimulatorThread(self.robot, realtime_priority=REALTIME_PRIORITY).start()
+            self.sim = kind(self.robot, realtime_priority=REALTIME_PRIORITY).start()
             self.url = self.sim.url
         self.controller = controller_from_url(self.url, self.robot).open()
         self._last_error = None

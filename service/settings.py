@@ -31,6 +31,9 @@ class Settings(BaseSettings):
     plan_token: SecretStr | None = Field(None, description="read/plan-only token (optional)")
     open_planning: bool = Field(True, description="planning without a token (loopback only; `serve` sets it)")
     controller: str | None = Field(None, description="tcp://HOST:PORT; unset: embedded simulated controller")
+    simulator: Literal["thread", "process"] = Field("thread", description="where the embedded simulated "
+                                                    "controller runs: a thread of this process, or a process of "
+                                                    "its own (`serve` picks process)")
     robot: str = Field("octarm-vi", description="the robot the controller drives (a name in the robots folder)")
     max_body_bytes: int = Field(5 * 1024 * 1024, ge=1024)
     max_time_limit: float = Field(30.0, gt=0)
