@@ -238,7 +238,7 @@ def main(argv=None) -> int:
                         r = wrk_cpu(server, path, body, conns, secs, threads=2 if conns > 1 else 1)
                         report.row(case=label, clients=conns, workers=1, **r)
                         prog.advance(task)
-                compare("embedded", "serve as started (embedded simulated controller)", server)
+                compare("embedded", "serve as started (embedded simulated controller, its own process)", server)
                 prog.advance(task)
                 status, first = server.post("/v1/plans", PLAN_BODY)
                 report.meta["plan_check"] = {"status_code": status,
@@ -291,7 +291,7 @@ def main(argv=None) -> int:
     many = next(x for x in report.rows if x["case"].startswith("POST /v1/kin") and x["clients"] == 32)
     base = next(x for x in report.rows if x["case"].startswith("GET") and x["clients"] == 32)
     report.row(case="ratio endpoints / health throughput (32 clients)", rps=many["rps"] / base["rps"])
-    labels = {"embedded": "serve as started (embedded simulated controller)",
+    labels = {"embedded": "serve as started (embedded simulated controller, its own process)",
               "external": "controller in its own process", "none": "no controller connected"}
     for key, label in labels.items():
         t, e, ratio, idle = vs[key]
