@@ -139,7 +139,7 @@ class AttemptPool:
         return results
 
     def _fork(self, i: int, fn, job: tuple) -> int:
-        parent, prctl = os.getpid(), _prctl()
+        parent, prctl = os.getpid(), libc_prctl()  # ctypes loaded before the fork
         r, w = os.pipe()
         # the parent's objects out of the child's collections, which would otherwise write to (and
         # so copy) every page of the heap; a process that froze them itself (the service's warm
@@ -158,7 +158,7 @@ class AttemptPool:
         if pid == 0:  # the child: never returns into the caller's code
             try:
                 os.close(r)
-                _die_with_parent(parent, prctl)
+                die_with_parent(parent, prctl)  # a worker killed for overrunning leaves no attempt running
                 _child(w, fn, job)
             finally:
                 os._exit(1)
@@ -203,17 +203,6 @@ class AttemptPool:
                 self.close()
         except Exception:  # noqa: BLE001 - interpreter shutdown
             pass
-
-
-def _prctl():
-    """libc's prctl (Linux), or None."""
-    return libc_prctl()
-
-
-def _die_with_parent(parent: int, prctl) -> None:
-    """In a child: be killed when the parent dies, even by SIGKILL (a planning worker killed for
-    overrunning its plan must not leave its attempts running)."""
-    die_with_parent(parent, prctl)
 
 
 def spare_cores(samples: int = 3, interval: float = 3e-4) -> int:

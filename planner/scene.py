@@ -445,11 +445,7 @@ def scene_from_mapping(data: Any, base_dir: str | Path | None = None, source: st
         ``robots/`` folder is searched first
     max_faces : int — largest mesh accepted
     """
-    base = Path(base_dir) if base_dir is not None else locations.scenes_dir()
-    if isinstance(data, Mapping) and not isinstance(data, dict):
-        data = dict(data)
-    model = parse_scene(data, source)
-    robot = _robot(model.robot, base, source, robots_dir)
+    base, model, robot = _parsed(data, base_dir, source, robots_dir)
     digests: dict[str, str] = {}
     obstacles: list[Obstacle] = []
     clouds: dict[str, CloudSource] = {}
@@ -490,11 +486,7 @@ def scene_outline(data: Any, base_dir: str | Path | None = None, source: str | P
     point-cloud path stays inside the scene's folder and names a file, whose bytes are hashed for
     the scene's content hash. Cheap: no mesh or cloud is parsed.
     Raises :class:`~trunkplan.formats.InputError` naming the field."""
-    base = Path(base_dir) if base_dir is not None else locations.scenes_dir()
-    if isinstance(data, Mapping) and not isinstance(data, dict):
-        data = dict(data)
-    model = parse_scene(data, source)
-    robot = _robot(model.robot, base, source, robots_dir)
+    base, model, robot = _parsed(data, base_dir, source, robots_dir)
     digests: dict[str, str] = {}
     for i, o in enumerate(model.obstacles):
         if o.shape in ("mesh", "pointcloud"):
@@ -503,6 +495,15 @@ def scene_outline(data: Any, base_dir: str | Path | None = None, source: str | P
     queries = tuple(_query(q, i, robot, source) for i, q in enumerate(model.queries))
     return SceneOutline(model.name, robot, queries, model.description or "", len(model.obstacles),
                         scene_hash(model, digests))
+
+
+def _parsed(data: Any, base_dir, source, robots_dir):
+    """The folder mesh paths are relative to, the validated document and its robot."""
+    base = Path(base_dir) if base_dir is not None else locations.scenes_dir()
+    if isinstance(data, Mapping) and not isinstance(data, dict):
+        data = dict(data)
+    model = parse_scene(data, source)
+    return base, model, _robot(model.robot, base, source, robots_dir)
 
 
 def _robot(spec: str | dict, base: Path, source, robots_dir) -> Robot:

@@ -122,17 +122,9 @@ def scene_hash_job(data: dict, base_dir: str, source: str, robots_dir: str) -> s
 def _die_with_parent(parent_pid: int) -> None:
     """Exit when the server dies, even by SIGKILL: PR_SET_PDEATHSIG on Linux, and a watch thread
     (the death signal follows the thread that spawned the worker; the watch covers any race)."""
-    import signal
+    from trunkplan.lifetime import die_with_parent
 
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):  # not Linux: the watch thread alone
-        pass
-    if os.getppid() != parent_pid:
-        os._exit(1)
+    die_with_parent(parent_pid)
 
     def watch() -> None:
         while os.getppid() == parent_pid:
