@@ -209,17 +209,18 @@ def _first_wins(report: Report, names: list[str], quick: bool) -> None:
     :data:`TAIL_MIN`. Measurement on other seeds: pair i is seeds (a, a + 1), a = 200 + 2i;
     one attempt runs with a and with a + 1 (the baseline: its median over both, so it draws from
     the same seeds as the two attempts), ``attempts: 2, first: true`` with seed a runs them
-    together; the three alternate so that all see the same load. The zero-overhead bound is the
-    median over the pairs of min(t(a), t(a + 1)) over the baseline median: what first-wins would
-    give with free forks and two idle cores. On a machine shared with other work two attempts
-    get less than two cores, so the rows also give CPU times: of all processes (the parent and
-    both children, reaped), and of the critical path (the parent's CPU time plus the winning
-    child's, from its fork to its answer, copy-on-write faults included), which is about what
-    the wall time would be with two idle cores. Two pools are measured: the default one (as the
-    service and the CLI use it: it forks only onto spare cores) and one that always forks.
-    """
-    import resource
+    together; they alternate so that all see the same load, and no attempt of any pool is still
+    ending when one is timed (:meth:`AttemptPool.settle`). The zero-overhead bound is the median
+    over the pairs of min(t(a), t(a + 1)) over the baseline median: what first-wins would give
+    with free forks and two idle cores.
 
+    Three pools: "default" is the pool as the service's planning worker and the CLI keep it (its
+    child stays warm between plans, and it runs attempts in parallel only onto spare cores);
+    "forked" runs them in parallel whatever the load; "new each plan" is a pool made and closed
+    for every plan, as a one-shot ``trunkplan plan --attempts 2 --first`` runs (its fork and
+    copy-on-write faults on the critical path). ``cpu_ratio`` of a pool's row: the CPU time of the
+    winning attempt (in this process or in its child) over one attempt's median.
+    """
     from trunkplan import locations
     from trunkplan.planner.attempts import AttemptPool
     from trunkplan.planner.plan import plan
@@ -250,77 +251,89 @@ def _first_wins(report: Report, names: list[str], quick: bool) -> None:
                        status="heavy-tailed" if tail >= TAIL_MIN else "-", cpu_median_ms=1e3 * p50, ratio=tail)
             if tail >= TAIL_MIN:
                 heavy.append((scene_name, scene, q))
-    # "default": the pool as the service and the CLI use it (forks onto spare cores only, else one
-    # attempt after another in the process); "forked": always forks, whatever the load
-    kinds = ("default", "forked")
+    kinds = ("default", "forked", "new each plan")
     ratio: dict[str, list[float]] = {k: [] for k in kinds}
-    path: dict[str, list[float]] = {k: [] for k in kinds}
-    every: dict[str, list[float]] = {k: [] for k in kinds}
-    bounds, cpu_bounds, forked_runs, runs = [], [], 0, 0
+    winner_cpu: dict[str, list[float]] = {k: [] for k in kinds}
+    bounds, parallel_runs, runs = [], 0, 0
+    ran = {"here": 0, "warm": 0, "new": 0}
     with AttemptPool(2) as default, AttemptPool(2, spare_cores_only=False) as forked:
-        pools = {"default": default, "forked": forked}
+        kept = {"default": default, "forked": forked}
+
+        def quiet() -> None:  # no attempt of either pool still ending
+            for p in kept.values():
+                p.settle()
+
+        def two(k: str, scene, q, a: int) -> tuple[float, float]:
+            quiet()
+            if k in kept:
+                pool = kept[k]
+                t = time.perf_counter()
+                res = plan(scene, q, seed=a, attempts=2, first=True, pool=pool)
+                t = time.perf_counter() - t
+            else:
+                t = time.perf_counter()
+                with AttemptPool(2, spare_cores_only=False) as pool:
+                    res = plan(scene, q, seed=a, attempts=2, first=True, pool=pool)
+                t = time.perf_counter() - t
+            parallel = "parallel attempts" in res.detail
+            if k == "default":
+                nonlocal parallel_runs, runs
+                parallel_runs += parallel
+                runs += 1
+                for where in pool.ran_in:
+                    if where:
+                        ran[where] += 1
+            return t, pool.cpu[pool.answered[-1]] if parallel and pool.answered else float("nan")
+
         for scene_name, scene, q in heavy:
-            for pool in pools.values():
+            for pool in kept.values():  # each pool's child forked and warm for this query
                 plan(scene, q, seed=0, attempts=2, first=True, pool=pool)
             one, best, cpu_one = [], [], []
-            two = {k: [] for k in kinds}
-            cpu_two = {k: [] for k in kinds}
-            cpu_path = {k: [] for k in kinds}
+            wall = {k: [] for k in kinds}
+            cpu_w = {k: [] for k in kinds}
             for i in range(pairs):
                 a = 200 + 2 * i
+                quiet()
                 t_a = _timed_plan(scene, q, a, cpu_one)
                 for k in kinds if i % 2 == 0 else kinds[::-1]:
-                    pool = pools[k]
-                    pool.reap()
-                    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
-                    c, t = time.process_time(), time.perf_counter()
-                    res = plan(scene, q, seed=a, attempts=2, first=True, pool=pool)
-                    two[k].append(time.perf_counter() - t)
-                    c = time.process_time() - c
-                    parallel = "parallel attempts" in res.detail
-                    cpu_path[k].append(c + (pool.cpu[pool.answered[-1]] if parallel else 0.0))
-                    pool.reap()  # the children's CPU time counts once they are reaped
-                    ch2 = resource.getrusage(resource.RUSAGE_CHILDREN)
-                    cpu_two[k].append(c + ch2.ru_utime + ch2.ru_stime - ch.ru_utime - ch.ru_stime)
-                    if k == "default":
-                        forked_runs += parallel
-                        runs += 1
+                    t, c = two(k, scene, q, a)
+                    wall[k].append(t)
+                    cpu_w[k].append(c)
+                quiet()
                 t_b = _timed_plan(scene, q, a + 1, cpu_one)
                 one += [t_a, t_b]
                 best.append(min(t_a, t_b))
             m1, c1 = statistics.median(one), statistics.median(cpu_one)
             bounds.append(statistics.median(best) / m1)
-            cpu_best = [min(cpu_one[2 * j], cpu_one[2 * j + 1]) for j in range(pairs)]  # a, a + 1 of pair j
-            cpu_bounds.append(statistics.median(cpu_best) / c1)
             name = f"{scene_name}:{q.name}"
             report.row(case=f"{name}, 1 attempt (baseline, seeds a and a+1)", mode=q.mode, median_ms=1e3 * m1,
                        max_ms=1e3 * max(one), cpu_median_ms=1e3 * c1)
             report.row(case=f"{name}, zero-overhead bound: min of the pair's one-attempt times", mode=q.mode,
-                       median_ms=1e3 * statistics.median(best), ratio=bounds[-1],
-                       cpu_median_ms=1e3 * statistics.median(cpu_best), cpu_ratio=cpu_bounds[-1])
+                       median_ms=1e3 * statistics.median(best), ratio=bounds[-1])
             for k in kinds:
-                m2 = statistics.median(two[k])
+                m2 = statistics.median(wall[k])
                 ratio[k].append(m2 / m1)
-                path[k].append(statistics.median(cpu_path[k]) / c1)
-                every[k].append(statistics.median(cpu_two[k]) / c1)
-                report.row(case=f"{name}, 2 attempts first wins, {k} pool (CPU: all processes; "
-                           "cpu_ratio: critical path)", mode=q.mode, median_ms=1e3 * m2, max_ms=1e3 * max(two[k]),
-                           cpu_median_ms=1e3 * statistics.median(cpu_two[k]), ratio=m2 / m1, cpu_ratio=path[k][-1])
+                measured = [c for c in cpu_w[k] if c == c]
+                cw = statistics.median(measured) if measured else float("nan")
+                winner_cpu[k].append(cw / c1)
+                report.row(case=f"{name}, 2 attempts first wins, {k} pool (cpu_ratio: the winner's CPU)", mode=q.mode,
+                           median_ms=1e3 * m2, max_ms=1e3 * max(wall[k]), cpu_median_ms=1e3 * cw, ratio=m2 / m1,
+                           cpu_ratio=cw / c1)
     if not heavy:
         report.row(case=f"first wins: no query with CPU p90/p50 >= {TAIL_MIN} in this run", mode="")
         report.target("2 attempts first-wins / 1 attempt, median on heavy-tailed queries", "<= 0.7",
                       float("nan"), False)
         return
     report.row(case=f"first wins over {len(heavy)} heavy-tailed queries, medians of the ratios:", mode="")
-    report.row(case="  zero-overhead bound (ratio: wall; cpu_ratio: by CPU time)", mode="",
-               ratio=statistics.median(bounds), cpu_ratio=statistics.median(cpu_bounds))
+    report.row(case="  zero-overhead bound", mode="", ratio=statistics.median(bounds))
     for k in kinds:
-        report.row(case=f"  {k} pool (ratio: wall; cpu_ratio: CPU of the critical path, parent + winner)",
-                   mode="", ratio=statistics.median(ratio[k]), cpu_ratio=statistics.median(path[k]))
-        report.row(case=f"  {k} pool, CPU of all processes / one attempt's", mode="",
-                   cpu_ratio=statistics.median(every[k]))
-    report.meta["first_wins_default_pool_forked"] = f"{forked_runs} of {runs} plans (the others: no spare core)"
-    report.row(case=f"  default pool forked in {forked_runs} of {runs} plans (the others: no spare core)", mode="")
+        report.row(case=f"  {k} pool (ratio: wall; cpu_ratio: the winner's CPU)", mode="",
+                   ratio=statistics.median(ratio[k]), cpu_ratio=statistics.median(winner_cpu[k]))
+    where = f"{ran['here']} in this process, {ran['warm']} in a warm child, {ran['new']} in a new child"
+    report.meta["first_wins_default_pool"] = (f"in parallel in {parallel_runs} of {runs} plans (the others: no spare "
+                                              f"core); its attempts ran {where}")
+    report.row(case=f"  default pool: in parallel in {parallel_runs} of {runs} plans (the others: no spare core); "
+               f"attempts ran {where}", mode="")
     r = statistics.median(ratio["default"])
     report.target("2 attempts first-wins / 1 attempt, median on heavy-tailed queries", "<= 0.7", r, r <= 0.7,
                   baseline=statistics.median(bounds))

@@ -74,18 +74,23 @@ def plan(
     # every attempt's deadlines count from the plan's start (perf_counter is one clock across fork):
     # however the attempts are scheduled, the plan ends by time_limit + grace, the bound the
     # service's worker is held to
-    jobs = [(scene, query, seed + i, objective, checker, budget, t0) for i in range(attempts)]
     with contextlib.ExitStack() as stack:
         if pool is None:
             pool = stack.enter_context(AttemptPool())
         parallel = pool.parallel_now(attempts)
         if parallel > 1:
-            results = pool.run(_attempt, jobs, until=(lambda r: r.success) if first else None, workers=parallel)
+            # the first attempt runs here, warm (no fork, no copy-on-write faults: the one-attempt
+            # plan exactly), the others in the pool's children (kept warm from the pool's earlier
+            # plans of the same scene, query and checker); with ``first``, the attempt that succeeds
+            # first sets the pool's stop flag, which ends the others at their next deadline check
+            jobs = [(scene, query, seed + i, objective, checker, budget, t0, pool.stop) for i in range(attempts)]
+            results = pool.run(_attempt, jobs, until=_succeeded if first else None, workers=parallel,
+                               here=True, stoppable=True)
             how, rest = "parallel attempts", "the others were stopped"
         else:  # no core to spare: one after another in this process, no fork, the same results
             results = [None] * attempts
-            for i, job in enumerate(jobs):
-                results[i] = _attempt(*job)
+            for i in range(attempts):
+                results[i] = _attempt(scene, query, seed + i, objective, checker, budget, t0)
                 if first and results[i].success:
                     break
             how, rest = "attempts, one after another (no spare core)", "the others were not needed"
@@ -101,9 +106,15 @@ def plan(
     return best
 
 
-def _attempt(scene, query, seed, objective, checker, budget, t0) -> PlanResult:
-    """One attempt (in a child, or in this process): the plan's clock, the inherited checker."""
-    return run_attempt(scene, query, seed, objective, checker, t0, budget)
+def _succeeded(result: PlanResult) -> bool:
+    """First wins: an attempt's result that ends the others (one function, so warm children fit)."""
+    return result.success
+
+
+def _attempt(scene, query, seed, objective, checker, budget, t0, stop=None) -> PlanResult:
+    """One attempt (in a child, or in this process): the plan's clock, the inherited checker and
+    the pool's stop flag (set when another attempt succeeded first)."""
+    return run_attempt(scene, query, seed, objective, checker, t0, budget, stop)
 
 
 def run_query(scene, query) -> dict:

@@ -162,8 +162,12 @@ class OmplProblem:
         planner = spec.create(self.si, self.ompl_space)
         self.ss.setPlanner(planner)
         t0 = time.perf_counter()
-        if spec.optimizing or spec.threaded:
+        if spec.threaded:  # OMPL's own threads run the stop test: no Python callable there
             status = self.ss.solve(max(time_limit, 1e-3))
+        elif spec.optimizing:  # to the time limit, or until the validity is stopped (another attempt won)
+            validity, deadline = self.validity, t0 + max(time_limit, 1e-3)
+            status = self.ss.solve(ob.PlannerTerminationCondition(
+                lambda: time.perf_counter() >= deadline or validity.past()))
         else:
             status = self._solve_with_restarts(t0 + max(time_limit, 1e-3))
         solve_time = time.perf_counter() - t0
@@ -200,10 +204,10 @@ class OmplProblem:
             first = validity.motion_checks
 
             def stop(first=first, budget=budget) -> bool:
-                return validity.motion_checks - first >= budget or time.perf_counter() >= deadline
+                return validity.motion_checks - first >= budget or time.perf_counter() >= deadline or validity.past()
 
             status = self.ss.solve(ob.PlannerTerminationCondition(stop))
-            if self.ss.haveExactSolutionPath() or time.perf_counter() >= deadline:
+            if self.ss.haveExactSolutionPath() or time.perf_counter() >= deadline or validity.expired:
                 return status
             self.ss.clear()
             budget *= 2

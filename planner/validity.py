@@ -71,15 +71,18 @@ class Validity:
     deadline : perf_counter time after which every check answers "invalid" at once and sets
         :attr:`expired` (None: no deadline); the plan's stages then end it TIMED_OUT. Answering
         invalid is the safe side: nothing past the deadline is ever taken for valid.
+    stop : a flag (``is_set()``) that ends the checks as the deadline does, once set: another
+        attempt of the plan succeeded first (:class:`planner.attempts.StopFlag`)
     """
 
     def __init__(self, space: TrunkSpace, checker, resolution: float = MOTION_RESOLUTION, monotone: bool = False,
-                 deadline: float | None = None):
+                 deadline: float | None = None, stop=None):
         self.space = space
         self.checker = checker
         self.resolution = float(resolution)
         self.monotone = monotone
         self.deadline = deadline
+        self.stop = stop
         self.expired = False
         self.state_checks = 0
         self.motion_checks = 0
@@ -87,8 +90,9 @@ class Validity:
         self._dead = np.ascontiguousarray(space.robot.dead_lengths, dtype=np.float64)
 
     def past(self) -> bool:
-        """True (and :attr:`expired` set) once the deadline has passed."""
-        if self.deadline is not None and time.perf_counter() > self.deadline:
+        """True (and :attr:`expired` set) once the deadline has passed or the stop flag is set."""
+        if (self.deadline is not None and time.perf_counter() > self.deadline) or (
+                self.stop is not None and self.stop.is_set()):
             self.expired = True
         return self.expired
 

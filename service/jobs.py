@@ -32,6 +32,7 @@ log = logging.getLogger("trunkplan.service")
 
 # ---------------------------------------------------------------- worker side
 _scenes: dict[tuple, Any] = {}
+_pool = None  # this worker's AttemptPool (_attempt_pool)
 
 
 def _warm(scenes_dir: str | None = None, robots_dir: str | None = None) -> None:
@@ -103,11 +104,18 @@ def run_plan(ref: dict, query_doc: dict | None, query_name: str | None, override
     if overrides:
         query = dataclasses.replace(query, **overrides)
     checker = checker_for(scene)  # the planner's checker cache: built once a scene
-    # this worker owns the forks of the plan's parallel attempts; leaving the block reaps them
-    with AttemptPool() as pool:
-        result = plan(scene, query, seed=seed, attempts=attempts, objective=objective, checker=checker, pool=pool,
-                      budget=budget, first=first)
+    result = plan(scene, query, seed=seed, attempts=attempts, objective=objective, checker=checker,
+                  pool=_attempt_pool(AttemptPool), budget=budget, first=first)
     return result.to_dict()
+
+
+def _attempt_pool(make):
+    """This worker's pool of parallel attempts, kept for its life: its children stay warm between
+    plans of the same stored scene (planner.attempts), and die with the worker."""
+    global _pool
+    if _pool is None:
+        _pool = make()
+    return _pool
 
 
 def scene_hash_job(data: dict, base_dir: str, source: str, robots_dir: str) -> str:

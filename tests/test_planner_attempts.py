@@ -332,3 +332,137 @@ def test_attempts_share_the_plans_deadline_however_they_are_scheduled(attempts, 
     # one bound, not one an attempt (or a wave of attempts: 4 and 3 bounds). A loaded machine
     # stretches the bound itself: twice the bound still tells the two apart
     assert took < 2 * (q.time_limit + GRACE(q.time_limit)) + SLACK
+
+
+# -- warm children, the stop flag, the attempt in this process ------------------------------------
+class _Big:
+    """An argument a warm child must inherit: it cannot be pickled (as a scene's fcl checker)."""
+
+    def __init__(self, value):
+        self.value = value
+
+    def __reduce__(self):
+        raise TypeError("only by fork")
+
+
+def _pid_value_seed(big, seed):
+    return os.getpid(), big.value, seed
+
+
+def test_a_child_stays_warm_for_jobs_on_the_objects_it_inherited():
+    big, other = _Big("scene"), _Big("another scene")
+    with AttemptPool(1) as pool:
+        (pid, value, seed), = pool.run(_pid_value_seed, [(big, 1)])
+        assert (value, seed) == ("scene", 1) and pool.ran_in == ["new"] and pid != os.getpid()
+        # the same inherited object, a new scalar: the same process, sent only the scalar
+        assert pool.run(_pid_value_seed, [(big, 2)]) == [(pid, "scene", 2)] and pool.ran_in == ["warm"]
+        # a small picklable argument in place of the inherited one is sent pickled
+        assert pool.run(_pid_value_seed, [(_Small("query"), 3)]) == [(pid, "query", 3)]
+        assert pool.ran_in == ["warm"]
+        # an object it never inherited (and cannot be sent): a new child, the old one killed for its slot
+        (pid2, value, _), = pool.run(_pid_value_seed, [(other, 4)])
+        assert value == "another scene" and pool.ran_in == ["new"] and pid2 != pid
+        assert _not_running(pid) and pool.children >= {pid2}
+        # another function: not the warm child's either
+        pool.run(_pid_and_value, [(3,)])
+        assert pool.ran_in == ["new"]
+
+
+class _Small:
+    def __init__(self, value):
+        self.value = value
+
+
+def _poll_stop(pool, pidfile, answer, pause):
+    """An attempt that polls the pool's stop flag, as the plan's deadline checks do."""
+    if pidfile is not None:
+        with open(f"{pidfile}.tmp", "w") as f:
+            f.write(str(os.getpid()))
+        os.replace(f"{pidfile}.tmp", pidfile)  # the pid file appears whole
+    t_end = time.monotonic() + pause
+    while time.monotonic() < t_end:
+        if pool.stop.is_set():
+            return ("stopped", os.getpid())
+        time.sleep(0.002)
+    return (answer, os.getpid())
+
+
+def _won(r):
+    return r[0] == "found"
+
+
+def test_here_runs_the_first_job_in_this_process_and_a_stopped_child_stays_warm(tmp_path):
+    pool = AttemptPool(2)
+    try:
+        pidfile = tmp_path / "child"
+        t0 = time.monotonic()
+        # this process finds it at once; the child (which would take 60 s) is stopped, not killed
+        out = pool.run(_poll_stop, [(pool, None, "found", 0.0), (pool, str(pidfile), "found", 60.0)],
+                       until=_won, here=True, stoppable=True)
+        assert time.monotonic() - t0 < 30
+        assert out == [("found", os.getpid()), None] and pool.ran_in == ["here", "new"] and pool.answered == [0]
+        assert pool.stop.is_set()
+        while not pidfile.exists():
+            time.sleep(0.01)
+        child = int(pidfile.read_text())
+        # the next run drops its stopped answer and runs in it again, warm
+        out = pool.run(_poll_stop, [(pool, None, "slow", 0.0), (pool, None, "next", 0.0)], until=_won, here=True,
+                       stoppable=True)  # the same function and ``until``: the child fits
+        assert out == [("slow", os.getpid()), ("next", child)] and pool.ran_in == ["here", "warm"]
+        assert not pool.stop.is_set()
+    finally:
+        pool.close()
+    assert _not_running(child)
+
+
+def test_a_child_that_wins_stops_the_job_here_whose_result_is_dropped():
+    with AttemptPool(2) as pool:
+        out = pool.run(_poll_stop, [(pool, None, "found", 60.0), (pool, None, "found", 0.05)],
+                       until=_won, here=True, stoppable=True)
+        assert out[0] is None and out[1][0] == "found" and out[1][1] != os.getpid()
+        assert pool.answered == [1] and pool.cpu[0] is None
+
+
+def test_a_stopped_attempt_that_does_not_stop_is_killed_by_the_next_run(tmp_path, monkeypatch):
+    from trunkplan.planner import attempts
+
+    monkeypatch.setattr(attempts, "DRAIN_S", 0.2)
+    pidfile = tmp_path / "pid"
+    with AttemptPool(2) as pool:
+        out = pool.run(_sleep_or_answer, [(pidfile, "found"), (pidfile, None)], until=lambda r: r == "found",
+                       here=True, stoppable=True)  # the child sleeps and never looks at the flag
+        assert out == ["found", None]
+        sleeper = int(pidfile.read_text())
+        assert _alive(sleeper)  # stopped (the flag), not killed
+        t0 = time.monotonic()
+        assert pool.run(_pid_and_value, [(2,)])[0][1] == 4
+        assert time.monotonic() - t0 < 10 and _not_running(sleeper)
+        assert sleeper not in pool.children  # killed and reaped
+
+
+def test_plan_first_reuses_the_pools_warm_child_and_repeats_its_seed():
+    from trunkplan.planner.plan import plan
+
+    scene, q = _goal_scene_and_query()
+    with AttemptPool(2, spare_cores_only=False) as pool:
+        plan(scene, q, seed=4, attempts=2, first=True, pool=pool)
+        assert pool.ran_in == ["here", "new"]
+        child = pool.children
+        res = plan(scene, q, seed=6, attempts=2, first=True, pool=pool)
+        assert pool.ran_in == ["here", "warm"] and pool.children == child  # no fork on the second plan
+    seed = int(res.detail.split("seed ")[-1].split(";")[0])
+    assert res.success and seed in (6, 7)
+    assert plan(scene, q, seed=seed).to_dict()["trajectory"] == res.to_dict()["trajectory"]
+
+
+def test_a_stop_flag_ends_an_attempt_at_its_next_deadline_check():
+    from trunkplan.planner.attempts import StopFlag
+    from trunkplan.planner.pipeline import run_attempt
+
+    scene, q = _goal_scene_and_query()
+    stop = StopFlag()
+    assert run_attempt(scene, q, 4, None, None, time.perf_counter(), stop=stop).success
+    stop.set()
+    t0 = time.perf_counter()
+    res = run_attempt(scene, q, 4, None, None, t0, stop=stop)
+    assert res.status == "TIMED_OUT" and "another attempt succeeded first" in res.detail

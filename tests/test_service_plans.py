@@ -258,7 +258,22 @@ def test_parallel_attempts_through_the_service(client):
                                        "first": True, "seed": 4})
     assert r.status_code == 200, r.text
     assert "first success of 8 " in r.json()["detail"]
-    for pid in client.app.state.pool.pids():  # the worker reaped every attempt it forked before answering
-        for task in os.listdir(f"/proc/{pid}/task"):
-            with open(f"/proc/{pid}/task/{task}/children") as f:
-                assert f.read().split() == []
+    # a worker keeps its attempts' children warm for its next plans (planner.attempts): at most one
+    # a core, and once the stopped losers have reached their next deadline check, all idle (asleep
+    # on their pipes), none running on
+    t_end = time.monotonic() + 10
+    while True:
+        states = {}
+        for pid in client.app.state.pool.pids():
+            kids = []
+            for task in os.listdir(f"/proc/{pid}/task"):
+                with open(f"/proc/{pid}/task/{task}/children") as f:
+                    kids += f.read().split()
+            assert len(kids) <= os.cpu_count()
+            for kid in kids:
+                with open(f"/proc/{kid}/stat") as f:
+                    states[kid] = f.read().rsplit(")", 1)[1].split()[0]
+        if all(state == "S" for state in states.values()) or time.monotonic() > t_end:
+            break
+        time.sleep(0.05)
+    assert all(state == "S" for state in states.values()), states

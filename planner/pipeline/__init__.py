@@ -51,14 +51,17 @@ __all__ = ["PlanningError", "Request", "run_attempt"]
 
 
 def run_attempt(scene, query, seed: int | None, objective_name: str | None, checker, t0: float,
-                budget: float | None = None) -> PlanResult:
+                budget: float | None = None, stop=None) -> PlanResult:
     """One attempt of a plan: the stages in order; a stage's early end becomes the result's status.
+
+    stop : a flag (``is_set()``) another attempt sets when it succeeds first: this one then ends
+        at its next deadline check (:class:`planner.attempts.StopFlag`; its result is dropped)
 
     An unknown planner or objective is bad input and raises ``ValueError`` (not a planning status).
     """
     spec = planner_spec(query.planner)
     req = Request(scene, query, make_objective(objective_name, query.mode), spec, np.random.default_rng(seed), t0,
-                  budget=budget)
+                  budget=budget, stop=stop)
     try:
         seed_ompl(seed)
         if checker is None:

@@ -66,6 +66,9 @@ class Request:
     #: seconds spent building the scene's collision checker in this attempt (once per scene and
     #: process, then cached): not counted against the hard deadline
     setup_s: float = 0.0
+    #: set when another attempt of the plan succeeded first (:class:`planner.attempts.StopFlag`;
+    #: None: alone): every deadline check then ends this attempt
+    stop: object = None
 
     @property
     def robot(self):
@@ -98,11 +101,23 @@ class Request:
         self.phase = phase
 
     def check_time(self, phase: str | None = None) -> None:
-        """Raise TIMED_OUT naming the phase when the hard deadline has passed."""
-        if time.perf_counter() > self.hard_deadline:
+        """Raise TIMED_OUT naming the phase when the hard deadline has passed or another attempt
+        succeeded first."""
+        if self.stopped or time.perf_counter() > self.hard_deadline:
             raise self.timed_out(phase)
 
+    @property
+    def stopped(self) -> bool:
+        """True once another attempt of the plan succeeded first (:attr:`stop` is set)."""
+        return self.stop is not None and self.stop.is_set()
+
     def timed_out(self, phase: str | None = None) -> PlanningError:
+        """The error that ends the attempt past its hard deadline: TIMED_OUT naming the phase (its
+        detail says "stopped" when the checks ended because another attempt succeeded first: a
+        result the plan drops, never returned)."""
+        if self.stopped:
+            return PlanningError("TIMED_OUT", f"{phase or self.phase}: stopped after {self.elapsed():.2f} s, "
+                                 "another attempt succeeded first")
         return PlanningError("TIMED_OUT", f"{phase or self.phase}: past the time limit of {self.time_limit:g} s "
                              f"(+ {grace_s(self.time_limit):.3g} s grace) after {self.elapsed():.2f} s; "
                              "the plan was stopped")

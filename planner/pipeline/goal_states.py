@@ -100,7 +100,7 @@ def _fixed_tip(req: Request, start: Start) -> Setup:
     if not posture:
         tip = snap_to_axis(tip)
     space = TrunkSpace(robot, "none", tip=tip, fixed_links=start.fixed_links)
-    validity = Validity(space, req.checker, deadline=req.hard_deadline)
+    validity = Validity(space, req.checker, deadline=req.hard_deadline, stop=req.stop)
     # a posture query's start only lends its links: it is not part of the answer
     x0 = None if posture else _start_state(space, start.sections)
     if posture and _direction(query.goal) is not None:
@@ -120,7 +120,7 @@ def _tip_goal(req: Request, start: Start) -> Setup:
     lo = np.minimum(tip0, target) - TIP_MARGIN
     hi = np.maximum(tip0, target) + TIP_MARGIN
     space = TrunkSpace(robot, "tip", fixed_links=start.fixed_links, tip_bounds=np.stack([lo, hi], axis=1))
-    validity = Validity(space, req.checker, deadline=req.hard_deadline)
+    validity = Validity(space, req.checker, deadline=req.hard_deadline, stop=req.stop)
     x0 = _start_state(space, start.sections, tip0)
     if _direction(req.query.goal) is not None:
         draw, what = _direction_draw(space, req.query.goal, target, target)
@@ -163,7 +163,7 @@ def _follow(req: Request, start: Start) -> Setup:
     # start posture is the trajectory's first waypoint and every tip stays within tolerance
     searched = Polyline(np.vstack([tip0, path.points[1:]]))
     space = TrunkSpace(robot, "progress", path=searched, fixed_links=start.fixed_links)
-    validity = Validity(space, req.checker, monotone=True, deadline=req.hard_deadline)
+    validity = Validity(space, req.checker, monotone=True, deadline=req.hard_deadline, stop=req.stop)
     x0 = space.state_from_sections(start.sections, 0.0)
     if not validity.state(x0):
         raise PlanningError("START_STATE_INVALID", "the start posture moved onto the path start is not valid")
