@@ -22,6 +22,9 @@ x-trunkplan: &trunkplan
     context: ..
     dockerfile: deploy/Dockerfile
   restart: unless-stopped
+  # an init as PID 1 reaps orphans: a planning process killed for overrunning leaves its attempts'
+  # children to it (they die with it, and someone must wait for them)
+  init: true
   secrets: [ray_token, postgres_password]
   environment: &env
     RAY_AUTH_MODE: token

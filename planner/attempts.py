@@ -32,8 +32,9 @@ runs its children are idle or ending.
 
 The collector's objects are frozen across each fork so that the child's collections do not
 write to (and so copy) every page of the parent's heap. Fork needs a parent without other
-threads holding locks: the service's planning workers are spawned processes whose only other
-thread sleeps (it watches the server's pid), and the CLI is single-threaded.
+threads holding locks the children need: the service's planning workers are spawned processes
+whose only other thread sleeps (it watches the server's pid), and the CLI's only other thread
+is its progress spinner on a terminal (the children never write to the terminal).
 """
 
 from __future__ import annotations
@@ -105,18 +106,21 @@ class _Child:
         self.busy: int | None = None  # index of the job it is running (of this run, or of the last: ending)
 
     def message(self, i: int, fn, until, job: tuple) -> bytes | None:
-        """``job`` as this idle child's next message, or None when it cannot run it: the function
-        and ``until`` must be the ones it was forked with, and each argument the very object it
-        inherited at that place (sent as a reference), a scalar, or a small picklable object (sent
-        pickled, at most :data:`SMALL_ARG` bytes: a query; never a scene's checker)."""
-        if self.busy is not None or fn is not self.fn or until is not self.until or len(job) != len(self.inherited):
+        """``job`` as this idle child's next message, or None when it cannot run it. The function,
+        ``until`` and each argument must be the very object the child inherited at that place (sent
+        as a reference), a scalar, or a small picklable object (sent pickled, at most
+        :data:`SMALL_ARG` bytes: a query, a module's function; never a scene's checker). An
+        inherited object is the child's copy as it was at the fork: the pool's callers do not
+        change their scenes, queries and checkers after making them (they are frozen dataclasses
+        and a cache)."""
+        if self.busy is not None or len(job) != len(self.inherited):
             return None
-        args = []
-        for a, b in zip(job, self.inherited, strict=True):
-            if a is b and type(a) not in _SCALARS:
-                args.append(_Inherited())
-            elif type(a) in _SCALARS:
-                args.append(a)
+        out = []
+        for a, b in zip((fn, until, *job), (self.fn, self.until, *self.inherited), strict=True):
+            if type(a) in _SCALARS:
+                out.append(a)
+            elif a is b:
+                out.append(_Inherited())
             else:
                 try:
                     data = pickle.dumps(a, protocol=pickle.HIGHEST_PROTOCOL)
@@ -124,8 +128,8 @@ class _Child:
                     return None
                 if len(data) > SMALL_ARG:
                     return None
-                args.append(a)
-        return pickle.dumps((i, tuple(args)), protocol=pickle.HIGHEST_PROTOCOL)
+                out.append(a)
+        return pickle.dumps((i, tuple(out)), protocol=pickle.HIGHEST_PROTOCOL)
 
 
 class AttemptPool:
@@ -209,12 +213,19 @@ class AttemptPool:
         sel = selectors.DefaultSelector()
 
         def start(i: int, job: tuple) -> None:
-            for child in self._children:
+            for child in list(self._children):
                 message = child.message(i, fn, until, job)
-                if message is not None:
+                if message is None:
+                    continue
+                try:
                     _send(child.jobs, message)
-                    self.ran_in[i] = "warm"
-                    break
+                except BaseException as exc:  # a message cut short leaves its pipe out of step: the child goes
+                    self._kill(child)
+                    if isinstance(exc, OSError):  # it had died (a broken pipe): another child, or a new one
+                        continue
+                    raise
+                self.ran_in[i] = "warm"
+                break
             else:
                 child = self._fork(i, fn, job, until)
                 self.ran_in[i] = "new"
@@ -224,12 +235,21 @@ class AttemptPool:
 
         def won() -> list:
             pending.clear()
-            for child in list(running.values()):
-                if stoppable:  # it ends at its next deadline check; its answer is dropped by the next run
-                    self.stop.set()
-                else:
+            if stoppable:  # the others end at their next deadline check; their answers are dropped by the next run
+                self.stop.set()
+            else:
+                for child in list(running.values()):
                     self._kill(child)
             return results
+
+        kept = None  # the job here's answer when a child's win stopped it: returned if that win never arrives
+
+        def fallback() -> bool:
+            if kept is None or until is None or not until(kept[1]):
+                return False
+            results[kept[0]], self.cpu[kept[0]] = kept[1], kept[2]
+            self.answered.append(kept[0])
+            return True
 
         try:
             if here and pending:
@@ -239,7 +259,9 @@ class AttemptPool:
                 self.ran_in[i] = "here"
                 c = time.process_time()
                 value = fn(*job)
-                if not self.stop.is_set():  # else a child won: its answer is read below
+                if self.stop.is_set():  # a child won: its answer is read below
+                    kept = (i, value, time.process_time() - c)
+                else:
                     self.cpu[i] = time.process_time() - c
                     self.answered.append(i)
                     results[i] = value
@@ -249,17 +271,22 @@ class AttemptPool:
                 while pending and len(running) < limit:
                     start(*pending.pop(0))
                 for key, _ in sel.select():
-                    child = running.pop(key.fd)
+                    child = running[key.fd]
+                    answer = _receive(child.answers)  # (cut short by an exception: killed below, still running)
+                    del running[key.fd]
                     sel.unregister(key.fd)
                     i, child.busy = child.busy, None
-                    answer = _receive(child.answers)
                     if answer is None:
                         self._kill(child)
                         code = self._wait(child.pid)
+                        if fallback():
+                            return won()
                         raise AttemptError(f"attempt {i + 1} ended without a result (exit code {code})")
                     kind, value, self.cpu[i] = pickle.loads(answer)
                     self.answered.append(i)
                     if kind == "error":
+                        if fallback():
+                            return won()
                         raise value
                     results[i] = value
                     if until is not None and until(value):
@@ -323,6 +350,15 @@ class AttemptPool:
         """Wait for the attempts the last run stopped to end, dropping their answers (killing those
         that do not answer within :data:`DRAIN_S`), and reap the dead children. Every run starts
         with it; call it to have no attempt of this pool running (before measuring, say)."""
+        for child in [c for c in self._children if c.busy is None]:  # an idle child may have died (OOM killer)
+            try:
+                gone = os.waitpid(child.pid, os.WNOHANG)[0] != 0
+            except ChildProcessError:
+                gone = True
+            if gone:
+                os.close(child.jobs)
+                os.close(child.answers)
+                self._children.remove(child)
         ending = {c.answers: c for c in self._children if c.busy is not None}
         if ending:
             t_end = time.monotonic() + DRAIN_S
@@ -333,7 +369,12 @@ class AttemptPool:
                     for key, _ in sel.select(left):
                         child = ending.pop(key.fd)
                         sel.unregister(key.fd)
-                        if _receive(child.answers) is None:  # it died
+                        try:
+                            answer = _receive(child.answers)
+                        except BaseException:  # cut short: its pipe is out of step
+                            self._kill(child)
+                            raise
+                        if answer is None:  # it died
                             self._kill(child)
                         else:
                             child.busy = None
@@ -424,7 +465,7 @@ def _serve(jobs: int, answers: int, fn, until, job: tuple, stop: StopFlag) -> No
     """A child's life: run ``fn(*job)``, write ``("ok", result, cpu)`` or ``("error", exception, cpu)``
     pickled to ``answers`` (setting ``stop`` first when the result satisfies ``until``: the other
     attempts then stop), then wait for the next job on ``jobs``; leave when it closes."""
-    inherited, t_cpu = job, 0.0  # a forked child's clock starts at the fork
+    here, t_cpu = (fn, until, *job), 0.0  # what it inherited; a forked child's clock starts at the fork
     while True:
         try:
             out = ("ok", fn(*job))
@@ -443,6 +484,7 @@ def _serve(jobs: int, answers: int, fn, until, job: tuple, stop: StopFlag) -> No
         message = _receive(jobs)
         if message is None:  # the pool let go of this child
             os._exit(0)
-        _, args = pickle.loads(message)
-        job = tuple(b if isinstance(a, _Inherited) else a for a, b in zip(args, inherited, strict=True))
+        _, sent = pickle.loads(message)
+        fn, until, *args = (b if isinstance(a, _Inherited) else a for a, b in zip(sent, here, strict=True))
+        job = tuple(args)
         t_cpu = time.process_time()

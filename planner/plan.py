@@ -67,7 +67,7 @@ def plan(
     seed = query.seed if seed is None else seed
     if attempts <= 1:
         return run_attempt(scene, query, seed, objective, checker, t0, budget)
-    planner_spec(query.planner)  # bad input raises here, in the caller, not in a child
+    spec = planner_spec(query.planner)  # bad input raises here, in the caller, not in a child
     checker = checker or checker_for(scene)  # built once, inherited by every child
     if seed is None:  # forked children would share OMPL's random state: a base seed drawn here
         seed = int.from_bytes(os.urandom(4), "little") >> 1  # the attempts differ; the returned one repeats
@@ -81,11 +81,14 @@ def plan(
         if parallel > 1:
             # the first attempt runs here, warm (no fork, no copy-on-write faults: the one-attempt
             # plan exactly), the others in the pool's children (kept warm from the pool's earlier
-            # plans of the same scene, query and checker); with ``first``, the attempt that succeeds
-            # first sets the pool's stop flag, which ends the others at their next deadline check
+            # plans of the same scene and checker); with ``first``, the attempt that succeeds first
+            # sets the pool's stop flag, which ends the others at their next deadline check. A
+            # threaded planner's search (PRM) is OMPL's own loop, which polls no flag: its attempts
+            # all run in children, and the losers are killed
+            stoppable = not spec.threaded
             jobs = [(scene, query, seed + i, objective, checker, budget, t0, pool.stop) for i in range(attempts)]
             results = pool.run(_attempt, jobs, until=_succeeded if first else None, workers=parallel,
-                               here=True, stoppable=True)
+                               here=stoppable, stoppable=stoppable)
             how, rest = "parallel attempts", "the others were stopped"
         else:  # no core to spare: one after another in this process, no fork, the same results
             results = [None] * attempts

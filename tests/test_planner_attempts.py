@@ -466,3 +466,52 @@ def test_a_stop_flag_ends_an_attempt_at_its_next_deadline_check():
     t0 = time.perf_counter()
     res = run_attempt(scene, q, 4, None, None, t0, stop=stop)
     assert res.status == "TIMED_OUT" and "another attempt succeeded first" in res.detail
+
+
+def test_an_idle_child_that_died_is_replaced_not_reused():
+    import signal
+
+    big = _Big("scene")
+    with AttemptPool(1) as pool:
+        (pid, _, _), = pool.run(_pid_value_seed, [(big, 1)])
+        os.kill(pid, signal.SIGKILL)  # as the OOM killer would, while it is idle
+        assert _not_running(pid)
+        (pid2, value, seed), = pool.run(_pid_value_seed, [(big, 2)])
+        assert (value, seed) == ("scene", 2) and pid2 != pid and pool.ran_in == ["new"]
+        assert pid not in _children()  # reaped, not left a zombie
+
+
+def _found_once_stopped(pool):
+    while not pool.stop.is_set():
+        time.sleep(0.002)
+    return "found"
+
+
+def _claim_and_die(pool):
+    pool.stop.set()  # a win announced, and then no answer
+    os._exit(3)
+
+
+def test_a_win_that_never_arrives_returns_the_success_found_here():
+    with AttemptPool(2) as pool, pytest.raises(AttemptError):  # nothing found here: the dead winner is an error
+        pool.run(_claim_and_die, [(pool,)], until=lambda r: r == "found")
+    with AttemptPool(2) as pool:
+        out = pool.run(_found_or_claim, [(pool, True), (pool, False)], until=lambda r: r == "found", here=True,
+                       stoppable=True)
+        assert out == ["found", None] and pool.answered == [0]
+
+
+def _found_or_claim(pool, here):
+    return _found_once_stopped(pool) if here else _claim_and_die(pool)
+
+
+def test_a_threaded_planner_runs_its_attempts_in_children_that_are_killed():
+    import dataclasses
+
+    from trunkplan.planner.plan import plan
+
+    scene, q = _goal_scene_and_query()
+    q = dataclasses.replace(q, planner="PRM", time_limit=5.0)
+    with AttemptPool(2, spare_cores_only=False) as pool:
+        res = plan(scene, q, seed=4, attempts=2, first=True, pool=pool)
+        assert res.success and "here" not in pool.ran_in  # OMPL's PRM loop polls no stop flag
