@@ -162,7 +162,9 @@ class OmplProblem:
         planner = spec.create(self.si, self.ompl_space)
         self.ss.setPlanner(planner)
         t0 = time.perf_counter()
-        if spec.threaded:  # OMPL's own threads run the stop test: no Python callable there
+        if self.validity.past():  # stopped (another attempt won) or expired: its start would answer "invalid"
+            status = ob.PlannerStatus(ob.PlannerStatus.TIMEOUT)
+        elif spec.threaded:  # OMPL's own threads run the stop test: no Python callable there
             status = self.ss.solve(max(time_limit, 1e-3))
         elif spec.optimizing:  # to the time limit, or until the validity is stopped (another attempt won)
             validity, deadline = self.validity, t0 + max(time_limit, 1e-3)
@@ -207,7 +209,9 @@ class OmplProblem:
                 return validity.motion_checks - first >= budget or time.perf_counter() >= deadline or validity.past()
 
             status = self.ss.solve(ob.PlannerTerminationCondition(stop))
-            if self.ss.haveExactSolutionPath() or time.perf_counter() >= deadline or validity.expired:
+            # (a stopped or expired validity answers "invalid" for the start state too: no round after it,
+            # or OMPL would log that its start tree could not be initialized)
+            if self.ss.haveExactSolutionPath() or time.perf_counter() >= deadline or validity.past():
                 return status
             self.ss.clear()
             budget *= 2
