@@ -787,7 +787,7 @@ class TrunkChecker:
                 chunk.setTranslation(ob.position)
             self._place_patches()
 
-    def min_clearance(self, S, K, P, stride: int = 8, valid: bool = False) -> float:
+    def min_clearance(self, S, K, P, stride: int = 8, valid: bool = False, stop=None) -> float:
         """The smallest :meth:`clearance` of postures (B, n) [m], without a distance query for every one.
 
         Made for a path's waypoints: the clearance is queried exactly at every ``stride``-th
@@ -809,7 +809,9 @@ class TrunkChecker:
         measured on the shipped scenes' paths, 2-30x less time than the anchors). Contacts, buried
         bases and a fine clearance ≤ 0 take the way above. ``valid``: the caller has checked every
         posture with :meth:`is_valid_many` (true for all), so none has a coarse contact and that
-        test is skipped.
+        test is skipped. ``stop``: a flag (``is_set()``, :class:`planner.attempts.StopFlag`) polled
+        between distance queries; once it is set the search is abandoned and NaN returned (another
+        attempt won: the caller drops the value).
         """
         S, K, P = (np.require(v, np.float64, ("C", "W")) for v in (S, K, P))
         B = len(S)
@@ -826,8 +828,8 @@ class TrunkChecker:
                     self._narrow_obstacles(caps, cand, free)
             if free.all():  # no coarse contact: each posture's clearance is its fine tube's (see check)
                 measure = self._free_clearance_at
-                best = self._nearest_fine_many(caps, fine)
-                if best > 0.0:
+                best = self._nearest_fine_many(caps, fine, stop)
+                if best > 0.0 or best != best:  # (NaN: stopped)
                     return best
         lb = _kernels.all_lower_bounds(caps.start, caps.end, caps.radius, self._ob_lo, self._ob_hi,
                                        self._ob_centre, self._ob_bound)
@@ -862,6 +864,8 @@ class TrunkChecker:
         for b in np.argsort(lower, kind="stable").tolist():
             if lower[b] >= best:
                 break
+            if stop is not None and stop.is_set():
+                return math.nan
             best = min(best, measure(S[b], K[b], P[b]))
         return float(best)
 
@@ -884,7 +888,7 @@ class TrunkChecker:
             return self.clearance(s, kappa, phi)
         return float(d)
 
-    def _nearest_fine_many(self, caps: Capsules, fine: Capsules) -> float:
+    def _nearest_fine_many(self, caps: Capsules, fine: Capsules, stop=None) -> float:
         """The smallest :meth:`_nearest_fine` distance over every posture of ``caps`` / ``fine``
         (the coarse and fine tubes of the same postures).
 
@@ -895,6 +899,7 @@ class TrunkChecker:
         The triple of the smallest bound is measured first; only triples bounded below that
         distance are sorted and searched. The fcl objects are posed exactly as
         :meth:`_update_trunk` and :meth:`_nearest_fine` pose them, so the result is the same number.
+        NaN once ``stop`` (a flag, ``is_set()``) is set: polled before each distance query.
         """
         B, F = fine.radius.shape
         N = len(self.obstacles)
@@ -951,6 +956,8 @@ class TrunkChecker:
                 break
             if k == k0:
                 continue
+            if stop is not None and stop.is_set():
+                return math.nan
             b, rest = divmod(k, FN)
             f, j = divmod(rest, N)
             by_parent = parent_distance(b, int(parent[f]), j, best) - float(slack[b, f])

@@ -515,3 +515,24 @@ def test_a_threaded_planner_runs_its_attempts_in_children_that_are_killed():
     with AttemptPool(2, spare_cores_only=False) as pool:
         res = plan(scene, q, seed=4, attempts=2, first=True, pool=pool)
         assert res.success and "here" not in pool.ran_in  # OMPL's PRM loop polls no stop flag
+
+
+def test_a_path_clearance_search_stops_at_the_flag():
+    import math
+
+    import numpy as np
+    from trunkplan.planner.attempts import StopFlag
+    from trunkplan.planner.checkers import checker_for
+    from trunkplan.planner.plan import plan
+
+    from trunkplan import locations
+    from trunkplan.planner.scene import load_scene
+
+    scene = load_scene(locations.scene_file("mesh-obstacles"))  # its path clearance is one best-first search
+    res = plan(scene, scene.query("over-the-rock"), seed=4).to_dict()
+    assert res["status"] == "SUCCESS"
+    S, K, P = (np.array([[sec[k] for sec in w["sections"]] for w in res["trajectory"]]) for k in ("s", "kappa", "phi"))
+    checker, stop = checker_for(scene), StopFlag()
+    assert checker.min_clearance(S, K, P, stop=stop) == pytest.approx(res["metrics"]["min_clearance"], abs=1e-12)
+    stop.set()
+    assert math.isnan(checker.min_clearance(S, K, P, stop=stop))  # abandoned, never a value

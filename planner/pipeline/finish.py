@@ -76,13 +76,16 @@ CLEARANCE_CHUNK = 512
 
 def _min_clearance(req: Request, checker, s, kappa, phi, valid: bool = False) -> float:
     """The smallest waypoint clearance (the minimum of the chunks' minima is the minimum), the
-    deadline checked between chunks (``valid``: every waypoint passed the validity check)."""
+    deadline checked between chunks (``valid``: every waypoint passed the validity check); the
+    stop flag (another attempt won) is polled between distance queries, and ends the attempt."""
     best = math.inf
     for a in range(0, len(s), CLEARANCE_CHUNK):
         if a:
             req.check_time()
         b = a + CLEARANCE_CHUNK
-        best = min(best, float(checker.min_clearance(s[a:b], kappa[a:b], phi[a:b], valid=valid)))
+        best = min(best, float(checker.min_clearance(s[a:b], kappa[a:b], phi[a:b], valid=valid, stop=req.stop)))
+    if req.stopped:  # a stopped search's NaN is never a result
+        raise req.timed_out()
     return best
 
 
