@@ -521,11 +521,10 @@ def test_a_path_clearance_search_stops_at_the_flag():
     import math
 
     import numpy as np
+    from trunkplan import locations
     from trunkplan.planner.attempts import StopFlag
     from trunkplan.planner.checkers import checker_for
     from trunkplan.planner.plan import plan
-
-    from trunkplan import locations
     from trunkplan.planner.scene import load_scene
 
     scene = load_scene(locations.scene_file("mesh-obstacles"))  # its path clearance is one best-first search
