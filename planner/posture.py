@@ -65,6 +65,8 @@ def refine_posture(req: Request, setup: Setup) -> tuple[np.ndarray, str]:
         now = time.perf_counter()
         if sigma <= MIN_STEP or now + round_s > deadline:  # no round that would overrun the budget
             break
+        if validity.past():  # the hard deadline, or another attempt won: the caller ends the attempt
+            break
         rounds += 1
         cand = best + rng.normal(0.0, sigma, (BATCH, space.dim)) * scale
         cand[:, : space.n_real] = np.clip(cand[:, : space.n_real], lo_hi[:, 0], lo_hi[:, 1])
