@@ -535,3 +535,27 @@ def test_a_path_clearance_search_stops_at_the_flag():
     assert checker.min_clearance(S, K, P, stop=stop) == pytest.approx(res["metrics"]["min_clearance"], abs=1e-12)
     stop.set()
     assert math.isnan(checker.min_clearance(S, K, P, stop=stop))  # abandoned, never a value
+
+
+def test_the_service_worker_keeps_its_pool_and_its_next_plan_of_a_scene_runs_warm(monkeypatch):
+    from _cluster_bodies import ref_of
+    from trunkplan.service import jobs
+
+    monkeypatch.setattr(jobs, "_pool", None)
+    made = jobs._attempt_pool(AttemptPool)
+    try:
+        assert jobs._attempt_pool(AttemptPool) is made  # one pool for the worker's life
+    finally:
+        made.close()
+    # the worker's entry point, as a planning worker calls it (here in this process), with a pool
+    # that runs the attempts in parallel whatever the machine's load; the query's overrides make
+    # a new query object each plan, sent pickled to the warm child
+    pool = AttemptPool(2, spare_cores_only=False)
+    monkeypatch.setattr(jobs, "_pool", pool)
+    args = (ref_of("fig1-hold-tip"), None, "reach-past-the-ball", {"time_limit": 5.0, "first": True}, 4, 2, None)
+    with pool:
+        assert jobs.run_plan(*args)["status"] == "SUCCESS" and pool.ran_in == ["here", "new"]
+        child = pool.children
+        second = jobs.run_plan(*args)
+        assert second["status"] == "SUCCESS" and "first success of 2 parallel attempts" in second["detail"]
+        assert pool.ran_in == ["here", "warm"] and pool.children == child  # no fork for the second plan
