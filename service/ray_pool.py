@@ -11,12 +11,22 @@ actor or node lost twice / no actor in time → 503 PLANNER_UNAVAILABLE with Ret
 from __future__ import annotations
 
 import asyncio
+import logging
 from typing import Any
 
 from trunkplan.cluster import pool as cluster_pool
 
-from .errors import Problem
+from .errors import MAX_DETAIL, Problem, scrub_paths
 from .jobs import run_plan
+
+log = logging.getLogger("trunkplan.service")
+
+
+def failure_detail(text: str) -> str:
+    """A failed plan's error text as the client reads it: its first line (a remote traceback, should
+    one come back as text, stays in the log), without server paths, at most ``MAX_DETAIL`` characters."""
+    first = text.strip().splitlines()[0] if text.strip() else "the planner failed"
+    return scrub_paths(first)[:MAX_DETAIL]
 
 
 def _reparse(ref: dict) -> None:
@@ -71,7 +81,8 @@ class RayPlanPool:
         except cluster_pool.PlanFailed as exc:
             if "raised InputError" in str(exc):  # the actor's parse of the scene (a mesh that does not load):
                 await asyncio.to_thread(_reparse, args[0])  # the same parse here raises it with its field (422)
-            raise Problem(exc.status, exc.code, str(exc)) from None
+            log.error("planning on Ray failed: %s", exc)  # the whole text for the operator; the client's is scrubbed
+            raise Problem(exc.status, exc.code, failure_detail(str(exc))) from None
         except cluster_pool.ClusterError as exc:
             headers = {"Retry-After": str(exc.retry_after)} if exc.retry_after is not None else None
             raise Problem(exc.status, exc.code, str(exc), headers=headers) from None

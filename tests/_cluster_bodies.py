@@ -105,8 +105,9 @@ def two_actor_pool() -> dict:
     return {"__parts__": out}
 
 
-def one_actor_pool() -> dict:
-    """One actor and a queue of one behind the service's adapter: admission, then the time bound."""
+def one_actor_pool(tmp: str) -> dict:
+    """One actor and a queue of one behind the service's adapter: admission, the re-parse fallback,
+    then the time bound."""
     from trunkplan.service.ray_pool import RayPlanPool
 
     adapter = RayPlanPool(address=os.environ["RAY_ADDRESS"], queue=1, actors=1, retry_after_s=3)
@@ -114,6 +115,7 @@ def one_actor_pool() -> dict:
     out: dict = {}
     try:
         _parts(out, "admission", admission, adapter)
+        _parts(out, "reparse_fallback", reparse_fallback, adapter, tmp)
         adapter.backend.grace_s = 0.5  # read at submit: the time-bound plan's bound is its limit + 0.5 s
         _parts(out, "time_bound", time_bound, adapter.backend)
     finally:
@@ -152,6 +154,91 @@ def admission(adapter) -> dict:
         return r["status"]
 
     out["after"] = asyncio.run(ok_via_service())
+    out["pending_after"] = adapter.pending
+    return out
+
+
+# a scene whose only obstacle is a mesh file that exists (so the app's outline passes it) but is no mesh:
+# only a full build of the scene, in the actor, finds that out
+GARBAGE_MESH = b"solid x\nthis is not a mesh\n"
+BALL = {"name": "ball", "shape": "sphere", "radius": 0.05, "position": [0.3, 0.0, 0.6]}
+POSTURE = {"mode": "posture", "goal": {"tip": [0.1, 0.0, 0.9]}}
+
+
+def _scene_doc(name: str, obstacle: dict) -> dict:
+    return {"format": "trunkplan-scene/1", "name": name, "robot": "octarm-vi", "obstacles": [obstacle]}
+
+
+def reparse_fallback(adapter, tmp: str) -> dict:
+    """Through the service's adapter: plans whose scene or query fails to parse in the actor.
+
+    The actor's InputError crosses Ray as PlanFailed text; for an inline or stored scene the adapter
+    re-parses the scene here and raises the InputError with its field; the router's own conversion
+    (:func:`trunkplan.service.catalog.scene_problem`, the ``except InputError`` of POST /v1/plans)
+    makes its problem document. When the re-parse here does not raise (the actor's InputError was not
+    about the scene, or a file ref, which is never re-parsed), the PlanFailed surfaces as its problem.
+    """
+    import hashlib
+    import json
+    from pathlib import Path
+
+    import yaml
+    from trunkplan.formats import InputError
+    from trunkplan.service.catalog import scene_problem
+    from trunkplan.service.errors import Problem, problem_response
+    from trunkplan.service.jobs import run_plan
+
+    base = Path(tmp)
+    (base / "meshes").mkdir(parents=True, exist_ok=True)
+    (base / "meshes" / "garbage.stl").write_bytes(GARBAGE_MESH)
+    robots = str(locations.robots_dir(locations.scenes_dir()))
+    broken = _scene_doc("broken", {"name": "m", "shape": "mesh", "file": "meshes/garbage.stl",
+                                   "position": [5.0, 5.0, 5.0]})
+    ball = _scene_doc("ball", BALL)
+
+    def digest(doc: dict) -> str:
+        return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+
+    def inline(doc: dict) -> dict:
+        return {"kind": "inline", "data": doc, "digest": digest(doc), "base_dir": str(base), "robots_dir": robots}
+
+    refs = {
+        "inline": inline(broken),
+        # as POST /v1/plans sends a stored revision: its content whole
+        "stored": {"kind": "stored", "name": "broken", "revision": 1, "hash": digest(broken), "data": broken,
+                   "digest": digest(broken), "base_dir": str(base), "robots_dir": robots},
+    }
+    (base / "broken.yaml").write_text(yaml.safe_dump(broken))
+    refs["file"] = {"kind": "file", "path": str(base / "broken.yaml"), "robots_dir": robots}
+    # the scene builds (here and in the actor); the query does not: the actor's InputError is about the
+    # query (the router parses queries before submitting, so only a defect gets here), the re-parse is clean
+    bad_query = {**POSTURE, "goal": {"tip": [0.1, 0.0]}}
+    cases = {name: (ref, POSTURE) for name, ref in refs.items()}
+    cases["query"] = (inline(ball), bad_query)
+
+    async def one(ref: dict, query: dict) -> dict:
+        t0 = time.perf_counter()
+        try:
+            r = await adapter.submit(run_plan, ref, query, None, {"planner": "RRTConnect", "time_limit": 1.0}, 1, 1,
+                                     None, timeout=30)
+            got: dict = {"result": r.get("status")}
+        except InputError as exc:  # what the router turns into its 422 (plans.py: ``except InputError``)
+            p = scene_problem(exc, "scene" if ref["kind"] == "inline" else "")
+            got = {"raised": "InputError", "field": exc.field, "source": exc.source,
+                   "http": {"status": p.status, "body": json.loads(problem_response(p).body)}}
+        except Problem as p:
+            got = {"raised": "Problem", "http": {"status": p.status, "body": json.loads(problem_response(p).body)}}
+        except Exception as exc:
+            got = {"raised": type(exc).__name__, "text": str(exc)}
+        got["s"] = time.perf_counter() - t0
+        return got
+
+    async def run_all() -> dict:
+        return {name: await one(ref, query) for name, (ref, query) in cases.items()}
+
+    out = asyncio.run(run_all())
+    out["tmp"] = str(base)
+    out["after"] = asyncio.run(one(inline(ball), POSTURE))  # the actor plans on
     out["pending_after"] = adapter.pending
     return out
 

@@ -2,10 +2,13 @@
 
 Plans through Ray equal the local path's in status and validity (every returned posture re-checked
 with the planner's collision checker); actors killed mid-plan are retried or fail clearly and in
-bounded time; a plan past its time bound is abandoned and its actor replaced; a full queue is a 503.
+bounded time; a plan past its time bound is abandoned and its actor replaced; a full queue is a 503;
+a scene that fails to build in the actor is the client's 422 naming the field, never a 500.
 """
 
 from __future__ import annotations
+
+import json
 
 import numpy as np
 import pytest
@@ -31,14 +34,17 @@ def _all_valid(checker, trajectory) -> bool:
 
 
 # two pools in one driver process (the test budget: one start-up, one connection, three actors started):
-# two actors for routing, the local/Ray comparison and the actor kills; one actor for admission and the time bound
+# two actors for routing, the local/Ray comparison and the actor kills; one actor for admission, the
+# re-parse fallback and the time bound
 BODIES = ["two_actor_pool", "one_actor_pool"]
 
 
 @pytest.fixture(scope="module")
-def backend(ray_cluster):
+def backend(ray_cluster, tmp_path_factory):
     """Every body of this module in one driver process."""
-    return ray_cluster.call("_cluster_bodies:many", {"bodies": [[b, {}] for b in BODIES]}, timeout=600)
+    kwargs = {"one_actor_pool": {"tmp": str(tmp_path_factory.mktemp("reparse"))}}
+    return ray_cluster.call("_cluster_bodies:many", {"bodies": [[b, kwargs.get(b, {})] for b in BODIES]},
+                            timeout=600)
 
 
 @pytest.fixture(scope="module")
@@ -125,3 +131,45 @@ def test_plan_past_its_time_bound_is_cancelled_and_its_actor_replaced(backend):
     assert r["pids"][0] != r["pids"][1]  # a new actor process
     assert r["after"] == "NO_IK_SOLUTION"
     assert r["stats"]["timed_out"] == 1 and r["stats"]["replaced"] == 1
+
+
+def _no_server_path(http: dict, tmp: str) -> None:
+    body = http["body"]
+    text = json.dumps(body)
+    assert tmp not in text and "/tmp/" not in text, body
+    assert "Traceback" not in text and 'File "' not in text, body
+
+
+def test_a_scene_that_fails_to_build_in_the_actor_is_a_422_naming_the_field(backend):
+    """An inline or stored scene whose mesh exists but does not load: the actor's InputError comes back
+    as text; the adapter's re-parse here raises it with its field, answered 422 INVALID_SCENE."""
+    r = part(backend, "reparse_fallback")
+    for kind, field, source in (("inline", "scene.obstacles[0].file", "<inline scene>"),
+                                ("stored", "obstacles[0].file", "broken.yaml")):
+        got = r[kind]
+        assert got["raised"] == "InputError", (kind, got)
+        assert got["field"] == "obstacles[0].file" and got["source"] == source
+        http = got["http"]
+        assert http["status"] == 422 and http["body"]["code"] == "INVALID_SCENE"
+        assert http["body"]["field"] == field
+        assert http["body"]["detail"] == f"{source}: obstacles[0].file: mesh 'meshes/garbage.stl' has no triangles"
+        _no_server_path(http, r["tmp"])
+    assert r["after"]["result"] == "SUCCESS" and r["pending_after"] == 0  # the actor plans on
+
+
+def test_an_actor_input_error_the_reparse_does_not_reproduce_stays_its_problem(backend):
+    """The actor's error says "raised InputError" but the scene re-parses cleanly here (the query was bad),
+    or the ref is a file (never re-parsed): the PlanFailed surfaces as its 500 problem, without server paths."""
+    r = part(backend, "reparse_fallback")
+    query = r["query"]
+    assert query["raised"] == "Problem", query
+    assert query["http"]["status"] == 500 and query["http"]["body"]["code"] == "INTERNAL_ERROR"
+    assert query["http"]["body"]["detail"] == ("the planner raised InputError: request: goal.tip[2]: required "
+                                               "field is missing")
+    file = r["file"]
+    assert file["raised"] == "Problem", file
+    assert file["http"]["status"] == 500 and file["http"]["body"]["code"] == "INTERNAL_ERROR"
+    assert file["http"]["body"]["detail"] == ("the planner raised InputError: broken.yaml: obstacles[0].file: "
+                                              "mesh 'meshes/garbage.stl' has no triangles")
+    for got in (query, file):
+        _no_server_path(got["http"], r["tmp"])
