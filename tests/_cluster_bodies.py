@@ -462,6 +462,19 @@ def service_topology(tmp: str) -> dict:
                 out["cases"], out["local"], out["ray"] = TOPOLOGY_CASES, local_f.result(), lb_f.result()
             out["upstreams"] = [r.pop("upstream") for r in out["ray"]]
             mark("planned")
+            # an inline scene whose mesh file exists (the outline passes it) but is no mesh: only the build in
+            # the planner actor finds out, and the replica's re-parse names the field (the local worker's 422)
+            unloadable = {"format": "trunkplan-scene/1", "name": "inline", "robot": "octarm-vi",
+                          "obstacles": [{"name": "m", "shape": "mesh", "file": "fig1-hold-tip.yaml",
+                                         "position": [5.0, 5.0, 5.0]}]}
+            bad = {"scene": unloadable, **POSTURE, **body}
+            out["unloadable"] = {}
+            for where in ("lb", "local"):
+                r = client.post(f"{base[where]}/v1/plans", json=bad)
+                out["unloadable"][where] = {"code": r.status_code, "type": r.headers.get("content-type"),
+                                            "body": r.json()}
+            out["scenes_dir"] = str(locations.scenes_dir())
+            mark("unloadable")
             # every plan made through the balancer, read through each replica and the balancer
             ids = [r["body"].get("id") or r["body"].get("plan_id") for r in out["ray"]]
             out["reads"] = {k: [client.get(f"{base[k]}/v1/plans/{i}").status_code for i in ids]

@@ -5,11 +5,13 @@ Inside the test cluster's private namespace: a throwaway PostgreSQL, two API rep
 lines replaced, checked below) in front of them, and a
 `serve --planner local` for comparison. Plans through the balancer equal the local service's in
 HTTP status, plan status and validity (every posture re-checked with the planner's checker); a
-planner actor SIGKILLed mid-plan is retried (200) or a clear 503, never a hang.
+planner actor SIGKILLed mid-plan is retried (200) or a clear 503, never a hang; a scene that fails to
+build in the actor is the local service's 422 naming the field.
 """
 
 from __future__ import annotations
 
+import json
 import shutil
 
 import pytest
@@ -53,6 +55,20 @@ def test_plans_through_the_balancer_equal_the_local_service(topo):
         else:  # the same failure status, as a problem document
             assert ray["body"]["code"] == local["body"]["code"] != "SUCCESS", (scene, query)
             assert ray["body"]["plan_id"]
+
+
+def test_a_scene_that_fails_to_build_in_the_actor_is_the_local_services_422(topo):
+    """An inline scene whose mesh file exists but is no mesh: through the balancer (a Ray replica, whose
+    actor's InputError comes back as text and is re-parsed in the replica) the same 422 problem as the
+    local service's, naming the field; no 500, no traceback, no server path."""
+    ray, local = topo["unloadable"]["lb"], topo["unloadable"]["local"]
+    assert ray["code"] == local["code"] == 422, ray
+    assert ray["type"].startswith("application/problem+json")
+    assert ray["body"] == local["body"]
+    assert ray["body"]["code"] == "INVALID_SCENE" and ray["body"]["field"] == "scene.obstacles[0].file"
+    assert ray["body"]["detail"].startswith("<inline scene>: obstacles[0].file: cannot load mesh 'fig1-hold-tip.yaml'")
+    text = json.dumps(ray["body"])
+    assert topo["scenes_dir"] not in text and "Traceback" not in text and 'File "' not in text
 
 
 def test_the_balancer_runs_the_shipped_nginx_conf(topo):

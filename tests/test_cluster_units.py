@@ -90,7 +90,7 @@ def test_a_ray_failure_reaches_the_client_as_one_line_without_server_paths():
               "Traceback (most recent call last):\n"
               '  File "/srv/trunkplan/cluster/replica.py", line 90, in execute\n'
               "ValueError: boom")
-    assert failure_detail(remote) == "the planner raised RayTaskError: ray::PlannerReplica.plan() (pid=4242, ip=127.0.0.1)"
+    assert failure_detail(remote) == remote.splitlines()[0]  # the remote traceback stays in the log
     assert failure_detail("the planner raised InputError: /srv/scenes/x.yaml: obstacles[0].file: no triangles") == (
         "the planner raised InputError: x.yaml: obstacles[0].file: no triangles")
     assert len(failure_detail("x" * 5000)) == 500
