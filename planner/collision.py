@@ -71,6 +71,47 @@ def _bisection_order(B: int) -> np.ndarray:
     return np.array(out, dtype=np.int64)
 
 
+def _best_first(order: list[int], bounds: list[float], best: float, by_parent, measure,
+                skip: int = -1, stop=None) -> tuple[float, int]:
+    """(smallest distance, its candidate or -1) of a best-first search over lower bounds.
+
+    ``order``: candidate indices in increasing order of their lower bounds ``bounds`` (aligned
+    with ``order``); ``best``: a distance already found (inf if none). A candidate is taken while
+    its bound is below ``best``; ``by_parent(k, cutoff)`` then gives a second, measured bound
+    (the coarse parent's distance minus the fine capsule's slack): a candidate it rules out waits
+    in a heap under that bound, and is dropped once the bound is no smaller than ``best``. The
+    rest are measured with ``measure(k, cutoff)``, exact below ``cutoff``, so the result is the
+    minimum over every candidate. ``skip``: a candidate already measured (its distance is
+    ``best``). NaN once ``stop`` (a flag, ``is_set()``) is set: polled before each candidate's
+    distance query."""
+    deferred: list[tuple[float, int]] = []
+    arg = -1
+    pos, n = 0, len(order)
+    while True:
+        if pos < n and (not deferred or bounds[pos] <= deferred[0][0]):
+            k, lower = order[pos], bounds[pos]
+            pos += 1
+        elif deferred:
+            lower, k = heapq.heappop(deferred)
+        else:
+            break
+        if lower >= best:
+            break
+        if k == skip:
+            continue
+        if stop is not None and stop.is_set():
+            return math.nan, -1
+        bound = by_parent(k, best)
+        if bound > lower:
+            if bound < best:
+                heapq.heappush(deferred, (bound, k))
+            continue
+        d = measure(k, best)
+        if d < best:
+            best, arg = d, k
+    return best, arg
+
+
 def _patch_faces(mesh) -> list[np.ndarray]:
     """A mesh's faces in groups of PATCH consecutive ones (measured on the shipped meshes: spatially
     compact groups by a median split pruned far worse on the ring, whose consecutive faces are slices)."""
@@ -641,7 +682,7 @@ class TrunkChecker:
         posture 0 of ``fine``, while the coarse tube holds the same posture (:meth:`_update_trunk`;
         ``coarse_caps``: its capsules).
 
-        The same best-first search, with a second bound: a fine capsule lies inside its coarse
+        The same best-first search (:func:`_best_first`), with a second bound: a fine capsule lies inside its coarse
         parent dilated by its own inflation, so its distance is at least the parent's minus that.
         The parent's distance is measured (one fcl call for up to four children) the first time
         one of its children comes up; children that bound rules out wait in a heap and are
@@ -655,44 +696,33 @@ class TrunkChecker:
         N = len(self.obstacles)
         parent, bend = self.fine.parent, self.fine._bend
         slack = (fine.radius[0] - self.fine._r).tolist()  # ≥ each fine capsule's chord error
-        order = np.argsort(flat, kind="stable").tolist()
-        bounds = flat.tolist()
-        best, arg = math.inf, (None, None)
+        order = np.argsort(flat, kind="stable")
+        bounds = flat[order].tolist()
         req = fcl.DistanceRequest()
         coarse: dict[int, float] = {}
-        deferred: list[tuple[float, int]] = []
         placed = set()
-        pos = 0
-        while True:
-            if pos < len(order) and (not deferred or bounds[order[pos]] <= deferred[0][0]):
-                k = order[pos]
-                pos += 1
-                lower = bounds[k]
-            elif deferred:
-                lower, k = heapq.heappop(deferred)
-            else:
-                break
-            if lower >= best:
-                break
+
+        def by_parent(k: int, cutoff: float) -> float:
             f, j = divmod(k, N)
             key = int(parent[f]) * N + j
-            if key not in coarse:  # exact, or a lower bound ≥ best then (and best only falls)
-                coarse[key] = self._distance(self._cap_obj[key // N], j, coarse_caps, 0, key // N, best, req)
-            by_parent = coarse[key] - slack[f]
-            if by_parent > lower:
-                if by_parent < best:
-                    heapq.heappush(deferred, (by_parent, k))
-                continue
+            if key not in coarse:  # exact, or a lower bound ≥ the cutoff (the best so far, which only falls)
+                coarse[key] = self._distance(self._cap_obj[key // N], j, coarse_caps, 0, key // N, cutoff, req)
+            return coarse[key] - slack[f]
+
+        def measure(k: int, cutoff: float) -> float:
+            f, j = divmod(k, N)
             if not bend[f]:  # a dead piece is the same capsule in both tubes
-                d = coarse[key]
-            else:
-                if f not in placed:
-                    self._place(fine, 0, f, fine=True)
-                    placed.add(f)
-                d = self._distance(self._fine_obj[f], j, fine, 0, f, best, req)
-            if d < best:
-                best, arg = d, (j, f)
-        return best, arg[0], arg[1]
+                return coarse[int(parent[f]) * N + j]
+            if f not in placed:
+                self._place(fine, 0, f, fine=True)
+                placed.add(f)
+            return self._distance(self._fine_obj[f], j, fine, 0, f, cutoff, req)
+
+        best, k = _best_first(order.tolist(), bounds, math.inf, by_parent, measure)
+        if k < 0:
+            return best, None, None
+        f, j = divmod(k, N)
+        return best, j, f
 
     def _nearest_by_managers(self) -> tuple[float, int | None, int | None]:
         """The same answer as :meth:`_nearest` from the broadphase managers' distance traversal (for tests)."""
@@ -892,8 +922,8 @@ class TrunkChecker:
         """The smallest :meth:`_nearest_fine` distance over every posture of ``caps`` / ``fine``
         (the coarse and fine tubes of the same postures).
 
-        One best-first search over every (posture, fine capsule, obstacle) triple, with the bounds
-        of :meth:`_nearest_fine`: a triple is measured only while its lower bound is below the
+        One best-first search (:func:`_best_first`) over every (posture, fine capsule, obstacle)
+        triple, with the bounds of :meth:`_nearest_fine`: a triple is measured only while its lower bound is below the
         smallest distance found over all postures so far, so a posture far from the minimum costs
         no fcl call at all (querying the postures one by one certifies each one's own minimum).
         The triple of the smallest bound is measured first; only triples bounded below that
@@ -927,7 +957,14 @@ class TrunkChecker:
                 coarse[key] = self._distance(obj, j, caps, b, c, cutoff, req)
             return coarse[key]
 
-        def distance(b: int, f: int, j: int, cutoff: float) -> float:
+        def by_parent(k: int, cutoff: float) -> float:
+            b, rest = divmod(k, FN)
+            f, j = divmod(rest, N)
+            return parent_distance(b, int(parent[f]), j, cutoff) - float(slack[b, f])
+
+        def measure(k: int, cutoff: float) -> float:
+            b, rest = divmod(k, FN)
+            f, j = divmod(rest, N)
             if not bend[f]:  # a dead piece is the same capsule in both tubes
                 return parent_distance(b, int(parent[f]), j, cutoff)
             obj = self._place(fine, b, f, fine=True)
@@ -936,38 +973,10 @@ class TrunkChecker:
         k0 = int(np.argmin(flat)) if len(flat) else 0
         if not len(flat) or not math.isfinite(flat[k0]):
             return math.inf
-        b, rest = divmod(k0, FN)
-        best = distance(b, *divmod(rest, N), math.inf)
+        best = measure(k0, math.inf)
         cand = np.flatnonzero(flat < best)
         order = cand[np.argsort(flat[cand], kind="stable")]
-        bounds = flat[order].tolist()
-        order = order.tolist()
-        deferred: list[tuple[float, int]] = []
-        pos = 0
-        while True:
-            if pos < len(order) and (not deferred or bounds[pos] <= deferred[0][0]):
-                k, lower = order[pos], bounds[pos]
-                pos += 1
-            elif deferred:
-                lower, k = heapq.heappop(deferred)
-            else:
-                break
-            if lower >= best:
-                break
-            if k == k0:
-                continue
-            if stop is not None and stop.is_set():
-                return math.nan
-            b, rest = divmod(k, FN)
-            f, j = divmod(rest, N)
-            by_parent = parent_distance(b, int(parent[f]), j, best) - float(slack[b, f])
-            if by_parent > lower:
-                if by_parent < best:
-                    heapq.heappush(deferred, (by_parent, k))
-                continue
-            d = distance(b, f, j, best)
-            if d < best:
-                best = d
+        best, _ = _best_first(order.tolist(), flat[order].tolist(), best, by_parent, measure, skip=k0, stop=stop)
         return float(best)
 
     def _patch_bounds(self, caps: Capsules, j: int, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
