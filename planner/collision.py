@@ -886,8 +886,9 @@ class TrunkChecker:
                               np.linalg.norm(cp.end - cp.end[a], axis=-1))
             return (move + np.abs(cp.radius - cp.radius[a])).max(axis=1)
 
-        for side in (np.searchsorted(anchors, rows, side="right") - 1, np.searchsorted(anchors, rows, side="left")):
-            a = anchors[np.clip(side, 0, len(anchors) - 1)]
+        at = np.asarray(anchors)
+        for side in (np.searchsorted(at, rows, side="right") - 1, np.searchsorted(at, rows, side="left")):
+            a = at[np.clip(side, 0, len(at) - 1)]
             drop = np.maximum(motion(fine, a) + dil_f[a], motion(caps, a) + dil_c[a])
             lower = np.maximum(lower, clear[a] - drop)
         lower[anchors] = math.inf  # measured already

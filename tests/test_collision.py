@@ -325,6 +325,9 @@ def test_min_clearance_of_many_postures_equals_the_smallest_single_clearance(oct
     assert free.sum() > 20 and (~free).sum() > 0  # both kinds in the sample
     for rows in (np.nonzero(free)[0], np.arange(200), np.nonzero(free)[0][:1]):
         assert ch.min_clearance(S[rows], Kp[rows], P[rows]) == single[rows].min()
+    # a contact between the anchors (every stride-th posture and the last), all of them free: found by the bounds
+    between = np.r_[np.nonzero(free)[0][:1], np.nonzero(~free)[0][:1], np.nonzero(free)[0][1:20]]
+    assert ch.min_clearance(S[between], Kp[between], P[between]) == single[between].min() <= 0
     valid = np.nonzero(ch.is_valid_many(S, Kp, P))[0]  # checked already: no contact test again
     assert len(valid) > 20 and ch.min_clearance(S[valid], Kp[valid], P[valid], valid=True) == single[valid].min()
     # primitives only: the all-postures search without patch bounds, and the anchors' way (contacts)
@@ -334,6 +337,8 @@ def test_min_clearance_of_many_postures_equals_the_smallest_single_clearance(oct
     assert free.sum() > 20 and (~free).sum() > 0
     for rows in (np.nonzero(free)[0], np.arange(200), np.nonzero(free)[0][:1]):
         assert prim.min_clearance(S[rows], Kp[rows], P[rows]) == single[rows].min()
+    between = np.r_[np.nonzero(free)[0][:1], np.nonzero(~free)[0][:1], np.nonzero(free)[0][1:20]]
+    assert prim.min_clearance(S[between], Kp[between], P[between]) == single[between].min() <= 0
     assert TrunkChecker(octarm, []).min_clearance(S, Kp, P) == math.inf
     assert ch.min_clearance(S[:0], Kp[:0], P[:0]) == math.inf
 
