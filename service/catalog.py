@@ -149,40 +149,31 @@ class Catalog:
 
         return self._stored(store, name, revision, field, "stored", build)
 
-    def validate_scene(self, name: str, data: dict) -> tuple[dict, Scene]:
-        """The document as it will be stored (its ``name`` the URL's) and the scene it builds; 422 when invalid."""
+    def _upload(self, name: str, data: dict, build) -> tuple[dict, Any]:
+        """The document as it will be stored (its ``name`` the URL's) and ``build`` of it (a scene or
+        an outline, from the document, the scenes folder and its source name); 422 when invalid."""
         if data.get("name", name) != name:
             raise Problem(422, "INVALID_SCENE", f"name: the body names scene {data.get('name')!r} but the URL "
                           f"names {name!r}", field="name")
         data = {**data, "name": check_name(name)}
         try:
-            return data, scene_from_mapping(data, self.scenes_dir, f"{name}.yaml", robots_dir=self.robots_dir)
+            return data, build(data, self.scenes_dir, f"{name}.yaml", robots_dir=self.robots_dir)
         except InputError as exc:
             raise scene_problem(exc) from None
+
+    def validate_scene(self, name: str, data: dict) -> tuple[dict, Scene]:
+        """The document as it will be stored (its ``name`` the URL's) and the scene it builds; 422 when invalid."""
+        return self._upload(name, data, scene_from_mapping)
 
     def check_upload(self, name: str, data: dict) -> tuple[dict, SceneOutline]:
         """The document as it will be stored (its ``name`` the URL's) and its outline (no mesh
         opened); 422 naming the field when its structure is invalid."""
-        if data.get("name", name) != name:
-            raise Problem(422, "INVALID_SCENE", f"name: the body names scene {data.get('name')!r} but the URL "
-                          f"names {name!r}", field="name")
-        data = {**data, "name": check_name(name)}
-        try:
-            return data, scene_outline(data, self.scenes_dir, f"{name}.yaml", robots_dir=self.robots_dir)
-        except InputError as exc:
-            raise scene_problem(exc) from None
+        return self._upload(name, data, scene_outline)
 
     def put_scene(self, name: str, data: dict) -> tuple[Scene, bool]:
         """Validate and store a scene atomically (temporary file + rename). Returns (scene, created)."""
         path = self.scene_path(name)
-        if data.get("name", name) != name:
-            raise Problem(422, "INVALID_SCENE", f"name: the body names scene {data.get('name')!r} but the URL "
-                          f"names {name!r}", field="name")
-        data = {**data, "name": name}
-        try:
-            scene = scene_from_mapping(data, self.scenes_dir, f"{name}.yaml", robots_dir=self.robots_dir)
-        except InputError as exc:
-            raise scene_problem(exc) from None
+        data, scene = self.validate_scene(name, data)
         self.scenes_dir.mkdir(parents=True, exist_ok=True)
         created = not path.exists()
         fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=self.scenes_dir)
