@@ -46,7 +46,7 @@ class Catalog:
     def __init__(self, scenes_dir: Path):
         self.scenes_dir = Path(scenes_dir)
         self.robots_dir = locations.robots_dir(self.scenes_dir)
-        self._cache: dict[Path, tuple[float, Scene]] = {}
+        self._cache: dict[Any, tuple[int, Any]] = {}  # key: (stamp, value)
         self._lock = threading.Lock()
 
     # ---------------------------------------------------------------- robots
@@ -76,17 +76,24 @@ class Catalog:
             mtime = path.stat().st_mtime_ns
         except FileNotFoundError:
             raise Problem(404, "NOT_FOUND", f"{field}: no scene named {name!r}", field=field) from None
+        return self._cached(path, mtime, lambda: load_scene(path, robots_dir=self.robots_dir))
+
+    def _cached(self, key, stamp, build):
+        """``build()``, cached under ``key`` while ``stamp`` (a file's mtime, or 0) is unchanged; the
+        oldest of more than 128 entries is dropped. A bad scene is a 422 ``INVALID_SCENE``."""
         with self._lock:
-            hit = self._cache.get(path)
-            if hit and hit[0] == mtime:
-                return hit[1]
+            hit = self._cache.get(key)
+        if hit is not None and hit[0] == stamp:
+            return hit[1]
         try:
-            scene = load_scene(path, robots_dir=self.robots_dir)
+            value = build()
         except InputError as exc:
             raise scene_problem(exc) from None
         with self._lock:
-            self._cache[path] = (mtime, scene)
-        return scene
+            self._cache[key] = (stamp, value)
+            if len(self._cache) > 128:
+                self._cache.pop(next(iter(self._cache)))
+        return value
 
     def scene_document(self, name: str) -> dict[str, Any]:
         self.scene(name)  # validates
@@ -110,20 +117,7 @@ class Catalog:
         except NotFound as exc:
             raise Problem(404, "NOT_FOUND", f"{field}: {exc}" if exc.field == "name" else str(exc),
                           field=field if exc.field == "name" else exc.field) from None
-        key = (kind, rev.name, rev.revision, rev.hash)
-        with self._lock:
-            hit = self._cache.get(key)
-        if hit is not None:
-            return hit[1], rev
-        try:
-            value = build(rev)
-        except InputError as exc:
-            raise scene_problem(exc) from None
-        with self._lock:
-            self._cache[key] = (0, value)
-            if len(self._cache) > 128:
-                self._cache.pop(next(iter(self._cache)))
-        return value, rev
+        return self._cached((kind, rev.name, rev.revision, rev.hash), 0, lambda: build(rev)), rev
 
     def stored_outline(self, store, name: str, revision: int | None = None, field: str = "name"):
         """``(SceneOutline, SceneRevision)`` of a stored revision (latest when ``revision`` is None),

@@ -55,3 +55,37 @@ def test_a_bad_upload_is_a_422_naming_the_field_and_writes_nothing(catalog, meth
             assert p.field == field
         assert str(catalog.scenes_dir.parent) not in p.detail
     assert not list(catalog.scenes_dir.glob("*.yaml"))
+
+
+def test_scenes_are_cached_while_their_file_or_revision_is_unchanged(catalog, tmp_path):
+    import os
+
+    from trunkplan.store import open_store
+
+    catalog.put_scene("ball", UNNAMED)
+    first = catalog.scene("ball")
+    assert catalog.scene("ball") is first
+    bigger = {**UNNAMED, "obstacles": [{**UNNAMED["obstacles"][0], "radius": 0.08}]}
+    catalog.put_scene("ball", bigger)
+    path = catalog.scene_path("ball")
+    os.utime(path, ns=(path.stat().st_mtime_ns + 10**9,) * 2)  # a new mtime even on a coarse clock
+    second = catalog.scene("ball")
+    assert second is not first and second.obstacles[0].dims == (0.08,) and second.hash != first.hash
+    path.write_text("format: trunkplan-scene/1\nname: ball\nrobot: nobody\n", encoding="utf-8")
+    os.utime(path, ns=(path.stat().st_mtime_ns + 2 * 10**9,) * 2)
+    with pytest.raises(Problem) as err:
+        catalog.scene("ball")
+    assert (err.value.status, err.value.code) == (422, "INVALID_SCENE") and "nobody" in err.value.detail
+    store = open_store(data_dir=tmp_path / "data")
+    r1 = store.put_scene("ball", {**UNNAMED, "name": "ball"})
+    store.put_scene("ball", {**bigger, "name": "ball"})
+    outline, rev = catalog.stored_outline(store, "ball", 1)
+    assert rev.revision == 1 and rev.hash == r1.hash
+    assert catalog.stored_outline(store, "ball", 1)[0] is outline  # cached by revision and hash
+    scene, _ = catalog.stored_scene(store, "ball", 1)
+    assert scene.revision == 1 and scene.hash == outline.hash and catalog.stored_scene(store, "ball", 1)[0] is scene
+    latest, rev2 = catalog.stored_scene(store, "ball")
+    assert rev2.revision == 2 and latest.obstacles[0].dims == (0.08,)
+    with pytest.raises(Problem) as err:
+        catalog.stored_outline(store, "ball", 3)
+    assert (err.value.status, err.value.code, err.value.field) == (404, "NOT_FOUND", "revision")
