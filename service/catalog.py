@@ -46,7 +46,7 @@ class Catalog:
     def __init__(self, scenes_dir: Path):
         self.scenes_dir = Path(scenes_dir)
         self.robots_dir = locations.robots_dir(self.scenes_dir)
-        self._cache: dict[Path, tuple[float, Scene]] = {}
+        self._cache: dict[Any, tuple[int, Any]] = {}  # key: (stamp, value)
         self._lock = threading.Lock()
 
     # ---------------------------------------------------------------- robots
@@ -76,17 +76,24 @@ class Catalog:
             mtime = path.stat().st_mtime_ns
         except FileNotFoundError:
             raise Problem(404, "NOT_FOUND", f"{field}: no scene named {name!r}", field=field) from None
+        return self._cached(path, mtime, lambda: load_scene(path, robots_dir=self.robots_dir))
+
+    def _cached(self, key, stamp, build):
+        """``build()``, cached under ``key`` while ``stamp`` (a file's mtime, or 0) is unchanged; the
+        oldest of more than 128 entries is dropped. A bad scene is a 422 ``INVALID_SCENE``."""
         with self._lock:
-            hit = self._cache.get(path)
-            if hit and hit[0] == mtime:
-                return hit[1]
+            hit = self._cache.get(key)
+        if hit is not None and hit[0] == stamp:
+            return hit[1]
         try:
-            scene = load_scene(path, robots_dir=self.robots_dir)
+            value = build()
         except InputError as exc:
             raise scene_problem(exc) from None
         with self._lock:
-            self._cache[path] = (mtime, scene)
-        return scene
+            self._cache[key] = (stamp, value)
+            if len(self._cache) > 128:
+                self._cache.pop(next(iter(self._cache)))
+        return value
 
     def scene_document(self, name: str) -> dict[str, Any]:
         self.scene(name)  # validates
@@ -110,20 +117,7 @@ class Catalog:
         except NotFound as exc:
             raise Problem(404, "NOT_FOUND", f"{field}: {exc}" if exc.field == "name" else str(exc),
                           field=field if exc.field == "name" else exc.field) from None
-        key = (kind, rev.name, rev.revision, rev.hash)
-        with self._lock:
-            hit = self._cache.get(key)
-        if hit is not None:
-            return hit[1], rev
-        try:
-            value = build(rev)
-        except InputError as exc:
-            raise scene_problem(exc) from None
-        with self._lock:
-            self._cache[key] = (0, value)
-            if len(self._cache) > 128:
-                self._cache.pop(next(iter(self._cache)))
-        return value, rev
+        return self._cached((kind, rev.name, rev.revision, rev.hash), 0, lambda: build(rev)), rev
 
     def stored_outline(self, store, name: str, revision: int | None = None, field: str = "name"):
         """``(SceneOutline, SceneRevision)`` of a stored revision (latest when ``revision`` is None),
@@ -149,40 +143,31 @@ class Catalog:
 
         return self._stored(store, name, revision, field, "stored", build)
 
-    def validate_scene(self, name: str, data: dict) -> tuple[dict, Scene]:
-        """The document as it will be stored (its ``name`` the URL's) and the scene it builds; 422 when invalid."""
+    def _upload(self, name: str, data: dict, build) -> tuple[dict, Any]:
+        """The document as it will be stored (its ``name`` the URL's) and ``build`` of it (a scene or
+        an outline, from the document, the scenes folder and its source name); 422 when invalid."""
         if data.get("name", name) != name:
             raise Problem(422, "INVALID_SCENE", f"name: the body names scene {data.get('name')!r} but the URL "
                           f"names {name!r}", field="name")
         data = {**data, "name": check_name(name)}
         try:
-            return data, scene_from_mapping(data, self.scenes_dir, f"{name}.yaml", robots_dir=self.robots_dir)
+            return data, build(data, self.scenes_dir, f"{name}.yaml", robots_dir=self.robots_dir)
         except InputError as exc:
             raise scene_problem(exc) from None
+
+    def validate_scene(self, name: str, data: dict) -> tuple[dict, Scene]:
+        """The document as it will be stored (its ``name`` the URL's) and the scene it builds; 422 when invalid."""
+        return self._upload(name, data, scene_from_mapping)
 
     def check_upload(self, name: str, data: dict) -> tuple[dict, SceneOutline]:
         """The document as it will be stored (its ``name`` the URL's) and its outline (no mesh
         opened); 422 naming the field when its structure is invalid."""
-        if data.get("name", name) != name:
-            raise Problem(422, "INVALID_SCENE", f"name: the body names scene {data.get('name')!r} but the URL "
-                          f"names {name!r}", field="name")
-        data = {**data, "name": check_name(name)}
-        try:
-            return data, scene_outline(data, self.scenes_dir, f"{name}.yaml", robots_dir=self.robots_dir)
-        except InputError as exc:
-            raise scene_problem(exc) from None
+        return self._upload(name, data, scene_outline)
 
     def put_scene(self, name: str, data: dict) -> tuple[Scene, bool]:
         """Validate and store a scene atomically (temporary file + rename). Returns (scene, created)."""
         path = self.scene_path(name)
-        if data.get("name", name) != name:
-            raise Problem(422, "INVALID_SCENE", f"name: the body names scene {data.get('name')!r} but the URL "
-                          f"names {name!r}", field="name")
-        data = {**data, "name": name}
-        try:
-            scene = scene_from_mapping(data, self.scenes_dir, f"{name}.yaml", robots_dir=self.robots_dir)
-        except InputError as exc:
-            raise scene_problem(exc) from None
+        data, scene = self.validate_scene(name, data)
         self.scenes_dir.mkdir(parents=True, exist_ok=True)
         created = not path.exists()
         fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=self.scenes_dir)
