@@ -432,15 +432,23 @@ def test_mesh_distance_by_patches_equals_the_whole_mesh(octarm):
             if whole <= 0:
                 continue
             assert ch._distance(obj, 0, caps, b, f, math.inf, req) == pytest.approx(whole, abs=1e-12)
-            cutoff = float(rng.uniform(0.0, 0.3))
-            got = ch._distance(obj, 0, caps, b, f, cutoff, req)
-            if got < cutoff:
-                assert got == pytest.approx(whole, abs=1e-12)
-                below += 1
-            else:
-                assert got <= whole + 1e-12
-                above += 1
+            kind = _distance_with_cutoff(ch, obj, 0, caps, b, f, whole, float(rng.uniform(0.0, 0.3)), req, 1e-12)
+            below += kind == "below"
+            above += kind != "below"
     assert below > 20 and above > 20
+
+
+def _distance_with_cutoff(ch, obj, j, caps, b, f, exact, cutoff, req, tol) -> str:
+    """Check ``ch._distance`` of a placed capsule to obstacle j with a cutoff against fcl's
+    ``exact`` distance: within ``tol`` of it below the cutoff ("below"), else a lower bound no
+    smaller than the cutoff, "exact" when it is fcl's distance all the same, "bound" when not."""
+    got = ch._distance(obj, j, caps, b, f, cutoff, req)
+    assert got <= exact + 1e-12
+    if got < cutoff:
+        assert abs(got - exact) <= tol
+        return "below"
+    assert got >= cutoff
+    return "exact" if got == exact else "bound"
 
 
 def test_all_valid_answers_as_the_batch_check_does(octarm):
@@ -495,12 +503,7 @@ def test_octree_distance_with_voxel_bounds_is_fcls_below_the_cutoff():
                 exact = fcl.distance(obj, ch._ob_obj[j], req, fcl.DistanceResult())
                 if exact <= 0:
                     continue
-                cutoff = float(rng.uniform(0.0, 0.4))
-                got = ch._distance(obj, j, caps, b, f, cutoff, req)
-                assert got <= exact + 1e-12
-                if got < cutoff:
-                    assert got == exact
-                    below += 1
-                else:
-                    skipped += got != exact
+                kind = _distance_with_cutoff(ch, obj, j, caps, b, f, exact, float(rng.uniform(0.0, 0.4)), req, 0.0)
+                below += kind == "below"
+                skipped += kind == "bound"
     assert below > 10 and skipped > 10

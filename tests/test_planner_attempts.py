@@ -257,6 +257,8 @@ def test_parallel_attempts_only_on_spare_cores():
             for pid in spinners:
                 os.kill(pid, 9)
                 os.waitpid(pid, 0)
+
+
 def _burn_or_sleep(seconds, burn):
     t_end = time.process_time() + seconds if burn else None
     if burn:
