@@ -22,6 +22,9 @@ _WRITE_BUFFER_LIMIT = 1 << 20
 HANDSHAKE_TIMEOUT_S = 1.0  #: a client must send HELLO this soon after connecting
 FRAME_TIMEOUT_S = 1.0  #: a started frame must be complete this soon (else BAD_FRAME, truncated)
 IDLE_TIMEOUT_S = 10.0  #: a handshaken client sends something (a HEARTBEAT at least) this often
+#: A client arriving while the slot is held waits this long for it before BUSY: the previous
+#: client's close and the next one's connect can reach the event loop in either order.
+BUSY_WAIT_S = 0.5
 
 
 class SimulatedController:
@@ -33,8 +36,9 @@ class SimulatedController:
 
     def __init__(self, core: SimCore, host: str = "127.0.0.1", port: int = 9750, *,
                  handshake_timeout_s: float = HANDSHAKE_TIMEOUT_S, frame_timeout_s: float = FRAME_TIMEOUT_S,
-                 idle_timeout_s: float = IDLE_TIMEOUT_S) -> None:
+                 idle_timeout_s: float = IDLE_TIMEOUT_S, busy_wait_s: float = BUSY_WAIT_S) -> None:
         self.core = core
+        self.busy_wait_s = busy_wait_s
         self.handshake_timeout_s, self.frame_timeout_s = handshake_timeout_s, frame_timeout_s
         self.idle_timeout_s = idle_timeout_s
         self.host, self.port = host, port
@@ -44,8 +48,11 @@ class SimulatedController:
         self._next_t = 0.0
         self._clients: set[asyncio.Task] = set()
         self._writers: set[asyncio.StreamWriter] = set()
+        self._slot_free: asyncio.Event | None = None  # set while no client holds the slot
 
     async def start(self) -> None:
+        self._slot_free = asyncio.Event()
+        self._slot_free.set()
         self._server = await asyncio.start_server(self._client, self.host, self.port)
         self.port = self._server.sockets[0].getsockname()[1]
         loop = asyncio.get_running_loop()
@@ -99,10 +106,14 @@ class SimulatedController:
 
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         if self._writer is not None:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._slot_free.wait(), self.busy_wait_s)
+        if self._writer is not None:  # still held (or taken by another waiter first)
             writer.write(self.core.busy_reply())
             await self._shut(writer)
             return
         self._writer = writer
+        self._slot_free.clear()
         self.core.connect()
         try:
             while True:
@@ -136,6 +147,7 @@ class SimulatedController:
             self.core.end_of_stream()
         finally:
             self._writer = None
+            self._slot_free.set()
             self.core.disconnect()
             await self._shut(writer)
 

@@ -22,7 +22,7 @@ from trunkplan.hardware.controller import controller_from_url
 from trunkplan.hardware.demo import START, example_robot, robot_document, self_motion
 from trunkplan.hardware.executor import Code, Executor, Status
 from trunkplan.hardware.protocol import Fault, FrameDecoder, Hello, Hold, Setpoint, encode
-from trunkplan.hardware.sim import SimulatorThread
+from trunkplan.hardware.sim import BUSY_WAIT_S, SimulatorThread
 
 ROBOT = example_robot()
 START_Q = np.array(START)
@@ -166,8 +166,8 @@ def untouched(sim: SimulatorThread) -> None:
     np.testing.assert_allclose(sim.core.posture(), START_Q, atol=1e-12)
 
 
-def fault_of(client: Raw) -> str:
-    fault = client.next(Fault)
+def fault_of(client: Raw, timeout: float = 1.0) -> str:
+    fault = client.next(Fault, timeout)
     assert fault is not None
     return fault.code.name
 
@@ -259,11 +259,27 @@ def test_second_client_is_refused_busy(sim):
     first = Raw(sim.url)
     first.hello()
     second = Raw(sim.url)
-    assert fault_of(second) == "BUSY"
+    t0 = time.monotonic()
+    assert fault_of(second, timeout=BUSY_WAIT_S + 2.0) == "BUSY"
+    assert time.monotonic() - t0 >= BUSY_WAIT_S - 0.01  # it waited for the slot first
     assert second.closed()
     first.send(valid_setpoint())
     time.sleep(0.02)
     assert sim.core.stats.setpoints_applied == 1  # the first client is unaffected
+
+
+def test_a_client_arriving_as_the_last_one_leaves_is_served(sim):
+    # A client that closes and at once reconnects can have its new connection reach the server
+    # before the old one's end of stream; here the order is forced: connect, then close the first.
+    first = Raw(sim.url)
+    first.hello()
+    second = Raw(sim.url)
+    time.sleep(BUSY_WAIT_S / 5)
+    first.close()
+    second.hello()  # a HELLO back, not FAULT BUSY
+    second.send(valid_setpoint())
+    time.sleep(0.02)
+    assert sim.core.stats.setpoints_applied == 1 and sim.core.stats.sessions == 2
 
 
 def test_watchdog_holds_and_faults_when_setpoints_stop():
