@@ -244,12 +244,15 @@ def test_parallel_attempts_only_on_spare_cores():
     cpus = len(os.sched_getaffinity(0))
     assert 1 <= spare_cores() <= cpus
     with AttemptPool(2) as pool, AttemptPool(2, spare_cores_only=False) as forced:
-        spinners = [os.fork() for _ in range(cpus)]  # a busy loop on every core
-        if 0 in spinners:
-            try:
-                _spin(3.0)
-            finally:
-                os._exit(0)
+        spinners = []  # a busy loop on every core: one child each (a child forks no further)
+        for _ in range(cpus):
+            pid = os.fork()
+            if pid == 0:
+                try:
+                    _spin(3.0)
+                finally:
+                    os._exit(0)
+            spinners.append(pid)
         try:
             assert spare_cores() == 1 and pool.parallel_now(2) == 1
             assert forced.parallel_now(2) == min(2, forced.workers)
