@@ -39,7 +39,7 @@ from trunkplan.formats import InputError, PlanResult, short_hash
 from .controller import Controller, FeedbackSample
 from .errors import ConnectionLost, ControllerError, ControllerFault, LimitViolation
 from .model import OctArmModel
-from .realtime import lower_switch_interval, realtime_priority
+from .realtime import lower_switch_interval, realtime_priority, short_collections
 from .tolerances import (
     DURATION_MARGIN,
     DURATION_SCALE,
@@ -228,7 +228,8 @@ class Executor:
         try:
             # Real-time priority until the final event is out: dropping it first would let a busy
             # machine delay the report of a failure by a scheduler slice or more.
-            with realtime_priority(self.config.realtime_priority, self.controller.receiver_threads()) as rt:
+            with (short_collections(),
+                  realtime_priority(self.config.realtime_priority, self.controller.receiver_threads()) as rt):
                 self._realtime = rt
                 self._run(trajectory, rate_hz)
         finally:

@@ -1,8 +1,10 @@
-"""Making a Python thread keep time: thread switch interval and SCHED_FIFO, both undone after use."""
+"""Making a Python thread keep time: thread switch interval, SCHED_FIFO and short garbage
+collections, each undone after use."""
 
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 import os
 import sys
@@ -35,6 +37,37 @@ def lower_switch_interval(value: float | None) -> Callable[[], None]:
                 sys.setswitchinterval(_switch_saved)
 
     return restore
+
+
+_gc_lock = threading.Lock()
+_gc_users = 0
+_gc_give_back = False
+
+
+@contextlib.contextmanager
+def short_collections():
+    """While inside, the cyclic garbage collector scans only objects made since entering.
+
+    A full collection of a long-running process's heap (~0.3 s for 3 million objects) holds the
+    interpreter lock and would stall a streaming thread past the controller's watchdog, so the
+    objects already there are frozen (``gc.freeze``). Nested and concurrent users share one
+    freeze; when the last one leaves, the objects are given back to the collector unless the
+    process had frozen objects itself before (the service after its warm-up keeps them frozen).
+    """
+    global _gc_users, _gc_give_back
+    with _gc_lock:
+        if _gc_users == 0:
+            _gc_give_back = gc.get_freeze_count() == 0
+            gc.collect(1)  # the young generations only: cheap, and not frozen as garbage
+            gc.freeze()
+        _gc_users += 1
+    try:
+        yield
+    finally:
+        with _gc_lock:
+            _gc_users -= 1
+            if _gc_users == 0 and _gc_give_back:
+                gc.unfreeze()
 
 
 _realtime_warned = False

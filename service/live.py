@@ -16,7 +16,6 @@ obstacles' true positions at ≥ 20 Hz).
 
 from __future__ import annotations
 
-import gc
 import math
 import threading
 import time
@@ -24,7 +23,7 @@ from collections.abc import Callable
 
 import numpy as np
 from trunkplan.hardware.errors import ControllerError, LimitViolation
-from trunkplan.hardware.realtime import make_thread_realtime, realtime_priority
+from trunkplan.hardware.realtime import make_thread_realtime, realtime_priority, short_collections
 from trunkplan.hardware.stream import Streamer
 from trunkplan.hardware.tolerances import REALTIME_PRIORITY
 from trunkplan.planner.live import LivePlanner, evaluate_log, scripts_of
@@ -117,7 +116,7 @@ class LiveSession:
     def run(self, on_status: Callable[[dict], None] | None = None, status_every: float = 0.1) -> dict:
         """Run until the scripted obstacles have stopped and the trunk has settled, :meth:`stop`, a
         controller failure or the time limit; returns the result document."""
-        with _no_long_collections():
+        with short_collections():  # a full collection would stall the streamer past the watchdog
             return self._run(on_status, status_every)
 
     def _run(self, on_status, status_every: float) -> dict:
@@ -253,21 +252,3 @@ def _pct(values, q: float) -> float | None:
 
 def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
-
-
-class _no_long_collections:
-    """While a live session streams, the cyclic garbage collector scans only what the session makes:
-    the objects already there are frozen (``gc.freeze``). A full collection of a large process
-    (~0.5 s for 6 million objects here) holds the interpreter lock and would stall the streamer
-    past the controller's watchdog. A process that had frozen objects itself (the service after
-    its warm-up) keeps everything frozen; otherwise they are unfrozen when the session ends."""
-
-    def __enter__(self) -> None:
-        self._had = gc.get_freeze_count() > 0
-        gc.collect(1)  # the young generations only: cheap
-        gc.freeze()
-
-    def __exit__(self, *exc) -> None:
-        if not self._had:
-            gc.unfreeze()
-

@@ -427,3 +427,31 @@ def test_recorder_sees_every_setpoint_sent_and_every_feedback_frame(make_rig):
     assert sorted(logged) == [s for s in sorted(streamed) if min(logged) <= s <= max(logged)]
     errs = [r[5] for r in fb if r[5] is not None]
     assert errs and max(errs) <= record.max_tracking_error + 1e-3
+
+
+def test_a_full_collection_during_an_execution_does_not_stall_the_stream(make_rig):
+    # A long-running process (the service, this test run) has a large heap; a full collection of
+    # it holds the interpreter lock for longer than the controller's 100 ms watchdog. During an
+    # execution, a collection scans only what the execution makes.
+    import gc
+
+    heap = [[i] for i in range(3_000_000)]
+    t = time.perf_counter()
+    gc.collect()
+    unfrozen = time.perf_counter() - t
+    took = []
+
+    def collect_mid_stream():
+        time.sleep(0.15)
+        t = time.perf_counter()
+        gc.collect()
+        took.append(time.perf_counter() - t)
+
+    rig = make_rig()
+    with rig.controller as ctl:
+        threading.Thread(target=collect_mid_stream, daemon=True).start()
+        record = Executor(ctl).execute(TRAJ, rate_hz=500)
+    assert gc.get_freeze_count() == 0  # unfrozen again after the execution
+    del heap
+    assert took and took[0] < max(0.05, unfrozen / 3), (took, unfrozen)
+    assert (record.status, record.code) == (Status.SUCCEEDED, Code.OK), record.detail
