@@ -25,6 +25,16 @@ def _sinc(x: float) -> float:
     return math.sin(x) / x
 
 
+@njit(cache=True, inline="always")
+def _room(out, k):
+    """``out`` with room for row k: doubled (its first k rows kept) when full."""
+    if k < out.shape[0]:
+        return out
+    bigger = np.empty((2 * k, out.shape[1]), dtype=np.int64)
+    bigger[:k] = out
+    return bigger
+
+
 @njit(cache=True)
 def capsules(S, K, P, sec, f0, f1, fa, o1, bend, base_r, m, dead, pad, start, end, centre, axis, length, radius, quat):
     """Fill the capsule arrays of postures (Bf, n) -> (Bf, C, …); ``quat`` is fcl's [w, x, y, z] of each capsule.
@@ -146,13 +156,20 @@ def obstacle_candidates(start, end, radius, ob_lo, ob_hi, ob_centre, ob_bound, c
                 reach = r + ob_bound[j]
                 if gx * gx + gy * gy + gz * gz > reach * reach:
                     continue
-                if k == out.shape[0]:
-                    bigger = np.empty((2 * k, 3), dtype=np.int64)
-                    bigger[:k] = out
-                    out = bigger
+                out = _room(out, k)
                 out[k, 0], out[k, 1], out[k, 2] = b, c, j
                 k += 1
     return out[:k]
+
+
+@njit(cache=True, inline="always")
+def _spheres_overlap(start, end, radius, length, b, i, j) -> bool:
+    """Capsules i and j of posture b: their bounding spheres (about the mid point) overlap."""
+    dx = 0.5 * (start[b, i, 0] + end[b, i, 0] - start[b, j, 0] - end[b, j, 0])
+    dy = 0.5 * (start[b, i, 1] + end[b, i, 1] - start[b, j, 1] - end[b, j, 1])
+    dz = 0.5 * (start[b, i, 2] + end[b, i, 2] - start[b, j, 2] - end[b, j, 2])
+    reach = 0.5 * (length[b, i] + length[b, j]) + radius[b, i] + radius[b, j]
+    return dx * dx + dy * dy + dz * dz < reach * reach
 
 
 @njit(cache=True)
@@ -164,16 +181,8 @@ def self_candidates(start, end, radius, length, pi, pj, rows):
     for bi in range(rows.shape[0]):
         b = rows[bi]
         for p in range(P):
-            i, j = pi[p], pj[p]
-            dx = 0.5 * (start[b, i, 0] + end[b, i, 0] - start[b, j, 0] - end[b, j, 0])
-            dy = 0.5 * (start[b, i, 1] + end[b, i, 1] - start[b, j, 1] - end[b, j, 1])
-            dz = 0.5 * (start[b, i, 2] + end[b, i, 2] - start[b, j, 2] - end[b, j, 2])
-            reach = 0.5 * (length[b, i] + length[b, j]) + radius[b, i] + radius[b, j]
-            if dx * dx + dy * dy + dz * dz < reach * reach:
-                if k == out.shape[0]:
-                    bigger = np.empty((2 * k, 2), dtype=np.int64)
-                    bigger[:k] = out
-                    out = bigger
+            if _spheres_overlap(start, end, radius, length, b, pi[p], pj[p]):
+                out = _room(out, k)
                 out[k, 0], out[k, 1] = b, p
                 k += 1
     return out[:k]
@@ -227,16 +236,8 @@ def self_candidates_grouped(start, end, radius, length, pi, pj, rows, group, n_g
             if dx * dx + dy * dy + dz * dz >= both * both * (1.0 + 1e-9) + 1e-18:
                 continue  # the groups are apart: so is every pair of the block
             for p in range(lo, hi):
-                i, j = pi[p], pj[p]
-                dx = 0.5 * (start[b, i, 0] + end[b, i, 0] - start[b, j, 0] - end[b, j, 0])
-                dy = 0.5 * (start[b, i, 1] + end[b, i, 1] - start[b, j, 1] - end[b, j, 1])
-                dz = 0.5 * (start[b, i, 2] + end[b, i, 2] - start[b, j, 2] - end[b, j, 2])
-                reach = 0.5 * (length[b, i] + length[b, j]) + radius[b, i] + radius[b, j]
-                if dx * dx + dy * dy + dz * dz < reach * reach:
-                    if k == out.shape[0]:
-                        bigger = np.empty((2 * k, 2), dtype=np.int64)
-                        bigger[:k] = out
-                        out = bigger
+                if _spheres_overlap(start, end, radius, length, b, pi[p], pj[p]):
+                    out = _room(out, k)
                     out[k, 0], out[k, 1] = b, p
                     k += 1
     return out[:k]
@@ -292,6 +293,106 @@ def distance_lower_bounds(start, end, radius, ob_lo, ob_hi, ob_centre, ob_bound,
     return out
 
 
+@njit(cache=True, inline="always")
+def _chain_row(b, tips, links, rad, normalized, dih, dead, hints, q, s, kappa, phi, ends):
+    """One chain's closed-form IK (:func:`kinematics.solve_chain_many`, row ``b``) -> it exists.
+
+    The radii are ``rad[b]``, read in their intervals when ``normalized``
+    (:func:`kinematics.radii_from_normalized_many`); dead and hints (n,) are the row's. Fills
+    s, kappa, phi (B, n) and ends (B, n, 3) of row b, NaN where the chain or a section has no
+    solution; q (n, 3) is scratch. :func:`solve_states` here and ``planner.fastik``'s general loop
+    are this row solver.
+    """
+    n = links.shape[1]
+    # -- the chain of boundary points, tip first (kinematics.batch._chain_many)
+    px, py, pz = tips[b, 0], tips[b, 1], tips[b, 2]
+    R = math.sqrt(px * px + py * py + pz * pz)
+    ok = R > ORIGIN_ABS
+    ends[b, n - 1, 0], ends[b, n - 1, 1], ends[b, n - 1, 2] = px, py, pz
+    if n == 1:
+        ok = ok and abs(R - links[b, 0]) <= BOUND_REL * max(1.0, links[b, 0])
+    for j in range(n - 1, 0, -1):
+        l_out = links[b, j]
+        lo_rad = abs(R - l_out)
+        hi_rad = R + l_out
+        if j >= 2:
+            total = 0.0
+            longest = links[b, 0]
+            for t in range(j):
+                total += links[b, t]
+                longest = max(longest, links[b, t])
+            lo = max(lo_rad, max(0.0, 2.0 * longest - total))
+            hi = min(hi_rad, total)
+            tol = BOUND_REL * max(1.0, hi)
+            ok = ok and lo <= hi + tol
+            r = lo + rad[b, j - 2] * max(hi - lo, 0.0) if normalized else rad[b, j - 2]
+            # checked and clamped as the chain solver does
+            ok = ok and (r >= lo - tol) and (r <= hi + tol)
+            r = min(max(r, lo), max(lo, hi))
+            ok = ok and r > ORIGIN_ABS
+        else:
+            r = links[b, 0]
+            tol = BOUND_REL * max(1.0, hi_rad)
+            ok = ok and (r >= lo_rad - tol) and (r <= hi_rad + tol)
+        # the next boundary on its circle (kinematics.batch._on_circle)
+        c = (r * r + R * R - l_out * l_out) / (2.0 * r * R)
+        c = min(max(c, -1.0), 1.0)
+        inv = 1.0 / R
+        kx, ky, kz = px * inv, py * inv, pz * inv
+        d = r * c
+        h = r * math.sqrt(1.0 - c * c)
+        sb = math.hypot(kx, ky)
+        if sb <= 0.0:
+            ca, sa = 1.0, 0.0
+        else:
+            ca, sa = kx / sb, ky / sb
+        e1x, e1y, e1z = ca * kz, sa * kz, -sb
+        e2x, e2y = -sa, ca
+        theta = dih[b, n - 1 - j]
+        a, bb = h * math.sin(theta), h * math.cos(theta)
+        px, py, pz = d * kx + a * e1x + bb * e2x, d * ky + a * e1y + bb * e2y, d * kz + a * e1z
+        ends[b, j - 1, 0], ends[b, j - 1, 1], ends[b, j - 1, 2] = px, py, pz
+        R = r
+    # -- each section's arc in its base frame (kinematics.batch._fit / _solve_points)
+    for i in range(n):
+        q[i, 0], q[i, 1], q[i, 2] = ends[b, i, 0], ends[b, i, 1], ends[b, i, 2]
+    for i in range(n):
+        x, y, z = q[i, 0], q[i, 1], q[i, 2]
+        dd = dead[i]
+        rho = math.hypot(x, y)
+        dist2 = rho * rho + z * z
+        chord2 = dist2 - dd * dd
+        ph = math.atan2(y, x)
+        if chord2 < 0.0:
+            ph = ph + math.pi if ph <= 0.0 else ph - math.pi
+            th = 2.0 * math.atan2(rho, -(z + dd))
+        else:
+            th = 2.0 * math.atan2(rho, z + dd)
+        ka = abs(2.0 * rho / chord2) if chord2 != 0.0 else math.inf
+        sv = th / ka if ka != 0.0 else math.nan
+        good = dist2 > ORIGIN_ABS * ORIGIN_ABS and chord2 != 0.0
+        if rho * rho <= (AXIS_REL * AXIS_REL) * dist2:
+            good = good and not (z <= dd)
+            sv, ka, ph = z - dd, 0.0, hints[i]
+        ok = ok and good
+        s[b, i], kappa[b, i], phi[b, i] = sv, ka, ph
+        if i + 1 == n:
+            break
+        theta = ka * sv
+        cp, sp, cc, sn = math.cos(ph), math.sin(ph), math.cos(theta), math.sin(theta)
+        for j in range(i + 1, n):
+            vx, vy, vz = q[j, 0] - x, q[j, 1] - y, q[j, 2] - z
+            x1 = cp * vx + sp * vy
+            y1 = cp * vy - sp * vx
+            x2 = cc * x1 - sn * vz
+            q[j, 0], q[j, 1], q[j, 2] = cp * x2 - sp * y1, sp * x2 + cp * y1, sn * x1 + cc * vz
+    if not ok:
+        for i in range(n):
+            s[b, i] = kappa[b, i] = phi[b, i] = math.nan
+            ends[b, i, 0] = ends[b, i, 1] = ends[b, i, 2] = math.nan
+    return ok
+
+
 @njit(cache=True)
 def solve_states(tips, links, u, dih, dead, s_lo, s_hi, kappa_hi, s, kappa, phi, ends, exists, within):
     """Batch IK of trunk states: :func:`kinematics.radii_from_normalized_many` then
@@ -304,98 +405,13 @@ def solve_states(tips, links, u, dih, dead, s_lo, s_hi, kappa_hi, s, kappa, phi,
     """
     Bf, n = links.shape
     q = np.empty((n, 3))
+    hints = np.zeros(n)
     for b in range(Bf):
-        px, py, pz = tips[b, 0], tips[b, 1], tips[b, 2]
-        R = math.sqrt(px * px + py * py + pz * pz)
-        ok = R > ORIGIN_ABS
-        ends[b, n - 1, 0], ends[b, n - 1, 1], ends[b, n - 1, 2] = px, py, pz
-        if n == 1:
-            ok = ok and abs(R - links[b, 0]) <= BOUND_REL * max(1.0, links[b, 0])
-        for j in range(n - 1, 0, -1):
-            l_out = links[b, j]
-            lo_rad = abs(R - l_out)
-            hi_rad = R + l_out
-            if j >= 2:
-                total = 0.0
-                longest = links[b, 0]
-                for t in range(j):
-                    total += links[b, t]
-                    longest = max(longest, links[b, t])
-                lo = max(lo_rad, max(0.0, 2.0 * longest - total))
-                hi = min(hi_rad, total)
-                tol = BOUND_REL * max(1.0, hi)
-                # the normalized radius read in its interval (kinematics.bounds.radii_from_normalized_many)
-                ok = ok and lo <= hi + tol
-                r = lo + u[b, j - 2] * max(hi - lo, 0.0)
-                # ... and checked and clamped as the chain solver does (kinematics.batch._chain_many)
-                ok = ok and (r >= lo - tol) and (r <= hi + tol)
-                r = min(max(r, lo), max(lo, hi))
-                ok = ok and r > ORIGIN_ABS
-            else:
-                r = links[b, 0]
-                tol = BOUND_REL * max(1.0, hi_rad)
-                ok = ok and (r >= lo_rad - tol) and (r <= hi_rad + tol)
-            # the next boundary on its circle (kinematics.batch._on_circle)
-            c = (r * r + R * R - l_out * l_out) / (2.0 * r * R)
-            c = min(max(c, -1.0), 1.0)
-            inv = 1.0 / R
-            kx, ky, kz = px * inv, py * inv, pz * inv
-            d = r * c
-            h = r * math.sqrt(1.0 - c * c)
-            sb = math.hypot(kx, ky)
-            if sb <= 0.0:
-                ca, sa = 1.0, 0.0
-            else:
-                ca, sa = kx / sb, ky / sb
-            e1x, e1y, e1z = ca * kz, sa * kz, -sb
-            e2x, e2y = -sa, ca
-            theta = dih[b, n - 1 - j]
-            a, bb = h * math.sin(theta), h * math.cos(theta)
-            px, py, pz = d * kx + a * e1x + bb * e2x, d * ky + a * e1y + bb * e2y, d * kz + a * e1z
-            ends[b, j - 1, 0], ends[b, j - 1, 1], ends[b, j - 1, 2] = px, py, pz
-            R = r
-        # each section's arc in its base frame (kinematics.batch._fit / _solve_points)
-        for i in range(n):
-            q[i, 0], q[i, 1], q[i, 2] = ends[b, i, 0], ends[b, i, 1], ends[b, i, 2]
-        for i in range(n):
-            x, y, z = q[i, 0], q[i, 1], q[i, 2]
-            dd = dead[i]
-            rho = math.hypot(x, y)
-            dist2 = rho * rho + z * z
-            chord2 = dist2 - dd * dd
-            ph = math.atan2(y, x)
-            if chord2 < 0.0:
-                ph = ph + math.pi if ph <= 0.0 else ph - math.pi
-                th = 2.0 * math.atan2(rho, -(z + dd))
-            else:
-                th = 2.0 * math.atan2(rho, z + dd)
-            ka = abs(2.0 * rho / chord2) if chord2 != 0.0 else math.inf
-            sv = th / ka if ka != 0.0 else math.nan
-            good = dist2 > ORIGIN_ABS * ORIGIN_ABS and chord2 != 0.0
-            if rho * rho <= (AXIS_REL * AXIS_REL) * dist2:
-                good = good and not (z <= dd)
-                sv, ka, ph = z - dd, 0.0, 0.0
-            ok = ok and good
-            s[b, i], kappa[b, i], phi[b, i] = sv, ka, ph
-            if i + 1 == n:
-                break
-            theta = ka * sv
-            cp, sp, cc, sn = math.cos(ph), math.sin(ph), math.cos(theta), math.sin(theta)
-            for j in range(i + 1, n):
-                vx, vy, vz = q[j, 0] - x, q[j, 1] - y, q[j, 2] - z
-                x1 = cp * vx + sp * vy
-                y1 = cp * vy - sp * vx
-                x2 = cc * x1 - sn * vz
-                q[j, 0], q[j, 1], q[j, 2] = cp * x2 - sp * y1, sp * x2 + cp * y1, sn * x1 + cc * vz
+        ok = _chain_row(b, tips, links, u, True, dih, dead, hints, q, s, kappa, phi, ends)
         exists[b] = ok
         for i in range(n):
-            if not ok:
-                s[b, i] = kappa[b, i] = phi[b, i] = math.nan
-                ends[b, i, 0] = ends[b, i, 1] = ends[b, i, 2] = math.nan
-                within[b, i] = False
-            else:
-                sv, ka = s[b, i], kappa[b, i]
-                within[b, i] = sv >= s_lo[i] and sv <= s_hi[i] and ka >= 0.0 and ka <= kappa_hi[i]
+            sv, ka = s[b, i], kappa[b, i]
+            within[b, i] = ok and sv >= s_lo[i] and sv <= s_hi[i] and ka >= 0.0 and ka <= kappa_hi[i]
 
 
 @njit(cache=True)
