@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tests._planner_common import cloud_clearances
 from trunkplan.formats import InputError
 from trunkplan.kinematics import Section
 from trunkplan.planner.collision import TrunkChecker
@@ -104,9 +105,11 @@ def test_a_plan_through_the_shipped_scan_is_clear_of_every_point():
     secs = [tuple(Section(**s) for s in w.sections) for w in res.trajectory]
     S, K, P = (np.array([[getattr(x, a) for x in sec] for sec in secs]) for a in ("s", "kappa", "phi"))
     caps = TrunkChecker(scene.robot, ()).capsules(S, K, P)
-    truth = np.array([point_capsule_clearance(pts, caps.start[b], caps.end[b], caps.radius[b]).min()
-                      for b in range(0, len(secs))])
-    assert truth.min() > 0.0  # every waypoint posture clears the raw points (dense oracle)
+    truth = cloud_clearances(pts, caps)  # exact, through a k-d tree; the dense oracle on three postures:
+    for b in (0, len(secs) // 2, len(secs) - 1):
+        dense = point_capsule_clearance(pts, caps.start[b], caps.end[b], caps.radius[b]).min()
+        assert truth[b] == pytest.approx(dense, abs=1e-12)
+    assert truth.min() > 0.0  # every waypoint posture clears the raw points
     assert res.metrics["min_clearance"] <= truth.min() + 1e-9  # the octree's clearance is conservative
     assert truth.min() - res.metrics["min_clearance"] <= scene.clouds["scan"].model.error_bound + 1e-9
     tip = np.array(res.trajectory[-1].tip)

@@ -11,11 +11,11 @@ import shutil
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from tests._planner_common import cloud_clearances
 from tests.test_service_basic import ROOT, assert_problem
 from trunkplan.formats import load_robot
 from trunkplan.kinematics import Section, forward
 from trunkplan.planner.collision import TrunkChecker
-from trunkplan.planner.pointcloud import point_capsule_clearance
 from trunkplan.service.app import create_app
 from trunkplan.service.settings import Settings
 
@@ -64,8 +64,7 @@ def test_a_direction_goal_plan_through_a_scanned_shelf(client, scenes_dir):
     pts = np.load(scenes_dir / "clouds" / "shelf-scan.npy").astype(np.float64)
     S, K, P = (np.array([[getattr(x, a) for x in sec] for sec in secs]) for a in ("s", "kappa", "phi"))
     caps = TrunkChecker(robot, ()).capsules(S, K, P)
-    truth = min(point_capsule_clearance(pts, caps.start[b], caps.end[b], caps.radius[b]).min()
-                for b in range(len(secs)))
+    truth = cloud_clearances(pts, caps).min()  # exact (the dense oracle's answer, through a k-d tree)
     assert truth > 0.0 and plan["metrics"]["min_clearance"] <= truth + 1e-9
 
 
