@@ -18,21 +18,40 @@ _GOLD = (math.sqrt(5.0) - 1.0) / 2.0
 _STEPS = 60
 
 
-def _sd_local(shape: str, dims, p: np.ndarray) -> float:
-    """Signed distance [m] of point ``p`` (obstacle frame) to a primitive centred at the origin."""
+def _sd_local(shape: str, dims):
+    """The signed distance [m] of a point (x, y, z) in the obstacle's frame to a primitive centred
+    at the origin, as a function of three floats (scalar math: a call is a few hundred ns)."""
     if shape == "sphere":
-        return float(np.linalg.norm(p)) - dims[0]
+        (r,) = dims
+        return lambda x, y, z: math.sqrt(x * x + y * y + z * z) - r
     if shape == "box":
-        q = np.abs(p) - 0.5 * np.asarray(dims, dtype=float)
-        return float(np.linalg.norm(np.maximum(q, 0.0)) + min(q.max(), 0.0))
+        hx, hy, hz = (0.5 * float(v) for v in dims)
+
+        def box(x, y, z):
+            qx, qy, qz = abs(x) - hx, abs(y) - hy, abs(z) - hz
+            ox, oy, oz = max(qx, 0.0), max(qy, 0.0), max(qz, 0.0)
+            return math.sqrt(ox * ox + oy * oy + oz * oz) + min(max(qx, qy, qz), 0.0)
+
+        return box
     if shape == "cylinder":
         r, length = dims
-        d = np.array([math.hypot(p[0], p[1]) - r, abs(p[2]) - 0.5 * length])
-        return float(np.linalg.norm(np.maximum(d, 0.0)) + min(d.max(), 0.0))
+        h = 0.5 * length
+
+        def cylinder(x, y, z):
+            dr, dz = math.hypot(x, y) - r, abs(z) - h
+            o1, o2 = max(dr, 0.0), max(dz, 0.0)
+            return math.sqrt(o1 * o1 + o2 * o2) + min(max(dr, dz), 0.0)
+
+        return cylinder
     if shape == "capsule":  # ``length`` is the cylindrical part, along local z
         r, length = dims
         h = 0.5 * length
-        return float(np.linalg.norm(p - np.array([0.0, 0.0, min(max(p[2], -h), h)]))) - r
+
+        def capsule(x, y, z):
+            w = z - min(max(z, -h), h)
+            return math.sqrt(x * x + y * y + w * w) - r
+
+        return capsule
     raise ValueError(f"shape: no analytic signed distance for {shape!r}")
 
 
@@ -43,10 +62,11 @@ def capsule_signed_distance(a, b, radius: float, shape: str, dims, position, rot
     pos = np.asarray(position, dtype=float)
     a = R.T @ (np.asarray(a, dtype=float) - pos)
     b = R.T @ (np.asarray(b, dtype=float) - pos)
-    d = b - a
+    (ax, ay, az), (dx, dy, dz) = a.tolist(), (b - a).tolist()
+    sd = _sd_local(shape, dims)
 
     def f(t: float) -> float:
-        return _sd_local(shape, dims, a + t * d)
+        return sd(ax + t * dx, ay + t * dy, az + t * dz)
 
     lo, hi = 0.0, 1.0
     x1, x2 = hi - _GOLD * (hi - lo), lo + _GOLD * (hi - lo)
