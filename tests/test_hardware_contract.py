@@ -435,21 +435,12 @@ def test_a_full_collection_during_an_execution_does_not_stall_the_stream(make_ri
     # execution, a collection scans only what the execution makes.
     import gc
 
-    heap = [[i] for i in range(3_000_000)]
-    t = time.perf_counter()
-    gc.collect()
-    unfrozen = time.perf_counter() - t
-    took = []
+    from tests._gc_helpers import collect_after, large_heap
 
-    def collect_mid_stream():
-        time.sleep(0.15)
-        t = time.perf_counter()
-        gc.collect()
-        took.append(time.perf_counter() - t)
-
+    heap, unfrozen = large_heap()
     rig = make_rig()
     with rig.controller as ctl:
-        threading.Thread(target=collect_mid_stream, daemon=True).start()
+        took = collect_after(0.15)  # mid-stream: the trajectory takes 0.4 s
         record = Executor(ctl).execute(TRAJ, rate_hz=500)
     assert gc.get_freeze_count() == 0  # unfrozen again after the execution
     del heap

@@ -291,24 +291,13 @@ def test_a_full_collection_during_a_session_does_not_stall_the_streamer():
     # a large heap (as in a long test run or a busy service): a full collection of it holds the
     # interpreter lock for ~0.3 s here; during a session it must scan only the session's objects
     import gc
-    import threading
-    import time as _time
 
-    heap = [[i] for i in range(3_000_000)]
-    t = _time.perf_counter()
-    gc.collect()
-    unfrozen = _time.perf_counter() - t
+    from tests._gc_helpers import collect_after, large_heap
+
+    heap, unfrozen = large_heap()
     scene = load_scene(ROOT / "scenes" / "fig1-hold-tip.yaml")
     query = scene.query("live-ball-crossing")
-    took = []
-
-    def collect_later():
-        _time.sleep(1.0)
-        t = _time.perf_counter()
-        gc.collect()
-        took.append(_time.perf_counter() - t)
-
-    threading.Thread(target=collect_later, daemon=True).start()
+    took = collect_after(1.0)
     doc = run(scene, query, speed=0.2)
     assert gc.get_freeze_count() == 0  # unfrozen again after the session
     del heap
