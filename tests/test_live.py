@@ -214,6 +214,49 @@ def test_websocket_token_required(scenes_dir):
             assert msg["type"] == "error" and msg["field"] == "query" and "not live" in msg["detail"]
 
 
+def test_websocket_a_stored_scene_whose_mesh_no_longer_loads_is_refused_and_frees_the_controller(scenes_dir):
+    # the server checks the outline (no mesh opened), takes the controller, then builds the scene
+    # off its event loop: a mesh that does not load is a 422 naming it, and the controller is free again
+    import yaml
+
+    (scenes_dir / "meshes").mkdir()
+    shutil.copy(ROOT / "scenes" / "meshes" / "boulder.ply", scenes_dir / "meshes" / "rock.ply")
+    doc = yaml.safe_load((scenes_dir / "fig1-hold-tip.yaml").read_text())
+    doc["name"] = "with-a-mesh"
+    doc["obstacles"].append({"name": "rock", "shape": "mesh", "file": "meshes/rock.ply", "position": [5.0, 5.0, 5.0]})
+    import asyncio
+
+    app = create_app(Settings(scenes_dir=scenes_dir))
+    built_on_loop = []
+    build = app.state.catalog.stored_scene
+
+    def stored_scene(*a, **k):
+        try:
+            asyncio.get_running_loop()
+            built_on_loop.append(True)
+        except RuntimeError:
+            built_on_loop.append(False)
+        return build(*a, **k)
+
+    app.state.catalog.stored_scene = stored_scene
+    with TestClient(app) as c:
+        r = c.put("/v1/scenes/with-a-mesh", json=doc)
+        assert r.status_code == 201, r.text
+        (scenes_dir / "meshes" / "rock.ply").write_bytes(b"ply\nthis is no longer a mesh\n")
+        with c.websocket_connect("/v1/live") as ws:
+            ws.send_json({"type": "start", "scene": "with-a-mesh", "query": "live-ball-crossing"})
+            msg = ws.receive_json()
+        assert msg["type"] == "error" and msg["code"] == "INVALID_SCENE", msg
+        assert msg["field"].endswith("obstacles[2].file") and str(scenes_dir) not in msg["detail"], msg
+        with c.websocket_connect("/v1/live") as ws:  # the controller was given back
+            ws.send_json({"type": "start", "scene": "fig1-hold-tip", "query": "live-ball-crossing"})
+            assert ws.receive_json()["type"] == "started"
+            ws.send_json({"type": "stop"})
+            while ws.receive_json()["type"] != "final":
+                pass
+    assert built_on_loop == [False, False]  # both sessions' scenes were built in a worker thread
+
+
 def test_websocket_tracker_updates(scenes_dir):
     scene = load_scene(scenes_dir / "fig1-hold-tip.yaml")
     with TestClient(create_app(Settings(scenes_dir=scenes_dir))) as c, c.websocket_connect("/v1/live") as ws:

@@ -58,8 +58,11 @@ async def live(ws: WebSocket, settings: SettingsDep, link: LinkDep, catalog: Cat
     if not isinstance(msg, dict) or msg.get("type") != "start":
         await _error(ws, "INVALID_MESSAGE", "type: the first message must be {\"type\": \"start\", ...}", "type")
         return
+    name = str(msg.get("scene", ""))
     try:
-        scene, _ = catalog.stored_scene(store, str(msg.get("scene", "")), field="scene")
+        # checked on its outline (no mesh or cloud opened); built below, off the event loop, once
+        # the controller is this session's
+        scene, rev = catalog.stored_outline(store, name, field="scene")
         try:
             query = scene.query(str(msg.get("query", "")))
         except KeyError as exc:
@@ -90,7 +93,12 @@ async def live(ws: WebSocket, settings: SettingsDep, link: LinkDep, catalog: Cat
         await _error(ws, "CONTROLLER_BUSY", "the controller is running an execution or another live session")
         return
     try:
-        await _session(ws, link, scene, query, float(limit), bool(msg.get("scripted", False)))
+        try:
+            scene, _ = await asyncio.to_thread(catalog.stored_scene, store, name, rev.revision, "scene")
+        except Problem as p:  # a mesh or cloud that does not load: 422 naming its field
+            await _error(ws, p.code, p.detail, p.field)
+            return
+        await _session(ws, link, scene, scene.query(query.name), float(limit), bool(msg.get("scripted", False)))
     finally:
         link.live_session = None
 
