@@ -46,9 +46,9 @@ def cloud_clearances(points: np.ndarray, caps) -> np.ndarray:
     """Exact clearance of each posture's capsules to a point set, (B,) [m]: what the dense oracle
     :func:`planner.pointcloud.point_capsule_clearance` gives, found through a k-d tree.
 
-    For a capsule (mid point m, half length h, radius r) the nearest point p* to m bounds the
-    clearance from above: U = |p*, segment| − r. A point p with |p − m| > U + h + r is farther
-    than U (|p, segment| ≥ |p − m| − h), so the points within that ball hold the minimum.
+    For a capsule's segment (mid point m, half length h), let d be the distance from m to its
+    nearest point p*. A point p with |p − m| > d + h is farther from the segment than p* is
+    (|p, segment| ≥ |p − m| − h > d ≥ |p*, segment|), so the points within that ball hold the minimum.
     """
     from scipy.spatial import cKDTree
     from trunkplan.planner.pointcloud import point_capsule_clearance
@@ -59,10 +59,8 @@ def cloud_clearances(points: np.ndarray, caps) -> np.ndarray:
     start, end, r = caps.start.reshape(-1, 3), caps.end.reshape(-1, 3), caps.radius.reshape(-1)
     mid = 0.5 * (start + end)
     half = 0.5 * np.linalg.norm(end - start, axis=1)
-    _, nearest = tree.query(mid)
-    upper = np.array([point_capsule_clearance(pts[j][None], start[k][None], end[k][None], r[k][None])[0]
-                      for k, j in enumerate(nearest)])
-    balls = tree.query_ball_point(mid, (upper + half + r) * (1 + 1e-9) + 1e-12)
+    nearest, _ = tree.query(mid)
+    balls = tree.query_ball_point(mid, (nearest + half) * (1 + 1e-9) + 1e-12)
     out = np.array([point_capsule_clearance(pts[idx], start[k][None], end[k][None], r[k][None])[0]
                     for k, idx in enumerate(balls)])
     return out.reshape(B, C).min(axis=1)

@@ -252,8 +252,11 @@ def test_websocket_a_stored_scene_whose_mesh_no_longer_loads_is_refused_and_free
             ws.send_json({"type": "start", "scene": "fig1-hold-tip", "query": "live-ball-crossing"})
             assert ws.receive_json()["type"] == "started"
             ws.send_json({"type": "stop"})
-            while ws.receive_json()["type"] != "final":
-                pass
+            final = ws.receive_json()
+            while final["type"] != "final":
+                final = ws.receive_json()
+        r = final["result"]  # stopped; or, on a starved machine, failed past the watchdog (as below)
+        assert r["status"] == "STOPPED" or (r["status"] == "FAILED" and "WATCHDOG" in r["detail"]), r["detail"]
     assert built_on_loop == [False, False]  # both sessions' scenes were built in a worker thread
 
 

@@ -62,9 +62,9 @@ async def live(ws: WebSocket, settings: SettingsDep, link: LinkDep, catalog: Cat
     try:
         # checked on its outline (no mesh or cloud opened); built below, off the event loop, once
         # the controller is this session's
-        scene, rev = catalog.stored_outline(store, name, field="scene")
+        outline, rev = catalog.stored_outline(store, name, field="scene")
         try:
-            query = scene.query(str(msg.get("query", "")))
+            query = outline.query(str(msg.get("query", "")))
         except KeyError as exc:
             raise Problem(404, "NOT_FOUND", f"query: {exc.args[0]}", field="query") from None
         if query.mode != "live":
@@ -72,8 +72,8 @@ async def live(ws: WebSocket, settings: SettingsDep, link: LinkDep, catalog: Cat
         limit = msg.get("time_limit", query.time_limit)
         if isinstance(limit, bool) or not isinstance(limit, int | float) or not 0 < limit <= 3600:
             raise Problem(422, "INVALID_MESSAGE", "time_limit: expected 0 < seconds <= 3600", field="time_limit")
-        if scene.robot.name != link.robot.name:
-            raise Problem(409, "ROBOT_MISMATCH", f"scene: {scene.name!r} is for robot {scene.robot.name!r}, the "
+        if outline.robot.name != link.robot.name:
+            raise Problem(409, "ROBOT_MISMATCH", f"scene: {outline.name!r} is for robot {outline.robot.name!r}, the "
                           f"controller drives {link.robot.name!r}", field="scene")
     except Problem as p:
         await _error(ws, p.code, p.detail, p.field)
