@@ -258,10 +258,10 @@ def test_out_of_limit_setpoints_are_refused(sim, pressures, message):
 def test_second_client_is_refused_busy(sim):
     first = Raw(sim.url)
     first.hello()
+    t0 = time.monotonic()  # before the connect: the server's wait starts after it
     second = Raw(sim.url)
-    t0 = time.monotonic()
     assert fault_of(second, timeout=BUSY_WAIT_S + 2.0) == "BUSY"
-    assert time.monotonic() - t0 >= BUSY_WAIT_S - 0.01  # it waited for the slot first
+    assert time.monotonic() - t0 >= BUSY_WAIT_S - 0.001  # it waited for the slot first
     assert second.closed()
     first.send(valid_setpoint())
     time.sleep(0.02)
