@@ -129,8 +129,8 @@ def main(argv: list[str] | None = None) -> int:
                 totals[q.mode] += ts[-1]
                 plans_by_mode[q.mode] += 1
                 if q.mode == "posture" and res.success:
-                    first_valid.append(_ms_after(res.detail, "first valid posture after "))
-                    refine.append(_ms_after(res.detail, "refinement rounds in "))
+                    first_valid.append(_number_after(res.detail, "first valid posture after "))
+                    refine.append(_number_after(res.detail, "refinement rounds in "))
             if q.mode == "posture":  # the old fixed schedule: every round, however long
                 for i in range(runs):
                     t = time.perf_counter()
@@ -212,7 +212,9 @@ def _first_wins(report: Report, names: list[str], quick: bool) -> None:
     together; they alternate so that all see the same load, and no attempt of any pool is still
     ending when one is timed (:meth:`AttemptPool.settle`). The zero-overhead bound is the median
     over the pairs of min(t(a), t(a + 1)) over the baseline median: what first-wins would give
-    with free forks and two idle cores.
+    with free forks and two idle cores. The search alone: the same bound of the OMPL search's own
+    times (the detail's "found a path in"): what first-wins could give if every other stage (goal
+    sampling, simplification, clearance, time parameterization) took no time.
 
     Three pools: "default" is the pool as the service's planning worker and the CLI keep it (its
     child stays warm between plans, and it runs attempts in parallel only onto spare cores);
@@ -254,7 +256,7 @@ def _first_wins(report: Report, names: list[str], quick: bool) -> None:
     kinds = ("default", "forked", "new each plan")
     ratio: dict[str, list[float]] = {k: [] for k in kinds}
     winner_cpu: dict[str, list[float]] = {k: [] for k in kinds}
-    bounds, parallel_runs, runs = [], 0, 0
+    bounds, search_bounds, parallel_runs, runs = [], [], 0, 0
     ran = {"here": 0, "warm": 0, "new": 0}
     with AttemptPool(2) as default, AttemptPool(2, spare_cores_only=False) as forked:
         kept = {"default": default, "forked": forked}
@@ -288,28 +290,34 @@ def _first_wins(report: Report, names: list[str], quick: bool) -> None:
         for scene_name, scene, q in heavy:
             for pool in kept.values():  # each pool's child forked and warm for this query
                 plan(scene, q, seed=0, attempts=2, first=True, pool=pool)
-            one, best, cpu_one = [], [], []
+            one, best, cpu_one, search = [], [], [], []
             wall = {k: [] for k in kinds}
             cpu_w = {k: [] for k in kinds}
             for i in range(pairs):
                 a = 200 + 2 * i
                 quiet()
-                t_a = _timed_plan(scene, q, a, cpu_one)
+                t_a = _timed_plan(scene, q, a, cpu_one, search)
                 for k in kinds if i % 2 == 0 else kinds[::-1]:
                     t, c = two(k, scene, q, a)
                     wall[k].append(t)
                     cpu_w[k].append(c)
                 quiet()
-                t_b = _timed_plan(scene, q, a + 1, cpu_one)
+                t_b = _timed_plan(scene, q, a + 1, cpu_one, search)
                 one += [t_a, t_b]
                 best.append(min(t_a, t_b))
             m1, c1 = statistics.median(one), statistics.median(cpu_one)
             bounds.append(statistics.median(best) / m1)
+            s_pairs = [min(search[j], search[j + 1]) for j in range(0, len(search) - 1, 2)
+                       if search[j] == search[j] and search[j + 1] == search[j + 1]]  # both found a path
+            s1 = statistics.median([v for v in search if v == v]) if s_pairs else float("nan")
+            search_bounds.append(statistics.median(s_pairs) / s1 if s_pairs and s1 > 0 else float("nan"))
             name = f"{scene_name}:{q.name}"
             report.row(case=f"{name}, 1 attempt (baseline, seeds a and a+1)", mode=q.mode, median_ms=1e3 * m1,
                        max_ms=1e3 * max(one), cpu_median_ms=1e3 * c1)
             report.row(case=f"{name}, zero-overhead bound: min of the pair's one-attempt times", mode=q.mode,
                        median_ms=1e3 * statistics.median(best), ratio=bounds[-1])
+            report.row(case=f"{name}, the search alone: min of the pair's search times (if nothing else took time)",
+                       mode=q.mode, median_ms=1e3 * s1, ratio=search_bounds[-1])
             for k in kinds:
                 m2 = statistics.median(wall[k])
                 ratio[k].append(m2 / m1)
@@ -326,6 +334,8 @@ def _first_wins(report: Report, names: list[str], quick: bool) -> None:
         return
     report.row(case=f"first wins over {len(heavy)} heavy-tailed queries, medians of the ratios:", mode="")
     report.row(case="  zero-overhead bound", mode="", ratio=statistics.median(bounds))
+    report.row(case="  the search alone (the bound if every other stage took no time)", mode="",
+               ratio=statistics.median(found) if (found := [b for b in search_bounds if b == b]) else float("nan"))
     for k in kinds:
         report.row(case=f"  {k} pool (ratio: wall; cpu_ratio: the winner's CPU)", mode="",
                    ratio=statistics.median(ratio[k]), cpu_ratio=statistics.median(winner_cpu[k]))
@@ -339,18 +349,22 @@ def _first_wins(report: Report, names: list[str], quick: bool) -> None:
                   baseline=statistics.median(bounds))
 
 
-def _timed_plan(scene, q, seed: int, cpu: list[float]) -> float:
-    """Wall time of one attempt's plan [s]; its CPU time is appended to ``cpu``."""
+def _timed_plan(scene, q, seed: int, cpu: list[float], search: list[float] | None = None) -> float:
+    """Wall time of one attempt's plan [s]; its CPU time is appended to ``cpu``, and the OMPL
+    search's time (the detail's "found a path in", the search's own clock) to ``search``."""
     from trunkplan.planner.plan import plan
 
     c, t = time.process_time(), time.perf_counter()
-    plan(scene, q, seed=seed)
+    res = plan(scene, q, seed=seed)
     t = time.perf_counter() - t
     cpu.append(time.process_time() - c)
+    if search is not None:
+        found = _number_after(res.detail, "found a path in ")
+        search.append(found if found is not None else float("nan"))
     return t
 
 
-def _ms_after(detail: str, marker: str) -> float | None:
+def _number_after(detail: str, marker: str) -> float | None:
     i = detail.find(marker)
     if i < 0:
         return None
