@@ -130,10 +130,12 @@ class ExecutionRecord:
     controller: str = ""
     timing: dict = field(default_factory=dict)
     send_times: list[float] = field(default_factory=list, repr=False)
+    #: each send's time after its slot on the deadline grid (t0 + slot / rate) [s]
+    send_lateness: list[float] = field(default_factory=list, repr=False)
 
     def to_dict(self) -> dict:
         d = asdict(self)
-        del d["send_times"]
+        del d["send_times"], d["send_lateness"]
         d["status"] = str(self.status)
         d["code"] = None if self.code is None else str(self.code)
         return d
@@ -404,6 +406,7 @@ class Executor:
                 raise _Stop(Status.FAILED, Code.COMMUNICATION_FAILURE, str(exc)) from exc
             sent = time.monotonic()
             rec.send_times.append(sent)
+            rec.send_lateness.append(sent - (t0 + k * period))
             rec.setpoints_sent += 1
             commanded[seq] = idx
             if recorder is not None:

@@ -3,6 +3,7 @@ asyncio simulated controller, and the in-process sim://)."""
 
 from __future__ import annotations
 
+import statistics
 import subprocess
 import sys
 import threading
@@ -209,10 +210,19 @@ def test_execution_succeeds_and_reaches_the_goal(make_rig):
         assert record.setpoints_sent >= record.setpoints_planned - record.missed_deadlines  # late ones skipped
         assert eventually(lambda: rig.core.stats.setpoints_applied == record.setpoints_sent)
         assert 0 < record.max_tracking_error < 0.005
-        # deadline grid: the last send sits on its slot, however long the run (no accumulated drift)
+        # deadline grid: the sends sit on their slots, however long the run (no accumulated drift).
+        # Send-then-sleep would put the last ten ~20 ms after their slots; one send descheduled
+        # by a busy machine is late alone, so the median of the last ten is what is bounded
         sends = record.send_times
         slots = len(sends) - 1 + record.missed_deadlines
-        assert abs(sends[-1] - sends[0] - slots / 200) < 0.005  # send-then-sleep would be ~20 ms late
+        late = record.send_lateness
+        assert len(late) == len(sends) and min(late) >= 0
+        assert statistics.median(late[-10:]) < 0.0025  # half a period
+        # the lateness is measured from the grid: every send's slot is a whole number of periods
+        # after the first's, in order, the last one `slots` periods after it
+        grid = (np.asarray(sends) - late - (sends[0] - late[0])) * 200
+        np.testing.assert_allclose(grid, np.round(grid), atol=1e-6)
+        assert np.all(np.diff(np.round(grid)) >= 1) and round(grid[-1]) == slots
         assert record.final_error <= 0.002
         # the tip the encoders imply is where the plan puts it (self-motion: the tip never moved)
         final = [dict(zip(("s", "kappa", "phi"), q, strict=True)) for q in ctl.latest_feedback().sections]
