@@ -71,7 +71,7 @@ def test_the_pose_that_hangs_fcl_returns_at_once():
     t0 = time.perf_counter()
     d = capsule_signed_distance(centre - half, centre + half, 0.046513035748251594, "sphere", (0.03,),
                                 [-0.3316573711989502, 0.015995654426965985, 0.4942925052503572], np.eye(3))
-    assert time.perf_counter() - t0 < 0.05
+    assert time.perf_counter() - t0 < 1.0  # fcl never returned; ours takes microseconds (a bound a busy machine keeps)
     assert math.isfinite(d) and d < -0.03
 
 
