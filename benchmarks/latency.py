@@ -14,6 +14,7 @@ refinement took against its budget; the baseline in the same run is the old fixe
 
 from __future__ import annotations
 
+import os
 import statistics
 import sys
 import time
@@ -214,7 +215,9 @@ def _first_wins(report: Report, names: list[str], quick: bool) -> None:
     over the pairs of min(t(a), t(a + 1)) over the baseline median: what first-wins would give
     with free forks and two idle cores. The search alone: the same bound of the OMPL search's own
     times (the detail's "found a path in"): what first-wins could give if every other stage (goal
-    sampling, simplification, clearance, time parameterization) took no time.
+    sampling, simplification, clearance, time parameterization) took no time. Before and after
+    the measurement, :func:`_two_cores_speed` says how fast two processes run at once on this
+    machine, against one alone: the share of its speed each attempt keeps when they run in parallel.
 
     Three pools: "default" is the pool as the service's planning worker and the CLI keep it (its
     child stays warm between plans, and it runs attempts in parallel only onto spare cores);
@@ -253,6 +256,7 @@ def _first_wins(report: Report, names: list[str], quick: bool) -> None:
                        status="heavy-tailed" if tail >= TAIL_MIN else "-", cpu_median_ms=1e3 * p50, ratio=tail)
             if tail >= TAIL_MIN:
                 heavy.append((scene_name, scene, q))
+    speed_before = _two_cores_speed()
     kinds = ("default", "forked", "new each plan")
     ratio: dict[str, list[float]] = {k: [] for k in kinds}
     winner_cpu: dict[str, list[float]] = {k: [] for k in kinds}
@@ -327,6 +331,11 @@ def _first_wins(report: Report, names: list[str], quick: bool) -> None:
                 report.row(case=f"{name}, 2 attempts first wins, {k} pool (cpu_ratio: the winner's CPU)", mode=q.mode,
                            median_ms=1e3 * m2, max_ms=1e3 * max(wall[k]), cpu_median_ms=1e3 * cw, ratio=m2 / m1,
                            cpu_ratio=cw / c1)
+    speed = (speed_before, _two_cores_speed())
+    report.meta["two_cores_speed"] = list(speed)
+    report.row(case="first wins, this machine: two processes at once, each at this share of its speed alone "
+               "(ratio: before the measurement; cpu_ratio: after; 1.0 = two independent cores)", mode="",
+               ratio=speed[0], cpu_ratio=speed[1])
     if not heavy:
         report.row(case=f"first wins: no query with CPU p90/p50 >= {TAIL_MIN} in this run", mode="")
         report.target("2 attempts first-wins / 1 attempt, median on heavy-tailed queries", "<= 0.7",
@@ -347,6 +356,43 @@ def _first_wins(report: Report, names: list[str], quick: bool) -> None:
     r = statistics.median(ratio["default"])
     report.target("2 attempts first-wins / 1 attempt, median on heavy-tailed queries", "<= 0.7", r, r <= 0.7,
                   baseline=statistics.median(bounds))
+
+
+def _spin(n: int = 1_500_000) -> float:
+    """A pure-Python CPU loop's wall time [s] (no memory traffic to speak of)."""
+    t = time.perf_counter()
+    x = 0
+    for i in range(n):
+        x += i * i % 7
+    return time.perf_counter() - t
+
+
+def _two_cores_speed(rounds: int = 7) -> float:
+    """How fast two processes run at once on this machine, each against itself alone [-].
+
+    Each round runs the same CPU loop alone, then in this process and a forked child at the same
+    time: alone over the slower of the pair; the median over ``rounds``. 1.0: the two cores are
+    independent; a virtual machine whose two cores share a physical one (or a busy host) gives
+    less, and 2 attempts in parallel then cost each attempt as much.
+    """
+    shares = []
+    for _ in range(rounds):
+        alone = _spin()
+        r, w = os.pipe()
+        pid = os.fork()
+        if pid == 0:  # the child: its time to the pipe, then out without cleanup
+            try:
+                os.close(r)
+                os.write(w, repr(_spin()).encode())
+            finally:
+                os._exit(0)
+        os.close(w)
+        mine = _spin()
+        with os.fdopen(r) as f:
+            theirs = float(f.read() or "inf")
+        os.waitpid(pid, 0)
+        shares.append(alone / max(mine, theirs))
+    return statistics.median(shares)
 
 
 def _timed_plan(scene, q, seed: int, cpu: list[float], search: list[float] | None = None) -> float:
