@@ -485,7 +485,8 @@ class Executor:
         self._done.set()
 
     def _timing(self) -> dict:
-        """Send-interval deviation from the period and setpoint -> feedback latency [ms]."""
+        """Send-interval deviation from the period, each send's lateness after its slot, and
+        setpoint -> feedback latency [ms]."""
         out: dict = {"period_ms": 1e3 / self.record.rate_hz if self.record.rate_hz else None,
                      "realtime": self._realtime}
         sends = np.asarray(self.record.send_times)
@@ -493,6 +494,10 @@ class Executor:
             dev = np.abs(np.diff(sends) - 1.0 / self.record.rate_hz) * 1e3
             out.update(jitter_p50_ms=float(np.percentile(dev, 50)), jitter_p99_ms=float(np.percentile(dev, 99)),
                        jitter_max_ms=float(dev.max()))
+        late = np.asarray(self.record.send_lateness) * 1e3  # after each send's slot on the deadline grid
+        if late.size:
+            out.update(lateness_p50_ms=float(np.percentile(late, 50)), lateness_p99_ms=float(np.percentile(late, 99)),
+                       lateness_max_ms=float(late.max()))
         lat = np.asarray(list(self.controller.latencies)[self._latency_mark:]) * 1e3
         if lat.size:
             out.update(latency_p50_ms=float(np.percentile(lat, 50)), latency_p99_ms=float(np.percentile(lat, 99)),

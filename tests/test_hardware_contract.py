@@ -223,6 +223,8 @@ def test_execution_succeeds_and_reaches_the_goal(make_rig):
         grid = (np.asarray(sends) - late - (sends[0] - late[0])) * 200
         np.testing.assert_allclose(grid, np.round(grid), atol=1e-6)
         assert np.all(np.diff(np.round(grid)) >= 1) and round(grid[-1]) == slots
+        assert record.timing["lateness_max_ms"] == pytest.approx(1e3 * max(late))
+        assert record.timing["lateness_p50_ms"] <= record.timing["lateness_p99_ms"] <= record.timing["lateness_max_ms"]
         assert record.final_error <= 0.002
         # the tip the encoders imply is where the plan puts it (self-motion: the tip never moved)
         final = [dict(zip(("s", "kappa", "phi"), q, strict=True)) for q in ctl.latest_feedback().sections]
