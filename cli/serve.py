@@ -111,7 +111,12 @@ def run(args: argparse.Namespace) -> int:
     where = f"Ray cluster {settings.ray_address}" if settings.planner == "ray" else f"{settings.pool_size} processes"
     print(f"trunkplan: serving on http://{settings.host}:{settings.port} (docs at /docs); scenes from "
           f"{settings.scenes_dir}; stored state in {store.url}; planning on {where}", file=sys.stderr)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning")
+    # X-Forwarded-For only from the proxies named (uvicorn would trust it from 127.0.0.1 by default:
+    # any local caller could pick the address the back-off and the log see); a WebSocket message is
+    # at most 1 MiB (the live route's own limit is lower)
+    proxies = settings.forwarded_allow_ips
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning", proxy_headers=proxies is not None,
+                forwarded_allow_ips=proxies or "", ws_max_size=1 << 20)
     return 0
 
 

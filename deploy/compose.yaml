@@ -44,6 +44,8 @@ x-api: &api
   environment:
     <<: *env
     TRUNKPLAN_API_TOKEN: ${TRUNKPLAN_API_TOKEN:?set TRUNKPLAN_API_TOKEN}
+    # the replicas are reached only through nginx on this network: its X-Forwarded-For names the client
+    TRUNKPLAN_FORWARDED_ALLOW_IPS: "*"
   healthcheck:
     test: ["CMD", "curl", "-fsS", "http://127.0.0.1:8000/v1/health"]
     interval: 10s

@@ -305,6 +305,10 @@ def _load_mesh(rel: str, base_dir: Path, source, fpath: str, max_faces: int,
 
 def _scene_path(rel: str, base_dir: Path, source, fpath: str, what: str) -> Path:
     """The file of a mesh or cloud obstacle: inside the scene's folder, existing (not opened)."""
+    if any(ord(c) < 32 for c in rel):
+        raise InputError(source, fpath, f"{what} path holds a control character (NUL or below space)")
+    if Path(rel).is_absolute() or rel.startswith("\\"):
+        raise InputError(source, fpath, f"{what} path must be relative to the scene's folder")
     root = base_dir.resolve()
     target = (base_dir / rel).resolve()
     if not target.is_relative_to(root):

@@ -21,7 +21,7 @@ from .jobs import PlanPool
 from .limits import BodyLimit
 from .records import PlanEntries, store_problem
 from .routers import controller, executions, health, kinematics, live, plans, robots, scenes
-from .security import FailureTracker, RateLimiter
+from .security import FailureTracker, RateLimiter, TokenFirst
 from .settings import Settings, get_settings
 from .warmup import warm_catalog
 
@@ -91,6 +91,7 @@ def create_app(settings: Settings | None = None, store=None) -> FastAPI:
     for module in (health, kinematics, robots, scenes, plans, executions, controller, live):
         app.include_router(module.router)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(TokenFirst)  # outermost: a write without its token is refused before its body is read
     app.openapi = lambda: _openapi(app)
     return app
 

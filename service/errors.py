@@ -49,54 +49,86 @@ def problem_response(p: Problem) -> JSONResponse:
         "type": f"https://trunkplan.dev/problems/{p.code.lower().replace('_', '-')}",
         "title": p.title,
         "status": p.status,
-        "detail": p.detail,
+        "detail": clip(p.detail, MAX_DETAIL),
         "code": p.code,
     }
     if p.field is not None:
-        body["field"] = p.field
+        body["field"] = clip(p.field, MAX_FIELD)
     body.update(p.extra)
     return JSONResponse(body, status_code=p.status, media_type=PROBLEM, headers=p.headers)
 
 
+#: a location part pydantic adds for the member of a union it tried (``str``, ``literal['current']``,
+#: ``function-after[...]``): not a field of the request
+_UNION_MEMBER = re.compile(r"^(?:str|int|float|bool|bytes|none|list|dict|[a-z][a-z0-9_-]*\[.*\])$")
+
+
 def _loc(loc) -> str:
     parts = [str(x) for x in loc if x not in ("body", "query", "path")]
+    parts = [x for x in parts if not _UNION_MEMBER.match(x)]
     return ".".join(parts) or "body"
+
+
+def clip(text: str, n: int) -> str:
+    """``text`` cut to ``n`` characters (a problem never echoes a client's megabytes back)."""
+    return text if len(text) <= n else text[: n - 1] + "…"
 
 
 def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
     errors = exc.errors()
     first = errors[0] if errors else {"loc": ("body",), "msg": "invalid request", "type": "value_error"}
     field = _loc(first.get("loc", ()))
-    if first.get("type") == "json_invalid":
-        detail = f"malformed JSON: {first.get('ctx', {}).get('error', first.get('msg'))}"
+    if first.get("type") == "json_invalid":  # its location is a character offset, not a field
+        where = first.get("loc", ())[-1] if first.get("loc") else None
+        at = f" at character {where}" if isinstance(where, int) else ""
+        detail = f"malformed JSON{at}: {first.get('ctx', {}).get('error', first.get('msg'))}"
         code, field = "MALFORMED_JSON", "body"
+        extra = {"errors": [{"field": "body", "message": detail}]}
     else:
         detail = f"{field}: {first.get('msg')}"
         code = "INVALID_REQUEST"
-    extra = {"errors": [{"field": _loc(e.get("loc", ())), "message": e.get("msg")} for e in errors[:20]]}
+        extra = {"errors": [{"field": clip(_loc(e.get("loc", ())), MAX_FIELD), "message": clip(str(e.get("msg")), 200)}
+                            for e in errors[:20]]}
     return problem_response(Problem(422, code, detail, field=field, extra=extra))
 
 
 def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
     codes = {400: "BAD_REQUEST", 404: "NOT_FOUND", 405: "METHOD_NOT_ALLOWED", 401: "UNAUTHORIZED",
              403: "FORBIDDEN", 413: "PAYLOAD_TOO_LARGE"}
+    limit = (request.scope.get("state") or {}).get("body_too_large")
+    if limit is not None:  # a body without Content-Length that grew past the limit (limits.BodyLimit)
+        return problem_response(Problem(413, "PAYLOAD_TOO_LARGE", f"request body exceeds {limit} bytes",
+                                        field="body"))
+    if exc.status_code == 400 and exc.detail == "There was an error parsing the body":
+        # FastAPI's answer to a body its JSON parser gave up on (nested too deeply, not UTF-8)
+        return problem_response(Problem(422, "MALFORMED_JSON", "malformed JSON: the body could not be parsed "
+                                        "(nested too deeply, or not UTF-8 text)", field="body"))
     detail = exc.detail if isinstance(exc.detail, str) else HTTPStatus(exc.status_code).phrase
     headers = dict(getattr(exc, "headers", None) or {})
     if exc.status_code == 405:  # every method any route on this path takes, not just the first route's
-        headers["Allow"] = ", ".join(sorted(_allowed(request)))
+        allowed = _allowed(request)
+        if allowed:
+            headers["Allow"] = ", ".join(sorted(allowed))
     return problem_response(Problem(exc.status_code, codes.get(exc.status_code, "HTTP_ERROR"), detail,
                                     headers=headers or None))
 
 
 def _allowed(request: Request) -> set[str]:
-    from starlette.routing import Match
+    """Every method the routes of the request's path take (from the app's OpenAPI paths: the
+    routers FastAPI includes lazily are not in ``app.routes`` one by one)."""
+    table = getattr(request.app.state, "allowed_methods", None)
+    if table is None:
+        table = []
+        for path, ops in request.app.openapi().get("paths", {}).items():
+            pattern = re.compile("^" + re.sub(r"\\\{[^}]*\\\}", "[^/]+", re.escape(path)) + "$")
+            methods = {m.upper() for m in ops if m.upper() in _METHODS}
+            table.append((pattern, methods | ({"HEAD"} if "GET" in methods else set())))
+        request.app.state.allowed_methods = table
+    path = request.url.path
+    return {m for pattern, methods in table if pattern.match(path) for m in methods}
 
-    methods: set[str] = set()
-    for route in request.app.routes:
-        match, _ = route.matches({**request.scope, "method": "GET"})
-        if match != Match.NONE and getattr(route, "methods", None):
-            methods |= set(route.methods)
-    return methods
+
+_METHODS = {"GET", "PUT", "POST", "DELETE", "PATCH", "OPTIONS", "HEAD"}
 
 
 def input_problem(exc: InputError, field_prefix: str = "", code: str = "INVALID_REQUEST") -> Problem:
@@ -111,6 +143,7 @@ def input_problem(exc: InputError, field_prefix: str = "", code: str = "INVALID_
 
 
 MAX_DETAIL = 500  #: characters of a problem's text, at most
+MAX_FIELD = 120  #: characters of a problem's field name, at most
 _ABS_PATH = re.compile(r"(?<![\w.:/])/(?:[^/\s'\"]+/)+(?=[^/\s'\"]*)")
 
 
@@ -131,7 +164,9 @@ def _kinematics(request: Request, exc: kinematics.KinematicsError) -> JSONRespon
 
 
 def _unexpected(request: Request, exc: Exception) -> JSONResponse:
-    log.exception("unhandled error on %s %s", request.method, request.url.path)
+    # (a handler runs after the exception was caught: it is passed to the log explicitly)
+    log.error("unhandled error on %s %s", request.method, request.url.path,
+              exc_info=(type(exc), exc, exc.__traceback__))
     return problem_response(Problem(500, "INTERNAL_ERROR", "the server hit an unexpected error; it has been logged"))
 
 

@@ -32,6 +32,9 @@ class BodyLimit:
             if message["type"] == "http.request":
                 seen += len(message.get("body", b""))
                 if seen > limit:
+                    # FastAPI turns an error while it reads the body into a 400 of its own: the
+                    # flag lets the error handler answer 413 (errors._http)
+                    scope.setdefault("state", {})["body_too_large"] = limit
                     raise _TooLarge
             return message
 

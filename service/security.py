@@ -77,6 +77,17 @@ def _matches(given: str, secret) -> bool:
     return secret is not None and hmac.compare_digest(given.encode(), secret.get_secret_value().encode())
 
 
+def _method(conn) -> str:
+    return conn.scope.get("method") or "WEBSOCKET"
+
+
+def _path(conn) -> str:
+    """The request's path for a log line: control characters (a %0a of the URL) cannot forge lines."""
+    import re
+
+    return re.sub(r"[\x00-\x1f\x7f]", "?", conn.url.path)[:200]
+
+
 def _check(request: Request, settings: Settings, credentials, *, plan_ok: bool, what: str) -> None:
     tracker, client, now = get_auth_failures(request), client_of(request), time.monotonic()
     wait = tracker.blocked_for(client, now)
@@ -85,18 +96,82 @@ def _check(request: Request, settings: Settings, credentials, *, plan_ok: bool, 
                       f"{wait:.0f} s", field="Authorization", headers={"Retry-After": str(max(1, round(wait)))})
     if credentials is None or credentials.scheme.lower() != "bearer":
         tracker.fail(client, now)
-        log.warning("auth: %s %s from %s: no bearer token", request.method, request.url.path, client)
+        log.warning("auth: %s %s from %s: no bearer token", _method(request), _path(request), client)
         raise Problem(401, "UNAUTHORIZED", f"Authorization: a bearer token is required to {what}",
                       field="Authorization", headers={"WWW-Authenticate": "Bearer"})
     given = credentials.credentials
     ok = _matches(given, settings.api_token) or (plan_ok and _matches(given, settings.plan_token))
     if not ok:
         tracker.fail(client, now)
-        log.warning("auth: %s %s from %s: token refused", request.method, request.url.path, client)
+        log.warning("auth: %s %s from %s: token refused", _method(request), _path(request), client)
         extra = "" if plan_ok or not _matches(given, settings.plan_token) else " (the plan token cannot write)"
         raise Problem(403, "FORBIDDEN", f"Authorization: the bearer token is not valid to {what}{extra}",
                       field="Authorization")
     tracker.succeed(client)
+
+
+def _credentials(header: str) -> HTTPAuthorizationCredentials | None:
+    """The bearer credentials of an ``Authorization`` header, as :data:`bearer` reads them."""
+    from fastapi.security.utils import get_authorization_scheme_param
+
+    scheme, given = get_authorization_scheme_param(header)
+    if not (header and scheme and given):
+        return None
+    return HTTPAuthorizationCredentials(scheme=scheme, credentials=given)
+
+
+def check_operator(conn, what: str) -> None:
+    """The operator token of a connection that is not a route's request (the live WebSocket, the
+    :class:`TokenFirst` middleware): the same back-off, log lines and problems as :func:`require_token`."""
+    settings = get_app_settings(conn)
+    if settings.api_token is None:
+        return
+    _check(conn, settings, _credentials(conn.headers.get("authorization", "")), plan_ok=False, what=what)
+
+
+class TokenFirst:
+    """ASGI middleware: a write's token is checked before its body is read or parsed.
+
+    The routes that need the operator token declare it (:func:`require_token`), but FastAPI reads
+    and parses a body before it runs a route's dependencies: without this, a write without a token
+    and with malformed JSON would be answered 422, and neither logged nor counted for the back-off.
+    The writes are the operations whose OpenAPI entry names the bearer scheme.
+    """
+
+    def __init__(self, app) -> None:
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] == "http" and scope["method"] not in ("GET", "HEAD", "OPTIONS"):
+            from starlette.requests import Request
+
+            from .errors import problem_response
+
+            request = Request(scope)
+            if get_app_settings(request).api_token is not None and _guarded(request):
+                try:
+                    check_operator(request, "change stored state or command hardware")
+                except Problem as p:
+                    return await problem_response(p)(scope, receive, send)
+        return await self.app(scope, receive, send)
+
+
+def _guarded(request: Request) -> bool:
+    """Whether the request's method and path are a write that needs the operator token."""
+    import re
+
+    app = request.app
+    table = getattr(app.state, "guarded_writes", None)
+    if table is None:
+        table = []
+        for path, ops in app.openapi().get("paths", {}).items():
+            methods = {m.upper() for m, op in ops.items() if isinstance(op, dict) and op.get("security")}
+            if methods:
+                pattern = re.compile("^" + re.sub(r"\\\{[^}]*\\\}", "[^/]+", re.escape(path)) + "$")
+                table.append((pattern, methods))
+        app.state.guarded_writes = table
+    path, method = request.url.path, request.method
+    return any(method in methods and pattern.match(path) for pattern, methods in table)
 
 
 def require_token(

@@ -26,6 +26,11 @@ class Settings(BaseSettings):
 
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=1, le=65535)
+    #: addresses of reverse proxies whose X-Forwarded-For names the client (comma-separated, or "*");
+    #: None: the header is ignored and the client is the connection's peer. The per-client back-off
+    #: and rate limits, and the log, use this client: trusting the header from anyone else would let
+    #: any caller choose its own address
+    forwarded_allow_ips: str | None = Field(None, max_length=1000)
     scenes_dir: Path = Field(default_factory=_default_scenes_dir)
     api_token: SecretStr | None = Field(None, description="operator token: every write and every execution")
     plan_token: SecretStr | None = Field(None, description="read/plan-only token (optional)")

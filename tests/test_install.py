@@ -239,6 +239,24 @@ def test_serve_plans_a_shipped_scene_and_executes_it_on_the_embedded_controller(
             _, execution = _http("GET", f"{base}/v1/executions/{execution['id']}")
         assert (execution["status"], execution["code"]) == ("SUCCEEDED", "OK"), json.dumps(execution)
         assert execution["setpoints_sent"] >= 2
+        # the live WebSocket works on a plain install (uvicorn serves WebSockets only with a library for them)
+        from websockets.sync.client import connect
+
+        with connect(f"ws://127.0.0.1:{port}/v1/live", additional_headers={"Authorization": f"Bearer {TOKEN}"},
+                     open_timeout=10) as ws:
+            ws.send(json.dumps({"type": "start", "scene": "fig1-hold-tip", "query": "live-ball-crossing"}))
+            assert json.loads(ws.recv(timeout=30))["type"] == "started"
+            ws.send(json.dumps({"type": "stop"}))
+            msg = json.loads(ws.recv(timeout=30))
+            while msg["type"] != "final":
+                msg = json.loads(ws.recv(timeout=30))
+        from websockets.exceptions import ConnectionClosed
+
+        with connect(f"ws://127.0.0.1:{port}/v1/live", open_timeout=10) as ws:  # no token: a message, then 1008
+            assert json.loads(ws.recv(timeout=10))["code"] == "UNAUTHORIZED"
+            with pytest.raises(ConnectionClosed) as closed:
+                ws.recv(timeout=10)
+        assert closed.value.rcvd is not None and closed.value.rcvd.code == 1008
     finally:
         err = _stop(proc)
     assert "Traceback" not in err

@@ -200,18 +200,76 @@ def scenes_dir(tmp_path):
     return d
 
 
-def test_websocket_token_required(scenes_dir):
-    with TestClient(create_app(Settings(scenes_dir=scenes_dir, api_token="s3cret-s3cret-s3cret"))) as c:
-        with pytest.raises(WebSocketDisconnect) as err, c.websocket_connect("/v1/live") as ws:
+def _refused(c, headers=None, send=None) -> dict:
+    """The error message a live socket answers with before it closes with 1008."""
+    with c.websocket_connect("/v1/live", headers=headers or {}) as ws:
+        if send is not None:
+            send(ws)
+        msg = ws.receive_json()
+        with pytest.raises(WebSocketDisconnect) as err:
             ws.receive_json()
-        assert err.value.code == 1008
-        with pytest.raises(WebSocketDisconnect), c.websocket_connect(
-                "/v1/live", headers={"Authorization": "Bearer wrong"}) as ws:
-            ws.receive_json()
-        with c.websocket_connect("/v1/live", headers={"Authorization": "Bearer s3cret-s3cret-s3cret"}) as ws:
+    assert err.value.code == 1008 and msg["type"] == "error", msg
+    return msg
+
+
+def test_websocket_token_required(scenes_dir, caplog):
+    token = "s3cret-s3cret-s3cret"
+    with TestClient(create_app(Settings(scenes_dir=scenes_dir, api_token=token))) as c:
+        msg = _refused(c)  # an error message first, then close code 1008 (a real server could only 403 before)
+        assert (msg["code"], msg["field"]) == ("UNAUTHORIZED", "Authorization")
+        with c.websocket_connect("/v1/live", headers={"Authorization": f"Bearer {token}"}) as ws:  # resets the count
             ws.send_json({"type": "start", "scene": "fig1-hold-tip", "query": "reach-past-the-ball"})
             msg = ws.receive_json()
             assert msg["type"] == "error" and msg["field"] == "query" and "not live" in msg["detail"]
+        for headers in ({"Authorization": "Bearer wrong"}, {"Authorization": "Basic abc"}, {}, {},
+                        {"Authorization": f"Bearer {token}x"}):
+            assert _refused(c, headers)["code"] in ("FORBIDDEN", "UNAUTHORIZED")
+        assert sum("auth: WEBSOCKET /v1/live" in r.getMessage() for r in caplog.records) == 6  # each refusal logged
+        # the fifth failure: the socket's refusals count for the back-off as the routes' do
+        r = c.post("/v1/executions", json={"plan_id": "p"}, headers={"Authorization": f"Bearer {token}"})
+        assert r.status_code == 429 and r.json()["code"] == "TOO_MANY_FAILURES"
+        assert _refused(c, {"Authorization": f"Bearer {token}"})["code"] == "TOO_MANY_FAILURES"
+
+
+def test_websocket_bad_first_messages_are_answered_and_closed(scenes_dir):
+    start = {"type": "start", "scene": "fig1-hold-tip", "query": "live-ball-crossing"}
+    bad = [
+        (lambda ws: ws.send_bytes(b"\x00\x01"), "binary frame", None),
+        (lambda ws: ws.send_text("hello"), "not JSON", None),
+        (lambda ws: ws.send_text("[" * 30_000 + "]" * 30_000), "nested too deeply", None),
+        (lambda ws: ws.send_text(json.dumps({**start, "scene": "x" * 70_000})), "at most", None),
+        (lambda ws: ws.send_json([start]), "a JSON object", None),
+        (lambda ws: ws.send_json({**start, "zzz": 1}), "not a field", "zzz"),
+        (lambda ws: ws.send_json({**start, "scripted": "false"}), "true or false", "scripted"),
+        (lambda ws: ws.send_json({**start, "scene": ["fig1-hold-tip"]}), "a string", "scene"),
+    ]
+    with TestClient(create_app(Settings(scenes_dir=scenes_dir))) as c:
+        for send, words, field in bad:
+            msg = _refused(c, send=send)
+            assert msg["code"] == "INVALID_MESSAGE" and words in msg["detail"] and msg["field"] == field, msg
+            assert len(msg["detail"]) <= 500
+        with c.websocket_connect("/v1/live") as ws:  # nothing of it broke the route: a session starts
+            ws.send_json(start)
+            assert ws.receive_json()["type"] == "started"
+            reports = (("[1, 2]", None),
+                       (json.dumps({"type": "obstacle", "name": "ball", "position": [1e9, 0, 0]}), "position"),
+                       (json.dumps({"type": "obstacle", "name": 5, "position": [0, 0, 0]}), "name"),
+                       (json.dumps({"type": "obstacle", "name": "ball", "position": [0, 0, 1], "x": 1}), "x"))
+            for m, field in reports:
+                ws.send_text(m)  # a bad report is answered and skipped
+                err = ws.receive_json()
+                while err["type"] != "error":
+                    err = ws.receive_json()
+                assert err["code"] == "INVALID_MESSAGE" and err["field"] == field, err
+            ws.send_bytes(b"\x00")
+            err = ws.receive_json()
+            while err["type"] != "error":
+                err = ws.receive_json()
+            assert "binary" in err["detail"]
+            ws.send_json({"type": "stop"})
+            final = ws.receive_json()
+            while final["type"] != "final":
+                final = ws.receive_json()
 
 
 def test_websocket_a_stored_scene_whose_mesh_no_longer_loads_is_refused_and_frees_the_controller(scenes_dir):

@@ -199,6 +199,75 @@ def test_10_booleans_and_huge_numbers_are_refused_naming_the_field(client):
 
 
 # ---------------------------------------------------------------- 7 and 8: flooding, admission first
+def test_11_no_500_for_control_characters_huge_revisions_or_unparseable_bodies(client):
+    """Inputs that used to reach an unhandled error (500): each is a 422 or 413 naming its field."""
+    for file in ("meshes/boulder.ply\u0000.png", "\u0000", "meshes/\nboulder.ply"):
+        scene = {**BALL, "obstacles": [{"name": "m", "shape": "mesh", "file": file, "position": [0, 0, 1]}]}
+        r = client.post("/v1/plans", json={"scene": scene, "mode": "posture", "goal": {"tip": [0.1, 0.0, 0.9]}},
+                        headers=AUTH)
+        assert "control character" in _problem(r, 422, "INVALID_SCENE", "scene.obstacles[0].file")["detail"]
+        r = client.put("/v1/scenes/nul", json={**scene, "name": "nul"}, headers=AUTH)
+        _problem(r, 422, "INVALID_SCENE", "obstacles[0].file")
+    # an absolute path, even one inside the scenes folder, would confirm where the server is installed
+    inside = str(ROOT / "scenes" / "meshes" / "boulder.ply")
+    scene = {**BALL, "obstacles": [{"name": "m", "shape": "mesh", "file": inside, "position": [0, 0, 1]}]}
+    r = client.post("/v1/plans", json={"scene": scene, "mode": "posture", "goal": {"tip": [0.1, 0.0, 0.9]}},
+                    headers=AUTH)
+    assert "relative" in _problem(r, 422, "INVALID_SCENE", "scene.obstacles[0].file")["detail"]
+    assert str(ROOT) not in r.text
+    _problem(client.get("/v1/scenes/ball?revision=99999999999999999999999"), 422, "INVALID_REQUEST", "revision")
+    deep = ('{"sections":' + "[" * 5000 + "]" * 5000 + "}").encode()
+    r = client.post("/v1/kinematics/forward", content=deep, headers={"Content-Type": "application/json"})
+    _problem(r, 422, "MALFORMED_JSON", "body")
+
+    def chunks():  # no Content-Length: the limit is found while the body streams in
+        for _ in range(8):
+            yield b" " * 1_000_000
+
+    r = client.post("/v1/kinematics/forward", content=chunks(), headers={"Content-Type": "application/json"})
+    _problem(r, 413, "PAYLOAD_TOO_LARGE", "body")
+
+
+def test_11_problems_are_short_and_name_request_fields(client):
+    r = client.post("/v1/plans", json={"scene": "a" * 200_000, "mode": "posture", "goal": {"tip": [0.1, 0.0, 0.9]}},
+                    headers=AUTH)
+    body = _problem(r, 422, None, "scene")  # _problem: under 2000 characters
+    assert len(body["detail"]) <= 500
+    r = client.post("/v1/plans", json={"scene": 123, **GOAL}, headers=AUTH)
+    body = _problem(r, 422, "INVALID_REQUEST", "scene")
+    assert {e["field"] for e in body["errors"]} == {"scene"}  # not pydantic's "scene.str" / "scene.dict[...]"
+    r = client.post("/v1/plans", content=b'{"scene": [[[', headers={"Content-Type": "application/json", **AUTH})
+    body = _problem(r, 422, "MALFORMED_JSON", "body")
+    assert [e["field"] for e in body["errors"]] == ["body"] and "at character" in body["detail"]
+    for method, path, allowed in (("DELETE", "/v1/plans", "GET, HEAD, POST"), ("POST", "/v1/health", "GET, HEAD"),
+                                  ("GET", "/v1/executions/x/cancel", "POST")):
+        r = client.request(method, path)
+        _problem(r, 405, "METHOD_NOT_ALLOWED")
+        assert r.headers["allow"] == allowed
+
+
+def test_11_a_write_checks_its_token_before_its_body(scenes):
+    """A write without the token is 401 and counts for the back-off, whatever its body: FastAPI
+    parses a body before a route's dependencies run, so a malformed one used to be a 422 first."""
+    with TestClient(create_app(Settings(scenes_dir=scenes, pool_size=1, api_token=TOKEN, warm_up=False))) as c:
+        r = c.post("/v1/executions", content=b"{", headers={"Content-Type": "application/json", **AUTH})
+        _problem(r, 422, "MALFORMED_JSON")  # with the token, the body's own error
+        writes = (("POST", "/v1/executions"), ("PUT", "/v1/scenes/%00"), ("POST", "/v1/executions/x/cancel"))
+        for method, path in writes:
+            r = c.request(method, path, content=b'{"plan_id": [[[', headers={"Content-Type": "application/json"})
+            _problem(r, 401, "UNAUTHORIZED", "Authorization")
+        r = c.post("/v1/executions", content=b"{", headers={"Content-Type": "application/json",
+                                                              "Authorization": "Bearer " + "w" * 20})
+        _problem(r, 403, "FORBIDDEN", "Authorization")
+        r = c.post("/v1/executions", json={"plan_id": "p"}, headers={"Authorization": "Bearer " + "w" * 20})
+        _problem(r, 403)
+        # the fifth failure: the right token waits too, as after five wrong tokens with good bodies
+        _problem(c.post("/v1/executions", json={"plan_id": "p"}, headers=AUTH), 429, "TOO_MANY_FAILURES")
+        # reads and planning are not writes: no token asked, nothing counted
+        assert c.post("/v1/kinematics/forward", content=b"{", headers={"Content-Type": "application/json"}
+                      ).status_code == 422
+
+
 def test_7_plans_are_rate_limited_per_client(scenes):
     with TestClient(create_app(Settings(scenes_dir=scenes, pool_size=1, plan_burst=5, plan_rate_per_s=0.5,
                                         warm_up=False))) as c:
@@ -504,6 +573,36 @@ def _up(base: str) -> bool:
 
 def _worker_pids(pid: int) -> list[int]:
     return [c for c in _children(pid) if "resource_tracker" not in _cmdline(c) and "multiprocessing" in _cmdline(c)]
+
+
+def test_11_x_forwarded_for_is_not_believed_from_a_direct_client(scenes):
+    """uvicorn believes X-Forwarded-For from 127.0.0.1 unless told otherwise: any local caller could
+    then pick the address the back-off counts and the log names. ``serve`` believes it from no one
+    by default (a server of its own: the test locks 127.0.0.1 out)."""
+    port = _free_port()
+    env = {**os.environ, "TRUNKPLAN_API_TOKEN": TOKEN, "TRUNKPLAN_WARM_UP": "0", "TRUNKPLAN_SIMULATOR": "thread"}
+    proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "serve", "--port", str(port), "--workers", "1",
+                             "--scenes-dir", str(scenes), "--data-dir", str(scenes.parent / "xff-data")],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+    base = f"http://127.0.0.1:{port}"
+    wrong = {"Content-Type": "application/json", "Authorization": "Bearer " + "w" * 20}
+    try:
+        assert _until(lambda: _up(base), 60, 0.2), "server did not start"
+        codes = []
+        for i in range(6):
+            req = urllib.request.Request(base + "/v1/executions", b'{"plan_id": "p"}',
+                                         {**wrong, "X-Forwarded-For": f"10.9.9.{i}"})
+            try:
+                urllib.request.urlopen(req, timeout=30)
+            except urllib.error.HTTPError as e:
+                codes.append(e.code)
+                last = json.loads(e.read())
+        assert codes == [403] * 5 + [429], codes  # the five failures were all 127.0.0.1's
+        assert "from 127.0.0.1;" in last["detail"], last
+    finally:
+        proc.terminate()
+        _, err = proc.communicate(timeout=20)
+    assert "token refused" in err and "10.9.9." not in err  # the log names the peer, not the header
 
 
 def test_4_a_killed_worker_is_replaced_and_health_says_degraded_meanwhile(service):

@@ -20,43 +20,87 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
-import hmac
+import json
 import math
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from trunkplan.formats.common import MAX_COORD
 from trunkplan.kinematics import Section, forward
 
 from ..deps import CatalogDep, LinkDep, SettingsDep, StoreDep
-from ..errors import Problem
+from ..errors import MAX_DETAIL, Problem, clip
+from ..security import check_operator
 
 router = APIRouter(tags=["live"])
 
 
 async def _error(ws: WebSocket, code: str, detail: str, field: str | None = None, close: int = 1008) -> None:
-    await ws.send_json({"type": "error", "code": code, "detail": detail, "field": field})
+    await ws.send_json({"type": "error", "code": code, "detail": clip(detail, MAX_DETAIL), "field": field})
     await ws.close(code=close)
 
 
-def _authorized(ws: WebSocket, settings) -> bool:
-    token = settings.api_token
-    if token is None:
-        return True
-    scheme, _, given = (ws.headers.get("authorization") or "").partition(" ")
-    return scheme.lower() == "bearer" and hmac.compare_digest(given.encode(), token.get_secret_value().encode())
+#: characters of one client message, at most (a start or an obstacle report is well under 1 KiB)
+MAX_MESSAGE = 64 * 1024
+#: the fields of each client message
+_START = {"type", "scene", "query", "time_limit", "scripted"}
+_OBSTACLE = {"type", "name", "position"}
+
+
+async def _message(ws: WebSocket) -> tuple[dict | None, str | None, str | None]:
+    """The next client message as a JSON object, or ``(None, why, field)``; raises
+    :class:`WebSocketDisconnect` when the client has gone."""
+    m = await ws.receive()
+    if m["type"] == "websocket.disconnect":
+        raise WebSocketDisconnect(m.get("code", 1000))
+    text = m.get("text")
+    if text is None:
+        return None, "expected a text frame holding a JSON object, got a binary frame", None
+    if len(text) > MAX_MESSAGE:
+        return None, f"a message is at most {MAX_MESSAGE} characters", None
+    try:
+        doc = json.loads(text)
+    except (ValueError, RecursionError):
+        return None, "expected a JSON object (the message is not JSON, or is nested too deeply)", None
+    if not isinstance(doc, dict):
+        return None, "expected a JSON object", None
+    return doc, None, None
+
+
+def _unknown(msg: dict, allowed: set[str]) -> str | None:
+    extra = sorted(str(k) for k in msg if k not in allowed)
+    return extra[0] if extra else None
 
 
 @router.websocket("/v1/live")
 async def live(ws: WebSocket, settings: SettingsDep, link: LinkDep, catalog: CatalogDep, store: StoreDep) -> None:
-    if not _authorized(ws, settings):
-        await ws.close(code=1008, reason="Authorization: a valid bearer token is required to command hardware")
-        return
+    # accepted first, so that a refusal is a message and close code 1008 (before the accept, a
+    # server can only answer the handshake 403); the token is checked as for executions: the same
+    # back-off, and a log line for each refusal
     await ws.accept()
     try:
-        msg = await ws.receive_json()
-    except (WebSocketDisconnect, ValueError):
+        check_operator(ws, "command hardware")
+    except Problem as p:
+        await _error(ws, p.code, p.detail, p.field)
         return
-    if not isinstance(msg, dict) or msg.get("type") != "start":
+    try:
+        msg, why, _ = await _message(ws)
+    except WebSocketDisconnect:
+        return
+    if msg is None:
+        await _error(ws, "INVALID_MESSAGE", why)
+        return
+    if msg.get("type") != "start":
         await _error(ws, "INVALID_MESSAGE", "type: the first message must be {\"type\": \"start\", ...}", "type")
+        return
+    if (extra := _unknown(msg, _START)) is not None:
+        await _error(ws, "INVALID_MESSAGE", f"{extra}: not a field of a start message", extra)
+        return
+    for key in ("scene", "query"):
+        if not isinstance(msg.get(key, ""), str):
+            await _error(ws, "INVALID_MESSAGE", f"{key}: expected a name (a string)", key)
+            return
+    if not isinstance(msg.get("scripted", False), bool):
+        await _error(ws, "INVALID_MESSAGE", "scripted: expected true or false", "scripted")
         return
     name = str(msg.get("scene", ""))
     try:
@@ -98,7 +142,7 @@ async def live(ws: WebSocket, settings: SettingsDep, link: LinkDep, catalog: Cat
         except Problem as p:  # a mesh or cloud that does not load: 422 naming its field
             await _error(ws, p.code, p.detail, p.field)
             return
-        await _session(ws, link, scene, scene.query(query.name), float(limit), bool(msg.get("scripted", False)))
+        await _session(ws, link, scene, scene.query(query.name), float(limit), msg.get("scripted", False))
     finally:
         link.live_session = None
 
@@ -126,36 +170,43 @@ async def _session(ws: WebSocket, link, scene, query, limit: float, scripted: bo
     runner = loop.run_in_executor(None, lambda: session.run(
         on_status=lambda ev: loop.call_soon_threadsafe(events.put_nowait, ev)))
 
+    async def refuse(code: str, detail: str, field: str | None) -> None:  # answered, then skipped
+        await ws.send_json({"type": "error", "code": code, "detail": clip(detail, MAX_DETAIL), "field": field})
+
     async def receive() -> None:
         while True:
             try:
-                m = await ws.receive_json()
+                m, why, _ = await _message(ws)
             except WebSocketDisconnect:
                 session.stop()
                 return
-            except ValueError:
-                await ws.send_json({"type": "error", "code": "INVALID_MESSAGE", "detail": "expected JSON",
-                                    "field": None})
+            if m is None:
+                await refuse("INVALID_MESSAGE", why, None)
                 continue
-            kind = m.get("type") if isinstance(m, dict) else None
+            kind = m.get("type")
             if kind == "stop":
                 session.stop()
                 return
             if kind != "obstacle":
-                await ws.send_json({"type": "error", "code": "INVALID_MESSAGE",
-                                    "detail": f"type: expected obstacle or stop, got {kind!r}", "field": "type"})
+                await refuse("INVALID_MESSAGE", f"type: expected obstacle or stop, got {clip(repr(kind), 40)}", "type")
                 continue
-            pos = m.get("position")
+            if (extra := _unknown(m, _OBSTACLE)) is not None:
+                await refuse("INVALID_MESSAGE", f"{extra}: not a field of an obstacle message", extra)
+                continue
+            pos, name = m.get("position"), m.get("name")
             if not (isinstance(pos, list) and len(pos) == 3 and all(
-                    isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in pos)):
-                await ws.send_json({"type": "error", "code": "INVALID_MESSAGE",
-                                    "detail": "position: expected 3 finite numbers [m]", "field": "position"})
+                    isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+                    and abs(v) <= MAX_COORD for v in pos)):
+                await refuse("INVALID_MESSAGE", f"position: expected 3 finite numbers [m], each within ±{MAX_COORD:g}",
+                             "position")
+                continue
+            if not isinstance(name, str):
+                await refuse("INVALID_MESSAGE", "name: expected an obstacle's name (a string)", "name")
                 continue
             try:
-                session.report(str(m.get("name")), pos)
+                session.report(name, pos)
             except KeyError as exc:
-                await ws.send_json({"type": "error", "code": "NOT_FOUND", "detail": f"name: {exc.args[0]}",
-                                    "field": "name"})
+                await refuse("NOT_FOUND", f"name: {exc.args[0]}", "name")
 
     receiver = asyncio.create_task(receive())
     try:

@@ -44,7 +44,7 @@ def list_scenes(catalog: CatalogDep, store: StoreDep) -> list[SceneSummary]:
 
 @router.get("/{name}", response_model=dict[str, Any], responses={404: {"description": "unknown scene or revision"}})
 def get_scene(name: str, catalog: CatalogDep, store: StoreDep, response: Response,
-              revision: Annotated[int | None, Query(ge=1, description="default: the latest")] = None
+              revision: Annotated[int | None, Query(ge=1, le=2**31 - 1, description="default: the latest")] = None
               ) -> dict[str, Any]:
     """The scene as its ``trunkplan-scene/1`` document; headers ``Scene-Revision`` and ``Scene-Hash``."""
     scene, rev = catalog.stored_outline(store, name, revision)  # the hash without parsing a mesh
