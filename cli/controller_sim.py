@@ -18,7 +18,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     parser.add_argument("--port", type=int, default=9750, help="TCP port (default 9750; 0 picks a free one)")
     parser.add_argument("--robot", default=None,
-                        help="robot file, trunkplan-robot/1 (default: the shipped octarm-vi)")
+                        help="robot file (trunkplan-robot/1) or a robot's name in the robots folder "
+                        "(default: octarm-vi)")
     parser.add_argument("--rate-hz", type=float, default=SIM_RATE_HZ, help="control and feedback rate [Hz]")
     parser.add_argument("--watchdog-ms", type=float, default=WATCHDOG * 1e3, help="watchdog period [ms]")
     parser.add_argument("--tau", type=float, default=SIM_TAU, help="actuator time constant [s]")
@@ -44,6 +45,19 @@ def start_posture(args: argparse.Namespace):
     return None
 
 
+def _robot_file(arg: str):
+    """``--robot``: a robot file, or the name of one in the robots folder (``octarm-vi``)."""
+    from trunkplan.formats import InputError
+
+    path = locations.user_path(arg)
+    if path.exists() or "/" in arg or arg.endswith((".yaml", ".yml")):
+        return path
+    named = locations.robots_dir() / f"{arg}.yaml"
+    if named.is_file():
+        return named
+    raise InputError("--robot", None, f"no robot file {arg!r} here, and no robot of that name in the robots folder")
+
+
 def run(args: argparse.Namespace) -> int:
     from ._stop import StopSignals
 
@@ -56,7 +70,14 @@ def _serve(args: argparse.Namespace, stop) -> int:
     from trunkplan.formats import InputError, load_robot
     from trunkplan.hardware.sim import SimulatorThread
 
-    robot = load_robot(locations.user_path(args.robot) if args.robot else locations.robots_dir() / "octarm-vi.yaml")
+    if not 0 <= args.port <= 65535:
+        raise InputError("--port", None, f"expected 0..65535 (0: a free one), got {args.port}")
+    for option, value, lo, hi, unit in (("--rate-hz", args.rate_hz, 10.0, 10000.0, "Hz"),
+                                        ("--watchdog-ms", args.watchdog_ms, 1.0, 60000.0, "ms"),
+                                        ("--tau", args.tau, 1e-4, 100.0, "s")):
+        if not lo <= value <= hi:  # (NaN is in no range)
+            raise InputError(option, None, f"expected {lo:g}..{hi:g} {unit}, got {value}")
+    robot = load_robot(_robot_file(args.robot) if args.robot else locations.robots_dir() / "octarm-vi.yaml")
     start = start_posture(args)
     if start is not None and start.shape[0] != robot.n:
         raise InputError("--start-plan" if args.start_plan else "--start", None,

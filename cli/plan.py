@@ -33,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     import dataclasses
 
     from trunkplan.formats import InputError
-    from trunkplan.planner.plan import AttemptPool, plan
+    from trunkplan.planner.plan import MAX_ATTEMPTS, MAX_SEED, AttemptPool, plan
     from trunkplan.planner.problem import quiet_exit
     from trunkplan.planner.registry import planner_spec
     from trunkplan.planner.scene import load_scene
@@ -49,9 +49,13 @@ def run(args: argparse.Namespace) -> int:
     if args.planner:
         changes["planner"] = args.planner
     if args.time_limit is not None:
-        if not args.time_limit > 0:
-            raise InputError("--time-limit", None, f"expected a positive number of seconds, got {args.time_limit}")
+        from trunkplan.formats.scene import MAX_TIME_LIMIT
+
+        if not 0 < args.time_limit <= MAX_TIME_LIMIT:  # (NaN and inf are refused too)
+            raise InputError("--time-limit", None, f"expected 0 < seconds <= {MAX_TIME_LIMIT:g}, got {args.time_limit}")
         changes["time_limit"] = args.time_limit
+    if args.seed is not None and not 0 <= args.seed <= MAX_SEED:
+        raise InputError("--seed", None, f"expected 0..{MAX_SEED}, got {args.seed}")
     query = dataclasses.replace(query, **changes)
     try:
         planner_spec(query.planner)
@@ -65,8 +69,8 @@ def run(args: argparse.Namespace) -> int:
             budget_seconds(args.budget)
         except ValueError as exc:
             raise InputError("--budget", None, str(exc).removeprefix("budget: ")) from None
-    if args.attempts < 1:
-        raise InputError("--attempts", None, f"expected at least 1, got {args.attempts}")
+    if not 1 <= args.attempts <= MAX_ATTEMPTS:
+        raise InputError("--attempts", None, f"expected 1..{MAX_ATTEMPTS}, got {args.attempts}")
 
     status = contextlib.nullcontext()
     if sys.stderr.isatty():  # the spinner; rich is not imported when nobody would see it

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -260,6 +261,12 @@ class Executor:
         """Sample and check everything before anything moves."""
         if not (isinstance(rate_hz, int | float) and 1.0 <= rate_hz <= 2000.0):
             raise _Stop(Status.FAILED, Code.INVALID_TRAJECTORY, f"rate_hz: expected 1..2000 Hz, got {rate_hz!r}")
+        hello = getattr(self.controller, "controller_hello", None)
+        watchdog = float(getattr(hello, "watchdog_s", 0.0) or 0.0)
+        if watchdog > 0 and 1.0 / rate_hz > watchdog / 2:  # it would fault WATCHDOG at the first late setpoint
+            raise _Stop(Status.FAILED, Code.INVALID_TRAJECTORY,
+                        f"rate_hz: {rate_hz:g} Hz sends a setpoint every {1e3 / rate_hz:.0f} ms, and the controller's "
+                        f"watchdog is {watchdog * 1e3:.0f} ms: at least {math.ceil(2 / watchdog)} Hz")
         try:
             if isinstance(trajectory, PlanResult):
                 traj = trajectory_from_plan(trajectory)

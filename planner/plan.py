@@ -15,10 +15,16 @@ import time
 from .attempts import AttemptPool
 from .checkers import checker_for
 from .pipeline import PlanningError, run_attempt
+from .pipeline.common import grace_s
 from .registry import planner_spec
 from .result import PlanResult
 
-__all__ = ["AttemptPool", "PlanningError", "checker_for", "plan", "run_query"]
+__all__ = ["MAX_ATTEMPTS", "MAX_SEED", "AttemptPool", "PlanningError", "checker_for", "plan", "run_query"]
+
+#: attempts of one plan, at most (the CLI's ``--attempts`` and the API's ``attempts``) [-]
+MAX_ATTEMPTS = 8
+#: the largest seed a plan takes (as a scene file's ``seed``; attempt i uses seed + i) [-]
+MAX_SEED = 2**32 - 1
 
 
 def plan(
@@ -92,7 +98,10 @@ def plan(
             how, rest = "parallel attempts", "the others were stopped"
         else:  # no core to spare: one after another in this process, no fork, the same results
             results = [None] * attempts
+            end = t0 + float(query.time_limit) + grace_s(float(query.time_limit))
             for i in range(attempts):
+                if i and time.perf_counter() > end:  # the plan's bound holds for the attempts not started too
+                    break
                 results[i] = _attempt(scene, query, seed + i, objective, checker, budget, t0)
                 if first and results[i].success:
                     break

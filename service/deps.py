@@ -50,6 +50,17 @@ def get_auth_failures(request: HTTPConnection):
     return request.app.state.auth_failures
 
 
+def get_app_table(request: HTTPConnection, name: str, build):
+    """A table the app derives from itself once (``build(app)``, e.g. from its OpenAPI paths), kept
+    on the app under ``name``."""
+    tables = getattr(request.app.state, "tables", None)
+    if tables is None:
+        tables = request.app.state.tables = {}
+    if name not in tables:
+        tables[name] = build(request.app)
+    return tables[name]
+
+
 def get_plan_limiter(request: HTTPConnection):
     """The per-client rate limit of ``POST /v1/plans`` (:class:`~trunkplan.service.security.RateLimiter`)."""
     return request.app.state.plan_limiter

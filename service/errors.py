@@ -113,19 +113,30 @@ def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
                                     headers=headers or None))
 
 
-def _allowed(request: Request) -> set[str]:
-    """Every method the routes of the request's path take (from the app's OpenAPI paths: the
-    routers FastAPI includes lazily are not in ``app.routes`` one by one)."""
-    table = getattr(request.app.state, "allowed_methods", None)
-    if table is None:
+def route_methods(request, name: str, keep) -> list[tuple[re.Pattern, set[str]]]:
+    """``(path pattern, methods)`` of the app's OpenAPI operations that ``keep(operation)`` selects,
+    built once per app (the routers FastAPI includes lazily are not in ``app.routes`` one by one)."""
+    from .deps import get_app_table
+
+    def build(app) -> list:
         table = []
-        for path, ops in request.app.openapi().get("paths", {}).items():
-            pattern = re.compile("^" + re.sub(r"\\\{[^}]*\\\}", "[^/]+", re.escape(path)) + "$")
-            methods = {m.upper() for m in ops if m.upper() in _METHODS}
-            table.append((pattern, methods | ({"HEAD"} if "GET" in methods else set())))
-        request.app.state.allowed_methods = table
+        for path, ops in app.openapi().get("paths", {}).items():
+            methods = {m.upper() for m, op in ops.items()
+                       if m.upper() in _METHODS and isinstance(op, dict) and keep(op)}
+            if methods:
+                pattern = re.compile("^" + re.sub(r"\\\{[^}]*\\\}", "[^/]+", re.escape(path)) + "$")
+                table.append((pattern, methods))
+        return table
+
+    return get_app_table(request, name, build)
+
+
+def _allowed(request: Request) -> set[str]:
+    """Every method the routes of the request's path take (HEAD with GET, as Starlette serves it)."""
     path = request.url.path
-    return {m for pattern, methods in table if pattern.match(path) for m in methods}
+    table = route_methods(request, "methods", lambda op: True)
+    methods = {m for pattern, ms in table if pattern.match(path) for m in ms}
+    return methods | ({"HEAD"} if "GET" in methods else set())
 
 
 _METHODS = {"GET", "PUT", "POST", "DELETE", "PATCH", "OPTIONS", "HEAD"}

@@ -157,21 +157,13 @@ class TokenFirst:
 
 
 def _guarded(request: Request) -> bool:
-    """Whether the request's method and path are a write that needs the operator token."""
-    import re
+    """Whether the request's method and path are a write that needs the operator token (its
+    OpenAPI operation names the bearer scheme)."""
+    from .errors import route_methods
 
-    app = request.app
-    table = getattr(app.state, "guarded_writes", None)
-    if table is None:
-        table = []
-        for path, ops in app.openapi().get("paths", {}).items():
-            methods = {m.upper() for m, op in ops.items() if isinstance(op, dict) and op.get("security")}
-            if methods:
-                pattern = re.compile("^" + re.sub(r"\\\{[^}]*\\\}", "[^/]+", re.escape(path)) + "$")
-                table.append((pattern, methods))
-        app.state.guarded_writes = table
     path, method = request.url.path, request.method
-    return any(method in methods and pattern.match(path) for pattern, methods in table)
+    return any(method in methods and pattern.match(path)
+               for pattern, methods in route_methods(request, "guarded writes", lambda op: bool(op.get("security"))))
 
 
 def require_token(

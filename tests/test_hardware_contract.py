@@ -3,6 +3,7 @@ asyncio simulated controller, and the in-process sim://)."""
 
 from __future__ import annotations
 
+import math
 import statistics
 import subprocess
 import sys
@@ -267,6 +268,18 @@ def test_out_of_limit_trajectory_is_refused_whole(make_rig):
     assert (record.status, record.code) == (Status.FAILED, Code.LIMIT_VIOLATION)
     assert "waypoint 7: section 3: kappa = 9.0000" in record.detail
     assert record.setpoints_sent == 0 and rig.core.stats.setpoints_received == 0
+
+
+def test_a_rate_too_slow_for_the_controllers_watchdog_is_refused_before_anything_moves(make_rig):
+    rig = make_rig()
+    with rig.controller as ctl:
+        watchdog = ctl.controller_hello.watchdog_s
+        slow = 1.5 / watchdog  # a setpoint every 2/3 of the watchdog: a late one would fault WATCHDOG
+        record = Executor(ctl).execute(TRAJ, rate_hz=slow)
+        assert (record.status, record.code) == (Status.FAILED, Code.INVALID_TRAJECTORY)
+        assert "watchdog" in record.detail and f"at least {math.ceil(2 / watchdog)} Hz" in record.detail
+        assert record.setpoints_sent == 0 and rig.core.stats.setpoints_received == 0
+        assert Executor(ctl).execute(TRAJ, rate_hz=2 / watchdog).status == Status.SUCCEEDED  # the bound itself runs
 
 
 def test_cancel_mid_stream_holds_within_one_period(make_rig):

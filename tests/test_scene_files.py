@@ -171,7 +171,7 @@ def test_mesh_errors(tmp_path):
 
     assert ": obstacles[0].file: mesh file not found" in error_of(tmp_path, mesh("meshes/absent.stl"))
     assert "leaves the scene's folder" in error_of(tmp_path, mesh(f"../{outside.name}"))
-    assert "leaves the scene's folder" in error_of(tmp_path, mesh(str(outside)))
+    assert "must be relative to the scene's folder" in error_of(tmp_path, mesh(str(outside)))
     assert "over the limit of 100" in error_of(tmp_path, mesh("meshes/ball.stl"), max_faces=100)
     assert ": obstacles[0].file: " in error_of(tmp_path, mesh("meshes/junk.stl"))
     assert ": obstacles[0].scale" in error_of(tmp_path, mesh("meshes/ball.stl", scale=-1))
