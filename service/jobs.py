@@ -19,6 +19,7 @@ import logging
 import multiprocessing
 import multiprocessing.util  # noqa: F401 — registers its exit hook (join every child) before any pool's
 import os
+import signal
 import threading
 import time
 from pathlib import Path
@@ -156,6 +157,9 @@ def _limit_memory(memory_mb: int | None) -> None:
 def _worker_main(conn, parent_pid: int, memory_mb: int | None, warm_args: tuple = (None, None)) -> None:
     """One planning worker: warm up (``warm_args``: the scenes and robots folders whose checkers it
     builds before its first plan), say ready, then run one job at a time from the pipe."""
+    # Ctrl-C in a terminal signals the whole process group: the server stops its workers itself
+    # (a KeyboardInterrupt here would print a traceback for each idle worker)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent(parent_pid)
     _limit_memory(memory_mb)
     _warm(*warm_args)

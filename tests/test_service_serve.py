@@ -2,6 +2,7 @@
 
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -17,8 +18,10 @@ def _free_port():
 
 def test_serve_binds_loopback_and_answers():
     port = _free_port()
+    # its own process group, stopped below as a terminal's Ctrl-C stops it: SIGINT to the whole group
     proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "serve", "--port", str(port), "--workers", "1"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            env={**os.environ, "TRUNKPLAN_WARM_UP": "0"})
     try:
         deadline = time.monotonic() + 60
         while True:
@@ -37,11 +40,22 @@ def test_serve_binds_loopback_and_answers():
         out = subprocess.run(["ss", "-ltn"], capture_output=True, text=True).stdout if os.path.exists(
             "/usr/bin/ss") or os.path.exists("/bin/ss") else f"127.0.0.1:{port}"
         assert f"127.0.0.1:{port}" in out and f"0.0.0.0:{port}" not in out
+        req = urllib.request.Request(f"http://127.0.0.1:{port}/v1/plans", json.dumps(
+            {"scene": "fig1-hold-tip", "query": "hold-tip-bend-section-2", "seed": 1}).encode(),
+            {"Content-Type": "application/json"})
+        with urllib.request.urlopen(req, timeout=120) as r:  # a planning worker now waits on its pipe
+            assert json.loads(r.read())["status"] == "SUCCESS"
     finally:
-        proc.terminate()
-        _, err = proc.communicate(timeout=20)
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)
+        try:
+            _, err = proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            raise
+    assert proc.returncode == 0, err
     assert "leaked" not in err
-    assert "Traceback" not in err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
 
 
 def test_serve_refuses_public_host_without_token():
