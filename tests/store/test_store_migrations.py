@@ -98,6 +98,19 @@ def test_sqlite_file_in_data_dir_is_migrated_on_open(tmp_path, monkeypatch):
     assert st.returncode == 0 and "newest " + migrate.head() in st.stdout
 
 
+def test_reads_of_a_mistyped_data_dir_create_nothing(tmp_path, monkeypatch):
+    monkeypatch.delenv("TRUNKPLAN_DATABASE_URL", raising=False)
+    typo = tmp_path / "no-such" / "data"
+    st = db_cli("status", "--data-dir", str(typo))
+    assert st.returncode == 2 and "no trunkplan database in" in st.stderr and "Traceback" not in st.stderr
+    listing = subprocess.run([sys.executable, "-m", "trunkplan.cli", "executions", "list", "--data-dir", str(typo)],
+                             capture_output=True, text=True, timeout=60)
+    assert listing.returncode == 2 and "no trunkplan database in" in listing.stderr
+    assert not (tmp_path / "no-such").exists()  # neither read made the folder nor an empty database
+    assert db_cli("upgrade", "--data-dir", str(typo)).returncode == 0  # the write does
+    assert (typo / "trunkplan.sqlite3").is_file()
+
+
 def test_newer_schema_is_refused(db_url):
     eng = engine_for(db_url)
     migrate.upgrade(eng)
