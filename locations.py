@@ -95,7 +95,9 @@ def scene_file(text: str | os.PathLike[str]) -> Path:
        path, as typed;
     2. ``text`` is a bare name (no folder part) and :func:`scenes_dir` holds ``NAME.yaml`` (the
        name given with or without ``.yaml``): that shipped (or ``TRUNKPLAN_SCENES_DIR``) scene;
-    3. otherwise the path as typed, so reading it fails naming what the user wrote.
+    3. otherwise the path as typed, so reading it fails naming what the user wrote; a path that is
+       not there but whose file name is a scene of :func:`scenes_dir` (``scenes/NAME.yaml`` outside
+       a clone) is an :class:`~trunkplan.formats.InputError` that says to give ``NAME`` alone.
     """
     raw = os.fspath(text)
     typed = Path(raw).expanduser()  # relative: opened from the working directory, as typed
@@ -106,4 +108,10 @@ def scene_file(text: str | os.PathLike[str]) -> Path:
         for candidate in (d / raw, d / f"{raw}.yaml"):
             if candidate.suffix in (".yaml", ".yml") and candidate.is_file():
                 return candidate
+    elif typed.suffix in (".yaml", ".yml") and (scenes_dir() / typed.name).is_file():
+        # ``scenes/fig1-hold-tip.yaml`` of a clone's examples, typed where there is no clone
+        from trunkplan.formats.errors import InputError
+
+        raise InputError(raw, None, f"file not found (the scenes folder in effect has {typed.name}: name it "
+                         f"alone, `{typed.stem}`)")
     return typed

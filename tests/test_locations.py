@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 import yaml
 from trunkplan import locations
+from trunkplan.formats import InputError
 
 TRUNKPLAN = Path(sys.executable).with_name("trunkplan")
 ENV_VARS = (locations.SCENES_ENV, locations.ROBOTS_ENV, locations.DATA_ENV, "XDG_DATA_HOME")
@@ -94,6 +95,12 @@ def test_scene_file_lookup_order(elsewhere, monkeypatch, tmp_path):
     assert locations.scene_file("sub/duo-reach") == Path("sub/duo-reach")
     assert locations.scene_file("no-such-scene") == Path("no-such-scene")
     assert locations.scene_file("robots") == Path("robots")  # a folder of the scenes is not a scene
+    # a clone's example path typed where there is no clone: it says to give the name alone
+    with pytest.raises(InputError) as err:
+        locations.scene_file("scenes/fig1-hold-tip.yaml")
+    said = str(err.value)
+    assert said.startswith("scenes/fig1-hold-tip.yaml: file not found") and "`fig1-hold-tip`" in said
+    assert str(shipped) not in said
     # the scenes folder in effect is TRUNKPLAN_SCENES_DIR when set
     mine = _own_scenes(tmp_path)
     monkeypatch.setenv(locations.SCENES_ENV, str(mine))
