@@ -1,7 +1,8 @@
 """The ``[view]`` extra: viser and matplotlib are installed only with ``pip install 'trunkplan[view]'``.
 
-A headless server does not install them; ``trunkplan view`` and ``render`` then say so in one
-line (exit 2) instead of a traceback. Nothing outside :mod:`trunkplan.viewer` and these two
+A headless server does not install viser; ``trunkplan view`` then says so in one line (exit 2)
+instead of a traceback, and so would ``render`` without matplotlib (toppra, a dependency of the
+planner, installs it today). Nothing outside :mod:`trunkplan.viewer` and these two
 commands imports them (tests/test_view_extra.py checks).
 """
 

@@ -115,8 +115,9 @@ class Catalog:
         try:
             rev = store.get_scene(name, revision)
         except NotFound as exc:
-            raise Problem(404, "NOT_FOUND", f"{field}: {exc}" if exc.field == "name" else str(exc),
-                          field=field if exc.field == "name" else exc.field) from None
+            # the store names its own field ("name"): the request's field here is the one the client sent
+            raise Problem(404, "NOT_FOUND", f"{field}: no stored {exc.what} {exc.key!r}" if exc.field == "name"
+                          else str(exc), field=field if exc.field == "name" else exc.field) from None
         return self._cached((kind, rev.name, rev.revision, rev.hash), 0, lambda: build(rev)), rev
 
     def stored_outline(self, store, name: str, revision: int | None = None, field: str = "name"):

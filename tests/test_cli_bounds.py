@@ -51,3 +51,10 @@ def test_the_largest_seed_plans_with_every_attempt(capsys):
 
     assert cli(PLAN + ["--seed", str(MAX_SEED), "--attempts", "2", "--json"]) == 0
     assert '"status": "SUCCESS"' in capsys.readouterr().out
+
+
+def test_controller_sim_warns_off_loopback_only():
+    from trunkplan.cli.controller_sim import _loopback
+
+    assert all(_loopback(h) for h in ("127.0.0.1", "127.0.0.2", "::1", "localhost"))
+    assert not any(_loopback(h) for h in ("0.0.0.0", "::", "10.1.2.3", "example.org"))

@@ -239,6 +239,10 @@ def test_11_problems_are_short_and_name_request_fields(client):
     r = client.post("/v1/plans", content=b'{"scene": [[[', headers={"Content-Type": "application/json", **AUTH})
     body = _problem(r, 422, "MALFORMED_JSON", "body")
     assert [e["field"] for e in body["errors"]] == ["body"] and "at character" in body["detail"]
+    body = _problem(client.get("/v1/scenes/nope"), 404, "NOT_FOUND", "name")
+    assert body["detail"] == "name: no stored scene 'nope'"  # the field once, not "name: name: ..."
+    body = _problem(client.post("/v1/plans", json={"scene": "nope", **GOAL}, headers=AUTH), 404, "NOT_FOUND", "scene")
+    assert body["detail"] == "scene: no stored scene 'nope'"
     for method, path, allowed in (("DELETE", "/v1/plans", "GET, HEAD, POST"), ("POST", "/v1/health", "GET, HEAD"),
                                   ("GET", "/v1/executions/x/cancel", "POST")):
         r = client.request(method, path)
