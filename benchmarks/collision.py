@@ -103,11 +103,30 @@ class Baseline:
         return self.clearance(s, kappa, phi) > 0.0
 
 
+#: Spacing of the points a mesh's distance is taken at along a dead piece's axis [m] (the arcs'
+#: backbone points are ~1.5 mm apart already): the distance along a segment is 1-Lipschitz, so the
+#: sampled minimum is at most half this above the true one (and far less near a smooth surface).
+MESH_STEP = 2.5e-4
+
+
+def _along(pts: np.ndarray, seg_r: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points at most ``step`` apart along the polyline's segments longer than 8 steps (its vertices
+    included), with the radius of the segment each lies on."""
+    seg = pts[1:] - pts[:-1]
+    n = np.maximum(1, np.ceil(np.linalg.norm(seg, axis=1) / step).astype(int))
+    n[n <= 8] = 1  # the arcs' chords, ~1.5 mm: their ends are close enough (the dead pieces are not)
+    idx = np.repeat(np.arange(len(seg)), n + 1)
+    frac = np.concatenate([np.arange(m + 1) / m for m in n])
+    return pts[idx] + seg[idx] * frac[:, None], seg_r[idx]
+
+
 class Oracle:
     """The true tube's clearance, densely: short capsules between backbone points ``points_per_section``
     apart (chords of ~1 mm, whose sagitta is far below a micrometre), each with its section's radius,
     against the exact primitives (:func:`planner.signed_distance.capsule_signed_distance`); meshes by
-    trimesh's signed distance of the backbone points minus the radius."""
+    trimesh's signed distance of points :data:`MESH_STEP` apart along the axis minus the radius. (The
+    backbone points alone are not enough for a mesh: a dead piece is one segment of centimetres, and
+    its nearest point to the mesh can lie between its ends, as it did by 1.1 mm in the quick run.)"""
 
     def __init__(self, robot, obstacles, points_per_section: int = 256) -> None:
         import trimesh.proximity
@@ -130,8 +149,11 @@ class Oracle:
             gap = np.linalg.norm(pts - ob.position, axis=1) - self.bound[j] - radius  # a lower bound a point
             if gap.min() >= best:
                 continue
-            if j in self.queries:
-                best = min(best, float(np.min(-self.queries[j].signed_distance(pts) - radius)))
+            if j in self.queries:  # along every segment, dead pieces included (one segment of centimetres each)
+                dense, dense_r = _along(pts, seg_r, MESH_STEP)
+                near = np.linalg.norm(dense - ob.position, axis=1) - self.bound[j] - dense_r < best
+                if near.any():  # (the others are farther than the best found: their distance cannot win)
+                    best = min(best, float(np.min(-self.queries[j].signed_distance(dense[near]) - dense_r[near])))
                 continue
             near = np.minimum(gap[:-1], gap[1:]) < best
             for i in np.nonzero(near)[0]:
