@@ -11,6 +11,7 @@ import abc
 import base64
 import hashlib
 import json
+import math
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -196,17 +197,31 @@ class Retention:
     sweep_interval_s: float = 10.0
 
 
-def encode_cursor(key: Sequence[Any]) -> str:
-    return base64.urlsafe_b64encode(json.dumps(list(key), separators=(",", ":")).encode()).decode().rstrip("=")
+def encode_cursor(key: Sequence[Any], listing: str = "") -> str:
+    """The cursor of the page after ``key`` in ``listing`` (its name travels with it)."""
+    return base64.urlsafe_b64encode(json.dumps([listing, *key], separators=(",", ":")).encode()).decode().rstrip("=")
 
 
-def decode_cursor(cursor: str, types: Sequence[type]) -> list[Any]:
+def decode_cursor(cursor: str, types: Sequence[type], listing: str = "") -> list[Any]:
+    """The key of a cursor :func:`encode_cursor` made for ``listing``; InvalidInput for anything else
+    (another listing's cursor, a value of another type, a float that is not finite, a long string)."""
     try:
-        raw = json.loads(base64.urlsafe_b64decode(cursor + "=" * (-len(cursor) % 4)))
-        if not isinstance(raw, list) or len(raw) != len(types):
+        if len(cursor) > 1024:
             raise ValueError
-        return [t(v) for t, v in zip(types, raw, strict=True)]
-    except (ValueError, TypeError):
+        raw = json.loads(base64.urlsafe_b64decode(cursor + "=" * (-len(cursor) % 4)))
+        if not isinstance(raw, list) or len(raw) != len(types) + 1 or raw[0] != listing:
+            raise ValueError
+        out = []
+        for t, v in zip(types, raw[1:], strict=True):
+            if isinstance(v, bool) or not (isinstance(v, t) or (t is float and isinstance(v, int))):
+                raise ValueError
+            if t is float and not (math.isfinite(v) and abs(v) < 1e12):
+                raise ValueError
+            if t is str and len(v) > 200:
+                raise ValueError
+            out.append(t(v))
+        return out
+    except (ValueError, TypeError, OverflowError):
         raise InvalidInput("cursor", "not a cursor from a previous page of this listing") from None
 
 

@@ -332,12 +332,12 @@ class SqlStore(Store):
     def _page(self, conn, q, table, time_col: str, limit: int, cursor: str | None, make) -> Page:
         tc, ic = table.c[time_col], table.c.id
         if cursor is not None:
-            t, i = decode_cursor(cursor, (float, str))
+            t, i = decode_cursor(cursor, (float, str), table.name)
             q = q.where(sa.or_(tc < t, sa.and_(tc == t, ic < i)))
         rows = conn.execute(q.order_by(tc.desc(), ic.desc()).limit(limit + 1)).all()
         more = len(rows) > limit
         rows = rows[:limit]
-        nxt = encode_cursor([getattr(rows[-1], time_col), rows[-1].id]) if more else None
+        nxt = encode_cursor([getattr(rows[-1], time_col), rows[-1].id], table.name) if more else None
         return Page([make(r) for r in rows], nxt)
 
     def list_plans(self, *, scene=None, status=None, limit=50, cursor=None) -> Page:

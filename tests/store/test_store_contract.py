@@ -135,6 +135,22 @@ def test_plan_listing_filters_and_cursor(store, clock):
     assert e.value.field == "cursor"
     with pytest.raises(InvalidInput):
         store.list_plans(limit=0)
+    # a cursor is only what a page of this listing made: forged keys and another listing's are refused
+    import base64
+
+    def forged(text: str) -> str:
+        return base64.urlsafe_b64encode(text.encode()).decode().rstrip("=")
+
+    t, pid = json.loads(base64.urlsafe_b64decode(first.next_cursor + "=" * (-len(first.next_cursor) % 4)))[1:]
+    for bad in ("[true, false]", '[NaN, "a"]', '[1e400, "a"]', '[1.5, 99999999999999999999999]',
+                json.dumps(["plans", True, pid]), json.dumps(["plans", float("nan"), pid]),
+                json.dumps(["executions", t, pid]), json.dumps(["plans", t, "x" * 300]), json.dumps(["plans", t])):
+        with pytest.raises(InvalidInput) as e:
+            store.list_plans(cursor=forged(bad))
+        assert e.value.field == "cursor", bad
+    with pytest.raises(InvalidInput):
+        store.list_executions(cursor=first.next_cursor)  # a plans cursor
+    assert store.list_plans(limit=5, cursor=forged(json.dumps(["plans", t, pid]))).items == second.items
 
 
 # -- executions
