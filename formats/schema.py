@@ -105,8 +105,10 @@ def raise_validation(exc: ValidationError, source, prefix: str = "") -> None:
     if len(errors) > 1 and not others and any(isinstance(p, str) and ("[" in p or p in _UNION_TAGS)
                                               for p in first["loc"]):
         msg = f"does not match any accepted form ({msg})"
-    if others:
-        msg += f" (and {len(others)} more problem{'s' if len(others) > 1 else ''})"
+    if others:  # named, so that the next run is not the first time the user hears of them
+        named = sorted(str(join_field(prefix, o)) for o in others)
+        more = ", ".join(named[:3]) + (", …" if len(named) > 3 else "")
+        msg += f" (and {len(others)} more problem{'s' if len(others) > 1 else ''}: {more})"
     raise InputError(source, join_field(prefix, path), msg) from None
 
 

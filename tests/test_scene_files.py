@@ -217,3 +217,12 @@ def test_save_and_reload_every_shipped_scene(tmp_path):
             assert (a.name, a.shape, a.dims, a.file) == (b.name, b.shape, b.dims, b.file)
             np.testing.assert_array_equal(a.position, b.position)
             np.testing.assert_array_equal(a.orientation, b.orientation)
+
+
+def test_the_other_problems_of_a_scene_are_named(tmp_path):
+    f = tmp_path / "two.yaml"
+    f.write_text("format: trunkplan-scene/1\nrobot: octarm-vi\nobstacles:\n"
+                 "  - {name: b, shape: sphere, radius: -1, position: [0, 0, 1]}\nqueries: []\n")
+    with pytest.raises(InputError) as err:
+        load_scene(f)
+    assert err.value.field == "name" and "(and 1 more problem: obstacles[0].radius)" in str(err.value)
