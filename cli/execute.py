@@ -92,10 +92,14 @@ def _report(record, as_json: bool) -> int:
         print(json.dumps(doc, indent=2, ensure_ascii=False))
     else:
         t = doc["timing"]
-        line = (f"{doc['status']} {doc['code']}: {doc['detail']}\n"
-                f"  setpoints sent {doc['setpoints_sent']} of {doc['setpoints_planned']} at {doc['rate_hz']:g} Hz, "
-                f"duration {doc['duration']:.3f} s (expected {doc['expected_duration']:.3f} s), "
-                f"max tracking error {doc['max_tracking_error'] * 1e3:.2f} mm")
+        line = f"{doc['status']} {doc['code']}: {doc['detail']}\n"
+        if doc["setpoints_planned"] or doc["setpoints_sent"]:
+            line += (f"  setpoints sent {doc['setpoints_sent']} of {doc['setpoints_planned']} at "
+                     f"{doc['rate_hz']:g} Hz, duration {doc['duration']:.3f} s "
+                     f"(expected {doc['expected_duration']:.3f} s), "
+                     f"max tracking error {doc['max_tracking_error'] * 1e3:.2f} mm")
+        else:  # it ended before the trajectory was sampled (the link, the handshake, the robot)
+            line += "  nothing was sent to the controller"
         if "jitter_p99_ms" in t:
             line += f"\n  send jitter p99 {t['jitter_p99_ms']:.3f} ms"
         if "latency_p50_ms" in t:

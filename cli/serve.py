@@ -37,6 +37,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="planner actors on the cluster (default: one per cluster CPU)")
 
 
+#: the command-line option of each setting ``serve`` takes one for
+_OPTIONS = {"host": "--host", "port": "--port", "controller": "--controller", "scenes_dir": "--scenes-dir",
+            "pool_size": "--workers", "data_dir": "--data-dir", "database_url": "--database-url",
+            "public_url": "--public-url", "planner": "--planner", "ray_address": "--ray-address",
+            "ray_actors": "--ray-actors"}
+
+
+def _cannot_listen(host: str, port: int) -> str | None:
+    """Why ``host:port`` cannot be listened on now (in use, no such address), or None."""
+    import socket
+
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+        family, kind, proto, _, addr = infos[0]
+        with socket.socket(family, kind, proto) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as uvicorn binds
+            s.bind(addr)
+    except OSError as exc:
+        return exc.strerror or str(exc)
+    return None
+
+
 def is_loopback(host: str) -> bool:
     if host == "localhost":
         return True
@@ -67,8 +89,10 @@ def run(args: argparse.Namespace) -> int:
         for err in exc.errors(include_url=False, include_input=False):
             name = ".".join(str(x) for x in err["loc"])
             msg = err["msg"].removeprefix("Value error, ")
-            var = f"TRUNKPLAN_{name.upper()}"
-            print(f"trunkplan serve: {var}: {msg.removeprefix(name + ': ')}", file=sys.stderr)
+            # the option the user typed, else the environment variable the value came from
+            where = _OPTIONS.get(name, "") if name in overrides else ""
+            print(f"trunkplan serve: {where or 'TRUNKPLAN_' + name.upper()}: {msg.removeprefix(name + ': ')}",
+                  file=sys.stderr)
         return 2
     except ValueError as exc:
         print(f"trunkplan serve: {exc}", file=sys.stderr)
@@ -82,6 +106,10 @@ def run(args: argparse.Namespace) -> int:
     if not settings.scenes_dir.is_dir():
         print(f"trunkplan serve: scenes folder {settings.scenes_dir} does not exist (--scenes-dir)", file=sys.stderr)
         return 2
+    busy = _cannot_listen(settings.host, settings.port)
+    if busy:  # said before the service starts (uvicorn would print its own error, then exit 3)
+        print(f"trunkplan serve: cannot listen on {settings.host}:{settings.port}: {busy}", file=sys.stderr)
+        return 1
     import uvicorn
     from trunkplan.service.app import create_app, open_service_store
     from trunkplan.store import StoreError

@@ -74,9 +74,17 @@ def field_path(loc: tuple[Any, ...]) -> str:
     return out
 
 
+#: the fields of a query's ``goal`` (a query that has one of them itself put it a level too high)
+_GOAL_FIELDS = frozenset({"tip", "tolerance", "direction", "angle_tolerance", "path", "redundancy", "section_end",
+                          "orientation"})
+
+
 def _message(err: dict) -> str:
     kind = err["type"]
     if kind == "extra_forbidden":
+        loc = err.get("loc", ())
+        if len(loc) >= 3 and loc[0] == "queries" and loc[-1] in _GOAL_FIELDS:  # a goal's field beside it
+            return f"unknown field of a query: {loc[-1]!r} belongs in its goal (goal: {{{loc[-1]}: ...}}; {DOCS})"
         return f"unknown field (check the spelling; {DOCS})"
     if kind == "missing":
         return "required field is missing"

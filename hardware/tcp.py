@@ -32,8 +32,8 @@ class TcpController(Controller):
     @classmethod
     def from_url(cls, rest: str, robot: Robot, **kw) -> TcpController:
         host, sep, port = rest.rpartition(":")
-        if not sep or not port.isdigit() or not host:
-            raise ValueError(f"controller: expected tcp://HOST:PORT, got tcp://{rest}")
+        if not sep or not port.isdigit() or not host or not 1 <= int(port) <= 65535:
+            raise ValueError(f"controller: expected tcp://HOST:PORT (port 1..65535), got tcp://{rest}")
         return cls(robot, host.strip("[]"), int(port), **kw)
 
     @property

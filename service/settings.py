@@ -70,6 +70,16 @@ class Settings(BaseSettings):
                              "local head), HOST:PORT (its GCS) or ray://HOST:PORT (Ray Client)")
     ray_actors: int | None = Field(None, ge=1, description="planner actors (default: one per cluster CPU)")
 
+    @field_validator("controller")
+    @classmethod
+    def _controller(cls, v: str | None) -> str | None:
+        if v is None or v == "sim://":
+            return v
+        host, sep, port = v.removeprefix("tcp://").rpartition(":")
+        if not v.startswith("tcp://") or not sep or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+            raise ValueError(f"controller: expected tcp://HOST:PORT (port 1..65535), got {v[:80]!r}")
+        return v
+
     @field_validator("ray_address")
     @classmethod
     def _ray_address(cls, v: str) -> str:

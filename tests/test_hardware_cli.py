@@ -71,6 +71,8 @@ def test_execute_failures_exit_1(capsys, demo):
     record = json.loads(out)
     assert code == 1 and (record["status"], record["code"]) == ("FAILED", "COMMUNICATION_FAILURE")
     assert "cannot connect" in record["detail"]
+    code, out, _ = run_cli(capsys, "execute", str(plan), "--robot", str(robot), "--controller", "tcp://127.0.0.1:9")
+    assert code == 1 and "nothing was sent to the controller" in out and "of 0 at" not in out  # no zeros as counts
 
 
 def test_execute_handshake_failure(capsys, demo, tmp_path):

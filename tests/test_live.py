@@ -328,7 +328,7 @@ def test_websocket_tracker_updates(scenes_dir):
         ws.send_json({"type": "obstacle", "name": "nope", "position": [0, 0, 0]})
         ws.send_json({"type": "obstacle", "name": "ball", "position": [0, "x", 0]})
         stop = threading.Event()
-        statuses, errors = [], []
+        statuses, errors, sent = [], [], []
 
         def tracker():  # 30 Hz: the ball comes past the trunk at 0.15 m/s, 15 cm off its axis (the protocol
             # is under test here; avoidance is tested above)
@@ -336,6 +336,7 @@ def test_websocket_tracker_updates(scenes_dir):
             while not stop.is_set():
                 t = time.monotonic() - t0
                 ws.send_json({"type": "obstacle", "name": "ball", "position": [0.45 - 0.15 * t, 0.15, 0.6]})
+                sent.append(t)
                 if t > 3.0:
                     ws.send_json({"type": "stop"})
                     return
@@ -359,9 +360,10 @@ def test_websocket_tracker_updates(scenes_dir):
     assert result["status"] == "STOPPED" or (result["status"] == "FAILED" and "WATCHDOG" in result["detail"]), \
         result["detail"]
     if result["status"] == "STOPPED":
-        # every report arrives; replans keep up with as many as the shared machine allows (the rate
-        # target, >= 20 Hz, is measured by `trunkplan bench live`, not asserted here)
-        assert result["obstacle_updates"] >= 60 and result["replans"] >= 15
+        # every report arrives (as many as the tracker thread sent: a loaded machine sends fewer than
+        # 30 a second); replans keep up with as many as the shared machine allows (the rate target,
+        # >= 20 Hz, is measured by `trunkplan bench live`, not asserted here)
+        assert result["obstacle_updates"] == len(sent) and len(sent) >= 20 and result["replans"] >= 15
     clear, tips = recompute(scene, result["log"])
     assert clear > 0
     assert np.linalg.norm(tips - tip0, axis=1).max() <= 0.005

@@ -226,3 +226,12 @@ def test_the_other_problems_of_a_scene_are_named(tmp_path):
     with pytest.raises(InputError) as err:
         load_scene(f)
     assert err.value.field == "name" and "(and 1 more problem: obstacles[0].radius)" in str(err.value)
+
+
+def test_a_goal_field_written_beside_the_goal_says_where_it_belongs(tmp_path):
+    f = tmp_path / "g.yaml"
+    f.write_text("format: trunkplan-scene/1\nname: t\nrobot: octarm-vi\nobstacles: []\n"
+                 "queries:\n  - {name: q, mode: goal, tip: [0.3, 0, 0.9], tolerance: 0.002}\n")
+    with pytest.raises(InputError) as err:
+        load_scene(f)
+    assert err.value.field == "queries[0].tip" and "belongs in its goal" in str(err.value)

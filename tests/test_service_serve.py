@@ -64,3 +64,22 @@ def test_serve_refuses_public_host_without_token():
                           text=True, timeout=60, env=env)
     assert proc.returncode == 2
     assert "TRUNKPLAN_API_TOKEN" in proc.stderr
+
+
+def test_serve_names_the_option_and_says_when_the_port_is_taken():
+    def serve(*args):
+        return subprocess.run([sys.executable, "-m", "trunkplan.cli", "serve", *args], capture_output=True, text=True,
+                              timeout=60, env={**os.environ, "TRUNKPLAN_WARM_UP": "0"})
+
+    p = serve("--port", "70000")
+    assert p.returncode == 2 and p.stderr.startswith("trunkplan serve: --port: ") and "Traceback" not in p.stderr
+    for url in ("tcp://127.0.0.1", "foo://x", "tcp://127.0.0.1:99999"):
+        p = serve("--controller", url)
+        assert p.returncode == 2 and p.stderr.startswith("trunkplan serve: --controller: "), p.stderr
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        p = serve("--port", str(port))
+    assert p.returncode == 1 and "Traceback" not in p.stderr, p.stderr
+    assert p.stderr.strip() == f"trunkplan serve: cannot listen on 127.0.0.1:{port}: Address already in use"
