@@ -58,17 +58,6 @@ def _robot_file(arg: str):
     raise InputError("--robot", None, f"no robot file {arg!r} here, and no robot of that name in the robots folder")
 
 
-def _loopback(host: str) -> bool:
-    import ipaddress
-
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
 def run(args: argparse.Namespace) -> int:
     from ._stop import StopSignals
 
@@ -107,7 +96,9 @@ def _serve(args: argparse.Namespace, stop) -> int:
             return 1
         if args.realtime_priority is not None and not sim.realtime:
             print("controller-sim: SCHED_FIFO not allowed here; running at normal priority", file=sys.stderr)
-        if not _loopback(args.host):
+        from .serve import is_loopback
+
+        if not is_loopback(args.host):
             print(f"controller-sim: listening on {args.host}, not loopback: whoever reaches it can command "
                   "this simulated trunk (its protocol has no token)", file=sys.stderr)
         print(f"controller-sim: robot {robot.name} listening on {sim.url}", flush=True)

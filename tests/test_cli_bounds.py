@@ -54,7 +54,7 @@ def test_the_largest_seed_plans_with_every_attempt(capsys):
 
 
 def test_controller_sim_warns_off_loopback_only():
-    from trunkplan.cli.controller_sim import _loopback
+    from trunkplan.cli.serve import is_loopback  # what controller-sim asks, as serve does
 
-    assert all(_loopback(h) for h in ("127.0.0.1", "127.0.0.2", "::1", "localhost"))
-    assert not any(_loopback(h) for h in ("0.0.0.0", "::", "10.1.2.3", "example.org"))
+    assert all(is_loopback(h) for h in ("127.0.0.1", "127.0.0.2", "::1", "localhost"))
+    assert not any(is_loopback(h) for h in ("0.0.0.0", "::", "10.1.2.3", "example.org"))

@@ -219,19 +219,17 @@ def test_save_and_reload_every_shipped_scene(tmp_path):
             np.testing.assert_array_equal(a.orientation, b.orientation)
 
 
-def test_the_other_problems_of_a_scene_are_named(tmp_path):
-    f = tmp_path / "two.yaml"
-    f.write_text("format: trunkplan-scene/1\nrobot: octarm-vi\nobstacles:\n"
-                 "  - {name: b, shape: sphere, radius: -1, position: [0, 0, 1]}\nqueries: []\n")
+@pytest.mark.parametrize("text, field, words", [
+    ("format: trunkplan-scene/1\nrobot: octarm-vi\nobstacles:\n"
+     "  - {name: b, shape: sphere, radius: -1, position: [0, 0, 1]}\nqueries: []\n",
+     "name", "(and 1 more problem: obstacles[0].radius)"),  # the other problems are named
+    ("format: trunkplan-scene/1\nname: t\nrobot: octarm-vi\nobstacles: []\n"
+     "queries:\n  - {name: q, mode: goal, tip: [0.3, 0, 0.9], tolerance: 0.002}\n",
+     "queries[0].tip", "belongs in its goal"),  # a goal's field written beside the goal
+], ids=["more problems", "goal field"])
+def test_errors_say_what_else_is_wrong_and_where_a_field_belongs(tmp_path, text, field, words):
+    f = tmp_path / "s.yaml"
+    f.write_text(text)
     with pytest.raises(InputError) as err:
         load_scene(f)
-    assert err.value.field == "name" and "(and 1 more problem: obstacles[0].radius)" in str(err.value)
-
-
-def test_a_goal_field_written_beside_the_goal_says_where_it_belongs(tmp_path):
-    f = tmp_path / "g.yaml"
-    f.write_text("format: trunkplan-scene/1\nname: t\nrobot: octarm-vi\nobstacles: []\n"
-                 "queries:\n  - {name: q, mode: goal, tip: [0.3, 0, 0.9], tolerance: 0.002}\n")
-    with pytest.raises(InputError) as err:
-        load_scene(f)
-    assert err.value.field == "queries[0].tip" and "belongs in its goal" in str(err.value)
+    assert err.value.field == field and words in str(err.value)
