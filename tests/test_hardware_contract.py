@@ -4,7 +4,6 @@ asyncio simulated controller, and the in-process sim://)."""
 from __future__ import annotations
 
 import math
-import statistics
 import subprocess
 import sys
 import threading
@@ -211,14 +210,15 @@ def test_execution_succeeds_and_reaches_the_goal(make_rig):
         assert record.setpoints_sent >= record.setpoints_planned - record.missed_deadlines  # late ones skipped
         assert eventually(lambda: rig.core.stats.setpoints_applied == record.setpoints_sent)
         assert 0 < record.max_tracking_error < 0.005
-        # deadline grid: the sends sit on their slots, however long the run (no accumulated drift).
-        # Send-then-sleep would put the last ten ~20 ms after their slots; one send descheduled
-        # by a busy machine is late alone, so the median of the last ten is what is bounded
+        # deadline grid: the sends sit on their slots, however long the run (no accumulated drift)
         sends = record.send_times
         slots = len(sends) - 1 + record.missed_deadlines
         late = record.send_lateness
         assert len(late) == len(sends) and min(late) >= 0
-        assert statistics.median(late[-10:]) < 0.0025  # half a period
+        # on the grid, a send that finds its slot passed skips to the next one: some of the last ten
+        # go out within a period of their slot however loaded the machine (one CI run: 0.8 ms, with
+        # others at 2-9 ms); send-then-sleep puts every one of them 20 ms or more after it
+        assert min(late[-10:]) < 0.005
         # the lateness is measured from the grid: every send's slot is a whole number of periods
         # after the first's, in order, the last one `slots` periods after it
         grid = (np.asarray(sends) - late - (sends[0] - late[0])) * 200
@@ -442,7 +442,9 @@ def test_recorder_sees_every_setpoint_sent_and_every_feedback_frame(make_rig):
     assert [r[1] for r in sp] == sorted(r[1] for r in sp) and sp[0][1] < 0.01
     # every frame received while streaming is logged once, with the frame's own seq and lengths
     streamed = {f.seq: f for f in frames}
-    assert len(fb) >= 0.5 * record.duration * (ctl.controller_hello.rate_hz or 100)
+    # (how many arrive depends on how often a loaded machine runs the receiving thread: 40 of 500 Hz
+    # x 0.44 s in one CI run; that every one that arrived is logged is what is asserted below)
+    assert len(fb) >= 10
     for _, _t, sections, lengths, _p, _err, seq in fb:
         np.testing.assert_array_equal(lengths, streamed[seq].lengths)
         np.testing.assert_array_equal(sections, streamed[seq].sections)
