@@ -8,7 +8,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from .common import MAX_LENGTH
+from .common import MAX_LENGTH, MAX_SEED
 from .robot import MAX_NAME, is_robot_name
 from .scene import (
     _OPTIONAL,
@@ -202,7 +202,7 @@ class QueryFile(Strict):
     moving: list[MovingFile] = Field(default_factory=no_items, max_length=64)  # live: scripted obstacle motion
     planner: str = Field("RRTConnect", max_length=MAX_NAME)
     time_limit: Annotated[float, Field(strict=True, gt=0, le=MAX_TIME_LIMIT, allow_inf_nan=False)] = DEFAULT_TIME_LIMIT
-    seed: Int | None = Field(default=None, ge=0, le=2**32 - 1)
+    seed: Int | None = Field(default=None, ge=0, le=MAX_SEED)
     expect: ExpectFile | None = None
 
     @model_validator(mode="after")

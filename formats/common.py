@@ -18,6 +18,7 @@ MAX_LENGTH = 20.0  #: [m] section length, dead length, obstacle size (the paper-
 MAX_CURVATURE = 1000.0  #: [1/m]
 MAX_COORD = 100.0  #: [m] |coordinate| of a position, tip or point
 MAX_ANGLE = 1000.0  #: [rad] or [deg]: any angle, well beyond a few turns
+MAX_SEED = 2**32 - 1  #: a query's seed, at most (attempt i of a plan uses seed + i)
 MAX_NAME = 64  #: characters of a robot, section, obstacle, query or scene name
 MAX_TEXT = 4096  #: characters of a description
 DOCS = "see the README's \"Files\" section for the format"

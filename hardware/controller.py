@@ -348,12 +348,24 @@ def backend(scheme: str) -> type[Controller]:
     return getattr(importlib.import_module(module), name)
 
 
-def controller_from_url(url: str, robot: Robot, **options) -> Controller:
-    """A controller (not yet open) for ``tcp://HOST:PORT`` or ``sim://`` (in-process simulator)."""
+def _split(url: str) -> tuple[str, str]:
     scheme, sep, rest = url.partition("://")
     if not sep or scheme not in BACKENDS:
-        raise ValueError(f"controller: expected one of {sorted(f'{s}://' for s in BACKENDS)}..., got {url!r}")
+        raise ValueError(f"controller: expected one of {sorted(f'{s}://' for s in BACKENDS)}..., got {url[:80]!r}")
+    return scheme, rest
+
+
+def check_url(url: str) -> None:
+    """ValueError naming ``controller`` unless :func:`controller_from_url` takes ``url`` (no robot needed)."""
+    scheme, rest = _split(url)
+    backend(scheme).address(rest)
+
+
+def controller_from_url(url: str, robot: Robot, **options) -> Controller:
+    """A controller (not yet open) for ``tcp://HOST:PORT`` or ``sim://`` (in-process simulator)."""
+    scheme, rest = _split(url)
     return backend(scheme).from_url(rest, robot, **options)
 
 
-__all__ = ["BACKENDS", "Controller", "ControllerState", "FeedbackSample", "backend", "controller_from_url"]
+__all__ = ["BACKENDS", "Controller", "ControllerState", "FeedbackSample", "backend", "check_url",
+           "controller_from_url"]

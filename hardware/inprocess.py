@@ -42,9 +42,14 @@ class InProcessController(Controller):
 
     @classmethod
     def from_url(cls, rest: str, robot: Robot, **kw) -> InProcessController:
-        if rest:
-            raise ValueError(f"controller: sim:// takes no address, got sim://{rest}")
+        cls.address(rest)
         return cls(robot, **kw)
+
+    @staticmethod
+    def address(rest: str) -> None:
+        """``sim://`` takes no address: ValueError naming ``controller`` for one."""
+        if rest:
+            raise ValueError(f"controller: sim:// takes no address, got sim://{rest[:80]}")
 
     def _open(self) -> None:
         self.core.connect()

@@ -29,12 +29,17 @@ class TcpController(Controller):
         self._sock: socket.socket | None = None
         self._reader: threading.Thread | None = None
 
-    @classmethod
-    def from_url(cls, rest: str, robot: Robot, **kw) -> TcpController:
+    @staticmethod
+    def address(rest: str) -> tuple[str, int]:
+        """``(host, port)`` of the part of a URL after ``tcp://``; ValueError naming ``controller``."""
         host, sep, port = rest.rpartition(":")
         if not sep or not port.isdigit() or not host or not 1 <= int(port) <= 65535:
-            raise ValueError(f"controller: expected tcp://HOST:PORT (port 1..65535), got tcp://{rest}")
-        return cls(robot, host.strip("[]"), int(port), **kw)
+            raise ValueError(f"controller: expected tcp://HOST:PORT (port 1..65535), got tcp://{rest[:80]}")
+        return host.strip("[]"), int(port)
+
+    @classmethod
+    def from_url(cls, rest: str, robot: Robot, **kw) -> TcpController:
+        return cls(robot, *cls.address(rest), **kw)
 
     @property
     def url(self) -> str:

@@ -12,6 +12,8 @@ import contextlib
 import os
 import time
 
+from trunkplan.formats.common import MAX_SEED
+
 from .attempts import AttemptPool
 from .checkers import checker_for
 from .pipeline import PlanningError, run_attempt
@@ -23,8 +25,6 @@ __all__ = ["MAX_ATTEMPTS", "MAX_SEED", "AttemptPool", "PlanningError", "checker_
 
 #: attempts of one plan, at most (the CLI's ``--attempts`` and the API's ``attempts``) [-]
 MAX_ATTEMPTS = 8
-#: the largest seed a plan takes (as a scene file's ``seed``; attempt i uses seed + i) [-]
-MAX_SEED = 2**32 - 1
 
 
 def plan(

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hmac
 import logging
+import re
 import threading
 import time
 from typing import Annotated
@@ -24,7 +25,7 @@ from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from .deps import get_app_settings, get_auth_failures, get_plan_limiter
-from .errors import Problem
+from .errors import Problem, problem_response, route_methods
 from .settings import Settings
 
 log = logging.getLogger("trunkplan.service")
@@ -83,8 +84,6 @@ def _method(conn) -> str:
 
 def _path(conn) -> str:
     """The request's path for a log line: control characters (a %0a of the URL) cannot forge lines."""
-    import re
-
     return re.sub(r"[\x00-\x1f\x7f]", "?", conn.url.path)[:200]
 
 
@@ -143,10 +142,6 @@ class TokenFirst:
 
     async def __call__(self, scope, receive, send):
         if scope["type"] == "http" and scope["method"] not in ("GET", "HEAD", "OPTIONS"):
-            from starlette.requests import Request
-
-            from .errors import problem_response
-
             request = Request(scope)
             if get_app_settings(request).api_token is not None and _guarded(request):
                 try:
@@ -159,8 +154,6 @@ class TokenFirst:
 def _guarded(request: Request) -> bool:
     """Whether the request's method and path are a write that needs the operator token (its
     OpenAPI operation names the bearer scheme)."""
-    from .errors import route_methods
-
     path, method = request.url.path, request.method
     return any(method in methods and pattern.match(path)
                for pattern, methods in route_methods(request, "guarded writes", lambda op: bool(op.get("security"))))
@@ -185,9 +178,7 @@ def require_plan_token(request: Request, settings: Annotated[Settings, Depends(g
     """
     if not settings.planning_guarded:
         return
-    scheme, _, token = request.headers.get("authorization", "").partition(" ")
-    credentials = HTTPAuthorizationCredentials(scheme=scheme, credentials=token.strip()) if token.strip() else None
-    _check(request, settings, credentials, plan_ok=True, what="plan")
+    _check(request, settings, _credentials(request.headers.get("authorization", "")), plan_ok=True, what="plan")
 
 
 class RateLimiter:

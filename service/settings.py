@@ -73,11 +73,10 @@ class Settings(BaseSettings):
     @field_validator("controller")
     @classmethod
     def _controller(cls, v: str | None) -> str | None:
-        if v is None or v == "sim://":
-            return v
-        host, sep, port = v.removeprefix("tcp://").rpartition(":")
-        if not v.startswith("tcp://") or not sep or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
-            raise ValueError(f"controller: expected tcp://HOST:PORT (port 1..65535), got {v[:80]!r}")
+        if v is not None:  # the check controller_from_url makes, before anything is started
+            from trunkplan.hardware.controller import check_url
+
+            check_url(v)
         return v
 
     @field_validator("ray_address")

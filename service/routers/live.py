@@ -34,8 +34,14 @@ from ..security import check_operator
 router = APIRouter(tags=["live"])
 
 
-async def _error(ws: WebSocket, code: str, detail: str, field: str | None = None, close: int = 1008) -> None:
+async def _refuse(ws: WebSocket, code: str, detail: str, field: str | None = None) -> None:
+    """An ``error`` message (a bad report is answered so, then skipped)."""
     await ws.send_json({"type": "error", "code": code, "detail": clip(detail, MAX_DETAIL), "field": field})
+
+
+async def _error(ws: WebSocket, code: str, detail: str, field: str | None = None, close: int = 1008) -> None:
+    """An ``error`` message, then the socket closed."""
+    await _refuse(ws, code, detail, field)
     await ws.close(code=close)
 
 
@@ -46,24 +52,24 @@ _START = {"type", "scene", "query", "time_limit", "scripted"}
 _OBSTACLE = {"type", "name", "position"}
 
 
-async def _message(ws: WebSocket) -> tuple[dict | None, str | None, str | None]:
-    """The next client message as a JSON object, or ``(None, why, field)``; raises
+async def _message(ws: WebSocket) -> tuple[dict | None, str | None]:
+    """The next client message as a JSON object, or ``(None, why)``; raises
     :class:`WebSocketDisconnect` when the client has gone."""
     m = await ws.receive()
     if m["type"] == "websocket.disconnect":
         raise WebSocketDisconnect(m.get("code", 1000))
     text = m.get("text")
     if text is None:
-        return None, "expected a text frame holding a JSON object, got a binary frame", None
+        return None, "expected a text frame holding a JSON object, got a binary frame"
     if len(text) > MAX_MESSAGE:
-        return None, f"a message is at most {MAX_MESSAGE} characters", None
+        return None, f"a message is at most {MAX_MESSAGE} characters"
     try:
         doc = json.loads(text)
     except (ValueError, RecursionError):
-        return None, "expected a JSON object (the message is not JSON, or is nested too deeply)", None
+        return None, "expected a JSON object (the message is not JSON, or is nested too deeply)"
     if not isinstance(doc, dict):
-        return None, "expected a JSON object", None
-    return doc, None, None
+        return None, "expected a JSON object"
+    return doc, None
 
 
 def _unknown(msg: dict, allowed: set[str]) -> str | None:
@@ -83,7 +89,7 @@ async def live(ws: WebSocket, settings: SettingsDep, link: LinkDep, catalog: Cat
         await _error(ws, p.code, p.detail, p.field)
         return
     try:
-        msg, why, _ = await _message(ws)
+        msg, why = await _message(ws)
     except WebSocketDisconnect:
         return
     if msg is None:
@@ -170,43 +176,41 @@ async def _session(ws: WebSocket, link, scene, query, limit: float, scripted: bo
     runner = loop.run_in_executor(None, lambda: session.run(
         on_status=lambda ev: loop.call_soon_threadsafe(events.put_nowait, ev)))
 
-    async def refuse(code: str, detail: str, field: str | None) -> None:  # answered, then skipped
-        await ws.send_json({"type": "error", "code": code, "detail": clip(detail, MAX_DETAIL), "field": field})
-
     async def receive() -> None:
         while True:
             try:
-                m, why, _ = await _message(ws)
+                m, why = await _message(ws)
             except WebSocketDisconnect:
                 session.stop()
                 return
             if m is None:
-                await refuse("INVALID_MESSAGE", why, None)
+                await _refuse(ws, "INVALID_MESSAGE", why, None)
                 continue
             kind = m.get("type")
             if kind == "stop":
                 session.stop()
                 return
             if kind != "obstacle":
-                await refuse("INVALID_MESSAGE", f"type: expected obstacle or stop, got {clip(repr(kind), 40)}", "type")
+                await _refuse(ws, "INVALID_MESSAGE", f"type: expected obstacle or stop, got {clip(repr(kind), 40)}",
+                              "type")
                 continue
             if (extra := _unknown(m, _OBSTACLE)) is not None:
-                await refuse("INVALID_MESSAGE", f"{extra}: not a field of an obstacle message", extra)
+                await _refuse(ws, "INVALID_MESSAGE", f"{extra}: not a field of an obstacle message", extra)
                 continue
             pos, name = m.get("position"), m.get("name")
             if not (isinstance(pos, list) and len(pos) == 3 and all(
                     isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
                     and abs(v) <= MAX_COORD for v in pos)):
-                await refuse("INVALID_MESSAGE", f"position: expected 3 finite numbers [m], each within ±{MAX_COORD:g}",
-                             "position")
+                await _refuse(ws, "INVALID_MESSAGE",
+                              f"position: expected 3 finite numbers [m], each within ±{MAX_COORD:g}", "position")
                 continue
             if not isinstance(name, str):
-                await refuse("INVALID_MESSAGE", "name: expected an obstacle's name (a string)", "name")
+                await _refuse(ws, "INVALID_MESSAGE", "name: expected an obstacle's name (a string)", "name")
                 continue
             try:
                 session.report(name, pos)
             except KeyError as exc:
-                await refuse("NOT_FOUND", f"name: {exc.args[0]}", "name")
+                await _refuse(ws, "NOT_FOUND", f"name: {exc.args[0]}", "name")
 
     receiver = asyncio.create_task(receive())
     try:
