@@ -9,6 +9,7 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, field_validator, model_validator
 
 from .common import MAX_LENGTH, MAX_SEED
+from .errors import FieldError
 from .robot import MAX_NAME, is_robot_name
 from .scene import (
     _OPTIONAL,
@@ -211,25 +212,26 @@ class QueryFile(Strict):
             return self._live_fits()
         extra = [k for k in ("hold", "tolerance") if getattr(self, k) is not None] + (["moving"] if self.moving else [])
         if extra:
-            raise ValueError(f"{', '.join(extra)}: only a live query (mode: live) takes these")
+            raise FieldError(extra[0], f"{', '.join(extra)}: only a live query (mode: live) takes these")
         if self.goal is None:
-            raise ValueError(f"mode {self.mode} needs a goal")
+            raise FieldError("goal", f"mode {self.mode} needs a goal")
         allowed = GOALS_OF_MODE[self.mode]
         if self.goal.form not in allowed:
-            raise ValueError(f"mode {self.mode} takes a goal with {' or '.join(allowed)}, got {self.goal.form}")
+            raise FieldError("goal", f"mode {self.mode} takes a goal with {' or '.join(allowed)}, got {self.goal.form}")
         if self.mode in ("self_motion", "goal", "follow") and self.start is None:
-            raise ValueError(f"mode {self.mode} needs a start posture ('start: {{sections: [...]}}')")
+            raise FieldError("start", f"mode {self.mode} needs a start posture ('start: {{sections: [...]}}')")
         return self
 
     def _live_fits(self) -> QueryFile:
         if self.start is None:
-            raise ValueError("mode live needs a start posture ('start: {sections: [...]}')")
+            raise FieldError("start", "mode live needs a start posture ('start: {sections: [...]}')")
         if (self.hold is None) == (self.goal is None):
-            raise ValueError("mode live takes either 'hold: tip' or a goal with a tip, not both or neither")
+            raise FieldError("goal" if self.goal is not None else "hold",
+                             "mode live takes either 'hold: tip' or a goal with a tip, not both or neither")
         if self.goal is not None and self.goal.form != "tip":
-            raise ValueError(f"mode live takes a goal with tip, got {self.goal.form}")
+            raise FieldError("goal", f"mode live takes a goal with tip, got {self.goal.form}")
         if self.tolerance is not None and self.hold is None:
-            raise ValueError("tolerance: with a goal, give goal.tolerance")
+            raise FieldError("tolerance", "with a goal, give goal.tolerance")
         return self
 
 

@@ -38,6 +38,15 @@ class InputError(ValueError):
         return InputError(self.source if source is None else source, join_field(prefix, self.field), self.problem)
 
 
+class FieldError(ValueError):
+    """Raised in a schema's model validator about one of its fields: the error is then reported
+    at ``field`` under the model's own place (``queries[0].goal``), not at the model itself."""
+
+    def __init__(self, field: str, problem: str) -> None:
+        self.field = field
+        super().__init__(problem)
+
+
 def join_field(prefix: str, field: str) -> str:
     """``("robot", "sections[0].radius")`` -> ``"robot.sections[0].radius"``; an index joins without a dot."""
     if not prefix:

@@ -11,7 +11,7 @@ from typing import Annotated, Any
 from trunkplan.standins import DeferredNames, stand_ins
 
 from .common import DOCS, MAX_ANGLE, MAX_COORD, MAX_CURVATURE, MAX_LENGTH, MAX_NAME, MAX_TEXT
-from .errors import InputError, join_field
+from .errors import FieldError, InputError, join_field
 
 # pydantic's plugin lookup takes ``entry_points`` from importlib.metadata at its import, which brings
 # email, zipfile, csv and socket (10–30 ms of a one-shot plan); it is called only where pydantic
@@ -97,6 +97,24 @@ def _message(err: dict) -> str:
     return msg
 
 
+def _error_path(err: dict) -> str:
+    """The error's field; a model validator's :class:`FieldError` names a field of its model."""
+    path = field_path(err["loc"])
+    cause = (err.get("ctx") or {}).get("error")
+    return join_field(path, cause.field) if isinstance(cause, FieldError) else path
+
+
+def _too_few_items(first: dict, errors: list[dict]) -> tuple[str, str] | None:
+    """(the list's field, "expected N items, got M") when ``first`` is an item missing from a
+    fixed-length list (``tip: [0.1, 0.2]``), else None; N is the largest missing index + 1."""
+    loc, inp = first["loc"], first.get("input")
+    if first["type"] != "missing" or not loc or not isinstance(loc[-1], int) or not isinstance(inp, list):
+        return None
+    parent = loc[:-1]
+    n = 1 + max(e["loc"][-1] for e in errors if e["type"] == "missing" and e["loc"][:-1] == parent)
+    return field_path(parent), f"expected {n} numbers, got {len(inp)}"
+
+
 def raise_validation(exc: ValidationError, source, prefix: str = "") -> None:
     """Turn pydantic's first error into an InputError (naming how many more there were).
 
@@ -106,10 +124,15 @@ def raise_validation(exc: ValidationError, source, prefix: str = "") -> None:
     errors = exc.errors(include_url=False)
     errors.sort(key=lambda e: e["type"] != "extra_forbidden")
     first = errors[0]
-    path = field_path(first["loc"])
+    path = _error_path(first)
+    short = _too_few_items(first, errors)
+    if short is not None:  # a fixed-length list (a point) with items missing: one problem of the list
+        path, msg = short
+        errors = [first] + [e for e in errors[1:] if field_path(e["loc"][:-1]) != path or e["type"] != "missing"]
+    else:
+        msg = _message(first)
     # the members of a union each report the same field: that is one problem, not several
-    others = {field_path(e["loc"]) for e in errors[1:]} - {path}
-    msg = _message(first)
+    others = {_error_path(e) for e in errors[1:]} - {path}
     if len(errors) > 1 and not others and any(isinstance(p, str) and ("[" in p or p in _UNION_TAGS)
                                               for p in first["loc"]):
         msg = f"does not match any accepted form ({msg})"

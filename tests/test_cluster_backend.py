@@ -164,8 +164,8 @@ def test_an_actor_input_error_the_reparse_does_not_reproduce_stays_its_problem(b
     query = r["query"]
     assert query["raised"] == "Problem", query
     assert query["http"]["status"] == 500 and query["http"]["body"]["code"] == "INTERNAL_ERROR"
-    assert query["http"]["body"]["detail"] == ("the planner raised InputError: request: goal.tip[2]: required "
-                                               "field is missing")
+    assert query["http"]["body"]["detail"] == ("the planner raised InputError: request: goal.tip: expected 3 "
+                                               "numbers, got 2")
     file = r["file"]
     assert file["raised"] == "Problem", file
     assert file["http"]["status"] == 500 and file["http"]["body"]["code"] == "INTERNAL_ERROR"

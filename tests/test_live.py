@@ -83,11 +83,11 @@ def test_schema_names_fields():
          "queries[0].moving[0].waypoints[0][1]", "finite"),
         (query(moving=[{"obstacle": "ball", "waypoints": [], "speed": 0.1}]), "queries[0].moving[0].waypoints",
          "at least 1"),
-        (query(goal={"tip": [0, 0, 1]}), "queries[0]", "not both"),
-        (query(hold=None), "queries[0]", "not both or neither"),
-        (query(start=None), "queries[0]", "needs a start"),
+        (query(goal={"tip": [0, 0, 1]}), "queries[0].goal", "not both"),
+        (query(hold=None), "queries[0].hold", "not both or neither"),
+        (query(start=None), "queries[0].start", "needs a start"),
         ({**base, "queries": [{"name": "q", "mode": "goal", "hold": "tip", "start": {"sections": STRAIGHT},
-                               "goal": {"tip": [0, 0, 1]}}]}, "queries[0]", "only a live query"),
+                               "goal": {"tip": [0, 0, 1]}}]}, "queries[0].hold", "only a live query"),
     ]
     for doc, field, text in cases:
         with pytest.raises(InputError) as err:

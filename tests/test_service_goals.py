@@ -96,10 +96,10 @@ def test_bad_cloud_obstacles_are_problems_naming_the_field(client, ob, field, ma
 def test_direction_goal_errors_through_the_service(client):
     base = {"scene": "cluttered-shelf", "mode": "posture", "links": "free"}
     p = assert_problem(client.post("/v1/plans", json={**base, "goal": {
-        "tip": TIP, "orientation": [0.0, 0.7071068, 0.0, 0.7071068]}}), 422, "INVALID_SCENE", "goal")
+        "tip": TIP, "orientation": [0.0, 0.7071068, 0.0, 0.7071068]}}), 422, "INVALID_REQUEST", "goal")
     assert "roll" in p["detail"] and "direction" in p["detail"]
     p = assert_problem(client.post("/v1/plans", json={**base, "goal": {"tip": TIP, "direction": [3.0, 0.0, 0.0]}}),
-                       422, "INVALID_SCENE", "goal")
+                       422, "INVALID_REQUEST", "goal")
     assert "unit vector" in p["detail"]
     # nearly the fully stretched trunk cannot point sideways: NO_IK_SOLUTION with the closest angle
     p = assert_problem(client.post("/v1/plans", json={**base, "goal": {

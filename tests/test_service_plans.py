@@ -142,7 +142,12 @@ def test_planning_failures_are_problems_with_plan_status(client):
         ({"planner": "Dijkstra"}, "INVALID_REQUEST", "planner"),
         ({"time_limit": 1000}, "INVALID_REQUEST", "time_limit"),
         ({"mode": None}, "INVALID_REQUEST", "mode"),
-        ({"start": {"sections": [{"s": 0.3, "kappa": 0, "phi": 0}]}}, "INVALID_SCENE", "start.sections"),
+        # the request's own query fields are INVALID_REQUEST, each at its field (a model check included)
+        ({"start": {"sections": [{"s": 0.3, "kappa": 0, "phi": 0}]}}, "INVALID_REQUEST", "start.sections"),
+        ({"mode": "follow"}, "INVALID_REQUEST", "goal"),  # a tip goal: follow takes a path
+        ({"mode": "follow", "goal": {"path": [[0.1, 0, 1.0], [0.15, 0, 1.0]]}, "start": None}, "INVALID_REQUEST",
+         "start"),
+        ({"goal": {"tip": [0.15, 0.0]}}, "INVALID_REQUEST", "goal.tip"),
         ({"scene": {**SCENE, "obstacles": [{"name": "x", "shape": "blob", "position": [0, 0, 1]}]}},
          "INVALID_SCENE", None),
     ],
@@ -150,7 +155,9 @@ def test_planning_failures_are_problems_with_plan_status(client):
 def test_bad_plan_requests(client, patch, code, field):
     body = {k: v for k, v in {**GOAL_PLAN, **patch}.items() if v is not None}
     status = 404 if code == "NOT_FOUND" else 422
-    assert_problem(client.post("/v1/plans", json=body), status, code, field)
+    problem = assert_problem(client.post("/v1/plans", json=body), status, code, field)
+    if field == "goal.tip":  # a point one number short is one problem of the point, not "tip[2] is missing"
+        assert problem["detail"] == "request: goal.tip: expected 3 numbers, got 2"
 
 
 def test_execution_needs_token(client, goal_plan):

@@ -22,7 +22,7 @@ from trunkplan.store.base import iso
 from ..catalog import Catalog, scene_problem
 from ..controller_link import ControllerLink, unavailable
 from ..deps import CatalogDep, LinkDep, PlanEntryDep, PoolDep, SettingsDep, StoreDep
-from ..errors import Problem
+from ..errors import Problem, input_problem
 from ..jobs import run_plan
 from ..schemas import PlanPage, PlanRequest, PlanResponse, PlanSummary
 from ..security import limit_plans, require_plan_token
@@ -89,14 +89,14 @@ def _query(req: PlanRequest, scene, link: ControllerLink):
         try:
             return query_from_mapping(doc, scene.robot, "request"), doc
         except InputError as exc:
-            raise scene_problem(exc) from None
+            raise input_problem(exc) from None  # the request's fields: INVALID_REQUEST
     if "mode" not in fields or "goal" not in fields:
         missing = "mode" if "mode" not in fields else "goal"
         raise Problem(422, "INVALID_REQUEST", f"{missing}: required unless a scene query is named", field=missing)
     try:
         return query_from_mapping(fields, scene.robot, "request"), fields
     except InputError as exc:
-        raise scene_problem(exc) from None
+        raise input_problem(exc) from None
 
 
 def _query_document(query) -> dict:
