@@ -91,7 +91,8 @@ def create_app(settings: Settings | None = None, store=None) -> FastAPI:
     for module in (health, kinematics, robots, scenes, plans, executions, controller, live):
         app.include_router(module.router)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
-    app.add_middleware(TokenFirst)  # outermost: a write without its token is refused before its body is read
+    app.add_middleware(TokenFirst)  # a write without its token is refused before its body is read
+    app.add_middleware(errors.HeadAsGet)  # outermost: HEAD is the GET without its body
     app.openapi = lambda: _openapi(app)
     return app
 

@@ -12,6 +12,7 @@ other exception — a plain ``ValueError`` included — is a server bug: logged,
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import re
 from http import HTTPStatus
@@ -137,6 +138,38 @@ def _allowed(request: Request) -> set[str]:
     table = route_methods(request, "methods", lambda op: True)
     methods = {m for pattern, ms in table if pattern.match(path) for m in ms}
     return methods | ({"HEAD"} if "GET" in methods else set())
+
+
+class _HeadSent(Exception):
+    """A HEAD's headers are sent: the streamed GET behind it stops here (:class:`HeadAsGet`)."""
+
+
+class HeadAsGet:
+    """ASGI middleware: HEAD of every path that takes GET, answered as the GET with its body left out
+    (RFC 9110 §9.3.2), so the 405's ``Allow`` (GET with HEAD) tells the truth: FastAPI's routes take
+    only the methods they declare. A streamed GET (NDJSON, events) ends at its headers: its next
+    chunk raises in the route, which closes the stream's generator."""
+
+    def __init__(self, app) -> None:
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http" or scope["method"] != "HEAD":
+            return await self.app(scope, receive, send)
+        started = False
+
+        async def head_send(message):
+            nonlocal started
+            if message["type"] != "http.response.start":  # the GET's body is not sent
+                if started and message.get("more_body"):
+                    raise _HeadSent
+                return
+            started = True
+            await send(message)
+            await send({"type": "http.response.body", "body": b"", "more_body": False})
+
+        with contextlib.suppress(_HeadSent):
+            await self.app(dict(scope, method="GET"), receive, head_send)
 
 
 _METHODS = {"GET", "PUT", "POST", "DELETE", "PATCH", "OPTIONS", "HEAD"}

@@ -248,6 +248,58 @@ def test_11_problems_are_short_and_name_request_fields(client):
         r = client.request(method, path)
         _problem(r, 405, "METHOD_NOT_ALLOWED")
         assert r.headers["allow"] == allowed
+    # what Allow says is served: HEAD is the GET's status and headers without its body
+    get, head = client.get("/v1/health"), client.head("/v1/health")
+    assert head.status_code == 200 and head.content == b"" and get.content
+    assert head.headers["content-type"] == get.headers["content-type"] == "application/json"
+    assert head.headers["content-length"] == get.headers["content-length"]
+    head = client.head("/v1/scenes/nope")  # a GET's problem is the HEAD's too
+    assert head.status_code == 404 and head.content == b""
+    assert head.headers["content-type"] == "application/problem+json"
+    r = client.head("/v1/executions/x/cancel")  # no GET there: no HEAD either
+    assert r.status_code == 405 and r.headers["allow"] == "POST" and r.content == b""
+
+
+@pytest.mark.parametrize("spec", ["2.3", "2.4"])  # uvicorn's; and the one where Starlette stops listening
+def test_11_head_of_an_endless_stream_ends_at_its_headers(spec):
+    """HEAD of a streamed GET (a running execution's events) answers its headers and ends the stream's
+    generator: nothing streams on for a body that is never sent."""
+    import asyncio
+
+    from fastapi import FastAPI
+    from fastapi.responses import StreamingResponse
+    from trunkplan.service.errors import HeadAsGet
+
+    app = FastAPI()
+    ended = []
+
+    @app.get("/forever")
+    async def forever():
+        async def events():
+            try:
+                while True:
+                    yield b"data: {}\n\n"
+                    await asyncio.sleep(0.01)
+            finally:
+                ended.append(True)
+        return StreamingResponse(events(), media_type="text/event-stream")
+
+    sent = []
+
+    async def run():
+        async def receive():
+            await asyncio.sleep(3600)  # the client sends nothing more, and does not leave
+        async def send(message):
+            sent.append(message)
+        scope = {"type": "http", "method": "HEAD", "path": "/forever", "raw_path": b"/forever", "root_path": "",
+                 "query_string": b"", "headers": [], "scheme": "http", "server": ("127.0.0.1", 80),
+                 "client": ("127.0.0.1", 1), "http_version": "1.1", "asgi": {"version": "3.0", "spec_version": spec}}
+        await asyncio.wait_for(HeadAsGet(app)(scope, receive, send), 10)
+
+    asyncio.run(run())
+    assert sent[0]["type"] == "http.response.start" and sent[0]["status"] == 200
+    assert [m.get("body") for m in sent[1:]] == [b""] and sent[-1]["more_body"] is False
+    assert ended == [True]
 
 
 def test_11_a_write_checks_its_token_before_its_body(scenes):

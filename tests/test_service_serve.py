@@ -1,5 +1,6 @@
 """`trunkplan serve` as a user runs it: a real uvicorn server on loopback."""
 
+import http.client
 import json
 import os
 import signal
@@ -36,6 +37,14 @@ def test_serve_binds_loopback_and_answers():
         with urllib.request.urlopen(f"http://127.0.0.1:{port}/v1/controller", timeout=5) as r:
             ctl = json.loads(r.read())
         assert ctl["embedded"] and ctl["connected"] and ctl["url"].startswith("tcp://127.0.0.1:")
+        # HEAD through uvicorn: the GET's headers, no body, and the kept-alive connection still in step
+        conn = http.client.HTTPConnection("127.0.0.1", port, timeout=5)
+        conn.request("HEAD", "/v1/health")
+        head = conn.getresponse()
+        assert head.status == 200 and head.read() == b"" and int(head.getheader("content-length")) > 0
+        conn.request("GET", "/v1/health")
+        assert json.loads(conn.getresponse().read())["status"] == "ok"
+        conn.close()
         # bound to loopback only: the listening socket is 127.0.0.1, not 0.0.0.0
         out = subprocess.run(["ss", "-ltn"], capture_output=True, text=True).stdout if os.path.exists(
             "/usr/bin/ss") or os.path.exists("/bin/ss") else f"127.0.0.1:{port}"
