@@ -32,6 +32,14 @@ def check_name(name: str, field: str = "name") -> str:
     return name
 
 
+def _file_suffix(name: str) -> tuple[str, str]:
+    """``("shelf", ".yaml")`` of a name that ends like a scene file (.yaml, .yml, .json), else ``(name, "")``."""
+    for suffix in (".yaml", ".yml", ".json"):
+        if name.lower().endswith(suffix) and len(name) > len(suffix):
+            return name[:-len(suffix)], name[-len(suffix):]
+    return name, ""
+
+
 def scene_problem(exc: InputError, field_prefix: str = "") -> Problem:
     """A bad scene (or a part of one) as a 422 ``INVALID_SCENE`` problem, from the error's attributes."""
     p = input_problem(exc, field_prefix, "INVALID_SCENE")
@@ -116,8 +124,11 @@ class Catalog:
             rev = store.get_scene(name, revision)
         except NotFound as exc:
             # the store names its own field ("name"): the request's field here is the one the client sent
-            raise Problem(404, "NOT_FOUND", f"{field}: no stored {exc.what} {exc.key!r}" if exc.field == "name"
-                          else str(exc), field=field if exc.field == "name" else exc.field) from None
+            if exc.field != "name":
+                raise Problem(404, "NOT_FOUND", str(exc), field=exc.field) from None
+            stem, suffix = _file_suffix(name)
+            hint = f" (a scene's name has no {suffix}: {stem!r})" if suffix else ""
+            raise Problem(404, "NOT_FOUND", f"{field}: no stored {exc.what} {exc.key!r}{hint}", field=field) from None
         return self._cached((kind, rev.name, rev.revision, rev.hash), 0, lambda: build(rev)), rev
 
     def stored_outline(self, store, name: str, revision: int | None = None, field: str = "name"):
@@ -147,10 +158,15 @@ class Catalog:
     def _upload(self, name: str, data: dict, build) -> tuple[dict, Any]:
         """The document as it will be stored (its ``name`` the URL's) and ``build`` of it (a scene or
         an outline, from the document, the scenes folder and its source name); 422 when invalid."""
+        check_name(name)
+        stem, suffix = _file_suffix(name)
+        if suffix:  # "PUT /v1/scenes/shelf.yaml" would be a scene other than "shelf"
+            raise Problem(422, "INVALID_NAME", f"name: {name!r} ends in {suffix}: a scene's name is its file's "
+                          f"name without it ({stem!r})", field="name")
         if data.get("name", name) != name:
             raise Problem(422, "INVALID_SCENE", f"name: the body names scene {data.get('name')!r} but the URL "
                           f"names {name!r}", field="name")
-        data = {**data, "name": check_name(name)}
+        data = {**data, "name": name}
         try:
             return data, build(data, self.scenes_dir, f"{name}.yaml", robots_dir=self.robots_dir)
         except InputError as exc:

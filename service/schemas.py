@@ -148,7 +148,10 @@ class SceneSummary(BaseModel):
 
 class SceneStored(SceneSummary):
     created: bool
-    revision: int = Field(description="the revision this upload became (1 for a new name)")
+    new_revision: bool = Field(description="false when the upload was the latest revision's content again: "
+                                           "nothing was stored, and ``revision`` is that revision")
+    revision: int = Field(description="the revision this upload became (1 for a new name), or the latest "
+                                      "revision when it held this content already")
     hash: str = Field(description="the scene's content hash, as plan documents carry it")
 
 

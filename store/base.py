@@ -32,9 +32,9 @@ class StoreError(Exception):
 class NotFound(StoreError):
     """No such scene, revision, plan or execution (the service answers 404)."""
 
-    def __init__(self, what: str, key: str, field: str | None = None):
+    def __init__(self, what: str, key: str, field: str | None = None, problem: str | None = None):
         self.what, self.key, self.field = what, key, field
-        super().__init__(f"{field + ': ' if field else ''}no stored {what} {key!r}")
+        super().__init__(f"{field + ': ' if field else ''}{problem or f'no stored {what} {key!r}'}")
 
 
 class PlanExpired(StoreError):
@@ -101,6 +101,7 @@ class SceneRevision:
     content: dict[str, Any]
     created_at: float
     source: str           # "shipped" (seeded from the scenes folder) or "api"
+    new: bool = True      # put_scene: False when the content was the latest revision's (nothing stored)
 
 
 @dataclass(frozen=True)
@@ -236,7 +237,9 @@ class Store(abc.ABC):
     # -- scenes
     @abc.abstractmethod
     def put_scene(self, name: str, content: Mapping[str, Any], *, source: str = "api") -> SceneRevision:
-        """Store ``content`` as the next revision of ``name`` (revision 1 when new)."""
+        """Store ``content`` as the next revision of ``name`` (revision 1 when new); content equal to
+        the latest revision's (the same content hash) stores nothing and returns that revision with
+        ``new`` False, so that uploading the same file again is a no-op (PUT is idempotent)."""
 
     @abc.abstractmethod
     def get_scene(self, name: str, revision: int | None = None) -> SceneRevision:

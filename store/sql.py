@@ -21,6 +21,7 @@ import time
 import uuid
 from collections import OrderedDict
 from collections.abc import Iterator, Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -191,9 +192,11 @@ class SqlStore(Store):
             now = self.clock()
             try:
                 with self._write() as conn:
-                    latest = conn.execute(sa.select(sa.func.max(scene_revisions.c.revision))
-                                          .where(scene_revisions.c.name == name)).scalar()
-                    rev = (latest or 0) + 1
+                    last = conn.execute(sa.select(scene_revisions).where(scene_revisions.c.name == name)
+                                        .order_by(scene_revisions.c.revision.desc()).limit(1)).first()
+                    if last is not None and last.hash == digest:  # the same content again: nothing to store
+                        return replace(self._scene(last), new=False)
+                    rev = (last.revision if last is not None else 0) + 1
                     conn.execute(scene_revisions.insert().values(name=name, revision=rev, hash=digest,
                                                                  content=body, created_at=now, source=source))
                 return SceneRevision(name, rev, digest, body, now, source)
@@ -219,8 +222,8 @@ class SqlStore(Store):
                 exists = conn.execute(sa.select(sa.func.max(scene_revisions.c.revision))
                                       .where(scene_revisions.c.name == name)).scalar()
                 if exists is not None:
-                    raise NotFound(f"revision of scene {name!r} (latest is {exists})", str(revision),
-                                   field="revision")
+                    raise NotFound("revision", str(revision), field="revision",
+                                   problem=f"scene {name!r} has no revision {revision} (the latest is {exists})")
         if row is None:
             raise NotFound("scene", name, field="name")
         return self._scene(row)

@@ -134,7 +134,9 @@ def test_put_scene_makes_revisions_and_rejects_invalid(client, scenes_dir):
     r = client.put("/v1/scenes/ball", json=SCENE)
     assert r.status_code == 201, r.text
     first = r.json()
-    assert first["created"] is True and first["revision"] == 1
+    assert first["created"] is True and first["new_revision"] is True and first["revision"] == 1
+    again = client.put("/v1/scenes/ball", json=SCENE)  # the same upload again (a CI job's): nothing new
+    assert again.status_code == 200 and again.json() == {**first, "created": False, "new_revision": False}
     got = client.get("/v1/scenes/ball")
     assert got.json()["obstacles"][0]["radius"] == 0.05
     assert got.headers["scene-revision"] == "1" and got.headers["scene-hash"] == first["hash"]
@@ -149,14 +151,23 @@ def test_put_scene_makes_revisions_and_rejects_invalid(client, scenes_dir):
     bigger = {**SCENE, "obstacles": [{**SCENE["obstacles"][0], "radius": 0.08}]}
     r2 = client.put("/v1/scenes/ball", json=bigger)
     assert r2.status_code == 200 and r2.json()["revision"] == 2 and r2.json()["hash"] != first["hash"]
+    assert r2.json()["new_revision"] is True and r2.json()["created"] is False
     assert client.get("/v1/scenes/ball").json()["obstacles"][0]["radius"] == 0.08
     old = client.get("/v1/scenes/ball", params={"revision": 1})
     assert old.json()["obstacles"][0]["radius"] == 0.05 and old.headers["scene-hash"] == first["hash"]
-    assert_problem(client.get("/v1/scenes/ball", params={"revision": 3}), 404, "NOT_FOUND", "revision")
+    body = assert_problem(client.get("/v1/scenes/ball", params={"revision": 3}), 404, "NOT_FOUND", "revision")
+    assert body["detail"] == "revision: scene 'ball' has no revision 3 (the latest is 2)"
     revs = client.get("/v1/scenes/ball/revisions").json()
     assert [(r["revision"], r["hash"], r["source"]) for r in revs] == [(1, first["hash"], "api"),
                                                                        (2, r2.json()["hash"], "api")]
     assert_problem(client.put("/v1/scenes/other", json=SCENE), 422, "INVALID_SCENE", "name")
+    # a file's name is not a scene's: "ball.yaml" would be a scene other than "ball"
+    body = assert_problem(client.put("/v1/scenes/ball.yaml", json={**SCENE, "name": "ball.yaml"}), 422,
+                          "INVALID_NAME", "name")
+    assert body["detail"] == "name: 'ball.yaml' ends in .yaml: a scene's name is its file's name without it ('ball')"
+    body = assert_problem(client.get("/v1/scenes/ball.yaml"), 404, "NOT_FOUND", "name")
+    assert body["detail"] == "name: no stored scene 'ball.yaml' (a scene's name has no .yaml: 'ball')"
+    assert [s["name"] for s in client.get("/v1/scenes").json()] == ["ball"]
 
 
 @pytest.mark.parametrize("name", ["..", "a..b", ".hidden", "a%2Fb", "a b"])

@@ -78,16 +78,17 @@ async def put_scene(
     pool: PoolDep,
     document: Annotated[dict[str, Any], Body(description="a trunkplan-scene/1 document as JSON")],
 ) -> SceneStored:
-    """Validate the scene and store it as a new revision; an invalid upload changes nothing.
+    """Validate the scene and store it as a new revision; an invalid upload changes nothing, and so
+    does the content of the latest revision again (200, ``new_revision`` false: PUT is idempotent).
 
     The structure is checked here; a scene with meshes or point clouds is then built in a planning
     worker (the server never parses meshes), so it takes a place in the pool like a plan (503 when full)."""
     data, outline = await asyncio.to_thread(catalog.check_upload, name, document)
     digest = await _scene_hash(data, name, catalog, pool)
     rev = await asyncio.to_thread(store.put_scene, name, data)
-    created = rev.revision == 1
+    created = rev.revision == 1 and rev.new
     response.status_code = 201 if created else 200
-    return SceneStored(**_summary(outline), created=created, revision=rev.revision, hash=digest)
+    return SceneStored(**_summary(outline), created=created, new_revision=rev.new, revision=rev.revision, hash=digest)
 
 
 #: Seconds a worker may take to build an uploaded scene (bounded meshes: far less).

@@ -45,18 +45,22 @@ def test_scene_revisions_and_hashes(store):
     a = {"format": "trunkplan-scene/1", "robot": "octarm-vi", "obstacles": [{"name": "box", "size": [1, 2, 3]}]}
     b = dict(reversed(list(a.items())))                 # same mapping, other key order
     r1 = store.put_scene("shelf", a)
-    r2 = store.put_scene("shelf", b)
+    r2 = store.put_scene("shelf", b)   # the same content again: nothing stored, the latest revision back
     r3 = store.put_scene("shelf", {**a, "robot": "other"})
-    assert [r1.revision, r2.revision, r3.revision] == [1, 2, 3]
-    assert r1.hash == r2.hash == sha256_of(a)
+    r4 = store.put_scene("shelf", a)   # back to revision 1's content: a new revision (it is not the latest)
+    assert [r1.revision, r2.revision, r3.revision, r4.revision] == [1, 1, 2, 3]
+    assert [r1.new, r2.new, r3.new, r4.new] == [True, False, True, True]
+    assert r2.created_at == r1.created_at and r2.content == a
+    assert r1.hash == r2.hash == r4.hash == sha256_of(a)
     assert r3.hash == sha256_of({**a, "robot": "other"}) != r1.hash
     assert store.get_scene("shelf").revision == 3
     assert store.get_scene("shelf", 1).content == a
-    assert store.get_scene("shelf", 2).hash == r1.hash
+    assert store.get_scene("shelf", 3).hash == r1.hash
     assert [r.revision for r in store.scene_revisions("shelf")] == [1, 2, 3]
     with pytest.raises(NotFound) as e:
         store.get_scene("shelf", 4)
     assert e.value.field == "revision"
+    assert str(e.value) == "revision: scene 'shelf' has no revision 4 (the latest is 3)"
     with pytest.raises(NotFound) as e:
         store.get_scene("nope")
     assert e.value.field == "name"
