@@ -3,15 +3,18 @@ imported when a plan document or a list of waypoints is validated)."""
 
 from __future__ import annotations
 
+import re
 from typing import Any, Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from ._scene_schema import SectionState
 from .schema import Finite, Int, Strict, Vec3, no_entries, no_items
 from .status import PlanStatus
 
 _HEX = r"^[0-9a-f]{64}$"
+#: A plan id is a path segment of the API (``/v1/plans/{id}``): no separator, no dot first.
+_PLAN_ID = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.:-]*")
 
 
 class WaypointFile(Strict):
@@ -38,6 +41,15 @@ class MetricsFile(Strict):
 
 class PlanFile(Strict):
     id: str = Field(min_length=1, max_length=128)
+
+    @field_validator("id")
+    @classmethod
+    def _url_safe_id(cls, v: str) -> str:
+        if not _PLAN_ID.fullmatch(v):
+            raise ValueError("expected letters, digits, '_', '-', '.' or ':' and no '.' first (the id "
+                             "names the plan in the API's URLs)")
+        return v
+
     status: PlanStatus
     detail: str = ""
     mode: Literal["posture", "self_motion", "goal", "follow"]

@@ -109,6 +109,10 @@ BAD_PLANS = {
                    TYPO),
     "decreasing-t": (decreasing_time, "trajectory[5].t", None),
     "extra-key": (lambda: {**good_plan_doc(), "robot_name": "x"}, "robot_name", TYPO),
+    # an id is a path segment of /v1/plans/{id}: one that no URL can name is refused, not stored
+    "id-not-a-url-segment": (lambda: {**good_plan_doc(), "id": "../../etc"}, "id",
+                             "expected letters, digits, '_', '-', '.' or ':' and no '.' first (the id names the "
+                             "plan in the API's URLs), got '../../etc'"),
 }
 
 
