@@ -40,15 +40,14 @@ def _fail(message: str, code: int) -> int:
 def run(args: argparse.Namespace) -> int:
     import sqlalchemy as sa
     from trunkplan import locations
-    from trunkplan.store import SQLITE_NAME, InvalidInput, migrate, resolve_url
+    from trunkplan.store import InvalidInput, existing_data_dir, migrate, resolve_url
     from trunkplan.store.sql import make_engine
 
     try:
-        data_dir = locations.user_path(args.data_dir) if args.data_dir else None
-        if args.action == "status" and data_dir is not None and not (data_dir / SQLITE_NAME).is_file():
-            # a status is a read: a mistyped folder is said, not created with an empty database in it
-            return _fail(f"--data-dir: no trunkplan database in {args.data_dir} (`trunkplan db upgrade --data-dir "
-                         f"{args.data_dir}` creates one)", 2)
+        if args.action == "status":  # a read: a mistyped folder is said, not created
+            data_dir = existing_data_dir(args.data_dir)
+        else:
+            data_dir = locations.user_path(args.data_dir) if args.data_dir else None
         url, _ = resolve_url(args.database_url, data_dir)
     except InvalidInput as exc:
         return _fail(str(exc), 2)

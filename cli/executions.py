@@ -40,15 +40,11 @@ def _fail(message: str, code: int) -> int:
 
 def run(args: argparse.Namespace) -> int:
     import sqlalchemy as sa
-    from trunkplan import locations
-    from trunkplan.store import SQLITE_NAME, InvalidInput, NotFound, StoreError, open_store
+    from trunkplan.store import InvalidInput, NotFound, StoreError, existing_data_dir, open_store
     from trunkplan.store.base import iso
 
     try:
-        data_dir = locations.user_path(args.data_dir) if args.data_dir else None
-        if data_dir is not None and not (data_dir / SQLITE_NAME).is_file():  # a read: nothing is created
-            return _fail(f"--data-dir: no trunkplan database in {args.data_dir}", 2)
-        store = open_store(args.database_url, data_dir, migrate=False)
+        store = open_store(args.database_url, existing_data_dir(args.data_dir), migrate=False)  # a read
     except InvalidInput as exc:
         return _fail(str(exc), 2)
     except StoreError as exc:

@@ -52,7 +52,7 @@ __all__ = [
     "INTERRUPTED", "Conflict", "ExecutionRecord", "InvalidInput", "Lease", "LeaseKeeper", "LogRow", "NotFound",
     "Page", "PlanExpired", "PlanRecord", "Retention", "SceneInfo", "SceneRevision", "SchemaOutdated",
     "SchemaTooNew", "SqlStore", "Store", "StoreError", "canonical_json", "content_hash", "database_url",
-    "open_store", "resolve_url",
+    "existing_data_dir", "open_store", "resolve_url",
 ]
 
 
@@ -71,6 +71,21 @@ def database_url(text: str) -> sa.URL:
             raise InvalidInput("database_url", "an SQLite store is a file: sqlite:///PATH")
         return url.set(drivername="sqlite+pysqlite")
     raise InvalidInput("database_url", f"unsupported database {backend!r}: expected postgresql:// or sqlite:///")
+
+
+def existing_data_dir(data_dir_arg: str | None) -> Path | None:
+    """The ``--data-dir`` of a command that only reads (``db status``, ``executions``): its path, or
+    None when not given; :class:`InvalidInput` when it holds no trunkplan database, so that a mistyped
+    folder is said rather than created with an empty database in it."""
+    from trunkplan import locations
+
+    if not data_dir_arg:
+        return None
+    path = locations.user_path(data_dir_arg)
+    if not (path / SQLITE_NAME).is_file():
+        raise InvalidInput("--data-dir", f"no trunkplan database in {data_dir_arg} (`trunkplan db upgrade "
+                           f"--data-dir {data_dir_arg}` creates one)")
+    return path
 
 
 def resolve_url(database_url_text: str | None = None, data_dir: str | os.PathLike | None = None

@@ -106,6 +106,9 @@ def test_reads_of_a_mistyped_data_dir_create_nothing(tmp_path, monkeypatch):
     listing = subprocess.run([sys.executable, "-m", "trunkplan.cli", "executions", "list", "--data-dir", str(typo)],
                              capture_output=True, text=True, timeout=60)
     assert listing.returncode == 2 and "no trunkplan database in" in listing.stderr
+    # one message, with the command that makes the database
+    assert st.stderr.split(": ", 1)[1] == listing.stderr.split(": ", 1)[1]
+    assert f"`trunkplan db upgrade --data-dir {typo}` creates one" in listing.stderr
     assert not (tmp_path / "no-such").exists()  # neither read made the folder nor an empty database
     assert db_cli("upgrade", "--data-dir", str(typo)).returncode == 0  # the write does
     assert (typo / "trunkplan.sqlite3").is_file()
