@@ -47,16 +47,54 @@ def read_text(path: Path, what: str = "file") -> str:
         raise InputError(path, None, f"cannot read the {what}: {getattr(exc, 'strerror', None) or exc}") from None
 
 
+#: A float with an exponent and no dot (``8e-2``, ``1E6``): YAML 1.2 reads it as a number, PyYAML's
+#: YAML 1.1 rules as a string, which the schema then refuses as "not a number".
+_EXPONENT_FLOAT = r"^[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+$"
+_LOADERS: dict[str, type] = {}
+
+
+def _loader(kind: str):
+    """PyYAML's safe loader (``kind``: "c" for libyaml's, "py" for the pure-Python one, whose errors
+    read better) with exponent floats read as numbers and a key given twice in one mapping an error
+    (PyYAML keeps the last one silently: an obstacle's ``radius`` written twice was its second)."""
+    if kind not in _LOADERS:
+        import re
+
+        import yaml
+        from yaml.constructor import ConstructorError, SafeConstructor
+
+        base = getattr(yaml, "CSafeLoader", yaml.SafeLoader) if kind == "c" else yaml.SafeLoader
+
+        class Loader(base):
+            def construct_mapping(self, node, deep=False):
+                if isinstance(node, yaml.MappingNode):
+                    seen = set()
+                    for key_node, _ in node.value:
+                        if key_node.tag == "tag:yaml.org,2002:merge" or not isinstance(key_node, yaml.ScalarNode):
+                            continue
+                        key = self.construct_object(key_node)
+                        if key in seen:
+                            raise ConstructorError("while reading a mapping", node.start_mark,
+                                                   f"the key {key!r} is given twice", key_node.start_mark)
+                        seen.add(key)
+                return SafeConstructor.construct_mapping(self, node, deep)
+
+        Loader.yaml_implicit_resolvers = {k: list(v) for k, v in base.yaml_implicit_resolvers.items()}
+        Loader.add_implicit_resolver("tag:yaml.org,2002:float", re.compile(_EXPONENT_FLOAT), list("-+0123456789"))
+        _LOADERS[kind] = Loader
+    return _LOADERS[kind]
+
+
 def parse_yaml(text: str, source) -> Any:
     """Parse YAML text; malformed text raises InputError naming the line."""
     import yaml  # here, not at import: a one-shot plan of a cached scene reads no YAML
 
     try:
-        return yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+        return yaml.load(text, Loader=_loader("c"))
     except yaml.YAMLError:
         pass  # the message comes from PyYAML's own loader: libyaml words its errors differently
     try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=_loader("py"))
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""

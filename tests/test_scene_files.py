@@ -154,6 +154,31 @@ def test_malformed_yaml(tmp_path):
     assert "malformed YAML at line" in msg
 
 
+SPHERE_SCENE = """format: trunkplan-scene/1
+name: t
+robot: octarm-vi
+obstacles:
+  - name: ball
+    shape: sphere
+    radius: {radius}
+    position: [0.3, 0.0, 0.5]
+"""
+
+
+def test_exponent_numbers_are_numbers(tmp_path):
+    """``8e-2`` is a number in YAML 1.2 (and JSON); PyYAML's YAML 1.1 rules read it as a string."""
+    for text, value in (("8e-2", 0.08), ("8E-2", 0.08), ("+8e-2", 0.08), ("1e-1", 0.1), ("8.0e-2", 0.08)):
+        scene = load_scene(write(tmp_path, SPHERE_SCENE.format(radius=text)))
+        assert scene.obstacles[0].dims == (value,), text
+    assert "valid number" in error_of(tmp_path, SPHERE_SCENE.format(radius="'8e-2'"))  # quoted: a string still
+
+
+def test_a_key_given_twice_is_an_error(tmp_path):
+    """PyYAML keeps the last of two equal keys silently: a radius written twice was its second."""
+    msg = error_of(tmp_path, SPHERE_SCENE.format(radius="0.08\n    radius: 0.5"))
+    assert msg.endswith("malformed YAML at line 8, column 5: the key 'radius' is given twice"), msg
+
+
 def test_not_a_mapping_and_missing_file(tmp_path):
     assert "expected a scene mapping" in error_of(tmp_path, "- 1\n- 2\n")
     with pytest.raises(InputError, match="file not found"):
