@@ -188,7 +188,8 @@ def sweep_model(task_ms: float, run_s: float, cpus_per_node: int = 2, runs: int 
 
 def main(argv: list[str] | None = None) -> int:
     p = common.parser("cluster", __doc__.splitlines()[0])
-    p.add_argument("--plans", type=int, default=None, help="sequential plans per path for the overhead")
+    p.add_argument("--plans", type=common.count(1, 10_000), default=None,
+                   help="sequential plans per path for the overhead")
     p.add_argument("--serve", action="store_true", help="also time a Ray Serve deployment against a plain actor")
     args = p.parse_args(argv)
     try:
@@ -198,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from trunkplan.cluster.local import ClusterStartError, LocalCluster
 
-    plans = args.plans or (15 if args.quick else 60)
+    plans = args.plans if args.plans is not None else (15 if args.quick else 60)
     t0 = time.perf_counter()
     try:
         cluster = LocalCluster(workers=1, num_cpus=1, head_cpus=0).start()

@@ -25,6 +25,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+from trunkplan.benchmarks.common import out_path, seed
 
 
 @dataclass
@@ -297,8 +298,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="trunkplan bench collision", description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer samples (for smoke tests)")
     parser.add_argument("--json", action="store_true", help="print the result JSON on stdout and nothing else")
-    parser.add_argument("--out", default="bench-results/collision.json", help="where to write the result JSON")
-    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--out", type=out_path(), default="bench-results/collision.json",
+                        help="where to write the result JSON")
+    parser.add_argument("--seed", type=seed, default=1, help="random seed, 0..2^32-1")
     args = parser.parse_args(argv)
     settings = Settings(seed=args.seed)
     if args.quick:

@@ -13,12 +13,68 @@ from pathlib import Path
 import numpy as np
 
 
+def count(lo: int, hi: int):
+    """An argparse type: a whole number in ``lo … hi`` (``--runs 0`` is an error, not the default)."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number {lo}..{hi}, got {text!r}") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"expected a whole number {lo}..{hi}, got {v}")
+        return v
+    return parse
+
+
+def seconds(hi: float):
+    """An argparse type: a finite time in (0, ``hi``] s."""
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected seconds in (0, {hi:g}], got {text!r}") from None
+        if not 0 < v <= hi:  # NaN fails this too
+            raise argparse.ArgumentTypeError(f"expected seconds in (0, {hi:g}], got {text}")
+        return v
+    return parse
+
+
+#: ``--seed``: what a plan's seed takes (attempt seeds add to it)
+seed = count(0, 2**32 - 1)
+
+
+def out_path(folder: bool = False):
+    """An argparse type: where results go, checked before the run (a run of minutes is not lost to a
+    path it cannot write at the end): not a folder (or, with ``folder``, not a file), under a writable
+    folder with no file in the way. Nothing is created until the results are written."""
+    import os
+
+    def parse(text: str) -> Path:
+        path = Path(text)
+        if not text:
+            raise argparse.ArgumentTypeError("expected a path, got ''")
+        if folder and path.exists() and not path.is_dir():
+            raise argparse.ArgumentTypeError(f"{text} is a file; expected a folder for the results")
+        if not folder and path.is_dir():
+            raise argparse.ArgumentTypeError(f"{text} is a folder; expected a file name such as {path / 'out.json'}")
+        parent = path if folder else path.parent
+        there = parent
+        while not there.exists() and there != there.parent:  # nothing is made here: the run makes it
+            there = there.parent
+        if not there.is_dir():
+            raise argparse.ArgumentTypeError(f"cannot make the folder {parent}: {there} is a file")
+        if not os.access(there, os.W_OK | os.X_OK):
+            raise argparse.ArgumentTypeError(f"cannot write in {there}")
+        return path
+    return parse
+
+
 def parser(name: str, description: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=f"trunkplan bench {name}", description=description)
     p.add_argument("--quick", action="store_true", help="small sizes (a smoke run, e.g. in tests)")
-    p.add_argument("--out", type=Path, default=Path("bench-results") / f"{name}.json", help="JSON results file")
+    p.add_argument("--out", type=out_path(), default=Path("bench-results") / f"{name}.json", help="JSON results file")
     p.add_argument("--json", action="store_true", help="print the JSON results on stdout instead of the table")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed, default=0, help="random seed, 0..2^32-1")
     return p
 
 
@@ -61,15 +117,21 @@ class Report:
             print(json.dumps(data, indent=2))
             return
         from rich.console import Console
+        from rich.markup import escape
         from rich.table import Table
 
-        console = Console(file=sys.stdout, width=140)
         cols = list(dict.fromkeys(k for r in self.rows for k in r))
+        cells = [[_fmt(r.get(c)) for c in cols] for r in self.rows]
         table = Table(title=f"trunkplan bench {self.name}")
-        for c in cols:
-            table.add_column(c, justify="left" if c in ("case", "method") else "right")
-        for r in self.rows:
-            table.add_row(*(_fmt(r.get(c)) for c in cols))
+        fixed = 0  # the value columns are never cut or folded: only the text columns wrap
+        for i, c in enumerate(cols):
+            text = c in ("case", "method")
+            width = None if text else max([len(c)] + [len(row[i]) for row in cells])
+            fixed += 0 if text else width + 3
+            table.add_column(c, justify="left" if text else "right", min_width=width, no_wrap=not text)
+        for row in cells:
+            table.add_row(*(escape(v) for v in row))
+        console = Console(file=sys.stdout, width=max(140, fixed + 60))
         console.print(table)
         t = Table(title="targets")
         with_base = any("baseline" in r for r in self.targets)
@@ -77,7 +139,7 @@ class Report:
             t.add_column(c)
         for r in self.targets:
             base = (_fmt(r.get("baseline")),) if with_base else ()
-            t.add_row(r["target"], r["goal"], _fmt(r["measured"]), *base, "yes" if r["met"] else "NO")
+            t.add_row(escape(r["target"]), escape(r["goal"]), _fmt(r["measured"]), *base, "yes" if r["met"] else "NO")
         console.print(t)
         console.print(f"results written to {args.out}")
 

@@ -21,7 +21,7 @@ import time
 from collections import defaultdict
 from contextlib import contextmanager
 
-from trunkplan.benchmarks.common import Report, parser
+from trunkplan.benchmarks.common import Report, count, parser
 
 #: The issue's targets: warm median per mode [s].
 GOALS = {"posture": None, "self_motion": 0.020, "goal": 0.050, "follow": 0.050}
@@ -94,9 +94,9 @@ def _profiled(times: dict[str, float]):
 
 def main(argv: list[str] | None = None) -> int:
     p = parser("latency", __doc__.splitlines()[0])
-    p.add_argument("--runs", type=int, default=None, help="timed plans a query (default 9, quick 3)")
+    p.add_argument("--runs", type=count(1, 1000), default=None, help="timed plans a query (default 9, quick 3)")
     args = p.parse_args(argv)
-    runs = args.runs or (3 if args.quick else 9)
+    runs = args.runs if args.runs is not None else (3 if args.quick else 9)
 
     from trunkplan import locations
     from trunkplan.planner.plan import plan

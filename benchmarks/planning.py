@@ -42,6 +42,7 @@ from pathlib import Path
 
 import numpy as np
 from trunkplan import locations
+from trunkplan.benchmarks import common
 from trunkplan.formats import PlanStatus
 
 #: ``--quick``: the settings of a smoke run (about a minute for the shipped scenes on two cores).
@@ -409,14 +410,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true",
                    help=f"a smoke run: planners {','.join(QUICK['planners'])}, {QUICK['runs']} runs, "
                         f"{QUICK['time_limit']} s limits (options given beside it still apply)")
-    p.add_argument("--runs", type=int, help=f"runs of each planner a query (default {Settings.runs})")
-    p.add_argument("--baseline-runs", type=int, help="runs of the baseline (default: --runs)")
+    p.add_argument("--runs", type=common.count(1, 10_000),
+                   help=f"runs of each planner a query (default {Settings.runs})")
+    p.add_argument("--baseline-runs", type=common.count(1, 10_000), help="runs of the baseline (default: --runs)")
     p.add_argument("--planners", help=f"comma-separated planner names (default {','.join(Settings.planners)})")
-    p.add_argument("--time-limit", type=float, help=f"time limit of a run [s] (default {Settings.time_limit})")
-    p.add_argument("--seed", type=int, default=Settings.seed)
+    p.add_argument("--time-limit", type=common.seconds(300.0),
+                   help=f"time limit of a run [s] (default {Settings.time_limit})")
+    p.add_argument("--seed", type=common.seed, default=Settings.seed, help="random seed, 0..2^32-1")
     p.add_argument("--scenes", type=Path, default=None,
                    help="folder of scene files (default: the shipped scenes or $TRUNKPLAN_SCENES_DIR)")
-    p.add_argument("--out", type=Path, default=Settings.out)
+    p.add_argument("--out", type=common.out_path(folder=True), default=Settings.out,
+                   help=f"folder of the results (default {Settings.out})")
     p.add_argument("--only", default="", help="comma-separated substrings of scene.query names to run")
     p.add_argument("--no-baseline", action="store_true")
     p.add_argument("--json", action="store_true", help="print only the JSON summary on stdout")

@@ -30,7 +30,7 @@ import urllib.error
 import urllib.request
 from pathlib import Path
 
-from trunkplan.benchmarks.common import Report, parser
+from trunkplan.benchmarks.common import Report, count, parser
 from trunkplan.benchmarks.service import _free_port
 
 SCENE = "quad-curl"
@@ -306,14 +306,25 @@ def module_costs(report: Report, env: dict) -> None:
         prev = rss
 
 
+def _tree(text: str) -> str:
+    """``--against``: a trunkplan tree (a PYTHONPATH entry holding a ``trunkplan`` package)."""
+    import argparse
+
+    if not (Path(text) / "trunkplan").is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: expected a folder that holds a trunkplan package "
+                                         "(a PYTHONPATH entry)")
+    return text
+
+
 def main(argv: list[str] | None = None) -> int:
     p = parser("startup", __doc__.splitlines()[0])
-    p.add_argument("--rounds", type=int, default=None, help="one-shot runs of each command (default 7, quick 3)")
+    p.add_argument("--rounds", type=count(1, 100), default=None,
+                   help="one-shot runs of each command (default 7, quick 3)")
     p.add_argument("--no-serve", action="store_true", help="skip the service part")
-    p.add_argument("--against", metavar="PYTHONPATH",
+    p.add_argument("--against", metavar="PYTHONPATH", type=_tree,
                    help="also time the one-shot plan of another trunkplan tree (its PYTHONPATH), alternating")
     args = p.parse_args(argv)
-    rounds = args.rounds or (3 if args.quick else 7)
+    rounds = args.rounds if args.rounds is not None else (3 if args.quick else 7)
     env = dict(os.environ)
     report = Report("startup")
     start_load = _load()

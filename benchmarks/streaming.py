@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+from trunkplan.benchmarks.common import out_path, seconds
 
 TARGET_P99_MS_AT_100HZ = 2.0
 
@@ -153,17 +154,21 @@ def _table(doc: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="trunkplan bench streaming", description=__doc__.splitlines()[0])
     parser.add_argument("--rates", default="100,500", help="comma-separated rates [Hz] (default 100,500)")
-    parser.add_argument("--duration", type=float, default=3.0, help="trajectory duration per run [s] (default 3)")
+    parser.add_argument("--duration", type=seconds(60.0), default=3.0,
+                        help="trajectory duration per run [s] (default 3)")
     parser.add_argument("--json", action="store_true", help="print the result JSON on stdout only")
-    parser.add_argument("--out", default="bench-results/streaming.json", help="write the result JSON here")
+    parser.add_argument("--out", type=out_path(), default="bench-results/streaming.json",
+                        help="write the result JSON here")
     args = parser.parse_args(argv)
     try:
         rates = [float(r) for r in args.rates.split(",") if r.strip()]
     except ValueError:
-        print(f"--rates: expected numbers like 100,500, got {args.rates!r}", file=sys.stderr)
+        print(f"trunkplan bench streaming: error: --rates: expected numbers like 100,500, got {args.rates!r}",
+              file=sys.stderr)
         return 2
-    if not rates or not all(1 <= r <= 2000 for r in rates) or args.duration <= 0:
-        print("--rates: expected 1..2000 Hz; --duration: expected > 0", file=sys.stderr)
+    if not rates or not all(1 <= r <= 2000 for r in rates):
+        print(f"trunkplan bench streaming: error: --rates: expected rates of 1..2000 Hz, got {args.rates!r}",
+              file=sys.stderr)
         return 2
     from trunkplan.benchmarks.common import make_progress
 

@@ -1,0 +1,66 @@
+"""Every benchmark's options are checked before it runs: one line naming the option, exit 2.
+
+A number out of range used to crash at the end (``--runs -1``: no median of nothing; ``--seed -1``:
+numpy's seed error) or be replaced by the default (``--runs 0``), and an ``--out`` that could not be
+written lost a finished run to a traceback."""
+
+from __future__ import annotations
+
+import importlib
+
+import pytest
+
+
+def _refused(capsys, name: str, *argv: str) -> str:
+    module = importlib.import_module(f"trunkplan.benchmarks.{name}")
+    with pytest.raises(SystemExit) as info:
+        module.main(list(argv))
+    assert info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err and err[-1].startswith(f"trunkplan bench {name}: error: "), err
+    return err[-1]
+
+
+@pytest.mark.parametrize("name, argv, words", [
+    ("latency", ["--runs", "-1"], "--runs: expected a whole number 1..1000, got -1"),
+    ("latency", ["--runs", "0"], "--runs: expected a whole number 1..1000, got 0"),
+    ("cluster", ["--plans", "0"], "--plans: expected a whole number 1..10000, got 0"),
+    ("startup", ["--rounds", "-2"], "--rounds: expected a whole number 1..100, got -2"),
+    ("startup", ["--against", "/no/such/tree"], "--against: /no/such/tree: expected a folder that holds a trunkplan"),
+    ("planning", ["--seed", "-1"], "--seed: expected a whole number 0..4294967295, got -1"),
+    ("planning", ["--time-limit", "inf"], "--time-limit: expected seconds in (0, 300], got inf"),
+    ("collision", ["--seed", "2e3"], "--seed: expected a whole number 0..4294967295, got '2e3'"),
+    ("streaming", ["--duration", "nan"], "--duration: expected seconds in (0, 60], got nan"),
+] + [(n, ["--seed", "-1"], "--seed: expected a whole number 0..4294967295, got -1")
+     for n in ("kinematics", "direction", "pointcloud", "store", "latency")])
+def test_a_bad_number_is_refused_before_the_run(capsys, name, argv, words):
+    assert words in _refused(capsys, name, *argv)
+
+
+@pytest.mark.parametrize("name", ["kinematics", "pointcloud", "collision", "streaming", "latency"])
+def test_an_out_that_cannot_be_written_is_refused_before_the_run(capsys, tmp_path, name):
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    assert f"--out: {tmp_path} is a folder; expected a file name" in _refused(capsys, name, "--out", str(tmp_path))
+    assert f"--out: cannot make the folder {afile / 'sub'}: {afile} is a file" in _refused(
+        capsys, name, "--out", str(afile / "sub" / "x.json"))
+    assert list(tmp_path.iterdir()) == [afile]  # a refused run made nothing
+    assert f"--out: {afile} is a file; expected a folder" in _refused(capsys, "planning", "--out", str(afile))
+
+
+
+def test_the_table_shows_every_value_whole(capsys, tmp_path):
+    """The value columns are never cut to "33871…" however many there are; long case texts wrap instead."""
+    from argparse import Namespace
+
+    from trunkplan.benchmarks.common import Report
+
+    report = Report("wide")
+    values = {f"a_long_column_name_{i}_ms": 33871.123456 + i for i in range(12)}
+    report.row(case="a case text long enough to wrap " * 6, **values)
+    report.target("rows/s [m]", ">= 10000 [Hz]", 28916.025, True)
+    report.emit(Namespace(out=tmp_path / "wide.json", json=False))
+    out = capsys.readouterr().out
+    for i in range(12):
+        assert f"a_long_column_name_{i}_ms" in out and f"{33871.123456 + i:.3f}" in out
+    assert "rows/s [m]" in out and ">= 10000 [Hz]" in out  # brackets are text, not rich markup
