@@ -253,7 +253,16 @@ class Controller(ABC):
             self._link_down(f"controller sent a bad frame: {exc}")
             return
         urgent = False
+        shape = (self.model.n, self.model.m)
         for frame in frames:
+            if isinstance(frame.msg, Feedback) and frame.msg.lengths.shape != shape:
+                got = frame.msg.lengths.shape
+                exc = ProtocolError(FaultCode.BAD_PAYLOAD.name, f"FEEDBACK: {got[0]}x{got[1]} actuators, the "
+                                    f"handshake agreed {shape[0]}x{shape[1]}")
+                with contextlib.suppress(ControllerError):
+                    self._send_msg(Fault(FaultCode[exc.code], exc.message))
+                self._link_down(f"controller sent a bad frame: {exc}")
+                return
             self._on_message(frame.msg, frame.seq, frame.timestamp_ns, now)
             urgent |= isinstance(frame.msg, Fault)
         if urgent:

@@ -40,6 +40,7 @@ from trunkplan.formats import InputError, PlanResult, short_hash
 from .controller import Controller, FeedbackSample
 from .errors import ConnectionLost, ControllerError, ControllerFault, LimitViolation
 from .model import OctArmModel
+from .protocol import ControllerState
 from .realtime import lower_switch_interval, realtime_priority, short_collections
 from .tolerances import (
     DURATION_MARGIN,
@@ -327,7 +328,7 @@ class Executor:
                         f"no feedback from {ctl.url} within {self.config.start_feedback_timeout} s")
         err = np.abs(fb.lengths - first)
         i, j = np.unravel_index(int(np.argmax(err)), err.shape)
-        if err[i, j] > self.config.start_tolerance:
+        if not err[i, j] <= self.config.start_tolerance:  # NaN-safe: only a measured match passes
             raise _Stop(Status.FAILED, Code.START_STATE_MISMATCH,
                         f"controller posture is {err[i, j] * 1e3:.1f} mm from the first waypoint at "
                         f"{self.model._actuator_name(i, j)} (start tolerance "
@@ -362,6 +363,7 @@ class Executor:
     def _stream_loop(self, times, lengths, pressures, period, spin, fb_timeout, limit, last, commanded,
                      final_seq, next_progress, t0, k, recorder) -> None:
         ctl, cfg, rec = self.controller, self.config, self.record
+        last_ack, acked_at = 0, t0  # the controller must keep acknowledging what it is sent
         while True:
             # Supervise before waiting, so the deadline itself only costs a send.
             now = time.monotonic()
@@ -371,10 +373,20 @@ class Executor:
                 raise _Stop(Status.FAILED, Code.COMMUNICATION_FAILURE,
                             f"no feedback from {ctl.url} (last {age}, timeout {fb_timeout * 1e3:.0f} ms): "
                             "controller stalled")
+            if fb.ack_seq != last_ack:
+                last_ack, acked_at = fb.ack_seq, fb.received
+            elif rec.setpoints_sent and now - max(acked_at, t0) > fb_timeout:
+                raise _Stop(Status.FAILED, Code.COMMUNICATION_FAILURE,
+                            f"{ctl.url} sends feedback but applies no setpoint (last acknowledged: "
+                            f"{'none' if not last_ack else f'#{last_ack}'}, {(now - max(acked_at, t0)) * 1e3:.0f} ms "
+                            f"ago, timeout {fb_timeout * 1e3:.0f} ms)")
+            if fb.state == ControllerState.FAULTED:
+                self._raise_link_failures()  # the FAULT message's own code and text, when one came
+                raise _Stop(Status.FAILED, Code.CONTROLLER_FAULT, f"{ctl.url} reports FAULTED")
             error = self._tracking_error(fb, commanded, lengths)
             if error is not None:
                 rec.max_tracking_error = max(rec.max_tracking_error, error)
-                if error > cfg.path_tolerance:
+                if not error <= cfg.path_tolerance:
                     raise _Stop(Status.FAILED, Code.PATH_TOLERANCE_VIOLATED,
                                 f"tracking error {error * 1e3:.1f} mm above {cfg.path_tolerance * 1e3:.1f} mm "
                                 f"at t = {now - t0:.3f} s")

@@ -162,6 +162,8 @@ class Feedback:
             raise ValueError(f"feedback of {n}x{m} needs {o + 8 * (n * m + 3 * n)} bytes, got {len(data)}")
         L = np.frombuffer(data, ">f8", n * m, o).astype(float).reshape(n, m)
         q = np.frombuffer(data, ">f8", 3 * n, o + 8 * n * m).astype(float).reshape(n, 3)
+        if not (np.isfinite(L).all() and np.isfinite(q).all()):  # a NaN compares false to every tolerance
+            raise ValueError("non-finite measured lengths or posture")
         return cls(ack, ControllerState(state), L, q)
 
 

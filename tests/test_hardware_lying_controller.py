@@ -1,0 +1,105 @@
+"""A controller that lies: it handshakes correctly, then reports what no trunk can (NaN lengths,
+another actuator count, a FAULTED state without a FAULT message) or stops applying setpoints while
+its feedback keeps coming. The executor stops before or as soon as it can tell, with the right code;
+nothing is streamed to a controller it cannot measure."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+from trunkplan.formats import robot_hash
+from trunkplan.hardware.controller import controller_from_url
+from trunkplan.hardware.demo import example_robot, self_motion
+from trunkplan.hardware.executor import Code, Executor, Status
+from trunkplan.hardware.model import OctArmModel
+from trunkplan.hardware.protocol import ControllerState, Feedback, FrameDecoder, Hello, Setpoint, encode
+
+ROBOT = example_robot()
+MODEL = OctArmModel(ROBOT)
+TRAJ = self_motion(ROBOT, swing=0.3, duration=1.0, back=False)
+FIRST = np.array([[q["s"], q["kappa"], q["phi"]] for q in TRAJ[0]["sections"]])
+
+
+class LyingController:
+    """A TCP controller on loopback that follows the protocol except in ``mode``; counts setpoints."""
+
+    def __init__(self, mode: str):
+        self.mode, self.setpoints = mode, 0
+        self._srv = socket.create_server(("127.0.0.1", 0))
+        self.url = f"tcp://127.0.0.1:{self._srv.getsockname()[1]}"
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, daemon=True)
+        self._thread.start()
+
+    def _serve(self) -> None:
+        conn, _ = self._srv.accept()
+        seq, ack, lengths = [0], [0], [MODEL.lengths_from_sections(FIRST)]
+        lock = threading.Lock()
+
+        def send(msg) -> None:
+            with lock:
+                seq[0] += 1
+                conn.sendall(encode(msg, seq[0], time.monotonic_ns()))
+
+        def read() -> None:
+            dec = FrameDecoder()
+            while (data := conn.recv(65536)) and not self._stop.is_set():
+                for f in dec.feed(data):
+                    if isinstance(f.msg, Hello):
+                        send(Hello(ROBOT.name, MODEL.n, MODEL.m, 500.0, 0.1, robot_hash(ROBOT)))
+                    elif isinstance(f.msg, Setpoint):
+                        self.setpoints += 1
+                        ack[0] = f.seq
+                        lengths[0] = MODEL.lengths_from_pressures(f.msg.pressures)
+
+        threading.Thread(target=read, daemon=True).start()
+        try:
+            while not self._stop.wait(0.002):
+                L = lengths[0]
+                state = ControllerState.TRACKING if ack[0] else ControllerState.HOLDING
+                if self.mode == "nan":
+                    send(Feedback(ack[0], state, np.full_like(L, np.nan), np.full((MODEL.n, 3), np.nan)))
+                elif self.mode == "shape":
+                    send(Feedback(ack[0], state, L[:1, :1], MODEL.sections_from_lengths(L)[:1]))
+                elif self.mode == "noack":  # measures the start forever and applies nothing
+                    send(Feedback(0, state, lengths[0] * 0 + MODEL.lengths_from_sections(FIRST),
+                                  MODEL.sections_from_lengths(MODEL.lengths_from_sections(FIRST))))
+                elif self.mode == "faulted" and self.setpoints > 20:  # FAULTED, and no FAULT message
+                    send(Feedback(ack[0], ControllerState.FAULTED, L, MODEL.sections_from_lengths(L)))
+                else:
+                    send(Feedback(ack[0], state, L, MODEL.sections_from_lengths(L)))
+        except OSError:
+            pass
+        finally:
+            conn.close()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._srv.close()
+        self._thread.join(5)
+
+
+@pytest.mark.parametrize("mode, code, words, streamed", [
+    # no verdict on a NaN (it compares false to every tolerance): the frame is refused, nothing is sent
+    ("nan", Code.COMMUNICATION_FAILURE, "non-finite measured lengths or posture", False),
+    ("shape", Code.COMMUNICATION_FAILURE, "FEEDBACK: 1x1 actuators, the handshake agreed 3x3", False),
+    ("noack", Code.COMMUNICATION_FAILURE, "sends feedback but applies no setpoint", True),
+    ("faulted", Code.CONTROLLER_FAULT, "reports FAULTED", True),
+])
+def test_a_lying_controller_is_stopped_with_the_right_code(mode, code, words, streamed):
+    liar = LyingController(mode)
+    try:
+        with controller_from_url(liar.url, ROBOT) as ctl:
+            record = Executor(ctl).execute(TRAJ, 100)
+    finally:
+        liar.close()
+    assert (record.status, record.code) == (Status.FAILED, code), record.detail
+    assert words in record.detail, record.detail
+    if streamed:  # stopped within the feedback timeout (200 ms at 100 Hz), not at the end of the 1 s plan
+        assert 0 < record.setpoints_sent < 60, record.setpoints_sent
+    else:
+        assert record.setpoints_sent == 0 and liar.setpoints == 0
