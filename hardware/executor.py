@@ -54,7 +54,14 @@ from .tolerances import (
     START_TOLERANCE,
     SWITCH_INTERVAL,
 )
-from .trajectory import Setpoints, Trajectory, sample_setpoints, trajectory_from_plan, trajectory_from_waypoints
+from .trajectory import (
+    Setpoints,
+    TooManySetpoints,
+    Trajectory,
+    sample_setpoints,
+    trajectory_from_plan,
+    trajectory_from_waypoints,
+)
 
 log = logging.getLogger(__name__)
 
@@ -294,6 +301,8 @@ class Executor:
             # not convex in lengths, so check what will actually be sent.
             sp_sections = m.sections_from_lengths(sp.lengths)
             m.check_sections(sp_sections, "setpoint")
+        except TooManySetpoints as exc:
+            raise _Stop(Status.FAILED, Code.INVALID_TRAJECTORY, str(exc)) from exc
         except (LimitViolation, ValueError) as exc:
             raise _Stop(Status.FAILED, Code.LIMIT_VIOLATION, f"refused before start: {exc}") from exc
         self.setpoints = sp

@@ -63,6 +63,27 @@ def trajectory_from_plan(plan: Mapping | PlanResult, where: str = "plan") -> Tra
     return Trajectory(traj.t, traj.sections, doc.robot_hash, doc.robot.name)
 
 
+#: Setpoints of one trajectory at most [-]: ~0.2 GB sampled (lengths and pressures of 3 x 3
+#: actuators), 1000 s at 1000 Hz. A plan's duration has no bound of its own (a robot's speed
+#: limit may be tiny), and sampling it must not take the service's memory.
+MAX_SETPOINTS = 1_000_000
+
+
+class TooManySetpoints(ValueError):
+    """The trajectory sampled at the rate would be more than :data:`MAX_SETPOINTS` setpoints."""
+
+
+def setpoint_count(t_wp: np.ndarray, rate_hz: float) -> int:
+    """How many setpoints :func:`sample_lengths` makes of waypoint times ``t_wp`` at ``rate_hz``;
+    :class:`TooManySetpoints` over :data:`MAX_SETPOINTS`."""
+    duration = float(t_wp[-1] - t_wp[0])
+    count = math.ceil(duration * rate_hz - 1e-9) + 1
+    if count > MAX_SETPOINTS:
+        raise TooManySetpoints(f"rate_hz: the trajectory lasts {duration:.6g} s, {count} setpoints at {rate_hz:g} Hz, "
+                               f"over the limit of {MAX_SETPOINTS}; lower the rate")
+    return count
+
+
 def sample_lengths(t_wp: np.ndarray, lengths_wp: np.ndarray, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
     """Sample waypoint actuator lengths at ``rate_hz``, linearly interpolated.
 
@@ -72,6 +93,7 @@ def sample_lengths(t_wp: np.ndarray, lengths_wp: np.ndarray, rate_hz: float) -> 
     ``t_wp[-1]``; and lengths, shape (S, n, m).
     """
     period = 1.0 / rate_hz
+    setpoint_count(t_wp, rate_hz)  # the bound, before anything is allocated
     count = int(math.ceil((t_wp[-1] - t_wp[0]) / period - 1e-9)) + 1
     times = np.minimum(t_wp[0] + period * np.arange(count), t_wp[-1])
     flat = lengths_wp.reshape(len(t_wp), -1)

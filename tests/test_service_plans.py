@@ -1,6 +1,7 @@
 """HTTP API end to end: plans in worker processes, setpoints, executions on the embedded
 simulated controller (a real TCP server), SSE events, cancel, tokens, 409 and 503."""
 
+import copy
 import json
 import os
 import time
@@ -198,6 +199,29 @@ def test_execution_end_to_end_with_events(client, goal_plan):
     assert ctl["connected"] and ctl["execution"] is None
     end = goal_plan["trajectory"][-1]["sections"]
     assert np.allclose([s["s"] for s in ctl["sections"]], [s["s"] for s in end], atol=5e-3)
+
+
+def test_a_plan_too_long_to_sample_is_refused_before_anything_is_allocated(client, goal_plan):
+    """A plan's duration has no bound of its own (a robot's speed limit may be tiny): sampled at the
+    rate it would take the service's memory, so it is refused, naming rate_hz, and nothing moves."""
+    from trunkplan.hardware.trajectory import MAX_SETPOINTS
+
+    slow = copy.deepcopy(goal_plan)
+    slow["id"] = "a-very-slow-plan"
+    for wp in slow["trajectory"]:
+        wp["t"] *= 1e5  # the same path, 1e5 times slower: within every speed limit
+    slow["metrics"]["duration"] *= 1e5
+    duration = slow["trajectory"][-1]["t"] - slow["trajectory"][0]["t"]
+    assert duration * 100 > MAX_SETPOINTS
+    r = client.post("/v1/executions", json={"plan": slow, "rate_hz": 100}, headers=AUTH)
+    assert r.status_code == 202, r.text
+    assert _events(client, r.json()["id"])[-1][0] == "final"
+    final = client.get(f"/v1/executions/{r.json()['id']}").json()
+    assert (final["status"], final["code"]) == ("FAILED", "INVALID_TRAJECTORY"), final
+    assert "over the limit of 1000000; lower the rate" in final["detail"] and final["setpoints_sent"] == 0
+    body = assert_problem(client.get("/v1/plans/a-very-slow-plan/setpoints", params={"rate_hz": 100}), 422,
+                          "INVALID_REQUEST", "rate_hz")
+    assert "setpoints at 100 Hz, over the limit of 1000000" in body["detail"]
 
 
 def test_cancel_mid_stream(client):

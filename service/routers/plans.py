@@ -219,7 +219,7 @@ def stream_setpoints(plan_id: str, entry: PlanEntryDep,
                      rate_hz: Annotated[float, Query(ge=1.0, le=1000.0, allow_inf_nan=False)] = 100.0):
     """The plan sampled at ``rate_hz`` as the executor streams it: time, actuator lengths [m] and pressures [kPa]."""
     from trunkplan.hardware.model import OctArmModel
-    from trunkplan.hardware.trajectory import sample_setpoints, trajectory_from_plan
+    from trunkplan.hardware.trajectory import TooManySetpoints, sample_setpoints, trajectory_from_plan
 
     plan, robot = entry["plan"], entry["robot"]
     if plan["status"] != "SUCCESS" or not plan["trajectory"]:
@@ -227,7 +227,10 @@ def stream_setpoints(plan_id: str, entry: PlanEntryDep,
                       field="plan_id")
     if robot.actuators is None:
         raise Problem(409, "NO_ACTUATORS", f"robot {robot.name} has no actuators section", field="plan_id")
-    sp = sample_setpoints(OctArmModel(robot), trajectory_from_plan(plan), rate_hz)
+    try:
+        sp = sample_setpoints(OctArmModel(robot), trajectory_from_plan(plan), rate_hz)
+    except TooManySetpoints as exc:
+        raise Problem(422, "INVALID_REQUEST", str(exc), field="rate_hz") from None
 
     def lines():
         for i in range(len(sp)):
