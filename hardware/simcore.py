@@ -120,12 +120,19 @@ class SimCore:
             except ProtocolError as exc:
                 return [self._fault(FaultCode[exc.code], exc.message)], True
             out: list[bytes] = []
-            for frame in frames:
-                replies, close = self._handle(frame.msg, frame.seq, now)
-                out += replies
-                if close:
-                    return out, True
-            return out, False
+            began, applied = time.monotonic(), self.stats.setpoints_applied
+            try:
+                for frame in frames:
+                    replies, close = self._handle(frame.msg, frame.seq, now)
+                    out += replies
+                    if close:
+                        return out, True
+                return out, False
+            finally:
+                if self.stats.setpoints_applied != applied:
+                    # a read of many setpoints (a backlog at 2000 Hz) takes a while to check: the
+                    # watchdog counts from when the last of them was handled, not from the read
+                    self._last_setpoint = now + (time.monotonic() - began)
 
     def end_of_stream(self) -> list[bytes]:
         """The client closed its side (or stalled inside a frame): a partial frame left over is a

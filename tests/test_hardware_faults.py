@@ -354,3 +354,25 @@ def test_an_idle_tcp_link_reads_feedback_in_batches_and_every_frame_once_wanted(
         ctl.remove_feedback_listener(seen.append)
     seqs = [s.seq for s in seen]
     assert len(seqs) >= 50 and all(b - a == 1 for a, b in zip(seqs, seqs[1:], strict=False))  # every frame
+
+
+def test_a_backlog_of_setpoints_is_no_watchdog_fault():
+    """Many setpoints in one read (2000 Hz on a busy machine) take a while to check; the watchdog
+    counts from when the last was handled, not from the read, so it does not fault while they arrive."""
+    from trunkplan.hardware.simcore import SimCore
+
+    core = SimCore(ROBOT, START_Q, watchdog_s=0.005)  # a short watchdog: the backlog surely takes longer
+    now = time.monotonic()
+    replies, close = core.receive(encode(Hello(ROBOT.name, 3, 3, robot_hash=robot_hash(ROBOT)), 1, 0), now)
+    assert not close and core.handshaken
+    blob = b"".join(encode(valid_setpoint(), 2 + i, 0) for i in range(200))
+    t = time.monotonic()
+    replies, close = core.receive(blob, t)
+    handled = time.monotonic()
+    assert not close and core.stats.setpoints_applied == 200
+    assert handled - t > core.watchdog_s  # the case: checking them took longer than the watchdog
+    frames = FrameDecoder().feed(b"".join(core.tick(handled)))
+    assert not [f.msg for f in frames if isinstance(f.msg, Fault)], "a watchdog fault while setpoints arrived"
+    time.sleep(0.02)  # and it still holds when they stop
+    frames = FrameDecoder().feed(b"".join(core.tick(time.monotonic())))
+    assert [f.msg.code.name for f in frames if isinstance(f.msg, Fault)] == ["WATCHDOG"]
