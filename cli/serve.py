@@ -106,6 +106,15 @@ def run(args: argparse.Namespace) -> int:
     if not settings.scenes_dir.is_dir():
         print(f"trunkplan serve: scenes folder {settings.scenes_dir} does not exist (--scenes-dir)", file=sys.stderr)
         return 2
+    from trunkplan import locations
+    from trunkplan.formats import robot_names
+
+    robots = locations.robots_dir(settings.scenes_dir)
+    if settings.robot not in robot_names(robots):  # the controller's robot: said now, not as a startup traceback
+        print(f"trunkplan serve: TRUNKPLAN_ROBOT: no robot {settings.robot!r} in {robots} (known: "
+              f"{robot_names(robots)}); a scenes folder keeps its robots in robots/ (or set TRUNKPLAN_ROBOTS_DIR)",
+              file=sys.stderr)
+        return 2
     busy = _cannot_listen(settings.host, settings.port)
     if busy:  # said before the service starts (uvicorn would print its own error, then exit 3)
         print(f"trunkplan serve: cannot listen on {settings.host}:{settings.port}: {busy}", file=sys.stderr)

@@ -75,6 +75,18 @@ def test_serve_refuses_public_host_without_token():
     assert "TRUNKPLAN_API_TOKEN" in proc.stderr
 
 
+def test_serve_without_the_controllers_robot_says_so_in_one_line(tmp_path):
+    """A scenes folder without robots/ used to start, then end in a 60-line startup traceback."""
+    (tmp_path / "scenes").mkdir()
+    env = {k: v for k, v in os.environ.items() if k not in ("TRUNKPLAN_ROBOTS_DIR", "TRUNKPLAN_ROBOT")}
+    proc = subprocess.run([sys.executable, "-m", "trunkplan.cli", "serve", "--scenes-dir", str(tmp_path / "scenes"),
+                           "--data-dir", str(tmp_path / "data")], capture_output=True, text=True, timeout=60, env=env)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr == (f"trunkplan serve: TRUNKPLAN_ROBOT: no robot 'octarm-vi' in {tmp_path / 'scenes' / 'robots'}"
+                           " (known: []); a scenes folder keeps its robots in robots/ (or set TRUNKPLAN_ROBOTS_DIR)\n")
+    assert not (tmp_path / "data").exists()
+
+
 def test_serve_names_the_option_and_says_when_the_port_is_taken():
     def serve(*args):
         return subprocess.run([sys.executable, "-m", "trunkplan.cli", "serve", *args], capture_output=True, text=True,
