@@ -44,8 +44,10 @@ def run(args: argparse.Namespace) -> int:
     from trunkplan.store.sql import make_engine
 
     try:
-        if args.action == "status":  # a read: a mistyped folder is said, not created
-            data_dir = existing_data_dir(args.data_dir)
+        if args.action == "status":  # a read: a mistyped folder or file is said, not created
+            data_dir = existing_data_dir(args.data_dir, args.database_url)
+        elif args.data_dir is not None and not args.data_dir.strip():  # an unset shell variable, not the default
+            raise InvalidInput("--data-dir", "expected a folder, got ''")
         else:
             data_dir = locations.user_path(args.data_dir) if args.data_dir else None
         url, _ = resolve_url(args.database_url, data_dir)

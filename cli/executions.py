@@ -22,15 +22,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     log.add_argument("--format", choices=("ndjson", "csv"), default="ndjson")
     ls = sub.add_parser("list", help="list stored executions, newest first",
                         description="list stored executions, newest first (one JSON object a line)")
-    ls.add_argument("--status", default=None)
-    ls.add_argument("--plan-id", default=None)
-    ls.add_argument("--limit", type=int, default=50)
+    ls.add_argument("--status", type=str.upper, choices=STATUSES, default=None,
+                    help="only executions with this status")
+    ls.add_argument("--plan-id", default=None, help="only executions of this plan")
+    ls.add_argument("--limit", type=_limit, default=50, help="at most this many, 1..1000 (default 50)")
     for p in (log, ls):
         where = p.add_mutually_exclusive_group()
         where.add_argument("--database-url", metavar="URL", help="postgresql://… or sqlite:///FILE (default: "
                            "$TRUNKPLAN_DATABASE_URL, else the SQLite file in the data folder)")
         where.add_argument("--data-dir", metavar="DIR", help="the data folder whose SQLite file to read (default: "
                            "$TRUNKPLAN_DATA_DIR or the per-user data folder)")
+
+
+#: An execution's statuses (``hardware.executor.Status``, not imported here: parsing stays light).
+STATUSES = ("PENDING", "RUNNING", "SUCCEEDED", "FAILED", "CANCELED")
+
+
+def _limit(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number 1..1000, got {text!r}") from None
+    if not 1 <= v <= 1000:
+        raise argparse.ArgumentTypeError(f"expected a whole number 1..1000, got {v}")
+    return v
 
 
 def _fail(message: str, code: int) -> int:
@@ -44,7 +59,8 @@ def run(args: argparse.Namespace) -> int:
     from trunkplan.store.base import iso
 
     try:
-        store = open_store(args.database_url, existing_data_dir(args.data_dir), migrate=False)  # a read
+        store = open_store(args.database_url, existing_data_dir(args.data_dir, args.database_url),
+                           migrate=False)  # a read: nothing is created
     except InvalidInput as exc:
         return _fail(str(exc), 2)
     except StoreError as exc:

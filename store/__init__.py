@@ -73,19 +73,37 @@ def database_url(text: str) -> sa.URL:
     raise InvalidInput("database_url", f"unsupported database {backend!r}: expected postgresql:// or sqlite:///")
 
 
-def existing_data_dir(data_dir_arg: str | None) -> Path | None:
-    """The ``--data-dir`` of a command that only reads (``db status``, ``executions``): its path, or
-    None when not given; :class:`InvalidInput` when it holds no trunkplan database, so that a mistyped
-    folder is said rather than created with an empty database in it."""
+def existing_data_dir(data_dir_arg: str | None, database_url_text: str | None = None) -> Path | None:
+    """For a command that only reads (``db status``, ``executions``): the ``--data-dir`` path (None
+    when not given), after checking that the database the read would open exists, in the order
+    :func:`resolve_url` picks it (``--database-url``, ``TRUNKPLAN_DATABASE_URL``, the data folder:
+    ``--data-dir``, ``TRUNKPLAN_DATA_DIR``, the per-user one). :class:`InvalidInput` names where a
+    missing one came from, so that a mistyped folder or file is said, never created with an empty
+    database in it. An empty ``--data-dir`` is an error (an unset shell variable), not the default."""
     from trunkplan import locations
 
-    if not data_dir_arg:
+    if data_dir_arg is not None and not data_dir_arg.strip():
+        raise InvalidInput("--data-dir", "expected a folder, got ''")
+    env = os.environ.get(URL_ENV, "").strip()
+    if database_url_text or (env and data_dir_arg is None):
+        where = "--database-url" if database_url_text else URL_ENV
+        try:
+            url = database_url(database_url_text or env)
+        except InvalidInput as exc:
+            raise InvalidInput(where, str(exc).split(": ", 1)[1]) from None
+        if url.get_backend_name() == "sqlite" and not Path(url.database).expanduser().is_file():
+            raise InvalidInput(where, f"no SQLite database file {url.database}")
         return None
-    path = locations.user_path(data_dir_arg)
-    if not (path / SQLITE_NAME).is_file():
-        raise InvalidInput("--data-dir", f"no trunkplan database in {data_dir_arg} (`trunkplan db upgrade "
-                           f"--data-dir {data_dir_arg}` creates one)")
-    return path
+    if data_dir_arg is not None:
+        folder, where = locations.user_path(data_dir_arg), "--data-dir"
+    else:
+        folder = locations.data_dir()
+        where = locations.DATA_ENV if os.environ.get(locations.DATA_ENV) else "the per-user data folder"
+    if not (folder / SQLITE_NAME).is_file():
+        shown = data_dir_arg if data_dir_arg is not None else str(folder)
+        raise InvalidInput(where, f"no trunkplan database in {shown} (`trunkplan db upgrade --data-dir {shown}` "
+                           "creates one)")
+    return None if data_dir_arg is None else folder
 
 
 def resolve_url(database_url_text: str | None = None, data_dir: str | os.PathLike | None = None

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -98,6 +99,31 @@ def test_sqlite_file_in_data_dir_is_migrated_on_open(tmp_path, monkeypatch):
     assert st.returncode == 0 and "newest " + migrate.head() in st.stdout
 
 
+@pytest.mark.parametrize("how", ["empty --data-dir", "TRUNKPLAN_DATA_DIR", "sqlite URL", "TRUNKPLAN_DATABASE_URL"])
+def test_reads_create_no_database_however_it_is_named(tmp_path, monkeypatch, how):
+    """A read names where a missing database came from and creates nothing; an empty --data-dir (an
+    unset shell variable) is an error, not the per-user store."""
+    monkeypatch.delenv("TRUNKPLAN_DATABASE_URL", raising=False)
+    env = {**os.environ, "TRUNKPLAN_DATA_DIR": str(tmp_path / "not-used")}
+    args, said = {
+        "empty --data-dir": (["--data-dir", ""], "--data-dir: expected a folder, got ''"),
+        "TRUNKPLAN_DATA_DIR": ([], f"TRUNKPLAN_DATA_DIR: no trunkplan database in {tmp_path / 'typo'}"),
+        "sqlite URL": (["--database-url", f"sqlite:///{tmp_path / 'typo.db'}"],
+                       f"--database-url: no SQLite database file {tmp_path / 'typo.db'}"),
+        "TRUNKPLAN_DATABASE_URL": ([], f"TRUNKPLAN_DATABASE_URL: no SQLite database file {tmp_path / 'typo.db'}"),
+    }[how]
+    if how == "TRUNKPLAN_DATA_DIR":
+        env["TRUNKPLAN_DATA_DIR"] = str(tmp_path / "typo")
+    if how == "TRUNKPLAN_DATABASE_URL":
+        env["TRUNKPLAN_DATABASE_URL"] = f"sqlite:///{tmp_path / 'typo.db'}"
+    for command in (["db", "status"], ["executions", "list"]) + ((["db", "upgrade"],) if args[:1] == ["--data-dir"]
+                                                                 else ()):
+        p = subprocess.run([sys.executable, "-m", "trunkplan.cli", *command, *args], capture_output=True, text=True,
+                           timeout=60, env=env)
+        assert p.returncode == 2 and said in p.stderr and "Traceback" not in p.stderr, (command, p.stderr)
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_reads_of_a_mistyped_data_dir_create_nothing(tmp_path, monkeypatch):
     monkeypatch.delenv("TRUNKPLAN_DATABASE_URL", raising=False)
     typo = tmp_path / "no-such" / "data"
@@ -129,3 +155,15 @@ def test_newer_schema_is_refused(db_url):
 def test_bad_url_is_input_error():
     r = db_cli("upgrade", "--database-url", "mysql://somewhere/x")
     assert r.returncode == 2 and "database_url" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_executions_list_takes_only_real_statuses_and_limits():
+    from trunkplan.cli.executions import STATUSES
+    from trunkplan.hardware.executor import Status
+
+    assert STATUSES == tuple(Status)  # the CLI's list is the executor's, in its order
+    for args, said in ((["--status", "BOGUS"], "invalid choice: 'BOGUS'"),
+                       (["--limit", "0"], "--limit: expected a whole number 1..1000, got 0")):
+        p = subprocess.run([sys.executable, "-m", "trunkplan.cli", "executions", "list", *args], capture_output=True,
+                           text=True, timeout=60)
+        assert p.returncode == 2 and said in p.stderr and "Traceback" not in p.stderr, p.stderr
