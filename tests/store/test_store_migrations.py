@@ -161,7 +161,7 @@ def test_executions_list_takes_only_real_statuses_and_limits():
     from trunkplan.cli.executions import STATUSES
     from trunkplan.hardware.executor import Status
 
-    assert STATUSES == tuple(Status)  # the CLI's list is the executor's, in its order
+    assert tuple(Status) == STATUSES  # the CLI's list is the executor's, in its order
     for args, said in ((["--status", "BOGUS"], "invalid choice: 'BOGUS'"),
                        (["--limit", "0"], "--limit: expected a whole number 1..1000, got 0")):
         p = subprocess.run([sys.executable, "-m", "trunkplan.cli", "executions", "list", *args], capture_output=True,
