@@ -64,7 +64,10 @@ def _import(args: argparse.Namespace) -> int:
     from trunkplan.planner.scene import save_scene
 
     scene = load_moveit_scene(args.file, args.robot, cone=args.cone)  # InputError: printed by trunkplan.cli
-    path = save_scene(scene, args.out)
+    try:
+        path = save_scene(scene, args.out)
+    except OSError as exc:
+        return _cannot_write(args.out, exc)
     print(f"wrote {path} ({len(scene.obstacles)} obstacles)", file=sys.stderr)
     return 0
 
@@ -75,10 +78,18 @@ def _export(args: argparse.Namespace) -> int:
 
     text = moveit_from_scene(load_scene(locations.scene_file(args.scene)))  # InputError: printed by trunkplan.cli
     if args.out:
-        Path(args.out).write_text(text, encoding="utf-8")
+        try:
+            Path(args.out).write_text(text, encoding="utf-8")
+        except OSError as exc:
+            return _cannot_write(args.out, exc)
     else:
         sys.stdout.write(text)
     return 0
+
+
+def _cannot_write(out: str, exc: OSError) -> int:
+    print(f"trunkplan scenes: --out: cannot write {out}: {exc.strerror or exc}", file=sys.stderr)
+    return 2
 
 
 def _check(args: argparse.Namespace) -> int:

@@ -187,7 +187,9 @@ def load_moveit_scene(path: str | Path, robot: Robot | str, *, cone: str = "mesh
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
-        raise InputError(p, None, f"cannot read the file: {exc}") from None
+        raise InputError(p, None, f"cannot read the file: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise InputError(p, None, "not a MoveIt .scene file: not UTF-8 text") from None
     return scene_from_moveit(text, robot, source=p, cone=cone)
 
 

@@ -82,3 +82,15 @@ def test_scenes_import_export(tmp_path, capsys):
     bad = tmp_path / "bad.scene"
     bad.write_text("s\n* a\n1\nplane\n0 0 1 0\n")
     assert main(["scenes", "import", str(bad), "--robot", "octarm-vi", "--out", str(tmp_path / "b.yaml")]) == 2
+    # what cannot be read or written is one line and exit 2, never a traceback
+    capsys.readouterr()
+    garbage = tmp_path / "garbage.bin"
+    garbage.write_bytes(bytes(range(128, 256)))
+    assert main(["scenes", "import", str(garbage), "--robot", "octarm-vi", "--out", str(tmp_path / "g.yaml")]) == 2
+    assert capsys.readouterr().err.endswith("garbage.bin: not a MoveIt .scene file: not UTF-8 text\n")
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    assert main(["scenes", "export", str(SCENES / "narrow-window.yaml"), "--out", str(afile / "x.scene")]) == 2
+    assert capsys.readouterr().err.startswith(f"trunkplan scenes: --out: cannot write {afile / 'x.scene'}: ")
+    assert main(["scenes", "import", str(out), "--robot", "octarm-vi", "--out", str(afile / "w.yaml")]) == 2
+    assert capsys.readouterr().err.startswith(f"trunkplan scenes: --out: cannot write {afile / 'w.yaml'}: ")
