@@ -48,14 +48,15 @@ def run(args: argparse.Namespace) -> int:
 
 def _print_table(name: str, results) -> None:
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
-    table = Table(title=f"{name}: {len(results)} posture{'s' if len(results) != 1 else ''}")
+    table = Table(title=f"{escape(name)}: {len(results)} posture{'s' if len(results) != 1 else ''}")
     for col in ("#", "valid", "within_limits", "in_collision", "self_collision", "min_clearance [m]",
                 "nearest_obstacle", "section"):
-        table.add_column(col)
+        table.add_column(escape(col))  # "[m]" is text, not rich markup
     for i, r in enumerate(results):
         clear = "-" if r.min_clearance == float("inf") else f"{r.min_clearance:.4f}"
         table.add_row(str(i), "yes" if r.valid else "NO", str(r.within_limits), str(r.in_collision),
-                      str(r.self_collision), clear, r.nearest_obstacle or "-", str(r.section or "-"))
+                      str(r.self_collision), clear, escape(r.nearest_obstacle or "-"), str(r.section or "-"))
     Console(width=120).print(table)

@@ -34,7 +34,9 @@ def test_check_sections_file_and_plan_trajectory(tmp_path, capsys):
     assert main(["check", str(SCENES / "fig1-hold-tip.yaml"), "--sections-file", str(f), "--json"]) == 0
     assert len(json.loads(capsys.readouterr().out)) == 2
     assert main(["check", str(SCENES / "fig1-hold-tip.yaml"), "--sections", STRAIGHT]) == 0
-    assert "ball" in capsys.readouterr().out  # the table names the nearest obstacle
+    table = capsys.readouterr().out
+    assert "ball" in table  # the table names the nearest obstacle
+    assert "min_clearance [m]" in table  # the unit is text (rich read "[m]" as markup and dropped it)
 
 
 def test_check_bad_input_exits_2(tmp_path, capsys):
