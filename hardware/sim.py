@@ -115,30 +115,40 @@ class SimulatedController:
         self._writer = writer
         self._slot_free.clear()
         self.core.connect()
+        connected_at, partial_since = time.monotonic(), None
         try:
             while True:
                 # the one client slot is not held by a silent client: HELLO within the handshake
-                # timeout, a started frame finished within the frame timeout, some bytes (a
-                # HEARTBEAT at least) within the idle timeout
+                # timeout of the connect, a started frame finished within the frame timeout of its
+                # start (deadlines: a client dribbling a byte at a time does not restart them), some
+                # bytes (a HEARTBEAT at least) within the idle timeout
+                now = time.monotonic()
                 if not self.core.handshaken:
-                    wait = self.handshake_timeout_s
+                    wait = connected_at + self.handshake_timeout_s - now
                 elif self.core.partial_frame:
-                    wait = self.frame_timeout_s
+                    wait = partial_since + self.frame_timeout_s - now
                 else:
                     wait = self.idle_timeout_s
                 try:
+                    if wait <= 0:
+                        raise TimeoutError
                     data = await asyncio.wait_for(reader.read(65536), wait)
                 except TimeoutError:
                     for r in self.core.end_of_stream():  # a partial frame: BAD_FRAME
                         writer.write(r)
                     if not self.core.handshaken:
-                        writer.write(self.core.timeout_reply(f"no HELLO within {wait:g} s"))
+                        writer.write(self.core.timeout_reply(f"no HELLO within {self.handshake_timeout_s:g} s"))
                     break
                 if not data:
                     for r in self.core.end_of_stream():
                         writer.write(r)
                     break
-                replies, close = self.core.receive(data, time.monotonic())
+                read_at, frames = time.monotonic(), self.core.frames_received
+                replies, close = self.core.receive(data, read_at)
+                if not self.core.partial_frame:
+                    partial_since = None
+                elif partial_since is None or self.core.frames_received != frames:  # a new frame started here
+                    partial_since = read_at
                 for r in replies:
                     writer.write(r)
                 if close:

@@ -82,6 +82,7 @@ class SimCore:
         self._seq = 0
         self._last_tick: float | None = None
         self._last_setpoint = 0.0
+        self.frames_received = 0  #: whole frames decoded (the session's frame timeout: is one still unfinished?)
         self._ack = 0
         self._session = False
         self._handshaken = False
@@ -120,6 +121,7 @@ class SimCore:
             except ProtocolError as exc:
                 return [self._fault(FaultCode[exc.code], exc.message)], True
             out: list[bytes] = []
+            self.frames_received += len(frames)
             began, applied = time.monotonic(), self.stats.setpoints_applied
             try:
                 for frame in frames:

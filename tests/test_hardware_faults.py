@@ -376,3 +376,34 @@ def test_a_backlog_of_setpoints_is_no_watchdog_fault():
     time.sleep(0.02)  # and it still holds when they stop
     frames = FrameDecoder().feed(b"".join(core.tick(time.monotonic())))
     assert [f.msg.code.name for f in frames if isinstance(f.msg, Fault)] == ["WATCHDOG"]
+
+
+@pytest.mark.parametrize("part", ["hello", "frame"])
+def test_a_client_dribbling_a_byte_at_a_time_does_not_hold_the_slot(part):
+    """The handshake and frame timeouts are deadlines from the connect and from the frame's start:
+    a byte every 0.1 s used to restart them and hold the one client slot for as long as it went on."""
+    with SimulatorThread(ROBOT, START_Q) as sim:
+        sim.server.handshake_timeout_s = sim.server.frame_timeout_s = 0.5  # read by each session
+        c = Raw(sim.url)
+        if part == "frame":
+            c.hello()
+        c.seq += 1
+        frame = encode(Hello(ROBOT.name, 3, 3, robot_hash=robot_hash(ROBOT)) if part == "hello" else valid_setpoint(),
+                       c.seq, time.monotonic_ns())
+        t0, closed_at = time.monotonic(), None
+        for byte in frame[:-1]:  # never the whole frame
+            try:
+                c.sock.sendall(bytes([byte]))
+            except OSError:
+                closed_at = time.monotonic()
+                break
+            time.sleep(0.1)
+            if time.monotonic() - t0 > 3.0:
+                break
+        assert c.closed(2.0)
+        closed_at = closed_at or time.monotonic()
+        assert closed_at - t0 < 2.5, "the slot was held past its deadline"
+        c.close()
+        other = Raw(sim.url)  # and the slot is free for the next client
+        other.hello()
+        other.close()
