@@ -308,13 +308,16 @@ class Controller(ABC):
         end = time.monotonic() + self.timeout
         with self._cond:
             while self.controller_hello is None:
+                # another robot is a HandshakeError; a busy, closing or silent controller is a link
+                # that did not come up (ConnectionLost): nothing is known of its robot
                 if self._fault is not None:
-                    raise HandshakeError(f"controller {self.url} refused the handshake: {self._fault.message}")
+                    kind = HandshakeError if self._fault.code == FaultCode.HANDSHAKE.name else ConnectionLost
+                    raise kind(f"controller {self.url} refused the handshake: {self._fault.message}")
                 if self._lost is not None:
-                    raise HandshakeError(f"controller {self.url}: link closed during the handshake: {self._lost}")
+                    raise ConnectionLost(f"controller {self.url}: link closed during the handshake: {self._lost}")
                 left = end - time.monotonic()
                 if left <= 0:
-                    raise HandshakeError(f"controller {self.url}: no handshake reply within {self.timeout} s")
+                    raise ConnectionLost(f"controller {self.url}: no handshake reply within {self.timeout} s")
                 self._cond.wait(left)
             hello = self.controller_hello
         if (hello.robot_hash, hello.n_sections, hello.n_actuators) != (self.robot_hash, m.n, m.m):

@@ -7,6 +7,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -90,6 +91,24 @@ def test_execute_handshake_failure(capsys, demo, tmp_path):
     finally:
         proc.kill()
         proc.wait(5)
+
+
+def test_execute_on_a_busy_controller_is_a_communication_failure(capsys, demo):
+    """A controller busy with another client says nothing of its robot: the link did not come up
+    (COMMUNICATION_FAILURE), not HANDSHAKE_FAILED ("it drives another robot") with the plan's robot."""
+    from trunkplan.formats import load_robot
+    from trunkplan.hardware.sim import SimulatorThread
+
+    robot, plan = demo
+    with SimulatorThread(load_robot(robot)) as sim:
+        sim.server.busy_wait_s = 0.1
+        with socket.create_connection(("127.0.0.1", int(sim.url.rsplit(":", 1)[1]))):  # the one client slot
+            time.sleep(0.2)
+            code, out, _ = run_cli(capsys, "execute", str(plan), "--robot", str(robot), "--controller", sim.url,
+                                   "--json")
+    record = json.loads(out)
+    assert code == 1 and record["code"] == "COMMUNICATION_FAILURE", record
+    assert "another client is connected" in record["detail"] and "the plan is for" not in record["detail"]
 
 
 def test_execute_bad_input_exits_2(capsys, demo, tmp_path):
