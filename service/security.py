@@ -90,6 +90,8 @@ def _path(conn) -> str:
 def _check(request: Request, settings: Settings, credentials, *, plan_ok: bool, what: str) -> None:
     tracker, client, now = get_auth_failures(request), client_of(request), time.monotonic()
     wait = tracker.blocked_for(client, now)
+    if wait > 0 and _stop_with_the_token(request, settings, credentials):
+        return  # stopping the trunk is never refused to the operator (other clients on loopback share an address)
     if wait > 0:
         raise Problem(429, "TOO_MANY_FAILURES", f"Authorization: too many failed attempts from {client}; retry in "
                       f"{wait:.0f} s", field="Authorization", headers={"Retry-After": str(max(1, round(wait)))})
@@ -107,6 +109,19 @@ def _check(request: Request, settings: Settings, credentials, *, plan_ok: bool, 
         raise Problem(403, "FORBIDDEN", f"Authorization: the bearer token is not valid to {what}{extra}",
                       field="Authorization")
     tracker.succeed(client)
+
+
+#: The requests that stop motion: an execution's cancel.
+_STOP = re.compile(r"^/v1/executions/[^/]+/cancel$")
+
+
+def _stop_with_the_token(request, settings: Settings, credentials) -> bool:
+    """A cancel carrying the operator token. The back-off blocks a client address, and every
+    process on a machine shares 127.0.0.1: five bad tokens from any of them would otherwise refuse
+    the operator's cancel while the trunk moves. Without the token a cancel gets the 429 as before."""
+    return (getattr(request, "method", None) == "POST" and bool(_STOP.match(request.url.path))
+            and credentials is not None and credentials.scheme.lower() == "bearer"
+            and _matches(credentials.credentials, settings.api_token))
 
 
 def _credentials(header: str) -> HTTPAuthorizationCredentials | None:

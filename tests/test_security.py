@@ -319,6 +319,13 @@ def test_11_a_write_checks_its_token_before_its_body(scenes):
         _problem(r, 403)
         # the fifth failure: the right token waits too, as after five wrong tokens with good bodies
         _problem(c.post("/v1/executions", json={"plan_id": "p"}, headers=AUTH), 429, "TOO_MANY_FAILURES")
+        # but stopping the trunk is never refused to the operator: every local process shares 127.0.0.1,
+        # and any of them could otherwise lock the cancel out with five bad tokens
+        _problem(c.post("/v1/executions/x/cancel", headers=AUTH), 404, "NOT_FOUND")  # past the token: no such run
+        _problem(c.post("/v1/executions/x/cancel", headers={"Authorization": "Bearer " + "w" * 20}), 429,
+                 "TOO_MANY_FAILURES")
+        _problem(c.post("/v1/executions/x/cancel"), 429, "TOO_MANY_FAILURES")
+        _problem(c.put("/v1/scenes/ball", json={}, headers=AUTH), 429, "TOO_MANY_FAILURES")  # other writes wait
         # reads and planning are not writes: no token asked, nothing counted
         assert c.post("/v1/kinematics/forward", content=b"{", headers={"Content-Type": "application/json"}
                       ).status_code == 422
