@@ -36,8 +36,18 @@ def __getattr__(name: str):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
+#: A robot, scene or plan file is at most this [bytes] (the service takes bodies of 5 MiB): a file of
+#: 400 000 obstacles took 82 s and 2.4 GB to parse before its list's limit could refuse it.
+MAX_DOCUMENT_BYTES = 16 * 1024 * 1024
+
+
 def read_text(path: Path, what: str = "file") -> str:
     try:
+        size = Path(path).stat().st_size
+        if size > MAX_DOCUMENT_BYTES and Path(path).is_file():
+            raise InputError(path, None, f"the {what} is {size / 2**20:.1f} MiB, over the limit of "
+                             f"{MAX_DOCUMENT_BYTES // 2**20} MiB for a trunkplan document (meshes and point clouds "
+                             "go in files of their own)")
         return Path(path).read_text(encoding="utf-8")
     except FileNotFoundError:
         raise InputError(path, None, f"{what} not found") from None

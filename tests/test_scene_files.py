@@ -179,6 +179,14 @@ def test_a_key_given_twice_is_an_error(tmp_path):
     assert msg.endswith("malformed YAML at line 8, column 5: the key 'radius' is given twice"), msg
 
 
+def test_a_file_too_large_for_a_document_is_refused_before_parsing(tmp_path):
+    big = tmp_path / "big.yaml"
+    with big.open("wb") as f:
+        f.truncate(17 * 2**20)  # sparse: the size is what is checked, nothing is read
+    with pytest.raises(InputError, match=r"the file is 17.0 MiB, over the limit of 16 MiB for a trunkplan document"):
+        load_scene(big)
+
+
 def test_not_a_mapping_and_missing_file(tmp_path):
     assert "expected a scene mapping" in error_of(tmp_path, "- 1\n- 2\n")
     with pytest.raises(InputError, match="file not found"):
