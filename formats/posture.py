@@ -20,10 +20,12 @@ from .schema import validate
 
 
 def _is_section(x) -> bool:
+    """Whether ``x`` is meant as one section (a mapping with s or kappa, or a list of scalars), so
+    that a list of them is one posture; a bad one (``[0.33, "x", 0]``, four numbers) is then
+    reported at its own index, not read as a posture of numbers."""
     if isinstance(x, dict):
         return "s" in x or "kappa" in x
-    return isinstance(x, list) and len(x) == 3 and all(isinstance(v, int | float) and not isinstance(v, bool)
-                                                         for v in x)
+    return isinstance(x, list) and not any(isinstance(v, list | dict) for v in x)
 
 
 def posture_from_json(data: Any, source: str | Path = "posture", prefix: str = "", n: int | None = None,

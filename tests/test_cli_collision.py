@@ -48,6 +48,12 @@ def test_check_bad_input_exits_2(tmp_path, capsys):
     captured = capsys.readouterr()
     assert captured.out == ""
     assert "expected 3" in captured.err and "file not found" in captured.err
+    # a bad section is named at its own index (it used to make the list a list of postures: "[0][0]: …")
+    for text, said in (('[[0.38,0,0],[0.35,0,0],[0.33,"x",0]]', "--sections: [2].kappa: Input should be a valid "
+                        "number, got 'x'"), ("[[0.38,0,0],[0.35,0,0],[0.33,0,0,1]]",
+                                             "--sections: [2]: expected [s, kappa, phi], got 4 numbers")):
+        assert main(["check", scene, "--sections", text, "--json"]) == 2
+        assert capsys.readouterr().err.strip().endswith(said)
 
 
 def test_scenes_check_shipped_folder(capsys):
