@@ -14,6 +14,7 @@ import pytest
 from trunkplan.formats import robot_hash
 from trunkplan.hardware.controller import controller_from_url
 from trunkplan.hardware.demo import example_robot, self_motion
+from trunkplan.hardware.errors import ConnectionLost
 from trunkplan.hardware.executor import Code, Executor, Status
 from trunkplan.hardware.model import OctArmModel
 from trunkplan.hardware.protocol import ControllerState, Feedback, FrameDecoder, Hello, Setpoint, encode
@@ -51,12 +52,15 @@ class LyingController:
                 for f in dec.feed(data):
                     if isinstance(f.msg, Hello):
                         send(Hello(ROBOT.name, MODEL.n, MODEL.m, 500.0, 0.1, robot_hash(ROBOT)))
+                        greeted.set()
                     elif isinstance(f.msg, Setpoint):
                         self.setpoints += 1
                         ack[0] = f.seq
                         lengths[0] = MODEL.lengths_from_pressures(f.msg.pressures)
 
+        greeted = threading.Event()
         threading.Thread(target=read, daemon=True).start()
+        greeted.wait(5)  # feedback from the handshake on (the executor's checks are what is tested)
         try:
             while not self._stop.wait(0.002):
                 L = lengths[0]
@@ -95,11 +99,15 @@ def test_a_lying_controller_is_stopped_with_the_right_code(mode, code, words, st
     try:
         with controller_from_url(liar.url, ROBOT) as ctl:
             record = Executor(ctl).execute(TRAJ, 100)
+        outcome = (record.status, record.code, record.detail, record.setpoints_sent)
+    except ConnectionLost as exc:  # its first feedback came before the handshake's reply: refused at open
+        outcome = (Status.FAILED, Code.COMMUNICATION_FAILURE, str(exc), 0)
     finally:
         liar.close()
-    assert (record.status, record.code) == (Status.FAILED, code), record.detail
-    assert words in record.detail, record.detail
+    status, got, detail, sent = outcome
+    assert (status, got) == (Status.FAILED, code), detail
+    assert words in detail, detail
     if streamed:  # stopped within the feedback timeout (200 ms at 100 Hz), not at the end of the 1 s plan
-        assert 0 < record.setpoints_sent < 60, record.setpoints_sent
+        assert 0 < sent < 60, sent
     else:
-        assert record.setpoints_sent == 0 and liar.setpoints == 0
+        assert sent == 0 and liar.setpoints == 0
