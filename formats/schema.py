@@ -105,7 +105,7 @@ def _error_path(err: dict) -> str:
 
 
 def _too_few_items(first: dict, errors: list[dict]) -> tuple[str, str] | None:
-    """(the list's field, "expected N items, got M") when ``first`` is an item missing from a
+    """(the list's field, "expected N numbers, got M") when ``first`` is an item missing from a
     fixed-length list (``tip: [0.1, 0.2]``), else None; N is the largest missing index + 1."""
     loc, inp = first["loc"], first.get("input")
     if first["type"] != "missing" or not loc or not isinstance(loc[-1], int) or not isinstance(inp, list):
