@@ -30,6 +30,7 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from enum import StrEnum
@@ -372,7 +373,7 @@ class Executor:
     def _stream_loop(self, times, lengths, pressures, period, spin, fb_timeout, limit, last, commanded,
                      final_seq, next_progress, t0, k, recorder) -> None:
         ctl, cfg, rec = self.controller, self.config, self.record
-        last_ack, acked_at = 0, t0  # the controller must keep acknowledging what it is sent
+        unacked: deque[tuple[int, float]] = deque()  # (seq, sent at) not yet acknowledged, oldest first
         while True:
             # Supervise before waiting, so the deadline itself only costs a send.
             now = time.monotonic()
@@ -382,13 +383,14 @@ class Executor:
                 raise _Stop(Status.FAILED, Code.COMMUNICATION_FAILURE,
                             f"no feedback from {ctl.url} (last {age}, timeout {fb_timeout * 1e3:.0f} ms): "
                             "controller stalled")
-            if fb.ack_seq != last_ack:
-                last_ack, acked_at = fb.ack_seq, fb.received
-            elif rec.setpoints_sent and now - max(acked_at, t0) > fb_timeout:
+            while unacked and unacked[0][0] <= fb.ack_seq:  # applied (an ack covers every earlier seq)
+                unacked.popleft()
+            if unacked and fb.received > unacked[0][1] + fb_timeout:  # fresh feedback, and it still has not
+                waited = (fb.received - unacked[0][1]) * 1e3
                 raise _Stop(Status.FAILED, Code.COMMUNICATION_FAILURE,
-                            f"{ctl.url} sends feedback but applies no setpoint (last acknowledged: "
-                            f"{'none' if not last_ack else f'#{last_ack}'}, {(now - max(acked_at, t0)) * 1e3:.0f} ms "
-                            f"ago, timeout {fb_timeout * 1e3:.0f} ms)")
+                            f"{ctl.url} sends feedback but applies no setpoint (setpoint #{unacked[0][0]} sent "
+                            f"{waited:.0f} ms before that feedback, which acknowledges "
+                            f"{'none' if not fb.ack_seq else f'#{fb.ack_seq}'}; timeout {fb_timeout * 1e3:.0f} ms)")
             if fb.state == ControllerState.FAULTED:
                 self._raise_link_failures()  # the FAULT message's own code and text, when one came
                 raise _Stop(Status.FAILED, Code.CONTROLLER_FAULT, f"{ctl.url} reports FAULTED")
@@ -437,6 +439,7 @@ class Executor:
             rec.send_lateness.append(sent - (t0 + k * period))
             rec.setpoints_sent += 1
             commanded[seq] = idx
+            unacked.append((seq, sent))
             if recorder is not None:
                 self._record("setpoint", sent - t0, self._sp_sections[idx], lengths[idx], pressures[idx], None, seq)
             if idx == last and final_seq is None:

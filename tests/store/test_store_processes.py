@@ -119,6 +119,11 @@ def test_lease_across_processes(migrated):
             out_c = reader(c)
             wait_for(lambda: out_c, 30, "C to start")
             assert [ln for _, ln in out_c] == ["not-owned"]
+            # freeze B just after a renewal it committed (its lease's expiry moved), not at a random point
+            # that may fall inside its renewal's transaction: a frozen process keeps its database lock
+            # (SQLite's file lock, PostgreSQL's row lock), and then nobody can take over until it resumes
+            before = s.get_lease("arm").expires_at
+            wait_for(lambda: s.get_lease("arm").expires_at != before, 5, "B to renew")
             os.kill(b.pid, signal.SIGSTOP)
             stopped = time.monotonic()
             wait_for(lambda: any(ln == "owned" for _, ln in out_c), 5, "C to take over after expiry")
