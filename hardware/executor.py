@@ -44,6 +44,7 @@ from .model import OctArmModel
 from .protocol import ControllerState
 from .realtime import lower_switch_interval, realtime_priority, short_collections
 from .tolerances import (
+    ACK_TIMEOUT_MIN,
     DURATION_MARGIN,
     DURATION_SCALE,
     FEEDBACK_TIMEOUT_MIN,
@@ -374,6 +375,7 @@ class Executor:
                      final_seq, next_progress, t0, k, recorder) -> None:
         ctl, cfg, rec = self.controller, self.config, self.record
         unacked: deque[tuple[int, float]] = deque()  # (seq, sent at) not yet acknowledged, oldest first
+        ack_timeout = max(ACK_TIMEOUT_MIN, 5 * fb_timeout)
         while True:
             # Supervise before waiting, so the deadline itself only costs a send.
             now = time.monotonic()
@@ -385,12 +387,12 @@ class Executor:
                             "controller stalled")
             while unacked and unacked[0][0] <= fb.ack_seq:  # applied (an ack covers every earlier seq)
                 unacked.popleft()
-            if unacked and fb.received > unacked[0][1] + fb_timeout:  # fresh feedback, and it still has not
+            if unacked and fb.received > unacked[0][1] + ack_timeout:  # fresh feedback, and it still has not
                 waited = (fb.received - unacked[0][1]) * 1e3
                 raise _Stop(Status.FAILED, Code.COMMUNICATION_FAILURE,
                             f"{ctl.url} sends feedback but applies no setpoint (setpoint #{unacked[0][0]} sent "
                             f"{waited:.0f} ms before that feedback, which acknowledges "
-                            f"{'none' if not fb.ack_seq else f'#{fb.ack_seq}'}; timeout {fb_timeout * 1e3:.0f} ms)")
+                            f"{'none' if not fb.ack_seq else f'#{fb.ack_seq}'}; timeout {ack_timeout * 1e3:.0f} ms)")
             if fb.state == ControllerState.FAULTED:
                 self._raise_link_failures()  # the FAULT message's own code and text, when one came
                 raise _Stop(Status.FAILED, Code.CONTROLLER_FAULT, f"{ctl.url} reports FAULTED")

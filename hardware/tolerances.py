@@ -35,6 +35,11 @@ DURATION_MARGIN = 0.5
 #: 3-4) showed gaps of 100 ms while alive; a stalled one is caught 0.2 s after its last word.
 FEEDBACK_TIMEOUT_PERIODS = 10
 FEEDBACK_TIMEOUT_MIN = 0.2
+#: A setpoint not acknowledged by feedback received this long after it was sent [s] (at least; 5
+#: feedback timeouts when those are longer): the controller applies nothing. A controller that
+#: applies nothing leaves the trunk where it is, so this waits out a loaded machine's stalls
+#: (200 ms ones were seen) rather than fail a healthy stream.
+ACK_TIMEOUT_MIN = 1.0
 
 #: Time before each send deadline the executor polls instead of sleeping [s]: a sleeping thread
 #: wakes up to ~1 ms late on a loaded machine, which alone would break the 2 ms p99 jitter target.

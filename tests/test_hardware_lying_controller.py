@@ -107,7 +107,7 @@ def test_a_lying_controller_is_stopped_with_the_right_code(mode, code, words, st
     status, got, detail, sent = outcome
     assert (status, got) == (Status.FAILED, code), detail
     assert words in detail, detail
-    if streamed:  # stopped within the feedback timeout (200 ms at 100 Hz), not at the end of the 1 s plan
-        assert 0 < sent < 60, sent
+    if streamed:  # stopped within its timeout (1 s for the ack), before the run's own limit of 1.7 s
+        assert 0 < sent < 150, sent
     else:
         assert sent == 0 and liar.setpoints == 0
