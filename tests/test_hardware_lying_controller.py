@@ -70,14 +70,14 @@ class LyingController:
                 elif self.mode == "shape":
                     send(Feedback(ack[0], state, L[:1, :1], MODEL.sections_from_lengths(L)[:1]))
                 elif self.mode == "noack":  # measures the start forever and applies nothing
-                    send(Feedback(0, state, lengths[0] * 0 + MODEL.lengths_from_sections(FIRST),
-                                  MODEL.sections_from_lengths(MODEL.lengths_from_sections(FIRST))))
+                    L0 = MODEL.lengths_from_sections(FIRST)
+                    send(Feedback(0, state, L0, MODEL.sections_from_lengths(L0)))
                 elif self.mode == "faulted" and self.setpoints > 20:  # FAULTED, and no FAULT message
                     send(Feedback(ack[0], ControllerState.FAULTED, L, MODEL.sections_from_lengths(L)))
                 else:
                     send(Feedback(ack[0], state, L, MODEL.sections_from_lengths(L)))
-        except OSError:
-            pass
+        except OSError:  # the adapter dropped the link (what it does to a liar): this controller is done
+            return
         finally:
             conn.close()
 
