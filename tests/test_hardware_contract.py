@@ -8,7 +8,7 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
@@ -26,6 +26,12 @@ from trunkplan.kinematics import ActuatorSpec, Robot, forward
 ROBOT = example_robot()
 START_Q = np.array(START)
 WATCHDOG = 0.1
+#: The executions below keep the default tolerances but wait up to 1 s for feedback (the default:
+#: 200 ms at these rates). The tcp:// rig's simulated controller shares this process, and its
+#: interpreter lock, with the executor, and a loaded CI machine stalls the two together for 200 ms
+#: at times (a remote controller is not stalled with the executor). What a stall does is tested in
+#: tests/test_hardware_faults.py, with a controller that goes silent.
+CONFIG = ExecutionConfig(feedback_timeout=1.0)
 
 
 def eventually(predicate, timeout: float = 1.0) -> bool:
@@ -204,7 +210,7 @@ def test_execution_succeeds_and_reaches_the_goal(make_rig):
     rig = make_rig()
     events = []
     with rig.controller as ctl:
-        record = Executor(ctl).execute(TRAJ, rate_hz=200, on_event=events.append)
+        record = Executor(ctl, config=CONFIG).execute(TRAJ, rate_hz=200, on_event=events.append)
         assert (record.status, record.code) == (Status.SUCCEEDED, Code.OK), record.detail
         assert record.setpoints_planned == round(TRAJ[-1]["t"] * 200) + 1
         assert record.setpoints_sent >= record.setpoints_planned - record.missed_deadlines  # late ones skipped
@@ -243,7 +249,7 @@ def test_execution_succeeds_and_reaches_the_goal(make_rig):
 def test_500_hz_works(make_rig):
     rig = make_rig()
     with rig.controller as ctl:
-        record = Executor(ctl).execute(TRAJ, rate_hz=500)
+        record = Executor(ctl, config=CONFIG).execute(TRAJ, rate_hz=500)
         assert (record.status, record.code) == (Status.SUCCEEDED, Code.OK), record.detail
         assert record.setpoints_sent >= record.setpoints_planned - record.missed_deadlines
 
@@ -253,7 +259,7 @@ def test_start_posture_mismatch(make_rig):
     away[1, 0] += 0.02
     rig = make_rig(start=away)
     with rig.controller as ctl:
-        record = Executor(ctl).execute(TRAJ, rate_hz=100)
+        record = Executor(ctl, config=CONFIG).execute(TRAJ, rate_hz=100)
     assert (record.status, record.code) == (Status.FAILED, Code.START_STATE_MISMATCH)
     assert "mm from the first waypoint at section 2" in record.detail
     assert record.setpoints_sent == 0 and rig.core.stats.setpoints_received == 0
@@ -264,7 +270,7 @@ def test_out_of_limit_trajectory_is_refused_whole(make_rig):
     bad = [dict(wp, sections=[dict(q) for q in wp["sections"]]) for wp in TRAJ]
     bad[7]["sections"][2]["kappa"] = 9.0
     with rig.controller as ctl:
-        record = Executor(ctl).execute(bad, rate_hz=100)
+        record = Executor(ctl, config=CONFIG).execute(bad, rate_hz=100)
     assert (record.status, record.code) == (Status.FAILED, Code.LIMIT_VIOLATION)
     assert "waypoint 7: section 3: kappa = 9.0000" in record.detail
     assert record.setpoints_sent == 0 and rig.core.stats.setpoints_received == 0
@@ -275,18 +281,19 @@ def test_a_rate_too_slow_for_the_controllers_watchdog_is_refused_before_anything
     with rig.controller as ctl:
         watchdog = ctl.controller_hello.watchdog_s
         slow = 1.5 / watchdog  # a setpoint every 2/3 of the watchdog: a late one would fault WATCHDOG
-        record = Executor(ctl).execute(TRAJ, rate_hz=slow)
+        record = Executor(ctl, config=CONFIG).execute(TRAJ, rate_hz=slow)
         assert (record.status, record.code) == (Status.FAILED, Code.INVALID_TRAJECTORY)
         assert "watchdog" in record.detail and f"at least {math.ceil(2 / watchdog)} Hz" in record.detail
         assert record.setpoints_sent == 0 and rig.core.stats.setpoints_received == 0
-        assert Executor(ctl).execute(TRAJ, rate_hz=2 / watchdog).status == Status.SUCCEEDED  # the bound itself runs
+        bound = Executor(ctl, config=CONFIG).execute(TRAJ, rate_hz=2 / watchdog)
+        assert bound.status == Status.SUCCEEDED  # the bound itself runs
 
 
 def test_cancel_mid_stream_holds_within_one_period(make_rig):
     rig = make_rig()
     slow = self_motion(ROBOT, swing=0.3, duration=1.0)
     with rig.controller as ctl:
-        ex = Executor(ctl)
+        ex = Executor(ctl, config=CONFIG)
         ex.start(slow, rate_hz=100)
         time.sleep(0.3)
         assert ex.status == Status.RUNNING
@@ -310,7 +317,7 @@ def test_cancel_mid_stream_holds_within_one_period(make_rig):
 def test_tracking_beyond_path_tolerance_aborts(make_rig):
     rig = make_rig(tau=1.0)  # a trunk that barely follows (blocked, wrong calibration)
     with rig.controller as ctl:
-        record = Executor(ctl, config=ExecutionConfig(path_tolerance=0.002)).execute(TRAJ, rate_hz=100)
+        record = Executor(ctl, config=replace(CONFIG, path_tolerance=0.002)).execute(TRAJ, rate_hz=100)
     assert (record.status, record.code) == (Status.FAILED, Code.PATH_TOLERANCE_VIOLATED)
     assert "tracking error" in record.detail and record.max_tracking_error > 0.002
 
@@ -318,7 +325,7 @@ def test_tracking_beyond_path_tolerance_aborts(make_rig):
 def test_duration_monitor_times_out(make_rig):
     rig = make_rig(tau=1.0)
     with rig.controller as ctl:
-        cfg = ExecutionConfig(path_tolerance=1.0, duration_margin=0.1)
+        cfg = replace(CONFIG, path_tolerance=1.0, duration_margin=0.1)
         record = Executor(ctl, config=cfg).execute(TRAJ, rate_hz=100)
     assert (record.status, record.code) == (Status.FAILED, Code.TIMED_OUT)
     expected_limit = TRAJ[-1]["t"] * 1.2 + 0.1
@@ -334,7 +341,7 @@ def test_controller_fault_mid_stream(make_rig):
     rig = make_rig()
     with rig.controller as ctl:
         rig.core.model = OctArmModel(narrow)
-        record = Executor(ctl).execute(TRAJ, rate_hz=100)
+        record = Executor(ctl, config=CONFIG).execute(TRAJ, rate_hz=100)
     assert (record.status, record.code) == (Status.FAILED, Code.CONTROLLER_FAULT)
     assert "LIMIT" in record.detail and record.setpoints_sent >= 1
     assert rig.core.stats.setpoints_applied == 0
@@ -356,7 +363,7 @@ def test_handshake_refuses_a_robot_that_differs_only_in_its_numbers(make_rig):
 def test_execute_runs_in_a_thread_one_trajectory_per_executor(make_rig):
     rig = make_rig()
     with rig.controller as ctl:
-        ex = Executor(ctl)
+        ex = Executor(ctl, config=CONFIG)
         done = threading.Event()
         ex.start(TRAJ, 100, on_event=lambda e: done.set() if e["type"] == "final" else None)
         assert done.wait(3.0)
@@ -380,7 +387,7 @@ def _fifo_allowed() -> bool:
 def test_realtime_priority_is_used_where_allowed_and_falls_back(make_rig, priority, expect):
     rig = make_rig()
     with rig.controller as ctl:
-        record = Executor(ctl, config=ExecutionConfig(realtime_priority=priority)).execute(TRAJ, rate_hz=100)
+        record = Executor(ctl, config=replace(CONFIG, realtime_priority=priority)).execute(TRAJ, rate_hz=100)
     assert record.status == Status.SUCCEEDED, record.detail  # an impossible priority (500) costs only timing
     assert record.timing["realtime"] is (_fifo_allowed() if expect == "os" else False)
 
@@ -396,7 +403,7 @@ def test_pressure_limit_refusal_names_waypoint_and_actuator(make_rig):
                                                            {"gain_kpa_per_m": 800.0 / reach, "offset_kpa": 0.0}))
     rig = make_rig(robot=tight)
     with rig.controller as ctl:
-        record = Executor(ctl).execute(TRAJ, rate_hz=100)
+        record = Executor(ctl, config=CONFIG).execute(TRAJ, rate_hz=100)
     k, i, j = np.argwhere(lengths > reach)[0]
     assert (record.status, record.code) == (Status.FAILED, Code.LIMIT_VIOLATION)
     assert f"waypoint {k}: section {i + 1} actuator {j + 1} (" in record.detail
@@ -409,7 +416,7 @@ def test_a_new_execution_clears_an_old_controller_fault(make_rig):
     with rig.controller as ctl:
         ctl.send_setpoint(ctl.model.pressures_from_lengths(ctl.model.lengths_from_sections(START_Q)))
         assert eventually(lambda: ctl.fault is not None)  # watchdog: nothing more was sent
-        record = Executor(ctl).execute(TRAJ, rate_hz=100)
+        record = Executor(ctl, config=CONFIG).execute(TRAJ, rate_hz=100)
         assert (record.status, record.code) == (Status.SUCCEEDED, Code.OK), record.detail
 
 
@@ -426,7 +433,7 @@ def test_recorder_sees_every_setpoint_sent_and_every_feedback_frame(make_rig):
             return real_send(pressures)
 
         ctl.send_setpoint = send
-        ex = Executor(ctl, recorder=lambda *row: rows.append(row))
+        ex = Executor(ctl, config=CONFIG, recorder=lambda *row: rows.append(row))
         ctl.add_feedback_listener(frames.append)
         record = ex.execute(TRAJ, rate_hz=200)
         ctl.remove_feedback_listener(frames.append)
@@ -468,7 +475,7 @@ def test_a_full_collection_during_an_execution_does_not_stall_the_stream(make_ri
     rig = make_rig()
     with rig.controller as ctl:
         took = collect_after(0.15)  # mid-stream: the trajectory takes 0.4 s
-        record = Executor(ctl).execute(TRAJ, rate_hz=500)
+        record = Executor(ctl, config=CONFIG).execute(TRAJ, rate_hz=500)
     assert gc.get_freeze_count() == 0  # unfrozen again after the execution
     del heap
     assert took and took[0] < max(0.05, unfrozen / 3), (took, unfrozen)
