@@ -402,11 +402,18 @@ def test_a_full_collection_during_a_session_does_not_stall_the_streamer():
 
     heap, unfrozen = large_heap()
     scene = load_scene(ROOT / "scenes" / "fig1-hold-tip.yaml")
-    query = scene.query("live-ball-crossing")
+    # the ball moves away from the trunk and past it at a distance (0.2 m/s, about 3 s): the outcome
+    # depends on the streamer and the planner keeping going, not on how fast a loaded machine lets
+    # the trunk dodge (the dodge: test_hold_tip_while_a_ball_crosses_fig1; in one CI run the dodge
+    # at 0.2 m/s, with the collection 1 s in, touched the ball: -3 mm)
+    crossing = scene.query("live-ball-crossing")
+    query = dataclasses.replace(crossing, moving=(
+        dataclasses.replace(crossing.moving[0], waypoints=((0.5, 0.0, 0.75), (0.5, 0.3, 0.75))),))
     took = collect_after(1.0)
     doc = run(scene, query, speed=0.2)
     assert gc.get_freeze_count() == 0  # unfrozen again after the session
     del heap
     assert took and took[0] < max(0.1, unfrozen / 3), (took, unfrozen)
     assert doc["status"] == "SUCCEEDED", doc["detail"]
+    assert doc["replans"] >= 20  # the planner kept going too
     check_log_rate(doc)
