@@ -51,12 +51,15 @@ def _setuptools_builds() -> bool:
 class Installed:
     """The fresh environment, an empty working folder and an environment for its commands."""
 
-    def __init__(self, venv: Path, wheel: Path, work: Path):
+    def __init__(self, venv: Path, wheel: Path, work: Path, home: Path):
         self.venv, self.wheel, self.work = venv, wheel, work
         self.bin = venv / "bin"
         keep = {k: v for k, v in os.environ.items()
-                if k not in ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV") and not k.startswith("TRUNKPLAN_")}
-        self.env = keep | {"PATH": f"{self.bin}{os.pathsep}{keep.get('PATH', '')}", "PYTHONNOUSERSITE": "1"}
+                if k not in ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV") and not k.startswith(("TRUNKPLAN_", "XDG_"))}
+        # a new user's home: the data folder and the cache of built scenes start empty, and the
+        # commands write nothing into the home of whoever runs the tests
+        self.env = keep | {"PATH": f"{self.bin}{os.pathsep}{keep.get('PATH', '')}", "PYTHONNOUSERSITE": "1",
+                           "HOME": str(home)}
 
     def run(self, *args, timeout=120, env=None, cwd=None) -> subprocess.CompletedProcess:
         return subprocess.run([str(self.bin / args[0]), *args[1:]], capture_output=True, text=True,
@@ -88,9 +91,15 @@ def installed(tmp_path_factory):
                        capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stdout + p.stderr
     shutil.rmtree(house)
-    work = tmp / "empty"
+    work, home = tmp / "empty", tmp / "home"
     work.mkdir()
-    yield Installed(venv, wheel, work)
+    home.mkdir()
+    inst = Installed(venv, wheel, work, home)
+    # README "Install": the collision kernels, compiled ahead of time right after the install (the
+    # declared dependencies suffice: numba.pycc needs setuptools at run time, else this prints jit)
+    p = inst.run("python", "-c", "import trunkplan.planner.kernels as k; print(k.MODE)", timeout=300)
+    assert (p.returncode, p.stdout.strip()) == (0, "aot"), p.stdout + p.stderr
+    yield inst
     shutil.rmtree(tmp, ignore_errors=True)  # the environment is about 600 MB
 
 
@@ -146,7 +155,10 @@ def quick_bench(installed):
     """``trunkplan bench planning --quick`` from an empty folder of its own, started in the background."""
     folder = installed.work.parent / "bench"
     folder.mkdir()
-    proc = subprocess.Popen([str(installed.bin / "trunkplan"), "bench", "planning", "--quick", "--json"],
+    # three of the shipped scenes (each scene's queries, all planners, the baseline): the whole quick
+    # run takes a minute, and tests/test_bench_planning.py runs the benchmark itself
+    proc = subprocess.Popen([str(installed.bin / "trunkplan"), "bench", "planning", "--quick", "--json",
+                             "--only", "fig1-hold-tip,narrow-window,quad-curl"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=folder,
                             env=installed.env)
     yield proc, folder
