@@ -173,6 +173,10 @@ def main(argv=None) -> int:
                    p90_us=float(np.percentile(t, 90) * 1e6), per_second=1 / plain_median)
         prog.advance(task)
 
+        # a fresh compilation of the loop to read its machine code: ~15 s, once (not in --quick: None)
+        from trunkplan.planner import fastik
+
+        simd = None if args.quick else _vectorized(fastik)
         for size in batch_sizes:
             reps = max(1, size // len(tips) + 1)
             T = np.tile(tips, (reps, 1))[:size]
@@ -224,7 +228,7 @@ def main(argv=None) -> int:
                    median_us=best / size * 1e6,
                    per_second=fast_rate, valid_fraction=float(fast.valid.mean()), max_diff_to_numpy=diff,
                    max_raw_phi_diff=phi_raw, ratio_to_numpy=fast_rate / (size / numpy_best),
-                   simd=_vectorized(fastik))
+                   simd=simd)
 
         # the same into the previous result's arrays (out=): no fresh memory to fault in
         best_out = math.inf
