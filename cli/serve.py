@@ -154,7 +154,27 @@ def run(args: argparse.Namespace) -> int:
     proxies = settings.forwarded_allow_ips
     uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning", proxy_headers=proxies is not None,
                 forwarded_allow_ips=proxies or "", ws_max_size=1 << 20)
+    _exit_after_shutdown()
     return 0
+
+
+def _exit_after_shutdown() -> None:
+    """End the process once uvicorn has returned: the service's own shutdown (the lifespan's) has
+    closed the controller link, stopped the planning workers and closed the store by then. What is
+    left is the interpreter's finalization, which took 0.7–1 s (freeing the loaded scenes and the
+    native libraries' objects) after a Ctrl-C: logs and output are flushed, a Ray connection is
+    closed, and the process exits 0 without it."""
+    import logging
+    import os
+
+    if "ray" in sys.modules:
+        ray = sys.modules["ray"]
+        if ray.is_initialized():
+            ray.shutdown()
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 def connect_ray(address: str) -> str | None:
