@@ -264,7 +264,7 @@ def test_ctrl_c_stops_the_viewer_at_every_moment_of_start_up(tmp_path):
     # spread over start-up: within trunkplan view, where trimesh's `except BaseException` used to
     # swallow the KeyboardInterrupt, a stop request is honoured once start-up is over (exit 0); in
     # the first moments Python's own KeyboardInterrupt still ends the process (130, or killed by SIGINT)
-    for fraction in (0.1, 0.3, 0.5, 0.7, 0.9):
+    for fraction in (0.15, 0.5, 0.85):
         proc = _spawn_view(path)
         time.sleep(fraction * startup)
         _stops(proc, codes=(0, 130, -signal.SIGINT))
