@@ -91,6 +91,18 @@ class Code(StrEnum):
     INTERNAL_ERROR = "INTERNAL_ERROR"
 
 
+def rate_problem(rate_hz, hello) -> str | None:
+    """Why setpoints at ``rate_hz`` cannot stream to a controller whose handshake was ``hello``
+    (None: they can; ``hello`` None: the watchdog is not known yet and not checked)."""
+    if not (isinstance(rate_hz, int | float) and 1.0 <= rate_hz <= 2000.0):
+        return f"rate_hz: expected 1..2000 Hz, got {rate_hz!r}"
+    watchdog = float(getattr(hello, "watchdog_s", 0.0) or 0.0)
+    if watchdog > 0 and 1.0 / rate_hz > watchdog / 2:  # it would fault WATCHDOG at the first late setpoint
+        return (f"rate_hz: {rate_hz:g} Hz sends a setpoint every {1e3 / rate_hz:.0f} ms, and the controller's "
+                f"watchdog is {watchdog * 1e3:.0f} ms: at least {math.ceil(2 / watchdog)} Hz")
+    return None
+
+
 @dataclass(frozen=True)
 class ExecutionConfig:
     """Tolerances and timing of an execution (defaults in :mod:`hardware.tolerances`).
@@ -221,6 +233,11 @@ class Executor:
         self._cancel.set()
         self._wake.set()
 
+    @property
+    def done(self) -> bool:
+        """Whether the execution has ended (its record is final)."""
+        return self._done.is_set()
+
     def wait(self, timeout: float | None = None) -> ExecutionRecord:
         """Block until the execution ends (or ``timeout``); returns the record."""
         self._done.wait(timeout)
@@ -269,14 +286,9 @@ class Executor:
     # --- phases -------------------------------------------------------------------------------
     def _prepare(self, trajectory, rate_hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Sample and check everything before anything moves."""
-        if not (isinstance(rate_hz, int | float) and 1.0 <= rate_hz <= 2000.0):
-            raise _Stop(Status.FAILED, Code.INVALID_TRAJECTORY, f"rate_hz: expected 1..2000 Hz, got {rate_hz!r}")
-        hello = getattr(self.controller, "controller_hello", None)
-        watchdog = float(getattr(hello, "watchdog_s", 0.0) or 0.0)
-        if watchdog > 0 and 1.0 / rate_hz > watchdog / 2:  # it would fault WATCHDOG at the first late setpoint
-            raise _Stop(Status.FAILED, Code.INVALID_TRAJECTORY,
-                        f"rate_hz: {rate_hz:g} Hz sends a setpoint every {1e3 / rate_hz:.0f} ms, and the controller's "
-                        f"watchdog is {watchdog * 1e3:.0f} ms: at least {math.ceil(2 / watchdog)} Hz")
+        why = rate_problem(rate_hz, getattr(self.controller, "controller_hello", None))
+        if why is not None:
+            raise _Stop(Status.FAILED, Code.INVALID_TRAJECTORY, why)
         try:
             if isinstance(trajectory, PlanResult):
                 traj = trajectory_from_plan(trajectory)

@@ -308,12 +308,16 @@ class ControllerLink:
         """
         from trunkplan.hardware.trajectory import trajectory_from_plan
 
-        doc = self.check(plan, field)
+        doc = self.check(plan, field, rate_hz)
         trajectory = trajectory_from_plan(doc)
         return self._start(doc, trajectory, rate_hz, field)
 
-    def check(self, plan: dict | PlanResult, field: str = "plan_id") -> PlanResult:
-        """The refusals that need no controller: no trajectory, or another robot (409)."""
+    def check(self, plan: dict | PlanResult, field: str = "plan_id", rate_hz: float | None = None) -> PlanResult:
+        """The refusals before anything is stored: no trajectory, or another robot (409); a
+        ``rate_hz`` too slow for the controller's watchdog (as far as its handshake is known) or
+        that would sample the trajectory into too many setpoints (422 naming ``rate_hz``)."""
+        from trunkplan.hardware.trajectory import TooManySetpoints, setpoint_count
+
         doc = plan if isinstance(plan, PlanResult) else plan_from_dict(plan, "plan")
         if not doc.success or not doc.trajectory:
             raise Problem(409, "NO_TRAJECTORY", f"{field}: plan {doc.id} has status {doc.status} and no "
@@ -323,7 +327,21 @@ class ControllerLink:
                           f"{robot_label(doc.robot, doc.robot_hash)}, the controller drives "
                           f"{robot_label(self.robot, self.robot_hash)}", field=field,
                           extra={"plan_robot_hash": doc.robot_hash, "controller_robot_hash": self.robot_hash})
+        if rate_hz is not None:
+            self._check_rate(rate_hz)
+            try:
+                setpoint_count([w.t for w in doc.trajectory], rate_hz)
+            except TooManySetpoints as exc:
+                raise Problem(422, "INVALID_REQUEST", str(exc), field="rate_hz") from None
         return doc
+
+    def _check_rate(self, rate_hz: float) -> None:
+        from trunkplan.hardware.executor import rate_problem
+
+        hello = getattr(self.controller, "controller_hello", None) if self.controller is not None else None
+        why = rate_problem(rate_hz, hello)
+        if why is not None:
+            raise Problem(422, "INVALID_REQUEST", why, field="rate_hz")
 
     def _start(self, doc: PlanResult, trajectory, rate_hz: float, field: str) -> Execution:
         from trunkplan.hardware.executor import Executor
@@ -337,6 +355,7 @@ class ControllerLink:
             if self.live_session is not None:
                 raise Problem(409, "CONTROLLER_BUSY", f"a live session (/v1/live) is running on {self.url}")
             self._ensure_connected()
+            self._check_rate(rate_hz)  # the watchdog of the controller just connected to
             eid = uuid.uuid4().hex
             stored = self.store.create_execution(plan_id=doc.id, controller=self.url, robot_hash=self.robot_hash,
                                                  rate_hz=rate_hz, owner=self.address, execution_id=eid)

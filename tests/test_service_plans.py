@@ -213,15 +213,39 @@ def test_a_plan_too_long_to_sample_is_refused_before_anything_is_allocated(clien
     slow["metrics"]["duration"] *= 1e5
     duration = slow["trajectory"][-1]["t"] - slow["trajectory"][0]["t"]
     assert duration * 100 > MAX_SETPOINTS
-    r = client.post("/v1/executions", json={"plan": slow, "rate_hz": 100}, headers=AUTH)
-    assert r.status_code == 202, r.text
-    assert _events(client, r.json()["id"])[-1][0] == "final"
-    final = client.get(f"/v1/executions/{r.json()['id']}").json()
-    assert (final["status"], final["code"]) == ("FAILED", "INVALID_TRAJECTORY"), final
-    assert "over the limit of 1000000; lower the rate" in final["detail"] and final["setpoints_sent"] == 0
+    before = client.get("/v1/executions").json()["items"]
+    body = assert_problem(client.post("/v1/executions", json={"plan": slow, "rate_hz": 100}, headers=AUTH), 422,
+                          "INVALID_REQUEST", "rate_hz")
+    assert "setpoints at 100 Hz, over the limit of 1000000; lower the rate" in body["detail"]
+    # refused before anything is stored: no execution, and not the posted plan either
+    assert client.get("/v1/executions").json()["items"] == before
+    assert client.get("/v1/plans/a-very-slow-plan").status_code == 404
+    # a stored plan (as an older version of the service could have stored it): the same refusal, and
+    # the setpoints route's
+    st = client.app.state.store
+    st.put_plan(request={"plan": "posted"}, result=slow, robot_hash=slow["robot_hash"], scene_hash=None,
+                plan_id=slow["id"], client=None)
+    body = assert_problem(client.post("/v1/executions", json={"plan_id": slow["id"], "rate_hz": 100}, headers=AUTH),
+                          422, "INVALID_REQUEST", "rate_hz")
+    assert "over the limit of 1000000" in body["detail"]
+    assert client.get("/v1/executions").json()["items"] == before
     body = assert_problem(client.get("/v1/plans/a-very-slow-plan/setpoints", params={"rate_hz": 100}), 422,
                           "INVALID_REQUEST", "rate_hz")
     assert "setpoints at 100 Hz, over the limit of 1000000" in body["detail"]
+
+
+def test_a_rate_too_slow_for_the_controllers_watchdog_is_a_422_and_nothing_is_stored(client, goal_plan):
+    """The embedded simulator's watchdog is 100 ms: 5 Hz would fault it at the first late setpoint."""
+    before = client.get("/v1/executions").json()["items"]
+    body = assert_problem(client.post("/v1/executions", json={"plan_id": goal_plan["id"], "rate_hz": 5},
+                                      headers=AUTH), 422, "INVALID_REQUEST", "rate_hz")
+    assert "watchdog is 100 ms: at least 20 Hz" in body["detail"], body
+    assert client.get("/v1/executions").json()["items"] == before
+    posted = {**goal_plan, "id": "posted-at-5-hz"}
+    assert_problem(client.post("/v1/executions", json={"plan": posted, "rate_hz": 5}, headers=AUTH), 422,
+                   "INVALID_REQUEST", "rate_hz")
+    assert client.get("/v1/plans/posted-at-5-hz").status_code == 404
+    assert client.get("/v1/executions").json()["items"] == before
 
 
 def test_cancel_mid_stream(client):

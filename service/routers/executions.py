@@ -48,7 +48,7 @@ def create_execution(req: ExecutionRequest, plans: PlanStoreDep, store: StoreDep
             doc = plan_from_dict(req.plan, "plan")
         except InputError as exc:
             raise input_problem(exc, "plan", "INVALID_PLAN") from None
-        link.check(doc, field="plan")   # nothing is stored for a plan that would be refused
+        link.check(doc, field="plan", rate_hz=req.rate_hz)   # nothing is stored for a plan that would be refused
         _same_scene(doc.to_dict().get("scene"), catalog, store, "plan")
         body = doc.to_dict()
         sref = body.get("scene") or {}
