@@ -4,6 +4,10 @@ The plan document is self-contained: the adapter drives the robot it carries, so
 is needed, and a controller whose robot has another robot hash refuses the handshake. Without
 ``--controller`` an embedded simulated controller is started (over a real loopback socket) at
 the plan's first waypoint. ``--json`` prints the execution record on stdout only.
+
+SIGINT or SIGTERM (Ctrl-C) cancels the execution as ``POST /v1/executions/{id}/cancel`` does:
+the controller is told to hold within a control period, the record (``CANCELED``) is printed,
+and the command exits 130 (SIGINT) or 143 (SIGTERM). A second signal stops waiting for that.
 """
 
 from __future__ import annotations
@@ -63,17 +67,26 @@ def run(args: argparse.Namespace) -> int:
             return _report(record, args.json)
         with controller:
             config = ExecutionConfig(realtime_priority=None) if args.no_realtime else ExecutionConfig()
-            record = _stream(Executor(controller, config=config), trajectory, args.rate_hz)
-    return _report(record, args.json)
+            record, signum = _stream(Executor(controller, config=config), trajectory, args.rate_hz)
+    code = _report(record, args.json)
+    return 128 + signum if signum is not None else code
 
 
 def _stream(executor, trajectory, rate_hz: float):
+    """(the final record, the number of the signal that canceled it or None)."""
+    import signal
+    import threading
+
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from ._stop import StopSignals
+
     columns = (TextColumn("executing"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
                TextColumn("err {task.fields[err]}"), TimeElapsedColumn())
-    with Progress(*columns, console=Console(stderr=True), transient=True) as bar:
+    main = threading.current_thread() is threading.main_thread()
+    with Progress(*columns, console=Console(stderr=True), transient=True) as bar, \
+            StopSignals(() if not main else (signal.SIGINT, signal.SIGTERM)) as stop:
         task = bar.add_task("execute", total=1.0, err="-")
 
         def on_event(event) -> None:
@@ -81,7 +94,19 @@ def _stream(executor, trajectory, rate_hz: float):
                 err = event["tracking_error"]
                 bar.update(task, completed=event["fraction"], err="-" if err is None else f"{err * 1e3:.1f} mm")
 
-        return executor.execute(trajectory, rate_hz, on_event=on_event)
+        # streamed from the executor's thread; this one waits, and a signal cancels the execution
+        executor.start(trajectory, rate_hz, on_event=on_event)
+        canceled = None
+        while not executor.done:
+            if stop.requested is not None and canceled is None:
+                canceled = stop.requested
+                executor.cancel()
+            executor.wait(0.02)
+        record = executor.record
+        if canceled is not None and record.code is not None and str(record.code) == "CANCELED":
+            record.detail += f" (by {signal.Signals(canceled).name})"
+            return record, canceled
+        return record, None
 
 
 def _report(record, as_json: bool) -> int:

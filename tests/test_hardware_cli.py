@@ -214,3 +214,27 @@ def test_execute_refuses_out_of_limit_and_misfit_plans(capsys, demo, tmp_path):
     code, out, err = run_cli(capsys, "execute", str(bad), "--json")
     assert code == 2 and out == ""  # the plan reader refuses it: the plan's robot has 3 sections
     assert "bad.json: trajectory[0].sections: expected 3 sections (the robot has 3), got 2" in err
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_cancels_an_execution_and_its_record_is_printed(tmp_path, sig):
+    """Ctrl-C (or SIGTERM) during `execute`: the execution is canceled (the controller holds), its
+    record is printed, and the exit code is the signal's (130 / 143); it used to end with no record."""
+    assert cli(["demo", str(tmp_path), "--duration", "8"]) == 0
+    proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "execute", str(tmp_path / "plan-self-motion.json"),
+                             "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(2.5)  # started, and streaming (the plan takes 8 s)
+        assert proc.poll() is None, proc.communicate()
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 128 + sig, err
+    record = json.loads(out)
+    assert (record["status"], record["code"]) == ("CANCELED", "CANCELED"), record
+    assert record["detail"].endswith(f"(by {signal.Signals(sig).name})")
+    assert record["setpoints_sent"] < record["setpoints_planned"]
+    assert "Traceback" not in err
