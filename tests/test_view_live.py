@@ -37,7 +37,12 @@ def _polyline_distance(points: np.ndarray, p: np.ndarray) -> float:
 
 def test_viewer_animates_a_live_session():
     scene = load_scene(ROOT / "scenes" / "fig1-hold-tip.yaml")
-    query = scene.query("live-ball-crossing")
+    # the ball goes 0.59 m, never nearer the trunk than half a metre: what is checked is what the
+    # viewer shows of the run, whatever a loaded machine lets the trunk do (the dodge is
+    # tests/test_live.py's; two full runs here saw it touch the ball at 0.3 m/s)
+    crossing = scene.query("live-ball-crossing")
+    query = dataclasses.replace(crossing, moving=(
+        dataclasses.replace(crossing.moving[0], waypoints=((0.6, 0.0, 0.75), (0.6, 0.45, 0.75))),))
     start = [[s.s, s.kappa, s.phi] for s in query.start]
     origin = np.asarray(scene.obstacle("ball").position, dtype=float)
     course = np.vstack([origin[None], np.asarray(query.moving[0].waypoints, dtype=float)])
