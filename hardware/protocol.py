@@ -40,6 +40,11 @@ MIN_LENGTH = _META.size + _CRC.size
 MAX_LENGTH = 16384
 
 
+def tcp_url(host: str, port: int) -> str:
+    """``tcp://HOST:PORT``, an IPv6 address in brackets (``tcp://[::1]:9750``), as URLs write it."""
+    return f"tcp://[{host}]:{port}" if ":" in host else f"tcp://{host}:{port}"
+
+
 class MsgType(IntEnum):
     HELLO = 1
     SETPOINT = 2

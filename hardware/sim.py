@@ -14,6 +14,7 @@ import time
 
 from trunkplan.kinematics import Robot
 
+from .protocol import tcp_url
 from .realtime import make_thread_realtime
 from .simcore import SimCore
 
@@ -190,7 +191,7 @@ class SimulatorThread:
 
     @property
     def url(self) -> str:
-        return f"tcp://{self.server.host}:{self.server.port}"
+        return tcp_url(self.server.host, self.server.port)
 
     def start(self) -> SimulatorThread:
         """Listen (OSError when the address is taken) and tick; :attr:`realtime` says whether SCHED_FIFO took."""

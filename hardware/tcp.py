@@ -10,6 +10,7 @@ from trunkplan.kinematics import Robot
 
 from .controller import Controller
 from .errors import ConnectionLost, ProtocolError
+from .protocol import tcp_url
 from .tolerances import IDLE_READ
 
 
@@ -43,7 +44,7 @@ class TcpController(Controller):
 
     @property
     def url(self) -> str:
-        return f"tcp://{self.host}:{self.port}"
+        return tcp_url(self.host, self.port)
 
     def _open(self) -> None:
         try:

@@ -480,3 +480,17 @@ def test_a_full_collection_during_an_execution_does_not_stall_the_stream(make_ri
     del heap
     assert took and took[0] < max(0.05, unfrozen / 3), (took, unfrozen)
     assert (record.status, record.code) == (Status.SUCCEEDED, Code.OK), record.detail
+
+
+def test_an_ipv6_controller_url_has_its_address_in_brackets_and_connects():
+    import socket
+
+    try:
+        socket.socket(socket.AF_INET6).bind(("::1", 0))
+    except OSError:
+        pytest.skip("no IPv6 loopback here: the bracketed-URL test SKIPPED")
+    with SimulatorThread(ROBOT, START_Q, host="::1", port=0) as sim:
+        assert sim.url == f"tcp://[::1]:{sim.server.port}"
+        with controller_from_url(sim.url, ROBOT) as ctl:
+            assert ctl.url == sim.url  # as typed, so it can be pasted back
+            assert ctl.wait_feedback(time.monotonic(), 2.0) is not None
