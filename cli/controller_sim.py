@@ -72,6 +72,9 @@ def _serve(args: argparse.Namespace, stop) -> int:
 
     if not 0 <= args.port <= 65535:
         raise InputError("--port", None, f"expected 0..65535 (0: a free one), got {args.port}")
+    if args.realtime_priority is not None and not 1 <= args.realtime_priority <= 99:
+        raise InputError("--realtime-priority", None, f"expected a SCHED_FIFO priority 1..99, got "
+                         f"{args.realtime_priority}")
     for option, value, lo, hi, unit in (("--rate-hz", args.rate_hz, 10.0, 10000.0, "Hz"),
                                         ("--watchdog-ms", args.watchdog_ms, 1.0, 60000.0, "ms"),
                                         ("--tau", args.tau, 1e-4, 100.0, "s")):

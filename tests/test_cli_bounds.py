@@ -29,6 +29,8 @@ PLAN = ["plan", "fig1-hold-tip", "--query", "hold-tip-bend-section-2"]
     (["controller-sim", "--port", "0", "--tau", "nan"], "--tau"),
     (["controller-sim", "--port", "0", "--watchdog-ms", "-1"], "--watchdog-ms"),
     (["controller-sim", "--port", "0", "--robot", "nope"], "--robot"),
+    (["controller-sim", "--port", "0", "--realtime-priority", "0"], "--realtime-priority"),
+    (["controller-sim", "--port", "0", "--realtime-priority", "500"], "--realtime-priority"),
 ], ids=lambda v: " ".join(v) if isinstance(v, list) else v)
 def test_out_of_range_options_are_one_line_and_exit_2(capsys, argv, option):
     assert cli(argv) == 2
