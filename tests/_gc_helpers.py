@@ -10,7 +10,11 @@ import time
 
 def large_heap(objects: int = 3_000_000) -> tuple[list, float]:
     """A heap of ``objects`` small lists, and how long a full collection of it takes unfrozen [s]."""
-    heap = [[i] for i in range(objects)]
+    gc.disable()  # built without the collections its own growth would trigger (seconds in a large test process)
+    try:
+        heap = [[i] for i in range(objects)]
+    finally:
+        gc.enable()
     t = time.perf_counter()
     gc.collect()
     return heap, time.perf_counter() - t
