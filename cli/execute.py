@@ -79,6 +79,7 @@ def _stream(executor, trajectory, rate_hz: float):
 
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    from trunkplan.hardware.executor import Code
 
     from ._stop import StopSignals
 
@@ -103,7 +104,7 @@ def _stream(executor, trajectory, rate_hz: float):
                 executor.cancel()
             executor.wait(0.02)
         record = executor.record
-        if canceled is not None and record.code is not None and str(record.code) == "CANCELED":
+        if canceled is not None and record.code == Code.CANCELED:
             record.detail += f" (by {signal.Signals(canceled).name})"
             return record, canceled
         return record, None
