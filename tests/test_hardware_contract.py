@@ -221,10 +221,11 @@ def test_execution_succeeds_and_reaches_the_goal(make_rig):
         slots = len(sends) - 1 + record.missed_deadlines
         late = record.send_lateness
         assert len(late) == len(sends) and min(late) >= 0
-        # on the grid, a send that finds its slot passed skips to the next one: some of the last ten
-        # go out within a period of their slot however loaded the machine (one CI run: 0.8 ms, with
-        # others at 2-9 ms); send-then-sleep puts every one of them 20 ms or more after it
-        assert min(late[-10:]) < 0.005
+        # on the grid, a send that finds its slot passed skips to the next one, so the lateness does not
+        # grow over the run: the best of the last ten is within a period of the best of the first ten.
+        # (Not an absolute bound: on a loaded machine every wake-up can come 6-12 ms late, one full run
+        # here.) Send-then-sleep adds each send's own time to the next: 20 ms or more by the end.
+        assert min(late[-10:]) < min(late[:10]) + 0.005, (late[:10], late[-10:])
         # the lateness is measured from the grid: every send's slot is a whole number of periods
         # after the first's, in order, the last one `slots` periods after it
         grid = (np.asarray(sends) - late - (sends[0] - late[0])) * 200
