@@ -18,7 +18,7 @@ from . import errors
 from .catalog import Catalog
 from .controller_link import ControllerLink
 from .jobs import PlanPool
-from .limits import BodyLimit
+from .limits import BodyLimit, StreamingGate
 from .records import PlanEntries, store_problem
 from .routers import controller, executions, health, kinematics, live, plans, robots, scenes
 from .security import FailureTracker, RateLimiter, TokenFirst
@@ -61,7 +61,7 @@ def create_app(settings: Settings | None = None, store=None) -> FastAPI:
             app.state.pool.start(before_ready=lambda: warm_catalog(catalog))
             app.state.link = ControllerLink(catalog.robot(settings.robot), settings.controller, st,
                                             address=settings.address, lease_ttl_s=settings.lease_ttl_s,
-                                            simulator=settings.simulator)
+                                            simulator=settings.simulator, gate=app.state.streaming_gate)
             try:
                 app.state.link.start_up()
             except Exception as exc:  # serve anyway: planning works, executions answer 503 until it is reachable
@@ -90,11 +90,18 @@ def create_app(settings: Settings | None = None, store=None) -> FastAPI:
     kinematics.add_hot_routes(app)  # the hot route first, not behind an included router
     for module in (health, kinematics, robots, scenes, plans, executions, controller, live):
         app.include_router(module.router)
-    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    # large bodies wait while the controller streams: their parsing holds the interpreter lock
+    app.state.streaming_gate = StreamingGate(lambda: _streaming(app), settings.streaming_body_bytes)
+    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes, gate=app.state.streaming_gate)
     app.add_middleware(TokenFirst)  # a write without its token is refused before its body is read
     app.add_middleware(errors.HeadAsGet)  # outermost: HEAD is the GET without its body
     app.openapi = lambda: _openapi(app)
     return app
+
+
+def _streaming(app) -> bool:
+    link = getattr(app.state, "link", None)
+    return link is not None and link.streaming
 
 
 def make_pool(settings: Settings, catalog: Catalog | None = None):

@@ -141,7 +141,7 @@ class ControllerLink:
     """Owns the controller connection (and the embedded simulator when there is one)."""
 
     def __init__(self, robot: Robot, url: str | None, store: Store, address: str = "", lease_ttl_s: float = 10.0,
-                 history: int = 16, simulator: str = "thread"):
+                 history: int = 16, simulator: str = "thread", gate=None):
         self.robot = robot
         self.simulator = simulator  # the embedded simulator: "thread" (in this process) or "process"
         self.robot_hash = robot_hash(robot)
@@ -155,12 +155,19 @@ class ControllerLink:
         self.current: Execution | None = None
         self.live_session = None  # set while a live session (routers/live.py) holds the controller
         self.history = history
+        #: limits.StreamingGate: large request bodies being parsed are done before streaming starts
+        self.gate = gate
         self._lock = threading.Lock()
         self._watch: threading.Thread | None = None
         self._stop = threading.Event()
         self._last_feedback: float | None = None  # monotonic arrival of the last feedback seen on any link
         self._last_error: str | None = None
         self.reconnects = 0
+
+    @property
+    def streaming(self) -> bool:
+        """An execution or a live session is streaming to the controller (or about to)."""
+        return (self.current is not None and not self.current.done) or self.live_session is not None
 
     @property
     def embedded(self) -> bool:
@@ -368,6 +375,8 @@ class ControllerLink:
                     break
                 del self.live[oldest]
             self.current = ex
+        if self.gate is not None:  # current is set: a large body arriving now waits for the end
+            self.gate.wait_quiet()
         ex.executor.start(trajectory, rate_hz, on_event=lambda event: self._on_event(ex, event))
         return ex
 

@@ -21,6 +21,7 @@ from trunkplan.store import Store
 from .catalog import Catalog
 from .controller_link import ControllerLink, Execution
 from .jobs import PlanPool
+from .limits import StreamingGate
 from .records import PlanEntries
 from .settings import Settings
 
@@ -70,12 +71,18 @@ def get_link(request: HTTPConnection) -> ControllerLink:
     return request.app.state.link
 
 
+def get_streaming_gate(request: HTTPConnection) -> StreamingGate:
+    """Large bodies against hardware streaming (:class:`~trunkplan.service.limits.StreamingGate`)."""
+    return request.app.state.streaming_gate
+
+
 SettingsDep = Annotated[Settings, Depends(get_app_settings)]
 CatalogDep = Annotated[Catalog, Depends(get_catalog)]
 PoolDep = Annotated[PlanPool, Depends(get_pool)]
 StoreDep = Annotated[Store, Depends(get_store)]
 PlanStoreDep = Annotated[PlanEntries, Depends(get_plan_store)]
 LinkDep = Annotated[ControllerLink, Depends(get_link)]
+GateDep = Annotated[StreamingGate, Depends(get_streaming_gate)]
 
 
 def get_plan_entry(plan_id: str, plans: PlanStoreDep) -> dict:

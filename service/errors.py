@@ -100,6 +100,11 @@ def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
     if limit is not None:  # a body without Content-Length that grew past the limit (limits.BodyLimit)
         return problem_response(Problem(413, "PAYLOAD_TOO_LARGE", f"request body exceeds {limit} bytes",
                                         field="body"))
+    if (request.scope.get("state") or {}).get("busy_streaming") is not None:  # limits.StreamingGate
+        from .deps import get_streaming_gate
+        from .limits import busy_streaming
+
+        return problem_response(busy_streaming(get_streaming_gate(request)))
     if exc.status_code == 400 and exc.detail == "There was an error parsing the body":
         # FastAPI's answer to a body its JSON parser gave up on (nested too deeply, not UTF-8)
         return problem_response(Problem(422, "MALFORMED_JSON", "malformed JSON: the body could not be parsed "

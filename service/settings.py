@@ -41,6 +41,9 @@ class Settings(BaseSettings):
                                                     "its own (`serve` picks process)")
     robot: str = Field("octarm-vi", description="the robot the controller drives (a name in the robots folder)")
     max_body_bytes: int = Field(5 * 1024 * 1024, ge=1024)
+    streaming_body_bytes: int = Field(64 * 1024, ge=1024, le=5 * 1024 * 1024, description="while the controller "
+                                      "streams, a larger body waits for it to end (its parsing would stall the "
+                                      "stream; README, 'Hardware first')")
     max_time_limit: float = Field(30.0, gt=0)
     data_dir: Path | None = Field(None, description="folder of the SQLite store (default: the per-user data "
                                   "folder, trunkplan.locations.data_dir())")

@@ -16,7 +16,7 @@ from trunkplan.formats import InputError, plan_from_dict
 from trunkplan.store import Conflict
 
 from ..controller_link import Execution
-from ..deps import CatalogDep, ExecutionDep, LinkDep, PlanStoreDep, StoreDep
+from ..deps import CatalogDep, ExecutionDep, GateDep, LinkDep, PlanStoreDep, StoreDep
 from ..errors import Problem, input_problem
 from ..schemas import ExecutionModel, ExecutionPage, ExecutionRequest
 from ..security import require_token
@@ -31,7 +31,7 @@ GUARDED = {401: {"description": "bearer token missing"}, 403: {"description": "b
 @router.post("", status_code=202, response_model=ExecutionModel, responses=GUARDED,
              dependencies=[Depends(require_token)])
 def create_execution(req: ExecutionRequest, plans: PlanStoreDep, store: StoreDep, link: LinkDep,
-                     catalog: CatalogDep, request: Request) -> dict:
+                     catalog: CatalogDep, gate: GateDep, request: Request) -> dict:
     """Start streaming a stored plan (``plan_id``) or a posted plan document (``plan``, stored first);
     202 with the execution.
 
@@ -40,6 +40,7 @@ def create_execution(req: ExecutionRequest, plans: PlanStoreDep, store: StoreDep
     ``CONTROLLER_OWNED_ELSEWHERE`` (with ``owner``, that process's address) when another service
     process sharing the database holds the controller's lease; 410 when the plan expired.
     """
+    gate.release(request.scope)  # its own body is parsed: not a stall to wait for
     if (req.plan_id is None) == (req.plan is None):
         raise Problem(422, "INVALID_REQUEST", "plan_id: give either plan_id or plan (a plan document), not "
                       f"{'both' if req.plan is not None else 'neither'}", field="plan_id")

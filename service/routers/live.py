@@ -27,7 +27,7 @@ from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from trunkplan.formats.common import MAX_COORD
 from trunkplan.kinematics import Section, forward
 
-from ..deps import CatalogDep, LinkDep, SettingsDep, StoreDep
+from ..deps import CatalogDep, LinkDep, SettingsDep, StoreDep, get_streaming_gate
 from ..errors import MAX_DETAIL, Problem, clip
 from ..security import check_operator
 
@@ -143,6 +143,8 @@ async def live(ws: WebSocket, settings: SettingsDep, link: LinkDep, catalog: Cat
         await _error(ws, "CONTROLLER_BUSY", "the controller is running an execution or another live session")
         return
     try:
+        # live_session is set: a large body arriving now waits; those being parsed are done first
+        await asyncio.to_thread(get_streaming_gate(ws).wait_quiet)
         try:
             scene, _ = await asyncio.to_thread(catalog.stored_scene, store, name, rev.revision, "scene")
         except Problem as p:  # a mesh or cloud that does not load: 422 naming its field
