@@ -13,7 +13,8 @@ from collections.abc import Iterator
 def controller_for(robot, url: str | None, start, *, realtime_priority: int | None,
                    fallback_start: bool = False) -> Iterator:
     """An unopened controller for ``url``, or (``url`` None) for an embedded simulated controller
-    started at the posture ``start`` (n, 3) over a loopback socket and stopped on exit.
+    started at the posture ``start`` (n, 3) over a loopback socket and stopped on exit; ``sim://``
+    (the simulator in this process) starts at ``start`` too.
 
     With ``fallback_start`` a ``start`` the simulator refuses (out of limits) starts it at its
     default posture instead (the caller's own checks say why). A bad URL raises
@@ -36,9 +37,16 @@ def controller_for(robot, url: str | None, start, *, realtime_priority: int | No
             embedded.start()
             url = embedded.url
         try:
-            controller = controller_from_url(url, robot)
+            controller = controller_from_url(url, robot)  # checks the URL
         except ValueError as exc:
             raise InputError("--controller", None, str(exc).removeprefix("controller: ")) from None
+        if url.startswith("sim://") and start is not None:
+            # the in-process simulator starts where the embedded one would: at ``start``
+            try:
+                controller = controller_from_url(url, robot, start=start, realtime_priority=realtime_priority)
+            except (LimitViolation, ValueError):
+                if not fallback_start:
+                    raise
         yield controller
     finally:
         if embedded is not None:

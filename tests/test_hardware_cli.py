@@ -10,9 +10,12 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from trunkplan.benchmarks import streaming
 from trunkplan.cli import main as cli
+from trunkplan.formats import robot_from_mapping
+from trunkplan.hardware.simcore import default_start
 
 
 @pytest.fixture(scope="module")
@@ -45,6 +48,24 @@ def test_execute_uses_the_plans_own_robot_and_human_output(capsys, demo, tmp_pat
     monkeypatch.chdir(tmp_path)  # an empty working directory: no robot file anywhere near
     code, out, _ = run_cli(capsys, "execute", str(plan), "--rate-hz", "200")
     assert code == 0 and out.startswith("SUCCEEDED OK") and "at 200 Hz" in out, out
+
+
+def test_execute_on_the_in_process_simulator_starts_it_at_the_plans_first_waypoint(capsys, tmp_path):
+    # fig1's plan starts bent, 5 mm from the simulator's default posture: sim:// used to start there
+    # and refuse it (START_STATE_MISMATCH), unlike the embedded controller
+    plan = tmp_path / "plan.json"
+    code, out, _ = run_cli(capsys, "plan", "fig1-hold-tip", "--query", "hold-tip-bend-section-2", "--seed", "1",
+                           "--json")
+    assert code == 0
+    plan.write_text(out)
+    doc = json.loads(out)
+    first = np.array([[x["s"], x["kappa"], x["phi"]] for x in doc["trajectory"][0]["sections"]])
+    robot = robot_from_mapping(doc["robot"])
+    assert np.abs(first - default_start(robot)).max() > 1e-3  # the default posture is not the plan's start
+    code, out, _ = run_cli(capsys, "execute", str(plan), "--controller", "sim://", "--json")
+    record = json.loads(out)
+    assert (code, record["status"], record["code"]) == (0, "SUCCEEDED", "OK"), record["detail"]
+    assert record["controller"] == "sim://"
 
 
 def test_execute_against_controller_sim_process(capsys, demo):
