@@ -174,8 +174,9 @@ def main(argv=None) -> int:
                 pg = ThrowawayPostgres(durable=True).start()
                 url = pg.create_database("bench")
                 backends.append(("postgresql", lambda: open_store(url, migrate=True)))
-            else:
+            else:  # said in the table too, not only in the JSON
                 report.meta["postgresql"] = f"not measured: {pg_reason}"
+                report.row(case=f"postgresql: not measured ({pg_reason})")
 
             cpu = time.process_time()
             bw, br, _ = per_plan(DictStore(), docs)
