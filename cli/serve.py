@@ -131,6 +131,10 @@ def run(args: argparse.Namespace) -> int:
     try:   # before serving: an outdated PostgreSQL schema (or a bad URL) refuses to start
         store = open_service_store(settings)
     except StoreError as exc:
+        field = getattr(exc, "field", None)
+        if field == "database_url":  # the option typed, else the variable the URL came from
+            where = "--database-url" if args.database_url is not None else "TRUNKPLAN_DATABASE_URL"
+            exc = f"{where}: {str(exc).split(': ', 1)[1]}"
         print(f"trunkplan serve: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:

@@ -97,6 +97,15 @@ def test_serve_names_the_option_and_says_when_the_port_is_taken():
     for url in ("tcp://127.0.0.1", "foo://x", "tcp://127.0.0.1:99999"):
         p = serve("--controller", url)
         assert p.returncode == 2 and p.stderr.startswith("trunkplan serve: --controller: "), p.stderr
+    with socket.socket() as free:
+        free.bind(("127.0.0.1", 0))
+        port = free.getsockname()[1]
+    # a bad database URL names the option typed, or the variable it came from (not `database_url:`)
+    p = serve("--port", str(port), "--database-url", "foo://x")
+    assert p.returncode == 2 and p.stderr.startswith("trunkplan serve: --database-url: unsupported database"), p.stderr
+    p = subprocess.run([sys.executable, "-m", "trunkplan.cli", "serve", "--port", str(port)], capture_output=True,
+                       text=True, timeout=60, env={**os.environ, "TRUNKPLAN_DATABASE_URL": "bogus"})
+    assert p.returncode == 2 and p.stderr.startswith("trunkplan serve: TRUNKPLAN_DATABASE_URL: expected"), p.stderr
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
