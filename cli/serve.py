@@ -97,6 +97,15 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"trunkplan serve: {exc}", file=sys.stderr)
         return 2
+    if settings.database_url is not None:  # said before the heavy imports, naming where the URL came from
+        from trunkplan.store import InvalidInput, database_url
+
+        try:
+            database_url(settings.database_url.get_secret_value())
+        except InvalidInput as exc:
+            where = "--database-url" if args.database_url is not None else "TRUNKPLAN_DATABASE_URL"
+            print(f"trunkplan serve: {where}: {str(exc).split(': ', 1)[1]}", file=sys.stderr)
+            return 2
     if not is_loopback(settings.host):  # planning off loopback needs a token too
         settings = settings.model_copy(update={"open_planning": False})
     if not is_loopback(settings.host) and settings.api_token is None:
@@ -131,10 +140,6 @@ def run(args: argparse.Namespace) -> int:
     try:   # before serving: an outdated PostgreSQL schema (or a bad URL) refuses to start
         store = open_service_store(settings)
     except StoreError as exc:
-        field = getattr(exc, "field", None)
-        if field == "database_url":  # the option typed, else the variable the URL came from
-            where = "--database-url" if args.database_url is not None else "TRUNKPLAN_DATABASE_URL"
-            exc = f"{where}: {str(exc).split(': ', 1)[1]}"
         print(f"trunkplan serve: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
