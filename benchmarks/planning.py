@@ -405,6 +405,74 @@ def _table(summaries: list[dict]) -> str:
     return "\n".join(rows)
 
 
+#: The planning targets (README, "Benchmark"): share of the default planner's runs within 1 s …
+TARGET_WITHIN_1S = 0.99
+#: … the worst query median of self_motion on octarm-vi [s] …
+TARGET_SELF_MOTION_S = 0.100
+#: … of goal and follow on octarm-vi [s] …
+TARGET_GOAL_FOLLOW_S = 0.500
+#: … and the baseline's median over ours on each comparable query (or a success rate higher by
+#: at least TARGET_SUCCESS_GAIN) [-].
+TARGET_RATIO = 5.0
+TARGET_SUCCESS_GAIN = 0.05
+#: The planner the targets are about (a query's default).
+DEFAULT_PLANNER = "RRTConnect"
+
+
+def targets(summaries: list[dict]) -> list[dict]:
+    """The targets as rows of goal, measured value, the baseline's figure and met (common.Report's
+    form); a target whose queries were not run (``--only``, ``--planners``) is left out."""
+    out = []
+    ours = [s for s in summaries if s["method"] == "redundancy" and s["planner"] == DEFAULT_PLANNER]
+    base = {(s["scene"], s["query"]): s for s in summaries
+            if s["method"] == "baseline-3nD" and s["planner"] == DEFAULT_PLANNER}
+
+    def row(what, goal, measured, met, baseline=None):
+        out.append({"target": what, "goal": goal, "measured": measured, "met": bool(met), "baseline": baseline})
+
+    def within(cells):
+        runs = sum(c["runs"] for c in cells)
+        return sum(c["success_within_1s"] * c["runs"] for c in cells) / runs if runs else None
+
+    if ours:
+        w = within(ours)
+        row(f"{DEFAULT_PLANNER} runs solved within 1 s (all queries)", f">= {TARGET_WITHIN_1S:.0%}", w,
+            w >= TARGET_WITHIN_1S, within([base[k] for k in base]) if base else None)
+    for modes, goal in ((("self_motion",), TARGET_SELF_MOTION_S), (("goal", "follow"), TARGET_GOAL_FOLLOW_S)):
+        cells = [s for s in ours if s["mode"] in modes and s["robot"] == "octarm-vi" and s["median_time"] is not None]
+        if cells:
+            worst = max(cells, key=lambda c: c["median_time"])
+            b = [base[k]["median_time"] for c in cells if (k := (c["scene"], c["query"])) in base
+                 and base[k]["median_time"] is not None]
+            row(f"worst median time, {' and '.join(modes)} on octarm-vi ({worst['scene']}.{worst['query']}) [s]",
+                f"<= {goal:g} s", worst["median_time"], worst["median_time"] <= goal, max(b) if b else None)
+    pairs = [(o, base[(o["scene"], o["query"])]) for o in ours if (o["scene"], o["query"]) in base]
+    pairs = [(o, b) for o, b in pairs if o["median_time"] and b["median_time"]]
+    if pairs:
+        ratios = [b["median_time"] / o["median_time"] for o, b in pairs]
+        ok = [r >= TARGET_RATIO or o["success_rate"] >= b["success_rate"] + TARGET_SUCCESS_GAIN
+              for r, (o, b) in zip(ratios, pairs, strict=True)]
+        row(f"baseline median / ours, smallest of {len(pairs)} (each >= {TARGET_RATIO:g}x or "
+            f"+{TARGET_SUCCESS_GAIN:.0%} success: {sum(ok)} of {len(pairs)})", f">= {TARGET_RATIO:g}x",
+            min(ratios), all(ok))
+    return out
+
+
+def _targets_table(rows: list[dict]) -> str:
+    if not rows:
+        return "targets: none of this run's queries are the targets' (see README, Benchmark)"
+
+    def f(v):
+        return "-" if v is None else f"{v:.3g}"
+
+    lines = [f"{'target':90s} {'goal':>8s} {'measured':>9s} {'baseline':>9s} {'met':>4s}"]
+    lines.append("-" * len(lines[0]))
+    for r in rows:
+        lines.append(f"{r['target']:90s} {r['goal']:>8s} {f(r['measured']):>9s} {f(r['baseline']):>9s} "
+                     f"{'yes' if r['met'] else 'NO':>4s}")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="trunkplan bench planning", description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true",
@@ -479,12 +547,15 @@ def main(argv: list[str] | None = None) -> int:
     doc = {
         "settings": {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(settings).items()},
         "results": summaries,
+        "targets": targets(summaries),
     }
     (settings.out / "planning.json").write_text(json.dumps(doc, indent=1))
     if args.json:
         print(json.dumps(doc))
     else:
         print(_table(summaries))
+        print()
+        print(_targets_table(doc["targets"]))
         print(
             f"\nOMPL logs and planning.json in {settings.out}; "
             f"build the Planner Arena database with: ompl_benchmark_statistics {settings.out}/*.log -d planning.db"

@@ -160,6 +160,20 @@ def test_bench_planning_logs_real_counts_settings_and_the_time_limit(tmp_path):
     late = [(solved, status) for t, solved, status in runs if t > limit]
     assert late, "the baseline (numerical IK, search, finishing) takes longer than 2 ms"
     assert all(not solved and status != success for solved, status in late)
+    # the targets, recomputed from the results: fig9 is octarm-vi self_motion, 2 ms no run can keep
+    ours, base = ([r for r in doc["results"] if r["method"] == m][0] for m in ("redundancy", "baseline-3nD"))
+    rows = {r["target"].split(" (")[0].split(",")[0]: r for r in doc["targets"]}
+    assert set(rows) == {"RRTConnect runs solved within 1 s", "worst median time", "baseline median / ours"}
+    within = rows["RRTConnect runs solved within 1 s"]
+    assert within["measured"] == ours["success_within_1s"] and within["baseline"] == base["success_within_1s"]
+    assert within["met"] is (ours["success_within_1s"] >= 0.99)
+    worst = rows["worst median time"]
+    assert "self_motion on octarm-vi" in worst["target"] and worst["goal"] == "<= 0.1 s"
+    assert (worst["measured"], worst["baseline"]) == (ours["median_time"], base["median_time"])
+    assert worst["met"] is (ours["median_time"] <= 0.1)
+    ratio = rows["baseline median / ours"]
+    assert ratio["measured"] == pytest.approx(base["median_time"] / ours["median_time"])
+    assert ratio["met"] is (ratio["measured"] >= 5 or ours["success_rate"] >= base["success_rate"] + 0.05)
 
 
 def test_planner_settings_are_ompls_parameters():
