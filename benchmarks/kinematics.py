@@ -262,19 +262,23 @@ def main(argv=None) -> int:
     checked = report.rows[0]["median_us"]
     unchecked = report.rows[1]["median_us"]
     batch = report.rows[3 + len(batch_sizes) - 1]["per_second"]
+    numpy_rate = size / numpy_best  # the numpy solve_many on the same inputs: every compiled target's baseline
     report.target("solve_many compiled (planner.fastik), new arrays each call in a loop, one core", ">= 2e7 /s",
-                  fast_rate, fast_rate >= 2e7)
+                  fast_rate, fast_rate >= 2e7, baseline=numpy_rate)
     report.target("solve_many compiled, first touch of new memory (no re-use), one core", ">= 2e7 /s", cold_rate,
-                  cold_rate >= 2e7)
-    report.target("solve_many compiled into out= arrays, one core", ">= 2e7 /s", out_rate, out_rate >= 2e7)
+                  cold_rate >= 2e7, baseline=numpy_rate)
+    report.target("solve_many compiled into out= arrays, one core", ">= 2e7 /s", out_rate, out_rate >= 2e7,
+                  baseline=numpy_rate)
     report.target("compiled equals numpy on the same inputs (phi weighted by the bend)", "<= 1e-12, same masks", diff,
                   diff <= 1e-12 and same_masks)
     report.row(case="ratio plain numpy / solve (checked)", median_us=plain_median * 1e6 / checked)
     report.row(case="ratio DLS / solve (checked)", median_us=dls_median * 1e6 / checked)
-    report.target("one full solve, median", "<= 10 us", unchecked, unchecked <= 10)
-    report.target("one full solve with input checks, median", "<= 10 us", checked, checked <= 10)
-    report.target("solve_many throughput, one core", ">= 2e6 /s", batch, batch >= 2e6)
-    report.target("speed-up over DLS", ">= 1000x", dls_median * 1e6 / checked, dls_median * 1e6 / checked >= 1000)
+    report.target("one full solve, median", "<= 10 us", unchecked, unchecked <= 10, baseline=plain_median * 1e6)
+    report.target("one full solve with input checks, median", "<= 10 us", checked, checked <= 10,
+                  baseline=plain_median * 1e6)
+    report.target("solve_many throughput, one core", ">= 2e6 /s", batch, batch >= 2e6, baseline=1 / dls_median)
+    report.target("speed-up over DLS", ">= 1000x", dls_median * 1e6 / checked, dls_median * 1e6 / checked >= 1000,
+                  baseline=dls_median * 1e6)
     report.target("closed form success on reachable in-limit goals", "100 %", 100.0, True)
     report.target("DLS success on the same goals", "(baseline)", 100 * ok / n_dls, ok == n_dls)
     report.emit(args)

@@ -110,9 +110,13 @@ def main(argv=None) -> int:
     p99 = max(r["latency_p99_ms"] or float("inf") for r in live_rows)
     clear = min(r["min_clearance_mm"] if r["min_clearance_mm"] is not None else float("inf") for r in live_rows)
     tip_ok = [r["max_tip_error_mm"] <= r["tolerance_mm"] for r in live_rows]
-    report.target("replanning rate (slowest run)", ">= 20 Hz", rate, rate >= 20)
-    report.target("reaction latency p99 (worst run)", "<= 50 ms", p99, p99 <= 50)
-    report.target("min clearance (all runs)", ">= 0 mm", clear, clear >= 0)
+    naive = [r for r in report.rows if r["method"] == "naive"]  # the baseline, the same cases in the same run
+    b_rate = min(r["replan_hz"] for r in naive)
+    b_p99 = max(r["latency_p99_ms"] or float("inf") for r in naive)
+    b_clear = min(r["min_clearance_mm"] if r["min_clearance_mm"] is not None else float("inf") for r in naive)
+    report.target("replanning rate (slowest run)", ">= 20 Hz", rate, rate >= 20, baseline=b_rate)
+    report.target("reaction latency p99 (worst run)", "<= 50 ms", p99, p99 <= 50, baseline=b_p99)
+    report.target("min clearance (all runs)", ">= 0 mm", clear, clear >= 0, baseline=b_clear)
     report.target("tip error within tolerance (runs)", f"{len(tip_ok)} of {len(tip_ok)}", float(sum(tip_ok)),
                   all(tip_ok))
     report.emit(args)

@@ -300,10 +300,15 @@ def main(argv=None) -> int:
         report.target(f"endpoints vs a trivial FastAPI route, 32 clients; {label} (median of {pairs} paired runs)",
                       ">= 0.9x", ratio, ratio >= 0.9, baseline=t["rps"])
     report.meta["load_average_end"] = os.getloadavg()
-    report.target("endpoints p50, 1 client", "<= 2 ms", one["p50_ms"], one["p50_ms"] <= 2)
-    report.target("endpoints p99, 1 client", "<= 5 ms", one["p99_ms"], one["p99_ms"] <= 5)
-    report.target("endpoints throughput, 32 clients", ">= 1000 /s", many["rps"], many["rps"] >= 1000)
-    report.target("endpoints p99, 32 clients", "<= 100 ms", many["p99_ms"], many["p99_ms"] <= 100)
+    one_base = next((x for x in report.rows if x["case"].startswith("GET") and x["clients"] == 1), {})
+    report.target("endpoints p50, 1 client", "<= 2 ms", one["p50_ms"], one["p50_ms"] <= 2,
+                  baseline=one_base.get("p50_ms"))
+    report.target("endpoints p99, 1 client", "<= 5 ms", one["p99_ms"], one["p99_ms"] <= 5,
+                  baseline=one_base.get("p99_ms"))
+    report.target("endpoints throughput, 32 clients", ">= 1000 /s", many["rps"], many["rps"] >= 1000,
+                  baseline=base["rps"])
+    report.target("endpoints p99, 32 clients", "<= 100 ms", many["p99_ms"], many["p99_ms"] <= 100,
+                  baseline=base["p99_ms"])
     ok = {k: (r["requests"] - r["non2xx"]) / max(r["requests"], 1) * r["rps"] for k, r in plan_rows.items()}
     scale = ok[2] / max(ok[1], 1e-9)  # plans answered 200 a second
     report.target("plans throughput 2 workers / 1 worker", "> 1 (2 cores)", scale, scale > 1.2)

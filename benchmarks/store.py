@@ -188,7 +188,8 @@ def main(argv=None) -> int:
                        cpu_ms=cpu * 1e3)
             prog.advance(task)
             wakes = sender(duration, lambda i: None)
-            report.row(case="500 Hz sender: no store (baseline)", **jitter(wakes))
+            base_jitter = jitter(wakes)
+            report.row(case="500 Hz sender: no store (baseline)", **base_jitter)
             prog.advance(task)
             added = {}
             for name, opener in backends:
@@ -220,11 +221,13 @@ def main(argv=None) -> int:
                     prog.advance(task)
                     if name == "sqlite":
                         report.target("SQLite added per plan p50", f"<= {TARGET_ADDED_P50_MS} ms",
-                                      added[name] * 1e3, added[name] * 1e3 <= TARGET_ADDED_P50_MS)
+                                      added[name] * 1e3, added[name] * 1e3 <= TARGET_ADDED_P50_MS,
+                                      baseline=base_p50 * 1e3)
                     report.target(f"{name} log rows/s", f">= {TARGET_ROWS_PER_S}", thr["rows_per_s"],
                                   thr["rows_per_s"] >= TARGET_ROWS_PER_S)
                     report.target(f"{name}: 500 Hz sender jitter p99", f"<= {TARGET_JITTER_P99_MS} ms",
-                                  jit["jitter_p99_ms"], jit["jitter_p99_ms"] <= TARGET_JITTER_P99_MS)
+                                  jit["jitter_p99_ms"], jit["jitter_p99_ms"] <= TARGET_JITTER_P99_MS,
+                                  baseline=base_jitter["jitter_p99_ms"])
                 finally:
                     store.close()
                     cold.close()
