@@ -119,6 +119,7 @@ def _start_live(viewer, query, args):
     def connect():
         return controller_for(viewer.robot, args.controller, start, realtime_priority=REALTIME_PRIORITY)
 
-    run = LiveRun(viewer, query, connect, speed=args.speed)
+    # a controller named on the command line may be hardware: the page only shows its runs
+    run = LiveRun(viewer, query, connect, speed=args.speed, browser_starts=args.controller is None)
     run.start()
     return run

@@ -7,6 +7,7 @@ log (forward kinematics, the scripted polyline), not against the viewer's own st
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import shutil
 import subprocess
@@ -50,6 +51,7 @@ def test_viewer_animates_a_live_session():
         ball = viewer._obstacles["ball"]
         run = LiveRun(viewer, query, lambda: controller_for(scene.robot, None, start, realtime_priority=10),
                       speed=0.3)
+        assert run._button is not None and run._button.label == "run live"  # the embedded simulator: runs from the page
         assert run.start()
         assert not run.start()  # one run at a time
         shown, infos = [], set()
@@ -94,12 +96,18 @@ def test_view_live_bad_input_exits_2(capsys):
 
 @pytest.mark.skipif(CHROMIUM is None, reason="REAL-BROWSER VIEWER TEST NOT RUN: no chromium on PATH")
 def test_view_live_cli_in_a_browser():
-    """``trunkplan view SCENE --live`` runs the session at once; a browser sees its status and result."""
+    """``trunkplan view SCENE --live --controller URL`` runs the session at once; a browser sees its
+    status and result, and has no button to start another run (the controller may be hardware)."""
     sync_api = pytest.importorskip("playwright.sync_api", reason="REAL-BROWSER VIEWER TEST NOT RUN: no playwright")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
+    query = load_scene(ROOT / "scenes" / "fig1-hold-tip.yaml").query("live-ball-crossing")
+    start = json.dumps([{"s": x.s, "kappa": x.kappa, "phi": x.phi} for x in query.start])
+    sim = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "controller-sim", "--port", "0", "--start", start,
+                            "--realtime-priority", "10"], stdout=subprocess.PIPE, text=True)
+    controller = sim.stdout.readline().strip().rsplit(" ", 1)[1]
     proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "view", "fig1-hold-tip", "--live",
-                             "--speed", "0.3", "--port", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=env)
+                             "--speed", "0.3", "--port", "0", "--controller", controller],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         line = proc.stdout.readline()
         assert "fig1-hold-tip at http://127.0.0.1:" in line, (line, proc.stderr.read() if proc.poll() else "")
@@ -112,9 +120,14 @@ def test_view_live_cli_in_a_browser():
                 page.get_by_text("Live", exact=True).first.wait_for(state="visible", timeout=30_000)
                 page.get_by_text("SUCCEEDED", exact=True).first.wait_for(state="visible", timeout=60_000)
                 assert page.get_by_text("min clearance", exact=False).count() >= 1
+                assert page.get_by_text("never from this page", exact=False).count() >= 1
+                assert page.get_by_role("button", name="run live").count() == 0
+                assert page.get_by_role("button", name="reset posture").count() == 1  # buttons are found by role
             finally:
                 browser.close()
     finally:
+        sim.kill()
+        sim.wait(5)
         proc.terminate()
         try:
             assert proc.wait(timeout=20) == 0, proc.stderr.read()

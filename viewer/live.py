@@ -30,10 +30,13 @@ class LiveRun:
         query's start posture (one per run)
     speed : overrides every scripted obstacle's speed [m/s]
     time_limit : [s], default the query's
+    browser_starts : the page has a *run live* button. False for a controller that may be hardware
+        (``view --controller``): anyone who can open the page could press it, and commanding
+        hardware needs the operator's own command (its runs are only shown)
     """
 
     def __init__(self, viewer, query, connect: Callable, *, speed: float | None = None,
-                 time_limit: float | None = None) -> None:
+                 time_limit: float | None = None, browser_starts: bool = True) -> None:
         if query.mode != "live":
             raise ValueError(f"query {query.name!r}: expected mode live, got {query.mode}")
         self.viewer, self.query, self.connect = viewer, query, connect
@@ -47,6 +50,8 @@ class LiveRun:
         self._controller = None
         self._done = threading.Event()
         self._done.set()
+        self.browser_starts = browser_starts
+        self._button = None
         self._build_gui()
 
     # ------------------------------------------------------------------ GUI
@@ -55,8 +60,12 @@ class LiveRun:
         gui = self.viewer.server.gui
         with gui.add_folder("Live"):
             self._info = gui.add_markdown(f"`{self.query.name}`: not started.")
-            self._button = gui.add_button("run live")
-            self._button.on_click(lambda _e: self.start())
+            if self.browser_starts:
+                self._button = gui.add_button("run live")
+                self._button.on_click(lambda _e: self.start())
+            else:
+                gui.add_markdown("This controller may be hardware: runs start from the command line "
+                                 "(`trunkplan view --live --controller …`), never from this page.")
 
     def _set_info(self, text: str) -> None:
         if self.viewer.server is not None:
@@ -74,7 +83,8 @@ class LiveRun:
             return False
         self._done.clear()
         self.result, self.error, self.status = None, None, {}
-        self._button.disabled = True
+        if self._button is not None:
+            self._button.disabled = True
         self._thread = threading.Thread(target=self._run, name="trunkplan-view-live", daemon=True)
         self._thread.start()
         threading.Thread(target=self._animate, name="trunkplan-view-live-frames", daemon=True).start()
@@ -110,7 +120,7 @@ class LiveRun:
         finally:
             self._session, self._controller = None, None
             self._done.set()
-            if v.server is not None:
+            if v.server is not None and self._button is not None:
                 self._button.disabled = False
         if self.result is not None:
             self._show_last()
