@@ -43,7 +43,7 @@ class StreamingGate:
         self.streaming, self.max_bytes, self.wait_s = streaming, max_bytes, wait_s
         self._cond = threading.Condition()
         self._in_flight = 0
-        #: large bodies answered 503 because the streaming went on past ``wait_s`` (for /v1/health)
+        #: large bodies answered 503 because the streaming went on past ``wait_s``
         self.refused = 0
         #: large bodies that waited for a streaming to end
         self.waited = 0
