@@ -192,6 +192,12 @@ class SqlStore(Store):
             now = self.clock()
             try:
                 with self._write() as conn:
+                    if self.backend == "postgresql":
+                        # writers of one scene queue here, in the transaction, instead of racing for the
+                        # next revision number (two processes writing it in a loop could lose 20 times
+                        # in a row on a loaded machine; SQLite's BEGIN IMMEDIATE already serializes)
+                        conn.execute(sa.text("SELECT pg_advisory_xact_lock(hashtextextended(:key, 0))"),
+                                     {"key": f"trunkplan.scene_revisions:{name}"})
                     last = conn.execute(sa.select(scene_revisions).where(scene_revisions.c.name == name)
                                         .order_by(scene_revisions.c.revision.desc()).limit(1)).first()
                     if last is not None and last.hash == digest:  # the same content again: nothing to store

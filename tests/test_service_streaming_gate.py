@@ -39,7 +39,9 @@ def _post_raw(base: str, path: str, data: bytes, timeout: float = 60.0) -> int:
 
 @pytest.mark.slow
 def test_an_execution_streams_through_clients_posting_megabytes(tmp_path):
-    serve = Serve(env={"TRUNKPLAN_DATA_DIR": str(tmp_path / "data")}).start()
+    # no per-client plan rate limit in the way (a fast machine posts more than its burst of 30)
+    serve = Serve(env={"TRUNKPLAN_DATA_DIR": str(tmp_path / "data"), "TRUNKPLAN_PLAN_RATE_PER_S": "1000",
+                       "TRUNKPLAN_PLAN_BURST": "100000"}).start()
     try:
         status, plan = serve.request("POST", "/v1/plans", {"scene": "fig1-hold-tip", "query": "hold-tip-bend-section-2",
                                                             "start": "current", "seed": 1})
@@ -118,8 +120,8 @@ def test_a_large_body_goes_through_once_the_streaming_ends(gated):
     c, flag, gate = gated
     gate.wait_s = 5.0
     flag.set()
+    t = time.monotonic()  # before the timer: the streaming ends at least 0.2 s after t
     threading.Timer(0.2, flag.clear).start()
-    t = time.monotonic()
     r = _post(c, BIG)
     assert r.status_code == 422 and r.json()["code"] == "INVALID_REQUEST"  # the route's own answer
     assert 0.2 <= time.monotonic() - t < 5.0

@@ -1,4 +1,4 @@
-"""Real processes on one store: kill -9 while logging, two writers at once, the controller lease."""
+"""Real processes on one store: kill -9 while logging, three writers at once, the controller lease."""
 
 from __future__ import annotations
 
@@ -71,9 +71,14 @@ def test_kill_9_while_logging(migrated):
     assert rows[-1].t <= killed_at
 
 
-def test_two_writers_at_once(migrated):
+WRITERS = ("w1", "w2", "w3")
+
+
+def test_three_writers_at_once(migrated):
+    # on PostgreSQL writers of one scene used to race for its next revision number, and one in a loop
+    # could lose 20 times in a row on a loaded machine (one CI run, two writers: Conflict)
     n = 120
-    procs = [child("plans", migrated, tag, str(n)) for tag in ("w1", "w2")]
+    procs = [child("plans", migrated, tag, str(n)) for tag in WRITERS]
     outs = [p.communicate(timeout=120) for p in procs]
     for p, (out, err) in zip(procs, outs, strict=True):
         assert p.returncode == 0, err
@@ -86,10 +91,10 @@ def test_two_writers_at_once(migrated):
             ids |= {p.id for p in page.items}
             if (cursor := page.next_cursor) is None:
                 break
-        assert ids == {f"{tag}-{i}" for tag in ("w1", "w2") for i in range(n)}
+        assert ids == {f"{tag}-{i}" for tag in WRITERS for i in range(n)}
         revs = s.scene_revisions("shared")
-        assert [r.revision for r in revs] == list(range(1, 2 * n + 1))   # no revision lost or doubled
-        for tag in ("w1", "w2"):                                          # each writer's puts in its order
+        assert [r.revision for r in revs] == list(range(1, len(WRITERS) * n + 1))   # no revision lost or doubled
+        for tag in WRITERS:                                               # each writer's puts in its order
             assert [r.content["i"] for r in revs if r.content["writer"] == tag] == list(range(n))
 
 
