@@ -86,6 +86,13 @@ def user_path(text: str | os.PathLike[str]) -> Path:
     return Path(text).expanduser().resolve()
 
 
+def typed_path(text: str | os.PathLike[str]) -> Path:
+    """A path a user typed, for a file this process reads now: ``~`` expanded, a relative one left
+    relative (the same file), so that a message about it shows the path as the user wrote it,
+    not a resolved absolute one."""
+    return Path(text).expanduser()
+
+
 def scene_file(text: str | os.PathLike[str]) -> Path:
     """The scene file a user means by ``text`` (a command-line argument).
 

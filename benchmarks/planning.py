@@ -521,6 +521,8 @@ def main(argv: list[str] | None = None) -> int:
         return bad("--runs, --baseline-runs: expected at least 1 run")
     if not time_limit > 0:
         return bad(f"--time-limit: expected a positive number of seconds, got {time_limit}")
+    if args.scenes is not None and not locations.typed_path(args.scenes).is_dir():  # named as typed
+        return bad(f"--scenes: {args.scenes}: no such folder")
     settings = Settings(
         locations.user_path(args.scenes) if args.scenes else locations.scenes_dir(),
         planners,

@@ -34,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
         source, text = "--sections", args.sections
     else:
         source = args.sections_file
-        text = read_text(locations.user_path(args.sections_file), "postures file")
+        text = read_text(locations.typed_path(args.sections_file), "postures file")
     postures = postures_from_json(parse_json(text, source), source, scene.robot.n)
     checker = TrunkChecker(scene.robot, scene.obstacles)
     results = [checker.check(p) for p in postures]  # validated by formats: finite, s, kappa >= 0, n sections

@@ -40,7 +40,7 @@ def start_posture(args: argparse.Namespace):
         from trunkplan.formats import load_plan
         from trunkplan.hardware.trajectory import trajectory_from_plan
 
-        path = locations.user_path(args.start_plan)
+        path = locations.typed_path(args.start_plan)
         return trajectory_from_plan(load_plan(path), str(args.start_plan)).sections[0]
     return None
 
@@ -49,7 +49,7 @@ def _robot_file(arg: str):
     """``--robot``: a robot file, or the name of one in the robots folder (``octarm-vi``)."""
     from trunkplan.formats import InputError
 
-    path = locations.user_path(arg)
+    path = locations.typed_path(arg)
     if path.exists() or "/" in arg or arg.endswith((".yaml", ".yml")):
         return path
     named = locations.robots_dir() / f"{arg}.yaml"

@@ -41,10 +41,10 @@ def run(args: argparse.Namespace) -> int:
     from trunkplan.hardware.trajectory import trajectory_from_plan
 
     source = str(args.plan)
-    plan = load_plan(locations.user_path(args.plan))
+    plan = load_plan(locations.typed_path(args.plan))
     trajectory = trajectory_from_plan(plan, source)
     # The adapter drives the plan's own robot unless --robot names the controller's robot file.
-    robot = load_robot(locations.user_path(args.robot)) if args.robot else plan.robot
+    robot = load_robot(locations.typed_path(args.robot)) if args.robot else plan.robot
     if robot.actuators is None:
         raise InputError(args.robot or source, "actuators" if args.robot else "robot.actuators",
                          f"robot {robot.name!r} has no actuators; it cannot be driven")

@@ -43,7 +43,8 @@ def test_bench_planning_without_work_exits_2_and_says_why(tmp_path, case):
     if case == "only-infeasible":  # every query of error-cases expects a failure: nothing to benchmark
         shutil.copy(SHIPPED / "error-cases.yaml", scenes)
     out = tmp_path / "out"
-    p = _run("bench", "planning", "--scenes", str(scenes), "--out", str(out), "--json", *extra, cwd=tmp_path)
+    given = "scenes" if case == "missing" else str(scenes)  # a relative path is named as typed
+    p = _run("bench", "planning", "--scenes", given, "--out", str(out), "--json", *extra, cwd=tmp_path)
     assert p.returncode == 2, p.stdout + p.stderr
     assert p.stdout == ""  # no empty table, no "results": []
     assert not out.exists()
@@ -52,6 +53,8 @@ def test_bench_planning_without_work_exits_2_and_says_why(tmp_path, case):
     expected = {"missing": "no such folder", "empty": "no scene files", "no-match": "matching --only no-such-query",
                 "only-infeasible": "no feasible query"}[case]
     assert expected in message and "Traceback" not in p.stderr
+    if case == "missing":
+        assert message.endswith("--scenes: scenes: no such folder") and str(tmp_path) not in p.stderr
 
 
 def test_bench_planning_bad_scene_file_and_bad_options_exit_2(tmp_path):

@@ -132,10 +132,13 @@ def test_execute_on_a_busy_controller_is_a_communication_failure(capsys, demo):
     assert "another client is connected" in record["detail"] and "the plan is for" not in record["detail"]
 
 
-def test_execute_bad_input_exits_2(capsys, demo, tmp_path):
+def test_execute_bad_input_exits_2(capsys, demo, tmp_path, monkeypatch):
     robot, plan = demo
     code, _, err = run_cli(capsys, "execute", str(tmp_path / "missing.json"))
     assert code == 2 and err.startswith("trunkplan execute: ") and "missing.json: plan file not found" in err
+    monkeypatch.chdir(tmp_path)  # a relative path is named as typed, not as the absolute path it resolves to
+    code, _, err = run_cli(capsys, "execute", "missing.json")
+    assert code == 2 and err == "trunkplan execute: missing.json: plan file not found\n", err
     broken = tmp_path / "broken.json"
     doc = json.loads(plan.read_text())
     doc["trajectory"][3]["t"] = "soon"
