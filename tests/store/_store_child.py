@@ -29,7 +29,7 @@ def log_mode(url: str) -> None:
                                 pressures=[10.0, 20.0, 30.0], tracking_error=1e-4, seq=n + 1))
         n += 2
         if now - last_print >= 0.01:
-            print("queued", n, repr(now), flush=True)
+            print(f"queued {n} {now!r}", flush=True)  # one string: unbuffered, print writes each argument
             last_print = now
         next_t += 0.002
         time.sleep(max(0.0, next_t - time.monotonic()))

@@ -18,7 +18,8 @@ def reader(proc):
 
     def run():
         for line in proc.stdout:
-            lines.append((time.time(), line.strip()))
+            if line.endswith("\n"):  # a child killed mid-print leaves a partial last line (one CI run: "queued")
+                lines.append((time.time(), line.strip()))
 
     th = threading.Thread(target=run, daemon=True)
     th.start()
