@@ -198,11 +198,15 @@ class RayPlanPool:
         for slot in self._slots:
             self._spawn(slot)
         try:
-            ray.get([s.ready_ref for s in self._slots], timeout=self.start_timeout_s)
+            pids = ray.get([s.ready_ref for s in self._slots], timeout=self.start_timeout_s)
         except Exception as exc:
             self._kill_all()
             raise ClusterError(f"the planner actors did not start within {self.start_timeout_s:.0f} s: {exc}",
                                retry_after=self.retry_after) from None
+        # every actor answered: ready now, not when the loop gets to its "ready" event (a first job
+        # queued before that went to whichever actor's event came first, not to its scene's home)
+        for slot, pid in zip(self._slots, pids, strict=True):
+            slot.pid, slot.state = pid, "ready"
         self._running = True
         self._thread = threading.Thread(target=self._loop, name="trunkplan-ray-dispatch", daemon=True)
         self._thread.start()
