@@ -21,7 +21,7 @@ def controller_for(robot, url: str | None, start, *, realtime_priority: int | No
     :class:`trunkplan.formats.InputError` naming ``--controller``.
     """
     from trunkplan.formats import InputError
-    from trunkplan.hardware.controller import controller_from_url
+    from trunkplan.hardware.controller import check_url, controller_from_url
     from trunkplan.hardware.errors import LimitViolation
     from trunkplan.hardware.sim import SimulatorThread
 
@@ -37,16 +37,18 @@ def controller_for(robot, url: str | None, start, *, realtime_priority: int | No
             embedded.start()
             url = embedded.url
         try:
-            controller = controller_from_url(url, robot)  # checks the URL
+            check_url(url)
         except ValueError as exc:
             raise InputError("--controller", None, str(exc).removeprefix("controller: ")) from None
-        if url.startswith("sim://") and start is not None:
-            # the in-process simulator starts where the embedded one would: at ``start``
-            try:
-                controller = controller_from_url(url, robot, start=start, realtime_priority=realtime_priority)
-            except (LimitViolation, ValueError):
-                if not fallback_start:
-                    raise
+        # the in-process simulator (sim://) starts where the embedded one would: at ``start``
+        options = {"start": start, "realtime_priority": realtime_priority} \
+            if url.startswith("sim://") and start is not None else {}
+        try:
+            controller = controller_from_url(url, robot, **options)
+        except (LimitViolation, ValueError):
+            if not (options and fallback_start):
+                raise
+            controller = controller_from_url(url, robot)
         yield controller
     finally:
         if embedded is not None:

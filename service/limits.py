@@ -45,8 +45,6 @@ class StreamingGate:
         self._in_flight = 0
         #: large bodies answered 503 because the streaming went on past ``wait_s``
         self.refused = 0
-        #: large bodies that waited for a streaming to end
-        self.waited = 0
 
     @property
     def in_flight(self) -> int:
@@ -56,7 +54,6 @@ class StreamingGate:
         """Wait while the controller streams (at most ``wait_s``); False: it still does."""
         if not self.streaming():
             return True
-        self.waited += 1
         deadline = time.monotonic() + self.wait_s
         while self.streaming():
             if time.monotonic() >= deadline:

@@ -486,10 +486,15 @@ def test_a_full_collection_during_an_execution_does_not_stall_the_stream(make_ri
 def test_an_ipv6_controller_url_has_its_address_in_brackets_and_connects():
     import socket
 
+    from trunkplan.hardware.protocol import tcp_url
+
+    # the URL's form needs no network: checked on every machine
+    assert tcp_url("::1", 9750) == "tcp://[::1]:9750" and tcp_url("127.0.0.1", 9750) == "tcp://127.0.0.1:9750"
     try:
-        socket.socket(socket.AF_INET6).bind(("::1", 0))
+        with socket.socket(socket.AF_INET6) as probe:
+            probe.bind(("::1", 0))
     except OSError:
-        pytest.skip("no IPv6 loopback here: the bracketed-URL test SKIPPED")
+        pytest.skip("no IPv6 loopback here: connecting to a bracketed URL SKIPPED")
     with SimulatorThread(ROBOT, START_Q, host="::1", port=0) as sim:
         assert sim.url == f"tcp://[::1]:{sim.server.port}"
         with controller_from_url(sim.url, ROBOT) as ctl:
