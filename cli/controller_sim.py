@@ -11,7 +11,7 @@ import argparse
 import sys
 
 from trunkplan import locations
-from trunkplan.hardware.tolerances import SIM_RATE_HZ, SIM_TAU, WATCHDOG
+from trunkplan.hardware.tolerances import CONTROLLER_RATE_HZ, CONTROLLER_WATCHDOG_S, SIM_RATE_HZ, SIM_TAU, WATCHDOG
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -75,8 +75,9 @@ def _serve(args: argparse.Namespace, stop) -> int:
     if args.realtime_priority is not None and not 1 <= args.realtime_priority <= 99:
         raise InputError("--realtime-priority", None, f"expected a SCHED_FIFO priority 1..99, got "
                          f"{args.realtime_priority}")
-    for option, value, lo, hi, unit in (("--rate-hz", args.rate_hz, 10.0, 10000.0, "Hz"),
-                                        ("--watchdog-ms", args.watchdog_ms, 1.0, 60000.0, "ms"),
+    (rate_lo, rate_hi), (wd_lo, wd_hi) = CONTROLLER_RATE_HZ, CONTROLLER_WATCHDOG_S
+    for option, value, lo, hi, unit in (("--rate-hz", args.rate_hz, rate_lo, rate_hi, "Hz"),
+                                        ("--watchdog-ms", args.watchdog_ms, wd_lo * 1e3, wd_hi * 1e3, "ms"),
                                         ("--tau", args.tau, 1e-4, 100.0, "s")):
         if not lo <= value <= hi:  # (NaN is in no range)
             raise InputError(option, None, f"expected {lo:g}..{hi:g} {unit}, got {value}")

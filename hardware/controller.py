@@ -38,7 +38,7 @@ from .protocol import (
     Setpoint,
     encode,
 )
-from .tolerances import IDLE_AFTER
+from .tolerances import CONTROLLER_RATE_HZ, CONTROLLER_WATCHDOG_S, IDLE_AFTER
 
 
 @dataclass(frozen=True)
@@ -255,10 +255,16 @@ class Controller(ABC):
         urgent = False
         shape = (self.model.n, self.model.m)
         for frame in frames:
+            exc = None
             if isinstance(frame.msg, Feedback) and frame.msg.lengths.shape != shape:
                 got = frame.msg.lengths.shape
                 exc = ProtocolError(FaultCode.BAD_PAYLOAD.name, f"FEEDBACK: {got[0]}x{got[1]} actuators, the "
                                     f"handshake agreed {shape[0]}x{shape[1]}")
+            elif isinstance(frame.msg, Feedback) and frame.msg.ack_seq > self._seq:
+                # an ack of a setpoint never sent: the tracking and ack checks would trust it
+                exc = ProtocolError(FaultCode.BAD_PAYLOAD.name, f"FEEDBACK acknowledges #{frame.msg.ack_seq}, "
+                                    f"but the last message sent was #{self._seq}")
+            if exc is not None:
                 with contextlib.suppress(ControllerError):
                     self._send_msg(Fault(FaultCode[exc.code], exc.message))
                 self._link_down(f"controller sent a bad frame: {exc}")
@@ -320,6 +326,12 @@ class Controller(ABC):
                     raise ConnectionLost(f"controller {self.url}: no handshake reply within {self.timeout} s")
                 self._cond.wait(left)
             hello = self.controller_hello
+        (rate_lo, rate_hi), (wd_lo, wd_hi) = CONTROLLER_RATE_HZ, CONTROLLER_WATCHDOG_S
+        if not rate_lo <= hello.rate_hz <= rate_hi or not wd_lo <= hello.watchdog_s <= wd_hi:  # NaN fails too
+            raise HandshakeError(
+                f"controller {self.url} announced a control rate of {hello.rate_hz:g} Hz and a watchdog of "
+                f"{hello.watchdog_s:g} s; trunkplan streams to a controller with a rate of {rate_lo:g}..{rate_hi:g} Hz "
+                f"and a watchdog of {wd_lo:g}..{wd_hi:g} s (its stall checks are built on them)")
         if (hello.robot_hash, hello.n_sections, hello.n_actuators) != (self.robot_hash, m.n, m.m):
             raise HandshakeError(
                 f"controller {self.url} drives {hello.robot!r} (robot hash {short_hash(hello.robot_hash)}, "

@@ -37,6 +37,7 @@ from enum import StrEnum
 
 import numpy as np
 from trunkplan.formats import InputError, PlanResult, short_hash
+from trunkplan.kinematics import Section, forward
 
 from .controller import Controller, FeedbackSample
 from .errors import ConnectionLost, ControllerError, ControllerFault, LimitViolation
@@ -53,6 +54,7 @@ from .tolerances import (
     PATH_TOLERANCE,
     REALTIME_PRIORITY,
     SPIN,
+    START_POSITION_TOLERANCE,
     START_TOLERANCE,
     SWITCH_INTERVAL,
 )
@@ -103,11 +105,46 @@ def rate_problem(rate_hz, hello) -> str | None:
     return None
 
 
+def start_mismatch(model: OctArmModel, fb: FeedbackSample, lengths: np.ndarray, sections: np.ndarray, what: str,
+                   length_tolerance: float = START_TOLERANCE,
+                   position_tolerance: float = START_POSITION_TOLERANCE) -> str | None:
+    """Why the measured posture ``fb`` is not at ``what`` (actuator ``lengths`` (n, m), ``sections``
+    (n, 3)), or None: every actuator length within ``length_tolerance`` and every section end
+    within ``position_tolerance`` [m]. NaN-safe: only a measured match passes."""
+    err = np.abs(fb.lengths - lengths)
+    i, j = np.unravel_index(int(np.argmax(np.nan_to_num(err, nan=np.inf))), err.shape)
+    if not err[i, j] <= length_tolerance:
+        return (f"controller posture is {err[i, j] * 1e3:.1f} mm from {what} at {model._actuator_name(i, j)} "
+                f"(start tolerance {length_tolerance * 1e3:.1f} mm)")
+    dead = model.robot.dead_lengths
+    ends = [forward([Section(*map(float, q)) for q in np.asarray(x, dtype=float)], dead).boundaries
+            for x in (fb.sections, sections)]
+    gap = np.linalg.norm(ends[0] - ends[1], axis=1)
+    k = int(np.argmax(np.nan_to_num(gap, nan=np.inf)))
+    if not gap[k] <= position_tolerance:
+        where = "the tip" if k == len(gap) - 1 else f"the end of section {k + 1}"
+        return (f"controller posture is {gap[k] * 1e3:.1f} mm from {what} at {where} (start position tolerance "
+                f"{position_tolerance * 1e3:.1f} mm; its actuator lengths are within {err.max() * 1e3:.1f} mm)")
+    return None
+
+
+def stall_timeouts(rate_hz: float, hello, feedback_timeout: float | None = None) -> tuple[float, float]:
+    """(feedback timeout, ack timeout) [s] of a stream at ``rate_hz`` to a controller whose
+    handshake was ``hello``: no feedback for the first means the controller stalled; a setpoint
+    not acknowledged by feedback received the second after it was sent means it applies nothing.
+    ``feedback_timeout`` overrides the first (ExecutionConfig.feedback_timeout)."""
+    fb_period = 1.0 / hello.rate_hz if hello is not None and hello.rate_hz > 0 else 0.0
+    fb_timeout = feedback_timeout or max(FEEDBACK_TIMEOUT_PERIODS / rate_hz, 3 * fb_period, FEEDBACK_TIMEOUT_MIN)
+    return fb_timeout, max(ACK_TIMEOUT_MIN, 5 * fb_timeout)
+
+
 @dataclass(frozen=True)
 class ExecutionConfig:
     """Tolerances and timing of an execution (defaults in :mod:`hardware.tolerances`).
 
     start_tolerance, path_tolerance, goal_tolerance : float — max actuator length error [m]
+    start_position_tolerance : float — max distance of a section end (the tip among them) from the
+        first waypoint's at the start [m]
     duration_scale, duration_margin : abort after expected × scale + margin [s]
     feedback_timeout : float or None — no feedback this long is a stall [s]; None: the larger
         of 10 control periods, 3 controller feedback periods and 200 ms
@@ -123,6 +160,7 @@ class ExecutionConfig:
     """
 
     start_tolerance: float = START_TOLERANCE
+    start_position_tolerance: float = START_POSITION_TOLERANCE
     path_tolerance: float = PATH_TOLERANCE
     goal_tolerance: float = GOAL_TOLERANCE
     duration_scale: float = DURATION_SCALE
@@ -349,22 +387,16 @@ class Executor:
         if fb is None:
             raise _Stop(Status.FAILED, Code.COMMUNICATION_FAILURE,
                         f"no feedback from {ctl.url} within {self.config.start_feedback_timeout} s")
-        err = np.abs(fb.lengths - first)
-        i, j = np.unravel_index(int(np.argmax(err)), err.shape)
-        if not err[i, j] <= self.config.start_tolerance:  # NaN-safe: only a measured match passes
-            raise _Stop(Status.FAILED, Code.START_STATE_MISMATCH,
-                        f"controller posture is {err[i, j] * 1e3:.1f} mm from the first waypoint at "
-                        f"{self.model._actuator_name(i, j)} (start tolerance "
-                        f"{self.config.start_tolerance * 1e3:.1f} mm)")
+        why = start_mismatch(self.model, fb, first, self._sp_sections[0], "the first waypoint",
+                             self.config.start_tolerance, self.config.start_position_tolerance)
+        if why is not None:
+            raise _Stop(Status.FAILED, Code.START_STATE_MISMATCH, why)
 
     def _stream(self, times: np.ndarray, lengths: np.ndarray, pressures: np.ndarray, rate_hz: float) -> None:
         ctl, cfg, rec = self.controller, self.config, self.record
         period = 1.0 / rate_hz
         spin = min(cfg.spin, period / 4)
-        hello = ctl.controller_hello
-        fb_period = 1.0 / hello.rate_hz if hello is not None and hello.rate_hz > 0 else 0.0
-        fb_timeout = cfg.feedback_timeout or max(FEEDBACK_TIMEOUT_PERIODS * period, 3 * fb_period,
-                                                 FEEDBACK_TIMEOUT_MIN)
+        fb_timeout, ack_timeout = stall_timeouts(rate_hz, ctl.controller_hello, cfg.feedback_timeout)
         limit = rec.expected_duration * cfg.duration_scale + cfg.duration_margin
         last = len(times) - 1
         commanded: dict[int, int] = self._commanded  # seq -> sample index, for tracking error
@@ -377,17 +409,16 @@ class Executor:
             self._sp_lengths = lengths
             ctl.add_feedback_listener(self._record_feedback)
         try:
-            self._stream_loop(times, lengths, pressures, period, spin, fb_timeout, limit, last, commanded,
+            self._stream_loop(times, lengths, pressures, period, spin, fb_timeout, ack_timeout, limit, last, commanded,
                               final_seq, next_progress, t0, k, recorder)
         finally:
             if recorder is not None:
                 ctl.remove_feedback_listener(self._record_feedback)
 
-    def _stream_loop(self, times, lengths, pressures, period, spin, fb_timeout, limit, last, commanded,
+    def _stream_loop(self, times, lengths, pressures, period, spin, fb_timeout, ack_timeout, limit, last, commanded,
                      final_seq, next_progress, t0, k, recorder) -> None:
         ctl, cfg, rec = self.controller, self.config, self.record
         unacked: deque[tuple[int, float]] = deque()  # (seq, sent at) not yet acknowledged, oldest first
-        ack_timeout = max(ACK_TIMEOUT_MIN, 5 * fb_timeout)
         while True:
             # Supervise before waiting, so the deadline itself only costs a send.
             now = time.monotonic()

@@ -12,6 +12,13 @@ returns (the obstacles' positions).
 
 Each :meth:`set_path` carries a tag; :attr:`Streamer.first_sent` maps a tag to the monotonic time
 of the first setpoint sent after it arrived (reaction latency).
+
+It supervises the controller as the executor does: no feedback within the feedback timeout (a
+stalled controller), feedback that says ``FAULTED`` with no fault message, or setpoints that fresh
+feedback does not acknowledge within the ack timeout (a controller that applies nothing) end the
+stream with :attr:`Streamer.error` set, and the trunk is told to hold. A command that would break a
+pressure, actuator-length or section limit is never sent: the trunk holds at the last valid one
+(:attr:`Streamer.refused` counts them).
 """
 
 from __future__ import annotations
@@ -19,12 +26,15 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 
 import numpy as np
 
 from .controller import Controller
 from .errors import ControllerError, ControllerFault, LimitViolation, WatchdogTimeout
+from .executor import stall_timeouts
+from .protocol import ControllerState
 from .realtime import lower_switch_interval, make_thread_realtime
 from .tolerances import REALTIME_PRIORITY, SWITCH_INTERVAL
 
@@ -59,6 +69,9 @@ class Streamer:
         self.missed = 0
         self.error: str | None = None
         self.faults: list[str] = []  # controller watchdog faults recovered from
+        self.refused = 0  # commands not sent because they would break a limit (the trunk held instead)
+        self.last_refusal: str | None = None
+        self._unacked: deque[tuple[int, float]] = deque()  # (seq, sent at) not yet acknowledged
         self.t0: float | None = None
         self._lock = threading.Lock()
         self._pending: tuple[np.ndarray, int] | None = None
@@ -71,10 +84,16 @@ class Streamer:
 
     # -- control -----------------------------------------------------------------------------------
     def start(self, timeout: float = 1.0) -> None:
-        """Take the measured posture as the first command and start streaming (raises ControllerError)."""
-        fb = self.controller.wait_feedback(time.monotonic() - 1e3, timeout)
+        """Take the measured posture as the first command and start streaming (raises ControllerError,
+        and LimitViolation when the measured posture itself is outside the limits)."""
+        self.fb_timeout, self.ack_timeout = stall_timeouts(self.rate_hz, self.controller.controller_hello)
+        # fresh feedback only: the last words of a stalled controller are not where the trunk is
+        fb = self.controller.wait_feedback(time.monotonic() - self.fb_timeout, timeout)
         if fb is None:
             raise ControllerError(f"no feedback from {self.controller.url} within {timeout} s")
+        if fb.state == ControllerState.FAULTED and self.controller.fault is None:
+            raise ControllerError(f"{self.controller.url} reports FAULTED")
+        self._check_command(fb.lengths, "measured posture")
         self._cmd = fb.lengths.copy()
         self._path = self._cmd[None].copy()
         self.t0 = time.monotonic()
@@ -94,7 +113,9 @@ class Streamer:
 
     def set_path(self, sections: np.ndarray, tag: int) -> None:
         """Follow the postures (k, n, 3) from the current command on; raises LimitViolation (not taken)."""
-        lengths = self.model.lengths_from_sections(np.asarray(sections, dtype=float))
+        sections = np.asarray(sections, dtype=float)
+        self.model.check_sections(sections, "live target")
+        lengths = self.model.lengths_from_sections(sections)
         self.model.check_lengths(lengths, "live target")
         self.model.check_pressures(self.model.pressures_from_lengths(lengths), "live target")
         with self._lock:
@@ -123,6 +144,33 @@ class Streamer:
         return bool(at_end and fb is not None and cmd is not None and np.max(np.abs(fb.lengths - cmd)) <= tol)
 
     # -- the loop ----------------------------------------------------------------------------------
+    def _check_command(self, lengths: np.ndarray, label: str) -> None:
+        """LimitViolation when actuator lengths (n, m) break a length, pressure or section limit
+        (curvature is not convex in lengths: a point between two valid ones can break it)."""
+        m = self.model
+        m.check_lengths(lengths, label)
+        m.check_pressures(m.pressures_from_lengths(lengths), label)
+        m.check_sections(m.sections_from_lengths(lengths[None]), label)
+
+    def _supervise(self, now: float) -> str | None:
+        """Why the stream must end (the controller stalled, reports FAULTED without a fault message,
+        or applies nothing), or None."""
+        ctl = self.controller
+        fb = ctl.latest_feedback()
+        if fb is None or now - fb.received > self.fb_timeout:
+            age = "never" if fb is None else f"{(now - fb.received) * 1e3:.0f} ms ago"
+            return (f"no feedback from {ctl.url} (last {age}, timeout {self.fb_timeout * 1e3:.0f} ms): "
+                    "controller stalled")
+        if fb.state == ControllerState.FAULTED and ctl.fault is None:  # a fault message would come first
+            return f"{ctl.url} reports FAULTED"
+        unacked = self._unacked
+        while unacked and unacked[0][0] <= fb.ack_seq:
+            unacked.popleft()
+        if unacked and fb.received > unacked[0][1] + self.ack_timeout:
+            return (f"{ctl.url} sends feedback but applies no setpoint (setpoint #{unacked[0][0]} unacknowledged "
+                    f"{(fb.received - unacked[0][1]) * 1e3:.0f} ms later; timeout {self.ack_timeout * 1e3:.0f} ms)")
+        return None
+
     def _advance(self, step: float) -> None:
         """Move the command along the path by at most ``step`` [m] per actuator this period."""
         with self._lock:
@@ -163,6 +211,7 @@ class Streamer:
             if fb is not None and ctl.fault is None:
                 with self._lock:
                     self._cmd = fb.lengths.copy()
+                self._unacked.clear()  # setpoints sent while it held are never applied
                 return True
         return False
 
@@ -175,9 +224,21 @@ class Streamer:
         i = 0
         try:
             while not self._stop.is_set():
+                why = self._supervise(time.monotonic())
+                if why is not None:
+                    self.error = why
+                    return
+                before = self._cmd
                 self._advance(step)
                 try:
-                    ctl.send_setpoint(self.model.pressures_from_lengths(self._cmd))
+                    self._check_command(self._cmd, "live setpoint")
+                except LimitViolation as exc:  # hold at the last valid command; the planner replans
+                    with self._lock:
+                        self._cmd, self._path, self._k = before, before[None].copy(), 0
+                    self.refused += 1
+                    self.last_refusal = str(exc)
+                try:
+                    seq = ctl.send_setpoint(self.model.pressures_from_lengths(self._cmd))
                 except ControllerFault as exc:
                     # a watchdog fault: the controller held after a gap in the setpoints (a starved
                     # machine); FAULTED: a stale reply from before the last recovery. Say so, handshake
@@ -197,6 +258,7 @@ class Streamer:
                     self.error = str(exc)
                     return
                 now = time.monotonic()
+                self._unacked.append((seq, now))
                 self.sent += 1
                 with self._lock:
                     for tag in self._tag_waiting:

@@ -16,6 +16,13 @@ SPEED_REL = 0.05
 #: string-encoder counts on an OctArm and well below a visible posture change.
 START_TOLERANCE = 0.005
 
+#: Start position tolerance [m]: the largest distance between the section ends (the tip among
+#: them) of the measured posture and of the first waypoint. Actuator lengths alone do not bound
+#: the posture: 4 mm of length is 0.1 rad of bend in a section of the OctArm, and three sections
+#: bent so put the tip 18 cm away. The controller goes from wherever it is to the first setpoint
+#: with no collision check, so that gap must be small.
+START_POSITION_TOLERANCE = 0.01
+
 #: Path tolerance [m]: abort when a measured actuator length is further than this from the
 #: setpoint it acknowledges. First-order lag at 0.1 m/s and tau = 20 ms is 2 mm, so 20 mm
 #: means the trunk is not following (blocked, slipping, wrong calibration).
@@ -58,6 +65,13 @@ REALTIME_PRIORITY = 10
 
 #: Controller watchdog [s]: no setpoint for this long while streaming -> hold and fault.
 WATCHDOG = 0.1
+
+#: The control (feedback) rate [Hz] and watchdog [s] a controller's HELLO may announce; anything
+#: else (NaN, 0, a watchdog it does not have) fails the handshake. The stall checks are built on
+#: these numbers: at 0.01 Hz "3 feedback periods" would be 300 s of streaming blind. The simulated
+#: controller (``trunkplan controller-sim``) takes the same ranges.
+CONTROLLER_RATE_HZ = (10.0, 10000.0)
+CONTROLLER_WATCHDOG_S = (0.001, 60.0)
 
 #: Time constant of the simulated actuators' first-order response [s].
 SIM_TAU = 0.02
