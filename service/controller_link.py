@@ -153,7 +153,8 @@ class ControllerLink:
         self.lease: LeaseKeeper | None = None
         self.live: OrderedDict[str, Execution] = OrderedDict()   # executions of this process
         self.current: Execution | None = None
-        self.live_session = None  # set while a live session (routers/live.py) holds the controller
+        #: set while a live session (routers/live.py) holds the controller; its LiveSession once it runs
+        self.live_session = None
         self.history = history
         #: limits.StreamingGate: large request bodies being parsed are done before streaming starts
         self.gate = gate
@@ -264,6 +265,10 @@ class ControllerLink:
         if not owned and self.current is not None and not self.current.done:
             log.error("controller %s: lease lost during execution %s; canceling it", self.url, self.current.id)
             self.current.executor.cancel()
+        session = self.live_session
+        if not owned and hasattr(session, "stop"):
+            log.error("controller %s: lease lost during a live session; stopping it", self.url)
+            session.stop()
 
     def _refuse_not_owner(self, field: str) -> None:
         try:

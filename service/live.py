@@ -23,6 +23,7 @@ from collections.abc import Callable
 
 import numpy as np
 from trunkplan.hardware.errors import ControllerError, LimitViolation
+from trunkplan.hardware.executor import start_mismatch
 from trunkplan.hardware.realtime import make_thread_realtime, realtime_priority, short_collections
 from trunkplan.hardware.stream import Streamer
 from trunkplan.hardware.tolerances import REALTIME_PRIORITY
@@ -36,6 +37,8 @@ LOG_EVERY = 4
 PLANNER_PRIORITY = REALTIME_PRIORITY - 1
 #: The trunk has settled when the measured lengths are this close to the command [m].
 SETTLE_TOL = 0.002
+#: Feedback older than this is not taken as where the trunk is at the start [s].
+FRESH_FEEDBACK_S = 0.2
 
 
 class LiveSession:
@@ -125,8 +128,11 @@ class LiveSession:
         status, detail = "SUCCEEDED", ""
         replan_times: list[float] = []
         try:
+            why = self._start_mismatch(streamer)
+            if why is not None:
+                return self._document("START_STATE_MISMATCH", why, streamer, replan_times)
             streamer.start()
-        except ControllerError as exc:
+        except (ControllerError, LimitViolation) as exc:
             return self._document("FAILED", str(exc), streamer, replan_times)
         self.t0 = streamer.t0
         self.state = "RUNNING"
@@ -211,6 +217,18 @@ class LiveSession:
         self.state = status
         return self._document(status, detail, streamer, replan_times)
 
+    def _start_mismatch(self, streamer: Streamer) -> str | None:
+        """Why the trunk is not at the query's start (as the executor's START_STATE_MISMATCH): the
+        engine plans from that start and holds its tip, so from anywhere else its first move would be
+        an unchecked transit. The service starts every session from the measured posture."""
+        ctl = self.controller
+        fb = ctl.wait_feedback(time.monotonic() - FRESH_FEEDBACK_S, 1.0)
+        if fb is None:
+            raise ControllerError(f"no feedback from {ctl.url} within 1 s")
+        start = np.array([[x.s, x.kappa, x.phi] for x in self.query.start], dtype=float)
+        return start_mismatch(streamer.model, fb, streamer.model.lengths_from_sections(start), start,
+                              "the query's start")
+
     def _latencies(self, streamer: Streamer) -> np.ndarray:
         tags = np.array(sorted(streamer.first_sent))
         sent = np.array([streamer.first_sent[t] for t in tags])
@@ -227,8 +245,18 @@ class LiveSession:
         lat = self._latencies(streamer) if streamer.first_sent else np.zeros(0)
         clear, err = evaluate_log(self.scene, log, self.planner.tip0 if self.planner.hold_tip else None,
                                self.planner.goal)
-        if status == "SUCCEEDED" and clear < 0:
-            status, detail = "COLLISION", f"the measured trunk touched an obstacle (clearance {clear:.4f} m)"
+        # what the log shows comes first: a session that touched an obstacle, or whose tip strayed
+        # from where it had to be, did not succeed whatever ended it (only a failed link says more)
+        if clear < 0 and status != "FAILED":
+            status, detail = "COLLISION", (f"the measured trunk touched an obstacle (clearance {clear * 1e3:.1f} mm); "
+                                           f"{status}: {detail}")
+        elif status == "SUCCEEDED" and math.isfinite(err) and err > self.planner.tolerance:
+            where = "from the held tip" if self.planner.hold_tip else "from the goal at the end"
+            status, detail = "TIP_TOLERANCE_VIOLATED", (f"the measured tip was {err * 1e3:.1f} mm {where} (tolerance "
+                                                        f"{self.planner.tolerance * 1e3:.1f} mm)")
+        if streamer.refused:
+            detail += (f" ({streamer.refused} command(s) that would break a limit were not sent; the trunk held: "
+                       f"{streamer.last_refusal})")
         return {
             "status": status, "detail": detail, "scene": self.scene.name, "query": self.query.name,
             "hold": self.query.hold, "goal": None if self.planner.hold_tip else [float(v) for v in self.planner.goal],
@@ -238,7 +266,7 @@ class LiveSession:
             "reaction_latency_p50": _pct(lat, 50), "reaction_latency_p99": _pct(lat, 99),
             "obstacle_updates": len(self._arrivals), "holds": self.holds,
             "min_clearance": _finite(clear), "max_tip_error": err,
-            "setpoints_sent": streamer.sent, "missed_deadlines": streamer.missed,
+            "setpoints_sent": streamer.sent, "missed_deadlines": streamer.missed, "refused_setpoints": streamer.refused,
             "controller_faults": list(streamer.faults),
             "log_rate_hz": (len(log) - 1) / duration if duration > 0 and len(log) > 1 else 0.0,
             "log": log,

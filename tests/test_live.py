@@ -161,10 +161,13 @@ def test_no_safe_posture_holds_and_says_so():
                         "time_limit": 6.0}]}
     scene = scene_from_mapping(doc)
     doc = run(scene, scene.queries[0])
-    assert doc["status"] == "NO_SAFE_POSTURE"
-    assert "no safe posture" in doc["detail"] and doc["holds"] >= 1
+    # the ball went through the held trunk, and the log shows it: the status says so first, and
+    # the detail why (it held with no safe posture)
     clear, tips = recompute(scene, doc["log"])
-    assert clear < 0  # the ball went through the held trunk, and the log shows it
+    assert clear < 0
+    assert doc["status"] == "COLLISION", doc["detail"]
+    assert doc["detail"].startswith("the measured trunk touched an obstacle")
+    assert "NO_SAFE_POSTURE: held" in doc["detail"] and "no safe posture" in doc["detail"] and doc["holds"] >= 1
     first = np.array([[x["s"], x["kappa"]] for x in doc["log"][0]["sections"]])
     still = max(np.abs(np.array([[x["s"], x["kappa"]] for x in row["sections"]]) - first).max() for row in doc["log"])
     assert still < 1e-3  # it held: no motion at all
@@ -327,6 +330,11 @@ def test_websocket_tracker_updates(scenes_dir):
         tip0 = np.array(started["tip"])
         ws.send_json({"type": "obstacle", "name": "nope", "position": [0, 0, 0]})
         ws.send_json({"type": "obstacle", "name": "ball", "position": [0, "x", 0]})
+        # an integer too large for a float (JSON has no limit on digits) once ended the task that
+        # reads the client's messages, silently: no stop was honoured after it
+        ws.send_text('{"type": "obstacle", "name": "ball", "position": [1' + "0" * 400 + ', 0, 0]}')
+        ws.send_json({"type": "obstacle", "name": "ball", "position": [float("nan"), 0, 0]})
+        ws.send_json({"type": "obstacle", "name": "ball", "x" * 5000: 1})  # its name is echoed, cut
         stop = threading.Event()
         statuses, errors, sent = [], [], []
 
@@ -351,7 +359,7 @@ def test_websocket_tracker_updates(scenes_dir):
             (statuses if msg["type"] == "status" else errors).append(msg)
         stop.set()
         th.join()
-    assert {e["field"] for e in errors} == {"name", "position"}
+    assert [e["field"] for e in errors] == ["name", "position", "position", "position", "x" * 39 + "…"], errors
     assert statuses and statuses[0]["state"] in ("RUNNING", "HOLDING")
     result = msg["result"]
     # On an oversubscribed machine the service's threads (event loop, embedded simulator) can starve
@@ -367,6 +375,89 @@ def test_websocket_tracker_updates(scenes_dir):
     clear, tips = recompute(scene, result["log"])
     assert clear > 0
     assert np.linalg.norm(tips - tip0, axis=1).max() <= 0.005
+
+
+def test_websocket_refuses_a_robot_of_the_same_name_with_other_numbers(scenes_dir):
+    # the robot is its hash (README, "Files"): a scene whose inline robot is called octarm-vi but has
+    # thinner tubes and looser limits must not plan for the trunk the controller drives
+    import yaml
+
+    robot = yaml.safe_load((scenes_dir / "robots" / "octarm-vi.yaml").read_text())
+    robot["sections"][0]["radius"] = 0.04
+    robot["sections"][0]["max_curvature"] = 7.0
+    doc = yaml.safe_load((scenes_dir / "fig1-hold-tip.yaml").read_text())
+    doc.update(name="impostor", robot=robot)
+    (scenes_dir / "impostor.yaml").write_text(yaml.safe_dump(doc))
+    with TestClient(create_app(Settings(scenes_dir=scenes_dir))) as c:
+        msg = _refused(c, send=lambda ws: ws.send_json({"type": "start", "scene": "impostor",
+                                                        "query": "live-ball-crossing", "scripted": True}))
+        assert (msg["code"], msg["field"]) == ("ROBOT_MISMATCH", "scene"), msg
+        assert "robot hash" in msg["detail"], msg["detail"]
+        assert c.get("/v1/controller").json()["execution"] is None
+
+
+def test_a_session_away_from_the_query_start_does_not_start():
+    # from anywhere else the engine's first move (to the query's held tip) would be a transit no
+    # check covers: `live --controller` against a trunk that is not at the start moved its tip 180 mm
+    scene = load_scene(ROOT / "scenes" / "fig1-hold-tip.yaml")
+    query = scene.query("live-ball-crossing")
+    bent = [[s.s, 0.3, 0.0] for s in query.start]
+    with SimulatorThread(scene.robot, bent, realtime_priority=10) as sim, \
+            controller_from_url(sim.url, scene.robot) as ctl:
+        doc = LiveSession(scene, query, ctl).run()
+        received = sim.core.stats.setpoints_received
+    assert doc["status"] == "START_STATE_MISMATCH", doc["detail"]
+    assert "mm from the query's start" in doc["detail"] and doc["setpoints_sent"] == 0 and received == 0
+
+
+def test_the_streamer_refuses_a_target_beyond_a_section_limit():
+    from trunkplan.hardware.errors import LimitViolation
+    from trunkplan.hardware.stream import Streamer
+
+    scene = load_scene(ROOT / "scenes" / "fig1-hold-tip.yaml")
+    start = np.array([[s.s, s.kappa, s.phi] for s in scene.query("live-ball-crossing").start])
+    bent = start.copy()
+    bent[0, 1] = scene.robot.sections[0].limits.kappa_max * 1.3  # its actuator lengths are in range
+    with SimulatorThread(scene.robot, start.tolist(), realtime_priority=10) as sim, \
+            controller_from_url(sim.url, scene.robot) as ctl:
+        streamer = Streamer(ctl, 100.0)
+        with pytest.raises(LimitViolation, match="section 1: kappa"):
+            streamer.set_path(np.stack([start, bent]), 1)
+
+
+def test_the_result_says_what_the_log_shows():
+    # a result is SUCCEEDED only when its log meets the query: a tip that strayed from where it had
+    # to be is TIP_TOLERANCE_VIOLATED, and a touch is COLLISION whatever ended the session
+    from types import SimpleNamespace
+
+    scene = load_scene(ROOT / "scenes" / "fig1-hold-tip.yaml")
+    query = scene.query("live-ball-crossing")
+    session = LiveSession(scene, query, SimpleNamespace(url="sim://"))
+    start = [[x.s, x.kappa, x.phi] for x in query.start]
+    moved = [row[:] for row in start]
+    moved[2][1] = 0.4  # the tip section bends: the tip moves a few cm
+
+    def row(t, sections, ball):
+        return {"t": t, "sections": [dict(zip(("s", "kappa", "phi"), q, strict=True)) for q in sections],
+                "obstacles": {"ball": ball}}
+
+    def document(status, rows):
+        streamer = SimpleNamespace(log=rows, first_sent={}, sent=0, missed=0, faults=[], refused=0, last_refusal=None)
+        return session._document(status, "as it ended", streamer, [])
+
+    far = [1.5, 1.5, 1.5]
+    tip0 = forward(query.start, scene.robot.dead_lengths).tip
+    strayed = np.linalg.norm(forward([Section(*q) for q in moved], scene.robot.dead_lengths).tip - tip0)
+    assert strayed > 2 * query.goal.tolerance
+    doc = document("SUCCEEDED", [row(0.0, start, far), row(0.1, moved, far)])
+    assert doc["status"] == "TIP_TOLERANCE_VIOLATED", doc["detail"]
+    assert f"{strayed * 1e3:.1f} mm from the held tip (tolerance {query.goal.tolerance * 1e3:.1f} mm)" in doc["detail"]
+    assert document("SUCCEEDED", [row(0.0, start, far), row(0.1, start, far)])["status"] == "SUCCEEDED"
+    on_trunk = [0.0, 0.0, 0.5]
+    for ended in ("SUCCEEDED", "STOPPED", "TIME_LIMIT", "NO_SAFE_POSTURE"):
+        doc = document(ended, [row(0.0, start, far), row(0.1, start, on_trunk)])
+        assert doc["status"] == "COLLISION" and doc["detail"].endswith(f"{ended}: as it ended"), doc
+    assert document("FAILED", [row(0.0, start, on_trunk)])["status"] == "FAILED"  # a lost link says more
 
 
 def test_plans_route_refuses_a_live_query(scenes_dir):

@@ -19,24 +19,29 @@ refused while an execution runs.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
 import json
-import math
+import logging
+import time
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from trunkplan.formats import robot_hash, robot_label
 from trunkplan.formats.common import MAX_COORD
 from trunkplan.kinematics import Section, forward
 
 from ..deps import CatalogDep, LinkDep, SettingsDep, StoreDep, get_streaming_gate
-from ..errors import MAX_DETAIL, Problem, clip
+from ..errors import MAX_DETAIL, MAX_FIELD, Problem, clip
 from ..security import check_operator
 
 router = APIRouter(tags=["live"])
+log = logging.getLogger("trunkplan.service")
 
 
 async def _refuse(ws: WebSocket, code: str, detail: str, field: str | None = None) -> None:
     """An ``error`` message (a bad report is answered so, then skipped)."""
-    await ws.send_json({"type": "error", "code": code, "detail": clip(detail, MAX_DETAIL), "field": field})
+    await ws.send_json({"type": "error", "code": code, "detail": clip(detail, MAX_DETAIL),
+                        "field": None if field is None else clip(field, MAX_FIELD)})
 
 
 async def _error(ws: WebSocket, code: str, detail: str, field: str | None = None, close: int = 1008) -> None:
@@ -73,8 +78,16 @@ async def _message(ws: WebSocket) -> tuple[dict | None, str | None]:
 
 
 def _unknown(msg: dict, allowed: set[str]) -> str | None:
+    """The first field of ``msg`` that is not ``allowed`` (a client's text, cut to 40 characters)."""
     extra = sorted(str(k) for k in msg if k not in allowed)
-    return extra[0] if extra else None
+    return clip(extra[0], 40) if extra else None
+
+
+def _coordinates(pos) -> bool:
+    """``pos`` is 3 finite numbers within ±MAX_COORD (an int of any size is compared exactly:
+    ``math.isfinite`` would raise for one too large for a float)."""
+    return isinstance(pos, list) and len(pos) == 3 and all(
+        isinstance(v, int | float) and not isinstance(v, bool) and abs(v) <= MAX_COORD for v in pos)
 
 
 @router.websocket("/v1/live")
@@ -122,9 +135,10 @@ async def live(ws: WebSocket, settings: SettingsDep, link: LinkDep, catalog: Cat
         limit = msg.get("time_limit", query.time_limit)
         if isinstance(limit, bool) or not isinstance(limit, int | float) or not 0 < limit <= 3600:
             raise Problem(422, "INVALID_MESSAGE", "time_limit: expected 0 < seconds <= 3600", field="time_limit")
-        if outline.robot.name != link.robot.name:
-            raise Problem(409, "ROBOT_MISMATCH", f"scene: {outline.name!r} is for robot {outline.robot.name!r}, the "
-                          f"controller drives {link.robot.name!r}", field="scene")
+        if robot_hash(outline.robot) != link.robot_hash:  # by hash: a robot of the same name may differ
+            raise Problem(409, "ROBOT_MISMATCH", f"scene: {clip(outline.name, 40)!r} is for robot "
+                          f"{robot_label(outline.robot)}, the controller drives {robot_label(link.robot)}",
+                          field="scene")
     except Problem as p:
         await _error(ws, p.code, p.detail, p.field)
         return
@@ -156,10 +170,10 @@ async def live(ws: WebSocket, settings: SettingsDep, link: LinkDep, catalog: Cat
 
 
 async def _session(ws: WebSocket, link, scene, query, limit: float, scripted: bool) -> None:
-    from ..live import LiveSession
+    from ..live import FRESH_FEEDBACK_S, LiveSession
 
     ctl = link.controller
-    fb = ctl.wait_feedback(0.0, 1.0)
+    fb = ctl.wait_feedback(time.monotonic() - FRESH_FEEDBACK_S, 1.0)  # fresh: where the trunk is now
     if fb is None:
         await _error(ws, "CONTROLLER_UNAVAILABLE", f"no feedback from {link.url}", close=1011)
         return
@@ -175,10 +189,18 @@ async def _session(ws: WebSocket, link, scene, query, limit: float, scripted: bo
                                                                    time_limit=limit))
     await ws.send_json({"type": "started", "scene": scene.name, "query": query.name,
                         "obstacles": [o.name for o in scene.obstacles], "tip": list(map(float, session.planner.tip0))})
+    link.live_session = session  # (a lost lease stops it)
     runner = loop.run_in_executor(None, lambda: session.run(
         on_status=lambda ev: loop.call_soon_threadsafe(events.put_nowait, ev)))
 
     async def receive() -> None:
+        try:
+            await _receive()
+        except Exception:  # a bug here must not leave a session that no stop can end
+            log.exception("live session: reading the client's messages failed; stopping the session")
+            session.stop()
+
+    async def _receive() -> None:
         while True:
             try:
                 m, why = await _message(ws)
@@ -200,9 +222,7 @@ async def _session(ws: WebSocket, link, scene, query, limit: float, scripted: bo
                 await _refuse(ws, "INVALID_MESSAGE", f"{extra}: not a field of an obstacle message", extra)
                 continue
             pos, name = m.get("position"), m.get("name")
-            if not (isinstance(pos, list) and len(pos) == 3 and all(
-                    isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-                    and abs(v) <= MAX_COORD for v in pos)):
+            if not _coordinates(pos):
                 await _refuse(ws, "INVALID_MESSAGE",
                               f"position: expected 3 finite numbers [m], each within ±{MAX_COORD:g}", "position")
                 continue
@@ -226,6 +246,9 @@ async def _session(ws: WebSocket, link, scene, query, limit: float, scripted: bo
     finally:
         session.stop()
         receiver.cancel()
+        # the controller is free only once the streamer has stopped and told the trunk to hold
+        with contextlib.suppress(Exception):  # (its own failure, if any, is already being raised)
+            await asyncio.shield(runner)
     try:
         await ws.send_json({"type": "final", "result": result})
         await ws.close()
