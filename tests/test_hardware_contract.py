@@ -21,7 +21,7 @@ from trunkplan.hardware.model import OctArmModel
 from trunkplan.hardware.protocol import ControllerState
 from trunkplan.hardware.sim import SimulatorThread
 from trunkplan.hardware.simcore import SimCore
-from trunkplan.kinematics import ActuatorSpec, Robot, forward
+from trunkplan.kinematics import ActuatorSpec, Robot, Section, forward
 
 ROBOT = example_robot()
 START_Q = np.array(START)
@@ -263,6 +263,24 @@ def test_start_posture_mismatch(make_rig):
         record = Executor(ctl, config=CONFIG).execute(TRAJ, rate_hz=100)
     assert (record.status, record.code) == (Status.FAILED, Code.START_STATE_MISMATCH)
     assert "mm from the first waypoint at section 2" in record.detail
+    assert record.setpoints_sent == 0 and rig.core.stats.setpoints_received == 0
+
+
+def test_a_start_within_the_length_tolerance_but_far_away_is_refused(make_rig):
+    # every section bent a little more the same way: each actuator within 5 mm of the first
+    # waypoint's lengths, the tip centimetres away (the controller would go there unchecked)
+    model = OctArmModel(ROBOT)
+    bent = START_Q.copy()
+    bent[:, 1] += 0.2
+    lengths = np.abs(model.lengths_from_sections(bent) - model.lengths_from_sections(START_Q)).max()
+    tip = np.linalg.norm(forward([Section(*q) for q in bent], ROBOT.dead_lengths).tip
+                         - forward([Section(*q) for q in START_Q], ROBOT.dead_lengths).tip)
+    assert lengths < CONFIG.start_tolerance and tip > 2 * CONFIG.start_position_tolerance, (lengths, tip)
+    rig = make_rig(start=bent)
+    with rig.controller as ctl:
+        record = Executor(ctl, config=CONFIG).execute(TRAJ, rate_hz=100)
+    assert (record.status, record.code) == (Status.FAILED, Code.START_STATE_MISMATCH), record.detail
+    assert "start position tolerance 10.0 mm" in record.detail and "at the tip" in record.detail
     assert record.setpoints_sent == 0 and rig.core.stats.setpoints_received == 0
 
 
