@@ -4,12 +4,13 @@ imported when a plan document or a list of waypoints is validated)."""
 from __future__ import annotations
 
 import re
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, field_validator
 
 from ._scene_schema import SectionState
-from .schema import Finite, Int, Strict, Vec3, no_entries, no_items
+from .common import MAX_COORD, PLAN_ID_MAX
+from .schema import Angle, Coord, Duration, Int, Strict, Vec3, no_entries, no_items
 from .status import PlanStatus
 
 _HEX = r"^[0-9a-f]{64}$"
@@ -18,10 +19,10 @@ _PLAN_ID = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.:-]*")
 
 
 class WaypointFile(Strict):
-    t: Finite
+    t: Duration
     tip: Vec3 | None = None
     sections: list[SectionState] = Field(min_length=1)
-    redundancy: dict[str, Finite] = Field(default_factory=no_entries)
+    redundancy: dict[str, Angle] = Field(default_factory=no_entries)  # r1.. [m] and theta1.. [rad]
 
 
 class SceneRefFile(Strict):
@@ -31,16 +32,16 @@ class SceneRefFile(Strict):
 
 
 class MetricsFile(Strict):
-    planning_time: Finite | None = None
-    min_clearance: Finite | None = None
-    path_length: Finite | None = None
-    max_tip_error: Finite | None = None
-    duration: Finite | None = None
-    angle_error: Finite | None = None  # direction goals: final tip tangent vs the direction [rad]
+    planning_time: Duration | None = None
+    min_clearance: Coord | None = None
+    path_length: Annotated[float, Field(strict=True, ge=0, le=1e6, allow_inf_nan=False)] | None = None
+    max_tip_error: Coord | None = None
+    duration: Duration | None = None
+    angle_error: Angle | None = None  # direction goals: final tip tangent vs the direction [rad]
 
 
 class PlanFile(Strict):
-    id: str = Field(min_length=1, max_length=128)
+    id: str = Field(min_length=1, max_length=PLAN_ID_MAX)
 
     @field_validator("id")
     @classmethod
@@ -57,6 +58,7 @@ class PlanFile(Strict):
     robot: dict[str, Any]
     robot_hash: str = Field(pattern=_HEX)
     scene: SceneRefFile | None = None
-    links: list[Finite] = Field(default_factory=no_items)
+    links: list[Annotated[float, Field(strict=True, ge=0, le=MAX_COORD, allow_inf_nan=False)]] = Field(
+        default_factory=no_items)  # the chord lengths [m]
     trajectory: list[WaypointFile] = Field(default_factory=no_items)
     metrics: MetricsFile = Field(default_factory=MetricsFile)

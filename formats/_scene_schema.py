@@ -30,6 +30,7 @@ from .scene import (
 )
 from .schema import (
     Angle,
+    Coord,
     Curvature,
     Finite,
     Int,
@@ -44,6 +45,7 @@ from .schema import (
 )
 from .status import PlanStatus
 
+Tolerance = Annotated[float, Field(strict=True, gt=0, le=MAX_TOLERANCE, allow_inf_nan=False)]  #: [m]
 
 class ObstacleFile(Strict):
     name: Name
@@ -56,7 +58,8 @@ class ObstacleFile(Strict):
     scale: PositiveLength | tuple[PositiveLength, PositiveLength, PositiveLength] | None = None
     resolution: Positive | None = None  # pointcloud: voxel size [m]
     position: Vec3 = (0.0, 0.0, 0.0)
-    orientation: tuple[Finite, Finite, Finite, Finite] = (0.0, 0.0, 0.0, 1.0)
+    # each part bounded as a coordinate is: a norm of 1e308s overflowed to inf and passed as "no rotation"
+    orientation: tuple[Coord, Coord, Coord, Coord] = (0.0, 0.0, 0.0, 1.0)
     color: list[Annotated[float, Field(strict=True, ge=0, le=255, allow_inf_nan=False)]] | None = Field(
         None, max_length=4)
 
@@ -123,7 +126,7 @@ class SectionEndFile(Strict):
 class GoalFile(Strict):
     tip: Vec3 | None = None
     path: list[Vec3] | None = Field(default=None, min_length=2, max_length=MAX_PATH_POINTS)
-    tolerance: Annotated[float, Field(strict=True, gt=0, le=MAX_TOLERANCE, allow_inf_nan=False)] | None = None
+    tolerance: Tolerance | None = None
     redundancy: RedundancyFile | None = None
     section_end: SectionEndFile | None = None
     # a tip goal's direction (issue 14 §1): see _check_direction
@@ -181,7 +184,7 @@ def _check_direction(g: GoalFile, form: str) -> None:
 class ExpectFile(Strict):
     status: PlanStatus = PlanStatus.SUCCESS
     max_tip_error: Length | None = None
-    min_clearance: Finite | None = None
+    min_clearance: Coord | None = None
 
 
 class MovingFile(Strict):
@@ -199,7 +202,7 @@ class QueryFile(Strict):
     start: StartFile | None = None
     goal: GoalFile | None = None  # required except by a live query with hold
     hold: Literal["tip"] | None = None  # live: keep the tip where the start puts it
-    tolerance: Positive | None = None  # live with hold: the tip tolerance [m]
+    tolerance: Tolerance | None = None  # live with hold: the tip tolerance [m]
     moving: list[MovingFile] = Field(default_factory=no_items, max_length=64)  # live: scripted obstacle motion
     planner: str = Field("RRTConnect", max_length=MAX_NAME)
     time_limit: Annotated[float, Field(strict=True, gt=0, le=MAX_TIME_LIMIT, allow_inf_nan=False)] = DEFAULT_TIME_LIMIT

@@ -18,14 +18,17 @@ MAX_LENGTH = 20.0  #: [m] section length, dead length, obstacle size (the paper-
 MAX_CURVATURE = 1000.0  #: [1/m]
 MAX_COORD = 100.0  #: [m] |coordinate| of a position, tip or point
 MAX_ANGLE = 1000.0  #: [rad] or [deg]: any angle, well beyond a few turns
+MAX_DURATION = 1e7  #: [s] a time in a trajectory or a plan's metrics (four months: a slow robot's plan may be long)
 MAX_SEED = 2**32 - 1  #: a query's seed, at most (attempt i of a plan uses seed + i)
 MAX_NAME = 64  #: characters of a robot, section, obstacle, query or scene name
 MAX_TEXT = 4096  #: characters of a description
+PLAN_ID_MAX = 128  #: characters of a plan's id (a path segment of the API)
 DOCS = "see the README's \"Files\" section for the format"
 
 #: names of :mod:`.schema` that this module re-exports on first use (PEP 562): importing it does not import pydantic
 _SCHEMA_NAMES = frozenset({"Strict", "Finite", "Positive", "NonNegative", "Int", "Coord", "Length", "PositiveLength",
-                           "Curvature", "Angle", "Name", "Text", "Vec3", "field_path", "raise_validation", "validate"})
+                           "Curvature", "Angle", "Duration", "Name", "Text", "Vec3", "field_path", "raise_validation",
+                           "validate"})
 
 
 def __getattr__(name: str):

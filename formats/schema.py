@@ -10,7 +10,7 @@ from typing import Annotated, Any
 
 from trunkplan.standins import DeferredNames, stand_ins
 
-from .common import DOCS, MAX_ANGLE, MAX_COORD, MAX_CURVATURE, MAX_LENGTH, MAX_NAME, MAX_TEXT
+from .common import DOCS, MAX_ANGLE, MAX_COORD, MAX_CURVATURE, MAX_DURATION, MAX_LENGTH, MAX_NAME, MAX_TEXT
 from .errors import FieldError, InputError, join_field
 
 # pydantic's plugin lookup takes ``entry_points`` from importlib.metadata at its import, which brings
@@ -51,6 +51,7 @@ Length = Annotated[float, Field(strict=True, ge=0, le=MAX_LENGTH, allow_inf_nan=
 PositiveLength = Annotated[float, Field(strict=True, gt=0, le=MAX_LENGTH, allow_inf_nan=False)]
 Curvature = Annotated[float, Field(strict=True, ge=0, le=MAX_CURVATURE, allow_inf_nan=False)]
 Angle = Annotated[float, Field(strict=True, ge=-MAX_ANGLE, le=MAX_ANGLE, allow_inf_nan=False)]
+Duration = Annotated[float, Field(strict=True, ge=0, le=MAX_DURATION, allow_inf_nan=False)]
 Name = Annotated[str, Field(min_length=1, max_length=MAX_NAME)]
 Text = Annotated[str, Field(max_length=MAX_TEXT)]
 Vec3 = tuple[Coord, Coord, Coord]

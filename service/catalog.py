@@ -19,7 +19,7 @@ from trunkplan import locations
 from trunkplan.formats import InputError, load_robot, read_yaml, robot_names
 from trunkplan.planner.scene import Scene, SceneOutline, load_scene, scene_from_mapping, scene_outline
 
-from .errors import Problem, input_problem
+from .errors import Problem, input_problem, quoted
 
 NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*(\.[A-Za-z0-9_-]+)*$")
 
@@ -27,8 +27,8 @@ NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*(\.[A-Za-z0-9_-]+)*$")
 def check_name(name: str, field: str = "name") -> str:
     """A robot or scene name: letters, digits, ``_ - .``; never a path."""
     if not NAME.match(name) or len(name) > 128 or ".." in name:
-        raise Problem(422, "INVALID_NAME", f"{field}: {name!r} is not a valid name (letters, digits, '_', '-', '.'; "
-                      "no path separators)", field=field)
+        raise Problem(422, "INVALID_NAME", f"{field}: {quoted(name)} is not a valid name (letters, digits, '_', "
+                      "'-', '.'; no path separators)", field=field)
     return name
 
 
@@ -64,7 +64,7 @@ class Catalog:
     def robot(self, name: str):
         check_name(name)
         if name not in self.robot_names():
-            raise Problem(404, "NOT_FOUND", f"name: no robot named {name!r}; known: {self.robot_names()}",
+            raise Problem(404, "NOT_FOUND", f"name: no robot named {quoted(name)}; known: {self.robot_names()}",
                           field="name")
         try:
             return load_robot(name, self.robots_dir)
@@ -83,7 +83,7 @@ class Catalog:
         try:
             mtime = path.stat().st_mtime_ns
         except FileNotFoundError:
-            raise Problem(404, "NOT_FOUND", f"{field}: no scene named {name!r}", field=field) from None
+            raise Problem(404, "NOT_FOUND", f"{field}: no scene named {quoted(name)}", field=field) from None
         return self._cached(path, mtime, lambda: load_scene(path, robots_dir=self.robots_dir))
 
     def _cached(self, key, stamp, build):
@@ -127,8 +127,9 @@ class Catalog:
             if exc.field != "name":
                 raise Problem(404, "NOT_FOUND", str(exc), field=exc.field) from None
             stem, suffix = _file_suffix(name)
-            hint = f" (a scene's name has no {suffix}: {stem!r})" if suffix else ""
-            raise Problem(404, "NOT_FOUND", f"{field}: no stored {exc.what} {exc.key!r}{hint}", field=field) from None
+            hint = f" (a scene's name has no {suffix}: {quoted(stem)})" if suffix else ""
+            raise Problem(404, "NOT_FOUND", f"{field}: no stored {exc.what} {quoted(exc.key)}{hint}",
+                          field=field) from None
         return self._cached((kind, rev.name, rev.revision, rev.hash), 0, lambda: build(rev)), rev
 
     def stored_outline(self, store, name: str, revision: int | None = None, field: str = "name"):
@@ -161,11 +162,11 @@ class Catalog:
         check_name(name)
         stem, suffix = _file_suffix(name)
         if suffix:  # "PUT /v1/scenes/shelf.yaml" would be a scene other than "shelf"
-            raise Problem(422, "INVALID_NAME", f"name: {name!r} ends in {suffix}: a scene's name is its file's "
-                          f"name without it ({stem!r})", field="name")
+            raise Problem(422, "INVALID_NAME", f"name: {quoted(name)} ends in {suffix}: a scene's name is its file's "
+                          f"name without it ({quoted(stem)})", field="name")
         if data.get("name", name) != name:
-            raise Problem(422, "INVALID_SCENE", f"name: the body names scene {data.get('name')!r} but the URL "
-                          f"names {name!r}", field="name")
+            raise Problem(422, "INVALID_SCENE", f"name: the body names scene {quoted(data.get('name'))} but the URL "
+                          f"names {quoted(name)}", field="name")
         data = {**data, "name": name}
         try:
             return data, build(data, self.scenes_dir, f"{name}.yaml", robots_dir=self.robots_dir)

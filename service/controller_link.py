@@ -30,7 +30,7 @@ from trunkplan.kinematics import Robot
 from trunkplan.store import Conflict, ExecutionRecord, LeaseKeeper, NotFound, Store
 from trunkplan.store.base import TERMINAL, iso
 
-from .errors import Problem
+from .errors import Problem, quoted
 from .records import recorder_for
 
 log = logging.getLogger("trunkplan.service")
@@ -414,7 +414,7 @@ class ControllerLink:
         try:
             return Execution.from_record(self.store.get_execution(execution_id))
         except NotFound:
-            raise Problem(404, "NOT_FOUND", f"execution_id: no execution {execution_id!r}",
+            raise Problem(404, "NOT_FOUND", f"execution_id: no execution {quoted(execution_id)}",
                           field="execution_id") from None
 
     def status(self) -> dict:

@@ -75,6 +75,14 @@ def clip(text: str, n: int) -> str:
     return text if len(text) <= n else text[: n - 1] + "…"
 
 
+QUOTED = 40  #: characters of a client's value a message quotes, at most (the file schemas' limit too)
+
+
+def quoted(value) -> str:
+    """A client's value in a message: its repr, cut to QUOTED characters."""
+    return repr(clip(str(value), QUOTED))
+
+
 def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
     errors = exc.errors()
     first = errors[0] if errors else {"loc": ("body",), "msg": "invalid request", "type": "value_error"}

@@ -6,6 +6,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 from trunkplan.formats import PlanStatus
+from trunkplan.formats.common import PLAN_ID_MAX
 
 # strict: JSON booleans and numeric strings are not numbers here
 # strict: JSON booleans and numeric strings are not numbers here. Magnitudes are bounded far
@@ -199,7 +200,7 @@ class PlanRequest(Strict):
     attempts: int = Field(1, ge=1, le=8, strict=True, description="parallel attempts; the best result is returned")
     first: bool = Field(False, strict=True, description="with attempts > 1: return the first successful attempt and "
                         "stop the others (the fastest answer), not the best of all")
-    budget: Annotated[float, Field(gt=0, le=10.0, allow_inf_nan=False)] | None = Field(
+    budget: Annotated[float, Field(strict=True, gt=0, le=10.0, allow_inf_nan=False)] | None = Field(
         None, description="seconds the posture refinement may take (posture queries; default 0.1): it returns "
         "the best posture found when the budget is spent")
     objective: Literal["clearance", "bending", "length"] | None = None
@@ -255,7 +256,7 @@ class PlanResponse(BaseModel):
 
 # ---------------------------------------------------------------- executions and controller
 class ExecutionRequest(Strict):
-    plan_id: str | None = Field(None, min_length=1, max_length=64, description="a plan stored by this service")
+    plan_id: str | None = Field(None, min_length=1, max_length=PLAN_ID_MAX, description="a plan stored by this service")
     plan: dict[str, Any] | None = Field(None, description="or a whole plan document (e.g. from `trunkplan plan`)")
     rate_hz: float = Field(100.0, ge=1.0, le=1000.0, strict=True, allow_inf_nan=False)
 

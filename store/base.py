@@ -34,7 +34,8 @@ class NotFound(StoreError):
 
     def __init__(self, what: str, key: str, field: str | None = None, problem: str | None = None):
         self.what, self.key, self.field = what, key, field
-        super().__init__(f"{field + ': ' if field else ''}{problem or f'no stored {what} {key!r}'}")
+        shown = repr(key if len(str(key)) <= 40 else str(key)[:39] + "…")  # a client's key, cut
+        super().__init__(f"{field + ': ' if field else ''}{problem or f'no stored {what} {shown}'}")
 
 
 class PlanExpired(StoreError):

@@ -89,3 +89,39 @@ def test_scenes_are_cached_while_their_file_or_revision_is_unchanged(catalog, tm
     with pytest.raises(Problem) as err:
         catalog.stored_outline(store, "ball", 3)
     assert (err.value.status, err.value.code, err.value.field) == (404, "NOT_FOUND", "revision")
+
+
+def test_a_broken_robot_file_leaves_the_listing_of_the_others(tmp_path):
+    from fastapi.testclient import TestClient
+    from trunkplan.service.app import create_app
+    from trunkplan.service.settings import Settings
+
+    d = tmp_path / "scenes"
+    shutil.copytree(ROOT / "scenes" / "robots", d / "robots")
+    (d / "robots" / "broken.yaml").write_text("format: trunkplan-robot/1\nname: broken\nsections: [\n")
+    with TestClient(create_app(Settings(scenes_dir=d, data_dir=tmp_path / "data", pool_size=1))) as c:
+        r = c.get("/v1/robots")
+        assert r.status_code == 200, r.text
+        names = {x["name"] for x in r.json()}
+        assert "octarm-vi" in names and "broken" not in names
+        r = c.get("/v1/robots/broken")  # the robot itself says what is wrong with its file
+        assert r.status_code == 422 and "malformed YAML" in r.json()["detail"], r.text
+
+
+def test_a_clients_value_is_quoted_cut_in_messages(tmp_path):
+    # a 1000-character name, query or planner was echoed whole, up to the detail's 500 characters
+    from fastapi.testclient import TestClient
+    from trunkplan.service.app import create_app
+    from trunkplan.service.settings import Settings
+
+    with TestClient(create_app(Settings(scenes_dir=ROOT / "scenes", data_dir=tmp_path / "data", pool_size=1))) as c:
+        long = "q" * 1000
+        for r in (c.post("/v1/plans", json={"scene": "fig1-hold-tip", "query": long}),
+                  c.post("/v1/plans", json={"scene": "fig1-hold-tip", "query": "hold-tip-bend-section-2",
+                                            "planner": long}),
+                  c.get(f"/v1/plans/{long}"), c.get(f"/v1/robots/{long[:100]}"), c.get(f"/v1/scenes/{long[:100]}"),
+                  c.put(f"/v1/scenes/{'x' * 500}", json={})):
+            body = r.json()
+            assert r.status_code in (404, 422) and "q" * 41 not in body["detail"] and "x" * 41 not in body["detail"], \
+                (r.status_code, body["detail"])
+            assert "…" in body["detail"], body["detail"]

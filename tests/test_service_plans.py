@@ -234,6 +234,35 @@ def test_a_plan_too_long_to_sample_is_refused_before_anything_is_allocated(clien
     assert "setpoints at 100 Hz, over the limit of 1000000" in body["detail"]
 
 
+def test_numbers_of_a_posted_plan_are_bounded(client, goal_plan):
+    """Times of 1e308 once reached the setpoint count (an OverflowError, 500); every number of a
+    plan document is bounded by its schema, and an id the document may have executes by id too."""
+    before = client.get("/v1/executions").json()["items"]
+    for where, value in ((("trajectory", 1, "t"), 1e308), (("trajectory", 0, "t"), -1.0),
+                         (("trajectory", 0, "redundancy", "r1"), 1e300), (("links", 0), 1e300),
+                         (("metrics", "duration"), 1e308)):
+        bad = copy.deepcopy(goal_plan)
+        bad["id"] = "out-of-bounds"
+        node = bad
+        for k in where[:-1]:
+            node = node[k]
+        node[where[-1]] = value
+        body = assert_problem(client.post("/v1/executions", json={"plan": bad}, headers=AUTH), 422, "INVALID_PLAN")
+        assert body["field"].startswith("plan." + ".".join(map(str, where[:1]))), body
+        assert len(body["detail"]) < 300, body["detail"]
+    assert client.get("/v1/executions").json()["items"] == before
+    # a plan id of up to 128 characters (the document's limit) is also one executions can name
+    long_id = "L" * 100
+    assert_problem(client.post("/v1/executions", json={"plan_id": long_id}, headers=AUTH), 404, "NOT_FOUND", "plan_id")
+    assert client.get("/v1/executions", params={"plan_id": long_id}).status_code == 200
+
+
+def test_budget_is_a_number_not_a_string_or_a_boolean(client):
+    for budget in ("0.5", True):
+        assert_problem(client.post("/v1/plans", json={"scene": "fig1-hold-tip", "query": "hold-tip-bend-section-2",
+                                                      "budget": budget}), 422, "INVALID_REQUEST", "budget")
+
+
 def test_a_rate_too_slow_for_the_controllers_watchdog_is_a_422_and_nothing_is_stored(client, goal_plan):
     """The embedded simulator's watchdog is 100 ms: 5 Hz would fault it at the first late setpoint."""
     before = client.get("/v1/executions").json()["items"]

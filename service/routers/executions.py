@@ -13,11 +13,12 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import StreamingResponse
 from trunkplan.formats import InputError, plan_from_dict
+from trunkplan.formats.common import PLAN_ID_MAX
 from trunkplan.store import Conflict
 
 from ..controller_link import Execution
 from ..deps import CatalogDep, ExecutionDep, GateDep, LinkDep, PlanStoreDep, StoreDep
-from ..errors import Problem, input_problem
+from ..errors import Problem, input_problem, quoted
 from ..schemas import ExecutionModel, ExecutionPage, ExecutionRequest
 from ..security import require_token
 
@@ -59,7 +60,7 @@ def create_execution(req: ExecutionRequest, plans: PlanStoreDep, store: StoreDep
                            client=request.client.host if request.client is not None else None)
         except Conflict:
             if plans.get(doc.id)["plan"] != body:
-                raise Problem(409, "CONFLICT", f"plan.id: another plan with id {doc.id!r} is stored; give the "
+                raise Problem(409, "CONFLICT", f"plan.id: another plan with id {quoted(doc.id)} is stored; give the "
                               "posted plan a new id", field="plan.id") from None
         ex = link.start(doc, req.rate_hz, field="plan")
         return ex.view()
@@ -73,7 +74,7 @@ def create_execution(req: ExecutionRequest, plans: PlanStoreDep, store: StoreDep
 def list_executions(store: StoreDep,
                     status: Annotated[Literal["PENDING", "RUNNING", "SUCCEEDED", "FAILED", "CANCELED"] | None,
                                       Query()] = None,
-                    plan_id: Annotated[str | None, Query(max_length=64)] = None,
+                    plan_id: Annotated[str | None, Query(max_length=PLAN_ID_MAX)] = None,
                     controller: Annotated[str | None, Query(max_length=200)] = None,
                     limit: Annotated[int, Query(ge=1, le=1000)] = 50,
                     cursor: Annotated[str | None, Query(max_length=512, description="next_cursor of the previous "
@@ -110,7 +111,7 @@ def _same_scene(ref: dict | None, catalog, store, field: str) -> None:
         current = None  # the latest revision does not load: it has changed too
     if current is None or current.hash != ref.get("hash"):
         now = "is no longer valid" if current is None else f"now has hash {current.hash[:12]}"
-        raise Problem(409, "SCENE_CHANGED", f"{field}: the plan was made in scene {ref['name']!r} (revision "
+        raise Problem(409, "SCENE_CHANGED", f"{field}: the plan was made in scene {quoted(ref['name'])} (revision "
                       f"{ref.get('revision')}, hash {str(ref.get('hash'))[:12]}); the scene {now}: plan again",
                       field=field, extra={"plan_scene_hash": ref.get("hash"),
                                           "scene_hash": None if current is None else current.hash})

@@ -22,7 +22,7 @@ from trunkplan.store.base import iso
 from ..catalog import Catalog, scene_problem
 from ..controller_link import ControllerLink, unavailable
 from ..deps import CatalogDep, LinkDep, PlanEntryDep, PoolDep, SettingsDep, StoreDep
-from ..errors import Problem, input_problem
+from ..errors import Problem, input_problem, quoted
 from ..jobs import run_plan
 from ..schemas import PlanPage, PlanRequest, PlanResponse, PlanSummary
 from ..security import limit_plans, require_plan_token
@@ -72,8 +72,8 @@ def _query(req: PlanRequest, scene, link: ControllerLink):
         try:
             query = scene.query(req.query)
         except KeyError:
-            raise Problem(404, "NOT_FOUND", f"query: scene {scene.name!r} has no query {req.query!r}; known: "
-                          f"{[q.name for q in scene.queries]}", field="query") from None
+            raise Problem(404, "NOT_FOUND", f"query: scene {quoted(scene.name)} has no query {quoted(req.query)}; "
+                          f"known: {[q.name for q in scene.queries]}", field="query") from None
         if query.mode == "live":
             raise Problem(422, "INVALID_QUERY", f"query: {query.name!r} is a live query; run it with WebSocket "
                           "/v1/live", field="query")
@@ -154,8 +154,8 @@ async def _plan(req: PlanRequest, settings, catalog: Catalog, pool, store: Store
     qname = req.query if doc is None else None
     planner_name = req.planner or query.planner
     if planner_name not in PLANNERS:
-        raise Problem(422, "INVALID_REQUEST", f"planner: unknown planner {planner_name!r}; known: {list(PLANNERS)}",
-                      field="planner")
+        raise Problem(422, "INVALID_REQUEST", f"planner: unknown planner {quoted(planner_name)}; "
+                      f"known: {list(PLANNERS)}", field="planner")
     time_limit = req.time_limit if req.time_limit is not None else query.time_limit
     if time_limit > settings.max_time_limit:
         raise Problem(422, "INVALID_REQUEST", f"time_limit: {time_limit:g} s exceeds the maximum "

@@ -15,7 +15,7 @@ from trunkplan.store.base import iso
 
 from ..catalog import scene_problem
 from ..deps import CatalogDep, PoolDep, StoreDep
-from ..errors import Problem
+from ..errors import Problem, quoted
 from ..jobs import PlanPool, scene_hash_job
 from ..schemas import SceneRevisionModel, SceneStored, SceneSummary
 from ..security import require_token
@@ -63,7 +63,7 @@ def scene_revisions(name: str, catalog: CatalogDep, store: StoreDep) -> list[Sce
         out.append(SceneRevisionModel(revision=rev.revision, hash=scene.hash, created_at=iso(rev.created_at),
                                       source=rev.source))
     if not out:
-        raise Problem(404, "NOT_FOUND", f"name: no stored scene {name!r}", field="name")
+        raise Problem(404, "NOT_FOUND", f"name: no stored scene {quoted(name)}", field="name")
     return out
 
 
