@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import os
+import secrets
 import shutil
 import socket
 import subprocess
@@ -67,8 +68,9 @@ class Server:
         # wrk is one client: the per-client rate limit of POST /v1/plans (5/s) would answer 429 instead of planning
         env = {**os.environ, "TRUNKPLAN_POOL_SIZE": str(workers), "TRUNKPLAN_QUEUE_SIZE": str(queue),
                "TRUNKPLAN_PLAN_RATE_PER_S": "100000", "TRUNKPLAN_PLAN_BURST": "100000"}
-        if controller is not None:
+        if controller is not None:  # (serve drives a controller that may be hardware only with a token)
             env["TRUNKPLAN_CONTROLLER"] = controller
+            env.setdefault("TRUNKPLAN_API_TOKEN", "bench-" + secrets.token_hex(16))
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "trunkplan.cli", "serve", "--port", str(self.port)], env=env,
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,

@@ -112,6 +112,13 @@ def run(args: argparse.Namespace) -> int:
         print(f"trunkplan serve: refusing to listen on {settings.host}, which is not a loopback address, without "
               "an API token: set TRUNKPLAN_API_TOKEN (commanding hardware needs it)", file=sys.stderr)
         return 2
+    if settings.controller is not None and not settings.controller.startswith("sim://") \
+            and settings.api_token is None:  # every process of this machine reaches a loopback port
+        where = "--controller" if args.controller is not None else "TRUNKPLAN_CONTROLLER"
+        print(f"trunkplan serve: {where}: refusing to drive {settings.controller}, which may be hardware, without an "
+              "API token: set TRUNKPLAN_API_TOKEN (without one, any process that reaches the port could move the "
+              "trunk)", file=sys.stderr)
+        return 2
     if not settings.scenes_dir.is_dir():
         print(f"trunkplan serve: scenes folder {settings.scenes_dir} does not exist (--scenes-dir)", file=sys.stderr)
         return 2

@@ -27,8 +27,10 @@ class Serve:
         self.port = port or free_port()
         self.base = f"http://127.0.0.1:{self.port}"
         self.args = ["serve", "--port", str(self.port), "--workers", "1", *args]
-        self.env = {**os.environ, **(env or {})}
-        self.env.pop("TRUNKPLAN_API_TOKEN", None)
+        self.env = {**os.environ}
+        self.env.pop("TRUNKPLAN_API_TOKEN", None)  # only a token the test gives
+        self.env.update(env or {})
+        self.token = self.env.get("TRUNKPLAN_API_TOKEN")  # sent with every request
         self.proc: subprocess.Popen | None = None
         self.err = ""
 
@@ -49,8 +51,10 @@ class Serve:
 
     def request(self, method: str, path: str, body=None, timeout: float = 60.0) -> tuple[int, dict | str]:
         data = None if body is None else json.dumps(body).encode()
-        req = urllib.request.Request(self.base + path, data=data, method=method,
-                                     headers={"Content-Type": "application/json"} if data else {})
+        headers = {"Content-Type": "application/json"} if data else {}
+        if self.token is not None:
+            headers["Authorization"] = f"Bearer {self.token}"
+        req = urllib.request.Request(self.base + path, data=data, method=method, headers=headers)
         try:
             with urllib.request.urlopen(req, timeout=timeout) as r:
                 status, text, ctype = r.status, r.read().decode(), r.headers.get("content-type", "")

@@ -89,14 +89,22 @@ def test_serve_without_the_controllers_robot_says_so_in_one_line(tmp_path):
 
 def test_serve_names_the_option_and_says_when_the_port_is_taken():
     def serve(*args):
+        env = {k: v for k, v in os.environ.items() if k != "TRUNKPLAN_API_TOKEN"}
         return subprocess.run([sys.executable, "-m", "trunkplan.cli", "serve", *args], capture_output=True, text=True,
-                              timeout=60, env={**os.environ, "TRUNKPLAN_WARM_UP": "0"})
+                              timeout=60, env={**env, "TRUNKPLAN_WARM_UP": "0"})
 
     p = serve("--port", "70000")
     assert p.returncode == 2 and p.stderr.startswith("trunkplan serve: --port: ") and "Traceback" not in p.stderr
     for url in ("tcp://127.0.0.1", "foo://x", "tcp://127.0.0.1:99999"):
         p = serve("--controller", url)
         assert p.returncode == 2 and p.stderr.startswith("trunkplan serve: --controller: "), p.stderr
+    # a controller that may be hardware is driven only with a token, on loopback too (any process of the
+    # machine reaches a loopback port); the embedded simulator needs none
+    p = serve("--controller", "tcp://127.0.0.1:9")
+    assert p.returncode == 2 and p.stderr == (
+        "trunkplan serve: --controller: refusing to drive tcp://127.0.0.1:9, which may be hardware, without an API "
+        "token: set TRUNKPLAN_API_TOKEN (without one, any process that reaches the port could move the trunk)\n"), \
+        p.stderr
     with socket.socket() as free:
         free.bind(("127.0.0.1", 0))
         port = free.getsockname()[1]

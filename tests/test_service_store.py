@@ -13,7 +13,7 @@ import urllib.request
 
 import pytest
 from tests._serve_helpers import Serve, free_port, ndjson, wait_status
-from tests.test_service_plans import GOAL_PLAN, SCENE, START
+from tests.test_service_plans import GOAL_PLAN, SCENE, START, TOKEN
 
 BALL_REQ = {"scene": "ball", "mode": "goal", "start": START, "goal": {"tip": [0.15, 0.0, 1.0], "tolerance": 0.002},
             "seed": 1, "time_limit": 5.0}
@@ -169,7 +169,7 @@ def test_two_serve_processes_share_postgresql_and_one_owns_the_controller(pg, tm
     sim = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "controller-sim", "--port", str(sim_port)],
                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     controller = f"tcp://127.0.0.1:{sim_port}"
-    env = {"TRUNKPLAN_LEASE_TTL_S": "1.5"}
+    env = {"TRUNKPLAN_LEASE_TTL_S": "1.5", "TRUNKPLAN_API_TOKEN": TOKEN}  # (an external controller needs one)
     a = b = None
     try:
         time.sleep(1.0)
