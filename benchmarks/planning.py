@@ -535,6 +535,7 @@ def main(argv: list[str] | None = None) -> int:
         tuple(x for x in args.only.split(",") if x),
     )
     from rich.console import Console
+    from trunkplan.cluster.sweep import ClusterUnreachable
 
     err = Console(stderr=True)
     try:
@@ -543,7 +544,7 @@ def main(argv: list[str] | None = None) -> int:
                 cells = run_benchmark_ray(settings, args.ray, progress=lambda msg: status.update(msg))
             else:
                 cells = run_benchmark(settings, progress=lambda msg: status.update(msg))
-    except (NoWork, InputError) as exc:
+    except (NoWork, InputError, ClusterUnreachable) as exc:
         return bad(str(exc))
     summaries = [c.summary() for c in cells]
     doc = {

@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         source = args.sections_file
         text = read_text(locations.typed_path(args.sections_file), "postures file")
-    postures = postures_from_json(parse_json(text, source), source, scene.robot.n)
+    postures = postures_from_json(parse_json(text, source), source, scene.robot.n, robot=scene.robot)
     checker = TrunkChecker(scene.robot, scene.obstacles)
     results = [checker.check(p) for p in postures]  # validated by formats: finite, s, kappa >= 0, n sections
     if args.json:

@@ -32,7 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def start_posture(args: argparse.Namespace):
     """The initial posture the options ask for, or None; InputError names the option or file."""
-    if args.start:
+    if args.start is not None:  # '' (an unset shell variable) is bad input, not "no start"
         from trunkplan.formats import parse_json, posture_from_json
 
         return posture_from_json(parse_json(args.start, "--start"), "--start")

@@ -14,8 +14,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from trunkplan.hardware.demo import write_demo
 
-    if not args.duration > 0:
-        print(f"trunkplan demo: --duration: expected a positive number of seconds, got {args.duration}",
+    if not 0 < args.duration <= 3600:  # (NaN and inf are refused too)
+        print(f"trunkplan demo: --duration: expected 0 < seconds <= 3600, got {args.duration}",
               file=sys.stderr)
         return 2
     try:

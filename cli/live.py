@@ -31,15 +31,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from trunkplan.formats import InputError
     from trunkplan.hardware.errors import ConnectionLost, HandshakeError
+    from trunkplan.hardware.executor import rate_problem
     from trunkplan.hardware.tolerances import REALTIME_PRIORITY
     from trunkplan.planner.scene import load_scene
-    from trunkplan.service.live import LiveSession
+    from trunkplan.service.live import MAX_LIVE_S, LiveSession
 
     scene = load_scene(locations.scene_file(args.scene))
     query = live_query_of(scene, args.query, "--query", "`trunkplan live` runs mode live", args.speed,
                           missing=(args.scene, "queries"))
-    if args.time_limit is not None and not args.time_limit > 0:
-        raise InputError("--time-limit", None, f"expected a positive number of seconds, got {args.time_limit}")
+    if args.time_limit is not None and not 0 < args.time_limit <= MAX_LIVE_S:  # (NaN is refused too)
+        raise InputError("--time-limit", None, f"expected 0 < seconds <= {MAX_LIVE_S:g}, got {args.time_limit}")
     if not 1 <= args.rate_hz <= 1000:
         raise InputError("--rate-hz", None, f"expected 1..1000, got {args.rate_hz}")
     robot = scene.robot
@@ -58,6 +59,9 @@ def run(args: argparse.Namespace) -> int:
             doc = {"status": "FAILED", "detail": str(exc), "scene": scene.name, "query": query.name, "log": []}
             return _report(doc, args.json)
         with controller:
+            why = rate_problem(args.rate_hz, controller.controller_hello)  # its watchdog, now that it is known
+            if why is not None:
+                raise InputError("--rate-hz", None, why.split(": ", 1)[1])
             doc = session.run()
     return _report(doc, args.json)
 

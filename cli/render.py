@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from trunkplan import locations
+from trunkplan.formats.common import MAX_COORD
 
 
 def _pair(text: str, sep: str, kind, what: str):
@@ -25,6 +27,9 @@ def _pair(text: str, sep: str, kind, what: str):
         raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
 
 
+#: bounds of the picture's counts (a map of --slices × --angles² postures, each checked)
+MAX_FRAMES, MAX_SLICES, MAX_ANGLES = 200, 32, 400
+
 def _size(text: str) -> tuple[int, int]:
     w, h = _pair(text, "x", int, "WxH in pixels, e.g. 1000x800")
     if not (200 <= w <= 4000 and 200 <= h <= 4000):
@@ -33,7 +38,10 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def _view(text: str) -> tuple[float, float]:
-    return _pair(text, ",", float, "ELEV,AZIM in degrees, e.g. 22,-60")
+    elev, azim = _pair(text, ",", float, "ELEV,AZIM in degrees, e.g. 22,-60")
+    if not (-90 <= elev <= 90 and -360 <= azim <= 360):  # (NaN is in no range)
+        raise argparse.ArgumentTypeError(f"expected ELEV in -90..90 and AZIM in -360..360 degrees, got {text!r}")
+    return elev, azim
 
 
 def _tip(text: str) -> tuple[float, float, float]:
@@ -41,8 +49,8 @@ def _tip(text: str) -> tuple[float, float, float]:
         vals = tuple(float(v) for v in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected X,Y,Z in m, got {text!r}") from None
-    if len(vals) != 3:
-        raise argparse.ArgumentTypeError(f"expected X,Y,Z in m, got {text!r}")
+    if len(vals) != 3 or not all(abs(v) <= MAX_COORD for v in vals):  # (NaN fails too)
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z in m, each within ±{MAX_COORD:g}, got {text!r}")
     return vals
 
 
@@ -95,8 +103,10 @@ def run(args: argparse.Namespace) -> int:
     from trunkplan.kinematics import KinematicsError
     from trunkplan.viewer.inputs import goal_marks, initial_posture, load_inputs
 
-    if args.frames < 1 or args.slices < 1 or args.angles < 2:
-        return _fail("--frames", "--frames and --slices must be >= 1, --angles >= 2")
+    for option, value, lo, hi in (("--frames", args.frames, 1, MAX_FRAMES), ("--slices", args.slices, 1, MAX_SLICES),
+                                  ("--angles", args.angles, 2, MAX_ANGLES)):
+        if not lo <= value <= hi:
+            return _fail(option, f"expected {lo}..{hi}, got {value}")
     suffix = args.out.suffix.lower()
     if suffix == ".npz":
         if not args.solution_space:
@@ -126,6 +136,9 @@ def run(args: argparse.Namespace) -> int:
     if args.solution_space:
         try:
             summary["solution_space"] = _add_space(picture, scene, checker, plan, posture, query, args)
+        except ConnectionError as exc:  # the cluster (--ray): one line naming it, no picture
+            print(f"trunkplan render: {str(exc).strip().splitlines()[0]}", file=sys.stderr)
+            return 2
         except (KinematicsError, ValueError) as exc:
             return _fail("--solution-space", str(exc))
     shown = picture.postures[-1] if picture.postures else plan.sections[-1]
@@ -216,8 +229,9 @@ def _write_map(args) -> int:
         smap = _map(scene, tip, op.links, u, args)
     except (KinematicsError, ValueError) as exc:
         return _fail("--solution-space", str(exc))
-    except ConnectionError as exc:
-        return _fail("--ray", str(exc).strip().splitlines()[0])
+    except ConnectionError as exc:  # the cluster (--ray): one line naming it
+        print(f"trunkplan render: {str(exc).strip().splitlines()[0]}", file=sys.stderr)
+        return 2
     try:
         smap.save_npz(args.out)
     except OSError as exc:

@@ -64,6 +64,10 @@ def _import(args: argparse.Namespace) -> int:
     from trunkplan.planner.scene import save_scene
 
     scene = load_moveit_scene(args.file, args.robot, cone=args.cone)  # InputError: printed by trunkplan.cli
+    if Path(args.out).expanduser().resolve() == Path(args.file).expanduser().resolve():
+        from trunkplan.formats import InputError
+
+        raise InputError("--out", None, f"{args.out} is the MoveIt file being imported; write the scene elsewhere")
     try:
         path = save_scene(scene, args.out)
     except OSError as exc:
@@ -105,6 +109,7 @@ def _check(args: argparse.Namespace) -> int:
         print("trunkplan scenes check: planner.plan.run_query not available: validating files only", file=sys.stderr)
 
     if runner is not None and args.ray:
+        from trunkplan.cluster.sweep import ClusterUnreachable
         from trunkplan.progress import progress
 
         with progress(f"planning on Ray {args.ray}", total=None) as bar:
@@ -114,6 +119,9 @@ def _check(args: argparse.Namespace) -> int:
 
             try:
                 planned = plan_folder_on_ray(folder, args.ray, step)
+            except ClusterUnreachable as exc:
+                print(f"trunkplan scenes check: {exc}", file=sys.stderr)
+                return 2
             except (ConnectionError, RuntimeError) as exc:
                 print(f"trunkplan scenes check: --ray {args.ray}: {str(exc).strip().splitlines()[0]}",
                       file=sys.stderr)
@@ -130,15 +138,15 @@ def _check(args: argparse.Namespace) -> int:
             shown = rep.path
         print(f"{mark} {shown}  {rep.summary}", file=sys.stderr if args.json else sys.stdout)
         out = sys.stderr if args.json else sys.stdout
-        for p in rep.problems:
-            print(f"       {p}", file=out)
+        for p in rep.problems:  # the file named as on its own line (from the working folder when inside it)
+            print(f"       {p.replace(str(rep.path), str(shown))}", file=out)
         for q in rep.queries:
             if q.problems:
                 print(f"       query {q.name}: " + "; ".join(q.problems), file=out)
 
     reports = check_folder(folder, runner, show)
     if not reports:
-        print(f"trunkplan scenes check: {folder}: no robot or scene files (robots/*.yaml, *.yaml) to check",
+        print(f"trunkplan scenes check: {args.dir or folder}: no robot or scene files (robots/*.yaml, *.yaml) to check",
               file=sys.stderr)
         return 2
     failed = [r for r in reports if not r.ok]

@@ -18,7 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="scenes folder (default: the shipped scenes, or TRUNKPLAN_SCENES_DIR)")
     parser.add_argument("--workers", type=int, default=None, help="planning processes (default 2)")
     where = parser.add_mutually_exclusive_group()
-    where.add_argument("--data-dir", type=Path, default=None, metavar="DIR",
+    where.add_argument("--data-dir", default=None, metavar="DIR",
                        help="keep scenes, plans, executions and logs in DIR/trunkplan.sqlite3 (default: "
                             "$TRUNKPLAN_DATA_DIR, else the per-user data folder)")
     where.add_argument("--database-url", default=None, metavar="URL",
@@ -70,6 +70,10 @@ def is_loopback(host: str) -> bool:
 
 def run(args: argparse.Namespace) -> int:
     from trunkplan.service.settings import Settings  # light: bad settings are refused before the heavy imports
+
+    if args.data_dir is not None and not args.data_dir.strip():  # an unset shell variable: not the working folder
+        print("trunkplan serve: --data-dir: expected a folder, got ''", file=sys.stderr)
+        return 2
 
     overrides = {k: v for k, v in {"host": args.host, "port": args.port, "controller": args.controller,
                                    "scenes_dir": args.scenes_dir, "pool_size": args.workers,
@@ -195,23 +199,10 @@ def _exit_after_shutdown() -> None:
 
 def connect_ray(address: str) -> str | None:
     """Connect this process to the Ray cluster before serving; a sentence on failure (no traceback)."""
-    try:
-        import ray
-    except ImportError:
-        return "--planner ray needs Ray: pip install 'trunkplan[ray]'"
-    import os
-    import socket
+    from trunkplan.cluster.sweep import ClusterUnreachable, connect
 
-    target = os.environ.get("RAY_ADDRESS") if address == "auto" else address
-    if target and target != "auto":  # fail in seconds, not after Ray's minutes of retries, when nothing listens
-        host, _, port = target.removeprefix("ray://").rpartition(":")
-        try:
-            socket.create_connection((host.strip("[]"), int(port)), timeout=5).close()
-        except (OSError, ValueError) as exc:
-            return f"cannot connect to the Ray cluster at {target} (--ray-address): {exc.strerror or exc}"
     try:
-        ray.init(address=address, namespace="trunkplan", log_to_driver=False, logging_level="ERROR")
-    except Exception as exc:  # ConnectionError, auth failures, bad addresses: one line for the operator
-        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        return f"cannot connect to the Ray cluster at {address} (--ray-address): {first}"
+        connect(address, "--ray-address")
+    except ClusterUnreachable as exc:
+        return "--planner ray needs Ray: pip install 'trunkplan[ray]'" if "not installed" in str(exc) else str(exc)
     return None

@@ -13,6 +13,9 @@ fails the sweep with that run's error.
 
 from __future__ import annotations
 
+import os
+import re
+import socket
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -33,14 +36,41 @@ def _task():
     return _TASK
 
 
-def connect(address: str | None) -> None:
-    """``ray.init(address)`` once (token auth from ``RAY_AUTH_TOKEN_PATH`` / ``RAY_AUTH_TOKEN``)."""
+#: a Ray address: HOST:PORT (a GCS) or ray://HOST:PORT (Ray Client); "auto" is taken as well
+RAY_ADDRESS = re.compile(r"(ray://)?(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.-]+):[0-9]{1,5}")
+
+
+class ClusterUnreachable(ConnectionError):
+    """No Ray cluster at the address (a sentence naming it, no traceback)."""
+
+
+def connect(address: str | None, option: str = "--ray") -> None:
+    """``ray.init(address)`` once (token auth from ``RAY_AUTH_TOKEN_PATH`` / ``RAY_AUTH_TOKEN``).
+
+    Raises :class:`ClusterUnreachable` naming ``option``: a malformed address, or one where nothing
+    listens (in seconds, not after Ray's minutes of retries), or a cluster that refuses the driver.
+    """
     try:
         import ray
     except ImportError:
-        raise RuntimeError("Ray is not installed: pip install 'trunkplan[ray]'") from None
-    if not ray.is_initialized():
+        raise ClusterUnreachable("Ray is not installed: pip install 'trunkplan[ray]'") from None
+    if ray.is_initialized():
+        return
+    target = os.environ.get("RAY_ADDRESS") if address in (None, "auto") else address
+    if target and target != "auto":
+        if not RAY_ADDRESS.fullmatch(target):
+            raise ClusterUnreachable(f"{option}: {target[:40]!r} is not auto, HOST:PORT or ray://HOST:PORT")
+        host, _, port = target.removeprefix("ray://").rpartition(":")
+        try:
+            socket.create_connection((host.strip("[]"), int(port)), timeout=5).close()
+        except (OSError, ValueError) as exc:
+            raise ClusterUnreachable(f"cannot connect to the Ray cluster at {target} ({option}): "
+                                     f"{getattr(exc, 'strerror', None) or exc}") from None
+    try:
         ray.init(address=address, log_to_driver=False, logging_level="ERROR", namespace="trunkplan")
+    except Exception as exc:  # ConnectionError, auth failures: one line for the user
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise ClusterUnreachable(f"cannot connect to the Ray cluster at {address} ({option}): {first}") from None
 
 
 def fan_out(fn: Callable, items: Sequence[tuple], address: str | None = "auto", num_cpus: float = 1.0,

@@ -23,6 +23,7 @@ if TYPE_CHECKING:
         PlanResult,
         SceneRef,
         Waypoint,
+        check_plan_for,
         load_plan,
         plan_from_dict,
         redundancy_dict,
@@ -68,6 +69,7 @@ _MODULE_OF = {
     "PlanResult": "plan",
     "SceneRef": "plan",
     "Waypoint": "plan",
+    "check_plan_for": "plan",
     "load_plan": "plan",
     "plan_from_dict": "plan",
     "redundancy_dict": "plan",
@@ -119,7 +121,8 @@ def __dir__() -> list[str]:
 
 __all__ = [
     "FILE_REVISION", "METRICS", "ROBOT_FORMAT", "SCENE_FORMAT", "InputError", "PlanDocument", "PlanResult",
-    "PlanStatus", "QueryFile", "SceneFile", "SceneRef", "Waypoint", "canonical_json", "load_plan", "load_robot",
+    "PlanStatus", "QueryFile", "SceneFile", "SceneRef", "Waypoint", "canonical_json", "check_plan_for", "load_plan",
+    "load_robot",
     "normalized_scene", "parse_json", "parse_query", "parse_scene", "parse_yaml", "plan_from_dict",
     "posture_from_json", "postures_from_json", "read_json", "read_posture_text", "read_text", "read_scene", "read_yaml",
     "redundancy_dict", "robot_definition", "robot_file", "robot_from_mapping", "robot_hash", "robot_label",

@@ -98,16 +98,38 @@ def _loader(kind: str):
     return _LOADERS[kind]
 
 
+#: levels of nesting of a document, at most (a scene has about 8): deeper ones are refused whole,
+#: before anything recursive (the schema, hashing) meets them
+MAX_DEPTH = 64
+_TOO_DEEP = f"nested too deeply (more than {MAX_DEPTH} levels)"
+
+
+def _depth_checked(doc: Any, source, kind: str) -> Any:
+    """``doc`` when it nests at most MAX_DEPTH levels; else InputError (without recursion)."""
+    stack = [(doc, 1)]
+    while stack:
+        node, depth = stack.pop()
+        if isinstance(node, dict | list):
+            if depth > MAX_DEPTH:
+                raise InputError(source, None, f"not {kind}: {_TOO_DEEP}")
+            stack.extend((child, depth + 1) for child in (node.values() if isinstance(node, dict) else node))
+    return doc
+
+
 def parse_yaml(text: str, source) -> Any:
     """Parse YAML text; malformed text raises InputError naming the line."""
     import yaml  # here, not at import: a one-shot plan of a cached scene reads no YAML
 
     try:
-        return yaml.load(text, Loader=_loader("c"))
+        return _depth_checked(yaml.load(text, Loader=_loader("c")), source, "YAML")
     except yaml.YAMLError:
         pass  # the message comes from PyYAML's own loader: libyaml words its errors differently
+    except RecursionError:
+        raise InputError(source, None, f"not YAML: {_TOO_DEEP}") from None
     try:
-        return yaml.load(text, Loader=_loader("py"))
+        return _depth_checked(yaml.load(text, Loader=_loader("py")), source, "YAML")
+    except RecursionError:
+        raise InputError(source, None, f"not YAML: {_TOO_DEEP}") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
@@ -122,7 +144,9 @@ def read_yaml(path: str | Path) -> Any:
 
 def parse_json(text: str, source) -> Any:
     try:
-        return json.loads(text)
+        return _depth_checked(json.loads(text), source, "JSON")
+    except RecursionError:
+        raise InputError(source, None, f"not JSON: {_TOO_DEEP}") from None
     except json.JSONDecodeError as exc:
         raise InputError(source, None, f"not JSON: {exc.msg} at line {exc.lineno}, column {exc.colno}") from None
 

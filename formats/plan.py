@@ -215,6 +215,20 @@ def plan_from_dict(data: Any, source: str | Path = "plan") -> PlanResult:
                       trajectory, metrics, model.id, None, scene)
 
 
+def check_plan_for(plan: PlanResult, robot: Robot, source: str | Path = "plan") -> PlanResult:
+    """``plan`` when it is for ``robot`` (same robot hash) and has waypoints; else InputError (the
+    rule of every reader of a plan in a scene: the viewer, pictures, ``trunkplan check``)."""
+    from .robot import robot_label
+
+    if plan.robot_hash != robot_hash(robot):
+        raise InputError(source, "robot_hash", f"the plan is for {robot_label(plan.robot, plan.robot_hash)}, the "
+                         f"scene's robot is {robot_label(robot)}")
+    if not plan.trajectory:
+        raise InputError(source, "trajectory", f"empty (status {plan.status}"
+                         f"{': ' + plan.detail if plan.detail else ''})")
+    return plan
+
+
 def load_plan(path: str | Path) -> PlanResult:
     """Read a plan document file (JSON). Raises InputError naming the file and the field."""
     return plan_from_dict(read_json(path, "plan file"), str(path))

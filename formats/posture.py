@@ -50,12 +50,18 @@ def posture_from_json(data: Any, source: str | Path = "posture", prefix: str = "
     return out
 
 
-def postures_from_json(data: Any, source: str | Path = "postures", n: int | None = None) -> list[np.ndarray]:
-    """One or several postures, or a plan document's waypoints -> list of arrays (n, 3)."""
+def postures_from_json(data: Any, source: str | Path = "postures", n: int | None = None,
+                       robot=None) -> list[np.ndarray]:
+    """One or several postures, or a plan document's waypoints -> list of arrays (n, 3).
+
+    robot : kinematics.Robot, optional — a plan document must be for it (robot hash) and have waypoints
+    """
     if isinstance(data, dict) and "trajectory" in data:
-        from .plan import plan_from_dict
+        from .plan import check_plan_for, plan_from_dict
 
         plan = plan_from_dict(data, source)
+        if robot is not None:
+            check_plan_for(plan, robot, source)
         if n is not None and plan.robot.n != n:
             raise InputError(source, "robot", f"the plan's robot {plan.robot.name!r} has {plan.robot.n} sections, "
                              f"expected {n}")

@@ -86,6 +86,11 @@ def parse_scene(data: Any, source: str | Path | None = None) -> SceneFile:
     from ._scene_schema import SceneFile
     from .schema import validate
 
+    fmt = data.get("format") if isinstance(data, Mapping) else None
+    if isinstance(fmt, str) and fmt != SCENE_FORMAT and fmt.startswith("trunkplan-"):  # the real cause first
+        raise InputError(source, "format", f"expected {SCENE_FORMAT}, got {fmt[:40]!r}: this is not a scene file")
+    if fmt is None and isinstance(data, Mapping) and {"trajectory", "robot_hash"} <= data.keys():
+        raise InputError(source, "format", f"missing: this is a plan document, not a scene file ({SCENE_FORMAT})")
     model: SceneFile = validate(SceneFile, data, source, "", "scene mapping")
     if isinstance(model.robot, dict):
         robot_from_mapping(model.robot, source, "robot")

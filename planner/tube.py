@@ -28,6 +28,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from trunkplan.formats import InputError
 from trunkplan.kinematics import Robot
 
 from . import kernels as _kernels
@@ -62,6 +63,10 @@ class Capsules:
     quat: np.ndarray
 
 
+#: Capsules of one tube, at most: the shipped robots need 14-85 (the fine tube of clearance queries
+#: 43-491); the self-contact pairs of N capsules take N²/2 entries.
+MAX_CAPSULES = 2048
+
 def _sinc(x: np.ndarray) -> np.ndarray:
     return np.sinc(x / np.pi)
 
@@ -95,6 +100,13 @@ class Tube:
         base = tuple(capsules_for_section(s.s_max, s.kappa_max, s.radius, tol_rel) for s in secs)
         split = tuple(refine) if refine is not None else (1,) * len(secs)
         self.counts = tuple(m * k for m, k in zip(base, split, strict=True))
+        total = sum(self.counts) + sum(s.dead_length > 0 for s in secs)
+        if total > MAX_CAPSULES:  # every robot file bound can hold and still need millions of capsules
+            i = int(np.argmax(self.counts))
+            raise InputError(robot.name, f"sections[{i}]", (
+                f"the collision tube would need {total} capsules ({self.counts[i]} for this section), more than "
+                f"{MAX_CAPSULES}: a section this long bent this tightly needs many, and a thin one more "
+                f"(s_max {secs[i].s_max:g} m, max_curvature {secs[i].kappa_max:g} 1/m, radius {secs[i].radius:g} m)"))
         sec, f0, f1, fa, o1, bend, rad, m_of, parent = [], [], [], [], [], [], [], [], []
         for i, (spec, m) in enumerate(zip(secs, self.counts, strict=True)):
             first = len(set(parent))  # capsules of the unrefined tube before section i

@@ -127,7 +127,11 @@ def check_scene_file(path: Path, run_query: QueryRunner | None = None) -> FileRe
         return rep
     clouds = f" ({len(scene.clouds)} point clouds)" if scene.clouds else ""
     rep.summary = f"robot {scene.robot.name}, {scene.obstacle_count} obstacles{clouds}, {len(scene.queries)} queries"
-    checker = TrunkChecker(scene.robot, scene.obstacles)
+    try:
+        checker = TrunkChecker(scene.robot, scene.obstacles)
+    except InputError as exc:  # a robot whose tube cannot be built: this file's problem, not the folder's
+        rep.problems.append(str(exc.within(path, "robot")))
+        return rep
     if checker.buried.any():
         names = [o.name for o, b in zip(scene.obstacles, checker.buried, strict=True) if b]
         rep.problems.append(f"{path}: obstacles: the trunk's base lies inside {', '.join(names)}")

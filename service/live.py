@@ -23,7 +23,7 @@ from collections.abc import Callable
 
 import numpy as np
 from trunkplan.hardware.errors import ControllerError, LimitViolation
-from trunkplan.hardware.executor import start_mismatch
+from trunkplan.hardware.executor import rate_problem, start_mismatch
 from trunkplan.hardware.realtime import make_thread_realtime, realtime_priority, short_collections
 from trunkplan.hardware.stream import Streamer
 from trunkplan.hardware.tolerances import REALTIME_PRIORITY
@@ -39,6 +39,8 @@ PLANNER_PRIORITY = REALTIME_PRIORITY - 1
 SETTLE_TOL = 0.002
 #: Feedback older than this is not taken as where the trunk is at the start [s].
 FRESH_FEEDBACK_S = 0.2
+#: A session's time limit, at most [s] (the WebSocket's and `trunkplan live`'s).
+MAX_LIVE_S = 3600.0
 
 
 class LiveSession:
@@ -127,6 +129,9 @@ class LiveSession:
         streamer = Streamer(ctl, self.rate_hz, LOG_EVERY, on_log=self.obstacles)
         status, detail = "SUCCEEDED", ""
         replan_times: list[float] = []
+        why = rate_problem(self.rate_hz, getattr(ctl, "controller_hello", None))
+        if why is not None:  # it would fault the controller's watchdog at the first late setpoint
+            return self._document("FAILED", why, streamer, replan_times)
         try:
             why = self._start_mismatch(streamer)
             if why is not None:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import re
 from functools import lru_cache
 from pathlib import Path
 from typing import Literal
@@ -17,6 +16,7 @@ def _default_scenes_dir() -> Path:
 
 
 MIN_TOKEN = 16  #: characters of a token, at least
+MAX_WORKERS = 64  #: planning worker processes, at most (each holds ~150 MiB warm)
 
 
 class Settings(BaseSettings):
@@ -40,22 +40,33 @@ class Settings(BaseSettings):
                                                     "controller runs: a thread of this process, or a process of "
                                                     "its own (`serve` picks process)")
     robot: str = Field("octarm-vi", description="the robot the controller drives (a name in the robots folder)")
-    max_body_bytes: int = Field(5 * 1024 * 1024, ge=1024)
+    max_body_bytes: int = Field(5 * 1024 * 1024, ge=1024, le=1024 * 1024 * 1024)
     streaming_body_bytes: int = Field(64 * 1024, ge=1024, le=5 * 1024 * 1024, description="while the controller "
                                       "streams, a larger body waits for it to end (its parsing would stall the "
                                       "stream; README, 'Hardware first')")
-    max_time_limit: float = Field(30.0, gt=0)
+    max_time_limit: float = Field(30.0, gt=0, le=300.0, description="a plan's time_limit, at most [s] (scene files "
+                                  "allow 300)")
     data_dir: Path | None = Field(None, description="folder of the SQLite store (default: the per-user data "
                                   "folder, trunkplan.locations.data_dir())")
+
+    @field_validator("data_dir", mode="before")
+    @classmethod
+    def _data_dir(cls, v):
+        if isinstance(v, str) and not v.strip():  # TRUNKPLAN_DATA_DIR= is unset, as for every command
+            return None
+        return v
     database_url: SecretStr | None = Field(None, description="postgresql://USER:PASSWORD@HOST:PORT/DB (or "
                                            "sqlite:///FILE) instead of the SQLite file in data_dir")
-    plan_max_age_s: float | None = Field(None, gt=0, description="retention: plans older than this expire (410)")
-    plan_max_count: int | None = Field(None, ge=1, description="retention: keep at most this many plans")
-    execution_max_age_s: float | None = Field(None, gt=0, description="retention: ended executions older than "
+    plan_max_age_s: float | None = Field(None, gt=0, le=1e10,
+                                         description="retention: plans older than this expire (410)")
+    plan_max_count: int | None = Field(None, ge=1, le=10**9, description="retention: keep at most this many plans")
+    execution_max_age_s: float | None = Field(None, gt=0, le=1e10, description="retention: ended executions older than "
                                               "this are deleted with their logs")
-    execution_max_count: int | None = Field(None, ge=1, description="retention: keep at most this many executions")
-    retention_sweep_s: float = Field(10.0, ge=0, description="retention: apply the limits at most this often "
-                                     "(when plans are stored)")
+    execution_max_count: int | None = Field(None, ge=1, le=10**9,
+                                            description="retention: keep at most this many executions")
+    retention_sweep_s: float = Field(10.0, ge=0, le=86400.0,
+                                     description="retention: apply the limits at most this often "
+                                                 "(when plans are stored)")
     lease_ttl_s: float = Field(10.0, gt=0.5, le=300, description="controller lease: renewed every ttl/3; a dead "
                                "owner's lease is taken over after at most this long")
     public_url: str | None = Field(None, description="where this process answers (named in a 409 from another "
@@ -64,14 +75,14 @@ class Settings(BaseSettings):
     @property
     def address(self) -> str:
         return self.public_url or f"http://{self.host}:{self.port}"
-    pool_size: int = Field(2, ge=1, description="planning worker processes")
-    queue_size: int = Field(8, ge=0, description="plans waiting beyond the busy workers before 503")
-    retry_after_s: int = Field(2, ge=1)
+    pool_size: int = Field(2, ge=1, le=MAX_WORKERS, description="planning worker processes")
+    queue_size: int = Field(8, ge=0, le=10000, description="plans waiting beyond the busy workers before 503")
+    retry_after_s: int = Field(2, ge=1, le=3600)
     planner: Literal["local", "ray"] = Field("local", description="where plans run: local worker processes "
                                              "or actors on a Ray cluster")
     ray_address: str = Field("auto", description="the Ray cluster with --planner ray: auto (RAY_ADDRESS or the "
                              "local head), HOST:PORT (its GCS) or ray://HOST:PORT (Ray Client)")
-    ray_actors: int | None = Field(None, ge=1, description="planner actors (default: one per cluster CPU)")
+    ray_actors: int | None = Field(None, ge=1, le=10000, description="planner actors (default: one per cluster CPU)")
 
     @field_validator("controller")
     @classmethod
@@ -85,15 +96,20 @@ class Settings(BaseSettings):
     @field_validator("ray_address")
     @classmethod
     def _ray_address(cls, v: str) -> str:
-        if v != "auto" and not _RAY_ADDRESS.fullmatch(v):
+        from trunkplan.cluster.sweep import RAY_ADDRESS  # (imports no Ray)
+
+        if v != "auto" and not RAY_ADDRESS.fullmatch(v):
             raise ValueError(f"ray_address: {v!r} is not auto, HOST:PORT or ray://HOST:PORT")
         return v
 
-    plan_rate_per_s: float = Field(5.0, gt=0, description="POST /v1/plans per client and second (sustained)")
-    plan_burst: int = Field(30, ge=1, description="POST /v1/plans per client in a burst")
-    auth_failures: int = Field(5, ge=1, description="wrong or missing tokens from one client in 60 s before back-off")
-    worker_memory_mb: int = Field(4096, ge=256, description="address-space limit of a planning worker (RLIMIT_AS)")
-    plan_grace_s: float = Field(10.0, gt=0, description="a plan running this long past its time limit is killed")
+    plan_rate_per_s: float = Field(5.0, gt=0, le=1e6, description="POST /v1/plans per client and second (sustained)")
+    plan_burst: int = Field(30, ge=1, le=10**6, description="POST /v1/plans per client in a burst")
+    auth_failures: int = Field(5, ge=1, le=1000,
+                               description="wrong or missing tokens from one client in 60 s before back-off")
+    worker_memory_mb: int = Field(4096, ge=256, le=1024 * 1024,
+                                  description="address-space limit of a planning worker (RLIMIT_AS)")
+    plan_grace_s: float = Field(10.0, gt=0, le=600.0,
+                                description="a plan running this long past its time limit is killed")
     warm_up: bool = Field(True, description="warm every planning worker (imports, kernels, the scenes folder's "
                           "checkers) at start-up; GET /v1/health/ready answers 503 until they are warm")
 
@@ -116,7 +132,6 @@ class Settings(BaseSettings):
         return self.plan_token is not None or (not self.open_planning and self.api_token is not None)
 
 
-_RAY_ADDRESS = re.compile(r"(ray://)?(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.-]+):[0-9]{1,5}")
 
 
 @lru_cache

@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -31,13 +32,23 @@ PLAN = ["plan", "fig1-hold-tip", "--query", "hold-tip-bend-section-2"]
     (["controller-sim", "--port", "0", "--robot", "nope"], "--robot"),
     (["controller-sim", "--port", "0", "--realtime-priority", "0"], "--realtime-priority"),
     (["controller-sim", "--port", "0", "--realtime-priority", "500"], "--realtime-priority"),
+    (["controller-sim", "--port", "0", "--start", ""], "--start"),  # an unset shell variable: not "no start"
+    (["live", "fig1-hold-tip", "--time-limit", "inf"], "--time-limit"),
+    (["live", "fig1-hold-tip", "--time-limit", "1e9"], "--time-limit"),
+    (["demo", "never-written", "--duration", "inf"], "--duration"),
+    (["demo", "never-written", "--duration", "1e9"], "--duration"),
+    (["render", "fig1-hold-tip", "--out", "never.png", "--solution-space", "--angles", "100000"], "--angles"),
+    (["render", "fig1-hold-tip", "--out", "never.png", "--solution-space", "--slices", "100000"], "--slices"),
+    (["render", "fig1-hold-tip", "--out", "never.png", "--slices", "0"], "--slices"),
+    (["render", "fig1-hold-tip", "--out", "never.png", "--frames", "100000"], "--frames"),
 ], ids=lambda v: " ".join(v) if isinstance(v, list) else v)
-def test_out_of_range_options_are_one_line_and_exit_2(capsys, argv, option):
+def test_out_of_range_options_are_one_line_and_exit_2(capsys, argv, option, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # (what a command would write, had it run, lands here)
     assert cli(argv) == 2
     out, err = capsys.readouterr()
     assert out == "" and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert option in err
-    assert str(Path.cwd()) not in err  # a name stays a name: "--robot nope" is not a path of the working folder
+    assert str(tmp_path) not in err  # a name stays a name: "--robot nope" is not a path of the working folder
 
 
 def test_the_cli_and_the_api_take_the_same_number_of_attempts():
@@ -60,3 +71,91 @@ def test_controller_sim_warns_off_loopback_only():
 
     assert all(is_loopback(h) for h in ("127.0.0.1", "127.0.0.2", "::1", "localhost"))
     assert not any(is_loopback(h) for h in ("0.0.0.0", "::", "10.1.2.3", "example.org"))
+
+
+def test_live_refuses_a_rate_the_controllers_watchdog_would_fault(capsys):
+    # at 1 Hz the run "succeeded" with 4 setpoints, 3 watchdog faults recovered and a replan rate of 99 kHz
+    assert cli(["live", "fig1-hold-tip", "--rate-hz", "1", "--time-limit", "5"]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err == ("trunkplan live: --rate-hz: 1 Hz sends a setpoint every 1000 ms, and the "
+                                 "controller's watchdog is 100 ms: at least 20 Hz\n"), err
+
+
+def test_files_nested_too_deeply_are_one_line(tmp_path, capsys, monkeypatch):
+    # json and PyYAML recurse: 100 000 levels were a RecursionError traceback for every command reading a file
+    monkeypatch.chdir(tmp_path)
+    Path("deep.json").write_text("[" * 100_000 + "]" * 100_000)
+    Path("deep.yaml").write_text("format: trunkplan-scene/1\nname: deep\nrobot: octarm-vi\na: "
+                                 + "[" * 1000 + "]" * 1000 + "\n")
+    for argv, source, kind in ((["execute", "deep.json"], "deep.json", "JSON"),
+                               (["check", "fig1-hold-tip", "--sections-file", "deep.json"], "deep.json", "JSON"),
+                               (["check", "fig1-hold-tip", "--sections", "[" * 5000 + "]" * 5000], "--sections",
+                                "JSON"),
+                               (["plan", "deep.yaml"], "deep.yaml", "YAML")):
+        assert cli(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.endswith(f"{source}: not {kind}: nested too deeply (more than 64 levels)\n"), err
+        assert len(err.splitlines()) == 1, err
+
+
+def test_a_robot_whose_tube_would_need_millions_of_capsules_is_refused(tmp_path, capsys):
+    # within every bound of a robot file (20 m, 1000 1/m, radius × curvature < 1), it once asked numpy
+    # for 41.8 GiB of self-contact pairs
+    section = {"length": [0.1, 20], "max_curvature": 1000, "radius": 0.0001}
+    doc = {"format": "trunkplan-scene/1", "name": "big", "obstacles": [], "queries": [],
+           "robot": {"format": "trunkplan-robot/1", "name": "big", "sections": [section] * 3}}
+    folder = tmp_path / "d"
+    folder.mkdir()
+    (folder / "big.yaml").write_text(json.dumps(doc))
+    assert cli(["check", str(folder / "big.yaml"), "--sections", "[[10, 0.1, 0], [10, 0.1, 0], [10, 0.1, 0]]"]) == 2
+    err = capsys.readouterr().err
+    assert "sections[0]: the collision tube would need 211956 capsules" in err and len(err.splitlines()) == 1, err
+    assert cli(["scenes", "check", str(folder), "--no-plan"]) == 1  # the file fails; the folder check goes on
+    out = capsys.readouterr().out
+    assert "FAIL" in out and "robot.sections[0]: the collision tube would need" in out, out
+
+
+def test_check_refuses_a_plan_for_another_robot_or_without_waypoints(tmp_path, capsys):
+    # it judged another robot's postures against the scene's robot (41 rows of "yes"), and a failed
+    # plan's empty trajectory as "0 postures, all valid" (exit 0); the viewer and render refuse both
+    from trunkplan.hardware.demo import write_demo
+
+    _, plan = write_demo(tmp_path / "demo", 1.0)
+    assert cli(["check", "fig1-hold-tip", "--sections-file", str(plan)]) == 2
+    err = capsys.readouterr().err
+    assert "robot_hash: the plan is for 'demo-trunk'" in err and "the scene's robot is 'octarm-vi'" in err, err
+    assert cli(["plan", "error-cases", "--query", "unreachable-tip", "--json"]) == 1
+    (tmp_path / "fail.json").write_text(capsys.readouterr().out)
+    assert cli(["check", "error-cases", "--sections-file", str(tmp_path / "fail.json")]) == 2
+    assert "trajectory: empty (status NO_IK_SOLUTION" in capsys.readouterr().err
+
+
+def test_a_robot_file_or_a_plan_given_as_a_scene_says_so_first(tmp_path, capsys):
+    from trunkplan.hardware.demo import write_demo
+
+    robot, plan = write_demo(tmp_path / "demo", 1.0)
+    assert cli(["plan", str(robot)]) == 2
+    assert "format: expected trunkplan-scene/1, got 'trunkplan-robot/1': this is not a scene file" in \
+        capsys.readouterr().err
+    assert cli(["check", str(plan), "--sections", "[[0.3, 0, 0]]"]) == 2
+    assert "format: missing: this is a plan document, not a scene file" in capsys.readouterr().err
+
+
+def test_scenes_import_does_not_overwrite_the_file_it_reads(tmp_path, capsys):
+    moveit = tmp_path / "shelf.scene"
+    assert cli(["scenes", "export", "fig1-hold-tip", "--out", str(moveit)]) == 0
+    before = moveit.read_text()
+    assert cli(["scenes", "import", str(moveit), "--robot", "octarm-vi", "--out", str(moveit)]) == 2
+    assert "--out" in capsys.readouterr().err and moveit.read_text() == before
+
+
+@pytest.mark.parametrize("address, words", [("bogus", "--ray: 'bogus' is not auto, HOST:PORT or ray://HOST:PORT"),
+                                            ("127.0.0.1:1", "cannot connect to the Ray cluster at 127.0.0.1:1 (--ray)")])
+def test_a_bad_ray_address_is_one_line_in_seconds(capsys, address, words):
+    # "bogus" was a ValueError traceback; an address where nothing listens hung for minutes
+    import time
+
+    t0 = time.monotonic()
+    assert cli(["scenes", "check", "--ray", address]) == 2
+    err = capsys.readouterr().err
+    assert words in err and "Traceback" not in err and time.monotonic() - t0 < 30, err

@@ -98,6 +98,11 @@ def test_serve_names_the_option_and_says_when_the_port_is_taken():
     for url in ("tcp://127.0.0.1", "foo://x", "tcp://127.0.0.1:99999"):
         p = serve("--controller", url)
         assert p.returncode == 2 and p.stderr.startswith("trunkplan serve: --controller: "), p.stderr
+    # every setting is bounded (1000 warm workers were started on 2 cores; inf switched the kill backstop off)
+    p = serve("--workers", "1000")
+    assert p.returncode == 2 and p.stderr.startswith("trunkplan serve: --workers: "), p.stderr
+    p = serve("--data-dir", "")  # an unset shell variable: not the working folder's database
+    assert p.returncode == 2 and p.stderr == "trunkplan serve: --data-dir: expected a folder, got ''\n", p.stderr
     # a controller that may be hardware is driven only with a token, on loopback too (any process of the
     # machine reaches a loopback port); the embedded simulator needs none
     p = serve("--controller", "tcp://127.0.0.1:9")

@@ -13,11 +13,10 @@ import numpy as np
 from trunkplan.formats import (
     InputError,
     PlanResult,
+    check_plan_for,
     plan_from_dict,
     posture_from_json,
     read_posture_text,
-    robot_hash,
-    robot_label,
 )
 from trunkplan.formats import load_plan as read_plan
 from trunkplan.kinematics import Robot, Section, forward, links_from_endpoints
@@ -73,12 +72,7 @@ def plan_from_mapping(data, robot: Robot, source: str = "plan") -> PlanView:
 
 
 def _view(plan: PlanResult, robot: Robot, source: str) -> PlanView:
-    if plan.robot_hash != robot_hash(robot):
-        raise InputError(source, "robot_hash", f"the plan is for {robot_label(plan.robot, plan.robot_hash)}, the "
-                         f"scene's robot is {robot_label(robot)}")
-    if not plan.trajectory:
-        raise InputError(source, "trajectory", f"empty (status {plan.status}"
-                         f"{': ' + plan.detail if plan.detail else ''})")
+    check_plan_for(plan, robot, source)
     secs = plan.sections_array()
     tips = np.array([forward(list(map(tuple, q)), robot.dead_lengths, 1).tip for q in secs])
     return PlanView(plan.times(), secs, tips, str(plan.status), plan.mode, plan.robot.name, plan.detail,

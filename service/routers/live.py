@@ -133,7 +133,7 @@ async def live(ws: WebSocket, settings: SettingsDep, link: LinkDep, catalog: Cat
         if query.mode != "live":
             raise Problem(422, "INVALID_QUERY", f"query: {query.name!r} has mode {query.mode}, not live", field="query")
         limit = msg.get("time_limit", query.time_limit)
-        if isinstance(limit, bool) or not isinstance(limit, int | float) or not 0 < limit <= 3600:
+        if isinstance(limit, bool) or not isinstance(limit, int | float) or not 0 < limit <= 3600:  # MAX_LIVE_S
             raise Problem(422, "INVALID_MESSAGE", "time_limit: expected 0 < seconds <= 3600", field="time_limit")
         if robot_hash(outline.robot) != link.robot_hash:  # by hash: a robot of the same name may differ
             raise Problem(409, "ROBOT_MISMATCH", f"scene: {clip(outline.name, 40)!r} is for robot "
