@@ -149,8 +149,10 @@ def test_scenes_import_does_not_overwrite_the_file_it_reads(tmp_path, capsys):
     assert "--out" in capsys.readouterr().err and moveit.read_text() == before
 
 
-@pytest.mark.parametrize("address, words", [("bogus", "--ray: 'bogus' is not auto, HOST:PORT or ray://HOST:PORT"),
-                                            ("127.0.0.1:1", "cannot connect to the Ray cluster at 127.0.0.1:1 (--ray)")])
+@pytest.mark.parametrize("address, words", [
+    ("bogus", "--ray: 'bogus' is not auto, HOST:PORT or ray://HOST:PORT"),
+    ("127.0.0.1:1", "cannot connect to the Ray cluster at 127.0.0.1:1 (--ray)"),
+])
 def test_a_bad_ray_address_is_one_line_in_seconds(capsys, address, words):
     # "bogus" was a ValueError traceback; an address where nothing listens hung for minutes
     import time
