@@ -104,7 +104,7 @@ class Settings(BaseSettings):
 
     plan_rate_per_s: float = Field(5.0, gt=0, le=1e6, description="POST /v1/plans per client and second (sustained)")
     plan_burst: int = Field(30, ge=1, le=10**6, description="POST /v1/plans per client in a burst")
-    auth_failures: int = Field(5, ge=1, le=1000,
+    auth_failures: int = Field(5, ge=1, le=10**6,
                                description="wrong or missing tokens from one client in 60 s before back-off")
     worker_memory_mb: int = Field(4096, ge=256, le=1024 * 1024,
                                   description="address-space limit of a planning worker (RLIMIT_AS)")
