@@ -79,7 +79,7 @@ def test_fan_out_without_ray_says_how_to_install(monkeypatch):
         return real(name, *args, **kw)
 
     monkeypatch.setattr(builtins, "__import__", no_ray)
-    with pytest.raises(RuntimeError, match=r"pip install 'trunkplan\[ray\]'"):
+    with pytest.raises(sweep.ClusterUnreachable, match=r"pip install 'trunkplan\[ray\]'"):  # one line, exit 2
         sweep.connect("auto")
 
 
