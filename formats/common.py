@@ -22,7 +22,7 @@ MAX_DURATION = 1e7  #: [s] a time in a trajectory or a plan's metrics (four mont
 MAX_SEED = 2**32 - 1  #: a query's seed, at most (attempt i of a plan uses seed + i)
 MAX_NAME = 64  #: characters of a robot, section, obstacle, query or scene name
 MAX_TEXT = 4096  #: characters of a description
-PLAN_ID_MAX = 128  #: characters of a plan's id (a path segment of the API)
+PLAN_ID_MAX = 64  #: characters of a plan's id (a path segment of the API; the store's column is as wide)
 DOCS = "see the README's \"Files\" section for the format"
 
 #: names of :mod:`.schema` that this module re-exports on first use (PEP 562): importing it does not import pydantic

@@ -121,6 +121,7 @@ RECONNECT_MAX_S = 2.0
 STALE_FEEDBACK_S = 0.5  #: feedback older than this is not reported as the controller's state
 RETRY_AFTER_S = 2
 HEARTBEAT_S = 1.0  #: an idle link sends a HEARTBEAT this often
+END_RETRY_MAX_S = 10.0  #: an execution's end the database refused is tried again this often, at most
 
 
 def unavailable(detail: str) -> Problem:
@@ -164,6 +165,8 @@ class ControllerLink:
         self._last_feedback: float | None = None  # monotonic arrival of the last feedback seen on any link
         self._last_error: str | None = None
         self.reconnects = 0
+        #: executions whose end could not be stored yet (the database failed): id -> (execution, end)
+        self._unstored: dict[str, tuple[Execution, dict]] = {}
 
     @property
     def streaming(self) -> bool:
@@ -262,11 +265,21 @@ class ControllerLink:
         return self.lease is None or self.lease.owned
 
     def _lease_changed(self, owned: bool) -> None:
-        if not owned and self.current is not None and not self.current.done:
+        if owned:
+            return
+        held = self.lease.lease if self.lease is not None else None
+        if held is None or held.owner == self.lease.owner:
+            # the database is unreachable: the lease is no longer provably ours, but nobody has been
+            # seen to take it. The stream goes on (a controller takes one client at a time: it would
+            # refuse another process, BUSY); no new execution starts until the lease is renewed.
+            log.warning("controller %s: the lease could not be renewed (database unreachable); a running "
+                        "stream goes on, new executions wait", self.url)
+            return
+        if self.current is not None and not self.current.done:
             log.error("controller %s: lease lost during execution %s; canceling it", self.url, self.current.id)
             self.current.executor.cancel()
         session = self.live_session
-        if not owned and hasattr(session, "stop"):
+        if hasattr(session, "stop"):
             log.error("controller %s: lease lost during a live session; stopping it", self.url)
             session.stop()
 
@@ -289,6 +302,9 @@ class ControllerLink:
         if self.current is not None and not self.current.done:
             self.current.executor.cancel()
             self.current.executor.wait(1.0)
+        for eid, (ex, end) in list(self._unstored.items()):  # a last try before the process ends
+            if self._store_end(ex, end):
+                self._unstored.pop(eid, None)
         if self.lease is not None:
             self.lease.stop(release=True)
         if self.controller is not None:
@@ -388,24 +404,46 @@ class ControllerLink:
     def _on_event(self, ex: Execution, event: dict) -> None:
         """Executor thread: the final event is published once the log and the record are stored."""
         if event.get("type") == "status" and event.get("status") == "RUNNING":
-            try:   # the wall-clock origin of the log's times (streaming starts right after this)
-                ex.stored = self.store.update_execution(ex.id, detail="streaming",
-                                                        summary={"streaming_started_at": time.time()})
+            rec = ex.executor.record
+            try:   # the wall-clock origin of the log's times (streaming starts right after this), and
+                # what is planned (a record read from the store before the end shows it)
+                ex.stored = self.store.update_execution(ex.id, detail="streaming", summary={
+                    "streaming_started_at": time.time(), "setpoints_planned": rec.setpoints_planned,
+                    "expected_duration": rec.expected_duration})
             except Exception:
                 log.exception("execution %s: storing its start failed", ex.id)
         if event.get("type") == "final":
             rec = ex.executor.record
-            try:
-                self.store.flush_log(2.0)
-                ex.stored = self.store.finish_execution(
-                    ex.id, status=str(rec.status), code=None if rec.code is None else str(rec.code),
-                    detail=rec.detail,
-                    summary={**(ex.stored.summary if ex.stored is not None else {}), **_jsonable(rec.to_dict())})
-            except Conflict as exc:   # another process recovered it (this one lost the lease)
-                log.error("execution %s: %s", ex.id, exc)
-            except Exception:
-                log.exception("execution %s: storing its end failed", ex.id)
+            end = {"status": str(rec.status), "code": None if rec.code is None else str(rec.code),
+                   "detail": rec.detail,
+                   "summary": {**(ex.stored.summary if ex.stored is not None else {}), **_jsonable(rec.to_dict())}}
+            if not self._store_end(ex, end):  # the database is away: keep trying, as the log writer does
+                self._unstored[ex.id] = (ex, end)
+                threading.Thread(target=self._retry_end, args=(ex.id,), name="trunkplan-execution-end",
+                                 daemon=True).start()
         ex.publish(event)
+
+    def _store_end(self, ex: Execution, end: dict) -> bool:
+        """Store an execution's end (after its log); False when the database failed (retry later)."""
+        try:
+            self.store.flush_log(2.0)
+            ex.stored = self.store.finish_execution(ex.id, **end)
+        except Conflict as exc:   # another process recovered it (this one lost the lease)
+            log.error("execution %s: %s", ex.id, exc)
+        except Exception as exc:
+            log.error("execution %s: storing its end (%s) failed, will retry: %s", ex.id, end["status"], exc)
+            return False
+        return True
+
+    def _retry_end(self, execution_id: str) -> None:
+        delay = 0.5
+        while execution_id in self._unstored and not self._stop.wait(delay):
+            ex, end = self._unstored[execution_id]
+            if self._store_end(ex, end):
+                self._unstored.pop(execution_id, None)
+                log.warning("execution %s: its end (%s) is stored now", execution_id, end["status"])
+                return
+            delay = min(2 * delay, END_RETRY_MAX_S)
 
     def get(self, execution_id: str) -> Execution:
         ex = self.live.get(execution_id)

@@ -355,7 +355,8 @@ class Store(abc.ABC):
 
         def pad(values, n):
             values = list(values or ())
-            return [repr(float(v)) for v in values] + [""] * (n - len(values))
+            # (a non-finite value is stored as null: an empty cell)
+            return ["" if v is None else repr(float(v)) for v in values] + [""] * (n - len(values))
 
         for row in self.read_log(execution_id):
             flat = [v for sec in (row.sections or ()) for v in sec]

@@ -80,9 +80,19 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+#: lease owners this process has acquired leases as: a row of this host with this process's pid but
+#: another owner is a process that had the same pid before (a container restarted: its init and
+#: serve get the same pids again), which is gone
+_OWNERS_HERE: set[str] = set()
+
+
 def _local_owner_dead(row) -> bool:
     """The lease's owner ran on this host and its process is gone (e.g. killed)."""
-    return row.host == HOST and row.pid != os.getpid() and not _pid_alive(row.pid)
+    if row.host != HOST:
+        return False
+    if row.pid == os.getpid():
+        return row.owner not in _OWNERS_HERE
+    return not _pid_alive(row.pid)
 
 
 def _name(field: str, value: Any) -> str:
@@ -440,13 +450,24 @@ class SqlStore(Store):
             return self._page(conn, q, executions, "started_at", limit, cursor, self._execution)
 
     def _interrupt(self, conn, where) -> list[str]:
-        ids = list(conn.execute(sa.select(executions.c.id).where(executions.c.status.in_(ACTIVE), where)).scalars())
-        if ids:
-            conn.execute(executions.update().where(executions.c.id.in_(ids), executions.c.status.in_(ACTIVE))
-                         .values(status="FAILED", code=INTERRUPTED, ended_at=self.clock(),
+        rows = conn.execute(sa.select(executions.c.id, executions.c.summary)
+                            .where(executions.c.status.in_(ACTIVE), where)).all()
+        now = self.clock()
+        for eid, summary in rows:
+            # what the log shows was sent, and when the last of it was: not zeros and the time of recovery
+            sent, last = conn.execute(sa.select(sa.func.count(), sa.func.max(execution_log.c.t)).where(
+                execution_log.c.execution_id == eid, execution_log.c.kind == "setpoint")).one()
+            summary = dict(summary or {})
+            summary["setpoints_sent"] = int(sent or 0)
+            started = summary.get("streaming_started_at")
+            if last is not None:
+                summary["duration"] = float(last)
+            ended = float(started) + float(last) if started is not None and last is not None else now
+            conn.execute(executions.update().where(executions.c.id == eid, executions.c.status.in_(ACTIVE))
+                         .values(status="FAILED", code=INTERRUPTED, ended_at=min(ended, now), summary=summary,
                                  detail="the service process running it stopped (killed or crashed) before it "
                                         "ended; the log holds what was recorded up to then"))
-        return ids
+        return [eid for eid, _ in rows]
 
     def recover_interrupted(self) -> list[str]:
         with self._write() as conn:
@@ -502,6 +523,7 @@ class SqlStore(Store):
         if not ttl_s > 0:
             raise InvalidInput("ttl_s", f"expected a positive lease duration, got {ttl_s!r}")
         L = controller_leases
+        _OWNERS_HERE.add(owner)
         for _ in range(5):
             with self._write() as conn:
                 now = self._db_now(conn)

@@ -56,3 +56,58 @@ def test_store_and_controller_link_are_overridable_dependencies(tmp_path):
     finally:
         link.close()
         store.close()
+
+
+def test_an_executions_end_the_database_refused_is_stored_once_it_is_back():
+    # a full disk (or PostgreSQL restarting) at the end of an execution kept it RUNNING in the
+    # database for the process's life, and a restart then called the success a crash
+    import time
+    from types import SimpleNamespace
+
+    from trunkplan.formats import load_robot
+    from trunkplan.service.controller_link import ControllerLink, Execution
+
+    class Refusing:
+        def __init__(self):
+            self.refusals, self.ended = 2, []
+
+        def flush_log(self, timeout):
+            return True
+
+        def finish_execution(self, execution_id, **end):
+            if self.refusals:
+                self.refusals -= 1
+                raise OSError("database or disk is full")
+            self.ended.append((execution_id, end["status"]))
+            return SimpleNamespace(status=end["status"], summary=end["summary"])
+
+    store = Refusing()
+    link = ControllerLink(load_robot("octarm-vi"), None, store)
+    record = SimpleNamespace(status="SUCCEEDED", code="OK", detail="done", to_dict=lambda: {"setpoints_sent": 3})
+    ex = Execution("e1", "p1", 100.0, executor=SimpleNamespace(record=record))
+    link._on_event(ex, {"type": "final"})
+    deadline = time.monotonic() + 10
+    while not store.ended:
+        assert time.monotonic() < deadline, "the end was not stored again"
+        time.sleep(0.05)
+    assert store.ended == [("e1", "SUCCEEDED")] and not link._unstored
+    assert ex.events[-1]["type"] == "final"  # followers heard the end at once
+
+
+def test_a_lease_the_database_cannot_renew_does_not_cancel_a_running_stream():
+    # only a lease seen held by another process stops the stream (the controller refuses a second
+    # client anyway); an outage of the database alone does not (README: "the stream goes on")
+    from types import SimpleNamespace
+
+    from trunkplan.formats import load_robot
+    from trunkplan.service.controller_link import ControllerLink
+
+    link = ControllerLink(load_robot("octarm-vi"), None, store=None)
+    canceled = []
+    link.current = SimpleNamespace(done=False, id="e1", executor=SimpleNamespace(cancel=lambda: canceled.append(1)))
+    link.lease = SimpleNamespace(owner="me", lease=SimpleNamespace(owner="me"))
+    link._lease_changed(False)
+    assert canceled == []
+    link.lease.lease = SimpleNamespace(owner="someone-else")
+    link._lease_changed(False)
+    assert canceled == [1]

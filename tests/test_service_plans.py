@@ -251,10 +251,14 @@ def test_numbers_of_a_posted_plan_are_bounded(client, goal_plan):
         assert body["field"].startswith("plan." + ".".join(map(str, where[:1]))), body
         assert len(body["detail"]) < 300, body["detail"]
     assert client.get("/v1/executions").json()["items"] == before
-    # a plan id of up to 128 characters (the document's limit) is also one executions can name
-    long_id = "L" * 100
+    # a plan id of up to 64 characters (the document's and the database column's limit) is one
+    # executions can name; a longer one is refused naming the field (it was a 500 on PostgreSQL)
+    long_id = "L" * 64
     assert_problem(client.post("/v1/executions", json={"plan_id": long_id}, headers=AUTH), 404, "NOT_FOUND", "plan_id")
     assert client.get("/v1/executions", params={"plan_id": long_id}).status_code == 200
+    too_long = {**copy.deepcopy(goal_plan), "id": "L" * 65}
+    body = assert_problem(client.post("/v1/executions", json={"plan": too_long}, headers=AUTH), 422, "INVALID_PLAN")
+    assert body["field"] == "plan.id", body
 
 
 def test_budget_is_a_number_not_a_string_or_a_boolean(client):

@@ -267,6 +267,35 @@ def test_recover_interrupted(store):
     assert store.recover_interrupted() == []
 
 
+def test_an_interrupted_execution_keeps_what_its_log_shows(store):
+    # recovered, it said setpoints_sent 0 and ended at the time of recovery (days later, maybe)
+    plan(store, 1)
+    ex = store.create_execution(plan_id="p001", controller="arm", robot_hash="h")
+    store.update_execution(ex.id, summary={"streaming_started_at": 1000.0, "setpoints_planned": 50})
+    for k in range(7):
+        store.log(ex.id, LogRow("setpoint", 0.01 * k, pressures=[1.0]))
+        store.log(ex.id, LogRow("feedback", 0.01 * k + 0.005, lengths=[0.3]))
+    assert store.flush_log(5.0)
+    assert store.recover_interrupted() == [ex.id]
+    got = store.get_execution(ex.id)
+    assert got.code == INTERRUPTED and got.summary["setpoints_sent"] == 7 and got.summary["setpoints_planned"] == 50
+    assert got.summary["duration"] == pytest.approx(0.06) and got.ended_at == pytest.approx(1000.06)
+
+
+def test_a_lease_of_this_pid_but_another_owner_is_a_previous_process():
+    # a restarted container: its serve gets the pid the last one had, so "same pid" is not "alive"
+    import os
+    from types import SimpleNamespace
+
+    from trunkplan.store import sql
+
+    here = SimpleNamespace(host=sql.HOST, pid=os.getpid(), owner="owner-of-an-earlier-process")
+    assert sql._local_owner_dead(here)
+    sql._OWNERS_HERE.add("owner-of-this-process")
+    assert not sql._local_owner_dead(SimpleNamespace(host=sql.HOST, pid=os.getpid(), owner="owner-of-this-process"))
+    assert not sql._local_owner_dead(SimpleNamespace(host="another-host", pid=os.getpid(), owner="x"))
+
+
 def test_lease_one_owner(store):
     import time
 
@@ -380,3 +409,55 @@ def test_schema_matches_the_models(store):
     with store.engine.connect() as conn:
         assert set(sa.inspect(conn).get_table_names()) >= {"scene_revisions", "plans", "executions",
                                                            "execution_log", "controller_leases"}
+
+
+def test_a_lease_keeper_keeps_owning_through_an_outage_until_another_owner_is_seen():
+    # the database unreachable: not provably owned, but nobody has taken it, so a running stream goes on
+    # (the service cancels only when another owner holds it); then, seen held by another: changed
+    import time
+
+    from trunkplan.store.base import Lease
+    from trunkplan.store.lease import LeaseKeeper
+
+    class Flaky:
+        def __init__(self):
+            self.answers = []
+
+        def acquire_lease(self, controller, owner, address, ttl_s):
+            answer = self.answers.pop(0)
+            if isinstance(answer, Exception):
+                raise answer
+            return Lease(controller, answer, address, 0.0, 0.0)
+
+    store, changes = Flaky(), []
+    keeper = LeaseKeeper(store, "arm", "http://a", ttl_s=0.01, owner="A", on_change=changes.append)
+    store.answers = ["A", OSError("down"), OSError("down"), "B", "B"]
+    assert keeper.beat() and changes == [True]
+    time.sleep(0.02)  # 0.8 ttl passes: no longer provably ours
+    keeper.beat()
+    keeper.beat()
+    assert changes == [True, False] and keeper.lease.owner == "A"  # the last lease seen is still ours
+    keeper.beat()  # back, and B holds it: said again, so that a stream still going on is stopped
+    assert changes == [True, False, False] and keeper.lease.owner == "B"
+    keeper.beat()
+    assert changes == [True, False, False]
+
+
+def test_a_lease_keeper_recovers_what_dead_processes_left_running(store):
+    # processes sharing a store each hold a lease of their own (an embedded simulator's); nobody
+    # takes a dead one's over, so its execution stayed RUNNING for as long as the others lived
+    import time
+
+    from trunkplan.store.lease import LeaseKeeper
+
+    plan(store, 1)
+    dead = store.create_execution(plan_id="p001", controller="tcp://127.0.0.1:1", robot_hash="h")
+    keeper = LeaseKeeper(store, "tcp://127.0.0.1:2", "http://a", ttl_s=0.06, recover_every=1).start()
+    try:
+        deadline = time.monotonic() + 10
+        while store.get_execution(dead.id).status == "RUNNING":
+            assert time.monotonic() < deadline, "not recovered"
+            time.sleep(0.02)
+    finally:
+        keeper.stop()
+    assert store.get_execution(dead.id).code == INTERRUPTED
