@@ -18,7 +18,7 @@ from . import errors
 from .catalog import Catalog
 from .controller_link import ControllerLink
 from .jobs import PlanPool
-from .limits import BodyLimit, StreamingGate
+from .limits import BodyLimit, NoNul, StreamingGate
 from .records import PlanEntries, store_problem
 from .routers import controller, executions, health, kinematics, live, plans, robots, scenes
 from .security import FailureTracker, RateLimiter, TokenFirst
@@ -94,6 +94,7 @@ def create_app(settings: Settings | None = None, store=None) -> FastAPI:
     app.state.streaming_gate = StreamingGate(lambda: _streaming(app), settings.streaming_body_bytes)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes, gate=app.state.streaming_gate)
     app.add_middleware(TokenFirst)  # a write without its token is refused before its body is read
+    app.add_middleware(NoNul)  # before any route hands a NUL to the database
     app.add_middleware(errors.HeadAsGet)  # outermost: HEAD is the GET without its body
     app.openapi = lambda: _openapi(app)
     return app

@@ -153,3 +153,22 @@ def busy_streaming(gate: StreamingGate) -> Problem:
 
 class _TooLarge(Exception):
     pass
+
+
+class NoNul:
+    """A URL whose path or query holds a NUL (``%00``) is 422 naming the URL: no name or id has one,
+    and PostgreSQL refuses it in a string (it was a 500 there, a 404 on SQLite)."""
+
+    def __init__(self, app) -> None:
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] in ("http", "websocket") and ("\x00" in scope.get("path", "")
+                                                       or b"%00" in scope.get("query_string", b"")):
+            if scope["type"] == "websocket":
+                await send({"type": "websocket.close", "code": 1008})
+                return
+            await problem_response(Problem(422, "INVALID_REQUEST", "url: a NUL character (%00) is in no name or id",
+                                           field="url"))(scope, receive, send)
+            return
+        await self.app(scope, receive, send)

@@ -234,3 +234,12 @@ def test_endpoints_validated_from_json_answers_as_fastapis_standard_route(scenes
             statuses.add(a.status_code)
         assert statuses == {200, 422}  # successes and errors were both compared
         assert fast_app.openapi()["paths"] == ref_app.openapi()["paths"]
+
+
+def test_a_nul_in_the_url_is_a_422_on_every_backend(client):
+    # PostgreSQL refuses a NUL in a string: these were 500s with a logged traceback there
+    for path in ("/v1/plans/abc%00def", "/v1/executions/abc%00def", "/v1/executions/abc%00def/log",
+                 "/v1/plans/abc%00def/setpoints", "/v1/executions?controller=a%00b", "/v1/plans?scene=abc%00def"):
+        body = assert_problem(client.get(path), 422, "INVALID_REQUEST", "url")
+        assert "NUL" in body["detail"]
+    assert client.get("/v1/plans?scene=abc").status_code == 200

@@ -461,3 +461,17 @@ def test_a_lease_keeper_recovers_what_dead_processes_left_running(store):
     finally:
         keeper.stop()
     assert store.get_execution(dead.id).code == INTERRUPTED
+
+
+def test_csv_of_a_row_with_a_non_finite_value(store):
+    # the writer stores a NaN as null; the CSV export then failed on float(None) after its first row
+    import csv
+    import io
+
+    plan(store, 1)
+    ex = store.create_execution(plan_id="p001", controller="arm", robot_hash="h")
+    store.log(ex.id, LogRow("feedback", 0.0, lengths=[0.3, float("nan"), 0.32]))
+    store.log(ex.id, LogRow("feedback", 0.01, lengths=[0.3, 0.31, 0.32]))
+    assert store.flush_log(5.0)
+    table = list(csv.DictReader(io.StringIO("".join(store.log_csv(ex.id)))))
+    assert len(table) == 2 and table[0]["length2"] == "" and float(table[1]["length2"]) == 0.31
