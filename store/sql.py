@@ -592,13 +592,22 @@ class SqlStore(Store):
                 over = (sa.select(E.c.id, E.c.status).order_by(E.c.started_at.desc(), E.c.id.desc())
                         .offset(r.execution_max_count))
                 doomed |= {i for i, s in conn.execute(over) if s in TERMINAL}
-            if doomed:
-                ids = sorted(doomed)
-                for k in range(0, len(ids), 500):
-                    part = ids[k:k + 500]
-                    conn.execute(execution_log.delete().where(execution_log.c.execution_id.in_(part)))
-                    conn.execute(E.delete().where(E.c.id.in_(part)))
-                out["executions_deleted"] = len(ids)
+        # a doomed execution's log goes in transactions of LOG_CHUNK rows: one transaction for a log
+        # of a million rows held SQLite's write lock for 2 s, and the log of a running execution
+        # waited behind it (1.2 s of it lost to a kill -9 then)
+        ids = sorted(doomed)
+        L = execution_log
+        for k in range(0, len(ids), 500):
+            part = ids[k:k + 500]
+            while True:
+                with self._write() as conn:
+                    chunk = sa.select(L.c.id).where(L.c.execution_id.in_(part)).limit(LOG_CHUNK)
+                    if conn.execute(L.delete().where(L.c.id.in_(chunk))).rowcount < LOG_CHUNK:
+                        break
+            with self._write() as conn:
+                conn.execute(L.delete().where(L.c.execution_id.in_(part)))  # (none left, unless added since)
+                out["executions_deleted"] += conn.execute(E.delete().where(E.c.id.in_(part), ended)).rowcount
+        with self._write() as conn:
             used = sa.select(E.c.id).where(E.c.plan_id == P.c.id).exists()
             live = P.c.expired_at.is_(None)
             tomb = {"request": None, "result": None}

@@ -475,3 +475,30 @@ def test_csv_of_a_row_with_a_non_finite_value(store):
     assert store.flush_log(5.0)
     table = list(csv.DictReader(io.StringIO("".join(store.log_csv(ex.id)))))
     assert len(table) == 2 and table[0]["length2"] == "" and float(table[1]["length2"]) == 0.31
+
+
+def test_retention_deletes_a_long_log_in_chunks(db_url, clock, monkeypatch):
+    # one transaction for a long log held the write lock for seconds, and a running execution's log
+    # waited behind it; chunks of LOG_CHUNK rows leave room between them (here 100, for 250 rows)
+    from trunkplan.store import sql
+
+    monkeypatch.setattr(sql, "LOG_CHUNK", 100)
+    store = open_store(db_url, migrate=True, clock=clock, retention=Retention(execution_max_count=1,
+                                                                             sweep_interval_s=1e9))
+    try:
+        plan(store, 1)
+        old = store.create_execution(plan_id="p001", controller="arm", robot_hash="h")
+        for k in range(250):
+            store.log(old.id, LogRow("setpoint", k * 0.01, pressures=[1.0]))
+        assert store.flush_log(10.0)
+        store.finish_execution(old.id, status="SUCCEEDED", code="OK")
+        clock.t += 1
+        new = store.create_execution(plan_id="p001", controller="arm", robot_hash="h")
+        store.log(new.id, LogRow("setpoint", 0.0, pressures=[1.0]))
+        assert store.flush_log(10.0)
+        assert store.apply_retention()["executions_deleted"] == 1
+        with pytest.raises(NotFound):
+            store.get_execution(old.id)
+        assert len(list(store.read_log(new.id))) == 1  # a running execution keeps its log
+    finally:
+        store.close()
