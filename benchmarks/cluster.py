@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import os
 import statistics
+import sys
 import time
 
 from . import common
@@ -195,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         import ray  # noqa: F401
     except ImportError:
-        print("trunkplan bench cluster: error: Ray is not installed: pip install 'trunkplan[ray]'")
+        print("trunkplan bench cluster: error: Ray is not installed: pip install 'trunkplan[ray]'", file=sys.stderr)
         return 2
     from trunkplan.cluster.local import ClusterStartError, LocalCluster
 
@@ -204,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cluster = LocalCluster(workers=1, num_cpus=1, head_cpus=0).start()
     except ClusterStartError as exc:
-        print(f"trunkplan bench cluster: error: {exc}")
+        print(f"trunkplan bench cluster: error: {exc}", file=sys.stderr)
         return 2
     try:
         startup = cluster.startup_s

@@ -257,11 +257,22 @@ def run(settings: Settings, progress=None) -> dict:
         "agreement": {"postures": nb, "baseline_contact_but_free": missed, "free_for_baseline_but_contact": stricter,
                       # on free postures distances are exact, and the model's may only be smaller
                       "max_clearance_excess": float(np.max((ours_clear - base_clear)[base_valid], initial=-math.inf)),
-                      "target_validity_per_s": 20_000, "target_met": bool(ours_rate >= 20_000)},
+                      # the README's target holds for both ways of asking (a planner asks one at a time too)
+                      "target_validity_per_s": 20_000,
+                      "target_met": bool(ours_rate >= 20_000 and single_rate >= 20_000)},
         "oracle": {"postures": no, "free": int(free.sum()), "clearance_error_min_m": err_lo,
                    "clearance_error_max_m": err_hi, "verdicts_agree": bool(np.all((ours_o > 0) == free)),
                    "target": "clearance within [-1 mm, 0] of the oracle's",
                    "target_met": bool(err_lo >= -1e-3 and err_hi <= 0.0)},
+        "targets": [
+            {"target": f"validity checks/s, batches of {B}", "goal": ">= 20000", "measured": ours_rate,
+             "baseline": base_rate, "met": bool(ours_rate >= 20_000)},
+            {"target": "validity checks/s, one at a time", "goal": ">= 20000", "measured": single_rate,
+             "baseline": base_rate, "met": bool(single_rate >= 20_000)},
+            {"target": "reported clearance - the oracle's [mm]", "goal": "within [-1, 0]",
+             "measured": [1e3 * err_lo, 1e3 * err_hi], "baseline": None,
+             "met": bool(err_lo >= -1e-3 and err_hi <= 0.0 and np.all((ours_o > 0) == free))},
+        ],
     }
 
 
@@ -282,11 +293,20 @@ def _table(result: dict) -> None:
               f"{r['ratio_clearance']:,.0f}x")
     con = Console(file=sys.stdout)
     con.print(t)
+    goals = Table(title="targets")
+    for col in ("target", "goal", "measured", "baseline", "met"):
+        goals.add_column(col)
+    for g in result["targets"]:
+        m = g["measured"]
+        shown = f"[{m[0]:+.3f}, {m[1]:+.3f}]" if isinstance(m, list) else f"{m:,.0f}"
+        goals.add_row(g["target"], g["goal"], shown, "-" if g["baseline"] is None else f"{g['baseline']:,.1f}",
+                      "yes" if g["met"] else "NO")
+    con.print(goals)
     a = result["agreement"]
     con.print(f"valid fraction {result['valid_fraction']:.2f}; on {a['postures']} postures the baseline found contact "
               f"where trunkplan said free {a['baseline_contact_but_free']} times, and trunkplan was stricter "
-              f"{a['free_for_baseline_but_contact']} times. Target 20,000 validity checks/s: "
-              f"{'met' if a['target_met'] else 'NOT met'}.")
+              f"{a['free_for_baseline_but_contact']} times. Target 20,000 validity checks/s in "
+              f"batches and one at a time: {'met' if a['target_met'] else 'NOT met'}.")
     o = result["oracle"]
     con.print(f"against the dense-capsule oracle on {o['postures']} postures ({o['free']} free): reported clearance "
               f"minus the truth in [{1e3 * o['clearance_error_min_m']:+.3f}, {1e3 * o['clearance_error_max_m']:+.3f}] "

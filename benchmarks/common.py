@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import platform
 import sys
 import time
@@ -78,6 +79,17 @@ def parser(name: str, description: str) -> argparse.ArgumentParser:
     return p
 
 
+def _json_safe(value):
+    """``value`` with every non-finite float as None, so that it is JSON."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    return value
+
+
 @dataclass
 class Report:
     """Rows of one benchmark run, written as a table and as JSON."""
@@ -110,11 +122,11 @@ class Report:
         }
 
     def emit(self, args) -> None:
-        data = self.as_dict()
+        data = _json_safe(self.as_dict())  # NaN and inf are not JSON: null (a strict parser refused NaN)
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(data, indent=2) + "\n")
+        args.out.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
         if args.json:
-            print(json.dumps(data, indent=2))
+            print(json.dumps(data, indent=2, allow_nan=False))
             return
         from rich.console import Console
         from rich.markup import escape

@@ -154,11 +154,13 @@ def main(argv=None) -> int:
     with make_progress() as prog:
         task = prog.add_task("single solves", total=4 + len(batch_sizes) + 1)
         # correctness of what is timed: every goal is reached within limits
-        errs = []
+        errs, solved = [], 0
         for c in calls[:500]:
             sol = K.solve(*c)
-            assert sol.valid, "benchmark goal solved out of limits"
-            errs.append(np.linalg.norm(K.forward(sol.sections, DEAD).tip - np.asarray(c[0])))
+            err = float(np.linalg.norm(K.forward(sol.sections, DEAD).tip - np.asarray(c[0])))
+            solved += bool(sol.valid) and err <= 1e-9
+            errs.append(err)
+        n_checked = len(errs)
         for label, check in (("solve (checked)", True), ("solve (check=False)", False)):
             K.solve(*calls[0], check=check)
             solve = K.solve if check else _unchecked
@@ -271,15 +273,16 @@ def main(argv=None) -> int:
                   baseline=numpy_rate)
     report.target("compiled equals numpy on the same inputs (phi weighted by the bend)", "<= 1e-12, same masks", diff,
                   diff <= 1e-12 and same_masks)
-    report.row(case="ratio plain numpy / solve (checked)", median_us=plain_median * 1e6 / checked)
-    report.row(case="ratio DLS / solve (checked)", median_us=dls_median * 1e6 / checked)
+    report.row(case="ratio plain numpy / solve (checked)", ratio=plain_median * 1e6 / checked)
+    report.row(case="ratio DLS / solve (checked)", ratio=dls_median * 1e6 / checked)
     report.target("one full solve, median", "<= 10 us", unchecked, unchecked <= 10, baseline=plain_median * 1e6)
     report.target("one full solve with input checks, median", "<= 10 us", checked, checked <= 10,
                   baseline=plain_median * 1e6)
     report.target("solve_many throughput, one core", ">= 2e6 /s", batch, batch >= 2e6, baseline=1 / dls_median)
     report.target("speed-up over DLS", ">= 1000x", dls_median * 1e6 / checked, dls_median * 1e6 / checked >= 1000,
                   baseline=dls_median * 1e6)
-    report.target("closed form success on reachable in-limit goals", "100 %", 100.0, True)
-    report.target("DLS success on the same goals", "(baseline)", 100 * ok / n_dls, ok == n_dls)
+    # measured on the checked goals (valid, tip within 1e-9 m); the baseline is DLS's on the first n_dls of them
+    report.target("closed form success on reachable in-limit goals [%]", "100", 100 * solved / n_checked,
+                  solved == n_checked, baseline=100 * ok / n_dls)
     report.emit(args)
     return 0

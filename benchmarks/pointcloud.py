@@ -103,8 +103,9 @@ def main(argv=None) -> int:
     report.target("modelled clearance above the truth", "0 postures", above, above == 0)
     report.target("clearance gap within sqrt(3) r", f"<= {bound:.4f} m", float(gap.max()) if len(gap) else 0.0,
                   bool(len(gap) == 0 or gap.max() <= bound + 1e-6))
-    report.target("validity checks/s vs the dense oracle", "(report)", v / o, True)
-    report.target("clearance queries/s vs the dense oracle", "(report)", c / o, True)
+    # speed against the oracle is reported, not a target: rows, so that nothing reads as met that cannot fail
+    report.row(case="ratio validity checks/s / the dense oracle's", ratio=v / o)
+    report.row(case="ratio clearance queries/s / the dense oracle's", ratio=c / o)
     report.emit(args)
     return 0
 

@@ -313,9 +313,9 @@ def main(argv=None) -> int:
                   baseline=base["p99_ms"])
     ok = {k: (r["requests"] - r["non2xx"]) / max(r["requests"], 1) * r["rps"] for k, r in plan_rows.items()}
     scale = ok[2] / max(ok[1], 1e-9)  # plans answered 200 a second
-    report.target("plans throughput 2 workers / 1 worker", "> 1 (2 cores)", scale, scale > 1.2)
+    report.target("plans throughput 2 workers / 1 worker", "> 1.2 (2 cores)", scale, scale > 1.2)
     shed = overload["non2xx"] / max(overload["requests"], 1)
     report.target("overload answered 503 (share of responses)", "> 0, fast", shed, shed > 0)
-    report.target("overload p99 latency", "bounded (< 5 s)", overload["p99_ms"], overload["p99_ms"] < 5000)
+    report.target("overload p99 latency [ms]", "bounded (< 5000)", overload["p99_ms"], overload["p99_ms"] < 5000)
     report.emit(args)
     return 0

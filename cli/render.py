@@ -30,6 +30,7 @@ def _pair(text: str, sep: str, kind, what: str):
 #: bounds of the picture's counts (a map of --slices × --angles² postures, each checked)
 MAX_FRAMES, MAX_SLICES, MAX_ANGLES = 200, 32, 400
 
+
 def _size(text: str) -> tuple[int, int]:
     w, h = _pair(text, "x", int, "WxH in pixels, e.g. 1000x800")
     if not (200 <= w <= 4000 and 200 <= h <= 4000):
@@ -237,7 +238,9 @@ def _write_map(args) -> int:
     except OSError as exc:
         return _fail("--out", f"cannot write {args.out}: {exc.strerror}")
     summary = {"out": str(args.out), "shape": list(smap.status.shape), "links": smap.links.tolist(),
-               "fractions": {name: float(np.mean(smap.status == c)) for c, name in enumerate(CLASS_NAMES)},
+               # the same keys as a picture's summary (the class names, as identifiers)
+               "fractions": {name.replace(" ", "_").replace("IK", "ik"): float(np.mean(smap.status == c))
+                             for c, name in enumerate(CLASS_NAMES)},
                "on": f"ray {args.ray}" if args.ray else "local", "bytes": args.out.stat().st_size}
     if args.json:
         print(json.dumps(summary, indent=2))

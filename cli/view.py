@@ -11,6 +11,7 @@ bad input. Binds 127.0.0.1 unless ``--host`` says otherwise.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from trunkplan import locations
@@ -45,9 +46,37 @@ def run(args: argparse.Namespace) -> int:
         return _serve(args, stop)
 
 
+def _bindable(host: str) -> str | None:
+    """Why ``host`` cannot be listened on (not resolvable, or not an address of this machine), or None."""
+    import socket
+
+    try:
+        infos = socket.getaddrinfo(host, 0, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except (socket.gaierror, UnicodeError) as exc:
+        return f"cannot resolve {host[:60]!r}: {getattr(exc, 'strerror', None) or exc}"
+    last = None
+    for family, kind, proto, _, addr in infos:
+        try:
+            with socket.socket(family, kind, proto) as s:
+                s.bind(addr)
+                return None
+        except OSError as exc:
+            last = exc
+    return f"cannot listen on {host[:60]}: {getattr(last, 'strerror', None) or last}"
+
+
 def _serve(args: argparse.Namespace, stop) -> int:
     if not 0 <= args.port <= 65535:
         return _fail("--port", f"expected 0..65535, got {args.port}")
+    problem = _bindable(args.host)
+    if problem is not None:  # viser tries 1000 ports on an address it cannot bind, then waits forever
+        return _fail("--host", problem)
+    from .serve import is_loopback
+
+    if not is_loopback(args.host):  # the page has no token: whoever reaches it may plan (and run live)
+        print(f"trunkplan view: warning: listening on {args.host}, which is not a loopback address: anyone who "
+              "reaches it sees the scene and may plan on it (and start live runs on the embedded simulator)",
+              file=sys.stderr)
     from ._view_extra import require_view_extra
 
     missing = require_view_extra("view")

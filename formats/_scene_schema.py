@@ -47,6 +47,7 @@ from .status import PlanStatus
 
 Tolerance = Annotated[float, Field(strict=True, gt=0, le=MAX_TOLERANCE, allow_inf_nan=False)]  #: [m]
 
+
 class ObstacleFile(Strict):
     name: Name
     shape: Literal["box", "sphere", "cylinder", "capsule", "mesh", "pointcloud"]

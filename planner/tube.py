@@ -67,6 +67,7 @@ class Capsules:
 #: 43-491); the self-contact pairs of N capsules take N²/2 entries.
 MAX_CAPSULES = 2048
 
+
 def _sinc(x: np.ndarray) -> np.ndarray:
     return np.sinc(x / np.pi)
 

@@ -93,8 +93,8 @@ def create_app(settings: Settings | None = None, store=None) -> FastAPI:
     # large bodies wait while the controller streams: their parsing holds the interpreter lock
     app.state.streaming_gate = StreamingGate(lambda: _streaming(app), settings.streaming_body_bytes)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes, gate=app.state.streaming_gate)
+    app.add_middleware(NoNul)  # before any route hands a NUL to the database (after a write's token)
     app.add_middleware(TokenFirst)  # a write without its token is refused before its body is read
-    app.add_middleware(NoNul)  # before any route hands a NUL to the database
     app.add_middleware(errors.HeadAsGet)  # outermost: HEAD is the GET without its body
     app.openapi = lambda: _openapi(app)
     return app

@@ -64,3 +64,22 @@ def test_the_table_shows_every_value_whole(capsys, tmp_path):
     for i in range(12):
         assert f"a_long_column_name_{i}_ms" in out and f"{33871.123456 + i:.3f}" in out
     assert "rows/s [m]" in out and ">= 10000 [Hz]" in out  # brackets are text, not rich markup
+
+
+def test_a_report_with_a_non_finite_value_is_strict_json(tmp_path, capsys):
+    # `bench latency --json` printed NaN where no attempt ran in parallel: not JSON for a strict parser
+    import argparse
+    import json
+
+    from trunkplan.benchmarks.common import Report
+
+    report = Report("x")
+    report.row(case="a", cpu_ratio=float("nan"), p99=float("inf"))
+    report.target("t", "<= 1", float("nan"), False)
+    report.emit(argparse.Namespace(out=tmp_path / "x.json", json=True))
+
+    def strict(text):
+        return json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} in the JSON"))
+
+    printed, written = strict(capsys.readouterr().out), strict((tmp_path / "x.json").read_text())
+    assert printed == written and written["rows"][0]["cpu_ratio"] is None and written["targets"][0]["measured"] is None

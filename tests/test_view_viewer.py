@@ -278,6 +278,21 @@ def test_view_cli_bad_input_exits_2(tmp_path, capsys):
     assert "plan file not found" in capsys.readouterr().err
     assert main(["view", str(path), "--port", "70000"]) == 2
     assert "--port" in capsys.readouterr().err
+    # an address this machine does not have: viser tried 1000 ports, then waited forever, silent
+    for host, words in (("192.0.2.1", "cannot listen on 192.0.2.1"),
+                        ("no-such-host.invalid", "cannot resolve 'no-such-host.invalid'")):
+        assert main(["view", str(path), "--port", "0", "--host", host]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"trunkplan view: --host: {words}") and len(err.splitlines()) == 1, err
+
+
+def test_a_posture_beyond_the_limits_whose_tip_is_out_of_the_sliders_reach_is_shown(tmp_path):
+    # section 1 stretched to twice its longest: the tip slider's initial value was outside its range,
+    # and the viewer did not start (a ValueError from viser)
+    far = [(0.9, 0.0, 0.0), (0.3, 0.0, 0.0), (0.3, 0.0, 0.0)]
+    with Viewer(scene(tmp_path), posture=far, port=0) as v:
+        assert "outside limits" in v._status.content
+        assert all(s.min <= s.value <= s.max for s in v._tip_sliders + v._u_sliders + v._theta_sliders)
 
 
 def test_a_ctrl_c_during_the_command_imports_exits_130_without_a_traceback(monkeypatch, capsys):

@@ -122,6 +122,8 @@ class Viewer:
     def url(self) -> str:
         host = self.server.get_host()
         shown = "127.0.0.1" if host in ("0.0.0.0", "") else ("[::1]" if host == "::" else host)
+        if ":" in shown and not shown.startswith("["):  # an IPv6 address goes in brackets in a URL
+            shown = f"[{shown}]"
         return f"http://{shown}:{self.server.get_port()}/"
 
     def stop(self) -> None:
@@ -240,16 +242,19 @@ class Viewer:
                 reach = float(chord_bounds(self.robot)[:, 1].sum())
                 step = 10 ** math.floor(math.log10(reach / 500))
                 for axis, value in zip("xyz", op.tip, strict=True):
-                    s = gui.add_slider(f"tip {axis}", -reach, reach, step, float(value), hint="tip position [m]")
+                    # a posture beyond the limits (shown, its section marked) can put the tip out of reach
+                    s = gui.add_slider(f"tip {axis}", -reach, reach, step, float(np.clip(value, -reach, reach)),
+                                       hint="tip position [m]")
                     s.on_update(lambda _e: self._from_sliders("tip"))
                     self._tip_sliders.append(s)
                 for k in range(self.robot.n - 2):
-                    s = gui.add_slider(f"r{k + 1} (normalized)", 0.0, 1.0, 0.001, float(op.u[k]),
+                    s = gui.add_slider(f"r{k + 1} (normalized)", 0.0, 1.0, 0.001, float(np.clip(op.u[k], 0.0, 1.0)),
                                        hint=f"r{k + 1} = |p{k + 2}| within its bounds (eq. 4): 0 lower, 1 upper")
                     s.on_update(lambda _e: self._from_sliders("redundancy"))
                     self._u_sliders.append(s)
                 for j in range(self.robot.n - 1):
-                    s = gui.add_slider(f"θ{j + 1} [deg]", -180.0, 180.0, 0.5, _deg(op.dihedrals[j]),
+                    s = gui.add_slider(f"θ{j + 1} [deg]", -180.0, 180.0, 0.5,
+                                       float(np.clip(_deg(op.dihedrals[j]), -180.0, 180.0)),
                                        hint="dihedral angle of §IV")
                     s.on_update(lambda _e: self._from_sliders("redundancy"))
                     self._theta_sliders.append(s)
@@ -352,9 +357,9 @@ class Viewer:
             for s, v in zip(self._tip_sliders, op.tip, strict=True):
                 s.value = float(np.clip(v, s.min, s.max))
             for s, v in zip(self._u_sliders, op.u, strict=True):
-                s.value = float(v)
+                s.value = float(np.clip(v, s.min, s.max))
             for s, v in zip(self._theta_sliders, op.dihedrals, strict=True):
-                s.value = _deg(v)
+                s.value = float(np.clip(_deg(v), s.min, s.max))
             for k, s in self._link_sliders:
                 s.value = float(np.clip(op.links[k], s.min, s.max))
         finally:
