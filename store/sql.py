@@ -303,14 +303,20 @@ class SqlStore(Store):
         _name("plan_id", plan_id)
         rec = PlanRecord(str(plan_id), self.clock(), str(result.get("status", "UNKNOWN")), dict(request),
                          dict(result), robot_hash, scene_name, scene_revision, scene_hash, client)
+        values = dict(created_at=rec.created_at, status=rec.status, request=rec.request, result=rec.result,
+                      robot_hash=rec.robot_hash, scene_name=scene_name, scene_revision=scene_revision,
+                      scene_hash=scene_hash, client=client)
         try:
             with self._write() as conn:
-                conn.execute(plans.insert().values(
-                    id=rec.id, created_at=rec.created_at, status=rec.status, request=rec.request, result=rec.result,
-                    robot_hash=rec.robot_hash, scene_name=scene_name, scene_revision=scene_revision,
-                    scene_hash=scene_hash, client=client))
+                conn.execute(plans.insert().values(id=rec.id, **values))
         except IntegrityError:
-            raise Conflict(f"plan_id: a plan {rec.id!r} is already stored") from None
+            # an id whose plan expired (its tombstone) is stored again: a saved plan document posted
+            # after retention removed its copy is a plan like any other, not a 410
+            with self._write() as conn:
+                revived = conn.execute(plans.update().where(plans.c.id == rec.id, plans.c.expired_at.is_not(None))
+                                       .values(expired_at=None, **values)).rowcount
+            if revived != 1:
+                raise Conflict(f"plan_id: a plan {rec.id!r} is already stored") from None
         except StatementError as exc:
             if isinstance(exc.orig, ValueError | TypeError):
                 raise InvalidInput("result", f"not representable as JSON ({exc.orig})") from None

@@ -502,3 +502,23 @@ def test_retention_deletes_a_long_log_in_chunks(db_url, clock, monkeypatch):
         assert len(list(store.read_log(new.id))) == 1  # a running execution keeps its log
     finally:
         store.close()
+
+
+def test_an_expired_plan_id_can_be_stored_again(db_url, clock):
+    # a saved plan document posted after retention removed its copy was a 410 PLAN_EXPIRED for good
+    store = open_store(db_url, migrate=True, clock=clock, retention=Retention(plan_max_count=1, sweep_interval_s=1e9))
+    try:
+        plan(store, 1)
+        clock.t += 1
+        plan(store, 2)
+        clock.t += 1
+        store.apply_retention()
+        with pytest.raises(PlanExpired):
+            store.get_plan("p001")
+        clock.t += 1
+        again = plan(store, 1)
+        assert store.get_plan("p001") == again and again.created_at == clock.t
+        with pytest.raises(Conflict):  # a live plan's id is still taken
+            plan(store, 1)
+    finally:
+        store.close()
