@@ -10,6 +10,8 @@ straight posture, where φ is undefined.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from .checks import check_array, check_scalar
@@ -17,17 +19,29 @@ from .section import Section
 from .tolerances import AXIS_REL
 
 
-def _layout(ring_radius: float, angles) -> np.ndarray:
+def _layout(ring_radius: float, angles) -> tuple[np.ndarray, np.ndarray]:
+    """The layout matrix A (m, 3) of a section's actuators and its pseudo-inverse, transposed."""
     d = check_scalar(ring_radius, "ring_radius")
     if d <= 0:
         raise ValueError(f"ring_radius: expected a positive radius, got {d}")
     sigma = check_array(angles, "angles")
     if sigma.ndim != 1 or sigma.size < 3:
         raise ValueError(f"angles: expected at least 3 actuator angles, got shape {sigma.shape}")
-    A = np.column_stack([np.ones_like(sigma), -d * np.cos(sigma), -d * np.sin(sigma)])
+    return _layout_of(float(d), tuple(float(a) for a in sigma))
+
+
+@lru_cache(maxsize=256)
+def _layout_of(d: float, sigma: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    # cached: a robot has a few layouts, and the streamers convert every setpoint (two SVDs a call,
+    # ~150 µs a section, were most of a live setpoint's limit check)
+    s = np.array(sigma)
+    A = np.column_stack([np.ones_like(s), -d * np.cos(s), -d * np.sin(s)])
     if np.linalg.matrix_rank(A) < 3:
-        raise ValueError(f"angles: actuator layout {np.degrees(sigma).tolist()} deg is degenerate (rank < 3)")
-    return A
+        raise ValueError(f"angles: actuator layout {np.degrees(s).tolist()} deg is degenerate (rank < 3)")
+    pinv_t = np.linalg.pinv(A).T
+    A.setflags(write=False)
+    pinv_t.setflags(write=False)
+    return A, pinv_t
 
 
 def actuator_lengths_from_sections(s, kappa, phi, ring_radius: float, angles) -> np.ndarray:
@@ -41,7 +55,7 @@ def actuator_lengths_from_sections(s, kappa, phi, ring_radius: float, angles) ->
     -------
     lengths : ndarray, shape (..., m) [m]
     """
-    A = _layout(ring_radius, angles)
+    A, _ = _layout(ring_radius, angles)
     s, kappa, phi = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (s, kappa, phi)))
     theta = kappa * s
     q = np.stack([s, theta * np.cos(phi), theta * np.sin(phi)], axis=-1)
@@ -62,9 +76,9 @@ def sections_from_actuator_lengths(lengths, ring_radius: float, angles, phi_hint
     -------
     s, kappa, phi : ndarrays, shape (...). Where the section is straight φ is ``phi_hint``.
     """
-    A = _layout(ring_radius, angles)
+    A, pinv_t = _layout(ring_radius, angles)
     L = check_array(lengths, "lengths", (A.shape[0],))
-    q = L @ np.linalg.pinv(A).T
+    q = L @ pinv_t
     s, u, v = q[..., 0], q[..., 1], q[..., 2]
     if np.any(s <= 0):
         raise ValueError("lengths: they imply a non-positive arc length; no section has them")
