@@ -324,7 +324,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     settings = Settings(seed=args.seed)
     if args.quick:
-        settings = Settings(seed=args.seed, postures=2_000, singles=500, clearance=100, baseline=10, oracle=8,
+        settings = Settings(seed=args.seed, postures=2_000, singles=500, clearance=100, baseline=10, oracle=3,
                             repeats=1)
 
     def progress(msg: str) -> None:
