@@ -118,12 +118,32 @@ def run(rates: list[float], duration: float, log) -> dict:
     at100 = next((r["executor"]["jitter_p99_ms"] for r in results if r["rate_hz"] == 100), None)
     normal100 = next((r["executor_normal"]["jitter_p99_ms"] for r in results if r["rate_hz"] == 100), None)
     realtime = all(r["executor"]["realtime"] for r in results)
-    return {"benchmark": "streaming", "controller": "trunkplan controller-sim subprocess on loopback",
+    return {"benchmark": "streaming", "targets": _targets(results), "controller": "trunkplan controller-sim subprocess on loopback",
             "trajectory_duration_s": traj.duration, "results": results,
             "target": {"jitter_p99_ms_at_100hz": TARGET_P99_MS_AT_100HZ,
                        "executor_realtime": realtime,
                        "met": None if at100 is None else at100 <= TARGET_P99_MS_AT_100HZ,
                        "met_at_normal_priority": None if normal100 is None else normal100 <= TARGET_P99_MS_AT_100HZ}}
+
+
+def _targets(results: list[dict]) -> list[dict]:
+    """Goal / measured / the same run's baseline / met, one row a target (the other benchmarks' form)."""
+    rows = []
+    for r in results:
+        rate, ours, normal, base = r["rate_hz"], r["executor"], r["executor_normal"], r["baseline"]
+        if rate == 100:
+            prio = "SCHED_FIFO" if ours["realtime"] else "SCHED_FIFO refused"
+            rows.append({"target": f"p99 send jitter at 100 Hz [ms] ({prio})", "goal": f"<= {TARGET_P99_MS_AT_100HZ}",
+                         "measured": ours["jitter_p99_ms"], "baseline": base["jitter_p99_ms"],
+                         "met": ours["jitter_p99_ms"] <= TARGET_P99_MS_AT_100HZ})
+            rows.append({"target": "p99 send jitter at 100 Hz [ms], normal priority (informative)",
+                         "goal": f"<= {TARGET_P99_MS_AT_100HZ}", "measured": normal["jitter_p99_ms"],
+                         "baseline": base["jitter_p99_ms"], "met": normal["jitter_p99_ms"] <= TARGET_P99_MS_AT_100HZ})
+        # on the time grid: the last send is late by less than a period (the baseline's lateness grows)
+        rows.append({"target": f"|drift| at {rate:g} Hz [ms]", "goal": f"< {ours['period_ms']:g} (one period)",
+                     "measured": abs(ours["drift_ms"]), "baseline": abs(base["drift_ms"]),
+                     "met": abs(ours["drift_ms"]) < ours["period_ms"]})
+    return rows
 
 
 def _table(doc: dict) -> str:
@@ -148,6 +168,12 @@ def _table(doc: dict) -> str:
     lines.append(f"target p99 jitter <= {t['jitter_p99_ms_at_100hz']} ms at 100 Hz: {verdict(t['met'])} "
                  f"(SCHED_FIFO {'on' if t['executor_realtime'] else 'refused'}; at normal priority: "
                  f"{verdict(t['met_at_normal_priority'])})")
+    rows = doc["targets"]
+    width = max([len("target")] + [len(r["target"]) for r in rows])
+    head = f"{'target':<{width}}  {'goal':>18}  {'measured':>9}  {'baseline':>9}  met"
+    lines += ["", head, "-" * len(head)]
+    lines += [f"{r['target']:<{width}}  {r['goal']:>18}  {r['measured']:>9.3f}  {r['baseline']:>9.3f}  "
+              f"{'yes' if r['met'] else 'NO'}" for r in rows]
     return "\n".join(lines)
 
 

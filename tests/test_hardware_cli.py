@@ -213,6 +213,23 @@ def test_streaming_bench_json(capsys, tmp_path):
         assert row[who]["sends"] > 20 and row[who]["latency_p50_ms"] > 0
     # the deadline grid does not drift; send-then-sleep drifts by its overhead every period
     assert abs(row["executor"]["drift_ms"]) < abs(row["baseline"]["drift_ms"])
+    # the targets, goal / measured / the same run's baseline / met, recomputed from the results
+    targets = {t["target"].split(" [")[0] + (" normal" if "normal" in t["target"] else ""): t
+               for t in printed["targets"]}
+    assert len(targets) == len(printed["targets"]) == 3
+    jitter = targets["p99 send jitter at 100 Hz"]
+    normal = targets["p99 send jitter at 100 Hz normal"]
+    assert (normal["measured"], normal["baseline"]) == (row["executor_normal"]["jitter_p99_ms"],
+                                                      row["baseline"]["jitter_p99_ms"])
+    assert (jitter["measured"], jitter["baseline"]) == (row["executor"]["jitter_p99_ms"],
+                                                      row["baseline"]["jitter_p99_ms"])
+    assert jitter["met"] == (row["executor"]["jitter_p99_ms"] <= 2.0) == printed["target"]["met"]
+    drift = targets["|drift| at 100 Hz"]
+    assert (drift["measured"], drift["baseline"]) == (abs(row["executor"]["drift_ms"]), abs(row["baseline"]["drift_ms"]))
+    assert drift["met"] == (drift["measured"] < 10.0)
+    text = streaming._table(printed).splitlines()
+    assert text[-5].split() == ["target", "goal", "measured", "baseline", "met"]
+    assert text[-2].startswith("p99 send jitter at 100 Hz [ms], normal priority") and text[-2].split()[-1] in ("yes", "NO")
 
 
 def test_execute_no_realtime(capsys, demo):
