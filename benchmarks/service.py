@@ -292,13 +292,13 @@ def main(argv=None) -> int:
     one = next(x for x in report.rows if x["case"].startswith("POST /v1/kin") and x["clients"] == 1)
     many = next(x for x in report.rows if x["case"].startswith("POST /v1/kin") and x["clients"] == 32)
     base = next(x for x in report.rows if x["case"].startswith("GET") and x["clients"] == 32)
-    report.row(case="ratio endpoints / health throughput (32 clients)", rps=many["rps"] / base["rps"])
+    report.row(case="ratio endpoints / health throughput (32 clients)", ratio=many["rps"] / base["rps"])
     labels = {"embedded": "serve as started (embedded simulated controller, its own process)",
               "external": "controller in its own process", "none": "no controller connected"}
     for key, label in labels.items():
         t, e, ratio, idle = vs[key]
         cpu_ratio = t["server_cpu_us_per_request"] / e["server_cpu_us_per_request"]
-        report.row(case=f"ratio trivial / endpoints server CPU a request (32 clients; {label})", rps=cpu_ratio)
+        report.row(case=f"ratio trivial / endpoints server CPU a request (32 clients; {label})", ratio=cpu_ratio)
         report.target(f"endpoints vs a trivial FastAPI route, 32 clients; {label} (median of {pairs} paired runs)",
                       ">= 0.9x", ratio, ratio >= 0.9, baseline=t["rps"])
     report.meta["load_average_end"] = os.getloadavg()
