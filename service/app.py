@@ -55,6 +55,7 @@ def create_app(settings: Settings | None = None, store=None) -> FastAPI:
             if interrupted:
                 log.warning("executions left running by a stopped process, now FAILED/INTERRUPTED: %s",
                             ", ".join(interrupted))
+            st.start_retention()  # on a thread of its own: no request waits for a sweep
             app.state.store = st
             app.state.plans = PlanEntries(st)
             app.state.pool = make_pool(settings, catalog)

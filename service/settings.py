@@ -65,8 +65,8 @@ class Settings(BaseSettings):
     execution_max_count: int | None = Field(None, ge=1, le=10**9,
                                             description="retention: keep at most this many executions")
     retention_sweep_s: float = Field(10.0, ge=0, le=86400.0,
-                                     description="retention: apply the limits at most this often "
-                                                 "(when plans are stored)")
+                                     description="retention: apply the limits this often, in the "
+                                                 "background (and after a plan is stored, at most this often)")
     lease_ttl_s: float = Field(10.0, gt=0.5, le=300, description="controller lease: renewed every ttl/3; a dead "
                                "owner's lease is taken over after at most this long")
     public_url: str | None = Field(None, description="where this process answers (named in a 409 from another "

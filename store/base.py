@@ -388,6 +388,11 @@ class Store(abc.ABC):
         """Expire plans and delete executions (with their logs) beyond the retention limits."""
 
     @abc.abstractmethod
+    def start_retention(self) -> None:
+        """Apply the retention limits in the background from now on: at once, then every
+        ``sweep_interval_s`` and after plans are stored (a long-running process calls this)."""
+
+    @abc.abstractmethod
     def close(self) -> None: ...
 
     def __enter__(self):

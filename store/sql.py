@@ -14,6 +14,7 @@ instead of failing with "database is locked" when a read transaction upgrades.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import socket
 import threading
@@ -59,6 +60,7 @@ from .base import (
 from .schema import controller_leases, execution_log, executions, plans, scene_revisions
 from .writer import LogWriter
 
+_log = logging.getLogger("trunkplan.store")
 HOST = socket.gethostname()
 MAX_LIMIT = 1000
 LOG_CHUNK = 5000
@@ -151,6 +153,18 @@ class SqlStore(Store):
         self._writer: LogWriter | None = None
         self._writer_lock = threading.Lock()
         self._last_sweep = float("-inf")
+        # retention runs on a thread of its own, never on the request that stores a plan: once
+        # start_retention was called (the service does), woken by a plan stored at least
+        # sweep_interval_s after the last sweep, and every sweep_interval_s anyway; without it, only
+        # apply_retention applies the limits
+        self._sweeper: threading.Thread | None = None
+        self._sweep_wanted = threading.Event()
+        self._sweep_stop = threading.Event()
+        self._sweep_lock = threading.Lock()
+        self._sweep_done = threading.Condition()
+        self._sweeps_asked = self._sweeps_run = 0
+        self.last_sweep_result: dict[str, int] | None = None
+        self.last_sweep_error: str | None = None
         # plans are immutable once stored: the documents of recent ones are kept decoded here
         # (a lookup still asks the database whether the plan expired)
         self._recent: OrderedDict[str, PlanRecord] = OrderedDict()
@@ -573,15 +587,53 @@ class SqlStore(Store):
         return self._lease(row)
 
     # -- retention
-    def _maybe_sweep(self) -> None:
+    def start_retention(self) -> None:
+        self._maybe_sweep(force=True)
+
+    def _maybe_sweep(self, force: bool = False) -> None:
+        if not force and self._sweeper is None:
+            return  # retention in the background was not started
         r = self.retention
         if r.plan_max_age_s is None and r.plan_max_count is None and r.execution_max_age_s is None \
                 and r.execution_max_count is None:
             return
         now = self.clock()
-        if now - self._last_sweep >= r.sweep_interval_s:
+        if force or now - self._last_sweep >= r.sweep_interval_s:
             self._last_sweep = now
-            self.apply_retention(now)
+            with self._sweep_lock:
+                if self._sweep_stop.is_set():
+                    return
+                if self._sweeper is None:
+                    self._sweeper = threading.Thread(target=self._sweep_loop, name="trunkplan-retention", daemon=True)
+                    self._sweeper.start()
+            with self._sweep_done:
+                self._sweeps_asked += 1
+            self._sweep_wanted.set()
+
+    def _sweep_loop(self) -> None:
+        """Apply retention when woken, and every ``sweep_interval_s`` (at least 1 s) while the store is open."""
+        every = max(1.0, float(self.retention.sweep_interval_s))
+        while not self._sweep_stop.is_set():
+            self._sweep_wanted.wait(every)
+            self._sweep_wanted.clear()
+            with self._sweep_done:
+                asked = self._sweeps_asked
+            if self._sweep_stop.is_set():
+                return
+            try:
+                self.last_sweep_result = self.apply_retention()
+                self.last_sweep_error = None
+            except Exception as exc:  # a database outage: the next sweep tries again
+                self.last_sweep_error = f"{type(exc).__name__}: {exc}"[:500]
+                _log.warning("retention sweep failed (tried again in %.0f s): %s", every, self.last_sweep_error)
+            with self._sweep_done:
+                self._sweeps_run = asked
+                self._sweep_done.notify_all()
+
+    def wait_for_sweep(self, timeout: float = 10.0) -> bool:
+        """Until every sweep asked for so far has run; False on timeout."""
+        with self._sweep_done:
+            return self._sweep_done.wait_for(lambda: self._sweeps_run >= self._sweeps_asked, timeout)
 
     def apply_retention(self, now: float | None = None) -> dict[str, int]:
         r = self.retention
@@ -632,6 +684,12 @@ class SqlStore(Store):
         return out
 
     def close(self) -> None:
+        with self._sweep_lock:
+            self._sweep_stop.set()
+            sweeper, self._sweeper = self._sweeper, None
+        if sweeper is not None:
+            self._sweep_wanted.set()
+            sweeper.join(30.0)  # a sweep under way finishes (it deletes in short transactions)
         if self._writer is not None:
             self._writer.flush(10.0)
             self._writer.close()

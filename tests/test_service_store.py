@@ -259,6 +259,7 @@ def test_retention_expires_plans_with_410_but_keeps_executed_ones(tmp_path):
         ex = c.post("/v1/executions", json={"plan_id": p1["id"]}).json()
         p2 = c.post("/v1/plans", json={**GOAL_PLAN, "seed": 2}).json()
         p3 = c.post("/v1/plans", json={**GOAL_PLAN, "seed": 3}).json()
+        assert c.app.state.store.wait_for_sweep(20)  # retention runs beside the requests, not in them
         r = c.get(f"/v1/plans/{p2['id']}")
         assert r.status_code == 410 and r.headers["content-type"].startswith("application/problem+json")
         body = r.json()

@@ -341,6 +341,70 @@ def test_retention_by_count_keeps_referenced(db_url, clock):
         store.close()
 
 
+def test_retention_in_the_background_never_holds_up_storing_a_plan(db_url, clock):
+    # a sweep that takes long (a big log to delete, a slow disk) runs on its own thread: storing a
+    # plan does not wait for it (it did: the request that triggered a sweep ran it)
+    import threading
+
+    store = open_store(db_url, migrate=True, clock=clock, retention=Retention(plan_max_count=1, sweep_interval_s=0))
+    release, entered = threading.Event(), threading.Event()
+    real = store.apply_retention
+
+    def slow_sweep(now=None):
+        entered.set()
+        assert release.wait(30)
+        return real(now)
+
+    store.apply_retention = slow_sweep
+    try:
+        store.start_retention()
+        assert entered.wait(10)  # the first sweep runs at once, and now hangs
+        stored = []
+        putter = threading.Thread(target=lambda: stored.extend(plan(store, i).id for i in range(3)), daemon=True)
+        putter.start()
+        putter.join(10)
+        assert not putter.is_alive() and stored == ["p000", "p001", "p002"]  # while the sweep hung
+        release.set()
+        assert store.wait_for_sweep(20)
+        assert store.last_sweep_result is not None and store.last_sweep_error is None
+        for pid in ("p000", "p001"):
+            with pytest.raises(PlanExpired):
+                store.get_plan(pid)
+        assert store.get_plan("p002").id == "p002"
+    finally:
+        release.set()
+        store.close()
+    assert not any(t.name == "trunkplan-retention" for t in threading.enumerate())  # close ended it
+
+
+def test_retention_runs_periodically_without_new_plans(db_url, clock):
+    import time
+
+    store = open_store(db_url, migrate=True, clock=clock, retention=Retention(plan_max_count=1, sweep_interval_s=1))
+    try:
+        plan(store, 0)
+        clock.t += 10
+        plan(store, 1)
+        assert store.get_plan("p000").id == "p000"   # not started: storing a plan sweeps nothing
+        store.start_retention()
+        assert store.wait_for_sweep(20)
+        with pytest.raises(PlanExpired):
+            store.get_plan("p000")
+        plan(store, 2)                                 # within the interval of the last sweep: no sweep asked
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:             # the next periodic sweep (every 1 s) expires p001
+            try:
+                store.get_plan("p001")
+            except PlanExpired:
+                break
+            time.sleep(0.05)
+        else:
+            raise AssertionError("no periodic sweep expired p001")
+        assert store.get_plan("p002").id == "p002"
+    finally:
+        store.close()
+
+
 def test_retention_by_age_and_tombstones(db_url, clock):
     r = Retention(plan_max_age_s=100, execution_max_age_s=50, tombstone_s=1000, sweep_interval_s=1e9)
     store = open_store(db_url, migrate=True, clock=clock, retention=r)
