@@ -56,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         return _fail(f"--data-dir: cannot create the data directory: {exc.strerror}", 2)
     shown = url.set(drivername=url.get_backend_name()).render_as_string(hide_password=True)
-    engine = make_engine(url, pool_size=1)
+    engine = make_engine(url, pool_size=1, read_only=args.action == "status")  # status: also on read-only media
     head = migrate.head()
     try:
         with engine.connect() as conn:
@@ -69,6 +69,13 @@ def run(args: argparse.Namespace) -> int:
             before, after = migrate.upgrade(engine)
     except sa.exc.SQLAlchemyError as exc:
         reason = str(getattr(exc, "orig", None) or exc).strip().splitlines()[0]
+        if args.action == "upgrade" and url.get_backend_name() == "sqlite" and url.database:
+            import os
+            from pathlib import Path
+
+            db = Path(url.database)
+            if not os.access(db.parent, os.W_OK) or (db.exists() and not os.access(db, os.W_OK)):
+                reason += " (the database file or its folder is read-only: `db status` and the reads still work)"
         return _fail(f"{shown}: {reason}", 1)
     finally:
         engine.dispose()

@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         store = open_store(args.database_url, existing_data_dir(args.data_dir, args.database_url),
-                           migrate=False)  # a read: nothing is created
+                           migrate=False, read_only=True)  # a read: nothing is created or written
     except InvalidInput as exc:
         return _fail(str(exc), 2)
     except StoreError as exc:

@@ -133,7 +133,8 @@ def open_store(database_url: str | None = None, data_dir: str | os.PathLike | No
     """Open the store in effect (see :func:`resolve_url`).
 
     ``migrate``: None = SQLite yes, PostgreSQL no (raise :class:`SchemaOutdated` instead).
-    ``options`` go to :class:`SqlStore` (``clock``, ``synchronous``, ``log_interval``).
+    ``options`` go to :class:`SqlStore` (``clock``, ``synchronous``, ``log_interval``, ``read_only``:
+    for commands that only read, also from read-only folders and media).
     """
     url, command = resolve_url(database_url, data_dir)
     return SqlStore(url, migrate_schema=migrate, retention=retention, upgrade_command=command, **options)

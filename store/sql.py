@@ -109,19 +109,50 @@ def _limit(limit: int) -> int:
     return limit
 
 
-def make_engine(url: sa.URL, synchronous: str = "NORMAL", pool_size: int = 5) -> sa.Engine:
+def _sqlite_read_only(path: str):
+    """A connect function for a SQLite file opened for reading only (``mode=ro``). Where that cannot
+    open it (a WAL database whose folder is read-only, a backup on read-only media: SQLite cannot
+    create the side files it reads through), the file is opened ``immutable``: nothing can write a
+    file there, so nothing changes under the reader."""
+    import sqlite3
+    from urllib.parse import quote
+
+    uri = "file:" + quote(str(Path(path).resolve()))
+
+    def connect():
+        try:
+            conn = sqlite3.connect(f"{uri}?mode=ro", uri=True, check_same_thread=False, timeout=30)
+            conn.execute("SELECT count(*) FROM sqlite_master").fetchone()  # the side files are opened here
+            return conn
+        except sqlite3.OperationalError:
+            folder = Path(path).resolve().parent
+            if os.access(folder, os.W_OK) and os.access(path, os.W_OK):
+                raise
+        return sqlite3.connect(f"{uri}?mode=ro&immutable=1", uri=True, check_same_thread=False, timeout=30)
+
+    return connect
+
+
+def make_engine(url: sa.URL, synchronous: str = "NORMAL", pool_size: int = 5, read_only: bool = False) -> sa.Engine:
+    """The engine of ``url``; ``read_only`` (SQLite): a reader that never writes, not even WAL side
+    files where it cannot (see :func:`_sqlite_read_only`)."""
     synchronous = str(synchronous).upper()
     if synchronous not in ("NORMAL", "FULL", "EXTRA"):
         raise InvalidInput("synchronous", f"expected NORMAL, FULL or EXTRA, got {synchronous!r}")
     if url.get_backend_name() == "sqlite":
+        extra = {"creator": _sqlite_read_only(url.database)} if read_only and url.database else {}
         engine = sa.create_engine(url, json_serializer=_dumps, pool_size=pool_size,
-                                  connect_args={"check_same_thread": False, "timeout": 30})
+                                  connect_args={"check_same_thread": False, "timeout": 30}, **extra)
 
         @event.listens_for(engine, "connect")
         def _connect(dbapi, record):
             dbapi.isolation_level = None    # trunkplan emits BEGIN itself (below)
             cur = dbapi.cursor()
             cur.execute("PRAGMA busy_timeout=30000")
+            if read_only:
+                cur.execute("PRAGMA query_only=ON")
+                cur.close()
+                return
             cur.execute("PRAGMA journal_mode=WAL")
             cur.execute(f"PRAGMA synchronous={synchronous}")
             cur.execute("PRAGMA foreign_keys=ON")
@@ -141,13 +172,14 @@ class SqlStore(Store):
 
     def __init__(self, url: sa.URL, *, migrate_schema: bool | None = None, retention: Retention | None = None,
                  clock=time.time, synchronous: str = "NORMAL", log_interval: float = 0.05,
-                 upgrade_command: str = "trunkplan db upgrade"):
+                 upgrade_command: str = "trunkplan db upgrade", read_only: bool = False):
         self.sa_url = url
+        self.read_only = bool(read_only)
         self.url = url.set(drivername=url.get_backend_name()).render_as_string(hide_password=True)
         self.backend = url.get_backend_name()
         self.retention = retention or Retention()
         self.clock = clock
-        self.engine = make_engine(url, synchronous)
+        self.engine = make_engine(url, synchronous, read_only=self.read_only)
         self._write_engine = self.engine.execution_options(trunkplan_immediate=True)
         self._log_interval = log_interval
         self._writer: LogWriter | None = None
@@ -171,8 +203,8 @@ class SqlStore(Store):
         self._recent_lock = threading.Lock()
         self.recent_size = 256
         try:
-            self._check_schema(self.backend == "sqlite" if migrate_schema is None else migrate_schema,
-                               upgrade_command)
+            do_migrate = self.backend == "sqlite" if migrate_schema is None else migrate_schema
+            self._check_schema(do_migrate and not self.read_only, upgrade_command)
         except BaseException:
             self.engine.dispose()
             raise

@@ -140,6 +140,64 @@ def test_reads_of_a_mistyped_data_dir_create_nothing(tmp_path, monkeypatch):
     assert (typo / "trunkplan.sqlite3").is_file()
 
 
+def _read_only_mount_works() -> str | None:
+    """Why a read-only bind mount cannot be made here (it needs root and ``unshare``), else None."""
+    import shutil
+
+    if os.geteuid() != 0 or shutil.which("unshare") is None or shutil.which("mount") is None:
+        return "needs root and unshare (CI runs as root)"
+    p = subprocess.run(["unshare", "-m", "true"], capture_output=True, text=True, timeout=30)
+    return None if p.returncode == 0 else f"unshare -m failed: {p.stderr.strip()[:200]}"
+
+
+def test_a_store_on_read_only_media_can_be_read(tmp_path, monkeypatch):
+    # a data folder on a read-only file system (a backup, a mounted volume): the reads must work.
+    # SQLite's WAL needs side files it cannot create there ("unable to open database file" before)
+    import shlex
+
+    import numpy as np
+    from trunkplan.store import LogRow
+
+    why = _read_only_mount_works()
+    if why:
+        pytest.skip(f"READ-ONLY STORE TEST SKIPPED: {why}")
+    monkeypatch.delenv("TRUNKPLAN_DATABASE_URL", raising=False)
+    data = tmp_path / "data"
+    store = open_store(None, data)
+    store.put_plan(request={"scene": "s"}, result={"id": "p1", "status": "SUCCESS", "trajectory": [{"t": 0.0}]},
+                   robot_hash="sha256:r")
+    ex = store.create_execution(plan_id="p1", controller="arm", robot_hash="sha256:r")
+    for k in range(3):
+        store.log(ex.id, LogRow("setpoint", 0.01 * k, lengths=np.array([0.3, 0.31, 0.32]), pressures=[1.0, 2.0, 3.0],
+                                seq=k))
+    assert store.flush_log(10.0)
+    store.finish_execution(ex.id, status="SUCCEEDED", code="OK")
+    store.close()
+    files = sorted(p.name for p in data.iterdir())
+    cli = shlex.join([sys.executable, "-m", "trunkplan.cli"])
+    d = shlex.quote(str(data))
+    script = (f"mount --bind {d} {d} && mount -o remount,bind,ro {d} && "
+              f"{{ touch {d}/probe 2>/dev/null && echo WRITABLE; "
+              f"{cli} executions list --data-dir {d}; echo rc=$?; "
+              f"{cli} executions log {ex.id} --data-dir {d}; echo rc=$?; "
+              f"{cli} db status --data-dir {d}; echo rc=$?; "
+              f"{cli} db upgrade --data-dir {d} >/dev/null || echo upgrade-refused; }}")
+    p = subprocess.run(["unshare", "-m", "sh", "-c", script], capture_output=True, text=True, timeout=120)
+    out = p.stdout
+    assert p.returncode == 0 and "WRITABLE" not in out, (out, p.stderr)
+    parts = out.split("rc=")
+    listing, log, status = parts[0], parts[1].split("\n", 1)[1], parts[2].split("\n", 1)[1]
+    assert [ln.split("\n")[0] for ln in parts[1:]] == ["0", "0", "0"], (out, p.stderr)
+    (row,) = [json.loads(line) for line in listing.splitlines()]
+    assert (row["id"], row["status"], row["plan_id"]) == (ex.id, "SUCCEEDED", "p1")
+    assert [json.loads(line)["seq"] for line in log.splitlines()] == [0, 1, 2]
+    assert "revision 0002" in status or migrate.head() in status
+    assert "Traceback" not in p.stderr
+    # the one write said, with why: the upgrade cannot write there
+    assert "upgrade-refused" in out and "read-only" in p.stderr and p.stderr.count("\n") == 1, p.stderr
+    assert sorted(q.name for q in data.iterdir()) == files  # nothing was written beside the database
+
+
 def test_newer_schema_is_refused(db_url):
     eng = engine_for(db_url)
     migrate.upgrade(eng)
