@@ -118,7 +118,8 @@ def run(rates: list[float], duration: float, log) -> dict:
     at100 = next((r["executor"]["jitter_p99_ms"] for r in results if r["rate_hz"] == 100), None)
     normal100 = next((r["executor_normal"]["jitter_p99_ms"] for r in results if r["rate_hz"] == 100), None)
     realtime = all(r["executor"]["realtime"] for r in results)
-    return {"benchmark": "streaming", "targets": _targets(results), "controller": "trunkplan controller-sim subprocess on loopback",
+    return {"benchmark": "streaming", "targets": _targets(results),
+            "controller": "trunkplan controller-sim subprocess on loopback",
             "trajectory_duration_s": traj.duration, "results": results,
             "target": {"jitter_p99_ms_at_100hz": TARGET_P99_MS_AT_100HZ,
                        "executor_realtime": realtime,

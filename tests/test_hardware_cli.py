@@ -225,11 +225,13 @@ def test_streaming_bench_json(capsys, tmp_path):
                                                       row["baseline"]["jitter_p99_ms"])
     assert jitter["met"] == (row["executor"]["jitter_p99_ms"] <= 2.0) == printed["target"]["met"]
     drift = targets["|drift| at 100 Hz"]
-    assert (drift["measured"], drift["baseline"]) == (abs(row["executor"]["drift_ms"]), abs(row["baseline"]["drift_ms"]))
+    assert (drift["measured"], drift["baseline"]) == (abs(row["executor"]["drift_ms"]),
+                                                      abs(row["baseline"]["drift_ms"]))
     assert drift["met"] == (drift["measured"] < 10.0)
     text = streaming._table(printed).splitlines()
     assert text[-5].split() == ["target", "goal", "measured", "baseline", "met"]
-    assert text[-2].startswith("p99 send jitter at 100 Hz [ms], normal priority") and text[-2].split()[-1] in ("yes", "NO")
+    assert text[-2].startswith("p99 send jitter at 100 Hz [ms], normal priority")
+    assert text[-2].split()[-1] in ("yes", "NO")
 
 
 def test_execute_no_realtime(capsys, demo):
