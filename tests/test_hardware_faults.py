@@ -371,7 +371,11 @@ def test_a_backlog_of_setpoints_is_no_watchdog_fault():
     handled = time.monotonic()
     assert not close and core.stats.setpoints_applied == 200
     assert handled - t > core.watchdog_s  # the case: checking them took longer than the watchdog
-    frames = FrameDecoder().feed(b"".join(core.tick(handled)))
+    # a tick soon after the last was handled (taken from the core's own record: a loaded machine can
+    # preempt this thread for more than the 5 ms watchdog between that and a clock read here)
+    last = core._last_setpoint
+    assert last - t > core.watchdog_s  # counted from the read, the watchdog would have fired
+    frames = FrameDecoder().feed(b"".join(core.tick(last + core.watchdog_s / 2)))
     assert not [f.msg for f in frames if isinstance(f.msg, Fault)], "a watchdog fault while setpoints arrived"
     time.sleep(0.02)  # and it still holds when they stop
     frames = FrameDecoder().feed(b"".join(core.tick(time.monotonic())))
