@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -40,7 +41,7 @@ def _fail(message: str, code: int) -> int:
 def run(args: argparse.Namespace) -> int:
     import sqlalchemy as sa
     from trunkplan import locations
-    from trunkplan.store import InvalidInput, existing_data_dir, migrate, resolve_url
+    from trunkplan.store import InvalidInput, StoreError, existing_data_dir, migrate, resolve_url
     from trunkplan.store.sql import make_engine
 
     try:
@@ -56,7 +57,11 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         return _fail(f"--data-dir: cannot create the data directory: {exc.strerror}", 2)
     shown = url.set(drivername=url.get_backend_name()).render_as_string(hide_password=True)
-    engine = make_engine(url, pool_size=1, read_only=args.action == "status")  # status: also on read-only media
+    # the revision is read without writing (status, and an upgrade with nothing to do, also work on
+    # read-only media); an upgrade that has work opens the database for writing
+    existing = url.get_backend_name() == "sqlite" and bool(url.database) and Path(url.database).is_file()
+    read_only = args.action == "status" or existing
+    engine = make_engine(url, pool_size=1, read_only=read_only)
     head = migrate.head()
     try:
         with engine.connect() as conn:
@@ -66,12 +71,16 @@ def run(args: argparse.Namespace) -> int:
                          f"(newest known: {head}): a newer trunkplan migrated it", 1)
         after = before
         if args.action == "upgrade" and before != head:
+            if read_only:
+                engine.dispose()
+                engine = make_engine(url, pool_size=1)
             before, after = migrate.upgrade(engine)
+    except StoreError as exc:  # a store on read-only media that cannot be read there
+        return _fail(str(exc), 1)
     except sa.exc.SQLAlchemyError as exc:
         reason = str(getattr(exc, "orig", None) or exc).strip().splitlines()[0]
         if args.action == "upgrade" and url.get_backend_name() == "sqlite" and url.database:
             import os
-            from pathlib import Path
 
             db = Path(url.database)
             if not os.access(db.parent, os.W_OK) or (db.exists() and not os.access(db, os.W_OK)):

@@ -52,6 +52,7 @@ from .base import (
     SchemaOutdated,
     SchemaTooNew,
     Store,
+    StoreError,
     canonical_json,
     content_hash,
     decode_cursor,
@@ -109,25 +110,40 @@ def _limit(limit: int) -> int:
     return limit
 
 
+class ReadOnlyUnreadable(StoreError):
+    """A SQLite store on read-only media that cannot be read there without losing changes."""
+
+
 def _sqlite_read_only(path: str):
-    """A connect function for a SQLite file opened for reading only (``mode=ro``). Where that cannot
-    open it (a WAL database whose folder is read-only, a backup on read-only media: SQLite cannot
-    create the side files it reads through), the file is opened ``immutable``: nothing can write a
-    file there, so nothing changes under the reader."""
+    """A connect function for a SQLite file read by a command that changes nothing.
+
+    In a folder this process can write: a plain connection (``query_only``), which removes the WAL
+    side files it made when it closes, as the service's own connections do. Elsewhere (a backup, a
+    volume mounted read-only): ``mode=ro``, which reads through existing side files. Where that
+    cannot open it (no ``-shm`` there, and none can be made) and no ``-wal`` holds changes, the
+    file is opened ``immutable``: nothing can write it there. A ``-wal`` with changes and no way
+    to read it is an error saying so (``immutable`` would ignore those changes: a finished
+    execution read as RUNNING, say)."""
     import sqlite3
     from urllib.parse import quote
 
-    uri = "file:" + quote(str(Path(path).resolve()))
+    file = Path(path).resolve()
+    uri = "file:" + quote(str(file))
 
     def connect():
+        if os.access(file.parent, os.W_OK) and (not file.exists() or os.access(file, os.W_OK)):
+            return sqlite3.connect(str(file), check_same_thread=False, timeout=30)
         try:
             conn = sqlite3.connect(f"{uri}?mode=ro", uri=True, check_same_thread=False, timeout=30)
             conn.execute("SELECT count(*) FROM sqlite_master").fetchone()  # the side files are opened here
             return conn
         except sqlite3.OperationalError:
-            folder = Path(path).resolve().parent
-            if os.access(folder, os.W_OK) and os.access(path, os.W_OK):
-                raise
+            wal = file.with_name(file.name + "-wal")
+            if wal.exists() and wal.stat().st_size > 0:
+                raise ReadOnlyUnreadable(
+                    f"the store in {file.parent.name}/ is read-only here and its {wal.name} holds changes not yet "
+                    f"in {file.name} (the process that wrote it did not close it, and {file.name}-shm is "
+                    f"missing): copy the folder somewhere writable and read the copy") from None
         return sqlite3.connect(f"{uri}?mode=ro&immutable=1", uri=True, check_same_thread=False, timeout=30)
 
     return connect
@@ -642,9 +658,9 @@ class SqlStore(Store):
                 self._sweeps_asked += 1
             self._sweep_wanted.set()
 
-    def _sweep_loop(self) -> None:
+    def _sweep_loop_body(self) -> None:
         """Apply retention when woken, and every ``sweep_interval_s`` (at least 1 s) while the store is open."""
-        every = max(1.0, float(self.retention.sweep_interval_s))
+        every = min(max(1.0, float(self.retention.sweep_interval_s)), threading.TIMEOUT_MAX / 2)
         while not self._sweep_stop.is_set():
             self._sweep_wanted.wait(every)
             self._sweep_wanted.clear()
@@ -662,10 +678,20 @@ class SqlStore(Store):
                 self._sweeps_run = asked
                 self._sweep_done.notify_all()
 
+    def _sweep_loop(self) -> None:
+        try:
+            self._sweep_loop_body()
+        finally:  # closed (or, should it ever happen, a failure outside a sweep): nobody waits in vain
+            with self._sweep_done:
+                self._sweeps_run = self._sweeps_asked
+                self._sweep_done.notify_all()
+
     def wait_for_sweep(self, timeout: float = 10.0) -> bool:
-        """Until every sweep asked for so far has run; False on timeout."""
+        """Until every sweep asked for so far has run (or the store closed); True when they ran and
+        the last one succeeded, False on timeout or when it failed (``last_sweep_error`` says why)."""
         with self._sweep_done:
-            return self._sweep_done.wait_for(lambda: self._sweeps_run >= self._sweeps_asked, timeout)
+            ran = self._sweep_done.wait_for(lambda: self._sweeps_run >= self._sweeps_asked, timeout)
+        return ran and self.last_sweep_error is None and not self._sweep_stop.is_set()
 
     def apply_retention(self, now: float | None = None) -> dict[str, int]:
         r = self.retention
@@ -690,6 +716,8 @@ class SqlStore(Store):
         for k in range(0, len(ids), 500):
             part = ids[k:k + 500]
             while True:
+                if self._sweep_stop.is_set():  # closing: stop between two short transactions
+                    return out
                 with self._write() as conn:
                     chunk = sa.select(L.c.id).where(L.c.execution_id.in_(part)).limit(LOG_CHUNK)
                     if conn.execute(L.delete().where(L.c.id.in_(chunk))).rowcount < LOG_CHUNK:
@@ -721,7 +749,7 @@ class SqlStore(Store):
             sweeper, self._sweeper = self._sweeper, None
         if sweeper is not None:
             self._sweep_wanted.set()
-            sweeper.join(30.0)  # a sweep under way finishes (it deletes in short transactions)
+            sweeper.join()  # a sweep under way stops after its current short transaction
         if self._writer is not None:
             self._writer.flush(10.0)
             self._writer.close()

@@ -371,10 +371,58 @@ def test_retention_in_the_background_never_holds_up_storing_a_plan(db_url, clock
             with pytest.raises(PlanExpired):
                 store.get_plan(pid)
         assert store.get_plan("p002").id == "p002"
+        sweeper = store._sweeper
     finally:
         release.set()
         store.close()
-    assert not any(t.name == "trunkplan-retention" for t in threading.enumerate())  # close ended it
+    assert not sweeper.is_alive()  # close ended it
+
+
+def test_closing_the_store_stops_a_sweep_between_its_transactions(db_url, clock, monkeypatch):
+    # a sweep deleting a long log is stopped by close after its current short transaction, not
+    # waited for to its end (nor left running on a disposed engine)
+    import threading
+    import time
+
+    import trunkplan.store.sql as sql
+
+    monkeypatch.setattr(sql, "LOG_CHUNK", 5)
+    store = open_store(db_url, migrate=True, clock=clock,
+                       retention=Retention(execution_max_count=1, sweep_interval_s=0))
+    plan(store, 1)
+    old = store.create_execution(plan_id="p001", controller="arm", robot_hash="h")
+    for k in range(500):
+        store.log(old.id, LogRow("setpoint", k * 0.01, lengths=np.array([0.3, 0.31, 0.32]), seq=k))
+    assert store.flush_log(10.0)
+    store.finish_execution(old.id, status="SUCCEEDED", code="OK")
+    clock.t += 1
+    newer = store.create_execution(plan_id="p001", controller="arm", robot_hash="h")
+    store.finish_execution(newer.id, status="SUCCEEDED", code="OK")
+    entered = threading.Event()
+    write = store._write
+    calls = []
+
+    def slow_write():  # 10 ms a transaction of the sweep: its 100 chunks take a second or more
+        if threading.current_thread().name == "trunkplan-retention":
+            calls.append(1)
+            if len(calls) >= 5:  # the sweep is deleting the log
+                entered.set()
+            time.sleep(0.01)
+        return write()
+
+    store._write = slow_write
+    store.start_retention()
+    assert entered.wait(20)
+    sweeper = store._sweeper
+    store.close()
+    assert not sweeper.is_alive()
+    assert store.wait_for_sweep(5) is False  # closed: said at once, not after the timeout
+    reopened = open_store(db_url, migrate=True)
+    try:
+        left = len(list(reopened.read_log(old.id)))
+        assert 0 < left < 500, left  # stopped part way, between two transactions
+    finally:
+        reopened.close()
 
 
 def test_retention_runs_periodically_without_new_plans(db_url, clock):
@@ -391,6 +439,7 @@ def test_retention_runs_periodically_without_new_plans(db_url, clock):
         with pytest.raises(PlanExpired):
             store.get_plan("p000")
         plan(store, 2)                                 # within the interval of the last sweep: no sweep asked
+        assert store._sweeps_asked == 1
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline:             # the next periodic sweep (every 1 s) expires p001
             try:

@@ -174,28 +174,59 @@ def test_a_store_on_read_only_media_can_be_read(tmp_path, monkeypatch):
     store.finish_execution(ex.id, status="SUCCEEDED", code="OK")
     store.close()
     files = sorted(p.name for p in data.iterdir())
+    assert files == ["trunkplan.sqlite3"]
     cli = shlex.join([sys.executable, "-m", "trunkplan.cli"])
     d = shlex.quote(str(data))
-    script = (f"mount --bind {d} {d} && mount -o remount,bind,ro {d} && "
-              f"{{ touch {d}/probe 2>/dev/null && echo WRITABLE; "
-              f"{cli} executions list --data-dir {d}; echo rc=$?; "
-              f"{cli} executions log {ex.id} --data-dir {d}; echo rc=$?; "
-              f"{cli} db status --data-dir {d}; echo rc=$?; "
-              f"{cli} db upgrade --data-dir {d} >/dev/null || echo upgrade-refused; }}")
-    p = subprocess.run(["unshare", "-m", "sh", "-c", script], capture_output=True, text=True, timeout=120)
+
+    def read_only(commands: str) -> subprocess.CompletedProcess:
+        script = (f"mount --bind {d} {d} && mount -o remount,bind,ro {d} && "
+                  f"{{ touch {d}/probe 2>/dev/null && echo WRITABLE; {commands} }}")
+        p = subprocess.run(["unshare", "-m", "sh", "-c", script], capture_output=True, text=True, timeout=120)
+        assert "WRITABLE" not in p.stdout and "Traceback" not in p.stderr, (p.stdout, p.stderr)
+        return p
+
+    p = read_only(f"{cli} executions list --data-dir {d}; echo rc=$?; "
+                  f"{cli} executions log {ex.id} --data-dir {d}; echo rc=$?; "
+                  f"{cli} db status --data-dir {d}; echo rc=$?; "
+                  f"{cli} db upgrade --data-dir {d}; echo rc=$?;")
     out = p.stdout
-    assert p.returncode == 0 and "WRITABLE" not in out, (out, p.stderr)
     parts = out.split("rc=")
     listing, log, status = parts[0], parts[1].split("\n", 1)[1], parts[2].split("\n", 1)[1]
-    assert [ln.split("\n")[0] for ln in parts[1:]] == ["0", "0", "0"], (out, p.stderr)
+    assert [ln.split("\n")[0] for ln in parts[1:]] == ["0", "0", "0", "0"], (out, p.stderr)
     (row,) = [json.loads(line) for line in listing.splitlines()]
     assert (row["id"], row["status"], row["plan_id"]) == (ex.id, "SUCCEEDED", "p1")
     assert [json.loads(line)["seq"] for line in log.splitlines()] == [0, 1, 2]
-    assert "revision 0002" in status or migrate.head() in status
-    assert "Traceback" not in p.stderr
-    # the one write said, with why: the upgrade cannot write there
-    assert "upgrade-refused" in out and "read-only" in p.stderr and p.stderr.count("\n") == 1, p.stderr
-    assert sorted(q.name for q in data.iterdir()) == files  # nothing was written beside the database
+    assert f"revision {migrate.head()}; newest {migrate.head()}" in status  # (and the upgrade: nothing to do)
+
+    # in a writable folder the reads leave nothing beside the database either (a read-only
+    # connection there would leave the -shm and -wal it cannot remove)
+    for args in (["executions", "list"], ["db", "status"], ["db", "upgrade"]):
+        p = subprocess.run([sys.executable, "-m", "trunkplan.cli", *args, "--data-dir", str(data)],
+                           capture_output=True, text=True, timeout=60)
+        assert p.returncode == 0, p.stderr
+        assert sorted(q.name for q in data.iterdir()) == files, args
+
+    # a writer killed with changes in the -wal, and a copy without its -shm (a backup that left it
+    # out): read-only, that cannot be read without losing those changes, and the reads say so
+    # rather than show the execution as it was before them
+    child = ("import os, sys\n"
+             "from trunkplan.store import open_store\n"
+             f"s = open_store(None, {str(data)!r})\n"
+             f"s.finish_execution(s.create_execution(plan_id='p1', controller='arm2', robot_hash='h').id, "
+             "status='FAILED', code='X')\n"
+             "os._exit(0)\n")
+    subprocess.run([sys.executable, "-c", child], check=True, timeout=60)
+    wal = data / "trunkplan.sqlite3-wal"
+    assert wal.stat().st_size > 0
+    (data / "trunkplan.sqlite3-shm").unlink()
+    p = read_only(f"{cli} executions list --data-dir {d}; echo rc=$?; {cli} db status --data-dir {d}; echo rc=$?;")
+    assert p.stdout.split() == ["rc=1", "rc=1"], (p.stdout, p.stderr)
+    assert p.stderr.count("copy the folder somewhere writable") == 2 and "trunkplan.sqlite3-wal" in p.stderr
+    assert str(tmp_path) not in p.stderr  # the folder by its name, not the server's path
+    # written back where it can be: both executions, the killed writer's too
+    p = subprocess.run([sys.executable, "-m", "trunkplan.cli", "executions", "list", "--data-dir", str(data)],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0 and len(p.stdout.splitlines()) == 2, p.stderr
 
 
 def test_newer_schema_is_refused(db_url):
