@@ -11,8 +11,8 @@ import pytest
 
 def run_bench(tmp_path, *args):
     out = tmp_path / "bench.json"
-    proc = subprocess.run([sys.executable, "-m", "trunkplan.cli", "bench", *args, "--quick", "--json", "--out", str(out)],
-                          capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    cmd = [sys.executable, "-m", "trunkplan.cli", "bench", *args, "--quick", "--json", "--out", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     data = json.loads(proc.stdout)
     assert data == json.loads(out.read_text())
