@@ -309,12 +309,25 @@ def test_a_rate_too_slow_for_the_controllers_watchdog_is_refused_before_anything
 
 
 def test_cancel_mid_stream_holds_within_one_period(make_rig):
-    rig = make_rig()
-    slow = self_motion(ROBOT, swing=0.3, duration=1.0)
+    # at 10 Hz (a period of 100 ms), canceled just after a setpoint went out: an executor that saw
+    # the cancel only at its next slot would hold ~100 ms later; one the cancel wakes holds at once.
+    # (At 100 Hz that difference, 10 ms, was within what a loaded machine's scheduling adds.)
+    import threading
+
+    rig = make_rig(watchdog_s=0.5)  # 10 Hz needs a watchdog of at least 200 ms
+    slow = self_motion(ROBOT, swing=0.3, duration=3.0)
+    sent, just_sent = [], threading.Event()
+
+    def recorder(kind, t, *row):
+        if kind == "setpoint":
+            sent.append(t)
+            if len(sent) == 5:
+                just_sent.set()
+
     with rig.controller as ctl:
-        ex = Executor(ctl, config=CONFIG)
-        ex.start(slow, rate_hz=100)
-        time.sleep(0.3)
+        ex = Executor(ctl, config=CONFIG, recorder=recorder)
+        ex.start(slow, rate_hz=10)
+        assert just_sent.wait(10.0)
         assert ex.status == Status.RUNNING
         sent_before = rig.core.stats.setpoints_received
         t_cancel = time.monotonic()
@@ -323,7 +336,7 @@ def test_cancel_mid_stream_holds_within_one_period(make_rig):
         assert (record.status, record.code) == (Status.CANCELED, Code.CANCELED)
         assert eventually(lambda: rig.core.stats.holds)
         took = rig.core.stats.holds[-1] - t_cancel
-        assert took < 0.01 + 0.01, f"hold {took * 1e3:.1f} ms after cancel"  # one 100 Hz period + OS scheduling
+        assert took < 0.05, f"hold {took * 1e3:.1f} ms after cancel"  # half a 10 Hz period
         extra = rig.core.stats.setpoints_received - sent_before
         assert extra <= 1, f"{extra} setpoints after cancel"
         a = ctl.wait_feedback(time.monotonic(), 1.0)
