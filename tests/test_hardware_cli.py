@@ -123,6 +123,7 @@ def test_execute_on_a_busy_controller_is_a_communication_failure(capsys, demo):
     robot, plan = demo
     with SimulatorThread(load_robot(robot)) as sim:
         sim.server.busy_wait_s = 0.1
+        sim.server.handshake_timeout_s = 60.0  # the silent client keeps the slot however slow the machine
         with socket.create_connection(("127.0.0.1", int(sim.url.rsplit(":", 1)[1]))):  # the one client slot
             time.sleep(0.2)
             code, out, _ = run_cli(capsys, "execute", str(plan), "--robot", str(robot), "--controller", sim.url,
@@ -263,18 +264,29 @@ def test_execute_refuses_out_of_limit_and_misfit_plans(capsys, demo, tmp_path):
 def test_a_signal_cancels_an_execution_and_its_record_is_printed(tmp_path, sig):
     """Ctrl-C (or SIGTERM) during `execute`: the execution is canceled (the controller holds), its
     record is printed, and the exit code is the signal's (130 / 143); it used to end with no record."""
+    from trunkplan.formats import load_robot
+    from trunkplan.hardware.sim import SimulatorThread
+
     assert cli(["demo", str(tmp_path), "--duration", "8"]) == 0
-    proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "execute", str(tmp_path / "plan-self-motion.json"),
-                             "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        time.sleep(2.5)  # started, and streaming (the plan takes 8 s)
-        assert proc.poll() is None, proc.communicate()
-        proc.send_signal(sig)
-        out, err = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    plan = tmp_path / "plan-self-motion.json"
+    start = [[q["s"], q["kappa"], q["phi"]] for q in json.loads(plan.read_text())["trajectory"][0]["sections"]]
+    # a controller of the test's own, so that the signal comes once setpoints arrive, however long the
+    # command takes to start on a loaded machine (a fixed 2.5 s wait could come before streaming)
+    with SimulatorThread(load_robot(tmp_path / "demo-trunk.yaml"), start) as sim:
+        proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "execute", str(plan), "--controller", sim.url,
+                                 "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            deadline = time.monotonic() + 60
+            while sim.core.stats.setpoints_received < 20 and proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.02)
+            assert proc.poll() is None and sim.core.stats.setpoints_received >= 20, proc.communicate()
+            proc.send_signal(sig)
+            out, err = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        assert sim.core.stats.holds  # the controller was told to hold
     assert proc.returncode == 128 + sig, err
     record = json.loads(out)
     assert (record["status"], record["code"]) == ("CANCELED", "CANCELED"), record

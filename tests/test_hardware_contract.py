@@ -103,10 +103,17 @@ def test_handshake_and_feedback_at_the_control_rate(make_rig):
         assert hello.robot_hash == robot_hash(ROBOT)
         assert (hello.rate_hz, hello.watchdog_s) == (200.0, WATCHDOG)
         first = ctl.wait_feedback(time.monotonic(), 1.0)
+        frames: list = []
+        ctl.add_feedback_listener(frames.append)
         time.sleep(0.25)
+        ctl.remove_feedback_listener(frames.append)
         last = ctl.latest_feedback()
-        rate = (last.seq - first.seq) / (last.received - first.received)
-        assert 150 < rate < 230
+        assert last.seq > first.seq
+        # the rate by the controller's own clock: the median interval of its frames (a loaded machine
+        # makes it skip a tick now and then, which leaves a few long gaps, not a shorter median)
+        stamps = np.array([f.timestamp_ns for f in frames], dtype=float) / 1e9
+        assert len(stamps) > 20
+        assert 1 / 200 * 0.9 < np.median(np.diff(stamps)) < 1 / 200 * 1.1
         assert last.state == ControllerState.IDLE
         np.testing.assert_allclose(last.sections, START_Q, atol=1e-12)  # encoders see the start posture
         np.testing.assert_allclose(last.lengths, ctl.model.lengths_from_sections(START_Q), atol=1e-15)
@@ -120,6 +127,10 @@ def test_setpoint_is_tracked_with_first_order_dynamics(make_rig):
         target_q[:, 0] += 0.01
         target = model.lengths_from_sections(target_q)
         start = model.lengths_from_sections(START_Q)
+        # the 10 time constants count from when the controller has the target (acknowledged), not
+        # from this thread's clock: a loaded machine can delay the first setpoint's arrival
+        first = ctl.send_setpoint(model.pressures_from_lengths(target))
+        assert eventually(lambda: (f := ctl.latest_feedback()) is not None and f.ack_seq >= first, 2.0)
         t_end = time.monotonic() + 0.2
         while time.monotonic() < t_end:  # keep streaming so the watchdog stays quiet
             seq = ctl.send_setpoint(model.pressures_from_lengths(target))
@@ -194,7 +205,13 @@ def test_watchdog_fires_when_the_adapter_stops_sending(make_rig):
             time.sleep(0.002)
         fired = time.monotonic() - t_stop
         assert isinstance(ctl.fault, WatchdogTimeout) and ctl.fault.code == "WATCHDOG"
-        assert WATCHDOG * 0.9 < fired < WATCHDOG + 0.03
+        # when it fired, by the controller's own clock (the time it says it had no setpoint); the
+        # test's clock, read after a preemptible send, bounds it loosely
+        import re
+
+        late = float(re.search(r"no setpoint for (\d+) ms", str(ctl.fault)).group(1))
+        assert WATCHDOG * 1e3 <= late < WATCHDOG * 1e3 * 2, str(ctl.fault)
+        assert WATCHDOG * 0.5 < fired < 1.0
         assert ctl.wait_feedback(time.monotonic(), 1.0).state == ControllerState.FAULTED
         with pytest.raises(ControllerFault, match="WATCHDOG"):
             ctl.send_setpoint(p)

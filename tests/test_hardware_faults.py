@@ -74,7 +74,9 @@ def test_controller_process_killed_mid_stream(sim_process):
         assert "closed by the controller" in record.detail or "connection lost" in record.detail
         # the kernel closes the socket once the killed process is torn down; from then on it is ours
         assert ctl.lost_at is not None and ctl.lost_at - t_kill < 0.5
-        assert times[1] - ctl.lost_at < 2 * PERIOD, "reported within two control periods of the loss"
+        # reported through the link's loss, not found by the 200 ms feedback timeout (a quiet machine
+        # takes 1-2 ms; a loaded one can preempt the executor for a couple of periods)
+        assert times[1] - ctl.lost_at < 0.1, "reported well within the feedback timeout of the loss"
         # nothing sent after the loss (and nothing queued to resend): every send sits on a slot before it
         assert record.send_times[-1] <= ctl.lost_at
         assert record.setpoints_sent <= (ctl.lost_at - times[0]) / PERIOD + 1

@@ -37,15 +37,16 @@ def _tip(v) -> np.ndarray:
     return forward([tuple(r) for r in v.sections], v.robot.dead_lengths).tip
 
 
-def _scene_messages(url: str, seconds: float = 3.0) -> set[tuple[str, str]]:
-    """(type, node name) of the scene messages a fresh browser connection receives."""
+def _scene_messages(url: str, expected: set[tuple[str, str]], seconds: float = 20.0) -> set[tuple[str, str]]:
+    """(type, node name) of the scene messages a fresh browser connection receives, until it has
+    seen ``expected`` or ``seconds`` passed (a loaded machine can pause between messages)."""
     seen = set()
     with connect(url.replace("http://", "ws://"), subprotocols=[f"viser-v{viser.__version__}"],
                  open_timeout=5) as ws:
         end = time.monotonic() + seconds
-        while time.monotonic() < end:
+        while not expected <= seen and time.monotonic() < end:
             try:
-                data = ws.recv(timeout=0.5)
+                data = ws.recv(timeout=max(0.01, end - time.monotonic()))
             except TimeoutError:
                 break
             # viser's wire format: decompressed size, compressed size, zstd msgpack, raw buffers
@@ -63,12 +64,12 @@ def test_serves_page_and_scene_on_loopback(viewer):
     page = httpx.get(viewer.url, timeout=10)
     assert page.status_code == 200
     assert "<title>Viser</title>" in page.text  # the client shipped in the wheel: no network needed
-    seen = _scene_messages(viewer.url)
-    for i in (1, 2, 3):
-        assert ("MeshMessage", f"/trunk/section{i}") in seen
-        assert ("IcosphereMessage", f"/trunk/p{i}") in seen
-    assert ("MeshMessage", "/obstacles/ball") in seen and ("MeshMessage", "/obstacles/crate") in seen
-    assert ("LineSegmentsMessage", "/plan/tip_path") in seen
+    expected = {("MeshMessage", f"/trunk/section{i}") for i in (1, 2, 3)}
+    expected |= {("IcosphereMessage", f"/trunk/p{i}") for i in (1, 2, 3)}
+    expected |= {("MeshMessage", "/obstacles/ball"), ("MeshMessage", "/obstacles/crate"),
+                 ("LineSegmentsMessage", "/plan/tip_path")}
+    seen = _scene_messages(viewer.url, expected)
+    assert expected <= seen, expected - seen
 
 
 def test_dihedral_slider_moves_the_trunk_with_the_tip_held(viewer):
