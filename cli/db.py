@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     import sqlalchemy as sa
     from trunkplan import locations
     from trunkplan.store import InvalidInput, StoreError, existing_data_dir, migrate, resolve_url
-    from trunkplan.store.sql import make_engine
+    from trunkplan.store.sql import make_engine, sqlite_writable
 
     try:
         if args.action == "status":  # a read: a mistyped folder or file is said, not created
@@ -79,12 +79,9 @@ def run(args: argparse.Namespace) -> int:
         return _fail(str(exc), 1)
     except sa.exc.SQLAlchemyError as exc:
         reason = str(getattr(exc, "orig", None) or exc).strip().splitlines()[0]
-        if args.action == "upgrade" and url.get_backend_name() == "sqlite" and url.database:
-            import os
-
-            db = Path(url.database)
-            if not os.access(db.parent, os.W_OK) or (db.exists() and not os.access(db, os.W_OK)):
-                reason += " (the database file or its folder is read-only: `db status` and the reads still work)"
+        if args.action == "upgrade" and url.get_backend_name() == "sqlite" and url.database \
+                and not sqlite_writable(url.database):
+            reason += " (the database file or its folder is read-only: `db status` and the reads still work)"
         return _fail(f"{shown}: {reason}", 1)
     finally:
         engine.dispose()

@@ -114,6 +114,12 @@ class ReadOnlyUnreadable(StoreError):
     """A SQLite store on read-only media that cannot be read there without losing changes."""
 
 
+def sqlite_writable(path: str | os.PathLike) -> bool:
+    """Whether this process can write the SQLite file at ``path`` and its folder (the side files)."""
+    file = Path(path).resolve()
+    return os.access(file.parent, os.W_OK) and (not file.exists() or os.access(file, os.W_OK))
+
+
 def _sqlite_read_only(path: str):
     """A connect function for a SQLite file read by a command that changes nothing.
 
@@ -131,7 +137,7 @@ def _sqlite_read_only(path: str):
     uri = "file:" + quote(str(file))
 
     def connect():
-        if os.access(file.parent, os.W_OK) and (not file.exists() or os.access(file, os.W_OK)):
+        if sqlite_writable(file):
             return sqlite3.connect(str(file), check_same_thread=False, timeout=30)
         try:
             conn = sqlite3.connect(f"{uri}?mode=ro", uri=True, check_same_thread=False, timeout=30)
@@ -658,29 +664,26 @@ class SqlStore(Store):
                 self._sweeps_asked += 1
             self._sweep_wanted.set()
 
-    def _sweep_loop_body(self) -> None:
+    def _sweep_loop(self) -> None:
         """Apply retention when woken, and every ``sweep_interval_s`` (at least 1 s) while the store is open."""
         every = min(max(1.0, float(self.retention.sweep_interval_s)), threading.TIMEOUT_MAX / 2)
-        while not self._sweep_stop.is_set():
-            self._sweep_wanted.wait(every)
-            self._sweep_wanted.clear()
-            with self._sweep_done:
-                asked = self._sweeps_asked
-            if self._sweep_stop.is_set():
-                return
-            try:
-                self.last_sweep_result = self.apply_retention()
-                self.last_sweep_error = None
-            except Exception as exc:  # a database outage: the next sweep tries again
-                self.last_sweep_error = f"{type(exc).__name__}: {exc}"[:500]
-                _log.warning("retention sweep failed (tried again in %.0f s): %s", every, self.last_sweep_error)
-            with self._sweep_done:
-                self._sweeps_run = asked
-                self._sweep_done.notify_all()
-
-    def _sweep_loop(self) -> None:
         try:
-            self._sweep_loop_body()
+            while not self._sweep_stop.is_set():
+                self._sweep_wanted.wait(every)
+                self._sweep_wanted.clear()
+                with self._sweep_done:
+                    asked = self._sweeps_asked
+                if self._sweep_stop.is_set():
+                    return
+                try:
+                    self.last_sweep_result = self.apply_retention()
+                    self.last_sweep_error = None
+                except Exception as exc:  # a database outage: the next sweep tries again
+                    self.last_sweep_error = f"{type(exc).__name__}: {exc}"[:500]
+                    _log.warning("retention sweep failed (tried again in %.0f s): %s", every, self.last_sweep_error)
+                with self._sweep_done:
+                    self._sweeps_run = asked
+                    self._sweep_done.notify_all()
         finally:  # closed (or, should it ever happen, a failure outside a sweep): nobody waits in vain
             with self._sweep_done:
                 self._sweeps_run = self._sweeps_asked

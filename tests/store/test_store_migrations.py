@@ -160,6 +160,8 @@ def test_a_store_on_read_only_media_can_be_read(tmp_path, monkeypatch):
 
     why = _read_only_mount_works()
     if why:
+        if os.environ.get("CI", "").strip().lower() == "true":  # as the PostgreSQL store tests
+            pytest.fail(f"the read-only store test must run in CI but cannot: {why}")
         pytest.skip(f"READ-ONLY STORE TEST SKIPPED: {why}")
     monkeypatch.delenv("TRUNKPLAN_DATABASE_URL", raising=False)
     data = tmp_path / "data"
