@@ -7,7 +7,7 @@ service's ``GET /v1/plans/{id}/setpoints`` serves the same setpoints.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -63,24 +63,34 @@ def trajectory_from_plan(plan: Mapping | PlanResult, where: str = "plan") -> Tra
     return Trajectory(traj.t, traj.sections, doc.robot_hash, doc.robot.name)
 
 
-#: Setpoints of one trajectory at most [-]: ~0.2 GB sampled (lengths and pressures of 3 x 3
-#: actuators), 1000 s at 1000 Hz. A plan's duration has no bound of its own (a robot's speed
-#: limit may be tiny), and sampling it must not take the service's memory.
-MAX_SETPOINTS = 1_000_000
+#: Actuator values of one sampled trajectory at most [-]: setpoints x actuators, 9 000 000 is
+#: 1 000 000 setpoints of 3 x 3 actuators (1000 s at 1000 Hz), ~0.15 GB of lengths and pressures.
+#: A plan's duration has no bound of its own (a robot's speed limit may be tiny) and a robot may
+#: have many more actuators, and sampling must not take the service's memory.
+MAX_SETPOINT_VALUES = 9_000_000
+
+#: Setpoints of one trajectory at most for OctArm's 3 x 3 actuators [-]
+MAX_SETPOINTS = MAX_SETPOINT_VALUES // 9
 
 
 class TooManySetpoints(ValueError):
-    """The trajectory sampled at the rate would be more than :data:`MAX_SETPOINTS` setpoints."""
+    """The trajectory sampled at the rate would hold more than :data:`MAX_SETPOINT_VALUES` actuator values."""
 
 
-def setpoint_count(t_wp: np.ndarray, rate_hz: float) -> int:
+def max_setpoints(actuators: int) -> int:
+    """Setpoints of one trajectory at most for a robot of ``actuators`` actuators (all sections)."""
+    return MAX_SETPOINT_VALUES // max(int(actuators), 1)
+
+
+def setpoint_count(t_wp: np.ndarray, rate_hz: float, actuators: int = 9) -> int:
     """How many setpoints :func:`sample_lengths` makes of waypoint times ``t_wp`` at ``rate_hz``;
-    :class:`TooManySetpoints` over :data:`MAX_SETPOINTS`."""
+    :class:`TooManySetpoints` over :func:`max_setpoints` of ``actuators``."""
     duration = float(t_wp[-1] - t_wp[0])
     count = math.ceil(duration * rate_hz - 1e-9) + 1
-    if count > MAX_SETPOINTS:
+    limit = max_setpoints(actuators)
+    if count > limit:
         raise TooManySetpoints(f"rate_hz: the trajectory lasts {duration:.6g} s, {count} setpoints at {rate_hz:g} Hz, "
-                               f"over the limit of {MAX_SETPOINTS}; lower the rate")
+                               f"over the limit of {limit} for {actuators} actuators; lower the rate")
     return count
 
 
@@ -92,13 +102,21 @@ def sample_lengths(t_wp: np.ndarray, lengths_wp: np.ndarray, rate_hz: float) -> 
     Returns times, shape (S,) from ``t_wp[0]`` in steps of 1/rate_hz, the last clipped onto
     ``t_wp[-1]``; and lengths, shape (S, n, m).
     """
-    period = 1.0 / rate_hz
-    setpoint_count(t_wp, rate_hz)  # the bound, before anything is allocated
-    count = int(math.ceil((t_wp[-1] - t_wp[0]) / period - 1e-9)) + 1
-    times = np.minimum(t_wp[0] + period * np.arange(count), t_wp[-1])
+    count = _count(t_wp, lengths_wp, rate_hz)  # the bound, before anything is allocated
+    return _sample(t_wp, lengths_wp, rate_hz, 0, count)
+
+
+def _count(t_wp: np.ndarray, lengths_wp: np.ndarray, rate_hz: float) -> int:
+    setpoint_count(t_wp, rate_hz, int(np.prod(lengths_wp.shape[1:])))
+    return int(math.ceil((t_wp[-1] - t_wp[0]) / (1.0 / rate_hz) - 1e-9)) + 1
+
+
+def _sample(t_wp, lengths_wp, rate_hz, start, stop) -> tuple[np.ndarray, np.ndarray]:
+    """Setpoints ``start`` to ``stop`` (exclusive) of the ``count`` of :func:`sample_lengths`."""
+    times = np.minimum(t_wp[0] + (1.0 / rate_hz) * np.arange(start, stop), t_wp[-1])
     flat = lengths_wp.reshape(len(t_wp), -1)
     samples = np.column_stack([np.interp(times, t_wp, flat[:, c]) for c in range(flat.shape[1])])
-    return times, samples.reshape((count, *lengths_wp.shape[1:]))
+    return times, samples.reshape((stop - start, *lengths_wp.shape[1:]))
 
 
 @dataclass(frozen=True)
@@ -123,3 +141,21 @@ def sample_setpoints(model: OctArmModel, trajectory: Trajectory, rate_hz: float)
     """The setpoints of ``trajectory`` at ``rate_hz``: waypoint actuator lengths interpolated linearly."""
     t, lengths = sample_lengths(trajectory.t, model.lengths_from_sections(trajectory.sections), rate_hz)
     return Setpoints(t, lengths, model.pressures_from_lengths(lengths))
+
+
+def iter_setpoints(model: OctArmModel, trajectory: Trajectory, rate_hz: float,
+                   block_values: int = 1 << 18) -> tuple[int, Iterator[Setpoints]]:
+    """The setpoints of :func:`sample_setpoints`, in blocks of about ``block_values`` actuator
+    values (2 MiB of lengths): their count, and an iterator of the blocks. Only one block is held at
+    a time (the service streams a plan's setpoints this way); :class:`TooManySetpoints` is raised
+    here, before anything is sampled."""
+    t_wp, lengths_wp = trajectory.t, model.lengths_from_sections(trajectory.sections)
+    count = _count(t_wp, lengths_wp, rate_hz)
+    chunk = max(1, block_values // int(np.prod(lengths_wp.shape[1:])))
+
+    def blocks() -> Iterator[Setpoints]:
+        for start in range(0, count, chunk):
+            t, lengths = _sample(t_wp, lengths_wp, rate_hz, start, min(start + chunk, count))
+            yield Setpoints(t, lengths, model.pressures_from_lengths(lengths))
+
+    return count, blocks()

@@ -358,7 +358,9 @@ class ControllerLink:
         if rate_hz is not None:
             self._check_rate(rate_hz)
             try:
-                setpoint_count([w.t for w in doc.trajectory], rate_hz)
+                actuators = len(self.robot.sections) * len(self.robot.actuators.angles_deg) \
+                    if self.robot.actuators is not None else 9
+                setpoint_count([w.t for w in doc.trajectory], rate_hz, actuators)
             except TooManySetpoints as exc:
                 raise Problem(422, "INVALID_REQUEST", str(exc), field="rate_hz") from None
         return doc

@@ -179,3 +179,70 @@ def test_model_needs_actuators():
     bare = Robot("bare", (SectionSpec("a", 0.3, 0.4, 4.0, 0.05),))
     with pytest.raises(ValueError, match="no 'actuators' section"):
         OctArmModel(bare)
+
+
+def _slow_trajectory(robot: Robot, duration: float, waypoints: int = 40):
+    from trunkplan.hardware.trajectory import Trajectory
+
+    q = random_postures(robot, waypoints, seed=5)
+    return Trajectory(np.linspace(0.0, duration, waypoints), q)
+
+
+def test_setpoints_in_blocks_are_the_setpoints_of_the_one_sampler():
+    """The service streams a plan's setpoints block by block; joined, the blocks are exactly what
+    the executor samples at once (times, lengths and pressures, bit for bit)."""
+    from trunkplan.hardware.trajectory import iter_setpoints, sample_setpoints
+
+    robot = robot_with(LAYOUTS[2])
+    model, traj = OctArmModel(robot), _slow_trajectory(robot, 12.345)
+    whole = sample_setpoints(model, traj, 97.0)
+    count, blocks = iter_setpoints(model, traj, 97.0, block_values=12 * 100 + 5)  # 100 setpoints a block
+    blocks = list(blocks)
+    assert count == len(whole) == math.ceil(12.345 * 97.0) + 1 and len(blocks) == math.ceil(count / 100)
+    assert {len(b) for b in blocks[:-1]} == {100}
+    for name in ("t", "lengths", "pressures"):
+        assert np.array_equal(np.concatenate([getattr(b, name) for b in blocks]), getattr(whole, name)), name
+    assert whole.t[-1] == traj.t[-1]
+    assert np.allclose(whole.lengths[-1], model.lengths_from_sections(traj.sections[-1:])[0])
+
+
+def test_streaming_a_long_plan_holds_one_block_not_the_plan():
+    """A plan of 800 000 setpoints (~115 MB sampled at once) streams in blocks of ~2 MiB: taking
+    the first two blocks allocates a few MiB (numpy reports its buffers to tracemalloc)."""
+    import tracemalloc
+
+    from trunkplan.hardware.trajectory import iter_setpoints, sample_lengths
+
+    robot = example_robot()
+    model, traj = OctArmModel(robot), _slow_trajectory(robot, 7999.99)
+    tracemalloc.start()
+    try:
+        count, blocks = iter_setpoints(model, traj, 100.0)
+        first = [next(blocks), next(blocks)]
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.reset_peak()
+        sample_lengths(traj.t, model.lengths_from_sections(traj.sections), 100.0)  # the control: all at once
+        _, whole_peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert count == 800_000 and len(first[0]) == (1 << 18) // 9
+    assert peak < 16 * 2**20, f"{peak / 2**20:.1f} MiB for two blocks"
+    assert whole_peak > 50 * 2**20, "the control: sampling the whole plan at once takes its size"
+
+
+def test_the_setpoint_bound_counts_actuator_values():
+    """The bound is on setpoints x actuators: 1 000 000 setpoints of 3 x 3 actuators, proportionally
+    fewer for a robot with more (16 a section would otherwise take 5x the memory), refused before
+    anything is sampled, naming rate_hz."""
+    from trunkplan.hardware.trajectory import MAX_SETPOINTS, TooManySetpoints, iter_setpoints, sample_setpoints
+
+    assert MAX_SETPOINTS == 1_000_000
+    many = robot_with(tuple(22.5 * i for i in range(16)))  # 16 actuators a section, 48 in all
+    model = OctArmModel(many)
+    fine = _slow_trajectory(many, (9_000_000 // 48 - 1) / 100.0)  # 187 500 setpoints at 100 Hz: the limit
+    assert iter_setpoints(model, fine, 100.0)[0] == 9_000_000 // 48
+    over = _slow_trajectory(many, 9_000_000 // 48 / 100.0)  # one more; far under 1 000 000
+    for sample in (lambda: iter_setpoints(model, over, 100.0), lambda: sample_setpoints(model, over, 100.0)):
+        with pytest.raises(TooManySetpoints, match=r"^rate_hz: .* 187501 setpoints at 100 Hz, over the limit of "
+                                                    r"187500 for 48 actuators; lower the rate"):
+            sample()

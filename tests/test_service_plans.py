@@ -220,7 +220,7 @@ def test_a_plan_too_long_to_sample_is_refused_before_anything_is_allocated(clien
     before = client.get("/v1/executions").json()["items"]
     body = assert_problem(client.post("/v1/executions", json={"plan": slow, "rate_hz": 100}, headers=AUTH), 422,
                           "INVALID_REQUEST", "rate_hz")
-    assert "setpoints at 100 Hz, over the limit of 1000000; lower the rate" in body["detail"]
+    assert "setpoints at 100 Hz, over the limit of 1000000 for 9 actuators; lower the rate" in body["detail"]
     # refused before anything is stored: no execution, and not the posted plan either
     assert client.get("/v1/executions").json()["items"] == before
     assert client.get("/v1/plans/a-very-slow-plan").status_code == 404

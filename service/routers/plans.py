@@ -219,7 +219,7 @@ def stream_setpoints(plan_id: str, entry: PlanEntryDep,
                      rate_hz: Annotated[float, Query(ge=1.0, le=1000.0, allow_inf_nan=False)] = 100.0):
     """The plan sampled at ``rate_hz`` as the executor streams it: time, actuator lengths [m] and pressures [kPa]."""
     from trunkplan.hardware.model import OctArmModel
-    from trunkplan.hardware.trajectory import TooManySetpoints, sample_setpoints, trajectory_from_plan
+    from trunkplan.hardware.trajectory import TooManySetpoints, iter_setpoints, trajectory_from_plan
 
     plan, robot = entry["plan"], entry["robot"]
     if plan["status"] != "SUCCESS" or not plan["trajectory"]:
@@ -228,13 +228,21 @@ def stream_setpoints(plan_id: str, entry: PlanEntryDep,
     if robot.actuators is None:
         raise Problem(409, "NO_ACTUATORS", f"robot {robot.name} has no actuators section", field="plan_id")
     try:
-        sp = sample_setpoints(OctArmModel(robot), trajectory_from_plan(plan), rate_hz)
+        _, blocks = iter_setpoints(OctArmModel(robot), trajectory_from_plan(plan), rate_hz)
     except TooManySetpoints as exc:
         raise Problem(422, "INVALID_REQUEST", str(exc), field="rate_hz") from None
 
-    def lines():
-        for i in range(len(sp)):
-            yield json.dumps({"seq": i, "t": float(sp.t[i]), "lengths": sp.lengths[i].tolist(),
-                              "pressures_kpa": sp.pressures[i].tolist()}) + "\n"
+    def lines():  # one block of setpoints sampled at a time: memory stays small for any plan
+        seq, out = 0, []
+        for sp in blocks:
+            for i in range(len(sp)):
+                out.append(json.dumps({"seq": seq, "t": float(sp.t[i]), "lengths": sp.lengths[i].tolist(),
+                                       "pressures_kpa": sp.pressures[i].tolist()}) + "\n")
+                seq += 1
+                if len(out) == 64:
+                    yield "".join(out)
+                    out = []
+        if out:
+            yield "".join(out)
 
     return StreamingResponse(lines(), media_type="application/x-ndjson")
