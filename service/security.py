@@ -14,7 +14,9 @@ Retry-After, without any comparison, until its back-off has passed; failures are
 
 from __future__ import annotations
 
+import functools
 import hmac
+import ipaddress
 import logging
 import re
 import threading
@@ -36,6 +38,7 @@ MAX_FAILURES = 5  #: wrong or missing tokens from one client within WINDOW_S bef
 WINDOW_S = 60.0
 BACKOFF_S = 30.0  #: the first back-off; it doubles with each further failure, up to MAX_BACKOFF_S
 MAX_BACKOFF_S = 600.0
+MAX_CLIENTS = 10000  #: clients the back-off remembers at most (those blocked are kept until their back-off ends)
 
 
 class FailureTracker:
@@ -59,10 +62,20 @@ class FailureTracker:
             if len(recent) >= self.max_failures:
                 backoff = min(MAX_BACKOFF_S, BACKOFF_S * 2 ** min(10, len(recent) - self.max_failures))
                 self._blocked[client] = now + backoff
-            if len(self._fails) > 10000:  # bounded: forget the quietest clients
-                for k in list(self._fails)[:5000]:
-                    self._fails.pop(k, None)
-                    self._blocked.pop(k, None)
+            if len(self._fails) > MAX_CLIENTS:
+                self._forget(now)
+
+    def _forget(self, now: float) -> None:
+        """Bounded memory: forget clients whose failures have aged out and who are not blocked;
+        then, if still too many, the oldest of the unblocked. A blocked client is forgotten only
+        when its back-off is over (else failing from many addresses would clear one's block)."""
+        for k in [k for k, ts in self._fails.items() if now - ts[-1] >= WINDOW_S and self._blocked.get(k, 0) <= now]:
+            del self._fails[k]
+            self._blocked.pop(k, None)
+        unblocked = [k for k in self._fails if self._blocked.get(k, 0.0) <= now]
+        for k in unblocked[:max(0, len(self._fails) - MAX_CLIENTS // 2)]:
+            del self._fails[k]
+            self._blocked.pop(k, None)
 
     def succeed(self, client: str) -> None:
         with self._lock:
@@ -71,7 +84,27 @@ class FailureTracker:
 
 
 def client_of(request: Request) -> str:
-    return request.client.host if request.client is not None else "unknown"
+    """The client the back-off, the plan rate limit and the log lines count: the peer's address,
+    with every loopback address one client ("loopback": a local process can bind any of
+    127.0.0.0/8) and an IPv6 address its /64 (what one host is given)."""
+    return client_key(request.client.host if request.client is not None else None)
+
+
+@functools.lru_cache(maxsize=4096)
+def client_key(host: str | None) -> str:
+    if not host:
+        return "unknown"
+    try:
+        ip = ipaddress.ip_address(host)
+    except ValueError:
+        return host[:64]  # not an address (a test client's name)
+    if isinstance(ip, ipaddress.IPv6Address) and ip.ipv4_mapped is not None:
+        ip = ip.ipv4_mapped
+    if ip.is_loopback:
+        return "loopback"
+    if ip.version == 6:
+        return str(ipaddress.ip_network(f"{ip}/64", strict=False))
+    return str(ip)
 
 
 def _matches(given: str, secret) -> bool:

@@ -5,6 +5,7 @@ subprocess, a real ``trunkplan controller-sim`` and raw sockets where one is (wo
 orphans, reconnect, the simulator's client slot, token refusal at start).
 """
 
+import http.client
 import json
 import os
 import shutil
@@ -545,6 +546,36 @@ def test_9_repeated_wrong_tokens_back_off(scenes):
         assert int(r.headers["retry-after"]) >= 20
 
 
+def test_9_every_loopback_address_is_one_client_and_an_ipv6_host_its_64():
+    from trunkplan.service.security import client_key
+
+    assert {client_key(h) for h in ("127.0.0.1", "127.3.0.7", "127.255.255.254", "::1", "::ffff:127.0.0.9")} \
+        == {"loopback"}
+    assert client_key("2001:db8:1:2:aaaa::1") == client_key("2001:db8:1:2:ffff::9") == "2001:db8:1:2::/64"
+    assert client_key("2001:db8:1:3::1") != client_key("2001:db8:1:2::1")
+    assert client_key("10.0.0.5") == "10.0.0.5" and client_key("::ffff:10.0.0.5") == "10.0.0.5"
+    assert client_key(None) == "unknown" and client_key("testclient") == "testclient"
+
+
+def test_9_failing_from_many_addresses_does_not_clear_a_block():
+    """The tracker's memory is bounded, but a blocked client is kept until its back-off ends:
+    failures from 10 000 other addresses do not unblock it; once they have aged out, they go."""
+    from trunkplan.service.security import MAX_CLIENTS, WINDOW_S, FailureTracker
+
+    t = FailureTracker(max_failures=2)
+    for _ in range(2):
+        t.fail("10.0.0.1", 0.0)
+    assert t.blocked_for("10.0.0.1", 1.0) > 0
+    for i in range(MAX_CLIENTS + 5):
+        t.fail(f"10.1.{i // 250}.{i % 250}", 2.0)
+    assert t.blocked_for("10.0.0.1", 3.0) > 0, "the flood unblocked the client"
+    assert len(t._fails) <= MAX_CLIENTS // 2 + 10  # trimmed to half once over the bound
+    t.fail("10.2.0.1", 2.0 + WINDOW_S + 600.0)  # long after: the flood and the old block have aged out
+    for i in range(MAX_CLIENTS):
+        t.fail(f"10.3.{i // 250}.{i % 250}", 3.0 + WINDOW_S + 600.0)
+    assert t.blocked_for("10.0.0.1", 3.0 + WINDOW_S + 600.0) == 0 and len(t._fails) <= MAX_CLIENTS
+
+
 # ---------------------------------------------------------------- 4 and 5: a real service
 def _free_port() -> int:
     with socket.socket() as s:
@@ -661,7 +692,15 @@ def test_11_x_forwarded_for_is_not_believed_from_a_direct_client(scenes):
                 codes.append(e.code)
                 last = json.loads(e.read())
         assert codes == [403] * 5 + [429], codes  # the five failures were all 127.0.0.1's
-        assert "from 127.0.0.1;" in last["detail"], last
+        assert "from loopback;" in last["detail"], last
+        # nor does another loopback source address (any local process can bind 127.3.0.7) escape it
+        conn = http.client.HTTPConnection("127.0.0.1", port, timeout=30, source_address=("127.3.0.7", 0))
+        try:
+            conn.request("POST", "/v1/executions", b'{"plan_id": "p"}', wrong)
+            r = conn.getresponse()
+            assert r.status == 429 and "from loopback;" in json.loads(r.read())["detail"]
+        finally:
+            conn.close()
     finally:
         proc.terminate()
         _, err = proc.communicate(timeout=20)
