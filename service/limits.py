@@ -12,9 +12,13 @@ fail (``WATCHDOG`` / ``COMMUNICATION_FAILURE``; ``tests/test_service_streaming_g
 from __future__ import annotations
 
 import asyncio
+import json
+import re
 import threading
 import time
 from collections.abc import Callable
+
+from starlette.requests import Request
 
 from .errors import Problem, problem_response
 
@@ -172,3 +176,39 @@ class NoNul:
                                            field="url"))(scope, receive, send)
             return
         await self.app(scope, receive, send)
+
+
+#: ``\u0000`` in JSON text, not preceded by an escaping backslash (``\\u0000`` is the six characters)
+_NUL_ESCAPE = re.compile(rb"(?<!\\)(?:\\\\)*\\u0000")
+
+
+async def no_nul_in_body(request: Request) -> None:
+    """Dependency of the routes that take a JSON body: a string with a NUL character (``\\u0000``)
+    anywhere in it is 422 naming where. No name, id or value needs one, and PostgreSQL refuses it
+    in a string (a plan_id with one was a 500 there). The body is already read and parsed when
+    route dependencies run; the scan is a byte search, the path is found only when there is one."""
+    body = await request.body()
+    if b"\\u0000" not in body or not _NUL_ESCAPE.search(body):
+        return
+    where = _nul_path(json.loads(body), "")
+    raise Problem(422, "INVALID_REQUEST", f"{where or 'body'}: a NUL character (\\u0000) is in no name or value",
+                  field=where or "body")
+
+
+def _nul_path(value, path: str) -> str | None:
+    if isinstance(value, str):
+        return path if "\x00" in value else None
+    if isinstance(value, dict):
+        for k, v in value.items():
+            here = f"{path}.{k}" if path else str(k)
+            if "\x00" in k:
+                return here.replace("\x00", "?")
+            found = _nul_path(v, here)
+            if found is not None:
+                return found
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            found = _nul_path(v, f"{path}[{i}]")
+            if found is not None:
+                return found
+    return None

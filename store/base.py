@@ -219,7 +219,7 @@ def decode_cursor(cursor: str, types: Sequence[type], listing: str = "") -> list
                 raise ValueError
             if t is float and not (math.isfinite(v) and abs(v) < 1e12):
                 raise ValueError
-            if t is str and len(v) > 200:
+            if t is str and (len(v) > 200 or "\x00" in v):  # PostgreSQL refuses a NUL in a string
                 raise ValueError
             out.append(t(v))
         return out

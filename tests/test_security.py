@@ -206,9 +206,12 @@ def test_11_no_500_for_control_characters_huge_revisions_or_unparseable_bodies(c
         scene = {**BALL, "obstacles": [{"name": "m", "shape": "mesh", "file": file, "position": [0, 0, 1]}]}
         r = client.post("/v1/plans", json={"scene": scene, "mode": "posture", "goal": {"tip": [0.1, 0.0, 0.9]}},
                         headers=AUTH)
-        assert "control character" in _problem(r, 422, "INVALID_SCENE", "scene.obstacles[0].file")["detail"]
+        if "\u0000" in file:  # a NUL is refused in any string of a body, before its scene is looked at
+            assert "NUL" in _problem(r, 422, "INVALID_REQUEST", "scene.obstacles[0].file")["detail"]
+        else:
+            assert "control character" in _problem(r, 422, "INVALID_SCENE", "scene.obstacles[0].file")["detail"]
         r = client.put("/v1/scenes/nul", json={**scene, "name": "nul"}, headers=AUTH)
-        _problem(r, 422, "INVALID_SCENE", "obstacles[0].file")
+        _problem(r, 422, "INVALID_REQUEST" if "\u0000" in file else "INVALID_SCENE", "obstacles[0].file")
     # an absolute path, even one inside the scenes folder, would confirm where the server is installed
     inside = str(ROOT / "scenes" / "meshes" / "boulder.ply")
     scene = {**BALL, "obstacles": [{"name": "m", "shape": "mesh", "file": inside, "position": [0, 0, 1]}]}
@@ -227,6 +230,27 @@ def test_11_no_500_for_control_characters_huge_revisions_or_unparseable_bodies(c
 
     r = client.post("/v1/kinematics/forward", content=chunks(), headers={"Content-Type": "application/json"})
     _problem(r, 413, "PAYLOAD_TOO_LARGE", "body")
+
+
+def test_11_a_nul_in_any_string_of_a_body_is_422_naming_where(client):
+    """No name, id or value holds a NUL, and PostgreSQL refuses one in a string: a plan_id, a key
+    or a value deep in a scene with one is 422 naming its place; the six characters ``\\u0000``
+    (an escaped backslash) are no NUL."""
+    cases = [("POST", "/v1/executions", {"plan_id": "a\u0000b"}, "plan_id"),
+             ("POST", "/v1/plans", {"scene": {**BALL, "description": "x\u0000"}, "mode": "posture",
+                                    "goal": {"tip": [0.1, 0.0, 0.9]}}, "scene.description"),
+             ("POST", "/v1/plans", {"scene": "ball", "mode": "posture", "goal": {"tip": [0.1, 0.0, 0.9],
+                                                                                  "k\u0000": 1}}, "goal.k?"),
+             ("PUT", "/v1/scenes/nul", {**BALL, "name": "nul", "obstacles": [
+                 {"name": "a", "shape": "sphere", "radius": 0.1, "position": [1, 1, 1]},
+                 {"name": "b\u0000", "shape": "sphere", "radius": 0.1, "position": [2, 2, 2]}]}, "obstacles[1].name")]
+    for method, path, body, field in cases:
+        r = client.request(method, path, json=body, headers=AUTH)
+        assert "a NUL character" in _problem(r, 422, "INVALID_REQUEST", field)["detail"], (path, r.text)
+    # a backslash before u0000 is text, and reaches the usual checks (here: no such plan)
+    assert client.post("/v1/executions", json={"plan_id": "a\\u0000b"}, headers=AUTH).status_code == 404
+    assert client.post("/v1/executions", content=b'{"plan_id": "a\\\\\\u0000b"}',  # \\ then \u0000: a NUL
+                       headers={**AUTH, "Content-Type": "application/json"}).status_code == 422
 
 
 def test_11_problems_are_short_and_name_request_fields(client):

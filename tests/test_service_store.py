@@ -184,6 +184,15 @@ def test_two_serve_processes_share_postgresql_and_one_owns_the_controller(pg, tm
         assert status == 200, plan
         assert b.get(f"/v1/plans/{plan['id']}") == (200, plan)
         assert b.get("/v1/plans")[1]["items"][0]["id"] == plan["id"]
+        # a NUL in a cursor or in a body's string is 422 naming it: PostgreSQL refuses it in a string
+        # (it was a 500 there)
+        from trunkplan.store.base import encode_cursor
+
+        for listing in ("plans", "executions"):
+            status, body = b.get(f"/v1/{listing}?cursor=" + encode_cursor([1.0, "a\u0000b"], listing))
+            assert (status, body["code"], body["field"]) == (422, "INVALID_REQUEST", "cursor"), body
+        status, body = b.request("POST", "/v1/executions", {"plan_id": "a\u0000b"})
+        assert (status, body["code"], body["field"]) == (422, "INVALID_REQUEST", "plan_id"), body
         # an execution posted to the other is refused with the owner's address
         status, body = b.request("POST", "/v1/executions", {"plan_id": plan["id"]})
         assert status == 409 and body["code"] == "CONTROLLER_OWNED_ELSEWHERE" and body["owner"] == a.base, body

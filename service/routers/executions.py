@@ -19,6 +19,7 @@ from trunkplan.store import Conflict
 from ..controller_link import Execution
 from ..deps import CatalogDep, ExecutionDep, GateDep, LinkDep, PlanStoreDep, StoreDep
 from ..errors import Problem, input_problem, quoted
+from ..limits import no_nul_in_body
 from ..schemas import ExecutionModel, ExecutionPage, ExecutionRequest
 from ..security import require_token
 
@@ -30,7 +31,7 @@ GUARDED = {401: {"description": "bearer token missing"}, 403: {"description": "b
 
 
 @router.post("", status_code=202, response_model=ExecutionModel, responses=GUARDED,
-             dependencies=[Depends(require_token)])
+             dependencies=[Depends(require_token), Depends(no_nul_in_body)])
 def create_execution(req: ExecutionRequest, plans: PlanStoreDep, store: StoreDep, link: LinkDep,
                      catalog: CatalogDep, gate: GateDep, request: Request) -> dict:
     """Start streaming a stored plan (``plan_id``) or a posted plan document (``plan``, stored first);

@@ -24,6 +24,7 @@ from ..controller_link import ControllerLink, unavailable
 from ..deps import CatalogDep, LinkDep, PlanEntryDep, PoolDep, SettingsDep, StoreDep
 from ..errors import Problem, input_problem, quoted
 from ..jobs import run_plan
+from ..limits import no_nul_in_body
 from ..schemas import PlanPage, PlanRequest, PlanResponse, PlanSummary
 from ..security import limit_plans, require_plan_token
 
@@ -112,7 +113,7 @@ def _query_document(query) -> dict:
 
 
 @router.post("", response_model=PlanResponse, responses=FAILURE,
-             dependencies=[Depends(limit_plans), Depends(require_plan_token)])
+             dependencies=[Depends(limit_plans), Depends(require_plan_token), Depends(no_nul_in_body)])
 async def create_plan(
     req: PlanRequest,
     settings: SettingsDep,

@@ -17,6 +17,7 @@ from ..catalog import scene_problem
 from ..deps import CatalogDep, PoolDep, StoreDep
 from ..errors import Problem, quoted
 from ..jobs import PlanPool, scene_hash_job
+from ..limits import no_nul_in_body
 from ..schemas import SceneRevisionModel, SceneStored, SceneSummary
 from ..security import require_token
 
@@ -67,7 +68,7 @@ def scene_revisions(name: str, catalog: CatalogDep, store: StoreDep) -> list[Sce
     return out
 
 
-@router.put("/{name}", response_model=SceneStored, dependencies=[Depends(require_token)],
+@router.put("/{name}", response_model=SceneStored, dependencies=[Depends(require_token), Depends(no_nul_in_body)],
             responses={201: {"description": "created"}, 422: {"description": "invalid scene; nothing stored"},
                        401: {"description": "bearer token missing"}, 403: {"description": "bearer token wrong"}})
 async def put_scene(
