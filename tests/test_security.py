@@ -457,23 +457,32 @@ def test_8_meshes_are_parsed_in_the_worker_and_bad_ones_named(client, scenes):
 def test_8_uploads_of_meshy_scenes_do_not_slow_the_listing(client, scenes):
     mesh = scenes / "meshes" / "listed.ply"
     shutil.copyfile(scenes / "meshes" / "boulder.ply", mesh)
-    t = time.perf_counter()
     assert client.get("/v1/scenes").status_code == 200
-    before = time.perf_counter() - t
     for i in range(10):
         r = client.put(f"/v1/scenes/meshy-{i}", json=_meshy(32, f"meshy-{i}", "meshes/listed.ply"), headers=AUTH)
         assert r.status_code in (200, 201), r.text
     mesh.write_bytes(b"ply\nnot a mesh any more\n")  # listing never opens a mesh: it lists them all even now
-    t = time.perf_counter()
-    listed = client.get("/v1/scenes")
-    after = time.perf_counter() - t
-    assert listed.status_code == 200
-    assert {f"meshy-{i}" for i in range(10)} <= {s["name"] for s in listed.json()}
-    assert next(s for s in listed.json() if s["name"] == "meshy-3")["obstacles"] == 32
-    assert after < before + 0.5  # ten 32-mesh scenes take seconds to parse
-    # nor do a scene's document and its revisions (their hashes hash the files' bytes)
-    assert client.get("/v1/scenes/meshy-3").status_code == 200
-    assert client.get("/v1/scenes/meshy-3/revisions").status_code == 200
+    import trimesh
+
+    opened = []
+    real_load = trimesh.load
+
+    def load(*args, **kwargs):  # the service's process (an in-process client) must not load one
+        opened.append(args[:1])
+        return real_load(*args, **kwargs)
+
+    trimesh.load = load
+    try:
+        listed = client.get("/v1/scenes")
+        assert listed.status_code == 200
+        assert {f"meshy-{i}" for i in range(10)} <= {s["name"] for s in listed.json()}
+        assert next(s for s in listed.json() if s["name"] == "meshy-3")["obstacles"] == 32
+        # nor do a scene's document and its revisions (their hashes hash the files' bytes)
+        assert client.get("/v1/scenes/meshy-3").status_code == 200
+        assert client.get("/v1/scenes/meshy-3/revisions").status_code == 200
+    finally:
+        trimesh.load = real_load
+    assert opened == [], "a listing or a scene's document loaded a mesh"
 
 
 # ---------------------------------------------------------------- 6: the simulator's client slot
