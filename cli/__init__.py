@@ -105,13 +105,33 @@ def main(argv: list[str] | None = None) -> int:
         print(f"trunkplan {name}: interrupted", file=sys.stderr)
         return 130
     try:
-        return int(args._module.run(args) or 0)
+        code = int(args._module.run(args) or 0)
+        sys.stdout.flush()  # here, not at exit: a reader that left is seen below
+        return code
     except InputError as exc:
         print(f"trunkplan {name}: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"trunkplan {name}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # the reader of stdout has gone (``| head -1``): stop quietly, with the status of a command
+        # that SIGPIPE ended. Commands print their results after their work (an execution has ended
+        # by then); SIGPIPE itself stays ignored, so no write can kill a command mid-stream.
+        _quiet_stdout()
+        return 141
+
+
+def _quiet_stdout() -> None:
+    """Point stdout at /dev/null, so that the interpreter's last flush has nowhere to fail."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):
+        pass
 
 
 if __name__ == "__main__":

@@ -38,6 +38,25 @@ def test_plan_seed_reproduces_and_summary_is_human():
     assert "SUCCESS" in p.stdout and "waypoints" in p.stdout
 
 
+@pytest.mark.parametrize("args", [("plan", str(FIG1), "--seed", "2"), ("scenes", "check", "--no-plan", "--json")],
+                         ids=["plan", "scenes-check-json"])
+def test_a_reader_that_left_ends_the_command_quietly(args):
+    """``trunkplan plan SCENE | head -1``: the reader may go before the command writes. No
+    traceback, no "Exception ignored" at exit; the status of a command SIGPIPE ended (141), not
+    1, which says the task failed."""
+    import os
+
+    read, write = os.pipe()
+    os.close(read)  # gone before the first write: every write fails (EPIPE), deterministically
+    try:
+        p = subprocess.run([str(TRUNKPLAN), *args], stdout=write, stderr=subprocess.PIPE, text=True, timeout=120,
+                           cwd=ROOT)
+    finally:
+        os.close(write)
+    assert p.returncode == 141, p.stderr
+    assert "Traceback" not in p.stderr and "Exception ignored" not in p.stderr and "BrokenPipe" not in p.stderr
+
+
 def test_plan_exit_codes():
     failed = _run("plan", str(ERRORS), "--query", "unreachable-tip", "--json")
     assert failed.returncode == 1
