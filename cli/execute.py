@@ -120,7 +120,9 @@ def _report(record, as_json: bool) -> int:
         t = doc["timing"]
         line = f"{doc['status']} {doc['code']}: {doc['detail']}\n"
         if doc["setpoints_planned"] or doc["setpoints_sent"]:
-            line += (f"  setpoints sent {doc['setpoints_sent']} of {doc['setpoints_planned']} at "
+            missed = doc.get("missed_deadlines") or 0
+            skipped = f" ({missed} skipped: whole periods late)" if missed else ""
+            line += (f"  setpoints sent {doc['setpoints_sent']} of {doc['setpoints_planned']}{skipped} at "
                      f"{doc['rate_hz']:g} Hz, duration {doc['duration']:.3f} s "
                      f"(expected {doc['expected_duration']:.3f} s), "
                      f"max tracking error {doc['max_tracking_error'] * 1e3:.2f} mm")

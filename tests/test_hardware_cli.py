@@ -293,3 +293,20 @@ def test_a_signal_cancels_an_execution_and_its_record_is_printed(tmp_path, sig):
     assert record["detail"].endswith(f"(by {signal.Signals(sig).name})")
     assert record["setpoints_sent"] < record["setpoints_planned"]
     assert "Traceback" not in err
+
+
+def test_execute_says_how_many_setpoints_it_skipped(capsys):
+    """A run that woke up whole periods late skipped their setpoints: the human line says how many
+    (a count below the plan's is otherwise read as dropped commands), and is silent when none."""
+    from trunkplan.cli.execute import _report
+    from trunkplan.hardware.executor import Code, ExecutionRecord, Status
+
+    record = ExecutionRecord(status=Status.SUCCEEDED, code=Code.OK, detail="trajectory executed", rate_hz=100.0,
+                             setpoints_sent=132, setpoints_planned=136, missed_deadlines=5, duration=1.36,
+                             expected_duration=1.35)
+    assert _report(record, False) == 0
+    assert "setpoints sent 132 of 136 (5 skipped: whole periods late) at 100 Hz" in capsys.readouterr().out
+    record.missed_deadlines = 0
+    _report(record, False)
+    out = capsys.readouterr().out
+    assert "setpoints sent 132 of 136 at 100 Hz" in out and "skipped" not in out
