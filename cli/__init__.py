@@ -99,7 +99,10 @@ def main(argv: list[str] | None = None) -> int:
         one_shot_environment(first)
         from trunkplan.formats import InputError
 
-        args = build_parser(first if first in COMMANDS else None).parse_args(argv)
+        parser = build_parser(first if first in COMMANDS else None)
+        args, extra = parser.parse_known_args(argv)
+        if extra:  # the command's own usage and name, not the top level's (`trunkplan plan --qurey x`)
+            _innermost(parser, args).error(f"unrecognized arguments: {' '.join(extra)}")
         name = " ".join(str(part) for part in (args.command, getattr(args, "action", None)) if part)
     if early.requested is not None:
         print(f"trunkplan {name}: interrupted", file=sys.stderr)
@@ -120,6 +123,16 @@ def main(argv: list[str] | None = None) -> int:
         # by then); SIGPIPE itself stays ignored, so no write can kill a command mid-stream.
         _quiet_stdout()
         return 141
+
+
+def _innermost(parser: argparse.ArgumentParser, args: argparse.Namespace) -> argparse.ArgumentParser:
+    """The parser of the command (and sub-command, as ``scenes check``) that ``args`` ran."""
+    while True:
+        subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        chosen = getattr(args, subs[0].dest, None) if subs else None
+        if chosen not in (subs[0].choices if subs else {}):
+            return parser
+        parser = subs[0].choices[chosen]
 
 
 def _quiet_stdout() -> None:

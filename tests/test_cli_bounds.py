@@ -161,3 +161,20 @@ def test_a_bad_ray_address_is_one_line_in_seconds(capsys, address, words):
     assert cli(["scenes", "check", "--ray", address]) == 2
     err = capsys.readouterr().err
     assert words in err and "Traceback" not in err and time.monotonic() - t0 < 30, err
+
+
+@pytest.mark.parametrize("argv, command, unknown", [
+    (PLAN + ["--qurey", "x"], "plan", "--qurey x"),
+    (["serve", "--prot", "18777"], "serve", "--prot 18777"),
+    (["scenes", "check", "--bogus"], "scenes check", "--bogus"),
+    (["db", "status", "--bogus"], "db status", "--bogus"),
+])
+def test_a_mistyped_option_gets_its_commands_usage(capsys, argv, command, unknown):
+    """``trunkplan plan SCENE --qurey x``: the command's usage and name, as for an option's bad
+    value, not the top level's ``usage: trunkplan [-h] COMMAND ...``."""
+    with pytest.raises(SystemExit) as stop:
+        cli(argv)
+    err = capsys.readouterr().err
+    assert stop.value.code == 2
+    assert err.startswith(f"usage: trunkplan {command} ") and "COMMAND ..." not in err, err
+    assert err.endswith(f"trunkplan {command}: error: unrecognized arguments: {unknown}\n"), err
