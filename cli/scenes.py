@@ -132,17 +132,24 @@ def _check(args: argparse.Namespace) -> int:
 
     def show(rep) -> None:
         mark = "ok  " if rep.ok else "FAIL"
-        try:
-            shown = rep.path.resolve().relative_to(Path.cwd())
-        except ValueError:
-            shown = rep.path
-        print(f"{mark} {shown}  {rep.summary}", file=sys.stderr if args.json else sys.stdout)
+        shown = rep.path
+        for base in (Path.cwd(), None if args.dir else folder):  # the shipped scenes: named within their folder
+            try:
+                shown = rep.path.resolve().relative_to(base.resolve()) if base is not None else shown
+                break
+            except ValueError:
+                pass
         out = sys.stderr if args.json else sys.stdout
+        print(f"{mark} {shown}  {rep.summary}", file=out)
         for p in rep.problems:  # the file named as on its own line (from the working folder when inside it)
             print(f"       {p.replace(str(rep.path), str(shown))}", file=out)
         for q in rep.queries:
+            planned = f"{q.status}" if q.status else ""
             if q.problems:
-                print(f"       query {q.name}: " + "; ".join(q.problems), file=out)
+                print(f"       query {q.name}: {planned + ': ' if planned else ''}" + "; ".join(q.problems), file=out)
+            elif runner is not None:  # what planning gave, as expected
+                said = f"{planned}, as expected" if planned else "not planned (a live query: trunkplan live)"
+                print(f"       query {q.name}: {said}", file=out)
 
     reports = check_folder(folder, runner, show)
     if not reports:

@@ -103,6 +103,27 @@ def test_bench_planning_writes_ompl_logs_that_ompl_reads(tmp_path):
     assert runs[1] >= 2 * ours["success_rate"]  # at least our solved runs are recorded as solved
 
 
+def test_scenes_check_says_what_each_query_planned_and_names_shipped_files_within_their_folder(tmp_path):
+    import shutil
+
+    shutil.copy(FIG1, tmp_path / "fig1.yaml")
+    shutil.copy(ERRORS, tmp_path / "errors.yaml")
+    p = subprocess.run([str(TRUNKPLAN), "scenes", "check", "."], capture_output=True, text=True, timeout=300,
+                       cwd=tmp_path)
+    assert p.returncode == 0, p.stdout + p.stderr
+    lines = p.stdout.splitlines()
+    assert lines[0].startswith("ok   errors.yaml") and "ok   fig1.yaml  robot octarm-vi" in p.stdout
+    assert "       query hold-tip-bend-section-2: SUCCESS, as expected" in lines
+    assert "       query unreachable-tip: NO_IK_SOLUTION, as expected" in lines
+    assert "       query live-ball-crossing: not planned (a live query: trunkplan live)" in lines
+    assert lines[-1] == "2 of 2 files ok"
+    # the shipped scenes (no DIR), from a folder elsewhere: named within the scenes folder, no install path
+    p = subprocess.run([str(TRUNKPLAN), "scenes", "check", "--no-plan"], capture_output=True, text=True,
+                       timeout=300, cwd=tmp_path)
+    assert p.returncode == 0 and "ok   robots/octarm-vi.yaml  robot octarm-vi, 3 sections" in p.stdout.splitlines()
+    assert "ok   fig1-hold-tip.yaml" in p.stdout and "query " not in p.stdout  # nothing planned, nothing said
+
+
 @pytest.mark.parametrize("flag", ["--no-plan", None])
 def test_scenes_check_runs_the_queries(flag):
     args = ["scenes", "check", "--json"] + ([flag] if flag else [])
