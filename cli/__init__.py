@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.flush()  # here, not at exit: a reader that left is seen below
         return code
     except InputError as exc:
-        print(f"trunkplan {name}: {exc}", file=sys.stderr)
+        print(f"trunkplan {name}: {_as_typed(exc, argv)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"trunkplan {name}: interrupted", file=sys.stderr)
@@ -123,6 +123,25 @@ def main(argv: list[str] | None = None) -> int:
         # by then); SIGPIPE itself stays ignored, so no write can kill a command mid-stream.
         _quiet_stdout()
         return 141
+
+
+def _as_typed(exc, argv: list[str]) -> str:
+    """The error's text, a file of the scenes folder that the user named by its name
+    (``trunkplan scenes export shelf-scan``) shown within that folder (``shelf-scan.yaml``), not at
+    its install path; a path the user typed stays as typed."""
+    from pathlib import Path
+
+    from trunkplan.formats import InputError
+    from trunkplan.locations import scenes_dir
+
+    if exc.source in argv:
+        return str(exc)
+    try:
+        base = scenes_dir().resolve()
+        rel = Path(exc.source).resolve().relative_to(base)
+    except (ValueError, OSError):
+        return str(exc)
+    return str(InputError(rel, exc.field, exc.problem.replace(f"{base}/", "")))
 
 
 def _innermost(parser: argparse.ArgumentParser, args: argparse.Namespace) -> argparse.ArgumentParser:

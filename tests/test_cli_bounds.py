@@ -178,3 +178,17 @@ def test_a_mistyped_option_gets_its_commands_usage(capsys, argv, command, unknow
     assert stop.value.code == 2
     assert err.startswith(f"usage: trunkplan {command} ") and "COMMAND ..." not in err, err
     assert err.endswith(f"trunkplan {command}: error: unrecognized arguments: {unknown}\n"), err
+
+
+def test_a_shipped_scene_named_by_its_name_is_named_so_in_errors(capsys):
+    """``trunkplan scenes export shelf-scan``: the error names ``shelf-scan.yaml``, not where the
+    package is installed; a path the user typed is kept as typed."""
+    from trunkplan.locations import scenes_dir
+
+    assert cli(["scenes", "export", "shelf-scan"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("trunkplan scenes export: shelf-scan.yaml: obstacles: obstacle 'scan' is a point cloud"), err
+    assert str(scenes_dir()) not in err
+    typed = str(scenes_dir() / "shelf-scan.yaml")
+    assert cli(["scenes", "export", typed]) == 2
+    assert capsys.readouterr().err.startswith(f"trunkplan scenes export: {typed}: obstacles: ")
