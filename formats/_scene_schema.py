@@ -84,9 +84,9 @@ class ObstacleFile(Strict):
 def _check_cloud(o: ObstacleFile) -> None:
     lo, hi = CLOUD_RESOLUTION
     if not lo <= o.resolution <= hi:
-        raise ValueError(f"resolution: expected a voxel size of {lo:g} … {hi:g} m, got {o.resolution:g}")
+        raise FieldError("resolution", f"expected a voxel size of {lo:g} … {hi:g} m, got {o.resolution:g}")
     if not o.file.lower().endswith(CLOUD_SUFFIXES):
-        raise ValueError(f"file: a point cloud is a {', '.join(CLOUD_SUFFIXES)} file, got {o.file!r}")
+        raise FieldError("file", f"a point cloud is a {', '.join(CLOUD_SUFFIXES)} file, got {o.file!r}")
 
 
 class SectionState(Strict):

@@ -350,7 +350,8 @@ def _cloud(o: ObstacleFile, i: int, base_dir: Path, source, digests: dict[str, s
     try:
         pts, dropped = load_points(target, fpath)
     except PointCloudError as exc:
-        raise InputError(source, fpath, f"cannot read point cloud {o.file!r}: {exc}") from None
+        raise InputError(source, fpath, f"cannot read point cloud {o.file!r}: {str(exc).removeprefix(fpath + ': ')}"
+                         ) from None
     # the points are in the obstacle frame; position and orientation (default identity) place them
     pts = pts @ rotation_from_quaternion(q).T + np.asarray(o.position, dtype=float)
     try:

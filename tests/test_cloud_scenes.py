@@ -62,11 +62,11 @@ def test_the_hash_covers_the_cloud_bytes_and_the_resolution(folder):
 
 
 @pytest.mark.parametrize(("ob", "field", "match"), [
-    ({"resolution": 0.001}, "obstacles[0]", "resolution: expected a voxel size of 0.002 … 0.5 m"),
-    ({"resolution": 0.8}, "obstacles[0]", "0.5 m"),
+    ({"resolution": 0.001}, "obstacles[0].resolution", "expected a voxel size of 0.002 … 0.5 m"),
+    ({"resolution": 0.8}, "obstacles[0].resolution", "0.5 m"),
     ({"resolution": None}, "obstacles[0]", "needs 'resolution'"),
     ({"file": None}, "obstacles[0]", "needs 'file'"),
-    ({"file": "clouds/c.txt"}, "obstacles[0]", ".npy, .ply, .pcd"),
+    ({"file": "clouds/c.txt"}, "obstacles[0].file", ".npy, .ply, .pcd"),
     ({"size": [1.0, 1.0, 1.0]}, "obstacles[0]", "'size' does not apply to shape pointcloud"),
     ({"file": "../outside.npy"}, "obstacles[0].file", "leaves the scene's folder"),
     ({"file": "clouds/none.npy"}, "obstacles[0].file", "not found"),
@@ -82,6 +82,7 @@ def test_bad_cloud_obstacles_name_the_field(folder, ob, field, match):
     assert e.value.field == field, e.value
     assert match in e.value.problem
     assert str(folder) not in str(e.value)  # no server paths
+    assert "obstacles[0]" not in e.value.problem, "the field once, before the problem"
 
 
 def test_save_writes_one_pointcloud_obstacle(folder):
