@@ -379,8 +379,9 @@ def run_benchmark_ray(settings: Settings, address: str | None, progress=None) ->
 
 
 def _table(summaries: list[dict]) -> str:
+    w = max([34] + [len(s["scene"]) + 1 + len(s["query"]) for s in summaries])  # whole names: two differ at the end
     head = (
-        f"{'query':34s} {'mode':11s} {'planner':10s} {'method':12s} {'succ':>5s} {'<=1s':>5s} "
+        f"{'query':{w}s} {'mode':11s} {'planner':10s} {'method':12s} {'succ':>5s} {'<=1s':>5s} "
         f"{'med t[ms]':>9s} {'p95[ms]':>8s} {'len[m]':>7s} {'clear[m]':>8s} {'tipErr':>8s} {'ratio':>6s}"
     )
     rows = [head, "-" * len(head)]
@@ -396,7 +397,7 @@ def _table(summaries: list[dict]) -> str:
             return "-" if v is None else fmt.format(v * scale)
 
         rows.append(
-            f"{s['scene'] + '.' + s['query']:34.34s} {s['mode']:11s} {s['planner']:10s} {s['method']:12s} "
+            f"{s['scene'] + '.' + s['query']:{w}s} {s['mode']:11s} {s['planner']:10s} {s['method']:12s} "
             f"{s['success_rate']:5.0%} {s['success_within_1s']:5.0%} {f(s['median_time'], 1e3, '{:.1f}'):>9s} "
             f"{f(s['p95_time'], 1e3, '{:.1f}'):>8s} {f(s['median_path_length']):>7s} "
             f"{f(s['median_min_clearance'], 1, '{:.4f}'):>8s} {f(s['median_max_tip_error'], 1, '{:.1e}'):>8s} "

@@ -83,3 +83,16 @@ def test_a_report_with_a_non_finite_value_is_strict_json(tmp_path, capsys):
 
     printed, written = strict(capsys.readouterr().out), strict((tmp_path / "x.json").read_text())
     assert printed == written and written["rows"][0]["cpu_ratio"] is None and written["targets"][0]["measured"] is None
+
+
+def test_the_planning_table_names_every_query_whole():
+    """``reach-into-scanned-shelf`` and ``…-pointing-in`` were both cut to one name."""
+    from trunkplan.benchmarks.planning import _table
+
+    row = {"mode": "goal", "planner": "RRTConnect", "method": "redundancy", "success_rate": 1.0,
+           "success_within_1s": 1.0, "median_time": 0.01, "p95_time": 0.02, "median_path_length": 0.3,
+           "median_min_clearance": 0.01, "median_max_tip_error": 1e-4}
+    names = ["reach-into-scanned-shelf", "reach-into-scanned-shelf-pointing-in"]
+    lines = _table([{**row, "scene": "shelf-scan", "query": q} for q in names]).splitlines()
+    assert [line.split()[0] for line in lines[2:]] == [f"shelf-scan.{q}" for q in names]
+    assert len({len(line) for line in lines}) == 1, "the columns stay aligned"
