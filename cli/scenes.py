@@ -80,12 +80,14 @@ def _export(args: argparse.Namespace) -> int:
     from trunkplan.planner.moveit_scene import moveit_from_scene
     from trunkplan.planner.scene import load_scene
 
-    text = moveit_from_scene(load_scene(locations.scene_file(args.scene)))  # InputError: printed by trunkplan.cli
+    scene = load_scene(locations.scene_file(args.scene))  # InputError: printed by trunkplan.cli
+    text = moveit_from_scene(scene)
     if args.out:
         try:
             Path(args.out).write_text(text, encoding="utf-8")
         except OSError as exc:
             return _cannot_write(args.out, exc)
+        print(f"wrote {args.out} ({len(scene.obstacles)} obstacles)", file=sys.stderr)  # as import says
     else:
         sys.stdout.write(text)
     return 0

@@ -105,10 +105,10 @@ def run(args: argparse.Namespace) -> int:
         from trunkplan.store import InvalidInput, database_url
 
         try:
-            database_url(settings.database_url.get_secret_value())
+            database_url(settings.database_url.get_secret_value(),
+                         "--database-url" if args.database_url is not None else "TRUNKPLAN_DATABASE_URL")
         except InvalidInput as exc:
-            where = "--database-url" if args.database_url is not None else "TRUNKPLAN_DATABASE_URL"
-            print(f"trunkplan serve: {where}: {str(exc).split(': ', 1)[1]}", file=sys.stderr)
+            print(f"trunkplan serve: {exc}", file=sys.stderr)
             return 2
     if not is_loopback(settings.host):  # planning off loopback needs a token too
         settings = settings.model_copy(update={"open_planning": False})

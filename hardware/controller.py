@@ -375,7 +375,8 @@ def backend(scheme: str) -> type[Controller]:
 def _split(url: str) -> tuple[str, str]:
     scheme, sep, rest = url.partition("://")
     if not sep or scheme not in BACKENDS:
-        raise ValueError(f"controller: expected one of {sorted(f'{s}://' for s in BACKENDS)}..., got {url[:80]!r}")
+        schemes = " or ".join(sorted(f"{s}://..." for s in BACKENDS))
+        raise ValueError(f"controller: expected {schemes}, got {url[:80]!r}")
     return scheme, rest
 
 

@@ -56,21 +56,22 @@ __all__ = [
 ]
 
 
-def database_url(text: str) -> sa.URL:
-    """A user's database URL as a SQLAlchemy URL with trunkplan's driver (psycopg 3 for PostgreSQL)."""
+def database_url(text: str, field: str = "database_url") -> sa.URL:
+    """A user's database URL as a SQLAlchemy URL with trunkplan's driver (psycopg 3 for PostgreSQL);
+    :class:`InvalidInput` naming ``field`` (where the URL came from) for anything else."""
     try:
         url = sa.make_url(text.strip())
     except ArgumentError:
-        raise InvalidInput("database_url", "expected postgresql://USER:PASSWORD@HOST:PORT/DATABASE or "
+        raise InvalidInput(field, "expected postgresql://USER:PASSWORD@HOST:PORT/DATABASE or "
                            "sqlite:///FILE") from None
     backend = url.get_backend_name()
     if backend in ("postgresql", "postgres"):
         return url.set(drivername="postgresql+psycopg")
     if backend == "sqlite":
         if not url.database or url.database == ":memory:":
-            raise InvalidInput("database_url", "an SQLite store is a file: sqlite:///PATH")
+            raise InvalidInput(field, "an SQLite store is a file: sqlite:///PATH")
         return url.set(drivername="sqlite+pysqlite")
-    raise InvalidInput("database_url", f"unsupported database {backend!r}: expected postgresql:// or sqlite:///")
+    raise InvalidInput(field, f"unsupported database {backend!r}: expected postgresql:// or sqlite:///")
 
 
 def existing_data_dir(data_dir_arg: str | None, database_url_text: str | None = None) -> Path | None:
@@ -87,10 +88,7 @@ def existing_data_dir(data_dir_arg: str | None, database_url_text: str | None = 
     env = os.environ.get(URL_ENV, "").strip()
     if database_url_text or (env and data_dir_arg is None):
         where = "--database-url" if database_url_text else URL_ENV
-        try:
-            url = database_url(database_url_text or env)
-        except InvalidInput as exc:
-            raise InvalidInput(where, str(exc).split(": ", 1)[1]) from None
+        url = database_url(database_url_text or env, where)
         if url.get_backend_name() == "sqlite" and not Path(url.database).expanduser().is_file():
             raise InvalidInput(where, f"no SQLite database file {url.database}")
         return None
@@ -116,12 +114,12 @@ def resolve_url(database_url_text: str | None = None, data_dir: str | os.PathLik
     from trunkplan import locations
 
     if database_url_text:
-        url = database_url(database_url_text)
+        url = database_url(database_url_text, "--database-url")
         shown = url.set(drivername=url.get_backend_name()).render_as_string(hide_password=True)
         return url, f"trunkplan db upgrade --database-url '{shown}'"
     env = os.environ.get(URL_ENV, "").strip()
     if env and data_dir is None:
-        return database_url(env), f"trunkplan db upgrade   (with {URL_ENV} set as now)"
+        return database_url(env, URL_ENV), f"trunkplan db upgrade   (with {URL_ENV} set as now)"
     folder = Path(data_dir).expanduser().resolve() if data_dir is not None else locations.data_dir()
     folder.mkdir(parents=True, exist_ok=True, mode=0o700)
     return sa.URL.create("sqlite+pysqlite", database=str(folder / SQLITE_NAME)), \

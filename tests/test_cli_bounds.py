@@ -192,3 +192,13 @@ def test_a_shipped_scene_named_by_its_name_is_named_so_in_errors(capsys):
     typed = str(scenes_dir() / "shelf-scan.yaml")
     assert cli(["scenes", "export", typed]) == 2
     assert capsys.readouterr().err.startswith(f"trunkplan scenes export: {typed}: obstacles: ")
+
+
+def test_demo_says_when_it_replaces_its_files(capsys, tmp_path):
+    assert cli(["demo", str(tmp_path / "d")]) == 0
+    first = capsys.readouterr().out
+    assert first.startswith("wrote ") and "replacing" not in first
+    (tmp_path / "d" / "mine.txt").write_text("kept")
+    assert cli(["demo", str(tmp_path / "d")]) == 0
+    assert capsys.readouterr().out.rstrip().endswith("(replacing the demo-trunk.yaml and plan-self-motion.json there)")
+    assert (tmp_path / "d" / "mine.txt").read_text() == "kept"

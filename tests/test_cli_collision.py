@@ -84,7 +84,10 @@ def test_scenes_import_export(tmp_path, capsys):
     out = tmp_path / "x.scene"
     assert main(["scenes", "export", str(SCENES / "narrow-window.yaml"), "--out", str(out)]) == 0
     assert out.read_text().startswith("narrow-window\n* wall-bottom\n")
+    n = out.read_text().count("\n* ")  # the objects written
+    assert capsys.readouterr().err == f"wrote {out} ({n} obstacles)\n"
     assert main(["scenes", "import", str(out), "--robot", "octarm-vi", "--out", str(tmp_path / "s" / "w.yaml")]) == 0
+    assert capsys.readouterr().err == f"wrote {tmp_path / 's' / 'w.yaml'} ({n} obstacles)\n"
     assert main(["check", str(tmp_path / "s" / "w.yaml"), "--sections", STRAIGHT, "--json"]) == 0
     assert json.loads(capsys.readouterr().out)[0]["nearest_obstacle"].startswith("wall")
     bad = tmp_path / "bad.scene"

@@ -149,7 +149,7 @@ def test_execute_bad_input_exits_2(capsys, demo, tmp_path, monkeypatch):
     code, _, err = run_cli(capsys, "execute", str(plan), "--robot", str(tmp_path / "none.yaml"))
     assert code == 2 and "none.yaml: file not found" in err
     code, _, err = run_cli(capsys, "execute", str(plan), "--controller", "udp://x")
-    assert code == 2 and err.startswith("trunkplan execute: --controller: expected one of")
+    assert code == 2 and err.startswith("trunkplan execute: --controller: expected sim://... or tcp://..., got")
     failed = tmp_path / "failed.json"
     failed.write_text(json.dumps({**doc, "status": "PLANNING_FAILED", "trajectory": []}))
     code, _, err = run_cli(capsys, "execute", str(failed))

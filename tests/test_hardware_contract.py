@@ -80,7 +80,7 @@ def test_backends_come_from_a_static_table_without_import_cycles():
         cls = backend(scheme)
         assert issubclass(cls, Controller) and cls.scheme == scheme
     assert type(controller_from_url("sim://", ROBOT)).scheme == "sim"
-    with pytest.raises(ValueError, match=r"expected one of \['sim://', 'tcp://'\]"):
+    with pytest.raises(ValueError, match=r"expected sim://\.\.\. or tcp://\.\.\., got"):
         controller_from_url("udp://x:1", ROBOT)
     with pytest.raises(ValueError, match="tcp://HOST:PORT"):
         controller_from_url("tcp://localhost", ROBOT)

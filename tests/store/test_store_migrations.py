@@ -25,9 +25,9 @@ def revision_of(url: str) -> str | None:
         eng.dispose()
 
 
-def db_cli(*args: str) -> subprocess.CompletedProcess:
+def db_cli(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "trunkplan.cli", "db", *args], capture_output=True, text=True,
-                          timeout=60)
+                          timeout=60, env=None if env is None else {**os.environ, **env})
 
 
 def test_revisions_are_a_chain():
@@ -245,7 +245,10 @@ def test_newer_schema_is_refused(db_url):
 
 def test_bad_url_is_input_error():
     r = db_cli("upgrade", "--database-url", "mysql://somewhere/x")
-    assert r.returncode == 2 and "database_url" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.startswith("trunkplan db: --database-url: unsupported database 'mysql'"), r.stderr
+    r = db_cli("upgrade", env={"TRUNKPLAN_DATABASE_URL": "mysql://somewhere/x"})
+    assert r.returncode == 2 and r.stderr.startswith("trunkplan db: TRUNKPLAN_DATABASE_URL: unsupported"), r.stderr
 
 
 def test_executions_list_takes_only_real_statuses_and_limits():
