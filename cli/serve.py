@@ -172,10 +172,51 @@ def run(args: argparse.Namespace) -> int:
     # any local caller could pick the address the back-off and the log see); a WebSocket message is
     # at most 1 MiB (the live route's own limit is lower)
     proxies = settings.forwarded_allow_ips
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning", proxy_headers=proxies is not None,
-                forwarded_allow_ips=proxies or "", ws_max_size=1 << 20)
+    config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level="warning",
+                            proxy_headers=proxies is not None, forwarded_allow_ips=proxies or "", ws_max_size=1 << 20,
+                            timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S)
+    _Server(config, app).run()
     _exit_after_shutdown()
     return 0
+
+
+#: After a stop signal, how long open requests (a plan being made, a client following events)
+#: may take before they are cancelled [s]; motion has been stopped before this starts.
+GRACEFUL_SHUTDOWN_S = 10.0
+
+
+def _server_class():
+    import signal
+
+    import uvicorn
+
+    class Server(uvicorn.Server):
+        """uvicorn's server, but a stop signal first stops the trunk: a running execution is
+        canceled and a live session stopped (the controller holds) before connections drain, so
+        a client following an execution's events cannot keep the trunk moving through a shutdown.
+        A second SIGTERM ends the wait as a second Ctrl-C does."""
+
+        def __init__(self, config, app) -> None:
+            super().__init__(config)
+            self.app = app
+
+        def handle_exit(self, sig, frame) -> None:
+            if not self.should_exit:
+                link = getattr(self.app.state, "link", None)
+                if link is not None:
+                    link.stop_motion(f"the service is stopping: {signal.Signals(sig).name}")
+                pool = getattr(self.app.state, "pool", None)
+                if pool is not None and hasattr(pool, "stopping"):
+                    pool.stopping = True  # workers ended by the same signal (a process group's) are not replaced
+            elif sig == signal.SIGTERM:
+                self.force_exit = True
+            super().handle_exit(sig, frame)
+
+    return Server
+
+
+def _Server(config, app):  # noqa: N802 (a class made on first use: uvicorn is imported only here)
+    return _server_class()(config, app)
 
 
 def _exit_after_shutdown() -> None:

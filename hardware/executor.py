@@ -245,6 +245,7 @@ class Executor:
         self.record = ExecutionRecord()
         self.setpoints: Setpoints | None = None  # what it streams, once the trajectory passed its checks
         self._cancel = threading.Event()
+        self._cancel_reason: str | None = None
         self._wake = threading.Event()
         self._thread: threading.Thread | None = None
         self._done = threading.Event()
@@ -266,8 +267,11 @@ class Executor:
         self._thread.start()
         return self._thread
 
-    def cancel(self) -> None:
-        """Stop within one control period; the controller is told to hold."""
+    def cancel(self, reason: str | None = None) -> None:
+        """Stop within one control period; the controller is told to hold. ``reason`` (e.g. "the
+        service is stopping: SIGTERM") goes into the record's detail. Safe from a signal handler."""
+        if reason and not self._cancel.is_set():
+            self._cancel_reason = reason
         self._cancel.set()
         self._wake.set()
 
@@ -467,7 +471,8 @@ class Executor:
                 self._raise_link_failures()
             now = time.monotonic()
             if self._cancel.is_set():
-                raise _Stop(Status.CANCELED, Code.CANCELED, f"canceled at t = {now - t0:.3f} s")
+                why = f" ({self._cancel_reason})" if self._cancel_reason else ""
+                raise _Stop(Status.CANCELED, Code.CANCELED, f"canceled at t = {now - t0:.3f} s{why}")
             self._raise_link_failures()
             late = int((now - deadline) / period)
             if late:  # missed whole periods: skip them (sending their setpoints now would be stale)

@@ -316,7 +316,10 @@ def _simulator_main(parent: int, conn, robot, start, host, port, realtime_priori
     from trunkplan.lifetime import die_with_parent
 
     die_with_parent(parent)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's Ctrl+C is the service's to handle
+    # A terminal's Ctrl+C, and a SIGTERM sent to the process group (systemd, `timeout`), are the
+    # service's to handle: it stops the trunk first, then this process (which dies with it anyway).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     try:
         sim = SimulatorThread(robot, start, host=host, port=port, realtime_priority=realtime_priority,
                               **core_options).start()

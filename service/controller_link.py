@@ -167,6 +167,8 @@ class ControllerLink:
         self.reconnects = 0
         #: executions whose end could not be stored yet (the database failed): id -> (execution, end)
         self._unstored: dict[str, tuple[Execution, dict]] = {}
+        #: why the service is stopping (:meth:`stop_motion`): no execution or live session starts then
+        self.stopping: str | None = None
 
     @property
     def streaming(self) -> bool:
@@ -295,6 +297,18 @@ class ControllerLink:
                       "execution there", field=field, extra={"owner": where},
                       headers=None if where else {"Retry-After": "2"})
 
+    def stop_motion(self, reason: str) -> None:
+        """The service is stopping: cancel a running execution and stop a live session now (the
+        controller holds within a control period), before connections are drained; no new one
+        starts. Only sets events: safe from a signal handler."""
+        self.stopping = reason
+        ex = self.current
+        if ex is not None and not ex.done and ex.executor is not None:
+            ex.executor.cancel(reason)
+        session = self.live_session
+        if hasattr(session, "stop"):
+            session.stop()
+
     def close(self) -> None:
         self._stop.set()
         if self._watch is not None and self._watch is not threading.current_thread():
@@ -378,6 +392,7 @@ class ControllerLink:
 
         if not self.owned:
             self._refuse_not_owner(field)
+        self.refuse_if_stopping()
         with self._lock:
             if self.current is not None and not self.current.done:
                 raise Problem(409, "CONTROLLER_BUSY", f"execution {self.current.id} is running on {self.url}; "
@@ -401,7 +416,14 @@ class ControllerLink:
         if self.gate is not None:  # current is set: a large body arriving now waits for the end
             self.gate.wait_quiet()
         ex.executor.start(trajectory, rate_hz, on_event=lambda event: self._on_event(ex, event))
+        if self.stopping:  # a stop signal came in meanwhile: it saw no execution to cancel
+            ex.executor.cancel(self.stopping)
         return ex
+
+    def refuse_if_stopping(self) -> None:
+        if self.stopping:
+            raise Problem(503, "SERVICE_STOPPING", f"the service is stopping ({self.stopping}); nothing new is "
+                          "streamed to the controller", headers={"Retry-After": "5"})
 
     def _on_event(self, ex: Execution, event: dict) -> None:
         """Executor thread: the final event is published once the log and the record are stored."""

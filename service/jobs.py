@@ -257,6 +257,9 @@ class PlanPool:
         self._idle: asyncio.Queue | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._stop = threading.Event()
+        #: set by serve's stop signal: workers that end now (the same signal, sent to the process
+        #: group, by systemd or `timeout`) are not replaced
+        self.stopping = False
         self._wake = threading.Event()
         self._monitor: threading.Thread | None = None
         self.replaced = 0
@@ -318,10 +321,13 @@ class PlanPool:
             if dead:
                 self._healing = len(dead)
             for w in dead:
-                log.warning("planning worker %s died (exit code %s); replacing it", w.pid, w.proc.exitcode)
+                if self.stopping:  # the stop signal of the process group ended it too: not replaced
+                    log.info("planning worker %s ended (exit code %s) as the service stops", w.pid, w.proc.exitcode)
+                else:
+                    log.warning("planning worker %s died (exit code %s); replacing it", w.pid, w.proc.exitcode)
                 self._forget(w)
             with self._lock:
-                missing = self.workers - len(self._all)
+                missing = 0 if self.stopping else self.workers - len(self._all)
             if missing > 0 and not first:
                 self._healing = missing
             for _ in range(max(0, missing)):

@@ -34,9 +34,12 @@ class Serve:
         self.proc: subprocess.Popen | None = None
         self.err = ""
 
-    def start(self, timeout: float = 90.0) -> Serve:
+    def start(self, timeout: float = 90.0, new_session: bool = False) -> Serve:
+        """``new_session``: serve leads a process group of its own (its workers' too), which a test
+        can signal as systemd or ``timeout`` would."""
         self.proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", *self.args], env=self.env,
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                     start_new_session=new_session)
         deadline = time.monotonic() + timeout
         while True:
             try:

@@ -5,6 +5,8 @@ and two processes sharing one PostgreSQL see the same plans while exactly one ow
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import sys
 import threading
@@ -282,3 +284,59 @@ def test_retention_expires_plans_with_410_but_keeps_executed_ones(tmp_path):
         bad = c.get("/v1/plans", params={"cursor": "not-a-cursor"})
         assert bad.status_code == 422 and bad.json()["field"] == "cursor"
         c.post(f"/v1/executions/{ex['id']}/cancel")
+
+
+def test_a_stop_signal_stops_the_trunk_first_even_while_a_client_follows_the_events(tmp_path):
+    """SIGTERM to serve's process group (as systemd and `timeout` send it) while an execution
+    streams and a client follows its events: the execution is CANCELED at once, naming the signal
+    (the controller holds); the follower gets its final event and serve exits, long before the
+    plan would have ended; no planning worker is replaced meanwhile; a restart reads CANCELED.
+    (It ran to its end before, held open by the follower: the drain waited for the stream.)"""
+    data = str(tmp_path / "data")
+    a = Serve("--data-dir", data, env={"TRUNKPLAN_API_TOKEN": TOKEN}).start(new_session=True)
+    try:
+        status, plan = a.request("POST", "/v1/plans", GOAL_PLAN)
+        assert status == 200, plan
+        long = _slow(plan, 40.0, "long-" + plan["id"][:20])
+        assert long["metrics"]["duration"] > 40
+        status, ex = a.request("POST", "/v1/executions", {"plan": long})
+        assert status == 202, ex
+        final: dict = {}
+
+        def follow() -> None:
+            event = None
+            with urllib.request.urlopen(f"{a.base}/v1/executions/{ex['id']}/events", timeout=90) as stream:
+                for raw in stream:
+                    line = raw.decode().strip()
+                    if line.startswith("event: "):
+                        event = line[7:]
+                    elif line.startswith("data: ") and event == "final":
+                        final.update(json.loads(line[6:]))
+                        return
+
+        follower = threading.Thread(target=follow, daemon=True)
+        follower.start()
+        deadline = time.monotonic() + 30
+        while a.get(f"/v1/executions/{ex['id']}")[1].get("setpoints_sent", 0) < 20:
+            assert time.monotonic() < deadline, "the execution did not stream"
+            time.sleep(0.1)
+        t0 = time.monotonic()
+        os.killpg(a.proc.pid, signal.SIGTERM)
+        follower.join(30)
+        assert final, "the follower got no final event"
+        record = final["record"]
+        assert record["status"] == "CANCELED" and "the service is stopping: SIGTERM" in record["detail"], record
+        _, err = a.proc.communicate(timeout=60)
+        took = time.monotonic() - t0
+        assert a.proc.returncode in (0, -signal.SIGTERM) and took < 25, (a.proc.returncode, took, err[-2000:])
+        assert "replacing it" not in err, err[-2000:]
+    finally:
+        if a.proc.poll() is None:
+            a.proc.kill()
+            a.proc.wait(10)
+    b = Serve("--data-dir", data).start()
+    try:
+        status, stored = b.get(f"/v1/executions/{ex['id']}")
+        assert status == 200 and stored["status"] == "CANCELED" and "SIGTERM" in stored["detail"], stored
+    finally:
+        b.stop()

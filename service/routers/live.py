@@ -145,6 +145,7 @@ async def live(ws: WebSocket, settings: SettingsDep, link: LinkDep, catalog: Cat
     try:
         if not link.owned:  # another service process holds the controller's lease
             link._refuse_not_owner("controller")
+        link.refuse_if_stopping()
         with link._lock:
             busy = (link.current is not None and not link.current.done) or link.live_session is not None
             if not busy:
@@ -189,7 +190,9 @@ async def _session(ws: WebSocket, link, scene, query, limit: float, scripted: bo
                                                                    time_limit=limit))
     await ws.send_json({"type": "started", "scene": scene.name, "query": query.name,
                         "obstacles": [o.name for o in scene.obstacles], "tip": list(map(float, session.planner.tip0))})
-    link.live_session = session  # (a lost lease stops it)
+    link.live_session = session  # (a lost lease stops it, and so does a stop signal)
+    if link.stopping:
+        session.stop()
     runner = loop.run_in_executor(None, lambda: session.run(
         on_status=lambda ev: loop.call_soon_threadsafe(events.put_nowait, ev)))
 
