@@ -199,6 +199,8 @@ class ControllerLink:
         delay = RECONNECT_MIN_S
         last_beat = 0.0
         while not self._stop.wait(delay if not self._connected() else RECONNECT_MIN_S):
+            if not self.embedded and not self.owned:
+                continue  # another process owns the controller: it is that process's to connect to
             if self._connected():
                 self._note_feedback()
                 delay = RECONNECT_MIN_S
@@ -268,6 +270,8 @@ class ControllerLink:
 
     def _lease_changed(self, owned: bool) -> None:
         if owned:
+            if not self.embedded and not self._stop.is_set():
+                self._start_watch()  # taken over: connect in the background (as the first owner did at start)
             return
         held = self.lease.lease if self.lease is not None else None
         if held is None or held.owner == self.lease.owner:
@@ -277,13 +281,26 @@ class ControllerLink:
             log.warning("controller %s: the lease could not be renewed (database unreachable); a running "
                         "stream goes on, new executions wait", self.url)
             return
-        if self.current is not None and not self.current.done:
-            log.error("controller %s: lease lost during execution %s; canceling it", self.url, self.current.id)
-            self.current.executor.cancel()
+        ex = self.current
+        if ex is not None and not ex.done:
+            log.error("controller %s: lease lost during execution %s; canceling it", self.url, ex.id)
+            ex.executor.cancel("the controller's lease was taken by another trunkplan process")
         session = self.live_session
         if hasattr(session, "stop"):
             log.error("controller %s: lease lost during a live session; stopping it", self.url)
             session.stop()
+        if ex is not None and not ex.done:
+            ex.executor.wait(2.0)  # the hold is sent before the link goes
+        # The new owner connects to the controller, which takes one client at a time: this process
+        # lets go of it (a process frozen past the lease kept its connection and heartbeat, and
+        # neither could execute), and does not reconnect while it does not own the lease.
+        with self._lock:
+            if self.controller is not None and not self.embedded:
+                log.warning("controller %s: owned by %s now; closing this process's connection", self.url,
+                            held.address)
+                self._note_feedback()
+                self.controller.close()
+                self.controller = None
 
     def _refuse_not_owner(self, field: str) -> None:
         try:

@@ -340,3 +340,51 @@ def test_a_stop_signal_stops_the_trunk_first_even_while_a_client_follows_the_eve
         assert status == 200 and stored["status"] == "CANCELED" and "SIGTERM" in stored["detail"], stored
     finally:
         b.stop()
+
+
+def test_an_owner_frozen_past_its_lease_lets_go_of_the_controller(tmp_path):
+    """Two service processes share a store and a controller; the owner is paused (SIGSTOP) past
+    its lease, and the other takes the lease over. When the first resumes, it closes its
+    connection (the controller takes one client at a time) and does not reconnect; the new owner
+    connects and executes. Before, the resumed process kept its link and heartbeat: the new owner
+    was refused by the controller (BUSY) and the old one by the lease, and nothing could execute."""
+    data = str(tmp_path / "data")
+    sim_port = free_port()
+    sim = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "controller-sim", "--port", str(sim_port)],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    controller = f"tcp://127.0.0.1:{sim_port}"
+    env = {"TRUNKPLAN_LEASE_TTL_S": "1.5", "TRUNKPLAN_API_TOKEN": TOKEN, "TRUNKPLAN_WARM_UP": "0"}
+    a = b = None
+    try:
+        time.sleep(1.0)
+        a = Serve("--data-dir", data, "--controller", controller, env=env).start()
+        b = Serve("--data-dir", data, "--controller", controller, env=env).start()
+        assert a.get("/v1/controller")[1]["connected"] and not b.get("/v1/controller")[1]["owned"]
+        status, plan = b.request("POST", "/v1/plans", GOAL_PLAN)
+        assert status == 200, plan
+        os.kill(a.proc.pid, signal.SIGSTOP)
+        try:
+            deadline = time.monotonic() + 15
+            while not b.get("/v1/controller")[1]["owned"]:
+                assert time.monotonic() < deadline, "the lease was not taken over"
+                time.sleep(0.2)
+            time.sleep(1.0)
+        finally:
+            os.kill(a.proc.pid, signal.SIGCONT)
+        deadline = time.monotonic() + 20
+        while not (b.get("/v1/controller")[1]["connected"] and not a.get("/v1/controller")[1]["connected"]):
+            assert time.monotonic() < deadline, json.dumps([a.get("/v1/controller")[1], b.get("/v1/controller")[1]])
+            time.sleep(0.2)
+        status, ex = b.request("POST", "/v1/executions", {"plan_id": plan["id"]})
+        assert status == 202, ex
+        assert wait_status(b, ex["id"], {"SUCCEEDED", "FAILED", "CANCELED"})["status"] == "SUCCEEDED"
+        status, body = a.request("POST", "/v1/executions", {"plan_id": plan["id"]})
+        assert status == 409 and body["code"] == "CONTROLLER_OWNED_ELSEWHERE" and body["owner"] == b.base, body
+        time.sleep(1.0)  # the old owner stays off the controller: no reconnect while it does not own it
+        assert not a.get("/v1/controller")[1]["connected"] and b.get("/v1/controller")[1]["connected"]
+    finally:
+        for s in (a, b):
+            if s is not None:
+                s.stop()
+        sim.terminate()
+        sim.communicate(timeout=20)
