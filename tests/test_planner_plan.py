@@ -224,11 +224,17 @@ def test_result_json_has_the_design_shape():
 
 @pytest.mark.parametrize("name", available())
 def test_every_registered_planner_plans(name):
+    """Each planner's SUCCESS is a path from the start, no backbone point moving more than 1 cm
+    between waypoints (independent forward kinematics). AORRTC returns paths of goal states alone
+    ("zero-length path"): they got the start glued on as their first waypoint, one unchecked jump
+    of up to 20 cm that the executor's interpolation then took through the ball."""
     scene = octarm_scene()
     q = query("self_motion", RedundancyGoal((0.7,), (1.0, 0.5)), planner=name, time_limit=0.4)
     res = plan(scene, q)
     assert res.status == "SUCCESS", f"{name}: {res.detail}"
     assert res.planner == name
+    assert sections_of(res)[0] == STRAIGHT
+    assert max_backbone_step(scene.robot, res) <= 0.01 + 1e-6, name
 
 
 def test_parallel_attempts_return_the_best():

@@ -38,7 +38,8 @@ def finish_path(req: Request, setup: Setup, solved: Solved) -> PlanResult:
     validity, spec, objective = setup.validity, req.spec, req.objective
     for label, path in (("simplified", solved.simplified), ("raw", solved.raw)):
         req.enter("densification")
-        path = _append_goal(validity, path, setup.goals.X)
+        path = _from_start(validity, path, setup.start)
+        path = None if path is None else _append_goal(validity, path, setup.goals.X)
         _expired(req, validity)
         if path is None:
             continue
@@ -87,6 +88,18 @@ def _min_clearance(req: Request, checker, s, kappa, phi, valid: bool = False) ->
     if req.stopped:  # a stopped search's NaN is never a result
         raise req.timed_out()
     return best
+
+
+def _from_start(validity: Validity, path: np.ndarray, start: np.ndarray | None) -> np.ndarray | None:
+    """The path from the start state. A planner's path that does not begin there (AORRTC can return
+    a "zero-length path" of goal states alone) gets the start prepended when the motion to its first
+    state is valid, and is no path otherwise: the first waypoint is made the start posture exactly,
+    and without this a SUCCESS plan jumped from the start to the goal in one unchecked step."""
+    if start is None or validity.space.distance(path[0], start) <= 1e-9:
+        return path
+    if not validity.motion(start, path[0]):
+        return None
+    return np.vstack([start[None], path])
 
 
 def _append_goal(validity: Validity, path: np.ndarray, goals: np.ndarray) -> np.ndarray | None:
