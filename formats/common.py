@@ -51,7 +51,12 @@ def read_text(path: Path, what: str = "file") -> str:
             raise InputError(path, None, f"the {what} is {size / 2**20:.1f} MiB, over the limit of "
                              f"{MAX_DOCUMENT_BYTES // 2**20} MiB for a trunkplan document (meshes and point clouds "
                              "go in files of their own)")
-        return Path(path).read_text(encoding="utf-8")
+        with open(path, "rb") as f:  # at most the limit, from a pipe or a device too (/dev/zero)
+            data = f.read(MAX_DOCUMENT_BYTES + 1)
+        if len(data) > MAX_DOCUMENT_BYTES:
+            raise InputError(path, None, f"the {what} is over the limit of {MAX_DOCUMENT_BYTES // 2**20} MiB for a "
+                             "trunkplan document")
+        return data.decode("utf-8")
     except FileNotFoundError:
         raise InputError(path, None, f"{what} not found") from None
     except IsADirectoryError:
@@ -104,15 +109,37 @@ MAX_DEPTH = 64
 _TOO_DEEP = f"nested too deeply (more than {MAX_DEPTH} levels)"
 
 
+#: Values (numbers, strings, lists, mappings) a document may hold at most, counted as its aliases
+#: expand: YAML anchors make a short file a tree of 10^9 values (an "alias bomb").
+MAX_VALUES = 10_000_000
+
+
 def _depth_checked(doc: Any, source, kind: str) -> Any:
-    """``doc`` when it nests at most MAX_DEPTH levels; else InputError (without recursion)."""
-    stack = [(doc, 1)]
+    """``doc`` when it nests at most MAX_DEPTH levels and holds at most MAX_VALUES values, a value
+    shared through YAML aliases counted each time it appears; else InputError. Without recursion,
+    and in time linear in the distinct values: each shared list or mapping is sized once."""
+    if not isinstance(doc, dict | list):
+        return doc
+    sizes: dict[int, tuple[int, int]] = {}  # id of a list or mapping -> (values it holds, itself included; levels)
+    stack: list = [(doc, 1, None)]
     while stack:
-        node, depth = stack.pop()
-        if isinstance(node, dict | list):
-            if depth > MAX_DEPTH:
-                raise InputError(source, None, f"not {kind}: {_TOO_DEEP}")
-            stack.extend((child, depth + 1) for child in (node.values() if isinstance(node, dict) else node))
+        node, depth, subs = stack.pop()
+        if subs is not None:  # its lists and mappings are sized: now the node itself
+            size = 1 + len(node) - len(subs) + sum(sizes[id(c)][0] for c in subs)
+            if size > MAX_VALUES:
+                raise InputError(source, None, f"the document holds more than {MAX_VALUES} values (YAML "
+                                 "aliases count each time they are used)")
+            sizes[id(node)] = (size, 1 + max((sizes[id(c)][1] for c in subs), default=0))
+            continue
+        if id(node) in sizes:  # shared (an alias): as deep here as its levels reach
+            depth += sizes[id(node)][1] - 1
+        if depth > MAX_DEPTH:
+            raise InputError(source, None, f"not {kind}: {_TOO_DEEP}")
+        if id(node) in sizes:
+            continue
+        subs = [c for c in (node.values() if isinstance(node, dict) else node) if isinstance(c, dict | list)]
+        stack.append((node, depth, subs))
+        stack.extend((c, depth + 1, None) for c in subs if id(c) not in sizes)
     return doc
 
 

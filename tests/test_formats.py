@@ -476,3 +476,39 @@ def test_plan_status_is_one_enumeration():
     with pytest.raises(ValueError, match="NO_IK_SOLUTON"):
         PlanResult("NO_IK_SOLUTON", "", "posture", "none", robot)
     assert PlanResult("NO_IK_SOLUTION", "", "posture", "none", robot).status is PlanStatus.NO_IK_SOLUTION
+
+
+def _alias_bomb(levels: int) -> str:
+    """A scene-sized YAML text whose aliases expand to 10^(levels + 1) values."""
+    names = [chr(ord("a") + i) for i in range(levels + 1)]
+    lines = [f"{names[0]}: &{names[0]} [x, x, x, x, x, x, x, x, x, x]"]
+    lines += [f"{n}: &{n} [{', '.join(['*' + p] * 10)}]" for p, n in zip(names[:-1], names[1:], strict=True)]
+    return "\n".join(lines) + "\n"
+
+
+def test_a_yaml_alias_bomb_is_refused_without_expanding_it(tmp_path):
+    """Nine lines whose anchors expand to 10^7 values (10^9 with two more) are refused, sized
+    once per shared value; anchors of ordinary size still read, and depth counts through aliases."""
+    from trunkplan.formats.common import MAX_VALUES, parse_yaml
+
+    with pytest.raises(InputError, match=f"holds more than {MAX_VALUES} values"):
+        parse_yaml(_alias_bomb(6), "bomb.yaml")
+    (tmp_path / "bomb.yaml").write_text(_alias_bomb(8))
+    with pytest.raises(InputError, match="YAML aliases count each time"):
+        load_scene(tmp_path / "bomb.yaml")
+    assert parse_yaml(_alias_bomb(4), "fine.yaml")["e"][9][9][9][9] == ["x"] * 10  # 10^5 values: read
+    deep = "[" * 40 + "]" * 40
+    with pytest.raises(InputError, match="nested too deeply"):  # 40 levels inside 30: 70 > 64
+        parse_yaml(f"a: &a {deep}\nb: &b {'[' * 30}*a{']' * 30}\n", "deep.yaml")
+    with pytest.raises(InputError, match="nested too deeply"):
+        parse_yaml("a: &a [*a]\n", "loop.yaml")  # an anchor inside itself
+
+
+def test_a_file_that_is_not_regular_is_read_up_to_the_limit_only():
+    """/dev/zero (or a pipe) has no size to check first: reading stops past the limit (it was read
+    whole, until the OOM killer came)."""
+    from trunkplan.formats.common import MAX_DOCUMENT_BYTES, read_text
+
+    with pytest.raises(InputError, match=f"over the limit of {MAX_DOCUMENT_BYTES // 2**20} MiB"):
+        read_text(Path("/dev/zero"))
+    assert cli(["check", "/dev/zero", "--sections", "[[0.38, 0, 0], [0.35, 0, 0], [0.33, 0, 0]]"]) == 2
