@@ -143,6 +143,15 @@ def _depth_checked(doc: Any, source, kind: str) -> Any:
     return doc
 
 
+def _too_long(exc: ValueError) -> str:
+    """The problem of a ValueError out of a parser: Python's limit on an integer's digits."""
+    import sys
+
+    if "digits" not in str(exc):
+        raise exc
+    return f"an integer has more than {sys.get_int_max_str_digits()} digits"
+
+
 def parse_yaml(text: str, source) -> Any:
     """Parse YAML text; malformed text raises InputError naming the line."""
     import yaml  # here, not at import: a one-shot plan of a cached scene reads no YAML
@@ -153,6 +162,8 @@ def parse_yaml(text: str, source) -> Any:
         pass  # the message comes from PyYAML's own loader: libyaml words its errors differently
     except RecursionError:
         raise InputError(source, None, f"not YAML: {_TOO_DEEP}") from None
+    except ValueError as exc:  # an integer past Python's limit on digits (int_max_str_digits)
+        raise InputError(source, None, f"not YAML: {_too_long(exc)}") from None
     try:
         return _depth_checked(yaml.load(text, Loader=_loader("py")), source, "YAML")
     except RecursionError:
@@ -176,6 +187,8 @@ def parse_json(text: str, source) -> Any:
         raise InputError(source, None, f"not JSON: {_TOO_DEEP}") from None
     except json.JSONDecodeError as exc:
         raise InputError(source, None, f"not JSON: {exc.msg} at line {exc.lineno}, column {exc.colno}") from None
+    except ValueError as exc:  # Python's limit on the digits of an integer (int_max_str_digits)
+        raise InputError(source, None, f"not JSON: {_too_long(exc)}") from None
 
 
 def read_json(path: str | Path, what: str = "file") -> Any:

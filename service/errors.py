@@ -116,7 +116,8 @@ def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
     if exc.status_code == 400 and exc.detail == "There was an error parsing the body":
         # FastAPI's answer to a body its JSON parser gave up on (nested too deeply, not UTF-8)
         return problem_response(Problem(422, "MALFORMED_JSON", "malformed JSON: the body could not be parsed "
-                                        "(nested too deeply, or not UTF-8 text)", field="body"))
+                                        "(nested too deeply, not UTF-8 text, or an integer of over 4300 digits)",
+                                        field="body"))
     detail = exc.detail if isinstance(exc.detail, str) else HTTPStatus(exc.status_code).phrase
     headers = dict(getattr(exc, "headers", None) or {})
     if exc.status_code == 405:  # every method any route on this path takes, not just the first route's

@@ -512,3 +512,16 @@ def test_a_file_that_is_not_regular_is_read_up_to_the_limit_only():
     with pytest.raises(InputError, match=f"over the limit of {MAX_DOCUMENT_BYTES // 2**20} MiB"):
         read_text(Path("/dev/zero"))
     assert cli(["check", "/dev/zero", "--sections", "[[0.38, 0, 0], [0.35, 0, 0], [0.33, 0, 0]]"]) == 2
+
+
+def test_an_integer_past_pythons_digit_limit_is_bad_input(tmp_path, capsys):
+    """5001 digits: Python's int() refuses it (a ValueError, a traceback before); it is one line
+    naming the file or option, exit 2."""
+    big = "1" + "0" * 5000
+    scene = tmp_path / "big.yaml"
+    scene.write_text("format: trunkplan-scene/1\nname: big\nrobot: octarm-vi\nobstacles:\n"
+                     f"  - {{name: b, shape: sphere, radius: {big}, position: [1, 1, 1]}}\nqueries: []\n")
+    with pytest.raises(InputError, match=r"^.*big.yaml: not YAML: an integer has more than 4300 digits$"):
+        load_scene(scene)
+    assert cli(["check", "fig1-hold-tip", "--sections", f"[[{big}, 0, 0], [0.35, 0, 0], [0.33, 0, 0]]"]) == 2
+    assert capsys.readouterr().err == "trunkplan check: --sections: not JSON: an integer has more than 4300 digits\n"

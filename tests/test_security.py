@@ -264,6 +264,9 @@ def test_11_problems_are_short_and_name_request_fields(client):
     r = client.post("/v1/plans", content=b'{"scene": [[[', headers={"Content-Type": "application/json", **AUTH})
     body = _problem(r, 422, "MALFORMED_JSON", "body")
     assert [e["field"] for e in body["errors"]] == ["body"] and "at character" in body["detail"]
+    r = client.post("/v1/plans", content=b'{"scene": "ball", "seed": 1' + b"0" * 4400 + b"}",
+                    headers={"Content-Type": "application/json", **AUTH})  # valid JSON, past Python's digits
+    assert "an integer of over 4300 digits" in _problem(r, 422, "MALFORMED_JSON", "body")["detail"]
     body = _problem(client.get("/v1/scenes/nope"), 404, "NOT_FOUND", "name")
     assert body["detail"] == "name: no stored scene 'nope'"  # the field once, not "name: name: ..."
     body = _problem(client.post("/v1/plans", json={"scene": "nope", **GOAL}, headers=AUTH), 404, "NOT_FOUND", "scene")
