@@ -8,7 +8,16 @@ from typing import Annotated, Literal
 from pydantic import Field, field_validator, model_validator
 
 from .common import MAX_CURVATURE, MAX_LENGTH
-from .robot import MAX_ACCELERATION, MAX_ACTUATORS, MAX_PRESSURE_KPA, MAX_SECTIONS, MAX_SPEED, NAME
+from .robot import (
+    MAX_ACCELERATION,
+    MAX_ACTUATORS,
+    MAX_PRESSURE_KPA,
+    MAX_SECTIONS,
+    MAX_SPEED,
+    MIN_ACCELERATION,
+    MIN_SPEED,
+    NAME,
+)
 from .schema import Curvature, Length, Name, PositiveLength, Strict, Text
 
 Pressure = Annotated[float, Field(strict=True, ge=-MAX_PRESSURE_KPA, le=MAX_PRESSURE_KPA, allow_inf_nan=False)]
@@ -56,8 +65,8 @@ class ActuatorsFile(Strict):
         min_length=3, max_length=MAX_ACTUATORS)
     ring_radius: list[PositiveLength] | PositiveLength
     pressure_kpa: tuple[Pressure, Pressure]
-    speed: Annotated[float, Field(strict=True, gt=0, le=MAX_SPEED, allow_inf_nan=False)]
-    acceleration: Annotated[float, Field(strict=True, gt=0, le=MAX_ACCELERATION, allow_inf_nan=False)]
+    speed: Annotated[float, Field(strict=True, ge=MIN_SPEED, le=MAX_SPEED, allow_inf_nan=False)]
+    acceleration: Annotated[float, Field(strict=True, ge=MIN_ACCELERATION, le=MAX_ACCELERATION, allow_inf_nan=False)]
     calibration: CalibrationFile | None = None
 
     @field_validator("pressure_kpa")

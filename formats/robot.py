@@ -32,6 +32,10 @@ MAX_ACTUATORS = 16  #: actuators of one section
 MAX_PRESSURE_KPA = 1e5  #: |pressure| [kPa] (1 GPa: no pneumatic or hydraulic trunk comes near)
 MAX_SPEED = 100.0  #: actuator speed [m/s]
 MAX_ACCELERATION = 1e4  #: actuator acceleration [m/s^2]
+#: The slowest actuator limits [m/s, m/s^2]: below, a plan's duration runs past what a plan
+#: document holds (a speed of 1e-300 timed a path to 1e299 s, which no reader accepted).
+MIN_SPEED = 1e-4
+MIN_ACCELERATION = 1e-4
 
 
 def is_robot_name(name: str) -> bool:

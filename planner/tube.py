@@ -80,6 +80,8 @@ def capsules_for_section(s_max: float, kappa_max: float, radius: float, tol_rel:
         return 1
     # (1 - cos(θ/2m)) / κ <= tol  <=>  θ/2m <= acos(1 - κ tol)
     half = math.acos(max(-1.0, 1.0 - kappa_max * tol))
+    if half <= 0.0:  # κ·tol below round-off (κ = 1e-300): one chord's sagitta, κ s²/8, is nothing
+        return 1
     return max(1, math.ceil(theta / (2.0 * half) - 1e-12))
 
 

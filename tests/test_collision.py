@@ -507,3 +507,14 @@ def test_octree_distance_with_voxel_bounds_is_fcls_below_the_cutoff():
                 below += kind == "below"
                 skipped += kind == "bound"
     assert below > 10 and skipped > 10
+
+
+def test_a_section_of_a_vanishing_curvature_limit_is_one_capsule():
+    """max_curvature 1e-300: 1 − κ·tol rounds to 1 and acos to 0 (a ZeroDivisionError before); the
+    chord's sagitta, κ s²/8, is nothing, so one capsule. Near it the count is unchanged."""
+    from trunkplan.planner.tube import capsules_for_section
+
+    assert capsules_for_section(0.3, 1e-300, 0.02) == 1
+    assert capsules_for_section(0.3, 5e-324, 0.02) == 1
+    assert capsules_for_section(0.3, 1e-12, 0.02) == 1
+    assert capsules_for_section(0.4, 4.5, 0.055) == capsules_for_section(0.4, 4.5 * (1 + 1e-15), 0.055)

@@ -42,6 +42,8 @@ START = {"sections": [{"s": 0.375, "kappa": 0.0, "phi": 0.0}, {"s": 0.35, "kappa
 GOAL = {"mode": "goal", "start": START, "goal": {"tip": [0.15, 0.0, 1.0], "tolerance": 0.002}, "seed": 1,
         "time_limit": 5.0}
 SECTION = {"length": [0.1, 0.3], "max_curvature": 2.0, "radius": 0.02}
+ACTUATORS = {"angles_deg": [90, 210, 330], "ring_radius": [0.01], "pressure_kpa": [0, 800], "speed": 0.1,
+             "acceleration": 0.5}
 
 
 def _robot(**section):
@@ -161,6 +163,8 @@ def test_2_plan_token_plans_but_planning_is_guarded_when_set(client):
     (_robot(length=[0.3, 1000.0]), "scene.robot.sections[0].length[1]"),
     (_robot(dead_length=1e300), "scene.robot.sections[0].dead_length"),
     (_robot(max_curvature=5000.0), "scene.robot.sections[0].max_curvature"),
+    ({**_robot(), "actuators": {**ACTUATORS, "speed": 1e-300}}, "scene.robot.actuators.speed"),
+    ({**_robot(), "actuators": {**ACTUATORS, "acceleration": 1e-300}}, "scene.robot.actuators.acceleration"),
     ({**_robot(), "name": "n" * 3000}, "scene.robot.name"),
     ({**_robot(), "sections": [SECTION] * 65}, "scene.robot.sections"),
     ("n" * 3000, "scene.robot"),
