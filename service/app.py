@@ -19,7 +19,7 @@ from .catalog import Catalog
 from .controller_link import ControllerLink
 from .jobs import PlanPool
 from .limits import BodyLimit, NoNul, StreamingGate
-from .records import PlanEntries, store_problem
+from .records import PlanEntries, database_problem, store_problem
 from .routers import controller, executions, health, kinematics, live, plans, robots, scenes
 from .security import FailureTracker, RateLimiter, TokenFirst
 from .settings import Settings, get_settings
@@ -88,6 +88,9 @@ def create_app(settings: Settings | None = None, store=None) -> FastAPI:
     app.state.plan_limiter = RateLimiter(settings.plan_rate_per_s, settings.plan_burst)
     errors.install(app)
     app.add_exception_handler(StoreError, lambda r, e: errors.problem_response(store_problem(e)))
+    import sqlalchemy as sa
+
+    app.add_exception_handler(sa.exc.OperationalError, lambda r, e: errors.problem_response(database_problem(e)))
     kinematics.add_hot_routes(app)  # the hot route first, not behind an included router
     for module in (health, kinematics, robots, scenes, plans, executions, controller, live):
         app.include_router(module.router)

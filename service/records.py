@@ -9,6 +9,7 @@ the database file).
 
 from __future__ import annotations
 
+import logging
 import threading
 from collections import OrderedDict
 from typing import Any
@@ -17,6 +18,18 @@ from trunkplan.store import Conflict, InvalidInput, LogRow, NotFound, PlanExpire
 from trunkplan.store.base import iso
 
 from .errors import Problem
+
+
+def database_problem(exc: Exception) -> Problem:
+    """The problem of a database the store could not use (a full disk, PostgreSQL away): 503 with
+    Retry-After, nothing stored; the database's own words go to the log only (they may name hosts
+    or files)."""
+    text = str(getattr(exc, "orig", None) or exc)
+    log.error("store: the database refused the request: %s", text.strip().splitlines()[0] if text.strip() else exc)
+    full = any(k in text.lower() for k in ("disk is full", "no space left", "disk full", "could not extend file"))
+    why = "its disk is full" if full else "the database cannot be reached or refused the operation"
+    return Problem(503, "STORE_UNAVAILABLE", f"the store is unavailable ({why}); nothing was stored, retry later",
+                   headers={"Retry-After": "5"})
 
 
 def store_problem(exc: StoreError) -> Problem:
@@ -31,6 +44,9 @@ def store_problem(exc: StoreError) -> Problem:
     if isinstance(exc, InvalidInput):
         return Problem(422, "INVALID_REQUEST", str(exc), field=exc.field)
     return Problem(500, "INTERNAL_ERROR", "the store refused the request; it has been logged")
+
+
+log = logging.getLogger("trunkplan.service")
 
 
 class PlanEntries:

@@ -369,3 +369,33 @@ def test_parallel_attempts_through_the_service(client):
             break
         time.sleep(0.05)
     assert all(state == "S" for state in states.values()), states
+
+
+def test_a_full_disk_is_503_store_unavailable_and_nothing_is_stored(tmp_path):
+    """SQLite's real "database or disk is full" (its file capped with max_page_count on every
+    connection): POST /v1/plans is 503 STORE_UNAVAILABLE with Retry-After, no 500 and no stored
+    plan; with room again, the same request is stored."""
+    import sqlalchemy as sa
+
+    with TestClient(create_app(settings(data_dir=str(tmp_path)))) as c:
+        engine = c.app.state.store.engine
+        with engine.connect() as conn:
+            pages = conn.exec_driver_sql("PRAGMA page_count").scalar()
+
+        def cap(dbapi, _record):
+            dbapi.execute(f"PRAGMA max_page_count = {pages}")
+
+        sa.event.listen(engine, "connect", cap)
+        engine.dispose()  # new connections: capped at the size the file has now
+        before = c.get("/v1/plans").json()["items"]
+        try:
+            r = c.post("/v1/plans", json=GOAL_PLAN)
+            assert r.status_code == 503 and r.headers.get("retry-after"), r.text
+            body = r.json()
+            assert body["code"] == "STORE_UNAVAILABLE" and "disk is full" in body["detail"], body
+            assert str(tmp_path) not in r.text
+        finally:
+            sa.event.remove(engine, "connect", cap)
+            engine.dispose()
+        assert c.get("/v1/plans").json()["items"] == before
+        assert c.post("/v1/plans", json=GOAL_PLAN).status_code == 200
