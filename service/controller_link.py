@@ -334,7 +334,7 @@ class ControllerLink:
             self.current.executor.cancel()
             self.current.executor.wait(1.0)
         for eid, (ex, end) in list(self._unstored.items()):  # a last try before the process ends
-            if self._store_end(ex, end):
+            if self._store_end(ex, end, last_try=True):
                 self._unstored.pop(eid, None)
         if self.lease is not None:
             self.lease.stop(release=True)
@@ -464,10 +464,19 @@ class ControllerLink:
                                  daemon=True).start()
         ex.publish(event)
 
-    def _store_end(self, ex: Execution, end: dict) -> bool:
-        """Store an execution's end (after its log); False when the database failed (retry later)."""
+    def _store_end(self, ex: Execution, end: dict, last_try: bool = False) -> bool:
+        """Store an execution's end after its log; False when the database failed (retry later).
+        A log the database has not taken yet defers the end too, so a stored final status means a
+        complete log, except on the ``last_try`` as the service stops: the end is stored then,
+        saying that the log is incomplete."""
         try:
-            self.store.flush_log(2.0)
+            if not self.store.flush_log(2.0):
+                if not last_try:
+                    log.error("execution %s: its log is not stored yet (the database is failing); its end waits",
+                              ex.id)
+                    return False
+                end = {**end, "detail": f"{end['detail']} (the log is incomplete: the database did not take its "
+                                        "last rows before the service stopped)"}
             ex.stored = self.store.finish_execution(ex.id, **end)
         except Conflict as exc:   # another process recovered it (this one lost the lease)
             log.error("execution %s: %s", ex.id, exc)

@@ -754,7 +754,7 @@ class SqlStore(Store):
             self._sweep_wanted.set()
             sweeper.join()  # a sweep under way stops after its current short transaction
         if self._writer is not None:
-            self._writer.flush(10.0)
+            self._writer.flush(2.0 if self._writer.error else 10.0)  # a failing database: no long wait
             self._writer.close()
             self._writer = None
         self.engine.dispose()

@@ -64,7 +64,9 @@ class LogWriter:
         self.committed = 0          # rows committed so far
         self.batches = 0
         self.dropped = 0            # rows refused because the queue was full
+        self.lost = 0               # rows the database still refused when the writer was closed
         self.error: str | None = None   # the last database error (None once a retry succeeded)
+        self._closing = threading.Event()
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._queued = 0
         self._thread = threading.Thread(target=self._run, name="trunkplan-log-writer", daemon=True)
@@ -84,9 +86,19 @@ class LogWriter:
         return done.wait(timeout)
 
     def close(self, timeout: float = 10.0) -> None:
+        """Write what is queued and stop. A database that still refuses rows is not retried past
+        this: those rows are counted in ``lost`` and said in the log (they were kept and retried
+        while the writer ran)."""
         if self._thread.is_alive():
             self._q.put(_STOP)
+            self._thread.join(min(timeout, 2.0) if self.error else timeout)
+            self._closing.set()  # a commit still retrying gives up now
             self._thread.join(timeout)
+        unwritten = self._queued - self.committed - self.lost
+        if self.lost or unwritten > 0 or self.dropped:
+            log.error("execution log: %d rows were not stored (the database: %s)%s", self.lost + max(0, unwritten),
+                      self.error or "closed", f"; {self.dropped} more dropped with the queue full"
+                      if self.dropped else "")
 
     # -- the writer thread
     def _run(self) -> None:
@@ -135,7 +147,8 @@ class LogWriter:
             except Exception as exc:   # keep the rows, retry: the stream must not stop for the database
                 self.error = f"{type(exc).__name__}: {exc}".splitlines()[0]
                 log.error("execution log: commit of %d rows failed (%s); retrying", len(batch), self.error)
-                if give_up:
+                if give_up or self._closing.is_set():
+                    self.lost += len(batch)
                     return
-                time.sleep(delay)
+                self._closing.wait(delay)
                 delay = min(delay * 2, 2.0)

@@ -399,3 +399,55 @@ def test_a_full_disk_is_503_store_unavailable_and_nothing_is_stored(tmp_path):
             engine.dispose()
         assert c.get("/v1/plans").json()["items"] == before
         assert c.post("/v1/plans", json=GOAL_PLAN).status_code == 200
+
+
+def test_an_executions_end_waits_for_its_log_while_the_disk_is_full(tmp_path):
+    """The disk fills mid-execution (SQLite's real "database or disk is full"): the stream goes
+    on, the API answers from the process, and the stored record stays RUNNING (a stored final
+    status means a complete log). With room again the log is written, then the end: every
+    setpoint sent is in the log, nothing lost."""
+    import sqlalchemy as sa
+
+    with TestClient(create_app(settings(api_token=TOKEN, data_dir=str(tmp_path)))) as c:
+        st = c.app.state.store
+        plan = c.post("/v1/plans", json=GOAL_PLAN).json()
+        slow = copy.deepcopy(plan)
+        slow["id"] = "slow-" + plan["id"][:20]
+        for wp in slow["trajectory"]:
+            wp["t"] *= 3.0
+        slow["metrics"]["duration"] *= 3.0
+        r = c.post("/v1/executions", json={"plan": slow}, headers=AUTH)
+        assert r.status_code == 202, r.text
+        eid = r.json()["id"]
+        deadline = time.monotonic() + 30
+        while c.get(f"/v1/executions/{eid}").json()["setpoints_sent"] < 20:
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        engine = st.engine
+        with engine.connect() as conn:
+            pages = conn.exec_driver_sql("PRAGMA page_count").scalar()
+
+        def cap(dbapi, _record):
+            dbapi.execute(f"PRAGMA max_page_count = {pages}")
+
+        sa.event.listen(engine, "connect", cap)
+        engine.dispose()
+        try:
+            while c.get(f"/v1/executions/{eid}").json()["status"] == "RUNNING":
+                assert time.monotonic() < deadline + 30
+                time.sleep(0.1)
+            done = c.get(f"/v1/executions/{eid}").json()
+            assert done["status"] == "SUCCEEDED", done  # the stream did not stop for the database
+            time.sleep(1.0)
+            assert st.get_execution(eid).status == "RUNNING", "an end stored before its log"
+        finally:
+            sa.event.remove(engine, "connect", cap)
+            engine.dispose()
+        deadline = time.monotonic() + 40
+        while st.get_execution(eid).status == "RUNNING":
+            assert time.monotonic() < deadline, "the end was not stored once the disk had room"
+            time.sleep(0.2)
+        stored = st.get_execution(eid)
+        assert stored.status == "SUCCEEDED"
+        sent = [row for row in st.read_log(eid, kind="setpoint")]
+        assert len(sent) == done["setpoints_sent"], (len(sent), done["setpoints_sent"])
