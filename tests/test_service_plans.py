@@ -451,3 +451,30 @@ def test_an_executions_end_waits_for_its_log_while_the_disk_is_full(tmp_path):
         assert stored.status == "SUCCEEDED"
         sent = [row for row in st.read_log(eid, kind="setpoint")]
         assert len(sent) == done["setpoints_sent"], (len(sent), done["setpoints_sent"])
+
+
+def test_the_executions_list_shows_a_running_one_as_the_process_knows_it(client):
+    """Mid-run, the stored record says RUNNING with nothing sent (the summary is stored at the
+    end); the list shows this process's running execution as GET /v1/executions/{id} does."""
+    here = client.get("/v1/controller").json()["sections"]  # from where earlier tests left the trunk
+    r = client.post("/v1/plans", json={**GOAL_PLAN, "start": {"sections": here},
+                                       "goal": {"tip": [0.1, -0.1, 0.98], "tolerance": 0.002}})
+    assert r.status_code == 200, r.text
+    slow = r.json()
+    slow["id"] = "listed-" + slow["id"][:20]
+    for wp in slow["trajectory"]:
+        wp["t"] *= 4.0
+    slow["metrics"]["duration"] *= 4.0
+    r = client.post("/v1/executions", json={"plan": slow}, headers=AUTH)
+    assert r.status_code == 202, r.text
+    eid = r.json()["id"]
+    try:
+        deadline = time.monotonic() + 30
+        while client.get(f"/v1/executions/{eid}").json()["setpoints_sent"] < 20:
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        listed = next(e for e in client.get("/v1/executions").json()["items"] if e["id"] == eid)
+        assert listed["status"] == "RUNNING" and listed["setpoints_sent"] >= 20, listed
+        assert client.app.state.store.get_execution(eid).summary.get("setpoints_sent") is None  # the stored one
+    finally:
+        client.post(f"/v1/executions/{eid}/cancel", headers=AUTH)

@@ -72,7 +72,7 @@ def create_execution(req: ExecutionRequest, plans: PlanStoreDep, store: StoreDep
 
 
 @router.get("", response_model=ExecutionPage)
-def list_executions(store: StoreDep,
+def list_executions(store: StoreDep, link: LinkDep,
                     status: Annotated[Literal["PENDING", "RUNNING", "SUCCEEDED", "FAILED", "CANCELED"] | None,
                                       Query()] = None,
                     plan_id: Annotated[str | None, Query(max_length=PLAN_ID_MAX)] = None,
@@ -80,9 +80,13 @@ def list_executions(store: StoreDep,
                     limit: Annotated[int, Query(ge=1, le=1000)] = 50,
                     cursor: Annotated[str | None, Query(max_length=512, description="next_cursor of the previous "
                                                         "page")] = None) -> ExecutionPage:
-    """Stored executions, newest first, filtered; cursor pagination."""
+    """Stored executions, newest first, filtered; cursor pagination. One running in this process
+    is shown as the process knows it (its progress; an end the database has not taken yet), as
+    ``GET /v1/executions/{id}`` shows it."""
     page = store.list_executions(status=status, plan_id=plan_id, controller=controller, limit=limit, cursor=cursor)
-    return ExecutionPage(items=[Execution.from_record(r).view() for r in page.items], next_cursor=page.next_cursor)
+    ours = link.live if link is not None else {}
+    return ExecutionPage(items=[(ours.get(r.id) or Execution.from_record(r)).view() for r in page.items],
+                         next_cursor=page.next_cursor)
 
 
 @router.get("/{execution_id}/log", responses={200: {"content": {"application/x-ndjson": {}, "text/csv": {}},
