@@ -78,9 +78,15 @@ def postures_from_json(data: Any, source: str | Path = "postures", n: int | None
                      "{\"sections\": …}, {\"postures\": …} or a plan document")
 
 
+#: Postures of one list at most (each is checked one at a time: ~0.5 ms apiece)
+MAX_POSTURES = 10_000
+
+
 def _many(items, source, prefix: str, n: int | None) -> list[np.ndarray]:
     if not isinstance(items, list) or not items:
         raise InputError(source, prefix or None, "expected a non-empty list of postures")
+    if len(items) > MAX_POSTURES:
+        raise InputError(source, prefix or None, f"{len(items)} postures, over the limit of {MAX_POSTURES} a list")
     return [posture_from_json(p, source, join_field(prefix, f"[{i}]"), n) for i, p in enumerate(items)]
 
 

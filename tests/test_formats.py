@@ -525,3 +525,15 @@ def test_an_integer_past_pythons_digit_limit_is_bad_input(tmp_path, capsys):
         load_scene(scene)
     assert cli(["check", "fig1-hold-tip", "--sections", f"[[{big}, 0, 0], [0.35, 0, 0], [0.33, 0, 0]]"]) == 2
     assert capsys.readouterr().err == "trunkplan check: --sections: not JSON: an integer has more than 4300 digits\n"
+
+
+def test_a_list_of_postures_is_bounded():
+    from trunkplan.formats import postures_from_json
+    from trunkplan.formats.posture import MAX_POSTURES
+
+    one = [[0.38, 0.0, 0.0], [0.35, 0.0, 0.0], [0.33, 0.0, 0.0]]
+    assert len(postures_from_json([one] * MAX_POSTURES, "p.json", 3)) == MAX_POSTURES
+    with pytest.raises(InputError, match=f"^p.json: {MAX_POSTURES + 1} postures, over the limit of {MAX_POSTURES}"):
+        postures_from_json([one] * (MAX_POSTURES + 1), "p.json", 3)
+    with pytest.raises(InputError, match=r"^p.json: postures: 10001 postures"):
+        postures_from_json({"postures": [one] * (MAX_POSTURES + 1)}, "p.json", 3)
