@@ -429,6 +429,10 @@ def _query(q: QueryFile, i: int, robot: Robot, source) -> Query:
         # closed form does not enumerate: rejected rather than searched numerically
         raise InputError(source, f"{where}.links", "a goal with a direction needs links: free (the closed-form "
                          "direction solver varies the chord lengths); links: fixed is not supported with a direction")
+    from .registry import PLANNERS  # a table of names: no OMPL import
+
+    if q.planner not in PLANNERS:
+        raise InputError(source, f"{where}.planner", f"unknown planner {q.planner!r}; known: {', '.join(PLANNERS)}")
     e = q.expect
     expect = None if e is None else Expect(e.status, e.max_tip_error, e.min_clearance)
     moving = tuple(MovingObstacle(m.obstacle, tuple(tuple(w) for w in m.waypoints), m.speed) for m in q.moving)

@@ -537,3 +537,16 @@ def test_a_list_of_postures_is_bounded():
         postures_from_json([one] * (MAX_POSTURES + 1), "p.json", 3)
     with pytest.raises(InputError, match=r"^p.json: postures: 10001 postures"):
         postures_from_json({"postures": [one] * (MAX_POSTURES + 1)}, "p.json", 3)
+
+
+def test_an_unknown_planner_in_a_scene_query_is_refused_where_it_is(tmp_path):
+    """`planner: Nope` passed `check` and `scenes check --no-plan`, and `plan` named the field
+    `planner`: every reader refuses it at queries[i].planner."""
+    doc = yaml.safe_load((ROOT / "scenes" / "fig1-hold-tip.yaml").read_text())
+    doc["queries"][1]["planner"] = "Nope"
+    path = tmp_path / "s.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    with pytest.raises(InputError) as e:
+        load_scene(path)
+    assert e.value.field == "queries[1].planner" and "unknown planner 'Nope'; known: RRTConnect" in e.value.problem
+    assert cli(["scenes", "check", str(tmp_path), "--no-plan"]) == 1
