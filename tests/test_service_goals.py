@@ -83,7 +83,7 @@ def test_a_stored_cloud_scene_and_its_direction_query(client, scenes_dir):
 
 @pytest.mark.parametrize(("ob", "field", "match"), [
     ({"file": "../../etc/passwd.npy"}, "scene.obstacles[0].file", "leaves the scene's folder"),
-    ({"resolution": 0.0005}, "scene.obstacles[0]", "resolution"),
+    ({"resolution": 0.0005}, "scene.obstacles[0].resolution", "voxel size"),
     ({"file": "clouds/missing.npy"}, "scene.obstacles[0].file", "not found"),
 ])
 def test_bad_cloud_obstacles_are_problems_naming_the_field(client, ob, field, match):
