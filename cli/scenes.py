@@ -68,12 +68,32 @@ def _import(args: argparse.Namespace) -> int:
         from trunkplan.formats import InputError
 
         raise InputError("--out", None, f"{args.out} is the MoveIt file being imported; write the scene elsewhere")
+    _valid_as_written(scene, args.file)
     try:
         path = save_scene(scene, args.out)
     except OSError as exc:
         return _cannot_write(args.out, exc)
     print(f"wrote {path} ({len(scene.obstacles)} obstacles)", file=sys.stderr)
     return 0
+
+
+def _valid_as_written(scene, source) -> None:
+    """The scene file an import would write must read back (a radius of 1e300, 302 objects or a
+    200-character name were written, exit 0, and only `check` of the file refused them): written
+    to a scratch folder and read there first; InputError naming the MoveIt file and the field."""
+    import shutil
+    import tempfile
+
+    from trunkplan.formats import InputError
+    from trunkplan.planner.scene import load_scene, save_scene
+
+    scratch = Path(tempfile.mkdtemp(prefix="trunkplan-import-"))
+    try:
+        load_scene(save_scene(scene, scratch / "scene.yaml"))
+    except InputError as exc:
+        raise InputError(source, exc.field, f"the scene it becomes is not valid: {exc.problem}") from None
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
 
 
 def _export(args: argparse.Namespace) -> int:

@@ -88,6 +88,15 @@ def test_scenes_import_export(tmp_path, capsys):
     assert capsys.readouterr().err == f"wrote {out} ({n} obstacles)\n"
     assert main(["scenes", "import", str(out), "--robot", "octarm-vi", "--out", str(tmp_path / "s" / "w.yaml")]) == 0
     assert capsys.readouterr().err == f"wrote {tmp_path / 's' / 'w.yaml'} ({n} obstacles)\n"
+    # a MoveIt file whose scene would not read back is refused before anything is written
+    lines = out.read_text().splitlines()
+    lines[6] = "1e300 1.2 0.66"  # the first box's size
+    huge = tmp_path / "huge.scene"
+    huge.write_text("\n".join(lines) + "\n")
+    assert main(["scenes", "import", str(huge), "--robot", "octarm-vi", "--out", str(tmp_path / "h" / "h.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"trunkplan scenes import: {huge}: obstacles[0].") and "not valid" in err, err
+    assert not (tmp_path / "h").exists()
     assert main(["check", str(tmp_path / "s" / "w.yaml"), "--sections", STRAIGHT, "--json"]) == 0
     assert json.loads(capsys.readouterr().out)[0]["nearest_obstacle"].startswith("wall")
     bad = tmp_path / "bad.scene"
