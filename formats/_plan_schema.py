@@ -10,7 +10,8 @@ from pydantic import Field, field_validator
 
 from ._scene_schema import SectionState
 from .common import MAX_COORD, PLAN_ID_MAX
-from .schema import Angle, Coord, Duration, Int, Strict, Vec3, no_entries, no_items
+from .robot import MAX_SECTIONS
+from .schema import Angle, Coord, Duration, Int, Name, Strict, Vec3, no_entries, no_items
 from .status import PlanStatus
 
 _HEX = r"^[0-9a-f]{64}$"
@@ -18,15 +19,20 @@ _HEX = r"^[0-9a-f]{64}$"
 _PLAN_ID = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.:-]*")
 
 
+#: A redundancy coordinate's name: r1 … (radii) and theta1 … (dihedrals)
+RedundancyKey = Annotated[str, Field(pattern=r"^(r|theta)[1-9][0-9]?$")]
+
+
 class WaypointFile(Strict):
     t: Duration
     tip: Vec3 | None = None
     sections: list[SectionState] = Field(min_length=1)
-    redundancy: dict[str, Angle] = Field(default_factory=no_entries)  # r1.. [m] and theta1.. [rad]
+    redundancy: dict[RedundancyKey, Angle] = Field(default_factory=no_entries, max_length=2 * MAX_SECTIONS)
+    # r1.. [m] and theta1.. [rad]
 
 
 class SceneRefFile(Strict):
-    name: str = Field(min_length=1)
+    name: Name
     revision: Int = Field(ge=1)
     hash: str = Field(pattern=_HEX)
 
@@ -52,13 +58,13 @@ class PlanFile(Strict):
         return v
 
     status: PlanStatus
-    detail: str = ""
+    detail: str = Field("", max_length=16384)  # (a planner's detail is a few hundred characters)
     mode: Literal["posture", "self_motion", "goal", "follow"]
-    planner: str
+    planner: str = Field(pattern=r"^[A-Za-z][A-Za-z0-9_]{0,63}$")  # an OMPL class name
     robot: dict[str, Any]
     robot_hash: str = Field(pattern=_HEX)
     scene: SceneRefFile | None = None
     links: list[Annotated[float, Field(strict=True, ge=0, le=MAX_COORD, allow_inf_nan=False)]] = Field(
-        default_factory=no_items)  # the chord lengths [m]
+        default_factory=no_items, max_length=MAX_SECTIONS)  # the chord lengths [m]
     trajectory: list[WaypointFile] = Field(default_factory=no_items)
     metrics: MetricsFile = Field(default_factory=MetricsFile)

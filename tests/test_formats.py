@@ -550,3 +550,27 @@ def test_an_unknown_planner_in_a_scene_query_is_refused_where_it_is(tmp_path):
         load_scene(path)
     assert e.value.field == "queries[1].planner" and "unknown planner 'Nope'; known: RRTConnect" in e.value.problem
     assert cli(["scenes", "check", str(tmp_path), "--no-plan"]) == 1
+
+
+def test_a_plan_documents_text_and_keys_are_bounded():
+    """A hand-edited plan with made-up redundancy keys, a 100 000-character planner or scene name,
+    or a megabyte of detail was read by execute and check; each is refused naming its field."""
+    from trunkplan.formats import plan_from_dict
+
+    robot = example_robot()
+    doc = plan_document(robot, self_motion(robot, swing=0.3, duration=1.0, back=False))
+    plan_from_dict(doc, "p.json")  # as written: fine
+    cases = [
+        (lambda d: d["trajectory"][0].update(redundancy={"foo": 1.0}), "trajectory[0].redundancy"),
+        (lambda d: d.update(planner="P" * 100_000), "planner"),
+        (lambda d: d.update(detail="x" * 1_000_000), "detail"),
+        (lambda d: d.update(links=[0.3] * 65), "links"),
+        (lambda d: d.update(scene={"name": "../" + "n" * 100_000, "revision": 1, "hash": "0" * 64}), "scene.name"),
+    ]
+    for edit, field in cases:
+        bad = copy.deepcopy(doc)
+        edit(bad)
+        with pytest.raises(InputError) as e:
+            plan_from_dict(bad, "p.json")
+        assert e.value.field.startswith(field), (field, e.value)
+        assert len(str(e.value)) < 1000
