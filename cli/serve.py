@@ -148,23 +148,30 @@ def run(args: argparse.Namespace) -> int:
         if problem:
             print(f"trunkplan serve: {problem}", file=sys.stderr)
             return 2
-    try:   # before serving: an outdated PostgreSQL schema (or a bad URL) refuses to start
+    store = None
+    try:   # before serving: an outdated PostgreSQL schema (or a bad URL) refuses to start, and so does a
+        # store that cannot take the shipped scenes (a full or read-only disk): said, not a traceback
         store = open_service_store(settings)
+        store.seed_scenes(settings.scenes_dir)
     except StoreError as exc:
         print(f"trunkplan serve: {exc}", file=sys.stderr)
-        return 2
+        return _closed(store, 2)
     except OSError as exc:
-        print(f"trunkplan serve: --data-dir: cannot create the data folder: {exc.strerror}", file=sys.stderr)
-        return 2
-    except Exception as exc:   # the database is unreachable
+        where = "--data-dir" if args.data_dir is not None else (
+            "TRUNKPLAN_DATA_DIR" if os.environ.get("TRUNKPLAN_DATA_DIR", "").strip() else "the data folder")
+        print(f"trunkplan serve: {where}: cannot create the data folder {exc.filename or ''}: {exc.strerror}",
+              file=sys.stderr)
+        return _closed(store, 2)
+    except Exception as exc:   # the database is unreachable, full or read-only
         import sqlalchemy as sa
 
         if not isinstance(exc, sa.exc.SQLAlchemyError):
             raise
         reason = str(getattr(exc, "orig", None) or exc).strip().splitlines()[0]
-        print(f"trunkplan serve: the database is not usable: {reason}", file=sys.stderr)
-        return 2
-    app = create_app(settings, store=store)
+        print(f"trunkplan serve: the database is not usable: {reason}{_sqlite_hint(store, settings)}",
+              file=sys.stderr)
+        return _closed(store, 2)
+    app = create_app(settings, store=store, seeded=True)
     where = f"Ray cluster {settings.ray_address}" if settings.planner == "ray" else f"{settings.pool_size} processes"
     print(f"trunkplan: serving on http://{settings.host}:{settings.port} (docs at /docs); scenes from "
           f"{settings.scenes_dir}; stored state in {store.url}; planning on {where}", file=sys.stderr)
@@ -217,6 +224,31 @@ def _server_class():
 
 def _Server(config, app):  # noqa: N802 (a class made on first use: uvicorn is imported only here)
     return _server_class()(config, app)
+
+
+def _closed(store, code: int) -> int:
+    if store is not None:
+        store.close()
+    return code
+
+
+def _sqlite_hint(store, settings) -> str:
+    """Where an SQLite store is, and whether its file or folder can be written (a read-only data
+    folder said only "unable to open database file")."""
+    from trunkplan.store import SQLITE_NAME
+    from trunkplan.store.sql import sqlite_writable
+
+    if settings.database_url is not None:
+        return ""
+    folder = Path(settings.data_dir).expanduser() if settings.data_dir else None
+    if folder is None:
+        from trunkplan import locations
+
+        folder = locations.data_dir()
+    db = folder / SQLITE_NAME
+    if not sqlite_writable(str(db)):
+        return f" ({db}: the file or its folder is read-only)"
+    return f" ({db})"
 
 
 def _exit_after_shutdown() -> None:

@@ -39,9 +39,10 @@ def open_service_store(settings: Settings):
     return open_store(url, settings.data_dir, retention=retention)
 
 
-def create_app(settings: Settings | None = None, store=None) -> FastAPI:
+def create_app(settings: Settings | None = None, store=None, seeded: bool = False) -> FastAPI:
     """The app; ``store`` (optional) is an open store it then owns (``trunkplan serve`` opens it first,
-    to refuse an outdated schema before serving), else the lifespan opens the one the settings name."""
+    to refuse an outdated schema before serving), else the lifespan opens the one the settings name;
+    ``seeded``: the store holds the scenes folder's scenes already (``serve`` seeds it first)."""
     settings = settings or get_settings()
 
     @asynccontextmanager
@@ -50,7 +51,8 @@ def create_app(settings: Settings | None = None, store=None) -> FastAPI:
         st = app.state.given_store or open_service_store(settings)
         app.state.given_store = None
         try:
-            st.seed_scenes(settings.scenes_dir)
+            if not seeded:
+                st.seed_scenes(settings.scenes_dir)
             interrupted = st.recover_interrupted()
             if interrupted:
                 log.warning("executions left running by a stopped process, now FAILED/INTERRUPTED: %s",

@@ -531,8 +531,11 @@ class SqlStore(Store):
             # what the log shows was sent, and when the last of it was: not zeros and the time of recovery
             sent, last = conn.execute(sa.select(sa.func.count(), sa.func.max(execution_log.c.t)).where(
                 execution_log.c.execution_id == eid, execution_log.c.kind == "setpoint")).one()
+            worst = conn.execute(sa.select(sa.func.max(execution_log.c.tracking_error)).where(
+                execution_log.c.execution_id == eid)).scalar()
             summary = dict(summary or {})
             summary["setpoints_sent"] = int(sent or 0)
+            summary["max_tracking_error"] = float(worst or 0.0)  # as the log shows it, not the 0 of no summary
             started = summary.get("streaming_started_at")
             if last is not None:
                 summary["duration"] = float(last)

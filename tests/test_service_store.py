@@ -138,6 +138,10 @@ def test_kill_9_mid_execution_leaves_it_interrupted_with_its_log(tmp_path):
         # the first setpoint, so this bound is slightly stricter than the requirement)
         assert crash - 0.1 <= last <= crash + 0.05, (crash, last)
         assert sum(r["kind"] == "setpoint" for r in rows) > 50
+        # the record says what the log shows: what was sent, and the worst tracking error measured
+        assert after["setpoints_sent"] == sum(r["kind"] == "setpoint" for r in rows)
+        errors = [r["tracking_error"] for r in rows if r.get("tracking_error") is not None]
+        assert errors and after["max_tracking_error"] == pytest.approx(max(errors)) and max(errors) > 0
         # the plan of an execution stays stored
         assert b.get(f"/v1/plans/{slow['id']}")[0] == 200
     finally:

@@ -261,3 +261,33 @@ def test_executions_list_takes_only_real_statuses_and_limits():
         p = subprocess.run([sys.executable, "-m", "trunkplan.cli", "executions", "list", *args], capture_output=True,
                            text=True, timeout=60)
         assert p.returncode == 2 and said in p.stderr and "Traceback" not in p.stderr, p.stderr
+
+
+def test_serve_on_a_read_only_or_full_data_folder_says_so(tmp_path, monkeypatch):
+    """serve on a read-only data folder said "unable to open database file" (no path, no
+    reason); on a disk with room for the schema but not the shipped scenes it printed "serving
+    on", a 90-line traceback and exited 3. Each is now one line naming the file, exit 2."""
+    import shlex
+
+    why = _read_only_mount_works()
+    if why:
+        if os.environ.get("CI", "").strip().lower() == "true":
+            pytest.fail(f"the read-only store test must run in CI but cannot: {why}")
+        pytest.skip(f"READ-ONLY STORE TEST SKIPPED: {why}")
+    monkeypatch.delenv("TRUNKPLAN_DATABASE_URL", raising=False)
+    cli = shlex.join([sys.executable, "-m", "trunkplan.cli", "serve", "--port", "1", "--workers", "1"])
+    ro, full = tmp_path / "ro", tmp_path / "full"
+    ro.mkdir()
+    full.mkdir()
+    d, f = shlex.quote(str(ro)), shlex.quote(str(full))
+    script = (f"mount --bind {d} {d} && mount -o remount,bind,ro {d} && mount -t tmpfs -o size=128k tmpfs {f} && "
+              f"{{ {cli} --data-dir {d}; echo rc=$?; {cli} --data-dir {f}; echo rc=$?; }}")
+    p = subprocess.run(["unshare", "-m", "sh", "-c", script], capture_output=True, text=True, timeout=180,
+                       env={**os.environ, "TRUNKPLAN_WARM_UP": "0"})
+    assert p.stdout.split() == ["rc=2", "rc=2"], (p.stdout, p.stderr)
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert "Traceback" not in p.stderr and "serving on" not in p.stderr, p.stderr
+    assert lines[0].startswith("trunkplan serve: the database is not usable: ") and \
+        f"{ro / 'trunkplan.sqlite3'}: the file or its folder is read-only" in lines[0], lines
+    assert lines[1].startswith("trunkplan serve: the database is not usable: database or disk is full"), lines
+    assert len(lines) == 2, lines
