@@ -478,3 +478,20 @@ def test_the_executions_list_shows_a_running_one_as_the_process_knows_it(client)
         assert client.app.state.store.get_execution(eid).summary.get("setpoints_sent") is None  # the stored one
     finally:
         client.post(f"/v1/executions/{eid}/cancel", headers=AUTH)
+
+
+def test_an_inline_scene_is_stored_with_the_query_planned_only(client):
+    """Each inline query may carry thousands of path points: the stored request keeps the one
+    planned (and says how many were left out), so a tokenless client cannot store megabytes a plan."""
+    path = [[0.1 + 0.001 * i, 0.0, 0.9] for i in range(2000)]
+    queries = [{"name": "hold", "mode": "goal", "start": START, "goal": {"tip": [0.15, 0.0, 1.0], "tolerance": 0.002}}]
+    queries += [{"name": f"f{i}", "mode": "follow", "start": START, "goal": {"path": path}} for i in range(5)]
+    r = client.post("/v1/plans", json={"scene": {**SCENE, "queries": queries}, "query": "hold", "seed": 1})
+    assert r.status_code == 200, r.text[:500]
+    stored = client.app.state.store.get_plan(r.json()["id"]).request
+    assert [q["name"] for q in stored["scene"]["queries"]] == ["hold"] and stored["scene_queries_not_stored"] == 5
+    assert stored["scene"]["obstacles"] == SCENE["obstacles"] and len(json.dumps(stored)) < 5000
+    r = client.post("/v1/plans", json={**GOAL_PLAN, "scene": {**SCENE, "queries": queries}})  # mode + goal: none
+    assert r.status_code == 200, r.text[:500]
+    stored = client.app.state.store.get_plan(r.json()["id"]).request
+    assert stored["scene"]["queries"] == [] and stored["scene_queries_not_stored"] == 6

@@ -156,7 +156,7 @@ async def _plan(req: PlanRequest, settings, catalog: Catalog, pool, store: Store
     planner_name = req.planner or query.planner
     if planner_name not in PLANNERS:
         raise Problem(422, "INVALID_REQUEST", f"planner: unknown planner {quoted(planner_name)}; "
-                      f"known: {list(PLANNERS)}", field="planner")
+                      f"known: {', '.join(PLANNERS)}", field="planner")
     time_limit = req.time_limit if req.time_limit is not None else query.time_limit
     if time_limit > settings.max_time_limit:
         raise Problem(422, "INVALID_REQUEST", f"time_limit: {time_limit:g} s exceeds the maximum "
@@ -181,7 +181,7 @@ async def _plan(req: PlanRequest, settings, catalog: Catalog, pool, store: Store
     sref = result.get("scene") or {}
     client = request.client.host if request.client is not None else None
     await asyncio.to_thread(
-        store.put_plan, request=req.model_dump(mode="json", exclude_none=True), result=result,
+        store.put_plan, request=_stored_request(req, qname), result=result,
         robot_hash=result["robot_hash"], scene_name=sref.get("name") if ref["kind"] == "stored" else None,
         scene_revision=sref.get("revision") if ref["kind"] == "stored" else None,
         scene_hash=sref.get("hash"), client=client, plan_id=result["id"])
@@ -189,6 +189,20 @@ async def _plan(req: PlanRequest, settings, catalog: Catalog, pool, store: Store
         raise Problem(422, result["status"], result["detail"], title="Planning failed",
                       extra={"plan_id": result["id"], "metrics": result["metrics"]})
     return result
+
+
+def _stored_request(req: PlanRequest, qname: str | None) -> dict:
+    """The request as stored with its plan. An inline scene keeps only the query planned: each of
+    its queries may hold a path of thousands of points, and a tokenless client could otherwise
+    store 5 MiB a plan (the body's limit); the plan document's scene hash names the whole scene."""
+    doc = req.model_dump(mode="json", exclude_none=True)
+    scene = doc.get("scene")
+    if isinstance(scene, dict) and isinstance(scene.get("queries"), list):
+        kept = [q for q in scene["queries"] if isinstance(q, dict) and qname is not None and q.get("name") == qname]
+        if len(kept) != len(scene["queries"]):
+            doc["scene"] = {**scene, "queries": kept}
+            doc["scene_queries_not_stored"] = len(scene["queries"]) - len(kept)
+    return doc
 
 
 @router.get("", response_model=PlanPage)
