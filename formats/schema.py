@@ -70,9 +70,14 @@ def field_path(loc: tuple[Any, ...]) -> str:
         elif isinstance(part, str) and ("[" in part or part.startswith(("function-", "constrained-"))
                                         or part in _UNION_TAGS):
             continue  # a union member tag such as 'tuple[float, float, float]' or 'float'
-        else:
-            out += ("." if out else "") + str(part)
+        else:  # a key the input made up is cut as quoted values are (a 10 000-character key was echoed whole)
+            key = str(part)
+            out += ("." if out else "") + (key if len(key) <= MAX_KEY else key[:MAX_KEY - 1] + "…")
     return out
+
+
+#: characters of a mapping key a field path shows, at most (as a quoted value: 40)
+MAX_KEY = 40
 
 
 #: the fields of a query's ``goal`` (a query that has one of them itself put it a level too high)

@@ -574,3 +574,14 @@ def test_a_plan_documents_text_and_keys_are_bounded():
             plan_from_dict(bad, "p.json")
         assert e.value.field.startswith(field), (field, e.value)
         assert len(str(e.value)) < 1000
+
+
+def test_a_made_up_key_is_cut_in_the_field_path():
+    """An unknown key of 10 000 characters was echoed whole (the README: a quoted input is cut at
+    40 characters)."""
+    doc = {"format": "trunkplan-scene/1", "name": "x", "robot": "octarm-vi",
+           "queries": [{"name": "q", "mode": "posture", "goal": {"tip": [0.1, 0, 0.9], "k" * 10_000: 1}}]}
+    with pytest.raises(InputError) as e:
+        scene_from_mapping(doc, ROOT / "scenes", "s.yaml")
+    assert e.value.field == "queries[0].goal." + "k" * 39 + "…" and "unknown field" in e.value.problem
+    assert len(str(e.value)) < 200
