@@ -48,6 +48,9 @@ CHUNK = 16
 
 #: Largest cloud read [points]: beyond it the file is almost certainly not a scan of a scene.
 MAX_POINTS = 20_000_000
+#: Octree blocks of one cloud at most (each an fcl OcTree and an obstacle, ~10 kB and up): 500 000
+#: points scattered over ±50 m at 2 mm made one block a point and ran out of memory
+MAX_CHUNKS = 20_000
 
 SUFFIXES = (".npy", ".ply", ".pcd")
 
@@ -336,6 +339,11 @@ def cloud_collision_objects(points, resolution: float, name: str = "cloud", drop
     order = np.lexsort((tile[:, 2], tile[:, 1], tile[:, 0]))
     keys, tile = keys[order], tile[order]
     cut = np.flatnonzero(np.any(np.diff(tile, axis=0) != 0, axis=1)) + 1
+    if len(cut) + 1 > MAX_CHUNKS:  # each is an fcl OcTree and an obstacle: a sparse cloud made one a point
+        raise PointCloudError(
+            f"resolution: at {r:g} m the cloud's {len(keys)} voxels spread over {len(cut) + 1} blocks of "
+            f"{chunk}³ voxels, more than the {MAX_CHUNKS} held (use a coarser resolution, or crop the cloud "
+            "to the trunk's reach)")
     chunks = []
     for i, part in enumerate(np.split(keys, cut)):
         # the chunk frame: the voxel grid shifted by a whole number of voxels to the chunk centre

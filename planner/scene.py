@@ -356,7 +356,10 @@ def _cloud(o: ObstacleFile, i: int, base_dir: Path, source, digests: dict[str, s
     pts = pts @ rotation_from_quaternion(q).T + np.asarray(o.position, dtype=float)
     try:
         model = cloud_collision_objects(pts, o.resolution, o.name, dropped)
-    except PointCloudError as exc:
+    except PointCloudError as exc:  # "resolution: …" is the obstacle's resolution field
+        field, sep, problem = str(exc).partition(": ")
+        if sep and field == "resolution":
+            raise InputError(source, f"obstacles[{i}].resolution", problem) from None
         raise InputError(source, f"obstacles[{i}]", str(exc)) from None
     chunks = [replace(c, file=o.file) for c in model.chunks]
     model = replace(model, chunks=chunks)

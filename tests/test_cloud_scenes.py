@@ -141,3 +141,15 @@ def test_the_viewer_draws_a_cloud_as_a_bounded_set_of_boxes_covering_its_voxels(
     assert {tuple(k) for k in np.floor(vox / prev.cell).astype(int)} <= cells
     (name, v, f), = obstacle_meshes(scene.obstacles)
     assert name == "scan" and len(f) == 12 * len(prev.centres)
+
+
+def test_a_cloud_scattered_into_too_many_blocks_is_refused_naming_the_resolution(folder):
+    """500 000 points over ±50 m at 2 mm: a block (an fcl OcTree) a point, out of memory before;
+    refused at once, naming the resolution; the same points at 1 m are fine."""
+    from trunkplan.planner.pointcloud import MAX_CHUNKS
+
+    np.save(folder / "clouds" / "c.npy", np.random.default_rng(1).uniform(-50, 50, (MAX_CHUNKS * 3, 3)))
+    with pytest.raises(InputError) as e:
+        scene_from_mapping(cloud_doc(resolution=0.002), folder, "s.yaml")
+    assert e.value.field == "obstacles[0].resolution" and f"more than the {MAX_CHUNKS} held" in e.value.problem
+    assert len(scene_from_mapping(cloud_doc(resolution=0.5), folder, "s.yaml").obstacles) <= MAX_CHUNKS
