@@ -44,6 +44,17 @@ def __getattr__(name: str):
 MAX_DOCUMENT_BYTES = 16 * 1024 * 1024
 
 
+def kind_of(value: Any) -> str:
+    """What a parsed value is, in the words of a JSON or YAML document (not a Python type name)."""
+    if value is None:
+        return "nothing (an empty document, or null)"
+    for types, word in ((bool, "true/false"), ((int, float), "a number"), (str, "text"), (list, "a list"),
+                        (dict, "a mapping")):
+        if isinstance(value, types):
+            return word
+    return type(value).__name__
+
+
 def read_text(path: Path, what: str = "file") -> str:
     try:
         size = Path(path).stat().st_size
@@ -99,6 +110,15 @@ def _loader(kind: str):
 
         Loader.yaml_implicit_resolvers = {k: list(v) for k, v in base.yaml_implicit_resolvers.items()}
         Loader.add_implicit_resolver("tag:yaml.org,2002:float", re.compile(_EXPONENT_FLOAT), list("-+0123456789"))
+        # A date is text in a trunkplan document (`name: 2024-01-01` is a name, not a datetime.date),
+        # and binary values are none of its types (`!!binary` bytes passed as a name)
+        Loader.add_constructor("tag:yaml.org,2002:timestamp", SafeConstructor.construct_yaml_str)
+
+        def no_binary(loader, node):
+            raise ConstructorError(None, None, "a binary value (!!binary) is not part of a trunkplan document",
+                                   node.start_mark)
+
+        Loader.add_constructor("tag:yaml.org,2002:binary", no_binary)
         _LOADERS[kind] = Loader
     return _LOADERS[kind]
 

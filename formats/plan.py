@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from trunkplan.kinematics import Robot
 
-from .common import read_json
+from .common import kind_of, read_json
 from .errors import InputError, join_field
 from .robot import robot_from_mapping, robot_hash, robot_to_mapping, short_hash
 from .status import PlanStatus
@@ -185,7 +185,7 @@ def waypoints_from_list(data: Any, source: str | Path = "trajectory", prefix: st
     """Validate a list of waypoints under the plan document's rules (``n``: sections required)."""
     if not isinstance(data, list) or not data:
         raise InputError(source, prefix or None, "expected a non-empty list of waypoints "
-                         f"{{t, sections: [{{s, kappa, phi}}, ...]}}, got {type(data).__name__}"
+                         f"{{t, sections: [{{s, kappa, phi}}, ...]}}, got {kind_of(data)}"
                          f"{'' if not isinstance(data, list) else ' (empty)'}")
     from ._plan_schema import WaypointFile
     from .schema import validate

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from ._scene_schema import SectionState
-from .common import parse_json, read_json
+from .common import kind_of, parse_json, read_json
 from .errors import InputError, join_field
 from .schema import validate
 
@@ -35,7 +35,7 @@ def posture_from_json(data: Any, source: str | Path = "posture", prefix: str = "
         data, prefix = data["sections"], join_field(prefix, "sections")
     if not isinstance(data, list) or not data:
         raise InputError(source, prefix or None, "expected a non-empty list of sections {s, kappa, phi} or "
-                         f"[s, kappa, phi], got {type(data).__name__}")
+                         f"[s, kappa, phi], got {kind_of(data)}")
     if n is not None and len(data) != n:
         raise InputError(source, prefix or None, f"expected {n} sections (the robot has {n}), got {len(data)}")
     out = np.empty((len(data), 3))

@@ -10,7 +10,7 @@ from typing import Annotated, Any
 
 from trunkplan.standins import DeferredNames, stand_ins
 
-from .common import DOCS, MAX_ANGLE, MAX_COORD, MAX_CURVATURE, MAX_DURATION, MAX_LENGTH, MAX_NAME, MAX_TEXT
+from .common import DOCS, MAX_ANGLE, MAX_COORD, MAX_CURVATURE, MAX_DURATION, MAX_LENGTH, MAX_NAME, MAX_TEXT, kind_of
 from .errors import FieldError, InputError, join_field
 
 # pydantic's plugin lookup takes ``entry_points`` from importlib.metadata at its import, which brings
@@ -152,7 +152,7 @@ def raise_validation(exc: ValidationError, source, prefix: str = "") -> None:
 def validate(model: type[BaseModel], data: Any, source, prefix: str = "", what: str = "mapping"):
     """``model.model_validate(data)`` with errors as InputError; ``data`` must be a mapping."""
     if not isinstance(data, dict):
-        raise InputError(source, prefix or None, f"expected a {what}, got {type(data).__name__}")
+        raise InputError(source, prefix or None, f"expected a {what}, got {kind_of(data)}")
     try:
         return model.model_validate(data)
     except ValidationError as exc:

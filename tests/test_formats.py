@@ -585,3 +585,15 @@ def test_a_made_up_key_is_cut_in_the_field_path():
         scene_from_mapping(doc, ROOT / "scenes", "s.yaml")
     assert e.value.field == "queries[0].goal." + "k" * 39 + "…" and "unknown field" in e.value.problem
     assert len(str(e.value)) < 200
+
+
+def test_yaml_dates_are_text_binary_is_refused_and_kinds_are_said_in_document_words(tmp_path):
+    base = "format: trunkplan-scene/1\nrobot: octarm-vi\nqueries: []\n"
+    (tmp_path / "date.yaml").write_text("name: 2024-01-01\n" + base)
+    assert load_scene(tmp_path / "date.yaml").name == "2024-01-01"  # not datetime.date(2024, 1, 1)
+    (tmp_path / "bin.yaml").write_text("name: !!binary aGVsbG8=\n" + base)
+    with pytest.raises(InputError, match=r"a binary value \(!!binary\) is not part of a trunkplan document"):
+        load_scene(tmp_path / "bin.yaml")
+    (tmp_path / "empty.yaml").write_text("")
+    with pytest.raises(InputError, match=r"expected a scene mapping, got nothing \(an empty document, or null\)$"):
+        load_scene(tmp_path / "empty.yaml")
