@@ -183,13 +183,14 @@ def _check_count(n: int, p: Path, name: str) -> None:
 # ----------------------------------------------------------------------------- octomap stream
 def voxel_keys(points: np.ndarray, resolution: float) -> np.ndarray:
     """Unique octomap voxel keys (K, 3) of the points: ``floor(p / r) + 2^15``, int64."""
-    keys = np.floor(np.asarray(points, dtype=np.float64) / resolution).astype(np.int64) + KEY_OFFSET
-    if keys.size and (keys.min() < 0 or keys.max() >= 2 * KEY_OFFSET):
-        span = resolution * KEY_OFFSET
+    cells = np.floor(np.asarray(points, dtype=np.float64) / resolution)
+    span = resolution * KEY_OFFSET
+    if cells.size and (cells.min() < -KEY_OFFSET or cells.max() >= KEY_OFFSET):  # (before the cast: 1e300 is no int)
         raise PointCloudError(
             f"resolution: {resolution:g} m voxels cover only ±{span:g} m about the scene origin; "
             "some points lie farther (use a coarser resolution)"
         )
+    keys = cells.astype(np.int64) + KEY_OFFSET
     return np.unique(keys, axis=0)
 
 

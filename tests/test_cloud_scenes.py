@@ -153,3 +153,13 @@ def test_a_cloud_scattered_into_too_many_blocks_is_refused_naming_the_resolution
         scene_from_mapping(cloud_doc(resolution=0.002), folder, "s.yaml")
     assert e.value.field == "obstacles[0].resolution" and f"more than the {MAX_CHUNKS} held" in e.value.problem
     assert len(scene_from_mapping(cloud_doc(resolution=0.5), folder, "s.yaml").obstacles) <= MAX_CHUNKS
+
+
+def test_a_point_far_beyond_the_grid_is_refused_without_a_numpy_warning(folder, recwarn):
+    pts = np.random.default_rng(2).uniform(-0.5, 0.5, (100, 3))
+    pts[0, 0] = 1e300  # no int64 holds its voxel index: numpy warned "invalid value encountered in cast"
+    np.save(folder / "clouds" / "c.npy", pts)
+    with pytest.raises(InputError) as e:
+        scene_from_mapping(cloud_doc(resolution=0.02), folder, "s.yaml")
+    assert e.value.field == "obstacles[0].resolution" and "some points lie farther" in e.value.problem
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
