@@ -27,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from trunkplan.formats import parse_json, postures_from_json, read_text
     from trunkplan.planner.collision import TrunkChecker
-    from trunkplan.planner.scene import load_scene
+    from trunkplan.planner.scene import load_scene, robot_errors_in
 
     scene = load_scene(locations.scene_file(args.scene))
     if args.sections is not None:
@@ -36,7 +36,8 @@ def run(args: argparse.Namespace) -> int:
         source = args.sections_file
         text = read_text(locations.typed_path(args.sections_file), "postures file")
     postures = postures_from_json(parse_json(text, source), source, scene.robot.n, robot=scene.robot)
-    checker = TrunkChecker(scene.robot, scene.obstacles)
+    with robot_errors_in(scene, args.scene):
+        checker = TrunkChecker(scene.robot, scene.obstacles)
     results = [checker.check(p) for p in postures]  # validated by formats: finite, s, kappa >= 0, n sections
     if args.json:
         json.dump([r.as_dict() for r in results], sys.stdout)

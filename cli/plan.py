@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     from trunkplan.planner.plan import MAX_ATTEMPTS, MAX_SEED, AttemptPool, plan
     from trunkplan.planner.problem import quiet_exit
     from trunkplan.planner.registry import planner_spec
-    from trunkplan.planner.scene import load_scene
+    from trunkplan.planner.scene import load_scene, robot_errors_in
 
     scene = load_scene(locations.scene_file(args.scene))
     if not scene.queries:
@@ -71,13 +71,15 @@ def run(args: argparse.Namespace) -> int:
             raise InputError("--budget", None, str(exc).removeprefix("budget: ")) from None
     if not 1 <= args.attempts <= MAX_ATTEMPTS:
         raise InputError("--attempts", None, f"expected 1..{MAX_ATTEMPTS}, got {args.attempts}")
+    if args.first and args.attempts == 1:
+        raise InputError("--first", None, "picks among parallel attempts: give --attempts N with N >= 2")
 
     status = contextlib.nullcontext()
     if sys.stderr.isatty():  # the spinner; rich is not imported when nobody would see it
         from rich.console import Console
 
         status = Console(stderr=True).status(f"planning {scene.name}:{query.name} ({query.mode}, {query.planner})")
-    with status, AttemptPool() as pool:
+    with status, AttemptPool() as pool, robot_errors_in(scene, args.scene):
         result = plan(scene, query, seed=args.seed, attempts=args.attempts, objective=args.objective, pool=pool,
                       budget=args.budget, first=args.first)
     code = 0 if result.success else 1

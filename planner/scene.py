@@ -13,6 +13,7 @@ document (meshes, collision geometry, the checks that need the robot). Every pro
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
@@ -313,6 +314,8 @@ def _scene_path(rel: str, base_dir: Path, source, fpath: str, what: str) -> Path
     target = (base_dir / rel).resolve()
     if not target.is_relative_to(root):
         raise InputError(source, fpath, f"{what} path {rel!r} leaves the scene's folder")
+    if target.is_dir():
+        raise InputError(source, fpath, f"{what} file {rel} is a folder")
     if not target.is_file():
         raise InputError(source, fpath, f"{what} file not found: {rel}")
     return target
@@ -663,6 +666,19 @@ def save_scene(scene: Scene, path: str | Path, *, robot_by_name: bool = True) ->
     data = scene_to_mapping(scene, p.parent, robot_by_name=robot_by_name)
     p.write_text(yaml.safe_dump(data, sort_keys=False, default_flow_style=None), encoding="utf-8")
     return p
+
+
+@contextlib.contextmanager
+def robot_errors_in(scene: Scene, source):
+    """An InputError about the scene's robot raised while the scene is used (its collision tube
+    cannot be built: a robot file's bounds hold, and it would need millions of capsules) is named
+    at the scene file's ``robot`` field, not at the robot's name alone."""
+    try:
+        yield
+    except InputError as exc:
+        if exc.source == scene.robot.name:
+            raise exc.within(source, "robot") from None
+        raise
 
 
 def query_from_mapping(data: Any, robot: Robot, source: str | Path | None = None) -> Query:

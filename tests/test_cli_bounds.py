@@ -202,3 +202,18 @@ def test_demo_says_when_it_replaces_its_files(capsys, tmp_path):
     assert cli(["demo", str(tmp_path / "d")]) == 0
     assert capsys.readouterr().out.rstrip().endswith("(replacing the demo-trunk.yaml and plan-self-motion.json there)")
     assert (tmp_path / "d" / "mine.txt").read_text() == "kept"
+
+
+def test_a_robot_the_tube_cannot_hold_is_named_in_the_scene_and_first_needs_attempts(capsys, tmp_path):
+    """A robot whose collision tube would need 63 681 capsules was named "thin: sections[0]";
+    it is the scene file's robot.sections[0]. `--first` without `--attempts N` did nothing."""
+    scene = tmp_path / "caps.yaml"
+    scene.write_text("format: trunkplan-scene/1\nname: caps\nrobot:\n  format: trunkplan-robot/1\n  name: thin\n"
+                     "  sections:\n    - {length: [0.1, 19.0], max_curvature: 900.0, radius: 0.0001}\n"
+                     "queries:\n  - {name: q, mode: posture, goal: {tip: [0.1, 0.0, 0.9]}}\n")
+    for argv in (["check", str(scene), "--sections", "[[0.38, 0, 0]]"], ["plan", str(scene)]):
+        assert cli(argv) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"trunkplan {argv[0]}: {scene}: robot.sections[0]: the collision tube would need "), err
+    assert cli(PLAN + ["--first"]) == 2
+    assert capsys.readouterr().err.startswith("trunkplan plan: --first: picks among parallel attempts")
