@@ -104,10 +104,11 @@ def test_a_lease_the_database_cannot_renew_does_not_cancel_a_running_stream():
 
     link = ControllerLink(load_robot("octarm-vi"), None, store=None)
     canceled = []
-    link.current = SimpleNamespace(done=False, id="e1", executor=SimpleNamespace(cancel=lambda: canceled.append(1)))
+    link.current = SimpleNamespace(done=False, id="e1", executor=SimpleNamespace(
+        cancel=lambda reason=None: canceled.append(reason), wait=lambda timeout=None: None))
     link.lease = SimpleNamespace(owner="me", lease=SimpleNamespace(owner="me"))
     link._lease_changed(False)
     assert canceled == []
-    link.lease.lease = SimpleNamespace(owner="someone-else")
+    link.lease.lease = SimpleNamespace(owner="someone-else", address="http://elsewhere:8000")
     link._lease_changed(False)
-    assert canceled == [1]
+    assert canceled == ["the controller's lease was taken by another trunkplan process"]
