@@ -423,15 +423,20 @@ class Executor:
                      final_seq, next_progress, t0, k, recorder) -> None:
         ctl, cfg, rec = self.controller, self.config, self.record
         unacked: deque[tuple[int, float]] = deque()  # (seq, sent at) not yet acknowledged, oldest first
+        before = time.monotonic()
         while True:
             # Supervise before waiting, so the deadline itself only costs a send.
             now = time.monotonic()
+            gap, before = now - before, now
             fb = ctl.latest_feedback()
             if fb is None or now - fb.received > fb_timeout:
                 age = "never" if fb is None else f"{(now - fb.received) * 1e3:.0f} ms ago"
+                # this loop itself not running for longer (the process paused or starved: its feedback
+                # reader did not run either) is said: the controller may well have been fine
+                why = (f"this process did not run for {gap * 1e3:.0f} ms (paused or starved), and neither "
+                       "did its feedback reader" if gap > fb_timeout else "controller stalled")
                 raise _Stop(Status.FAILED, Code.COMMUNICATION_FAILURE,
-                            f"no feedback from {ctl.url} (last {age}, timeout {fb_timeout * 1e3:.0f} ms): "
-                            "controller stalled")
+                            f"no feedback from {ctl.url} (last {age}, timeout {fb_timeout * 1e3:.0f} ms): {why}")
             while unacked and unacked[0][0] <= fb.ack_seq:  # applied (an ack covers every earlier seq)
                 unacked.popleft()
             if unacked and fb.received > unacked[0][1] + ack_timeout:  # fresh feedback, and it still has not

@@ -310,3 +310,36 @@ def test_execute_says_how_many_setpoints_it_skipped(capsys):
     _report(record, False)
     out = capsys.readouterr().out
     assert "setpoints sent 132 of 136 at 100 Hz" in out and "skipped" not in out
+
+
+def test_a_paused_executor_does_not_blame_the_controller(tmp_path):
+    """`execute` paused (SIGSTOP) for 0.6 s mid-stream: on resuming it sees no feedback for 600 ms
+    and stops; the controller was fine all along (its own watchdog held the trunk), and the record
+    said "controller stalled". It says that this process did not run (or, should the feedback
+    reader run first, the controller's own watchdog fault)."""
+    from trunkplan.formats import load_robot
+    from trunkplan.hardware.sim import SimulatorThread
+
+    assert cli(["demo", str(tmp_path), "--duration", "8"]) == 0
+    plan = tmp_path / "plan-self-motion.json"
+    start = [[q["s"], q["kappa"], q["phi"]] for q in json.loads(plan.read_text())["trajectory"][0]["sections"]]
+    with SimulatorThread(load_robot(tmp_path / "demo-trunk.yaml"), start) as sim:
+        proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "execute", str(plan), "--controller", sim.url,
+                                 "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            deadline = time.monotonic() + 60
+            while sim.core.stats.setpoints_received < 20 and proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.02)
+            assert proc.poll() is None and sim.core.stats.setpoints_received >= 20, proc.communicate()
+            proc.send_signal(signal.SIGSTOP)
+            time.sleep(0.6)
+            proc.send_signal(signal.SIGCONT)
+            out, err = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    record = json.loads(out)
+    assert record["status"] == "FAILED" and "controller stalled" not in record["detail"], record
+    assert ("this process did not run for" in record["detail"]
+            or (record["code"] == "CONTROLLER_FAULT" and "WATCHDOG" in record["detail"])), record
