@@ -55,9 +55,12 @@ def _fail(message: str, code: int) -> int:
 
 def run(args: argparse.Namespace) -> int:
     import sqlalchemy as sa
+    from trunkplan.formats.common import PLAN_ID_MAX
     from trunkplan.store import InvalidInput, NotFound, StoreError, existing_data_dir, open_store
     from trunkplan.store.base import iso
 
+    if getattr(args, "plan_id", None) is not None and not 1 <= len(args.plan_id) <= PLAN_ID_MAX:
+        return _fail(f"--plan-id: a plan id is 1..{PLAN_ID_MAX} characters, got {len(args.plan_id)}", 2)
     try:
         store = open_store(args.database_url, existing_data_dir(args.data_dir, args.database_url),
                            migrate=False, read_only=True)  # a read: nothing is created or written

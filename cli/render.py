@@ -117,6 +117,10 @@ def run(args: argparse.Namespace) -> int:
         return _fail("--out", f"expected a .png (or, with --solution-space, .npz) file, got {args.out}")
     if args.ray and not args.solution_space:
         return _fail("--ray", "only the solution space is computed on Ray: add --solution-space")
+    if not args.solution_space:  # the solution space's own options, given without it, would do nothing
+        for option, given in (("--link-scales", tuple(args.link_scales) != (1.0,)), ("--tip", args.tip is not None)):
+            if given:
+                return _fail(option, "shapes the solution space: add --solution-space")
     from ._view_extra import require_view_extra
 
     missing = require_view_extra("render")

@@ -101,6 +101,10 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"trunkplan serve: {exc}", file=sys.stderr)
         return 2
+    if settings.planner != "ray" and (args.ray_actors is not None or args.ray_address is not None):
+        option = "--ray-actors" if args.ray_actors is not None else "--ray-address"
+        print(f"trunkplan serve: {option}: plans run on a Ray cluster only with --planner ray", file=sys.stderr)
+        return 2
     if settings.database_url is not None:  # said before the heavy imports, naming where the URL came from
         from trunkplan.store import InvalidInput, database_url
 

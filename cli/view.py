@@ -84,6 +84,8 @@ def _serve(args: argparse.Namespace, stop) -> int:
         return missing
     from trunkplan.viewer.inputs import load_inputs
 
+    if args.live is not None and args.plan is not None:
+        return _fail("--plan", "not with --live: a live session makes its own motion (show a plan without --live)")
     scene_path = locations.scene_file(args.scene)
     scene, query, plan, posture = load_inputs(scene_path, args.query, args.plan, args.posture)  # InputError: cli
     live = _live_query(scene, args) if args.live is not None else None

@@ -34,9 +34,13 @@ class TcpController(Controller):
     def address(rest: str) -> tuple[str, int]:
         """``(host, port)`` of the part of a URL after ``tcp://``; ValueError naming ``controller``."""
         host, sep, port = rest.rpartition(":")
-        if not sep or not port.isdigit() or not host or not 1 <= int(port) <= 65535:
-            raise ValueError(f"controller: expected tcp://HOST:PORT (port 1..65535), got tcp://{rest[:80]}")
-        return host.strip("[]"), int(port)
+        bracketed = host.startswith("[") or host.endswith("]")
+        if (not sep or not port.isdigit() or not host or not 1 <= int(port) <= 65535
+                or (bracketed and not (host.startswith("[") and host.endswith("]") and len(host) > 2))
+                or (not bracketed and ":" in host)):  # an IPv6 address goes in brackets: tcp://[::1]:9750
+            raise ValueError(f"controller: expected tcp://HOST:PORT (port 1..65535; an IPv6 address in brackets, "
+                             f"tcp://[::1]:9750), got tcp://{rest[:80]}")
+        return (host[1:-1] if bracketed else host), int(port)
 
     @classmethod
     def from_url(cls, rest: str, robot: Robot, **kw) -> TcpController:

@@ -217,3 +217,36 @@ def test_a_robot_the_tube_cannot_hold_is_named_in_the_scene_and_first_needs_atte
         assert err.startswith(f"trunkplan {argv[0]}: {scene}: robot.sections[0]: the collision tube would need "), err
     assert cli(PLAN + ["--first"]) == 2
     assert capsys.readouterr().err.startswith("trunkplan plan: --first: picks among parallel attempts")
+
+
+@pytest.mark.parametrize("argv, option, words", [
+    (["render", "fig1-hold-tip", "--out", "never.png", "--link-scales", "1,2"], "--link-scales", "--solution-space"),
+    (["render", "fig1-hold-tip", "--out", "never.png", "--tip", "0.1,0,0.9"], "--tip", "--solution-space"),
+    (["executions", "list", "--plan-id", "p" * 100], "--plan-id", "1..64 characters"),
+    (["view", "fig1-hold-tip", "--live", "--plan", "never.json"], "--plan", "not with --live"),
+    (["execute", "never.json", "--controller", "tcp://[::1:5"], "--controller", "IPv6 address in brackets"),
+])
+def test_an_option_that_would_do_nothing_or_is_malformed_is_refused(capsys, tmp_path, monkeypatch, argv, option, words):
+    """Options given where they do nothing (a solution space's without --solution-space), an id
+    longer than any, a URL whose IPv6 bracket is not closed (read as [::1]:5 before)."""
+    monkeypatch.setenv("TRUNKPLAN_DATA_DIR", str(tmp_path))
+    monkeypatch.chdir(tmp_path)
+    if argv[0] in ("execute", "view"):  # a plan file that exists: what is wrong is the option
+        assert cli(["demo", str(tmp_path / "d")]) == 0
+        argv = [str(tmp_path / "d" / "plan-self-motion.json") if a == "never.json" else a for a in argv]
+        capsys.readouterr()
+    assert cli(argv) == 2
+    err = capsys.readouterr().err
+    assert f": {option}: " in err and words in err, err
+    assert not (tmp_path / "never.png").exists()
+
+
+def test_serve_refuses_ray_options_without_the_ray_planner():
+    import subprocess
+    import sys
+
+    for extra in (["--ray-actors", "5"], ["--ray-address", "127.0.0.1:1"]):
+        p = subprocess.run([sys.executable, "-m", "trunkplan.cli", "serve", "--port", "1", *extra],
+                           capture_output=True, text=True, timeout=60)
+        assert p.returncode == 2 and p.stderr == (f"trunkplan serve: {extra[0]}: plans run on a Ray cluster only "
+                                                  "with --planner ray\n"), p.stderr
