@@ -186,7 +186,10 @@ def run(args: argparse.Namespace) -> int:
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level="warning",
                             proxy_headers=proxies is not None, forwarded_allow_ips=proxies or "", ws_max_size=1 << 20,
                             timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S)
-    _Server(config, app).run()
+    import contextlib
+
+    with contextlib.suppress(KeyboardInterrupt):  # uvicorn raises a captured SIGINT again once it has shut down
+        _Server(config, app).run()                # (uvicorn.run swallows it the same way)
     _exit_after_shutdown()
     return 0
 
