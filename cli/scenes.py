@@ -68,7 +68,7 @@ def _import(args: argparse.Namespace) -> int:
         from trunkplan.formats import InputError
 
         raise InputError("--out", None, f"{args.out} is the MoveIt file being imported; write the scene elsewhere")
-    _valid_as_written(scene, args.file)
+    _valid_as_written(scene, args.file, Path(args.out).expanduser().parent)
     try:
         path = save_scene(scene, args.out)
     except OSError as exc:
@@ -77,7 +77,7 @@ def _import(args: argparse.Namespace) -> int:
     return 0
 
 
-def _valid_as_written(scene, source) -> None:
+def _valid_as_written(scene, source, folder: Path) -> None:
     """The scene file an import would write must read back (a radius of 1e300, 302 objects or a
     200-character name were written, exit 0, and only `check` of the file refused them): written
     to a scratch folder and read there first; InputError naming the MoveIt file and the field."""
@@ -88,8 +88,10 @@ def _valid_as_written(scene, source) -> None:
     from trunkplan.planner.scene import load_scene, save_scene
 
     scratch = Path(tempfile.mkdtemp(prefix="trunkplan-import-"))
+    local = folder / "robots"  # a robot named in the scene is looked up beside it first, as load_scene does
+    robots = local if (local / f"{scene.robot.name}.yaml").is_file() else None
     try:
-        load_scene(save_scene(scene, scratch / "scene.yaml"))
+        load_scene(save_scene(scene, scratch / "scene.yaml"), robots_dir=robots)
     except InputError as exc:
         raise InputError(source, exc.field, f"the scene it becomes is not valid: {exc.problem}") from None
     finally:

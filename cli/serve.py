@@ -200,6 +200,7 @@ GRACEFUL_SHUTDOWN_S = 10.0
 
 
 def _server_class():
+    import asyncio
     import signal
 
     import uvicorn
@@ -216,12 +217,18 @@ def _server_class():
 
         def handle_exit(self, sig, frame) -> None:
             if not self.should_exit:
-                link = getattr(self.app.state, "link", None)
-                if link is not None:
-                    link.stop_motion(f"the service is stopping: {signal.Signals(sig).name}")
                 pool = getattr(self.app.state, "pool", None)
                 if pool is not None and hasattr(pool, "stopping"):
                     pool.stopping = True  # workers ended by the same signal (a process group's) are not replaced
+                link = getattr(self.app.state, "link", None)
+                if link is not None:
+                    # not in the handler itself: it interrupts this thread anywhere, even inside an
+                    # Event.set() of the same event (its lock is not reentrant); the loop runs it next
+                    why = f"the service is stopping: {signal.Signals(sig).name}"
+                    try:
+                        asyncio.get_running_loop().call_soon_threadsafe(link.stop_motion, why)
+                    except RuntimeError:  # no loop running (start-up): nothing streams yet
+                        link.stopping = why
             elif sig == signal.SIGTERM:
                 self.force_exit = True
             super().handle_exit(sig, frame)

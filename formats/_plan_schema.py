@@ -60,7 +60,7 @@ class PlanFile(Strict):
     status: PlanStatus
     detail: str = Field("", max_length=16384)  # (a planner's detail is a few hundred characters)
     mode: Literal["posture", "self_motion", "goal", "follow"]
-    planner: str = Field(pattern=r"^[A-Za-z][A-Za-z0-9_]{0,63}$")  # an OMPL class name
+    planner: str = Field(pattern=r"^[A-Za-z][A-Za-z0-9_-]{0,63}$")  # an OMPL class name, or posture-search
     robot: dict[str, Any]
     robot_hash: str = Field(pattern=_HEX)
     scene: SceneRefFile | None = None

@@ -159,7 +159,7 @@ def _depth_checked(doc: Any, source, kind: str) -> Any:
             continue
         subs = [c for c in (node.values() if isinstance(node, dict) else node) if isinstance(c, dict | list)]
         stack.append((node, depth, subs))
-        stack.extend((c, depth + 1, None) for c in subs if id(c) not in sizes)
+        stack.extend((c, depth + 1, None) for c in subs)  # a sized one again too: its depth here is checked
     return doc
 
 

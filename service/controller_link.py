@@ -213,6 +213,8 @@ class ControllerLink:
             with self._lock:
                 if self._stop.is_set() or (self.current is not None and not self.current.done):
                     continue  # never during an execution: it reports its own failure
+                if not self.embedded and not self.owned:
+                    continue  # (the lease can go while this waited for the lock)
                 try:
                     self._reopen()
                     self.reconnects += 1
@@ -317,7 +319,7 @@ class ControllerLink:
     def stop_motion(self, reason: str) -> None:
         """The service is stopping: cancel a running execution and stop a live session now (the
         controller holds within a control period), before connections are drained; no new one
-        starts. Only sets events: safe from a signal handler."""
+        starts. Only sets events (``serve`` calls it from the event loop right after the signal)."""
         self.stopping = reason
         ex = self.current
         if ex is not None and not ex.done and ex.executor is not None:
@@ -330,9 +332,13 @@ class ControllerLink:
         self._stop.set()
         if self._watch is not None and self._watch is not threading.current_thread():
             self._watch.join(5.0)
-        if self.current is not None and not self.current.done:
-            self.current.executor.cancel()
-            self.current.executor.wait(1.0)
+        ex = self.current
+        if ex is not None and not ex.done:
+            ex.executor.cancel()
+            ex.executor.wait(1.0)
+        thread = getattr(ex.executor, "_thread", None) if ex is not None else None
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(5.0)  # its final event is handled (stored, or queued in _unstored) before the last try
         for eid, (ex, end) in list(self._unstored.items()):  # a last try before the process ends
             if self._store_end(ex, end, last_try=True):
                 self._unstored.pop(eid, None)

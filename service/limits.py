@@ -190,25 +190,29 @@ async def no_nul_in_body(request: Request) -> None:
     body = await request.body()
     if b"\\u0000" not in body or not _NUL_ESCAPE.search(body):
         return
-    where = _nul_path(json.loads(body), "")
+    try:  # (FastAPI parsed it only for a JSON content type: anything else is its own 422)
+        doc = json.loads(body)
+    except (ValueError, RecursionError):
+        where = None
+    else:
+        where = _nul_path(doc)
     raise Problem(422, "INVALID_REQUEST", f"{where or 'body'}: a NUL character (\\u0000) is in no name or value",
                   field=where or "body")
 
 
-def _nul_path(value, path: str) -> str | None:
-    if isinstance(value, str):
-        return path if "\x00" in value else None
-    if isinstance(value, dict):
-        for k, v in value.items():
-            here = f"{path}.{k}" if path else str(k)
-            if "\x00" in k:
-                return here.replace("\x00", "?")
-            found = _nul_path(v, here)
-            if found is not None:
-                return found
-    elif isinstance(value, list):
-        for i, v in enumerate(value):
-            found = _nul_path(v, f"{path}[{i}]")
-            if found is not None:
-                return found
+def _nul_path(doc) -> str | None:
+    """Where the first string or key holding a NUL is (a field path), walked without recursion."""
+    stack = [(doc, "")]
+    while stack:
+        value, path = stack.pop()
+        if isinstance(value, str):
+            if "\x00" in value:
+                return path
+        elif isinstance(value, dict):
+            for k in value:
+                if "\x00" in k:
+                    return (f"{path}.{k}" if path else str(k)).replace("\x00", "?")[:120]
+            stack.extend((v, f"{path}.{k}" if path else str(k)) for k, v in reversed(list(value.items())))
+        elif isinstance(value, list):
+            stack.extend((v, f"{path}[{i}]") for i, v in reversed(list(enumerate(value))))
     return None

@@ -63,17 +63,22 @@ class FailureTracker:
                 backoff = min(MAX_BACKOFF_S, BACKOFF_S * 2 ** min(10, len(recent) - self.max_failures))
                 self._blocked[client] = now + backoff
             if len(self._fails) > MAX_CLIENTS:
-                self._forget(now)
+                self._forget(now, keep=client)
 
-    def _forget(self, now: float) -> None:
-        """Bounded memory: forget clients whose failures have aged out and who are not blocked;
-        then, if still too many, the oldest of the unblocked. A blocked client is forgotten only
-        when its back-off is over (else failing from many addresses would clear one's block)."""
+    def _forget(self, now: float, keep: str) -> None:
+        """Bounded memory, down to half the bound (so the scans are rare): forget clients whose
+        failures have aged out and who are not blocked; then the oldest of the unblocked; then, if
+        the blocked alone are too many, those whose back-off ends first. A blocked client goes
+        last (else failing from many addresses would clear one's block), and never ``keep``, the
+        client that just failed."""
+        target = MAX_CLIENTS // 2
         for k in [k for k, ts in self._fails.items() if now - ts[-1] >= WINDOW_S and self._blocked.get(k, 0) <= now]:
             del self._fails[k]
             self._blocked.pop(k, None)
-        unblocked = [k for k in self._fails if self._blocked.get(k, 0.0) <= now]
-        for k in unblocked[:max(0, len(self._fails) - MAX_CLIENTS // 2)]:
+        unblocked = [k for k in self._fails if self._blocked.get(k, 0.0) <= now and k != keep]
+        blocked = sorted((k for k in self._fails if self._blocked.get(k, 0.0) > now and k != keep),
+                         key=lambda k: self._blocked[k])
+        for k in (unblocked + blocked)[:max(0, len(self._fails) - target)]:
             del self._fails[k]
             self._blocked.pop(k, None)
 

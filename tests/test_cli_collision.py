@@ -97,6 +97,15 @@ def test_scenes_import_export(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith(f"trunkplan scenes import: {huge}: obstacles[0].") and "not valid" in err, err
     assert not (tmp_path / "h").exists()
+    # a robot of the user's own, beside the scene it becomes (robots/ of its folder): still imported
+    lab = tmp_path / "lab"
+    (lab / "robots").mkdir(parents=True)
+    text = (SCENES / "robots" / "octarm-vi.yaml").read_text().replace("name: octarm-vi", "name: lab-arm", 1)
+    (lab / "robots" / "lab-arm.yaml").write_text(text)
+    assert main(["scenes", "import", str(out), "--robot", str(lab / "robots" / "lab-arm.yaml"),
+                 "--out", str(lab / "s.yaml")]) == 0, capsys.readouterr().err
+    assert main(["check", str(lab / "s.yaml"), "--sections", STRAIGHT]) == 0
+    capsys.readouterr()
     assert main(["check", str(tmp_path / "s" / "w.yaml"), "--sections", STRAIGHT, "--json"]) == 0
     assert json.loads(capsys.readouterr().out)[0]["nearest_obstacle"].startswith("wall")
     bad = tmp_path / "bad.scene"

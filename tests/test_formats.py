@@ -502,6 +502,10 @@ def test_a_yaml_alias_bomb_is_refused_without_expanding_it(tmp_path):
         parse_yaml(f"a: &a {deep}\nb: &b {'[' * 30}*a{']' * 30}\n", "deep.yaml")
     with pytest.raises(InputError, match="nested too deeply"):
         parse_yaml("a: &a [*a]\n", "loop.yaml")  # an anchor inside itself
+    # a chain of anchors, each 29 levels around the one before, the first met shallowly: 1 600 deep
+    chain = ["a0: &a0 [x]"] + [f"a{k}: &a{k} {'[' * 29}*a{k - 1}{']' * 29}" for k in range(1, 56)]
+    with pytest.raises(InputError, match="nested too deeply"):
+        parse_yaml("\n".join(chain) + "\n", "chain.yaml")
 
 
 def test_a_file_that_is_not_regular_is_read_up_to_the_limit_only():
@@ -597,3 +601,16 @@ def test_yaml_dates_are_text_binary_is_refused_and_kinds_are_said_in_document_wo
     (tmp_path / "empty.yaml").write_text("")
     with pytest.raises(InputError, match=r"expected a scene mapping, got nothing \(an empty document, or null\)$"):
         load_scene(tmp_path / "empty.yaml")
+
+
+def test_a_posture_plan_reads_back():
+    """A posture plan is written with the planner "posture-search": every reader must take it."""
+    from trunkplan.formats import plan_from_dict
+    from trunkplan.planner.plan import plan as make_plan
+    from trunkplan.planner.scene import query_from_mapping
+
+    scene = load_scene(ROOT / "scenes" / "fig1-hold-tip.yaml")
+    q = query_from_mapping({"mode": "posture", "goal": {"tip": [0.2, 0.1, 0.9], "tolerance": 0.002}}, scene.robot)
+    doc = json.loads(make_plan(scene, q, seed=1).to_json())
+    assert doc["status"] == "SUCCESS" and doc["planner"] == "posture-search", doc["detail"]
+    assert plan_from_dict(doc, "posture.json").planner == "posture-search"

@@ -321,11 +321,16 @@ def test_cli_first_wins_names_a_seed_that_repeats_the_plan(capsys):
 
 
 @pytest.mark.parametrize("attempts, pool_args", [(4, (1,)), (6, (2, False))], ids=["one after another", "forked"])
-def test_attempts_share_the_plans_deadline_however_they_are_scheduled(attempts, pool_args):
+def test_attempts_share_the_plans_deadline_however_they_are_scheduled(attempts, pool_args, monkeypatch):
     from test_planner_deadlines import GRACE, SLACK, _long_goal_query, _long_trunk_scene
     from trunkplan.planner.checkers import checker_for
+    from trunkplan.planner.pipeline import finish
     from trunkplan.planner.plan import plan
 
+    # waypoints every 2 mm (10 000+): at 1 cm a fast machine finished an attempt within the bound
+    # (2 145 waypoints), and a plan that succeeds shows nothing about the deadline (forked attempts
+    # inherit the setting)
+    monkeypatch.setattr(finish, "WAYPOINT_RESOLUTION", 0.002)
     scene = _long_trunk_scene()
     q = _long_goal_query(scene, 0.5)  # every attempt runs out of time
     checker_for(scene)  # the one-time build, out of the measurement

@@ -251,6 +251,12 @@ def test_11_a_nul_in_any_string_of_a_body_is_422_naming_where(client):
     for method, path, body, field in cases:
         r = client.request(method, path, json=body, headers=AUTH)
         assert "a NUL character" in _problem(r, 422, "INVALID_REQUEST", field)["detail"], (path, r.text)
+    # not JSON to FastAPI (another content type), or nested as deep as it parses: 422s, never a 500
+    r = client.post("/v1/plans", content=b'{"scene": "a\\u0000', headers={**AUTH, "Content-Type": "text/plain"})
+    assert r.status_code == 422, r.text
+    deep = b'{"scene": ' + b"[" * 900 + b'"\\u0000"' + b"]" * 900 + b"}"
+    r = client.post("/v1/plans", content=deep, headers={**AUTH, "Content-Type": "application/json"})
+    assert r.status_code == 422, r.text
     # a backslash before u0000 is text, and reaches the usual checks (here: no such plan)
     assert client.post("/v1/executions", json={"plan_id": "a\\u0000b"}, headers=AUTH).status_code == 404
     assert client.post("/v1/executions", content=b'{"plan_id": "a\\\\\\u0000b"}',  # \\ then \u0000: a NUL
@@ -614,6 +620,13 @@ def test_9_failing_from_many_addresses_does_not_clear_a_block():
     for i in range(MAX_CLIENTS):
         t.fail(f"10.3.{i // 250}.{i % 250}", 3.0 + WINDOW_S + 600.0)
     assert t.blocked_for("10.0.0.1", 3.0 + WINDOW_S + 600.0) == 0 and len(t._fails) <= MAX_CLIENTS
+    # all of them blocked (one failure blocks here): still bounded, and the client failing now is kept
+    t = FailureTracker(max_failures=1)
+    for i in range(2 * MAX_CLIENTS):
+        t.fail(f"10.4.{i // 250}.{i % 250}", 1.0 + i * 1e-6)
+        assert len(t._fails) <= MAX_CLIENTS + 1
+    last = f"10.4.{(2 * MAX_CLIENTS - 1) // 250}.{(2 * MAX_CLIENTS - 1) % 250}"
+    assert t.blocked_for(last, 2.0) > 0
 
 
 # ---------------------------------------------------------------- 4 and 5: a real service

@@ -475,6 +475,8 @@ def test_the_executions_list_shows_a_running_one_as_the_process_knows_it(client)
             time.sleep(0.05)
         listed = next(e for e in client.get("/v1/executions").json()["items"] if e["id"] == eid)
         assert listed["status"] == "RUNNING" and listed["setpoints_sent"] >= 20, listed
+        # a filter holds for what is shown: this run is RUNNING, not SUCCEEDED
+        assert eid not in [e["id"] for e in client.get("/v1/executions?status=SUCCEEDED").json()["items"]]
         assert client.app.state.store.get_execution(eid).summary.get("setpoints_sent") is None  # the stored one
     finally:
         client.post(f"/v1/executions/{eid}/cancel", headers=AUTH)
@@ -491,6 +493,9 @@ def test_an_inline_scene_is_stored_with_the_query_planned_only(client):
     stored = client.app.state.store.get_plan(r.json()["id"]).request
     assert [q["name"] for q in stored["scene"]["queries"]] == ["hold"] and stored["scene_queries_not_stored"] == 5
     assert stored["scene"]["obstacles"] == SCENE["obstacles"] and len(json.dumps(stored)) < 5000
+    r = client.post("/v1/plans", json={"scene": {**SCENE, "queries": queries}, "query": "hold", "start": START})
+    assert r.status_code == 200, r.text[:500]  # a named query with a start of the request's: the same one kept
+    assert [q["name"] for q in client.app.state.store.get_plan(r.json()["id"]).request["scene"]["queries"]] == ["hold"]
     r = client.post("/v1/plans", json={**GOAL_PLAN, "scene": {**SCENE, "queries": queries}})  # mode + goal: none
     assert r.status_code == 200, r.text[:500]
     stored = client.app.state.store.get_plan(r.json()["id"]).request

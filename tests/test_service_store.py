@@ -66,8 +66,10 @@ def test_plans_executions_logs_and_scene_revisions_survive_a_restart(tmp_path):
     assert all(len(r["sections"]) == 3 and len(r["lengths"]) == 9 for r in fed) and fed
     if done["status"] == "SUCCEEDED":
         assert len(sent) > 10 and len(fed) > 10
-        assert max(r["tracking_error"] for r in fed if r["tracking_error"] is not None) \
-            == pytest.approx(done["max_tracking_error"], rel=0.5)
+        # the record's worst error is over the feedback its streaming loop sampled (each period), the
+        # log has every frame: the log's worst is the record's or above (they differed by 50 % in a run)
+        logged = max(r["tracking_error"] for r in fed if r["tracking_error"] is not None)
+        assert logged >= done["max_tracking_error"] - 1e-12 and done["max_tracking_error"] > 0, (logged, done)
     # the first setpoint is the plan's start posture
     assert sent[0]["sections"][0][0] == pytest.approx(START["sections"][0]["s"], abs=1e-6)
     assert listed["items"][0]["id"] == plan["id"] and listed["items"][0]["scene"]["revision"] == 2

@@ -85,8 +85,10 @@ def list_executions(store: StoreDep, link: LinkDep,
     ``GET /v1/executions/{id}`` shows it."""
     page = store.list_executions(status=status, plan_id=plan_id, controller=controller, limit=limit, cursor=cursor)
     ours = link.live if link is not None else {}
-    return ExecutionPage(items=[(ours.get(r.id) or Execution.from_record(r)).view() for r in page.items],
-                         next_cursor=page.next_cursor)
+    views = [(ours.get(r.id) or Execution.from_record(r)).view() for r in page.items]
+    if status is not None:  # the filter holds for what is shown (a run here may have ended since it was stored)
+        views = [v for v in views if v["status"] == status]
+    return ExecutionPage(items=views, next_cursor=page.next_cursor)
 
 
 @router.get("/{execution_id}/log", responses={200: {"content": {"application/x-ndjson": {}, "text/csv": {}},

@@ -181,7 +181,7 @@ async def _plan(req: PlanRequest, settings, catalog: Catalog, pool, store: Store
     sref = result.get("scene") or {}
     client = request.client.host if request.client is not None else None
     await asyncio.to_thread(
-        store.put_plan, request=_stored_request(req, qname), result=result,
+        store.put_plan, request=_stored_request(req, req.query), result=result,
         robot_hash=result["robot_hash"], scene_name=sref.get("name") if ref["kind"] == "stored" else None,
         scene_revision=sref.get("revision") if ref["kind"] == "stored" else None,
         scene_hash=sref.get("hash"), client=client, plan_id=result["id"])
