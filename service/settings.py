@@ -69,8 +69,24 @@ class Settings(BaseSettings):
                                                  "background (and after a plan is stored, at most this often)")
     lease_ttl_s: float = Field(10.0, gt=0.5, le=300, description="controller lease: renewed every ttl/3; a dead "
                                "owner's lease is taken over after at most this long")
-    public_url: str | None = Field(None, description="where this process answers (named in a 409 from another "
-                                   "process sharing the database); default http://HOST:PORT")
+    public_url: str | None = Field(None, max_length=300, description="where this process answers (named in a 409 "
+                                   "from another process sharing the database); default http://HOST:PORT")
+
+    @field_validator("public_url")
+    @classmethod
+    def _a_url(cls, v: str | None) -> str | None:
+        from urllib.parse import urlsplit
+
+        if v is not None:
+            try:
+                parts = urlsplit(v)
+                ok = parts.scheme in ("http", "https") and bool(parts.hostname) and parts.port != 0
+            except ValueError:  # a port that is no number
+                ok = False
+            if not ok or any(c.isspace() for c in v):
+                raise ValueError(f"expected http://HOST[:PORT] or https://HOST[:PORT] (a client is sent there), "
+                                 f"got {v[:40]!r}")
+        return v
 
     @property
     def address(self) -> str:

@@ -250,3 +250,14 @@ def test_serve_refuses_ray_options_without_the_ray_planner():
                            capture_output=True, text=True, timeout=60)
         assert p.returncode == 2 and p.stderr == (f"trunkplan serve: {extra[0]}: plans run on a Ray cluster only "
                                                   "with --planner ray\n"), p.stderr
+
+
+@pytest.mark.parametrize("url", ["notaurl", "ftp://h", "http://:80", "http://h:99999", "http://h x"])
+def test_serve_refuses_a_public_url_that_is_no_url(url):
+    """--public-url is where another process sends clients (a 409's owner): it must be one."""
+    from pydantic import ValidationError
+    from trunkplan.service.settings import Settings
+
+    with pytest.raises(ValidationError, match="expected http://HOST"):
+        Settings(public_url=url)
+    assert Settings(public_url="https://planner.lab:8443/").public_url == "https://planner.lab:8443/"
