@@ -207,12 +207,39 @@ def plan_from_dict(data: Any, source: str | Path = "plan") -> PlanResult:
         raise InputError(source, "robot_hash", f"{short_hash(model.robot_hash)}… is not the hash of the plan's robot "
                          f"{robot.name!r} ({short_hash(digest)}…): the document was altered")
     trajectory = _waypoints(model.trajectory, robot.n, source, "trajectory")
+    if model.links and len(model.links) != robot.n:
+        raise InputError(source, "links", f"expected {robot.n} chord lengths (one a section of robot "
+                         f"{robot.name!r}), got {len(model.links)}")
+    _tips_match(model.trajectory, robot, source)
     if model.status == PlanStatus.SUCCESS and not trajectory:
         raise InputError(source, "trajectory", "a SUCCESS plan needs at least one waypoint")
     scene = None if model.scene is None else SceneRef(model.scene.name, model.scene.revision, model.scene.hash)
     metrics = model.metrics.model_dump()
     return PlanResult(model.status, model.detail, model.mode, model.planner, robot, [float(v) for v in model.links],
                       trajectory, metrics, model.id, None, scene)
+
+
+#: How far a waypoint's ``tip`` may be from the tip of its sections [m] (written to 1e-9 m and
+#: better: anything more is a hand edit that would show one tip and move the trunk to another)
+TIP_MATCH = 1e-6
+
+
+def _tips_match(waypoints, robot: Robot, source) -> None:
+    """A waypoint's optional ``tip`` is the tip of its sections (forward kinematics of them all at once)."""
+    rows = [(i, w) for i, w in enumerate(waypoints) if w.tip is not None]
+    if not rows:
+        return
+    import numpy as np
+    from trunkplan.kinematics import frames_from_sections
+
+    q = np.array([[[x.s, x.kappa, x.phi] for x in w.sections] for _, w in rows], dtype=float)
+    tips = frames_from_sections(q[..., 0], q[..., 1], q[..., 2], robot.dead_lengths)[:, -1, :3, 3]
+    off = np.linalg.norm(tips - np.array([w.tip for _, w in rows], dtype=float), axis=1)
+    bad = np.flatnonzero(~(off <= TIP_MATCH))
+    if bad.size:
+        i = rows[int(bad[0])][0]
+        raise InputError(source, f"trajectory[{i}].tip", f"{off[bad[0]] * 1e3:.3g} mm from the tip of the waypoint's "
+                         "sections: the document was altered (or give no tip)")
 
 
 def check_plan_for(plan: PlanResult, robot: Robot, source: str | Path = "plan") -> PlanResult:

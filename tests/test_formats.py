@@ -569,6 +569,8 @@ def test_a_plan_documents_text_and_keys_are_bounded():
         (lambda d: d.update(planner="P" * 100_000), "planner"),
         (lambda d: d.update(detail="x" * 1_000_000), "detail"),
         (lambda d: d.update(links=[0.3] * 65), "links"),
+        (lambda d: d.update(links=[0.3]), "links"),  # one chord for three sections
+        (lambda d: d["trajectory"][2].update(tip=[5.0, 5.0, 5.0]), "trajectory[2].tip"),  # not the sections' tip
         (lambda d: d.update(scene={"name": "../" + "n" * 100_000, "revision": 1, "hash": "0" * 64}), "scene.name"),
     ]
     for edit, field in cases:

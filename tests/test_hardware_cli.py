@@ -246,6 +246,7 @@ def test_execute_refuses_out_of_limit_and_misfit_plans(capsys, demo, tmp_path):
     robot, plan = demo
     doc = json.loads(plan.read_text())
     doc["trajectory"][0]["sections"][0]["kappa"] = 9.0  # even the first waypoint is out of limits
+    doc["trajectory"][0].pop("tip", None)  # (a tip the sections no longer have is refused on reading)
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(doc))
     code, out, _ = run_cli(capsys, "execute", str(bad), "--robot", str(robot), "--json")
