@@ -62,8 +62,37 @@ def run(args: argparse.Namespace) -> int:
             why = rate_problem(args.rate_hz, controller.controller_hello)  # its watchdog, now that it is known
             if why is not None:
                 raise InputError("--rate-hz", None, why.split(": ", 1)[1])
-            doc = session.run()
-    return _report(doc, args.json)
+            doc, signum = _run_until_signal(session)
+    code = _report(doc, args.json)
+    return 128 + signum if signum is not None else code
+
+
+def _run_until_signal(session) -> tuple[dict, int | None]:
+    """The session in a thread of its own; this one waits, and Ctrl-C or SIGTERM stops it as a
+    client's stop does (the trunk holds, the document says so and is printed): (document, signal)."""
+    import signal
+    import threading
+
+    from ._stop import StopSignals
+
+    out: dict = {}
+    main = threading.current_thread() is threading.main_thread()
+    with StopSignals((signal.SIGINT, signal.SIGTERM) if main else ()) as stop:
+        def work() -> None:
+            try:
+                out["doc"] = session.run()
+            except BaseException as exc:  # raised again here, in the command's own thread
+                out["error"] = exc
+
+        worker = threading.Thread(target=work, name="trunkplan-live", daemon=True)
+        worker.start()
+        while worker.is_alive():
+            if stop.requested is not None and not session._stop.is_set():
+                session.stop(f"stopped by {signal.Signals(stop.requested).name}")
+            worker.join(0.05)
+    if "error" in out:
+        raise out["error"]
+    return out["doc"], stop.requested if out["doc"].get("status") == "STOPPED" else None
 
 
 def _report(doc: dict, as_json: bool) -> int:

@@ -194,6 +194,9 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+#: After a stop signal, how long the service waits for a canceled execution or a stopped live
+#: session to end (the trunk holding) before it closes connections [s]
+MOTION_END_S = 3.0
 #: After a stop signal, how long open requests (a plan being made, a client following events)
 #: may take before they are cancelled [s]; motion has been stopped before this starts.
 GRACEFUL_SHUTDOWN_S = 10.0
@@ -232,6 +235,16 @@ def _server_class():
             elif sig == signal.SIGTERM:
                 self.force_exit = True
             super().handle_exit(sig, frame)
+
+        async def shutdown(self, sockets=None) -> None:
+            # motion ends first (stop_motion is queued): a live client gets its final message
+            # before uvicorn closes the connections (1012), an execution's follower its final event
+            link = getattr(self.app.state, "link", None)
+            deadline = asyncio.get_running_loop().time() + MOTION_END_S
+            while link is not None and not link.motion_ended() and not self.force_exit \
+                    and asyncio.get_running_loop().time() < deadline:
+                await asyncio.sleep(0.02)
+            await super().shutdown(sockets)
 
     return Server
 

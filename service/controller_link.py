@@ -290,9 +290,12 @@ class ControllerLink:
         session = self.live_session
         if hasattr(session, "stop"):
             log.error("controller %s: lease lost during a live session; stopping it", self.url)
-            session.stop()
+            session.stop("stopped: the controller's lease was taken by another trunkplan process")
         if ex is not None and not ex.done:
             ex.executor.wait(2.0)  # the hold is sent before the link goes
+        deadline = time.monotonic() + 2.0
+        while hasattr(self.live_session, "stop") and time.monotonic() < deadline:
+            time.sleep(0.01)  # the live streamer's hold, too, goes out before the link
         # The new owner connects to the controller, which takes one client at a time: this process
         # lets go of it (a process frozen past the lease kept its connection and heartbeat, and
         # neither could execute), and does not reconnect while it does not own the lease.
@@ -326,7 +329,11 @@ class ControllerLink:
             ex.executor.cancel(reason)
         session = self.live_session
         if hasattr(session, "stop"):
-            session.stop()
+            session.stop(f"stopped: {reason}")
+
+    def motion_ended(self) -> bool:
+        """No execution streams and no live session holds the controller."""
+        return (self.current is None or self.current.done) and self.live_session is None
 
     def close(self) -> None:
         self._stop.set()

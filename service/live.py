@@ -31,8 +31,14 @@ from trunkplan.planner.live import LivePlanner, evaluate_log, scripts_of
 
 #: Rate at which the script is reported, as a tracker would [Hz].
 TRACKER_HZ = 30.0
-#: Log every this many control periods (100 Hz → 25 Hz) [-].
-LOG_EVERY = 4
+#: The log's rate [Hz]: every control period at or below it, else every ``rate / LOG_HZ``-th one
+#: (100 Hz → every 4th: 25 Hz; 1000 Hz → every 40th)
+LOG_HZ = 25.0
+
+
+def log_every(rate_hz: float) -> int:
+    """Control periods a log row: the log stays at :data:`LOG_HZ` (or the control rate, if lower)."""
+    return max(1, round(float(rate_hz) / LOG_HZ))
 #: SCHED_FIFO priority of the planning thread: just below the streamer's.
 PLANNER_PRIORITY = REALTIME_PRIORITY - 1
 #: The trunk has settled when the measured lengths are this close to the command [m].
@@ -72,6 +78,7 @@ class LiveSession:
         self._seq = 0
         self._wake = threading.Event()
         self._stop = threading.Event()
+        self.stop_reason: str | None = None
         self.t0: float | None = None
         self.state = "PENDING"
         self.replans = 0
@@ -94,8 +101,10 @@ class LiveSession:
             self._truth[name] = p
         self._wake.set()
 
-    def stop(self) -> None:
-        """End the run (from any thread)."""
+    def stop(self, reason: str | None = None) -> None:
+        """End the run (from any thread); ``reason`` is the final detail (default: "stopped by the client")."""
+        if reason and not self._stop.is_set():
+            self.stop_reason = reason
         self._stop.set()
         self._wake.set()
 
@@ -126,7 +135,7 @@ class LiveSession:
 
     def _run(self, on_status, status_every: float) -> dict:
         ctl = self.controller
-        streamer = Streamer(ctl, self.rate_hz, LOG_EVERY, on_log=self.obstacles)
+        streamer = Streamer(ctl, self.rate_hz, log_every(self.rate_hz), on_log=self.obstacles)
         status, detail = "SUCCEEDED", ""
         replan_times: list[float] = []
         why = rate_problem(self.rate_hz, getattr(ctl, "controller_hello", None))
@@ -165,7 +174,7 @@ class LiveSession:
                     status, detail = "FAILED", f"controller: {streamer.error}"
                     break
                 if self._stop.is_set():
-                    status, detail = "STOPPED", "stopped by the client"
+                    status, detail = "STOPPED", self.stop_reason or "stopped by the client"
                     break
                 if t > self.time_limit:
                     status, detail = "TIME_LIMIT", f"time limit {self.time_limit:g} s reached before the trunk settled"
@@ -270,7 +279,7 @@ class LiveSession:
             "replan_time_p50": _pct(replan_times, 50), "replan_time_p99": _pct(replan_times, 99),
             "reaction_latency_p50": _pct(lat, 50), "reaction_latency_p99": _pct(lat, 99),
             "obstacle_updates": len(self._arrivals), "holds": self.holds,
-            "min_clearance": _finite(clear), "max_tip_error": err,
+            "min_clearance": _finite(clear), "max_tip_error": _finite(err),
             "setpoints_sent": streamer.sent, "missed_deadlines": streamer.missed, "refused_setpoints": streamer.refused,
             "controller_faults": list(streamer.faults),
             "log_rate_hz": (len(log) - 1) / duration if duration > 0 and len(log) > 1 else 0.0,

@@ -12,6 +12,7 @@ import json
 import math
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import threading
@@ -511,3 +512,62 @@ def test_a_full_collection_during_a_session_does_not_stall_the_streamer():
     assert doc["status"] == "SUCCEEDED", doc["detail"]
     assert doc["replans"] >= 20  # the planner kept going too
     check_log_rate(doc)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_stops_trunkplan_live_and_its_document_is_printed(sig):
+    """Ctrl-C or SIGTERM during `trunkplan live`: the session stops as a client's stop does (the
+    trunk holds), the --json document says STOPPED by the signal, exit 130 / 143. SIGTERM killed
+    it at once before (no hold, no document), SIGINT printed no document."""
+    from trunkplan.hardware.sim import SimulatorThread
+    from trunkplan.planner.scene import load_scene
+
+    scene = load_scene(ROOT / "scenes" / "fig1-hold-tip.yaml")
+    q = scene.query("live-ball-crossing")
+    start = [[s.s, s.kappa, s.phi] for s in q.start]
+    with SimulatorThread(scene.robot, start) as sim:
+        proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "live", "fig1-hold-tip",
+                                 "--controller", sim.url, "--speed", "0.05", "--json"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            deadline = time.monotonic() + 60
+            while sim.core.stats.setpoints_received < 20 and proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.02)
+            assert proc.poll() is None and sim.core.stats.setpoints_received >= 20, proc.communicate()
+            proc.send_signal(sig)
+            out, err = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        assert sim.core.stats.holds, "the controller was told to hold"
+    assert proc.returncode == 128 + sig, err
+    doc = json.loads(out)
+    assert doc["status"] == "STOPPED" and doc["detail"] == f"stopped by {signal.Signals(sig).name}", doc
+    assert doc["log"] and "Traceback" not in err
+
+
+def test_a_flood_of_reports_stops_the_session_and_the_log_keeps_its_rate(scenes_dir, monkeypatch):
+    """More than MAX_REPORTS_PER_S messages a second: parsing them held the event loop (the stop
+    arrived 11 s late, the API stalled); the session stops at once, saying why, the trunk holding.
+    (The limit is lowered here: the in-process test client delivers fewer than 1000 a second.)"""
+    from trunkplan.service.live import log_every
+    from trunkplan.service.routers import live as route
+
+    monkeypatch.setattr(route, "MAX_REPORTS_PER_S", 50)
+    MAX_REPORTS_PER_S = 50
+    assert (log_every(20), log_every(100), log_every(1000)) == (1, 4, 40)  # 20, 25, 25 Hz of log rows
+    with TestClient(create_app(Settings(scenes_dir=scenes_dir))) as c, c.websocket_connect("/v1/live") as ws:
+        ws.send_json({"type": "start", "scene": "fig1-hold-tip", "query": "live-ball-crossing", "time_limit": 20})
+        assert ws.receive_json()["type"] == "started"
+        report = json.dumps({"type": "obstacle", "name": "ball", "position": [0.45, 0.15, 0.6]})
+        t0 = time.monotonic()
+        for _ in range(3 * MAX_REPORTS_PER_S):
+            ws.send_text(report)
+        while (msg := ws.receive_json())["type"] != "final":
+            pass
+        assert time.monotonic() - t0 < 10
+    result = msg["result"]
+    assert result["status"] == "STOPPED", result
+    assert result["detail"] == f"stopped: the client sent more than {MAX_REPORTS_PER_S} messages a second"
+    assert result["max_tip_error"] is None or math.isfinite(result["max_tip_error"])

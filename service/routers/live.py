@@ -35,6 +35,9 @@ from ..errors import MAX_DETAIL, MAX_FIELD, Problem, clip
 from ..security import check_operator
 
 router = APIRouter(tags=["live"])
+#: Messages a second a live client may send, sustained and at once: a tracker reports at tens of
+#: Hz; a flood would hold the event loop (JSON parsing) and delay everything, its own stop too
+MAX_REPORTS_PER_S = 1000
 log = logging.getLogger("trunkplan.service")
 
 
@@ -188,8 +191,12 @@ async def _session(ws: WebSocket, link, scene, query, limit: float, scripted: bo
     # building the engine samples its escape library (about a second): not on the event loop
     session = await loop.run_in_executor(None, lambda: LiveSession(scene, query, ctl, scripted=scripted,
                                                                    time_limit=limit))
-    await ws.send_json({"type": "started", "scene": scene.name, "query": query.name,
-                        "obstacles": [o.name for o in scene.obstacles], "tip": list(map(float, session.planner.tip0))})
+    try:
+        await ws.send_json({"type": "started", "scene": scene.name, "query": query.name,
+                            "obstacles": [o.name for o in scene.obstacles],
+                            "tip": list(map(float, session.planner.tip0))})
+    except (WebSocketDisconnect, RuntimeError):  # gone before it started: nothing was streamed
+        return
     link.live_session = session  # (a lost lease stops it, and so does a stop signal)
     if link.stopping:
         session.stop()
@@ -204,11 +211,17 @@ async def _session(ws: WebSocket, link, scene, query, limit: float, scripted: bo
             session.stop()
 
     async def _receive() -> None:
+        budget, last = float(MAX_REPORTS_PER_S), time.monotonic()  # a token bucket of a second's reports
         while True:
             try:
                 m, why = await _message(ws)
             except WebSocketDisconnect:
                 session.stop()
+                return
+            now = time.monotonic()
+            budget, last = min(float(MAX_REPORTS_PER_S), budget + (now - last) * MAX_REPORTS_PER_S) - 1.0, now
+            if budget < 0:  # parsing a flood holds the event loop: the API and the stop itself would wait
+                session.stop(f"stopped: the client sent more than {MAX_REPORTS_PER_S} messages a second")
                 return
             if m is None:
                 await _refuse(ws, "INVALID_MESSAGE", why, None)
@@ -238,13 +251,18 @@ async def _session(ws: WebSocket, link, scene, query, limit: float, scripted: bo
                 await _refuse(ws, "NOT_FOUND", f"name: {exc.args[0]}", "name")
 
     receiver = asyncio.create_task(receive())
+    gone = False
     try:
         while not runner.done():
             try:
                 ev = await asyncio.wait_for(events.get(), 0.2)
             except TimeoutError:
                 continue
-            await ws.send_json(ev)
+            try:
+                await ws.send_json(ev)
+            except (WebSocketDisconnect, RuntimeError):  # the client left: stop, and say nothing more
+                gone = True
+                session.stop("stopped: the client disconnected")
         result = await runner
     finally:
         session.stop()
@@ -252,6 +270,8 @@ async def _session(ws: WebSocket, link, scene, query, limit: float, scripted: bo
         # the controller is free only once the streamer has stopped and told the trunk to hold
         with contextlib.suppress(Exception):  # (its own failure, if any, is already being raised)
             await asyncio.shield(runner)
+    if gone:
+        return
     try:
         await ws.send_json({"type": "final", "result": result})
         await ws.close()
