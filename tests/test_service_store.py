@@ -4,6 +4,7 @@ and two processes sharing one PostgreSQL see the same plans while exactly one ow
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -394,3 +395,33 @@ def test_an_owner_frozen_past_its_lease_lets_go_of_the_controller(tmp_path):
                 s.stop()
         sim.terminate()
         sim.communicate(timeout=20)
+
+
+def test_a_stop_signal_sends_a_live_client_its_final_message(tmp_path):
+    """SIGTERM to serve during a live session: the client gets `final` (STOPPED, naming the
+    signal) before the connection closes; it got a bare 1012 close before."""
+    from websockets.sync.client import connect
+
+    a = Serve("--data-dir", str(tmp_path / "data"), env={"TRUNKPLAN_API_TOKEN": TOKEN}).start()
+    try:
+        with connect(f"ws://127.0.0.1:{a.port}/v1/live", additional_headers={"Authorization": f"Bearer {TOKEN}"},
+                     open_timeout=30) as ws:
+            ws.send(json.dumps({"type": "start", "scene": "fig1-hold-tip", "query": "live-ball-crossing",
+                                "scripted": True}))
+            while json.loads(ws.recv(timeout=60))["type"] != "started":
+                pass
+            time.sleep(0.5)
+            a.proc.send_signal(signal.SIGTERM)
+            messages = []
+            with contextlib.suppress(Exception):  # (the connection closes after the final message)
+                while True:
+                    messages.append(json.loads(ws.recv(timeout=20)))
+        finals = [m for m in messages if m["type"] == "final"]
+        assert finals, [m["type"] for m in messages]
+        result = finals[0]["result"]
+        assert result["status"] == "STOPPED" and result["detail"] == "stopped: the service is stopping: SIGTERM", result
+        a.proc.wait(30)
+    finally:
+        if a.proc.poll() is None:
+            a.proc.kill()
+            a.proc.wait(10)
