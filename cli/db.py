@@ -80,6 +80,9 @@ def run(args: argparse.Namespace) -> int:
     except sa.exc.SQLAlchemyError as exc:
         reason = str(getattr(exc, "orig", None) or exc).strip().splitlines()[0]
         if args.action == "upgrade" and url.get_backend_name() == "sqlite" and url.database \
+                and not Path(url.database).expanduser().parent.is_dir():
+            reason += f" (the folder {Path(url.database).expanduser().parent} does not exist)"
+        elif args.action == "upgrade" and url.get_backend_name() == "sqlite" and url.database \
                 and not sqlite_writable(url.database):
             reason += " (the database file or its folder is read-only: `db status` and the reads still work)"
         return _fail(f"{shown}: {reason}", 1)

@@ -89,7 +89,9 @@ def run(args: argparse.Namespace) -> int:
     except InvalidInput as exc:
         return _fail(str(exc), 2)
     except BrokenPipeError:
-        return 0
+        raise  # trunkplan's own answer to a reader that left (exit 141, quietly)
+    except OSError as exc:  # stdout that cannot be written (a full disk: `> /dev/full`)
+        return _fail(f"cannot write the output: {exc.strerror or exc}", 1)
     finally:
         store.close()
     return 0

@@ -59,11 +59,19 @@ __all__ = [
 def database_url(text: str, field: str = "database_url") -> sa.URL:
     """A user's database URL as a SQLAlchemy URL with trunkplan's driver (psycopg 3 for PostgreSQL);
     :class:`InvalidInput` naming ``field`` (where the URL came from) for anything else."""
+    text = text.strip()
+    scheme, sep, rest = text.partition("://")
+    authority = rest.split("/", 1)[0] if sep and not scheme.startswith("sqlite") else ""
+    if authority.count("@") > 1 or any(c in authority.rpartition("@")[0] for c in "/#?"):
+        # nothing of it is echoed: the part before the last @ holds the password
+        raise InvalidInput(field, "the user or password holds '@', '/', '#' or '?': percent-encode them "
+                           "(e.g. '@' as %40, '/' as %2F) in postgresql://USER:PASSWORD@HOST:PORT/DATABASE")
     try:
-        url = sa.make_url(text.strip())
-    except ArgumentError:
+        url = sa.make_url(text)
+        url.port  # noqa: B018 (a port that is no number raises here, not later)
+    except (ArgumentError, ValueError):
         raise InvalidInput(field, "expected postgresql://USER:PASSWORD@HOST:PORT/DATABASE or "
-                           "sqlite:///FILE") from None
+                           "sqlite:///FILE (percent-encode '@', ':', '/', '#' in a password)") from None
     backend = url.get_backend_name()
     if backend in ("postgresql", "postgres"):
         return url.set(drivername="postgresql+psycopg")

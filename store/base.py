@@ -227,6 +227,10 @@ def decode_cursor(cursor: str, types: Sequence[type], listing: str = "") -> list
         raise InvalidInput("cursor", "not a cursor from a previous page of this listing") from None
 
 
+#: Rows of a log yielded at once by :meth:`Store.log_ndjson` and :meth:`Store.log_csv`
+LOG_CHUNK_ROWS = 500
+
+
 class Store(abc.ABC):
     """What the service keeps: scene revisions, plans, executions, execution logs, leases.
 
@@ -320,10 +324,17 @@ class Store(abc.ABC):
         """The committed rows of an execution in the order they were logged."""
 
     def log_ndjson(self, execution_id: str) -> Iterator[str]:
-        """The log as NDJSON: one JSON object a line (each line ends with a newline)."""
+        """The log as NDJSON: one JSON object a line (each line ends with a newline), yielded a
+        chunk of :data:`LOG_CHUNK_ROWS` lines at a time."""
         self.get_execution(execution_id)
+        lines = []
         for row in self.read_log(execution_id):
-            yield json.dumps(row.to_dict(), separators=(",", ":")) + "\n"
+            lines.append(json.dumps(row.to_dict(), separators=(",", ":")) + "\n")
+            if len(lines) == LOG_CHUNK_ROWS:  # a chunk, not a line, a yield: a line each was 5 000 rows/s over HTTP
+                yield "".join(lines)
+                lines = []
+        if lines:
+            yield "".join(lines)
 
     def log_csv(self, execution_id: str) -> Iterator[str]:
         """The log as CSV with a header; sections, lengths and pressures one column per value."""
@@ -358,11 +369,14 @@ class Store(abc.ABC):
             # (a non-finite value is stored as null: an empty cell)
             return ["" if v is None else repr(float(v)) for v in values] + [""] * (n - len(values))
 
-        for row in self.read_log(execution_id):
+        for rows, row in enumerate(self.read_log(execution_id), 1):
             flat = [v for sec in (row.sections or ()) for v in sec]
             writer.writerow([row.kind, repr(row.t), "" if row.seq is None else row.seq, *pad(flat, 3 * ns),
                              *pad(row.lengths, nl), *pad(row.pressures, np_),
                              "" if row.tracking_error is None else repr(row.tracking_error)])
+            if rows % LOG_CHUNK_ROWS == 0:
+                yield take()
+        if buf.tell():
             yield take()
 
     # -- controller leases

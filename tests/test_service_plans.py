@@ -500,3 +500,9 @@ def test_an_inline_scene_is_stored_with_the_query_planned_only(client):
     assert r.status_code == 200, r.text[:500]
     stored = client.app.state.store.get_plan(r.json()["id"]).request
     assert stored["scene"]["queries"] == [] and stored["scene_queries_not_stored"] == 6
+
+
+def test_the_plans_list_filter_takes_plan_statuses_only(client):
+    r = client.get("/v1/plans", params={"status": "BOGUS"})  # an empty list before, as if none had it
+    assert r.status_code == 422 and r.json()["field"] == "status", r.text
+    assert client.get("/v1/plans", params={"status": "SUCCESS"}).status_code == 200

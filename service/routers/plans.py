@@ -13,7 +13,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import StreamingResponse
-from trunkplan.formats import InputError, robot_hash, robot_label, short_hash
+from trunkplan.formats import InputError, PlanStatus, robot_hash, robot_label, short_hash
 from trunkplan.planner.registry import PLANNERS
 from trunkplan.planner.scene import query_from_mapping
 from trunkplan.store import Store
@@ -208,12 +208,12 @@ def _stored_request(req: PlanRequest, qname: str | None) -> dict:
 @router.get("", response_model=PlanPage)
 def list_plans(store: StoreDep,
                scene: Annotated[str | None, Query(max_length=200, description="scene name")] = None,
-               status: Annotated[str | None, Query(max_length=64, description="e.g. SUCCESS")] = None,
+               status: Annotated[PlanStatus | None, Query(description="a plan status, e.g. SUCCESS")] = None,
                limit: Annotated[int, Query(ge=1, le=1000)] = 50,
                cursor: Annotated[str | None, Query(max_length=512, description="next_cursor of the previous page")]
                = None) -> PlanPage:
     """Stored plans, newest first, filtered by scene name and status; cursor pagination."""
-    page = store.list_plans(scene=scene, status=status, limit=limit, cursor=cursor)
+    page = store.list_plans(scene=scene, status=None if status is None else str(status), limit=limit, cursor=cursor)
     return PlanPage(items=[PlanSummary(
         id=p.id, created_at=iso(p.created_at), status=p.status, robot_hash=p.robot_hash, client=p.client,
         scene=None if p.scene_name is None else {"name": p.scene_name, "revision": p.scene_revision,

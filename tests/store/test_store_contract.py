@@ -234,9 +234,10 @@ def test_log_roundtrip_ndjson_csv(store):
     assert back[3].sections == [[0.3, 1.2, 0.1], [0.3, -0.5, 2.0]]
     assert len(list(store.read_log(ex.id, kind="feedback"))) == 1500
 
-    lines = list(store.log_ndjson(ex.id))
-    assert len(lines) == 3000 and all(line.endswith("\n") for line in lines)
-    assert json.loads(lines[1]) == back[1].to_dict()
+    chunks = list(store.log_ndjson(ex.id))
+    assert len(chunks) == 6 and all(chunk.endswith("\n") for chunk in chunks)  # 500 rows a chunk
+    lines = "".join(chunks).splitlines()
+    assert len(lines) == 3000 and json.loads(lines[1]) == back[1].to_dict()
 
     table = list(csv.DictReader(io.StringIO("".join(store.log_csv(ex.id)))))
     assert len(table) == 3000

@@ -243,10 +243,18 @@ def test_newer_schema_is_refused(db_url):
     assert r.returncode == 1 and "9999" in r.stderr and "Traceback" not in r.stderr
 
 
-def test_bad_url_is_input_error():
+def test_bad_url_is_input_error(tmp_path):
     r = db_cli("upgrade", "--database-url", "mysql://somewhere/x")
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert r.stderr.startswith("trunkplan db: --database-url: unsupported database 'mysql'"), r.stderr
+    # a password with an unescaped '@' or '/': one line, exit 2, none of it echoed (a traceback or a
+    # host "secretpw@127.0.0.1" printed before)
+    for url in ("postgresql://tp:my@secretpw@127.0.0.1:5432/tp", "postgresql://tp:Xy@Secr:et99Pw/db@127.0.0.1:5432/tp"):
+        r = db_cli("status", "--database-url", url)
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        assert "percent-encode" in r.stderr and "secretpw" not in r.stderr and "et99Pw" not in r.stderr, r.stderr
+    r = db_cli("upgrade", "--database-url", f"sqlite:///{tmp_path / 'no-such-folder' / 'x.db'}")
+    assert r.returncode == 1 and "(the folder" in r.stderr and "does not exist)" in r.stderr, r.stderr
     r = db_cli("upgrade", env={"TRUNKPLAN_DATABASE_URL": "mysql://somewhere/x"})
     assert r.returncode == 2 and r.stderr.startswith("trunkplan db: TRUNKPLAN_DATABASE_URL: unsupported"), r.stderr
 
