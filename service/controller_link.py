@@ -510,8 +510,16 @@ class ControllerLink:
 
     def get(self, execution_id: str) -> Execution:
         ex = self.live.get(execution_id)
-        if ex is not None:
+        if ex is not None and not ex.done:
             return ex
+        if ex is not None and execution_id not in self._unstored:  # ended: still stored? (retention may
+            try:                                                   # have removed it: 404 as elsewhere)
+                self.store.get_execution(execution_id)
+                return ex
+            except NotFound:
+                self.live.pop(execution_id, None)
+        elif ex is not None:
+            return ex  # its end is not stored yet: the process's record is the only one
         try:
             return Execution.from_record(self.store.get_execution(execution_id))
         except NotFound:

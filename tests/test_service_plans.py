@@ -506,3 +506,34 @@ def test_the_plans_list_filter_takes_plan_statuses_only(client):
     r = client.get("/v1/plans", params={"status": "BOGUS"})  # an empty list before, as if none had it
     assert r.status_code == 422 and r.json()["field"] == "status", r.text
     assert client.get("/v1/plans", params={"status": "SUCCESS"}).status_code == 200
+
+
+def test_an_execution_retention_removed_is_gone_from_the_process_too(tmp_path):
+    """The process that ran an execution kept serving it (GET 200, its events replayed) after
+    retention had removed it from the store, where every other replica said 404."""
+    with TestClient(create_app(settings(api_token=TOKEN, data_dir=str(tmp_path), execution_max_count=1,
+                                        retention_sweep_s=0.2))) as c:
+        st = c.app.state.store
+        ids = []
+        for _ in range(2):
+            here = c.get("/v1/controller").json()["sections"]
+            r = c.post("/v1/plans", json={**GOAL_PLAN, "start": {"sections": here},
+                                          "goal": {"tip": [0.15 - 0.3 * len(ids), 0.0, 1.0], "tolerance": 0.002}})
+            assert r.status_code == 200, r.text
+            r = c.post("/v1/executions", json={"plan_id": r.json()["id"]}, headers=AUTH)
+            assert r.status_code == 202, r.text
+            ids.append(r.json()["id"])
+            deadline = time.monotonic() + 30
+            while c.get(f"/v1/executions/{ids[-1]}").json()["status"] in ("PENDING", "RUNNING"):
+                assert time.monotonic() < deadline
+                time.sleep(0.05)
+        deadline = time.monotonic() + 20
+        while True:  # the background sweep keeps the newest one
+            try:
+                st.get_execution(ids[0])
+            except Exception:
+                break
+            assert time.monotonic() < deadline, "retention did not remove the older execution"
+            time.sleep(0.1)
+        assert c.get(f"/v1/executions/{ids[0]}").status_code == 404
+        assert c.get(f"/v1/executions/{ids[1]}").status_code == 200
