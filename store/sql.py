@@ -186,7 +186,15 @@ def make_engine(url: sa.URL, synchronous: str = "NORMAL", pool_size: int = 5, re
             conn.exec_driver_sql("BEGIN IMMEDIATE" if immediate else "BEGIN")
 
         return engine
-    return sa.create_engine(url, json_serializer=_dumps, pool_size=pool_size, pool_pre_ping=True)
+    # a server that accepts the connection and never answers must not hang a command or a request:
+    # connecting is bounded, and TCP keepalives notice a peer that went away mid-query
+    return sa.create_engine(url, json_serializer=_dumps, pool_size=pool_size, pool_pre_ping=True, pool_timeout=30,
+                            connect_args={"connect_timeout": PG_CONNECT_TIMEOUT_S, "keepalives": 1,
+                                          "keepalives_idle": 10, "keepalives_interval": 5, "keepalives_count": 3})
+
+
+#: Seconds a PostgreSQL connection may take to be made (libpq's connect_timeout)
+PG_CONNECT_TIMEOUT_S = 10
 
 
 class SqlStore(Store):

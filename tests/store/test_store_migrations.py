@@ -299,3 +299,24 @@ def test_serve_on_a_read_only_or_full_data_folder_says_so(tmp_path, monkeypatch)
         f"{ro / 'trunkplan.sqlite3'}: the file or its folder is read-only" in lines[0], lines
     assert lines[1].startswith("trunkplan serve: the database is not usable: database or disk is full"), lines
     assert len(lines) == 2, lines
+
+
+def test_a_postgresql_that_never_answers_does_not_hang(monkeypatch):
+    """A server that accepts the connection and says nothing (a hung PostgreSQL, a wrong port
+    behind a proxy) hung `db status` and every request: connecting is bounded."""
+    import socket
+    import time
+
+    from trunkplan.store import sql
+
+    monkeypatch.setattr(sql, "PG_CONNECT_TIMEOUT_S", 1)
+    with socket.socket() as listener:
+        listener.bind(("127.0.0.1", 0))
+        listener.listen(4)
+        port = listener.getsockname()[1]
+        engine = sql.make_engine(database_url(f"postgresql://tp:x@127.0.0.1:{port}/tp"), pool_size=1)
+        t0 = time.monotonic()
+        with pytest.raises(sa.exc.OperationalError, match="timeout"):
+            engine.connect()
+        assert time.monotonic() - t0 < 5
+        engine.dispose()
