@@ -320,3 +320,17 @@ def test_a_postgresql_that_never_answers_does_not_hang(monkeypatch):
             engine.connect()
         assert time.monotonic() - t0 < 5
         engine.dispose()
+
+
+def test_db_upgrade_refuses_another_applications_database(tmp_path):
+    """A database holding only another application's tables was "upgraded from an empty database",
+    trunkplan's tables written in among them."""
+    import sqlite3
+
+    other = tmp_path / "app2.db"
+    with sqlite3.connect(other) as conn:
+        conn.execute("CREATE TABLE users (id INTEGER PRIMARY KEY)")
+    r = db_cli("upgrade", "--database-url", f"sqlite:///{other}")
+    assert r.returncode == 1 and "holds tables of another application (users)" in r.stderr, r.stderr
+    with sqlite3.connect(other) as conn:
+        assert [t for (t,) in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")] == ["users"]
