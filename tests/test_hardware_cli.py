@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tests._stream_helpers import streaming as command_streaming
 from trunkplan.benchmarks import streaming
 from trunkplan.cli import main as cli
 from trunkplan.formats import robot_from_mapping
@@ -274,19 +275,9 @@ def test_a_signal_cancels_an_execution_and_its_record_is_printed(tmp_path, sig):
     # a controller of the test's own, so that the signal comes once setpoints arrive, however long the
     # command takes to start on a loaded machine (a fixed 2.5 s wait could come before streaming)
     with SimulatorThread(load_robot(tmp_path / "demo-trunk.yaml"), start) as sim:
-        proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "execute", str(plan), "--controller", sim.url,
-                                 "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        try:
-            deadline = time.monotonic() + 60
-            while sim.core.stats.setpoints_received < 20 and proc.poll() is None and time.monotonic() < deadline:
-                time.sleep(0.02)
-            assert proc.poll() is None and sim.core.stats.setpoints_received >= 20, proc.communicate()
+        with command_streaming(["execute", str(plan), "--controller", sim.url, "--json"], sim) as proc:
             proc.send_signal(sig)
             out, err = proc.communicate(timeout=30)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
         assert sim.core.stats.holds  # the controller was told to hold
     assert proc.returncode == 128 + sig, err
     record = json.loads(out)
@@ -324,22 +315,12 @@ def test_a_paused_executor_does_not_blame_the_controller(tmp_path):
     assert cli(["demo", str(tmp_path), "--duration", "8"]) == 0
     plan = tmp_path / "plan-self-motion.json"
     start = [[q["s"], q["kappa"], q["phi"]] for q in json.loads(plan.read_text())["trajectory"][0]["sections"]]
-    with SimulatorThread(load_robot(tmp_path / "demo-trunk.yaml"), start) as sim:
-        proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "execute", str(plan), "--controller", sim.url,
-                                 "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        try:
-            deadline = time.monotonic() + 60
-            while sim.core.stats.setpoints_received < 20 and proc.poll() is None and time.monotonic() < deadline:
-                time.sleep(0.02)
-            assert proc.poll() is None and sim.core.stats.setpoints_received >= 20, proc.communicate()
-            proc.send_signal(signal.SIGSTOP)
-            time.sleep(0.6)
-            proc.send_signal(signal.SIGCONT)
-            out, err = proc.communicate(timeout=30)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
+    with SimulatorThread(load_robot(tmp_path / "demo-trunk.yaml"), start) as sim, \
+            command_streaming(["execute", str(plan), "--controller", sim.url, "--json"], sim) as proc:
+        proc.send_signal(signal.SIGSTOP)
+        time.sleep(0.6)
+        proc.send_signal(signal.SIGCONT)
+        out, err = proc.communicate(timeout=30)
     record = json.loads(out)
     assert record["status"] == "FAILED" and "controller stalled" not in record["detail"], record
     assert ("this process did not run for" in record["detail"]

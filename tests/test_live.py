@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
+from tests._stream_helpers import streaming as command_streaming
 from trunkplan.formats import InputError
 from trunkplan.hardware.controller import controller_from_url
 from trunkplan.hardware.sim import SimulatorThread
@@ -526,20 +527,10 @@ def test_a_signal_stops_trunkplan_live_and_its_document_is_printed(sig):
     q = scene.query("live-ball-crossing")
     start = [[s.s, s.kappa, s.phi] for s in q.start]
     with SimulatorThread(scene.robot, start) as sim:
-        proc = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "live", "fig1-hold-tip",
-                                 "--controller", sim.url, "--speed", "0.05", "--json"],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        try:
-            deadline = time.monotonic() + 60
-            while sim.core.stats.setpoints_received < 20 and proc.poll() is None and time.monotonic() < deadline:
-                time.sleep(0.02)
-            assert proc.poll() is None and sim.core.stats.setpoints_received >= 20, proc.communicate()
+        argv = ["live", "fig1-hold-tip", "--controller", sim.url, "--speed", "0.05", "--json"]
+        with command_streaming(argv, sim) as proc:
             proc.send_signal(sig)
             out, err = proc.communicate(timeout=30)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
         assert sim.core.stats.holds, "the controller was told to hold"
     assert proc.returncode == 128 + sig, err
     doc = json.loads(out)
