@@ -58,6 +58,16 @@ def goal_plan(client):
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
 
+def slowed(plan: dict, factor: float, new_id: str) -> dict:
+    """The same path, ``factor`` times slower (a longer execution to interrupt or watch)."""
+    doc = copy.deepcopy(plan)
+    doc["id"] = new_id
+    for w in doc["trajectory"]:
+        w["t"] *= factor
+    doc["metrics"]["duration"] = doc["trajectory"][-1]["t"]
+    return doc
+
+
 def test_goal_plan_result_is_design_json(goal_plan):
     assert set(goal_plan) == {"id", "status", "detail", "mode", "planner", "robot", "robot_hash", "scene", "links",
                               "trajectory", "metrics"}
@@ -411,11 +421,7 @@ def test_an_executions_end_waits_for_its_log_while_the_disk_is_full(tmp_path):
     with TestClient(create_app(settings(api_token=TOKEN, data_dir=str(tmp_path)))) as c:
         st = c.app.state.store
         plan = c.post("/v1/plans", json=GOAL_PLAN).json()
-        slow = copy.deepcopy(plan)
-        slow["id"] = "slow-" + plan["id"][:20]
-        for wp in slow["trajectory"]:
-            wp["t"] *= 3.0
-        slow["metrics"]["duration"] *= 3.0
+        slow = slowed(plan, 3.0, "slow-" + plan["id"][:20])
         r = c.post("/v1/executions", json={"plan": slow}, headers=AUTH)
         assert r.status_code == 202, r.text
         eid = r.json()["id"]
@@ -460,11 +466,7 @@ def test_the_executions_list_shows_a_running_one_as_the_process_knows_it(client)
     r = client.post("/v1/plans", json={**GOAL_PLAN, "start": {"sections": here},
                                        "goal": {"tip": [0.1, -0.1, 0.98], "tolerance": 0.002}})
     assert r.status_code == 200, r.text
-    slow = r.json()
-    slow["id"] = "listed-" + slow["id"][:20]
-    for wp in slow["trajectory"]:
-        wp["t"] *= 4.0
-    slow["metrics"]["duration"] *= 4.0
+    slow = slowed(r.json(), 4.0, "listed-" + r.json()["id"][:20])
     r = client.post("/v1/executions", json={"plan": slow}, headers=AUTH)
     assert r.status_code == 202, r.text
     eid = r.json()["id"]

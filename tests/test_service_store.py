@@ -17,19 +17,12 @@ import urllib.request
 import pytest
 from tests._serve_helpers import Serve, free_port, ndjson, wait_status
 from tests.test_service_plans import GOAL_PLAN, SCENE, START, TOKEN
+from tests.test_service_plans import slowed as _slow
 
 BALL_REQ = {"scene": "ball", "mode": "goal", "start": START, "goal": {"tip": [0.15, 0.0, 1.0], "tolerance": 0.002},
             "seed": 1, "time_limit": 5.0}
 
 
-def _slow(plan: dict, factor: float, new_id: str) -> dict:
-    """The same path, ``factor`` times slower (a longer execution to interrupt)."""
-    doc = json.loads(json.dumps(plan))
-    doc["id"] = new_id
-    for w in doc["trajectory"]:
-        w["t"] *= factor
-    doc["metrics"]["duration"] = doc["trajectory"][-1]["t"]
-    return doc
 
 
 def test_plans_executions_logs_and_scene_revisions_survive_a_restart(tmp_path):
