@@ -41,7 +41,7 @@ def _fail(message: str, code: int) -> int:
 def run(args: argparse.Namespace) -> int:
     import sqlalchemy as sa
     from trunkplan import locations
-    from trunkplan.store import InvalidInput, StoreError, existing_data_dir, migrate, resolve_url, schema
+    from trunkplan.store import InvalidInput, StoreError, existing_data_dir, migrate, resolve_url
     from trunkplan.store.sql import make_engine, sqlite_writable
 
     try:
@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         with engine.connect() as conn:
             before = migrate.current(conn)
-            others = sorted(set(sa.inspect(conn).get_table_names()) - set(schema.metadata.tables) - {"alembic_version"})
+            others = migrate.foreign_tables(conn)
         if before is not None and before not in migrate.revisions():
             return _fail(f"the database {shown} has schema revision {before}, unknown to this trunkplan "
                          f"(newest known: {head}): a newer trunkplan migrated it, or it is another "

@@ -441,7 +441,7 @@ class ControllerLink:
                 oldest = next(iter(self.live))
                 if not self.live[oldest].done:
                     break
-                del self.live[oldest]
+                self.live.pop(oldest, None)
             self.current = ex
         if self.gate is not None:  # current is set: a large body arriving now waits for the end
             self.gate.wait_quiet()
@@ -517,7 +517,8 @@ class ControllerLink:
                 self.store.get_execution(execution_id)
                 return ex
             except NotFound:
-                self.live.pop(execution_id, None)
+                with self._lock:
+                    self.live.pop(execution_id, None)
         elif ex is not None:
             return ex  # its end is not stored yet: the process's record is the only one
         try:

@@ -77,6 +77,8 @@ class Settings(BaseSettings):
     def _a_url(cls, v: str | None) -> str | None:
         from urllib.parse import urlsplit
 
+        if v is not None and not v.strip():
+            return None  # set but empty (a compose file's unset variable): the default, as before
         if v is not None:
             try:
                 parts = urlsplit(v)

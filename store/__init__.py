@@ -61,8 +61,8 @@ def database_url(text: str, field: str = "database_url") -> sa.URL:
     :class:`InvalidInput` naming ``field`` (where the URL came from) for anything else."""
     text = text.strip()
     scheme, sep, rest = text.partition("://")
-    authority = rest.split("/", 1)[0] if sep and not scheme.startswith("sqlite") else ""
-    if authority.count("@") > 1 or any(c in authority.rpartition("@")[0] for c in "/#?"):
+    userinfo = rest.split("?", 1)[0].rpartition("@")[0] if sep and not scheme.startswith("sqlite") else ""
+    if any(c in userinfo for c in "@/#?"):
         # nothing of it is echoed: the part before the last @ holds the password
         raise InvalidInput(field, "the user or password holds '@', '/', '#' or '?': percent-encode them "
                            "(e.g. '@' as %40, '/' as %2F) in postgresql://USER:PASSWORD@HOST:PORT/DATABASE")

@@ -84,3 +84,12 @@ def upgrade(engine: sa.Engine, revision: str = "head") -> tuple[str | None, str 
             command.upgrade(config(conn), revision)
             after = current(conn)
     return before, after
+
+
+def foreign_tables(conn) -> list[str]:
+    """Tables of the database that are not trunkplan's (another application's), sorted."""
+    import sqlalchemy as sa
+
+    from .schema import metadata
+
+    return sorted(set(sa.inspect(conn).get_table_names()) - set(metadata.tables) - {"alembic_version"})

@@ -188,9 +188,11 @@ def make_engine(url: sa.URL, synchronous: str = "NORMAL", pool_size: int = 5, re
         return engine
     # a server that accepts the connection and never answers must not hang a command or a request:
     # connecting is bounded, and TCP keepalives notice a peer that went away mid-query
+    wanted = {"connect_timeout": PG_CONNECT_TIMEOUT_S, "keepalives": 1, "keepalives_idle": 10,
+              "keepalives_interval": 5, "keepalives_count": 3}
+    given = {k: v for k, v in wanted.items() if k not in url.query}  # the URL's own settings win
     return sa.create_engine(url, json_serializer=_dumps, pool_size=pool_size, pool_pre_ping=True, pool_timeout=30,
-                            connect_args={"connect_timeout": PG_CONNECT_TIMEOUT_S, "keepalives": 1,
-                                          "keepalives_idle": 10, "keepalives_interval": 5, "keepalives_count": 3})
+                            connect_args=given)
 
 
 #: Seconds a PostgreSQL connection may take to be made (libpq's connect_timeout)
@@ -254,6 +256,13 @@ class SqlStore(Store):
                                f"does not know (newest known: {head}): a newer trunkplan migrated it")
         if not do_migrate:
             raise SchemaOutdated(self.url, current, head, upgrade_command)
+        if current is None:
+            with self.engine.connect() as conn:
+                others = migrate.foreign_tables(conn)
+            if others:  # not an empty database: another application's
+                raise StoreError(f"the database {self.url} holds tables of another application "
+                                 f"({', '.join(others[:5])}{', …' if len(others) > 5 else ''}) and no trunkplan "
+                                 "schema: give trunkplan a database of its own")
         migrate.upgrade(self.engine)
 
     def _write(self):

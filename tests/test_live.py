@@ -538,22 +538,22 @@ def test_a_signal_stops_trunkplan_live_and_its_document_is_printed(sig):
     assert doc["log"] and "Traceback" not in err
 
 
-def test_a_flood_of_reports_stops_the_session_and_the_log_keeps_its_rate(scenes_dir, monkeypatch):
+def test_a_flood_of_reports_stops_the_session_and_log_rows_keep_25_hz(scenes_dir, monkeypatch):
     """More than MAX_REPORTS_PER_S messages a second: parsing them held the event loop (the stop
     arrived 11 s late, the API stalled); the session stops at once, saying why, the trunk holding.
     (The limit is lowered here: the in-process test client delivers fewer than 1000 a second.)"""
     from trunkplan.service.live import log_every
     from trunkplan.service.routers import live as route
 
-    monkeypatch.setattr(route, "MAX_REPORTS_PER_S", 50)
-    MAX_REPORTS_PER_S = 50
+    monkeypatch.setattr(route, "MAX_REPORTS_PER_S", 5)  # (a loaded machine still delivers far more a second)
+    MAX_REPORTS_PER_S = 5
     assert (log_every(20), log_every(100), log_every(1000)) == (1, 4, 40)  # 20, 25, 25 Hz of log rows
     with TestClient(create_app(Settings(scenes_dir=scenes_dir))) as c, c.websocket_connect("/v1/live") as ws:
         ws.send_json({"type": "start", "scene": "fig1-hold-tip", "query": "live-ball-crossing", "time_limit": 20})
         assert ws.receive_json()["type"] == "started"
         report = json.dumps({"type": "obstacle", "name": "ball", "position": [0.45, 0.15, 0.6]})
         t0 = time.monotonic()
-        for _ in range(3 * MAX_REPORTS_PER_S):
+        for _ in range(40 * MAX_REPORTS_PER_S):
             ws.send_text(report)
         while (msg := ws.receive_json())["type"] != "final":
             pass

@@ -199,7 +199,7 @@ async def _session(ws: WebSocket, link, scene, query, limit: float, scripted: bo
         return
     link.live_session = session  # (a lost lease stops it, and so does a stop signal)
     if link.stopping:
-        session.stop()
+        session.stop(f"stopped: {link.stopping}")
     runner = loop.run_in_executor(None, lambda: session.run(
         on_status=lambda ev: loop.call_soon_threadsafe(events.put_nowait, ev)))
 

@@ -249,7 +249,8 @@ def test_bad_url_is_input_error(tmp_path):
     assert r.stderr.startswith("trunkplan db: --database-url: unsupported database 'mysql'"), r.stderr
     # a password with an unescaped '@' or '/': one line, exit 2, none of it echoed (a traceback or a
     # host "secretpw@127.0.0.1" printed before)
-    for url in ("postgresql://tp:my@secretpw@127.0.0.1:5432/tp", "postgresql://tp:Xy@Secr:et99Pw/db@127.0.0.1:5432/tp"):
+    for url in ("postgresql://tp:my@secretpw@127.0.0.1:5432/tp", "postgresql://tp:Xy@Secr:et99Pw/db@127.0.0.1:5432/tp",
+                "postgresql://tp:p@secretpw/et99Pw@127.0.0.1:5432/tp"):
         r = db_cli("status", "--database-url", url)
         assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
         assert "percent-encode" in r.stderr and "secretpw" not in r.stderr and "et99Pw" not in r.stderr, r.stderr
@@ -332,5 +333,9 @@ def test_db_upgrade_refuses_another_applications_database(tmp_path):
         conn.execute("CREATE TABLE users (id INTEGER PRIMARY KEY)")
     r = db_cli("upgrade", "--database-url", f"sqlite:///{other}")
     assert r.returncode == 1 and "holds tables of another application (users)" in r.stderr, r.stderr
+    from trunkplan.store import StoreError
+
+    with pytest.raises(StoreError, match="holds tables of another application"):  # serve's automatic upgrade
+        open_store(f"sqlite:///{other}", migrate=True)
     with sqlite3.connect(other) as conn:
         assert [t for (t,) in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")] == ["users"]
