@@ -77,8 +77,10 @@ def test_controller_process_killed_mid_stream(sim_process):
         # reported through the link's loss, not found by the 200 ms feedback timeout (a quiet machine
         # takes 1-2 ms; a loaded one can preempt the executor for a couple of periods)
         assert times[1] - ctl.lost_at < 0.1, "reported well within the feedback timeout of the loss"
-        # nothing sent after the loss (and nothing queued to resend): every send sits on a slot before it
-        assert record.send_times[-1] <= ctl.lost_at
+        # nothing sent after the loss (and nothing queued to resend): every send sits on a slot before it.
+        # A send's time is taken when it returns: one already under way as the reader saw the loss ends
+        # just after it (0.3 ms in one run); one started after the loss would be a period later
+        assert record.send_times[-1] <= ctl.lost_at + 0.002
         assert record.setpoints_sent <= (ctl.lost_at - times[0]) / PERIOD + 1
         with pytest.raises(Exception, match="closed by the controller|connection lost"):
             ctl.send_setpoint(np.full((3, 3), 300.0))
