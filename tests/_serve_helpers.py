@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -81,6 +82,12 @@ class Serve:
                 _, self.err = self.proc.communicate()
         return self.err
 
+    def __enter__(self) -> Serve:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
     def kill9(self) -> float:
         """SIGKILL now; returns the wall-clock time it was sent."""
         t = time.time()
@@ -88,6 +95,22 @@ class Serve:
         self.proc.wait(10)
         self.proc.stderr.close()
         return t
+
+
+@contextlib.contextmanager
+def controller_sim_process():
+    """``trunkplan controller-sim`` in a process of its own (as hardware would be): its URL once it
+    listens; ended on the way out."""
+    port = free_port()
+    sim = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "controller-sim", "--port", str(port)],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = sim.stdout.readline()  # it prints its URL once it listens
+        assert line.strip().endswith(f"tcp://127.0.0.1:{port}"), (line, sim.poll())
+        yield f"tcp://127.0.0.1:{port}"
+    finally:
+        sim.terminate()
+        sim.communicate(timeout=20)
 
 
 def wait_status(serve: Serve, eid: str, statuses, timeout: float = 30.0) -> dict:

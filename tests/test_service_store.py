@@ -15,7 +15,7 @@ import time
 import urllib.request
 
 import pytest
-from tests._serve_helpers import Serve, free_port, ndjson, wait_status
+from tests._serve_helpers import Serve, controller_sim_process, free_port, ndjson, wait_status
 from tests.test_service_plans import GOAL_PLAN, SCENE, START, TOKEN
 from tests.test_service_plans import slowed as _slow
 
@@ -167,16 +167,10 @@ def test_two_serve_processes_share_postgresql_and_one_owns_the_controller(pg, tm
                         capture_output=True, text=True, timeout=120)
     assert up.returncode == 0, up.stderr
 
-    sim_port = free_port()
-    sim = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "controller-sim", "--port", str(sim_port)],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    controller = f"tcp://127.0.0.1:{sim_port}"
     env = {"TRUNKPLAN_LEASE_TTL_S": "1.5", "TRUNKPLAN_API_TOKEN": TOKEN}  # (an external controller needs one)
-    a = b = None
-    try:
-        time.sleep(1.0)
-        a = Serve("--database-url", url, "--controller", controller, env=env).start()
-        b = Serve("--database-url", url, "--controller", controller, env=env).start()
+    with controller_sim_process() as controller, \
+            Serve("--database-url", url, "--controller", controller, env=env) as a, \
+            Serve("--database-url", url, "--controller", controller, env=env) as b:
         _, ca = a.get("/v1/controller")
         _, cb = b.get("/v1/controller")
         assert ca["owned"] and ca["connected"] and not cb["owned"] and not cb["connected"]
@@ -226,12 +220,6 @@ def test_two_serve_processes_share_postgresql_and_one_owns_the_controller(pg, tm
         status, ex2 = b.request("POST", "/v1/executions", {"plan": back})
         assert status == 202, ex2
         assert wait_status(b, ex2["id"], {"SUCCEEDED", "FAILED", "CANCELED"})["status"] == "SUCCEEDED"
-    finally:
-        for s in (a, b):
-            if s is not None:
-                s.stop()
-        sim.terminate()
-        sim.communicate(timeout=20)
 
 
 def test_two_writers_plan_at_once_into_one_sqlite_store(tmp_path):
@@ -349,16 +337,10 @@ def test_an_owner_frozen_past_its_lease_lets_go_of_the_controller(tmp_path):
     connects and executes. Before, the resumed process kept its link and heartbeat: the new owner
     was refused by the controller (BUSY) and the old one by the lease, and nothing could execute."""
     data = str(tmp_path / "data")
-    sim_port = free_port()
-    sim = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "controller-sim", "--port", str(sim_port)],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    controller = f"tcp://127.0.0.1:{sim_port}"
     env = {"TRUNKPLAN_LEASE_TTL_S": "1.5", "TRUNKPLAN_API_TOKEN": TOKEN, "TRUNKPLAN_WARM_UP": "0"}
-    a = b = None
-    try:
-        time.sleep(1.0)
-        a = Serve("--data-dir", data, "--controller", controller, env=env).start()
-        b = Serve("--data-dir", data, "--controller", controller, env=env).start()
+    with controller_sim_process() as controller, \
+            Serve("--data-dir", data, "--controller", controller, env=env) as a, \
+            Serve("--data-dir", data, "--controller", controller, env=env) as b:
         assert a.get("/v1/controller")[1]["connected"] and not b.get("/v1/controller")[1]["owned"]
         status, plan = b.request("POST", "/v1/plans", GOAL_PLAN)
         assert status == 200, plan
@@ -382,12 +364,6 @@ def test_an_owner_frozen_past_its_lease_lets_go_of_the_controller(tmp_path):
         assert status == 409 and body["code"] == "CONTROLLER_OWNED_ELSEWHERE" and body["owner"] == b.base, body
         time.sleep(1.0)  # the old owner stays off the controller: no reconnect while it does not own it
         assert not a.get("/v1/controller")[1]["connected"] and b.get("/v1/controller")[1]["connected"]
-    finally:
-        for s in (a, b):
-            if s is not None:
-                s.stop()
-        sim.terminate()
-        sim.communicate(timeout=20)
 
 
 def test_a_stop_signal_sends_a_live_client_its_final_message(tmp_path):
