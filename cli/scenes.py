@@ -115,6 +115,14 @@ def _export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _within(path: Path, bases: list[Path]) -> Path:
+    """``path`` relative to the first of ``bases`` that holds it, else as it is."""
+    for base in bases:
+        if path.resolve().is_relative_to(base.resolve()):
+            return path.resolve().relative_to(base.resolve())
+    return path
+
+
 def _cannot_write(out: str, exc: OSError) -> int:
     print(f"trunkplan scenes: --out: cannot write {out}: {exc.strerror or exc}", file=sys.stderr)
     return 2
@@ -156,13 +164,7 @@ def _check(args: argparse.Namespace) -> int:
 
     def show(rep) -> None:
         mark = "ok  " if rep.ok else "FAIL"
-        shown = rep.path
-        for base in (Path.cwd(), None if args.dir else folder):  # the shipped scenes: named within their folder
-            try:
-                shown = rep.path.resolve().relative_to(base.resolve()) if base is not None else shown
-                break
-            except ValueError:
-                pass
+        shown = _within(rep.path, [Path.cwd()] + ([] if args.dir else [folder]))  # the shipped scenes: in theirs
         out = sys.stderr if args.json else sys.stdout
         print(f"{mark} {shown}  {rep.summary}", file=out)
         for p in rep.problems:  # the file named as on its own line (from the working folder when inside it)

@@ -172,7 +172,7 @@ def run(args: argparse.Namespace) -> int:
         if not isinstance(exc, sa.exc.SQLAlchemyError):
             raise
         reason = str(getattr(exc, "orig", None) or exc).strip().splitlines()[0]
-        print(f"trunkplan serve: the database is not usable: {reason}{_sqlite_hint(store, settings)}",
+        print(f"trunkplan serve: the database is not usable: {reason}{_sqlite_hint(settings)}",
               file=sys.stderr)
         return _closed(store, 2)
     app = create_app(settings, store=store, seeded=True)
@@ -259,23 +259,19 @@ def _closed(store, code: int) -> int:
     return code
 
 
-def _sqlite_hint(store, settings) -> str:
-    """Where an SQLite store is, and whether its file or folder can be written (a read-only data
-    folder said only "unable to open database file")."""
-    from trunkplan.store import SQLITE_NAME
+def _sqlite_hint(settings) -> str:
+    """Where an SQLite store is (the store's own resolution of it), and whether its file or folder
+    can be written (a read-only data folder said only "unable to open database file")."""
+    from trunkplan.store import resolve_url
     from trunkplan.store.sql import sqlite_writable
 
     if settings.database_url is not None:
         return ""
-    folder = Path(settings.data_dir).expanduser() if settings.data_dir else None
-    if folder is None:
-        from trunkplan import locations
-
-        folder = locations.data_dir()
-    db = folder / SQLITE_NAME
-    if not sqlite_writable(str(db)):
-        return f" ({db}: the file or its folder is read-only)"
-    return f" ({db})"
+    try:
+        db = resolve_url(None, settings.data_dir)[0].database
+    except OSError:  # (the folder cannot even be made: said by the caller's own branch)
+        return ""
+    return f" ({db}: the file or its folder is read-only)" if not sqlite_writable(db) else f" ({db})"
 
 
 def _exit_after_shutdown() -> None:

@@ -86,7 +86,7 @@ def setpoint_count(t_wp: np.ndarray, rate_hz: float, actuators: int = 9) -> int:
     """How many setpoints :func:`sample_lengths` makes of waypoint times ``t_wp`` at ``rate_hz``;
     :class:`TooManySetpoints` over :func:`max_setpoints` of ``actuators``."""
     duration = float(t_wp[-1] - t_wp[0])
-    count = math.ceil(duration * rate_hz - 1e-9) + 1
+    count = int(math.ceil(duration / (1.0 / rate_hz) - 1e-9)) + 1  # exactly the sampler's (the bound is on it)
     limit = max_setpoints(actuators)
     if count > limit:
         raise TooManySetpoints(f"rate_hz: the trajectory lasts {duration:.6g} s, {count} setpoints at {rate_hz:g} Hz, "
@@ -107,8 +107,7 @@ def sample_lengths(t_wp: np.ndarray, lengths_wp: np.ndarray, rate_hz: float) -> 
 
 
 def _count(t_wp: np.ndarray, lengths_wp: np.ndarray, rate_hz: float) -> int:
-    setpoint_count(t_wp, rate_hz, int(np.prod(lengths_wp.shape[1:])))
-    return int(math.ceil((t_wp[-1] - t_wp[0]) / (1.0 / rate_hz) - 1e-9)) + 1
+    return setpoint_count(t_wp, rate_hz, int(np.prod(lengths_wp.shape[1:])))
 
 
 def _sample(t_wp, lengths_wp, rate_hz, start, stop) -> tuple[np.ndarray, np.ndarray]:
