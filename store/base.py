@@ -341,8 +341,8 @@ class Store(abc.ABC):
         import csv
         import io
 
-        self.get_execution(execution_id)
-        ns = nl = np_ = 0
+        ns, nl = self._plan_columns(self.get_execution(execution_id).plan_id)
+        np_ = nl
         for row in self.read_log(execution_id):
             ns = max(ns, len(row.sections or ()))
             nl = max(nl, len(row.lengths or ()))
@@ -378,6 +378,16 @@ class Store(abc.ABC):
                 yield take()
         if buf.tell():
             yield take()
+
+    def _plan_columns(self, plan_id: str) -> tuple[int, int]:
+        """Sections and actuators of the robot of the plan an execution ran (0, 0 when the plan is
+        gone or says nothing): the CSV has their columns even when the log has no row with them."""
+        try:
+            robot = self.get_plan(plan_id).result.get("robot") or {}
+            sections = len(robot.get("sections") or ())
+            return sections, sections * len((robot.get("actuators") or {}).get("angles_deg") or ())
+        except (NotFound, PlanExpired, AttributeError, TypeError):
+            return 0, 0
 
     # -- controller leases
     @abc.abstractmethod

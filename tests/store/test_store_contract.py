@@ -636,3 +636,18 @@ def test_an_expired_plan_id_can_be_stored_again(db_url, clock):
             plan(store, 1)
     finally:
         store.close()
+
+
+def test_csv_of_an_empty_log_has_the_robots_columns(store):
+    # an execution that failed before its first setpoint: the header had kind,t,seq,tracking_error only,
+    # and a script reading several executions' CSVs met a table of another shape
+    robot = {"sections": [{"name": "a"}, {"name": "b"}], "actuators": {"angles_deg": [90.0, 210.0, 330.0]}}
+    store.put_plan(request={}, result={"id": "p7", "status": "SUCCESS", "robot": robot}, robot_hash="h")
+    ex = store.create_execution(plan_id="p7", controller="arm", robot_hash="h")
+    header = "".join(store.log_csv(ex.id)).splitlines()
+    assert header == ["kind,t,seq,s1,kappa1,phi1,s2,kappa2,phi2," + ",".join(f"length{i}" for i in range(1, 7))
+                      + "," + ",".join(f"pressure{i}" for i in range(1, 7)) + ",tracking_error"]
+    # a plan that says nothing of its robot: the columns come from the rows, as before
+    plan(store, 1)
+    other = store.create_execution(plan_id="p001", controller="arm", robot_hash="h")
+    assert "".join(store.log_csv(other.id)) == "kind,t,seq,tracking_error\n"
