@@ -720,7 +720,7 @@ class SqlStore(Store):
         r = self.retention
         now = self.clock() if now is None else now
         out = {"executions_deleted": 0, "plans_expired": 0, "tombstones_deleted": 0}
-        E, P = executions, plans
+        E = executions
         with self._write() as conn:
             doomed: set[str] = set()
             ended = E.c.status.in_(TERMINAL)
@@ -747,7 +747,17 @@ class SqlStore(Store):
                         break
             with self._write() as conn:
                 conn.execute(L.delete().where(L.c.execution_id.in_(part)))  # (none left, unless added since)
+                kept = set(conn.execute(sa.select(E.c.plan_id).where(E.c.id.in_(part), ended)).scalars())
                 out["executions_deleted"] += conn.execute(E.delete().where(E.c.id.in_(part), ended)).rowcount
+                if r.plan_max_age_s is not None and kept:
+                    # a plan its executions kept past its age expires now that they are gone, and says
+                    # so: not at the age it passed long ago (its tombstone would have gone at once too)
+                    P = plans
+                    out["plans_expired"] += conn.execute(P.update().where(
+                        P.c.id.in_(sorted(kept)), P.c.expired_at.is_(None), P.c.created_at < now - r.plan_max_age_s,
+                        ~sa.select(E.c.id).where(E.c.plan_id == P.c.id).exists())
+                        .values(expired_at=now, request=None, result=None)).rowcount
+        P = plans
         with self._write() as conn:
             used = sa.select(E.c.id).where(E.c.plan_id == P.c.id).exists()
             live = P.c.expired_at.is_(None)

@@ -474,18 +474,20 @@ def test_retention_by_age_and_tombstones(db_url, clock):
         store.apply_retention()
         assert store.get_execution(ex.id).status == "RUNNING"   # a running execution is never deleted
         store.finish_execution(ex.id, status="SUCCEEDED", code="OK")
+        clock.t = t0 + 2000                                   # long after p002's age
         store.apply_retention()
         with pytest.raises(NotFound):
             store.get_execution(ex.id)
         assert list(store.read_log(ex.id)) == []
-        store.apply_retention()                               # now p002 is unreferenced and old
-        with pytest.raises(PlanExpired) as e:
-            store.get_plan("p002")
-        assert e.value.expired_at == t0 + 100
-        clock.t = t0 + 100 + 1001
-        store.apply_retention()
-        with pytest.raises(NotFound):                         # the tombstone is gone too
+        with pytest.raises(PlanExpired) as e:                 # p002 expires with its execution, now:
+            store.get_plan("p002")                            # not at its age, 1900 s ago (its
+        assert e.value.expired_at == t0 + 2000                # tombstone then went at once)
+        with pytest.raises(NotFound):                         # p001's tombstone went after 1000 s
             store.get_plan("p001")
+        clock.t = t0 + 2000 + 1001
+        store.apply_retention()
+        with pytest.raises(NotFound):                         # and p002's 1000 s later
+            store.get_plan("p002")
     finally:
         store.close()
 
