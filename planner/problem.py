@@ -143,7 +143,7 @@ class OmplProblem:
         simplify: bool = True,
         threshold: float = 1e-9,
     ) -> Solved:
-        ob, og, _ = _ompl()
+        ob, og, ou = _ompl()
         objective = self.objective
         if spec.threaded:
             goals = goals[:1]
@@ -162,16 +162,22 @@ class OmplProblem:
         planner = spec.create(self.si, self.ompl_space)
         self.ss.setPlanner(planner)
         t0 = time.perf_counter()
-        if self.validity.past():  # stopped (another attempt won) or expired: its start would answer "invalid"
-            status = ob.PlannerStatus(ob.PlannerStatus.TIMEOUT)
-        elif spec.threaded:  # OMPL's own threads run the stop test: no Python callable there
-            status = self.ss.solve(max(time_limit, 1e-3))
-        elif spec.optimizing:  # to the time limit, or until the validity is stopped (another attempt won)
-            validity, deadline = self.validity, t0 + max(time_limit, 1e-3)
-            status = self.ss.solve(ob.PlannerTerminationCondition(
-                lambda: time.perf_counter() >= deadline or validity.past()))
-        else:
-            status = self._solve_with_restarts(t0 + max(time_limit, 1e-3))
+        if spec.quiet:
+            ou.setLogLevel(ou.LogLevel.LOG_NONE)
+        try:
+            if self.validity.past():  # stopped (another attempt won) or expired: its start would answer "invalid"
+                status = ob.PlannerStatus(ob.PlannerStatus.TIMEOUT)
+            elif spec.threaded:  # OMPL's own threads run the stop test: no Python callable there
+                status = self.ss.solve(max(time_limit, 1e-3))
+            elif spec.optimizing:  # to the time limit, or until the validity is stopped (another attempt won)
+                validity, deadline = self.validity, t0 + max(time_limit, 1e-3)
+                status = self.ss.solve(ob.PlannerTerminationCondition(
+                    lambda: time.perf_counter() >= deadline or validity.past()))
+            else:
+                status = self._solve_with_restarts(t0 + max(time_limit, 1e-3))
+        finally:
+            if spec.quiet:
+                ou.setLogLevel(ou.LogLevel.LOG_ERROR)
         solve_time = time.perf_counter() - t0
         name = status.asString()
         if not self.ss.haveExactSolutionPath():

@@ -18,12 +18,16 @@ class PlannerSpec:
         keeps the GIL, so that thread must never call Python while the main thread waits for
         the roadmap lock: it gets one goal state (more would be added from that thread, with
         Python motion checks) and a C++ objective.
+    quiet : OMPL's log is off while it searches: it reports, as an error line naming OMPL's build
+        path, a case trunkplan handles (AORRTC's "Zero-length path found" when its path holds goal
+        states only: the start is then prepended through a checked motion)
     """
 
     name: str
     optimizing: bool = False
     projection: bool = False
     threaded: bool = False
+    quiet: bool = False
 
     def create(self, si, space) -> object:
         """A planner on SpaceInformation ``si``; ``space`` is the OMPL state space (for projections)."""
@@ -43,7 +47,7 @@ PLANNERS: dict[str, PlannerSpec] = {
         PlannerSpec("RRT"),
         PlannerSpec("RRTstar", optimizing=True),
         PlannerSpec("BITstar", optimizing=True),
-        PlannerSpec("AORRTC", optimizing=True),
+        PlannerSpec("AORRTC", optimizing=True, quiet=True),
         PlannerSpec("PRM", threaded=True),
         PlannerSpec("PRMstar", optimizing=True, threaded=True),
         PlannerSpec("KPIECE1", projection=True),

@@ -29,6 +29,14 @@ def test_plan_json_prints_only_the_result():
     assert "leaked" not in p.stderr  # nanobind's exit report is not shown to users
 
 
+def test_ompl_prints_no_error_line_for_a_case_trunkplan_handles():
+    # AORRTC's paths often hold goal states only: OMPL printed "Error: AORRTC: Zero-length path
+    # found" with its build path (/project/src/ompl/...) on every such plan, which trunkplan mends
+    p = _run("plan", str(FIG1), "--planner", "AORRTC", "--seed", "1", "--json")
+    assert p.returncode == 0 and json.loads(p.stdout)["status"] == "SUCCESS"
+    assert "Error" not in p.stderr and "/project" not in p.stderr and ".cpp" not in p.stderr, p.stderr
+
+
 def test_plan_seed_reproduces_and_summary_is_human():
     a = json.loads(_run("plan", str(FIG1), "--seed", "2", "--json").stdout)
     b = json.loads(_run("plan", str(FIG1), "--seed", "2", "--json").stdout)
