@@ -177,7 +177,11 @@ class LiveSession:
                     status, detail = "STOPPED", self.stop_reason or "stopped by the client"
                     break
                 if t > self.time_limit:
-                    status, detail = "TIME_LIMIT", f"time limit {self.time_limit:g} s reached before the trunk settled"
+                    status, detail = "TIME_LIMIT", f"time limit {self.time_limit:g} s reached " + (
+                        "(the client reports the obstacles: a session ends at its stop or at the time limit)"
+                        if end_script == math.inf else
+                        f"before the obstacles' scripts ended (at {end_script:g} s)" if t < end_script else
+                        "before the trunk settled")
                     break
                 with self._lock:
                     batch, self._queue = self._queue, []

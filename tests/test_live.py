@@ -178,6 +178,19 @@ def test_no_safe_posture_holds_and_says_so():
     assert still < 1e-3  # it held: no motion at all
 
 
+def test_a_time_limit_says_what_had_not_ended():
+    # the detail said "before the trunk settled" also when the obstacles' scripts had not ended
+    doc = {"format": "trunkplan-scene/1", "name": "slow", "robot": "octarm-vi",
+           "obstacles": [{"name": "ball", "shape": "sphere", "radius": 0.05, "position": [1.0, 0.0, 0.5]}],
+           "queries": [{"name": "q", "mode": "live", "links": "free", "hold": "tip", "start": {"sections": STRAIGHT},
+                        "moving": [{"obstacle": "ball", "waypoints": [[1.0, 1.0, 0.5]], "speed": 0.1}],
+                        "time_limit": 1.0}]}
+    scene = scene_from_mapping(doc)
+    doc = run(scene, scene.queries[0])
+    assert doc["status"] == "TIME_LIMIT"
+    assert doc["detail"] == "time limit 1 s reached before the obstacles' scripts ended (at 10 s)", doc["detail"]
+
+
 def test_cli_json(capsys):
     env = {**os.environ, "PYTHONPATH": os.environ.get("PYTHONPATH", "")}
     out = subprocess.run([sys.executable, "-m", "trunkplan.cli", "live", "duo-reach", "--query",
