@@ -5,7 +5,7 @@ vectorized numpy; these loops do the same arithmetic in a few microseconds and l
 fcl narrowphase of the few surviving pairs to Python. The math is that of :mod:`planner.tube`.
 Callers import them through :mod:`planner.kernels`, which serves them compiled ahead of time (no
 numba import) and falls back to these numba functions; ``cache=True`` keeps numba's compiled code
-in ``__pycache__`` so only the first run pays for it.
+in the kernels' cache folder (:func:`planner.kernels.cache_dir`) so only the first run pays for it.
 """
 
 from __future__ import annotations

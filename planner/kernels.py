@@ -19,12 +19,18 @@ The compiled functions do not check their arguments: they take exactly the types
 ``SIGNATURES`` (C-contiguous float64 / int64 / bool arrays). Every caller converts its inputs
 first (``np.require(..., np.float64, ("C", "W"))``), as it did for numba's single specialization.
 
-Cache folder: ``NUMBA_CACHE_DIR`` if set, else ``__pycache__`` next to this file if writable,
-else ``$XDG_CACHE_HOME/trunkplan`` (``~/.cache/trunkplan``).
+Cache folder: ``NUMBA_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/trunkplan``
+(``~/.cache/trunkplan``) if it can be made, else ``__pycache__`` next to this file if writable,
+else a folder of this user's own in the temporary folder (``/tmp/trunkplan-<uid>``, mode 0700,
+refused when another user owns it or others can write in it). An installed package is thus not
+written into (``pip uninstall`` leaves nothing of it behind) where the user has a home, and a
+service user with neither a home nor a writable package (``nobody``, systemd's ``DynamicUser``)
+still gets one. numba's JIT, when it serves, caches in the same folder.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib.machinery
 import importlib.util
@@ -56,20 +62,62 @@ def module_name() -> str:
     return "trunkplan_kernels_" + h.hexdigest()[:20]
 
 
+def _usable(folder: Path) -> bool:
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except (OSError, RuntimeError):  # (RuntimeError: a home that cannot be resolved)
+        return False
+    return os.access(folder, os.W_OK | os.X_OK)
+
+
+def _private_tmp() -> Path:
+    """``/tmp/trunkplan-<uid>``: this user's own (another user could plant a module in a folder
+    of a known name that is theirs or that others can write in: such a folder is refused)."""
+    import stat
+    import tempfile
+
+    folder = Path(tempfile.gettempdir()) / f"trunkplan-{os.getuid()}"
+    with contextlib.suppress(FileExistsError):
+        folder.mkdir(mode=0o700)
+    st = os.lstat(folder)
+    if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.getuid() or st.st_mode & 0o022:
+        raise OSError(f"{folder} is not a folder of this user's own (mode {stat.filemode(st.st_mode)}, "
+                      f"owner uid {st.st_uid})")
+    return folder
+
+
 def cache_dir() -> Path:
-    """Where the compiled module is kept (see the module docstring)."""
+    """Where the compiled module is kept (see the module docstring); OSError when nowhere."""
     env = os.environ.get("NUMBA_CACHE_DIR", "").strip()
     if env:
         return Path(env)
-    here = _SOURCE.parent / "__pycache__"
-    try:
-        here.mkdir(exist_ok=True)
-        if os.access(here, os.W_OK):
-            return here
-    except OSError:
-        pass
     xdg = os.environ.get("XDG_CACHE_HOME", "").strip()
-    return (Path(xdg) if xdg else Path.home() / ".cache") / "trunkplan"
+    try:
+        home = (Path(xdg) if xdg else Path.home() / ".cache") / "trunkplan"
+    except RuntimeError:  # no home directory at all
+        home = None
+    if home is not None and _usable(home):
+        return home
+    here = _SOURCE.parent / "__pycache__"
+    if _usable(here):
+        return here
+    return _private_tmp()
+
+
+def _numba_caches_in(folder: Path | None) -> None:
+    """numba's JIT (``cache=True``) raises at import when it finds no folder to cache in (a read-only
+    package and no home): it caches where the compiled module would have been, or, when that is
+    not writable either, in a new private temporary folder."""
+    if os.environ.get("NUMBA_CACHE_DIR", "").strip() and folder is not None and _usable(folder):
+        return
+    if folder is None or not _usable(folder):
+        import atexit
+        import shutil
+        import tempfile
+
+        folder = Path(tempfile.mkdtemp(prefix="trunkplan-numba-"))
+        atexit.register(shutil.rmtree, folder, True)
+    os.environ["NUMBA_CACHE_DIR"] = str(folder)
 
 
 def _suffix() -> str:
@@ -111,12 +159,25 @@ def build(folder: Path, name: str) -> Path:
 
 
 def _compiled():
-    """The compiled module: loaded, or built under a file lock, or ``None`` (numba is used)."""
+    """The compiled module: loaded, or built under a file lock, or ``None`` (numba is used, caching
+    in the same folder)."""
+    try:
+        folder = cache_dir()
+    except OSError as exc:
+        log.warning("no folder to keep the compiled kernels in (%s); numba compiles them in every process", exc)
+        _numba_caches_in(None)
+        return None
+    module = _aot(folder)
+    if module is None:
+        _numba_caches_in(folder)
+    return module
+
+
+def _aot(folder: Path):
     if os.environ.get(MODE_ENV, "aot").strip().lower() == "jit":
         return None
     try:
         name = module_name()
-        folder = cache_dir()
         path = folder / (name + _suffix())
         if path.exists():
             return _load(path, name)
@@ -130,6 +191,7 @@ def _compiled():
             fcntl.flock(lock, fcntl.LOCK_EX)  # another process may be building it: wait for it
             if not path.exists():
                 try:
+                    _numba_caches_in(folder)  # (the build imports the numba functions)
                     build(folder, name)
                 except Exception as exc:  # noqa: BLE001 — no compiler, no numba.pycc: numba's JIT instead
                     failed.write_text(f"{type(exc).__name__}: {exc}\n")

@@ -215,6 +215,38 @@ def test_without_a_compiler_numba_serves_the_kernels_and_the_build_is_not_retrie
     assert not list(tmp_path.glob("trunkplan_kernels_*.so"))
 
 
+def test_with_no_home_and_a_read_only_package_the_kernels_still_serve(tmp_path):
+    # a service user with no home (nobody, systemd's DynamicUser) and a read-only install: the
+    # kernels had no folder, and numba's fallback (cache=True) raised "cannot cache function
+    # '_sinc': no locator available" at import: every plan failed, every worker died warming up
+    import shlex
+
+    from tests._mounts import need_read_only_mounts
+    from trunkplan.planner import kernels
+
+    need_read_only_mounts("read-only package")
+    planner_dir = shlex.quote(str(Path(kernels.__file__).parent))
+    home = tmp_path / "home-is-a-file"
+    home.write_text("")
+    (tmp_path / "tmp").mkdir()
+    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "XDG_CACHE_HOME")}
+    env |= {"HOME": str(home), "TMPDIR": str(tmp_path / "tmp"), "CC": str(tmp_path / "no-such-cc")}
+    code = ("import numpy as np\n"
+            "from trunkplan.planner import kernels\n"
+            "ok = kernels.within_limits(np.full((2, 1), 0.5), np.zeros((2, 1)), np.zeros((2, 1)),\n"
+            "                           np.zeros(1), np.ones(1), np.ones(1))\n"
+            "print(kernels.MODE, ok.tolist())\n")
+    script = (f"mount --bind {planner_dir} {planner_dir} && mount -o remount,bind,ro {planner_dir} && "
+              f"{{ touch {planner_dir}/probe 2>/dev/null && echo WRITABLE; "
+              f"{shlex.join([sys.executable, '-c', code])}; }}")
+    out = subprocess.run(["unshare", "-m", "sh", "-c", script], capture_output=True, text=True, timeout=300, env=env)
+    assert "WRITABLE" not in out.stdout and "Traceback" not in out.stderr, out.stdout + out.stderr
+    assert out.stdout.split() == ["jit", "[True,", "True]"], out.stdout + out.stderr
+    private = tmp_path / "tmp" / f"trunkplan-{os.getuid()}"  # the build was tried there, and numba caches there
+    assert oct(private.stat().st_mode & 0o777) == "0o700"
+    assert list(private.glob("trunkplan_kernels_*.failed")) and list(private.glob("planner_*"))
+
+
 def test_kernel_signatures_cover_every_kernel():
     """Every numba kernel has its ahead-of-time signature, so none silently brings numba back."""
     from numba.core.registry import CPUDispatcher

@@ -9,6 +9,7 @@ import sys
 
 import pytest
 import sqlalchemy as sa
+from tests._mounts import need_read_only_mounts
 from trunkplan.store import SchemaOutdated, SchemaTooNew, database_url, migrate, open_store
 
 
@@ -140,16 +141,6 @@ def test_reads_of_a_mistyped_data_dir_create_nothing(tmp_path, monkeypatch):
     assert (typo / "trunkplan.sqlite3").is_file()
 
 
-def _read_only_mount_works() -> str | None:
-    """Why a read-only bind mount cannot be made here (it needs root and ``unshare``), else None."""
-    import shutil
-
-    if os.geteuid() != 0 or shutil.which("unshare") is None or shutil.which("mount") is None:
-        return "needs root and unshare (CI runs as root)"
-    p = subprocess.run(["unshare", "-m", "true"], capture_output=True, text=True, timeout=30)
-    return None if p.returncode == 0 else f"unshare -m failed: {p.stderr.strip()[:200]}"
-
-
 def test_a_store_on_read_only_media_can_be_read(tmp_path, monkeypatch):
     # a data folder on a read-only file system (a backup, a mounted volume): the reads must work.
     # SQLite's WAL needs side files it cannot create there ("unable to open database file" before)
@@ -158,11 +149,7 @@ def test_a_store_on_read_only_media_can_be_read(tmp_path, monkeypatch):
     import numpy as np
     from trunkplan.store import LogRow
 
-    why = _read_only_mount_works()
-    if why:
-        if os.environ.get("CI", "").strip().lower() == "true":  # as the PostgreSQL store tests
-            pytest.fail(f"the read-only store test must run in CI but cannot: {why}")
-        pytest.skip(f"READ-ONLY STORE TEST SKIPPED: {why}")
+    need_read_only_mounts("read-only store")  # (fails in CI, as the PostgreSQL store tests)
     monkeypatch.delenv("TRUNKPLAN_DATABASE_URL", raising=False)
     data = tmp_path / "data"
     store = open_store(None, data)
@@ -278,11 +265,7 @@ def test_serve_on_a_read_only_or_full_data_folder_says_so(tmp_path, monkeypatch)
     on", a 90-line traceback and exited 3. Each is now one line naming the file, exit 2."""
     import shlex
 
-    why = _read_only_mount_works()
-    if why:
-        if os.environ.get("CI", "").strip().lower() == "true":
-            pytest.fail(f"the read-only store test must run in CI but cannot: {why}")
-        pytest.skip(f"READ-ONLY STORE TEST SKIPPED: {why}")
+    need_read_only_mounts("read-only store")
     monkeypatch.delenv("TRUNKPLAN_DATABASE_URL", raising=False)
     cli = shlex.join([sys.executable, "-m", "trunkplan.cli", "serve", "--port", "1", "--workers", "1"])
     ro, full = tmp_path / "ro", tmp_path / "full"
