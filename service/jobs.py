@@ -162,7 +162,14 @@ def _worker_main(conn, parent_pid: int, memory_mb: int | None, warm_args: tuple 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent(parent_pid)
     _limit_memory(memory_mb)
-    _warm(*warm_args)
+    try:
+        _warm(*warm_args)
+    except BaseException as exc:  # noqa: BLE001 — an import or the kernels failed: the pool says why
+        why = (f"out of memory (its address space is bounded at {memory_mb} MB: TRUNKPLAN_WORKER_MEMORY_MB)"
+               if isinstance(exc, MemoryError) else f"{type(exc).__name__}: {exc}"[:300])
+        with contextlib.suppress(Exception):
+            conn.send(("failed", why))
+        return
     conn.send(("ready", os.getpid()))
     while True:
         try:
@@ -216,6 +223,10 @@ class _WorkerLost(Exception):
     pass
 
 
+#: A worker that fails to warm up is retried after 1 s, then 2, 4, ... at most this long [s].
+WARM_RETRY_MAX_S = 30.0
+
+
 class Readiness:
     """When the pool's first workers were all warm (``ready``, ``warm_s``), or why not (``error``)."""
 
@@ -264,6 +275,9 @@ class PlanPool:
         self._monitor: threading.Thread | None = None
         self.replaced = 0
         self._healing = 0  # replacements under way
+        #: why the last worker failed to warm up, while workers keep failing (None once one is ready)
+        self.start_problem: str | None = None
+        self._warm_failures = 0  # in a row
 
     def start(self, before_ready=None) -> None:
         """Spawn the workers (in the monitor thread); ``before_ready`` (a callable, e.g. the
@@ -285,21 +299,31 @@ class PlanPool:
         w = _Worker(self._ctx, self.memory_mb, self._warm_args)
         with self._lock:
             self._all.append(w)
+        why = None
         try:
             deadline = time.monotonic() + 300
             while not w.conn.poll(0.2):
                 if self._stop.is_set() or not w.alive() or time.monotonic() > deadline:
+                    why = "no word within 300 s" if w.alive() else None
                     raise EOFError
-            if w.conn.recv()[0] != "ready":
+            kind, value = w.conn.recv()
+            if kind != "ready":
+                why = str(value)
                 raise EOFError
         except (EOFError, OSError):
             if self._stop.is_set():  # shut down while warming up
                 self._forget(w)
                 return
-            log.error("planning worker %s died while warming up", w.pid)
             self._forget(w)
-            time.sleep(1.0)
+            why = why or f"it died (exit code {w.proc.exitcode})"
+            self._warm_failures += 1
+            self.start_problem = f"a planning worker could not start: {why}"
+            delay = min(WARM_RETRY_MAX_S, 2.0 ** (self._warm_failures - 1))
+            log.error("planning worker %s could not start while warming up: %s; retrying in %.0f s",
+                      w.pid, why, delay)
+            self._stop.wait(delay)  # (a worker that cannot start would otherwise be respawned every second)
             return
+        self._warm_failures, self.start_problem = 0, None
         w.ready = True
         if self._stop.is_set():
             self._forget(w)
@@ -345,8 +369,13 @@ class PlanPool:
 
     @property
     def ready(self) -> bool:
-        """Every worker has started and warmed up (GET /v1/health/ready)."""
-        return self.readiness is None or self.readiness.ready
+        """The first workers have warmed up and one at least serves (GET /v1/health/ready)."""
+        return self.readiness is None or (self.readiness.ready and self.serving())
+
+    def serving(self) -> bool:
+        """Whether a worker is warm and alive (busy or idle)."""
+        with self._lock:
+            return any(getattr(w, "ready", False) and w.alive() for w in self._all)
 
     def shutdown(self) -> None:
         atexit.unregister(self.shutdown)
@@ -456,6 +485,10 @@ class PlanPool:
         try:
             if self._idle is None or self._stop.is_set():
                 raise Problem(503, "SERVER_BUSY", "the planning pool is not running",
+                              headers={"Retry-After": str(self.retry_after)})
+            problem = self.start_problem
+            if problem is not None and not self.serving():  # no worker at all, and none can start: at once
+                raise Problem(503, "PLANNER_UNAVAILABLE", f"{problem} (see the service's log); retry later",
                               headers={"Retry-After": str(self.retry_after)})
             for attempt in range(2):  # a worker lost under a plan: once more on another (plans are pure)
                 try:

@@ -124,8 +124,9 @@ class Settings(BaseSettings):
     plan_burst: int = Field(30, ge=1, le=10**6, description="POST /v1/plans per client in a burst")
     auth_failures: int = Field(5, ge=1, le=10**6,
                                description="wrong or missing tokens from one client in 60 s before back-off")
-    worker_memory_mb: int = Field(4096, ge=256, le=1024 * 1024,
-                                  description="address-space limit of a planning worker (RLIMIT_AS)")
+    worker_memory_mb: int = Field(4096, ge=512, le=1024 * 1024,
+                                  description="address-space limit of a planning worker (RLIMIT_AS); "
+                                  "a worker does not start within 384 MB")
     plan_grace_s: float = Field(10.0, gt=0, le=600.0,
                                 description="a plan running this long past its time limit is killed")
     warm_up: bool = Field(True, description="warm every planning worker (imports, kernels, the scenes folder's "

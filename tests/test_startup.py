@@ -351,6 +351,49 @@ def test_ready_answers_503_until_the_workers_are_warm(tmp_path):
         assert plan.status_code == 200 and plan.json()["status"] == "SUCCESS"
 
 
+def test_workers_that_cannot_start_say_why_and_plans_are_refused_at_once(caplog):
+    # workers that died warming up (here: an address-space bound too small to import OMPL) were
+    # respawned every second without a reason, /v1/health/ready said "ready" and a plan waited
+    # 120 s for a worker that never came
+    import asyncio
+    import logging
+
+    from trunkplan.service.errors import Problem
+    from trunkplan.service.routers.health import ready
+
+    shipped = locations.shipped_scenes_dir()
+
+    async def scenario():
+        pool = jobs.PlanPool(1, 1, 1, memory_mb=256, warm=(str(shipped), str(locations.robots_dir(shipped))))
+        pool.start()
+        try:
+            deadline = time.monotonic() + 120
+            while pool.start_problem is None and time.monotonic() < deadline:
+                await asyncio.sleep(0.1)
+            assert pool.start_problem is not None
+            assert "out of memory" in pool.start_problem and "256 MB" in pool.start_problem
+            first = time.monotonic()
+            while time.monotonic() - first < 3.0:
+                assert not pool.ready
+                await asyncio.sleep(0.2)
+            with pytest.raises(Problem) as refused:
+                ready(pool)
+            assert refused.value.status == 503 and "out of memory" in refused.value.detail
+            t0 = time.monotonic()
+            with pytest.raises(Problem) as e:
+                await pool.submit(time.sleep, 0, timeout=5)
+            assert e.value.code == "PLANNER_UNAVAILABLE" and "out of memory" in e.value.detail
+            assert time.monotonic() - t0 < 1.0  # at once, not after ACQUIRE_TIMEOUT_S
+        finally:
+            pool.shutdown()
+
+    with caplog.at_level(logging.ERROR, logger="trunkplan.service"):
+        asyncio.run(scenario())
+    tries = [r.getMessage() for r in caplog.records if "could not start" in r.getMessage()]
+    delays = [int(m.rsplit("retrying in ", 1)[1].split()[0]) for m in tries]
+    assert tries and delays == [1, 2, 4, 8][:len(delays)], tries  # retried after 1, 2, 4 s: not every second
+
+
 def test_ready_at_once_without_warm_up():
     with TestClient(create_app(Settings(scenes_dir=ROOT / "scenes", pool_size=1, warm_up=False))) as client:
         r = client.get("/v1/health/ready")

@@ -27,12 +27,18 @@ def health(pool: PoolDep) -> Health:
             responses={503: {"description": "the planning workers are still warming up; see Retry-After"}})
 def ready(pool: PoolDep) -> Ready:
     """200 once every planning worker has warmed up (imports, kernels, the scenes folder's
-    checkers), so a first plan is as fast as later ones; 503 with Retry-After before."""
+    checkers), so a first plan is as fast as later ones, while one at least serves; 503 with
+    Retry-After before, and when none does (every worker died, or none can start: it says why)."""
     readiness = getattr(pool, "readiness", None)
     if readiness is None:  # a pool without a warm-up of its own (e.g. Ray actors): ready when running
         return Ready(workers=getattr(pool, "workers", 0), warm_s=None)
     if not readiness.ready:
         why = f" ({readiness.error})" if readiness.error else ""
         raise Problem(503, "NOT_READY", f"the planning workers are warming up{why}; retry shortly",
+                      headers={"Retry-After": "1"})
+    serving = getattr(pool, "serving", None)
+    if serving is not None and not serving():  # every worker died, or none could start
+        why = getattr(pool, "start_problem", None) or "every planning worker is being replaced"
+        raise Problem(503, "NOT_READY", f"no planning worker serves: {why}; retry shortly",
                       headers={"Retry-After": "1"})
     return Ready(workers=pool.workers, warm_s=round(readiness.warm_s, 3))
