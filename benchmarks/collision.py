@@ -25,7 +25,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from trunkplan.benchmarks.common import out_path, seed
+from trunkplan.benchmarks.common import out_path, seed, write_results
 
 
 @dataclass
@@ -332,13 +332,14 @@ def main(argv: list[str] | None = None) -> int:
 
     result = run(settings, progress)
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2), encoding="utf-8")
     if args.json:
         json.dump(result, sys.stdout)
         sys.stdout.write("\n")
     else:
         _table(result)
+    sys.stdout.flush()
+    write_results(out, json.dumps(result, indent=2), quiet=True)
+    if not args.json:
         print(f"wrote {out}", file=sys.stderr)
     return 0
 

@@ -64,16 +64,28 @@ def out_path(folder: bool = False):
             there = there.parent
         if not there.is_dir():
             raise argparse.ArgumentTypeError(f"cannot make the folder {parent}: {there} is a file")
-        if not os.access(there, os.W_OK | os.X_OK):
+        if not os.access(there, os.W_OK | os.X_OK) or not _can_create_in(there):
             raise argparse.ArgumentTypeError(f"cannot write in {there}")
         return path
     return parse
 
 
+def _can_create_in(folder: Path) -> bool:
+    """Whether a file can be made in ``folder`` (tried: ``os.access`` says yes to root on /proc, /sys,
+    and read-only mounts); the probe is gone at once."""
+    import tempfile
+
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            return True
+    except OSError:
+        return False
+
+
 def parser(name: str, description: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=f"trunkplan bench {name}", description=description)
     p.add_argument("--quick", action="store_true", help="small sizes (a smoke run, e.g. in tests)")
-    p.add_argument("--out", type=out_path(), default=Path("bench-results") / f"{name}.json", help="JSON results file")
+    p.add_argument("--out", type=out_path(), default=f"bench-results/{name}.json", help="JSON results file")
     p.add_argument("--json", action="store_true", help="print the JSON results on stdout instead of the table")
     p.add_argument("--seed", type=seed, default=0, help="random seed, 0..2^32-1")
     return p
@@ -123,11 +135,14 @@ class Report:
 
     def emit(self, args) -> None:
         data = _json_safe(self.as_dict())  # NaN and inf are not JSON: null (a strict parser refused NaN)
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
+        text = json.dumps(data, indent=2, allow_nan=False)
         if args.json:
-            print(json.dumps(data, indent=2, allow_nan=False))
-            return
+            print(text)
+        else:
+            self._print_tables()
+        write_results(args.out, text + "\n", quiet=args.json)
+
+    def _print_tables(self) -> None:
         from rich.console import Console
         from rich.markup import escape
         from rich.table import Table
@@ -153,7 +168,25 @@ class Report:
             base = (_fmt(r.get("baseline")),) if with_base else ()
             t.add_row(escape(r["target"]), escape(r["goal"]), _fmt(r["measured"]), *base, "yes" if r["met"] else "NO")
         console.print(t)
-        console.print(f"results written to {args.out}")
+
+
+class ResultsNotWritten(Exception):
+    """The results were printed but their file could not be written (the run's exit status is 1)."""
+
+
+def write_results(out: Path, text: str, quiet: bool = False) -> None:
+    """Write a results file after the results were printed: a disk that filled or a folder that
+    went away during a run of minutes loses the file, not the run (:class:`ResultsNotWritten`)."""
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text)
+    except OSError as exc:
+        why = exc.strerror or str(exc)
+        if exc.filename and str(exc.filename) != str(out):
+            why += f": {exc.filename}"
+        raise ResultsNotWritten(f"results printed above but not written to {out}: {why}") from None
+    if not quiet:
+        print(f"results written to {out}")
 
 
 def _fmt(v) -> str:

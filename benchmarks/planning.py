@@ -488,7 +488,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=common.seed, default=Settings.seed, help="random seed, 0..2^32-1")
     p.add_argument("--scenes", type=Path, default=None,
                    help="folder of scene files (default: the shipped scenes or $TRUNKPLAN_SCENES_DIR)")
-    p.add_argument("--out", type=common.out_path(folder=True), default=Settings.out,
+    p.add_argument("--out", type=common.out_path(folder=True), default=str(Settings.out),
                    help=f"folder of the results (default {Settings.out})")
     p.add_argument("--only", default="", help="comma-separated substrings of scene.query names to run")
     p.add_argument("--no-baseline", action="store_true")
@@ -553,7 +553,7 @@ def main(argv: list[str] | None = None) -> int:
         "results": summaries,
         "targets": targets(summaries),
     }
-    (settings.out / "planning.json").write_text(json.dumps(doc, indent=1))
+    text = json.dumps(doc, indent=1)
     if args.json:
         print(json.dumps(doc))
     else:
@@ -565,4 +565,5 @@ def main(argv: list[str] | None = None) -> int:
             f"build the Planner Arena database with: ompl_benchmark_statistics {settings.out}/*.log -d planning.db"
         )
     sys.stdout.flush()
+    common.write_results(settings.out / "planning.json", text, quiet=True)
     return 0

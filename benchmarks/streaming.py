@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from trunkplan.benchmarks.common import out_path, seconds
+from trunkplan.benchmarks.common import out_path, seconds, write_results
 
 TARGET_P99_MS_AT_100HZ = 2.0
 
@@ -211,10 +211,10 @@ def main(argv: list[str] | None = None) -> int:
         except RuntimeError as exc:
             print(exc, file=sys.stderr)
             return 1
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(doc, indent=2) + "\n")
     print(json.dumps(doc, indent=2) if args.json else _table(doc))
+    sys.stdout.flush()
+    if args.out:
+        write_results(Path(args.out), json.dumps(doc, indent=2) + "\n", quiet=True)
     return 0
 
 

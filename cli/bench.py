@@ -17,5 +17,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import sys
+
+    from trunkplan.benchmarks.common import ResultsNotWritten
+
     module = importlib.import_module(f"trunkplan.benchmarks.{args.name}")
-    return module.main(args.rest)
+    try:
+        return module.main(args.rest)
+    except ResultsNotWritten as exc:  # the results are on stdout; their file is not
+        print(f"trunkplan bench {args.name}: {exc}", file=sys.stderr)
+        return 1

@@ -46,6 +46,52 @@ def test_an_out_that_cannot_be_written_is_refused_before_the_run(capsys, tmp_pat
         capsys, name, "--out", str(afile / "sub" / "x.json"))
     assert list(tmp_path.iterdir()) == [afile]  # a refused run made nothing
     assert f"--out: {afile} is a file; expected a folder" in _refused(capsys, "planning", "--out", str(afile))
+    # where a file cannot be made whatever the permission bits say (root may "write" in /proc)
+    assert "--out: cannot write in /proc" in _refused(capsys, name, "--out", "/proc/y.json")
+    assert "--out: cannot write in /proc" in _refused(capsys, "planning", "--out", "/proc/y")
+
+
+def test_the_default_out_is_checked_too(capsys, tmp_path, monkeypatch):
+    # in a folder where nothing can be written, `bench planning` ran and then died with a
+    # PermissionError traceback at bench-results/ (its default was not checked as --out is)
+    monkeypatch.chdir("/proc")
+    assert "--out: cannot write in ." in _refused(capsys, "planning")
+    assert "--out: cannot write in ." in _refused(capsys, "kinematics")
+
+
+def test_results_are_printed_before_their_file_is_written(capsys, tmp_path):
+    # the file is written after the results are printed: a folder gone or a disk full at the end of
+    # a run of minutes loses the file, not the run (it raised before printing anything)
+    import argparse
+
+    from trunkplan.benchmarks.common import Report, ResultsNotWritten
+    from trunkplan.cli import main
+
+    report = Report("x")
+    report.row(case="a", value=1.5)
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    with pytest.raises(ResultsNotWritten) as e:
+        report.emit(argparse.Namespace(out=afile / "x.json", json=True))
+    assert '"value": 1.5' in capsys.readouterr().out and str(afile / "x.json") in str(e.value)
+    with pytest.raises(ResultsNotWritten):
+        report.emit(argparse.Namespace(out=afile / "x.json", json=False))
+    assert "1.500" in capsys.readouterr().out
+    # through the command: one line, exit 1, the results on stdout
+    import trunkplan.benchmarks.kinematics as kin
+
+    def run_then_lose_the_folder(argv):
+        report.emit(argparse.Namespace(out=afile / "y.json", json=True))
+
+    original, kin.main = kin.main, run_then_lose_the_folder
+    try:
+        assert main(["bench", "kinematics"]) == 1
+    finally:
+        kin.main = original
+    out, err = capsys.readouterr()
+    assert '"value": 1.5' in out
+    assert err.strip().splitlines() == [f"trunkplan bench kinematics: results printed above but not written to "
+                                        f"{afile / 'y.json'}: File exists: {afile}"], err
 
 
 
