@@ -17,13 +17,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import signal
     import sys
+    import threading
 
     from trunkplan.benchmarks.common import ResultsNotWritten
 
     module = importlib.import_module(f"trunkplan.benchmarks.{args.name}")
+    # SIGTERM unwinds as Ctrl-C does, so that the servers a bench started (serve, controller-sim,
+    # a trivial app) are stopped by its own clean-up: they outlived a `kill PID` of the bench
+    terminated = []
+
+    def on_term(signum, _frame):
+        terminated.append(signum)
+        raise KeyboardInterrupt
+
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, on_term) if main_thread else None
     try:
         return module.main(args.rest)
     except ResultsNotWritten as exc:  # the results are on stdout; their file is not
         print(f"trunkplan bench {args.name}: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        if not terminated:
+            raise
+        print(f"trunkplan bench {args.name}: terminated (SIGTERM)", file=sys.stderr)
+        return 128 + signal.SIGTERM
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)

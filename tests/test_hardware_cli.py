@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import socket
 import subprocess
@@ -234,6 +235,39 @@ def test_streaming_bench_json(capsys, tmp_path):
     assert text[-5].split() == ["target", "goal", "measured", "baseline", "met"]
     assert text[-2].startswith("p99 send jitter at 100 Hz [ms], normal priority")
     assert text[-2].split()[-1] in ("yes", "NO")
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        out += [int(c) for c in (task / "children").read_text().split()]
+    return out
+
+
+def test_a_terminated_bench_stops_the_servers_it_started(tmp_path):
+    # `kill PID` of a bench left its controller-sim (bench service: its serve and trivial app)
+    # running, adopted by init: SIGTERM now unwinds as Ctrl-C does
+    bench = subprocess.Popen([sys.executable, "-m", "trunkplan.cli", "bench", "streaming", "--rates", "100",
+                              "--duration", "30", "--out", str(tmp_path / "s.json")],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not (kids := _children(bench.pid)) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert kids, "the bench started no controller-sim"
+        (sim,) = kids
+        time.sleep(1.0)  # under way
+        bench.send_signal(signal.SIGTERM)
+        _, err = bench.communicate(timeout=30)
+    finally:
+        bench.kill()
+    assert bench.returncode == 143, err
+    assert err.strip().splitlines()[-1] == "trunkplan bench streaming: terminated (SIGTERM)", err
+    assert "Traceback" not in err
+    with pytest.raises(ProcessLookupError):  # gone: stopped by the bench, and reaped
+        for _ in range(100):
+            os.kill(sim, 0)
+            time.sleep(0.05)
 
 
 def test_execute_no_realtime(capsys, demo):
