@@ -48,7 +48,10 @@ class _Parser(argparse.ArgumentParser):
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The command line; with ``only``, just that command's module is imported and its options
     added (the others are listed by name and help), so a command starts without the others' imports."""
+    from trunkplan import __version__
+
     parser = _Parser(prog="trunkplan", description="Obstacle-aware redundancy planning for continuum trunks.")
+    parser.add_argument("--version", action="version", version=f"trunkplan {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
     for name, (module, help_) in _available().items():
         p = sub.add_parser(name, help=help_, description=help_)

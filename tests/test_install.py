@@ -120,6 +120,16 @@ def test_the_wheel_installs_one_top_level_package_and_the_shipped_data(installed
         assert shipped in names
     assert any(n.startswith("trunkplan/scenes/meshes/") for n in names)
     assert not any(n.startswith(("trunkplan/tests/", "trunkplan/docs/", "trunkplan/.ci/")) for n in names)
+    # the licence travels with it, type checkers read its hints; the 190 kB README is not package data
+    assert f"{info}/licenses/LICENSE" in names and "trunkplan/py.typed" in names
+    assert "trunkplan/README.md" not in names and "trunkplan/hardware/PROTOCOL.md" in names
+    with zipfile.ZipFile(installed.wheel) as zf:
+        meta = zf.read(f"{info}/METADATA").decode()
+    from trunkplan import __version__
+    assert f"\nVersion: {__version__}\n" in meta and "License-File: LICENSE" in meta
+    for how in (["trunkplan", "--version"], ["python", "-m", "trunkplan", "--version"]):
+        p = installed.run(*how)
+        assert (p.returncode, p.stdout.strip()) == (0, f"trunkplan {__version__}"), (how, p.stdout, p.stderr)
     # what the fresh environment holds from trunkplan's own distribution: the package, its metadata, the script
     p = installed.run("python", "-c", "import importlib.metadata as m, json; "
                       "print(json.dumps(sorted({str(f).split('/')[0] for f in m.distribution('trunkplan').files})))")
