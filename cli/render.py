@@ -76,8 +76,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", type=int, default=5, help="plan waypoints to overlay (default 5)")
     parser.add_argument("--solution-space", action="store_true", help="add θ1 × θ2 slices of the solution space")
     parser.add_argument("--tip", type=_tip, help="tip goal X,Y,Z [m] of the solution space (default: the posture's)")
-    parser.add_argument("--slices", type=int, default=4, help="r1 slices of the solution space (default 4)")
-    parser.add_argument("--angles", type=int, default=48, help="θ1 and θ2 samples a slice (default 48)")
+    parser.add_argument("--slices", type=int, help="r1 slices of the solution space (default 4)")
+    parser.add_argument("--angles", type=int, help="θ1 and θ2 samples a slice (default 48)")
     parser.add_argument("--link-scales", type=_scales, default=(1.0,), metavar="S1,S2,…",
                         help="solution-space map over link lengths: these multiples of the posture's links "
                              "(default 1; the picture shows the first)")
@@ -106,8 +106,11 @@ def run(args: argparse.Namespace) -> int:
 
     for option, value, lo, hi in (("--frames", args.frames, 1, MAX_FRAMES), ("--slices", args.slices, 1, MAX_SLICES),
                                   ("--angles", args.angles, 2, MAX_ANGLES)):
-        if not lo <= value <= hi:
+        if value is not None and not lo <= value <= hi:
             return _fail(option, f"expected {lo}..{hi}, got {value}")
+    given = {"--slices": args.slices is not None, "--angles": args.angles is not None}
+    args.slices = 4 if args.slices is None else args.slices
+    args.angles = 48 if args.angles is None else args.angles
     suffix = args.out.suffix.lower()
     if suffix == ".npz":
         if not args.solution_space:
@@ -118,8 +121,9 @@ def run(args: argparse.Namespace) -> int:
     if args.ray and not args.solution_space:
         return _fail("--ray", "only the solution space is computed on Ray: add --solution-space")
     if not args.solution_space:  # the solution space's own options, given without it, would do nothing
-        for option, given in (("--link-scales", tuple(args.link_scales) != (1.0,)), ("--tip", args.tip is not None)):
-            if given:
+        for option, was_given in (("--link-scales", tuple(args.link_scales) != (1.0,)), ("--tip", args.tip is not None),
+                                  *given.items()):
+            if was_given:
                 return _fail(option, "shapes the solution space: add --solution-space")
     from ._view_extra import require_view_extra
 

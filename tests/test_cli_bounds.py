@@ -222,6 +222,8 @@ def test_a_robot_the_tube_cannot_hold_is_named_in_the_scene_and_first_needs_atte
 @pytest.mark.parametrize("argv, option, words", [
     (["render", "fig1-hold-tip", "--out", "never.png", "--link-scales", "1,2"], "--link-scales", "--solution-space"),
     (["render", "fig1-hold-tip", "--out", "never.png", "--tip", "0.1,0,0.9"], "--tip", "--solution-space"),
+    (["render", "fig1-hold-tip", "--out", "never.png", "--slices", "4"], "--slices", "--solution-space"),
+    (["render", "fig1-hold-tip", "--out", "never.png", "--angles", "48"], "--angles", "--solution-space"),
     (["executions", "list", "--plan-id", "p" * 100], "--plan-id", "1..64 characters"),
     (["view", "fig1-hold-tip", "--live", "--plan", "never.json"], "--plan", "not with --live"),
     (["execute", "never.json", "--controller", "tcp://[::1:5"], "--controller", "IPv6 address in brackets"),
