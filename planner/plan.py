@@ -105,6 +105,7 @@ def plan(
                 results[i] = _attempt(scene, query, seed + i, objective, checker, budget, t0)
                 if first and results[i].success:
                     break
+            pool.ran_in = ["here" if r is not None else None for r in results]  # (what the pool says of a run)
             how, rest = "attempts, one after another (no spare core)", "the others were not needed"
     done = [r for r in results if r is not None]
     ok = [r for r in done if r.success]

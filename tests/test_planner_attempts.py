@@ -225,8 +225,10 @@ def test_with_no_spare_core_the_attempts_run_in_this_process_with_the_same_resul
         first_here = plan(scene, q, seed=4, attempts=2, first=True, pool=one)
         assert not one.children and _children() == before  # nothing was forked
         assert "first success of 2 attempts, one after another (no spare core), seed 4;" in first_here.detail
+        assert one.ran_in == ["here", None]  # what ran where (it said nothing, or an earlier run's)
         assert first_here.to_dict()["trajectory"] == plan(scene, q, seed=4).to_dict()["trajectory"]
         best_here = plan(scene, q, seed=4, attempts=2, pool=one)
+        assert one.ran_in == ["here", "here"]
         best_forked = plan(scene, q, seed=4, attempts=2, pool=two)
     assert "best of 2 attempts, one after another" in best_here.detail
     assert best_here.to_dict()["trajectory"] == best_forked.to_dict()["trajectory"]
