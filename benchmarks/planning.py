@@ -437,16 +437,20 @@ def targets(summaries: list[dict]) -> list[dict]:
 
     if ours:
         w = within(ours)
-        row(f"{DEFAULT_PLANNER} runs solved within 1 s (all queries)", f">= {TARGET_WITHIN_1S:.0%}", w,
+        row(f"{DEFAULT_PLANNER} runs solved within 1 s (all queries; a fraction of the runs)",
+            f">= {TARGET_WITHIN_1S:g}", w,
             w >= TARGET_WITHIN_1S, within([base[k] for k in base]) if base else None)
     for modes, goal in ((("self_motion",), TARGET_SELF_MOTION_S), (("goal", "follow"), TARGET_GOAL_FOLLOW_S)):
         cells = [s for s in ours if s["mode"] in modes and s["robot"] == "octarm-vi" and s["median_time"] is not None]
         if cells:
             worst = max(cells, key=lambda c: c["median_time"])
-            b = [base[k]["median_time"] for c in cells if (k := (c["scene"], c["query"])) in base
+            b = [base[k] for c in cells if (k := (c["scene"], c["query"])) in base
                  and base[k]["median_time"] is not None]
-            row(f"worst median time, {' and '.join(modes)} on octarm-vi ({worst['scene']}.{worst['query']}) [s]",
-                f"<= {goal:g} s", worst["median_time"], worst["median_time"] <= goal, max(b) if b else None)
+            b_worst = max(b, key=lambda c: c["median_time"]) if b else None
+            theirs = f"; the baseline's worst: {b_worst['scene']}.{b_worst['query']}" if b_worst else ""
+            row(f"worst median time, {' and '.join(modes)} on octarm-vi ({worst['scene']}.{worst['query']}"
+                f"{theirs}) [s]", f"<= {goal:g} s", worst["median_time"], worst["median_time"] <= goal,
+                b_worst["median_time"] if b_worst else None)
     pairs = [(o, base[(o["scene"], o["query"])]) for o in ours if (o["scene"], o["query"]) in base]
     pairs = [(o, b) for o, b in pairs if o["median_time"] and b["median_time"]]
     if pairs:

@@ -10,7 +10,10 @@ Every goal form becomes a set of candidate states of the query's :class:`TrunkSp
 
 Candidates are filtered by IK and limits, then by the collision checker. None within limits
 means ``NO_IK_SOLUTION``; some within limits but all colliding means ``GOAL_IN_COLLISION``.
-Both are found in a few batches (tens of milliseconds), never by waiting for a timeout.
+Both are found in a few batches (tens of milliseconds), never by waiting for a timeout. Where the
+tip's in-limit postures are a thin set (a nearly stretched trunk, a tight fold), no batch sample
+may be within limits: the samples nearest to the limits are then refined towards them
+(:func:`_refine`, under 0.1 s) before ``NO_IK_SOLUTION`` is said.
 """
 
 from __future__ import annotations
@@ -108,6 +111,7 @@ def tip_sampler(space: TrunkSpace, tip, head: np.ndarray | None):
             space, h, _links(space, rng, B), _normalized(space, rng, B), _uniform_angles(rng, B, space.n_angles)
         )
 
+    draw.refinable = True  # every state reaches the tip: its links, radii and dihedrals may move (_refine)
     return draw
 
 
@@ -215,6 +219,63 @@ def direction_errors(space: TrunkSpace, X: np.ndarray, direction) -> np.ndarray:
     return np.where(sol.exists & np.isfinite(ang), ang, math.pi)
 
 
+#: Near the edge of reach (a nearly stretched trunk) or folded tight, the in-limit postures at a tip
+#: are a thin set that uniform samples miss: when none of the batches is within limits, the
+#: REFINE samples nearest to the limits are moved towards them, REFINE_CHILDREN perturbations
+#: each per round, for at most REFINE_ROUNDS rounds (a vectorized (1 + λ) evolution strategy in
+#: the state space; each state's IK still puts the tip exactly at the goal) [-].
+REFINE = 64
+REFINE_CHILDREN = 8
+REFINE_ROUNDS = 120
+
+
+def limit_violation(space: TrunkSpace, sol) -> np.ndarray:
+    """How far each state's posture is outside its section limits (0 within them; lengths as a
+    share of their range, curvatures of their bound; summed over sections); inf without IK."""
+    s_min, s_max, k_max = space._limit_arrays
+    span = s_max - s_min
+    with np.errstate(invalid="ignore"):
+        v = (np.maximum(s_min - sol.s, 0.0) + np.maximum(sol.s - s_max, 0.0)) / span
+        v = v + np.maximum(np.abs(sol.kappa) - k_max, 0.0) / np.maximum(k_max, 1e-12)
+        total = v.sum(axis=1)
+    return np.where(sol.exists & np.isfinite(total), total, np.inf)
+
+
+def _refine(space: TrunkSpace, X: np.ndarray, v: np.ndarray, rng, deadline: float, validity: Validity) -> np.ndarray:
+    """States within limits found by moving the states X (their violations v) towards the limits."""
+    lo = np.full(space.dim, -np.inf)
+    hi = np.full(space.dim, np.inf)
+    rb = space.real_bounds()
+    lo[: space.n_real], hi[: space.n_real] = rb[:, 0], rb[:, 1]
+    free = np.arange(space.n_head, space.dim)  # the head (the goal tip, a path's end) stays
+    scale = np.where(np.isfinite(hi - lo), hi - lo, 2 * math.pi)[free]
+    sigma = np.full((len(X), 1), 0.05)
+    found = []
+    for _ in range(REFINE_ROUNDS):
+        P = len(X)
+        kids = np.repeat(X[:, None, :], REFINE_CHILDREN, axis=1)
+        kids[:, :, free] += rng.standard_normal((P, REFINE_CHILDREN, len(free))) * sigma[:, :, None] * scale
+        kids = np.clip(kids, lo, hi)
+        kids[:, :, space.n_real:] = np.remainder(kids[:, :, space.n_real:] + math.pi, 2 * math.pi) - math.pi
+        flat = kids.reshape(-1, space.dim)
+        vk = limit_violation(space, space.solve(flat)).reshape(P, REFINE_CHILDREN)
+        best = np.argmin(vk, axis=1)
+        vb = vk[np.arange(P), best]
+        better = vb < v
+        X = np.where(better[:, None], kids[np.arange(P), best], X)
+        v = np.where(better, vb, v)
+        sigma = np.where(better[:, None], sigma * 1.5, sigma * 0.8).clip(1e-6, 0.5)
+        if (v == 0).any():
+            found.append(X[v == 0])
+            keep = v > 0
+            X, v, sigma = X[keep], v[keep], sigma[keep]
+            if sum(len(f) for f in found) >= 8 or not len(X):
+                break
+        if time.perf_counter() > deadline or validity.past():
+            break
+    return np.concatenate(found) if found else np.empty((0, space.dim))
+
+
 def find_goals(
     validity: Validity,
     draw,
@@ -232,12 +293,19 @@ def find_goals(
     once, its states then count as unchecked (:attr:`Validity.expired`)
     """
     space = validity.space
-    valid_rows, within, first_at = [], 0, None
+    valid_rows, within, first_at, drawn = [], 0, None, 0
+    refinable = getattr(draw, "refinable", False)
+    near, near_v = np.empty((0, space.dim)), np.empty(0)  # the samples nearest to the limits (refinement)
     for i in range(MAX_BATCHES):
         X = draw(rng, FIRST_BATCH if i == 0 else BATCH)
+        drawn += len(X)
         if len(X):
             sol = space.solve(X)
             within += int(sol.valid.sum())
+            if refinable and within == 0:
+                near, near_v = np.concatenate([near, X]), np.concatenate([near_v, limit_violation(space, sol)])
+                keep = np.argsort(near_v, kind="stable")[:REFINE]
+                near, near_v = near[keep], near_v[keep]
             # only the first RANKED valid states are ranked: the rest of the batch is not checked
             ok = validity.states(X, sol, enough=RANKED - sum(len(v) for v in valid_rows))
             if ok.any():
@@ -248,10 +316,23 @@ def find_goals(
             break
         if validity.past():  # the plan's hard deadline: the caller ends it TIMED_OUT
             break
+    if within == 0 and len(near) and np.isfinite(near_v).any() and not validity.past():
+        reach = np.isfinite(near_v)
+        X = _refine(space, near[reach], near_v[reach], rng, max(deadline, time.perf_counter() + 0.2), validity)
+        if len(X):
+            sol = space.solve(X)
+            within = int(sol.valid.sum())
+            ok = validity.states(X, sol, enough=RANKED)
+            if ok.any():
+                valid_rows.append(X[ok])
+                first_at = first_at or time.perf_counter()
     if not valid_rows:
         if within == 0:
+            searched = (f" ({drawn} samples; the {int(np.isfinite(near_v).sum())} nearest to the limits refined)"
+                        if np.isfinite(near_v).any() else f" ({drawn} samples)")
             return GoalSet(
-                np.empty((0, space.dim)), "NO_IK_SOLUTION", f"no posture within the section limits reaches {what}", 0
+                np.empty((0, space.dim)), "NO_IK_SOLUTION",
+                f"no posture within the section limits reaches {what}{searched}", 0
             )
         return GoalSet(
             np.empty((0, space.dim)),

@@ -172,6 +172,8 @@ def test_bench_planning_logs_real_counts_settings_and_the_time_limit(tmp_path):
     assert within["met"] is (ours["success_within_1s"] >= 0.99)
     worst = rows["worst median time"]
     assert "self_motion on octarm-vi" in worst["target"] and worst["goal"] == "<= 0.1 s"
+    assert "the baseline's worst: singular-configurations.fig9-flat-triangle" in worst["target"]
+    assert within["goal"] == ">= 0.99"  # the unit of its measured value, a fraction
     assert (worst["measured"], worst["baseline"]) == (ours["median_time"], base["median_time"])
     assert worst["met"] is (ours["median_time"] <= 0.1)
     ratio = rows["baseline median / ours"]

@@ -149,5 +149,8 @@ class Setup:
 
 
 def fmt(p) -> str:
-    """A point for a detail sentence."""
-    return "[" + ", ".join(f"{v:.4g}" for v in p) + "]"
+    """A point for a detail sentence, to 0.1 mm (a goal 0.5 mm past reach read as the reach itself)."""
+    def one(v) -> str:
+        text = f"{float(v):.4f}".rstrip("0").rstrip(".")
+        return "0" if text in ("-0", "") else text
+    return "[" + ", ".join(one(v) for v in p) + "]"
