@@ -25,7 +25,8 @@ from trunkplan.standins import Deferred, DeferredNames, stand_ins
 #: Slack on the limits when checking the finite-difference rates of the result [-].
 RATE_SLACK = 1e-6
 
-#: Speed of the section arcs [m/s] used when a robot has no actuator description.
+#: Speed [m/s] (and a tenth of the acceleration [m/s²]) of the virtual actuators of a robot with no
+#: actuator description: three a section on its tube radius.
 FALLBACK_SPEED = 0.05
 
 #: A conservative cost of TOPP-RA per waypoint [s] (about 65 µs measured on one idle core): the
@@ -330,7 +331,11 @@ def time_parameterize(robot: Robot, s: np.ndarray, kappa: np.ndarray, phi: np.nd
     if m < 2:
         return np.zeros(m)
     if robot.actuators is None:
-        L = np.concatenate([s, s * kappa], axis=1) * 1.0  # arc lengths and bending angles·m as a proxy
+        # virtual actuators: three at 0, 120 and 240 degrees on each section's tube radius. A proxy
+        # of [s, s·κ] did not depend on φ: a swing about the axis at constant bend took no time
+        radii, angles = robot.radii, np.radians([0.0, 120.0, 240.0])
+        L = np.concatenate([actuator_lengths_from_sections(s[:, i], kappa[:, i], phi[:, i], radii[i], angles)
+                            for i in range(robot.n)], axis=1)
         speed, accel = FALLBACK_SPEED, 10.0 * FALLBACK_SPEED
     else:
         L = actuator_paths(robot, s, kappa, phi)

@@ -50,6 +50,28 @@ def test_bending_path_respects_speed_and_acceleration():
     assert travel / robot.actuators.speed <= t[-1] <= 2.5 * travel / robot.actuators.speed + 1.0
 
 
+def test_a_robot_without_actuators_is_timed_by_virtual_ones_that_feel_a_swing():
+    # the proxy [s, s·κ] did not depend on φ: a swing about the axis at constant bend (a fixed-link
+    # self-motion) was timed 1.8 µs for 9 cm of motion
+    import dataclasses
+
+    robot = dataclasses.replace(load_robot("duo-trunk"), actuators=None)
+    m = 60
+    s = np.tile([0.40, 0.32], (m, 1))
+    kappa = np.tile([1.0, 3.7], (m, 1))
+    phi = np.stack([np.zeros(m), np.linspace(0.0, np.pi, m)], axis=1)  # only the tip section turns
+    t = time_parameterize(robot, s, kappa, phi)
+    # independently: actuators at 0/120/240 degrees on the tube radius, l = s (1 − κ r cos(α − φ))
+    alpha = np.radians([0.0, 120.0, 240.0])
+    r = robot.radii[1]
+    L = s[:, 1:2] * (1 - kappa[:, 1:2] * r * np.cos(alpha[None, :] - phi[:, 1:2]))
+    travel = np.abs(np.diff(L, axis=0)).sum(axis=0).max()
+    assert travel > 0.01
+    v, a = finite_rates(L, t)
+    assert v <= 0.05 * (1 + 1e-5) and a <= 0.5 * (1 + 1e-5)
+    assert t[-1] >= travel / 0.05
+
+
 def test_single_waypoint_and_standstill():
     robot = load_robot("quad-trunk")
     s = np.tile([0.3, 0.25, 0.2, 0.2], (3, 1))
