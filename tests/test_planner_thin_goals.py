@@ -85,6 +85,6 @@ def test_a_tip_past_reach_is_still_no_ik_solution_and_says_what_was_searched():
     scene = _scene(QUAD, [{"name": "far", "mode": "posture", "links": "free",
                            "goal": {"tip": [0.0, 0.0, 1.2515], "tolerance": 0.001}}])
     res = plan(scene, scene.queries[0], seed=1)
-    assert res.status == "NO_IK_SOLUTION"
+    assert res.status == "NO_IK_SOLUTION" and res.planner == "posture-search"  # (it said RRTConnect)
     assert res.detail.startswith("no posture within the section limits reaches the tip [0, 0, 1.2515] (")
     assert "samples" in res.detail

@@ -80,6 +80,8 @@ class Request:
 
     @property
     def planner_name(self) -> str:
+        if self.query.mode == "posture":  # no OMPL planner: its results all say so, failures too
+            return "posture-search"
         return self.query.planner or "RRTConnect"
 
     def deadline(self, share: float) -> float:
