@@ -10,6 +10,7 @@ straight posture, where φ is undefined.
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 
 import numpy as np
@@ -63,8 +64,19 @@ def actuator_lengths_from_sections(s, kappa, phi, ring_radius: float, angles) ->
 
 
 def actuator_lengths(section: Section, ring_radius: float, angles) -> np.ndarray:
-    """Actuator lengths of one section, shape (m,) [m]. See the module docstring."""
-    return actuator_lengths_from_sections(section.s, section.kappa, section.phi, ring_radius, angles)
+    """Actuator lengths of one section (a Section or (s, kappa, phi)), shape (m,) [m]. See the module docstring."""
+    if not isinstance(section, Section):
+        section = Section(*section)
+    for name in ("s", "kappa", "phi"):
+        if not math.isfinite(getattr(section, name)):
+            raise ValueError(f"{name}: expected a finite number, got {getattr(section, name)}")
+    if not section.s > 0:
+        raise ValueError(f"s: expected a positive arc length, got {section.s}")
+    lengths = actuator_lengths_from_sections(section.s, section.kappa, section.phi, ring_radius, angles)
+    if (lengths <= 0).any():  # a bend tighter than the ring allows (κ ≥ 1 / ring_radius)
+        raise ValueError(f"kappa: a bend of {section.kappa:g} 1/m makes an actuator on a ring of radius "
+                         f"{float(ring_radius):g} m no longer than zero")
+    return lengths
 
 
 def sections_from_actuator_lengths(lengths, ring_radius: float, angles, phi_hint=0.0):
@@ -91,7 +103,9 @@ def sections_from_actuator_lengths(lengths, ring_radius: float, angles, phi_hint
 
 def section_from_actuator_lengths(lengths, ring_radius: float, angles, phi_hint: float = 0.0) -> Section:
     """One section from its actuator lengths (exact inverse of :func:`actuator_lengths`)."""
-    s, kappa, phi = sections_from_actuator_lengths(lengths, ring_radius, angles, phi_hint)
+    s, kappa, phi = sections_from_actuator_lengths(lengths, ring_radius, angles, phi_hint)  # (checks them)
+    if (np.asarray(lengths, dtype=float) <= 0).any():
+        raise ValueError("lengths: expected positive actuator lengths")
     if np.ndim(s) != 0:
         raise ValueError(f"lengths: expected one section's lengths, shape (m,), got {np.shape(lengths)}")
     return Section(float(s), float(kappa), float(phi))

@@ -466,9 +466,12 @@ def solve_direction(
         raise ValueError(f"angle_tolerance: expected an angle in [0, π) rad, got {tol_a}")
     if not tol_p > 0.0:
         raise ValueError(f"tolerance: expected a positive length, got {tol_p}")
-    if int(count) < 1:
-        raise ValueError(f"count: expected at least 1, got {count}")
+    if isinstance(count, bool) or not isinstance(count, int | np.integer) or not 1 <= count <= 10**6:
+        raise ValueError(f"count: expected a whole number 1..1000000, got {count!r}")
     count = int(count)
+    if not isinstance(robot, Robot):
+        raise TypeError(f"robot: expected a Robot (trunkplan.formats.load_robot(name) loads one), got "
+                        f"{type(robot).__name__}")
     rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     if robot.n == 1:
         return _single(robot, p, d, tol_a, tol_p)

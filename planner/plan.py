@@ -12,6 +12,7 @@ import contextlib
 import os
 import time
 
+import numpy as np
 from trunkplan.formats.common import MAX_SEED
 
 from .attempts import AttemptPool
@@ -65,6 +66,10 @@ def plan(
     PlanResult — status, detail, trajectory and metrics (ARCHITECTURE.md §5)
     """
     t0 = time.perf_counter()
+    for name, value, lo, hi in (("seed", seed, 0, MAX_SEED), ("attempts", attempts, 1, MAX_ATTEMPTS)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int | np.integer)
+                                  or not lo <= value <= hi):
+            raise ValueError(f"{name}: expected a whole number {lo}..{hi}, got {value!r}")
     if query.mode == "live":
         from trunkplan.formats import InputError
 

@@ -83,3 +83,37 @@ def test_actuator_batch_and_errors(rng):
         actuator_lengths(Section(0.3, 1, 0), 0.03, np.radians([0, 180]))
     with pytest.raises(ValueError, match="ring_radius"):
         actuator_lengths(Section(0.3, 1, 0), -0.03, angles)
+
+
+def test_one_sections_lengths_refuse_what_no_section_has():
+    # a NaN bend gave [nan, nan, nan]; a bend of 1000 1/m a negative actuator length, and negative
+    # lengths back gave a section 0.1 m long bent at 133 1/m; a tuple an AttributeError
+    angles = np.radians([0, 120, 240])
+    for bad, words in ((Section(0.3, float("nan"), 0), "kappa: expected a finite number"),
+                       (Section(-0.3, 1.0, 0), "s: expected a positive arc length"),
+                       (Section(0.3, 1e3, 0), "kappa: a bend of 1000 1/m makes an actuator")):
+        with pytest.raises(ValueError, match=words):
+            actuator_lengths(bad, 0.03, angles)
+    with pytest.raises(ValueError, match="lengths: expected positive actuator lengths"):
+        section_from_actuator_lengths([-0.3, 0.3, 0.3], 0.03, angles)
+    # a tuple is a section too, as forward takes one; and the inverse gives it back
+    L = actuator_lengths((0.3, 1.0, 0.5), 0.03, angles)
+    back = section_from_actuator_lengths(L, 0.03, angles)
+    assert (back.s, back.kappa, back.phi) == pytest.approx((0.3, 1.0, 0.5), abs=1e-12)
+    # the planner's bad numbers name their argument
+    from trunkplan import locations
+    from trunkplan.planner.plan import plan
+    from trunkplan.planner.scene import load_scene
+
+    scene = load_scene(locations.scene_file("fig1-hold-tip"))
+    for kw, words in (({"seed": -1}, "seed: expected a whole number 0..4294967295, got -1"),
+                      ({"attempts": 0}, "attempts: expected a whole number 1..8, got 0"),
+                      ({"attempts": 2.5}, "attempts: expected a whole number 1..8, got 2.5")):
+        with pytest.raises(ValueError, match=words):
+            plan(scene, scene.queries[0], **kw)
+    from trunkplan.kinematics.direction import solve_direction
+
+    with pytest.raises(ValueError, match=r"count: expected a whole number 1..1000000, got 1.5"):
+        solve_direction(scene.robot, [0.3, 0.0, 0.9], [0.0, 0.0, 1.0], count=1.5)
+    with pytest.raises(TypeError, match="robot: expected a Robot"):  # (it was "'str' object has no attribute 'n'")
+        solve_direction("octarm-vi", [0.3, 0.0, 0.9], [0.0, 0.0, 1.0])
