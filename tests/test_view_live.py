@@ -52,6 +52,11 @@ def test_viewer_animates_a_live_session():
         run = LiveRun(viewer, query, lambda: controller_for(scene.robot, None, start, realtime_priority=10),
                       speed=0.3)
         assert run._button is not None and run._button.label == "run live"  # the embedded simulator: runs from the page
+        # wait() returns once the end is shown, not when the session ends: `view --live` stops
+        # the server right after it, and drawing the last frame then warned "Queued a
+        # SetPositionMessage on a closed connection" (here the last frame takes 0.5 s longer)
+        show_last = run._show_last
+        run._show_last = lambda: (time.sleep(0.5), show_last())
         assert run.start()
         assert not run.start()  # one run at a time
         shown, infos = [], set()

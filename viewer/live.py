@@ -48,8 +48,10 @@ class LiveRun:
         self._thread: threading.Thread | None = None
         self._session = None
         self._controller = None
-        self._done = threading.Event()
+        self._done = threading.Event()  # the session ended (the frames stop)
         self._done.set()
+        self._finished = threading.Event()  # ... and its last frame and result are shown (wait())
+        self._finished.set()
         self.browser_starts = browser_starts
         self._button = None
         self._build_gui()
@@ -82,6 +84,7 @@ class LiveRun:
         if self.running:
             return False
         self._done.clear()
+        self._finished.clear()
         self.result, self.error, self.status = None, None, {}
         if self._button is not None:
             self._button.disabled = True
@@ -91,8 +94,9 @@ class LiveRun:
         return True
 
     def wait(self, timeout: float | None = None) -> dict | None:
-        """Wait for the run to end; its result document (None when it did not end in time)."""
-        self._done.wait(timeout)
+        """Wait for the run to end and its result to be shown; its result document (None when it
+        did not end in time). The viewer may be stopped after it (it drew on a stopped server)."""
+        self._finished.wait(timeout)
         return self.result
 
     def stop(self) -> None:
@@ -122,9 +126,12 @@ class LiveRun:
             self._done.set()
             if v.server is not None and self._button is not None:
                 self._button.disabled = False
-        if self.result is not None:
-            self._show_last()
-            self._set_info(self._result_text(self.result))
+        try:
+            if self.result is not None:
+                self._show_last()
+                self._set_info(self._result_text(self.result))
+        finally:
+            self._finished.set()
 
     def _on_status(self, status: dict) -> None:
         self.status = status
@@ -147,11 +154,12 @@ class LiveRun:
 
     def _frame(self, sections: np.ndarray, obstacles: dict) -> None:
         v = self.viewer
-        if v.server is None:
-            return
-        for name, p in obstacles.items():
-            v.move_obstacle(name, p)
-        v.show(sections, sync=True)
+        with v._lock:  # (the viewer's drawing lock) not drawn on a server that stops meanwhile
+            if v.server is None or v._stop.is_set():
+                return
+            for name, p in obstacles.items():
+                v.move_obstacle(name, p)
+            v.show(sections, sync=True)
         self.frames += 1
 
     def _show_last(self) -> None:

@@ -129,10 +129,11 @@ class Viewer:
     def stop(self) -> None:
         """Stop the server and the playback thread (idempotent)."""
         self._stop.set()
-        if self.server is not None:
+        with self._lock:  # a frame being drawn finishes first; none starts after
+            server, self.server = self.server, None
+        if server is not None:
             with contextlib.redirect_stdout(sys.stderr):
-                self.server.stop()
-            self.server = None
+                server.stop()
 
     def __enter__(self) -> Viewer:
         self.start()
