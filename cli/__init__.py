@@ -84,6 +84,11 @@ def one_shot_environment(command: str | None) -> None:
             os.environ.setdefault(key, value)
 
 
+#: Commands that serve until Ctrl-C or SIGTERM (cli/_stop.py): stopped, they exit 0, also when the
+#: signal came while their modules were still being imported.
+SERVE_UNTIL_STOPPED = ("view", "controller-sim")
+
+
 def main(argv: list[str] | None = None) -> int:
     import signal
     import threading
@@ -108,6 +113,8 @@ def main(argv: list[str] | None = None) -> int:
             _innermost(parser, args).error(f"unrecognized arguments: {' '.join(extra)}")
         name = " ".join(str(part) for part in (args.command, getattr(args, "action", None)) if part)
     if early.requested is not None:
+        if args.command in SERVE_UNTIL_STOPPED:  # their stop, as a stop during their own start-up (exit 0)
+            return 0
         print(f"trunkplan {name}: interrupted", file=sys.stderr)
         return 130
     try:

@@ -317,3 +317,8 @@ def test_a_ctrl_c_during_the_command_imports_exits_130_without_a_traceback(monke
             signal.signal(signal.SIGINT, previous)
         err = capsys.readouterr().err
         assert err.strip() == "trunkplan plan: interrupted"
+    # a command that serves until Ctrl-C is stopped by it as during its own start-up: exit 0, quiet
+    # (README: view "serves until Ctrl+C or SIGTERM (exit 0)"; it exited 130 on a slow start-up)
+    for argv in (["view", "fig1-hold-tip", "--port", "0"], ["controller-sim", "--port", "0"]):
+        assert cli.main(argv) == 0
+        assert capsys.readouterr().err == ""
