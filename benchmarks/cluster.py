@@ -242,8 +242,9 @@ def main(argv: list[str] | None = None) -> int:
         rep.row(case=row["case"], seconds=row["expected_s"],
                 note=f"compute {row['compute_s']:.0f} s, driver {row['driver_s']:.0f} s, warm-up "
                      f"{row['warm_s']:.0f} s: {row['dominated_by']}")
-    rep.target("Ray per-plan overhead p50 (vs local pool)", "<= 5 ms", ray50 - local50, ray50 - local50 <= 5.0)
-    rep.target("2 nodes vs 1 node plans/s (2 cores, shared)", "> 1.0x (informative)", m["pps_2"] / m["pps_1"],
-               m["pps_2"] > m["pps_1"])
+    rep.target("Ray per-plan overhead p50 [ms] (baseline: the local pool's p50, same plans)", "<= 5 ms",
+               ray50 - local50, ray50 - local50 <= 5.0, baseline=local50)
+    rep.target("2 nodes vs 1 node plans/s [x] (2 cores, shared; baseline: 1 node's plans/s)", "> 1.0x (informative)",
+               m["pps_2"] / m["pps_1"], m["pps_2"] > m["pps_1"], baseline=m["pps_1"])
     rep.emit(args)
     return 0

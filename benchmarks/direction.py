@@ -180,7 +180,8 @@ def main(argv=None) -> int:
                   one["success_rate"] >= 0.99, baseline=100 * base["success_rate"])
     report.target("closed form median per goal (count=1)", "<= 1 ms", one["median_ms"], one["median_ms"] <= 1.0,
                   baseline=base["median_ms"])
-    report.target("speed-up over least_squares (median)", ">= 20x", speedup, speedup >= 20, baseline=base["median_ms"])
+    report.target("speed-up over least_squares (median) [x] (baseline: its median ms)", ">= 20x", speedup,
+                  speedup >= 20, baseline=base["median_ms"])
     report.target("least_squares success on the same goals", "(baseline)", 100 * base["success_rate"],
                   base["success_rate"] >= 0.99)
     report.emit(args)

@@ -279,7 +279,8 @@ def main(argv=None) -> int:
     report.target("one full solve with input checks, median", "<= 10 us", checked, checked <= 10,
                   baseline=plain_median * 1e6)
     report.target("solve_many throughput, one core", ">= 2e6 /s", batch, batch >= 2e6, baseline=1 / dls_median)
-    report.target("speed-up over DLS", ">= 1000x", dls_median * 1e6 / checked, dls_median * 1e6 / checked >= 1000,
+    report.target("speed-up over DLS [x] (baseline: DLS µs a solve)", ">= 1000x", dls_median * 1e6 / checked,
+                  dls_median * 1e6 / checked >= 1000,
                   baseline=dls_median * 1e6)
     # measured on the checked goals (valid, tip within 1e-9 m); the baseline is DLS's on the first n_dls of them
     report.target("closed form success on reachable in-limit goals [%]", "100", 100 * solved / n_checked,

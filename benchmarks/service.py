@@ -299,7 +299,8 @@ def main(argv=None) -> int:
         t, e, ratio, idle = vs[key]
         cpu_ratio = t["server_cpu_us_per_request"] / e["server_cpu_us_per_request"]
         report.row(case=f"ratio trivial / endpoints server CPU a request (32 clients; {label})", ratio=cpu_ratio)
-        report.target(f"endpoints vs a trivial FastAPI route, 32 clients; {label} (median of {pairs} paired runs)",
+        report.target(f"endpoints vs a trivial FastAPI route [x], 32 clients; {label} (median of {pairs} paired runs; "
+                      "baseline: the trivial route's req/s)",
                       ">= 0.9x", ratio, ratio >= 0.9, baseline=t["rps"])
     report.meta["load_average_end"] = os.getloadavg()
     one_base = next((x for x in report.rows if x["case"].startswith("GET") and x["clients"] == 1), {})
