@@ -147,8 +147,8 @@ def run(args: argparse.Namespace) -> int:
     from trunkplan.service.app import create_app, open_service_store
     from trunkplan.store import StoreError
 
-    if settings.planner == "ray":
-        problem = connect_ray(settings.ray_address)
+    if settings.planner == "ray":  # reachable, with CPUs for the actors: else one line, not a traceback later
+        problem = connect_ray(settings.ray_address) or ray_capacity(settings.ray_actors)
         if problem:
             print(f"trunkplan serve: {problem}", file=sys.stderr)
             return 2
@@ -302,3 +302,10 @@ def connect_ray(address: str) -> str | None:
     except ClusterUnreachable as exc:
         return "--planner ray needs Ray: pip install 'trunkplan[ray]'" if "not installed" in str(exc) else str(exc)
     return None
+
+
+def ray_capacity(actors: int | None) -> str | None:
+    """Why the connected cluster cannot start the planner actors now (None when it can)."""
+    from trunkplan.cluster.pool import capacity_problem
+
+    return capacity_problem(actors)

@@ -49,6 +49,34 @@ from typing import Any
 log = logging.getLogger("trunkplan.cluster")
 
 
+#: How long the start waits for the CPUs its actors need to be free (an earlier service's actors
+#: end within seconds of it) [s].
+CAPACITY_WAIT_S = 15.0
+
+
+def capacity_problem(actors: int | None, num_cpus: float = 1.0, wait_s: float = CAPACITY_WAIT_S) -> str | None:
+    """Why the connected cluster cannot start ``actors`` planner actors of ``num_cpus`` CPUs each
+    (None when it can, at once or within ``wait_s``; ``actors`` None: as many as it has CPUs)."""
+    import ray
+
+    deadline = time.monotonic() + wait_s
+    while True:
+        total = float(ray.cluster_resources().get("CPU", 0.0))
+        free = float(ray.available_resources().get("CPU", 0.0))
+        n = actors or max(1, int(total // num_cpus))
+        need = n * num_cpus
+        if need > total or need <= free or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
+    if need > total:
+        return (f"--ray-actors: {n} planner actors need {need:g} CPUs; the cluster has {total:g}: ask for fewer "
+                f"or add nodes")
+    if need > free:
+        return (f"--ray-actors: {n} planner actors need {need:g} CPUs; {free:g} of the cluster's {total:g} are "
+                f"free (other jobs hold the rest): ask for fewer, or free them")
+    return None
+
+
 class ClusterError(Exception):
     """Base of the pool's errors; ``status``/``code`` say how an HTTP front end should answer."""
 
@@ -193,6 +221,9 @@ class RayPlanPool:
         if not ray.is_initialized():
             ray.init(address=self.address, namespace=self.namespace, log_to_driver=False,
                      logging_level="ERROR", **self.init_kwargs)
+        problem = capacity_problem(self.n_actors, self.num_cpus)
+        if problem:  # the actors would wait for CPUs until the start timeout, and then fail
+            raise ClusterError(problem, retry_after=self.retry_after)
         n = self.n_actors or max(1, int(ray.cluster_resources().get("CPU", 1) // self.num_cpus))
         self._slots = [_Slot(i) for i in range(n)]
         for slot in self._slots:
@@ -249,7 +280,10 @@ class RayPlanPool:
             self.stats["submitted"] += 1
         fut: Future = Future()
         fut.add_done_callback(self._release)
-        wait = max(1.0, self.max_wait_s if timeout is None else timeout - bound)
+        if timeout is not None:  # the caller's run bound (the service's: time limit plus its grace)
+            bound = max(bound, float(timeout))
+        # the wait for a free actor is the queue's own (it was what the run bound left: 1 s)
+        wait = self.max_wait_s
         self._events.put(("job", _Job(job, key, fut, now + wait, wait, bound)))
         return fut
 

@@ -81,16 +81,17 @@ class SceneCache:
 
 def execute(job: dict, cache: SceneCache) -> dict:
     """Plan one job (see :func:`trunkplan.cluster.pool.plan_job`) and return the result document."""
-    from trunkplan.planner.plan import plan
+    from trunkplan.planner.plan import plan, split_overrides
     from trunkplan.planner.scene import query_from_mapping
 
     scene, checker = cache.get(job["scene"])
     name = job.get("query_name")
     query = scene.query(name) if name else query_from_mapping(job["query"], scene.robot, "request")
-    if job.get("overrides"):
-        query = dataclasses.replace(query, **job["overrides"])
+    fields, kwargs = split_overrides(job.get("overrides"))  # budget and first are plan()'s, as locally
+    if fields:
+        query = dataclasses.replace(query, **fields)
     result = plan(scene, query, seed=job.get("seed"), attempts=job.get("attempts", 1),
-                  objective=job.get("objective"), checker=checker)
+                  objective=job.get("objective"), checker=checker, **kwargs)
     return result.to_dict()
 
 

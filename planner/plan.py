@@ -28,6 +28,17 @@ __all__ = ["MAX_ATTEMPTS", "MAX_SEED", "AttemptPool", "PlanningError", "checker_
 MAX_ATTEMPTS = 8
 
 
+#: Fields of a request's overrides that are :func:`plan`'s own arguments, not the query's.
+PLAN_ARGUMENTS = ("budget", "first")
+
+
+def split_overrides(overrides) -> tuple[dict, dict]:
+    """A request's overrides (time_limit, planner, ..., budget, first) as the query's fields to
+    replace and :func:`plan`'s keyword arguments: one split for the local workers and Ray's actors."""
+    fields = dict(overrides or {})
+    return fields, {k: fields.pop(k) for k in PLAN_ARGUMENTS if k in fields}
+
+
 def plan(
     scene,
     query,

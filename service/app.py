@@ -119,7 +119,8 @@ def make_pool(settings: Settings, catalog: Catalog | None = None):
         from .ray_pool import RayPlanPool
 
         return RayPlanPool(address=settings.ray_address, queue=settings.queue_size,
-                           retry_after_s=settings.retry_after_s, actors=settings.ray_actors)
+                           retry_after_s=settings.retry_after_s, actors=settings.ray_actors,
+                           grace_s=settings.plan_grace_s)
     warm = (str(catalog.scenes_dir), str(catalog.robots_dir)) if settings.warm_up and catalog is not None else None
     return PlanPool(settings.pool_size, settings.queue_size, settings.retry_after_s, settings.worker_memory_mb,
                     warm=warm)

@@ -94,19 +94,17 @@ def run_plan(ref: dict, query_doc: dict | None, query_name: str | None, override
     """Worker entry point: plan and return the ARCHITECTURE.md §5 result dict (never raises for planning failures)."""
     import dataclasses
 
-    from trunkplan.planner.plan import AttemptPool, checker_for, plan
+    from trunkplan.planner.plan import AttemptPool, checker_for, plan, split_overrides
     from trunkplan.planner.scene import query_from_mapping
 
     scene = _scene_in_worker(ref)  # meshes and point clouds are parsed here, never in the server
-    overrides = dict(overrides)
-    budget = overrides.pop("budget", None)  # the posture refinement's, not a query field
-    first = overrides.pop("first", False)  # how parallel attempts are picked
+    fields, kwargs = split_overrides(overrides)  # (budget, first: plan()'s, not the query's)
     query = scene.query(query_name) if query_name else query_from_mapping(query_doc, scene.robot, "request")
-    if overrides:
-        query = dataclasses.replace(query, **overrides)
+    if fields:
+        query = dataclasses.replace(query, **fields)
     checker = checker_for(scene)  # the planner's checker cache: built once a scene
     result = plan(scene, query, seed=seed, attempts=attempts, objective=objective, checker=checker,
-                  pool=_attempt_pool(AttemptPool), budget=budget, first=first)
+                  pool=_attempt_pool(AttemptPool), **kwargs)
     return result.to_dict()
 
 

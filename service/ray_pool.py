@@ -44,8 +44,12 @@ class RayPlanPool:
 
     def __init__(self, address: str | None = "auto", queue: int = 8, retry_after_s: int = 2,
                  actors: int | None = None, checkers: int = 8, grace_s: float = 10.0):
+        from .jobs import ACQUIRE_TIMEOUT_S
+
+        # a queued plan waits for an actor as long as for a local worker
         self.backend = cluster_pool.RayPlanPool(address=address, actors=actors, queue=queue,
-                                                retry_after_s=retry_after_s, checkers=checkers, grace_s=grace_s)
+                                                retry_after_s=retry_after_s, checkers=checkers, grace_s=grace_s,
+                                                max_wait_s=ACQUIRE_TIMEOUT_S)
         self.retry_after = retry_after_s
 
     def start(self, before_ready=None) -> None:

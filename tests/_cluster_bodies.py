@@ -480,6 +480,23 @@ def service_topology(tmp: str) -> dict:
             out["reads"] = {k: [client.get(f"{base[k]}/v1/plans/{i}").status_code for i in ids]
                             for k in ("a", "b", "lb")}
             mark("read")
+            # plan() arguments among a request's fields (first, budget): a TypeError (500) on Ray before
+            extras = [{"scene": "fig1-hold-tip", "query": "hold-tip-bend-section-2", "seed": 1, "attempts": 2,
+                       "first": True},
+                      {"scene": "narrow-window", "query": "window-posture", "seed": 1, "budget": 0.05}]
+            out["extras"] = {where: [(lambda r: {"code": r.status_code, "status": r.json().get("status"),
+                                                 "detail": r.json().get("detail")})(
+                                          client.post(f"{base[where]}/v1/plans", json=e)) for e in extras]
+                             for where in ("a", "local")}
+            # three plans at once on replica a's one actor: two wait in its queue (they were refused after 1 s)
+            queued = {"scene": "fig1-hold-tip", "query": "hold-tip-bend-section-2", "planner": "RRTstar",
+                      "time_limit": 1.5}
+            with ThreadPoolExecutor(3) as ex:
+                futures = [ex.submit(client.post, f"{base['a']}/v1/plans", json={**queued, "seed": i})
+                           for i in range(3)]
+                out["queued"] = [(f.result().status_code, f.result().json().get("status"),
+                                  f.result().json().get("detail")) for f in futures]
+            mark("queued")
             # a planner actor killed mid-plan, through replica a (b is idle: the only plan running is a's)
             slow = {"scene": "fig1-hold-tip", "query": "hold-tip-bend-section-2", "planner": "RRTstar",
                     "time_limit": 2.0, "seed": 1}
@@ -588,7 +605,12 @@ def solution_map_local_and_ray(out: str) -> dict:
     if local["code"] == remote["code"] == 0:
         a, b = np.load(local["path"]), np.load(remote["path"])
         same = {k: bool(np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f")) for k in a.files}
-    return {"local": local, "ray": remote, "same": same}
+    # links the tip cannot be reached with (0.9 of fig1's): one line naming why, as locally, not the
+    # tasks' remote tracebacks with the workers' file paths
+    bad = [_cli("render", "fig1-hold-tip", "--solution-space", "--out", f"{out}/bad-{k}.npz", "--angles", "12",
+                "--slices", "3", "--link-scales", "0.9,1", "--quiet", *extra)
+           for k, extra in (("local", ()), ("ray", ("--ray", os.environ["RAY_ADDRESS"])))]
+    return {"local": local, "ray": remote, "same": same, "bad": bad}
 
 
 def many(bodies: list) -> dict:
@@ -624,3 +646,16 @@ def part(results: dict, name: str):
     if isinstance(r, dict) and "__error__" in r:
         raise AssertionError(f"{name} failed in the cluster namespace:\n{r['__error__']}")
     return r
+
+
+def serve_with_more_actors_than_cpus(_args: dict) -> dict:
+    """``serve --planner ray --ray-actors 3`` on the two-CPU cluster: it printed "serving on", waited
+    120 s for actors that could not be placed, then a 50-line traceback, exit 3."""
+    import subprocess
+    import sys
+
+    t = time.monotonic()
+    p = subprocess.run([sys.executable, "-m", "trunkplan.cli", "serve", "--port", "8190", "--planner", "ray",
+                        "--ray-address", os.environ["RAY_ADDRESS"], "--ray-actors", "3"],
+                       capture_output=True, text=True, timeout=120)
+    return {"code": p.returncode, "stderr": p.stderr, "stdout": p.stdout, "elapsed": time.monotonic() - t}

@@ -106,3 +106,27 @@ def test_a_planner_actor_killed_mid_plan_is_retried_or_a_clear_503(topo):
         assert k["code"] == 503 and k["code_field"] == "PLANNER_UNAVAILABLE"
     assert topo["health_after"]["planner"]["replaced"] >= 1
     assert topo["health_after"]["planner"]["state"] == "running"
+
+
+def test_plan_arguments_among_the_fields_work_on_ray_as_locally(topo):
+    # `first` and `budget` are plan()'s arguments, not the query's: the actor passed them to the
+    # query and answered 500 (TypeError); the local service answered 200
+    ray, local = topo["extras"]["a"], topo["extras"]["local"]
+    assert [r["code"] for r in ray] == [r["code"] for r in local] == [200, 200], (ray, local)
+    assert [r["status"] for r in ray] == [r["status"] for r in local] == ["SUCCESS", "SUCCESS"]
+    assert "first success of 2" in ray[0]["detail"]
+
+
+def test_plans_beyond_the_actors_wait_in_the_queue(topo):
+    # one actor, three plans of 1.5 s at once: the two queued ones waited 1 s, then 503 PLANNER_UNAVAILABLE
+    assert [code for code, _, _ in topo["queued"]] == [200, 200, 200], topo["queued"]
+    assert {status for _, status, _ in topo["queued"]} == {"SUCCESS"}
+
+
+def test_serve_asking_for_more_actors_than_the_cluster_has_cpus_says_so(ray_cluster):
+    out = ray_cluster.call("_cluster_bodies:serve_with_more_actors_than_cpus", {}, timeout=150, connect=False)
+    lines = [ln for ln in out["stderr"].splitlines() if ln.strip()]
+    assert out["code"] == 2 and "Traceback" not in out["stderr"] and "serving on" not in out["stderr"], out
+    assert lines[-1] == ("trunkplan serve: --ray-actors: 3 planner actors need 3 CPUs; the cluster has 2: "
+                         "ask for fewer or add nodes"), lines
+    assert out["elapsed"] < 60
