@@ -13,6 +13,7 @@ fails the sweep with that run's error.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import socket
@@ -57,10 +58,14 @@ def connect(address: str | None, option: str = "--ray") -> None:
     if ray.is_initialized():
         return
     target = os.environ.get("RAY_ADDRESS") if address in (None, "auto") else address
+    if address in (None, "auto") and target:
+        option = "RAY_ADDRESS"  # the address came from there: the message names where it was set
     if target and target != "auto":
         if not RAY_ADDRESS.fullmatch(target):
             raise ClusterUnreachable(f"{option}: {target[:40]!r} is not auto, HOST:PORT or ray://HOST:PORT")
         host, _, port = target.removeprefix("ray://").rpartition(":")
+        if not 1 <= int(port) <= 65535:
+            raise ClusterUnreachable(f"{option}: {target[:40]!r}: the port must be 1..65535")
         try:
             socket.create_connection((host.strip("[]"), int(port)), timeout=5).close()
         except (OSError, ValueError) as exc:
@@ -70,7 +75,13 @@ def connect(address: str | None, option: str = "--ray") -> None:
         ray.init(address=address, log_to_driver=False, logging_level="ERROR", namespace="trunkplan")
     except Exception as exc:  # ConnectionError, auth failures: one line for the user
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        raise ClusterUnreachable(f"cannot connect to the Ray cluster at {address} ({option}): {first}") from None
+        token = os.environ.get("RAY_AUTH_TOKEN_PATH", "").strip()
+        hint = ""
+        if "Failed to connect" in first or "auth" in first.lower():  # Ray says no more of a refused token
+            hint = (f" (a cluster with token authentication refuses a client whose token is not its own: "
+                    f"check that RAY_AUTH_TOKEN_PATH{'=' + token if token else ''} names the cluster's token file)")
+        raise ClusterUnreachable(f"cannot connect to the Ray cluster at {target or address} ({option}): "
+                                 f"{first}{hint}") from None
 
 
 def fan_out(fn: Callable, items: Sequence[tuple], address: str | None = "auto", num_cpus: float = 1.0,
@@ -93,7 +104,21 @@ def fan_out(fn: Callable, items: Sequence[tuple], address: str | None = "auto", 
             nxt += 1
         ready, _ = ray.wait(list(pending), num_returns=1)
         for ref in ready:
-            results[pending.pop(ref)] = ray.get(ref)
+            index = pending.pop(ref)
+            try:
+                results[index] = ray.get(ref)
+            except ray.exceptions.RayTaskError as exc:
+                # the task's own error (bad input: the same InputError as locally), raised as it was raised
+                # there: not wrapped in the worker's traceback and paths; the tasks still queued are
+                # canceled, and their errors are not printed by Ray as "unhandled"
+                os.environ.setdefault("RAY_IGNORE_UNHANDLED_ERRORS", "1")
+                for other in pending:
+                    with contextlib.suppress(Exception):
+                        ray.cancel(other, force=True)
+                cause = getattr(exc, "cause", None)
+                if isinstance(cause, Exception):
+                    raise cause from None
+                raise
             done += 1
             if progress:
                 progress(done, len(items))

@@ -152,11 +152,16 @@ def test_scenes_import_does_not_overwrite_the_file_it_reads(tmp_path, capsys):
 @pytest.mark.parametrize("address, words", [
     ("bogus", "--ray: 'bogus' is not auto, HOST:PORT or ray://HOST:PORT"),
     ("127.0.0.1:1", "cannot connect to the Ray cluster at 127.0.0.1:1 (--ray)"),
+    ("127.0.0.1:99999", "--ray: '127.0.0.1:99999': the port must be 1..65535"),
+    ("env:garbage", "RAY_ADDRESS: 'garbage' is not auto"),  # from the environment: named as such
 ])
-def test_a_bad_ray_address_is_one_line_in_seconds(capsys, address, words):
+def test_a_bad_ray_address_is_one_line_in_seconds(capsys, monkeypatch, address, words):
     # "bogus" was a ValueError traceback; an address where nothing listens hung for minutes
     import time
 
+    if address.startswith("env:"):
+        monkeypatch.setenv("RAY_ADDRESS", address.removeprefix("env:"))
+        address = "auto"
     t0 = time.monotonic()
     assert cli(["scenes", "check", "--ray", address]) == 2
     err = capsys.readouterr().err

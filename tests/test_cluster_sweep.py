@@ -95,3 +95,7 @@ def test_solution_map_on_ray_equals_the_local_map(sweeps):
     r = part(sweeps, "solution_map_local_and_ray")
     assert r["local"]["code"] == r["ray"]["code"] == 0, (r["local"]["stderr"], r["ray"]["stderr"])
     assert r["same"] and all(r["same"].values()), r["same"]  # every array: axes, classes, clearance
+    local, ray = r["bad"]
+    assert local["code"] == ray["code"] == 2, (local, ray)
+    assert ray["stderr"] == local["stderr"] and len(local["stderr"].strip().splitlines()) == 1, (local, ray)
+    assert "Traceback" not in ray["stderr"] and "cannot be reached" in ray["stderr"]
