@@ -54,26 +54,28 @@ log = logging.getLogger("trunkplan.cluster")
 CAPACITY_WAIT_S = 15.0
 
 
-def capacity_problem(actors: int | None, num_cpus: float = 1.0, wait_s: float = CAPACITY_WAIT_S) -> str | None:
-    """Why the connected cluster cannot start ``actors`` planner actors of ``num_cpus`` CPUs each
-    (None when it can, at once or within ``wait_s``; ``actors`` None: as many as it has CPUs)."""
+def capacity_problem(actors: int | None, num_cpus: float = 1.0, wait_s: float = CAPACITY_WAIT_S,
+                     task: bool = False) -> str | None:
+    """Why the connected cluster cannot start ``actors`` planner actors (with ``task``: one task) of
+    ``num_cpus`` CPUs each (None when it can, at once or within ``wait_s``; ``actors`` None: as
+    many as it has CPUs)."""
     import ray
 
     deadline = time.monotonic() + wait_s
     while True:
         total = float(ray.cluster_resources().get("CPU", 0.0))
         free = float(ray.available_resources().get("CPU", 0.0))
-        n = actors or max(1, int(total // num_cpus))
+        n = 1 if task else actors or max(1, int(total // num_cpus))
         need = n * num_cpus
         if need > total or need <= free or time.monotonic() > deadline:
             break
         time.sleep(0.5)
+    who = "a task needs" if task else f"--ray-actors: {n} planner actors need"
     if need > total:
-        return (f"--ray-actors: {n} planner actors need {need:g} CPUs; the cluster has {total:g}: ask for fewer "
-                f"or add nodes")
+        return f"{who} {need:g} CPUs; the cluster has {total:g}: ask for fewer or add nodes"
     if need > free:
-        return (f"--ray-actors: {n} planner actors need {need:g} CPUs; {free:g} of the cluster's {total:g} are "
-                f"free (other jobs hold the rest): ask for fewer, or free them")
+        return (f"{who} {need:g} CPUs; {free:g} of the cluster's {total:g} are free (other jobs hold the rest, "
+                f"e.g. a service's planner actors): free them or add nodes")
     return None
 
 

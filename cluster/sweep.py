@@ -91,6 +91,11 @@ def fan_out(fn: Callable, items: Sequence[tuple], address: str | None = "auto", 
     import ray
 
     connect(address)
+    from .pool import capacity_problem
+
+    problem = capacity_problem(None, num_cpus, task=True)  # none free (a service's actors hold them): it waited
+    if problem:                                              # with no word, forever
+        raise ClusterUnreachable(f"the Ray cluster at {address}: {problem}")
     task = _task().options(num_cpus=num_cpus, max_retries=1, retry_exceptions=False)
     fn_ref = ray.put(fn)
     limit = in_flight or max(2, int(2 * ray.cluster_resources().get("CPU", 1) // num_cpus))

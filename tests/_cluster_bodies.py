@@ -497,6 +497,14 @@ def service_topology(tmp: str) -> dict:
                 out["queued"] = [(f.result().status_code, f.result().json().get("status"),
                                   f.result().json().get("detail")) for f in futures]
             mark("queued")
+            # a sweep while the two replicas' actors hold both CPUs: it waited with no word, forever
+            t = time.monotonic()
+            sweep = subprocess.run([sys.executable, "-m", "trunkplan.cli", "scenes", "check",
+                                    str(locations.shipped_scenes_dir()), "--ray", os.environ["RAY_ADDRESS"]],
+                                   capture_output=True, text=True, timeout=120)
+            out["sweep_no_cpu"] = {"code": sweep.returncode, "stderr": sweep.stderr[-2000:],
+                                   "elapsed": time.monotonic() - t}
+            mark("sweep_no_cpu")
             # a planner actor killed mid-plan, through replica a (b is idle: the only plan running is a's)
             slow = {"scene": "fig1-hold-tip", "query": "hold-tip-bend-section-2", "planner": "RRTstar",
                     "time_limit": 2.0, "seed": 1}

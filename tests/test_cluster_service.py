@@ -130,3 +130,10 @@ def test_serve_asking_for_more_actors_than_the_cluster_has_cpus_says_so(ray_clus
     assert lines[-1] == ("trunkplan serve: --ray-actors: 3 planner actors need 3 CPUs; the cluster has 2: "
                          "ask for fewer or add nodes"), lines
     assert out["elapsed"] < 60
+
+
+def test_a_sweep_with_no_free_cpu_says_so(topo):
+    r = topo["sweep_no_cpu"]
+    assert r["code"] == 2 and "Traceback" not in r["stderr"], r
+    assert "a task needs 1 CPUs; 0 of the cluster's 2 are free" in r["stderr"], r["stderr"]
+    assert r["elapsed"] < 90
