@@ -39,6 +39,7 @@ import contextlib
 import hashlib
 import logging
 import queue as queue_mod
+import socket
 import threading
 import time
 from collections import deque
@@ -52,6 +53,26 @@ log = logging.getLogger("trunkplan.cluster")
 #: How long the start waits for the CPUs its actors need to be free (an earlier service's actors
 #: end within seconds of it) [s].
 CAPACITY_WAIT_S = 15.0
+
+
+#: How often the pool probes the Ray head's port [s].
+HEAD_PROBE_S = 2.0
+
+
+def head_address(address: str | None) -> str | None:
+    """The HOST:PORT that answers for the cluster this process is connected to: a Ray Client
+    address's server, else the GCS (the head); None when Ray does not say."""
+    if address and address.startswith("ray://"):
+        return address.removeprefix("ray://")
+    try:
+        import ray
+
+        gcs = ray.get_runtime_context().gcs_address
+    except Exception:  # noqa: BLE001 — an older Ray, a client connection
+        gcs = None
+    if gcs:
+        return str(gcs)
+    return address if address and address != "auto" and ":" in address else None
 
 
 def capacity_problem(actors: int | None, num_cpus: float = 1.0, wait_s: float = CAPACITY_WAIT_S,
@@ -193,6 +214,10 @@ class RayPlanPool:
         self.address, self.n_actors, self.queue_size = address, actors, queue
         self.retry_after, self.checkers, self.grace_s = retry_after_s, checkers, grace_s
         self.num_cpus, self.max_wait_s, self.start_timeout_s = num_cpus, max_wait_s, start_timeout_s
+        #: the head's HOST:PORT the pool probes (None: not known), and since when it has not answered
+        self.head: str | None = None
+        self.head_lost_at: float | None = None
+        self._head_stop = threading.Event()
         self.namespace, self.init_kwargs = namespace, dict(init_kwargs or {})
         self.default_time_limit = default_time_limit
         self._slots: list[_Slot] = []
@@ -243,8 +268,33 @@ class RayPlanPool:
         self._running = True
         self._thread = threading.Thread(target=self._loop, name="trunkplan-ray-dispatch", daemon=True)
         self._thread.start()
+        self.head = head_address(self.address)
+        if self.head is not None:
+            self._head_stop.clear()
+            threading.Thread(target=self._watch_head, name="trunkplan-ray-head", daemon=True).start()
+
+    def _watch_head(self) -> None:
+        """Probe the head's port every HEAD_PROBE_S: while it does not answer, plans are refused at
+        once and the health says ``recovering`` (the actors' calls would fail after seconds each),
+        and the log says what Ray then does to this process."""
+        host, _, port = self.head.rpartition(":")
+        while not self._head_stop.wait(HEAD_PROBE_S):
+            try:
+                socket.create_connection((host.strip("[]"), int(port)), timeout=HEAD_PROBE_S).close()
+                up = True
+            except OSError:
+                up = False
+            if not up and self.head_lost_at is None:
+                self.head_lost_at = time.monotonic()
+                log.error("the Ray head at %s does not answer: plans are refused until it does; Ray ends this "
+                          "process if it stays away for 60 s (RAY_gcs_rpc_server_reconnect_timeout_s)", self.head)
+            elif up and self.head_lost_at is not None:
+                log.warning("the Ray head at %s answers again (after %.0f s)", self.head,
+                            time.monotonic() - self.head_lost_at)
+                self.head_lost_at = None
 
     def shutdown(self) -> None:
+        self._head_stop.set()
         if self._thread is not None:
             self._events.put(("stop",))
             self._thread.join(30)
@@ -254,9 +304,13 @@ class RayPlanPool:
     def status(self) -> dict:
         """What the service's health reports: running, recovering (no actor ready) or stopped; actors; plans pending."""
         ready = sum(1 for s in self._slots if s.state == "ready")
-        state = "stopped" if not self._running else ("running" if ready else "recovering")
-        return {"state": state, "actors": len(self._slots), "ready": ready, "pending": self._pending,
-                "capacity": self.capacity, **{k: self.stats[k] for k in ("retried", "timed_out", "lost", "replaced")}}
+        lost = self.head_lost_at
+        state = "stopped" if not self._running else ("running" if ready and lost is None else "recovering")
+        out = {"state": state, "actors": len(self._slots), "ready": ready, "pending": self._pending,
+               "capacity": self.capacity, **{k: self.stats[k] for k in ("retried", "timed_out", "lost", "replaced")}}
+        if lost is not None:
+            out["detail"] = f"the Ray head at {self.head} has not answered for {time.monotonic() - lost:.0f} s"
+        return out
 
     def actor_info(self, timeout: float = 30.0) -> list[dict]:
         """Each actor's pid, node, plan count and cached scenes (slot order)."""
@@ -269,6 +323,10 @@ class RayPlanPool:
         """Queue a plan; the future resolves to the result document or fails with a :class:`ClusterError`."""
         if not self._running:
             raise ClusterError("the Ray planner pool is not running", retry_after=self.retry_after)
+        lost = self.head_lost_at
+        if lost is not None:
+            raise ClusterError(f"the Ray head at {self.head} has not answered for {time.monotonic() - lost:.0f} s; "
+                               f"retry later", retry_after=self.retry_after)
         tl = float(job.get("time_limit") or (job.get("overrides") or {}).get("time_limit") or self.default_time_limit)
         bound = tl * max(1, int(job.get("attempts") or 1)) + self.grace_s
         key = scene_hash(job["scene"])

@@ -62,6 +62,11 @@ class RayPlanPool:
         """The health document's ``planner`` entry."""
         return {"kind": "ray", "address": self.backend.address, **self.backend.status()}
 
+    @property
+    def health(self) -> str:
+        """``degraded`` while the head does not answer or no actor is ready (GET /v1/health)."""
+        return "ok" if self.backend.status()["state"] == "running" else "degraded"
+
     def shutdown(self) -> None:
         self.backend.shutdown()
 

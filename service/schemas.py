@@ -49,6 +49,7 @@ class PlannerStatus(BaseModel):
     timed_out: int | None = None
     lost: int | None = None
     replaced: int | None = None
+    detail: str | None = None
 
 
 class Health(BaseModel):

@@ -94,3 +94,50 @@ def test_a_ray_failure_reaches_the_client_as_one_line_without_server_paths():
     assert failure_detail("the planner raised InputError: /srv/scenes/x.yaml: obstacles[0].file: no triangles") == (
         "the planner raised InputError: x.yaml: obstacles[0].file: no triangles")
     assert len(failure_detail("x" * 5000)) == 500
+
+
+def test_a_head_that_stops_answering_refuses_plans_at_once_and_says_so(monkeypatch, caplog):
+    # the head killed: health said "running" for 60 s while every plan failed after seconds, and then
+    # Ray ended the service with no word of trunkplan's. The pool probes the head's port.
+    import logging
+    import socket
+    import threading
+    import time
+
+    from trunkplan.cluster import pool as cluster_pool
+
+    monkeypatch.setattr(cluster_pool, "HEAD_PROBE_S", 0.1)
+    listener = socket.socket()
+    listener.bind(("127.0.0.1", 0))
+    listener.listen()
+    port = listener.getsockname()[1]
+    p = cluster_pool.RayPlanPool(address=f"127.0.0.1:{port}")
+    p._running, p.head = True, f"127.0.0.1:{port}"  # as start() leaves it (no Ray here)
+    watcher = threading.Thread(target=p._watch_head, daemon=True)
+    with caplog.at_level(logging.WARNING, logger="trunkplan.cluster"):
+        watcher.start()
+        try:
+            time.sleep(0.5)
+            assert p.head_lost_at is None and "detail" not in p.status()
+            listener.close()  # the head goes away
+            deadline = time.monotonic() + 10
+            while p.head_lost_at is None and time.monotonic() < deadline:
+                time.sleep(0.05)
+            status = p.status()
+            assert status["state"] == "recovering" and status["detail"].startswith(f"the Ray head at 127.0.0.1:{port}")
+            with pytest.raises(cluster_pool.ClusterError, match="has not answered for"):
+                p.submit({"scene": _ref("fig1-hold-tip"), "time_limit": 1.0})
+            back = socket.socket()  # and comes back on the same port
+            back.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            back.bind(("127.0.0.1", port))
+            back.listen()
+            deadline = time.monotonic() + 10
+            while p.head_lost_at is not None and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert p.head_lost_at is None
+            back.close()
+        finally:
+            p._head_stop.set()
+            watcher.join(5)
+    text = caplog.text
+    assert "does not answer: plans are refused until it does" in text and "answers again" in text
