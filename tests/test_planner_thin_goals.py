@@ -88,3 +88,22 @@ def test_a_tip_past_reach_is_still_no_ik_solution_and_says_what_was_searched():
     assert res.status == "NO_IK_SOLUTION" and res.planner == "posture-search"  # (it said RRTConnect)
     assert res.detail.startswith("no posture within the section limits reaches the tip [0, 0, 1.2515] (")
     assert "samples" in res.detail
+
+
+@pytest.mark.parametrize("mode", ["posture", "goal"])
+def test_a_tip_just_past_reach_is_reached_within_its_tolerance(mode):
+    # 0.5 mm past quad-x's full stretch (1.25 m) with a 1 mm tolerance: the goal region holds the
+    # stretched trunk's tip, and it was answered NO_IK_SOLUTION
+    tip = np.array([0.0, 0.0, 1.2505])
+    q = {"name": "q", "mode": mode, "links": "free", "goal": {"tip": tip.tolist(), "tolerance": 0.001}}
+    if mode == "goal":
+        q["start"] = {"sections": [{"s": 0.3, "kappa": 0.0, "phi": 0.0}, {"s": 0.27, "kappa": 0.0, "phi": 0.0},
+                                   {"s": 0.23, "kappa": 0.0, "phi": 0.0}, {"s": 0.2, "kappa": 0.0, "phi": 0.0}]}
+    scene = _scene(QUAD, [q])
+    res = plan(scene, scene.queries[0], seed=1)
+    assert res.status == "SUCCESS", res.detail
+    last = [Section(x["s"], x["kappa"], x["phi"]) for x in res.to_dict()["trajectory"][-1]["sections"]]
+    assert _within(scene.robot, last)
+    err = np.linalg.norm(forward(last, scene.robot.dead_lengths).tip - tip)
+    assert err <= 0.001 and res.metrics["max_tip_error"] == pytest.approx(err, abs=1e-9)
+    assert "no posture reaches the goal tip [0, 0, 1.2505] itself: planned to [0, 0, 1.2496]" in res.detail

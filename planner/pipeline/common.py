@@ -148,6 +148,8 @@ class Setup:
     reference_tip: np.ndarray | None
     start_sections: tuple | None = None
     reference_path: Polyline | None = field(default=None)
+    #: said after the result's detail (e.g. that the goal was reached within its tolerance only)
+    note: str = ""
 
 
 def fmt(p) -> str:

@@ -167,6 +167,7 @@ def result_from_states(req: Request, setup: Setup, planner: str, X: np.ndarray, 
         metrics["angle_error"] = float(math.atan2(np.linalg.norm(np.cross(tz, d)), float(tz @ d)))
     metrics["planning_time"] = time.perf_counter() - req.t0
     links = [float(v) for v in chain_redundancy_from_endpoints(sol.endpoints[-1])[0]]
-    res = PlanResult("SUCCESS", detail, query.mode, planner, robot, links, traj, metrics, scene=req.scene.ref)
+    res = PlanResult("SUCCESS", detail + setup.note, query.mode, planner, robot, links, traj, metrics,
+                     scene=req.scene.ref)
     res.cost = objective.path_cost(metrics, s, kappa)
     return res

@@ -38,9 +38,43 @@ def sample_goals(req: Request, start: Start) -> Setup:
     if setup is None:
         raise PlanningError("INVALID_GOAL", f"unknown mode {req.query.mode!r}")
     out = setup(req, start)
+    if not out.goals.ok and out.goals.status == "NO_IK_SOLUTION":
+        out = _within_tolerance(req, start, setup, out)
     if not out.goals.ok:
         raise PlanningError(out.goals.status, out.goals.detail)
     return out
+
+
+#: Share of a tip goal's tolerance by which a tip no posture reaches is moved towards the base
+#: before the goal is said unreachable [-].
+TOLERANCE_SHARE = 0.9
+
+
+def _within_tolerance(req: Request, start: Start, setup, failed: Setup) -> Setup:
+    """A tip goal just past reach is reached within its tolerance: the goal region is a ball of that
+    radius, so the tip moved towards the base by TOLERANCE_SHARE of it is planned instead; the
+    result's tip error is measured from the goal itself and its detail says so. ``failed``
+    stands when that tip is not reached either (or the goal is not a tip of a posture or goal query)."""
+    import dataclasses
+
+    query, goal = req.query, req.query.goal
+    tol = float(getattr(goal, "tolerance", 0.0) or 0.0)
+    if query.mode not in ("posture", "goal") or getattr(goal, "tip", None) is None or _direction(goal) is not None:
+        return failed
+    tip = np.asarray(goal.tip, dtype=float)
+    norm = float(np.linalg.norm(tip))
+    if not tol > 0 or norm <= tol:
+        return failed
+    nearer = tip * (1.0 - TOLERANCE_SHARE * tol / norm)
+    moved_goal = dataclasses.replace(goal, tip=tuple(float(v) for v in nearer))
+    moved = dataclasses.replace(req, query=dataclasses.replace(query, goal=moved_goal))
+    out = setup(moved, start)
+    if not out.goals.ok:
+        return failed
+    gap = TOLERANCE_SHARE * tol
+    return dataclasses.replace(out, reference_tip=tip, note=(
+        f"; no posture reaches the goal tip {fmt(tip)} itself: planned to {fmt(nearer)}, {gap * 1e3:.3g} mm "
+        f"nearer the base, within the goal's tolerance of {tol * 1e3:.3g} mm"))
 
 
 def ranker(objective: Objective, validity: Validity, start: np.ndarray | None = None):
