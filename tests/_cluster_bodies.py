@@ -656,7 +656,7 @@ def part(results: dict, name: str):
     return r
 
 
-def serve_with_more_actors_than_cpus(_args: dict) -> dict:
+def serve_with_more_actors_than_cpus() -> dict:
     """``serve --planner ray --ray-actors 3`` on the two-CPU cluster: it printed "serving on", waited
     120 s for actors that could not be placed, then a 50-line traceback, exit 3."""
     import subprocess
