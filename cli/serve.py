@@ -152,6 +152,11 @@ def run(args: argparse.Namespace) -> int:
         if problem:
             print(f"trunkplan serve: {problem}", file=sys.stderr)
             return 2
+        import signal
+
+        # ray.init installed a SIGTERM handler that exits 15; uvicorn raises the signal again once it
+        # has shut down, and the service then ended 15 on Ray, 143 (killed by SIGTERM) on the local planner
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
     store = None
     try:   # before serving: an outdated PostgreSQL schema (or a bad URL) refuses to start, and so does a
         # store that cannot take the shipped scenes (a full or read-only disk): said, not a traceback

@@ -532,6 +532,7 @@ def service_topology(tmp: str) -> dict:
                              "hung": th.is_alive()}
             mark("killed")
             _end(*procs[1:])  # replica b, the local service and nginx are done: they stop while a recovers
+            out["ended"] = {"ray": procs[1].returncode, "local": procs[2].returncode}  # SIGTERM to each group
             # the killed actor's replacement warms up (imports, kernels) before the pool is running again
             settle = time.monotonic() + 90
             while True:

@@ -137,3 +137,8 @@ def test_a_sweep_with_no_free_cpu_says_so(topo):
     assert r["code"] == 2 and "Traceback" not in r["stderr"], r
     assert "a task needs 1 CPUs; 0 of the cluster's 2 are free" in r["stderr"], r["stderr"]
     assert r["elapsed"] < 90
+
+
+def test_a_stop_signal_ends_serve_on_ray_as_on_the_local_planner(topo):
+    # Ray's own SIGTERM handler made it exit 15; the local service ends as SIGTERM's (-15 here, 143 in a shell)
+    assert topo["ended"]["ray"] == topo["ended"]["local"] == -15, topo["ended"]
