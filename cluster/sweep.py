@@ -45,6 +45,35 @@ class ClusterUnreachable(ConnectionError):
     """No Ray cluster at the address (a sentence naming it, no traceback)."""
 
 
+#: How long connecting to a cluster may take [s]: a port where something else listens (an HTTP
+#: server) kept ``ray.init`` retrying for minutes.
+CONNECT_TIMEOUT_S = 45.0
+
+
+def _init_within(timeout: float, **kwargs) -> None:
+    """``ray.init(**kwargs)``, given up after ``timeout`` (TimeoutError): it runs in a thread of its
+    own, left to end with the process when it does not return."""
+    import threading
+
+    import ray
+
+    box: dict = {}
+
+    def init() -> None:
+        try:
+            ray.init(**kwargs)
+        except BaseException as exc:  # noqa: BLE001 — handed to the caller
+            box["error"] = exc
+
+    thread = threading.Thread(target=init, name="trunkplan-ray-init", daemon=True)
+    thread.start()
+    thread.join(timeout)
+    if thread.is_alive():
+        raise TimeoutError
+    if "error" in box:
+        raise box["error"]
+
+
 def connect(address: str | None, option: str = "--ray") -> None:
     """``ray.init(address)`` once (token auth from ``RAY_AUTH_TOKEN_PATH`` / ``RAY_AUTH_TOKEN``).
 
@@ -72,7 +101,13 @@ def connect(address: str | None, option: str = "--ray") -> None:
             raise ClusterUnreachable(f"cannot connect to the Ray cluster at {target} ({option}): "
                                      f"{getattr(exc, 'strerror', None) or exc}") from None
     try:
-        ray.init(address=address, log_to_driver=False, logging_level="ERROR", namespace="trunkplan")
+        _init_within(CONNECT_TIMEOUT_S, address=address, log_to_driver=False, logging_level="ERROR",
+                     namespace="trunkplan")
+    except TimeoutError:
+        raise ClusterUnreachable(
+            f"cannot connect to the Ray cluster at {target or address} ({option}): no answer as a Ray cluster within "
+            f"{CONNECT_TIMEOUT_S:.0f} s (is it a Ray head's GCS port, HOST:6379, or a Ray Client's ray://HOST:10001?)"
+        ) from None
     except Exception as exc:  # ConnectionError, auth failures: one line for the user
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         token = os.environ.get("RAY_AUTH_TOKEN_PATH", "").strip()

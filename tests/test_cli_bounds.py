@@ -268,3 +268,33 @@ def test_serve_refuses_a_public_url_that_is_no_url(url):
     with pytest.raises(ValidationError, match="expected http://HOST"):
         Settings(public_url=url)
     assert Settings(public_url="https://planner.lab:8443/").public_url == "https://planner.lab:8443/"
+
+
+def test_a_ray_address_where_something_else_listens_is_given_up_in_bounded_time(tmp_path):
+    # an HTTP server's port: ray.init retried for minutes (still at it after 400 s); here the bound is 3 s
+    import socket
+    import subprocess
+    import sys
+    import time
+
+    pytest.importorskip("ray", reason="the [ray] extra is not installed")
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen()
+    port = server.getsockname()[1]
+    code = ("import sys, trunkplan.cluster.sweep as s\n"
+            "s.CONNECT_TIMEOUT_S = 3.0\n"
+            "try:\n"
+            f"    s.connect('127.0.0.1:{port}', '--ray')\n"
+            "except s.ClusterUnreachable as e:\n"
+            "    print(e)\n"
+            "    sys.exit(2)\n")
+    t0 = time.monotonic()
+    try:
+        p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    finally:
+        server.close()
+    assert p.returncode == 2, (p.stdout, p.stderr)
+    assert f"cannot connect to the Ray cluster at 127.0.0.1:{port} (--ray): no answer as a Ray cluster within 3 s" \
+        in p.stdout
+    assert time.monotonic() - t0 < 60
