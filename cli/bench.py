@@ -26,24 +26,35 @@ def run(args: argparse.Namespace) -> int:
     module = importlib.import_module(f"trunkplan.benchmarks.{args.name}")
     # SIGTERM unwinds as Ctrl-C does, so that the servers a bench started (serve, controller-sim,
     # a trivial app) are stopped by its own clean-up: they outlived a `kill PID` of the bench
-    terminated = []
+    # A Ctrl-C is recorded as well as raised: a KeyboardInterrupt raised inside a garbage-collector
+    # callback is swallowed ("Exception ignored in ..."), and the bench then ran on to exit 0
+    signalled = []
 
-    def on_term(signum, _frame):
-        terminated.append(signum)
+    def on_signal(signum, _frame):
+        signalled.append(signum)
         raise KeyboardInterrupt
 
     main_thread = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGTERM, on_term) if main_thread else None
+    previous = {}
+    if main_thread:
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            previous[sig] = signal.signal(sig, on_signal)
     try:
-        return module.main(args.rest)
+        code = module.main(args.rest)
     except ResultsNotWritten as exc:  # the results are on stdout; their file is not
         print(f"trunkplan bench {args.name}: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        if not terminated:
+        if signal.SIGTERM not in signalled:
             raise
         print(f"trunkplan bench {args.name}: terminated (SIGTERM)", file=sys.stderr)
         return 128 + signal.SIGTERM
     finally:
-        if main_thread:
-            signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if signal.SIGTERM in signalled:  # a signal swallowed on the way (the run is not a complete one)
+        print(f"trunkplan bench {args.name}: terminated (SIGTERM)", file=sys.stderr)
+        return 128 + signal.SIGTERM
+    if signalled:
+        raise KeyboardInterrupt
+    return code

@@ -142,3 +142,31 @@ def test_the_planning_table_names_every_query_whole():
     lines = _table([{**row, "scene": "shelf-scan", "query": q} for q in names]).splitlines()
     assert [line.split()[0] for line in lines[2:]] == [f"shelf-scan.{q}" for q in names]
     assert len({len(line) for line in lines}) == 1, "the columns stay aligned"
+
+
+def test_a_ctrl_c_swallowed_on_the_way_still_ends_the_bench_interrupted(capsys):
+    # a KeyboardInterrupt raised inside a garbage-collector callback is swallowed ("Exception ignored
+    # in: <function _collection_gced ...>"): bench store then ran on and exited 0
+    import os
+    import signal
+
+    import trunkplan.benchmarks.kinematics as kin
+    from trunkplan.cli import main
+
+    def swallowing(argv):
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(1000):  # the handler runs between bytecodes
+                pass
+        except KeyboardInterrupt:
+            pass  # as a callback that swallows it
+        print("the run went on")
+        return 0
+
+    original, kin.main = kin.main, swallowing
+    try:
+        assert main(["bench", "kinematics"]) == 130
+    finally:
+        kin.main = original
+    out, err = capsys.readouterr()
+    assert "the run went on" in out and err.strip().splitlines()[-1] == "trunkplan bench: interrupted"
