@@ -2,7 +2,7 @@
 
     pool = RayPlanPool(address="auto", queue=8)
     pool.start()                         # connects (ray.init) and starts the actors
-    fut = pool.submit(job, timeout=30)   # concurrent.futures.Future[dict]; raises ClusterBusy when full
+    fut = pool.submit(job, timeout=30)   # Future[dict]; ClusterBusy when full; timeout: the run bound at least
     result = fut.result()                # the result document (ARCHITECTURE.md §5), or a ClusterError
     pool.shutdown()
 
@@ -25,8 +25,9 @@ Behaviour
     the time bound counts from the start of the plan and a dying actor takes only its own job.
   * **Time bound.** A plan running longer than ``time_limit × attempts + grace_s`` is abandoned:
     its actor is killed (C++ planning code cannot be interrupted) and replaced, and the future
-    fails with :class:`PlanTimedOut`. A job that cannot start within its ``timeout`` (no actor
-    available) fails with :class:`PlanLost`.
+    fails with :class:`PlanTimedOut` (a ``timeout`` given to :meth:`submit` raises that bound to at
+    least itself). A job that cannot start within ``max_wait_s`` (no actor free) fails with
+    :class:`PlanLost`.
   * **Failures.** An actor or node that dies mid-plan: the job is retried once on another actor
     (the dead one is replaced in the background); a second death fails it with :class:`PlanLost`.
     An exception raised by the planning code itself fails the job with :class:`PlanFailed` and is not retried.
@@ -55,8 +56,11 @@ log = logging.getLogger("trunkplan.cluster")
 CAPACITY_WAIT_S = 15.0
 
 
-#: How often the pool probes the Ray head's port [s].
+#: How often the pool probes the Ray head's port [s], how long a probe's connect may take [s], and
+#: how many probes in a row must fail before the head counts as lost [-].
 HEAD_PROBE_S = 2.0
+PROBE_CONNECT_S = 2.0
+HEAD_MISSES = 2
 
 
 def head_address(address: str | None) -> str | None:
@@ -278,12 +282,14 @@ class RayPlanPool:
         once and the health says ``recovering`` (the actors' calls would fail after seconds each),
         and the log says what Ray then does to this process."""
         host, _, port = self.head.rpartition(":")
+        misses = 0
         while not self._head_stop.wait(HEAD_PROBE_S):
             try:
-                socket.create_connection((host.strip("[]"), int(port)), timeout=HEAD_PROBE_S).close()
-                up = True
+                socket.create_connection((host.strip("[]"), int(port)), timeout=PROBE_CONNECT_S).close()
+                misses = 0
             except OSError:
-                up = False
+                misses += 1
+            up = misses < HEAD_MISSES  # one missed probe (a busy machine) is not a lost head
             if not up and self.head_lost_at is None:
                 self.head_lost_at = time.monotonic()
                 log.error("the Ray head at %s does not answer: plans are refused until it does; Ray ends this "

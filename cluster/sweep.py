@@ -130,7 +130,9 @@ def fan_out(fn: Callable, items: Sequence[tuple], address: str | None = "auto", 
 
     problem = capacity_problem(None, num_cpus, task=True)  # none free (a service's actors hold them): it waited
     if problem:                                              # with no word, forever
-        raise ClusterUnreachable(f"the Ray cluster at {address}: {problem}")
+        from .pool import head_address
+
+        raise ClusterUnreachable(f"the Ray cluster at {head_address(address) or address}: {problem}")
     task = _task().options(num_cpus=num_cpus, max_retries=1, retry_exceptions=False)
     fn_ref = ray.put(fn)
     limit = in_flight or max(2, int(2 * ray.cluster_resources().get("CPU", 1) // num_cpus))

@@ -13,7 +13,7 @@ means ``NO_IK_SOLUTION``; some within limits but all colliding means ``GOAL_IN_C
 Both are found in a few batches (tens of milliseconds), never by waiting for a timeout. Where the
 tip's in-limit postures are a thin set (a nearly stretched trunk, a tight fold), no batch sample
 may be within limits: the samples nearest to the limits are then refined towards them
-(:func:`_refine`, under 0.1 s) before ``NO_IK_SOLUTION`` is said.
+(:func:`_refine`, about 0.05 s) before ``NO_IK_SOLUTION`` is said.
 """
 
 from __future__ import annotations
@@ -66,6 +66,9 @@ class GoalSet:
     within_limits: int = 0
     #: perf_counter time at which the first valid state was found (None: none was)
     first_valid_at: float | None = None
+    #: NO_IK_SOLUTION only: whether a chain of the robot's link lengths reached the tip at all (only
+    #: outside the limits); False: the tip is out of the links' reach
+    chains: bool = False
 
     @property
     def ok(self) -> bool:
@@ -332,7 +335,8 @@ def find_goals(
                         if np.isfinite(near_v).any() else f" ({drawn} samples)")
             return GoalSet(
                 np.empty((0, space.dim)), "NO_IK_SOLUTION",
-                f"no posture within the section limits reaches {what}{searched}", 0
+                f"no posture within the section limits reaches {what}{searched}", 0,
+                chains=bool(np.isfinite(near_v).any())
             )
         return GoalSet(
             np.empty((0, space.dim)),

@@ -117,7 +117,10 @@ def _numba_caches_in(folder: Path | None) -> None:
 
         folder = Path(tempfile.mkdtemp(prefix="trunkplan-numba-"))
         atexit.register(shutil.rmtree, folder, True)
-    os.environ["NUMBA_CACHE_DIR"] = str(folder)
+    os.environ["NUMBA_CACHE_DIR"] = str(folder)  # (children inherit it: they share the folder)
+    numba = sys.modules.get("numba")
+    if numba is not None:  # imported already (a notebook): it read the variable then, so again now
+        numba.core.config.reload_config()
 
 
 def _suffix() -> str:
@@ -173,12 +176,29 @@ def _compiled():
     return module
 
 
+def _built_elsewhere(name: str) -> Path | None:
+    """The module built already in another folder of the search order (the package's
+    ``__pycache__``, where an administrator may have built it at install time, or the user's
+    cache): used as it is, not built again."""
+    candidates = [_SOURCE.parent / "__pycache__"]
+    with contextlib.suppress(RuntimeError):
+        xdg = os.environ.get("XDG_CACHE_HOME", "").strip()
+        candidates.insert(0, (Path(xdg) if xdg else Path.home() / ".cache") / "trunkplan")
+    for folder in candidates:
+        path = folder / (name + _suffix())
+        if path.is_file():
+            return path
+    return None
+
+
 def _aot(folder: Path):
     if os.environ.get(MODE_ENV, "aot").strip().lower() == "jit":
         return None
     try:
         name = module_name()
         path = folder / (name + _suffix())
+        if not path.exists() and not os.environ.get("NUMBA_CACHE_DIR", "").strip():
+            path = _built_elsewhere(name) or path
         if path.exists():
             return _load(path, name)
         failed = folder / (name + ".failed")

@@ -162,6 +162,7 @@ class OmplProblem:
         planner = spec.create(self.si, self.ompl_space)
         self.ss.setPlanner(planner)
         t0 = time.perf_counter()
+        level = ou.getLogLevel() if spec.quiet else None
         if spec.quiet:
             ou.setLogLevel(ou.LogLevel.LOG_NONE)
         try:
@@ -177,7 +178,7 @@ class OmplProblem:
                 status = self._solve_with_restarts(t0 + max(time_limit, 1e-3))
         finally:
             if spec.quiet:
-                ou.setLogLevel(ou.LogLevel.LOG_ERROR)
+                ou.setLogLevel(level)
         solve_time = time.perf_counter() - t0
         name = status.asString()
         if not self.ss.haveExactSolutionPath():

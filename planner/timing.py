@@ -333,7 +333,7 @@ def time_parameterize(robot: Robot, s: np.ndarray, kappa: np.ndarray, phi: np.nd
     if robot.actuators is None:
         # virtual actuators: three at 0, 120 and 240 degrees on each section's tube radius. A proxy
         # of [s, s·κ] did not depend on φ: a swing about the axis at constant bend took no time
-        radii, angles = robot.radii, np.radians([0.0, 120.0, 240.0])
+        radii, angles = np.maximum(robot.radii, 1e-3), np.radians([0.0, 120.0, 240.0])  # (a radius of 0: 1 mm)
         L = np.concatenate([actuator_lengths_from_sections(s[:, i], kappa[:, i], phi[:, i], radii[i], angles)
                             for i in range(robot.n)], axis=1)
         speed, accel = FALLBACK_SPEED, 10.0 * FALLBACK_SPEED

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import Problem
+from .errors import Problem, scrub_paths
 
 log = logging.getLogger("trunkplan.service")
 
@@ -163,8 +163,11 @@ def _worker_main(conn, parent_pid: int, memory_mb: int | None, warm_args: tuple 
     try:
         _warm(*warm_args)
     except BaseException as exc:  # noqa: BLE001 — an import or the kernels failed: the pool says why
-        why = (f"out of memory (its address space is bounded at {memory_mb} MB: TRUNKPLAN_WORKER_MEMORY_MB)"
-               if isinstance(exc, MemoryError) else f"{type(exc).__name__}: {exc}"[:300])
+        if isinstance(exc, MemoryError):
+            why = ("out of memory" + (f" (its address space is bounded at {memory_mb} MB: TRUNKPLAN_WORKER_MEMORY_MB)"
+                                      if memory_mb else ""))
+        else:
+            why = f"{type(exc).__name__}: {exc}"[:300]
         with contextlib.suppress(Exception):
             conn.send(("failed", why))
         return
@@ -315,7 +318,8 @@ class PlanPool:
             self._forget(w)
             why = why or f"it died (exit code {w.proc.exitcode})"
             self._warm_failures += 1
-            self.start_problem = f"a planning worker could not start: {why}"
+            # clients read it (GET /v1/health/ready needs no token): no server paths; the log has them
+            self.start_problem = f"a planning worker could not start: {scrub_paths(why)}"
             delay = min(WARM_RETRY_MAX_S, 2.0 ** (self._warm_failures - 1))
             log.error("planning worker %s could not start while warming up: %s; retrying in %.0f s",
                       w.pid, why, delay)

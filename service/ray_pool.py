@@ -63,6 +63,15 @@ class RayPlanPool:
         return {"kind": "ray", "address": self.backend.address, **self.backend.status()}
 
     @property
+    def backend_problem(self) -> str | None:
+        """Why plans cannot run now (GET /v1/health/ready answers 503 with it), else None."""
+        status = self.backend.status()
+        if status["state"] == "running":
+            return None
+        return status.get("detail") or ("no planner actor is ready" if status["state"] == "recovering"
+                                         else "the Ray planner pool is not running")
+
+    @property
     def health(self) -> str:
         """``degraded`` while the head does not answer or no actor is ready (GET /v1/health)."""
         return "ok" if self.backend.status()["state"] == "running" else "degraded"

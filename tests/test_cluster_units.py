@@ -127,6 +127,17 @@ def test_a_head_that_stops_answering_refuses_plans_at_once_and_says_so(monkeypat
             assert status["state"] == "recovering" and status["detail"].startswith(f"the Ray head at 127.0.0.1:{port}")
             with pytest.raises(cluster_pool.ClusterError, match="has not answered for"):
                 p.submit({"scene": _ref("fig1-hold-tip"), "time_limit": 1.0})
+            # and the service's readiness says so (a balancer stops routing to it)
+            from trunkplan.service.errors import Problem
+            from trunkplan.service.ray_pool import RayPlanPool as ServicePool
+            from trunkplan.service.routers.health import ready
+
+            service_pool = ServicePool.__new__(ServicePool)
+            service_pool.backend, service_pool.retry_after = p, 1
+            with pytest.raises(Problem) as refused:
+                ready(service_pool)
+            assert refused.value.status == 503 and "has not answered" in refused.value.detail
+            assert service_pool.health == "degraded"
             back = socket.socket()  # and comes back on the same port
             back.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             back.bind(("127.0.0.1", port))

@@ -255,7 +255,6 @@ def test_a_terminated_bench_stops_the_servers_it_started(tmp_path):
         while not (kids := _children(bench.pid)) and time.monotonic() < deadline:
             time.sleep(0.05)
         assert kids, "the bench started no controller-sim"
-        (sim,) = kids
         time.sleep(1.0)  # under way
         bench.send_signal(signal.SIGTERM)
         _, err = bench.communicate(timeout=30)
@@ -264,10 +263,11 @@ def test_a_terminated_bench_stops_the_servers_it_started(tmp_path):
     assert bench.returncode == 143, err
     assert err.strip().splitlines()[-1] == "trunkplan bench streaming: terminated (SIGTERM)", err
     assert "Traceback" not in err
-    with pytest.raises(ProcessLookupError):  # gone: stopped by the bench, and reaped
-        for _ in range(100):
-            os.kill(sim, 0)
-            time.sleep(0.05)
+    for sim in kids:  # gone: stopped by the bench, and reaped
+        with pytest.raises(ProcessLookupError):
+            for _ in range(100):
+                os.kill(sim, 0)
+                time.sleep(0.05)
 
 
 def test_execute_no_realtime(capsys, demo):

@@ -236,12 +236,14 @@ def test_with_no_home_and_a_read_only_package_the_kernels_still_serve(tmp_path):
             "ok = kernels.within_limits(np.full((2, 1), 0.5), np.zeros((2, 1)), np.zeros((2, 1)),\n"
             "                           np.zeros(1), np.ones(1), np.ones(1))\n"
             "print(kernels.MODE, ok.tolist())\n")
+    # and with numba imported first (a notebook), which reads NUMBA_CACHE_DIR when it is imported
     script = (f"mount --bind {planner_dir} {planner_dir} && mount -o remount,bind,ro {planner_dir} && "
               f"{{ touch {planner_dir}/probe 2>/dev/null && echo WRITABLE; "
-              f"{shlex.join([sys.executable, '-c', code])}; }}")
+              f"{shlex.join([sys.executable, '-c', code])}; "
+              f"{shlex.join([sys.executable, '-c', 'import numba; ' + code])}; }}")
     out = subprocess.run(["unshare", "-m", "sh", "-c", script], capture_output=True, text=True, timeout=300, env=env)
     assert "WRITABLE" not in out.stdout and "Traceback" not in out.stderr, out.stdout + out.stderr
-    assert out.stdout.split() == ["jit", "[True,", "True]"], out.stdout + out.stderr
+    assert out.stdout.split() == ["jit", "[True,", "True]"] * 2, out.stdout + out.stderr
     private = tmp_path / "tmp" / f"trunkplan-{os.getuid()}"  # the build was tried there, and numba caches there
     assert oct(private.stat().st_mode & 0o777) == "0o700"
     assert list(private.glob("trunkplan_kernels_*.failed")) and list(private.glob("planner_*"))

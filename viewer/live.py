@@ -77,7 +77,8 @@ class LiveRun:
 
     @property
     def running(self) -> bool:
-        return not self._done.is_set()
+        """A run is under way, or its end is being shown (a new one starts after that)."""
+        return not (self._done.is_set() and self._finished.is_set())
 
     def start(self) -> bool:
         """Start a run (False when one is running)."""
@@ -124,14 +125,14 @@ class LiveRun:
         finally:
             self._session, self._controller = None, None
             self._done.set()
-            if v.server is not None and self._button is not None:
-                self._button.disabled = False
         try:
             if self.result is not None:
                 self._show_last()
                 self._set_info(self._result_text(self.result))
         finally:
             self._finished.set()
+            if v.server is not None and self._button is not None:  # a new run only after this one's end is shown
+                self._button.disabled = False
 
     def _on_status(self, status: dict) -> None:
         self.status = status

@@ -38,8 +38,8 @@ def sample_goals(req: Request, start: Start) -> Setup:
     if setup is None:
         raise PlanningError("INVALID_GOAL", f"unknown mode {req.query.mode!r}")
     out = setup(req, start)
-    if not out.goals.ok and out.goals.status == "NO_IK_SOLUTION":
-        out = _within_tolerance(req, start, setup, out)
+    if not out.goals.ok and out.goals.status == "NO_IK_SOLUTION" and not out.goals.chains:
+        out = _within_tolerance(req, start, setup, out)  # (past the links' reach: moving nearer may help)
     if not out.goals.ok:
         raise PlanningError(out.goals.status, out.goals.detail)
     return out
@@ -69,9 +69,13 @@ def _within_tolerance(req: Request, start: Start, setup, failed: Setup) -> Setup
     moved_goal = dataclasses.replace(goal, tip=tuple(float(v) for v in nearer))
     moved = dataclasses.replace(req, query=dataclasses.replace(query, goal=moved_goal))
     out = setup(moved, start)
+    gap = TOLERANCE_SHARE * tol
+    if out.goals.status == "GOAL_IN_COLLISION":  # postures within the tolerance exist: every one collides
+        out.goals.detail += (f" (the goal tip {fmt(tip)} itself is past reach; this is {gap * 1e3:.3g} mm nearer "
+                             f"the base, within its tolerance)")
+        return out
     if not out.goals.ok:
         return failed
-    gap = TOLERANCE_SHARE * tol
     return dataclasses.replace(out, reference_tip=tip, note=(
         f"; no posture reaches the goal tip {fmt(tip)} itself: planned to {fmt(nearer)}, {gap * 1e3:.3g} mm "
         f"nearer the base, within the goal's tolerance of {tol * 1e3:.3g} mm"))

@@ -1,8 +1,7 @@
 """Liveness and the planner backend's state (``GET /v1/health``), readiness (``GET /v1/health/ready``)."""
 
-from importlib.metadata import PackageNotFoundError, version
-
 from fastapi import APIRouter
+from trunkplan import __version__
 
 from ..deps import PoolDep
 from ..errors import Problem
@@ -10,10 +9,7 @@ from ..schemas import Health, PlannerStatus, Ready
 
 router = APIRouter(prefix="/v1", tags=["health"])
 
-try:
-    VERSION = version("trunkplan")
-except PackageNotFoundError:  # running from a source tree
-    VERSION = "0+unknown"
+VERSION = __version__  # the one version (an editable install's metadata may be older)
 
 
 @router.get("/health", response_model=Health)
@@ -30,7 +26,11 @@ def ready(pool: PoolDep) -> Ready:
     checkers), so a first plan is as fast as later ones, while one at least serves; 503 with
     Retry-After before, and when none does (every worker died, or none can start: it says why)."""
     readiness = getattr(pool, "readiness", None)
+    serving = getattr(pool, "serving", None)
     if readiness is None:  # a pool without a warm-up of its own (e.g. Ray actors): ready when running
+        why = getattr(pool, "backend_problem", None)  # e.g. the Ray head does not answer
+        if why:
+            raise Problem(503, "NOT_READY", f"no planner serves: {why}; retry shortly", headers={"Retry-After": "1"})
         return Ready(workers=getattr(pool, "workers", 0), warm_s=None)
     if not readiness.ready:
         why = f" ({readiness.error})" if readiness.error else ""
