@@ -59,7 +59,7 @@ def test_the_default_out_is_checked_too(capsys, tmp_path, monkeypatch):
     assert "--out: cannot write in ." in _refused(capsys, "kinematics")
 
 
-def test_results_are_printed_before_their_file_is_written(capsys, tmp_path):
+def test_results_are_printed_before_their_file_is_written(capsys, tmp_path, monkeypatch):
     # the file is written after the results are printed: a folder gone or a disk full at the end of
     # a run of minutes loses the file, not the run (it raised before printing anything)
     import argparse
@@ -83,11 +83,8 @@ def test_results_are_printed_before_their_file_is_written(capsys, tmp_path):
     def run_then_lose_the_folder(argv):
         report.emit(argparse.Namespace(out=afile / "y.json", json=True))
 
-    original, kin.main = kin.main, run_then_lose_the_folder
-    try:
-        assert main(["bench", "kinematics"]) == 1
-    finally:
-        kin.main = original
+    monkeypatch.setattr(kin, "main", run_then_lose_the_folder)
+    assert main(["bench", "kinematics"]) == 1
     out, err = capsys.readouterr()
     assert '"value": 1.5' in out
     assert err.strip().splitlines() == [f"trunkplan bench kinematics: results printed above but not written to "
@@ -144,7 +141,7 @@ def test_the_planning_table_names_every_query_whole():
     assert len({len(line) for line in lines}) == 1, "the columns stay aligned"
 
 
-def test_a_ctrl_c_swallowed_on_the_way_still_ends_the_bench_interrupted(capsys):
+def test_a_ctrl_c_swallowed_on_the_way_still_ends_the_bench_interrupted(capsys, monkeypatch):
     # a KeyboardInterrupt raised inside a garbage-collector callback is swallowed ("Exception ignored
     # in: <function _collection_gced ...>"): bench store then ran on and exited 0
     import os
@@ -163,10 +160,7 @@ def test_a_ctrl_c_swallowed_on_the_way_still_ends_the_bench_interrupted(capsys):
         print("the run went on")
         return 0
 
-    original, kin.main = kin.main, swallowing
-    try:
-        assert main(["bench", "kinematics"]) == 130
-    finally:
-        kin.main = original
+    monkeypatch.setattr(kin, "main", swallowing)
+    assert main(["bench", "kinematics"]) == 130
     out, err = capsys.readouterr()
     assert "the run went on" in out and err.strip().splitlines()[-1] == "trunkplan bench: interrupted"
