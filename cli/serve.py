@@ -180,7 +180,18 @@ def run(args: argparse.Namespace) -> int:
         print(f"trunkplan serve: the database is not usable: {reason}{_sqlite_hint(settings)}",
               file=sys.stderr)
         return _closed(store, 2)
-    app = create_app(settings, store=store, seeded=True)
+    pool = None
+    if settings.planner == "ray":  # the actors start before "serving on": a failure is one line, not
+        from trunkplan.cluster.pool import ClusterError  # uvicorn's startup traceback
+        from trunkplan.service.app import make_pool
+
+        pool = make_pool(settings)
+        try:
+            pool.backend.start()
+        except ClusterError as exc:
+            print(f"trunkplan serve: --planner ray: {exc}", file=sys.stderr)
+            return _closed(store, 2)
+    app = create_app(settings, store=store, seeded=True, pool=pool)
     where = f"Ray cluster {settings.ray_address}" if settings.planner == "ray" else f"{settings.pool_size} processes"
     print(f"trunkplan: serving on http://{settings.host}:{settings.port} (docs at /docs); scenes from "
           f"{settings.scenes_dir}; stored state in {store.url}; planning on {where}", file=sys.stderr)

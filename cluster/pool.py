@@ -247,8 +247,11 @@ class RayPlanPool:
         return self._pending
 
     def start(self) -> None:
+        """Connect and start the actors (a second call, on a running pool, does nothing)."""
         import ray
 
+        if self._running:
+            return
         if not ray.is_initialized():
             ray.init(address=self.address, namespace=self.namespace, log_to_driver=False,
                      logging_level="ERROR", **self.init_kwargs)

@@ -39,10 +39,12 @@ def open_service_store(settings: Settings):
     return open_store(url, settings.data_dir, retention=retention)
 
 
-def create_app(settings: Settings | None = None, store=None, seeded: bool = False) -> FastAPI:
+def create_app(settings: Settings | None = None, store=None, seeded: bool = False, pool=None) -> FastAPI:
     """The app; ``store`` (optional) is an open store it then owns (``trunkplan serve`` opens it first,
     to refuse an outdated schema before serving), else the lifespan opens the one the settings name;
-    ``seeded``: the store holds the scenes folder's scenes already (``serve`` seeds it first)."""
+    ``seeded``: the store holds the scenes folder's scenes already (``serve`` seeds it first);
+    ``pool``: a planner pool it then owns (``serve`` starts Ray's actors first, to refuse in one line
+    a cluster that cannot start them), else the lifespan makes the one the settings name."""
     settings = settings or get_settings()
 
     @asynccontextmanager
@@ -60,7 +62,7 @@ def create_app(settings: Settings | None = None, store=None, seeded: bool = Fals
             st.start_retention()  # on a thread of its own: no request waits for a sweep
             app.state.store = st
             app.state.plans = PlanEntries(st)
-            app.state.pool = make_pool(settings, catalog)
+            app.state.pool = pool if pool is not None else make_pool(settings, catalog)
             app.state.pool.start(before_ready=lambda: warm_catalog(catalog))
             app.state.link = ControllerLink(catalog.robot(settings.robot), settings.controller, st,
                                             address=settings.address, lease_ttl_s=settings.lease_ttl_s,
