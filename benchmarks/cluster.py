@@ -221,8 +221,11 @@ def main(argv: list[str] | None = None) -> int:
     rep.row(case="quick plan, Ray pool (1 actor)", p50_ms=ray50, p99_ms=_pct(m["ray_ms"], 0.99),
             note=f"planner itself {statistics.median(m['plan_ms']):.2f} ms")
     rep.row(case="real plans, 1 node × 1 CPU", plans_per_s=m["pps_1"])
+    ratio = m["pps_2"] / m["pps_1"]
+    # two 1-CPU nodes can at most double one node's rate: more is the noise of too few plans
     rep.row(case=f"real plans, 2 nodes × 1 CPU ({m['actors_2']} actors)", plans_per_s=m["pps_2"],
-            note=f"{m['pps_2'] / m['pps_1']:.2f}x one node")
+            note=f"{ratio:.2f}x one node" + (" (above 2x, which two 1-CPU nodes cannot give: too few plans to "
+                                             "tell; more with --plans)" if ratio > 2.0 else ""))
     rep.row(case="sweep task (no-op), 1 node", p50_ms=m["sweep_task_ms"], note="wall per task, mean")
     rep.row(case="sweep task (no-op), 2 nodes", p50_ms=m["sweep_task_ms_2"], note="wall per task, mean")
     rep.row(case="start-up: cluster (head + 1 node)", seconds=startup)
@@ -244,7 +247,8 @@ def main(argv: list[str] | None = None) -> int:
                      f"{row['warm_s']:.0f} s: {row['dominated_by']}")
     rep.target("Ray per-plan overhead p50 [ms] (baseline: the local pool's p50, same plans)", "<= 5 ms",
                ray50 - local50, ray50 - local50 <= 5.0, baseline=local50)
-    rep.target("2 nodes vs 1 node plans/s [x] (2 cores, shared; baseline: 1 node's plans/s)", "> 1.0x (informative)",
-               m["pps_2"] / m["pps_1"], m["pps_2"] > m["pps_1"], baseline=m["pps_1"])
+    rep.target("2 nodes vs 1 node plans/s [x] (2 cores, shared; baseline: 1 node's plans/s)"
+               + (" - above 2x: noise, see the row" if ratio > 2.0 else ""), "> 1.0x (informative)",
+               ratio, m["pps_2"] > m["pps_1"], baseline=m["pps_1"])
     rep.emit(args)
     return 0
