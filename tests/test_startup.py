@@ -400,3 +400,30 @@ def test_ready_at_once_without_warm_up():
     with TestClient(create_app(Settings(scenes_dir=ROOT / "scenes", pool_size=1, warm_up=False))) as client:
         r = client.get("/v1/health/ready")
         assert r.status_code == 200 and r.json()["warm_s"] is None
+
+
+def test_a_module_built_in_the_packages_pycache_is_used_not_built_again(tmp_path, monkeypatch):
+    # the cache folder's order puts ~/.cache/trunkplan first: a module an administrator built in the
+    # package's __pycache__ at install time was no longer found, and every user built their own
+    import shutil as sh
+
+    from trunkplan.planner import kernels
+
+    if kernels.MODE != "aot":
+        pytest.skip("no ahead-of-time module here (no C compiler): nothing to find")
+    built = kernels.cache_dir() / (kernels.module_name() + kernels._suffix())
+    if not built.is_file():
+        built = kernels._built_elsewhere(kernels.module_name())
+    assert built is not None and built.is_file()
+    package = tmp_path / "site-packages" / "trunkplan" / "planner"
+    (package / "__pycache__").mkdir(parents=True)
+    sh.copy(kernels._SOURCE, package / "_kernels.py")  # the same source: the same module name
+    sh.copy(built, package / "__pycache__" / built.name)
+    monkeypatch.setattr(kernels, "_SOURCE", package / "_kernels.py")
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "empty-cache"))
+    users = tmp_path / "empty-cache" / "trunkplan"
+    assert kernels.cache_dir() == users  # where a build would go
+    module = kernels._aot(users)
+    assert module is not None and hasattr(module, "within_limits")
+    assert not users.exists() or not any(users.iterdir())  # nothing built, no lock taken
