@@ -197,8 +197,10 @@ class ExecutionRecord:
     def to_dict(self) -> dict:
         d = asdict(self)
         del d["send_times"], d["send_lateness"]
-        d["status"] = str(self.status)
-        d["code"] = None if self.code is None else str(self.code)
+        # from the copy, not read again: another thread may end the execution meanwhile (its status
+        # is written last, so a copy with the final status has its code and detail too)
+        d["status"] = str(d["status"])
+        d["code"] = None if d["code"] is None else str(d["code"])
         return d
 
 
@@ -557,7 +559,9 @@ class Executor:
             self.controller.hold()
 
     def _set_status(self, status: Status, code: Code | None, detail: str) -> None:
-        self.record.status, self.record.code, self.record.detail = status, code, detail
+        # the status last: a reader that sees it final (a GET of the execution) sees its code and detail
+        self.record.code, self.record.detail = code, detail
+        self.record.status = status
         self._emit({"type": "status", "status": str(status), "code": None if code is None else str(code),
                     "detail": detail})
 

@@ -66,8 +66,8 @@ class Execution:
             return {"id": self.id, "plan_id": self.plan_id, "status": r.status, "code": r.code,
                     "detail": r.detail or "", "rate_hz": r.rate_hz or self.rate_hz,
                     **{k: summary[k] for k in SUMMARY if summary.get(k) is not None}, **where}
-        rec = self.executor.record.to_dict()
-        return {"id": self.id, "plan_id": self.plan_id, "status": str(self.executor.status),
+        rec = self.executor.record.to_dict()  # one snapshot: status, code and detail of the same moment
+        return {"id": self.id, "plan_id": self.plan_id, "status": rec["status"],
                 **{k: rec.get(k) for k in ("code", "detail", *SUMMARY)},
                 "rate_hz": self.rate_hz, "detail": rec.get("detail") or "", **where}
 

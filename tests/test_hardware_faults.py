@@ -428,3 +428,27 @@ def test_a_client_dribbling_a_byte_at_a_time_does_not_hold_the_slot(part):
         other = Raw(sim.url)  # and the slot is free for the next client
         other.hello()
         other.close()
+
+
+def test_a_reader_never_sees_a_final_status_without_its_code():
+    # GET /v1/executions/{id} read SUCCEEDED with code null once under load: the status was written
+    # before the code, and the view read the status again after copying the record. Every moment of
+    # the writes is read here: a final status comes with its code and detail.
+    from trunkplan.hardware.executor import Code, ExecutionRecord, Executor, Status
+
+    seen = []
+
+    class Watched(ExecutionRecord):
+        def __setattr__(self, name, value):
+            super().__setattr__(name, value)
+            if name in ("status", "code", "detail") and self.__dict__.get("watched"):
+                seen.append(self.to_dict())
+
+    executor = Executor.__new__(Executor)
+    executor.record, executor._on_event = Watched(status=Status.RUNNING), None
+    object.__setattr__(executor.record, "watched", True)
+    executor._set_status(Status.SUCCEEDED, Code.OK, "done")
+    assert seen and seen[-1]["status"] == "SUCCEEDED"
+    for snap in seen:
+        if snap["status"] == "SUCCEEDED":
+            assert (snap["code"], snap["detail"]) == ("OK", "done"), seen
