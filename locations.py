@@ -76,6 +76,16 @@ def default_data_dir() -> Path:
     return (Path(xdg) if xdg else home / ".local" / "share") / "trunkplan"
 
 
+def user_cache_dir() -> Path | None:
+    """This user's cache folder for trunkplan (``$XDG_CACHE_HOME/trunkplan``, else
+    ``~/.cache/trunkplan``; not created here), or None when the user has no home directory."""
+    xdg = os.environ.get("XDG_CACHE_HOME", "").strip()
+    try:
+        return (Path(xdg) if xdg else Path.home() / ".cache") / "trunkplan"
+    except RuntimeError:  # no home directory at all
+        return None
+
+
 def data_dir() -> Path:
     """Where stored state lives: ``TRUNKPLAN_DATA_DIR`` if set, else :func:`default_data_dir`."""
     return _from_env(DATA_ENV) or default_data_dir()

@@ -147,8 +147,8 @@ def run(args: argparse.Namespace) -> int:
     from trunkplan.service.app import create_app, open_service_store
     from trunkplan.store import StoreError
 
-    if settings.planner == "ray":  # reachable, with CPUs for the actors: else one line, not a traceback later
-        problem = connect_ray(settings.ray_address) or ray_capacity(settings.ray_actors)
+    if settings.planner == "ray":  # reachable: else one line (no CPUs for its actors: below, as they start)
+        problem = connect_ray(settings.ray_address)
         if problem:
             print(f"trunkplan serve: {problem}", file=sys.stderr)
             return 2
@@ -188,8 +188,8 @@ def run(args: argparse.Namespace) -> int:
         pool = make_pool(settings)
         try:
             pool.backend.start()
-        except ClusterError as exc:
-            print(f"trunkplan serve: --planner ray: {exc}", file=sys.stderr)
+        except ClusterError as exc:  # (no CPUs for the actors: capacity_problem's sentence names --ray-actors)
+            print(f"trunkplan serve: {exc}", file=sys.stderr)
             return _closed(store, 2)
     app = create_app(settings, store=store, seeded=True, pool=pool)
     where = f"Ray cluster {settings.ray_address}" if settings.planner == "ray" else f"{settings.pool_size} processes"
@@ -319,9 +319,3 @@ def connect_ray(address: str) -> str | None:
         return "--planner ray needs Ray: pip install 'trunkplan[ray]'" if "not installed" in str(exc) else str(exc)
     return None
 
-
-def ray_capacity(actors: int | None) -> str | None:
-    """Why the connected cluster cannot start the planner actors now (None when it can)."""
-    from trunkplan.cluster.pool import capacity_problem
-
-    return capacity_problem(actors)

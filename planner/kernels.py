@@ -40,6 +40,8 @@ import sys
 import sysconfig
 from pathlib import Path
 
+from trunkplan.locations import user_cache_dir
+
 log = logging.getLogger("trunkplan.planner")
 
 #: ``TRUNKPLAN_KERNELS``: ``aot`` (default: the ahead-of-time module, built when missing) or ``jit`` (numba).
@@ -91,11 +93,7 @@ def cache_dir() -> Path:
     env = os.environ.get("NUMBA_CACHE_DIR", "").strip()
     if env:
         return Path(env)
-    xdg = os.environ.get("XDG_CACHE_HOME", "").strip()
-    try:
-        home = (Path(xdg) if xdg else Path.home() / ".cache") / "trunkplan"
-    except RuntimeError:  # no home directory at all
-        home = None
+    home = user_cache_dir()
     if home is not None and _usable(home):
         return home
     here = _SOURCE.parent / "__pycache__"
@@ -180,13 +178,9 @@ def _built_elsewhere(name: str) -> Path | None:
     """The module built already in another folder of the search order (the package's
     ``__pycache__``, where an administrator may have built it at install time, or the user's
     cache): used as it is, not built again."""
-    candidates = [_SOURCE.parent / "__pycache__"]
-    with contextlib.suppress(RuntimeError):
-        xdg = os.environ.get("XDG_CACHE_HOME", "").strip()
-        candidates.insert(0, (Path(xdg) if xdg else Path.home() / ".cache") / "trunkplan")
-    for folder in candidates:
-        path = folder / (name + _suffix())
-        if path.is_file():
+    for folder in (user_cache_dir(), _SOURCE.parent / "__pycache__"):
+        path = None if folder is None else folder / (name + _suffix())
+        if path is not None and path.is_file():
             return path
     return None
 

@@ -44,8 +44,10 @@ def cache_dir() -> Path | None:
         return None
     if env:
         return Path(env).expanduser()
-    xdg = os.environ.get("XDG_CACHE_HOME", "").strip()
-    return (Path(xdg) if xdg else Path.home() / ".cache") / "trunkplan" / "scenes"
+    from trunkplan.locations import user_cache_dir
+
+    root = user_cache_dir()
+    return None if root is None else root / "scenes"  # (no home: the cache is off)
 
 
 def code_fingerprint() -> bytes:
